@@ -1,0 +1,118 @@
+"""Lower bounds on the makespan, from the scheduling view (``scheduling/jobs.py``).
+
+Every bound ignores the switch time, so it stays valid with any switch time. All work on
+real or scaled integer chains alike.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scheduling.jobs import JobChains
+
+# Above this many jobs the window bounds try quantiles of the heads instead of every head.
+_EXHAUSTIVE_JOBS = 3000
+_QUANTILES = 256
+
+
+@dataclass(frozen=True)
+class LowerBound:
+    """A lower bound on the makespan and the name of the argument that proves it."""
+
+    value: float
+    name: str
+
+
+def _heads_tails_durations(chains: JobChains) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per job: earliest start (head), least time after its end (tail), duration."""
+    heads, tails, durations = [], [], []
+    for i in range(chains.robot_count):
+        d, a = chains.durations[i], chains.approach[i]
+        clock = 0.0
+        for j in range(len(d)):
+            clock += a[j]
+            heads.append(clock)
+            durations.append(d[j])
+            clock += d[j]
+        total = clock + chains.tail[i]
+        clock = 0.0
+        for j in range(len(d)):
+            clock += a[j] + d[j]
+            tails.append(total - clock)
+    return np.asarray(heads, float), np.asarray(tails, float), np.asarray(durations, float)
+
+
+def travel_bound(chains: JobChains) -> LowerBound:
+    """No robot finishes before it has driven its trajectory at full speed."""
+    value = max((chains.travel_time(i) for i in range(chains.robot_count)), default=0.0)
+    return LowerBound(float(value), "travel")
+
+
+def resource_bound(chains: JobChains) -> LowerBound:
+    """Earliest critical start + total critical time / p + shortest tail."""
+    heads, tails, durations = _heads_tails_durations(chains)
+    if not len(durations) or chains.operators <= 0:
+        return LowerBound(0.0, "resource")
+    return LowerBound(float(heads.min() + durations.sum() / chains.operators + tails.min()), "resource")
+
+
+def _window_and_machine(heads: np.ndarray, tails: np.ndarray, durations: np.ndarray, p: int) -> tuple[float, float]:
+    """Best window bound and best parallel-machine bound over the suffixes of jobs by head.
+
+    Window: for thresholds r0 <= head and q0 <= tail, the jobs above both need
+    sum(d) / p of operator time between r0 and Cmax - q0.
+    Parallel machine: if k operators serve a set J, their first jobs start no earlier than
+    the k smallest heads and their last jobs leave at least the k smallest tails, so
+    Cmax >= min over k <= p of (A_k + sum(d) + B_k) / k.
+    """
+    order = np.argsort(heads, kind="stable")
+    heads, tails, durations = heads[order], tails[order], durations[order]
+    n = len(heads)
+    starts = np.unique(np.searchsorted(heads, np.unique(heads), side="left"))
+    if n > _EXHAUSTIVE_JOBS:
+        starts = np.unique(np.quantile(starts, np.linspace(0, 1, _QUANTILES)).astype(int))
+    best_window, best_machine = 0.0, 0.0
+    for first in starts:
+        r0 = heads[first]
+        suffix_tails, suffix_durations = tails[first:], durations[first:]
+        by_tail = np.argsort(-suffix_tails, kind="stable")
+        q_sorted = suffix_tails[by_tail]
+        load = np.cumsum(suffix_durations[by_tail])
+        # Among equal tails only the last prefix counts (every job with tail >= q0).
+        last_of_tie = np.r_[q_sorted[1:] != q_sorted[:-1], True]
+        window = r0 + q_sorted[last_of_tie] + load[last_of_tie] / p
+        best_window = max(best_window, float(window.max()))
+        k = min(p, len(suffix_tails))
+        a_k = np.cumsum(heads[first : first + k])
+        b_k = np.cumsum(q_sorted[::-1][:k])
+        machine = (a_k + load[-1] + b_k) / np.arange(1, k + 1)
+        best_machine = max(best_machine, float(machine.min()))
+    return best_window, best_machine
+
+
+def window_bounds(chains: JobChains) -> tuple[LowerBound, LowerBound]:
+    """The resource bound over every time window, and the parallel-machine bound."""
+    heads, tails, durations = _heads_tails_durations(chains)
+    if not len(durations) or chains.operators <= 0:
+        return LowerBound(0.0, "window"), LowerBound(0.0, "machines")
+    p = chains.operators
+    window_a, machine_a = _window_and_machine(heads, tails, durations, p)
+    # The same argument with time reversed (tails as heads) finds other sets.
+    window_b, machine_b = _window_and_machine(tails, heads, durations, p)
+    return LowerBound(max(window_a, window_b), "window"), LowerBound(max(machine_a, machine_b), "machines")
+
+
+def lower_bounds(chains: JobChains) -> list[LowerBound]:
+    """Every bound this module knows, weakest argument first."""
+    return [travel_bound(chains), resource_bound(chains), *window_bounds(chains)]
+
+
+def best_lower_bound(chains: JobChains) -> LowerBound:
+    """The strongest of :func:`lower_bounds` (the first one on ties)."""
+    best = LowerBound(0.0, "none")
+    for bound in lower_bounds(chains):
+        if bound.value > best.value * (1 + 1e-12):
+            best = bound
+    return best

@@ -1,0 +1,233 @@
+"""The independent plan checker: validates a plan against its problem using no solver code.
+
+It recomputes everything from the policies themselves: where each robot is, when it is
+strictly inside a critical segment (a stay), how many robots need an operator at once, and
+whether the attention list covers every stay with operators that are free and have had
+their switch time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from dataclasses import dataclass
+
+from .model import Plan, Policy, Problem, Robot
+
+# Absolute slack for float arithmetic, in seconds and arc-length units, scaled by magnitude.
+_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One thing wrong with a plan, in words a user can act on."""
+
+    kind: str
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.kind}: {self.message}"
+
+
+def _tol(*values: float) -> float:
+    return _TOLERANCE * max([1.0, *(abs(v) for v in values)])
+
+
+def _check_policy(robot: Robot, policy: Policy) -> list[Violation]:
+    out: list[Violation] = []
+    points = policy.breakpoints
+    name = robot.name
+    if not points:
+        return [Violation("policy", f"robot {name}: no breakpoints")]
+    t0, x0 = points[0]
+    if abs(t0) > _tol() or abs(x0) > _tol():
+        out.append(Violation("policy", f"robot {name}: starts at (t={t0:g}, s={x0:g}), not (0, 0)"))
+    for k in range(1, len(points)):
+        (ta, xa), (tb, xb) = points[k - 1], points[k]
+        if tb < ta - _tol(ta):
+            out.append(Violation("policy", f"robot {name}: time goes back at breakpoint {k} ({ta:g} -> {tb:g})"))
+        elif xb < xa - _tol(xa):
+            out.append(Violation("policy", f"robot {name}: reverses at breakpoint {k} (s {xa:g} -> {xb:g})"))
+        elif xb - xa > robot.speed * max(tb - ta, 0.0) + _tol(xb, tb):
+            speed = math.inf if tb <= ta else (xb - xa) / (tb - ta)
+            out.append(
+                Violation("policy", f"robot {name}: speed {speed:g} > {robot.speed:g} between t={ta:g} and t={tb:g}")
+            )
+    end = points[-1][1]
+    if abs(end - robot.length) > _tol(robot.length):
+        out.append(Violation("policy", f"robot {name}: ends at s={end:g}, not at its length {robot.length:g}"))
+    if any(x > robot.length + _tol(robot.length) for _, x in points):
+        out.append(Violation("policy", f"robot {name}: goes beyond its length {robot.length:g}"))
+    return out
+
+
+def _last_time_at_or_before(points: tuple, position: float) -> float:
+    """sup{t : sigma(t) <= position} of a monotone piecewise-linear policy."""
+    for k, (t, x) in enumerate(points):
+        if x > position:
+            if k == 0:
+                return t
+            ta, xa = points[k - 1]
+            return ta + (t - ta) * (position - xa) / (x - xa)
+    return points[-1][0]
+
+
+def _first_time_at_or_after(points: tuple, position: float) -> float:
+    """inf{t : sigma(t) >= position} of a monotone piecewise-linear policy."""
+    for k in range(len(points)):
+        t, x = points[k]
+        if x >= position:
+            if k == 0:
+                return t
+            ta, xa = points[k - 1]
+            return ta + (t - ta) * (position - xa) / (x - xa) if x > xa else t
+    return math.inf
+
+
+def _stays(robot: Robot, policy: Policy) -> list[tuple[float, float]]:
+    """The time intervals during which the robot is strictly inside each critical segment."""
+    stays = []
+    for s, f in robot.critical:
+        enter = _last_time_at_or_before(policy.breakpoints, s)
+        leave = _first_time_at_or_after(policy.breakpoints, f)
+        stays.append((enter, leave))
+    return stays
+
+
+def _check_capacity(stays: list[tuple[str, float, float]], operators: int) -> list[Violation]:
+    """Sweep the stays; report every stretch of positive length with more than p robots inside."""
+    events = []
+    for name, start, end in stays:
+        # Shrink by the tolerance: stays that merely touch (a hand-over) are no conflict.
+        a, b = start + _tol(start), end - _tol(end)
+        if b > a:
+            events.append((a, 1, name))
+            events.append((b, -1, name))
+    events.sort(key=lambda e: (e[0], e[1]))  # ends (-1) before starts at the same instant
+    inside: set[str] = set()
+    out: list[Violation] = []
+    for k, (t, delta, name) in enumerate(events):
+        if delta > 0:
+            inside.add(name)
+        else:
+            inside.discard(name)
+        if len(inside) > operators and k + 1 < len(events) and events[k + 1][0] > t:
+            out.append(
+                Violation(
+                    "capacity",
+                    f"{len(inside)} robots ({', '.join(sorted(inside))}) need an operator at t={t:g}..{events[k + 1][0]:g}"
+                    f" but there are only {operators}",
+                )
+            )
+    return out
+
+
+def check_plan(problem: Problem, plan: Plan) -> list[Violation]:
+    """Every way in which ``plan`` is not a valid plan for ``problem``; empty when valid.
+
+    Examples
+    --------
+    An empty list means the plan is valid:
+
+    >>> from attnplan.model import Robot, Problem
+    >>> from attnplan.scheduling.greedy import solve_greedy
+    >>> problem = Problem(1, (Robot("a", 10, 1, ((2, 4),)), Robot("b", 10, 1, ((2, 4),))))
+    >>> check_plan(problem, solve_greedy(problem))
+    []
+    """
+    out: list[Violation] = []
+    if plan.operators != problem.operators:
+        out.append(Violation("problem", f"plan has {plan.operators} operators, problem has {problem.operators}"))
+    if abs(plan.switch_time - problem.switch_time) > _tol(problem.switch_time):
+        out.append(Violation("problem", f"plan switch_time {plan.switch_time:g} != problem's {problem.switch_time:g}"))
+    by_name = {r.name: r for r in problem.robots}
+    plan_names = [r.name for r in plan.robots]
+    missing = sorted(set(by_name) - set(plan_names))
+    extra = sorted(set(plan_names) - set(by_name))
+    if missing:
+        out.append(Violation("problem", f"plan has no policy for robot(s) {', '.join(missing)}"))
+    if extra:
+        out.append(Violation("problem", f"plan has robot(s) not in the problem: {', '.join(extra)}"))
+
+    stays: list[tuple[str, float, float]] = []
+    finish: dict[str, float] = {}
+    for planned, policy in zip(plan.robots, plan.policies, strict=True):
+        robot = by_name.get(planned.name)
+        if robot is None:
+            continue
+        if (
+            abs(planned.length - robot.length) > _tol(robot.length)
+            or abs(planned.speed - robot.speed) > _tol(robot.speed)
+            or len(planned.critical) != len(robot.critical)
+            or any(abs(a - b) > _tol(b) for p, q in zip(planned.critical, robot.critical) for a, b in zip(p, q))
+        ):
+            out.append(Violation("problem", f"robot {robot.name}: length, speed or critical segments differ from the problem"))
+        bad = _check_policy(robot, policy)
+        out.extend(bad)
+        if bad:
+            continue
+        finish[robot.name] = policy.finish_time
+        stays.extend((robot.name, a, b) for a, b in _stays(robot, policy))
+
+    out.extend(_check_capacity(stays, problem.operators))
+    out.extend(_check_attention(problem, plan, stays))
+
+    if finish and len(finish) == len(by_name):
+        makespan = max(finish.values())
+        if abs(makespan - plan.makespan) > _tol(makespan):
+            out.append(Violation("makespan", f"claimed {plan.makespan:g}, but the last robot finishes at {makespan:g}"))
+    if plan.lower_bound > plan.makespan + _tol(plan.makespan):
+        out.append(Violation("bound", f"lower bound {plan.lower_bound:g} exceeds the makespan {plan.makespan:g}"))
+    if plan.status == "optimal" and abs(plan.lower_bound - plan.makespan) > _tol(plan.makespan):
+        out.append(Violation("status", f"'optimal' claimed with bound {plan.lower_bound:g} below makespan {plan.makespan:g}"))
+    return out
+
+
+def _check_attention(problem: Problem, plan: Plan, stays: list[tuple[str, float, float]]) -> list[Violation]:
+    """Every stay lies inside one attention entry of its robot; operators are free and switched."""
+    out: list[Violation] = []
+    entries_of: dict[str, list[int]] = defaultdict(list)
+    for k, a in enumerate(plan.attention):
+        if not 0 <= a.operator < problem.operators:
+            out.append(Violation("attention", f"attention[{k}]: operator {a.operator} is not in 0..{problem.operators - 1}"))
+        if a.end < a.start - _tol(a.start):
+            out.append(Violation("attention", f"attention[{k}]: ends ({a.end:g}) before it starts ({a.start:g})"))
+        entries_of[a.robot].append(k)
+    names = {r.name for r in problem.robots}
+    for robot in sorted(set(entries_of) - names):
+        out.append(Violation("attention", f"attention names unknown robot {robot}"))
+
+    used = [0] * len(plan.attention)
+    for name, start, end in stays:
+        if end - start <= _tol(start, end):
+            continue  # an instant inside needs no supervision
+        covering = [
+            k for k in entries_of.get(name, [])
+            if plan.attention[k].start <= start + _tol(start) and plan.attention[k].end >= end - _tol(end)
+        ]
+        if not covering:
+            out.append(Violation("attention", f"robot {name}: stay {start:g}..{end:g} is supervised by no operator"))
+        for k in covering[:1]:
+            used[k] += 1
+    for k, count in enumerate(used):
+        if count == 0 and plan.attention[k].robot in names:
+            a = plan.attention[k]
+            out.append(Violation("attention", f"attention[{k}]: robot {a.robot} is not in a critical segment for all of {a.start:g}..{a.end:g}"))
+
+    by_operator: dict[int, list[int]] = defaultdict(list)
+    for k, a in enumerate(plan.attention):
+        by_operator[a.operator].append(k)
+    for operator, ks in sorted(by_operator.items()):
+        ks.sort(key=lambda k: plan.attention[k].start)
+        for k_prev, k_next in zip(ks, ks[1:]):
+            prev, nxt = plan.attention[k_prev], plan.attention[k_next]
+            need = 0.0 if prev.robot == nxt.robot else problem.switch_time
+            if nxt.start < prev.end + need - _tol(prev.end, need):
+                what = "overlaps" if nxt.start < prev.end - _tol(prev.end) else f"leaves less than the switch time {need:g} after"
+                out.append(
+                    Violation(
+                        "attention",
+                        f"operator {operator}: {nxt.robot} at {nxt.start:g} {what} {prev.robot} until {prev.end:g}",
+                    )
+                )
+    return out

@@ -1,0 +1,394 @@
+"""Problem and plan files <-> model: the only file-format code (maps live in workspace/).
+
+Everything read from a file is validated here, once, with errors that name the file, the
+robot and the field; the rest of the package trusts the model objects it gets.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .errors import InputError
+from .model import PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, merge_segments
+
+PLAN_FORMAT = "attnplan.plan/1"
+PROBLEM_KEYS = {"operators", "switch_time", "robots"}
+ROBOT_KEYS = {"name", "length", "speed", "critical"}
+PLAN_KEYS = {
+    "format", "operators", "switch_time", "makespan", "lower_bound", "status", "solver",
+    "stats", "robots", "attention",
+}
+PLAN_ROBOT_KEYS = ROBOT_KEYS | {"policy"}
+ATTENTION_KEYS = {"operator", "robot", "start", "end"}
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """A safe YAML loader that rejects duplicate keys instead of keeping the last one."""
+
+
+def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False):
+    seen: set[Any] = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            mark = key_node.start_mark
+            raise yaml.constructor.ConstructorError(
+                None, None, f"duplicate key {key!r} (line {mark.line + 1})", mark
+            )
+        seen.add(key)
+    return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number")
+
+
+def read_document(path: str | os.PathLike[str]) -> Any:
+    """Read a YAML or JSON file (JSON when the name ends in ``.json``) into Python data."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a directory, not a file") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    if not text.strip():
+        raise InputError(f"{path}: file is empty")
+    if path.suffix.lower() == ".json":
+        try:
+            return json.loads(text, parse_constant=_reject_constant)
+        except (json.JSONDecodeError, ValueError) as exc:
+            detail = exc.msg if isinstance(exc, json.JSONDecodeError) else str(exc)
+            where = f" (line {exc.lineno}, column {exc.colno})" if isinstance(exc, json.JSONDecodeError) else ""
+            raise InputError(f"{path}: invalid JSON: {detail}{where}") from None
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
+        raise InputError(f"{path}: invalid YAML: {problem}{where}") from None
+
+
+class _Fields:
+    """Type and range checks that raise an InputError naming the file and the field."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def fail(self, where: str, message: str) -> InputError:
+        return InputError(f"{self.path}: {where}: {message}" if where else f"{self.path}: {message}")
+
+    def mapping(self, value: Any, where: str, allowed: set[str], required: set[str]) -> Mapping[str, Any]:
+        if not isinstance(value, Mapping):
+            raise self.fail(where, f"must be a mapping of keys to values, not {_kind(value)}")
+        for key in value:
+            if not isinstance(key, str) or key not in allowed:
+                hint = _closest(str(key), allowed)
+                raise self.fail(where, f"unknown key {key!r}" + (f" (did you mean {hint!r}?)" if hint else ""))
+        for key in sorted(required - set(value)):
+            raise self.fail(where, f"missing key {key!r}")
+        return value
+
+    def number(self, value: Any, where: str, *, minimum: float | None = None, positive: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(where, f"must be a number, not {_kind(value)}")
+        number = float(value)
+        if not math.isfinite(number):
+            raise self.fail(where, f"must be a finite number, not {value}")
+        if positive and number <= 0:
+            raise self.fail(where, f"must be > 0, not {_show(number)}")
+        if minimum is not None and number < minimum:
+            raise self.fail(where, f"must be >= {_show(minimum)}, not {_show(number)}")
+        return number
+
+    def integer(self, value: Any, where: str, *, minimum: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                value = int(value)
+            else:
+                raise self.fail(where, f"must be a whole number, not {_kind(value)}")
+        if value < minimum:
+            raise self.fail(where, f"must be >= {minimum}, not {value}")
+        return value
+
+    def string(self, value: Any, where: str) -> str:
+        if not isinstance(value, str) or not value.strip():
+            raise self.fail(where, f"must be a non-empty string, not {_kind(value)}")
+        return value
+
+    def sequence(self, value: Any, where: str) -> list[Any]:
+        if not isinstance(value, list):
+            raise self.fail(where, f"must be a list, not {_kind(value)}")
+        return value
+
+
+def _kind(value: Any) -> str:
+    if value is None:
+        return "nothing (null)"
+    if isinstance(value, bool):
+        return f"a boolean ({str(value).lower()})"
+    if isinstance(value, str):
+        return f"the text {value!r}" if len(value) < 40 else "a text"
+    if isinstance(value, (int, float)):
+        return f"the number {value}"
+    if isinstance(value, list):
+        return "a list"
+    if isinstance(value, Mapping):
+        return "a mapping"
+    return type(value).__name__
+
+
+def _show(number: float) -> str:
+    return f"{number:g}"
+
+
+def _closest(key: str, allowed: set[str]) -> str | None:
+    import difflib
+
+    matches = difflib.get_close_matches(key, sorted(allowed), n=1, cutoff=0.6)
+    return matches[0] if matches else None
+
+
+def _robot_label(index: int, raw: Any) -> str:
+    name = raw.get("name") if isinstance(raw, Mapping) else None
+    return f"robots[{index}] ({name})" if isinstance(name, str) else f"robots[{index}]"
+
+
+def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Robot:
+    robot = fields.mapping(raw, where, allowed, {"name", "length"})
+    name = fields.string(robot["name"], f"{where}: name")
+    length = fields.number(robot["length"], f"{where}: length", positive=True)
+    speed = fields.number(robot.get("speed", 1.0), f"{where}: speed", positive=True)
+    segments = []
+    for k, segment in enumerate(fields.sequence(robot.get("critical", []), f"{where}: critical")):
+        at = f"{where}: critical[{k}]"
+        if not isinstance(segment, list) or len(segment) != 2:
+            raise fields.fail(at, f"must be a pair [start, finish], not {_kind(segment)}")
+        start = fields.number(segment[0], f"{at}: start")
+        finish = fields.number(segment[1], f"{at}: finish")
+        if not 0 <= start < finish <= length:
+            raise fields.fail(
+                at, f"segment [{_show(start)}, {_show(finish)}] must satisfy 0 <= start < finish <= length ({_show(length)})"
+            )
+        segments.append((start, finish))
+    return Robot(name=name, length=length, speed=speed, critical=merge_segments(segments))
+
+
+def _unique_names(fields: _Fields, robots: list[Robot]) -> None:
+    seen: dict[str, int] = {}
+    for index, robot in enumerate(robots):
+        if robot.name in seen:
+            raise fields.fail(f"robots[{index}] ({robot.name})", f"duplicate name (also robots[{seen[robot.name]}])")
+        seen[robot.name] = index
+
+
+def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> Problem:
+    """Validate parsed problem data and build a :class:`Problem`."""
+    fields = _Fields(Path(path))
+    top = fields.mapping(data, "", PROBLEM_KEYS, {"operators", "robots"})
+    operators = fields.integer(top["operators"], "operators", minimum=0)
+    switch_time = fields.number(top.get("switch_time", 0.0), "switch_time", minimum=0.0)
+    raw_robots = fields.sequence(top["robots"], "robots")
+    if not raw_robots:
+        raise fields.fail("robots", "must list at least one robot")
+    robots = [_parse_robot(fields, raw, _robot_label(i, raw), ROBOT_KEYS) for i, raw in enumerate(raw_robots)]
+    _unique_names(fields, robots)
+    return Problem(operators=operators, robots=tuple(robots), switch_time=switch_time)
+
+
+def load_problem(path: str | os.PathLike[str]) -> Problem:
+    """Read and validate a problem file (YAML, or JSON by extension).
+
+    Raises
+    ------
+    InputError
+        With a one-line message naming the file, the robot and the field.
+    """
+    return problem_from_data(read_document(path), path)
+
+
+def problem_to_data(problem: Problem) -> dict[str, Any]:
+    """The problem as plain data, in the problem-file schema."""
+    return {
+        "operators": problem.operators,
+        "switch_time": problem.switch_time,
+        "robots": [_robot_to_data(r) for r in problem.robots],
+    }
+
+
+def _robot_to_data(robot: Robot) -> dict[str, Any]:
+    return {
+        "name": robot.name,
+        "length": robot.length,
+        "speed": robot.speed,
+        "critical": [[s, f] for s, f in robot.critical],
+    }
+
+
+def plan_to_data(plan: Plan) -> dict[str, Any]:
+    """The plan as plain data, in the ``attnplan.plan/1`` schema."""
+    robots = []
+    for robot, policy in zip(plan.robots, plan.policies, strict=True):
+        entry = _robot_to_data(robot)
+        entry["policy"] = [[t, x] for t, x in policy.breakpoints]
+        robots.append(entry)
+    return {
+        "format": PLAN_FORMAT,
+        "operators": plan.operators,
+        "switch_time": plan.switch_time,
+        "makespan": plan.makespan,
+        "lower_bound": plan.lower_bound,
+        "status": plan.status,
+        "solver": plan.solver,
+        "stats": dict(plan.stats),
+        "robots": robots,
+        "attention": [
+            {"operator": a.operator, "robot": a.robot, "start": a.start, "end": a.end} for a in plan.attention
+        ],
+    }
+
+
+def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
+    """Validate the structure of parsed plan data and build a :class:`Plan`.
+
+    Only the file's form is checked here; whether the plan is valid is ``check.py``'s job.
+    """
+    fields = _Fields(Path(path))
+    top = fields.mapping(data, "", PLAN_KEYS, PLAN_KEYS - {"stats", "switch_time"})
+    if top["format"] != PLAN_FORMAT:
+        raise fields.fail("format", f"must be {PLAN_FORMAT!r}, not {_kind(top['format'])}")
+    operators = fields.integer(top["operators"], "operators", minimum=0)
+    switch_time = fields.number(top.get("switch_time", 0.0), "switch_time", minimum=0.0)
+    status = top["status"]
+    if status not in PLAN_STATUSES:
+        raise fields.fail("status", f"must be one of {', '.join(PLAN_STATUSES)}, not {_kind(status)}")
+    stats = top.get("stats", {})
+    if not isinstance(stats, Mapping):
+        raise fields.fail("stats", f"must be a mapping, not {_kind(stats)}")
+    robots, policies = [], []
+    for i, raw in enumerate(fields.sequence(top["robots"], "robots")):
+        where = _robot_label(i, raw)
+        robots.append(_parse_robot(fields, raw, where, PLAN_ROBOT_KEYS))
+        if "policy" not in raw:
+            raise fields.fail(where, "missing key 'policy'")
+        policies.append(_parse_policy(fields, raw["policy"], f"{where}: policy"))
+    _unique_names(fields, robots)
+    attention = []
+    for k, raw in enumerate(fields.sequence(top["attention"], "attention")):
+        where = f"attention[{k}]"
+        entry = fields.mapping(raw, where, ATTENTION_KEYS, ATTENTION_KEYS)
+        attention.append(
+            Attention(
+                operator=fields.integer(entry["operator"], f"{where}: operator", minimum=0),
+                robot=fields.string(entry["robot"], f"{where}: robot"),
+                start=fields.number(entry["start"], f"{where}: start"),
+                end=fields.number(entry["end"], f"{where}: end"),
+            )
+        )
+    return Plan(
+        operators=operators,
+        switch_time=switch_time,
+        robots=tuple(robots),
+        policies=tuple(policies),
+        attention=tuple(attention),
+        makespan=fields.number(top["makespan"], "makespan"),
+        lower_bound=fields.number(top["lower_bound"], "lower_bound"),
+        status=status,
+        solver=fields.string(top["solver"], "solver"),
+        stats=dict(stats),
+    )
+
+
+def _parse_policy(fields: _Fields, raw: Any, where: str) -> Policy:
+    points = fields.sequence(raw, where)
+    if not points:
+        raise fields.fail(where, "must have at least one breakpoint")
+    breakpoints = []
+    for k, point in enumerate(points):
+        if not isinstance(point, list) or len(point) != 2:
+            raise fields.fail(f"{where}[{k}]", f"must be a pair [time, arc length], not {_kind(point)}")
+        breakpoints.append(
+            (fields.number(point[0], f"{where}[{k}]: time"), fields.number(point[1], f"{where}[{k}]: arc length"))
+        )
+    return Policy(tuple(breakpoints))
+
+
+def load_plan(path: str | os.PathLike[str]) -> Plan:
+    """Read a plan file and validate its structure."""
+    return plan_from_data(read_document(path), path)
+
+
+def write_atomic(path: str | os.PathLike[str], write: Callable[[Any], None]) -> None:
+    """Write a file through ``write(handle)`` so that readers see the old file or the new one.
+
+    The data go to a temporary file in the same folder, which replaces the target only once
+    it is complete; on any error the temporary file is removed and the target is untouched.
+    """
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise InputError(f"{path}: folder {folder} does not exist")
+    if path.is_dir():
+        raise InputError(f"{path}: is a directory")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 would surprise the user
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            write(handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def write_plan(plan: Plan, path: str | os.PathLike[str]) -> None:
+    """Write a plan file atomically."""
+
+    def dump(handle: Any) -> None:
+        json.dump(plan_to_data(plan), handle, indent=1, allow_nan=False)
+        handle.write("\n")
+
+    write_atomic(path, dump)
+
+
+def write_problem(problem: Problem, path: str | os.PathLike[str]) -> None:
+    """Write a problem file atomically (JSON for ``.json``, YAML otherwise)."""
+    data = problem_to_data(problem)
+
+    def dump(handle: Any) -> None:
+        if Path(path).suffix.lower() == ".json":
+            json.dump(data, handle, indent=1, allow_nan=False)
+            handle.write("\n")
+        else:
+            yaml.safe_dump(data, handle, sort_keys=False, default_flow_style=None)
+
+    write_atomic(path, dump)

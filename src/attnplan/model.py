@@ -1,0 +1,145 @@
+"""Problem data and plans: frozen dataclasses, validated once at the boundary (io.py)."""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+Segment = tuple[float, float]
+Breakpoint = tuple[float, float]
+PlanStatus = Literal["optimal", "feasible"]
+PLAN_STATUSES: tuple[str, ...] = ("optimal", "feasible")
+
+
+def merge_segments(segments: Sequence[Sequence[float]]) -> tuple[Segment, ...]:
+    """Sort critical segments and merge those that touch or overlap.
+
+    Examples
+    --------
+    >>> merge_segments([[40, 48], [10, 15], [15, 20], [44, 50]])
+    ((10.0, 20.0), (40.0, 50.0))
+    """
+    merged: list[list[float]] = []
+    for start, finish in sorted((float(s), float(f)) for s, f in segments):
+        if merged and start <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], finish)
+        else:
+            merged.append([start, finish])
+    return tuple((s, f) for s, f in merged)
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A robot driving a fixed trajectory of ``length`` at up to ``speed``.
+
+    ``critical`` holds the merged, sorted critical segments [s, f] of the trajectory.
+    """
+
+    name: str
+    length: float
+    speed: float = 1.0
+    critical: tuple[Segment, ...] = ()
+
+    @property
+    def travel_time(self) -> float:
+        """Time to drive the whole trajectory at full speed, never waiting."""
+        return self.length / self.speed
+
+    @property
+    def critical_time(self) -> float:
+        """Time spent inside critical segments when crossing them at full speed."""
+        return sum(f - s for s, f in self.critical) / self.speed
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Robots, the number of identical operators p, and the operators' switch time."""
+
+    operators: int
+    robots: tuple[Robot, ...]
+    switch_time: float = 0.0
+
+    @property
+    def critical_robots(self) -> tuple[Robot, ...]:
+        """The robots that need an operator at some point."""
+        return tuple(r for r in self.robots if r.critical)
+
+
+@dataclass(frozen=True)
+class Policy:
+    """A piecewise-linear sigma(t): (time, arc length) breakpoints from (0, 0) to the goal."""
+
+    breakpoints: tuple[Breakpoint, ...]
+
+    @property
+    def finish_time(self) -> float:
+        """The first time the robot is at the end of its trajectory."""
+        end = self.breakpoints[-1][1]
+        for t, x in self.breakpoints:
+            if x >= end:
+                return t
+        return self.breakpoints[-1][0]  # pragma: no cover - the loop always returns
+
+    def position(self, time: float) -> float:
+        """Arc length at ``time`` (held constant before 0 and after the last breakpoint)."""
+        times = [t for t, _ in self.breakpoints]
+        k = bisect.bisect_right(times, time)
+        if k == 0:
+            return self.breakpoints[0][1]
+        if k == len(times):
+            return self.breakpoints[-1][1]
+        (t0, x0), (t1, x1) = self.breakpoints[k - 1], self.breakpoints[k]
+        return x0 + (x1 - x0) * (time - t0) / (t1 - t0)
+
+
+@dataclass(frozen=True)
+class Attention:
+    """Operator ``operator`` supervises ``robot`` from ``start`` to ``end``."""
+
+    operator: int
+    robot: str
+    start: float
+    end: float
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A solver's answer: one policy per robot, the attention list, and how good it is.
+
+    A plan is self-contained: it repeats the robots' data so that it can be checked and drawn
+    without the problem file.
+    """
+
+    operators: int
+    switch_time: float
+    robots: tuple[Robot, ...]
+    policies: tuple[Policy, ...]
+    attention: tuple[Attention, ...]
+    makespan: float
+    lower_bound: float
+    status: PlanStatus
+    solver: str
+    stats: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def gap(self) -> float:
+        """Relative optimality gap (makespan - bound) / makespan; 0 for an empty mission."""
+        if self.makespan <= 0:
+            return 0.0
+        return max(0.0, (self.makespan - self.lower_bound) / self.makespan)
+
+    def waiting_time(self, index: int) -> float:
+        """Time robot ``index`` spends below full speed: its finish minus its travel time."""
+        return max(0.0, self.policies[index].finish_time - self.robots[index].travel_time)
+
+
+@dataclass(frozen=True)
+class Progress:
+    """A solver's report while it runs: best makespan so far and best proven bound."""
+
+    solver: str
+    elapsed: float
+    makespan: float | None
+    lower_bound: float

@@ -1,0 +1,80 @@
+"""Problem -> checked plan: the solver registry, the ``auto`` strategy, and the run-time check."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import replace
+from collections.abc import Callable
+from typing import Any
+
+from .check import check_plan
+from .errors import PlanCheckError
+from .model import Plan, Problem, Progress
+from .scheduling.exact import solve_exact
+from .scheduling.greedy import solve_greedy
+from .scheduling.jobs import require_operators
+
+logger = logging.getLogger(__name__)
+
+# auto runs CP-SAT after greedy only up to this many stays; beyond it CP-SAT rarely beats
+# greedy within a normal time limit, while building the model costs seconds.
+AUTO_EXACT_MAX_STAYS = 5000
+
+
+def solve_auto(
+    problem: Problem,
+    *,
+    time_limit: float = 10.0,
+    seed: int = 0,
+    progress: Callable[[Progress], None] | None = None,
+) -> Plan:
+    """Greedy first; then CP-SAT within the remaining time when the instance is small enough
+    and greedy has not already proven optimality. Returns the better plan."""
+    require_operators(problem)
+    started = time.monotonic()
+    stays = sum(len(r.critical) for r in problem.robots)
+    greedy = solve_greedy(problem, time_limit=min(time_limit, max(0.5, time_limit / 10)), seed=seed, progress=progress)
+    remaining = time_limit - (time.monotonic() - started)
+    if greedy.status == "optimal" or stays > AUTO_EXACT_MAX_STAYS or remaining <= 0.2:
+        return _as_auto(greedy, greedy.lower_bound, started)
+    exact = solve_exact(problem, time_limit=remaining, seed=seed, progress=progress)
+    best = exact if exact.makespan <= greedy.makespan else greedy
+    # Both bounds are proven, so the better one holds for either plan.
+    return _as_auto(best, max(exact.lower_bound, greedy.lower_bound), started)
+
+
+def _as_auto(plan: Plan, lower_bound: float, started: float) -> Plan:
+    optimal = abs(plan.makespan - lower_bound) <= 1e-9 * max(1.0, plan.makespan)
+    return replace(
+        plan,
+        lower_bound=plan.makespan if optimal else lower_bound,
+        status="optimal" if optimal else plan.status,
+        solver="auto",
+        stats={**plan.stats, "seconds": round(time.monotonic() - started, 4), "chosen": plan.solver},
+    )
+
+
+SOLVERS: dict[str, Callable[..., Plan]] = {
+    "auto": solve_auto,
+    "exact": solve_exact,
+    "greedy": solve_greedy,
+}
+
+
+def solve(problem: Problem, solver: str = "auto", **options: Any) -> Plan:
+    """Run the named solver and the independent checker on its plan.
+
+    Raises
+    ------
+    PlanCheckError
+        When the checker rejects the solver's plan: a bug in attnplan, never bad input.
+    """
+    plan = SOLVERS[solver](problem, **options)
+    violations = check_plan(problem, plan)
+    if violations:
+        listing = "; ".join(str(v) for v in violations[:5])
+        raise PlanCheckError(
+            f"internal error: the {solver} solver produced a plan that the checker rejects ({len(violations)} violation(s): {listing}); please report this bug"
+        )
+    return plan

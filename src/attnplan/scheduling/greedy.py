@@ -1,0 +1,235 @@
+"""Event-driven dispatch: robots drive at full speed; a priority rule picks who gets a free operator.
+
+Fast enough for 100,000 robots: each pass is a heap-based simulation, O(jobs log jobs).
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..bounds import best_lower_bound
+from ..model import Plan, Problem, Progress
+from .jobs import JobChains, job_chains, require_operators
+from .plans import plan_from_starts
+
+logger = logging.getLogger(__name__)
+
+# key(robot, job, remaining work from the job's start, release time) -> priority (lower first)
+PriorityRule = Callable[[int, int, float, float], float]
+
+
+@dataclass(frozen=True)
+class Dispatch:
+    """One dispatch pass: stay start times and operators per robot, and the makespan."""
+
+    starts: tuple[tuple, ...]
+    operators: tuple[tuple[int, ...], ...]
+    makespan: float
+
+
+def _remaining_work(chains: JobChains) -> list[list[float]]:
+    """Per job: time from its start to the robot's goal at full speed."""
+    remaining = []
+    for i in range(chains.robot_count):
+        d, a = chains.durations[i], chains.approach[i]
+        rest, row = chains.tail[i], [0.0] * len(d)
+        for j in range(len(d) - 1, -1, -1):
+            row[j] = rest + d[j]
+            rest = row[j] + a[j]
+        remaining.append(row)
+    return remaining
+
+
+def dispatch(chains: JobChains, key: PriorityRule) -> Dispatch:
+    """Simulate the mission once, starting a ready stay whenever an operator may take it.
+
+    An operator that just finished with robot r may take r again at once, anyone else only
+    after the switch time. Ties in ``key`` go to the robot released first.
+    """
+    m, sw = chains.robot_count, chains.switch_time
+    durations, approach, tail = chains.durations, chains.approach, chains.tail
+    remaining = _remaining_work(chains)
+    starts = [[0] * len(d) for d in durations]
+    assigned = [[0] * len(d) for d in durations]
+    finish = list(tail)
+    following = [0] * m
+    ready_flag = [False] * m
+    # events: (time, kind, who, version); kind 0 = stay ends (who = operator),
+    # 1 = an idle operator's switch window closes, 2 = robot `who` reaches its next segment.
+    events: list[tuple] = [(approach[i][0], 2, i, 0) for i in range(m) if durations[i]]
+    heapq.heapify(events)
+    ready: list[tuple] = []
+    serial = 0
+    fully_free = list(range(chains.operators - 1, -1, -1))
+    last_robot = [-1] * chains.operators
+    version = [0] * chains.operators
+    idle_for: dict[int, int] = {}  # robot -> idle operator still inside its switch window
+
+    def start(robot: int, operator: int, now) -> None:
+        j = following[robot]
+        starts[robot][j] = now
+        assigned[robot][j] = operator
+        following[robot] = j + 1
+        ready_flag[robot] = False
+        last_robot[operator] = robot
+        version[operator] += 1
+        heapq.heappush(events, (now + durations[robot][j], 0, operator, 0))
+
+    while events:
+        now = events[0][0]
+        while events and events[0][0] == now:
+            _, kind, who, ver = heapq.heappop(events)
+            if kind == 0:
+                robot = last_robot[who]
+                j = following[robot]
+                if j < len(durations[robot]):
+                    heapq.heappush(events, (now + approach[robot][j], 2, robot, 0))
+                else:
+                    finish[robot] = now + tail[robot]
+                if sw:
+                    idle_for[robot] = who
+                    heapq.heappush(events, (now + sw, 1, who, version[who]))
+                else:
+                    fully_free.append(who)
+            elif kind == 1:
+                if version[who] == ver:  # still idle since that stay ended
+                    if idle_for.get(last_robot[who]) == who:
+                        del idle_for[last_robot[who]]
+                    fully_free.append(who)
+            else:
+                ready_flag[who] = True
+                j = following[who]
+                heapq.heappush(ready, (key(who, j, remaining[who][j], now), serial, who))
+                serial += 1
+        if idle_for:
+            for robot in [r for r in idle_for if ready_flag[r]]:
+                start(robot, idle_for.pop(robot), now)
+        while fully_free and ready:
+            robot = heapq.heappop(ready)[2]
+            if not ready_flag[robot]:
+                continue  # started by an operator that had just served it
+            operator = idle_for.pop(robot, None)
+            start(robot, fully_free.pop() if operator is None else operator, now)
+    return Dispatch(
+        tuple(tuple(row) for row in starts),
+        tuple(tuple(row) for row in assigned),
+        max(finish, default=0),
+    )
+
+
+def _static_rules(chains: JobChains) -> dict[str, PriorityRule]:
+    d = chains.durations
+    return {
+        "most-work-remaining": lambda i, j, rem, t: -rem,
+        "longest-tail": lambda i, j, rem, t: d[i][j] - rem,
+        "most-critical-remaining": lambda i, j, rem, t: -sum(d[i][j:]),
+        "longest-stay": lambda i, j, rem, t: -d[i][j],
+        "shortest-stay": lambda i, j, rem, t: d[i][j],
+        "first-come": lambda i, j, rem, t: t,
+    }
+
+
+@dataclass(frozen=True)
+class GreedyResult:
+    """The best dispatch found, the rule that found it, and how many passes were run."""
+
+    best: Dispatch
+    rule: str
+    passes: int
+
+
+def greedy_schedule(
+    chains: JobChains,
+    *,
+    time_limit: float = 10.0,
+    seed: int = 0,
+    passes: int = 200,
+    target: float = 0.0,
+    progress: Callable[[float], None] | None = None,
+) -> GreedyResult:
+    """Run every priority rule, then seeded random perturbations of the best rule.
+
+    Stops after ``passes`` passes, at ``time_limit`` seconds, or once the makespan reaches
+    ``target`` (a lower bound). ``progress(makespan)`` is called on every improvement.
+    """
+    deadline = time.monotonic() + time_limit
+    rng = np.random.default_rng(seed)
+    best: Dispatch | None = None
+    best_rule, count = "", 0
+
+    def consider(result: Dispatch, rule: str) -> None:
+        nonlocal best, best_rule
+        if best is None or result.makespan < best.makespan:
+            best, best_rule = result, rule
+            logger.debug("greedy %s: makespan %s", rule, result.makespan)
+            if progress:
+                progress(result.makespan)
+
+    for name, rule in _static_rules(chains).items():
+        consider(dispatch(chains, rule), name)
+        count += 1
+        if best.makespan <= target or count >= passes or time.monotonic() >= deadline:
+            return GreedyResult(best, best_rule, count)
+    while count < passes and time.monotonic() < deadline and best.makespan > target:
+        # Perturb each robot's urgency a little: keeps the good rule's shape, breaks its ties.
+        noise = (1.0 + 0.2 * rng.standard_normal(chains.robot_count)).tolist()
+        consider(dispatch(chains, lambda i, j, rem, t, n=noise: -rem * n[i]), "most-work-remaining+random")
+        count += 1
+    return GreedyResult(best, best_rule, count)
+
+
+def solve_greedy(
+    problem: Problem,
+    *,
+    time_limit: float = 10.0,
+    seed: int = 0,
+    passes: int = 200,
+    progress: Callable[[Progress], None] | None = None,
+) -> Plan:
+    """Plan by event-driven dispatch with several priority rules; keep the best.
+
+    Parameters
+    ----------
+    problem : Problem
+    time_limit : float, keyword-only
+        Seconds for all passes together.
+    seed : int, keyword-only
+        Seed of the random tie-breaks.
+    passes : int, keyword-only
+        At most this many dispatch passes.
+    progress : callable, optional
+        Called with a :class:`Progress` on every improvement.
+    """
+    require_operators(problem)
+    started = time.monotonic()
+    chains = job_chains(problem)
+    bound = best_lower_bound(chains)
+
+    def report(makespan: float) -> None:
+        if progress:
+            progress(Progress("greedy", time.monotonic() - started, makespan, bound.value))
+
+    result = greedy_schedule(
+        chains, time_limit=time_limit, seed=seed, passes=passes, target=bound.value, progress=report
+    )
+    operator_of_stay = [op for row in result.best.operators for op in row]
+    return plan_from_starts(
+        problem,
+        result.best.starts,
+        operator_of_stay=operator_of_stay,
+        lower_bound=bound.value,
+        status="feasible",
+        solver="greedy",
+        stats={
+            "seconds": round(time.monotonic() - started, 4),
+            "passes": result.passes,
+            "rule": result.rule,
+            "bound": bound.name,
+        },
+    )

@@ -1,0 +1,132 @@
+"""The scheduling view of a problem (PRIMER.md): per robot a chain of stays of fixed duration.
+
+Some optimal policy never pauses inside a critical segment, so each stay is a job of
+duration (f - s) / v; before job j the robot needs ``approach[j]`` seconds of free travel
+(from the start, or from the previous segment's end), and after its last job ``tail``
+seconds to its goal. Numbers are floats (real seconds) or ints (a scaled model for CP-SAT).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+from ..errors import InfeasibleError
+from ..model import Problem
+
+Number = TypeVar("Number", int, float)
+
+# Real values within this relative distance of an integer count as that integer when scaling,
+# so that 10.001 * 1000 = 10001.000000000002 does not round up to 10002.
+_SNAP = 1e-9
+
+
+@dataclass(frozen=True)
+class JobChains(Generic[Number]):
+    """Per robot: ``durations[i][j]`` of its stays, ``approach[i][j]`` before each, ``tail[i]``."""
+
+    durations: tuple[tuple[Number, ...], ...]
+    approach: tuple[tuple[Number, ...], ...]
+    tail: tuple[Number, ...]
+    operators: int
+    switch_time: Number
+
+    @property
+    def robot_count(self) -> int:
+        return len(self.tail)
+
+    @property
+    def job_count(self) -> int:
+        return sum(len(d) for d in self.durations)
+
+    def travel_time(self, robot: int) -> Number:
+        """The robot's finish time if it never waits."""
+        return sum(self.approach[robot]) + sum(self.durations[robot]) + self.tail[robot]
+
+    def finish_time(self, robot: int, starts: tuple[Number, ...] | list[Number]) -> Number:
+        """The robot's finish time when its stays start at ``starts`` (earliest-possible else)."""
+        if not starts:
+            return self.tail[robot]
+        return starts[-1] + self.durations[robot][-1] + self.tail[robot]
+
+
+def job_chains(problem: Problem) -> JobChains[float]:
+    """The scheduling view of ``problem`` in real seconds."""
+    durations, approach, tail = [], [], []
+    for robot in problem.robots:
+        v = robot.speed
+        durations.append(tuple((f - s) / v for s, f in robot.critical))
+        ends = [0.0] + [f for _, f in robot.critical]
+        approach.append(tuple((s - ends[j]) / v for j, (s, _) in enumerate(robot.critical)))
+        tail.append((robot.length - ends[-1]) / v)
+    return JobChains(tuple(durations), tuple(approach), tuple(tail), problem.operators, problem.switch_time)
+
+
+def ceil_scaled(value: float, scale: float) -> int:
+    """``ceil(value * scale)``, snapping values a rounding error above an integer down."""
+    scaled = value * scale
+    nearest = round(scaled)
+    if abs(scaled - nearest) <= _SNAP * max(1.0, abs(scaled)):
+        return int(nearest)
+    return math.ceil(scaled)
+
+
+@dataclass(frozen=True)
+class ScaledChains:
+    """Integer job chains for CP-SAT, with what the rounding up may have cost.
+
+    ``dilation`` is the smallest alpha with ceil(x * scale) <= (1 + alpha) * x * scale for
+    every term x: stretching a real schedule's clock by 1 + alpha makes it feasible for the
+    rounded data, so a bound B on the integer model proves B / scale / (1 + alpha) for the
+    real problem. alpha = 0 when every term is exact at this scale.
+    """
+
+    chains: JobChains[int]
+    scale: float
+    dilation: float
+
+    def real_bound(self, integer_bound: float) -> float:
+        """A valid real lower bound from a lower bound on the integer model."""
+        return integer_bound / self.scale / (1.0 + self.dilation)
+
+
+def scale_chains(chains: JobChains[float], scale: float) -> ScaledChains:
+    """Round every duration and gap up to whole units of 1/``scale`` seconds (PRIMER.md)."""
+    dilation = 0.0
+
+    def up(x: float) -> int:
+        nonlocal dilation
+        scaled = ceil_scaled(x, scale)
+        if x > 0 and scaled > x * scale:
+            dilation = max(dilation, scaled / (x * scale) - 1.0)
+        return scaled
+
+    scaled = JobChains(
+        durations=tuple(tuple(up(d) for d in row) for row in chains.durations),
+        approach=tuple(tuple(up(a) for a in row) for row in chains.approach),
+        tail=tuple(up(t) for t in chains.tail),
+        operators=chains.operators,
+        switch_time=up(chains.switch_time),
+    )
+    return ScaledChains(scaled, scale, dilation)
+
+
+def choose_scale(chains: JobChains[float], *, preferred: float = 1000.0, max_horizon: float = 2.0**50) -> float:
+    """Milliseconds unless the serial horizon would overflow CP-SAT's integers, then coarser."""
+    horizon = sum(chains.travel_time(i) for i in range(chains.robot_count))
+    horizon += chains.switch_time * chains.job_count
+    scale = preferred
+    while scale > 1e-6 and horizon * scale > max_horizon:
+        scale /= 10.0
+    return scale
+
+
+def require_operators(problem: Problem) -> None:
+    """Raise :class:`InfeasibleError` when critical segments exist but no operator does."""
+    if problem.operators == 0 and problem.critical_robots:
+        names = ", ".join(r.name for r in problem.critical_robots[:3])
+        more = f" and {len(problem.critical_robots) - 3} more" if len(problem.critical_robots) > 3 else ""
+        raise InfeasibleError(
+            f"infeasible: robot(s) {names}{more} have critical segments but there are 0 operators to supervise them"
+        )

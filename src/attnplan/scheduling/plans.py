@@ -1,0 +1,108 @@
+"""Stay start times -> policies and attention: the one place that turns a schedule into a plan."""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from ..model import Attention, Plan, PlanStatus, Policy, Problem, Robot
+
+Starts = Sequence[Sequence[float]]
+
+
+def policy_from_starts(robot: Robot, starts: Sequence[float]) -> Policy:
+    """Drive at full speed, waiting just before a critical segment until its stay starts.
+
+    Waiting happens at the segment's start s, which needs no operator (PRIMER.md).
+    """
+    v = robot.speed
+    points: list[tuple[float, float]] = [(0.0, 0.0)]
+    clock, position = 0.0, 0.0
+    for (s, f), start in zip(robot.critical, starts, strict=True):
+        arrival = clock + (s - position) / v
+        if s > position:
+            points.append((arrival, s))
+        if start > arrival:
+            points.append((start, s))
+        clock, position = max(start, arrival) + (f - s) / v, f
+        points.append((clock, f))
+    if robot.length > position:
+        points.append((clock + (robot.length - position) / v, robot.length))
+    return Policy(tuple(points))
+
+
+def stays_from_starts(problem: Problem, starts: Starts) -> list[tuple[int, float, float]]:
+    """(robot index, start, end) of every stay, robot by robot."""
+    stays = []
+    for i, (robot, row) in enumerate(zip(problem.robots, starts, strict=True)):
+        for (s, f), start in zip(robot.critical, row, strict=True):
+            stays.append((i, start, start + (f - s) / robot.speed))
+    return stays
+
+
+def assign_operators(stays: Sequence[tuple[int, float, float]], operators: int) -> list[int]:
+    """Name the operators of a capacity-feasible set of stays (interval-graph colouring).
+
+    Processing stays by start time and reusing any operator free by then needs no more than
+    the maximum number of overlapping stays, which is at most p when the schedule respects
+    capacity. Only valid with no switch time.
+    """
+    order = sorted(range(len(stays)), key=lambda k: (stays[k][1], stays[k][2]))
+    busy: list[tuple[float, int]] = []  # (end, operator): a heap of operators in use
+    free = list(range(operators - 1, -1, -1))
+    assigned = [0] * len(stays)
+    for k in order:
+        _, start, end = stays[k]
+        # Touching stays share an operator: a hand-over at one instant is no conflict.
+        while busy and busy[0][0] <= start + 1e-9 * max(1.0, abs(start)):
+            free.append(heapq.heappop(busy)[1])
+        if not free:
+            raise ValueError("stays exceed the operator capacity")
+        operator = free.pop()
+        assigned[k] = operator
+        heapq.heappush(busy, (end, operator))
+    return assigned
+
+
+def plan_from_starts(
+    problem: Problem,
+    starts: Starts,
+    *,
+    operator_of_stay: Sequence[int] | None = None,
+    lower_bound: float,
+    status: PlanStatus,
+    solver: str,
+    stats: Mapping[str, Any] | None = None,
+) -> Plan:
+    """Build the plan in which each robot's stays start at ``starts[i]``.
+
+    ``operator_of_stay`` lists an operator per stay (in :func:`stays_from_starts` order);
+    without it operators are named by :func:`assign_operators`.
+    """
+    policies = tuple(policy_from_starts(r, row) for r, row in zip(problem.robots, starts, strict=True))
+    stays = stays_from_starts(problem, starts)
+    if operator_of_stay is None:
+        operator_of_stay = assign_operators(stays, problem.operators)
+    attention = tuple(
+        sorted(
+            (Attention(op, problem.robots[i].name, start, end) for (i, start, end), op in zip(stays, operator_of_stay, strict=True)),
+            key=lambda a: (a.start, a.operator),
+        )
+    )
+    makespan = max((p.finish_time for p in policies), default=0.0)
+    # A bound above the makespan (beyond rounding) is a bug: keep it so that check reports it.
+    if abs(makespan - lower_bound) <= 1e-9 * max(1.0, makespan):
+        status, lower_bound = "optimal", makespan
+    return Plan(
+        operators=problem.operators,
+        switch_time=problem.switch_time,
+        robots=problem.robots,
+        policies=policies,
+        attention=attention,
+        makespan=makespan,
+        lower_bound=lower_bound,
+        status=status,
+        solver=solver,
+        stats=dict(stats or {}),
+    )
