@@ -29,8 +29,8 @@ class Violation:
         return f"{self.kind}: {self.message}"
 
 
-def _tol(*values: float) -> float:
-    return _TOLERANCE * max([1.0, *(abs(v) for v in values)])
+def _tol(a: float = 0.0, b: float = 0.0) -> float:
+    return _TOLERANCE * max(1.0, abs(a), abs(b))
 
 
 def _check_policy(robot: Robot, policy: Policy) -> list[Violation]:
@@ -39,24 +39,26 @@ def _check_policy(robot: Robot, policy: Policy) -> list[Violation]:
     name = robot.name
     if not points:
         return [Violation("policy", f"robot {name}: no breakpoints")]
+    # One tolerance per robot, from its largest numbers: this runs for 100,000 robots.
+    tol = _tol(robot.length, points[-1][0])
     t0, x0 = points[0]
-    if abs(t0) > _tol() or abs(x0) > _tol():
+    if abs(t0) > tol or abs(x0) > tol:
         out.append(Violation("policy", f"robot {name}: starts at (t={t0:g}, s={x0:g}), not (0, 0)"))
     for k in range(1, len(points)):
         (ta, xa), (tb, xb) = points[k - 1], points[k]
-        if tb < ta - _tol(ta):
+        if tb < ta - tol:
             out.append(Violation("policy", f"robot {name}: time goes back at breakpoint {k} ({ta:g} -> {tb:g})"))
-        elif xb < xa - _tol(xa):
+        elif xb < xa - tol:
             out.append(Violation("policy", f"robot {name}: reverses at breakpoint {k} (s {xa:g} -> {xb:g})"))
-        elif xb - xa > robot.speed * max(tb - ta, 0.0) + _tol(xb, tb):
+        elif xb - xa > robot.speed * max(tb - ta, 0.0) + tol:
             speed = math.inf if tb <= ta else (xb - xa) / (tb - ta)
             out.append(
                 Violation("policy", f"robot {name}: speed {speed:g} > {robot.speed:g} between t={ta:g} and t={tb:g}")
             )
     end = points[-1][1]
-    if abs(end - robot.length) > _tol(robot.length):
+    if abs(end - robot.length) > tol:
         out.append(Violation("policy", f"robot {name}: ends at s={end:g}, not at its length {robot.length:g}"))
-    if any(x > robot.length + _tol(robot.length) for _, x in points):
+    if any(x > robot.length + tol for _, x in points):
         out.append(Violation("policy", f"robot {name}: goes beyond its length {robot.length:g}"))
     return out
 

@@ -1,0 +1,180 @@
+"""Command-line interface: parse arguments, load files, call the library, write results."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import TextIO
+
+from . import __version__
+from .check import check_plan
+from .errors import AttnplanError, InputError
+from .io import load_plan, load_problem, write_plan
+from .model import Plan, Progress
+from .planner import SOLVERS, solve
+
+# Robots listed one per line in the summary up to this many (more with --table).
+TABLE_ROBOTS = 20
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, not {text!r}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be >= 1, not {text!r}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if not 0 <= value < 2**31:
+        raise argparse.ArgumentTypeError(f"must be in 0..2147483647, not {text!r}")
+    return value
+
+
+class ProgressPrinter:
+    """Prints improving makespan/bound to stderr once a run has taken a couple of seconds."""
+
+    def __init__(self, stream: TextIO, *, after: float = 2.0, every: float = 1.0) -> None:
+        self.stream, self.after, self.every = stream, after, every
+        self.started = time.monotonic()
+        self.last_print = -math.inf
+        self.best: Progress | None = None
+
+    def __call__(self, progress: Progress) -> None:
+        if self.best is None or (progress.makespan or math.inf) <= (self.best.makespan or math.inf):
+            self.best = progress
+        now = time.monotonic() - self.started
+        if now >= self.after and now - self.last_print >= self.every:
+            self.last_print = now
+            best = self.best
+            gap = (best.makespan - best.lower_bound) / best.makespan if best.makespan else 0.0
+            self.stream.write(
+                f"  {now:6.1f} s  makespan {best.makespan:.3f}  bound {best.lower_bound:.3f}  gap {100 * gap:.2f}%  ({progress.solver})\n"
+            )
+            self.stream.flush()
+
+
+def _summary(plan: Plan, *, table: bool) -> str:
+    lines = []
+    if table or len(plan.robots) <= TABLE_ROBOTS:
+        width = max(5, *(len(r.name) for r in plan.robots))
+        lines.append(f"{'robot':<{width}}  {'length':>9}  {'critical':>9}  {'waiting':>9}  {'finish':>9}")
+        for k, robot in enumerate(plan.robots):
+            lines.append(
+                f"{robot.name:<{width}}  {robot.length:9.3f}  {robot.critical_time:9.3f}  "
+                f"{plan.waiting_time(k):9.3f}  {plan.policies[k].finish_time:9.3f}"
+            )
+    seconds = plan.stats.get("seconds", 0.0)
+    lines.append(
+        f"makespan {plan.makespan:.3f}  lower bound {plan.lower_bound:.3f}  gap {100 * plan.gap:.2f}%  "
+        f"status {plan.status}  solver {plan.solver}  robots {len(plan.robots)}  operators {plan.operators}  "
+        f"time {seconds:.2f} s"
+    )
+    return "\n".join(lines)
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (b.exists() and os.path.samefile(a, b))
+    except OSError:
+        return False
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    problem = load_problem(args.problem)
+    if args.output is not None and _same_file(Path(args.problem), Path(args.output)):
+        raise InputError(f"{args.output}: is the problem file itself; refusing to overwrite it with the plan")
+    options: dict = {"time_limit": args.time_limit, "seed": args.seed}
+    if args.workers is not None:
+        if args.solver != "exact":
+            raise InputError("--workers applies to --solver exact only")
+        options["workers"] = args.workers
+    if not args.quiet:
+        options["progress"] = ProgressPrinter(sys.stderr)
+    plan = solve(problem, args.solver, **options)
+    if args.output is not None:
+        write_plan(plan, args.output)
+    if not args.quiet:
+        print(_summary(plan, table=args.table))
+        if args.output is not None:
+            print(f"plan written to {args.output}")
+    return 0
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    problem = load_problem(args.problem)
+    plan = load_plan(args.plan)
+    violations = check_plan(problem, plan)
+    if violations:
+        print(f"{args.plan}: invalid plan, {len(violations)} violation(s):")
+        for violation in violations:
+            print(f"  {violation}")
+        return 1
+    print(
+        f"{args.plan}: valid plan for {len(problem.robots)} robots and {problem.operators} operator(s), "
+        f"makespan {plan.makespan:.3f} ({plan.status})"
+    )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="attnplan",
+        description="Plan multi-robot missions so that p operators can supervise every critical segment.",
+    )
+    parser.add_argument("--version", action="version", version=f"attnplan {__version__}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    solve_parser = commands.add_parser("solve", help="compute a plan for a problem file")
+    solve_parser.add_argument("problem", help="problem file (YAML, or JSON by extension)")
+    solve_parser.add_argument("-o", "--output", help="write the plan (JSON) here")
+    solve_parser.add_argument("--solver", choices=sorted(SOLVERS), default="auto", help="default: auto")
+    solve_parser.add_argument("--time-limit", type=_positive_float, default=10.0, metavar="S", help="seconds (default 10)")
+    solve_parser.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
+    solve_parser.add_argument("--workers", type=_positive_int, help="CP-SAT search workers for --solver exact (default 8)")
+    solve_parser.add_argument("--table", action="store_true", help="list every robot in the summary, however many")
+    solve_parser.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    solve_parser.set_defaults(run=cmd_solve)
+
+    check_parser = commands.add_parser("check", help="verify a plan against its problem (exit 1 if invalid)")
+    check_parser.add_argument("problem")
+    check_parser.add_argument("plan")
+    check_parser.set_defaults(run=cmd_check)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``attnplan`` command; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except AttnplanError as exc:
+        print(f"attnplan: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("attnplan: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

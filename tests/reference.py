@@ -1,0 +1,71 @@
+"""A brute-force reference scheduler for tiny instances, written independently of attnplan.
+
+Serial schedule generation over every order of the stays and every operator choice: each
+stay starts as early as its robot and its operator allow. Some order and assignment
+reproduces an optimal schedule (place stays in the optimal schedule's start order), so the
+minimum over all of them is the optimum.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+
+def _jobs(robots):
+    """[(robot, index, duration, approach)] and tails, from (length, speed, segments) triples."""
+    jobs, tails = [], []
+    for r, (length, speed, segments) in enumerate(robots):
+        end = 0.0
+        for j, (s, f) in enumerate(segments):
+            jobs.append((r, j, (f - s) / speed, (s - end) / speed))
+            end = f
+        tails.append((length - end) / speed)
+    return jobs, tails
+
+
+def _keeps_chains(order, jobs) -> bool:
+    """True when every robot's stays appear in their own order."""
+    following = {}
+    for k in order:
+        robot, index = jobs[k][0], jobs[k][1]
+        if following.get(robot, 0) != index:
+            return False
+        following[robot] = index + 1
+    return True
+
+
+def brute_force_makespan(robots, operators: int, switch_time: float = 0.0) -> float:
+    """Optimal makespan of robots given as (length, speed, [(s, f), ...]) with merged segments."""
+    jobs, tails = _jobs(robots)
+    if not jobs:
+        return max(t for t in tails)
+    if operators == 0:
+        raise ValueError("infeasible")
+    best = float("inf")
+    for order in itertools.permutations(range(len(jobs))):
+        if not _keeps_chains(order, jobs):
+            continue
+        for choice in itertools.product(range(operators), repeat=len(jobs)):
+            placed = [[] for _ in range(operators)]  # per operator: (robot, start, end)
+            robot_free = {}
+            finish = {}
+            for k in order:
+                r, j, d, a = jobs[k]
+                release = robot_free.get(r, 0.0) + a
+                op = choice[k]
+
+                def fits(t):
+                    for r2, s2, e2 in placed[op]:
+                        g = 0.0 if r2 == r else switch_time
+                        if not (t + d + g <= s2 + 1e-12 or t >= e2 + g - 1e-12):
+                            return False
+                    return True
+
+                candidates = sorted({release} | {e2 + (0.0 if r2 == r else switch_time) for r2, _, e2 in placed[op]})
+                start = next(t for t in candidates if t >= release - 1e-12 and fits(t))
+                placed[op].append((r, start, start + d))
+                robot_free[r] = start + d
+                finish[r] = start + d
+            makespan = max(finish.get(r, 0.0) + tails[r] if r in finish else tails[r] for r in range(len(robots)))
+            best = min(best, makespan)
+    return best

@@ -1,0 +1,77 @@
+"""The command line end to end: solve, check, summaries, progress and exit codes."""
+
+from __future__ import annotations
+
+import io
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from attnplan.cli import ProgressPrinter, main
+from attnplan.model import Progress
+
+ROOT = Path(__file__).parent.parent
+FIGURE4 = ROOT / "examples" / "figure4.yaml"
+
+
+def test_solve_writes_a_plan_that_check_accepts(tmp_path, capsys):
+    out = tmp_path / "plan.json"
+    assert main(["solve", str(FIGURE4), "-o", str(out), "--solver", "exact", "--seed", "3"]) == 0
+    summary = capsys.readouterr().out
+    assert "makespan 69.000" in summary and "status optimal" in summary
+    assert "r3" in summary and "waiting" in summary
+    data = json.loads(out.read_text())
+    assert data["format"] == "attnplan.plan/1" and data["status"] == "optimal" and data["makespan"] == 69.0
+    assert {a["robot"] for a in data["attention"]} == {"r1", "r2", "r3"}
+    assert main(["check", str(FIGURE4), str(out)]) == 0
+    assert "valid plan" in capsys.readouterr().out
+
+
+def test_check_lists_violations_with_exit_1(tmp_path, capsys):
+    out = tmp_path / "plan.json"
+    assert main(["solve", str(FIGURE4), "-o", str(out), "-q"]) == 0
+    data = json.loads(out.read_text())
+    # Everybody at full speed: more than one robot needs the single operator at once.
+    for robot in data["robots"]:
+        robot["policy"] = [[0, 0], [robot["length"], robot["length"]]]
+    data["makespan"] = 60.0
+    out.write_text(json.dumps(data))
+    assert main(["check", str(FIGURE4), str(out)]) == 1
+    listing = capsys.readouterr().out
+    assert "invalid plan" in listing and "capacity:" in listing
+
+
+def test_quiet_prints_nothing(tmp_path, capsys):
+    assert main(["solve", str(FIGURE4), "-q"]) == 0
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err == ""
+
+
+def test_bad_options_are_usage_errors(capsys):
+    for argv in (["solve", str(FIGURE4), "--time-limit", "-1"], ["solve", str(FIGURE4), "--solver", "magic"]):
+        try:
+            main(argv)
+        except SystemExit as exc:
+            assert exc.code == 2
+        assert "usage:" in capsys.readouterr().err
+
+
+def test_progress_printer_waits_then_reports_the_best():
+    stream = io.StringIO()
+    printer = ProgressPrinter(stream, after=0.0, every=0.0)
+    printer(Progress("exact", 0.1, 80.0, 60.0))
+    printer(Progress("exact", 0.2, 70.0, 65.0))
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 2 and "makespan 70.000" in lines[-1] and "bound 65.000" in lines[-1]
+    silent = io.StringIO()
+    ProgressPrinter(silent, after=60.0)(Progress("exact", 0.1, 80.0, 60.0))
+    assert silent.getvalue() == ""
+
+
+def test_console_script_runs_as_a_process_without_traceback(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("operators: 1\nrobots: [{name: a, length: -1}]\n")
+    result = subprocess.run([sys.executable, "-m", "attnplan", "solve", str(bad)], capture_output=True, text=True)
+    assert result.returncode == 2
+    assert result.stderr.strip() == f"attnplan: {bad}: robots[0] (a): length: must be > 0, not -1"

@@ -1,0 +1,207 @@
+"""Problem and plan files: round trips, and a clear one-line error for every malformed input."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from attnplan.cli import main
+from attnplan.io import load_plan, load_problem, plan_to_data, write_plan
+from attnplan.planner import solve
+
+GOOD = """\
+operators: 2
+switch_time: 0.5
+robots:
+  - name: r1
+    length: 60
+    speed: 1.0
+    critical: [[40, 48], [10, 15], [15, 20]]
+  - {name: r2, length: 30}
+"""
+
+
+def write(tmp_path, text: str, name: str = "problem.yaml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_load_problem_merges_touching_segments_and_applies_defaults(tmp_path):
+    problem = load_problem(write(tmp_path, GOOD))
+    assert problem.operators == 2 and problem.switch_time == 0.5
+    r1, r2 = problem.robots
+    assert r1.critical == ((10.0, 20.0), (40.0, 48.0))
+    assert r2.speed == 1.0 and r2.critical == ()
+
+
+def test_json_problem_by_extension(tmp_path):
+    data = {"operators": 1, "robots": [{"name": "a", "length": 5, "critical": [[1, 2]]}]}
+    problem = load_problem(write(tmp_path, json.dumps(data), "p.json"))
+    assert problem.robots[0].critical == ((1.0, 2.0),)
+
+
+def test_plan_round_trip(tmp_path):
+    problem = load_problem(write(tmp_path, GOOD))
+    plan = solve(problem, "greedy")
+    write_plan(plan, tmp_path / "plan.json")
+    again = load_plan(tmp_path / "plan.json")
+    assert plan_to_data(again) == plan_to_data(plan)
+
+
+def test_crlf_and_bom_are_accepted(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_bytes(b"\xef\xbb\xbf" + GOOD.replace("\n", "\r\n").encode())
+    assert len(load_problem(path).robots) == 2
+
+
+BAD = {
+    "empty": ("", "file is empty"),
+    "blank": ("   \n\n", "file is empty"),
+    "invalid yaml": ("operators: [1,\nrobots: x", "invalid YAML"),
+    "not a mapping": ("- 1\n- 2\n", "must be a mapping"),
+    "missing operators": ("robots: [{name: a, length: 5}]", "missing key 'operators'"),
+    "missing robots": ("operators: 1", "missing key 'robots'"),
+    "misspelt key": ("operators: 1\nrobts: []\n", "unknown key 'robts' (did you mean 'robots'?)"),
+    "unknown robot key": ("operators: 1\nrobots: [{name: a, length: 5, sped: 1}]", "robots[0] (a): unknown key 'sped'"),
+    "duplicate yaml key": ("operators: 1\noperators: 2\nrobots: [{name: a, length: 5}]", "duplicate key 'operators'"),
+    "negative operators": ("operators: -1\nrobots: [{name: a, length: 5}]", "operators: must be >= 0"),
+    "fractional operators": ("operators: 1.5\nrobots: [{name: a, length: 5}]", "operators: must be a whole number"),
+    "boolean operators": ("operators: true\nrobots: [{name: a, length: 5}]", "operators: must be a whole number"),
+    "no robots": ("operators: 1\nrobots: []", "robots: must list at least one robot"),
+    "robots not a list": ("operators: 1\nrobots: {a: 1}", "robots: must be a list"),
+    "robot not a mapping": ("operators: 1\nrobots: [5]", "robots[0]: must be a mapping"),
+    "missing name": ("operators: 1\nrobots: [{length: 5}]", "robots[0]: missing key 'name'"),
+    "name not a string": ("operators: 1\nrobots: [{name: 7, length: 5}]", "robots[0]: name: must be a non-empty string"),
+    "missing length": ("operators: 1\nrobots: [{name: a}]", "robots[0] (a): missing key 'length'"),
+    "zero length": ("operators: 1\nrobots: [{name: a, length: 0}]", "robots[0] (a): length: must be > 0"),
+    "negative length": ("operators: 1\nrobots: [{name: a, length: -3}]", "length: must be > 0"),
+    "nan length": ("operators: 1\nrobots: [{name: a, length: .nan}]", "length: must be a finite number"),
+    "infinite length": ("operators: 1\nrobots: [{name: a, length: .inf}]", "length: must be a finite number"),
+    "string length": ("operators: 1\nrobots: [{name: a, length: ten}]", "length: must be a number, not the text 'ten'"),
+    "zero speed": ("operators: 1\nrobots: [{name: a, length: 5, speed: 0}]", "speed: must be > 0"),
+    "negative switch": ("operators: 1\nswitch_time: -1\nrobots: [{name: a, length: 5}]", "switch_time: must be >= 0"),
+    "segment outside": ("operators: 1\nrobots: [{name: a, length: 5, critical: [[3, 6]]}]", "critical[0]: segment [3, 6] must satisfy"),
+    "segment negative": ("operators: 1\nrobots: [{name: a, length: 5, critical: [[-1, 2]]}]", "critical[0]: segment [-1, 2]"),
+    "segment reversed": ("operators: 1\nrobots: [{name: a, length: 5, critical: [[1, 2], [4, 3]]}]", "critical[1]: segment [4, 3]"),
+    "segment empty": ("operators: 1\nrobots: [{name: a, length: 5, critical: [[2, 2]]}]", "critical[0]: segment [2, 2]"),
+    "segment malformed": ("operators: 1\nrobots: [{name: a, length: 5, critical: [[1, 2, 3]]}]", "critical[0]: must be a pair"),
+    "segment not a list": ("operators: 1\nrobots: [{name: a, length: 5, critical: [1, 2]}]", "critical[0]: must be a pair"),
+    "segment nan": ("operators: 1\nrobots: [{name: a, length: 5, critical: [[.nan, 2]]}]", "critical[0]: start: must be a finite"),
+    "critical not a list": ("operators: 1\nrobots: [{name: a, length: 5, critical: 3}]", "critical: must be a list"),
+    "duplicate names": ("operators: 1\nrobots: [{name: a, length: 5}, {name: a, length: 6}]", "robots[1] (a): duplicate name (also robots[0])"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_problem_gives_one_line_error_and_exit_2(tmp_path, capsys, case):
+    text, expected = BAD[case]
+    path = write(tmp_path, text)
+    out = tmp_path / "plan.json"
+    assert main(["solve", str(path), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert expected in err, err
+    assert str(path) in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        ('{"operators": 1, "robots": [}', "invalid JSON"),
+        ('{"operators": 1, "robots": [{"name": "a", "length": NaN}]}', "invalid JSON: NaN is not a number"),
+        ('{"operators": 1, "robots": [{"name": "a", "length": Infinity}]}', "invalid JSON: Infinity is not a number"),
+    ],
+)
+def test_bad_json_problem(tmp_path, capsys, text, expected):
+    path = write(tmp_path, text, "p.json")
+    assert main(["solve", str(path)]) == 2
+    assert expected in capsys.readouterr().err
+
+
+def test_missing_file(tmp_path, capsys):
+    assert main(["solve", str(tmp_path / "nope.yaml")]) == 2
+    assert "nope.yaml: no such file" in capsys.readouterr().err
+
+
+def test_directory_instead_of_file(tmp_path, capsys):
+    assert main(["solve", str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root reads files whatever their mode")
+def test_unreadable_file(tmp_path, capsys):
+    path = write(tmp_path, GOOD)
+    path.chmod(0)
+    assert main(["solve", str(path)]) == 2
+    assert "cannot read" in capsys.readouterr().err
+
+
+def test_binary_file(tmp_path, capsys):
+    path = tmp_path / "p.yaml"
+    path.write_bytes(b"\xff\xfe\x00garbage")
+    assert main(["solve", str(path)]) == 2
+    assert "not UTF-8" in capsys.readouterr().err
+
+
+def test_critical_segments_without_operators_is_infeasible(tmp_path, capsys):
+    path = write(tmp_path, "operators: 0\nrobots: [{name: a, length: 5, critical: [[1, 2]]}]")
+    out = tmp_path / "plan.json"
+    assert main(["solve", str(path), "-o", str(out)]) == 3
+    err = capsys.readouterr().err
+    assert "infeasible" in err and "0 operators" in err and "a" in err
+    assert not out.exists()
+
+
+def test_no_operators_and_no_critical_segments_is_fine(tmp_path):
+    path = write(tmp_path, "operators: 0\nrobots: [{name: a, length: 5}]")
+    assert main(["solve", str(path), "-o", str(tmp_path / "plan.json"), "-q"]) == 0
+    assert load_plan(tmp_path / "plan.json").makespan == 5.0
+
+
+def test_refuses_to_overwrite_the_problem_with_the_plan(tmp_path, capsys):
+    path = write(tmp_path, GOOD)
+    assert main(["solve", str(path), "-o", str(path)]) == 2
+    assert "refusing" in capsys.readouterr().err
+    assert path.read_text() == GOOD
+
+
+def test_output_folder_must_exist(tmp_path, capsys):
+    path = write(tmp_path, GOOD)
+    assert main(["solve", str(path), "-o", str(tmp_path / "no" / "plan.json")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_existing_plan_is_replaced_whole(tmp_path):
+    path = write(tmp_path, GOOD)
+    out = tmp_path / "plan.json"
+    out.write_text("old")
+    assert main(["solve", str(path), "-o", str(out), "-q"]) == 0
+    assert load_plan(out).robots[0].name == "r1"
+    assert [p.name for p in tmp_path.iterdir()] != [] and not list(tmp_path.glob(".plan.json.*"))
+
+
+PLAN_BAD = {
+    "wrong format": (lambda d: d.update(format="other/2"), "format: must be 'attnplan.plan/1'"),
+    "bad status": (lambda d: d.update(status="great"), "status: must be one of"),
+    "missing policy": (lambda d: d["robots"][0].pop("policy"), "robots[0] (r1): missing key 'policy'"),
+    "bad breakpoint": (lambda d: d["robots"][0].update(policy=[[0, 0], [1]]), "policy[1]: must be a pair"),
+    "unknown key": (lambda d: d.update(colour=1), "unknown key 'colour'"),
+    "bad attention": (lambda d: d["attention"][0].update(operator=-1), "attention[0]: operator: must be >= 0"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(PLAN_BAD))
+def test_malformed_plan_file_is_exit_2(tmp_path, capsys, case):
+    mutate, expected = PLAN_BAD[case]
+    path = write(tmp_path, GOOD)
+    data = plan_to_data(solve(load_problem(path), "greedy"))
+    mutate(data)
+    plan = tmp_path / "plan.json"
+    plan.write_text(json.dumps(data))
+    assert main(["check", str(path), str(plan)]) == 2
+    err = capsys.readouterr().err
+    assert expected in err and err.count("\n") == 1

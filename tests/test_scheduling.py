@@ -1,0 +1,124 @@
+"""Greedy and exact schedulers on hand-checked instances; every plan goes through the checker."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from helpers import as_reference, assert_valid, problem
+from reference import brute_force_makespan
+
+from attnplan.errors import InfeasibleError
+from attnplan.io import load_problem
+from attnplan.model import Problem, Robot
+from attnplan.planner import SOLVERS, solve
+from attnplan.scheduling.exact import solve_exact
+from attnplan.scheduling.greedy import solve_greedy
+
+EXAMPLES = Path(__file__).parent.parent / "examples"
+
+# (problem, optimal makespan), each worked out by hand.
+HAND = {
+    # Both reach [2, 4] at t = 2; one waits 2 s at the boundary: 12.
+    "two robots one segment": (problem(1, (10, [(2, 4)]), (10, [(2, 4)])), 12.0),
+    # Enough operators: everybody at full speed.
+    "operators for all": (problem(2, (10, [(2, 4)]), (12, [(2, 4)])), 12.0),
+    # Three identical robots, two operators: the third waits 2 s: 12.
+    "three robots two operators": (problem(2, (10, [(2, 4)]), (10, [(2, 4)]), (10, [(2, 4)])), 12.0),
+    # r1 at speed 2 reaches [4, 8] at t = 2 and needs 2 s in it, then 1 s to its goal; r2 at
+    # speed 1 is inside [0, 4] from t = 0 to 4. r2 first: r1 waits until 4 and ends at 7
+    # (r1 first would hold r2 back until 4 and end at 10).
+    "speeds": (problem(1, (10, 2.0, [(4, 8)]), (6, 1.0, [(0, 4)])), 7.0),
+    # Switch time 2 between the two robots' stays [0, 5]: 5 + 2 + 5 = 12.
+    "switch time": (problem(1, (5, [(0, 5)]), (5, [(0, 5)]), switch_time=2.0), 12.0),
+    # The same operator may stay with one robot across its two segments without switching.
+    "switch same robot": (problem(1, (10, [(1, 2), (3, 4)]), switch_time=5.0), 10.0),
+    # A long tail should go first: r2 (tail 20) before r1 (tail 0): r2 0..2, r1 2..4 -> 4 vs 22.
+    "longest tail first": (problem(1, (2, [(0, 2)]), (22, [(0, 2)])), 22.0),
+    # The example shipped for `make demo` (paper's Figure 4 shape): 69 without re-planning.
+    "figure 4": (load_problem(EXAMPLES / "figure4.yaml"), 69.0),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HAND))
+@pytest.mark.parametrize("solver", ["exact", "auto"])
+def test_exact_finds_the_hand_checked_optimum(case, solver):
+    p, optimum = HAND[case]
+    plan = solve(p, solver, time_limit=10)
+    assert_valid(p, plan)
+    assert plan.makespan == pytest.approx(optimum)
+    assert plan.status == "optimal"
+    assert plan.lower_bound == pytest.approx(optimum)
+
+
+@pytest.mark.parametrize("case", sorted(HAND))
+def test_greedy_is_valid_and_no_better_than_the_optimum(case):
+    p, optimum = HAND[case]
+    plan = solve(p, "greedy")
+    assert_valid(p, plan)
+    assert plan.makespan >= optimum - 1e-9
+    assert plan.lower_bound <= optimum + 1e-9
+
+
+@pytest.mark.parametrize("case", sorted(HAND))
+def test_brute_force_reference_agrees_with_the_hand_optimum(case):
+    p, optimum = HAND[case]
+    assert brute_force_makespan(as_reference(p), p.operators, p.switch_time) == pytest.approx(optimum)
+
+
+def test_greedy_proves_optimality_when_it_meets_the_bound():
+    p, _ = HAND["two robots one segment"]
+    plan = solve_greedy(p)
+    assert plan.status == "optimal" and plan.makespan == 12.0
+
+
+@pytest.mark.parametrize("solver", sorted(SOLVERS))
+def test_zero_operators_with_critical_segments_is_infeasible(solver):
+    with pytest.raises(InfeasibleError, match="0 operators"):
+        SOLVERS[solver](problem(0, (10, [(2, 4)])))
+
+
+def test_three_decimal_data_are_solved_exactly():
+    p = problem(1, (10.125, [(2.001, 4.002)]), (10.0, [(2.0, 4.5)]))
+    exact = solve_exact(p)
+    assert_valid(p, exact)
+    assert exact.status == "optimal"
+    assert exact.stats["rounding_dilation"] == 0.0
+    assert exact.makespan == pytest.approx(brute_force_makespan(as_reference(p), 1))
+
+
+def test_irrational_times_round_up_and_stay_valid():
+    # Speeds like 0.7 give times that are no whole number of milliseconds: the rounded
+    # model must still yield a valid plan, and the reported bound must stay below the optimum.
+    p = problem(1, (10, 0.7, [(1, 2.5)]), (9, 0.3, [(0.5, 1.1)]), (7, 1.3, [(1.2, 3.3)]))
+    optimum = brute_force_makespan(as_reference(p), 1)
+    plan = solve_exact(p)
+    assert_valid(p, plan)
+    assert plan.lower_bound <= optimum + 1e-9
+    assert plan.makespan == pytest.approx(optimum, rel=1e-3)
+
+
+def test_exact_is_reproducible_for_a_seed():
+    p = load_problem(EXAMPLES / "figure4.yaml")
+    a, b = solve_exact(p, seed=7), solve_exact(p, seed=7)
+    assert a.policies == b.policies and a.attention == b.attention
+
+
+def test_exact_with_switch_time_uses_named_operators():
+    # Two operators and a switch time of 1: the third robot must take an operator who has
+    # finished with another robot at least 1 s earlier.
+    p = problem(2, (10, [(2, 4)]), (10, [(2, 4)]), (10, [(2, 4)]), switch_time=1.0)
+    plan = solve_exact(p)
+    assert_valid(p, plan)
+    assert plan.makespan == pytest.approx(13.0) and plan.status == "optimal"
+
+
+def test_greedy_handles_100000_robots():
+    robots = tuple(
+        Robot(f"r{i}", 50.0 + i % 7, 1.0, ((10.0 + i % 5, 14.0 + i % 5), (30.0, 31.0 + i % 3)) if i % 4 else ())
+        for i in range(100_000)
+    )
+    p = Problem(2000, robots)
+    plan = solve(p, "greedy", passes=1)
+    assert plan.makespan >= plan.lower_bound > 0
+    assert len(plan.attention) == sum(len(r.critical) for r in robots)
