@@ -6,11 +6,13 @@ real or scaled integer chains alike.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .scheduling.jobs import JobChains
+from .model import Problem
+from .scheduling.jobs import JobChains, choose_scale, job_chains, scale_chains
 
 # Above this many jobs the window bounds try quantiles of the heads instead of every head.
 _EXHAUSTIVE_JOBS = 3000
@@ -116,3 +118,19 @@ def best_lower_bound(chains: JobChains) -> LowerBound:
         if bound.value > best.value * (1 + 1e-12):
             best = bound
     return best
+
+
+def problem_lower_bound(problem: Problem) -> LowerBound:
+    """The best bound for ``problem``, rounded up to its data's time quantum where exact.
+
+    When every time in the data is a multiple of a quantum q (0.1 s, say), so is the optimal
+    makespan, so a bound of 179.05 proves 179.1.
+    """
+    real = job_chains(problem)
+    bound = best_lower_bound(real)
+    scaled = scale_chains(real, choose_scale(real))
+    integer = best_lower_bound(scaled.chains)
+    rounded = scaled.real_bound(math.ceil(integer.value - 1e-9 * max(1.0, integer.value)))
+    if rounded > bound.value:
+        return LowerBound(rounded, f"{integer.name}, rounded to the data's quantum")
+    return bound

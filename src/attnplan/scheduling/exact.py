@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from ortools.sat.python import cp_model
 
-from ..bounds import best_lower_bound
+from ..bounds import best_lower_bound, problem_lower_bound
 from ..errors import InputError, NoPlanFoundError
 from ..model import Plan, Problem, Progress
 from .greedy import Dispatch, greedy_schedule
@@ -194,13 +194,16 @@ def solve_exact(
     real = job_chains(problem)
     scaled = scale_chains(real, choose_scale(real))
     chains = scaled.chains
-    real_bound = best_lower_bound(real)
+    real_bound = problem_lower_bound(problem)
     if redundant_bound:
         int_bound = best_lower_bound(chains)
         int_bound_value = math.ceil(int_bound.value - 1e-9 * max(1.0, int_bound.value))
     else:
         int_bound_value = 0
-    hint = greedy_schedule(chains, time_limit=min(1.0, time_limit / 10), seed=seed, passes=20, target=int_bound_value).best if warm_start else None
+    hint = None
+    if warm_start:
+        # Greedy on the integer data, so that the hint is a feasible solution of this model.
+        hint = greedy_schedule(chains, time_limit=min(2.0, time_limit / 5), seed=seed, target=int_bound_value).best
     horizon = int(hint.makespan) if hint else int(sum(chains.travel_time(i) for i in range(chains.robot_count)) + chains.switch_time * chains.job_count)
 
     # Model, solve.
@@ -228,7 +231,8 @@ def solve_exact(
         proven = int_bound_value
     else:
         raise NoPlanFoundError(f"CP-SAT found no schedule within {time_limit:g} s ({status_name}); try a longer --time-limit")
-    bound = max(real_bound.value, scaled.real_bound(proven))
+    # The plain model (no redundant bound) reports CP-SAT's own proof only, as a baseline should.
+    bound = max(real_bound.value, scaled.real_bound(proven)) if redundant_bound else scaled.real_bound(proven)
     starts = [[s / scaled.scale for s in row] for row in int_starts]
     return plan_from_starts(
         problem,

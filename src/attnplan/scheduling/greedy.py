@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..bounds import best_lower_bound
+from ..bounds import problem_lower_bound
 from ..model import Plan, Problem, Progress
 from .jobs import JobChains, job_chains, require_operators
 from .plans import plan_from_starts
@@ -135,6 +135,53 @@ def _static_rules(chains: JobChains) -> dict[str, PriorityRule]:
     }
 
 
+def reversed_chains(chains: JobChains) -> JobChains:
+    """The same mission with time running backwards: each robot drives from goal to start.
+
+    A schedule of the reversed chains, mirrored (t -> C - t), is a schedule of the original
+    one with the same makespan; switch times are symmetric, so they carry over too.
+    """
+    durations, approach, tail = [], [], []
+    for d, a, t in zip(chains.durations, chains.approach, chains.tail, strict=True):
+        durations.append(tuple(reversed(d)))
+        approach.append((t, *reversed(a[1:])) if d else ())
+        tail.append(a[0] if d else t)
+    return JobChains(tuple(durations), tuple(approach), tuple(tail), chains.operators, chains.switch_time)
+
+
+def _mirror(chains: JobChains, backward: Dispatch) -> Dispatch:
+    """Map a schedule of the reversed chains back to forward time."""
+    c = backward.makespan
+    starts, operators = [], []
+    for i, d in enumerate(chains.durations):
+        k = len(d)
+        starts.append(tuple(c - (backward.starts[i][k - 1 - j] + d[j]) for j in range(k)))
+        operators.append(tuple(backward.operators[i][k - 1 - j] for j in range(k)))
+    return Dispatch(tuple(starts), tuple(operators), c)
+
+
+def justify(chains: JobChains, schedule: Dispatch, *, backward_chains: JobChains | None = None, rounds: int = 20) -> Dispatch:
+    """Forward-backward improvement (justification, Valls et al. 2005) of a dispatch.
+
+    Dispatch the reversed mission with the stays that end last going first, mirror it, then
+    dispatch forward again with the stays that start first going first; repeat while the
+    makespan shrinks. It packs the stays towards the mission's end and back, which closes
+    the idle gaps a single non-delay pass leaves behind.
+    """
+    backward_chains = backward_chains or reversed_chains(chains)
+    best = schedule
+    for _ in range(rounds):
+        ends = [[s + d for s, d in zip(row, dur)] for row, dur in zip(best.starts, chains.durations)]
+        sizes = [len(d) for d in chains.durations]
+        mirrored = _mirror(chains, dispatch(backward_chains, lambda i, j, rem, t: -ends[i][sizes[i] - 1 - j]))
+        forward = dispatch(chains, lambda i, j, rem, t, s=mirrored.starts: s[i][j])
+        candidate = min(forward, mirrored, key=lambda d: d.makespan)
+        if candidate.makespan >= best.makespan:
+            break
+        best = candidate
+    return best
+
+
 @dataclass(frozen=True)
 class GreedyResult:
     """The best dispatch found, the rule that found it, and how many passes were run."""
@@ -153,18 +200,22 @@ def greedy_schedule(
     target: float = 0.0,
     progress: Callable[[float], None] | None = None,
 ) -> GreedyResult:
-    """Run every priority rule, then seeded random perturbations of the best rule.
+    """Run every priority rule, then seeded random perturbations of the best rule, each
+    followed by :func:`justify`.
 
     Stops after ``passes`` passes, at ``time_limit`` seconds, or once the makespan reaches
     ``target`` (a lower bound). ``progress(makespan)`` is called on every improvement.
     """
     deadline = time.monotonic() + time_limit
     rng = np.random.default_rng(seed)
+    backward_chains = reversed_chains(chains)
     best: Dispatch | None = None
     best_rule, count = "", 0
 
     def consider(result: Dispatch, rule: str) -> None:
         nonlocal best, best_rule
+        if result.makespan > target:
+            result = justify(chains, result, backward_chains=backward_chains)
         if best is None or result.makespan < best.makespan:
             best, best_rule = result, rule
             logger.debug("greedy %s: makespan %s", rule, result.makespan)
@@ -209,7 +260,7 @@ def solve_greedy(
     require_operators(problem)
     started = time.monotonic()
     chains = job_chains(problem)
-    bound = best_lower_bound(chains)
+    bound = problem_lower_bound(problem)
 
     def report(makespan: float) -> None:
         if progress:

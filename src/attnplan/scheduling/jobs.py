@@ -92,7 +92,10 @@ class ScaledChains:
 
 
 def scale_chains(chains: JobChains[float], scale: float) -> ScaledChains:
-    """Round every duration and gap up to whole units of 1/``scale`` seconds (PRIMER.md)."""
+    """Round every duration and gap up to whole units of 1/``scale`` seconds (PRIMER.md).
+
+    The returned ``scale`` may be coarser than asked: the time quantum of the data.
+    """
     dilation = 0.0
 
     def up(x: float) -> int:
@@ -102,12 +105,26 @@ def scale_chains(chains: JobChains[float], scale: float) -> ScaledChains:
             dilation = max(dilation, scaled / (x * scale) - 1.0)
         return scaled
 
+    durations = [[up(d) for d in row] for row in chains.durations]
+    approach = [[up(a) for a in row] for row in chains.approach]
+    tail = [up(t) for t in chains.tail]
+    switch_time = up(chains.switch_time)
+    # With every term a multiple of g, some optimal schedule starts every stay at a multiple
+    # of g (floor the start times), so the optimum is one too: divide by g, and bounds on
+    # the divided model round up to the data's own time quantum.
+    g = math.gcd(*(x for row in durations for x in row), *(x for row in approach for x in row), *tail, switch_time)
+    if g > 1:
+        durations = [[x // g for x in row] for row in durations]
+        approach = [[x // g for x in row] for row in approach]
+        tail = [x // g for x in tail]
+        switch_time //= g
+        scale /= g
     scaled = JobChains(
-        durations=tuple(tuple(up(d) for d in row) for row in chains.durations),
-        approach=tuple(tuple(up(a) for a in row) for row in chains.approach),
-        tail=tuple(up(t) for t in chains.tail),
+        durations=tuple(map(tuple, durations)),
+        approach=tuple(map(tuple, approach)),
+        tail=tuple(tail),
         operators=chains.operators,
-        switch_time=up(chains.switch_time),
+        switch_time=switch_time,
     )
     return ScaledChains(scaled, scale, dilation)
 
