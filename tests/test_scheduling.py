@@ -4,16 +4,21 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 from helpers import as_reference, assert_valid, problem
 from reference import brute_force_makespan
 
+from attnplan.bounds import best_lower_bound, problem_lower_bound
 from attnplan.errors import InfeasibleError
+from attnplan.instances import random_problem
 from attnplan.io import load_problem
 from attnplan.model import Problem, Robot
 from attnplan.planner import SOLVERS, solve
 from attnplan.scheduling.exact import solve_exact
-from attnplan.scheduling.greedy import solve_greedy
+from attnplan.scheduling.greedy import _static_rules, dispatch, justify, solve_greedy
+from attnplan.scheduling.jobs import job_chains
+from attnplan.scheduling.plans import plan_from_starts
 
 EXAMPLES = Path(__file__).parent.parent / "examples"
 
@@ -122,3 +127,25 @@ def test_greedy_handles_100000_robots():
     plan = solve(p, "greedy", passes=1)
     assert plan.makespan >= plan.lower_bound > 0
     assert len(plan.attention) == sum(len(r.critical) for r in robots)
+
+
+def test_bound_rounds_up_to_the_time_quantum():
+    # Three robots inside [0, 1] at once, two operators: the resource bound is 1.5, but with
+    # whole-second data the optimum is a whole number: 2.
+    p = problem(2, (1, [(0, 1)]), (1, [(0, 1)]), (1, [(0, 1)]))
+    assert best_lower_bound(job_chains(p)).value == pytest.approx(1.5)
+    assert problem_lower_bound(p).value == pytest.approx(2.0)
+    plan = solve_greedy(p)
+    assert plan.status == "optimal" and plan.makespan == 2.0
+
+
+def test_justify_never_worsens_a_dispatch():
+    for seed in range(5):
+        p = random_problem(40, 3, rng=np.random.default_rng(seed))
+        chains = job_chains(p)
+        first = dispatch(chains, _static_rules(chains)["first-come"])
+        better = justify(chains, first)
+        assert better.makespan <= first.makespan
+        operators = [o for row in better.operators for o in row]
+        plan = plan_from_starts(p, better.starts, operator_of_stay=operators, lower_bound=0.0, status="feasible", solver="test")
+        assert_valid(p, plan)

@@ -207,6 +207,8 @@ def greedy_schedule(
     ``target`` (a lower bound). ``progress(makespan)`` is called on every improvement.
     """
     deadline = time.monotonic() + time_limit
+    # Real-valued makespans carry rounding noise: 1089.7000000000003 meets a bound of 1089.7.
+    target = target * (1 + 1e-12) + 1e-9 if target > 0 else target
     rng = np.random.default_rng(seed)
     backward_chains = reversed_chains(chains)
     best: Dispatch | None = None

@@ -101,7 +101,7 @@ def scale_chains(chains: JobChains[float], scale: float) -> ScaledChains:
     def up(x: float) -> int:
         nonlocal dilation
         scaled = ceil_scaled(x, scale)
-        if x > 0 and scaled > x * scale:
+        if x > 0 and scaled > x * scale * (1 + _SNAP):  # snapped values count as exact
             dilation = max(dilation, scaled / (x * scale) - 1.0)
         return scaled
 
