@@ -15,7 +15,9 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/attnplan solve examples/figure4.yaml -o out/figure4.plan.json --solver exact --table
+	mkdir -p out
+	$(BIN)/attnplan solve examples/figure4.yaml -o out/figure4.plan.json --table
+	$(BIN)/attnplan check examples/figure4.yaml out/figure4.plan.json
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

@@ -58,18 +58,19 @@ class ProgressPrinter:
         self.stream, self.after, self.every = stream, after, every
         self.started = time.monotonic()
         self.last_print = -math.inf
-        self.best: Progress | None = None
+        self.makespan: float | None = None
+        self.bound = 0.0
 
     def __call__(self, progress: Progress) -> None:
-        if self.best is None or (progress.makespan or math.inf) <= (self.best.makespan or math.inf):
-            self.best = progress
+        if progress.makespan is not None and (self.makespan is None or progress.makespan < self.makespan):
+            self.makespan = progress.makespan
+        self.bound = max(self.bound, progress.lower_bound)
         now = time.monotonic() - self.started
-        if now >= self.after and now - self.last_print >= self.every:
+        if now >= self.after and now - self.last_print >= self.every and self.makespan is not None:
             self.last_print = now
-            best = self.best
-            gap = (best.makespan - best.lower_bound) / best.makespan if best.makespan else 0.0
+            gap = (self.makespan - self.bound) / self.makespan if self.makespan else 0.0
             self.stream.write(
-                f"  {now:6.1f} s  makespan {best.makespan:.3f}  bound {best.lower_bound:.3f}  gap {100 * gap:.2f}%  ({progress.solver})\n"
+                f"  {now:6.1f} s  makespan {self.makespan:.3f}  bound {self.bound:.3f}  gap {100 * max(gap, 0.0):.2f}%  ({progress.solver})\n"
             )
             self.stream.flush()
 

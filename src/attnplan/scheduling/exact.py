@@ -154,9 +154,16 @@ class _Reporter(cp_model.CpSolverSolutionCallback):
         super().__init__()
         self.scaled, self.started, self.report, self.real_bound = scaled, started, report, real_bound
 
+        self.makespan: float | None = None
+
     def on_solution_callback(self) -> None:
-        bound = max(self.real_bound, self.scaled.real_bound(self.best_objective_bound))
-        self.report(Progress("exact", time.monotonic() - self.started, self.objective_value / self.scaled.scale, bound))
+        self.makespan = self.objective_value / self.scaled.scale
+        self.on_bound(self.best_objective_bound)
+
+    def on_bound(self, integer_bound: float) -> None:
+        """Also CP-SAT's best-bound callback: the proof can improve without a new solution."""
+        self.real_bound = max(self.real_bound, self.scaled.real_bound(integer_bound))
+        self.report(Progress("exact", time.monotonic() - self.started, self.makespan, self.real_bound))
 
 
 def solve_exact(
@@ -213,6 +220,8 @@ def solve_exact(
     solver.parameters.num_workers = workers
     solver.parameters.random_seed = seed
     reporter = _Reporter(scaled, started, progress, real_bound.value) if progress else None
+    if reporter is not None:
+        solver.best_bound_callback = reporter.on_bound
     status = solver.solve(built.model, reporter)
     status_name = solver.status_name(status)
     logger.debug("CP-SAT %s in %.3f s", status_name, solver.wall_time)

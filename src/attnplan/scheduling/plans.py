@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import heapq
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -65,23 +66,51 @@ def assign_operators(stays: Sequence[tuple[int, float, float]], operators: int) 
     return assigned
 
 
-def plan_from_starts(
+def stays_from_policies(problem: Problem, policies: Sequence[Policy]) -> list[tuple[int, float, float]]:
+    """(robot index, start, end) of every stay of robots following ``policies``.
+
+    A stay runs from the last instant at or before the segment's start to the first
+    instant at or past its end, so a pause inside a segment lengthens it.
+    """
+    stays = []
+    for i, (robot, policy) in enumerate(zip(problem.robots, policies, strict=True)):
+        times = [t for t, _ in policy.breakpoints]
+        positions = [x for _, x in policy.breakpoints]
+        for s, f in robot.critical:
+            k = bisect.bisect_right(positions, s)  # first breakpoint beyond s
+            if k == 0:
+                enter = times[0]
+            elif k == len(positions):
+                enter = times[-1]
+            else:
+                enter = times[k - 1] + (times[k] - times[k - 1]) * (s - positions[k - 1]) / (positions[k] - positions[k - 1])
+            k = bisect.bisect_left(positions, f)  # first breakpoint at or beyond f
+            if k == 0:
+                leave = times[0]
+            elif k == len(positions):
+                leave = times[-1]
+            else:
+                leave = times[k - 1] + (times[k] - times[k - 1]) * (f - positions[k - 1]) / (positions[k] - positions[k - 1])
+            stays.append((i, enter, leave))
+    return stays
+
+
+def plan_from_policies(
     problem: Problem,
-    starts: Starts,
+    policies: Sequence[Policy],
     *,
-    operator_of_stay: Sequence[int] | None = None,
     lower_bound: float,
     status: PlanStatus,
     solver: str,
     stats: Mapping[str, Any] | None = None,
+    stays: Sequence[tuple[int, float, float]] | None = None,
+    operator_of_stay: Sequence[int] | None = None,
 ) -> Plan:
-    """Build the plan in which each robot's stays start at ``starts[i]``.
+    """Assemble a plan from policies; stays are derived from them unless given.
 
-    ``operator_of_stay`` lists an operator per stay (in :func:`stays_from_starts` order);
-    without it operators are named by :func:`assign_operators`.
+    Operators are named by :func:`assign_operators` unless ``operator_of_stay`` is given.
     """
-    policies = tuple(policy_from_starts(r, row) for r, row in zip(problem.robots, starts, strict=True))
-    stays = stays_from_starts(problem, starts)
+    stays = stays_from_policies(problem, policies) if stays is None else stays
     if operator_of_stay is None:
         operator_of_stay = assign_operators(stays, problem.operators)
     attention = tuple(
@@ -98,11 +127,39 @@ def plan_from_starts(
         operators=problem.operators,
         switch_time=problem.switch_time,
         robots=problem.robots,
-        policies=policies,
+        policies=tuple(policies),
         attention=attention,
         makespan=makespan,
         lower_bound=lower_bound,
         status=status,
         solver=solver,
         stats=dict(stats or {}),
+    )
+
+
+def plan_from_starts(
+    problem: Problem,
+    starts: Starts,
+    *,
+    operator_of_stay: Sequence[int] | None = None,
+    lower_bound: float,
+    status: PlanStatus,
+    solver: str,
+    stats: Mapping[str, Any] | None = None,
+) -> Plan:
+    """Build the plan in which each robot's stays start at ``starts[i]``.
+
+    ``operator_of_stay`` lists an operator per stay (in :func:`stays_from_starts` order);
+    without it operators are named by :func:`assign_operators`.
+    """
+    policies = tuple(policy_from_starts(r, row) for r, row in zip(problem.robots, starts, strict=True))
+    return plan_from_policies(
+        problem,
+        policies,
+        lower_bound=lower_bound,
+        status=status,
+        solver=solver,
+        stats=stats,
+        stays=stays_from_starts(problem, starts),
+        operator_of_stay=operator_of_stay,
     )
