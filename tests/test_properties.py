@@ -3,6 +3,8 @@ and exact equal to the brute-force reference on tiny instances."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 from helpers import as_reference, assert_valid
 from hypothesis import HealthCheck, given, settings
@@ -10,6 +12,7 @@ from hypothesis import strategies as st
 from reference import brute_force_makespan
 
 from attnplan.bounds import best_lower_bound, lower_bounds
+from attnplan.errors import NoPlanFoundError
 from attnplan.model import Problem, Robot, merge_segments
 from attnplan.planner import solve
 from attnplan.scheduling.jobs import job_chains
@@ -74,14 +77,31 @@ def test_rounded_times_keep_plans_valid_and_bounds_sound(p):
     assert exact.makespan == pytest.approx(optimum, rel=2e-3, abs=1e-2)
 
 
-@SETTINGS
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems(max_robots=8, max_segments=3))
 def test_every_solver_is_valid_and_ordered(p):
     bound = best_lower_bound(job_chains(p)).value
-    plans = {name: solve(p, name, time_limit=5) for name in ("greedy", "exact", "auto")}
+    plans = {name: solve(p, name, time_limit=2) for name in ("greedy", "exact", "auto")}
     for plan in plans.values():
         assert_valid(p, plan)
         assert plan.makespan >= bound - 1e-6
         assert plan.lower_bound <= plan.makespan + 1e-6
     assert plans["exact"].makespan <= plans["greedy"].makespan + 1e-6
     assert plans["auto"].makespan <= plans["greedy"].makespan + 1e-6
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(problems(max_robots=4, max_segments=2))
+def test_coordination_space_planners_are_valid(p):
+    p = Problem(p.operators, p.robots, 0.0)
+    bound = best_lower_bound(job_chains(p)).value
+    small = math.prod(r.length + 1 for r in p.robots) <= 30_000  # the lattice's point count
+    for name, options in (("rrt", {"samples": 1500}), ("lattice", {"resolution": 1.0})):
+        if name == "lattice" and not small:
+            continue
+        try:
+            plan = solve(p, name, **options)
+        except NoPlanFoundError:
+            continue
+        assert_valid(p, plan)
+        assert plan.makespan >= bound - 1e-6

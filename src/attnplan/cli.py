@@ -13,7 +13,7 @@ from typing import TextIO
 from . import __version__
 from .check import check_plan
 from .errors import AttnplanError, InputError
-from .io import load_plan, load_problem, write_plan
+from .io import load_plan, load_problem, write_plan, write_tree
 from .model import Plan, Progress
 from .planner import SOLVERS, solve
 
@@ -38,6 +38,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
     if value <= 0:
         raise argparse.ArgumentTypeError(f"must be >= 1, not {text!r}")
+    return value
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], not {text!r}")
     return value
 
 
@@ -101,15 +111,37 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
+# Solver-specific options: (argparse destination, solvers that take it).
+SOLVER_OPTIONS = {
+    "workers": ("exact",),
+    "samples": ("rrt",),
+    "steer": ("rrt",),
+    "goal_bias": ("rrt",),
+    "metric": ("rrt",),
+    "edge_test": ("rrt",),
+    "save_tree": ("rrt",),
+    "resolution": ("lattice",),
+}
+
+
 def cmd_solve(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
-    if args.output is not None and _same_file(Path(args.problem), Path(args.output)):
-        raise InputError(f"{args.output}: is the problem file itself; refusing to overwrite it with the plan")
+    for target in (args.output, args.save_tree):
+        if target is not None and _same_file(Path(args.problem), Path(target)):
+            raise InputError(f"{target}: is the problem file itself; refusing to overwrite it")
     options: dict = {"time_limit": args.time_limit, "seed": args.seed}
-    if args.workers is not None:
-        if args.solver != "exact":
-            raise InputError("--workers applies to --solver exact only")
-        options["workers"] = args.workers
+    for name, solvers in SOLVER_OPTIONS.items():
+        value = getattr(args, name)
+        if value is None:
+            continue
+        if args.solver not in solvers:
+            flag = "--" + name.replace("_", "-")
+            raise InputError(f"{flag} applies to --solver {' or '.join(solvers)} only, not {args.solver}")
+        if name != "save_tree":
+            options[name] = value
+    if args.save_tree is not None:
+        names = [r.name for r in problem.robots]
+        options["on_tree"] = lambda tree, path: write_tree(tree, names, path, args.save_tree)
     if not args.quiet:
         options["progress"] = ProgressPrinter(sys.stderr)
     plan = solve(problem, args.solver, **options)
@@ -119,6 +151,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
         print(_summary(plan, table=args.table))
         if args.output is not None:
             print(f"plan written to {args.output}")
+        if args.save_tree is not None:
+            print(f"tree written to {args.save_tree}")
     return 0
 
 
@@ -152,7 +186,14 @@ def build_parser() -> argparse.ArgumentParser:
     solve_parser.add_argument("--solver", choices=sorted(SOLVERS), default="auto", help="default: auto")
     solve_parser.add_argument("--time-limit", type=_positive_float, default=10.0, metavar="S", help="seconds (default 10)")
     solve_parser.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
-    solve_parser.add_argument("--workers", type=_positive_int, help="CP-SAT search workers for --solver exact (default 8)")
+    solve_parser.add_argument("--workers", type=_positive_int, help="exact: CP-SAT search workers (default 8)")
+    solve_parser.add_argument("--samples", type=_positive_int, help="rrt: samples to draw (default 25000, the paper's)")
+    solve_parser.add_argument("--steer", type=_positive_float, metavar="S", help="rrt: longest edge (default: a quarter of the longest trajectory)")
+    solve_parser.add_argument("--goal-bias", type=_fraction, metavar="F", help="rrt: share of samples at the goal (default 0.05)")
+    solve_parser.add_argument("--metric", choices=("time", "euclidean"), help="rrt: edge cost, time (makespan, default) or the paper's euclidean")
+    solve_parser.add_argument("--edge-test", choices=("exact", "box"), help="rrt: exact edge test (default) or the paper's bounding box")
+    solve_parser.add_argument("--save-tree", metavar="FILE", help="rrt: write the tree (JSON) for plotting")
+    solve_parser.add_argument("--resolution", type=_positive_float, help="lattice: cut every this many length units (default 1)")
     solve_parser.add_argument("--table", action="store_true", help="list every robot in the summary, however many")
     solve_parser.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     solve_parser.set_defaults(run=cmd_solve)

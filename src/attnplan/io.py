@@ -392,3 +392,24 @@ def write_problem(problem: Problem, path: str | os.PathLike[str]) -> None:
             yaml.safe_dump(data, handle, sort_keys=False, default_flow_style=None)
 
     write_atomic(path, dump)
+
+
+TREE_FORMAT = "attnplan.tree/1"
+
+
+def write_tree(tree: Any, robots: list[str], path_in_space: Any, path: str | os.PathLike[str]) -> None:
+    """Write an Attention RRT* tree (nodes, parents, costs, and the found path) as JSON."""
+    data = {
+        "format": TREE_FORMAT,
+        "robots": robots,
+        "nodes": tree.nodes.tolist(),
+        "parents": tree.parents.tolist(),
+        "costs": tree.costs.tolist(),
+        "path": None if path_in_space is None else [list(map(float, p)) for p in path_in_space],
+    }
+
+    def dump(handle: Any) -> None:
+        json.dump(data, handle, allow_nan=False)
+        handle.write("\n")
+
+    write_atomic(path, dump)

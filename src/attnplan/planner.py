@@ -13,6 +13,8 @@ from .errors import PlanCheckError
 from .model import Plan, Problem, Progress
 from .scheduling.exact import solve_exact
 from .scheduling.greedy import solve_greedy
+from .scheduling.lattice import solve_lattice
+from .scheduling.rrt import solve_rrt
 from .scheduling.jobs import require_operators
 
 logger = logging.getLogger(__name__)
@@ -59,6 +61,8 @@ SOLVERS: dict[str, Callable[..., Plan]] = {
     "auto": solve_auto,
     "exact": solve_exact,
     "greedy": solve_greedy,
+    "lattice": solve_lattice,
+    "rrt": solve_rrt,
 }
 
 

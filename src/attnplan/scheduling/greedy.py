@@ -286,3 +286,30 @@ def solve_greedy(
             "bound": bound.name,
         },
     )
+
+
+def serial_schedule(chains: JobChains, order: list[tuple[int, int]]) -> Dispatch:
+    """Serial schedule generation: each stay, in ``order``, starts as early as its robot and
+    the operators' capacity allow given the stays placed before it (no switch time).
+
+    With ``order`` the start order of a feasible schedule no stay starts later than it did
+    there: the stays placed earlier only moved left, so they occupy less of any later time.
+    """
+    p = chains.operators
+    placed: list[tuple[float, float]] = []
+    starts = [[0.0] * len(d) for d in chains.durations]
+    ends = [0.0] * chains.robot_count
+    for i, j in order:
+        d = chains.durations[i][j]
+        release = (ends[i] if j else 0.0) + chains.approach[i][j]
+        for t in sorted({release, *(e for _, e in placed if e > release)}):
+            # Capacity only drops at placed starts: test t and every start inside [t, t + d).
+            points = [t, *(s for s, _ in placed if t < s < t + d)]
+            if all(sum(1 for s, e in placed if s <= x < e) < p for x in points):
+                break
+        starts[i][j] = t
+        ends[i] = t + d
+        placed.append((t, t + d))
+    finish = [chains.finish_time(i, starts[i]) for i in range(chains.robot_count)]
+    operators = tuple(tuple(0 for _ in row) for row in starts)  # named later by colouring
+    return Dispatch(tuple(tuple(row) for row in starts), operators, max(finish, default=0.0))

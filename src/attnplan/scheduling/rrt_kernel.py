@@ -1,0 +1,394 @@
+"""The compiled inner loop of Attention RRT* (numba): geometry of the coordination space
+and the tree operations, on flat arrays. ``rrt.py`` drives it in batches (for the time limit)
+and holds the Python-facing API; ``coordination.py`` is the reference for the same tests.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+TIME, EUCLIDEAN = 0, 1
+EXACT, BOX = 0, 1
+_EPS = 1e-12
+_SNAP = 1e-9
+
+
+@njit(cache=True)
+def distance(a, b, speeds, metric):
+    if metric == TIME:
+        best = 0.0
+        for i in range(a.shape[0]):
+            d = abs(b[i] - a[i]) / speeds[i]
+            if d > best:
+                best = d
+        return best
+    total = 0.0
+    for i in range(a.shape[0]):
+        total += (b[i] - a[i]) ** 2
+    return math.sqrt(total)
+
+
+@njit(cache=True)
+def point_free(x, seg_robot, seg_start, seg_end, operators):
+    inside = 0
+    for t in range(seg_robot.shape[0]):
+        v = x[seg_robot[t]]
+        if seg_start[t] < v < seg_end[t]:
+            inside += 1
+            if inside > operators:
+                return False
+    return True
+
+
+@njit(cache=True)
+def first_blocked(x, y, seg_robot, seg_start, seg_end, operators, lo, hi):
+    """First lambda in [0, 1] past which more than p robots are inside (2.0 when free).
+
+    ``lo`` and ``hi`` are scratch arrays of the segment count.
+    """
+    n = seg_robot.shape[0]
+    if n <= operators:
+        return 2.0
+    for t in range(n):
+        r = seg_robot[t]
+        d = y[r] - x[r]
+        if d == 0.0:
+            if seg_start[t] < x[r] < seg_end[t]:
+                lo[t], hi[t] = 0.0, 1.0
+            else:
+                lo[t], hi[t] = 2.0, 2.0
+            continue
+        a = (seg_start[t] - x[r]) / d
+        b = (seg_end[t] - x[r]) / d
+        if a > b:
+            a, b = b, a
+        a = min(max(a, 0.0), 1.0)
+        b = min(max(b, 0.0), 1.0)
+        if b - a > _EPS:
+            lo[t], hi[t] = a, b
+        else:
+            lo[t], hi[t] = 2.0, 2.0
+    first = 2.0
+    for t in range(n):
+        probe = lo[t]
+        if probe >= 1.0 or probe >= first:
+            continue
+        covered = 0
+        for u in range(n):
+            if lo[u] <= probe and hi[u] > probe:
+                covered += 1
+        if covered > operators:
+            first = probe
+    return first
+
+
+@njit(cache=True)
+def box_free(x, y, seg_robot, seg_start, seg_end, operators, dimension):
+    """The paper's Algorithm 3 (bounding box of the edge), counting each robot once."""
+    hit = np.zeros(dimension, np.bool_)
+    for t in range(seg_robot.shape[0]):
+        r = seg_robot[t]
+        a, b = min(x[r], y[r]), max(x[r], y[r])
+        if (max(a, seg_start[t]) < min(b, seg_end[t])) or (a == b and seg_start[t] < a < seg_end[t]):
+            hit[r] = True
+    return hit.sum() <= operators
+
+
+@njit(cache=True)
+def edge_free(x, y, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi):
+    if edge_test == BOX:
+        return box_free(x, y, seg_robot, seg_start, seg_end, operators, x.shape[0])
+    return first_blocked(x, y, seg_robot, seg_start, seg_end, operators, lo, hi) > 1.0
+
+
+@njit(cache=True)
+def snap(point, seg_robot, seg_start, seg_end):
+    for t in range(seg_robot.shape[0]):
+        r = seg_robot[t]
+        for bound in (seg_start[t], seg_end[t]):
+            if abs(point[r] - bound) <= _SNAP * max(1.0, abs(bound)):
+                point[r] = bound
+
+
+@njit(cache=True)
+def steer(origin, aim, lengths, speeds, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, out):
+    """Write into ``out`` how far from ``origin`` towards ``aim`` the robots get; False if nowhere."""
+    m = origin.shape[0]
+    direction = aim - origin
+    if edge_test == BOX:
+        if box_free(origin, aim, seg_robot, seg_start, seg_end, operators, m):
+            out[:] = aim
+            return True
+        return False
+    for _ in range(m):
+        target = origin + direction
+        reach = first_blocked(origin, target, seg_robot, seg_start, seg_end, operators, lo, hi)
+        if reach > 1.0:
+            out[:] = target
+            snap(out, seg_robot, seg_start, seg_end)
+            return True
+        if reach > _SNAP:
+            out[:] = origin + reach * direction
+            snap(out, seg_robot, seg_start, seg_end)
+            return True
+        # Blocked at once: hold the robots about to enter a segment, but for as many as
+        # operators are free (most time left first, like the greedy scheduler).
+        inside = 0
+        for t in range(seg_robot.shape[0]):
+            if seg_start[t] < origin[seg_robot[t]] < seg_end[t]:
+                inside += 1
+        free = max(0, operators - inside)
+        count = 0
+        entering = np.empty(m, np.int64)
+        left = np.empty(m)
+        for t in range(seg_robot.shape[0]):
+            r = seg_robot[t]
+            if direction[r] > 0 and origin[r] == seg_start[t]:
+                entering[count] = r
+                left[count] = -(lengths[r] - origin[r]) / speeds[r]
+                count += 1
+        if count == 0:
+            return False
+        order = np.argsort(left[:count])
+        held = 0
+        for k in range(free, count):
+            r = entering[order[k]]
+            if direction[r] != 0.0:
+                direction[r] = 0.0
+                held += 1
+        if held == 0:
+            return False
+    return False
+
+
+@njit(cache=True)
+def _is_ancestor(parents, node, of):
+    while of >= 0:
+        if of == node:
+            return True
+        of = parents[of]
+    return False
+
+
+@njit(cache=True)
+def _reparent(parents, costs, first_child, next_sibling, node, parent, cost, stack):
+    old = parents[node]
+    # Unlink node from its old parent's child list.
+    if first_child[old] == node:
+        first_child[old] = next_sibling[node]
+    else:
+        c = first_child[old]
+        while next_sibling[c] != node:
+            c = next_sibling[c]
+        next_sibling[c] = next_sibling[node]
+    parents[node] = parent
+    next_sibling[node] = first_child[parent]
+    first_child[parent] = node
+    delta = cost - costs[node]
+    top = 0
+    stack[top] = node
+    top += 1
+    while top > 0:
+        top -= 1
+        k = stack[top]
+        costs[k] += delta
+        c = first_child[k]
+        while c >= 0:
+            stack[top] = c
+            top += 1
+            c = next_sibling[c]
+
+
+@njit(cache=True)
+def _nearest_below(nodes, size, target, inverse_speeds, metric):
+    """The node nearest to ``target`` among those it dominates (the tree stays monotone)."""
+    m = target.shape[0]
+    nearest, best = 0, np.inf
+    for k in range(size):  # scalar indexing throughout: this is the hot loop
+        d = 0.0
+        ok = True
+        for i in range(m):
+            delta = target[i] - nodes[k, i]
+            if delta < 0.0:
+                ok = False
+                break
+            if metric == TIME:
+                delta = delta * inverse_speeds[i]
+                if delta > d:
+                    d = delta
+            else:
+                d += delta * delta
+            if d >= best:
+                ok = False
+                break
+        if ok:
+            best = d
+            nearest = k
+    return nearest, (best if metric == TIME else math.sqrt(best))
+
+
+@njit(cache=True)
+def _extend(
+    tree, target, origin_node, work,
+    lengths, speeds, inverse_speeds, seg_robot, seg_start, seg_end, operators,
+    steer_length, gamma, metric, edge_test,
+):
+    """One RRT* step towards ``target`` (from ``origin_node``, or from the nearest node if -1).
+
+    Chooses the cheapest collision-free parent near x_new, adds it, rewires the nodes near it
+    that it makes cheaper, and links it to the goal when the edge is free. Returns the new
+    node, or -1 when the tree could not move towards the target.
+    """
+    nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state = tree
+    lo, hi, new, aim, cand, through, above, above_d, stack = work
+    m = lengths.shape[0]
+    size = state[0]
+    if origin_node < 0:
+        nearest, near_d = _nearest_below(nodes, size, target, inverse_speeds, metric)
+    else:
+        nearest, near_d = origin_node, distance(nodes[origin_node], target, speeds, metric)
+    origin = nodes[nearest]
+    if near_d <= steer_length:
+        aim[:] = target
+    else:
+        aim[:] = origin + (target - origin) * (steer_length / near_d)
+    if not steer(origin, aim, lengths, speeds, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, new):
+        return -1
+    moved = False
+    for i in range(m):
+        if abs(new[i] - origin[i]) > 1e-12:
+            moved = True
+            break
+    if not moved:
+        return -1
+    radius = min(steer_length, gamma * (math.log(size + 1) / (size + 1)) ** (1.0 / m))
+    # One pass over the tree: candidate parents (dominated by x_new, within the radius; the
+    # nearest always) and nodes to rewire (dominating x_new, within the radius).
+    limit = radius * (1 + 1e-12)
+    limit = limit if metric == TIME else limit * limit
+    count = 0
+    ups = 0
+    for k in range(size):
+        d = 0.0
+        below = True
+        over = True
+        far = False
+        for i in range(m):
+            delta = new[i] - nodes[k, i]
+            if delta < -1e-12:
+                below = False
+            if delta > 1e-12:
+                over = False
+            if metric == TIME:
+                delta = abs(delta) * inverse_speeds[i]
+                if delta > d:
+                    d = delta
+            else:
+                d += delta * delta
+            if d > limit or not (below or over):
+                far = True
+                break
+        if k == nearest:
+            cand[count] = k
+            through[count] = costs[k] + distance(nodes[k], new, speeds, metric)
+            count += 1
+            continue
+        if far:
+            continue
+        if metric == EUCLIDEAN:
+            d = math.sqrt(d)
+        if below:
+            cand[count] = k
+            through[count] = costs[k] + d
+            count += 1
+        elif over:
+            above[ups] = k
+            above_d[ups] = d
+            ups += 1
+    order = np.argsort(through[:count])
+    parent, cost = -1, np.inf
+    for j in range(count):
+        k = cand[order[j]]
+        if k == nearest or edge_free(nodes[k], new, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi):
+            parent, cost = k, through[order[j]]
+            break
+    node = size
+    nodes[node] = new
+    parents[node] = parent
+    costs[node] = cost
+    first_child[node] = -1
+    next_sibling[node] = first_child[parent]
+    first_child[parent] = node
+    state[0] = size + 1
+    for j in range(ups):
+        k = above[j]
+        d = above_d[j]
+        if cost + d < costs[k] - 1e-12:
+            if edge_free(new, nodes[k], seg_robot, seg_start, seg_end, operators, edge_test, lo, hi) and not _is_ancestor(parents, k, node):
+                _reparent(parents, costs, first_child, next_sibling, k, node, cost + d, stack)
+    if edge_free(new, lengths, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi):
+        goal_cost[node] = distance(new, lengths, speeds, metric)
+        linked[state[3]] = node
+        state[3] += 1
+    return node
+
+
+@njit(cache=True)
+def grow(
+    nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state,
+    targets, lengths, speeds, seg_robot, seg_start, seg_end, operators,
+    steer_length, gamma, metric, edge_test, connect, history, history_count,
+):
+    """Run RRT* over the rows of ``targets`` (already sampled, goal rows included).
+
+    ``state`` holds [size, best node, samples done, goal links]; ``linked`` lists the nodes
+    with a free edge to the goal. A goal sample extends up to ``connect`` times in a row
+    (RRT-Connect's greedy extension); each extension is a full RRT* step. Arrays are
+    preallocated (see ``rrt.py``). Returns the updated history length.
+    """
+    m = lengths.shape[0]
+    inverse_speeds = 1.0 / speeds
+    n = nodes.shape[0]
+    work = (
+        np.empty(seg_robot.shape[0]), np.empty(seg_robot.shape[0]), np.empty(m), np.empty(m),
+        np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64),
+    )
+    tree = (nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state)
+    best = state[1]
+    best_cost = costs[best] + goal_cost[best] if best >= 0 else np.inf
+    for row in range(targets.shape[0]):
+        state[2] += 1
+        target = targets[row]
+        if not point_free(target, seg_robot, seg_start, seg_end, operators):
+            continue
+        is_goal = True
+        for i in range(m):
+            if target[i] != lengths[i]:
+                is_goal = False
+                break
+        node = -1
+        for step in range(connect if is_goal else 1):
+            if state[0] >= n:
+                break
+            node = _extend(
+                tree, target, node if step > 0 else -1, work, lengths, speeds, inverse_speeds,
+                seg_robot, seg_start, seg_end, operators, steer_length, gamma, metric, edge_test,
+            )
+            if node < 0 or goal_cost[node] < np.inf:
+                break
+        # Rewiring can make an older goal link cheaper, so look at all of them.
+        improved = False
+        for j in range(state[3]):
+            k = linked[j]
+            if costs[k] + goal_cost[k] < best_cost - 1e-12:
+                best, best_cost = k, costs[k] + goal_cost[k]
+                improved = True
+        if improved and history_count < history.shape[0]:
+            history[history_count, 0] = state[2]
+            history[history_count, 1] = best_cost
+            history_count += 1
+    state[1] = best
+    return history_count
