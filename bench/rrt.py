@@ -1,0 +1,186 @@
+"""Attention RRT* benchmark: attnplan's RRT* vs a pure-Python transcription of the paper vs OMPL.
+
+Writes bench/results/rrt.md. The same seeded instances (m = 2, 3, 4, 8 robots; p = 1, 2)
+for all three; makespans are divided by the exact optimum (CP-SAT). attnplan's RRT* runs
+the paper's 25,000 samples; the baseline and OMPL run for a fixed wall-clock budget (they
+are far slower per sample), and their iterations per second are compared with ours.
+
+    python bench/rrt.py            # about 10 minutes on 2 cores
+    python bench/rrt.py --quick
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+import ompl_rrt  # noqa: E402
+import rrt_baseline  # noqa: E402
+
+from attnplan import coordination as cs  # noqa: E402
+from attnplan.check import check_plan  # noqa: E402
+from attnplan.errors import NoPlanFoundError  # noqa: E402
+from attnplan.instances import random_problem  # noqa: E402
+from attnplan.scheduling.exact import solve_exact  # noqa: E402
+from attnplan.scheduling.rrt import solve_rrt  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results" / "rrt.md"
+CELLS = [(2, 1), (3, 1), (3, 2), (4, 1), (4, 2), (8, 1), (8, 2)]
+
+
+def instance(m: int, p: int, seed: int):
+    return random_problem(m, p, rng=np.random.default_rng([m, p, seed, 11]))
+
+
+def makespan_of_path(problem, path) -> float | None:
+    """The makespan of a path in X, after checking it with the exact edge test."""
+    space = cs.coordination_space(problem)
+    path = np.asarray(path, float)
+    if not cs.path_is_free(space, path):
+        return None
+    return max(p.finish_time for p in cs.path_to_policies(space, path))
+
+
+def run_ours(problem, seed, samples):
+    started = time.perf_counter()
+    try:
+        plan = solve_rrt(problem, seed=seed, samples=samples, time_limit=600)
+    except NoPlanFoundError:
+        return {"solved": False, "seconds": time.perf_counter() - started, "iterations": samples}
+    seconds = time.perf_counter() - started
+    assert not check_plan(problem, plan)
+    return {
+        "solved": True, "seconds": seconds, "iterations": plan.stats["samples"], "makespan": plan.makespan,
+        "tree_makespan": plan.stats["tree_cost"], "first_sample": plan.stats["first_solution_sample"],
+    }
+
+
+def run_baseline(problem, seed, samples, budget):
+    lengths = [r.length for r in problem.robots]
+    segments = [list(r.critical) for r in problem.robots]
+    steer = max(lengths) / 4
+    path, done, seconds = rrt_baseline.attention_rrt_star(lengths, segments, problem.operators, samples=samples, steer=steer, seed=seed, time_limit=budget)
+    result = {"solved": path is not None, "seconds": seconds, "iterations": done}
+    if path is not None:
+        result["makespan"] = makespan_of_path(problem, path)
+        result["solved"] = result["makespan"] is not None
+    return result
+
+
+def run_ompl(problem, seed, budget):
+    out = ompl_rrt.ompl_rrtstar(
+        [r.length for r in problem.robots], [r.speed for r in problem.robots],
+        [list(r.critical) for r in problem.robots], problem.operators, time_limit=budget, seed=seed,
+    )
+    result = {"solved": out["solved"], "seconds": out["seconds"], "iterations": out["iterations"]}
+    if out["solved"]:
+        result["makespan"] = makespan_of_path(problem, out["path"])
+        result["solved"] = result["makespan"] is not None
+    return result
+
+
+def summarise(runs, optimum):
+    solved = [r for r in runs if r["solved"]]
+    ratios = [r["makespan"] / optimum[k] for k, r in runs.items() if r["solved"]] if isinstance(runs, dict) else []
+    return solved, ratios
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--seeds", type=int, default=6)
+    parser.add_argument("--seeds-m8p1", type=int, default=20, help="seeds for the success-rate target at m = 8, p = 1")
+    parser.add_argument("--budget", type=float, default=5.0, help="seconds for the baseline and OMPL per run")
+    parser.add_argument("--samples", type=int, default=25_000)
+    parser.add_argument("--output", type=Path, default=RESULTS)
+    args = parser.parse_args()
+    cells = CELLS[:2] if args.quick else CELLS
+    has_ompl = ompl_rrt.ompl_available()
+    started = time.perf_counter()
+    solve_rrt(instance(2, 1, 0), samples=200)  # compile the kernel before timing anything
+    rows = []
+    for m, p in cells:
+        seeds = args.seeds_m8p1 if (m, p) == (8, 1) and not args.quick else (2 if args.quick else args.seeds)
+        others = min(seeds, 2 if args.quick else 4)  # baseline and OMPL run for a fixed budget each
+        data = {"ours": {}, "baseline": {}, "ompl": {}}
+        optimum = {}
+        for seed in range(seeds):
+            problem = instance(m, p, seed)
+            exact = solve_exact(problem, time_limit=20)
+            optimum[seed] = exact.makespan
+            data["ours"][seed] = run_ours(problem, seed, args.samples)
+            if seed < others:
+                data["baseline"][seed] = run_baseline(problem, seed, args.samples, args.budget)
+                if has_ompl:
+                    data["ompl"][seed] = run_ompl(problem, seed, args.budget)
+            print(f"m={m} p={p} seed={seed} opt={exact.makespan:.1f} ({exact.status}) " + " ".join(
+                f"{name}: {'%.1f' % r['makespan'] if r['solved'] else 'none'} {r['iterations'] / r['seconds']:.0f} it/s"
+                for name, runs in data.items() if seed in runs for r in [runs[seed]]
+            ), flush=True)
+        rows.append((m, p, optimum, data))
+    lines = [
+        "# Attention RRT* benchmark",
+        "",
+        f"Written by `bench/rrt.py` on {time.strftime('%Y-%m-%d')}: {os.cpu_count()} cores, Python {platform.python_version()}; "
+        f"total {(time.perf_counter() - started) / 60:.1f} min. Seeded random instances (lengths 40-120, 0-4 critical "
+        f"segments of 2-10, speed 1). *ours*: `solve_rrt`, {args.samples} samples, time metric, exact edge test, "
+        f"shortcut + re-timing; it/s counts samples over the whole solve (smoothing included). *baseline*: "
+        f"`bench/rrt_baseline.py`, the paper's Algorithms 1-3 in plain Python (box test, Euclidean cost), "
+        f"{args.budget:g} s per run. *OMPL*: `ompl` {'2.0.1' if has_ompl else '(not installed)'} RRTstar, Python validity "
+        f"checker and exact MotionValidator, L-inf objective, {args.budget:g} s per run. Ratios are makespan / exact "
+        "optimum (CP-SAT, proven); medians over the solved seeds.",
+        "",
+        "| m | p | seeds | ours solved | ours it/s | ours makespan/opt | ours tree/opt | baseline solved | baseline it/s | baseline makespan/opt | OMPL solved | OMPL it/s | OMPL makespan/opt | ours / OMPL it/s |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+
+    def med(values):
+        return statistics.median(values) if values else float("nan")
+
+    targets = {}
+    for m, p, optimum, data in rows:
+        cell = {}
+        for name, runs in data.items():
+            solved = [k for k, r in runs.items() if r["solved"]]
+            cell[name] = {
+                "solved": f"{len(solved)}/{len(runs)}" if runs else "-",
+                "rate": len(solved) / len(runs) if runs else float("nan"),
+                "its": med([r["iterations"] / r["seconds"] for r in runs.values()]),
+                "ratio": med([runs[k]["makespan"] / optimum[k] for k in solved]),
+            }
+        tree = med([data["ours"][k]["tree_makespan"] / optimum[k] for k, r in data["ours"].items() if r["solved"]])
+        speedup = cell["ours"]["its"] / cell["ompl"]["its"] if data["ompl"] else float("nan")
+        targets[(m, p)] = (cell, speedup)
+        lines.append(
+            f"| {m} | {p} | {len(data['ours'])} | {cell['ours']['solved']} | {cell['ours']['its']:.0f} | {cell['ours']['ratio']:.3f} | {tree:.3f} | "
+            f"{cell['baseline']['solved']} | {cell['baseline']['its']:.0f} | {cell['baseline']['ratio']:.3f} | "
+            f"{cell['ompl']['solved']} | {cell['ompl']['its']:.0f} | {cell['ompl']['ratio']:.3f} | {speedup:.2f}x |"
+        )
+    lines += ["", "## Targets", ""]
+    if (8, 1) in targets:
+        cell, speedup = targets[(8, 1)]
+        lines.append(f"- >= 5x OMPL's iterations per second at m = 8: {speedup:.2f}x at p = 1 ({'met' if speedup >= 5 else 'missed'}).")
+        lines.append(f"- solution in >= 95% of seeds at m = 8, p = 1 within {args.samples} samples: {cell['ours']['solved']} ({'met' if cell['ours']['rate'] >= 0.95 else 'missed'}).")
+    for m, limit in ((4, 1.10), (8, 1.30)):
+        ratios = [targets[(mm, pp)][0]["ours"]["ratio"] for (mm, pp) in targets if mm == m]
+        if ratios:
+            worst = max(ratios)
+            lines.append(f"- median makespan <= {limit:.2f}x optimum at m = {m}: worst cell {worst:.3f}x ({'met' if worst <= limit else 'missed'}).")
+    report = "\n".join(lines) + "\n"
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(report)
+    print(report)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
