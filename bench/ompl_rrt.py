@@ -239,6 +239,10 @@ def ompl_rrtstar(
         seconds = time.perf_counter() - t0
 
         iterations = int(planner.numIterations())
+        data = ob.PlannerData(si)
+        planner.getPlannerData(data)
+        vertices = int(data.numVertices())
+        del data
         exact = status.getStatus() == ob.PlannerStatus.EXACT_SOLUTION and pdef.hasExactSolution()
         path = None
         if pdef.hasSolution():
@@ -269,6 +273,7 @@ def ompl_rrtstar(
 
     return {
         "iterations": iterations,
+        "vertices": vertices,
         "seconds": seconds,
         "iterations_per_second": iterations / seconds if seconds > 0 else 0.0,
         "solved": solved,

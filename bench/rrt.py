@@ -55,11 +55,11 @@ def run_ours(problem, seed, samples):
     try:
         plan = solve_rrt(problem, seed=seed, samples=samples, time_limit=600)
     except NoPlanFoundError:
-        return {"solved": False, "seconds": time.perf_counter() - started, "iterations": samples}
+        return {"solved": False, "seconds": time.perf_counter() - started, "iterations": samples, "nodes": 0}
     seconds = time.perf_counter() - started
     assert not check_plan(problem, plan)
     return {
-        "solved": True, "seconds": seconds, "iterations": plan.stats["samples"], "makespan": plan.makespan,
+        "solved": True, "seconds": seconds, "iterations": plan.stats["samples"], "nodes": plan.stats["tree_size"], "makespan": plan.makespan,
         "tree_makespan": plan.stats["tree_cost"], "first_sample": plan.stats["first_solution_sample"],
     }
 
@@ -68,8 +68,8 @@ def run_baseline(problem, seed, samples, budget):
     lengths = [r.length for r in problem.robots]
     segments = [list(r.critical) for r in problem.robots]
     steer = max(lengths) / 4
-    path, done, seconds = rrt_baseline.attention_rrt_star(lengths, segments, problem.operators, samples=samples, steer=steer, seed=seed, time_limit=budget)
-    result = {"solved": path is not None, "seconds": seconds, "iterations": done}
+    path, done, seconds, size = rrt_baseline.attention_rrt_star(lengths, segments, problem.operators, samples=samples, steer=steer, seed=seed, time_limit=budget)
+    result = {"solved": path is not None, "seconds": seconds, "iterations": done, "nodes": size}
     if path is not None:
         result["makespan"] = makespan_of_path(problem, path)
         result["solved"] = result["makespan"] is not None
@@ -81,7 +81,7 @@ def run_ompl(problem, seed, budget):
         [r.length for r in problem.robots], [r.speed for r in problem.robots],
         [list(r.critical) for r in problem.robots], problem.operators, time_limit=budget, seed=seed,
     )
-    result = {"solved": out["solved"], "seconds": out["seconds"], "iterations": out["iterations"]}
+    result = {"solved": out["solved"], "seconds": out["seconds"], "iterations": out["iterations"], "nodes": out["vertices"]}
     if out["solved"]:
         result["makespan"] = makespan_of_path(problem, out["path"])
         result["solved"] = result["makespan"] is not None
@@ -139,8 +139,8 @@ def main() -> int:
         f"checker and exact MotionValidator, L-inf objective, {args.budget:g} s per run. Ratios are makespan / exact "
         "optimum (CP-SAT, proven); medians over the solved seeds.",
         "",
-        "| m | p | seeds | ours solved | ours it/s | ours makespan/opt | ours tree/opt | baseline solved | baseline it/s | baseline makespan/opt | OMPL solved | OMPL it/s | OMPL makespan/opt | ours / OMPL it/s |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| m | p | seeds | ours solved | ours it/s | ours nodes/s | ours makespan/opt | ours tree/opt | baseline solved | baseline it/s | baseline nodes/s | baseline makespan/opt | OMPL solved | OMPL it/s | OMPL nodes/s | OMPL makespan/opt | ours/OMPL it/s | ours/OMPL nodes/s |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
 
     def med(values):
@@ -155,20 +155,27 @@ def main() -> int:
                 "solved": f"{len(solved)}/{len(runs)}" if runs else "-",
                 "rate": len(solved) / len(runs) if runs else float("nan"),
                 "its": med([r["iterations"] / r["seconds"] for r in runs.values()]),
+                "nodes": med([r["nodes"] / r["seconds"] for r in runs.values()]),
                 "ratio": med([runs[k]["makespan"] / optimum[k] for k in solved]),
             }
         tree = med([data["ours"][k]["tree_makespan"] / optimum[k] for k, r in data["ours"].items() if r["solved"]])
         speedup = cell["ours"]["its"] / cell["ompl"]["its"] if data["ompl"] else float("nan")
-        targets[(m, p)] = (cell, speedup)
+        growth = cell["ours"]["nodes"] / cell["ompl"]["nodes"] if data["ompl"] else float("nan")
+        targets[(m, p)] = (cell, speedup, growth)
         lines.append(
-            f"| {m} | {p} | {len(data['ours'])} | {cell['ours']['solved']} | {cell['ours']['its']:.0f} | {cell['ours']['ratio']:.3f} | {tree:.3f} | "
-            f"{cell['baseline']['solved']} | {cell['baseline']['its']:.0f} | {cell['baseline']['ratio']:.3f} | "
-            f"{cell['ompl']['solved']} | {cell['ompl']['its']:.0f} | {cell['ompl']['ratio']:.3f} | {speedup:.2f}x |"
+            f"| {m} | {p} | {len(data['ours'])} | {cell['ours']['solved']} | {cell['ours']['its']:.0f} | {cell['ours']['nodes']:.0f} | "
+            f"{cell['ours']['ratio']:.3f} | {tree:.3f} | "
+            f"{cell['baseline']['solved']} | {cell['baseline']['its']:.0f} | {cell['baseline']['nodes']:.0f} | {cell['baseline']['ratio']:.3f} | "
+            f"{cell['ompl']['solved']} | {cell['ompl']['its']:.0f} | {cell['ompl']['nodes']:.0f} | {cell['ompl']['ratio']:.3f} | "
+            f"{speedup:.2f}x | {growth:.1f}x |"
         )
     lines += ["", "## Targets", ""]
     if (8, 1) in targets:
-        cell, speedup = targets[(8, 1)]
-        lines.append(f"- >= 5x OMPL's iterations per second at m = 8: {speedup:.2f}x at p = 1 ({'met' if speedup >= 5 else 'missed'}).")
+        cell, speedup, growth = targets[(8, 1)]
+        lines.append(
+            f"- >= 5x OMPL's iterations per second at m = 8: {speedup:.2f}x at p = 1 ({'met' if speedup >= 5 else 'missed'}); "
+            f"in tree nodes added per second, {growth:.1f}x."
+        )
         lines.append(f"- solution in >= 95% of seeds at m = 8, p = 1 within {args.samples} samples: {cell['ours']['solved']} ({'met' if cell['ours']['rate'] >= 0.95 else 'missed'}).")
     for m, limit in ((4, 1.10), (8, 1.30)):
         ratios = [targets[(mm, pp)][0]["ours"]["ratio"] for (mm, pp) in targets if mm == m]

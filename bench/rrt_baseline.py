@@ -50,7 +50,7 @@ def _below(a, b):
 
 
 def attention_rrt_star(lengths, segments, p, *, samples, steer, seed, time_limit):
-    """Returns (path or None, iterations done, seconds)."""
+    """Returns (path or None, iterations done, seconds, tree size)."""
     rng = random.Random(seed)
     started = time.perf_counter()
     m = len(lengths)
@@ -90,9 +90,9 @@ def attention_rrt_star(lengths, segments, p, *, samples, steer, seed, time_limit
                 best, best_node = total, new
     seconds = time.perf_counter() - started
     if best_node < 0:
-        return None, done, seconds
+        return None, done, seconds, len(nodes)
     path, k = [goal], best_node
     while k >= 0:
         path.append(nodes[k])
         k = parent[k]
-    return path[::-1], done, seconds
+    return path[::-1], done, seconds, len(nodes)

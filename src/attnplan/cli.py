@@ -21,44 +21,25 @@ from .planner import SOLVERS, solve
 TABLE_ROBOTS = 20
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number, not {text!r}")
-    return value
+def _number(kind: type, test, wanted: str):
+    """An argparse type: ``kind(text)`` that passes ``test``, else an error saying ``wanted``."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not {'a whole number' if kind is int else 'a number'}: {text!r}") from None
+        if not test(value):
+            raise argparse.ArgumentTypeError(f"must be {wanted}, not {text!r}")
+        return value
+
+    return parse
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be >= 1, not {text!r}")
-    return value
-
-
-def _fraction(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1], not {text!r}")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if not 0 <= value < 2**31:
-        raise argparse.ArgumentTypeError(f"must be in 0..2147483647, not {text!r}")
-    return value
+_positive_float = _number(float, lambda v: math.isfinite(v) and v > 0, "a positive number")
+_positive_int = _number(int, lambda v: v > 0, ">= 1")
+_fraction = _number(float, lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
+_seed = _number(int, lambda v: 0 <= v < 2**31, "in 0..2147483647")
 
 
 class ProgressPrinter:
@@ -116,6 +97,7 @@ SOLVER_OPTIONS = {
     "workers": ("exact",),
     "samples": ("rrt",),
     "steer": ("rrt",),
+    "gamma": ("rrt",),
     "goal_bias": ("rrt",),
     "metric": ("rrt",),
     "edge_test": ("rrt",),
@@ -189,6 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     solve_parser.add_argument("--workers", type=_positive_int, help="exact: CP-SAT search workers (default 8)")
     solve_parser.add_argument("--samples", type=_positive_int, help="rrt: samples to draw (default 25000, the paper's)")
     solve_parser.add_argument("--steer", type=_positive_float, metavar="S", help="rrt: longest edge (default: a quarter of the longest trajectory)")
+    solve_parser.add_argument("--gamma", type=_positive_float, help="rrt: rewiring radius = min(steer, gamma (log n / n)^(1/d)) (default: twice the longest trajectory)")
     solve_parser.add_argument("--goal-bias", type=_fraction, metavar="F", help="rrt: share of samples at the goal (default 0.05)")
     solve_parser.add_argument("--metric", choices=("time", "euclidean"), help="rrt: edge cost, time (makespan, default) or the paper's euclidean")
     solve_parser.add_argument("--edge-test", choices=("exact", "box"), help="rrt: exact edge test (default) or the paper's bounding box")

@@ -126,7 +126,8 @@ def first_blocked(space: CoordinationSpace, origin: np.ndarray, ends: np.ndarray
     # Coverage only rises at interval starts: test just after each start.
     starts = np.sort(lo, axis=1)                                          # (K, T)
     probe = starts[:, :, None]
-    covered = ((lo[:, None, :] <= probe) & (hi[:, None, :] > probe)).sum(axis=2)  # (K, T)
+    # An interval ending within rounding noise of the probe is a hand-over, not an overlap.
+    covered = ((lo[:, None, :] <= probe) & (hi[:, None, :] > probe + _LAMBDA_EPS)).sum(axis=2)  # (K, T)
     blocked = (covered > space.operators) & (starts < 1.0)
     return np.where(blocked.any(axis=1), np.where(blocked, starts, 2.0).min(axis=1), 1.0)
 

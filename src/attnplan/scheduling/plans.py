@@ -66,6 +66,15 @@ def assign_operators(stays: Sequence[tuple[int, float, float]], operators: int) 
     return assigned
 
 
+def _time_at(times: list[float], positions: list[float], k: int, x: float) -> float:
+    """When the policy is at ``x`` on the piece ending at breakpoint ``k``."""
+    if k == 0:
+        return times[0]
+    if k == len(positions):
+        return times[-1]
+    return times[k - 1] + (times[k] - times[k - 1]) * (x - positions[k - 1]) / (positions[k] - positions[k - 1])
+
+
 def stays_from_policies(problem: Problem, policies: Sequence[Policy]) -> list[tuple[int, float, float]]:
     """(robot index, start, end) of every stay of robots following ``policies``.
 
@@ -77,20 +86,8 @@ def stays_from_policies(problem: Problem, policies: Sequence[Policy]) -> list[tu
         times = [t for t, _ in policy.breakpoints]
         positions = [x for _, x in policy.breakpoints]
         for s, f in robot.critical:
-            k = bisect.bisect_right(positions, s)  # first breakpoint beyond s
-            if k == 0:
-                enter = times[0]
-            elif k == len(positions):
-                enter = times[-1]
-            else:
-                enter = times[k - 1] + (times[k] - times[k - 1]) * (s - positions[k - 1]) / (positions[k] - positions[k - 1])
-            k = bisect.bisect_left(positions, f)  # first breakpoint at or beyond f
-            if k == 0:
-                leave = times[0]
-            elif k == len(positions):
-                leave = times[-1]
-            else:
-                leave = times[k - 1] + (times[k] - times[k - 1]) * (f - positions[k - 1]) / (positions[k] - positions[k - 1])
+            enter = _time_at(times, positions, bisect.bisect_right(positions, s), s)  # last time at or before s
+            leave = _time_at(times, positions, bisect.bisect_left(positions, f), f)  # first time at or past f
             stays.append((i, enter, leave))
     return stays
 

@@ -76,6 +76,18 @@ def _cost_function(space: cs.CoordinationSpace, metric: str) -> Callable[[np.nda
     return (lambda a, b: cs.edge_times(space, a, b)) if metric == "time" else (lambda a, b: cs.edge_lengths(space, a, b))
 
 
+_compiled = False
+
+
+def compile_kernel() -> None:
+    """Compile (or load from numba's cache) the kernel once, outside any time limit."""
+    global _compiled
+    if not _compiled:
+        space = cs.CoordinationSpace(np.ones(1), np.ones(1), np.zeros(1, np.int64), np.zeros(1), np.ones(1) / 2, 0)
+        rrt_star(space, samples=1, rng=np.random.default_rng(0), warm=False)
+        _compiled = True
+
+
 def rrt_star(
     space: cs.CoordinationSpace,
     *,
@@ -90,6 +102,7 @@ def rrt_star(
     connect: int = 32,
     batch: int = 500,
     progress: Callable[[int, float, float], None] | None = None,
+    warm: bool = True,
 ) -> RRTResult:
     """Grow a monotone RRT* tree from (0..0) towards (l_1..l_m); anytime.
 
@@ -118,6 +131,8 @@ def rrt_star(
     progress : callable, optional
         ``progress(sample, seconds, best_cost)`` on every improvement.
     """
+    if warm:
+        compile_kernel()  # the first call compiles for seconds: keep that out of the clock
     started = time.monotonic()
     m = space.dimension
     metric_id = kernel.TIME if metric == "time" else kernel.EUCLIDEAN
@@ -136,6 +151,7 @@ def rrt_star(
     next_sibling = np.full(capacity, -1, np.int64)
     goal_cost = np.full(capacity, np.inf)
     linked = np.zeros(capacity, np.int64)
+    kd_left, kd_right, kd_dim = np.full(capacity, -1, np.int64), np.full(capacity, -1, np.int64), np.zeros(capacity, np.int64)
     found = np.zeros((capacity, 2))
     segments = (space.segment_robot.astype(np.int64), space.segment_start, space.segment_end)
     scratch = (np.empty(len(space.segment_robot)), np.empty(len(space.segment_robot)))
@@ -152,7 +168,7 @@ def rrt_star(
         targets[rng.random(size) < goal_bias] = goal
         before = count
         count = kernel.grow(
-            nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state, targets,
+            nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state, kd_left, kd_right, kd_dim, targets,
             space.lengths, space.speeds, *segments, space.operators, steer, gamma, metric_id, test_id,
             connect, found, count,
         )
@@ -235,6 +251,7 @@ def solve_rrt(
         When the tree never reaches the goal; the message says how close it got.
     """
     require_operators(problem)
+    compile_kernel()
     if problem.switch_time > 0:
         raise InputError("the rrt solver has no notion of named operators; it needs switch_time 0 (use exact or greedy)")
     if metric not in METRICS or edge_test not in EDGE_TESTS:
@@ -269,10 +286,12 @@ def solve_rrt(
     policies = cs.path_to_policies(space, path)
     shortcut_makespan = max(p.finish_time for p in policies)
     if smooth:
-        policies = _retime(problem, policies)
-        path = cs.policies_to_path(policies)
-        if not cs.path_is_free(space, path):  # pragma: no cover - serial_schedule keeps capacity
-            raise AssertionError("re-timed RRT* path fails the exact edge test")
+        retimed = _retime(problem, policies)
+        # The re-timed path must pass the exact edge test like any other path.
+        if cs.path_is_free(space, cs.policies_to_path(retimed)):
+            policies = retimed
+        else:  # pragma: no cover - serial schedules respect capacity
+            logger.warning("re-timed RRT* path failed the exact edge test; keeping the shortcut path")
     stats = {
         "seconds": round(time.monotonic() - started, 4),
         "samples": result.samples,

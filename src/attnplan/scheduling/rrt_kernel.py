@@ -78,7 +78,7 @@ def first_blocked(x, y, seg_robot, seg_start, seg_end, operators, lo, hi):
             continue
         covered = 0
         for u in range(n):
-            if lo[u] <= probe and hi[u] > probe:
+            if lo[u] <= probe and hi[u] > probe + _EPS:  # a hand-over is no overlap
                 covered += 1
         if covered > operators:
             first = probe
@@ -203,11 +203,41 @@ def _reparent(parents, costs, first_child, next_sibling, node, parent, cost, sta
 
 
 @njit(cache=True)
-def _nearest_below(nodes, size, target, inverse_speeds, metric):
-    """The node nearest to ``target`` among those it dominates (the tree stays monotone)."""
+def kd_insert(nodes, kd_left, kd_right, kd_dim, node):
+    """Hang ``node`` into the k-d tree rooted at node 0 (no rebalancing: insertion order is random)."""
+    m = nodes.shape[1]
+    kd_left[node] = -1
+    kd_right[node] = -1
+    if node == 0:
+        kd_dim[0] = 0
+        return
+    cur = 0
+    while True:
+        d = kd_dim[cur]
+        if nodes[node, d] < nodes[cur, d]:
+            if kd_left[cur] < 0:
+                kd_left[cur] = node
+                break
+            cur = kd_left[cur]
+        else:
+            if kd_right[cur] < 0:
+                kd_right[cur] = node
+                break
+            cur = kd_right[cur]
+    kd_dim[node] = (kd_dim[cur] + 1) % m
+
+
+@njit(cache=True)
+def kd_nearest_below(nodes, kd_left, kd_right, kd_dim, target, inverse_speeds, metric, stack):
+    """The node nearest to ``target`` among those it dominates (branch and bound)."""
     m = target.shape[0]
-    nearest, best = 0, np.inf
-    for k in range(size):  # scalar indexing throughout: this is the hot loop
+    best, nearest = np.inf, 0
+    top = 0
+    stack[top] = 0
+    top += 1
+    while top > 0:
+        top -= 1
+        k = stack[top]
         d = 0.0
         ok = True
         for i in range(m):
@@ -215,8 +245,8 @@ def _nearest_below(nodes, size, target, inverse_speeds, metric):
             if delta < 0.0:
                 ok = False
                 break
+            delta = delta * inverse_speeds[i] if metric == TIME else delta
             if metric == TIME:
-                delta = delta * inverse_speeds[i]
                 if delta > d:
                     d = delta
             else:
@@ -225,9 +255,62 @@ def _nearest_below(nodes, size, target, inverse_speeds, metric):
                 ok = False
                 break
         if ok:
-            best = d
-            nearest = k
+            best, nearest = d, k
+        dim = kd_dim[k]
+        split = nodes[k, dim]
+        gap = (target[dim] - split) * (inverse_speeds[dim] if metric == TIME else 1.0)
+        gap_bound = gap if metric == TIME else gap * gap
+        left, right = kd_left[k], kd_right[k]
+        # Right holds x_dim >= split: none is dominated when split > target (gap < 0).
+        if gap >= 0.0:
+            if left >= 0 and gap_bound < best:
+                stack[top] = left
+                top += 1
+            if right >= 0:
+                stack[top] = right  # pushed last: explored first, it holds the target's side
+                top += 1
+        elif left >= 0:
+            stack[top] = left
+            top += 1
     return nearest, (best if metric == TIME else math.sqrt(best))
+
+
+@njit(cache=True)
+def kd_within(nodes, kd_left, kd_right, kd_dim, centre, radius, inverse_speeds, metric, stack, out):
+    """Write into ``out`` the nodes within ``radius`` of ``centre``; return how many."""
+    m = centre.shape[0]
+    count = 0
+    limit = radius if metric == TIME else radius * radius
+    top = 0
+    stack[top] = 0
+    top += 1
+    while top > 0:
+        top -= 1
+        k = stack[top]
+        d = 0.0
+        for i in range(m):
+            delta = abs(centre[i] - nodes[k, i])
+            if metric == TIME:
+                delta *= inverse_speeds[i]
+                if delta > d:
+                    d = delta
+            else:
+                d += delta * delta
+            if d > limit:
+                break
+        if d <= limit:
+            out[count] = k
+            count += 1
+        dim = kd_dim[k]
+        reach = radius / inverse_speeds[dim] if metric == TIME else radius
+        split = nodes[k, dim]
+        if kd_left[k] >= 0 and centre[dim] - reach < split:
+            stack[top] = kd_left[k]
+            top += 1
+        if kd_right[k] >= 0 and centre[dim] + reach >= split:
+            stack[top] = kd_right[k]
+            top += 1
+    return count
 
 
 @njit(cache=True)
@@ -242,12 +325,12 @@ def _extend(
     that it makes cheaper, and links it to the goal when the edge is free. Returns the new
     node, or -1 when the tree could not move towards the target.
     """
-    nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state = tree
-    lo, hi, new, aim, cand, through, above, above_d, stack = work
+    nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state, kd_left, kd_right, kd_dim = tree
+    lo, hi, new, aim, cand, through, above, above_d, stack, near = work
     m = lengths.shape[0]
     size = state[0]
     if origin_node < 0:
-        nearest, near_d = _nearest_below(nodes, size, target, inverse_speeds, metric)
+        nearest, near_d = kd_nearest_below(nodes, kd_left, kd_right, kd_dim, target, inverse_speeds, metric, stack)
     else:
         nearest, near_d = origin_node, distance(nodes[origin_node], target, speeds, metric)
     origin = nodes[nearest]
@@ -265,48 +348,32 @@ def _extend(
     if not moved:
         return -1
     radius = min(steer_length, gamma * (math.log(size + 1) / (size + 1)) ** (1.0 / m))
-    # One pass over the tree: candidate parents (dominated by x_new, within the radius; the
-    # nearest always) and nodes to rewire (dominating x_new, within the radius).
-    limit = radius * (1 + 1e-12)
-    limit = limit if metric == TIME else limit * limit
-    count = 0
+    # Nodes within the radius: candidate parents (dominated by x_new; the nearest always)
+    # and nodes to rewire (dominating x_new).
+    found = kd_within(nodes, kd_left, kd_right, kd_dim, new, radius * (1 + 1e-12), inverse_speeds, metric, stack, near)
+    cand[0] = nearest
+    through[0] = costs[nearest] + distance(nodes[nearest], new, speeds, metric)
+    count = 1
     ups = 0
-    for k in range(size):
-        d = 0.0
+    for j in range(found):
+        k = near[j]
+        if k == nearest:
+            continue
         below = True
         over = True
-        far = False
         for i in range(m):
             delta = new[i] - nodes[k, i]
             if delta < -1e-12:
                 below = False
             if delta > 1e-12:
                 over = False
-            if metric == TIME:
-                delta = abs(delta) * inverse_speeds[i]
-                if delta > d:
-                    d = delta
-            else:
-                d += delta * delta
-            if d > limit or not (below or over):
-                far = True
-                break
-        if k == nearest:
+        if below:
             cand[count] = k
             through[count] = costs[k] + distance(nodes[k], new, speeds, metric)
             count += 1
-            continue
-        if far:
-            continue
-        if metric == EUCLIDEAN:
-            d = math.sqrt(d)
-        if below:
-            cand[count] = k
-            through[count] = costs[k] + d
-            count += 1
         elif over:
             above[ups] = k
-            above_d[ups] = d
+            above_d[ups] = distance(new, nodes[k], speeds, metric)
             ups += 1
     order = np.argsort(through[:count])
     parent, cost = -1, np.inf
@@ -322,6 +389,7 @@ def _extend(
     first_child[node] = -1
     next_sibling[node] = first_child[parent]
     first_child[parent] = node
+    kd_insert(nodes, kd_left, kd_right, kd_dim, node)
     state[0] = size + 1
     for j in range(ups):
         k = above[j]
@@ -338,14 +406,15 @@ def _extend(
 
 @njit(cache=True)
 def grow(
-    nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state,
+    nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state, kd_left, kd_right, kd_dim,
     targets, lengths, speeds, seg_robot, seg_start, seg_end, operators,
     steer_length, gamma, metric, edge_test, connect, history, history_count,
 ):
     """Run RRT* over the rows of ``targets`` (already sampled, goal rows included).
 
     ``state`` holds [size, best node, samples done, goal links]; ``linked`` lists the nodes
-    with a free edge to the goal. A goal sample extends up to ``connect`` times in a row
+    with a free edge to the goal; ``kd_*`` is a k-d tree over the nodes for the nearest and
+    radius queries. A goal sample extends up to ``connect`` times in a row
     (RRT-Connect's greedy extension); each extension is a full RRT* step. Arrays are
     preallocated (see ``rrt.py``). Returns the updated history length.
     """
@@ -355,8 +424,9 @@ def grow(
     work = (
         np.empty(seg_robot.shape[0]), np.empty(seg_robot.shape[0]), np.empty(m), np.empty(m),
         np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64),
+        np.empty(n, np.int64),
     )
-    tree = (nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state)
+    tree = (nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state, kd_left, kd_right, kd_dim)
     best = state[1]
     best_cost = costs[best] + goal_cost[best] if best >= 0 else np.inf
     for row in range(targets.shape[0]):
