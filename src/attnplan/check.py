@@ -33,6 +33,12 @@ def _tol(a: float = 0.0, b: float = 0.0) -> float:
     return _TOLERANCE * max(1.0, abs(a), abs(b))
 
 
+def _some(names: list[str], shown: int = 10) -> str:
+    """The first few names, and how many more."""
+    more = f" and {len(names) - shown} more" if len(names) > shown else ""
+    return ", ".join(names[:shown]) + more
+
+
 def _check_policy(robot: Robot, policy: Policy) -> list[Violation]:
     out: list[Violation] = []
     points = policy.breakpoints
@@ -147,9 +153,9 @@ def check_plan(problem: Problem, plan: Plan) -> list[Violation]:
     missing = sorted(set(by_name) - set(plan_names))
     extra = sorted(set(plan_names) - set(by_name))
     if missing:
-        out.append(Violation("problem", f"plan has no policy for robot(s) {', '.join(missing)}"))
+        out.append(Violation("problem", f"plan has no policy for robot(s) {_some(missing)}"))
     if extra:
-        out.append(Violation("problem", f"plan has robot(s) not in the problem: {', '.join(extra)}"))
+        out.append(Violation("problem", f"plan has robot(s) not in the problem: {_some(extra)}"))
 
     stays: list[tuple[str, float, float]] = []
     finish: dict[str, float] = {}
