@@ -55,7 +55,7 @@ def parse_map(text: str, source: str = "<map>", connectivity: int = 8) -> Grid:
     unknown = ~np.isin(chars, list(known))
     if unknown.any():
         y, x = map(int, np.argwhere(unknown)[0])
-        raise InputError(f"{source}: line {row + 2 + y}, column {x + 1}: unknown terrain {chars[y, x]!r}")
+        raise InputError(f"{source}: line {row + 2 + y}, column {x + 1}: unknown terrain {str(chars[y, x])!r}")
     return Grid(width, height, np.isin(chars, list(BLOCKED)), np.isin(chars, list(DANGEROUS)), connectivity)
 
 
