@@ -12,7 +12,7 @@ import math
 from collections import defaultdict
 from dataclasses import dataclass
 
-from .model import Plan, Policy, Problem, Robot
+from .model import Plan, Policy, Problem, Robot, RouteRequest, Scenario
 
 # Absolute slack for float arithmetic, in seconds and arc-length units, scaled by magnitude.
 _TOLERANCE = 1e-6
@@ -130,8 +130,12 @@ def _check_capacity(stays: list[tuple[str, float, float]], operators: int) -> li
     return out
 
 
-def check_plan(problem: Problem, plan: Plan) -> list[Violation]:
+def check_plan(problem: Problem | Scenario, plan: Plan) -> list[Violation]:
     """Every way in which ``plan`` is not a valid plan for ``problem``; empty when valid.
+
+    For a :class:`Scenario` the plan's paths are checked against the grid first (steps,
+    start, goal, critical segments covering every dangerous stretch); its trajectories then
+    stand in for the route requests.
 
     Examples
     --------
@@ -143,6 +147,9 @@ def check_plan(problem: Problem, plan: Plan) -> list[Violation]:
     >>> check_plan(problem, solve_greedy(problem))
     []
     """
+    if isinstance(problem, Scenario):
+        out, problem = _check_routes(problem, plan)
+        return out + check_plan(problem, plan)
     out: list[Violation] = []
     if plan.operators != problem.operators:
         out.append(Violation("problem", f"plan has {plan.operators} operators, problem has {problem.operators}"))
@@ -239,3 +246,53 @@ def _check_attention(problem: Problem, plan: Plan, stays: list[tuple[str, float,
                     )
                 )
     return out
+
+
+_SQRT2 = math.sqrt(2.0)
+
+
+def _check_routes(scenario: Scenario, plan: Plan) -> tuple[list[Violation], Problem]:
+    """Check the plan's paths for the scenario's route requests; return the routed problem."""
+    out: list[Violation] = []
+    planned = {r.name: r for r in plan.robots}
+    grid = scenario.grid
+    robots = []
+    for wanted in scenario.robots:
+        robot = planned.get(wanted.name)
+        if not isinstance(wanted, RouteRequest):
+            robots.append(wanted)  # a fixed trajectory: checked like any problem robot
+            continue
+        if robot is None:
+            out.append(Violation("problem", f"plan has no route for robot {wanted.name}"))
+            continue
+        robots.append(robot)
+        name, path = wanted.name, robot.path
+        if not path:
+            out.append(Violation("path", f"robot {name}: no path"))
+            continue
+        if tuple(path[0]) != wanted.start or tuple(path[-1]) != wanted.goal:
+            out.append(Violation("path", f"robot {name}: path runs {list(path[0])} -> {list(path[-1])}, not {list(wanted.start)} -> {list(wanted.goal)}"))
+        if abs(robot.speed - wanted.speed) > _tol(wanted.speed):
+            out.append(Violation("path", f"robot {name}: speed {robot.speed:g}, not {wanted.speed:g}"))
+        at = [0.0]
+        for k, (a, b) in enumerate(zip(path, path[1:])):
+            dx, dy = b[0] - a[0], b[1] - a[1]
+            diagonal = dx != 0 and dy != 0
+            ok = max(abs(dx), abs(dy)) == 1 and not (diagonal and grid.connectivity == 4)
+            ok = ok and 0 <= b[0] < grid.width and 0 <= b[1] < grid.height and not grid.blocked[b[1], b[0]]
+            if ok and diagonal:
+                ok = not grid.blocked[a[1], b[0]] and not grid.blocked[b[1], a[0]]
+            if not ok:
+                out.append(Violation("path", f"robot {name}: step {k + 1} {list(a)} -> {list(b)} is not a legal move"))
+            at.append(at[-1] + (_SQRT2 if diagonal else 1.0))
+        if abs(at[-1] - robot.length) > _tol(at[-1]):
+            out.append(Violation("path", f"robot {name}: length {robot.length:g}, but the path is {at[-1]:g} long"))
+        last = len(path) - 1
+        for k, cell in enumerate(path):
+            if not (0 <= cell[0] < grid.width and 0 <= cell[1] < grid.height) or not grid.dangerous[cell[1], cell[0]]:
+                continue
+            lo = 0.0 if k == 0 else (at[k - 1] + at[k]) / 2
+            hi = at[-1] if k == last else (at[k] + at[k + 1]) / 2
+            if not any(s <= lo + _tol(lo) and f >= hi - _tol(hi) for s, f in robot.critical):
+                out.append(Violation("path", f"robot {name}: dangerous cell {list(cell)} ({lo:g}..{hi:g}) is in no critical segment"))
+    return out, Problem(scenario.operators, tuple(robots), scenario.switch_time)

@@ -14,7 +14,8 @@ from . import __version__
 from .check import check_plan
 from .errors import AttnplanError, InputError
 from .io import load_plan, load_problem, write_plan, write_tree
-from .model import Plan, Progress
+from .model import Plan, Progress, Scenario
+from .workspace.routing import shortest_routes
 from .planner import SOLVERS, solve
 
 # Robots listed one per line in the summary up to this many (more with --table).
@@ -108,6 +109,8 @@ SOLVER_OPTIONS = {
 
 def cmd_solve(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
+    if isinstance(problem, Scenario):
+        problem = shortest_routes(problem)  # --replan none: robots wait for operators
     for target in (args.output, args.save_tree):
         if target is not None and _same_file(Path(args.problem), Path(target)):
             raise InputError(f"{target}: is the problem file itself; refusing to overwrite it")
@@ -148,7 +151,7 @@ def cmd_check(args: argparse.Namespace) -> int:
             print(f"  {violation}")
         return 1
     print(
-        f"{args.plan}: valid plan for {len(problem.robots)} robots and {problem.operators} operator(s), "
+        f"{args.plan}: valid plan for {len(plan.robots)} robots and {problem.operators} operator(s), "
         f"makespan {plan.makespan:.3f} ({plan.status})"
     )
     return 0
@@ -177,6 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
     solve_parser.add_argument("--edge-test", choices=("exact", "box"), help="rrt: exact edge test (default) or the paper's bounding box")
     solve_parser.add_argument("--save-tree", metavar="FILE", help="rrt: write the tree (JSON) for plotting")
     solve_parser.add_argument("--resolution", type=_positive_float, help="lattice: cut every this many length units (default 1)")
+    solve_parser.add_argument(
+        "--replan", choices=("none",), default="none",
+        help="workspace problems: none = shortest paths, robots wait for operators (re-planning modes are to come)",
+    )
     solve_parser.add_argument("--table", action="store_true", help="list every robot in the summary, however many")
     solve_parser.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     solve_parser.set_defaults(run=cmd_solve)

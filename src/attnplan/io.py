@@ -17,16 +17,20 @@ from typing import Any
 import yaml
 
 from .errors import InputError
-from .model import PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, merge_segments
+from .model import PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, RouteRequest, Scenario, merge_segments
+from .workspace.grid import Grid, empty_grid, with_rectangles
+from .workspace.movingai import load_map
 
 PLAN_FORMAT = "attnplan.plan/1"
-PROBLEM_KEYS = {"operators", "switch_time", "robots"}
+PROBLEM_KEYS = {"operators", "switch_time", "robots", "workspace"}
 ROBOT_KEYS = {"name", "length", "speed", "critical"}
+ROUTE_KEYS = {"name", "start", "goal", "speed"}
+WORKSPACE_KEYS = {"width", "height", "connectivity", "obstacles", "dangerous", "map"}
 PLAN_KEYS = {
     "format", "operators", "switch_time", "makespan", "lower_bound", "status", "solver",
     "stats", "robots", "attention",
 }
-PLAN_ROBOT_KEYS = ROBOT_KEYS | {"policy"}
+PLAN_ROBOT_KEYS = ROBOT_KEYS | {"policy", "path"}
 ATTENTION_KEYS = {"operator", "robot", "start", "end"}
 
 
@@ -200,22 +204,91 @@ def _unique_names(fields: _Fields, robots: list[Robot]) -> None:
         seen[robot.name] = index
 
 
-def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> Problem:
-    """Validate parsed problem data and build a :class:`Problem`."""
+def _parse_workspace(fields: _Fields, raw: Any, folder: Path) -> Grid:
+    where = "workspace"
+    spec = fields.mapping(raw, where, WORKSPACE_KEYS, set())
+    connectivity = fields.integer(spec.get("connectivity", 8), f"{where}: connectivity", minimum=4)
+    if connectivity not in (4, 8):
+        raise fields.fail(f"{where}: connectivity", f"must be 4 or 8, not {connectivity}")
+    if "map" in spec:
+        if "width" in spec or "height" in spec:
+            raise fields.fail(where, "give either 'map' or 'width' and 'height', not both")
+        map_path = Path(fields.string(spec["map"], f"{where}: map"))
+        grid = load_map(map_path if map_path.is_absolute() else folder / map_path, connectivity)
+    else:
+        for key in ("width", "height"):
+            if key not in spec:
+                raise fields.fail(where, f"missing key {key!r} (or give a 'map')")
+        width = fields.integer(spec["width"], f"{where}: width", minimum=1)
+        height = fields.integer(spec["height"], f"{where}: height", minimum=1)
+        if width * height > 2**26:
+            raise fields.fail(where, f"{width} x {height} cells is too large (at most {2**26:,})")
+        grid = empty_grid(width, height, connectivity)
+    rectangles = {}
+    for key in ("obstacles", "dangerous"):
+        boxes = []
+        for k, box in enumerate(fields.sequence(spec.get(key, []), f"{where}: {key}")):
+            at = f"{where}: {key}[{k}]"
+            if not isinstance(box, list) or len(box) != 4:
+                raise fields.fail(at, f"must be [x0, y0, x1, y1], not {_kind(box)}")
+            x0, y0, x1, y1 = (fields.integer(v, at, minimum=0) for v in box)
+            if not (x0 <= x1 < grid.width and y0 <= y1 < grid.height):
+                raise fields.fail(at, f"rectangle {box} must satisfy 0 <= x0 <= x1 < {grid.width} and 0 <= y0 <= y1 < {grid.height}")
+            boxes.append((x0, y0, x1, y1))
+        rectangles[key] = boxes
+    return with_rectangles(grid, rectangles["obstacles"], rectangles["dangerous"])
+
+
+def _parse_cell(fields: _Fields, raw: Any, where: str, grid: Grid) -> tuple[int, int]:
+    if not isinstance(raw, list) or len(raw) != 2:
+        raise fields.fail(where, f"must be a cell [x, y], not {_kind(raw)}")
+    x, y = (fields.integer(v, where, minimum=0) for v in raw)
+    if not grid.inside((x, y)):
+        raise fields.fail(where, f"cell [{x}, {y}] is outside the {grid.width} x {grid.height} grid")
+    if grid.is_blocked((x, y)):
+        raise fields.fail(where, f"cell [{x}, {y}] is blocked")
+    return x, y
+
+
+def _parse_request(fields: _Fields, raw: Any, where: str, grid: Grid | None) -> RouteRequest:
+    robot = fields.mapping(raw, where, ROUTE_KEYS, {"name", "start", "goal"})
+    if grid is None:
+        raise fields.fail(where, "has 'start' and 'goal', which need a 'workspace'")
+    return RouteRequest(
+        name=fields.string(robot["name"], f"{where}: name"),
+        start=_parse_cell(fields, robot["start"], f"{where}: start", grid),
+        goal=_parse_cell(fields, robot["goal"], f"{where}: goal", grid),
+        speed=fields.number(robot.get("speed", 1.0), f"{where}: speed", positive=True),
+    )
+
+
+def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> Problem | Scenario:
+    """Validate parsed problem data; a ``workspace`` makes it a :class:`Scenario`."""
     fields = _Fields(Path(path))
     top = fields.mapping(data, "", PROBLEM_KEYS, {"operators", "robots"})
     operators = fields.integer(top["operators"], "operators", minimum=0)
     switch_time = fields.number(top.get("switch_time", 0.0), "switch_time", minimum=0.0)
+    grid = _parse_workspace(fields, top["workspace"], Path(path).parent) if "workspace" in top else None
     raw_robots = fields.sequence(top["robots"], "robots")
     if not raw_robots:
         raise fields.fail("robots", "must list at least one robot")
-    robots = [_parse_robot(fields, raw, _robot_label(i, raw), ROBOT_KEYS) for i, raw in enumerate(raw_robots)]
+    robots: list[Robot | RouteRequest] = []
+    for i, raw in enumerate(raw_robots):
+        where = _robot_label(i, raw)
+        routed = isinstance(raw, Mapping) and ("start" in raw or "goal" in raw)
+        fixed = isinstance(raw, Mapping) and ("length" in raw or "critical" in raw)
+        if routed and fixed:
+            raise fields.fail(where, "give either 'start' and 'goal' or 'length' and 'critical', not both")
+        robots.append(_parse_request(fields, raw, where, grid) if routed else _parse_robot(fields, raw, where, ROBOT_KEYS))
     _unique_names(fields, robots)
+    if grid is not None:
+        return Scenario(operators=operators, switch_time=switch_time, grid=grid, robots=tuple(robots))
     return Problem(operators=operators, robots=tuple(robots), switch_time=switch_time)
 
 
-def load_problem(path: str | os.PathLike[str]) -> Problem:
-    """Read and validate a problem file (YAML, or JSON by extension).
+def load_problem(path: str | os.PathLike[str]) -> Problem | Scenario:
+    """Read and validate a problem file (YAML, or JSON by extension); with a ``workspace``
+    it is a :class:`Scenario` whose robots still need routes.
 
     Raises
     ------
@@ -235,12 +308,15 @@ def problem_to_data(problem: Problem) -> dict[str, Any]:
 
 
 def _robot_to_data(robot: Robot) -> dict[str, Any]:
-    return {
+    data = {
         "name": robot.name,
         "length": robot.length,
         "speed": robot.speed,
         "critical": [[s, f] for s, f in robot.critical],
     }
+    if robot.path is not None:
+        data["path"] = [[x, y] for x, y in robot.path]
+    return data
 
 
 def plan_to_data(plan: Plan) -> dict[str, Any]:
@@ -286,7 +362,15 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
     robots, policies = [], []
     for i, raw in enumerate(fields.sequence(top["robots"], "robots")):
         where = _robot_label(i, raw)
-        robots.append(_parse_robot(fields, raw, where, PLAN_ROBOT_KEYS))
+        robot = _parse_robot(fields, raw, where, PLAN_ROBOT_KEYS)
+        if "path" in raw:
+            cells = []
+            for k, cell in enumerate(fields.sequence(raw["path"], f"{where}: path")):
+                if not isinstance(cell, list) or len(cell) != 2:
+                    raise fields.fail(f"{where}: path[{k}]", f"must be a cell [x, y], not {_kind(cell)}")
+                cells.append(tuple(fields.integer(v, f"{where}: path[{k}]", minimum=0) for v in cell))
+            robot = Robot(robot.name, robot.length, robot.speed, robot.critical, tuple(cells))
+        robots.append(robot)
         if "policy" not in raw:
             raise fields.fail(where, "missing key 'policy'")
         policies.append(_parse_policy(fields, raw["policy"], f"{where}: policy"))

@@ -9,6 +9,7 @@ from typing import Any, Literal
 
 Segment = tuple[float, float]
 Breakpoint = tuple[float, float]
+Cell = tuple[int, int]  # (x, y) on a grid: x to the right, y down
 PlanStatus = Literal["optimal", "feasible"]
 PLAN_STATUSES: tuple[str, ...] = ("optimal", "feasible")
 
@@ -34,13 +35,15 @@ def merge_segments(segments: Sequence[Sequence[float]]) -> tuple[Segment, ...]:
 class Robot:
     """A robot driving a fixed trajectory of ``length`` at up to ``speed``.
 
-    ``critical`` holds the merged, sorted critical segments [s, f] of the trajectory.
+    ``critical`` holds the merged, sorted critical segments [s, f] of the trajectory. A
+    robot routed through a grid workspace also carries its ``path`` of cells.
     """
 
     name: str
     length: float
     speed: float = 1.0
     critical: tuple[Segment, ...] = ()
+    path: tuple[Cell, ...] | None = None
 
     @property
     def travel_time(self) -> float:
@@ -65,6 +68,27 @@ class Problem:
     def critical_robots(self) -> tuple[Robot, ...]:
         """The robots that need an operator at some point."""
         return tuple(r for r in self.robots if r.critical)
+
+
+@dataclass(frozen=True)
+class RouteRequest:
+    """A robot of a workspace problem that still needs a route: from ``start`` to ``goal``."""
+
+    name: str
+    start: Cell
+    goal: Cell
+    speed: float = 1.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A workspace problem (the paper's Problem 2): a grid, operators, and robots that are
+    route requests or fixed trajectories. Routing it gives a :class:`Problem`."""
+
+    operators: int
+    switch_time: float
+    grid: Any  # workspace.grid.Grid (kept untyped here so that model imports nothing else)
+    robots: tuple[RouteRequest | Robot, ...]
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ def parse_map(text: str, source: str = "<map>", connectivity: int = 8) -> Grid:
     if header.get("type", "octile") != "octile":
         raise InputError(f"{source}: map type {header['type']!r} is not supported (only 'octile')")
     height, width = int(header["height"]), int(header["width"])
-    body = [line for line in lines[row + 1 :]]
+    body = lines[row + 1 :]
     while body and not body[-1].strip():
         body.pop()
     if len(body) != height:

@@ -1,0 +1,32 @@
+"""Routes for a scenario's robots, turning it into a scheduling problem."""
+
+from __future__ import annotations
+
+from ..errors import InfeasibleError
+from ..model import Problem, Robot, RouteRequest, Scenario
+from .astar import shortest_path
+from .critical import critical_segments
+
+
+def route(scenario: Scenario, request: RouteRequest) -> Robot:
+    """The robot driving ``request``'s shortest path, with the path's critical segments.
+
+    Raises
+    ------
+    InfeasibleError
+        When no path joins the start and the goal.
+    """
+    path = shortest_path(scenario.grid, request.start, request.goal)
+    if path is None:
+        raise InfeasibleError(
+            f"infeasible: robot {request.name} has no route from {list(request.start)} to {list(request.goal)} "
+            "(blocked cells cut them apart)"
+        )
+    length, critical = critical_segments(scenario.grid, path)
+    return Robot(request.name, length, request.speed, critical, tuple(path))
+
+
+def shortest_routes(scenario: Scenario) -> Problem:
+    """Every robot on its shortest path (``--replan none``): robots will wait for operators."""
+    robots = tuple(route(scenario, r) if isinstance(r, RouteRequest) else r for r in scenario.robots)
+    return Problem(scenario.operators, robots, scenario.switch_time)
