@@ -15,7 +15,7 @@ from .check import check_plan
 from .errors import AttnplanError, InputError
 from .io import load_plan, load_problem, write_plan, write_tree
 from .model import Plan, Progress, Scenario
-from .workspace.routing import shortest_routes
+from .workspace.replan import REPLAN_MODES, replan
 from .planner import SOLVERS, solve
 
 # Robots listed one per line in the summary up to this many (more with --table).
@@ -109,8 +109,6 @@ SOLVER_OPTIONS = {
 
 def cmd_solve(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
-    if isinstance(problem, Scenario):
-        problem = shortest_routes(problem)  # --replan none: robots wait for operators
     for target in (args.output, args.save_tree):
         if target is not None and _same_file(Path(args.problem), Path(target)):
             raise InputError(f"{target}: is the problem file itself; refusing to overwrite it")
@@ -129,7 +127,15 @@ def cmd_solve(args: argparse.Namespace) -> int:
         options["on_tree"] = lambda tree, path: write_tree(tree, names, path, args.save_tree)
     if not args.quiet:
         options["progress"] = ProgressPrinter(sys.stderr)
-    plan = solve(problem, args.solver, **options)
+    if isinstance(problem, Scenario):
+        if args.solver in ("rrt", "lattice") and args.replan != "none":
+            raise InputError(f"--replan {args.replan} schedules with exact, greedy or auto, not {args.solver}")
+        scheduling = {k: v for k, v in options.items() if k not in ("time_limit", "seed", "progress")}
+        if scheduling:
+            raise InputError("solver-specific options do not apply to workspace problems yet")
+        plan = replan(problem, args.replan, solver=args.solver, time_limit=args.time_limit, seed=args.seed, progress=options.get("progress"))
+    else:
+        plan = solve(problem, args.solver, **options)
     if args.output is not None:
         write_plan(plan, args.output)
     if not args.quiet:
@@ -138,6 +144,12 @@ def cmd_solve(args: argparse.Namespace) -> int:
             print(f"plan written to {args.output}")
         if args.save_tree is not None:
             print(f"tree written to {args.save_tree}")
+        if "replan" in plan.stats:
+            moved = [name for name, r in plan.stats["robots"].items() if r["replanned"]]
+            print(
+                f"re-planning ({plan.stats['replan']}): makespan {plan.stats['makespan_without_replanning']:.3f} -> {plan.makespan:.3f}, "
+                f"saved {plan.stats['time_saved']:.3f}; re-routed: {', '.join(moved) if moved else 'none'}"
+            )
     return 0
 
 
@@ -181,8 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
     solve_parser.add_argument("--save-tree", metavar="FILE", help="rrt: write the tree (JSON) for plotting")
     solve_parser.add_argument("--resolution", type=_positive_float, help="lattice: cut every this many length units (default 1)")
     solve_parser.add_argument(
-        "--replan", choices=("none",), default="none",
-        help="workspace problems: none = shortest paths, robots wait for operators (re-planning modes are to come)",
+        "--replan", choices=REPLAN_MODES, default="joint",
+        help="workspace problems: none = shortest paths, robots wait for operators; joint (default) = re-route robots "
+        "around dangerous regions when that ends the mission earlier",
     )
     solve_parser.add_argument("--table", action="store_true", help="list every robot in the summary, however many")
     solve_parser.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")

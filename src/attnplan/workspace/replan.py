@@ -1,0 +1,102 @@
+"""Re-planning routes around dangerous regions instead of waiting for an operator (Problem 2).
+
+``none``: shortest paths, then schedule. ``joint`` (ours): iterated best response: each robot
+in turn, latest finisher first, gets the SIPP route that arrives earliest given the other
+robots' stays in the current plan; the mission is re-scheduled with that route and the route
+is kept when the makespan improves. Rounds repeat while one improves. It starts from
+``none``'s plan, so it is never worse.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import replace
+
+from ..check import check_plan
+from ..errors import PlanCheckError
+from ..model import Plan, Problem, Progress, Robot, RouteRequest, Scenario
+from ..planner import solve
+from .critical import critical_segments
+from .routing import shortest_routes
+from .sipp import free_intervals, sipp_path
+
+logger = logging.getLogger(__name__)
+
+REPLAN_MODES = ("none", "joint")
+
+
+def _checked(scenario: Scenario, plan: Plan) -> Plan:
+    violations = check_plan(scenario, plan)
+    if violations:
+        listing = "; ".join(str(v) for v in violations[:5])
+        raise PlanCheckError(f"internal error: a re-planned plan fails the checker ({listing}); please report this bug")
+    return plan
+
+
+def replan(
+    scenario: Scenario,
+    mode: str = "joint",
+    *,
+    solver: str = "auto",
+    time_limit: float = 10.0,
+    seed: int = 0,
+    progress: Callable[[Progress], None] | None = None,
+) -> Plan:
+    """Route and schedule ``scenario``; ``mode`` is one of :data:`REPLAN_MODES`.
+
+    The plan's stats record the makespan without re-planning, the time saved, and per robot
+    whether it was re-planned and how much earlier it finishes.
+    """
+    started = time.monotonic()
+    problem = shortest_routes(scenario)
+    share = time_limit if mode == "none" else max(0.5, time_limit / 4)
+    base = solve(problem, solver, time_limit=share, seed=seed, progress=progress)
+    best_problem, best = problem, base
+    rounds = 0
+    if mode == "joint":
+        best_problem, best, rounds = _best_response(scenario, problem, base, solver, seed, started + time_limit)
+    finish_before = {r.name: p.finish_time for r, p in zip(base.robots, base.policies, strict=True)}
+    per_robot = {}
+    for old, new, policy in zip(problem.robots, best_problem.robots, best.policies, strict=True):
+        per_robot[new.name] = {"replanned": old.path != new.path, "time_saved": round(finish_before[new.name] - policy.finish_time, 6)}
+    stats = {
+        **best.stats,
+        "seconds": round(time.monotonic() - started, 4),
+        "replan": mode,
+        "replan_rounds": rounds,
+        "makespan_without_replanning": base.makespan,
+        "time_saved": round(base.makespan - best.makespan, 6),
+        "robots": per_robot,
+    }
+    return _checked(scenario, replace(best, stats=stats))
+
+
+def _best_response(scenario: Scenario, problem: Problem, plan: Plan, solver: str, seed: int, deadline: float):
+    requests = {r.name: r for r in scenario.robots if isinstance(r, RouteRequest)}
+    rounds = 0
+    while time.monotonic() < deadline:
+        rounds += 1
+        improved = False
+        order = sorted(range(len(plan.robots)), key=lambda i: -plan.policies[i].finish_time)
+        for i in order:
+            robot = problem.robots[i]
+            request = requests.get(robot.name)
+            if request is None or time.monotonic() >= deadline:
+                continue
+            others = [(a.start, a.end) for a in plan.attention if a.robot != robot.name]
+            timed = sipp_path(scenario.grid, request.start, request.goal, free_intervals(others, scenario.operators), speed=request.speed)
+            if timed is None or timed.cells == robot.path:
+                continue
+            length, critical = critical_segments(scenario.grid, timed.cells)
+            routed = Robot(robot.name, length, robot.speed, critical, timed.cells)
+            candidate_problem = replace(problem, robots=problem.robots[:i] + (routed,) + problem.robots[i + 1 :])
+            remaining = max(0.2, min(5.0, deadline - time.monotonic()))
+            candidate = solve(candidate_problem, solver, time_limit=remaining, seed=seed)
+            if candidate.makespan < plan.makespan - 1e-9:
+                logger.debug("joint: %s re-routed, makespan %.3f -> %.3f", robot.name, plan.makespan, candidate.makespan)
+                problem, plan, improved = candidate_problem, candidate, True
+        if not improved:
+            break
+    return problem, plan, rounds

@@ -1,0 +1,86 @@
+"""SIPP against hand-worked cases and an independent timing check; joint re-planning."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from attnplan.check import check_plan
+from attnplan.workspace.astar import shortest_path
+from attnplan.workspace.generate import random_scenario
+from attnplan.workspace.grid import empty_grid, path_length, with_rectangles
+from attnplan.workspace.replan import replan
+from attnplan.workspace.sipp import free_intervals, sipp_path
+
+
+def danger_stays(grid, timed):
+    """Independently: the time intervals the robot spends over dangerous cells."""
+    cells, dep = timed.cells, timed.departures
+    arrive = [0.0] + [dep[k] + (math.sqrt(2) if cells[k][0] != cells[k + 1][0] and cells[k][1] != cells[k + 1][1] else 1.0) for k in range(len(cells) - 1)]
+    stays, current = [], None
+    for k, cell in enumerate(cells):
+        if grid.is_dangerous(cell):
+            enter = 0.0 if k == 0 else (dep[k - 1] + arrive[k]) / 2
+            leave = arrive[k] if k == len(cells) - 1 else (dep[k] + arrive[k + 1]) / 2
+            current = (current[0], leave) if current else (enter, leave)
+        elif current:
+            stays.append(current)
+            current = None
+    if current:
+        stays.append(current)
+    return stays
+
+
+def test_free_sipp_is_a_star():
+    grid = with_rectangles(empty_grid(12, 8), obstacles=[[5, 0, 5, 5]], dangerous=[[8, 0, 9, 7]])
+    timed = sipp_path(grid, (0, 0), (11, 7), [(0.0, math.inf)])
+    assert timed.arrival == pytest.approx(path_length(shortest_path(grid, (0, 0), (11, 7))))
+
+
+def test_sipp_waits_at_the_boundary_for_a_free_operator():
+    # A 1-wide corridor whose cells 3..4 are dangerous; the operator is busy until t = 10.
+    grid = with_rectangles(empty_grid(8, 1, 4), dangerous=[[3, 0, 4, 0]])
+    timed = sipp_path(grid, (0, 0), (7, 0), [(10.0, math.inf)])
+    # The robot waits in cell 2 until 9.5, enters the danger halfway along the edge at 10.
+    assert timed.cells == tuple((x, 0) for x in range(8))
+    assert timed.departures[2] == pytest.approx(9.5)
+    assert timed.arrival == pytest.approx(9.5 + 5)
+    assert danger_stays(grid, timed) == [pytest.approx((10.0, 12.0))]
+
+
+def test_sipp_detours_when_waiting_costs_more():
+    # Danger blocks the straight row; a detour around it costs a few cells, waiting 50 s.
+    grid = with_rectangles(empty_grid(9, 5), dangerous=[[4, 0, 4, 2]])
+    timed = sipp_path(grid, (0, 1), (8, 1), [(50.0, math.inf)])
+    assert not any(grid.is_dangerous(c) for c in timed.cells)
+    assert timed.arrival < 20
+
+
+def test_sipp_stays_fit_in_the_free_intervals():
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        scenario = random_scenario(1, 1, rng=rng, width=20, height=20)
+        request = scenario.robots[0]
+        busy = sorted(rng.uniform(0, 40, (3, 2)).tolist())
+        free = free_intervals([(min(a, b), max(a, b)) for a, b in busy], 1)
+        timed = sipp_path(scenario.grid, request.start, request.goal, free)
+        if timed is None:
+            continue
+        for enter, leave in danger_stays(scenario.grid, timed):
+            assert any(a - 1e-9 <= enter and leave <= b + 1e-9 for a, b in free), (enter, leave, free)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_joint_is_valid_and_never_worse_than_none(seed):
+    rng = np.random.default_rng(seed)
+    scenario = random_scenario(int(rng.integers(2, 5)), 1, rng=rng, width=24, height=24)
+    none = replan(scenario, "none", solver="auto", time_limit=5)
+    joint = replan(scenario, "joint", solver="auto", time_limit=5)
+    assert check_plan(scenario, none) == [] and check_plan(scenario, joint) == []
+    assert joint.makespan <= none.makespan + 1e-9
+    assert joint.stats["makespan_without_replanning"] == pytest.approx(none.makespan)
+    saved = joint.stats["time_saved"]
+    assert saved == pytest.approx(none.makespan - joint.makespan, abs=1e-5)
+    assert set(joint.stats["robots"]) == {r.name for r in scenario.robots}
