@@ -96,7 +96,7 @@ def test_moving_ai_map_relative_to_the_problem_file(tmp_path):
 def test_corridor_end_to_end(tmp_path, capsys):
     out = tmp_path / "plan.json"
     assert main(["solve", str(CORRIDOR), "-o", str(out), "--replan", "none"]) == 0
-    assert "status optimal" in capsys.readouterr().out
+    assert "schedule for these routes optimal" in capsys.readouterr().out
     plan = load_plan(out)
     assert all(r.path and r.path[0][0] == 0 and r.path[-1][0] == 19 for r in plan.robots)
     assert main(["check", str(CORRIDOR), str(out)]) == 0

@@ -8,12 +8,15 @@ import os
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 from typing import TextIO
 
 from . import __version__
 from .check import check_plan
 from .errors import AttnplanError, InputError
-from .io import load_plan, load_problem, write_plan, write_tree
+from .io import load_plan, load_problem, write_data, write_plan, write_tree
+from .workspace.generate import random_scenario_data
 from .model import Plan, Progress, Scenario
 from .workspace.replan import REPLAN_MODES, replan
 from .planner import SOLVERS, solve
@@ -148,7 +151,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
             moved = [name for name, r in plan.stats["robots"].items() if r["replanned"]]
             print(
                 f"re-planning ({plan.stats['replan']}): makespan {plan.stats['makespan_without_replanning']:.3f} -> {plan.makespan:.3f}, "
-                f"saved {plan.stats['time_saved']:.3f}; re-routed: {', '.join(moved) if moved else 'none'}"
+                f"saved {plan.stats['time_saved']:.3f}; re-routed: {', '.join(moved) if moved else 'none'}; "
+                f"schedule for these routes {plan.stats['schedule_status']} (bound {plan.stats['schedule_lower_bound']:.3f})"
             )
     return 0
 
@@ -166,6 +170,31 @@ def cmd_check(args: argparse.Namespace) -> int:
         f"{args.plan}: valid plan for {len(plan.robots)} robots and {problem.operators} operator(s), "
         f"makespan {plan.makespan:.3f} ({plan.status})"
     )
+    return 0
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be WIDTHxHEIGHT, e.g. 40x40, not {text!r}") from None
+    if not (2 <= width <= 4096 and 2 <= height <= 4096):
+        raise argparse.ArgumentTypeError(f"width and height must be in 2..4096, not {text!r}")
+    return width, height
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    width, height = args.size
+    try:
+        data = random_scenario_data(
+            args.robots, args.operators, rng=np.random.default_rng(args.seed), width=width, height=height,
+            dangerous_regions=args.dangerous, obstacles=args.obstacles, connectivity=args.connectivity,
+        )
+    except ValueError as exc:
+        raise InputError(f"generate: {exc}") from None
+    write_data(data, args.output)
+    if not args.quiet:
+        print(f"scenario written to {args.output}: {args.robots} robots, {args.operators} operator(s), {width}x{height} grid")
     return 0
 
 
@@ -200,6 +229,18 @@ def build_parser() -> argparse.ArgumentParser:
     solve_parser.add_argument("--table", action="store_true", help="list every robot in the summary, however many")
     solve_parser.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     solve_parser.set_defaults(run=cmd_solve)
+
+    generate_parser = commands.add_parser("generate", help="write a random workspace scenario (the paper's Section V)")
+    generate_parser.add_argument("--robots", type=_positive_int, required=True)
+    generate_parser.add_argument("--operators", type=_number(int, lambda v: v >= 0, ">= 0"), required=True)
+    generate_parser.add_argument("--size", type=_size, default=(40, 40), metavar="WxH", help="grid size (default 40x40)")
+    generate_parser.add_argument("--dangerous", type=_number(int, lambda v: v >= 0, ">= 0"), default=4, help="dangerous rectangles (default 4)")
+    generate_parser.add_argument("--obstacles", type=_number(int, lambda v: v >= 0, ">= 0"), default=4, help="blocked rectangles (default 4)")
+    generate_parser.add_argument("--connectivity", type=int, choices=(4, 8), default=8)
+    generate_parser.add_argument("--seed", type=_seed, default=0)
+    generate_parser.add_argument("-o", "--output", required=True, help="scenario file to write (YAML, or JSON by extension)")
+    generate_parser.add_argument("-q", "--quiet", action="store_true")
+    generate_parser.set_defaults(run=cmd_generate)
 
     check_parser = commands.add_parser("check", help="verify a plan against its problem (exit 1 if invalid)")
     check_parser.add_argument("problem")

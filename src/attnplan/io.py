@@ -466,7 +466,11 @@ def write_plan(plan: Plan, path: str | os.PathLike[str]) -> None:
 
 def write_problem(problem: Problem, path: str | os.PathLike[str]) -> None:
     """Write a problem file atomically (JSON for ``.json``, YAML otherwise)."""
-    data = problem_to_data(problem)
+    write_data(problem_to_data(problem), path)
+
+
+def write_data(data: dict[str, Any], path: str | os.PathLike[str]) -> None:
+    """Write problem-file data atomically (JSON for ``.json``, YAML otherwise)."""
 
     def dump(handle: Any) -> None:
         if Path(path).suffix.lower() == ".json":

@@ -61,8 +61,14 @@ def replan(
     per_robot = {}
     for old, new, policy in zip(problem.robots, best_problem.robots, best.policies, strict=True):
         per_robot[new.name] = {"replanned": old.path != new.path, "time_saved": round(finish_before[new.name] - policy.finish_time, 6)}
+    # The scheduler's bound holds for the routes it was given, not for every route: over all
+    # routes only the shortest paths' travel times bound the makespan.
+    route_bound = max((r.travel_time for r in problem.robots), default=0.0)
+    optimal = best.makespan <= route_bound * (1 + 1e-9) + 1e-9
     stats = {
         **best.stats,
+        "schedule_lower_bound": best.lower_bound,
+        "schedule_status": best.status,
         "seconds": round(time.monotonic() - started, 4),
         "replan": mode,
         "replan_rounds": rounds,
@@ -70,7 +76,13 @@ def replan(
         "time_saved": round(base.makespan - best.makespan, 6),
         "robots": per_robot,
     }
-    return _checked(scenario, replace(best, stats=stats))
+    plan = replace(
+        best,
+        lower_bound=best.makespan if optimal else min(route_bound, best.makespan),
+        status="optimal" if optimal else "feasible",
+        stats=stats,
+    )
+    return _checked(scenario, plan)
 
 
 def _best_response(scenario: Scenario, problem: Problem, plan: Plan, solver: str, seed: int, deadline: float):
@@ -94,7 +106,8 @@ def _best_response(scenario: Scenario, problem: Problem, plan: Plan, solver: str
             candidate_problem = replace(problem, robots=problem.robots[:i] + (routed,) + problem.robots[i + 1 :])
             remaining = max(0.2, min(5.0, deadline - time.monotonic()))
             candidate = solve(candidate_problem, solver, time_limit=remaining, seed=seed)
-            if candidate.makespan < plan.makespan - 1e-9:
+            # Gains of a few milliseconds come from rounding in the scaled model, not from routes.
+            if candidate.makespan < plan.makespan - max(1e-2, 1e-4 * plan.makespan):
                 logger.debug("joint: %s re-routed, makespan %.3f -> %.3f", robot.name, plan.makespan, candidate.makespan)
                 problem, plan, improved = candidate_problem, candidate, True
         if not improved:
