@@ -11,6 +11,7 @@ from attnplan.check import check_plan
 from attnplan.workspace.astar import shortest_path
 from attnplan.workspace.generate import random_scenario
 from attnplan.workspace.grid import empty_grid, path_length, with_rectangles
+from attnplan.workspace.paper import time_augmented_astar
 from attnplan.workspace.replan import replan
 from attnplan.workspace.sipp import free_intervals, sipp_path
 
@@ -84,3 +85,24 @@ def test_joint_is_valid_and_never_worse_than_none(seed):
     saved = joint.stats["time_saved"]
     assert saved == pytest.approx(none.makespan - joint.makespan, abs=1e-5)
     assert set(joint.stats["robots"]) == {r.name for r in scenario.robots}
+
+
+@pytest.mark.parametrize("mode", ["paper", "sipp"])
+def test_algorithm4_modes_are_valid_and_keep_only_improvements(mode):
+    rng = np.random.default_rng(11)
+    scenario = random_scenario(4, 1, rng=rng, width=24, height=24)
+    plan = replan(scenario, mode, solver="auto", time_limit=8, samples=3000)
+    assert check_plan(scenario, plan) == []
+    assert plan.stats["replan"] == mode
+    assert plan.makespan <= plan.stats["makespan_without_replanning"] + 1e-9
+    if mode == "paper":
+        assert plan.solver == "rrt"
+
+
+def test_time_augmented_astar_avoids_danger_only_when_unsupervised():
+    grid = with_rectangles(empty_grid(9, 5), dangerous=[[4, 0, 4, 2]])
+    straight = time_augmented_astar(grid, (0, 1), (8, 1), [])
+    assert any(grid.is_dangerous(c) for c in straight)
+    around = time_augmented_astar(grid, (0, 1), (8, 1), [(0.0, 100.0)])
+    assert not any(grid.is_dangerous(c) for c in around)
+    assert path_length(around) > path_length(straight)

@@ -1,10 +1,13 @@
 """Re-planning routes around dangerous regions instead of waiting for an operator (Problem 2).
 
-``none``: shortest paths, then schedule. ``joint`` (ours): iterated best response: each robot
-in turn, latest finisher first, gets the SIPP route that arrives earliest given the other
-robots' stays in the current plan; the mission is re-scheduled with that route and the route
-is kept when the makespan improves. Rounds repeat while one improves. It starts from
-``none``'s plan, so it is never worse.
+``none``: shortest paths, then schedule. ``paper``: the paper's Algorithm 4 with its
+time-augmented A* and Attention RRT* as the judge (``paper.py``). ``sipp``: the same outer
+loop with SIPP as ``replan`` and the scheduler as the judge. ``joint`` (ours): the ``sipp`` loop, then iterated best
+response: each robot in turn, latest finisher first, gets the SIPP route that arrives
+earliest given the other robots' stays in the current plan; the mission is re-scheduled with
+that route and the route is kept when the makespan improves. Rounds repeat while one
+improves. Every step keeps a plan only when it is no worse, so ``joint`` is never worse than
+``none`` or ``sipp``.
 """
 
 from __future__ import annotations
@@ -20,11 +23,12 @@ from ..model import Plan, Problem, Progress, Robot, RouteRequest, Scenario
 from ..planner import solve
 from .critical import critical_segments
 from .routing import shortest_routes
+from .paper import algorithm4, paper_reroute, sipp_reroute
 from .sipp import free_intervals, sipp_path
 
 logger = logging.getLogger(__name__)
 
-REPLAN_MODES = ("none", "joint")
+REPLAN_MODES = ("none", "paper", "sipp", "joint")
 
 
 def _checked(scenario: Scenario, plan: Plan) -> Plan:
@@ -42,21 +46,40 @@ def replan(
     solver: str = "auto",
     time_limit: float = 10.0,
     seed: int = 0,
+    samples: int = 25_000,
     progress: Callable[[Progress], None] | None = None,
 ) -> Plan:
     """Route and schedule ``scenario``; ``mode`` is one of :data:`REPLAN_MODES`.
+
+    ``solver`` schedules (``paper`` always uses Attention RRT* with ``samples`` samples, as
+    the paper does).
 
     The plan's stats record the makespan without re-planning, the time saved, and per robot
     whether it was re-planned and how much earlier it finishes.
     """
     started = time.monotonic()
+    deadline = started + time_limit
     problem = shortest_routes(scenario)
     share = time_limit if mode == "none" else max(0.5, time_limit / 4)
-    base = solve(problem, solver, time_limit=share, seed=seed, progress=progress)
+
+    def judge(candidate: Problem) -> Plan:
+        budget = max(0.2, min(share, deadline - time.monotonic()))
+        if mode == "paper":
+            return solve(candidate, "rrt", time_limit=budget, seed=seed, samples=samples)
+        return solve(candidate, solver, time_limit=budget, seed=seed, progress=progress if candidate is problem else None)
+
+    base = judge(problem)
     best_problem, best = problem, base
     rounds = 0
+    if mode in ("paper", "sipp", "joint"):
+        reroute = paper_reroute(scenario) if mode == "paper" else sipp_reroute(scenario)
+        # joint starts from the sipp loop's answer (given half the time), then lets every
+        # robot respond in turn to all the others.
+        loop_deadline = deadline if mode != "joint" else started + time_limit / 2
+        best_problem, best, rounds = algorithm4(scenario, problem, reroute=reroute, judge=judge, deadline=loop_deadline, first=base)
     if mode == "joint":
-        best_problem, best, rounds = _best_response(scenario, problem, base, solver, seed, started + time_limit)
+        best_problem, best, more = _best_response(scenario, best_problem, best, solver, seed, deadline)
+        rounds += more
     finish_before = {r.name: p.finish_time for r, p in zip(base.robots, base.policies, strict=True)}
     per_robot = {}
     for old, new, policy in zip(problem.robots, best_problem.robots, best.policies, strict=True):
