@@ -198,6 +198,26 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_table1(args: argparse.Namespace) -> int:
+    from .experiments.table1 import describe, run_table1, write_table1
+
+    folder = Path(args.output)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: folder does not exist")
+    started = time.monotonic()
+    say = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    cells = run_table1(
+        environments=args.environments, robots=tuple(args.robots), operators=tuple(args.operators), size=args.size,
+        samples=args.samples, time_limit=args.time_limit, seed=args.seed, progress=say,
+    )
+    note = describe(args.environments, args.samples, args.time_limit, args.seed, args.size, time.monotonic() - started)
+    md, table_csv = write_table1(cells, folder, note=note)
+    if not args.quiet:
+        print(md.read_text())
+        print(f"written: {md}, {table_csv}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="attnplan",
@@ -241,6 +261,20 @@ def build_parser() -> argparse.ArgumentParser:
     generate_parser.add_argument("-o", "--output", required=True, help="scenario file to write (YAML, or JSON by extension)")
     generate_parser.add_argument("-q", "--quiet", action="store_true")
     generate_parser.set_defaults(run=cmd_generate)
+
+    experiment_parser = commands.add_parser("experiment", help="run an experiment protocol")
+    experiments = experiment_parser.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
+    table1 = experiments.add_parser("table1", help="the paper's Table I: re-planning savings over 2/4/8 robots and 1/2/4/8 operators")
+    table1.add_argument("--environments", type=_positive_int, default=10, help="random environments per cell (default 10, the paper's)")
+    table1.add_argument("--robots", type=_positive_int, nargs="+", default=[2, 4, 8])
+    table1.add_argument("--operators", type=_positive_int, nargs="+", default=[1, 2, 4, 8])
+    table1.add_argument("--size", type=_size, default=(40, 40), metavar="WxH")
+    table1.add_argument("--samples", type=_positive_int, default=25_000, help="Attention RRT* samples (default 25000, the paper's)")
+    table1.add_argument("--time-limit", type=_positive_float, default=10.0, metavar="S", help="seconds per scheduling call")
+    table1.add_argument("--seed", type=_seed, default=0)
+    table1.add_argument("-o", "--output", default=".", help="folder for table1.md and table1.csv (default: here)")
+    table1.add_argument("-q", "--quiet", action="store_true")
+    table1.set_defaults(run=cmd_table1)
 
     check_parser = commands.add_parser("check", help="verify a plan against its problem (exit 1 if invalid)")
     check_parser.add_argument("problem")

@@ -19,7 +19,7 @@ from ortools.sat.python import cp_model
 from ..bounds import best_lower_bound, problem_lower_bound
 from ..errors import InputError, NoPlanFoundError
 from ..model import Plan, Problem, Progress
-from .greedy import Dispatch, greedy_schedule
+from .greedy import Dispatch, greedy_schedule, serial_schedule
 from .jobs import JobChains, ScaledChains, choose_scale, job_chains, require_operators, scale_chains
 from .plans import plan_from_starts
 
@@ -243,6 +243,13 @@ def solve_exact(
     # The plain model (no redundant bound) reports CP-SAT's own proof only, as a baseline should.
     bound = max(real_bound.value, scaled.real_bound(proven)) if redundant_bound else scaled.real_bound(proven)
     starts = [[s / scaled.scale for s in row] for row in int_starts]
+    if scaled.dilation > 0 and operators is None:
+        # Rounding durations up left slack in real time: start every stay as early as the
+        # solution's order of stays allows, in real seconds (never later than before).
+        order = sorted(((i, j) for i, row in enumerate(starts) for j in range(len(row))), key=lambda ij: (starts[ij[0]][ij[1]], ij))
+        tightened = serial_schedule(real, order)
+        if tightened.makespan < max(real.finish_time(i, starts[i]) for i in range(real.robot_count)):
+            starts = [list(row) for row in tightened.starts]
     return plan_from_starts(
         problem,
         starts,
