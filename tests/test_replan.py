@@ -101,8 +101,8 @@ def test_algorithm4_modes_are_valid_and_keep_only_improvements(mode):
 
 def test_time_augmented_astar_avoids_danger_only_when_unsupervised():
     grid = with_rectangles(empty_grid(9, 5), dangerous=[[4, 0, 4, 2]])
-    straight = time_augmented_astar(grid, (0, 1), (8, 1), [])
+    straight, _ = time_augmented_astar(grid, (0, 1), (8, 1), [])
     assert any(grid.is_dangerous(c) for c in straight)
-    around = time_augmented_astar(grid, (0, 1), (8, 1), [(0.0, 100.0)])
+    around, _ = time_augmented_astar(grid, (0, 1), (8, 1), [(0.0, 100.0)])
     assert not any(grid.is_dangerous(c) for c in around)
     assert path_length(around) > path_length(straight)

@@ -28,9 +28,13 @@ from .sipp import free_intervals, sipp_path
 Interval = tuple[float, float]
 
 
-def time_augmented_astar(grid: Grid, start: Cell, goal: Cell, unsupervised: list[Interval], *, speed: float = 1.0) -> list[Cell] | None:
+def time_augmented_astar(grid: Grid, start: Cell, goal: Cell, unsupervised: list[Interval], *, speed: float = 1.0) -> tuple[list[Cell] | None, int]:
     """The paper's ``replan``: A* whose nodes carry their arrival time; a dangerous neighbour
-    reached at a time inside ``unsupervised`` is treated as an obstacle. No waiting."""
+    reached at a time inside ``unsupervised`` is treated as an obstacle. No waiting.
+
+    Returns the path (None if none) and the number of expansions. Only arrival times at cell
+    centres are tested, as in the paper, so a stay may still overlap ``unsupervised``.
+    """
 
     def h(cell: Cell) -> float:
         dx, dy = abs(goal[0] - cell[0]), abs(goal[1] - cell[1])
@@ -40,6 +44,7 @@ def time_augmented_astar(grid: Grid, start: Cell, goal: Cell, unsupervised: list
     parent: dict[Cell, Cell] = {}
     counter = itertools.count()
     queue = [(h(start), next(counter), 0.0, start)]
+    expansions = 0
     while queue:
         _, _, t, cell = heapq.heappop(queue)
         if t > best[cell]:
@@ -48,7 +53,8 @@ def time_augmented_astar(grid: Grid, start: Cell, goal: Cell, unsupervised: list
             path = [cell]
             while path[-1] in parent:
                 path.append(parent[path[-1]])
-            return path[::-1]
+            return path[::-1], expansions
+        expansions += 1
         for dx, dy in grid.moves():
             nxt = (cell[0] + dx, cell[1] + dy)
             if not grid.step_allowed(cell, nxt):
@@ -60,7 +66,7 @@ def time_augmented_astar(grid: Grid, start: Cell, goal: Cell, unsupervised: list
                 best[nxt] = arrive
                 parent[nxt] = cell
                 heapq.heappush(queue, (arrive + h(nxt), next(counter), arrive, nxt))
-    return None
+    return None, expansions
 
 
 def _first_obstacle(space: cs.CoordinationSpace, beyond: float) -> tuple[float, float, list[tuple[int, float, float]]] | None:
@@ -138,7 +144,7 @@ def algorithm4(
 
 
 def paper_reroute(scenario: Scenario) -> Callable[[RouteRequest, list[Interval]], list[Cell] | None]:
-    return lambda request, unsupervised: time_augmented_astar(scenario.grid, request.start, request.goal, unsupervised, speed=request.speed)
+    return lambda request, unsupervised: time_augmented_astar(scenario.grid, request.start, request.goal, unsupervised, speed=request.speed)[0]
 
 
 def sipp_reroute(scenario: Scenario) -> Callable[[RouteRequest, list[Interval]], list[Cell] | None]:
