@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -21,6 +22,11 @@ class Grid:
     blocked: np.ndarray    # bool (height, width): no robot may enter
     dangerous: np.ndarray  # bool (height, width): passable only under supervision
     connectivity: int = 8
+
+    @cached_property
+    def rows(self) -> tuple[list[list[bool]], list[list[bool]]]:
+        """(blocked, dangerous) as nested lists: Python-level searches index them much faster."""
+        return self.blocked.tolist(), self.dangerous.tolist()
 
     def inside(self, cell: Cell) -> bool:
         x, y = cell

@@ -36,9 +36,14 @@ def time_augmented_astar(grid: Grid, start: Cell, goal: Cell, unsupervised: list
     centres are tested, as in the paper, so a stay may still overlap ``unsupervised``.
     """
 
+    blocked, danger = grid.rows
+    width, height = grid.width, grid.height
+    moves = [(dx, dy, (SQRT2 if dx and dy else 1.0) / speed) for dx, dy in grid.moves()]
+    octile = grid.connectivity == 8
+
     def h(cell: Cell) -> float:
         dx, dy = abs(goal[0] - cell[0]), abs(goal[1] - cell[1])
-        return (max(dx, dy) - min(dx, dy) + SQRT2 * min(dx, dy)) / speed if grid.connectivity == 8 else (dx + dy) / speed
+        return (max(dx, dy) - min(dx, dy) + SQRT2 * min(dx, dy)) / speed if octile else (dx + dy) / speed
 
     best = {start: 0.0}
     parent: dict[Cell, Cell] = {}
@@ -55,13 +60,17 @@ def time_augmented_astar(grid: Grid, start: Cell, goal: Cell, unsupervised: list
                 path.append(parent[path[-1]])
             return path[::-1], expansions
         expansions += 1
-        for dx, dy in grid.moves():
-            nxt = (cell[0] + dx, cell[1] + dy)
-            if not grid.step_allowed(cell, nxt):
+        x, y = cell
+        for dx, dy, step in moves:
+            nx, ny = x + dx, y + dy
+            if nx < 0 or ny < 0 or nx >= width or ny >= height or blocked[ny][nx]:
                 continue
-            arrive = t + (SQRT2 if dx and dy else 1.0) / speed
-            if grid.is_dangerous(nxt) and any(a <= arrive <= b for a, b in unsupervised):
+            if dx and dy and (blocked[y][nx] or blocked[ny][x]):
+                continue  # no corner cutting
+            arrive = t + step
+            if danger[ny][nx] and any(a <= arrive <= b for a, b in unsupervised):
                 continue
+            nxt = (nx, ny)
             if arrive < best.get(nxt, math.inf) - 1e-12:
                 best[nxt] = arrive
                 parent[nxt] = cell

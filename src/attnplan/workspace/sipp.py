@@ -73,12 +73,15 @@ def sipp_path(
     Returns None when no such path exists (within ``max_expansions``).
     """
     free = [iv for iv in free if iv[1] > iv[0]]
-    danger = grid.dangerous
-    moves = grid.moves()
+    blocked, danger = grid.rows
+    width, height = grid.width, grid.height
+    moves = [(dx, dy, (SQRT2 if dx and dy else 1.0) / speed) for dx, dy in grid.moves()]
+    gx, gy = goal
+    octile = grid.connectivity == 8
 
-    def h(cell: Cell) -> float:
-        dx, dy = abs(goal[0] - cell[0]), abs(goal[1] - cell[1])
-        if grid.connectivity == 4:
+    def h(x: int, y: int) -> float:
+        dx, dy = abs(gx - x), abs(gy - y)
+        if not octile:
             return (dx + dy) / speed
         return (max(dx, dy) - min(dx, dy) + SQRT2 * min(dx, dy)) / speed
 
@@ -88,41 +91,43 @@ def sipp_path(
                 return k
         return -1
 
-    # State: (cell, interval index or -1 for a safe cell). Value: earliest arrival.
-    start_state = (start, -1)
-    if danger[start[1], start[0]]:
-        k = interval_at(0.0)
-        if k < 0:
+    # State: (x, y, interval index or -1 for a safe cell). Value: earliest arrival.
+    k0 = -1
+    if danger[start[1]][start[0]]:
+        k0 = interval_at(0.0)
+        if k0 < 0:
             return None
-        start_state = (start, k)
+    start_state = (start[0], start[1], k0)
     best = {start_state: 0.0}
     parent: dict[tuple, tuple] = {}
     counter = itertools.count()
-    queue = [(h(start), next(counter), 0.0, start_state)]
+    queue = [(h(*start), next(counter), 0.0, start_state)]
     expansions = 0
     while queue:
         _, _, arrival, state = heapq.heappop(queue)
         if arrival > best.get(state, math.inf):
             continue
-        cell, k = state
-        if cell == goal:
+        x, y, k = state
+        if x == gx and y == gy:
             return _unwind(parent, state, arrival, expansions)
         expansions += 1
         if expansions > max_expansions:
             return None
         here_dangerous = k >= 0
-        for dx, dy in moves:
-            nxt = (cell[0] + dx, cell[1] + dy)
-            if not grid.step_allowed(cell, nxt):
+        for dx, dy, step in moves:
+            nx, ny = x + dx, y + dy
+            if nx < 0 or ny < 0 or nx >= width or ny >= height or blocked[ny][nx]:
                 continue
-            step = (SQRT2 if dx and dy else 1.0) / speed
-            there_dangerous = bool(danger[nxt[1], nxt[0]])
+            if dx and dy and (blocked[y][nx] or blocked[ny][x]):
+                continue  # no corner cutting
+            there_dangerous = danger[ny][nx]
+            at_goal = nx == gx and ny == gy
             options: list[tuple[float, int]] = []  # (departure, interval of the next state)
             if here_dangerous:
                 # No waiting: leave now; the stay goes on (or ends halfway along the edge).
                 end = free[k][1]
                 if there_dangerous:
-                    if arrival + step < end or (nxt == goal and arrival + step <= end):
+                    if arrival + step < end or (at_goal and arrival + step <= end):
                         options.append((arrival, k))
                 elif arrival + step / 2 <= end:
                     options.append((arrival, -1))
@@ -131,24 +136,24 @@ def sipp_path(
                 for j, (a, b) in enumerate(free):
                     depart = max(arrival, a - step / 2)
                     enter, reach = depart + step / 2, depart + step
-                    if enter < b and (reach < b or (nxt == goal and reach <= b)):
+                    if enter < b and (reach < b or (at_goal and reach <= b)):
                         options.append((depart, j))
             else:
                 options.append((arrival, -1))
             for depart, j in options:
-                state_next = (nxt, j)
+                state_next = (nx, ny, j)
                 t = depart + step
                 if t < best.get(state_next, math.inf) - 1e-12:
                     best[state_next] = t
                     parent[state_next] = (state, depart)
-                    heapq.heappush(queue, (t + h(nxt), next(counter), t, state_next))
+                    heapq.heappush(queue, (t + h(nx, ny), next(counter), t, state_next))
     return None
 
 
 def _unwind(parent: dict, state: tuple, arrival: float, expansions: int) -> TimedPath:
-    cells, departures = [state[0]], [arrival]
+    cells, departures = [(state[0], state[1])], [arrival]
     while state in parent:
         state, depart = parent[state]
-        cells.append(state[0])
+        cells.append((state[0], state[1]))
         departures.append(depart)
     return TimedPath(tuple(reversed(cells)), tuple(reversed(departures)), expansions)
