@@ -134,3 +134,12 @@ def test_check_catches_a_wrong_start(tmp_path, capsys):
 
     assert main(["check", str(CORRIDOR), str(tampered(tmp_path, elsewhere))]) == 1
     assert "path runs [0, 2]" in capsys.readouterr().out
+
+
+def test_solve_asks_for_routes_first():
+    from attnplan.errors import InputError
+
+    with pytest.raises(InputError, match="needs routes first"):
+        solve(load_problem(CORRIDOR), "exact")
+    with pytest.raises(InputError, match="unknown solver"):
+        solve(shortest_routes(load_problem(CORRIDOR)), "magic")

@@ -9,8 +9,8 @@ from collections.abc import Callable
 from typing import Any
 
 from .check import check_plan
-from .errors import PlanCheckError
-from .model import Plan, Problem, Progress
+from .errors import InputError, PlanCheckError
+from .model import Plan, Problem, Progress, Scenario
 from .scheduling.exact import solve_exact
 from .scheduling.greedy import solve_greedy
 from .scheduling.lattice import solve_lattice
@@ -74,6 +74,10 @@ def solve(problem: Problem, solver: str = "auto", **options: Any) -> Plan:
     PlanCheckError
         When the checker rejects the solver's plan: a bug in attnplan, never bad input.
     """
+    if isinstance(problem, Scenario):
+        raise InputError("a workspace problem needs routes first: use attnplan.workspace.replan.replan(scenario, mode)")
+    if solver not in SOLVERS:
+        raise InputError(f"unknown solver {solver!r}; choose one of {', '.join(sorted(SOLVERS))}")
     plan = SOLVERS[solver](problem, **options)
     violations = check_plan(problem, plan)
     if violations:
