@@ -9,7 +9,6 @@ crosses danger while no operator is free); and `--replan joint` for 16 robots.
 
 from __future__ import annotations
 
-import math
 import os
 import platform
 import statistics

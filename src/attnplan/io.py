@@ -17,6 +17,7 @@ from typing import Any
 import yaml
 
 from .errors import InputError
+from .files import read_bytes
 from .model import PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, RouteRequest, Scenario, merge_segments
 from .workspace.grid import Grid, empty_grid, with_rectangles
 from .workspace.movingai import load_map
@@ -61,14 +62,7 @@ def _reject_constant(name: str) -> float:
 def read_document(path: str | os.PathLike[str]) -> Any:
     """Read a YAML or JSON file (JSON when the name ends in ``.json``) into Python data."""
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a directory, not a file") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    raw = read_bytes(path)
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..files import read_bytes
 from .grid import Grid
 
 FREE, BLOCKED, DANGEROUS = set(".G"), set("@OT"), set("SW")
@@ -63,13 +64,7 @@ def load_map(path: str | os.PathLike[str], connectivity: int = 8) -> Grid:
     """Read a Moving AI ``.map`` file."""
     path = Path(path)
     try:
-        text = path.read_bytes().decode("ascii")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such map file") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a directory, not a map file") from None
+        text = read_bytes(path, "map file").decode("ascii")
     except UnicodeDecodeError:
         raise InputError(f"{path}: not a text map file") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
     return parse_map(text, str(path), connectivity)
