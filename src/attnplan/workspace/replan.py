@@ -18,7 +18,7 @@ from collections.abc import Callable
 from dataclasses import replace
 
 from ..check import check_plan
-from ..errors import PlanCheckError
+from ..errors import InputError, PlanCheckError
 from ..model import Plan, Problem, Progress, Robot, RouteRequest, Scenario
 from ..planner import solve
 from .critical import critical_segments
@@ -57,6 +57,8 @@ def replan(
     The plan's stats record the makespan without re-planning, the time saved, and per robot
     whether it was re-planned and how much earlier it finishes.
     """
+    if mode not in REPLAN_MODES:
+        raise InputError(f"unknown re-planning mode {mode!r}; choose one of {', '.join(REPLAN_MODES)}")
     started = time.monotonic()
     deadline = started + time_limit
     problem = shortest_routes(scenario)
