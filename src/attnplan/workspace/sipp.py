@@ -91,69 +91,81 @@ def sipp_path(
                 return k
         return -1
 
-    # State: (x, y, interval index or -1 for a safe cell). Value: earliest arrival.
+    # A state is a cell with its free interval (-1: a safe cell), packed into one integer
+    # key (dict lookups on ints are much faster than on tuples): (y * width + x) * K + k + 1.
+    K = len(free) + 1
     k0 = -1
     if danger[start[1]][start[0]]:
         k0 = interval_at(0.0)
         if k0 < 0:
             return None
-    start_state = (start[0], start[1], k0)
-    best = {start_state: 0.0}
-    parent: dict[tuple, tuple] = {}
+    start_key = (start[1] * width + start[0]) * K + k0 + 1
+    best = {start_key: 0.0}
+    parent: dict[int, tuple[int, float]] = {}
     counter = itertools.count()
-    queue = [(h(*start), next(counter), 0.0, start_state)]
+    queue = [(h(*start), next(counter), 0.0, start_key)]
     expansions = 0
+    goal_cell = gy * width + gx
     while queue:
-        _, _, arrival, state = heapq.heappop(queue)
-        if arrival > best.get(state, math.inf):
+        _, _, arrival, key = heapq.heappop(queue)
+        if arrival > best[key]:
             continue
-        x, y, k = state
-        if x == gx and y == gy:
-            return _unwind(parent, state, arrival, expansions)
+        cell, k = divmod(key, K)
+        k -= 1
+        if cell == goal_cell:
+            return _unwind(parent, key, arrival, expansions, width, K)
         expansions += 1
         if expansions > max_expansions:
             return None
-        here_dangerous = k >= 0
+        y, x = divmod(cell, width)
+        end = free[k][1] if k >= 0 else 0.0
         for dx, dy, step in moves:
             nx, ny = x + dx, y + dy
             if nx < 0 or ny < 0 or nx >= width or ny >= height or blocked[ny][nx]:
                 continue
             if dx and dy and (blocked[y][nx] or blocked[ny][x]):
                 continue  # no corner cutting
-            there_dangerous = danger[ny][nx]
+            base = (ny * width + nx) * K
             at_goal = nx == gx and ny == gy
-            options: list[tuple[float, int]] = []  # (departure, interval of the next state)
-            if here_dangerous:
-                # No waiting: leave now; the stay goes on (or ends halfway along the edge).
-                end = free[k][1]
-                if there_dangerous:
-                    if arrival + step < end or (at_goal and arrival + step <= end):
-                        options.append((arrival, k))
+            if k >= 0:
+                # No waiting over danger: leave now; the stay goes on, or ends halfway along the edge.
+                if danger[ny][nx]:
+                    if not (arrival + step < end or (at_goal and arrival + step <= end)):
+                        continue
+                    moves_to = ((arrival, base + k + 1),)
                 elif arrival + step / 2 <= end:
-                    options.append((arrival, -1))
-            elif there_dangerous:
+                    moves_to = ((arrival, base),)
+                else:
+                    continue
+            elif danger[ny][nx]:
                 # Wait here as needed, then enter the danger halfway along the edge inside a free interval.
+                moves_to = []
                 for j, (a, b) in enumerate(free):
-                    depart = max(arrival, a - step / 2)
-                    enter, reach = depart + step / 2, depart + step
-                    if enter < b and (reach < b or (at_goal and reach <= b)):
-                        options.append((depart, j))
+                    depart = arrival if arrival > a - step / 2 else a - step / 2
+                    reach = depart + step
+                    if depart + step / 2 < b and (reach < b or (at_goal and reach <= b)):
+                        moves_to.append((depart, base + j + 1))
             else:
-                options.append((arrival, -1))
-            for depart, j in options:
-                state_next = (nx, ny, j)
+                moves_to = ((arrival, base),)
+            for depart, nxt in moves_to:
                 t = depart + step
-                if t < best.get(state_next, math.inf) - 1e-12:
-                    best[state_next] = t
-                    parent[state_next] = (state, depart)
-                    heapq.heappush(queue, (t + h(nx, ny), next(counter), t, state_next))
+                if t < best.get(nxt, math.inf) - 1e-12:
+                    best[nxt] = t
+                    parent[nxt] = (key, depart)
+                    ddx, ddy = abs(gx - nx), abs(gy - ny)
+                    hh = (ddx + ddy) / speed if not octile else (max(ddx, ddy) - min(ddx, ddy) + SQRT2 * min(ddx, ddy)) / speed
+                    heapq.heappush(queue, (t + hh, next(counter), t, nxt))
     return None
 
 
-def _unwind(parent: dict, state: tuple, arrival: float, expansions: int) -> TimedPath:
-    cells, departures = [(state[0], state[1])], [arrival]
-    while state in parent:
-        state, depart = parent[state]
-        cells.append((state[0], state[1]))
+def _unwind(parent: dict, key: int, arrival: float, expansions: int, width: int, K: int) -> TimedPath:
+    def cell_of(k: int) -> Cell:
+        y, x = divmod(k // K, width)
+        return x, y
+
+    cells, departures = [cell_of(key)], [arrival]
+    while key in parent:
+        key, depart = parent[key]
+        cells.append(cell_of(key))
         departures.append(depart)
     return TimedPath(tuple(reversed(cells)), tuple(reversed(departures)), expansions)
