@@ -94,7 +94,11 @@ def run_table1(
 
 
 def _fmt(x: float | None, digits: int = 3) -> str:
-    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "-"
+    if abs(x) < 0.5 * 10**-digits:
+        x = 0.0  # no "-0.000" from rounding noise
+    return f"{x:.{digits}f}"
 
 
 def write_table1(cells: list[Cell], folder: str | Path, *, note: str = "") -> tuple[Path, Path]:
