@@ -9,6 +9,7 @@ crosses danger while no operator is free); and `--replan joint` for 16 robots.
 
 from __future__ import annotations
 
+import math
 import os
 import platform
 import statistics
@@ -73,6 +74,7 @@ def main() -> int:
         rng = np.random.default_rng(7)
         queries = crossing_queries(grid, rng, QUERIES)
         shortest_path(grid, queries[0][0], queries[0][1])  # compiled before timing
+        sipp_path(grid, queries[0][0], queries[0][1], [(0.0, math.inf)])
         a_s, s_s, s_e, p_s, p_e, ratio, crossing, found = [], [], [], [], [], [], 0, [0, 0]
         for a, b, _ in queries:
             busy = sorted((float(x), float(x) + float(w)) for x, w in zip(rng.uniform(0, 400, 3), rng.uniform(10, 60, 3)))
@@ -106,7 +108,8 @@ def main() -> int:
         )
     lines += [
         "",
-        "`paper's A*` is the paper's time-augmented A* (arrival times only, no waiting); `crosses busy danger` counts "
+        "`paper's A*` is the paper's time-augmented A* (arrival times only, no waiting; plain Python, while A* and "
+        "SIPP are compiled with numba: compare expansions for the algorithms); `crosses busy danger` counts "
         "its paths that, driven as planned, are over a dangerous cell while the operator is busy (SIPP's never are: "
         "waiting is part of its plan). Arrival ratio < 1: SIPP arrives earlier, > 1: it waits or detours where the "
         "paper's path would need an operator who is not there.",

@@ -11,12 +11,16 @@ reached as early as possible; that makes the search optimal in arrival time.
 from __future__ import annotations
 
 import heapq
-import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from .grid import SQRT2, Cell, Grid
+import numpy as np
+from numba import njit
+
+from .grid import Cell, Grid
+
+_SQRT2 = math.sqrt(2.0)
 
 Interval = tuple[float, float]
 
@@ -59,6 +63,96 @@ class TimedPath:
         return self.departures[-1]
 
 
+@njit(cache=True)
+def _search(blocked, danger, free_start, free_end, sx, sy, gx, gy, speed, connectivity, max_expansions):
+    """The compiled SIPP search. A state is a cell with its free interval (-1: a safe cell),
+    packed into one integer: (y * width + x) * K + k + 1 with K = intervals + 1."""
+    height, width = blocked.shape
+    count = free_start.shape[0]
+    K = count + 1
+    n = height * width * K
+    best = np.full(n, np.inf)
+    parent = np.full(n, -1, np.int64)
+    departed = np.zeros(n)
+    dxs = np.array([1, -1, 0, 0, 1, 1, -1, -1])
+    dys = np.array([0, 0, 1, -1, 1, -1, 1, -1])
+    moves = 4 if connectivity == 4 else 8
+    k0 = -1
+    if danger[sy, sx]:
+        for j in range(count):
+            if free_start[j] <= 0.0 < free_end[j]:
+                k0 = j
+                break
+        if k0 < 0:
+            return -1, best, parent, departed, 0
+    start_key = (sy * width + sx) * K + k0 + 1
+    best[start_key] = 0.0
+    heap = [(0.0, 0, 0.0, start_key)]
+    serial = 1
+    expansions = 0
+    goal_cell = gy * width + gx
+    while heap:
+        _, _, arrival, key = heapq.heappop(heap)
+        if arrival > best[key]:
+            continue
+        cell = key // K
+        k = key % K - 1
+        if cell == goal_cell:
+            return key, best, parent, departed, expansions
+        expansions += 1
+        if expansions > max_expansions:
+            return -1, best, parent, departed, expansions
+        y = cell // width
+        x = cell % width
+        end = free_end[k] if k >= 0 else 0.0
+        for m in range(moves):
+            nx, ny = x + dxs[m], y + dys[m]
+            if nx < 0 or ny < 0 or nx >= width or ny >= height or blocked[ny, nx]:
+                continue
+            step = 1.0 / speed
+            if m >= 4:
+                if blocked[y, nx] or blocked[ny, x]:
+                    continue  # no corner cutting
+                step = _SQRT2 / speed
+            base = (ny * width + nx) * K
+            at_goal = nx == gx and ny == gy
+            ddx, ddy = abs(gx - nx), abs(gy - ny)
+            h = (ddx + ddy) / speed if connectivity == 4 else (max(ddx, ddy) - min(ddx, ddy) + _SQRT2 * min(ddx, ddy)) / speed
+            for j in range(-1, count):
+                # Which (departure, next interval) pairs this move allows.
+                if k >= 0:
+                    # No waiting over danger: leave now; the stay goes on or ends halfway along the edge.
+                    if j != (k if danger[ny, nx] else -1):
+                        continue
+                    if danger[ny, nx]:
+                        if not (arrival + step < end or (at_goal and arrival + step <= end)):
+                            continue
+                    elif arrival + step / 2 > end:
+                        continue
+                    depart = arrival
+                elif danger[ny, nx]:
+                    # Wait here as needed, then enter halfway along the edge inside interval j.
+                    if j < 0:
+                        continue
+                    depart = max(arrival, free_start[j] - step / 2)
+                    reach = depart + step
+                    if not (depart + step / 2 < free_end[j] and (reach < free_end[j] or (at_goal and reach <= free_end[j]))):
+                        continue
+                else:
+                    if j != -1:
+                        continue
+                    depart = arrival
+                nxt = base + j + 1
+                t = depart + step
+                if t < best[nxt] - 1e-12:
+                    best[nxt] = t
+                    parent[nxt] = key
+                    departed[nxt] = depart
+                    heapq.heappush(heap, (t + h, serial, t, nxt))
+                    serial += 1
+    return -1, best, parent, departed, expansions
+
+
 def sipp_path(
     grid: Grid,
     start: Cell,
@@ -66,106 +160,27 @@ def sipp_path(
     free: Sequence[Interval],
     *,
     speed: float = 1.0,
-    max_expansions: int = 2_000_000,
+    max_expansions: int = 5_000_000,
 ) -> TimedPath | None:
     """The earliest-arriving path from ``start`` to ``goal`` whose dangerous stretches fit in ``free``.
 
     Returns None when no such path exists (within ``max_expansions``).
     """
     free = [iv for iv in free if iv[1] > iv[0]]
-    blocked, danger = grid.rows
-    width, height = grid.width, grid.height
-    moves = [(dx, dy, (SQRT2 if dx and dy else 1.0) / speed) for dx, dy in grid.moves()]
-    gx, gy = goal
-    octile = grid.connectivity == 8
-
-    def h(x: int, y: int) -> float:
-        dx, dy = abs(gx - x), abs(gy - y)
-        if not octile:
-            return (dx + dy) / speed
-        return (max(dx, dy) - min(dx, dy) + SQRT2 * min(dx, dy)) / speed
-
-    def interval_at(t: float) -> int:
-        for k, (a, b) in enumerate(free):
-            if a <= t < b:
-                return k
-        return -1
-
-    # A state is a cell with its free interval (-1: a safe cell), packed into one integer
-    # key (dict lookups on ints are much faster than on tuples): (y * width + x) * K + k + 1.
+    starts = np.array([a for a, _ in free], float)
+    ends = np.array([b for _, b in free], float)
+    key, best, parent, departed, expansions = _search(
+        grid.blocked, grid.dangerous, starts, ends, start[0], start[1], goal[0], goal[1], float(speed),
+        grid.connectivity, max_expansions,
+    )
+    if key < 0:
+        return None
     K = len(free) + 1
-    k0 = -1
-    if danger[start[1]][start[0]]:
-        k0 = interval_at(0.0)
-        if k0 < 0:
-            return None
-    start_key = (start[1] * width + start[0]) * K + k0 + 1
-    best = {start_key: 0.0}
-    parent: dict[int, tuple[int, float]] = {}
-    counter = itertools.count()
-    queue = [(h(*start), next(counter), 0.0, start_key)]
-    expansions = 0
-    goal_cell = gy * width + gx
-    while queue:
-        _, _, arrival, key = heapq.heappop(queue)
-        if arrival > best[key]:
-            continue
-        cell, k = divmod(key, K)
-        k -= 1
-        if cell == goal_cell:
-            return _unwind(parent, key, arrival, expansions, width, K)
-        expansions += 1
-        if expansions > max_expansions:
-            return None
-        y, x = divmod(cell, width)
-        end = free[k][1] if k >= 0 else 0.0
-        for dx, dy, step in moves:
-            nx, ny = x + dx, y + dy
-            if nx < 0 or ny < 0 or nx >= width or ny >= height or blocked[ny][nx]:
-                continue
-            if dx and dy and (blocked[y][nx] or blocked[ny][x]):
-                continue  # no corner cutting
-            base = (ny * width + nx) * K
-            at_goal = nx == gx and ny == gy
-            if k >= 0:
-                # No waiting over danger: leave now; the stay goes on, or ends halfway along the edge.
-                if danger[ny][nx]:
-                    if not (arrival + step < end or (at_goal and arrival + step <= end)):
-                        continue
-                    moves_to = ((arrival, base + k + 1),)
-                elif arrival + step / 2 <= end:
-                    moves_to = ((arrival, base),)
-                else:
-                    continue
-            elif danger[ny][nx]:
-                # Wait here as needed, then enter the danger halfway along the edge inside a free interval.
-                moves_to = []
-                for j, (a, b) in enumerate(free):
-                    depart = arrival if arrival > a - step / 2 else a - step / 2
-                    reach = depart + step
-                    if depart + step / 2 < b and (reach < b or (at_goal and reach <= b)):
-                        moves_to.append((depart, base + j + 1))
-            else:
-                moves_to = ((arrival, base),)
-            for depart, nxt in moves_to:
-                t = depart + step
-                if t < best.get(nxt, math.inf) - 1e-12:
-                    best[nxt] = t
-                    parent[nxt] = (key, depart)
-                    ddx, ddy = abs(gx - nx), abs(gy - ny)
-                    hh = (ddx + ddy) / speed if not octile else (max(ddx, ddy) - min(ddx, ddy) + SQRT2 * min(ddx, ddy)) / speed
-                    heapq.heappush(queue, (t + hh, next(counter), t, nxt))
-    return None
-
-
-def _unwind(parent: dict, key: int, arrival: float, expansions: int, width: int, K: int) -> TimedPath:
-    def cell_of(k: int) -> Cell:
-        y, x = divmod(k // K, width)
-        return x, y
-
-    cells, departures = [cell_of(key)], [arrival]
-    while key in parent:
-        key, depart = parent[key]
-        cells.append(cell_of(key))
-        departures.append(depart)
-    return TimedPath(tuple(reversed(cells)), tuple(reversed(departures)), expansions)
+    cells, departures = [], [float(best[key])]
+    while key >= 0:
+        y, x = divmod(int(key) // K, grid.width)
+        cells.append((x, y))
+        if parent[key] >= 0:
+            departures.append(float(departed[key]))
+        key = parent[key]
+    return TimedPath(tuple(reversed(cells)), tuple(reversed(departures)), int(expansions))
