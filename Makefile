@@ -28,6 +28,8 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e ".[bench]"
 	$(BIN)/python bench/scheduling.py
+	$(BIN)/python bench/rrt.py
+	$(BIN)/python bench/workspace.py
 
 clean:
 	rm -rf $(VENV) out build src/*.egg-info
