@@ -76,7 +76,7 @@ def run_table1(
                 scenario = problem_from_data(data, f"<table1 m={m} env={env}>")
                 problem = shortest_routes(scenario)
                 try:
-                    cell.makespans["rrt"].append(solve(problem, "rrt", samples=samples, seed=env, time_limit=10 * time_limit).makespan)
+                    cell.makespans["rrt"].append(solve(problem, "rrt", samples=samples, seed=env, time_limit=math.inf).makespan)
                 except NoPlanFoundError:
                     cell.makespans["rrt"].append(None)
                 cell.makespans["exact"].append(solve(problem, "exact", time_limit=time_limit, seed=env).makespan)

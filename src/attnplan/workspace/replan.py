@@ -13,6 +13,7 @@ improves. Every step keeps a plan only when it is no worse, so ``joint`` is neve
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -52,7 +53,8 @@ def replan(
     """Route and schedule ``scenario``; ``mode`` is one of :data:`REPLAN_MODES`.
 
     ``solver`` schedules (``paper`` always uses Attention RRT* with ``samples`` samples, as
-    the paper does).
+    the paper does, and runs to the end whatever ``time_limit`` says, so that it is
+    reproducible; the other modes are anytime within ``time_limit``).
 
     The plan's stats record the makespan without re-planning, the time saved, and per robot
     whether it was re-planned and how much earlier it finishes.
@@ -67,7 +69,9 @@ def replan(
     def judge(candidate: Problem) -> Plan:
         budget = max(0.2, min(share, deadline - time.monotonic()))
         if mode == "paper":
-            return solve(candidate, "rrt", time_limit=budget, seed=seed, samples=samples)
+            # The paper's judge draws all its samples, whatever the clock says: that keeps the
+            # mode reproducible (a time cut would depend on the machine's load).
+            return solve(candidate, "rrt", time_limit=math.inf, seed=seed, samples=samples)
         return solve(candidate, solver, time_limit=budget, seed=seed, progress=progress if candidate is problem else None)
 
     base = judge(problem)
@@ -77,7 +81,9 @@ def replan(
         reroute = paper_reroute(scenario) if mode == "paper" else sipp_reroute(scenario)
         # joint starts from the sipp loop's answer (given half the time), then lets every
         # robot respond in turn to all the others.
-        loop_deadline = deadline if mode != "joint" else started + time_limit / 2
+        # paper visits every obstacle on the diagonal (finitely many), however long its RRT*
+        # calls take, so that it is reproducible; joint gives the loop half the time.
+        loop_deadline = {"paper": math.inf, "sipp": deadline, "joint": started + time_limit / 2}[mode]
         best_problem, best, rounds = algorithm4(scenario, problem, reroute=reroute, judge=judge, deadline=loop_deadline, first=base)
     if mode == "joint":
         best_problem, best, more = _best_response(scenario, best_problem, best, solver, seed, deadline)
