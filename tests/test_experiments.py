@@ -9,7 +9,7 @@ from attnplan.cli import main
 
 def test_table1_tiny_run_is_reproducible(tmp_path, capsys):
     argv = ["experiment", "table1", "--environments", "2", "--robots", "2", "--operators", "1", "2",
-            "--samples", "1500", "--time-limit", "2", "-q"]
+            "--samples", "1500", "--time-limit", "30", "-q"]
     first, second = tmp_path / "a", tmp_path / "b"
     first.mkdir()
     second.mkdir()

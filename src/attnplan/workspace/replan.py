@@ -53,8 +53,9 @@ def replan(
     """Route and schedule ``scenario``; ``mode`` is one of :data:`REPLAN_MODES`.
 
     ``solver`` schedules (``paper`` always uses Attention RRT* with ``samples`` samples, as
-    the paper does, and runs to the end whatever ``time_limit`` says, so that it is
-    reproducible; the other modes are anytime within ``time_limit``).
+    the paper does). The ``paper`` and ``sipp`` loops run to the end of the diagonal whatever
+    ``time_limit`` says, so that they are reproducible; ``time_limit`` bounds each scheduling
+    call and ``joint``'s best-response rounds, which are anytime.
 
     The plan's stats record the makespan without re-planning, the time saved, and per robot
     whether it was re-planned and how much earlier it finishes.
@@ -79,12 +80,11 @@ def replan(
     rounds = 0
     if mode in ("paper", "sipp", "joint"):
         reroute = paper_reroute(scenario) if mode == "paper" else sipp_reroute(scenario)
-        # joint starts from the sipp loop's answer (given half the time), then lets every
-        # robot respond in turn to all the others.
-        # paper visits every obstacle on the diagonal (finitely many), however long its RRT*
-        # calls take, so that it is reproducible; joint gives the loop half the time.
-        loop_deadline = {"paper": math.inf, "sipp": deadline, "joint": started + time_limit / 2}[mode]
-        best_problem, best, rounds = algorithm4(scenario, problem, reroute=reroute, judge=judge, deadline=loop_deadline, first=base)
+        # joint starts from the sipp loop's answer, then lets every robot respond in turn to
+        # all the others.
+        # The loop visits every obstacle on the diagonal (finitely many) whatever the clock
+        # says, so that its answer does not depend on the machine's load.
+        best_problem, best, rounds = algorithm4(scenario, problem, reroute=reroute, judge=judge, deadline=math.inf, first=base)
     if mode == "joint":
         best_problem, best, more = _best_response(scenario, best_problem, best, solver, seed, deadline)
         rounds += more
