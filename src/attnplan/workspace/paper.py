@@ -5,7 +5,7 @@ Algorithm 4 walks the diagonal h_opt of the coordination space (every robot at f
 to its first attention obstacle z; for each robot in z it takes the times U_i at which
 h_opt has it inside z's segment, asks ``replan`` for a route that avoids dangerous cells at
 those times, re-routes the g = |z_A| - p robots with the shortest trajectories that got
-one, and keeps the re-routing when the judged plan is not worse; otherwise the obstacle is
+one, and keeps the re-routing when the judged plan is shorter; otherwise the obstacle is
 accepted (the robots will wait) and the walk goes on past it.
 """
 
@@ -112,7 +112,10 @@ def algorithm4(
     requests = {r.name: r for r in scenario.robots if isinstance(r, RouteRequest)}
     plan = judge(problem) if first is None else first
     beyond, visited = 0.0, 0
-    while time.monotonic() < deadline:
+    # Each visit either moves past an obstacle or strictly shortens the plan; the cap is a
+    # guard all the same, since re-routing creates new obstacles.
+    limit = 4 * sum(len(r.critical) for r in problem.robots) + 10
+    while time.monotonic() < deadline and visited < limit:
         space = cs.coordination_space(problem)
         found = _first_obstacle(space, beyond)
         if found is None:
@@ -143,7 +146,9 @@ def algorithm4(
                 candidate = judge(candidate_problem)
             except NoPlanFoundError:
                 candidate = None
-            if candidate is not None and candidate.makespan <= plan.makespan + 1e-9:
+            # Keep a re-routing only when it is strictly better: "not worse" lets two equally
+            # good route sets take turns forever.
+            if candidate is not None and candidate.makespan < plan.makespan - 1e-9:
                 problem, plan, accepted = candidate_problem, candidate, True
         if not accepted:
             beyond = max(end, start + 1e-6)  # accept the obstacle: the robots will wait
