@@ -205,3 +205,12 @@ def test_malformed_plan_file_is_exit_2(tmp_path, capsys, case):
     assert main(["check", str(path), str(plan)]) == 2
     err = capsys.readouterr().err
     assert expected in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("name", ["p.yaml", "p.json"])
+def test_write_problem_round_trip(tmp_path, name):
+    from attnplan.io import write_problem
+
+    problem = load_problem(write(tmp_path, GOOD))
+    write_problem(problem, tmp_path / name)
+    assert load_problem(tmp_path / name) == problem
