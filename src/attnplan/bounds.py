@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .model import Problem
-from .scheduling.jobs import JobChains, choose_scale, job_chains, scale_chains
+from .scheduling.jobs import JobChains, ScaledChains, choose_scale, job_chains, scale_chains
 
 # Above this many jobs the window bounds try quantiles of the heads instead of every head.
 _EXHAUSTIVE_JOBS = 3000
@@ -120,17 +120,27 @@ def best_lower_bound(chains: JobChains) -> LowerBound:
     return best
 
 
-def problem_lower_bound(problem: Problem) -> LowerBound:
-    """The best bound for ``problem``, rounded up to its data's time quantum where exact.
+def ceil_bound(value: float) -> int:
+    """A bound on an integer model's makespan, rounded up (past float noise) to a whole unit."""
+    return math.ceil(value - 1e-9 * max(1.0, value))
+
+
+def rounded_lower_bound(real: JobChains, scaled: ScaledChains, integer: LowerBound | None = None) -> LowerBound:
+    """The best bound of ``real``, or that of ``scaled`` rounded up to a whole unit when larger.
 
     When every time in the data is a multiple of a quantum q (0.1 s, say), so is the optimal
-    makespan, so a bound of 179.05 proves 179.1.
+    makespan, so a bound of 179.05 proves 179.1. ``integer`` is ``best_lower_bound(scaled.chains)``
+    when the caller has it already.
     """
-    real = job_chains(problem)
     bound = best_lower_bound(real)
-    scaled = scale_chains(real, choose_scale(real))
-    integer = best_lower_bound(scaled.chains)
-    rounded = scaled.real_bound(math.ceil(integer.value - 1e-9 * max(1.0, integer.value)))
+    integer = integer or best_lower_bound(scaled.chains)
+    rounded = scaled.real_bound(ceil_bound(integer.value))
     if rounded > bound.value:
         return LowerBound(rounded, f"{integer.name}, rounded to the data's quantum")
     return bound
+
+
+def problem_lower_bound(problem: Problem) -> LowerBound:
+    """:func:`rounded_lower_bound` of ``problem`` at the exact solver's scale."""
+    real = job_chains(problem)
+    return rounded_lower_bound(real, scale_chains(real, choose_scale(real)))

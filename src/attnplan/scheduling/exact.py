@@ -9,14 +9,13 @@ time between stays of different robots on the same operator.
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from ortools.sat.python import cp_model
 
-from ..bounds import best_lower_bound, problem_lower_bound
+from ..bounds import best_lower_bound, ceil_bound, rounded_lower_bound
 from ..errors import InputError, NoPlanFoundError
 from ..model import Plan, Problem, Progress
 from .greedy import Dispatch, greedy_schedule, serial_schedule
@@ -201,12 +200,9 @@ def solve_exact(
     real = job_chains(problem)
     scaled = scale_chains(real, choose_scale(real))
     chains = scaled.chains
-    real_bound = problem_lower_bound(problem)
-    if redundant_bound:
-        int_bound = best_lower_bound(chains)
-        int_bound_value = math.ceil(int_bound.value - 1e-9 * max(1.0, int_bound.value))
-    else:
-        int_bound_value = 0
+    int_bound = best_lower_bound(chains)
+    real_bound = rounded_lower_bound(real, scaled, int_bound)
+    int_bound_value = ceil_bound(int_bound.value) if redundant_bound else 0
     hint = None
     if warm_start:
         # Greedy on the integer data, so that the hint is a feasible solution of this model.
