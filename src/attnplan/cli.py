@@ -15,7 +15,8 @@ from typing import TextIO
 from . import __version__
 from .check import check_plan
 from .errors import AttnplanError, InputError
-from .io import load_plan, load_problem, write_data, write_plan, write_tree
+from .io import load_plan, load_problem, load_tree, write_data, write_plan, write_tree
+from .plotting import VIEWS
 from .workspace.generate import random_scenario_data
 from .model import Plan, Progress, Scenario
 from .workspace.replan import REPLAN_MODES, replan
@@ -218,6 +219,56 @@ def cmd_table1(args: argparse.Namespace) -> int:
     return 0
 
 
+FIGURE_FORMATS = (".png", ".svg", ".pdf", ".gif", ".html")
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    plan = load_plan(args.plan)
+    output = Path(args.output) if args.output else Path(args.plan).with_suffix(".png")
+    kind = output.suffix.lower()
+    if kind not in FIGURE_FORMATS:
+        raise InputError(f"{output}: unknown figure format {kind or '(none)'!r}; the name must end in {', '.join(FIGURE_FORMATS)}")
+    for source in (args.plan, args.problem, args.tree):
+        if source is not None and _same_file(Path(source), output):
+            raise InputError(f"{output}: is an input file ({source}); refusing to overwrite it")
+    grid = None
+    if args.problem is not None:
+        problem = load_problem(args.problem)
+        names = [r.name for r in problem.robots]
+        if names != [r.name for r in plan.robots]:
+            raise InputError(f"{args.problem}: its robots ({', '.join(names)}) are not the plan's ({', '.join(r.name for r in plan.robots)})")
+        grid = getattr(problem, "grid", None)
+    tree = load_tree(args.tree) if args.tree is not None else None
+
+    from .plotting.figures import Scene, applicable_views, save_figure, why_not
+
+    scene = Scene(plan, grid, tree)
+    if tree is not None and not set(r.name for r in plan.robots) <= set(tree.robots):
+        raise InputError(f"{args.tree}: the tree was saved for robots {', '.join(tree.robots)}, not this plan's")
+    if kind in (".gif", ".html"):
+        if args.what:
+            raise InputError(f"--what picks the views of .png, .svg and .pdf figures; {kind} is always the {'animation' if kind == '.gif' else 'interactive viewer'}")
+        if kind == ".gif":
+            from .plotting.animation import save_animation
+
+            save_animation(scene, output)
+        else:
+            from .plotting.html import save_html
+
+            save_html(scene, output)
+        views = ["animation" if kind == ".gif" else "viewer"]
+    else:
+        available = applicable_views(scene)
+        views = list(dict.fromkeys(args.what)) if args.what else available
+        for view in views:
+            if view not in available:
+                raise InputError(f"--what {view}: does not apply: {why_not(scene, view)}")
+        save_figure(scene, views, output)
+    if not args.quiet:
+        print(f"{', '.join(views)} written to {output}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="attnplan",
@@ -275,6 +326,16 @@ def build_parser() -> argparse.ArgumentParser:
     table1.add_argument("-o", "--output", default=".", help="folder for table1.md and table1.csv (default: here)")
     table1.add_argument("-q", "--quiet", action="store_true")
     table1.set_defaults(run=cmd_table1)
+
+    show_parser = commands.add_parser("show", help="draw a plan: figures (.png/.svg/.pdf), an animation (.gif) or an interactive page (.html)")
+    show_parser.add_argument("plan", help="plan file (JSON) written by solve")
+    show_parser.add_argument("--problem", help="its problem file: draws the map of a workspace problem")
+    show_parser.add_argument("-o", "--output", help="file to write; the extension picks the format (default: the plan's name with .png)")
+    show_parser.add_argument("--what", nargs="+", choices=VIEWS, metavar="VIEW",
+                             help=f"views for .png/.svg/.pdf, any of {', '.join(VIEWS)} (default: every view that applies)")
+    show_parser.add_argument("--tree", help="an Attention RRT* tree saved by solve --save-tree (adds the tree view)")
+    show_parser.add_argument("-q", "--quiet", action="store_true")
+    show_parser.set_defaults(run=cmd_show)
 
     check_parser = commands.add_parser("check", help="verify a plan against its problem (exit 1 if invalid)")
     check_parser.add_argument("problem")

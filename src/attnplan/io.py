@@ -14,11 +14,12 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from .errors import InputError
 from .files import read_bytes
-from .model import PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, RouteRequest, Scenario, merge_segments
+from .model import PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, merge_segments
 from .workspace.grid import Grid, empty_grid, with_rectangles
 from .workspace.movingai import load_map
 
@@ -414,8 +415,10 @@ def load_plan(path: str | os.PathLike[str]) -> Plan:
     return plan_from_data(read_document(path), path)
 
 
-def write_atomic(path: str | os.PathLike[str], write: Callable[[Any], None]) -> None:
+def write_atomic(path: str | os.PathLike[str], write: Callable[[Any], None], *, binary: bool = False) -> None:
     """Write a file through ``write(handle)`` so that readers see the old file or the new one.
+
+    ``handle`` is a text handle (UTF-8), or a binary one with ``binary``.
 
     The data go to a temporary file in the same folder, which replaces the target only once
     it is complete; on any error the temporary file is removed and the target is untouched.
@@ -432,7 +435,7 @@ def write_atomic(path: str | os.PathLike[str], write: Callable[[Any], None]) -> 
         raise InputError(f"{path}: cannot write: {exc.strerror or exc}") from None
     try:
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 would surprise the user
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+        with (os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", encoding="utf-8")) as handle:
             write(handle)
             handle.flush()
             os.fsync(handle.fileno())
@@ -495,3 +498,22 @@ def write_tree(tree: Any, robots: list[str], path_in_space: Any, path: str | os.
         handle.write("\n")
 
     write_atomic(path, dump)
+
+
+def load_tree(path: str | os.PathLike[str]) -> SavedTree:
+    """Read a tree written by :func:`write_tree`, checking its form (one clear error per fault)."""
+    fields = _Fields(Path(path))
+    top = fields.mapping(read_document(path), "", {"format", "robots", "nodes", "parents", "costs", "path"}, {"format", "robots", "nodes", "parents"})
+    if top["format"] != TREE_FORMAT:
+        raise fields.fail("format", f"must be {TREE_FORMAT!r}, not {_kind(top['format'])}")
+    robots = tuple(fields.string(name, f"robots[{i}]") for i, name in enumerate(fields.sequence(top["robots"], "robots")))
+    try:
+        nodes = np.array(fields.sequence(top["nodes"], "nodes"), dtype=float).reshape(-1, len(robots))
+        parents = np.array(fields.sequence(top["parents"], "parents"), dtype=int).reshape(-1)
+        raw_path = top.get("path")
+        tree_path = None if raw_path is None else np.array(raw_path, dtype=float).reshape(-1, len(robots))
+    except (TypeError, ValueError):
+        raise fields.fail("nodes", f"must be lists of {len(robots)} numbers, with one integer parent per node") from None
+    if len(parents) != len(nodes) or (len(parents) and (parents.min() < -1 or parents.max() >= len(nodes))):
+        raise fields.fail("parents", f"must hold one index in -1..{len(nodes) - 1} per node")
+    return SavedTree(robots, nodes, parents, tree_path)

@@ -167,3 +167,14 @@ class Progress:
     elapsed: float
     makespan: float | None
     lower_bound: float
+
+
+@dataclass(frozen=True)
+class SavedTree:
+    """An Attention RRT* tree as ``solve --save-tree`` wrote it: node coordinates (n, m),
+    each node's parent (-1 for the root), and the path found (k, m) if any."""
+
+    robots: tuple[str, ...]
+    nodes: Any     # numpy array (n, m)
+    parents: Any   # numpy array (n,)
+    path: Any      # numpy array (k, m) or None

@@ -20,6 +20,7 @@ from dataclasses import replace
 
 from ..check import check_plan
 from ..errors import InputError, PlanCheckError
+from ..io import plan_to_data
 from ..model import Plan, Problem, Progress, Robot, RouteRequest, Scenario
 from ..planner import solve
 from .critical import critical_segments
@@ -107,6 +108,9 @@ def replan(
         "time_saved": round(base.makespan - best.makespan, 6),
         "robots": per_robot,
     }
+    if any(r["replanned"] for r in per_robot.values()):
+        # The plan without re-planning rides along so that figures can show before and after.
+        stats["before"] = {**plan_to_data(base), "stats": {}}
     plan = replace(
         best,
         lower_bound=best.makespan if optimal else min(route_bound, best.makespan),

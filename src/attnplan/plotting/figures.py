@@ -1,0 +1,176 @@
+"""Static figures of a plan: the views, which of them apply, and PNG/SVG/PDF output."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: never open a window, work without a display
+
+import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
+
+from ..io import plan_from_data, write_atomic  # noqa: E402
+from ..model import Plan, SavedTree  # noqa: E402
+from . import VIEWS  # noqa: E402,F401 - re-exported
+from .motion import has_paths  # noqa: E402
+from .space import draw_space_2d, draw_space_3d, pairwise_robots, space_pairs  # noqa: E402
+from .timeline import draw_timeline  # noqa: E402
+from .workspace import draw_workspace  # noqa: E402
+
+WIDTH = 11.0  # inches; every view is this wide so that stacked views line up
+DPI = 100
+
+
+@dataclass(frozen=True)
+class Scene:
+    """What a figure draws: the plan, and optionally the map, a saved tree, the plan before re-planning."""
+
+    plan: Plan
+    grid: object = None
+    tree: SavedTree | None = None
+
+    @property
+    def before(self) -> Plan | None:
+        data = self.plan.stats.get("before")
+        return plan_from_data(data, "<plan stats.before>") if isinstance(data, dict) else None
+
+
+def applicable_views(scene: Scene) -> list[str]:
+    """The views that make sense for this scene, in drawing order."""
+    views = []
+    if has_paths(scene.plan):
+        views.append("workspace")
+    if len(scene.plan.robots) >= 2:
+        views.append("space")
+    if scene.tree is not None:
+        views.append("tree")
+    if scene.before is not None:
+        views.append("replan")
+    views.append("timeline")
+    return views
+
+
+def why_not(scene: Scene, view: str) -> str:
+    """Why ``view`` does not apply to ``scene`` (for the error message)."""
+    return {
+        "workspace": "the plan has no robot paths (it is not a workspace plan)",
+        "space": "a coordination space needs at least 2 robots",
+        "tree": "no tree was given (save one with `solve --solver rrt --save-tree FILE`, then pass --tree FILE)",
+        "replan": "the plan carries no plan from before re-planning (solve a workspace problem with --replan and at least one re-routed robot)",
+    }.get(view, "")
+
+
+def view_height(scene: Scene, view: str) -> float:
+    """Height in inches of one view's panel."""
+    plan = scene.plan
+    if view == "workspace":
+        return 7.0
+    if view == "space":
+        m = len(plan.robots)
+        if m == 2:
+            return 6.0
+        if m == 3:
+            return 7.0
+        return 2.6 * (len(pairwise_robots(plan)) - 1) + 0.6
+    if view == "tree":
+        return 6.5
+    if view == "replan":
+        return 5.5 if has_paths(plan) else 4.0
+    return 1.2 + 0.32 * (plan.operators + len(plan.robots))
+
+
+def figure_size(scene: Scene, views: Sequence[str]) -> tuple[int, int]:
+    """The pixel size (width, height) of the PNG that :func:`save_figure` writes."""
+    return round(WIDTH * DPI), round(sum(view_height(scene, v) for v in views) * DPI)
+
+
+def _draw_space(fig, scene: Scene, *, tree: SavedTree | None = None) -> None:
+    plan = scene.plan
+    m = len(plan.robots)
+    if m == 2 or (tree is not None and m != 3):
+        ax = fig.add_subplot(1, 1, 1)
+        axes = (0, 1) if m == 2 else tuple(pairwise_robots(plan)[:2])
+        suffix = "" if m == 2 else f" (projection; {m} robots)"
+        draw_space_2d(ax, plan, axes, tree=tree, title=(
+            f"Attention RRT* tree{suffix}" if tree is not None else None))
+        ax.set_aspect("equal", adjustable="box")
+    elif m == 3:
+        ax = fig.add_subplot(1, 1, 1, projection="3d")
+        draw_space_3d(ax, plan, tree=tree, title="Attention RRT* tree in 3-D" if tree is not None else None)
+    else:
+        shown = pairwise_robots(plan)
+        k = len(shown) - 1
+        grid = fig.subplots(k, k, squeeze=False)
+        for ax in grid.flat:
+            ax.set_visible(False)
+        for a, b in space_pairs(plan):
+            ax = grid[shown.index(b) - 1][shown.index(a)]
+            ax.set_visible(True)
+            draw_space_2d(ax, plan, (a, b), title="", legend=False)
+            ax.tick_params(labelsize=6)
+            ax.xaxis.label.set_size(7)
+            ax.yaxis.label.set_size(7)
+        note = "" if len(shown) == m else f" (robots {', '.join(plan.robots[i].name for i in shown)} of {m})"
+        fig.suptitle(f"coordination space, pairwise projections{note}: dark = attention obstacle when p = 1", fontsize=9)
+
+
+def _draw_replan(fig, scene: Scene) -> None:
+    before, after = scene.before, scene.plan
+    if has_paths(after):
+        left, right = fig.subplots(1, 2)
+        draw_workspace(left, before, scene.grid, title=f"without re-planning: {before.makespan:.2f} s", legend=False)
+        draw_workspace(right, after, scene.grid, title=f"re-planned ({after.stats.get('replan', '')}): {after.makespan:.2f} s")
+    else:
+        top, bottom = fig.subplots(2, 1)
+        draw_timeline(top, before, title=f"without re-planning: {before.makespan:.2f} s", legend=False)
+        draw_timeline(bottom, after, title=f"re-planned: {after.makespan:.2f} s")
+
+
+def draw_view(fig, scene: Scene, view: str) -> None:
+    """Draw ``view`` of ``scene`` into a (sub)figure."""
+    if view == "workspace":
+        draw_workspace(fig.add_subplot(1, 1, 1), scene.plan, scene.grid)
+    elif view == "space":
+        _draw_space(fig, scene)
+    elif view == "tree":
+        _draw_space(fig, scene, tree=scene.tree)
+    elif view == "replan":
+        _draw_replan(fig, scene)
+    elif view == "timeline":
+        draw_timeline(fig.add_subplot(1, 1, 1), scene.plan)
+    else:  # pragma: no cover - the CLI validates view names
+        raise ValueError(f"unknown view {view!r}")
+
+
+def render_figure(scene: Scene, views: Sequence[str]):
+    """One matplotlib Figure with the views stacked top to bottom."""
+    heights = [view_height(scene, v) for v in views]
+    fig = plt.figure(figsize=(WIDTH, sum(heights)), dpi=DPI, layout="constrained")
+    panels = fig.subfigures(len(views), 1, height_ratios=heights, squeeze=False)[:, 0] if len(views) > 1 else [fig]
+    for panel, view in zip(panels, views, strict=True):
+        draw_view(panel, scene, view)
+    return fig
+
+
+def save_figure(scene: Scene, views: Sequence[str], path: str | os.PathLike[str]) -> None:
+    """Write the views to ``path``: PNG or SVG (one image) or PDF (a page per view), atomically."""
+    kind = os.fspath(path).rsplit(".", 1)[-1].lower()
+    if kind == "pdf":
+        def write(handle):
+            with PdfPages(handle) as pages:
+                for view in views:
+                    fig = render_figure(scene, [view])
+                    pages.savefig(fig)
+                    plt.close(fig)
+    else:
+        def write(handle):
+            fig = render_figure(scene, views)
+            try:
+                fig.savefig(handle, format=kind, dpi=DPI)
+            finally:
+                plt.close(fig)
+    write_atomic(path, write, binary=True)
