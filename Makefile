@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench clean
+.PHONY: install demo figures test bench clean
 
 install: $(STAMP)
 
@@ -21,6 +21,15 @@ demo: $(STAMP)
 	$(BIN)/attnplan generate --robots 8 --operators 2 --size 40x40 --seed 4 -o out/scenario.yaml
 	$(BIN)/attnplan solve out/scenario.yaml --replan joint -o out/scenario.plan.json
 	$(BIN)/attnplan check out/scenario.yaml out/scenario.plan.json
+	$(BIN)/attnplan show out/figure4.plan.json -o out/figure4.png
+	$(BIN)/attnplan show out/scenario.plan.json --problem out/scenario.yaml -o out/scenario.png
+	$(BIN)/attnplan show out/scenario.plan.json --problem out/scenario.yaml -o out/scenario.gif
+	$(BIN)/attnplan show out/scenario.plan.json --problem out/scenario.yaml -o out/scenario.html
+	@echo "figures: out/figure4.png out/scenario.png out/scenario.gif; viewer: out/scenario.html (open it in a browser)"
+
+# The README's figures, from the demo scenario (docs/figures/).
+figures: $(STAMP)
+	$(BIN)/python docs/make_figures.py
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

@@ -25,6 +25,10 @@ def test_table1_tiny_run_is_reproducible(tmp_path, capsys):
         assert float(row["makespan_joint"]) <= float(row["makespan_exact"]) + 1e-6
     assert (first / "table1.csv").read_text() == (second / "table1.csv").read_text()
     assert "| 2 | 1 | 1.126 |" in (first / "table1.md").read_text()
+    from PIL import Image
+
+    with Image.open(first / "table1.png") as figure:
+        assert figure.size == (1100, 450)
 
 
 def test_table1_needs_an_existing_folder(tmp_path, capsys):

@@ -200,7 +200,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 
 def cmd_table1(args: argparse.Namespace) -> int:
-    from .experiments.table1 import describe, run_table1, write_table1
+    from .experiments.table1 import describe, run_table1, table1_rows, write_table1
+    from .plotting.table1 import save_table1_figure
 
     folder = Path(args.output)
     if not folder.is_dir():
@@ -213,9 +214,11 @@ def cmd_table1(args: argparse.Namespace) -> int:
     )
     note = describe(args.environments, args.samples, args.time_limit, args.seed, args.size, time.monotonic() - started)
     md, table_csv = write_table1(cells, folder, note=note)
+    figure = folder / "table1.png"
+    save_table1_figure(table1_rows(cells), figure)
     if not args.quiet:
         print(md.read_text())
-        print(f"written: {md}, {table_csv}")
+        print(f"written: {md}, {table_csv}, {figure}")
     return 0
 
 
@@ -234,9 +237,9 @@ def cmd_show(args: argparse.Namespace) -> int:
     grid = None
     if args.problem is not None:
         problem = load_problem(args.problem)
-        names = [r.name for r in problem.robots]
-        if names != [r.name for r in plan.robots]:
-            raise InputError(f"{args.problem}: its robots ({', '.join(names)}) are not the plan's ({', '.join(r.name for r in plan.robots)})")
+        violations = check_plan(problem, plan)
+        if violations:
+            raise InputError(f"{args.plan}: is not a valid plan for {args.problem} ({len(violations)} violation(s), first: {violations[0]})")
         grid = getattr(problem, "grid", None)
     tree = load_tree(args.tree) if args.tree is not None else None
 

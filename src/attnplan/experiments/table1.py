@@ -101,20 +101,30 @@ def _fmt(x: float | None, digits: int = 3) -> str:
     return f"{x:.{digits}f}"
 
 
-def write_table1(cells: list[Cell], folder: str | Path, *, note: str = "") -> tuple[Path, Path]:
-    """Write ``table1.md`` and ``table1.csv`` in ``folder`` (atomically) and return their paths."""
-    folder = Path(folder)
-    header = [
-        "robots", "operators", "paper_savings", "savings_paper_over_rrt", "savings_sipp_over_exact", "savings_joint_over_exact",
-        *(f"success_{m}" for m in METHODS), *(f"makespan_{m}" for m in METHODS), "paper_rrt_success",
-    ]
+TABLE1_COLUMNS = (
+    "robots", "operators", "paper_savings", "savings_paper_over_rrt", "savings_sipp_over_exact", "savings_joint_over_exact",
+    *(f"success_{m}" for m in METHODS), *(f"makespan_{m}" for m in METHODS), "paper_rrt_success",
+)
+
+
+def table1_rows(cells: list[Cell]) -> list[dict[str, float | int | None]]:
+    """One row per cell, keyed by :data:`TABLE1_COLUMNS` (the CSV's columns and the figure's data)."""
     rows = []
     for c in cells:
         key = (c.robots, c.operators)
-        rows.append([
+        values = [
             c.robots, c.operators, PAPER_SAVINGS.get(key), c.savings("paper", "rrt"), c.savings("sipp", "exact"), c.savings("joint", "exact"),
             *(c.success(m) for m in METHODS), *(c.mean(m) for m in METHODS), PAPER_RRT_SUCCESS.get(key),
-        ])
+        ]
+        rows.append(dict(zip(TABLE1_COLUMNS, values, strict=True)))
+    return rows
+
+
+def write_table1(cells: list[Cell], folder: str | Path, *, note: str = "") -> tuple[Path, Path]:
+    """Write ``table1.md`` and ``table1.csv`` in ``folder`` (atomically) and return their paths."""
+    folder = Path(folder)
+    header = list(TABLE1_COLUMNS)
+    rows = [list(row.values()) for row in table1_rows(cells)]
 
     def dump_csv(handle) -> None:
         writer = csv.writer(handle)
