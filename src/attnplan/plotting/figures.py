@@ -79,7 +79,7 @@ def view_height(scene: Scene, view: str) -> float:
     if view == "tree":
         return 6.5
     if view == "replan":
-        return 5.5 if has_paths(plan) else 4.0
+        return 10.5
     return 1.2 + 0.32 * (plan.operators + len(plan.robots))
 
 
@@ -118,16 +118,36 @@ def _draw_space(fig, scene: Scene, *, tree: SavedTree | None = None) -> None:
         fig.suptitle(f"coordination space, pairwise projections{note}: dark = attention obstacle when p = 1", fontsize=9)
 
 
+def _replan_axes(plan: Plan) -> tuple[int, ...]:
+    """Robots of the before/after coordination spaces: all of 2 or 3, else a re-routed pair."""
+    m = len(plan.robots)
+    if m <= 3:
+        return tuple(range(m))
+    moved = [i for i, r in enumerate(plan.robots) if plan.stats.get("robots", {}).get(r.name, {}).get("replanned")]
+    shown = (moved + [i for i in pairwise_robots(plan) if i not in moved])[:2]
+    return tuple(sorted(shown))
+
+
 def _draw_replan(fig, scene: Scene) -> None:
     before, after = scene.before, scene.plan
+    top, bottom = fig.subfigures(2, 1, height_ratios=(5.5, 5.0))
+    left, right = top.subplots(1, 2)
     if has_paths(after):
-        left, right = fig.subplots(1, 2)
         draw_workspace(left, before, scene.grid, title=f"without re-planning: {before.makespan:.2f} s", legend=False)
         draw_workspace(right, after, scene.grid, title=f"re-planned ({after.stats.get('replan', '')}): {after.makespan:.2f} s")
     else:
-        top, bottom = fig.subplots(2, 1)
-        draw_timeline(top, before, title=f"without re-planning: {before.makespan:.2f} s", legend=False)
-        draw_timeline(bottom, after, title=f"re-planned: {after.makespan:.2f} s")
+        draw_timeline(left, before, title=f"without re-planning: {before.makespan:.2f} s", legend=False)
+        draw_timeline(right, after, title=f"re-planned: {after.makespan:.2f} s")
+    # The paper's Figure 5: the coordination space without and with re-planning.
+    axes = _replan_axes(after)
+    for k, (plan, name) in enumerate(((before, "without re-planning"), (after, "re-planned"))):
+        if len(axes) == 3:
+            ax = bottom.add_subplot(1, 2, k + 1, projection="3d")
+            draw_space_3d(ax, plan, axes, title=f"coordination space {name}")
+        elif len(axes) == 2:
+            ax = bottom.add_subplot(1, 2, k + 1)
+            label = "" if len(plan.robots) == 2 else f" (projection on {plan.robots[axes[0]].name}, {plan.robots[axes[1]].name})"
+            draw_space_2d(ax, plan, axes, title=f"coordination space {name}{label}", legend=k == 1)
 
 
 def draw_view(fig, scene: Scene, view: str) -> None:
