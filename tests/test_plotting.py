@@ -277,3 +277,61 @@ def test_html_viewer_in_headless_chromium(tmp_path, browser, plan_file, problem)
     assert cursor == pytest.approx(t, abs=1e-3)
     with Image.open(shot) as image:
         assert image.size[0] == 1200 and image.size[1] >= 1000
+
+
+def test_compare_view_draws_both_plans_on_one_time_axis(tmp_path):
+    other = tmp_path / "greedy.plan.json"
+    assert main(["solve", str(ROOT / "examples" / "figure4.yaml"), "--solver", "greedy", "-o", str(other), "-q"]) == 0
+    scene = Scene(load_plan(FIGURE4_PLAN), other=load_plan(other))
+    assert applicable_views(scene)[-1] == "compare"
+    fig = render_figure(scene, ["compare"])
+    try:
+        top, bottom = fig.axes
+        assert top.get_xlim() == bottom.get_xlim()
+        assert "planned (exact)" in bottom.get_title() + top.get_title()
+    finally:
+        plt.close(fig)
+    out = tmp_path / "compare.png"
+    assert main(["show", str(FIGURE4_PLAN), "--compare", str(other), "--what", "compare", "-o", str(out), "-q"]) == 0
+    with Image.open(out) as image:
+        assert image.size == figure_size(scene, ["compare"])
+
+
+def test_compare_needs_the_same_robots(tmp_path, capsys):
+    five = tmp_path / "five.yaml"
+    five.write_text("operators: 1\nrobots:\n" + "".join(f"  - {{name: q{i}, length: 5}}\n" for i in range(5)))
+    plan = tmp_path / "five.plan.json"
+    assert main(["solve", str(five), "-o", str(plan), "-q"]) == 0
+    assert main(["show", str(FIGURE4_PLAN), "--compare", str(plan), "-o", str(tmp_path / "x.png")]) == 2
+    assert "--compare needs a plan of the same robots" in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists()
+
+
+@pytest.mark.parametrize("text, views", [
+    ("operators: 1\nrobots:\n  - {name: a, length: 10}\n", ["timeline"]),
+    ("operators: 0\nrobots:\n  - {name: a, length: 10}\n  - {name: b, length: 4}\n", ["space", "timeline"]),
+])
+def test_small_plans_draw_in_every_format(tmp_path, text, views):
+    problem, plan = tmp_path / "p.yaml", tmp_path / "p.plan.json"
+    problem.write_text(text)
+    assert main(["solve", str(problem), "-o", str(plan), "-q"]) == 0
+    assert applicable_views(Scene(load_plan(plan))) == views
+    for kind in ("png", "gif", "html"):
+        assert main(["show", str(plan), "-o", str(tmp_path / f"p.{kind}"), "-q"]) == 0
+        assert (tmp_path / f"p.{kind}").stat().st_size > 0
+
+
+def test_large_plans_draw_their_first_robots(tmp_path, capsys):
+    from attnplan.instances import random_problem
+    from attnplan.io import write_problem
+    from attnplan.plotting.figures import MAX_ROBOTS
+
+    problem, plan, out = tmp_path / "big.yaml", tmp_path / "big.plan.json", tmp_path / "big.png"
+    write_problem(random_problem(MAX_ROBOTS + 20, 4, rng=np.random.default_rng(2)), problem)
+    assert main(["solve", str(problem), "--solver", "greedy", "-o", str(plan), "-q"]) == 0
+    assert main(["show", str(plan), "--what", "timeline", "-o", str(out)]) == 0
+    assert f"drawing the first {MAX_ROBOTS} of {MAX_ROBOTS + 20} robots" in capsys.readouterr().err
+    from attnplan.plotting.figures import limit_robots
+
+    with Image.open(out) as image:
+        assert image.size == figure_size(Scene(limit_robots(load_plan(plan))), ["timeline"])

@@ -231,7 +231,7 @@ def cmd_show(args: argparse.Namespace) -> int:
     kind = output.suffix.lower()
     if kind not in FIGURE_FORMATS:
         raise InputError(f"{output}: unknown figure format {kind or '(none)'!r}; the name must end in {', '.join(FIGURE_FORMATS)}")
-    for source in (args.plan, args.problem, args.tree):
+    for source in (args.plan, args.problem, args.tree, args.compare):
         if source is not None and _same_file(Path(source), output):
             raise InputError(f"{output}: is an input file ({source}); refusing to overwrite it")
     grid = None
@@ -243,9 +243,17 @@ def cmd_show(args: argparse.Namespace) -> int:
         grid = getattr(problem, "grid", None)
     tree = load_tree(args.tree) if args.tree is not None else None
 
-    from .plotting.figures import Scene, applicable_views, save_figure, why_not
+    from .plotting.figures import MAX_ROBOTS, Scene, applicable_views, limit_robots, save_figure, why_not
 
-    scene = Scene(plan, grid, tree)
+    if len(plan.robots) > MAX_ROBOTS and not args.quiet:
+        print(f"attnplan: drawing the first {MAX_ROBOTS} of {len(plan.robots)} robots", file=sys.stderr)
+    other = None
+    if args.compare is not None:
+        other = load_plan(args.compare)
+        if [r.name for r in other.robots] != [r.name for r in plan.robots]:
+            raise InputError(f"{args.compare}: its robots are not those of {args.plan}; --compare needs a plan of the same robots")
+        other = limit_robots(other)
+    scene = Scene(limit_robots(plan), grid, tree, other)
     if tree is not None and not set(r.name for r in plan.robots) <= set(tree.robots):
         raise InputError(f"{args.tree}: the tree was saved for robots {', '.join(tree.robots)}, not this plan's")
     if kind in (".gif", ".html"):
@@ -337,6 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     show_parser.add_argument("--what", nargs="+", choices=VIEWS, metavar="VIEW",
                              help=f"views for .png/.svg/.pdf, any of {', '.join(VIEWS)} (default: every view that applies)")
     show_parser.add_argument("--tree", help="an Attention RRT* tree saved by solve --save-tree (adds the tree view)")
+    show_parser.add_argument("--compare", metavar="PLAN", help="a second plan of the same robots, e.g. a realised run: adds the compare view (both timelines)")
     show_parser.add_argument("-q", "--quiet", action="store_true")
     show_parser.set_defaults(run=cmd_show)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import matplotlib
 
@@ -25,6 +25,18 @@ WIDTH = 11.0  # inches; every view is this wide so that stacked views line up
 DPI = 100
 
 
+MAX_ROBOTS = 60  # views draw at most this many robots (rows, lanes, markers stay readable)
+
+
+def limit_robots(plan: Plan, limit: int = MAX_ROBOTS) -> Plan:
+    """The plan restricted to its first ``limit`` robots (and their attention), for drawing."""
+    if len(plan.robots) <= limit:
+        return plan
+    keep = {r.name for r in plan.robots[:limit]}
+    return replace(plan, robots=plan.robots[:limit], policies=plan.policies[:limit],
+                   attention=tuple(a for a in plan.attention if a.robot in keep))
+
+
 @dataclass(frozen=True)
 class Scene:
     """What a figure draws: the plan, and optionally the map, a saved tree, the plan before re-planning."""
@@ -32,11 +44,12 @@ class Scene:
     plan: Plan
     grid: object = None
     tree: SavedTree | None = None
+    other: Plan | None = None  # a second plan of the same robots, for the compare view
 
     @property
     def before(self) -> Plan | None:
         data = self.plan.stats.get("before")
-        return plan_from_data(data, "<plan stats.before>") if isinstance(data, dict) else None
+        return limit_robots(plan_from_data(data, "<plan stats.before>")) if isinstance(data, dict) else None
 
 
 def applicable_views(scene: Scene) -> list[str]:
@@ -51,6 +64,8 @@ def applicable_views(scene: Scene) -> list[str]:
     if scene.before is not None:
         views.append("replan")
     views.append("timeline")
+    if scene.other is not None:
+        views.append("compare")
     return views
 
 
@@ -61,6 +76,7 @@ def why_not(scene: Scene, view: str) -> str:
         "space": "a coordination space needs at least 2 robots",
         "tree": "no tree was given (save one with `solve --solver rrt --save-tree FILE`, then pass --tree FILE)",
         "replan": "the plan carries no plan from before re-planning (solve a workspace problem with --replan and at least one re-routed robot)",
+        "compare": "no second plan was given (--compare PLAN)",
     }.get(view, "")
 
 
@@ -80,6 +96,8 @@ def view_height(scene: Scene, view: str) -> float:
         return 6.5
     if view == "replan":
         return 10.5
+    if view == "compare":
+        return 2 * (1.2 + 0.32 * (plan.operators + len(plan.robots))) + 0.4
     return 1.2 + 0.32 * (plan.operators + len(plan.robots))
 
 
@@ -150,6 +168,23 @@ def _draw_replan(fig, scene: Scene) -> None:
             draw_space_2d(ax, plan, axes, title=f"coordination space {name}{label}", legend=k == 1)
 
 
+def _label(plan: Plan) -> str:
+    return "realised" if plan.solver == "realised" else f"planned ({plan.solver})"
+
+
+def _draw_compare(fig, scene: Scene) -> None:
+    """Two timelines on one time axis: e.g. the plan and a realised run (``simulate --trace``)."""
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    first, second = scene.other, scene.plan
+    if first.solver == "realised" and second.solver != "realised":
+        first, second = second, first
+    draw_timeline(top, first, title=f"{_label(first)}: makespan {first.makespan:.2f} s")
+    draw_timeline(bottom, second, title=f"{_label(second)}: makespan {second.makespan:.2f} s", legend=False)
+    end = max(first.makespan, second.makespan, 1e-9) * 1.02
+    top.set_xlim(0, end)
+    top.set_xlabel("")
+
+
 def draw_view(fig, scene: Scene, view: str) -> None:
     """Draw ``view`` of ``scene`` into a (sub)figure."""
     if view == "workspace":
@@ -162,6 +197,8 @@ def draw_view(fig, scene: Scene, view: str) -> None:
         _draw_replan(fig, scene)
     elif view == "timeline":
         draw_timeline(fig.add_subplot(1, 1, 1), scene.plan)
+    elif view == "compare":
+        _draw_compare(fig, scene)
     else:  # pragma: no cover - the CLI validates view names
         raise ValueError(f"unknown view {view!r}")
 
