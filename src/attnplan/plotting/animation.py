@@ -47,7 +47,8 @@ def save_animation(scene: Scene, path: str | os.PathLike[str], *, frames: int = 
     dots = left.scatter(where[:, 0, 0], where[:, 0, 1], s=90, c=[robot_color(i) for i in range(len(plan.robots))],
                         edgecolors="black", linewidths=1.0, zorder=10)
     labels = [left.annotate("", (0, 0), xytext=(7, 7), textcoords="offset points", fontsize=8, fontweight="bold",
-                            color=STATE_COLORS["supervised"], zorder=11) for _ in plan.robots]
+                            color=STATE_COLORS["supervised"], zorder=11,
+                            bbox={"facecolor": "white", "alpha": 0.75, "edgecolor": "none", "pad": 1}) for _ in plan.robots]
     cursor = right.axvline(0.0, color="black", linewidth=1.5)
     clock = left.text(0.01, 0.99, "", transform=left.transAxes, va="top", fontsize=9,
                       bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "none"}, zorder=12)
@@ -67,10 +68,17 @@ def save_animation(scene: Scene, path: str | os.PathLike[str], *, frames: int = 
         return [dots, cursor, clock, *labels]
 
     images = []
+    moving = [dots, cursor, clock, *labels]
     try:
+        # Blitting: draw the map and the chart once, then only the artists that move.
+        for artist in moving:
+            artist.set_animated(True)
+        fig.canvas.draw()
+        background = fig.canvas.copy_from_bbox(fig.bbox)
         for k in range(len(times)):
-            update(k)
-            fig.canvas.draw()
+            fig.canvas.restore_region(background)
+            for artist in update(k):
+                artist.axes.draw_artist(artist) if artist.axes is not None else fig.draw_artist(artist)
             frame = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[:, :, :3])
             images.append(frame.convert("P", palette=Image.Palette.ADAPTIVE, colors=128))
     finally:
