@@ -335,3 +335,29 @@ def test_large_plans_draw_their_first_robots(tmp_path, capsys):
 
     with Image.open(out) as image:
         assert image.size == figure_size(Scene(limit_robots(load_plan(plan))), ["timeline"])
+
+
+def test_two_robot_space_draws_one_obstacle_per_pair_of_segments(tmp_path):
+    """Figure 2: with p = 1, each pair of critical segments of the two robots is an obstacle."""
+    from matplotlib.colors import to_hex
+    from attnplan.plotting.style import OBSTACLE_COLOR
+
+    problem, plan_file = tmp_path / "two.yaml", tmp_path / "two.plan.json"
+    problem.write_text("operators: 1\nrobots:\n  - {name: a, length: 20, critical: [[2, 5], [10, 12]]}\n"
+                       "  - {name: b, length: 15, critical: [[3, 8]]}\n")
+    assert main(["solve", str(problem), "-o", str(plan_file), "-q"]) == 0
+    plan = load_plan(plan_file)
+    fig = render_figure(Scene(plan), ["space"])
+    try:
+        (ax,) = fig.axes
+        dark = [p for p in ax.patches if to_hex(p.get_facecolor()) == OBSTACLE_COLOR]
+        boxes = sorted((p.get_x(), p.get_x() + p.get_width(), p.get_y(), p.get_y() + p.get_height()) for p in dark)
+        assert boxes == [(2, 5, 3, 8), (10, 12, 3, 8)]
+        (path,) = [line for line in ax.get_lines() if len(line.get_xdata()) > 2]
+        xy = path.get_xydata()
+        assert tuple(xy[0]) == (0, 0) and tuple(xy[-1]) == (20, 15)
+        # The plan's path never enters an obstacle's interior.
+        for x0, x1, y0, y1 in boxes:
+            assert not any(x0 + 1e-6 < x < x1 - 1e-6 and y0 + 1e-6 < y < y1 - 1e-6 for x, y in xy)
+    finally:
+        plt.close(fig)
