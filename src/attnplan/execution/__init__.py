@@ -1,0 +1,1 @@
+"""Running plans on robots: robot agents, the attention arbiter, the controller, transports."""

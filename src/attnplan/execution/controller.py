@@ -1,0 +1,522 @@
+"""The controller: executes a plan by dispatching commands to robot agents (sans-IO).
+
+The controller never moves a robot into a critical segment without an operator: before the
+step that enters a segment it asks the :class:`~attnplan.execution.arbiter.AttentionArbiter`,
+and it releases the operator only once the robot has reported the waypoint where the segment
+ends. A robot that reaches a segment boundary earlier than planned waits there until the
+planned entry time (so the plan's order is kept when everybody is on time), and then until
+an operator is granted.
+
+It is sans-IO: ``start``, ``on_message``, ``on_timer``, ``on_connect`` and ``on_disconnect``
+take the time (in plan seconds) and return the messages to send as ``(robot, message)``
+pairs; ``next_deadline`` says when ``on_timer`` is due. The discrete-event simulation and the
+TCP and serial drivers only move messages and keep the clock.
+
+Commands are idempotent and acknowledged: every command carries a sequence number that the
+robot's ``state`` answer repeats in ``ack``; a command without answer after ``ack_timeout``
+is sent again, a robot busy for longer than expected is queried. A robot without progress for
+``stall_timeout`` (or disconnected for ``reconnect_timeout``) is declared failed, and the
+report says where. When a robot runs late on the plan by more than ``replan_threshold``, the
+remaining mission is re-planned (receding horizon) with the library's solvers.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from ..errors import AttnplanError
+from ..model import Attention, Plan, Policy, Problem, Robot, merge_segments
+from .arbiter import AttentionArbiter
+from .robot import Route, route_for
+
+logger = logging.getLogger(__name__)
+
+_EPS = 1e-9
+
+Outgoing = list[tuple[str, dict[str, Any]]]
+
+
+class MessageError(ValueError):
+    """A message from a robot that the controller cannot use (malformed or unknown type)."""
+
+
+@dataclass(frozen=True)
+class ControllerOptions:
+    """How the controller reacts to the real world (times in plan seconds).
+
+    replan_threshold: re-plan when a robot runs this much later than planned (None: never);
+    replan_solver / replan_time_limit: the solver of the receding-horizon re-plan;
+    hold_to_plan: robots early at a segment wait for its planned entry time;
+    ack_timeout: resend or query after this long without answer;
+    stall_timeout: a robot without progress this long is declared failed;
+    reconnect_timeout: a disconnected robot is declared failed after this long;
+    watchdog: the run is stopped at this time, whatever happens (None: 20 x planned + 100).
+    """
+
+    replan_threshold: float | None = 5.0
+    replan_solver: str = "greedy"
+    replan_time_limit: float = 0.05
+    hold_to_plan: bool = True
+    ack_timeout: float = 1.0
+    stall_timeout: float = 30.0
+    reconnect_timeout: float = 300.0
+    watchdog: float | None = None
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class RobotFailure:
+    """A robot that did not reach its goal, where it was, and why."""
+
+    robot: str
+    time: float
+    waypoint: int
+    where: str
+    reason: str
+
+    def __str__(self) -> str:
+        return f"robot {self.robot} failed at t={self.time:.3f} {self.where}: {self.reason}"
+
+
+@dataclass(frozen=True)
+class ExecutionResult:
+    """What the controller saw: finish times, failures, waiting, re-plans, supervision."""
+
+    finished: dict[str, float]
+    failures: tuple[RobotFailure, ...]
+    blocked: tuple[str, ...]
+    waiting: dict[str, float]
+    replans: int
+    max_supervised: int
+    attention: tuple[Attention, ...]
+    end_time: float
+    aborted: str | None = None
+
+    @property
+    def completed(self) -> bool:
+        return not self.failures and not self.blocked and self.aborted is None
+
+
+@dataclass
+class _Track:
+    robot: Robot
+    index: int
+    route: Route
+    waypoint: int = 0
+    heading: int = 0
+    connected: bool = True
+    pending: dict[str, Any] | None = None
+    query_seq: int | None = None
+    acked: bool = False
+    deadline: float = math.inf
+    expected_end: float = 0.0
+    progress_at: float = 0.0
+    lost_since: float | None = None
+    hold_until: float | None = None
+    waiting_since: float | None = None
+    waiting_total: float = 0.0
+    told_wait: bool = False
+    finished_at: float | None = None
+    failure: RobotFailure | None = None
+    # The plan this robot follows now: policy shifted to start at (time, arc length).
+    plan_time: float = 0.0
+    plan_position: float = 0.0
+    policy: Policy = field(default_factory=lambda: Policy(((0.0, 0.0),)))
+
+    @property
+    def active(self) -> bool:
+        return self.finished_at is None and self.failure is None
+
+    def planned_departure(self, position: float) -> float:
+        """The latest planned time at ``position``: when the plan has the robot move on."""
+        return self.plan_time + departure_time(self.policy, position - self.plan_position)
+
+
+def departure_time(policy: Policy, position: float) -> float:
+    """The last time at which ``policy`` is at arc length ``position`` (its end time beyond).
+
+    Examples
+    --------
+    >>> departure_time(Policy(((0, 0), (5, 5), (8, 5), (10, 7))), 5)
+    8
+    >>> departure_time(Policy(((0, 0), (5, 5), (8, 5), (10, 7))), 6)
+    9.0
+    """
+    points = policy.breakpoints
+    best = points[0][0]
+    for (ta, xa), (tb, xb) in zip(points, points[1:]):
+        if xa - _EPS <= position <= xb + _EPS:
+            best = tb if xb - xa <= _EPS else ta + (tb - ta) * (position - xa) / (xb - xa)
+        elif xa > position:
+            break
+    if position >= points[-1][1] - _EPS:
+        best = points[-1][0]
+    return best
+
+
+class Controller:
+    """Executes ``plan`` (see the module docstring). Robots are addressed by name."""
+
+    def __init__(
+        self,
+        plan: Plan,
+        options: ControllerOptions = ControllerOptions(),
+        *,
+        on_event: Callable[[float, str], None] | None = None,
+    ) -> None:
+        self.plan, self.options, self.on_event = plan, options, on_event
+        self.tracks: dict[str, _Track] = {}
+        for k, (robot, policy) in enumerate(zip(plan.robots, plan.policies, strict=True)):
+            route = route_for(robot)
+            self.tracks[robot.name] = _Track(robot, k, route, heading=route.headings[0], policy=policy)
+        self.arbiter = AttentionArbiter(plan.operators, plan.switch_time)
+        self.seq = 0
+        self.replans = 0
+        self.last_replan = -math.inf
+        self.now = 0.0
+        watchdog = options.watchdog if options.watchdog is not None else 20 * plan.makespan + 100.0
+        self.watchdog = watchdog
+        self.blocked: tuple[str, ...] = ()
+        self.aborted: str | None = None
+        self.end_time: float | None = None
+
+    # -- public interface -----------------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        return self.end_time is not None
+
+    def start(self, now: float) -> Outgoing:
+        self.now = now
+        out: Outgoing = []
+        for track in self.tracks.values():
+            track.progress_at = now
+            self._pump(track, now, out)
+        self._settle(now, out)
+        return out
+
+    def on_connect(self, name: str, now: float) -> Outgoing:
+        """A (re)connected robot: forget what was in flight; its first state message follows."""
+        track = self.tracks[name]
+        track.connected, track.lost_since = True, None
+        track.pending, track.query_seq, track.told_wait = None, None, False
+        track.progress_at = now
+        return []
+
+    def on_disconnect(self, name: str, now: float) -> Outgoing:
+        track = self.tracks[name]
+        if track.connected:
+            track.connected, track.lost_since = False, now
+            self._event(now, lambda: f"{name} disconnected {track.route.where(track.waypoint)}")
+        return []
+
+    def on_message(self, name: str, message: Any, now: float) -> Outgoing:
+        """Handle one message from robot ``name``; raises :class:`MessageError` if unusable."""
+        self.now = now
+        state = validate_state(message, self.tracks[name].route)
+        if state["robot"] != name:
+            raise MessageError(f"state of robot {state['robot']!r} sent by {name!r}")
+        out: Outgoing = []
+        if self.done:
+            return out
+        track = self.tracks[name]
+        if track.active:
+            self._on_state(track, state, now, out)
+        self._settle(now, out)
+        return out
+
+    def on_timer(self, now: float) -> Outgoing:
+        self.now = now
+        out: Outgoing = []
+        if self.done:
+            return out
+        if now >= self.watchdog - _EPS:
+            for track in self.tracks.values():
+                if track.active:
+                    self._fail(track, now, f"watchdog: mission not finished by t={self.watchdog:.3f}", out)
+            self.aborted = f"watchdog stopped the run at t={self.watchdog:.3f}"
+            self._finish(now)
+            return out
+        for track in self.tracks.values():
+            if not track.active:
+                continue
+            if not track.connected:
+                if track.lost_since is not None and now - track.lost_since >= self.options.reconnect_timeout - _EPS:
+                    self._fail(track, now, f"disconnected for {now - track.lost_since:.3f} s", out)
+                continue
+            if track.pending is not None and now >= track.deadline - _EPS:
+                if now - track.progress_at >= self.options.stall_timeout - _EPS:
+                    self._fail(track, now, f"no progress for {now - track.progress_at:.3f} s", out)
+                    continue
+                if not track.acked:
+                    self._send(track, dict(track.pending), now, out, resend=True)
+                else:
+                    self.seq += 1
+                    track.query_seq = self.seq
+                    out.append((track.robot.name, {"type": "query", "seq": self.seq}))
+                    track.deadline = now + self.options.ack_timeout
+            if track.hold_until is not None and now >= track.hold_until - _EPS:
+                track.hold_until = None
+                self._pump(track, now, out)
+        self._settle(now, out)
+        return out
+
+    def next_deadline(self) -> float | None:
+        if self.done:
+            return None
+        times = [self.watchdog]
+        for track in self.tracks.values():
+            if not track.active:
+                continue
+            if not track.connected and track.lost_since is not None:
+                times.append(track.lost_since + self.options.reconnect_timeout)
+            elif track.pending is not None:
+                times.append(track.deadline)
+            if track.hold_until is not None:
+                times.append(track.hold_until)
+        free = self.arbiter.next_free_time(self.now)
+        if free is not None:
+            times.append(free)
+        return min(times)
+
+    def result(self) -> ExecutionResult:
+        end = self.end_time if self.end_time is not None else self.now
+        return ExecutionResult(
+            finished={n: t.finished_at for n, t in self.tracks.items() if t.finished_at is not None},
+            failures=tuple(t.failure for t in self.tracks.values() if t.failure is not None),
+            blocked=self.blocked,
+            waiting={n: t.waiting_total for n, t in self.tracks.items()},
+            replans=self.replans,
+            max_supervised=self.arbiter.max_supervised,
+            attention=tuple(self.arbiter.attention),
+            end_time=end,
+            aborted=self.aborted,
+        )
+
+    def describe(self, name: str) -> str:
+        track = self.tracks[name]
+        return track.route.where(track.waypoint)
+
+    # -- internals ------------------------------------------------------------------------
+    def _event(self, now: float, text: Callable[[], str]) -> None:
+        if self.on_event is not None:  # formatting costs: 1,000 simulated runs need none of it
+            self.on_event(now, text())
+
+    def _on_state(self, track: _Track, state: dict[str, Any], now: float, out: Outgoing) -> None:
+        k = state["waypoint"]
+        if k != track.waypoint:
+            track.waypoint = k
+            track.progress_at = now
+            self._check_drift(track, now)
+        track.heading = state["heading"]
+        pending = track.pending
+        is_reply = pending is not None and state["ack"] is not None and state["ack"] in (pending["seq"], track.query_seq)
+        if pending is not None and is_reply:
+            track.acked = True
+        if state["sensor"] == "unknown":
+            self._fail(track, now, "lost the line (line sensors read unknown)", out)
+            return
+        grant = self.arbiter.grants.get(track.robot.name)
+        if grant is not None and track.route.segment_of_step(k) != grant.segment:
+            self.arbiter.release(track.robot.name, now)
+            self._event(now, lambda: f"{track.robot.name} leaves critical segment {grant.segment + 1}, releases operator {grant.operator}")
+        if pending is not None:
+            if pending["type"] == "step":
+                complete = k >= pending["target"] and not state["busy"]
+            else:
+                complete = state["heading"] == pending["heading"] and not state["busy"]
+            if complete:
+                track.pending = None
+            elif state["busy"]:
+                if is_reply:
+                    track.deadline = max(now + self.options.ack_timeout, track.expected_end + self.options.ack_timeout)
+                return
+            elif is_reply:
+                track.pending = None  # the robot did not do it (it was elsewhere): dispatch anew
+            else:
+                return  # an older report, sent before our command arrived
+        if k >= track.route.last and not state["busy"]:
+            self._arrive(track, now)
+            return
+        self._pump(track, now, out)
+
+    def _arrive(self, track: _Track, now: float) -> None:
+        track.finished_at = now
+        track.hold_until = None
+        self.arbiter.release(track.robot.name, now)
+        self.arbiter.withdraw(track.robot.name)
+        self._event(now, lambda: f"{track.robot.name} at its goal {track.route.where(track.waypoint)}")
+
+    def _fail(self, track: _Track, now: float, reason: str, out: Outgoing) -> None:
+        track.failure = RobotFailure(track.robot.name, now, track.waypoint, track.route.where(track.waypoint), reason)
+        track.pending, track.hold_until = None, None
+        self.arbiter.withdraw(track.robot.name)
+        # A failed robot inside a critical segment keeps its operator: nobody leaves a
+        # robot unsupervised in a dangerous region.
+        self._event(now, lambda: str(track.failure))
+        if self.options.replan_threshold is not None:
+            self._replan(now, f"{track.robot.name} failed")
+
+    def _send(self, track: _Track, command: dict[str, Any], now: float, out: Outgoing, *, resend: bool = False) -> None:
+        self.seq += 1
+        command["seq"] = self.seq
+        track.pending, track.acked, track.query_seq = command, False, None
+        track.deadline = now + self.options.ack_timeout
+        if not resend:
+            distance = command.get("distance", 0.0)
+            track.expected_end = now + distance / track.robot.speed
+            track.progress_at = now
+        out.append((track.robot.name, command))
+
+    def _pump(self, track: _Track, now: float, out: Outgoing) -> None:
+        """Give an idle robot its next command, or make it wait for an operator."""
+        if not track.active or track.pending is not None or not track.connected:
+            return
+        route, k, name = track.route, track.waypoint, track.robot.name
+        if k >= route.last:
+            return
+        if route.cells[k] is not None and track.heading != route.headings[k]:
+            self._send(track, {"type": "turn", "heading": route.headings[k]}, now, out)
+            return
+        segment = route.segment_of_step(k)
+        grant = self.arbiter.grants.get(name)
+        if segment is not None and (grant is None or grant.segment != segment):
+            entry = track.planned_departure(route.positions[k])
+            if track.waiting_since is None:
+                track.waiting_since = now
+            if not track.told_wait:
+                track.told_wait = True
+                self.seq += 1
+                out.append((name, {"type": "wait", "seq": self.seq}))
+            if self.options.hold_to_plan and now < entry - 1e-7:
+                track.hold_until = entry
+                return
+            self.arbiter.request(name, segment, priority=(entry, track.index), now=now)
+            for new in self.arbiter.grant_ready(now):
+                self._granted(new, now, out)
+            return
+        if track.waiting_since is not None:
+            track.waiting_total += now - track.waiting_since
+            track.waiting_since = None
+        track.told_wait = False
+        target = k + 1
+        cell = route.cells[target]
+        self._send(
+            track,
+            {"type": "step", "target": target, "distance": route.positions[target] - route.positions[k], "cell": None if cell is None else list(cell)},
+            now,
+            out,
+        )
+
+    def _granted(self, grant: Any, now: float, out: Outgoing) -> None:
+        track = self.tracks[grant.robot]
+        self._event(now, lambda: f"{grant.robot} granted operator {grant.operator} for critical segment {grant.segment + 1} {track.route.where(track.waypoint)}")
+        self._pump(track, now, out)
+
+    def _settle(self, now: float, out: Outgoing) -> None:
+        """Serve operators freed by releases; end the run when nothing can happen any more."""
+        for new in self.arbiter.grant_ready(now):
+            self._granted(new, now, out)
+        active = [t for t in self.tracks.values() if t.active]
+        if not active:
+            self._finish(now)
+            return
+        # Deadlock: every live robot waits for an operator that a failed robot holds.
+        held_by_failed = [g for g in self.arbiter.grants.values() if self.tracks[g.robot].failure is not None]
+        if (
+            all(t.robot.name in self.arbiter.waiting and t.hold_until is None and t.pending is None for t in active)
+            and len(held_by_failed) == self.plan.operators
+        ):
+            holders = ", ".join(sorted(g.robot for g in held_by_failed))
+            self.blocked = tuple(
+                f"robot {t.robot.name} blocked {t.route.where(t.waypoint)}: waits for an operator, "
+                f"all {self.plan.operators} held by failed robot(s) {holders}"
+                for t in active
+            )
+            for line in self.blocked:
+                self._event(now, lambda line=line: line)
+            self._finish(now)
+
+    def _finish(self, now: float) -> None:
+        if self.end_time is None:
+            self.end_time = now
+            for track in self.tracks.values():
+                if track.waiting_since is not None:
+                    track.waiting_total += now - track.waiting_since
+                    track.waiting_since = None
+            self.arbiter.close(now)
+
+    def _check_drift(self, track: _Track, now: float) -> None:
+        threshold = self.options.replan_threshold
+        if threshold is None:
+            return
+        late = now - track.planned_departure(track.route.positions[track.waypoint])
+        if late > threshold and now - self.last_replan >= threshold:
+            self._replan(now, f"{track.robot.name} {late:.3f} s late")
+
+    def _replan(self, now: float, reason: str) -> None:
+        """Receding horizon: plan the remaining mission from where every robot is now."""
+        from ..planner import solve  # here, not at import: robots' processes never plan
+
+        active = [t for t in self.tracks.values() if t.active]
+        if not active:
+            return
+        robots = []
+        for track in active:
+            x0 = track.route.positions[track.waypoint]
+            remaining = [(max(s - x0, 0.0), f - x0) for s, f in track.robot.critical if f > x0 + 1e-6]
+            robots.append(Robot(track.robot.name, max(track.robot.length - x0, 0.0), track.robot.speed, merge_segments(remaining)))
+        problem = Problem(self.plan.operators, tuple(robots), self.plan.switch_time)
+        options: dict[str, Any] = {"time_limit": self.options.replan_time_limit, "seed": self.options.seed}
+        if self.options.replan_solver == "greedy":
+            options["passes"] = 8
+        try:
+            new = solve(problem, self.options.replan_solver, **options)
+        except AttnplanError as exc:
+            logger.warning("re-plan at t=%.3f failed (%s); keeping the current plan", now, exc)
+            return
+        self.replans += 1
+        self.last_replan = now
+        for track, policy in zip(active, new.policies, strict=True):
+            track.plan_time, track.plan_position, track.policy = now, track.route.positions[track.waypoint], policy
+            waiting = self.arbiter.waiting.get(track.robot.name)
+            if waiting is not None:
+                self.arbiter.reprioritise(track.robot.name, (track.planned_departure(track.plan_position), track.index))
+            if track.hold_until is not None:
+                track.hold_until = min(track.hold_until, max(now, track.planned_departure(track.plan_position)))
+        self._event(now, lambda: f"re-planned the remaining mission ({reason}): {new.makespan:.3f} s to go, makespan about {now + new.makespan:.3f}")
+
+
+_STATE_FIELDS = {"type", "seq", "robot", "ack", "waypoint", "cell", "heading", "position", "sensor", "busy", "activity"}
+_SENSORS = {"centred", "left_of_line", "right_of_line", "intersection", "unknown"}
+
+
+def validate_state(message: Any, route: Route) -> dict[str, Any]:
+    """The robot's ``state`` message, checked field by field; :class:`MessageError` if not."""
+    if not isinstance(message, dict):
+        raise MessageError(f"a message must be a JSON object, not {type(message).__name__}")
+    kind = message.get("type")
+    if kind != "state":
+        raise MessageError(f"unknown message type {kind!r}")
+    missing = {"robot", "waypoint", "heading", "sensor", "busy"} - set(message)
+    if missing:
+        raise MessageError(f"state message without {', '.join(sorted(missing))}")
+    if not isinstance(message["robot"], str):
+        raise MessageError("state message: robot must be a name")
+    k = message["waypoint"]
+    if not isinstance(k, int) or isinstance(k, bool) or not 0 <= k <= route.last:
+        raise MessageError(f"state message: waypoint {k!r} is not in 0..{route.last}")
+    h = message["heading"]
+    if not isinstance(h, int) or isinstance(h, bool) or not 0 <= h < 8:
+        raise MessageError(f"state message: heading {h!r} is not in 0..7")
+    if message["sensor"] not in _SENSORS:
+        raise MessageError(f"state message: unknown sensor state {message['sensor']!r}")
+    if not isinstance(message["busy"], bool):
+        raise MessageError("state message: busy must be true or false")
+    ack = message.get("ack")
+    if ack is not None and (not isinstance(ack, int) or isinstance(ack, bool)):
+        raise MessageError("state message: ack must be a sequence number or null")
+    return {key: message.get(key) for key in _STATE_FIELDS}

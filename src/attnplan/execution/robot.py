@@ -1,0 +1,365 @@
+"""The grid robot: routes as waypoints, the line-sensor state machine, a simulated drive, the agent.
+
+A line-following robot of the paper's test-bed knows only its own pose (the cell it stands on
+and its heading) and moves between grid intersections on the controller's command. Here a
+robot's trajectory becomes a :class:`Route` of waypoints:
+
+- a robot with a grid ``path`` has one waypoint per cell centre (an intersection);
+- a robot without one drives a straight lane of unit steps along its arc length, cells
+  (0, 0), (1, 0), ... heading east, with a shorter last step when the length is fractional;
+- every critical-segment boundary that does not fall on an intersection becomes an extra
+  waypoint *on the line* (the robot stops mid-edge, sensors centred), so that a robot can
+  wait for an operator exactly where its segment starts and release it exactly where the
+  segment ends.
+
+The agent (:class:`RobotAgent`) is sans-IO: it takes messages and the time, returns the
+messages to send, and says when its current action completes. The same agent runs inside the
+discrete-event simulation and inside the ``attnplan robot`` process.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..model import Cell, Robot
+
+# Headings in 45 degree units, y down: 0 east, 1 south-east, 2 south, ... 6 north, 7 north-east.
+_HEADING_OF_STEP = {(1, 0): 0, (1, 1): 1, (0, 1): 2, (-1, 1): 3, (-1, 0): 4, (-1, -1): 5, (0, -1): 6, (1, -1): 7}
+
+# The five line-sensor states of the paper's robots.
+CENTRED, LEFT, RIGHT, INTERSECTION, UNKNOWN = "centred", "left_of_line", "right_of_line", "intersection", "unknown"
+SENSOR_STATES: tuple[str, ...] = (CENTRED, LEFT, RIGHT, INTERSECTION, UNKNOWN)
+
+# The transition model between sensor states. While a robot moves between two waypoints it
+# stays in the first three states (the paper's "transition-state machine" keeps it on the
+# line); it reaches an intersection only from centred, and turns in place at an intersection.
+# Any other reading means the robot has lost the line: it goes to unknown and stops there.
+SENSOR_TRANSITIONS: dict[str, frozenset[str]] = {
+    INTERSECTION: frozenset({INTERSECTION, CENTRED}),
+    CENTRED: frozenset({CENTRED, LEFT, RIGHT, INTERSECTION}),
+    LEFT: frozenset({LEFT, CENTRED}),
+    RIGHT: frozenset({RIGHT, CENTRED}),
+    UNKNOWN: frozenset({UNKNOWN}),
+}
+
+_EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class Route:
+    """A robot's trajectory as waypoints: arc length, cell (None mid-edge) and outgoing heading."""
+
+    name: str
+    speed: float
+    positions: tuple[float, ...]
+    cells: tuple[Cell | None, ...]
+    headings: tuple[int, ...]  # heading of the step leaving waypoint k (the last repeats)
+    segments: tuple[tuple[int, int], ...]  # per critical segment: (entry waypoint, exit waypoint)
+
+    @property
+    def last(self) -> int:
+        return len(self.positions) - 1
+
+    def segment_of_step(self, k: int) -> int | None:
+        """The critical segment that the step from waypoint k to k + 1 lies in, if any."""
+        for j, (entry, exit_) in enumerate(self.segments):
+            if entry <= k < exit_:
+                return j
+        return None
+
+    def where(self, k: int) -> str:
+        """Waypoint k in words: its cell (or the edge it lies on) and its arc length."""
+        cell = self.cells[k]
+        if cell is None:
+            before = next((self.cells[i] for i in range(k, -1, -1) if self.cells[i] is not None), None)
+            after = next((self.cells[i] for i in range(k, len(self.cells)) if self.cells[i] is not None), None)
+            place = f"on the line between cells {_cell(before)} and {_cell(after)}"
+        else:
+            place = f"at cell {_cell(cell)}"
+        return f"{place} (arc length {self.positions[k]:.3f})"
+
+
+def _cell(cell: Cell | None) -> str:
+    return "?" if cell is None else f"({cell[0]}, {cell[1]})"
+
+
+def route_for(robot: Robot) -> Route:
+    """The waypoints of ``robot``'s trajectory (see the module docstring)."""
+    if robot.path is not None and len(robot.path) >= 1:
+        points: list[tuple[float, Cell | None]] = [(0.0, tuple(robot.path[0]))]
+        for a, b in zip(robot.path, robot.path[1:]):
+            points.append((points[-1][0] + math.dist(a, b), tuple(b)))
+        # Grid lengths are sums of 1 and sqrt(2); the problem's length is the reference.
+        scale = robot.length / points[-1][0] if points[-1][0] > 0 else 1.0
+        points = [(x * scale, c) for x, c in points]
+    else:
+        whole = int(math.floor(robot.length + _EPS))
+        points = [(float(k), (k, 0)) for k in range(whole + 1)]
+        if robot.length - whole > 1e-6:
+            points.append((robot.length, None))
+    for s, f in robot.critical:
+        for boundary in (s, f):
+            if all(abs(boundary - x) > 1e-6 for x, _ in points):
+                points.append((boundary, None))
+    points.sort(key=lambda p: p[0])
+    positions = tuple(x for x, _ in points)
+    cells = tuple(c for _, c in points)
+    headings = _headings(robot, positions, cells)
+    segments = tuple((_index(positions, s), _index(positions, f)) for s, f in robot.critical)
+    return Route(robot.name, robot.speed, positions, cells, headings, segments)
+
+
+def _index(positions: tuple[float, ...], x: float) -> int:
+    return min(range(len(positions)), key=lambda k: abs(positions[k] - x))
+
+
+def _headings(robot: Robot, positions: tuple[float, ...], cells: tuple[Cell | None, ...]) -> tuple[int, ...]:
+    if robot.path is None or len(robot.path) < 2:
+        return tuple(0 for _ in positions)
+    # Heading of the step leaving k: the direction to the next cell on the path.
+    out = []
+    for k in range(len(positions)):
+        nxt = next((cells[i] for i in range(k + 1, len(cells)) if cells[i] is not None), None)
+        here = next((cells[i] for i in range(k, -1, -1) if cells[i] is not None), None)
+        if nxt is None or here is None or nxt == here:
+            out.append(out[-1] if out else 0)
+        else:
+            step = (int(np.sign(nxt[0] - here[0])), int(np.sign(nxt[1] - here[1])))
+            out.append(_HEADING_OF_STEP[step])
+    return tuple(out)
+
+
+class LineSensorFSM:
+    """The robot's line-sensor state machine: one of :data:`SENSOR_STATES`.
+
+    ``sense(reading)`` moves to the reading when the transition model allows it; any other
+    reading (and anything from unknown) leaves the robot in unknown: it has lost the line.
+    """
+
+    def __init__(self, state: str = INTERSECTION) -> None:
+        if state not in SENSOR_STATES:
+            raise ValueError(f"unknown sensor state {state!r}")
+        self.state = state
+
+    def sense(self, reading: str) -> str:
+        allowed = SENSOR_TRANSITIONS[self.state]
+        self.state = reading if reading in allowed else UNKNOWN
+        return self.state
+
+    @property
+    def lost(self) -> bool:
+        return self.state == UNKNOWN
+
+
+@dataclass(frozen=True)
+class FaultModel:
+    """What goes wrong in a simulated run.
+
+    speed_noise: sigma of the log of the speed factor per step (the drive is slower or faster
+    than planned, median as planned); stall_prob: chance per step of a stall of
+    uniform(stall_min, stall_max) plan seconds; failure_prob: chance per step that the robot
+    loses the line and stops for good; message_loss: chance that any one message is lost.
+    """
+
+    speed_noise: float = 0.0
+    message_loss: float = 0.0
+    stall_prob: float = 0.0
+    stall_min: float = 1.0
+    stall_max: float = 10.0
+    failure_prob: float = 0.0
+    latency: float = 0.01  # plan seconds a message takes in simulation
+
+
+@dataclass
+class StepOutcome:
+    """How one step goes: when the robot really starts moving, how long it moves, what it senses."""
+
+    stall: float
+    duration: float
+    readings: tuple[str, ...]
+    fails: bool
+
+
+class SimulatedDrive:
+    """The robot's wheels and sensors in simulation: seeded speed noise, stalls, failures."""
+
+    def __init__(self, faults: FaultModel, rng: np.random.Generator) -> None:
+        self.faults, self.rng = faults, rng
+
+    def step(self, distance: float, speed: float, ends_at_intersection: bool) -> StepOutcome:
+        f = self.faults
+        factor = math.exp(f.speed_noise * float(self.rng.standard_normal())) if f.speed_noise > 0 else 1.0
+        stall = float(self.rng.uniform(f.stall_min, f.stall_max)) if f.stall_prob > 0 and self.rng.random() < f.stall_prob else 0.0
+        fails = f.failure_prob > 0 and bool(self.rng.random() < f.failure_prob)
+        readings = [CENTRED]
+        # A noisy drive wanders off the line and corrects back onto it.
+        if f.speed_noise > 0 and self.rng.random() < min(0.5, 2 * f.speed_noise):
+            readings += [LEFT if self.rng.random() < 0.5 else RIGHT, CENTRED]
+        readings.append(INTERSECTION if ends_at_intersection else CENTRED)
+        if fails:
+            readings = [CENTRED, "no line"]  # an impossible reading: the FSM goes to unknown
+        return StepOutcome(stall, distance / (speed * factor), tuple(readings), fails)
+
+
+@dataclass
+class Pose:
+    """All a robot knows of the world: its waypoint index, cell, heading and arc length."""
+
+    waypoint: int = 0
+    cell: Cell | None = None
+    heading: int = 0
+    position: float = 0.0
+
+
+@dataclass
+class _Action:
+    kind: str  # "step" or "turn"
+    target: int
+    finish: float  # time the action completes (inf: never, the robot failed)
+    start_moving: float
+    outcome: StepOutcome | None
+    cell: Cell | None
+    heading: int
+    distance: float
+
+
+@dataclass
+class RobotAgent:
+    """A robot executing step/turn/wait commands and reporting its state (sans-IO).
+
+    Commands (dicts): ``{"type": "step", "seq", "target", "distance", "cell"}``,
+    ``{"type": "turn", "seq", "heading"}``, ``{"type": "wait", "seq"}``, ``{"type": "query",
+    "seq"}``. Every command is answered by a ``state`` message carrying ``ack`` = its seq;
+    a finished action sends a spontaneous ``state``. A step is idempotent: it moves the robot
+    only when it stands on waypoint ``target - 1``, so a retransmitted command is harmless.
+    """
+
+    name: str
+    speed: float
+    drive: SimulatedDrive
+    pose: Pose = field(default_factory=Pose)
+    turn_time: float = 0.0  # plan seconds per 45 degrees; the plans assume turning is free
+    sensor: LineSensorFSM = field(default_factory=LineSensorFSM)
+    action: _Action | None = None
+    activity: str = "idle"
+    trace: list[tuple[float, float]] = field(default_factory=list)
+    seq: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.trace:
+            self.trace.append((0.0, self.pose.position))
+
+    # -- messages -------------------------------------------------------------------------
+    def handle(self, message: dict[str, Any], now: float) -> list[dict[str, Any]]:
+        out = self.advance(now)
+        kind = message.get("type")
+        if self.sensor.lost:
+            pass  # a robot that lost the line only answers with its state
+        elif kind == "step" and self.action is None:
+            target = int(message["target"])
+            if target == self.pose.waypoint + 1:
+                self._start_step(target, float(message["distance"]), message.get("cell"), now)
+        elif kind == "turn" and self.action is None:
+            heading = int(message["heading"]) % 8
+            turns = min((heading - self.pose.heading) % 8, (self.pose.heading - heading) % 8)
+            if turns:
+                self.sensor.sense(INTERSECTION)
+                self.action = _Action("turn", self.pose.waypoint, now + turns * self.turn_time, now, None, self.pose.cell, heading, 0.0)
+                self.activity = "turning"
+        elif kind == "wait" and self.action is None:
+            self.activity = "waiting"
+        out += self.advance(now)
+        out.append(self.state(ack=message.get("seq")))
+        return out
+
+    def _start_step(self, target: int, distance: float, cell: Any, now: float) -> None:
+        outcome = self.drive.step(distance, self.speed, cell is not None)
+        finish = math.inf if outcome.fails else now + outcome.stall + outcome.duration
+        self.action = _Action("step", target, finish, now + outcome.stall, outcome, None if cell is None else tuple(cell), self.pose.heading, distance)
+        self.activity = "moving"
+        for reading in outcome.readings[:-1]:
+            self.sensor.sense(reading)
+        if outcome.fails:
+            self.sensor.sense(outcome.readings[-1])
+            self.activity = "failed"
+            self._record(now)
+
+    def next_time(self) -> float | None:
+        """When the current action completes (None when idle or failed for good)."""
+        if self.action is None or math.isinf(self.action.finish):
+            return None
+        return self.action.finish
+
+    def advance(self, now: float) -> list[dict[str, Any]]:
+        """Complete the action due by ``now``; returns the state report it causes."""
+        action = self.action
+        if action is None or action.finish > now + _EPS:
+            return []
+        self.action = None
+        if action.kind == "turn":
+            self.pose.heading = action.heading
+        else:
+            assert action.outcome is not None
+            self._record(action.start_moving)
+            self.sensor.sense(action.outcome.readings[-1])
+            self.pose.waypoint = action.target
+            self.pose.position += action.distance
+            self.pose.cell = action.cell
+            self._record(action.finish)
+        self.activity = "idle"
+        return [self.state()]
+
+    def _record(self, time: float) -> None:
+        if time > self.trace[-1][0] + _EPS or abs(self.pose.position - self.trace[-1][1]) > _EPS:
+            self.trace.append((max(time, self.trace[-1][0]), self.pose.position))
+
+    def state(self, *, ack: Any = None) -> dict[str, Any]:
+        self.seq += 1
+        return {
+            "type": "state",
+            "seq": self.seq,
+            "robot": self.name,
+            "ack": ack,
+            "waypoint": self.pose.waypoint,
+            "cell": None if self.pose.cell is None else list(self.pose.cell),
+            "heading": self.pose.heading,
+            "position": self.pose.position,
+            "sensor": self.sensor.state,
+            "busy": self.action is not None,
+            "activity": self.activity,
+        }
+
+    def realised_breakpoints(self, end: float) -> tuple[tuple[float, float], ...]:
+        """The robot's true (time, arc length) motion, held to ``end``."""
+        points = list(self.trace)
+        if self.action is not None and self.action.kind == "step" and not math.isinf(self.action.finish):
+            # Moving when the run stopped: part of the way along the current step.
+            a = self.action
+            if end > a.start_moving:
+                frac = min(1.0, (end - a.start_moving) / max(a.finish - a.start_moving, _EPS))
+                points.append((a.start_moving, self.pose.position))
+                points.append((end, self.pose.position + frac * a.distance))
+        if points[-1][0] < end:
+            points.append((end, points[-1][1]))
+        return tuple(_compress(points))
+
+
+def _compress(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """Drop repeated points and interior points of straight pieces."""
+    out: list[tuple[float, float]] = []
+    for t, x in points:
+        if out and abs(t - out[-1][0]) <= _EPS and abs(x - out[-1][1]) <= _EPS:
+            continue
+        if out and t < out[-1][0]:
+            t = out[-1][0]
+        if len(out) >= 2:
+            (t0, x0), (t1, x1) = out[-2], out[-1]
+            if t1 > t0 and t > t1 and abs((x1 - x0) / (t1 - t0) - (x - x1) / (t - t1)) <= 1e-9:
+                out[-1] = (t, x)
+                continue
+        out.append((t, x))
+    return out

@@ -1,0 +1,260 @@
+"""Running a plan through the controller and simulated robots on a discrete-event clock.
+
+Nothing sleeps: the next event (a message arriving, a robot finishing a step, a controller
+timeout) is taken from a heap and the clock jumps to it, so a thousand faulty runs of a
+mission take seconds. Messages go through an in-process transport that loses each one with
+the fault model's probability and delivers the others after its latency, in order.
+
+Every run is judged twice: by what the arbiter granted (``max_supervised``) and,
+independently, by the plan checker on the realised run (true robot motion as policies,
+grants as attention): its capacity and attention violations are the run's ``violations``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from ..check import check_plan
+from ..model import Attention, Plan, Policy, Problem
+from .controller import Controller, ControllerOptions, ExecutionResult, RobotFailure
+from .robot import FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive, route_for
+from .transport import InProcessLink
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """One simulated execution: the controller's result and the realised motion."""
+
+    execution: ExecutionResult
+    policies: tuple[Policy, ...]
+    attention: tuple[Attention, ...]
+    makespan: float | None  # when the last robot reached its goal (None: not all did)
+    violations: tuple[str, ...]
+    messages: int
+    lost: int
+
+    @property
+    def completed(self) -> bool:
+        return self.execution.completed and self.makespan is not None
+
+    @property
+    def max_supervised(self) -> int:
+        return self.execution.max_supervised
+
+    @property
+    def failures(self) -> tuple[RobotFailure, ...]:
+        return self.execution.failures
+
+
+def run_plan(
+    plan: Plan,
+    faults: FaultModel = FaultModel(),
+    *,
+    rng: np.random.Generator,
+    options: ControllerOptions = ControllerOptions(),
+    on_event=None,
+) -> RunResult:
+    """Execute ``plan`` once with simulated robots; see the module docstring."""
+    controller = Controller(plan, options, on_event=on_event)
+    link = InProcessLink(faults.message_loss, faults.latency, rng)
+    agents: dict[str, RobotAgent] = {}
+    for robot in plan.robots:
+        route = route_for(robot)
+        agents[robot.name] = RobotAgent(
+            robot.name, robot.speed, SimulatedDrive(faults, rng),
+            pose=Pose(0, route.cells[0], route.headings[0], 0.0), sensor=LineSensorFSM(),
+        )
+    heap: list[tuple[float, int, str, Any]] = []
+    counter = itertools.count()
+    robot_wake: dict[str, float] = {}
+    timer_at = [math.inf]
+
+    def post(time: float, kind: str, payload: Any) -> None:
+        heapq.heappush(heap, (time, next(counter), kind, payload))
+
+    def to_robots(now: float, outgoing) -> None:
+        for name, message in outgoing:
+            arrival = link.transmit(now, ("robot", name))
+            if arrival is not None:
+                post(arrival, "to_robot", (name, message))
+
+    def to_controller(now: float, name: str, messages) -> None:
+        for message in messages:
+            arrival = link.transmit(now, ("controller", name))
+            if arrival is not None:
+                post(arrival, "to_controller", (name, message))
+
+    def schedule(now: float, name: str | None = None) -> None:
+        if name is not None:
+            wake = agents[name].next_time()
+            if wake is not None and robot_wake.get(name) != wake:
+                robot_wake[name] = wake
+                post(wake, "robot_wake", name)
+        deadline = controller.next_deadline()
+        if deadline is not None and deadline < timer_at[0] - 1e-12:
+            timer_at[0] = deadline
+            post(max(deadline, now), "timer", deadline)
+
+    now = 0.0
+    to_robots(now, controller.start(now))
+    schedule(now)
+    while heap and not controller.done:
+        now, _, kind, payload = heapq.heappop(heap)
+        if kind == "to_robot":
+            name, message = payload
+            to_controller(now, name, agents[name].handle(message, now))
+            schedule(now, name)
+        elif kind == "robot_wake":
+            if robot_wake.get(payload) == now:
+                del robot_wake[payload]
+                to_controller(now, payload, agents[payload].advance(now))
+            schedule(now, payload)
+        elif kind == "to_controller":
+            name, message = payload
+            to_robots(now, controller.on_message(name, message, now))
+            schedule(now)
+        else:  # timer
+            if payload <= timer_at[0] + 1e-12:
+                timer_at[0] = math.inf
+            to_robots(now, controller.on_timer(now))
+            schedule(now)
+    if not controller.done:  # nothing left to happen: the controller waits for ever
+        controller.on_timer(max(now, controller.watchdog))
+    execution = controller.result()
+    end = execution.end_time
+    policies = tuple(Policy(agents[r.name].realised_breakpoints(end)) for r in plan.robots)
+    makespan = None
+    if execution.completed:
+        makespan = max((p.finish_time for p in policies), default=0.0)
+    violations = realised_violations(plan, policies, execution.attention)
+    return RunResult(execution, policies, execution.attention, makespan, violations, link.sent, link.lost)
+
+
+def realised_plan(plan: Plan, run: RunResult, *, stats: dict[str, Any] | None = None) -> Plan:
+    """The realised run as a plan (policies = true motion, attention = grants), for files."""
+    finish = max((p.finish_time for p in run.policies), default=0.0)
+    makespan = run.makespan if run.makespan is not None else finish
+    return Plan(
+        operators=plan.operators,
+        switch_time=plan.switch_time,
+        robots=plan.robots,
+        policies=run.policies,
+        attention=run.attention,
+        makespan=makespan,
+        lower_bound=min(plan.lower_bound, makespan),
+        status="feasible",
+        solver="realised",
+        stats={
+            "planned_makespan": plan.makespan,
+            "planned_solver": plan.solver,
+            "completed": run.completed,
+            "replans": run.execution.replans,
+            "max_supervised": run.max_supervised,
+            "waiting": dict(run.execution.waiting),
+            "failures": [str(f) for f in run.failures] + list(run.execution.blocked),
+            "messages": run.messages,
+            "lost_messages": run.lost,
+            **(stats or {}),
+        },
+    )
+
+
+def realised_violations(plan: Plan, policies: tuple[Policy, ...], attention: tuple[Attention, ...]) -> tuple[str, ...]:
+    """Capacity and attention violations of a realised run, by the independent checker.
+
+    Realised robots may drive faster than planned and may stop short of their goal, so the
+    checker sees each robot with the speed it really reached and the trajectory it really
+    drove; only what concerns supervision is kept.
+    """
+    robots = []
+    for robot, policy in zip(plan.robots, policies, strict=True):
+        reached = policy.breakpoints[-1][1]
+        fastest = robot.speed
+        for (ta, xa), (tb, xb) in zip(policy.breakpoints, policy.breakpoints[1:]):
+            if tb > ta:
+                fastest = max(fastest, (xb - xa) / (tb - ta))
+        critical = tuple((s, min(f, reached)) for s, f in robot.critical if s < reached - 1e-9)
+        robots.append(replace(robot, length=max(reached, 0.0), speed=fastest * (1 + 1e-6), critical=critical))
+    problem = Problem(plan.operators, tuple(robots), plan.switch_time)
+    finish = max((p.finish_time for p in policies), default=0.0)
+    realised = Plan(plan.operators, plan.switch_time, tuple(robots), policies, attention, finish, 0.0, "feasible", "realised")
+    return tuple(str(v) for v in check_plan(problem, realised) if v.kind in ("capacity", "attention"))
+
+
+@dataclass(frozen=True)
+class SimulationReport:
+    """N runs of one plan: what ``attnplan simulate`` prints."""
+
+    runs: tuple[RunResult, ...]
+    operators: int
+    planned_makespan: float
+
+    @property
+    def completed(self) -> int:
+        return sum(r.completed for r in self.runs)
+
+    @property
+    def makespans(self) -> list[float]:
+        return [r.makespan for r in self.runs if r.makespan is not None]
+
+    def summary(self) -> dict[str, Any]:
+        """The ``--json`` object."""
+        spans = self.makespans
+        waiting = [sum(r.execution.waiting.values()) for r in self.runs]
+        return {
+            "runs": len(self.runs),
+            "completed": self.completed,
+            "operators": self.operators,
+            "max_supervised": [r.max_supervised for r in self.runs],
+            "violations": sum(len(r.violations) for r in self.runs),
+            "planned_makespan": self.planned_makespan,
+            "mean_makespan": float(np.mean(spans)) if spans else None,
+            "p95_makespan": float(np.percentile(spans, 95)) if spans else None,
+            "replans": sum(r.execution.replans for r in self.runs),
+            "mean_waiting": float(np.mean(waiting)) if waiting else 0.0,
+            "messages": sum(r.messages for r in self.runs),
+            "lost_messages": sum(r.lost for r in self.runs),
+            "failures": [
+                {"run": k + 1, "report": str(f)}
+                for k, r in enumerate(self.runs) for f in (*r.failures, *r.execution.blocked)
+            ],
+        }
+
+
+def simulate(
+    plan: Plan,
+    runs: int = 1,
+    faults: FaultModel = FaultModel(),
+    *,
+    seed: int = 0,
+    options: ControllerOptions = ControllerOptions(),
+    on_event=None,
+) -> SimulationReport:
+    """Run ``plan`` ``runs`` times with independent seeded faults.
+
+    Examples
+    --------
+    >>> from attnplan.model import Robot, Problem
+    >>> from attnplan.planner import solve
+    >>> problem = Problem(1, (Robot("a", 10, 1, ((2, 4),)), Robot("b", 10, 1, ((2, 4),))))
+    >>> report = simulate(solve(problem, "greedy"), 5, FaultModel(speed_noise=0.2, message_loss=0.1), seed=1)
+    >>> report.completed, max(report.summary()["max_supervised"]), report.summary()["violations"]
+    (5, 1, 0)
+    """
+    seeds = np.random.SeedSequence(seed).spawn(runs)
+    results = tuple(
+        run_plan(plan, faults, rng=np.random.default_rng(s), options=replace(options, seed=k), on_event=on_event if k == 0 else None)
+        for k, s in enumerate(seeds)
+    )
+    return SimulationReport(results, plan.operators, plan.makespan)
+
+
+def realised_timelines(report: SimulationReport) -> list[tuple[tuple[Policy, ...], tuple[Attention, ...]]]:
+    """Per run, the realised policies and attention (for the planned-vs-realised figure)."""
+    return [(r.policies, r.attention) for r in report.runs]
