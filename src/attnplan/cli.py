@@ -218,6 +218,195 @@ def cmd_table1(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- executing plans (controller, robots, simulation) ---------------------------------------
+
+
+def _runnable_plan(path: str) -> Plan:
+    """A plan file that the checker accepts for its own robots (so it can be executed)."""
+    from .model import Problem
+
+    plan = load_plan(path)
+    violations = check_plan(Problem(plan.operators, plan.robots, plan.switch_time), plan)
+    if violations:
+        raise InputError(f"{path}: not a valid plan ({len(violations)} violation(s), first: {violations[0]}); see attnplan check")
+    return plan
+
+
+def _controller_options(args: argparse.Namespace):
+    from .execution.controller import ControllerOptions
+
+    threshold = None if args.replan_threshold == 0 else args.replan_threshold
+    return ControllerOptions(replan_threshold=threshold, stall_timeout=args.stall_timeout, seed=getattr(args, "seed", 0))
+
+
+def _faults(args: argparse.Namespace):
+    from .execution.robot import FaultModel
+
+    return FaultModel(
+        speed_noise=args.speed_noise, message_loss=getattr(args, "message_loss", 0.0),
+        stall_prob=args.stall_prob, failure_prob=args.failure_prob,
+    )
+
+
+def _setup_logging() -> None:
+    import logging
+
+    logging.basicConfig(level=logging.WARNING, format="attnplan: %(levelname)s: %(message)s", stream=sys.stderr)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    import json
+
+    from .execution.simulate import realised_plan, simulate
+
+    plan = _runnable_plan(args.plan)
+    if args.trace is not None and _same_file(Path(args.plan), Path(args.trace)):
+        raise InputError(f"{args.trace}: is the plan file itself; refusing to overwrite it")
+    report = simulate(plan, args.runs, _faults(args), seed=args.seed, options=_controller_options(args))
+    if args.trace is not None:
+        write_plan(realised_plan(plan, report.runs[0], stats={"run": 1, "seed": args.seed}), args.trace)
+    summary = report.summary()
+    if args.json:
+        print(json.dumps(summary, allow_nan=False))
+        return 0 if summary["violations"] == 0 else 4
+    runs, done = summary["runs"], summary["completed"]
+    counts: dict[int, int] = {}
+    for value in summary["max_supervised"]:
+        counts[value] = counts.get(value, 0) + 1
+    supervised = ", ".join(f"{v} in {c} run{'s' if c != 1 else ''}" for v, c in sorted(counts.items()))
+    print(f"runs {runs}  completed {done} ({100 * done / runs:.1f}%)  operators {plan.operators}  violations {summary['violations']}")
+    if summary["mean_makespan"] is not None:
+        ratio = summary["mean_makespan"] / plan.makespan if plan.makespan > 0 else 1.0
+        print(
+            f"makespan planned {plan.makespan:.3f}  realised mean {summary['mean_makespan']:.3f}  p95 {summary['p95_makespan']:.3f}"
+            f"  (mean/planned {ratio:.3f})"
+        )
+    print(f"waiting {summary['mean_waiting']:.3f} per run (all robots)  re-plans {summary['replans']} ({summary['replans'] / runs:.2f} per run)")
+    print(f"most robots supervised at once: {supervised}")
+    print(f"messages {summary['messages']}  lost {summary['lost_messages']}")
+    for failure in summary["failures"][:20]:
+        print(f"  run {failure['run']}: {failure['report']}")
+    if len(summary["failures"]) > 20:
+        print(f"  ... and {len(summary['failures']) - 20} more")
+    if args.trace is not None:
+        print(f"run 1 written to {args.trace}")
+    return 0 if summary["violations"] == 0 else 4
+
+
+def _print_event(time_: float, text: str) -> None:
+    print(f"[{time_:9.3f}] {text}", flush=True)
+
+
+def _print_result(result, plan: Plan) -> int:
+    finished = result.finished
+    print(f"mission over at t={result.end_time:.3f} (planned makespan {plan.makespan:.3f}): "
+          f"{len(finished)}/{len(plan.robots)} robots at their goal, re-plans {result.replans}, "
+          f"most robots supervised at once {result.max_supervised} of {plan.operators}", flush=True)
+    for line in [str(f) for f in result.failures] + list(result.blocked):
+        print(f"  {line}", flush=True)
+    return 0 if result.completed else 5
+
+
+def cmd_controller(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from .execution.transport import ControllerSession, SerialChannel, open_serial, parse_address, read_secret, run_controller_serial, serve_controller
+
+    _setup_logging()
+    plan = _runnable_plan(args.plan)
+    secret = read_secret(args.secret_file)
+    quiet = args.quiet
+    session = ControllerSession(
+        plan, secret, time_scale=args.time_scale, options=_controller_options(args),
+        on_event=None if quiet else _print_event, exclusive_names=args.serial is None,
+    )
+    if args.serial is not None:
+        channel = SerialChannel(open_serial(args.serial, args.baud))
+        if not quiet:
+            print(f"controller on serial port {args.serial} at {args.baud} baud; waiting for robots: {', '.join(session.waiting_for)}", flush=True)
+        result = run_controller_serial(session, channel, connect_timeout=args.connect_timeout)
+        return _print_result(result, plan)
+    host, port = parse_address(args.listen)
+
+    def listening(bound_host: str, bound_port: int) -> None:
+        print(f"listening on {bound_host}:{bound_port}; waiting for robots: {', '.join(session.waiting_for)}", flush=True)
+
+    try:
+        result = asyncio.run(serve_controller(session, host, port, on_listening=listening, connect_timeout=args.connect_timeout))
+    except OSError as exc:
+        raise InputError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+    return _print_result(result, plan)
+
+
+def cmd_robot(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from .execution.transport import RobotSession, SerialChannel, open_serial, parse_address, read_secret, run_robot_serial, run_robot_tcp
+
+    _setup_logging()
+    secret = read_secret(args.secret_file)
+    session = RobotSession(
+        args.name, secret, _faults(args), np.random.default_rng(args.seed), state_file=args.state_file, shared_channel=args.serial is not None
+    )
+    if args.serial is not None:
+        run_robot_serial(session, SerialChannel(open_serial(args.serial, args.baud)), give_up=args.retry_for)
+    else:
+        host, port = parse_address(args.connect)
+        if port == 0:
+            raise InputError("--connect: port 0 is not a port to connect to")
+        asyncio.run(run_robot_tcp(session, host, port, retry_for=args.retry_for))
+    if not args.quiet:
+        pose = session.agent.pose if session.agent is not None else None
+        print(f"robot {args.name}: mission finished" + ("" if pose is None else f" at waypoint {pose.waypoint} (arc length {pose.position:.3f})"), flush=True)
+    return 0
+
+
+def _add_execution_commands(commands) -> None:
+    fault = argparse.ArgumentParser(add_help=False)
+    fault.add_argument("--speed-noise", type=_number(float, lambda v: math.isfinite(v) and v >= 0, ">= 0"), default=0.0, metavar="F",
+                       help="sigma of the log speed factor per step (default 0: as planned)")
+    fault.add_argument("--stall-prob", type=_fraction, default=0.0, metavar="F", help="chance per step of a stall of 1..10 plan seconds (default 0)")
+    fault.add_argument("--failure-prob", type=_fraction, default=0.0, metavar="F", help="chance per step that a robot loses the line for good (default 0)")
+    control = argparse.ArgumentParser(add_help=False)
+    control.add_argument("--replan-threshold", type=_number(float, lambda v: math.isfinite(v) and v >= 0, ">= 0"), default=5.0, metavar="S",
+                         help="re-plan the rest of the mission when a robot is this many plan seconds late (default 5; 0: never)")
+    control.add_argument("--stall-timeout", type=_positive_float, default=30.0, metavar="S",
+                         help="declare a robot failed after this many plan seconds without progress (default 30)")
+
+    sim = commands.add_parser("simulate", parents=[fault, control], help="run a plan through the controller and simulated robots")
+    sim.add_argument("plan", help="plan file (from attnplan solve)")
+    sim.add_argument("--runs", type=_positive_int, default=1)
+    sim.add_argument("--message-loss", type=_fraction, default=0.0, metavar="F", help="chance that any one message is lost (default 0)")
+    sim.add_argument("--seed", type=_seed, default=0)
+    sim.add_argument("--trace", metavar="FILE", help="write run 1 as a plan file (realised policies and supervision)")
+    sim.add_argument("--json", action="store_true", help="print one JSON object")
+    sim.set_defaults(run=cmd_simulate)
+
+    secret_help = "file holding the shared secret (default: $ATTNPLAN_SECRET)"
+    ctl = commands.add_parser("controller", parents=[control], help="execute a plan over TCP (or serial) with robot processes")
+    ctl.add_argument("plan", help="plan file (from attnplan solve)")
+    ctl.add_argument("--listen", default="127.0.0.1:7000", metavar="HOST:PORT", help="default 127.0.0.1:7000 (port 0: any free port)")
+    ctl.add_argument("--serial", metavar="DEVICE", help="use this serial port (radio modem) instead of TCP")
+    ctl.add_argument("--baud", type=_positive_int, default=115200)
+    ctl.add_argument("--secret-file", metavar="PATH", help=secret_help)
+    ctl.add_argument("--time-scale", type=_positive_float, default=1.0, metavar="S", help="wall seconds per plan second (default 1)")
+    ctl.add_argument("--connect-timeout", type=_positive_float, default=60.0, metavar="S", help="seconds to wait for all robots (default 60)")
+    ctl.add_argument("-q", "--quiet", action="store_true", help="print only the final report")
+    ctl.set_defaults(run=cmd_controller, seed=0)
+
+    bot = commands.add_parser("robot", parents=[fault], help="run one simulated robot that takes commands from a controller")
+    bot.add_argument("name", help="the robot's name in the plan")
+    bot.add_argument("--connect", default="127.0.0.1:7000", metavar="HOST:PORT", help="the controller (default 127.0.0.1:7000)")
+    bot.add_argument("--serial", metavar="DEVICE", help="use this serial port (radio modem) instead of TCP")
+    bot.add_argument("--baud", type=_positive_int, default=115200)
+    bot.add_argument("--secret-file", metavar="PATH", help=secret_help)
+    bot.add_argument("--state-file", metavar="PATH", help="keep the robot's pose here, to resume after a restart")
+    bot.add_argument("--seed", type=_seed, default=0)
+    bot.add_argument("--retry-for", type=_positive_float, default=30.0, metavar="S", help="keep trying to reach the controller this long (default 30)")
+    bot.add_argument("-q", "--quiet", action="store_true")
+    bot.set_defaults(run=cmd_robot)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="attnplan",
@@ -280,6 +469,7 @@ def build_parser() -> argparse.ArgumentParser:
     check_parser.add_argument("problem")
     check_parser.add_argument("plan")
     check_parser.set_defaults(run=cmd_check)
+    _add_execution_commands(commands)
     return parser
 
 

@@ -31,3 +31,9 @@ class PlanCheckError(AttnplanError):
     """A solver produced a plan that the independent checker rejects: a bug (exit code 4)."""
 
     exit_code = 4
+
+
+class ExecutionError(AttnplanError):
+    """A mission could not be run: robots did not connect, a connection was refused (exit 5)."""
+
+    exit_code = 5

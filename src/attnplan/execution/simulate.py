@@ -170,7 +170,10 @@ def realised_violations(plan: Plan, policies: tuple[Policy, ...], attention: tup
 
     Realised robots may drive faster than planned and may stop short of their goal, so the
     checker sees each robot with the speed it really reached and the trajectory it really
-    drove; only what concerns supervision is kept.
+    drove; only what concerns supervision is kept: more robots inside critical segments
+    than operators, a stay that no operator covers, an operator on two robots at once or
+    without the switch time. Supervision without a stay is no danger (a robot that failed
+    at a segment's start keeps its operator) and is not counted.
     """
     robots = []
     for robot, policy in zip(plan.robots, policies, strict=True):
@@ -184,7 +187,10 @@ def realised_violations(plan: Plan, policies: tuple[Policy, ...], attention: tup
     problem = Problem(plan.operators, tuple(robots), plan.switch_time)
     finish = max((p.finish_time for p in policies), default=0.0)
     realised = Plan(plan.operators, plan.switch_time, tuple(robots), policies, attention, finish, 0.0, "feasible", "realised")
-    return tuple(str(v) for v in check_plan(problem, realised) if v.kind in ("capacity", "attention"))
+    return tuple(
+        str(v) for v in check_plan(problem, realised)
+        if v.kind in ("capacity", "attention") and "is not in a critical segment" not in v.message
+    )
 
 
 @dataclass(frozen=True)
