@@ -208,7 +208,7 @@ class Controller:
 
     def on_disconnect(self, name: str, now: float) -> Outgoing:
         track = self.tracks[name]
-        if track.connected:
+        if track.connected and not self.done:
             track.connected, track.lost_since = False, now
             self._event(now, lambda: f"{name} disconnected {track.route.where(track.waypoint)}")
         return []

@@ -162,10 +162,12 @@ class FaultModel:
     speed_noise: sigma of the log of the speed factor per step (the drive is slower or faster
     than planned, median as planned); stall_prob: chance per step of a stall of
     uniform(stall_min, stall_max) plan seconds; failure_prob: chance per step that the robot
-    loses the line and stops for good; message_loss: chance that any one message is lost.
+    loses the line and stops for good; message_loss: chance that any one message is lost;
+    speed_factor: a systematic factor on the robot's speed (0.5: always half as fast).
     """
 
     speed_noise: float = 0.0
+    speed_factor: float = 1.0
     message_loss: float = 0.0
     stall_prob: float = 0.0
     stall_min: float = 1.0
@@ -192,7 +194,7 @@ class SimulatedDrive:
 
     def step(self, distance: float, speed: float, ends_at_intersection: bool) -> StepOutcome:
         f = self.faults
-        factor = math.exp(f.speed_noise * float(self.rng.standard_normal())) if f.speed_noise > 0 else 1.0
+        factor = f.speed_factor * (math.exp(f.speed_noise * float(self.rng.standard_normal())) if f.speed_noise > 0 else 1.0)
         stall = float(self.rng.uniform(f.stall_min, f.stall_max)) if f.stall_prob > 0 and self.rng.random() < f.stall_prob else 0.0
         fails = f.failure_prob > 0 and bool(self.rng.random() < f.failure_prob)
         readings = [CENTRED]

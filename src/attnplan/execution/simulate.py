@@ -15,6 +15,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -58,16 +59,22 @@ def run_plan(
     *,
     rng: np.random.Generator,
     options: ControllerOptions = ControllerOptions(),
-    on_event=None,
+    robot_faults: Mapping[str, FaultModel] | None = None,
+    on_event: Callable[[float, str], None] | None = None,
 ) -> RunResult:
-    """Execute ``plan`` once with simulated robots; see the module docstring."""
+    """Execute ``plan`` once with simulated robots; see the module docstring.
+
+    ``robot_faults`` gives some robots a drive of their own (the others use ``faults``);
+    message loss and latency are always ``faults``'s. ``on_event`` receives the
+    controller's progress lines.
+    """
     controller = Controller(plan, options, on_event=on_event)
     link = InProcessLink(faults.message_loss, faults.latency, rng)
     agents: dict[str, RobotAgent] = {}
     for robot in plan.robots:
         route = route_for(robot)
         agents[robot.name] = RobotAgent(
-            robot.name, robot.speed, SimulatedDrive(faults, rng),
+            robot.name, robot.speed, SimulatedDrive((robot_faults or {}).get(robot.name, faults), rng),
             pose=Pose(0, route.cells[0], route.headings[0], 0.0), sensor=LineSensorFSM(),
         )
     heap: list[tuple[float, int, str, Any]] = []
