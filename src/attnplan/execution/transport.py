@@ -192,7 +192,7 @@ class ControllerSession:
             out = self.controller.on_message(name, message, self.plan_time(wall))
         except MessageError as exc:
             return self._reject(conn, str(exc)), False
-        return self._route(out) + self._farewell(), False
+        return self._route(out) + self.farewell(), False
 
     def _hello(self, conn: Any, message: Any, wall: float) -> tuple[list[tuple[Any, dict[str, Any]]], bool]:
         if not isinstance(message, dict) or message.get("type") != "hello":
@@ -256,7 +256,7 @@ class ControllerSession:
     def timer(self, wall: float) -> list[tuple[Any, dict[str, Any]]]:
         if self.started_at is None:
             return []
-        return self._route(self.controller.on_timer(self.plan_time(wall))) + self._farewell()
+        return self._route(self.controller.on_timer(self.plan_time(wall))) + self.farewell()
 
     def deadline(self) -> float | None:
         """Wall time of the next timer, if any."""
@@ -265,7 +265,7 @@ class ControllerSession:
         due = self.controller.next_deadline()
         return None if due is None else self.wall_time(due)
 
-    def _farewell(self) -> list[tuple[Any, dict[str, Any]]]:
+    def farewell(self) -> list[tuple[Any, dict[str, Any]]]:
         if not self.controller.done:
             return []
         return [(conn, {"type": "finished", "robot": name}) for name, conn in self.conn_of.items()]
@@ -273,6 +273,11 @@ class ControllerSession:
 
 # ---------------------------------------------------------------------------------------
 # The robot's side of any transport (sans-IO)
+
+
+class NameTaken(ExecutionError):
+    """The controller still holds a connection under this robot's name (maybe our own
+    previous one, not yet seen to be dead): worth retrying for a while."""
 
 
 class RobotSession:
@@ -336,7 +341,9 @@ class RobotSession:
             return []  # addressed to another robot (a shared radio channel)
         kind = message.get("type")
         if kind == "refused":
-            raise ExecutionError(f"controller refused robot {self.name}: {message.get('reason')}")
+            reason = str(message.get("reason"))
+            error = NameTaken if reason.endswith("is already connected") else ExecutionError
+            raise error(f"controller refused robot {self.name}: {reason}")
         if kind == "welcome":
             self.welcomed = True
             self.time_scale = float(message.get("time_scale", 1.0))
@@ -482,6 +489,11 @@ async def run_robot_tcp(session: RobotSession, host: str, port: int, *, retry_fo
             await _robot_loop(session, reader, writer, loop)
         except (ConnectionError, asyncio.IncompleteReadError):
             pass
+        except NameTaken:
+            if loop.time() - last_contact > retry_for:
+                raise
+            await asyncio.sleep(0.2)
+            continue
         finally:
             writer.close()
         last_contact = loop.time()
@@ -583,14 +595,23 @@ def run_controller_serial(session: ControllerSession, channel: SerialChannel, *,
         due = session.deadline()
         if due is not None and time.monotonic() >= due:
             send(session.timer(time.monotonic()))
+    for _ in range(2):  # a radio may lose the farewell: say it three times in all
+        send(session.farewell())
     return session.controller.result()
 
 
-def run_robot_serial(session: RobotSession, channel: SerialChannel, *, retry_every: float = 1.0, give_up: float = 60.0) -> None:
-    """Run one robot over a serial channel (blocking): hello until welcomed, then commands."""
+def run_robot_serial(
+    session: RobotSession, channel: SerialChannel, *, retry_every: float = 1.0, give_up: float = 60.0, stop: Callable[[], bool] | None = None
+) -> None:
+    """Run one robot over a serial channel (blocking): hello until welcomed, then commands.
+
+    A radio link loses messages, the controller's last ``finished`` too: a robot that hears
+    nothing for ``give_up`` seconds stops (before a welcome, with an error).
+    """
     started = time.monotonic()
     last_hello = -math.inf
-    while not session.finished:
+    last_heard = started
+    while not session.finished and not (stop and stop()):
         now = time.monotonic()
         if not session.welcomed:
             if now - started > give_up:
@@ -598,15 +619,22 @@ def run_robot_serial(session: RobotSession, channel: SerialChannel, *, retry_eve
             if now - last_hello >= retry_every:
                 channel.send(session.hello())
                 last_hello = now
+        elif now - last_heard > give_up:
+            logger.warning("%s: nothing from the controller for %g s; stopping", session.name, give_up)
+            return
         due = session.wake_at()
         timeout = 0.05 if due is None else max(0.0, min(0.05, due - now))
         line = channel.receive_line(timeout)
         answers = session.advance(time.monotonic())
         if line is not None and line.strip():
             try:
-                answers += session.receive(decode(line), time.monotonic())
+                message = decode(line)
             except (ValueError, UnicodeDecodeError):
                 logger.warning("%s: ignored a malformed line on the serial channel", session.name)
+            else:
+                if isinstance(message, dict) and message.get("robot") == session.name:
+                    last_heard = time.monotonic()
+                answers += session.receive(message, time.monotonic())
         for answer in answers:
             channel.send(answer)
 

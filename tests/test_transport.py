@@ -1,0 +1,309 @@
+"""Executing plans across processes: TCP on 127.0.0.1 (real subprocesses) and serial over ptys.
+
+Every test ends by itself: subprocesses have timeouts and are killed in ``finally``; all
+traffic goes to 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from attnplan.cli import build_parser, main
+from attnplan.execution.controller import ControllerOptions
+from attnplan.execution.robot import FaultModel
+from attnplan.execution.transport import (
+    ControllerSession, RobotSession, SerialChannel, parse_address, read_secret, run_controller_serial, run_robot_serial, secret_matches,
+)
+from attnplan.io import write_plan
+from attnplan.planner import solve
+
+from helpers import problem
+
+SECRET = "correct horse battery staple"
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return solve(problem(1, (60, [(5, 12), (18, 26), (44, 50)]), (58, [(15, 24), (36, 40), (45, 52)]), (55, [(20, 30)])), "greedy")
+
+
+@pytest.fixture
+def files(tmp_path, plan):
+    write_plan(plan, tmp_path / "plan.json")
+    (tmp_path / "secret").write_text(SECRET + "\n")
+    return tmp_path
+
+
+class Processes:
+    """Subprocesses of one test; every one is killed at the end, whatever happened."""
+
+    def __init__(self) -> None:
+        self.running: list[subprocess.Popen] = []
+
+    def start(self, *args: str, env: dict | None = None) -> subprocess.Popen:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "attnplan", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            env={**os.environ, **(env or {})},
+        )
+        self.running.append(process)
+        return process
+
+    def close(self) -> None:
+        for process in self.running:
+            if process.poll() is None:
+                process.kill()
+            process.wait(timeout=10)
+
+
+@pytest.fixture
+def processes():
+    group = Processes()
+    yield group
+    group.close()
+
+
+def first_line(process: subprocess.Popen, timeout: float = 30.0) -> str:
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: lines.put(process.stdout.readline()), daemon=True).start()
+    try:
+        return lines.get(timeout=timeout)
+    except queue.Empty:
+        raise AssertionError("the controller did not say where it listens") from None
+
+
+def controller(processes: Processes, files: Path, *extra: str) -> tuple[subprocess.Popen, int]:
+    process = processes.start("controller", str(files / "plan.json"), "--listen", "127.0.0.1:0", "--secret-file", str(files / "secret"),
+                              "--time-scale", "0.04", "--connect-timeout", "40", *extra)
+    line = first_line(process)
+    assert line.startswith("listening on 127.0.0.1:"), line
+    return process, parse_address(line.split()[2].rstrip(";"))[1]
+
+
+def robot(processes: Processes, files: Path, name: str, port: int, *extra: str) -> subprocess.Popen:
+    return processes.start("robot", name, "--connect", f"127.0.0.1:{port}", "--state-file", str(files / f"{name}.json"), "-q",
+                           *extra, env={"ATTNPLAN_SECRET": SECRET})
+
+
+def waypoint_of(files: Path, name: str) -> int:
+    try:
+        return json.loads((files / f"{name}.json").read_text())["waypoint"]
+    except (OSError, ValueError, KeyError):
+        return -1
+
+
+def test_tcp_mission_survives_a_robot_killed_and_restarted(processes, files):
+    ctl, port = controller(processes, files)
+    robots = {name: robot(processes, files, name, port, "--speed-noise", "0.1", "--seed", str(k)) for k, name in enumerate(("r1", "r2", "r3"))}
+    deadline = time.monotonic() + 40
+    while waypoint_of(files, "r2") < 12:
+        assert time.monotonic() < deadline and ctl.poll() is None, "r2 made no progress"
+        time.sleep(0.05)
+    robots["r2"].send_signal(signal.SIGKILL)
+    robots["r2"].wait(timeout=10)
+    killed_at = waypoint_of(files, "r2")
+    robots["r2"] = robot(processes, files, "r2", port, "--seed", "9")
+    out, err = ctl.communicate(timeout=60)
+    assert ctl.returncode == 0, out + err
+    assert "3/3 robots at their goal" in out and "most robots supervised at once 1 of 1" in out
+    assert "r2 disconnected" in out and f"r2 connected, reports waypoint {killed_at}" in out
+    for name, process in robots.items():
+        assert process.wait(timeout=20) == 0, (name, process.stderr.read())
+    assert waypoint_of(files, "r2") == waypoint_of(files, "r1") - 2  # r2's goal (58) is 2 waypoints short of r1's (60)
+
+
+def _talk(port: int, *lines: bytes, read: int = 1) -> tuple[list[dict], socket.socket]:
+    conn = socket.create_connection(("127.0.0.1", port), timeout=10)
+    for line in lines:
+        conn.sendall(line)
+    reader = conn.makefile("rb")
+    answers = []
+    for _ in range(read):
+        raw = reader.readline()
+        if not raw:
+            break
+        answers.append(json.loads(raw))
+    return answers, conn
+
+
+def hang_up(conn: socket.socket) -> None:
+    """Close now (a file made from the socket would otherwise keep it open)."""
+    conn.shutdown(socket.SHUT_RDWR)
+    conn.close()
+
+
+def _hello(name: str, secret: str | None = SECRET) -> bytes:
+    message = {"type": "hello", "robot": name, "state": None}
+    if secret is not None:
+        message["secret"] = secret
+    return (json.dumps(message) + "\n").encode()
+
+
+def test_tcp_rejects_bad_peers_and_messages_and_keeps_running(processes, files):
+    ctl, port = controller(processes, files)
+    [answer], c = _talk(port, b"this is not json\n")
+    assert answer["type"] == "error"
+    hang_up(c)
+    [answer], c = _talk(port, _hello("r1", "guess"))
+    assert answer == {"type": "refused", "reason": "wrong or missing shared secret", "robot": "r1"}
+    hang_up(c)
+    [answer], c = _talk(port, _hello("r1", None))
+    assert answer["type"] == "refused" and "secret" in answer["reason"]
+    hang_up(c)
+    [answer], c = _talk(port, _hello("r9"))
+    assert answer["type"] == "refused" and "unknown robot 'r9'" in answer["reason"]
+    hang_up(c)
+    [welcome], r1 = _talk(port, _hello("r1"))
+    assert welcome["type"] == "welcome" and welcome["pose"]["waypoint"] == 0
+    # An impostor cannot take a connected robot's name.
+    [answer], c = _talk(port, _hello("r1"))
+    assert answer["type"] == "refused" and answer["reason"] == "robot r1 is already connected"
+    hang_up(c)
+    # Malformed and unknown messages from a connected robot: rejected, the connection stays.
+    r1.sendall(b"{broken\n")
+    r1.sendall(b'{"type": "dance"}\n')
+    r1.sendall(b'[1, 2]\n')
+    reader = r1.makefile("rb")
+    answers = [json.loads(reader.readline()) for _ in range(3)]
+    assert [a["type"] for a in answers] == ["error"] * 3 and "unknown message type 'dance'" in answers[1]["reason"]
+    hang_up(r1)
+    # The controller is alive: real robots now run the whole mission.
+    robots = [robot(processes, files, name, port) for name in ("r1", "r2", "r3")]
+    out, err = ctl.communicate(timeout=60)
+    assert ctl.returncode == 0, out + err
+    assert "3/3 robots at their goal" in out
+    assert "refused a connection claiming robot 'r1': robot r1 is already connected" in err
+    assert "rejected a message from r1: unknown message type 'dance'" in err
+    assert all(p.wait(timeout=20) == 0 for p in robots)
+
+
+def test_secret_is_required_and_compared_exactly(tmp_path, monkeypatch, files, capsys):
+    monkeypatch.delenv("ATTNPLAN_SECRET", raising=False)
+    assert main(["controller", str(files / "plan.json"), "--listen", "127.0.0.1:0"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no shared secret" in err
+    assert main(["robot", "r1", "--connect", "127.0.0.1:9"]) == 2
+    assert "no shared secret" in capsys.readouterr().err
+    (tmp_path / "empty").write_text("\n")
+    with pytest.raises(Exception, match="empty"):
+        read_secret(str(tmp_path / "empty"))
+    assert read_secret(None, {"ATTNPLAN_SECRET": "abc"}) == b"abc"
+    assert read_secret(str(files / "secret")) == SECRET.encode()
+    assert secret_matches(SECRET, SECRET.encode()) and not secret_matches(SECRET[:-1], SECRET.encode())
+    assert not secret_matches(None, b"x") and not secret_matches(3, b"x")
+
+
+def test_addresses_and_defaults(files, monkeypatch, capsys):
+    args = build_parser().parse_args(["controller", "plan.json"])
+    assert args.listen.startswith("127.0.0.1:")  # loopback unless told otherwise
+    monkeypatch.setenv("ATTNPLAN_SECRET", SECRET)
+    assert main(["controller", str(files / "plan.json"), "--listen", "127.0.0.1:http"]) == 2
+    assert "is not a number" in capsys.readouterr().err
+    assert main(["controller", str(files / "plan.json"), "--listen", "nowhere"]) == 2
+    assert "HOST:PORT" in capsys.readouterr().err
+    # Nothing listens on this port: the robot gives up with one line.
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        free = probe.getsockname()[1]
+    assert main(["robot", "r1", "--connect", f"127.0.0.1:{free}", "--retry-for", "0.5"]) == 5
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot connect" in err
+
+
+# -- serial over pseudo-terminals --------------------------------------------------------
+
+
+class Mesh:
+    """A radio mesh in a thread: what the controller's pty sends reaches every robot's pty,
+    what a robot sends reaches the controller. Drops whole lines with probability ``loss``."""
+
+    def __init__(self, robots: int, loss: float = 0.0, seed: int = 0) -> None:
+        self.controller = os.openpty()
+        self.robots = [os.openpty() for _ in range(robots)]
+        self.loss, self.rng = loss, np.random.default_rng(seed)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._relay, daemon=True)
+        self.thread.start()
+
+    def name(self, pair) -> str:
+        return os.ttyname(pair[1])
+
+    def _relay(self) -> None:
+        masters = [self.controller[0]] + [m for m, _ in self.robots]
+        buffers = {m: b"" for m in masters}
+        while not self.stop.is_set():
+            ready, _, _ = select.select(masters, [], [], 0.05)
+            for m in ready:
+                try:
+                    buffers[m] += os.read(m, 4096)
+                except OSError:
+                    continue
+                while b"\n" in buffers[m]:
+                    line, _, buffers[m] = buffers[m].partition(b"\n")
+                    if self.loss and self.rng.random() < self.loss:
+                        continue
+                    targets = [r for r, _ in self.robots] if m == self.controller[0] else [self.controller[0]]
+                    for t in targets:
+                        os.write(t, line + b"\n")
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5)
+        for master, slave in [self.controller, *self.robots]:
+            os.close(master)
+            os.close(slave)
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.1])
+def test_serial_mission_over_a_pty_mesh(loss):
+    serial = pytest.importorskip("serial")
+    plan = solve(problem(1, (12, [(2, 6)]), (10, [(3, 7)])), "greedy")
+    mesh = Mesh(2, loss=loss, seed=1)
+    ports, threads = [], []
+    try:
+        ctl_port = serial.Serial(mesh.name(mesh.controller), timeout=0.05)
+        ports.append(ctl_port)
+        session = ControllerSession(plan, b"s", time_scale=0.02, options=ControllerOptions(ack_timeout=5.0), exclusive_names=False)
+        results: dict = {}
+        errors: list = []
+
+        def run_controller() -> None:
+            try:
+                results["result"] = run_controller_serial(session, SerialChannel(ctl_port), connect_timeout=20)
+            except Exception as exc:  # pragma: no cover - reported below
+                errors.append(exc)
+
+        threads = [threading.Thread(target=run_controller, daemon=True)]
+        for k, (name, pair) in enumerate(zip(("r1", "r2"), mesh.robots)):
+            port = serial.Serial(mesh.name(pair), timeout=0.05)
+            ports.append(port)
+            robot_session = RobotSession(name, b"s", FaultModel(speed_noise=0.1), np.random.default_rng(k), shared_channel=True)
+            threads.append(threading.Thread(target=run_robot_serial, args=(robot_session, SerialChannel(port)), kwargs={"retry_every": 0.2, "give_up": 20, "stop": mesh.stop.is_set}, daemon=True))
+        for thread in threads:
+            thread.start()
+        threads[0].join(timeout=40)
+        assert not threads[0].is_alive() and not errors, errors
+        result = results["result"]
+        assert result.completed and set(result.finished) == {"r1", "r2"} and result.max_supervised == 1
+        for thread in threads[1:]:  # the robots heard "finished" (said three times)
+            thread.join(timeout=10)
+            assert not thread.is_alive()
+    finally:
+        mesh.stop.set()
+        for thread in threads[1:]:
+            thread.join(timeout=5)
+        for port in ports:
+            port.close()
+        mesh.close()
