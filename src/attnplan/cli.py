@@ -236,7 +236,7 @@ def _controller_options(args: argparse.Namespace):
     from .execution.controller import ControllerOptions
 
     threshold = None if args.replan_threshold == 0 else args.replan_threshold
-    return ControllerOptions(replan_threshold=threshold, stall_timeout=args.stall_timeout, seed=getattr(args, "seed", 0))
+    return ControllerOptions(replan_threshold=threshold, stall_timeout=args.stall_timeout, ack_timeout=args.ack_timeout, seed=getattr(args, "seed", 0))
 
 
 def _faults(args: argparse.Namespace):
@@ -372,6 +372,8 @@ def _add_execution_commands(commands) -> None:
                          help="re-plan the rest of the mission when a robot is this many plan seconds late (default 5; 0: never)")
     control.add_argument("--stall-timeout", type=_positive_float, default=30.0, metavar="S",
                          help="declare a robot failed after this many plan seconds without progress (default 30)")
+    control.add_argument("--ack-timeout", type=_positive_float, default=0.25, metavar="S",
+                         help="resend a command or query a robot after this many plan seconds without answer (default 0.25)")
 
     sim = commands.add_parser("simulate", parents=[fault, control], help="run a plan through the controller and simulated robots")
     sim.add_argument("plan", help="plan file (from attnplan solve)")

@@ -61,7 +61,7 @@ class ControllerOptions:
     replan_solver: str = "greedy"
     replan_time_limit: float = 0.05
     hold_to_plan: bool = True
-    ack_timeout: float = 1.0
+    ack_timeout: float = 0.25
     stall_timeout: float = 30.0
     reconnect_timeout: float = 300.0
     watchdog: float | None = None

@@ -19,6 +19,7 @@ discrete-event simulation and inside the ``attnplan robot`` process.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -87,6 +88,7 @@ def _cell(cell: Cell | None) -> str:
     return "?" if cell is None else f"({cell[0]}, {cell[1]})"
 
 
+@functools.lru_cache(maxsize=1024)  # a thousand runs of one plan need its routes once
 def route_for(robot: Robot) -> Route:
     """The waypoints of ``robot``'s trajectory (see the module docstring)."""
     if robot.path is not None and len(robot.path) >= 1:
