@@ -175,10 +175,23 @@ def test_tcp_rejects_bad_peers_and_messages_and_keeps_running(processes, files):
     r1.sendall(b"{broken\n")
     r1.sendall(b'{"type": "dance"}\n')
     r1.sendall(b'[1, 2]\n')
+    # Nor can a connected robot speak for another one.
+    r1.sendall(b'{"type": "state", "robot": "r2", "waypoint": 0, "heading": 0, "sensor": "intersection", "busy": false}\n')
     reader = r1.makefile("rb")
-    answers = [json.loads(reader.readline()) for _ in range(3)]
-    assert [a["type"] for a in answers] == ["error"] * 3 and "unknown message type 'dance'" in answers[1]["reason"]
+    answers = [json.loads(reader.readline()) for _ in range(4)]
+    assert [a["type"] for a in answers] == ["error"] * 4 and "unknown message type 'dance'" in answers[1]["reason"]
+    assert "state of robot 'r2' sent by 'r1'" in answers[3]["reason"]
     hang_up(r1)
+    # A robot process with a name the plan does not have is refused, in one line.
+    stranger = robot(processes, files, "r9", port)
+    assert stranger.wait(timeout=30) == 5
+    err = stranger.stderr.read()
+    assert err.count("\n") == 1 and "refused robot r9: unknown robot 'r9'" in err
+    # Nor does a robot whose state file says it is half-way before the mission started.
+    (files / "r3.json").write_text(json.dumps({"robot": "r3", "waypoint": 7, "cell": [7, 0], "heading": 0, "position": 7.0}))
+    stale = robot(processes, files, "r3", port)
+    assert stale.wait(timeout=30) == 5 and "stale state file" in stale.stderr.read()
+    (files / "r3.json").unlink()
     # The controller is alive: real robots now run the whole mission.
     robots = [robot(processes, files, name, port) for name in ("r1", "r2", "r3")]
     out, err = ctl.communicate(timeout=60)

@@ -187,6 +187,12 @@ class ControllerSession:
             kind = message.get("type") if isinstance(message, dict) else type(message).__name__
             return self._reject(conn, f"unknown message type {kind!r}"), False
         if self.started_at is None:
+            try:  # nothing to do yet, but a bad message is still rejected
+                state = validate_state(message, self.controller.tracks[name].route)
+                if state["robot"] != name:
+                    raise MessageError(f"state of robot {state['robot']!r} sent by {name!r}")
+            except MessageError as exc:
+                return self._reject(conn, str(exc)), False
             return [], False
         try:
             out = self.controller.on_message(name, message, self.plan_time(wall))
@@ -211,6 +217,8 @@ class ControllerSession:
                 validate_state(state, track.route)
             except MessageError as exc:
                 return self._refuse(conn, f"bad state in hello: {exc}", name)
+            if self.started_at is None and state["waypoint"] != 0:
+                return self._refuse(conn, f"reports waypoint {state['waypoint']} but the mission has not started (a stale state file?)", name)
         old = self.conn_of.get(name)
         if old is not None:
             self.name_of.pop(old, None)
