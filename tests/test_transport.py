@@ -320,3 +320,38 @@ def test_serial_mission_over_a_pty_mesh(loss):
         for port in ports:
             port.close()
         mesh.close()
+
+
+def test_controller_session_survives_garbage(plan):
+    """Random lines, hellos and states from random peers: rejected or used, never a crash."""
+    rng = np.random.default_rng(5)
+    session = ControllerSession(plan, b"k")
+    values = [None, True, 0, -1, 7, 10**9, 1.5, float("nan"), "", "r1", "r2", "r3", "x", [], [1, 2], {}, {"a": 1}]
+    keys = ["type", "robot", "secret", "state", "waypoint", "heading", "sensor", "busy", "ack", "cell", "seq"]
+    types = ["hello", "state", "step", "welcome", "dance", None, 3]
+    for conn, name in ((10, "r1"), (11, "r2"), (12, "r3")):  # the real robots, then the noise
+        session.receive(conn, (json.dumps({"type": "hello", "robot": name, "secret": "k", "state": None}) + "\n").encode(), wall=0.0)
+    assert session.started_at is not None
+    for k in range(3000):
+        conn = [0, 1, 2, 3, 4, 5, 10, 11, 12][int(rng.integers(0, 9))]
+        choice = rng.random()
+        if choice < 0.1:
+            line = bytes(rng.integers(0, 256, int(rng.integers(1, 40)), dtype=np.uint8)) + b"\n"
+        else:
+            message = {key: values[int(rng.integers(len(values)))] for key in keys if rng.random() < 0.5}
+            message["type"] = types[int(rng.integers(len(types)))]
+            if rng.random() < 0.5:
+                message["secret"] = "k"
+            if message["type"] == "state" and rng.random() < 0.7:
+                message.update(robot=f"r{int(rng.integers(1, 4))}", waypoint=int(rng.integers(0, 70)), heading=int(rng.integers(0, 9)),
+                               sensor=["centred", "intersection", "unknown", "up"][int(rng.integers(4))], busy=bool(rng.random() < 0.5), ack=None)
+            if message["type"] == "hello" and rng.random() < 0.5:
+                message["state"] = None
+            line = (json.dumps(message, default=str) + "\n").encode()
+        outgoing, close = session.receive(conn, line, wall=k * 0.01)
+        assert all(isinstance(m, dict) and "type" in m for _, m in outgoing)
+        if conn < 10 and (close or rng.random() < 0.05):
+            session.lost(conn, wall=k * 0.01)
+        session.timer(k * 0.01)
+        assert session.controller.arbiter.max_supervised <= plan.operators
+    assert session.rejected > 100

@@ -436,7 +436,11 @@ async def serve_controller(
                     break
                 if not line.strip():
                     continue
-                outgoing, close = session.receive(conn, line, loop.time())
+                try:
+                    outgoing, close = session.receive(conn, line, loop.time())
+                except Exception:  # a bug must not take the whole mission down
+                    logger.exception("internal error on a message from connection %d; closing it", conn)
+                    break
                 send(outgoing)
                 wake.set()
                 if close:
