@@ -142,7 +142,7 @@ def departure_time(policy: Policy, position: float) -> float:
     Examples
     --------
     >>> departure_time(Policy(((0, 0), (5, 5), (8, 5), (10, 7))), 5)
-    8
+    8.0
     >>> departure_time(Policy(((0, 0), (5, 5), (8, 5), (10, 7))), 6)
     9.0
     """
