@@ -233,6 +233,9 @@ def test_addresses_and_defaults(files, monkeypatch, capsys):
     assert main(["robot", "r1", "--connect", f"127.0.0.1:{free}", "--retry-for", "0.5"]) == 5
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "cannot connect" in err
+    assert main(["robot", "r1", "--serial", "/dev/no-such-modem"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot open serial port" in err
 
 
 # -- serial over pseudo-terminals --------------------------------------------------------
