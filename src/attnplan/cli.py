@@ -236,7 +236,10 @@ def _controller_options(args: argparse.Namespace):
     from .execution.controller import ControllerOptions
 
     threshold = None if args.replan_threshold == 0 else args.replan_threshold
-    return ControllerOptions(replan_threshold=threshold, stall_timeout=args.stall_timeout, ack_timeout=args.ack_timeout, seed=getattr(args, "seed", 0))
+    return ControllerOptions(
+        replan_threshold=threshold, replan_solver=args.replan_solver, replan_time_limit=args.replan_time_limit,
+        stall_timeout=args.stall_timeout, ack_timeout=args.ack_timeout, seed=getattr(args, "seed", 0),
+    )
 
 
 def _faults(args: argparse.Namespace):
@@ -370,6 +373,10 @@ def _add_execution_commands(commands) -> None:
     control = argparse.ArgumentParser(add_help=False)
     control.add_argument("--replan-threshold", type=_number(float, lambda v: math.isfinite(v) and v >= 0, ">= 0"), default=5.0, metavar="S",
                          help="re-plan the rest of the mission when a robot is this many plan seconds late (default 5; 0: never)")
+    control.add_argument("--replan-solver", choices=("greedy", "auto", "exact"), default="greedy",
+                         help="solver of the re-plans (default greedy); the controller waits for it")
+    control.add_argument("--replan-time-limit", type=_positive_float, default=0.05, metavar="S",
+                         help="wall seconds per re-plan (default 0.05)")
     control.add_argument("--stall-timeout", type=_positive_float, default=30.0, metavar="S",
                          help="declare a robot failed after this many plan seconds without progress (default 30)")
     control.add_argument("--ack-timeout", type=_positive_float, default=0.25, metavar="S",
