@@ -35,6 +35,10 @@ def make() -> None:
         run("show", plan, *problem, "--what", "timeline", "-o", str(OUT / "scenario-timeline.png"), "-q")
         run("show", plan, *problem, "-o", str(OUT / "scenario.gif"), "-q")
         run("show", str(work / "figure4.plan.json"), "--what", "space", "-o", str(OUT / "figure4-space.png"), "-q")
+        run("simulate", str(work / "figure4.plan.json"), "--runs", "1", "--speed-noise", "0.2", "--message-loss", "0.1",
+            "--stall-prob", "0.02", "--seed", "1", "--trace", str(work / "realised.plan.json"), "--json")
+        run("show", str(work / "figure4.plan.json"), "--compare", str(work / "realised.plan.json"), "--what", "compare",
+            "-o", str(OUT / "planned-vs-realised.png"), "-q")
         run("show", str(work / "rrt.plan.json"), "--tree", str(work / "tree.json"), "--what", "tree", "-o", str(OUT / "figure4-tree.png"), "-q")
     from attnplan.plotting.table1 import read_table1_csv, save_table1_figure
 

@@ -361,3 +361,22 @@ def test_two_robot_space_draws_one_obstacle_per_pair_of_segments(tmp_path):
             assert not any(x0 + 1e-6 < x < x1 - 1e-6 and y0 + 1e-6 < y < y1 - 1e-6 for x, y in xy)
     finally:
         plt.close(fig)
+
+
+def test_planned_vs_realised_figure_from_a_noisy_run(tmp_path):
+    trace, out = tmp_path / "realised.plan.json", tmp_path / "pvr.png"
+    assert main(["simulate", str(FIGURE4_PLAN), "--runs", "1", "--speed-noise", "0.2", "--message-loss", "0.1",
+                 "--stall-prob", "0.02", "--seed", "1", "--trace", str(trace), "--json"]) == 0
+    realised = load_plan(trace)
+    assert realised.solver == "realised"
+    scene = Scene(realised, other=load_plan(FIGURE4_PLAN))
+    assert main(["show", str(FIGURE4_PLAN), "--compare", str(trace), "--what", "compare", "-o", str(out), "-q"]) == 0
+    fig = render_figure(scene, ["compare"])
+    try:
+        top, bottom = fig.axes
+        assert top.get_title().startswith("planned (exact)") and bottom.get_title().startswith("realised")
+        assert top.get_xlim()[1] >= realised.makespan  # both on the longer of the two time axes
+    finally:
+        plt.close(fig)
+    with Image.open(out) as image:
+        assert image.size == figure_size(scene, ["compare"])
