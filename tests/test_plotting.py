@@ -16,7 +16,12 @@ from PIL import Image
 from attnplan.cli import main
 from attnplan.io import load_plan, load_problem, load_tree
 from attnplan.plotting.animation import FRAMES, animation_size
-from attnplan.plotting.figures import Scene, applicable_views, figure_size, render_figure, plt
+from attnplan.plotting.figures import (
+    Scene,
+    applicable_views,
+    figure_size,
+    render_figure,
+)
 from attnplan.plotting.html import save_html, viewer_data
 from attnplan.plotting.motion import positions, state_intervals, waits
 from attnplan.plotting.style import robot_color
@@ -116,22 +121,19 @@ def test_figures_draw_what_the_plan_says():
     scene = corridor_scene()
     plan = scene.plan
     fig = render_figure(scene, ["workspace", "timeline"])
-    try:
-        workspace_ax, timeline_ax = fig.axes
-        lines = {tuple(map(tuple, line.get_xydata())): line.get_color() for line in workspace_ax.get_lines()}
-        for i, robot in enumerate(plan.robots):
-            assert lines[tuple(map(tuple, np.asarray(robot.path, float)))] == robot_color(i)
-        bars = [c for c in timeline_ax.collections if len(c.get_paths()) == 1]
-        operator_bars = [b for b in bars if b.get_paths()[0].get_extents().y0 < plan.operators - 0.5]
-        assert len(operator_bars) == len(plan.attention)
-        for bar, a in zip(operator_bars, plan.attention, strict=True):
-            box = bar.get_paths()[0].get_extents()
-            assert (box.x0, box.x1) == pytest.approx((a.start, a.end))
-            assert round(box.y0 + 0.4) == a.operator
-            index = [r.name for r in plan.robots].index(a.robot)
-            assert tuple(bar.get_facecolor()[0][:3]) == pytest.approx(tuple(int(robot_color(index)[k:k + 2], 16) / 255 for k in (1, 3, 5)))
-    finally:
-        plt.close(fig)
+    workspace_ax, timeline_ax = fig.axes
+    lines = {tuple(map(tuple, line.get_xydata())): line.get_color() for line in workspace_ax.get_lines()}
+    for i, robot in enumerate(plan.robots):
+        assert lines[tuple(map(tuple, np.asarray(robot.path, float)))] == robot_color(i)
+    bars = [c for c in timeline_ax.collections if len(c.get_paths()) == 1]
+    operator_bars = [b for b in bars if b.get_paths()[0].get_extents().y0 < plan.operators - 0.5]
+    assert len(operator_bars) == len(plan.attention)
+    for bar, a in zip(operator_bars, plan.attention, strict=True):
+        box = bar.get_paths()[0].get_extents()
+        assert (box.x0, box.x1) == pytest.approx((a.start, a.end))
+        assert round(box.y0 + 0.4) == a.operator
+        index = [r.name for r in plan.robots].index(a.robot)
+        assert tuple(bar.get_facecolor()[0][:3]) == pytest.approx(tuple(int(robot_color(index)[k:k + 2], 16) / 255 for k in (1, 3, 5)))
 
 
 def test_pairwise_projections_for_many_robots(tmp_path):
@@ -141,13 +143,10 @@ def test_pairwise_projections_for_many_robots(tmp_path):
     assert main(["solve", str(scenario), "--solver", "greedy", "--replan", "none", "-o", str(plan_file), "-q"]) == 0
     scene = Scene(load_plan(plan_file))
     fig = render_figure(scene, ["space"])
-    try:
-        visible = [ax for ax in fig.axes if ax.get_visible()]
-        assert len(visible) == 10  # 5 robots: every pair once
-        labels = {(ax.get_xlabel().split(":")[0], ax.get_ylabel().split(":")[0]) for ax in visible}
-        assert len(labels) == 10
-    finally:
-        plt.close(fig)
+    visible = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(visible) == 10  # 5 robots: every pair once
+    labels = {(ax.get_xlabel().split(":")[0], ax.get_ylabel().split(":")[0]) for ax in visible}
+    assert len(labels) == 10
 
 
 def test_tree_view_draws_the_saved_tree(tmp_path):
@@ -158,13 +157,12 @@ def test_tree_view_draws_the_saved_tree(tmp_path):
     tree = load_tree(tree_file)
     scene = Scene(load_plan(plan_file), tree=tree)
     fig = render_figure(scene, ["tree"])
-    try:
-        (ax,) = fig.axes
-        fig.canvas.draw()  # 3-D collections hand out their segments once projected
-        segments = [c for c in ax.collections if c.__class__.__name__ == "Line3DCollection"]
-        assert len(segments) == 1 and len(segments[0].get_segments()) == int((tree.parents >= 0).sum())
-    finally:
-        plt.close(fig)
+    (ax,) = fig.axes
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig).draw()  # 3-D collections hand out their segments once projected
+    segments = [c for c in ax.collections if c.__class__.__name__ == "Line3DCollection"]
+    assert len(segments) == 1 and len(segments[0].get_segments()) == int((tree.parents >= 0).sum())
     with Image.open(out) as image:
         assert image.size == figure_size(scene, ["tree"])
 
@@ -285,12 +283,9 @@ def test_compare_view_draws_both_plans_on_one_time_axis(tmp_path):
     scene = Scene(load_plan(FIGURE4_PLAN), other=load_plan(other))
     assert applicable_views(scene)[-1] == "compare"
     fig = render_figure(scene, ["compare"])
-    try:
-        top, bottom = fig.axes
-        assert top.get_xlim() == bottom.get_xlim()
-        assert "planned (exact)" in bottom.get_title() + top.get_title()
-    finally:
-        plt.close(fig)
+    top, bottom = fig.axes
+    assert top.get_xlim() == bottom.get_xlim()
+    assert "planned (exact)" in bottom.get_title() + top.get_title()
     out = tmp_path / "compare.png"
     assert main(["show", str(FIGURE4_PLAN), "--compare", str(other), "--what", "compare", "-o", str(out), "-q"]) == 0
     with Image.open(out) as image:
@@ -340,6 +335,7 @@ def test_large_plans_draw_their_first_robots(tmp_path, capsys):
 def test_two_robot_space_draws_one_obstacle_per_pair_of_segments(tmp_path):
     """Figure 2: with p = 1, each pair of critical segments of the two robots is an obstacle."""
     from matplotlib.colors import to_hex
+
     from attnplan.plotting.style import OBSTACLE_COLOR
 
     problem, plan_file = tmp_path / "two.yaml", tmp_path / "two.plan.json"
@@ -348,19 +344,16 @@ def test_two_robot_space_draws_one_obstacle_per_pair_of_segments(tmp_path):
     assert main(["solve", str(problem), "-o", str(plan_file), "-q"]) == 0
     plan = load_plan(plan_file)
     fig = render_figure(Scene(plan), ["space"])
-    try:
-        (ax,) = fig.axes
-        dark = [p for p in ax.patches if to_hex(p.get_facecolor()) == OBSTACLE_COLOR]
-        boxes = sorted((p.get_x(), p.get_x() + p.get_width(), p.get_y(), p.get_y() + p.get_height()) for p in dark)
-        assert boxes == [(2, 5, 3, 8), (10, 12, 3, 8)]
-        (path,) = [line for line in ax.get_lines() if len(line.get_xdata()) > 2]
-        xy = path.get_xydata()
-        assert tuple(xy[0]) == (0, 0) and tuple(xy[-1]) == (20, 15)
-        # The plan's path never enters an obstacle's interior.
-        for x0, x1, y0, y1 in boxes:
-            assert not any(x0 + 1e-6 < x < x1 - 1e-6 and y0 + 1e-6 < y < y1 - 1e-6 for x, y in xy)
-    finally:
-        plt.close(fig)
+    (ax,) = fig.axes
+    dark = [p for p in ax.patches if to_hex(p.get_facecolor()) == OBSTACLE_COLOR]
+    boxes = sorted((p.get_x(), p.get_x() + p.get_width(), p.get_y(), p.get_y() + p.get_height()) for p in dark)
+    assert boxes == [(2, 5, 3, 8), (10, 12, 3, 8)]
+    (path,) = [line for line in ax.get_lines() if len(line.get_xdata()) > 2]
+    xy = path.get_xydata()
+    assert tuple(xy[0]) == (0, 0) and tuple(xy[-1]) == (20, 15)
+    # The plan's path never enters an obstacle's interior.
+    for x0, x1, y0, y1 in boxes:
+        assert not any(x0 + 1e-6 < x < x1 - 1e-6 and y0 + 1e-6 < y < y1 - 1e-6 for x, y in xy)
 
 
 def test_planned_vs_realised_figure_from_a_noisy_run(tmp_path):
@@ -372,11 +365,8 @@ def test_planned_vs_realised_figure_from_a_noisy_run(tmp_path):
     scene = Scene(realised, other=load_plan(FIGURE4_PLAN))
     assert main(["show", str(FIGURE4_PLAN), "--compare", str(trace), "--what", "compare", "-o", str(out), "-q"]) == 0
     fig = render_figure(scene, ["compare"])
-    try:
-        top, bottom = fig.axes
-        assert top.get_title().startswith("planned (exact)") and bottom.get_title().startswith("realised")
-        assert top.get_xlim()[1] >= realised.makespan  # both on the longer of the two time axes
-    finally:
-        plt.close(fig)
+    top, bottom = fig.axes
+    assert top.get_title().startswith("planned (exact)") and bottom.get_title().startswith("realised")
+    assert top.get_xlim()[1] >= realised.makespan  # both on the longer of the two time axes
     with Image.open(out) as image:
         assert image.size == figure_size(scene, ["compare"])

@@ -6,10 +6,12 @@ from __future__ import annotations
 import os
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 from PIL import Image
 
 from ..io import write_atomic
-from .figures import DPI, Scene, plt
+from .figures import DPI, Scene
 from .lanes import draw_lanes
 from .motion import has_paths, positions
 from .style import STATE_COLORS, robot_color
@@ -35,7 +37,8 @@ def save_animation(scene: Scene, path: str | os.PathLike[str], *, frames: int = 
     """Write a GIF of the plan: robots as dots, a ring and the operator's number on the
     robots being supervised, a cursor on the timeline."""
     plan = scene.plan
-    fig = plt.figure(figsize=SIZE, dpi=DPI * 0.8, layout="constrained")
+    fig = Figure(figsize=SIZE, dpi=DPI * 0.8, layout="constrained")
+    FigureCanvasAgg(fig)  # frames are read from its pixel buffer
     left, right = fig.subplots(1, 2, width_ratios=(1.1, 1.0))
     if has_paths(plan):
         draw_workspace(left, plan, scene.grid, legend=False, title=f"{len(plan.robots)} robots, {plan.operators} operator(s)")
@@ -69,20 +72,17 @@ def save_animation(scene: Scene, path: str | os.PathLike[str], *, frames: int = 
 
     images = []
     moving = [dots, cursor, clock, *labels]
-    try:
-        # Blitting: draw the map and the chart once, then only the artists that move.
-        for artist in moving:
-            artist.set_animated(True)
-        fig.canvas.draw()
-        background = fig.canvas.copy_from_bbox(fig.bbox)
-        for k in range(len(times)):
-            fig.canvas.restore_region(background)
-            for artist in update(k):
-                artist.axes.draw_artist(artist) if artist.axes is not None else fig.draw_artist(artist)
-            frame = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[:, :, :3])
-            images.append(frame.convert("P", palette=Image.Palette.ADAPTIVE, colors=128))
-    finally:
-        plt.close(fig)
+    # Blitting: draw the map and the chart once, then only the artists that move.
+    for artist in moving:
+        artist.set_animated(True)
+    fig.canvas.draw()
+    background = fig.canvas.copy_from_bbox(fig.bbox)
+    for k in range(len(times)):
+        fig.canvas.restore_region(background)
+        for artist in update(k):
+            artist.axes.draw_artist(artist)
+        frame = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[:, :, :3])
+        images.append(frame.convert("P", palette=Image.Palette.ADAPTIVE, colors=128))
 
     def write(handle):
         images[0].save(handle, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / FPS), loop=0)

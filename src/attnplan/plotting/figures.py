@@ -6,20 +6,18 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
-import matplotlib
+# Figures are built as matplotlib.figure.Figure, never through pyplot: no window, no display
+# needed, and the backend of a user's own session (a notebook, say) is left alone.
+from matplotlib.backends.backend_pdf import PdfPages
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")  # files only: never open a window, work without a display
-
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
-
-from ..io import plan_from_data, write_atomic  # noqa: E402
-from ..model import Plan, SavedTree  # noqa: E402
-from . import VIEWS  # noqa: E402,F401 - re-exported
-from .motion import has_paths  # noqa: E402
-from .space import draw_space_2d, draw_space_3d, pairwise_robots, space_pairs  # noqa: E402
-from .timeline import draw_timeline  # noqa: E402
-from .workspace import draw_workspace  # noqa: E402
+from ..io import plan_from_data, write_atomic
+from ..model import Plan, SavedTree
+from . import VIEWS  # noqa: F401 - re-exported
+from .motion import has_paths
+from .space import draw_space_2d, draw_space_3d, pairwise_robots, space_pairs
+from .timeline import draw_timeline
+from .workspace import draw_workspace
 
 WIDTH = 11.0  # inches; every view is this wide so that stacked views line up
 DPI = 100
@@ -206,7 +204,7 @@ def draw_view(fig, scene: Scene, view: str) -> None:
 def render_figure(scene: Scene, views: Sequence[str]):
     """One matplotlib Figure with the views stacked top to bottom."""
     heights = [view_height(scene, v) for v in views]
-    fig = plt.figure(figsize=(WIDTH, sum(heights)), dpi=DPI, layout="constrained")
+    fig = Figure(figsize=(WIDTH, sum(heights)), dpi=DPI, layout="constrained")
     panels = fig.subfigures(len(views), 1, height_ratios=heights, squeeze=False)[:, 0] if len(views) > 1 else [fig]
     for panel, view in zip(panels, views, strict=True):
         draw_view(panel, scene, view)
@@ -220,14 +218,8 @@ def save_figure(scene: Scene, views: Sequence[str], path: str | os.PathLike[str]
         def write(handle):
             with PdfPages(handle) as pages:
                 for view in views:
-                    fig = render_figure(scene, [view])
-                    pages.savefig(fig)
-                    plt.close(fig)
+                    pages.savefig(render_figure(scene, [view]))
     else:
         def write(handle):
-            fig = render_figure(scene, views)
-            try:
-                fig.savefig(handle, format=kind, dpi=DPI)
-            finally:
-                plt.close(fig)
+            render_figure(scene, views).savefig(handle, format=kind, dpi=DPI)
     write_atomic(path, write, binary=True)

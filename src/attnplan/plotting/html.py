@@ -22,8 +22,8 @@ from ..io import write_atomic
 from ..model import Plan
 from .figures import Scene
 from .motion import has_paths, positions, state_intervals
-from .workspace import plan_extent
 from .style import DANGER_COLOR, FREE_COLOR, OBSTACLE_COLOR, STATE_COLORS, robot_color
+from .workspace import plan_extent
 
 STEPS = 400  # slider positions from 0 to the makespan
 

@@ -9,11 +9,12 @@ import os
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+from matplotlib.figure import Figure
 
 from ..errors import InputError
 from ..files import read_bytes
 from ..io import write_atomic
-from .figures import DPI, plt
+from .figures import DPI
 
 SERIES = (
     ("paper_savings", "paper (published): re-planning over RRT*", "#bab0ac"),
@@ -46,7 +47,7 @@ def save_table1_figure(rows: Sequence[Mapping], path: str | os.PathLike[str]) ->
     labels = [f"{int(float(r['robots']))} robots\n{int(float(r['operators']))} op." for r in rows]
     x = np.arange(len(rows))
     width = 0.8 / len(SERIES)
-    fig = plt.figure(figsize=SIZE, dpi=DPI, layout="constrained")
+    fig = Figure(figsize=SIZE, dpi=DPI, layout="constrained")
     ax = fig.add_subplot(1, 1, 1)
     for k, (key, label, color) in enumerate(SERIES):
         values = np.array([_value(r, key) for r in rows])
@@ -62,9 +63,6 @@ def save_table1_figure(rows: Sequence[Mapping], path: str | os.PathLike[str]) ->
     ax.legend(fontsize=7, loc="upper left")
 
     def write(handle):
-        try:
-            fig.savefig(handle, format=os.fspath(path).rsplit(".", 1)[-1].lower(), dpi=DPI)
-        finally:
-            plt.close(fig)
+        fig.savefig(handle, format=os.fspath(path).rsplit(".", 1)[-1].lower(), dpi=DPI)
 
     write_atomic(path, write, binary=True)
