@@ -218,6 +218,121 @@ def cmd_table1(args: argparse.Namespace) -> int:
     return 0
 
 
+class SweepProgressPrinter:
+    """A progress bar on stderr: runs done/total, runs per second, ETA. Redrawn in place on a
+    terminal; elsewhere (logs, CI) one line at most every ``every`` seconds, and the last."""
+
+    def __init__(self, stream: TextIO, *, every: float = 10.0, width: int = 24) -> None:
+        self.stream, self.every, self.width = stream, every, width
+        self.tty = stream.isatty()
+        self.last_print = -math.inf
+        self.drawn = False
+
+    def __call__(self, progress) -> None:
+        now = time.monotonic()
+        last = progress.done >= progress.total
+        if not self.tty and not last and now - self.last_print < self.every:
+            return
+        self.last_print = now
+        filled = int(self.width * progress.done / progress.total) if progress.total else self.width
+        rate = progress.finished_now / progress.elapsed if progress.elapsed > 0 else 0.0
+        eta = (progress.total - progress.done) / rate if rate > 0 else math.nan
+        line = (
+            f"[{'#' * filled}{'.' * (self.width - filled)}] {progress.done}/{progress.total} runs"
+            f"  {rate:.2f} runs/s  ETA {_clock(eta)}"
+            + (f"  ({progress.skipped} stored before)" if progress.skipped else "")
+            + (f"  {progress.failed} failed" if progress.failed else "")
+        )
+        if self.tty:
+            self.stream.write("\r\033[K" + line)
+            self.drawn = True
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def finish(self) -> None:
+        if self.drawn:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.drawn = False
+
+
+def _clock(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "--:--"
+    seconds = int(round(seconds))
+    hours, rest = divmod(seconds, 3600)
+    return f"{hours}:{rest // 60:02d}:{rest % 60:02d}" if hours else f"{rest // 60}:{rest % 60:02d}"
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    import signal
+
+    from .experiments.store import open_store
+    from .experiments.sweep import SweepInterrupted, load_sweep, resolve_config, run_sweep
+
+    config = load_sweep(resolve_config(args.config))
+    printer = None if args.quiet else SweepProgressPrinter(sys.stderr)
+
+    def terminate(signum, frame):  # SIGTERM (a batch scheduler's stop) ends like Ctrl-C
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        with open_store(args.db) as store:
+            try:
+                outcome = run_sweep(config, store, engine=args.engine, workers=args.workers, scheduler=args.scheduler, progress=printer)
+            except SweepInterrupted as stop:
+                if printer:
+                    printer.finish()
+                print(
+                    f"attnplan: interrupted; {stop.stored} of {stop.total} runs are stored in {args.db}; "
+                    "run the same command again to resume",
+                    file=sys.stderr,
+                )
+                return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if printer:
+        printer.finish()
+    if not args.quiet:
+        print(
+            f"sweep {config.name}: {outcome.total} runs, {outcome.skipped} already stored, {outcome.stored} new "
+            f"({outcome.failed} failed) in {outcome.seconds:.1f} s; results in {args.db}"
+        )
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from .experiments.report import savings_csv, savings_table, summarize, summary_csv, summary_markdown, write_report
+    from .experiments.store import open_store
+
+    with open_store(args.db, create=False) as store:
+        names = store.sweeps()
+        if args.sweep is not None and args.sweep not in names:
+            raise InputError(f"{args.db}: no sweep named {args.sweep!r}; stored: {', '.join(names) or 'none'}")
+        runs = store.runs(args.sweep)
+    if not runs:
+        raise InputError(f"{args.db}: no runs stored" + (f" for sweep {args.sweep!r}" if args.sweep else ""))
+    title = f"Sweep {args.sweep}" if args.sweep else f"Sweeps {', '.join(names)}"
+    if args.output is not None:
+        folder = Path(args.output)
+        if not folder.is_dir():
+            raise InputError(f"{folder}: folder does not exist")
+        written = write_report(runs, folder, title=title, figures=not args.no_figures)
+    groups, savings = summarize(runs), savings_table(runs)
+    if args.format == "csv":
+        print(summary_csv(groups), end="")
+        if savings:
+            print()
+            print(savings_csv(savings), end="")
+    else:
+        print(summary_markdown(groups, savings, title=title), end="")
+    if args.output is not None:
+        print(f"written: {', '.join(str(p) for p in written)}", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="attnplan",
@@ -275,6 +390,24 @@ def build_parser() -> argparse.ArgumentParser:
     table1.add_argument("-o", "--output", default=".", help="folder for table1.md and table1.csv (default: here)")
     table1.add_argument("-q", "--quiet", action="store_true")
     table1.set_defaults(run=cmd_table1)
+
+    sweep = experiments.add_parser(
+        "sweep", help="run every combination of a grid of scenarios x solvers x seeds into a results database (resumable)"
+    )
+    sweep.add_argument("config", help="sweep configuration (YAML), or the name of a shipped one: table1")
+    sweep.add_argument("--engine", choices=("local", "dask"), default="local", help="local process pool (default) or dask.distributed")
+    sweep.add_argument("--scheduler", metavar="ADDRESS", help="dask: a running scheduler, e.g. tcp://host:8786 (default: a LocalCluster)")
+    sweep.add_argument("--workers", type=_positive_int, help="worker processes (default: one per core); with dask, of the LocalCluster")
+    sweep.add_argument("--db", default="results.sqlite", help="results database (SQLite; default results.sqlite)")
+    sweep.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no summary")
+    sweep.set_defaults(run=cmd_sweep)
+    report = experiments.add_parser("report", help="summary tables and figures of a results database")
+    report.add_argument("--db", default="results.sqlite", help="results database (default results.sqlite)")
+    report.add_argument("--sweep", help="only this sweep's runs (default: every run stored)")
+    report.add_argument("--format", choices=("markdown", "csv"), default="markdown", help="what to print (default markdown)")
+    report.add_argument("-o", "--output", metavar="FOLDER", help="also write summary.md, summary.csv, savings.csv and figures here")
+    report.add_argument("--no-figures", action="store_true", help="with -o: tables only")
+    report.set_defaults(run=cmd_report)
 
     check_parser = commands.add_parser("check", help="verify a plan against its problem (exit 1 if invalid)")
     check_parser.add_argument("problem")

@@ -15,8 +15,9 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import replace
+from typing import Any
 
 from ..check import check_plan
 from ..errors import InputError, PlanCheckError
@@ -48,6 +49,7 @@ def replan(
     time_limit: float = 10.0,
     seed: int = 0,
     samples: int = 25_000,
+    solver_options: Mapping[str, Any] | None = None,
     progress: Callable[[Progress], None] | None = None,
 ) -> Plan:
     """Route and schedule ``scenario``; ``mode`` is one of :data:`REPLAN_MODES`.
@@ -55,7 +57,9 @@ def replan(
     ``solver`` schedules (``paper`` always uses Attention RRT* with ``samples`` samples, as
     the paper does). The ``paper`` and ``sipp`` loops run to the end of the diagonal whatever
     ``time_limit`` says, so that they are reproducible; ``time_limit`` bounds each scheduling
-    call and ``joint``'s best-response rounds, which are anytime.
+    call and ``joint``'s best-response rounds, which are anytime. ``solver_options`` go to
+    every scheduling call with ``solver`` (e.g. ``{"workers": 1}`` for exact, so that a run
+    ending before its time limit is reproducible).
 
     The plan's stats record the makespan without re-planning, the time saved, and per robot
     whether it was re-planned and how much earlier it finishes.
@@ -65,6 +69,7 @@ def replan(
     started = time.monotonic()
     deadline = started + time_limit
     problem = shortest_routes(scenario)
+    extra = dict(solver_options or {})
     share = time_limit if mode == "none" else max(0.5, time_limit / 4)
 
     def judge(candidate: Problem) -> Plan:
@@ -73,7 +78,7 @@ def replan(
             # The paper's judge draws all its samples, whatever the clock says: that keeps the
             # mode reproducible (a time cut would depend on the machine's load).
             return solve(candidate, "rrt", time_limit=math.inf, seed=seed, samples=samples)
-        return solve(candidate, solver, time_limit=budget, seed=seed, progress=progress if candidate is problem else None)
+        return solve(candidate, solver, time_limit=budget, seed=seed, progress=progress if candidate is problem else None, **extra)
 
     base = judge(problem)
     best_problem, best = problem, base
@@ -86,7 +91,7 @@ def replan(
         # says, so that its answer does not depend on the machine's load.
         best_problem, best, rounds = algorithm4(scenario, problem, reroute=reroute, judge=judge, deadline=math.inf, first=base)
     if mode == "joint":
-        best_problem, best, more = _best_response(scenario, best_problem, best, solver, seed, deadline)
+        best_problem, best, more = _best_response(scenario, best_problem, best, solver, seed, deadline, extra)
         rounds += more
     finish_before = {r.name: p.finish_time for r, p in zip(base.robots, base.policies, strict=True)}
     per_robot = {}
@@ -116,7 +121,7 @@ def replan(
     return _checked(scenario, plan)
 
 
-def _best_response(scenario: Scenario, problem: Problem, plan: Plan, solver: str, seed: int, deadline: float):
+def _best_response(scenario: Scenario, problem: Problem, plan: Plan, solver: str, seed: int, deadline: float, extra: Mapping[str, Any]):
     requests = {r.name: r for r in scenario.robots if isinstance(r, RouteRequest)}
     rounds = 0
     while time.monotonic() < deadline:
@@ -136,7 +141,7 @@ def _best_response(scenario: Scenario, problem: Problem, plan: Plan, solver: str
             routed = Robot(robot.name, length, robot.speed, critical, timed.cells)
             candidate_problem = replace(problem, robots=problem.robots[:i] + (routed,) + problem.robots[i + 1 :])
             remaining = max(0.2, min(5.0, deadline - time.monotonic()))
-            candidate = solve(candidate_problem, solver, time_limit=remaining, seed=seed)
+            candidate = solve(candidate_problem, solver, time_limit=remaining, seed=seed, **extra)
             # Gains of a few milliseconds come from rounding in the scaled model, not from routes.
             if candidate.makespan < plan.makespan - max(1e-2, 1e-4 * plan.makespan):
                 logger.debug("joint: %s re-routed, makespan %.3f -> %.3f", robot.name, plan.makespan, candidate.makespan)

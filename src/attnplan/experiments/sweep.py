@@ -1,0 +1,548 @@
+"""Experiment sweeps: a YAML grid of scenarios x solvers x seeds, run on an engine, stored.
+
+Three phases, each a plain function:
+
+1. :func:`load_sweep` reads and strictly validates the configuration (one-line errors naming
+   the file and the key) into a :class:`SweepConfig`;
+2. :func:`expand_runs` turns it into :class:`RunSpec` s, one per combination, each with a key
+   that hashes its canonical inputs and solver settings;
+3. :func:`run_sweep` skips the keys already in the store, hands the rest to an engine
+   (``engines.py``) and stores every result as it arrives.
+
+:func:`execute_run` is what a worker does with one spec: generate the scenario exactly as
+``attnplan generate --size WxH --robots M --operators P --seed S`` does (or take a scenario
+file's data), then ``replan(scenario, mode, solver=..., time_limit=..., seed=S)``. It never
+raises for a run that goes wrong: an infeasible scenario, a solver without a plan or a
+generator that cannot place the robots become a ``failed`` row with the message.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import socket
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..errors import AttnplanError, InputError
+from ..io import plan_to_data, problem_from_data, read_document
+from ..model import Scenario
+from ..planner import SOLVERS, solve
+from ..workspace.generate import random_scenario_data
+from ..workspace.replan import REPLAN_MODES, replan
+from .store import ResultStore
+
+CONFIG_KEYS = {
+    "name", "description", "generator", "scenarios", "robots", "operators", "solvers", "replan",
+    "methods", "seeds", "time_limit", "exact_workers", "samples",
+}
+GENERATOR_KEYS = {"size", "dangerous", "obstacles", "connectivity"}
+GENERATOR_DEFAULTS = {"dangerous": 4, "obstacles": 4, "connectivity": 8}
+# Shipped configurations, found by name: `attnplan experiment sweep table1`.
+SHIPPED = "configs"
+# Bumped when execute_run would compute a different answer for the same key.
+RUN_FORMAT = 1
+
+
+@dataclass(frozen=True)
+class Method:
+    """A scheduler and a re-planning mode (``replan='none'``: shortest routes only)."""
+
+    solver: str
+    replan: str
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """A validated sweep: every combination of the lists is one run."""
+
+    name: str
+    path: Path
+    methods: tuple[Method, ...]
+    seeds: tuple[int, ...]
+    time_limit: float
+    exact_workers: int
+    samples: int
+    robots: tuple[int, ...] = ()
+    operators: tuple[int, ...] = ()
+    size: tuple[int, int] | None = None
+    generator: Mapping[str, int] = field(default_factory=dict)
+    scenarios: tuple[Path, ...] = ()
+    description: str = ""
+
+    def as_data(self) -> dict[str, Any]:
+        """Plain data, as recorded with the sweep in the store."""
+        data: dict[str, Any] = {
+            "name": self.name,
+            "methods": [{"solver": m.solver, "replan": m.replan} for m in self.methods],
+            "seeds": list(self.seeds),
+            "time_limit": self.time_limit,
+            "exact_workers": self.exact_workers,
+            "samples": self.samples,
+        }
+        if self.size is not None:
+            data["generator"] = {"size": f"{self.size[0]}x{self.size[1]}", **self.generator}
+            data["robots"] = list(self.robots)
+        else:
+            data["scenarios"] = [str(p) for p in self.scenarios]
+        if self.operators:
+            data["operators"] = list(self.operators)
+        return data
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run, everything a worker on another machine needs (scenario files travel as data)."""
+
+    key: str
+    sweep: str
+    scenario: Mapping[str, Any]
+    settings: Mapping[str, Any]
+
+    @property
+    def label(self) -> str:
+        s = self.scenario
+        where = s["file"] if s["kind"] == "file" else f"{s['size'][0]}x{s['size'][1]}"
+        return f"{where} robots {s.get('robots', '?')} operators {s.get('operators', '?')} seed {self.settings['seed']}"
+
+
+@dataclass(frozen=True)
+class SweepProgress:
+    """Reported after every stored run (and once at the start)."""
+
+    done: int            # runs stored for this sweep, including those stored before
+    total: int
+    skipped: int         # already stored when this invocation started
+    failed: int          # failed runs stored by this invocation
+    elapsed: float       # seconds since this invocation started running
+    finished_now: int    # runs finished by this invocation
+
+
+@dataclass(frozen=True)
+class SweepOutcome:
+    total: int
+    skipped: int
+    stored: int
+    failed: int
+    seconds: float
+
+
+# -- 1. configuration ---------------------------------------------------------------------
+def shipped_configs() -> list[str]:
+    """Names of the configurations that ship with attnplan."""
+    folder = resources.files(__package__).joinpath(SHIPPED)
+    return sorted(p.name[: -len(".yaml")] for p in folder.iterdir() if p.name.endswith(".yaml"))
+
+
+def resolve_config(name_or_path: str) -> Path:
+    """A file path as given, or the shipped configuration of that name."""
+    path = Path(name_or_path)
+    if path.exists() or path.suffix in (".yaml", ".yml", ".json") or "/" in name_or_path:
+        return path
+    if name_or_path in shipped_configs():
+        return Path(str(resources.files(__package__).joinpath(SHIPPED, f"{name_or_path}.yaml")))
+    raise InputError(f"{name_or_path}: no such file, nor a shipped sweep ({', '.join(shipped_configs())})")
+
+
+def load_sweep(path: str | Path) -> SweepConfig:
+    """Read and validate a sweep configuration file (YAML, or JSON by extension).
+
+    Raises
+    ------
+    InputError
+        With one line naming the file and the key.
+    """
+    path = Path(path)
+    data = read_document(path)
+    return sweep_from_data(data, path)
+
+
+def sweep_from_data(data: Any, path: Path) -> SweepConfig:
+    """Validate parsed configuration data (``path`` names it in errors, and anchors scenario files)."""
+
+    def fail(key: str, message: str) -> InputError:
+        return InputError(f"{path}: {key}: {message}")
+
+    if not isinstance(data, Mapping):
+        raise InputError(f"{path}: a sweep configuration must be a mapping of keys to values")
+    for key in data:
+        if key not in CONFIG_KEYS:
+            hint = _closest(str(key), CONFIG_KEYS)
+            raise fail(str(key), "unknown key" + (f" (did you mean {hint!r}?)" if hint else "") + f"; known: {', '.join(sorted(CONFIG_KEYS))}")
+    name = data.get("name")
+    if not isinstance(name, str) or not name.strip():
+        raise fail("name", "required, a non-empty text naming the sweep")
+    if ("generator" in data) == ("scenarios" in data):
+        raise InputError(f"{path}: give exactly one of 'generator' (random environments) and 'scenarios' (files)")
+
+    def int_list(key: str, minimum: int, *, required: bool) -> tuple[int, ...]:
+        if key not in data:
+            if required:
+                raise fail(key, "required: a list of whole numbers")
+            return ()
+        value = data[key]
+        if isinstance(value, int) and not isinstance(value, bool):
+            value = [value]
+        if not isinstance(value, list) or not value:
+            raise fail(key, f"must be a non-empty list of whole numbers, not {_kind(value)}")
+        out = []
+        for i, v in enumerate(value):
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise fail(f"{key}[{i}]", f"must be a whole number, not {_kind(v)}")
+            if v < minimum:
+                raise fail(f"{key}[{i}]", f"must be >= {minimum}, not {v}")
+            out.append(v)
+        if len(set(out)) != len(out):
+            raise fail(key, "lists a value twice")
+        return tuple(out)
+
+    def name_list(key: str, allowed: Sequence[str], default: Sequence[str] | None) -> tuple[str, ...]:
+        if key not in data:
+            if default is None:
+                raise fail(key, f"required: a list of {', '.join(allowed)}")
+            return tuple(default)
+        value = data[key]
+        if isinstance(value, str):
+            value = [value]
+        if not isinstance(value, list) or not value:
+            raise fail(key, f"must be a non-empty list, not {_kind(value)}")
+        for i, v in enumerate(value):
+            if v not in allowed:
+                raise fail(f"{key}[{i}]", f"unknown {_kind(v) if not isinstance(v, str) else repr(v)}; choose from {', '.join(allowed)}")
+        if len(set(value)) != len(value):
+            raise fail(key, "lists a value twice")
+        return tuple(value)
+
+    # Methods: the product solvers x replan, or an explicit list (Table I is not a product).
+    solvers = sorted(SOLVERS)
+    if "methods" in data:
+        for key in ("solvers", "replan"):
+            if key in data:
+                raise fail(key, "give either 'methods' or 'solvers'/'replan', not both")
+        raw = data["methods"]
+        if not isinstance(raw, list) or not raw:
+            raise fail("methods", f"must be a non-empty list of {{solver: ..., replan: ...}}, not {_kind(raw)}")
+        methods = []
+        for i, entry in enumerate(raw):
+            if not isinstance(entry, Mapping) or set(entry) - {"solver", "replan"} or "solver" not in entry:
+                raise fail(f"methods[{i}]", "must be a mapping with 'solver' and optionally 'replan' (default none)")
+            if entry["solver"] not in SOLVERS:
+                raise fail(f"methods[{i}].solver", f"unknown {entry['solver']!r}; choose from {', '.join(solvers)}")
+            mode = entry.get("replan", "none")
+            if mode not in REPLAN_MODES:
+                raise fail(f"methods[{i}].replan", f"unknown {mode!r}; choose from {', '.join(REPLAN_MODES)}")
+            methods.append(Method(entry["solver"], mode))
+        if len(set(methods)) != len(methods):
+            raise fail("methods", "lists a method twice")
+    else:
+        methods = [Method(s, r) for s in name_list("solvers", solvers, None) for r in name_list("replan", REPLAN_MODES, ("none",))]
+    for method in methods:
+        key = "methods" if "methods" in data else "replan"
+        if method.replan == "paper" and method.solver != "rrt":
+            raise fail(key, f"replan 'paper' always schedules with Attention RRT* (the paper's judge): pair it with solver rrt, not {method.solver}")
+        if method.replan in ("sipp", "joint") and method.solver in ("rrt", "lattice"):
+            raise fail(key, f"replan {method.replan!r} schedules with exact, greedy or auto, not {method.solver}")
+
+    seeds_raw = data.get("seeds", [0])
+    if isinstance(seeds_raw, Mapping):
+        if set(seeds_raw) != {"start", "count"} or not all(isinstance(v, int) and not isinstance(v, bool) for v in seeds_raw.values()):
+            raise fail("seeds", "a mapping must be {start: S, count: N} with whole numbers")
+        if seeds_raw["count"] < 1 or seeds_raw["start"] < 0:
+            raise fail("seeds", "needs start >= 0 and count >= 1")
+        data = {**data, "seeds": list(range(seeds_raw["start"], seeds_raw["start"] + seeds_raw["count"]))}
+    seeds = int_list("seeds", 0, required=False) or (0,)
+    if max(seeds) >= 2**31:
+        raise fail("seeds", "seeds must be below 2147483648")
+
+    time_limit = data.get("time_limit", 10.0)
+    if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float)) or not math.isfinite(time_limit) or time_limit <= 0:
+        raise fail("time_limit", f"must be a positive number of seconds, not {_kind(time_limit)}")
+    exact_workers = _positive_int(data.get("exact_workers", 1), fail, "exact_workers")
+    samples = _positive_int(data.get("samples", 25_000), fail, "samples")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise fail("description", f"must be a text, not {_kind(description)}")
+
+    common = dict(
+        name=name, path=path, methods=tuple(methods), seeds=seeds, time_limit=float(time_limit),
+        exact_workers=exact_workers, samples=samples, description=description,
+    )
+    if "generator" in data:
+        generator = data["generator"]
+        if not isinstance(generator, Mapping):
+            raise fail("generator", f"must be a mapping such as {{size: 40x40}}, not {_kind(generator)}")
+        for key in generator:
+            if key not in GENERATOR_KEYS:
+                raise fail(f"generator.{key}", f"unknown key; known: {', '.join(sorted(GENERATOR_KEYS))}")
+        size = _parse_size(generator.get("size", "40x40"), fail)
+        options = dict(GENERATOR_DEFAULTS)
+        for key in ("dangerous", "obstacles"):
+            if key in generator:
+                value = generator[key]
+                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                    raise fail(f"generator.{key}", f"must be a whole number >= 0, not {_kind(value)}")
+                options[key] = value
+        if "connectivity" in generator:
+            if generator["connectivity"] not in (4, 8) or isinstance(generator["connectivity"], bool):
+                raise fail("generator.connectivity", f"must be 4 or 8, not {_kind(generator['connectivity'])}")
+            options["connectivity"] = generator["connectivity"]
+        return SweepConfig(
+            **common, robots=int_list("robots", 1, required=True), operators=int_list("operators", 0, required=True),
+            size=size, generator=options,
+        )
+    if "robots" in data:
+        raise fail("robots", "applies to generated environments only; scenario files list their own robots")
+    files = data["scenarios"]
+    if isinstance(files, str):
+        files = [files]
+    if not isinstance(files, list) or not files or not all(isinstance(f, str) and f.strip() for f in files):
+        raise fail("scenarios", "must be a non-empty list of problem or scenario file names")
+    scenarios = tuple(f if Path(f).is_absolute() else path.parent / f for f in map(Path, files))
+    if len(set(scenarios)) != len(scenarios):
+        raise fail("scenarios", "lists a file twice")
+    return SweepConfig(**common, operators=int_list("operators", 0, required=False), scenarios=scenarios)
+
+
+def _positive_int(value: Any, fail: Callable[[str, str], InputError], key: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise fail(key, f"must be a whole number >= 1, not {_kind(value)}")
+    return value
+
+
+def _parse_size(value: Any, fail: Callable[[str, str], InputError]) -> tuple[int, int]:
+    try:
+        if isinstance(value, str):
+            width, height = (int(v) for v in value.lower().split("x"))
+        elif isinstance(value, list) and len(value) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+            width, height = value
+        else:
+            raise ValueError
+    except ValueError:
+        raise fail("generator.size", f"must be WIDTHxHEIGHT such as 40x40, not {_kind(value)}") from None
+    if not (2 <= width <= 4096 and 2 <= height <= 4096):
+        raise fail("generator.size", f"width and height must be in 2..4096, not {value}")
+    return width, height
+
+
+def _kind(value: Any) -> str:
+    if value is None:
+        return "nothing (null)"
+    if isinstance(value, bool):
+        return f"a boolean ({str(value).lower()})"
+    if isinstance(value, str):
+        return f"the text {value!r}" if len(value) < 40 else "a text"
+    if isinstance(value, (int, float)):
+        return f"the number {value}"
+    if isinstance(value, list):
+        return "a list"
+    if isinstance(value, Mapping):
+        return "a mapping"
+    return type(value).__name__
+
+
+def _closest(key: str, allowed: set[str]) -> str | None:
+    import difflib
+
+    matches = difflib.get_close_matches(key, sorted(allowed), n=1, cutoff=0.6)
+    return matches[0] if matches else None
+
+
+# -- 2. expansion into runs ----------------------------------------------------------------
+def canonical_hash(data: Any) -> str:
+    """sha256 of canonical JSON (sorted keys, no spaces): the same data, the same hash."""
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def run_settings(config: SweepConfig, method: Method, seed: int) -> dict[str, Any]:
+    """The solver settings of one run: only those that can change its answer."""
+    settings: dict[str, Any] = {"solver": method.solver, "replan": method.replan, "time_limit": config.time_limit, "seed": seed}
+    if method.solver == "exact":  # auto's CP-SAT phase keeps its own default
+        settings["exact_workers"] = config.exact_workers
+    if method.solver == "rrt" or method.replan == "paper":
+        settings["samples"] = config.samples
+    return settings
+
+
+def run_key(scenario: Mapping[str, Any], settings: Mapping[str, Any]) -> str:
+    """The run's identity: canonical inputs (generator parameters, or the file's content hash)
+    and solver settings. The sweep's name is not part of it, so sweeps share finished runs."""
+    inputs = {k: v for k, v in scenario.items() if k not in ("data", "file")}
+    return canonical_hash({"format": RUN_FORMAT, "inputs": inputs, "settings": dict(settings)})
+
+
+def expand_runs(config: SweepConfig) -> list[RunSpec]:
+    """Every combination, in a stable order; scenario files are read (and validated) here."""
+    runs = []
+    if config.size is not None:
+        for robots in config.robots:
+            for operators in config.operators:
+                for seed in config.seeds:
+                    scenario = {
+                        "kind": "generated", "size": list(config.size), "robots": robots, "operators": operators,
+                        "seed": seed, **config.generator,
+                    }
+                    runs.extend(_runs_for(config, scenario, seed))
+        return runs
+    for index, file in enumerate(config.scenarios):
+        data = read_document(file)
+        problem = problem_from_data(data, file)  # fails here, in the main process, with the file's name
+        if not isinstance(problem, Scenario) and any(m.replan != "none" for m in config.methods):
+            raise InputError(f"{config.path}: scenarios[{index}]: {file} has no workspace, so only replan 'none' applies to it")
+        for operators in config.operators or (problem.operators,):
+            scenario_data = dict(data) if not config.operators else {**data, "operators": operators}
+            scenario = {
+                "kind": "file", "file": str(file), "sha256": canonical_hash(scenario_data), "data": scenario_data,
+                "robots": len(problem.robots), "operators": operators,
+            }
+            for seed in config.seeds:
+                runs.extend(_runs_for(config, scenario, seed))
+    return runs
+
+
+def _runs_for(config: SweepConfig, scenario: dict[str, Any], seed: int) -> list[RunSpec]:
+    out = []
+    for method in config.methods:
+        settings = run_settings(config, method, seed)
+        out.append(RunSpec(run_key(scenario, settings), config.name, scenario, settings))
+    return out
+
+
+# -- 3. one run (in a worker) ---------------------------------------------------------------
+def scenario_data(spec: RunSpec) -> dict[str, Any]:
+    """The problem data of a run: generated as ``attnplan generate`` does, or the file's."""
+    s = spec.scenario
+    if s["kind"] == "file":
+        return dict(s["data"])
+    width, height = s["size"]
+    return random_scenario_data(
+        s["robots"], s["operators"], rng=np.random.default_rng(s["seed"]), width=width, height=height,
+        dangerous_regions=s["dangerous"], obstacles=s["obstacles"], connectivity=s["connectivity"],
+    )
+
+
+def execute_run(spec: RunSpec) -> dict[str, Any]:
+    """Run one spec and return its row for the store; failures are rows too, never exceptions."""
+    started = time.monotonic()
+    s, settings = spec.scenario, spec.settings
+    row: dict[str, Any] = {
+        "key": spec.key,
+        "sweep": spec.sweep,
+        "scenario": spec.label,
+        "size": f"{s['size'][0]}x{s['size'][1]}" if s["kind"] == "generated" else None,
+        "scenario_file": s.get("file"),
+        "robots": s["robots"],
+        "operators": s["operators"],
+        "seed": settings["seed"],
+        "solver": settings["solver"],
+        "replan": settings["replan"],
+        "time_limit": settings["time_limit"],
+        "settings": json.dumps(dict(settings), sort_keys=True),
+        "attnplan_version": __version__,
+        "host": socket.gethostname(),
+    }
+    try:
+        try:
+            data = scenario_data(spec)
+        except ValueError as exc:  # the generator could not place the robots
+            raise InputError(f"generate: {exc}") from None
+        row["inputs_hash"] = canonical_hash(data)
+        problem = problem_from_data(data, spec.label)
+        options = {"workers": settings["exact_workers"]} if "exact_workers" in settings else {}
+        if isinstance(problem, Scenario):
+            plan = replan(
+                problem, settings["replan"], solver=settings["solver"], time_limit=settings["time_limit"], seed=settings["seed"],
+                samples=settings.get("samples", 25_000), solver_options=options,
+            )
+        else:
+            if settings["solver"] == "rrt":
+                options["samples"] = settings["samples"]
+            plan = solve(problem, settings["solver"], time_limit=settings["time_limit"], seed=settings["seed"], **options)
+    except AttnplanError as exc:
+        row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
+    except Exception as exc:  # noqa: BLE001 - a bug in one run must not end a sweep of thousands
+        row.update(status="failed", error=f"internal error {type(exc).__name__}: {exc}")
+    else:
+        plan_data = plan_to_data(plan)
+        timeless = {k: v for k, v in plan_data.items() if k != "stats"}
+        row.update(
+            status=plan.status,
+            makespan=plan.makespan,
+            lower_bound=plan.lower_bound,
+            makespan_without_replanning=plan.stats.get("makespan_without_replanning"),
+            time_saved=plan.stats.get("time_saved"),
+            solver_seconds=plan.stats.get("seconds"),
+            plan_hash=canonical_hash(timeless),
+            plan=json.dumps(plan_data, sort_keys=True, separators=(",", ":")),
+        )
+    row["seconds"] = round(time.monotonic() - started, 4)
+    row["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    return row
+
+
+# -- 4. the sweep ----------------------------------------------------------------------------
+def run_sweep(
+    config: SweepConfig,
+    store: ResultStore,
+    *,
+    engine: str = "local",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Callable[[SweepProgress], None] | None = None,
+) -> SweepOutcome:
+    """Run every run of ``config`` not yet in ``store``, storing each as it finishes.
+
+    Raises
+    ------
+    SweepInterrupted
+        On Ctrl-C, after storing every run that had finished (``stored`` says how many).
+    """
+    from .engines import ENGINES
+
+    if engine not in ENGINES:
+        raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    runs = expand_runs(config)
+    keys = [r.key for r in runs]
+    if len(set(keys)) != len(keys):  # cannot happen with validated lists; guard the invariant
+        raise InputError(f"{config.path}: two combinations give the same run")
+    store.register_sweep(config.name, config.as_data(), keys)
+    done_before = store.stored_keys(keys)
+    todo = [r for r in runs if r.key not in done_before]
+    started = time.monotonic()
+    counts = {"stored": 0, "failed": 0, "finished": 0}
+
+    def report() -> None:
+        if progress is not None:
+            progress(SweepProgress(len(done_before) + counts["stored"], len(runs), len(done_before), counts["failed"],
+                                   time.monotonic() - started, counts["finished"]))
+
+    def on_result(row: dict[str, Any]) -> None:
+        counts["finished"] += 1
+        if store.add_run(row):
+            counts["stored"] += 1
+            counts["failed"] += row["status"] == "failed"
+        report()
+
+    report()
+    try:
+        if todo:
+            ENGINES[engine](todo, on_result, workers=workers, scheduler=scheduler)
+    except KeyboardInterrupt:
+        raise SweepInterrupted(len(done_before) + counts["stored"], len(runs)) from None
+    return SweepOutcome(len(runs), len(done_before), counts["stored"], counts["failed"], time.monotonic() - started)
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a sweep: what is stored stays stored; re-running resumes."""
+
+    def __init__(self, stored: int, total: int) -> None:
+        super().__init__(f"{stored} of {total} runs stored")
+        self.stored, self.total = stored, total
