@@ -17,6 +17,7 @@ import logging
 import multiprocessing
 import os
 import signal
+import socket
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -118,10 +119,12 @@ def run_dask(runs: Sequence[RunSpec], on_result: OnResult, *, workers: int | Non
         if scheduler is None:
             cluster = LocalCluster(
                 n_workers=workers or default_workers(), threads_per_worker=1, processes=True,
-                dashboard_address=None, silence_logs=logging.WARNING,
+                # No dashboard, and its HTTP server on a free port: other clusters may run here.
+                dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"}, silence_logs=logging.WARNING,
             )
             client = Client(cluster)
         else:
+            _probe(scheduler)
             client = Client(scheduler, timeout="20s")
     except OSError as exc:
         if cluster is not None:
@@ -133,6 +136,18 @@ def run_dask(runs: Sequence[RunSpec], on_result: OnResult, *, workers: int | Non
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _probe(address: str) -> None:
+    """Fail in a moment, not after the client's 20 s of retries, when nothing listens there."""
+    scheme, _, rest = address.rpartition("://")
+    if scheme not in ("", "tcp"):
+        return  # tls, ucx, inproc: let dask connect
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit():
+        raise InputError(f"--scheduler {address}: expected tcp://HOST:PORT")
+    with socket.create_connection((host.strip("[]"), int(port)), timeout=10):
+        pass
 
 
 def _run_on_client(client: Any, runs: Sequence[RunSpec], on_result: OnResult, as_completed: Any) -> None:

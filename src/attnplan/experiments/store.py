@@ -155,7 +155,7 @@ class ResultStore:
 
     def runs(self, sweep: str | None = None) -> list[StoredRun]:
         """Stored runs, of one sweep or all, in a stable order."""
-        order = " ORDER BY robots, operators, solver, replan, scenario, seed, key"
+        order = " ORDER BY r.robots, r.operators, r.solver, r.replan, r.scenario, r.seed, r.key"
         columns = ", ".join(f"r.{c}" for c in RUN_COLUMNS)
         with self._guard():
             if sweep is None:

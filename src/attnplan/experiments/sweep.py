@@ -536,7 +536,8 @@ def run_sweep(
         if todo:
             ENGINES[engine](todo, on_result, workers=workers, scheduler=scheduler)
     except KeyboardInterrupt:
-        raise SweepInterrupted(len(done_before) + counts["stored"], len(runs)) from None
+        # Count what the store holds: Ctrl-C may land between a commit and our counter.
+        raise SweepInterrupted(len(store.stored_keys(keys)), len(runs)) from None
     return SweepOutcome(len(runs), len(done_before), counts["stored"], counts["failed"], time.monotonic() - started)
 
 
