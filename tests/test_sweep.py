@@ -159,6 +159,12 @@ def test_a_failing_run_is_stored_as_failed_with_its_message(tmp_path):
     messages = sorted(r.error for r in runs)
     assert all(r.status == "failed" and r.plan is None for r in runs)
     assert messages[0].startswith("InfeasibleError") and messages[-1].startswith("InputError: generate: could not place 2 robots")
+    # Failures are results: not retried unless asked, and a retry replaces the failed row.
+    with open_store(tmp_path / "r.sqlite") as store:
+        assert run_sweep(config, store, workers=1).skipped == 2
+        again = run_sweep(config, store, workers=1, retry_failed=True)
+        assert (again.skipped, again.stored, again.failed) == (0, 2, 2)
+        assert store.count() == 3
 
 
 # -- engines agree -------------------------------------------------------------------------

@@ -281,7 +281,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     try:
         with open_store(args.db) as store:
             try:
-                outcome = run_sweep(config, store, engine=args.engine, workers=args.workers, scheduler=args.scheduler, progress=printer)
+                outcome = run_sweep(config, store, engine=args.engine, workers=args.workers, scheduler=args.scheduler,
+                                    retry_failed=args.retry_failed, progress=printer)
             except SweepInterrupted as stop:
                 if printer:
                     printer.finish()
@@ -399,6 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--scheduler", metavar="ADDRESS", help="dask: a running scheduler, e.g. tcp://host:8786 (default: a LocalCluster)")
     sweep.add_argument("--workers", type=_positive_int, help="worker processes (default: one per core); with dask, of the LocalCluster")
     sweep.add_argument("--db", default="results.sqlite", help="results database (SQLite; default results.sqlite)")
+    sweep.add_argument("--retry-failed", action="store_true", help="run again the runs stored as failed (default: a failure is a result)")
     sweep.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no summary")
     sweep.set_defaults(run=cmd_sweep)
     report = experiments.add_parser("report", help="summary tables and figures of a results database")

@@ -95,13 +95,15 @@ def _row(future: Future) -> dict[str, Any]:
 
 
 def _stop(pool: ProcessPoolExecutor) -> None:
-    pool.shutdown(wait=False, cancel_futures=True)
     # Python < 3.14 has no terminate_workers(); a run in progress may take its whole time
-    # limit, so end the worker processes (ours, by their pids) instead of waiting for them.
-    for process in list((getattr(pool, "_processes", None) or {}).values()):
+    # limit, so end the worker processes (ours) instead of waiting for them. Taken before
+    # shutdown(), which forgets them.
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
         if process.is_alive():
             process.terminate()
-    for process in list((getattr(pool, "_processes", None) or {}).values()):
+    for process in processes:
         process.join(timeout=5)
 
 
@@ -120,7 +122,7 @@ def run_dask(runs: Sequence[RunSpec], on_result: OnResult, *, workers: int | Non
             cluster = LocalCluster(
                 n_workers=workers or default_workers(), threads_per_worker=1, processes=True,
                 # No dashboard, and its HTTP server on a free port: other clusters may run here.
-                dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"}, silence_logs=logging.WARNING,
+                dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"}, silence_logs=logging.ERROR,
             )
             client = Client(cluster)
         else:

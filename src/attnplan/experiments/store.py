@@ -134,13 +134,23 @@ class ResultStore:
             self._db.executemany("INSERT OR IGNORE INTO sweep_runs (sweep, key) VALUES (?, ?)", ((name, k) for k in keys))
 
     def add_run(self, row: Mapping[str, Any]) -> bool:
-        """Store one finished run in its own transaction; False when its key was already stored."""
+        """Store one finished run in its own transaction. A key already stored keeps its row,
+        unless that row is a failed run (``--retry-failed``); False when nothing changed."""
         values = [row.get(c) for c in RUN_COLUMNS]
+        updates = ", ".join(f"{c} = excluded.{c}" for c in RUN_COLUMNS if c != "key")
         with self._guard(), self._db:
             cursor = self._db.execute(
-                f"INSERT OR IGNORE INTO runs ({', '.join(RUN_COLUMNS)}) VALUES ({', '.join('?' * len(RUN_COLUMNS))})", values
+                f"INSERT INTO runs ({', '.join(RUN_COLUMNS)}) VALUES ({', '.join('?' * len(RUN_COLUMNS))}) "
+                f"ON CONFLICT(key) DO UPDATE SET {updates} WHERE runs.status = 'failed'",
+                values,
             )
         return cursor.rowcount == 1
+
+    def failed_keys(self, keys: Iterable[str] | None = None) -> set[str]:
+        """The keys stored as failed runs (of ``keys``, or all)."""
+        with self._guard():
+            failed = {k for (k,) in self._db.execute("SELECT key FROM runs WHERE status = 'failed'")}
+        return failed if keys is None else failed & set(keys)
 
     # -- reading ---------------------------------------------------------------------------
     def stored_keys(self, keys: Iterable[str] | None = None) -> set[str]:

@@ -496,9 +496,13 @@ def run_sweep(
     engine: str = "local",
     workers: int | None = None,
     scheduler: str | None = None,
+    retry_failed: bool = False,
     progress: Callable[[SweepProgress], None] | None = None,
 ) -> SweepOutcome:
     """Run every run of ``config`` not yet in ``store``, storing each as it finishes.
+
+    ``retry_failed`` runs again the runs stored as failed (a failed run is a result: an
+    infeasible scenario stays infeasible, so by default it is not retried).
 
     Raises
     ------
@@ -515,6 +519,8 @@ def run_sweep(
         raise InputError(f"{config.path}: two combinations give the same run")
     store.register_sweep(config.name, config.as_data(), keys)
     done_before = store.stored_keys(keys)
+    if retry_failed:
+        done_before -= store.failed_keys(keys)
     todo = [r for r in runs if r.key not in done_before]
     started = time.monotonic()
     counts = {"stored": 0, "failed": 0, "finished": 0}
@@ -529,6 +535,8 @@ def run_sweep(
         if store.add_run(row):
             counts["stored"] += 1
             counts["failed"] += row["status"] == "failed"
+        elif row["key"] not in done_before:  # stored meanwhile by another driver of the same sweep
+            counts["stored"] += 1
         report()
 
     report()
