@@ -41,9 +41,11 @@ def default_workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
-def _ignore_sigint() -> None:
-    # Ctrl-C reaches the whole process group; only the main process decides what to do.
+def _ignore_stop_signals() -> None:
+    # Ctrl-C (and a batch system's SIGTERM) reach the whole process group; only the main
+    # process decides what to do: store what has finished, then end the workers (SIGKILL).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def run_local(runs: Sequence[RunSpec], on_result: OnResult, *, workers: int | None = None, scheduler: str | None = None) -> None:
@@ -56,7 +58,7 @@ def run_local(runs: Sequence[RunSpec], on_result: OnResult, *, workers: int | No
     # milliseconds instead of importing numba and OR-Tools again.
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload(["attnplan.experiments.sweep"])
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_ignore_sigint)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_ignore_stop_signals)
     pending: set[Future] = set()
     queue = iter(runs)
     try:
@@ -102,7 +104,7 @@ def _stop(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
     for process in processes:
         if process.is_alive():
-            process.terminate()
+            process.kill()
     for process in processes:
         process.join(timeout=5)
 
