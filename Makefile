@@ -30,6 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/scheduling.py
 	$(BIN)/python bench/rrt.py
 	$(BIN)/python bench/workspace.py
+	$(BIN)/python bench/sweep.py
 
 clean:
 	rm -rf $(VENV) out build src/*.egg-info
