@@ -20,6 +20,7 @@ from pathlib import Path
 
 from ..io import write_atomic
 from .store import StoredRun
+from ..workspace.replan import REPLAN_MODES
 from .table1 import PAPER_SAVINGS
 
 
@@ -57,7 +58,7 @@ def summarize(runs: list[StoredRun]) -> list[GroupSummary]:
     for run in runs:
         groups[(run.robots, run.operators, run.solver, run.replan)].append(run)
     out = []
-    for (robots, operators, solver, mode), members in sorted(groups.items()):
+    for (robots, operators, solver, mode), members in sorted(groups.items(), key=lambda item: (item[0][0], item[0][1], *_order(*item[0][2:]))):
         solved = [r for r in members if r.solved]
         makespans = [r.makespan for r in solved if r.makespan is not None]
         gaps = [g for g in (r.gap for r in solved) if g is not None]
@@ -73,7 +74,7 @@ def savings_table(runs: list[StoredRun]) -> list[SavingsRow]:
     """Mean time saved by each re-planning method per (robots, operators); empty when the
     runs have no re-planning mode."""
     cells: dict[tuple[int, int], dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
-    methods = sorted({(r.solver, r.replan) for r in runs if r.replan != "none"})
+    methods = sorted({(r.solver, r.replan) for r in runs if r.replan != "none"}, key=lambda m: _order(*m))
     if not methods:
         return []
     for run in runs:
@@ -110,7 +111,7 @@ def summary_markdown(groups: list[GroupSummary], savings: list[SavingsRow], *, t
             "## Time saved by re-planning (Table I style)",
             "",
             "Mean time each re-planning mode saved over the same scheduler on the shortest routes, "
-            "over the runs that found a plan (in brackets)." + (" `paper (published)`: Zanlongo et al., IRC 2018, Table I." if paper else ""),
+            "over the runs that found a plan (their number in parentheses)." + (" `paper (published)`: Zanlongo et al., IRC 2018, Table I." if paper else ""),
             "",
         ]
         header = ["robots", "operators", *(["paper (published)"] if paper else []), *labels]
@@ -162,6 +163,11 @@ def write_report(runs: list[StoredRun], folder: str | Path, *, title: str, figur
         if savings:
             written.append(plot_savings(savings, folder / "savings.png", title=title))
     return written
+
+
+def _order(solver: str, mode: str) -> tuple:
+    """Methods in reading order: by solver, then none, paper, sipp, joint (the modes' order)."""
+    return (solver, REPLAN_MODES.index(mode) if mode in REPLAN_MODES else len(REPLAN_MODES), mode)
 
 
 def _mean(values: list[float]) -> float:

@@ -23,7 +23,7 @@ def plot_makespans(groups, path: str | Path, *, title: str = "") -> Path:
     """
     path = Path(path)
     operators = sorted({g.operators for g in groups})
-    methods = sorted({g.method for g in groups})
+    methods = list(dict.fromkeys(g.method for g in groups))  # the report's order
     # A method keeps its colour in every panel (the robot palette: distinct, colour-blind first).
     colours = {m: robot_color(i) for i, m in enumerate(methods)}
     fig, axes = plt.subplots(1, len(operators), figsize=(3.2 * len(operators) + 1.5, 3.2), sharey=True, squeeze=False)
@@ -36,6 +36,7 @@ def plot_makespans(groups, path: str | Path, *, title: str = "") -> Path:
             xs = [g.robots for g in rows]
             ax.plot(xs, [g.mean_makespan for g in rows], "-o", color=colours[method], label=method, markersize=4)
             ax.plot(xs, [g.median_makespan for g in rows], "x", color=colours[method], markersize=5)
+        ax.set_xticks(sorted({g.robots for g in groups}))
         ax.set_title(f"{p} operator{'s' if p != 1 else ''}")
         ax.set_xlabel("robots")
         ax.grid(alpha=0.3)
