@@ -347,3 +347,11 @@ def test_summaries_count_failures_and_pair_savings(tmp_path):
     none = next(r for r in runs if r.operators == 1 and r.replan == "none")
     assert count == 1 and mean == pytest.approx(none.makespan - sipp.makespan, abs=1e-6)
     assert rows[(2, 0)].savings["sipp over greedy"][1] == 0
+
+
+def test_samples_reach_rrt_runs(tmp_path):
+    config = sweep_from_data({**SMALL, "robots": [2], "operators": [1], "solvers": ["rrt"], "replan": ["none"], "seeds": [1],
+                              "samples": 300}, tmp_path / "c.yaml")
+    row = execute_run(expand_runs(config)[0])
+    assert row["status"] != "failed", row.get("error")
+    assert json.loads(row["plan"])["stats"]["samples"] <= 300

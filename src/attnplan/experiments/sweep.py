@@ -456,15 +456,17 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
             raise InputError(f"generate: {exc}") from None
         row["inputs_hash"] = canonical_hash(data)
         problem = problem_from_data(data, spec.label)
-        options = {"workers": settings["exact_workers"]} if "exact_workers" in settings else {}
+        options: dict[str, Any] = {}
+        if "exact_workers" in settings:
+            options["workers"] = settings["exact_workers"]
+        if settings["solver"] == "rrt":
+            options["samples"] = settings["samples"]
         if isinstance(problem, Scenario):
             plan = replan(
                 problem, settings["replan"], solver=settings["solver"], time_limit=settings["time_limit"], seed=settings["seed"],
                 samples=settings.get("samples", 25_000), solver_options=options,
             )
         else:
-            if settings["solver"] == "rrt":
-                options["samples"] = settings["samples"]
             plan = solve(problem, settings["solver"], time_limit=settings["time_limit"], seed=settings["seed"], **options)
     except AttnplanError as exc:
         row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
