@@ -9,7 +9,7 @@ worker processes, started by the engine as `--engine dask` does):
   greedy and exact, 10 seeds), a few milliseconds to a few tenths of a second each;
 * ``trivial``: 200 runs that fail at once (a fully blocked 2x2 grid: no robot can be placed),
   so that the wall time is all engine: dispatch, pickling, result transport, the SQLite insert;
-* ``rrt``: 16 runs of Attention RRT* (12x12, 3 robots, 5000 samples), about a second each:
+* ``rrt``: 16 runs of Attention RRT* (20x20, 4 robots, the paper's 25000 samples), about a second each:
   the regime of real sweeps, where the engine's cost should vanish.
 
 Overhead per run = (wall time x workers - sum of the runs' own seconds) / runs: the
@@ -52,8 +52,8 @@ SWEEPS = {
         "operators": [1], "solvers": ["greedy"], "seeds": {"start": 0, "count": 100}, "time_limit": 1,
     },
     "rrt": {
-        "name": "bench-rrt", "generator": {"size": "12x12"}, "robots": [3], "operators": [1], "solvers": ["rrt"],
-        "seeds": {"start": 0, "count": 16}, "time_limit": 5, "samples": 5000,
+        "name": "bench-rrt", "generator": {"size": "20x20"}, "robots": [4], "operators": [1], "solvers": ["rrt"],
+        "seeds": {"start": 0, "count": 16}, "time_limit": 30, "samples": 25000,
     },
 }
 
