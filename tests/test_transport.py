@@ -25,7 +25,8 @@ from attnplan.cli import build_parser, main
 from attnplan.execution.controller import ControllerOptions
 from attnplan.execution.robot import FaultModel
 from attnplan.execution.transport import (
-    ControllerSession, RobotSession, SerialChannel, parse_address, read_secret, run_controller_serial, run_robot_serial, secret_matches,
+    ControllerSession, RobotSession, SerialChannel, parse_address, read_secret, run_controller_serial, run_robot_serial, seal,
+    secret_matches, tag_ok,
 )
 from attnplan.io import write_plan
 from attnplan.planner import solve
@@ -86,7 +87,9 @@ def first_line(process: subprocess.Popen, timeout: float = 30.0) -> str:
 
 def controller(processes: Processes, files: Path, *extra: str) -> tuple[subprocess.Popen, int]:
     process = processes.start("controller", str(files / "plan.json"), "--listen", "127.0.0.1:0", "--secret-file", str(files / "secret"),
-                              "--time-scale", "0.04", "--connect-timeout", "40", *extra)
+                              "--time-scale", "0.04", "--connect-timeout", "40",
+                              # only the watchdog bounds a run: a robot starved of CPU on a loaded machine is no failure
+                              "--stall-timeout", "100000", *extra)
     line = first_line(process)
     assert line.startswith("listening on 127.0.0.1:"), line
     return process, parse_address(line.split()[2].rstrip(";"))[1]
@@ -157,7 +160,14 @@ def test_tcp_rejects_bad_peers_and_messages_and_keeps_running(processes, files):
     assert answer["type"] == "error"
     hang_up(c)
     [answer], c = _talk(port, _hello("r1", "guess"))
-    assert answer == {"type": "refused", "reason": "wrong or missing shared secret", "robot": "r1"}
+    assert answer == {"type": "refused", "reason": "wrong or missing shared secret"}  # no robot's name: not authenticated
+    hang_up(c)
+    # A secret that is no valid string, a line nested too deeply: refused / rejected, no crash.
+    [answer], c = _talk(port, b'{"type": "hello", "robot": "r1", "secret": "\\ud800"}\n')
+    assert answer == {"type": "refused", "reason": "wrong or missing shared secret"}
+    hang_up(c)
+    [answer], c = _talk(port, b"[" * 5000 + b"\n")
+    assert answer["type"] == "error" and "nested too deeply" in answer["reason"]
     hang_up(c)
     [answer], c = _talk(port, _hello("r1", None))
     assert answer["type"] == "refused" and "secret" in answer["reason"]
@@ -199,6 +209,7 @@ def test_tcp_rejects_bad_peers_and_messages_and_keeps_running(processes, files):
     assert "3/3 robots at their goal" in out
     assert "refused a connection claiming robot 'r1': robot r1 is already connected" in err
     assert "rejected a message from r1: unknown message type 'dance'" in err
+    assert "internal error" not in err and "Traceback" not in err
     assert all(p.wait(timeout=20) == 0 for p in robots)
 
 
@@ -226,11 +237,12 @@ def test_addresses_and_defaults(files, monkeypatch, capsys):
     assert "is not a number" in capsys.readouterr().err
     assert main(["controller", str(files / "plan.json"), "--listen", "nowhere"]) == 2
     assert "HOST:PORT" in capsys.readouterr().err
-    # Nothing listens on this port: the robot gives up with one line.
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        free = probe.getsockname()[1]
-    assert main(["robot", "r1", "--connect", f"127.0.0.1:{free}", "--retry-for", "0.5"]) == 5
+    # Nothing listens on this port (held, bound but not listening, so nobody else gets it):
+    # the robot gives up with one line.
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        port = held.getsockname()[1]
+        assert main(["robot", "r1", "--connect", f"127.0.0.1:{port}", "--retry-for", "0.5"]) == 5
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "cannot connect" in err
     assert main(["robot", "r1", "--serial", "/dev/no-such-modem"]) == 2
@@ -291,7 +303,8 @@ def test_serial_mission_over_a_pty_mesh(loss):
     try:
         ctl_port = serial.Serial(mesh.name(mesh.controller), timeout=0.05)
         ports.append(ctl_port)
-        session = ControllerSession(plan, b"s", time_scale=0.02, options=ControllerOptions(ack_timeout=5.0), exclusive_names=False)
+        session = ControllerSession(plan, b"s", time_scale=0.02, options=ControllerOptions(ack_timeout=5.0, stall_timeout=1e5),
+                                     exclusive_names=False)
         results: dict = {}
         errors: list = []
 
@@ -358,3 +371,161 @@ def test_controller_session_survives_garbage(plan):
         session.timer(k * 0.01)
         assert session.controller.arbiter.max_supervised <= plan.operators
     assert session.rejected > 100
+
+
+# -- serial: admission and message authentication on a shared channel -------------------
+
+
+class FakePort:
+    """A serial port that yields ``data`` byte by byte and records what is written."""
+
+    timeout = 0.05
+    in_waiting = 0
+
+    def __init__(self, data: bytes = b"") -> None:
+        self.data, self.written = data, []
+
+    def read(self, n: int) -> bytes:
+        chunk, self.data = self.data[:1], self.data[1:]
+        return chunk
+
+    def write(self, raw: bytes) -> None:
+        self.written.append(json.loads(raw))
+
+    def flush(self) -> None:
+        pass
+
+
+def _line(message: dict) -> bytes:
+    return (json.dumps(message) + "\n").encode()
+
+
+def _until_drained(port: FakePort, after: int = 5):
+    calls = [0]
+
+    def stop() -> bool:
+        calls[0] += 1 if not port.data else 0
+        return calls[0] > after
+
+    return stop
+
+
+def _state(name: str, seq: int, waypoint: int = 0) -> dict:
+    return {"type": "state", "seq": seq, "robot": name, "ack": None, "waypoint": waypoint, "cell": [waypoint, 0], "heading": 0,
+            "position": float(waypoint), "sensor": "intersection", "busy": False, "activity": "idle"}
+
+
+def test_serial_forged_hello_and_untagged_messages_do_not_unseat_a_robot(plan):
+    hello = lambda name, secret: _line({"type": "hello", "robot": name, "secret": secret, "state": None})  # noqa: E731
+    lines = [
+        hello("r1", "s"), hello("r2", "s"),
+        hello("r1", "WRONG"),  # a forged hello under a connected name
+        _line(_state("r1", 5, waypoint=3)),  # no tag
+        _line({**seal(_state("r1", 6, waypoint=3), b"s"), "waypoint": 4}),  # tag of another body
+        _line(seal(_state("r2", 1), b"not the secret")),  # tag with another key
+    ]
+    port = FakePort(b"".join(lines))
+    session = ControllerSession(plan, b"s", exclusive_names=False)
+    run_controller_serial(session, SerialChannel(port), stop=_until_drained(port))
+    assert sorted(session.conn_of) == ["r1", "r2"] and session.controller.tracks["r1"].waypoint == 0
+    assert session.rejected == 4
+    refusals = [m for m in port.written if m["type"] == "refused"]
+    assert refusals == [{"type": "refused", "reason": "wrong or missing shared secret"}]  # names no robot
+    welcomes = [m for m in port.written if m["type"] == "welcome"]
+    assert [m["robot"] for m in welcomes] == ["r1", "r2"] and all(tag_ok(m, b"s") for m in welcomes)
+    assert not tag_ok({**welcomes[0], "robot": "r2"}, b"s") and not tag_ok(welcomes[0], b"t")
+
+
+def test_serial_tagged_states_are_used_and_replays_dropped(plan):
+    hellos = [_line({"type": "hello", "robot": n, "secret": "s", "state": None}) for n in ("r1", "r2", "r3")]
+    good = seal(_state("r2", 1), b"s")
+    port = FakePort(b"".join(hellos) + _line(good) + _line(good))  # the second one is a replay
+    session = ControllerSession(plan, b"s", exclusive_names=False)
+    run_controller_serial(session, SerialChannel(port), stop=_until_drained(port))
+    assert session.started_at is not None and session.rejected == 1
+    # Every message to a robot (commands once the mission started) carries a valid tag.
+    to_robots = [m for m in port.written if "robot" in m]
+    assert {m["type"] for m in to_robots} >= {"welcome", "step"} and all(tag_ok(m, b"s") for m in to_robots)
+
+
+def test_serial_controller_survives_a_surrogate_secret_and_deep_nesting(plan):
+    port = FakePort(b'{"type":"hello","robot":"r1","secret":"\\ud800"}\n' + b"[" * 5000 + b"\n")
+    session = ControllerSession(plan, b"s", exclusive_names=False)
+    run_controller_serial(session, SerialChannel(port), stop=_until_drained(port))  # no exception
+    assert session.rejected == 2 and not session.conn_of
+    assert [m["type"] for m in port.written] == ["refused", "error"] and all("robot" not in m for m in port.written)
+
+
+def test_serial_robot_checks_tags_and_ignores_refusals_once_welcomed():
+    welcome = {"type": "welcome", "robot": "r1", "time_scale": 1.0, "pose": {"waypoint": 0, "cell": [0, 0], "heading": 0, "position": 0.0}, "speed": 1.0}
+    step = {"type": "step", "seq": 7, "robot": "r1", "target": 1, "distance": 1.0, "cell": [1, 0]}
+    data = [
+        _line(welcome),  # untagged: dropped
+        _line(seal({**welcome, "time_scale": 2.0}, b"s")),
+        _line(seal({"type": "refused", "robot": "r1", "reason": "bad state in hello"}, b"s")),  # for another process: ignored
+        _line(seal(step, b"s")),
+        _line(seal({**step, "target": 2}, b"s")),  # an old seq: dropped
+        b"[" * 5000 + b"\n",  # malformed: ignored
+    ]
+    port = FakePort(b"".join(data))
+    session = RobotSession("r1", b"s", FaultModel(), np.random.default_rng(0), shared_channel=True)
+    run_robot_serial(session, SerialChannel(port), retry_every=100.0, give_up=100.0, stop=_until_drained(port))
+    assert session.welcomed and session.time_scale == 2.0  # from the tagged welcome
+    assert session.agent is not None and session.agent.action is not None and session.agent.action.target == 1
+    hello, *answers = port.written
+    assert hello["type"] == "hello" and "mac" not in hello
+    assert answers and all(tag_ok(m, b"s") for m in answers) and [m["ack"] for m in answers] == [None, 7]
+
+
+def test_hello_state_must_be_the_hellos_robot(plan):
+    session = ControllerSession(plan, b"k")
+    state = _state("r2", 1)
+    outgoing, close = session.receive(1, _line({"type": "hello", "robot": "r1", "secret": "k", "state": state}), wall=0.0)
+    [(_, answer)] = outgoing
+    assert close and answer["type"] == "refused" and "state of robot 'r2' in the hello of 'r1'" in answer["reason"]
+    assert not session.conn_of
+
+
+@pytest.mark.parametrize("content, wanted", [
+    ({"waypoint": 1, "cell": [1], "heading": 0, "position": 1}, "cell must be a pair"),
+    ({"waypoint": 1, "cell": [1, 0], "heading": float("inf"), "position": 1}, "heading must be"),
+    ({"waypoint": 1, "cell": [1, 0], "heading": 8, "position": 1}, "heading must be"),
+    ({"waypoint": 1, "cell": [1, 0], "heading": 0, "position": float("nan")}, "position must be"),
+    ({"waypoint": 1, "cell": [1, 0], "heading": 0, "position": -1}, "position must be"),
+    ({"waypoint": -1, "cell": [1, 0], "heading": 0, "position": 1}, "waypoint must be"),
+    ({"waypoint": True, "cell": [1, 0], "heading": 0, "position": 1}, "waypoint must be"),
+    ({"robot": "r2", "waypoint": 1, "cell": [1, 0], "heading": 0, "position": 1}, "state of robot 'r2', not of 'r1'"),
+    ({"waypoint": 1, "cell": None, "heading": 0}, "no position"),
+    ([1, 2], "JSON object"),
+])
+def test_bad_state_files_are_one_line_errors(tmp_path, monkeypatch, capsys, content, wanted):
+    monkeypatch.setenv("ATTNPLAN_SECRET", SECRET)
+    path = tmp_path / "r1.json"
+    path.write_text(json.dumps(content))  # Infinity and NaN as Python's json writes them
+    with socket.socket() as held:  # never contacted: the file is checked first
+        held.bind(("127.0.0.1", 0))
+        port = held.getsockname()[1]
+        assert main(["robot", "r1", "--connect", f"127.0.0.1:{port}", "--state-file", str(path), "--retry-for", "0.2"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(path) in err and wanted in err, err
+
+
+def test_unwritable_state_file_is_noticed_before_connecting(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("ATTNPLAN_SECRET", SECRET)
+    path = tmp_path / "missing" / "r1.json"
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        port = held.getsockname()[1]
+        assert main(["robot", "r1", "--connect", f"127.0.0.1:{port}", "--state-file", str(path), "--retry-for", "0.2"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "does not exist" in err and str(tmp_path / "missing") in err
+
+
+def test_listening_beyond_loopback_warns(files, monkeypatch, capsys):
+    monkeypatch.setenv("ATTNPLAN_SECRET", SECRET)
+    # 192.0.2.1 (TEST-NET-1) is no address of this machine: the bind fails, nothing is sent.
+    code = main(["controller", str(files / "plan.json"), "--listen", "192.0.2.1:0", "--connect-timeout", "0.5"])
+    err = capsys.readouterr().err
+    assert code != 0 and "warning: --listen 192.0.2.1 is not a loopback address" in err
+    assert main(["controller", str(files / "plan.json"), "--listen", "127.0.0.1:http"]) == 2
+    assert "warning" not in capsys.readouterr().err

@@ -44,6 +44,7 @@ def _number(kind: type, test, wanted: str):
 _positive_float = _number(float, lambda v: math.isfinite(v) and v > 0, "a positive number")
 _positive_int = _number(int, lambda v: v > 0, ">= 1")
 _fraction = _number(float, lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
+_loss = _number(float, lambda v: 0.0 <= v < 1.0, "in [0, 1) (1 would lose every message)")
 _seed = _number(int, lambda v: 0 <= v < 2**31, "in 0..2147483647")
 
 
@@ -392,6 +393,9 @@ def cmd_controller(args: argparse.Namespace) -> int:
         result = run_controller_serial(session, channel, connect_timeout=args.connect_timeout)
         return _print_result(result, plan)
     host, port = parse_address(args.listen)
+    if not _is_loopback(host):
+        print(f"attnplan: warning: --listen {host} is not a loopback address: robots on other machines can connect, "
+              "and the protocol is not encrypted (use a VPN or an SSH tunnel)", file=sys.stderr, flush=True)
 
     def listening(bound_host: str, bound_port: int) -> None:
         print(f"listening on {bound_host}:{bound_port}; waiting for robots: {', '.join(session.waiting_for)}", flush=True)
@@ -401,6 +405,17 @@ def cmd_controller(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise InputError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
     return _print_result(result, plan)
+
+
+def _is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name: it may resolve to anything
+        return False
 
 
 def cmd_robot(args: argparse.Namespace) -> int:
@@ -447,7 +462,7 @@ def _add_execution_commands(commands) -> None:
     sim = commands.add_parser("simulate", parents=[fault, control], help="run a plan through the controller and simulated robots")
     sim.add_argument("plan", help="plan file (from attnplan solve)")
     sim.add_argument("--runs", type=_positive_int, default=1)
-    sim.add_argument("--message-loss", type=_fraction, default=0.0, metavar="F", help="chance that any one message is lost (default 0)")
+    sim.add_argument("--message-loss", type=_loss, default=0.0, metavar="F", help="chance that any one message is lost (default 0)")
     sim.add_argument("--seed", type=_seed, default=0)
     sim.add_argument("--trace", metavar="FILE", help="write run 1 as a plan file (realised policies and supervision)")
     sim.add_argument("--json", action="store_true", help="print one JSON object")

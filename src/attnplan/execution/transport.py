@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
 import hmac
 import itertools
 import json
@@ -63,8 +64,11 @@ def encode(message: dict[str, Any]) -> bytes:
 
 
 def decode(line: bytes) -> Any:
-    """The JSON value of one line; ValueError when it is not JSON."""
-    return json.loads(line.decode("utf-8"))
+    """The JSON value of one line; ValueError when it is not JSON (or nested too deeply)."""
+    try:
+        return json.loads(line.decode("utf-8"))
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
 
 
 # ---------------------------------------------------------------------------------------
@@ -96,7 +100,45 @@ def secret_matches(given: Any, secret: bytes) -> bool:
     """Constant-time comparison of a peer's secret with ours."""
     if not isinstance(given, str):
         return False
-    return hmac.compare_digest(given.encode("utf-8", "surrogateescape"), secret)
+    try:
+        # surrogateescape: a secret file that is not UTF-8 travels as lone surrogates.
+        encoded = given.encode("utf-8", "surrogateescape")
+    except UnicodeError:  # other lone surrogates ("\ud800") are no secret of ours
+        return False
+    return hmac.compare_digest(encoded, secret)
+
+
+# Message authentication on a shared serial channel: after hello, every message carries
+# "mac", an HMAC-SHA256 over the robot's name, the message's seq and the whole body.
+MAC_FIELD = "mac"
+
+
+def message_tag(message: Mapping[str, Any], secret: bytes) -> str:
+    """The HMAC-SHA256 tag (hex) of ``message`` (its ``mac`` field aside), keyed with ``secret``."""
+    body = {k: v for k, v in message.items() if k != MAC_FIELD}
+    covered = b"\n".join((
+        b"attnplan-serial/1",
+        json.dumps(body.get("robot")).encode(),
+        json.dumps(body.get("seq")).encode(),
+        json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False).encode(),
+    ))
+    return hmac.new(secret, covered, hashlib.sha256).hexdigest()
+
+
+def seal(message: dict[str, Any], secret: bytes) -> dict[str, Any]:
+    """``message`` with its tag."""
+    return {**message, MAC_FIELD: message_tag(message, secret)}
+
+
+def tag_ok(message: Any, secret: bytes) -> bool:
+    """Whether ``message`` carries a correct tag (constant-time comparison)."""
+    if not isinstance(message, dict) or not isinstance(message.get(MAC_FIELD), str):
+        return False
+    try:
+        expected = message_tag(message, secret)
+    except (TypeError, ValueError):  # not JSON-serialisable back (NaN...)
+        return False
+    return hmac.compare_digest(message[MAC_FIELD].encode("ascii", "replace"), expected.encode())
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -178,9 +220,12 @@ class ControllerSession:
         """Handle one line from ``conn``; returns the messages to send and whether to close it."""
         try:
             message = decode(line)
-        except (ValueError, UnicodeDecodeError) as exc:
+        except ValueError as exc:
             return self._reject(conn, f"malformed message (not JSON: {exc})"), conn not in self.name_of
-        if conn not in self.name_of:
+        # On a shared channel (no exclusive names) a known robot that says hello again has
+        # restarted: it is admitted afresh, once its hello has passed every check.
+        rehello = not self.exclusive_names and isinstance(message, dict) and message.get("type") == "hello"
+        if conn not in self.name_of or rehello:
             return self._hello(conn, message, wall)
         name = self.name_of[conn]
         if not isinstance(message, dict) or message.get("type") != "state":
@@ -205,7 +250,9 @@ class ControllerSession:
             return self._refuse(conn, "the first message must be hello")
         name = message.get("robot")
         if not secret_matches(message.get("secret"), self.secret):
-            return self._refuse(conn, "wrong or missing shared secret", name)
+            # An unauthenticated peer's refusal names no robot: on a shared channel the
+            # robot of that name would hear it (and a welcomed robot ignores refusals anyway).
+            return self._refuse(conn, "wrong or missing shared secret", claimed=name)
         if not isinstance(name, str) or name not in self.controller.tracks:
             return self._refuse(conn, f"unknown robot {name!r}", name)
         if name in self.conn_of and self.exclusive_names:
@@ -217,11 +264,13 @@ class ControllerSession:
                 validate_state(state, track.route)
             except MessageError as exc:
                 return self._refuse(conn, f"bad state in hello: {exc}", name)
+            if state["robot"] != name:
+                return self._refuse(conn, f"bad state in hello: state of robot {state['robot']!r} in the hello of {name!r}", name)
             if self.started_at is None and state["waypoint"] != 0:
                 return self._refuse(conn, f"reports waypoint {state['waypoint']} but the mission has not started (a stale state file?)", name)
         old = self.conn_of.get(name)
-        if old is not None:
-            self.name_of.pop(old, None)
+        if old is not None:  # only without exclusive names: the robot restarted
+            self.lost(old, wall)
         self.name_of[conn], self.conn_of[name] = name, conn
         now = self.plan_time(wall)
         route = track.route
@@ -235,7 +284,7 @@ class ControllerSession:
             if state is not None and not self.controller.done:
                 try:
                     out += self._route(self.controller.on_message(name, state, now))
-                except MessageError as exc:  # pragma: no cover - validated above
+                except MessageError as exc:  # pragma: no cover - validated above, its name too
                     logger.warning("%s: %s", name, exc)
         elif not self.waiting_for:
             self.started_at = wall
@@ -244,9 +293,11 @@ class ControllerSession:
             out += self._route(self.controller.start(0.0))
         return out, False
 
-    def _refuse(self, conn: Any, why: str, name: Any = None) -> tuple[list[tuple[Any, dict[str, Any]]], bool]:
+    def _refuse(self, conn: Any, why: str, name: Any = None, *, claimed: Any = None) -> tuple[list[tuple[Any, dict[str, Any]]], bool]:
+        """Refuse ``conn``; ``name`` (put in the refusal) only for a peer that knew the secret."""
         self.rejected += 1
-        logger.warning("refused a connection%s: %s", f" claiming robot {name!r}" if isinstance(name, str) else "", why)
+        who = name if isinstance(name, str) else claimed
+        logger.warning("refused a connection%s: %s", f" claiming robot {who!r}" if isinstance(who, str) else "", why)
         refusal = {"type": "refused", "reason": why}
         if isinstance(name, str):
             refusal["robot"] = name
@@ -300,6 +351,8 @@ class RobotSession:
     ) -> None:
         self.name, self.secret, self.faults, self.rng, self.state_file = name, secret, faults, rng, state_file
         self.shared_channel = shared_channel
+        if state_file is not None:
+            _check_writable(state_file)
         self.agent: RobotAgent | None = None
         self.time_scale = 1.0
         self.origin: float | None = None  # wall time of plan time 0 for this process
@@ -311,10 +364,12 @@ class RobotSession:
         if self.state_file is None or not os.path.exists(self.state_file):
             return None
         try:
-            data = json.loads(read_bytes(self.state_file, "robot state file"))
-            cell = data["cell"]
-            return Pose(int(data["waypoint"]), None if cell is None else (int(cell[0]), int(cell[1])), int(data["heading"]), float(data["position"]))
-        except (ValueError, KeyError, TypeError) as exc:
+            data = decode(read_bytes(self.state_file, "robot state file"))
+        except ValueError as exc:
+            raise InputError(f"{self.state_file}: not a robot state file (not JSON: {exc})") from None
+        try:
+            return _pose_of(data, self.name)
+        except ValueError as exc:
             raise InputError(f"{self.state_file}: not a robot state file ({exc})") from None
 
     def _save(self) -> None:
@@ -348,6 +403,10 @@ class RobotSession:
         if addressee != self.name and (addressee is not None or self.shared_channel):
             return []  # addressed to another robot (a shared radio channel)
         kind = message.get("type")
+        if kind == "refused" and self.welcomed and self.shared_channel:
+            # On a shared channel a refusal is for another process claiming our name.
+            logger.warning("%s: ignored a refusal (we are welcomed): %s", self.name, message.get("reason"))
+            return []
         if kind == "refused":
             reason = str(message.get("reason"))
             error = NameTaken if reason.endswith("is already connected") else ExecutionError
@@ -393,6 +452,43 @@ class RobotSession:
         if self.agent.pose.waypoint != before:
             self._save()
         return out
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _pose_of(data: Any, name: str) -> Pose:
+    """The pose in a robot state file's JSON; ValueError saying which field is wrong."""
+    if not isinstance(data, dict):
+        raise ValueError(f"a JSON object is expected, not {type(data).__name__}")
+    missing = [key for key in ("waypoint", "cell", "heading", "position") if key not in data]
+    if missing:
+        raise ValueError(f"no {', '.join(missing)}")
+    if "robot" in data and data["robot"] != name:
+        raise ValueError(f"it is the state of robot {data['robot']!r}, not of {name!r}")
+    waypoint, cell, heading, position = data["waypoint"], data["cell"], data["heading"], data["position"]
+    if not _is_int(waypoint) or waypoint < 0:
+        raise ValueError(f"waypoint must be a whole number >= 0, not {waypoint!r}")
+    if cell is not None and not (isinstance(cell, list) and len(cell) == 2 and all(_is_int(c) for c in cell)):
+        raise ValueError(f"cell must be a pair of whole numbers or null, not {cell!r}")
+    if not _is_int(heading) or not 0 <= heading <= 7:
+        raise ValueError(f"heading must be a whole number in 0..7, not {heading!r}")
+    if not (isinstance(position, (int, float)) and not isinstance(position, bool) and math.isfinite(position) and position >= 0):
+        raise ValueError(f"position must be a finite number >= 0, not {position!r}")
+    return Pose(waypoint, None if cell is None else (cell[0], cell[1]), heading, float(position))
+
+
+def _check_writable(path: str) -> None:
+    """:class:`InputError` unless a state file can be written at ``path`` (checked at start,
+    not after joining the mission)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise InputError(f"{path}: state file is a folder")
+    if not os.path.isdir(folder):
+        raise InputError(f"{path}: state file folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{path}: state file folder {folder} is not writable")
 
 
 # ---------------------------------------------------------------------------------------
@@ -527,7 +623,7 @@ async def _robot_loop(session: RobotSession, reader, writer, loop) -> None:
             return  # the controller went away: reconnect
         try:
             message = decode(line)
-        except (ValueError, UnicodeDecodeError):
+        except ValueError:
             logger.warning("%s: ignored a malformed line from the controller", session.name)
             continue
         for answer in session.advance(loop.time()) + session.receive(message, loop.time()):
@@ -582,13 +678,20 @@ def open_serial(device: str, baudrate: int = 115200) -> Any:
 
 
 def run_controller_serial(session: ControllerSession, channel: SerialChannel, *, connect_timeout: float = 60.0, stop: Callable[[], bool] | None = None) -> ExecutionResult:
-    """Run the mission over one shared serial channel (blocking)."""
+    """Run the mission over one shared serial channel (blocking).
+
+    There are no connections on a shared channel: a robot is known by the name in its
+    messages, so after ``hello`` every message must carry a correct tag (see
+    :func:`message_tag`) and a ``seq`` above the last one of that robot; others are dropped
+    and logged. The controller's messages to robots carry tags too.
+    """
     started = time.monotonic()
-    conn = "serial"
+    last_seq: dict[str, int] = {}
 
     def send(outgoing) -> None:
         for _, message in outgoing:
-            channel.send(message)
+            # A refusal of an unauthenticated peer names no robot and carries no tag.
+            channel.send(seal(message, session.secret) if "robot" in message else message)
 
     while not session.done and not (stop and stop()):
         if session.started_at is None and time.monotonic() - started > connect_timeout:
@@ -597,12 +700,11 @@ def run_controller_serial(session: ControllerSession, channel: SerialChannel, *,
         timeout = 0.05 if due is None else max(0.0, min(0.05, due - time.monotonic()))
         line = channel.receive_line(timeout)
         if line is not None and line.strip():
-            # On a shared channel a robot is known by the name in its messages; a robot
-            # that says hello again has restarted, so it is admitted afresh.
-            peer = (conn, _peek(line, "robot"))
-            if peer in session.name_of and _peek(line, "type") == "hello":
-                session.lost(peer, time.monotonic())
-            outgoing, _close = session.receive(peer, line, time.monotonic())
+            try:
+                outgoing = _serial_incoming(session, line, last_seq)
+            except Exception:  # a bug must not take the whole mission down
+                logger.exception("internal error on a message from the serial channel; dropped it")
+                outgoing = []
             send(outgoing)
         due = session.deadline()
         if due is not None and time.monotonic() >= due:
@@ -612,22 +714,53 @@ def run_controller_serial(session: ControllerSession, channel: SerialChannel, *,
     return session.controller.result()
 
 
+def _serial_incoming(session: ControllerSession, line: bytes, last_seq: dict[str, int]) -> list[tuple[Any, dict[str, Any]]]:
+    """One line from the shared channel: admission for hello, tag and seq checks for the rest."""
+    now = time.monotonic()
+    try:
+        message = decode(line)
+    except ValueError:
+        return session.receive(("serial", None), line, now)[0]  # rejected, logged
+    name = message.get("robot") if isinstance(message, dict) else None
+    name = name if isinstance(name, str) else None
+    if isinstance(message, dict) and message.get("type") == "hello":
+        outgoing, _close = session.receive(("serial", name), line, now)
+        if any(m.get("type") == "welcome" for _, m in outgoing):
+            last_seq.pop(name, None)  # admitted (again): its seqs start afresh
+        return outgoing
+    if not tag_ok(message, session.secret):
+        session.rejected += 1
+        logger.warning("dropped a serial message with a bad or missing tag%s", "" if name is None else f" (claiming robot {name!r})")
+        return []
+    seq = message.get("seq")
+    if name is not None and ("serial", name) in session.name_of:
+        if not _is_int(seq) or (name in last_seq and seq <= last_seq[name]):
+            session.rejected += 1
+            logger.warning("dropped a serial message from %s: seq %r is not above %r (replayed?)", name, seq, last_seq.get(name))
+            return []
+        last_seq[name] = seq
+    return session.receive(("serial", name), line, now)[0]
+
+
 def run_robot_serial(
     session: RobotSession, channel: SerialChannel, *, retry_every: float = 1.0, give_up: float = 60.0, stop: Callable[[], bool] | None = None
 ) -> None:
     """Run one robot over a serial channel (blocking): hello until welcomed, then commands.
 
     A radio link loses messages, the controller's last ``finished`` too: a robot that hears
-    nothing for ``give_up`` seconds stops (before a welcome, with an error).
+    nothing for ``give_up`` seconds stops (before a welcome, with an error). Messages for
+    this robot without a correct tag, or with a command ``seq`` not above the last one, are
+    dropped and logged; the robot's own messages after ``hello`` carry tags.
     """
     started = time.monotonic()
     last_hello = -math.inf
     last_heard = started
+    high_seq = -1
     while not session.finished and not (stop and stop()):
         now = time.monotonic()
         if not session.welcomed:
             if now - started > give_up:
-                raise ExecutionError(f"robot {session.name}: no answer from the controller within {give_up:g} s")
+                raise ExecutionError(f"robot {session.name}: no answer from the controller within {give_up:g} s (is the shared secret right?)")
             if now - last_hello >= retry_every:
                 channel.send(session.hello())
                 last_hello = now
@@ -641,20 +774,18 @@ def run_robot_serial(
         if line is not None and line.strip():
             try:
                 message = decode(line)
-            except (ValueError, UnicodeDecodeError):
+            except ValueError:
                 logger.warning("%s: ignored a malformed line on the serial channel", session.name)
             else:
                 if isinstance(message, dict) and message.get("robot") == session.name:
-                    last_heard = time.monotonic()
-                answers += session.receive(message, time.monotonic())
+                    seq = message.get("seq")
+                    if not tag_ok(message, session.secret):
+                        logger.warning("%s: dropped a message with a bad or missing tag", session.name)
+                    elif _is_int(seq) and seq <= high_seq:
+                        logger.warning("%s: dropped a message with an old seq %d (replayed?)", session.name, seq)
+                    else:
+                        high_seq = max(high_seq, seq) if _is_int(seq) else high_seq
+                        last_heard = time.monotonic()
+                        answers += session.receive(message, time.monotonic())
         for answer in answers:
-            channel.send(answer)
-
-
-def _peek(line: bytes, key: str) -> str | None:
-    try:
-        message = decode(line)
-    except (ValueError, UnicodeDecodeError):
-        return None
-    value = message.get(key) if isinstance(message, dict) else None
-    return value if isinstance(value, str) else None
+            channel.send(seal(answer, session.secret))
