@@ -10,14 +10,17 @@ import pytest
 
 from attnplan.cli import main
 from attnplan.execution.arbiter import AttentionArbiter
-from attnplan.execution.controller import ControllerOptions, departure_time
+import dataclasses
+
+import attnplan.execution.simulate as simulate_module
+from attnplan.execution.controller import Controller, ControllerOptions, ExecutionResult, RobotFailure, departure_time
 from attnplan.execution.robot import (
     CENTRED, INTERSECTION, LEFT, RIGHT, UNKNOWN, FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive, route_for,
 )
-from attnplan.execution.simulate import realised_plan, realised_timelines, run_plan, simulate
+from attnplan.execution.simulate import RunResult, SimulationReport, realised_plan, realised_timelines, run_plan, simulate
 from attnplan.instances import random_problem
 from attnplan.io import load_plan, write_plan
-from attnplan.model import Problem, Robot
+from attnplan.model import Policy, Problem, Robot
 from attnplan.planner import solve
 
 from helpers import problem
@@ -157,13 +160,183 @@ def test_early_robots_wait_at_the_segment_boundary(figure4_plan):
     assert run.execution.waiting["r3"] > 0
 
 
-def test_replanning_triggers_on_drift(figure4_plan):
+@pytest.fixture
+def controllers(monkeypatch):
+    """The controllers that run_plan makes, to look inside them afterwards."""
+    made: list[Controller] = []
+
+    class Recording(Controller):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(simulate_module, "Controller", Recording)
+    return made
+
+
+def _shifted(robot: Robot, x0: float) -> tuple:
+    """The robot's critical segments still ahead of arc length x0, from x0 (by hand, not merge_segments)."""
+    return tuple((max(s - x0, 0.0), f - x0) for s, f in robot.critical if f > x0 + 1e-6)
+
+
+def test_replanning_triggers_on_drift(figure4_plan, controllers):
     slow = {"r1": FaultModel(speed_factor=0.5, latency=0.0)}
     rng = np.random.default_rng(1)
     replanned = run_plan(figure4_plan, FaultModel(latency=0.0), rng=rng, robot_faults=slow, options=ControllerOptions(replan_threshold=3.0))
     fixed = run_plan(figure4_plan, FaultModel(latency=0.0), rng=rng, robot_faults=slow, options=ControllerOptions(replan_threshold=None))
     assert replanned.execution.replans >= 1 and fixed.execution.replans == 0
     assert replanned.completed and fixed.completed and replanned.violations == fixed.violations == ()
+    controller = controllers[0]
+    adopted = [h for h in controller.history if h.adopted]
+    assert len(adopted) == replanned.execution.replans
+    robots = {r.name: r for r in figure4_plan.robots}
+    for h in controller.history:  # every problem: what is left from where the robots were
+        for r in h.problem.robots:
+            x0 = h.positions[r.name]
+            assert r.length == pytest.approx(robots[r.name].length - x0) and r.critical == _shifted(robots[r.name], x0)
+    first = adopted[0]
+    x0 = first.positions["r1"]
+    assert 0 < x0 < 60 and "r1" in first.reason
+    [r1] = [r for r in first.problem.robots if r.name == "r1"]
+    assert r1.length == 60 - x0 and r1.critical[-1] == (44 - x0, 50 - x0)  # shifted, not dropped
+    assert any(s < h.positions["r1"] < f for h in controller.history for s, f in robots["r1"].critical), "never re-planned inside a segment"
+    # The late robot's planned entry into its last segment moved with the re-plans: later than
+    # planned (50) and reachable from where it was at the last re-plan.
+    last = adopted[-1]
+    planned_entry = departure_time(figure4_plan.policies[0], 44.0)
+    assert planned_entry == 50.0
+    assert controller.tracks["r1"].planned_departure(44.0) >= last.time + (44.0 - last.positions["r1"]) - 1e-6 > planned_entry + 3
+
+
+def test_remaining_problem_is_built_from_where_robots_are(figure4_plan):
+    controller = Controller(figure4_plan, ControllerOptions(replan_threshold=3.0))
+    r1, r2, r3 = (controller.tracks[n] for n in ("r1", "r2", "r3"))
+    r1.waypoint = r1.route.positions.index(8.0)  # inside its first segment (5, 12), holding the operator
+    controller.arbiter.request("r1", 0, priority=(0.0, 0), now=0.0)
+    assert [g.robot for g in controller.arbiter.grant_ready(0.0)] == ["r1"]
+    r2.waypoint = r2.route.positions.index(13.0)  # stopped mid-route, before its segments
+    r3.finished_at = 10.0
+    problem, active = controller.remaining_problem(20.0)
+    assert problem.operators == 1 and [t.robot.name for t in active] == ["r1", "r2"]
+    assert [(r.name, r.length, r.critical) for r in problem.robots] == [
+        ("r1", 52.0, ((0.0, 4.0), (10.0, 18.0), (36.0, 42.0))),  # cut to start at 0
+        ("r2", 45.0, ((2.0, 11.0), (23.0, 27.0), (32.0, 39.0))),
+    ]
+    # At most one robot with critical work left: nothing to re-plan.
+    r2.waypoint = r2.route.last
+    assert controller.remaining_problem(20.0) is None
+
+
+def test_replan_leaves_out_operators_held_by_failed_robots():
+    plan = solve(problem(2, (20, [(2, 6)]), (20, [(4, 8), (12, 14)]), (20, [(5, 9), (15, 17)])), "greedy")
+    controller = Controller(plan, ControllerOptions(replan_threshold=3.0))
+    r1, r2, r3 = (controller.tracks[n] for n in ("r1", "r2", "r3"))
+    r1.waypoint = 3
+    controller.arbiter.request("r1", 0, priority=(0.0, 0), now=0.0)
+    controller.arbiter.grant_ready(0.0)
+    r1.failure = RobotFailure("r1", 3.0, 3, "here", "lost the line")
+    problem_, active = controller.remaining_problem(3.0)
+    assert problem_.operators == 1 and [r.name for r in problem_.robots] == ["r2", "r3"]
+    controller.arbiter.request("r2", 0, priority=(0.0, 1), now=0.0)
+    controller.arbiter.grant_ready(0.0)
+    r2.failure = RobotFailure("r2", 3.0, 0, "here", "lost the line")
+    r3.waypoint = 0
+    assert controller.remaining_problem(3.0) is None  # no operator left: no re-plan (the run reports the blocked robots)
+
+
+def test_a_replan_that_pauses_a_robot_inside_its_segment_is_discarded(figure4_plan, monkeypatch):
+    import attnplan.planner
+
+    controller = Controller(figure4_plan, ControllerOptions(replan_threshold=3.0))
+    r1 = controller.tracks["r1"]
+    r1.waypoint = r1.route.positions.index(8.0)
+    controller.arbiter.request("r1", 0, priority=(0.0, 0), now=0.0)
+    controller.arbiter.grant_ready(0.0)
+    before = {n: t.policy for n, t in controller.tracks.items()}
+    real_solve = attnplan.planner.solve
+
+    def pausing(problem_, solver, **options):
+        plan = real_solve(problem_, solver, **options)
+        length = problem_.robots[0].length  # r1: waits 5 s where it stands, inside its segment
+        return dataclasses.replace(plan, policies=(Policy(((0.0, 0.0), (5.0, 0.0), (5.0 + length, length))), *plan.policies[1:]))
+
+    monkeypatch.setattr(attnplan.planner, "solve", pausing)
+    controller._replan(20.0, "test")
+    [attempt] = controller.history
+    assert not attempt.adopted and "r1 pause inside critical segment 1" in attempt.note
+    assert controller.replans == 0 and {n: t.policy for n, t in controller.tracks.items()} == before
+    monkeypatch.setattr(attnplan.planner, "solve", real_solve)
+    controller._replan(30.0, "test")
+    assert controller.history[-1].adopted and controller.replans == 1 and r1.policy != before["r1"]
+
+
+def test_a_robot_stuck_without_reports_triggers_a_replan(controllers):
+    # a stalls 15 s before each unit step: it reports nothing until t=16.
+    plan = solve(Problem(1, (Robot("a", 10, 1, ((6, 8),)), Robot("b", 10, 1, ((6, 8),)))), "greedy")
+    stalls = {"a": FaultModel(stall_prob=1.0, stall_min=15, stall_max=15, latency=0.0)}
+    run = run_plan(plan, FaultModel(latency=0.0), rng=np.random.default_rng(0), robot_faults=stalls, options=ControllerOptions(replan_threshold=3.0))
+    assert run.completed and run.violations == ()
+    history = controllers[0].history
+    assert history and history[0].adopted and history[0].time < 15 and history[0].reason.startswith("a ")
+    # Once b is at its goal only a has critical work left: no more re-plans (there were 10 before).
+    assert all(h.time < run.execution.finished["b"] for h in history) and run.execution.replans <= 4
+
+
+def _state(controller: Controller, name: str, waypoint: int, *, sensor: str = "intersection") -> dict:
+    pending = controller.tracks[name].pending
+    return {"type": "state", "seq": 1, "robot": name, "ack": None if pending is None else pending["seq"], "waypoint": waypoint,
+            "heading": 0, "sensor": sensor, "busy": False}
+
+
+def test_no_replan_for_a_robot_late_at_its_goal(figure4_plan):
+    controller = Controller(figure4_plan, ControllerOptions(replan_threshold=3.0))
+    controller.start(0.0)
+    r3 = controller.tracks["r3"]
+    controller.on_message("r3", _state(controller, "r3", r3.route.last), 200.0)  # very late, at its goal
+    assert r3.finished_at == 200.0 and controller.history == []
+
+
+def test_a_failed_robot_stops_waiting():
+    plan = solve(problem(1, (6, [(2, 4)]), (6, [(2, 4)])), "greedy")
+    controller = Controller(plan, ControllerOptions(replan_threshold=None))
+    controller.start(0.0)
+    for t, k in ((1.0, 1), (2.0, 2)):
+        for name in ("r1", "r2"):
+            controller.on_message(name, _state(controller, name, k), t)
+    [waiter] = [n for n in ("r1", "r2") if controller.tracks[n].waiting_since is not None]
+    other = ({"r1", "r2"} - {waiter}).pop()
+    controller.on_message(waiter, _state(controller, waiter, 2, sensor="unknown"), 3.0)  # fails while waiting
+    for t, k in ((3.0, 3), (4.0, 4), (5.0, 5), (6.0, 6)):
+        controller.on_message(other, _state(controller, other, k), t)
+    result = controller.result()
+    assert result.end_time == 6.0 and [f.robot for f in result.failures] == [waiter]
+    assert result.waiting == {waiter: 1.0, other: 0.0}  # waited from 2 until it failed at 3, not until the end
+
+
+def _run(makespan, waiting, *, failed=False, replans=0):
+    failures = (RobotFailure("r2", 5.0, 1, "at cell (1, 0)", "lost the line"),) if failed else ()
+    execution = ExecutionResult(finished={"r1": 1.0}, failures=failures, blocked=(), waiting=waiting, replans=replans,
+                                max_supervised=1, attention=(), end_time=makespan or 5.0)
+    return RunResult(execution, (), (), makespan, (), messages=10, lost=2)
+
+
+def test_simulation_report_statistics_from_known_runs():
+    runs = (
+        _run(10.0, {"r1": 1.0, "r2": 2.0}, replans=1),
+        _run(20.0, {"r1": 0.0, "r2": 0.0}),
+        _run(None, {"r1": 4.0, "r2": 5.0}, failed=True, replans=2),  # not completed: no makespan
+        _run(30.0, {"r1": 3.0, "r2": 0.0}),
+        _run(40.0, {"r1": 0.5, "r2": 0.5}),
+    )
+    summary = SimulationReport(runs, operators=1, planned_makespan=9.0).summary()
+    assert summary["runs"] == 5 and summary["completed"] == 4
+    assert summary["mean_makespan"] == 25.0  # completed runs only
+    assert summary["p95_makespan"] == pytest.approx(38.5)  # numpy's linear percentile: 30 + 0.85 * (40 - 30)
+    assert summary["p95_makespan"] == pytest.approx(float(np.percentile([10, 20, 30, 40], 95)))
+    assert summary["mean_waiting"] == pytest.approx((3 + 0 + 9 + 3 + 1) / 5)  # every run, all robots summed
+    assert summary["replans"] == 3 and summary["messages"] == 50 and summary["lost_messages"] == 10
+    assert summary["failures"] == [{"run": 3, "report": "robot r2 failed at t=5.000 at cell (1, 0): lost the line"}]
+    assert SimulationReport(runs[2:3], 1, 9.0).summary()["mean_makespan"] is None
 
 
 def test_a_robot_that_loses_the_line_is_reported_with_its_place(figure4_plan):

@@ -101,6 +101,22 @@ class ExecutionResult:
         return not self.failures and not self.blocked and self.aborted is None
 
 
+@dataclass(frozen=True)
+class Replan:
+    """One re-planning attempt: when, why, the remaining problem, and whether it was adopted.
+
+    ``positions``: each planned robot's arc length when the problem was built; ``note``:
+    why a solved re-plan was not adopted (None if it was).
+    """
+
+    time: float
+    reason: str
+    problem: Problem
+    positions: dict[str, float]
+    adopted: bool
+    note: str | None = None
+
+
 @dataclass
 class _Track:
     robot: Robot
@@ -177,6 +193,8 @@ class Controller:
         self.seq = 0
         self.replans = 0
         self.last_replan = -math.inf
+        self.last_drift_check = -math.inf
+        self.history: list[Replan] = []  # every re-plan attempt that got as far as a problem
         self.now = 0.0
         watchdog = options.watchdog if options.watchdog is not None else 20 * plan.makespan + 100.0
         self.watchdog = watchdog
@@ -261,6 +279,7 @@ class Controller:
             if track.hold_until is not None and now >= track.hold_until - _EPS:
                 track.hold_until = None
                 self._pump(track, now, out)
+        self._check_stuck(now)
         self._settle(now, out)
         return out
 
@@ -277,6 +296,9 @@ class Controller:
                 times.append(track.deadline)
             if track.hold_until is not None:
                 times.append(track.hold_until)
+            due = self._stuck_due(track)
+            if due is not None:
+                times.append(due)
         free = self.arbiter.next_free_time(self.now)
         if free is not None:
             times.append(free)
@@ -353,6 +375,9 @@ class Controller:
     def _fail(self, track: _Track, now: float, reason: str, out: Outgoing) -> None:
         track.failure = RobotFailure(track.robot.name, now, track.waypoint, track.route.where(track.waypoint), reason)
         track.pending, track.hold_until = None, None
+        if track.waiting_since is not None:  # a failed robot waits no more
+            track.waiting_total += now - track.waiting_since
+            track.waiting_since = None
         self.arbiter.withdraw(track.robot.name)
         # A failed robot inside a critical segment keeps its operator: nobody leaves a
         # robot unsupervised in a dangerous region.
@@ -450,36 +475,103 @@ class Controller:
             self.arbiter.close(now)
 
     def _check_drift(self, track: _Track, now: float) -> None:
+        """Robot ``track`` has just reached a new waypoint: re-plan if it is late there."""
         threshold = self.options.replan_threshold
-        if threshold is None:
-            return
+        if threshold is None or track.waypoint >= track.route.last:
+            return  # at its goal: its lateness changes nothing for the others
         late = now - track.planned_departure(track.route.positions[track.waypoint])
         if late > threshold and now - self.last_replan >= threshold:
             self._replan(now, f"{track.robot.name} {late:.3f} s late")
 
-    def _replan(self, now: float, reason: str) -> None:
-        """Receding horizon: plan the remaining mission from where every robot is now."""
-        from ..planner import solve  # here, not at import: robots' processes never plan
+    def _stuck_position(self, track: _Track) -> float | None:
+        """Where a robot that makes no report is late from: the target of its step, or the
+        boundary where it waits for an operator; None when it is neither moving nor waiting."""
+        if not track.active or not track.connected or track.hold_until is not None:
+            return None
+        if track.pending is not None and track.pending["type"] == "step":
+            return track.route.positions[track.pending["target"]]
+        if track.robot.name in self.arbiter.waiting:
+            return track.route.positions[track.waypoint]
+        return None
 
+    def _stuck_due(self, track: _Track) -> float | None:
+        """When ``on_timer`` should look at a robot that may be stuck (moving or waiting)."""
+        threshold = self.options.replan_threshold
+        if threshold is None:
+            return None
+        position = self._stuck_position(track)
+        if position is None:
+            return None
+        spacing = max(threshold, self.options.ack_timeout)
+        return max(track.planned_departure(position) + threshold, self.last_drift_check + spacing, self.last_replan + threshold)
+
+    def _check_stuck(self, now: float) -> None:
+        """Drift without a report: a robot moving or waiting past its planned departure."""
+        for track in self.tracks.values():
+            due = self._stuck_due(track)
+            if due is not None and now >= due - _EPS:
+                self.last_drift_check = now
+                late = now - track.planned_departure(self._stuck_position(track) or 0.0)
+                self._replan(now, f"{track.robot.name} {late:.3f} s late, {'moving' if track.pending else 'waiting'}")
+                return
+
+    def remaining_problem(self, now: float) -> tuple[Problem, list[_Track]] | None:
+        """The problem of the remaining mission, from where every live robot is now, and the
+        live robots in its order; None when nothing is worth re-planning.
+
+        Per live robot: the length still to go, its critical segments still ahead shifted by
+        its position (a segment it is inside, holding an operator, starts at 0). Operators:
+        the plan's less those that failed robots hold for good. Nothing to re-plan when at
+        most one robot has critical work left (no contention), or when no operator is left.
+        """
         active = [t for t in self.tracks.values() if t.active]
-        if not active:
-            return
         robots = []
         for track in active:
             x0 = track.route.positions[track.waypoint]
             remaining = [(max(s - x0, 0.0), f - x0) for s, f in track.robot.critical if f > x0 + 1e-6]
             robots.append(Robot(track.robot.name, max(track.robot.length - x0, 0.0), track.robot.speed, merge_segments(remaining)))
-        problem = Problem(self.plan.operators, tuple(robots), self.plan.switch_time)
+        if sum(1 for r in robots if r.critical) <= 1:
+            return None
+        held_by_failed = sum(1 for g in self.arbiter.grants.values() if self.tracks[g.robot].failure is not None)
+        operators = self.plan.operators - held_by_failed
+        if operators <= 0:
+            return None  # every live robot will wait for good: _settle reports them blocked
+        return Problem(operators, tuple(robots), self.plan.switch_time), active
+
+    def _replan(self, now: float, reason: str) -> None:
+        """Receding horizon: plan the remaining mission from where every robot is now.
+
+        A robot inside a critical segment holds an operator and cannot pause there: a
+        re-plan that has such a robot wait before its (cut) segment's end is discarded, and
+        the current plan kept (the next drift check tries again).
+        """
+        from ..planner import solve  # here, not at import: robots' processes never plan
+
+        built = self.remaining_problem(now)
+        if built is None:
+            return
+        problem, active = built
+        positions = {t.robot.name: t.route.positions[t.waypoint] for t in active}
         options: dict[str, Any] = {"time_limit": self.options.replan_time_limit, "seed": self.options.seed}
         if self.options.replan_solver == "greedy":
             options["passes"] = 8
+        self.last_replan = now
         try:
             new = solve(problem, self.options.replan_solver, **options)
         except AttnplanError as exc:
             logger.warning("re-plan at t=%.3f failed (%s); keeping the current plan", now, exc)
             return
+        for track, robot, policy in zip(active, problem.robots, new.policies, strict=True):
+            grant = self.arbiter.grants.get(robot.name)
+            if grant is not None and robot.critical and robot.critical[0][0] <= _EPS:
+                end = robot.critical[0][1]
+                if departure_time(policy, end) > end / robot.speed + 1e-6:
+                    note = f"it would have {robot.name} pause inside critical segment {grant.segment + 1}"
+                    self.history.append(Replan(now, reason, problem, positions, False, note))
+                    self._event(now, lambda: f"re-plan discarded ({reason}): {note}; keeping the current plan")
+                    return
+        self.history.append(Replan(now, reason, problem, positions, True))
         self.replans += 1
-        self.last_replan = now
         for track, policy in zip(active, new.policies, strict=True):
             track.plan_time, track.plan_position, track.policy = now, track.route.positions[track.waypoint], policy
             waiting = self.arbiter.waiting.get(track.robot.name)
