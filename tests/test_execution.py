@@ -461,6 +461,7 @@ def test_cli_simulate_text_report(plan_file, capsys):
     assert main(["simulate", str(plan_file), "--runs", "3", "--speed-noise", "0.1"]) == 0
     out = capsys.readouterr().out
     assert "runs 3" in out and "violations 0" in out and "most robots supervised at once: 1 in 3 runs" in out
+    assert "over the 3 completed runs" in out and "mean over all 3 runs" in out
 
 
 def test_cli_simulate_bad_input_is_one_line(tmp_path, plan_file, capsys):
@@ -475,3 +476,6 @@ def test_cli_simulate_bad_input_is_one_line(tmp_path, plan_file, capsys):
     assert "not a valid plan" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["simulate", str(plan_file), "--message-loss", "2"])
+    with pytest.raises(SystemExit):  # every message lost: nothing could ever run
+        main(["simulate", str(plan_file), "--message-loss", "1"])
+    assert "must be in [0, 1)" in capsys.readouterr().err

@@ -345,9 +345,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         ratio = summary["mean_makespan"] / plan.makespan if plan.makespan > 0 else 1.0
         print(
             f"makespan planned {plan.makespan:.3f}  realised mean {summary['mean_makespan']:.3f}  p95 {summary['p95_makespan']:.3f}"
-            f"  (mean/planned {ratio:.3f})"
+            f"  (mean/planned {ratio:.3f}; over the {done} completed runs)"
         )
-    print(f"waiting {summary['mean_waiting']:.3f} per run (all robots)  re-plans {summary['replans']} ({summary['replans'] / runs:.2f} per run)")
+    print(f"waiting {summary['mean_waiting']:.3f} per run (all robots summed, mean over all {runs} runs)  re-plans {summary['replans']} ({summary['replans'] / runs:.2f} per run)")
     print(f"most robots supervised at once: {supervised}")
     print(f"messages {summary['messages']}  lost {summary['lost_messages']}")
     for failure in summary["failures"][:20]:

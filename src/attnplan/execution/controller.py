@@ -16,8 +16,9 @@ Commands are idempotent and acknowledged: every command carries a sequence numbe
 robot's ``state`` answer repeats in ``ack``; a command without answer after ``ack_timeout``
 is sent again, a robot busy for longer than expected is queried. A robot without progress for
 ``stall_timeout`` (or disconnected for ``reconnect_timeout``) is declared failed, and the
-report says where. When a robot runs late on the plan by more than ``replan_threshold``, the
-remaining mission is re-planned (receding horizon) with the library's solvers.
+report says where. When a robot runs late on the plan by more than ``replan_threshold`` (at a
+new waypoint, or still moving or waiting, seen on the timer), the remaining mission is
+re-planned (receding horizon) with the library's solvers; see :meth:`Controller._replan`.
 """
 
 from __future__ import annotations

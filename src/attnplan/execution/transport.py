@@ -4,7 +4,8 @@ All carry the same messages: one JSON object per line (UTF-8, ``\\n``-terminated
 controller's commands carry sequence numbers that the robots' ``state`` answers acknowledge;
 retries and timeouts live in the controller (``controller.py``), so every transport gets
 them. A connection starts with ``hello`` (robot name, shared secret, and the robot's state
-when it has one) and is answered by ``welcome`` or ``refused``.
+when it has one) and is answered by ``welcome`` or ``refused``. On a shared serial channel
+every later message carries an HMAC-SHA256 tag (``mac``, see :func:`message_tag`).
 """
 
 from __future__ import annotations
