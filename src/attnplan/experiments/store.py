@@ -29,6 +29,8 @@ APPLICATION_ID = 0x6174746E
 FORMAT = "attnplan.results"
 FORMAT_VERSION = 1
 SQLITE_HEADER = b"SQLite format 3\x00"
+# Seconds a connection waits for another one's lock (another driver, a report) before failing.
+BUSY_TIMEOUT = 30.0
 
 # Columns of a stored run, in order; the store and the report share this list.
 RUN_COLUMNS = (
@@ -124,8 +126,13 @@ class ResultStore:
 
     # -- writing ---------------------------------------------------------------------------
     def register_sweep(self, name: str, config: Mapping[str, Any], keys: Iterable[str]) -> None:
-        """Record the sweep's configuration and which run keys belong to it."""
+        """Record the sweep's configuration and which run keys belong to it.
+
+        The membership is replaced, not added to: a sweep whose configuration was edited
+        under the same name reports the current configuration's runs only. Runs of the old
+        configuration stay in ``runs`` (and in any other sweep that lists them)."""
         with self._guard(), self._db:
+            self._db.execute("DELETE FROM sweep_runs WHERE sweep = ?", (name,))
             self._db.execute(
                 "INSERT INTO sweeps (name, config, updated_at) VALUES (?, ?, ?) "
                 "ON CONFLICT(name) DO UPDATE SET config = excluded.config, updated_at = excluded.updated_at",
@@ -193,8 +200,20 @@ class ResultStore:
     def _guard(self) -> Iterator[None]:
         try:
             yield
+        except sqlite3.OperationalError as exc:
+            raise _operational_error(self.path, exc) from None
         except sqlite3.DatabaseError as exc:
             raise InputError(f"{self.path}: results database is damaged ({exc}); restore it or use another --db") from None
+
+
+def _operational_error(path: Path, exc: sqlite3.OperationalError) -> InputError:
+    """Locked, read-only, disk full...: the file is fine, using it is not possible right now."""
+    text = str(exc)
+    if "locked" in text or "busy" in text:
+        return InputError(f"{path}: results database is locked by another program (waited {BUSY_TIMEOUT:.0f} s); try again when it is done")
+    if "readonly" in text or "read-only" in text:
+        return InputError(f"{path}: cannot write the results database (read-only file or folder): {text}")
+    return InputError(f"{path}: cannot use the results database: {text}")
 
 
 def open_store(path: str | os.PathLike[str], *, create: bool = True) -> ResultStore:
@@ -223,11 +242,14 @@ def open_store(path: str | os.PathLike[str], *, create: bool = True) -> ResultSt
     elif not path.parent.is_dir() and str(path.parent):
         raise InputError(f"{path}: folder {path.parent} does not exist")
     try:
-        db = sqlite3.connect(path, timeout=30.0, isolation_level="DEFERRED")
+        db = sqlite3.connect(path, timeout=BUSY_TIMEOUT, isolation_level="DEFERRED")
     except sqlite3.Error as exc:
         raise InputError(f"{path}: cannot open results database: {exc}") from None
     try:
-        _prepare(db, path)
+        _prepare(db, path, create=create)
+    except sqlite3.OperationalError as exc:
+        db.close()
+        raise _operational_error(path, exc) from None
     except sqlite3.DatabaseError as exc:
         db.close()
         raise InputError(f"{path}: not a usable results database (corrupt: {exc})") from None
@@ -237,37 +259,56 @@ def open_store(path: str | os.PathLike[str], *, create: bool = True) -> ResultSt
     return ResultStore(path, db)
 
 
-def _prepare(db: sqlite3.Connection, path: Path) -> None:
-    application_id = db.execute("PRAGMA application_id").fetchone()[0]
-    tables = [name for (name,) in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
-    if application_id != APPLICATION_ID:
-        if tables:
-            shown = ", ".join(sorted(tables)[:5]) + (", ..." if len(tables) > 5 else "")
-            raise InputError(f"{path}: an SQLite database of another program (tables {shown}), not an attnplan results database")
-        _create(db)
+def _prepare(db: sqlite3.Connection, path: Path, *, create: bool) -> None:
+    # Inspect (and, for a new file, create) inside one write transaction: two sweeps that
+    # create the same new file at once serialise here, and the second sees the first's schema.
+    # A report (create=False) never writes, so it only reads.
+    if create:
+        db.execute("BEGIN IMMEDIATE")
+    try:
+        application_id = db.execute("PRAGMA application_id").fetchone()[0]
+        user_version = db.execute("PRAGMA user_version").fetchone()[0]
         tables = [name for (name,) in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
-    version = db.execute("PRAGMA user_version").fetchone()[0]
-    if version > FORMAT_VERSION:
-        raise InputError(f"{path}: results database format {version} is newer than this attnplan reads ({FORMAT_VERSION}); upgrade attnplan")
-    meta = dict(db.execute("SELECT key, value FROM meta"))
-    if meta.get("format") != FORMAT or not {"runs", "sweeps", "sweep_runs"} <= set(tables):
-        raise InputError(f"{path}: claims to be an attnplan results database but its tables are missing or wrong")
+        if application_id != APPLICATION_ID:
+            if tables:
+                shown = ", ".join(sorted(tables)[:5]) + (", ..." if len(tables) > 5 else "")
+                raise InputError(f"{path}: an SQLite database of another program (tables {shown}), not an attnplan results database")
+            if application_id != 0 or user_version != 0:
+                raise InputError(
+                    f"{path}: an SQLite database of another program (application_id {application_id:#x}, "
+                    f"user_version {user_version}), not an attnplan results database"
+                )
+            if not create:
+                raise InputError(f"{path}: an empty SQLite database, not an attnplan results database (no runs stored)")
+            _create(db)
+            user_version = FORMAT_VERSION
+            tables = [name for (name,) in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+        if user_version > FORMAT_VERSION:
+            raise InputError(f"{path}: results database format {user_version} is newer than this attnplan reads ({FORMAT_VERSION}); upgrade attnplan")
+        meta = dict(db.execute("SELECT key, value FROM meta")) if "meta" in tables else {}
+        if meta.get("format") != FORMAT or not {"runs", "sweeps", "sweep_runs"} <= set(tables):
+            raise InputError(f"{path}: claims to be an attnplan results database but its tables are missing or wrong")
+        if db.in_transaction:
+            db.commit()
+    except BaseException:
+        if db.in_transaction:
+            db.rollback()
+        raise
     # WAL: readers (a report during a sweep) never block the writer, and a killed writer
     # leaves a log that the next open replays. FULL: a committed run survives power loss too.
-    db.execute("PRAGMA journal_mode = WAL")
+    if create:
+        db.execute("PRAGMA journal_mode = WAL")
     db.execute("PRAGMA synchronous = FULL")
 
 
 def _create(db: sqlite3.Connection) -> None:
-    with db:
-        db.executescript(
-            "BEGIN;"
-            + _SCHEMA
-            + f"INSERT INTO meta (key, value) VALUES ('format', '{FORMAT}'), ('created_at', '{_now()}');"
-            + f"PRAGMA application_id = {APPLICATION_ID};"
-            + f"PRAGMA user_version = {FORMAT_VERSION};"
-            + "COMMIT;"
-        )
+    """The schema, in the caller's open transaction (no executescript: it would commit first)."""
+    for statement in _SCHEMA.split(";"):
+        if statement.strip():
+            db.execute(statement)
+    db.execute("INSERT INTO meta (key, value) VALUES ('format', ?), ('created_at', ?)", (FORMAT, _now()))
+    db.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+    db.execute(f"PRAGMA user_version = {FORMAT_VERSION}")
 
 
 def _now() -> str:
