@@ -542,10 +542,14 @@ def _clock(seconds: float) -> str:
 def cmd_sweep(args: argparse.Namespace) -> int:
     import signal
 
+    from .experiments.engines import preflight
     from .experiments.store import open_store
-    from .experiments.sweep import SweepInterrupted, load_sweep, resolve_config, run_sweep
+    from .experiments.sweep import SweepInterrupted, expand_runs, load_sweep, resolve_config, run_sweep
 
+    # Everything that can be refused is refused before the database is opened (or created).
     config = load_sweep(resolve_config(args.config))
+    runs = expand_runs(config)
+    preflight(args.engine, workers=args.workers, scheduler=args.scheduler)
     printer = None if args.quiet else SweepProgressPrinter(sys.stderr)
 
     def terminate(signum, frame):  # SIGTERM (a batch scheduler's stop) ends like Ctrl-C
@@ -556,7 +560,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         with open_store(args.db) as store:
             try:
                 outcome = run_sweep(config, store, engine=args.engine, workers=args.workers, scheduler=args.scheduler,
-                                    retry_failed=args.retry_failed, progress=printer)
+                                    retry_failed=args.retry_failed, progress=printer, runs=runs)
             except SweepInterrupted as stop:
                 if printer:
                     printer.finish()
@@ -573,7 +577,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(
             f"sweep {config.name}: {outcome.total} runs, {outcome.skipped} already stored, {outcome.stored} new "
-            f"({outcome.failed} failed) in {outcome.seconds:.1f} s; results in {args.db}"
+            f"({outcome.failed} failed)"
+            + (f", {outcome.stored_elsewhere} stored meanwhile by another driver" if outcome.stored_elsewhere else "")
+            + f" in {outcome.seconds:.1f} s; results in {args.db}"
         )
     return 0
 
@@ -592,9 +598,11 @@ def cmd_report(args: argparse.Namespace) -> int:
     title = f"Sweep {args.sweep}" if args.sweep else f"Sweeps {', '.join(names)}"
     if args.output is not None:
         folder = Path(args.output)
+        if folder.exists() and not folder.is_dir():
+            raise InputError(f"{folder}: is not a folder")
         if not folder.is_dir():
             raise InputError(f"{folder}: folder does not exist")
-        written = write_report(runs, folder, title=title, figures=not args.no_figures)
+        written = write_report(runs, folder, title=title, figures=not args.no_figures, force=args.force)
     groups, savings = summarize(runs), savings_table(runs)
     if args.format == "csv":
         print(summary_csv(groups), end="")
@@ -683,6 +691,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--format", choices=("markdown", "csv"), default="markdown", help="what to print (default markdown)")
     report.add_argument("-o", "--output", metavar="FOLDER", help="also write summary.md, summary.csv, savings.csv and figures here")
     report.add_argument("--no-figures", action="store_true", help="with -o: tables only")
+    report.add_argument("--force", action="store_true", help="with -o: write even into a folder whose report files attnplan did not write")
     report.set_defaults(run=cmd_report)
 
     show_parser = commands.add_parser("show", help="draw a plan: figures (.png/.svg/.pdf), an animation (.gif) or an interactive page (.html)")

@@ -12,13 +12,15 @@ finished, stops its workers and re-raises.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import itertools
 import logging
 import multiprocessing
 import os
 import signal
 import socket
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
@@ -31,10 +33,63 @@ logger = logging.getLogger(__name__)
 OnResult = Callable[[dict[str, Any]], None]
 # Runs in flight per worker: enough that no worker idles while the main process stores.
 IN_FLIGHT_PER_WORKER = 2
+# Seconds a dask scheduler has to answer the handshake; a port where something else listens
+# (and says nothing) would otherwise hold the client forever.
+HANDSHAKE_TIMEOUT = 10.0
+# The loggers of distributed that print tracebacks when a remote scheduler goes away; we
+# report that in one line instead.
+_NOISY_LOGGERS = ("distributed.client", "distributed.comm", "distributed.core", "distributed.batched", "distributed.utils")
 
 
 class EngineError(AttnplanError):
     """The engine itself failed (a worker process died, the scheduler went away): exit 1."""
+
+
+class SchedulerLost(EngineError):
+    """The dask scheduler went away mid-sweep; what finished is stored."""
+
+    def __init__(self, address: str, *, stored: int | None = None, total: int | None = None) -> None:
+        self.address, self.stored, self.total = address, stored, total
+        count = "the finished runs are stored" if stored is None else f"{stored} of {total} runs are stored"
+        super().__init__(f"lost the dask scheduler at {address}; {count}; run the same command again to resume")
+
+
+def preflight(engine: str, *, workers: int | None = None, scheduler: str | None = None) -> None:
+    """Check the engine options, and that ``scheduler`` is a dask scheduler that answers,
+    before anything is written: an error here leaves no results database behind."""
+    if engine not in ENGINES:
+        raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    if engine == "local":
+        if scheduler is not None:
+            raise InputError("--scheduler applies to --engine dask only")
+        return
+    _import_distributed()
+    if scheduler is not None:
+        if workers is not None:
+            raise InputError("--workers sets the size of a local dask cluster; with --scheduler the cluster's workers run the sweep")
+        probe_scheduler(scheduler)
+
+
+def _import_distributed() -> Any:
+    try:
+        import distributed
+    except ImportError:
+        raise InputError("--engine dask needs dask.distributed: pip install 'dask[distributed]'") from None
+    return distributed
+
+
+def scheduler_host_port(address: str) -> tuple[str, int]:
+    """``tcp://HOST:PORT`` (or ``HOST:PORT``) split; any other scheme is refused."""
+    scheme, sep, rest = address.partition("://")
+    if not sep:
+        scheme, rest = "", address
+    if scheme not in ("", "tcp"):
+        raise InputError(f"--scheduler {address}: only tcp://HOST:PORT addresses are supported, not {scheme}://")
+    host, _, port = rest.rpartition(":")
+    host = host.strip("[]")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536 or any(c.isspace() or c in "/?#@" for c in host):
+        raise InputError(f"--scheduler {address}: expected tcp://HOST:PORT")
+    return host, int(port)
 
 
 def default_workers() -> int:
@@ -112,61 +167,135 @@ def _stop(pool: ProcessPoolExecutor) -> None:
 def run_dask(runs: Sequence[RunSpec], on_result: OnResult, *, workers: int | None = None, scheduler: str | None = None) -> None:
     """dask.distributed: a LocalCluster of ``workers`` single-threaded processes, or the
     running cluster at ``scheduler`` (``tcp://host:8786``), whose workers need attnplan installed."""
-    try:
-        from distributed import Client, LocalCluster, as_completed
-    except ImportError:
-        raise InputError("--engine dask needs dask.distributed: pip install 'dask[distributed]'") from None
+    distributed = _import_distributed()
     if scheduler is not None and workers is not None:
         raise InputError("--workers sets the size of a local dask cluster; with --scheduler the cluster's workers run the sweep")
     cluster = None
     try:
         if scheduler is None:
-            cluster = LocalCluster(
+            cluster = distributed.LocalCluster(
                 n_workers=workers or default_workers(), threads_per_worker=1, processes=True,
                 # No dashboard, and its HTTP server on a free port: other clusters may run here.
                 dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"}, silence_logs=logging.ERROR,
             )
-            client = Client(cluster)
+            client = distributed.Client(cluster)
+            address = cluster.scheduler_address
         else:
-            _probe(scheduler)
-            client = Client(scheduler, timeout="20s")
+            probe_scheduler(scheduler)  # a deadline on the handshake, which Client has not
+            address = scheduler
+            try:
+                client = distributed.Client(scheduler, timeout="20s")
+            except (ValueError, TypeError) as exc:
+                raise InputError(f"--scheduler {scheduler}: {_first_line(exc)}") from None
     except OSError as exc:
         if cluster is not None:
             cluster.close()
-        raise EngineError(f"cannot reach the dask scheduler {scheduler or '(local)'}: {exc}") from None
+        raise EngineError(f"cannot reach the dask scheduler {scheduler or '(local)'}: {_first_line(exc)}") from None
     try:
-        _run_on_client(client, runs, on_result, as_completed)
+        with _quiet_distributed():
+            _run_on_client(client, runs, on_result, distributed.as_completed, address=address)
     finally:
-        client.close()
+        with _quiet_distributed(), contextlib.suppress(Exception):
+            client.close(timeout=5)
         if cluster is not None:
             cluster.close()
 
 
-def _probe(address: str) -> None:
-    """Fail in a moment, not after the client's 20 s of retries, when nothing listens there."""
-    scheme, _, rest = address.rpartition("://")
-    if scheme not in ("", "tcp"):
-        return  # tls, ucx, inproc: let dask connect
-    host, _, port = rest.rpartition(":")
-    if not host or not port.isdigit():
-        raise InputError(f"--scheduler {address}: expected tcp://HOST:PORT")
-    with socket.create_connection((host.strip("[]"), int(port)), timeout=10):
-        pass
+def probe_scheduler(address: str, timeout: float | None = None) -> None:
+    """Fail in a moment with one line, not after the client's 20 s of retries (nothing listens)
+    nor never (something that is not a dask scheduler listens and says nothing)."""
+    host, port = scheduler_host_port(address)
+    timeout = HANDSHAKE_TIMEOUT if timeout is None else timeout
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except OSError as exc:
+        raise EngineError(f"cannot reach the dask scheduler {address}: {_first_line(exc)}") from None
+    from distributed.comm import connect
+
+    async def identity() -> Any:
+        comm = await connect(f"tcp://[{host}]:{port}" if ":" in host else f"tcp://{host}:{port}", timeout=timeout)
+        try:
+            await comm.write({"op": "identity"})
+            return await comm.read()
+        finally:
+            with contextlib.suppress(Exception):
+                await comm.close()
+
+    async def bounded() -> Any:
+        return await asyncio.wait_for(identity(), timeout)
+
+    try:
+        with _quiet_distributed():
+            reply = asyncio.run(bounded())
+    except (TimeoutError, asyncio.TimeoutError):
+        raise EngineError(f"--scheduler {address}: is not a dask scheduler (no handshake within {timeout:g} s)") from None
+    except Exception as exc:  # noqa: BLE001 - closed, garbage, refused: all mean "not a scheduler"
+        raise EngineError(f"--scheduler {address}: is not a dask scheduler (handshake failed: {type(exc).__name__}: {_first_line(exc)})") from None
+    if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
+        kind = reply.get("type") if isinstance(reply, dict) else type(reply).__name__
+        raise EngineError(f"--scheduler {address}: is not a dask scheduler (it answered as {kind})")
 
 
-def _run_on_client(client: Any, runs: Sequence[RunSpec], on_result: OnResult, as_completed: Any) -> None:
-    threads = sum(w.get("nthreads", 1) for w in client.scheduler_info().get("workers", {}).values()) or 1
+@contextlib.contextmanager
+def _quiet_distributed() -> Iterator[None]:
+    loggers = [logging.getLogger(name) for name in _NOISY_LOGGERS]
+    levels = [log.level for log in loggers]
+    for log in loggers:
+        log.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        for log, level in zip(loggers, levels, strict=True):
+            log.setLevel(level)
+
+
+def _first_line(exc: BaseException | None) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _lost_errors() -> tuple[type[BaseException], ...]:
+    """The exceptions distributed raises for a future whose scheduler went away."""
+    from concurrent.futures import CancelledError
+
+    errors: list[type[BaseException]] = [asyncio.CancelledError, CancelledError, OSError]
+    with contextlib.suppress(ImportError):
+        from distributed.comm.core import CommClosedError
+
+        errors.append(CommClosedError)
+    with contextlib.suppress(ImportError):
+        from distributed.client import FutureCancelledError
+
+        errors.append(FutureCancelledError)
+    return tuple(errors)
+
+
+def _run_on_client(client: Any, runs: Sequence[RunSpec], on_result: OnResult, as_completed: Any, *, address: str = "") -> None:
+    address = address or getattr(client, "scheduler_address", None) or "(unknown)"
+    lost = _lost_errors()
+
+    def gone() -> bool:
+        return getattr(client, "status", "running") in ("closing", "closed", "connecting")
+
+    try:
+        threads = sum(w.get("nthreads", 1) for w in client.scheduler_info().get("workers", {}).values()) or 1
+    except lost:
+        raise SchedulerLost(address) from None
     window = max(4, threads * IN_FLIGHT_PER_WORKER)
     queue = iter(runs)
-    # The run key names the task, so a cluster shared by two drivers computes a run once.
-    first = [client.submit(execute_run, spec, key=f"attnplan-run-{spec.key}", pure=False) for spec in itertools.islice(queue, window)]
-    stream = as_completed(first)
-    pending = set(first)
+    pending: set[Any] = set()
     try:
+        # The run key names the task, so a cluster shared by two drivers computes a run once.
+        first = [client.submit(execute_run, spec, key=f"attnplan-run-{spec.key}", pure=False) for spec in itertools.islice(queue, window)]
+        stream = as_completed(first)
+        pending.update(first)
         for future in stream:
             pending.discard(future)
+            if future.status == "cancelled" or gone():
+                raise SchedulerLost(address)
             if future.status != "finished":
-                raise EngineError(f"a run failed on the cluster: {future.exception()!r}; finished runs are stored, re-run to resume")
+                raise EngineError(f"a run failed on the cluster: {_first_line(future.exception())}; finished runs are stored, re-run to resume")
             on_result(future.result())
             future.release()
             spec = next(queue, None)
@@ -177,9 +306,13 @@ def _run_on_client(client: Any, runs: Sequence[RunSpec], on_result: OnResult, as
     except KeyboardInterrupt:
         for future in list(pending):
             if future.status == "finished":
-                on_result(future.result())
-        client.cancel(list(pending))
+                with contextlib.suppress(*lost):
+                    on_result(future.result())
+        with contextlib.suppress(Exception):
+            client.cancel(list(pending))
         raise
+    except lost:
+        raise SchedulerLost(address) from None
 
 
 ENGINES: dict[str, Callable[..., None]] = {"local": run_local, "dask": run_dask}

@@ -50,6 +50,10 @@ GENERATOR_DEFAULTS = {"dangerous": 4, "obstacles": 4, "connectivity": 8}
 SHIPPED = "configs"
 # Bumped when execute_run would compute a different answer for the same key.
 RUN_FORMAT = 1
+# Seeds are numpy/solver seeds: below 2**31. A sweep has at most this many runs (its keys
+# are held in memory, and one SQLite file holds it); split a bigger grid into several sweeps.
+SEED_LIMIT = 2**31
+MAX_RUNS = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -129,10 +133,11 @@ class SweepProgress:
 @dataclass(frozen=True)
 class SweepOutcome:
     total: int
-    skipped: int
-    stored: int
-    failed: int
+    skipped: int         # already stored when this invocation started
+    stored: int          # stored by this invocation (this driver) only
+    failed: int          # of those, failed runs
     seconds: float
+    stored_elsewhere: int = 0  # finished here, but another driver of the same runs stored them first
 
 
 # -- 1. configuration ---------------------------------------------------------------------
@@ -257,10 +262,14 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
             raise fail("seeds", "a mapping must be {start: S, count: N} with whole numbers")
         if seeds_raw["count"] < 1 or seeds_raw["start"] < 0:
             raise fail("seeds", "needs start >= 0 and count >= 1")
+        if seeds_raw["start"] + seeds_raw["count"] > SEED_LIMIT:
+            raise fail("seeds", f"start + count must be at most {SEED_LIMIT} (seeds are below {SEED_LIMIT}), not {seeds_raw['start'] + seeds_raw['count']}")
+        if seeds_raw["count"] > MAX_RUNS:
+            raise fail("seeds", f"count {seeds_raw['count']} is more than a sweep may run ({MAX_RUNS} runs); split it into several sweeps")
         data = {**data, "seeds": list(range(seeds_raw["start"], seeds_raw["start"] + seeds_raw["count"]))}
     seeds = int_list("seeds", 0, required=False) or (0,)
-    if max(seeds) >= 2**31:
-        raise fail("seeds", "seeds must be below 2147483648")
+    if max(seeds) >= SEED_LIMIT:
+        raise fail("seeds", f"seeds must be below {SEED_LIMIT}")
 
     time_limit = data.get("time_limit", 10.0)
     if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float)) or not math.isfinite(time_limit) or time_limit <= 0:
@@ -294,10 +303,11 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
             if generator["connectivity"] not in (4, 8) or isinstance(generator["connectivity"], bool):
                 raise fail("generator.connectivity", f"must be 4 or 8, not {_kind(generator['connectivity'])}")
             options["connectivity"] = generator["connectivity"]
-        return SweepConfig(
+        config = SweepConfig(
             **common, robots=int_list("robots", 1, required=True), operators=int_list("operators", 0, required=True),
             size=size, generator=options,
         )
+        return _check_size(config)
     if "robots" in data:
         raise fail("robots", "applies to generated environments only; scenario files list their own robots")
     files = data["scenarios"]
@@ -308,7 +318,20 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
     scenarios = tuple(f if Path(f).is_absolute() else path.parent / f for f in map(Path, files))
     if len(set(scenarios)) != len(scenarios):
         raise fail("scenarios", "lists a file twice")
-    return SweepConfig(**common, operators=int_list("operators", 0, required=False), scenarios=scenarios)
+    return _check_size(SweepConfig(**common, operators=int_list("operators", 0, required=False), scenarios=scenarios))
+
+
+def planned_runs(config: SweepConfig) -> int:
+    """How many runs :func:`expand_runs` will give, without building them."""
+    environments = len(config.robots) * len(config.operators) if config.size is not None else len(config.scenarios) * max(1, len(config.operators))
+    return environments * len(config.seeds) * len(config.methods)
+
+
+def _check_size(config: SweepConfig) -> SweepConfig:
+    total = planned_runs(config)
+    if total > MAX_RUNS:
+        raise InputError(f"{config.path}: the grid has {total} runs, more than a sweep may run ({MAX_RUNS}); split it into several sweeps")
+    return config
 
 
 def _positive_int(value: Any, fail: Callable[[str, str], InputError], key: str) -> int:
@@ -392,9 +415,21 @@ def expand_runs(config: SweepConfig) -> list[RunSpec]:
                     }
                     runs.extend(_runs_for(config, scenario, seed))
         return runs
+    seen: dict[str, tuple[int, Path]] = {}
     for index, file in enumerate(config.scenarios):
-        data = read_document(file)
-        problem = problem_from_data(data, file)  # fails here, in the main process, with the file's name
+        where = f"{config.path}: scenarios[{index}]"
+        if not file.exists():
+            raise InputError(f"{where}: {file}: no such file")
+        try:
+            data = read_document(file)
+            problem = problem_from_data(data, file)  # fails here, in the main process, with the file's name
+        except InputError as exc:
+            raise InputError(f"{where}: {exc}") from None
+        content = canonical_hash(data)
+        if content in seen:
+            first, other = seen[content]
+            raise InputError(f"{where}: {file} has the same contents as scenarios[{first}] {other}; list it once")
+        seen[content] = (index, file)
         if not isinstance(problem, Scenario) and any(m.replan != "none" for m in config.methods):
             raise InputError(f"{config.path}: scenarios[{index}]: {file} has no workspace, so only replan 'none' applies to it")
         for operators in config.operators or (problem.operators,):
@@ -405,6 +440,9 @@ def expand_runs(config: SweepConfig) -> list[RunSpec]:
             }
             for seed in config.seeds:
                 runs.extend(_runs_for(config, scenario, seed))
+    keys = [r.key for r in runs]
+    if len(set(keys)) != len(keys):  # files that differ only in operators, overridden to the same count
+        raise InputError(f"{config.path}: scenarios: two files give the same run (they differ only in what 'operators' overrides)")
     return runs
 
 
@@ -500,24 +538,30 @@ def run_sweep(
     scheduler: str | None = None,
     retry_failed: bool = False,
     progress: Callable[[SweepProgress], None] | None = None,
+    runs: Sequence[RunSpec] | None = None,
 ) -> SweepOutcome:
     """Run every run of ``config`` not yet in ``store``, storing each as it finishes.
 
     ``retry_failed`` runs again the runs stored as failed (a failed run is a result: an
-    infeasible scenario stays infeasible, so by default it is not retried).
+    infeasible scenario stays infeasible, so by default it is not retried). ``runs``: the
+    result of ``expand_runs(config)`` when the caller has it already (it validates the
+    scenario files before opening the store).
 
     Raises
     ------
     SweepInterrupted
         On Ctrl-C, after storing every run that had finished (``stored`` says how many).
+    EngineError
+        The engine failed; ``SchedulerLost`` (the dask scheduler went away) says how many
+        runs are stored.
     """
-    from .engines import ENGINES
+    from .engines import ENGINES, SchedulerLost
 
     if engine not in ENGINES:
         raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
-    runs = expand_runs(config)
+    runs = list(expand_runs(config) if runs is None else runs)
     keys = [r.key for r in runs]
-    if len(set(keys)) != len(keys):  # cannot happen with validated lists; guard the invariant
+    if len(set(keys)) != len(keys):  # expand_runs refuses this; guard the invariant
         raise InputError(f"{config.path}: two combinations give the same run")
     store.register_sweep(config.name, config.as_data(), keys)
     done_before = store.stored_keys(keys)
@@ -525,12 +569,12 @@ def run_sweep(
         done_before -= store.failed_keys(keys)
     todo = [r for r in runs if r.key not in done_before]
     started = time.monotonic()
-    counts = {"stored": 0, "failed": 0, "finished": 0}
+    counts = {"stored": 0, "elsewhere": 0, "failed": 0, "finished": 0}
 
     def report() -> None:
         if progress is not None:
-            progress(SweepProgress(len(done_before) + counts["stored"], len(runs), len(done_before), counts["failed"],
-                                   time.monotonic() - started, counts["finished"]))
+            progress(SweepProgress(len(done_before) + counts["stored"] + counts["elsewhere"], len(runs), len(done_before),
+                                   counts["failed"], time.monotonic() - started, counts["finished"]))
 
     def on_result(row: dict[str, Any]) -> None:
         counts["finished"] += 1
@@ -538,7 +582,7 @@ def run_sweep(
             counts["stored"] += 1
             counts["failed"] += row["status"] == "failed"
         elif row["key"] not in done_before:  # stored meanwhile by another driver of the same sweep
-            counts["stored"] += 1
+            counts["elsewhere"] += 1
         report()
 
     report()
@@ -548,7 +592,10 @@ def run_sweep(
     except KeyboardInterrupt:
         # Count what the store holds: Ctrl-C may land between a commit and our counter.
         raise SweepInterrupted(len(store.stored_keys(keys)), len(runs)) from None
-    return SweepOutcome(len(runs), len(done_before), counts["stored"], counts["failed"], time.monotonic() - started)
+    except SchedulerLost as lost:
+        raise SchedulerLost(lost.address, stored=len(store.stored_keys(keys)), total=len(runs)) from None
+    return SweepOutcome(len(runs), len(done_before), counts["stored"], counts["failed"], time.monotonic() - started,
+                        counts["elsewhere"])
 
 
 class SweepInterrupted(KeyboardInterrupt):

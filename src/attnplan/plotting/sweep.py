@@ -23,13 +23,15 @@ def plot_makespans(groups, path: str | Path, *, title: str = "") -> Path:
     """
     path = Path(path)
     operators = sorted({g.operators for g in groups})
-    methods = list(dict.fromkeys(g.method for g in groups))  # the report's order
+    # The report's order; a method run with different settings (sizes, time limits) is one
+    # line per setting, never one line through both.
+    methods = list(dict.fromkeys(g.label for g in groups))
     # A method keeps its colour in every panel (the robot palette: distinct, colour-blind first).
     colours = {m: robot_color(i) for i, m in enumerate(methods)}
     fig, axes = plt.subplots(1, len(operators), figsize=(3.2 * len(operators) + 1.5, 3.2), sharey=True, squeeze=False)
     for ax, p in zip(axes[0], operators, strict=True):
         for method in methods:
-            rows = sorted((g for g in groups if g.operators == p and g.method == method), key=lambda g: g.robots)
+            rows = sorted((g for g in groups if g.operators == p and g.label == method), key=lambda g: g.robots)
             rows = [g for g in rows if not math.isnan(g.mean_makespan)]
             if not rows:
                 continue
@@ -73,7 +75,7 @@ def plot_savings(savings, path: str | Path, *, title: str = "") -> Path:
     published = [(i, row.paper) for i, row in enumerate(savings) if row.paper is not None]
     if published:
         ax.plot([i for i, _ in published], [v for _, v in published], "_", color="black", markersize=14, mew=2, label="paper (published)")
-    ax.set_xticks(range(len(savings)), [f"{row.robots}r/{row.operators}p" for row in savings], rotation=45, fontsize=8)
+    ax.set_xticks(range(len(savings)), [f"{row.robots}r/{row.operators}p" + "".join(f" {v}" for _, v in row.variant) for row in savings], rotation=45, fontsize=8)
     ax.set_ylabel("mean time saved (s)")
     ax.set_xlabel("robots / operators")
     ax.grid(axis="y", alpha=0.3)
