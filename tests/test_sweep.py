@@ -355,3 +355,339 @@ def test_samples_reach_rrt_runs(tmp_path):
     row = execute_run(expand_runs(config)[0])
     assert row["status"] != "failed", row.get("error")
     assert json.loads(row["plan"])["stats"]["samples"] <= 300
+
+
+# -- review fixes ------------------------------------------------------------------------------
+TINY = {**SMALL, "robots": [2], "operators": [1], "solvers": ["greedy"], "replan": ["none"], "seeds": [1, 2], "time_limit": 1}
+
+
+def test_an_edited_config_under_the_same_name_reports_only_its_current_runs(tmp_path, capsys):
+    db = tmp_path / "r.sqlite"
+    first = write_config(tmp_path, {**TINY, "name": "mix", "generator": {"size": "12x12"}}, "a.yaml")
+    second = write_config(tmp_path, {**TINY, "name": "mix", "generator": {"size": "16x16"}}, "b.yaml")
+    for config in (first, second):
+        assert main(["experiment", "sweep", str(config), "--db", str(db), "-q", "--workers", "1"]) == 0
+    with open_store(db) as store:
+        assert store.count() == 4  # the old configuration's runs stay stored
+        current = store.runs("mix")
+        everything = store.runs()
+    assert {r.size for r in current} == {"16x16"} and len(current) == 2
+    (group,) = summarize(current)
+    assert group.runs == 2 and group.variant == ()
+    # All runs: the two sizes are two groups, with the size as a column.
+    groups = summarize(everything)
+    assert [(g.variant, g.runs) for g in groups] == [((("environment", "12x12"),), 2), ((("environment", "16x16"),), 2)]
+    capsys.readouterr()
+    assert main(["experiment", "report", "--db", str(db)]) == 0
+    out = capsys.readouterr().out
+    assert "| robots | operators | method | environment | runs |" in out
+    assert "| 2 | 1 | greedy | 12x12 | 2 |" in out and "| 2 | 1 | greedy | 16x16 | 2 |" in out
+
+
+def test_groups_split_by_time_limit_and_samples_only_when_they_vary(tmp_path):
+    with open_store(tmp_path / "r.sqlite") as store:
+        for i, (limit, samples) in enumerate([(1, 300), (1, 300), (2, 300), (2, 400)]):
+            store.add_run(fake_row(f"k{i}", makespan=10.0 + i, solver="rrt", time_limit=limit, samples=samples))
+        runs = store.runs()
+    groups = summarize(runs)
+    assert [(g.variant, g.runs) for g in groups] == [
+        ((("time_limit", "1"), ("samples", "300")), 2),
+        ((("time_limit", "2"), ("samples", "300")), 1),
+        ((("time_limit", "2"), ("samples", "400")), 1),
+    ]
+    assert [g.variant for g in summarize(runs[:2])] == [()]
+
+
+def fake_row(key: str, *, makespan: float | None, lower_bound: float | None = None, status: str = "feasible",
+             solver: str = "greedy", replan: str = "none", robots: int = 2, operators: int = 1, seconds: float = 1.0,
+             time_saved: float | None = None, time_limit: float = 1.0, samples: int | None = None, sweep: str = "hand") -> dict:
+    settings = {"solver": solver, "replan": replan, "time_limit": time_limit, "seed": 0}
+    if samples is not None:
+        settings["samples"] = samples
+    return {
+        "key": key, "sweep": sweep, "scenario": f"hand {key}", "size": "12x12", "robots": robots, "operators": operators,
+        "seed": 0, "solver": solver, "replan": replan, "time_limit": time_limit, "settings": json.dumps(settings),
+        "status": status, "makespan": makespan, "lower_bound": lower_bound, "time_saved": time_saved,
+        "seconds": seconds, "error": "InfeasibleError: no" if status == "failed" else None, "finished_at": "2026-01-01T00:00:00Z",
+    }
+
+
+def test_report_values_are_exact_on_a_hand_made_store(tmp_path, capsys):
+    from attnplan.experiments.report import summary_markdown
+
+    db = tmp_path / "r.sqlite"
+    rows = [
+        fake_row("a", makespan=10.0, lower_bound=10.0, status="optimal", seconds=1.0),
+        fake_row("b", makespan=20.0, lower_bound=10.0, seconds=2.0),
+        fake_row("c", makespan=60.0, lower_bound=30.0, seconds=3.0),
+        fake_row("d", makespan=None, status="failed", seconds=4.0),
+        fake_row("e", makespan=8.0, lower_bound=8.0, status="optimal", replan="sipp", time_saved=1.0),
+        fake_row("f", makespan=16.0, lower_bound=8.0, replan="sipp", time_saved=3.0),
+    ]
+    with open_store(db) as store:
+        for row in rows:
+            assert store.add_run(row)
+        store.register_sweep("hand", {"name": "hand"}, [r["key"] for r in rows])
+        runs = store.runs("hand")
+    none, sipp = summarize(runs)
+    assert (none.runs, none.solved, none.optimal) == (4, 3, 1)
+    assert none.mean_makespan == 30.0 and none.median_makespan == 20.0
+    assert none.mean_gap == pytest.approx(1 / 3, abs=1e-12) and none.mean_seconds == 2.5
+    assert (sipp.mean_makespan, sipp.median_makespan, sipp.mean_gap) == (12.0, 12.0, 0.25)
+    (cell,) = savings_table(runs)
+    assert cell.savings == {"sipp over greedy": (2.0, 2)}
+    text = summary_markdown(summarize(runs), savings_table(runs), title="t")
+    assert "| 2 | 1 | greedy | 4 | 3 | 1 | 30.00 | 20.00 | 33.33% | 2.50 |" in text
+    assert "| 2 | 1 | greedy+sipp | 2 | 2 | 1 | 12.00 | 12.00 | 25.00% | 1.00 |" in text
+    assert "| 2 | 1 | 2.000 (2) |" in text
+    assert main(["experiment", "report", "--db", str(db), "--sweep", "hand", "--format", "csv"]) == 0
+    assert "2,1,greedy,none,4,3,1,30.0,20.0,0.333333,2.5" in capsys.readouterr().out
+
+
+def _open_at_barrier(paths: list[str], barrier, results) -> None:
+    from attnplan.experiments.store import open_store as open_
+
+    for path in paths:
+        barrier.wait()
+        try:
+            open_(path).close()
+            results.put("ok")
+        except Exception as exc:  # noqa: BLE001 - reported to the test
+            results.put(f"{type(exc).__name__}: {exc}")
+
+
+def test_two_processes_creating_the_same_new_store_both_succeed(tmp_path):
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    paths = [str(tmp_path / f"race{i}.sqlite") for i in range(8)]
+    barrier, results = context.Barrier(2), context.Queue()
+    processes = [context.Process(target=_open_at_barrier, args=(paths, barrier, results)) for _ in range(2)]
+    for process in processes:
+        process.start()
+    outcomes = [results.get(timeout=120) for _ in range(2 * len(paths))]
+    for process in processes:
+        process.join(timeout=60)
+    assert outcomes == ["ok"] * len(outcomes)
+    for path in paths:
+        with sqlite3.connect(path) as connection:
+            assert connection.execute("SELECT value FROM meta WHERE key = 'format'").fetchall() == [("attnplan.results",)]
+
+
+def test_a_locked_store_is_reported_as_locked_not_damaged(tmp_path, monkeypatch):
+    from attnplan.experiments import store as store_module
+
+    db = tmp_path / "r.sqlite"
+    open_store(db).close()
+    monkeypatch.setattr(store_module, "BUSY_TIMEOUT", 0.05)
+    holder = sqlite3.connect(db, isolation_level=None)
+    try:
+        holder.execute("BEGIN EXCLUSIVE")
+        with pytest.raises(InputError, match="locked by another program") as caught:
+            open_store(db)
+        assert "damaged" not in str(caught.value) and "corrupt" not in str(caught.value)
+    finally:
+        holder.close()
+
+
+@pytest.mark.parametrize("kind", ["user_version", "application_id", "plain"])
+def test_an_empty_sqlite_file_of_another_program_is_left_untouched(tmp_path, capsys, kind):
+    path = tmp_path / "other.sqlite"
+    with sqlite3.connect(path) as connection:
+        if kind == "plain":
+            connection.execute("CREATE TABLE t (x)")
+            connection.execute("DROP TABLE t")
+        else:
+            connection.execute(f"PRAGMA {kind} = 7")
+    connection.close()
+    before = path.read_bytes()
+    config = write_config(tmp_path, TINY)
+    assert main(["experiment", "report", "--db", str(path)]) == 2
+    assert str(path) in one_error_line(capsys)
+    if kind != "plain":  # a plain empty SQLite file is a fine place for a new store
+        assert main(["experiment", "sweep", str(config), "--db", str(path), "-q", "--workers", "1"]) == 2
+        assert "another program" in one_error_line(capsys)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["other.sqlite", "sweep.yaml"]
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"seeds": {"start": 0, "count": 1_000_000_000_000}}, "seeds: start + count must be at most 2147483648"),
+        ({"seeds": {"start": 2**31 - 1, "count": 2}}, "seeds: start + count must be at most 2147483648"),
+        ({"seeds": {"start": 0, "count": 2_000_000}}, "seeds: count 2000000 is more than a sweep may run (1000000 runs)"),
+        ({"robots": list(range(1, 101)), "operators": list(range(100)), "seeds": list(range(101))},
+         "the grid has 1010000 runs, more than a sweep may run (1000000)"),
+    ],
+)
+def test_huge_grids_are_refused_before_they_are_built(tmp_path, capsys, change, message):
+    path = write_config(tmp_path, {**TINY, **change})
+    assert main(["experiment", "sweep", str(path), "--db", str(tmp_path / "r.sqlite")]) == 2
+    err = one_error_line(capsys)
+    assert err.startswith(f"attnplan: {path}: ") and message in err, err
+    assert not (tmp_path / "r.sqlite").exists()
+
+
+def test_failed_sweeps_leave_no_database_behind(tmp_path, capsys):
+    db = tmp_path / "r.sqlite"
+    files = {"name": "files", "solvers": ["greedy"]}
+    missing = write_config(tmp_path, {**files, "scenarios": ["nowhere.yaml"]}, "missing.yaml")
+    assert main(["experiment", "sweep", str(missing), "--db", str(db)]) == 2
+    assert f"{missing}: scenarios[0]: {tmp_path / 'nowhere.yaml'}: no such file" in one_error_line(capsys)
+    (tmp_path / "one.yaml").write_bytes((EXAMPLES / "figure4.yaml").read_bytes())
+    (tmp_path / "two.yaml").write_bytes((EXAMPLES / "figure4.yaml").read_bytes())
+    duplicate = write_config(tmp_path, {**files, "scenarios": ["one.yaml", "two.yaml"]}, "dup.yaml")
+    assert main(["experiment", "sweep", str(duplicate), "--db", str(db)]) == 2
+    err = one_error_line(capsys)
+    assert f"{duplicate}: scenarios[1]: {tmp_path / 'two.yaml'} has the same contents as scenarios[0] {tmp_path / 'one.yaml'}" in err
+    config = write_config(tmp_path, TINY)
+    assert main(["experiment", "sweep", str(config), "--db", str(db), "--scheduler", "tcp://127.0.0.1:9"]) == 2
+    assert "--scheduler applies to --engine dask only" in one_error_line(capsys)
+    assert not db.exists()
+
+
+@pytest.mark.parametrize("address", ["http://127.0.0.1:8786", "tls://127.0.0.1:8786", "inproc://127.0.0.1/1/2", "ucx://127.0.0.1:8786",
+                                     "tcp://127.0.0.1", "tcp://:8786", "tcp://127.0.0.1:99999"])
+def test_only_tcp_scheduler_addresses_are_accepted(tmp_path, capsys, address):
+    pytest.importorskip("distributed")
+    config = write_config(tmp_path, TINY)
+    db = tmp_path / "r.sqlite"
+    assert main(["experiment", "sweep", str(config), "--db", str(db), "--engine", "dask", "--scheduler", address, "-q"]) == 2
+    err = one_error_line(capsys)
+    assert err.startswith(f"attnplan: --scheduler {address}: ") and ("only tcp://HOST:PORT" in err or "expected tcp://HOST:PORT" in err), err
+    assert not db.exists()
+
+
+def test_a_port_that_is_not_a_dask_scheduler_fails_within_the_handshake_deadline(tmp_path, capsys, monkeypatch):
+    import socket
+    import threading
+
+    pytest.importorskip("distributed")
+    from attnplan.experiments import engines
+
+    monkeypatch.setattr(engines, "HANDSHAKE_TIMEOUT", 0.5)
+    server = socket.create_server(("127.0.0.1", 0))
+    held: list[socket.socket] = []
+    stop = threading.Event()
+
+    def accept() -> None:  # accept and say nothing, as a non-dask service would
+        server.settimeout(0.1)
+        while not stop.is_set():
+            try:
+                held.append(server.accept()[0])
+            except OSError:
+                continue
+
+    thread = threading.Thread(target=accept, daemon=True)
+    thread.start()
+    try:
+        address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+        config = write_config(tmp_path, TINY)
+        db = tmp_path / "r.sqlite"
+        assert main(["experiment", "sweep", str(config), "--db", str(db), "--engine", "dask", "--scheduler", address, "-q"]) == 1
+        assert one_error_line(capsys) == f"attnplan: --scheduler {address}: is not a dask scheduler (no handshake within 0.5 s)"
+        assert not db.exists()
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+        for connection in held:
+            connection.close()
+        server.close()
+
+
+class _LostFuture:
+    status = "cancelled"
+
+    def exception(self):
+        return None
+
+
+class _LostClient:
+    status = "closed"
+
+    def scheduler_info(self):
+        return {"workers": {"w": {"nthreads": 1}}}
+
+    def submit(self, *args, **kwargs):
+        return _LostFuture()
+
+    def cancel(self, futures):
+        pass
+
+
+def test_a_cancelled_future_means_the_scheduler_was_lost(tmp_path):
+    from attnplan.experiments.engines import SchedulerLost, _run_on_client
+
+    runs = expand_runs(sweep_from_data(TINY, tmp_path / "c.yaml"))
+    with pytest.raises(SchedulerLost, match=r"^lost the dask scheduler at tcp://head:8786; the finished runs are stored"):
+        _run_on_client(_LostClient(), runs, print, lambda futures: iter(list(futures)), address="tcp://head:8786")
+
+
+def test_losing_the_scheduler_is_one_line_with_the_stored_count(tmp_path, capsys, monkeypatch):
+    from attnplan.experiments import engines
+
+    def lose_after_one(runs, on_result, *, workers=None, scheduler=None):
+        on_result(execute_run(runs[0]))
+        raise engines.SchedulerLost("tcp://head:8786")
+
+    monkeypatch.setitem(engines.ENGINES, "dask", lose_after_one)
+    config = write_config(tmp_path, TINY)
+    db = tmp_path / "r.sqlite"
+    assert main(["experiment", "sweep", str(config), "--db", str(db), "--engine", "dask", "-q"]) == 1
+    assert one_error_line(capsys) == (
+        "attnplan: lost the dask scheduler at tcp://head:8786; 1 of 2 runs are stored; run the same command again to resume")
+
+
+def test_stored_counts_only_the_runs_this_driver_stored(tmp_path, monkeypatch):
+    from attnplan.experiments import engines
+
+    db = tmp_path / "r.sqlite"
+
+    def another_driver_first(runs, on_result, *, workers=None, scheduler=None):
+        with open_store(db) as other:
+            for spec in runs:
+                row = execute_run(spec)
+                if spec is runs[0]:
+                    other.add_run(row)  # another driver of the same sweep stored this one first
+                on_result(row)
+
+    monkeypatch.setitem(engines.ENGINES, "local", another_driver_first)
+    with open_store(db) as store:
+        outcome = run_sweep(sweep_from_data(TINY, tmp_path / "c.yaml"), store)
+    assert (outcome.total, outcome.stored, outcome.stored_elsewhere) == (2, 1, 1)
+
+
+def test_report_output_folder_checks(tmp_path, capsys):
+    db = tmp_path / "r.sqlite"
+    with open_store(db) as store:
+        rows = [fake_row("a", makespan=10.0, lower_bound=10.0), fake_row("b", makespan=8.0, replan="sipp", time_saved=2.0)]
+        for row in rows:
+            store.add_run(row)
+        store.register_sweep("both", {}, ["a", "b"])
+        store.register_sweep("plain", {}, ["a"])
+    report = ["experiment", "report", "--db", str(db), "--no-figures"]
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("mine")
+    assert main([*report, "-o", str(a_file)]) == 2
+    assert one_error_line(capsys) == f"attnplan: {a_file}: is not a folder"
+    folder = tmp_path / "out"
+    folder.mkdir()
+    (folder / "summary.md").write_text("my own notes\n")
+    assert main([*report, "-o", str(folder)]) == 2
+    assert "not written by attnplan experiment report; refusing to overwrite it" in one_error_line(capsys)
+    assert (folder / "summary.md").read_text() == "my own notes\n"
+    assert main([*report, "-o", str(folder), "--force", "--sweep", "both"]) == 0
+    assert (folder / "savings.csv").exists()
+    capsys.readouterr()
+    # The next report into the folder is ours to replace, and removes what it does not write.
+    assert main([*report, "-o", str(folder), "--sweep", "plain"]) == 0
+    assert sorted(p.name for p in folder.iterdir()) == ["summary.csv", "summary.md"]
+    assert (folder / "summary.md").read_text().startswith("<!-- written by attnplan experiment report")
+    capsys.readouterr()
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "savings.csv").write_text("a,b\n")
+    assert main([*report, "-o", str(other)]) == 2
+    assert "savings.csv: not written by attnplan experiment report" in one_error_line(capsys)
+    assert (other / "savings.csv").read_text() == "a,b\n"
