@@ -292,7 +292,7 @@ def _run_on_client(client: Any, runs: Sequence[RunSpec], on_result: OnResult, as
         pending.update(first)
         for future in stream:
             pending.discard(future)
-            if future.status == "cancelled" or gone():
+            if future.status != "finished" and (future.status == "cancelled" or gone()):
                 raise SchedulerLost(address)
             if future.status != "finished":
                 raise EngineError(f"a run failed on the cluster: {_first_line(future.exception())}; finished runs are stored, re-run to resume")
