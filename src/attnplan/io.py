@@ -97,7 +97,7 @@ class _Fields:
 
     def mapping(self, value: Any, where: str, allowed: set[str], required: set[str]) -> Mapping[str, Any]:
         if not isinstance(value, Mapping):
-            raise self.fail(where, f"must be a mapping of keys to values, not {_kind(value)}")
+            raise self.fail(where, f"must be a mapping of keys to values, not {kind_of(value)}")
         for key in value:
             if not isinstance(key, str) or key not in allowed:
                 hint = _closest(str(key), allowed)
@@ -108,7 +108,7 @@ class _Fields:
 
     def number(self, value: Any, where: str, *, minimum: float | None = None, positive: bool = False) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(where, f"must be a number, not {_kind(value)}")
+            raise self.fail(where, f"must be a number, not {kind_of(value)}")
         number = float(value)
         if not math.isfinite(number):
             raise self.fail(where, f"must be a finite number, not {value}")
@@ -123,23 +123,24 @@ class _Fields:
             if isinstance(value, float) and value.is_integer():
                 value = int(value)
             else:
-                raise self.fail(where, f"must be a whole number, not {_kind(value)}")
+                raise self.fail(where, f"must be a whole number, not {kind_of(value)}")
         if value < minimum:
             raise self.fail(where, f"must be >= {minimum}, not {value}")
         return value
 
     def string(self, value: Any, where: str) -> str:
         if not isinstance(value, str) or not value.strip():
-            raise self.fail(where, f"must be a non-empty string, not {_kind(value)}")
+            raise self.fail(where, f"must be a non-empty string, not {kind_of(value)}")
         return value
 
     def sequence(self, value: Any, where: str) -> list[Any]:
         if not isinstance(value, list):
-            raise self.fail(where, f"must be a list, not {_kind(value)}")
+            raise self.fail(where, f"must be a list, not {kind_of(value)}")
         return value
 
 
-def _kind(value: Any) -> str:
+def kind_of(value: Any) -> str:
+    """How an error message names a value a user wrote: "the number 3", "a list", ..."""
     if value is None:
         return "nothing (null)"
     if isinstance(value, bool):
@@ -180,7 +181,7 @@ def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Ro
     for k, segment in enumerate(fields.sequence(robot.get("critical", []), f"{where}: critical")):
         at = f"{where}: critical[{k}]"
         if not isinstance(segment, list) or len(segment) != 2:
-            raise fields.fail(at, f"must be a pair [start, finish], not {_kind(segment)}")
+            raise fields.fail(at, f"must be a pair [start, finish], not {kind_of(segment)}")
         start = fields.number(segment[0], f"{at}: start")
         finish = fields.number(segment[1], f"{at}: finish")
         if not 0 <= start < finish <= length:
@@ -225,7 +226,7 @@ def _parse_workspace(fields: _Fields, raw: Any, folder: Path) -> Grid:
         for k, box in enumerate(fields.sequence(spec.get(key, []), f"{where}: {key}")):
             at = f"{where}: {key}[{k}]"
             if not isinstance(box, list) or len(box) != 4:
-                raise fields.fail(at, f"must be [x0, y0, x1, y1], not {_kind(box)}")
+                raise fields.fail(at, f"must be [x0, y0, x1, y1], not {kind_of(box)}")
             x0, y0, x1, y1 = (fields.integer(v, at, minimum=0) for v in box)
             if not (x0 <= x1 < grid.width and y0 <= y1 < grid.height):
                 raise fields.fail(at, f"rectangle {box} must satisfy 0 <= x0 <= x1 < {grid.width} and 0 <= y0 <= y1 < {grid.height}")
@@ -236,7 +237,7 @@ def _parse_workspace(fields: _Fields, raw: Any, folder: Path) -> Grid:
 
 def _parse_cell(fields: _Fields, raw: Any, where: str, grid: Grid) -> tuple[int, int]:
     if not isinstance(raw, list) or len(raw) != 2:
-        raise fields.fail(where, f"must be a cell [x, y], not {_kind(raw)}")
+        raise fields.fail(where, f"must be a cell [x, y], not {kind_of(raw)}")
     x, y = (fields.integer(v, where, minimum=0) for v in raw)
     if not grid.inside((x, y)):
         raise fields.fail(where, f"cell [{x}, {y}] is outside the {grid.width} x {grid.height} grid")
@@ -345,15 +346,15 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
     fields = _Fields(Path(path))
     top = fields.mapping(data, "", PLAN_KEYS, PLAN_KEYS - {"stats", "switch_time"})
     if top["format"] != PLAN_FORMAT:
-        raise fields.fail("format", f"must be {PLAN_FORMAT!r}, not {_kind(top['format'])}")
+        raise fields.fail("format", f"must be {PLAN_FORMAT!r}, not {kind_of(top['format'])}")
     operators = fields.integer(top["operators"], "operators", minimum=0)
     switch_time = fields.number(top.get("switch_time", 0.0), "switch_time", minimum=0.0)
     status = top["status"]
     if status not in PLAN_STATUSES:
-        raise fields.fail("status", f"must be one of {', '.join(PLAN_STATUSES)}, not {_kind(status)}")
+        raise fields.fail("status", f"must be one of {', '.join(PLAN_STATUSES)}, not {kind_of(status)}")
     stats = top.get("stats", {})
     if not isinstance(stats, Mapping):
-        raise fields.fail("stats", f"must be a mapping, not {_kind(stats)}")
+        raise fields.fail("stats", f"must be a mapping, not {kind_of(stats)}")
     robots, policies = [], []
     for i, raw in enumerate(fields.sequence(top["robots"], "robots")):
         where = _robot_label(i, raw)
@@ -362,7 +363,7 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
             cells = []
             for k, cell in enumerate(fields.sequence(raw["path"], f"{where}: path")):
                 if not isinstance(cell, list) or len(cell) != 2:
-                    raise fields.fail(f"{where}: path[{k}]", f"must be a cell [x, y], not {_kind(cell)}")
+                    raise fields.fail(f"{where}: path[{k}]", f"must be a cell [x, y], not {kind_of(cell)}")
                 cells.append(tuple(fields.integer(v, f"{where}: path[{k}]", minimum=0) for v in cell))
             robot = Robot(robot.name, robot.length, robot.speed, robot.critical, tuple(cells))
         robots.append(robot)
@@ -403,7 +404,7 @@ def _parse_policy(fields: _Fields, raw: Any, where: str) -> Policy:
     breakpoints = []
     for k, point in enumerate(points):
         if not isinstance(point, list) or len(point) != 2:
-            raise fields.fail(f"{where}[{k}]", f"must be a pair [time, arc length], not {_kind(point)}")
+            raise fields.fail(f"{where}[{k}]", f"must be a pair [time, arc length], not {kind_of(point)}")
         breakpoints.append(
             (fields.number(point[0], f"{where}[{k}]: time"), fields.number(point[1], f"{where}[{k}]: arc length"))
         )
@@ -505,7 +506,7 @@ def load_tree(path: str | os.PathLike[str]) -> SavedTree:
     fields = _Fields(Path(path))
     top = fields.mapping(read_document(path), "", {"format", "robots", "nodes", "parents", "costs", "path"}, {"format", "robots", "nodes", "parents"})
     if top["format"] != TREE_FORMAT:
-        raise fields.fail("format", f"must be {TREE_FORMAT!r}, not {_kind(top['format'])}")
+        raise fields.fail("format", f"must be {TREE_FORMAT!r}, not {kind_of(top['format'])}")
     robots = tuple(fields.string(name, f"robots[{i}]") for i, name in enumerate(fields.sequence(top["robots"], "robots")))
     try:
         nodes = np.array(fields.sequence(top["nodes"], "nodes"), dtype=float).reshape(-1, len(robots))

@@ -33,7 +33,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import AttnplanError, InputError
-from ..io import plan_to_data, problem_from_data, read_document
+from ..io import kind_of, plan_to_data, problem_from_data, read_document
 from ..model import Scenario
 from ..planner import SOLVERS, solve
 from ..workspace.generate import random_scenario_data
@@ -197,11 +197,11 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
         if isinstance(value, int) and not isinstance(value, bool):
             value = [value]
         if not isinstance(value, list) or not value:
-            raise fail(key, f"must be a non-empty list of whole numbers, not {_kind(value)}")
+            raise fail(key, f"must be a non-empty list of whole numbers, not {kind_of(value)}")
         out = []
         for i, v in enumerate(value):
             if isinstance(v, bool) or not isinstance(v, int):
-                raise fail(f"{key}[{i}]", f"must be a whole number, not {_kind(v)}")
+                raise fail(f"{key}[{i}]", f"must be a whole number, not {kind_of(v)}")
             if v < minimum:
                 raise fail(f"{key}[{i}]", f"must be >= {minimum}, not {v}")
             out.append(v)
@@ -218,10 +218,10 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
         if isinstance(value, str):
             value = [value]
         if not isinstance(value, list) or not value:
-            raise fail(key, f"must be a non-empty list, not {_kind(value)}")
+            raise fail(key, f"must be a non-empty list, not {kind_of(value)}")
         for i, v in enumerate(value):
             if v not in allowed:
-                raise fail(f"{key}[{i}]", f"unknown {_kind(v) if not isinstance(v, str) else repr(v)}; choose from {', '.join(allowed)}")
+                raise fail(f"{key}[{i}]", f"unknown {kind_of(v) if not isinstance(v, str) else repr(v)}; choose from {', '.join(allowed)}")
         if len(set(value)) != len(value):
             raise fail(key, "lists a value twice")
         return tuple(value)
@@ -234,7 +234,7 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
                 raise fail(key, "give either 'methods' or 'solvers'/'replan', not both")
         raw = data["methods"]
         if not isinstance(raw, list) or not raw:
-            raise fail("methods", f"must be a non-empty list of {{solver: ..., replan: ...}}, not {_kind(raw)}")
+            raise fail("methods", f"must be a non-empty list of {{solver: ..., replan: ...}}, not {kind_of(raw)}")
         methods = []
         for i, entry in enumerate(raw):
             if not isinstance(entry, Mapping) or set(entry) - {"solver", "replan"} or "solver" not in entry:
@@ -273,12 +273,12 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
 
     time_limit = data.get("time_limit", 10.0)
     if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float)) or not math.isfinite(time_limit) or time_limit <= 0:
-        raise fail("time_limit", f"must be a positive number of seconds, not {_kind(time_limit)}")
+        raise fail("time_limit", f"must be a positive number of seconds, not {kind_of(time_limit)}")
     exact_workers = _positive_int(data.get("exact_workers", 1), fail, "exact_workers")
     samples = _positive_int(data.get("samples", 25_000), fail, "samples")
     description = data.get("description", "")
     if not isinstance(description, str):
-        raise fail("description", f"must be a text, not {_kind(description)}")
+        raise fail("description", f"must be a text, not {kind_of(description)}")
 
     common = dict(
         name=name, path=path, methods=tuple(methods), seeds=seeds, time_limit=float(time_limit),
@@ -287,7 +287,7 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
     if "generator" in data:
         generator = data["generator"]
         if not isinstance(generator, Mapping):
-            raise fail("generator", f"must be a mapping such as {{size: 40x40}}, not {_kind(generator)}")
+            raise fail("generator", f"must be a mapping such as {{size: 40x40}}, not {kind_of(generator)}")
         for key in generator:
             if key not in GENERATOR_KEYS:
                 raise fail(f"generator.{key}", f"unknown key; known: {', '.join(sorted(GENERATOR_KEYS))}")
@@ -297,11 +297,11 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
             if key in generator:
                 value = generator[key]
                 if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                    raise fail(f"generator.{key}", f"must be a whole number >= 0, not {_kind(value)}")
+                    raise fail(f"generator.{key}", f"must be a whole number >= 0, not {kind_of(value)}")
                 options[key] = value
         if "connectivity" in generator:
             if generator["connectivity"] not in (4, 8) or isinstance(generator["connectivity"], bool):
-                raise fail("generator.connectivity", f"must be 4 or 8, not {_kind(generator['connectivity'])}")
+                raise fail("generator.connectivity", f"must be 4 or 8, not {kind_of(generator['connectivity'])}")
             options["connectivity"] = generator["connectivity"]
         config = SweepConfig(
             **common, robots=int_list("robots", 1, required=True), operators=int_list("operators", 0, required=True),
@@ -336,7 +336,7 @@ def _check_size(config: SweepConfig) -> SweepConfig:
 
 def _positive_int(value: Any, fail: Callable[[str, str], InputError], key: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise fail(key, f"must be a whole number >= 1, not {_kind(value)}")
+        raise fail(key, f"must be a whole number >= 1, not {kind_of(value)}")
     return value
 
 
@@ -349,26 +349,10 @@ def _parse_size(value: Any, fail: Callable[[str, str], InputError]) -> tuple[int
         else:
             raise ValueError
     except ValueError:
-        raise fail("generator.size", f"must be WIDTHxHEIGHT such as 40x40, not {_kind(value)}") from None
+        raise fail("generator.size", f"must be WIDTHxHEIGHT such as 40x40, not {kind_of(value)}") from None
     if not (2 <= width <= 4096 and 2 <= height <= 4096):
         raise fail("generator.size", f"width and height must be in 2..4096, not {value}")
     return width, height
-
-
-def _kind(value: Any) -> str:
-    if value is None:
-        return "nothing (null)"
-    if isinstance(value, bool):
-        return f"a boolean ({str(value).lower()})"
-    if isinstance(value, str):
-        return f"the text {value!r}" if len(value) < 40 else "a text"
-    if isinstance(value, (int, float)):
-        return f"the number {value}"
-    if isinstance(value, list):
-        return "a list"
-    if isinstance(value, Mapping):
-        return "a mapping"
-    return type(value).__name__
 
 
 def _closest(key: str, allowed: set[str]) -> str | None:
