@@ -48,6 +48,9 @@ def _map_traces(fig, scene: Scene) -> None:
                                          hoverinfo="skip", showlegend=False), row=1, col=1)
         fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", name=robot.name, legendgroup=robot.name,
                                  line={"color": robot_color(i), "width": 3}, hovertemplate=f"{robot.name}<extra></extra>"), row=1, col=1)
+        fig.add_trace(go.Scatter(x=[xs[0]], y=[ys[0]], mode="markers", legendgroup=robot.name, showlegend=False,
+                                 marker={"symbol": "circle-open", "size": 11, "color": robot_color(i), "line": {"width": 2}},
+                                 hovertemplate=f"{robot.name} start<extra></extra>"), row=1, col=1)
         fig.add_trace(go.Scatter(x=[xs[-1]], y=[ys[-1]], mode="markers", legendgroup=robot.name, showlegend=False,
                                  marker={"symbol": "star", "size": 13, "color": robot_color(i), "line": {"width": 1, "color": "black"}},
                                  hovertemplate=f"{robot.name} goal<extra></extra>"), row=1, col=1)
