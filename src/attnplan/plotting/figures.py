@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 # Figures are built as matplotlib.figure.Figure, never through pyplot: no window, no display
 # needed, and the backend of a user's own session (a notebook, say) is left alone.
@@ -21,8 +22,6 @@ from .workspace import draw_workspace
 
 WIDTH = 11.0  # inches; every view is this wide so that stacked views line up
 DPI = 100
-
-
 MAX_ROBOTS = 60  # views draw at most this many robots (rows, lanes, markers stay readable)
 
 
@@ -44,8 +43,9 @@ class Scene:
     tree: SavedTree | None = None
     other: Plan | None = None  # a second plan of the same robots, for the compare view
 
-    @property
+    @cached_property
     def before(self) -> Plan | None:
+        """The plan without re-planning that a re-planned plan carries, read once."""
         data = self.plan.stats.get("before")
         return limit_robots(plan_from_data(data, "<plan stats.before>")) if isinstance(data, dict) else None
 
