@@ -124,8 +124,3 @@ def state_intervals(plan: Plan) -> list[list[Interval]]:
         timelines.append(_merge(pieces))
     return timelines
 
-
-def supervised_counts(plan: Plan, times: np.ndarray) -> np.ndarray:
-    """How many robots are supervised at each of ``times``."""
-    times = np.asarray(times, dtype=float)
-    return np.array([sum(1 for a in plan.attention if a.start <= t < a.end) for t in times])
