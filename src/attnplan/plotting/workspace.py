@@ -52,8 +52,9 @@ def draw_workspace(ax: Axes, plan: Plan, grid=None, *, title: str | None = None,
         ax.plot(*cells[0], "o", color=color, markersize=7, markeredgecolor="black", zorder=4)
         ax.plot(*cells[-1], "*", color=color, markersize=12, markeredgecolor="black", zorder=4)
         handles.append(Line2D([], [], color=color, linewidth=2, label=robot.name))
-    longest = max((w.duration for w in waits(plan)), default=1.0)
-    for wait in waits(plan):
+    stops = waits(plan)
+    longest = max((w.duration for w in stops), default=1.0)
+    for wait in stops:
         robot = plan.robots[wait.robot]
         if robot.path is None:
             continue
