@@ -24,8 +24,8 @@ from attnplan.model import RouteRequest, Scenario
 from attnplan.workspace.astar import shortest_path
 from attnplan.workspace.critical import critical_segments
 from attnplan.workspace.movingai import load_map
-from attnplan.workspace.paper import time_augmented_astar
-from attnplan.workspace.replan import replan
+from attnplan.workspace.timed_astar import time_augmented_astar
+from attnplan.planning.replan import replan
 from attnplan.workspace.sipp import free_intervals, sipp_path
 
 MAPS = Path(__file__).resolve().parent.parent.parent / "shared" / "maps"

@@ -21,7 +21,7 @@ from attnplan.execution.simulate import RunResult, SimulationReport, realised_pl
 from attnplan.instances import random_problem
 from attnplan.io import load_plan, write_plan
 from attnplan.model import Policy, Problem, Robot
-from attnplan.planner import solve
+from attnplan.planning.planner import solve
 
 from helpers import problem
 
@@ -245,7 +245,7 @@ def test_replan_leaves_out_operators_held_by_failed_robots():
 
 
 def test_a_replan_that_pauses_a_robot_inside_its_segment_is_discarded(figure4_plan, monkeypatch):
-    import attnplan.planner
+    import attnplan.planning.planner
 
     controller = Controller(figure4_plan, ControllerOptions(replan_threshold=3.0))
     r1 = controller.tracks["r1"]
@@ -253,19 +253,19 @@ def test_a_replan_that_pauses_a_robot_inside_its_segment_is_discarded(figure4_pl
     controller.arbiter.request("r1", 0, priority=(0.0, 0), now=0.0)
     controller.arbiter.grant_ready(0.0)
     before = {n: t.policy for n, t in controller.tracks.items()}
-    real_solve = attnplan.planner.solve
+    real_solve = attnplan.planning.planner.solve
 
     def pausing(problem_, solver, **options):
         plan = real_solve(problem_, solver, **options)
         length = problem_.robots[0].length  # r1: waits 5 s where it stands, inside its segment
         return dataclasses.replace(plan, policies=(Policy(((0.0, 0.0), (5.0, 0.0), (5.0 + length, length))), *plan.policies[1:]))
 
-    monkeypatch.setattr(attnplan.planner, "solve", pausing)
+    monkeypatch.setattr(attnplan.planning.planner, "solve", pausing)
     controller._replan(20.0, "test")
     [attempt] = controller.history
     assert not attempt.adopted and "r1 pause inside critical segment 1" in attempt.note
     assert controller.replans == 0 and {n: t.policy for n, t in controller.tracks.items()} == before
-    monkeypatch.setattr(attnplan.planner, "solve", real_solve)
+    monkeypatch.setattr(attnplan.planning.planner, "solve", real_solve)
     controller._replan(30.0, "test")
     assert controller.history[-1].adopted and controller.replans == 1 and r1.policy != before["r1"]
 

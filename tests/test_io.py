@@ -9,7 +9,7 @@ import pytest
 
 from attnplan.cli import main
 from attnplan.io import load_plan, load_problem, plan_to_data, write_plan
-from attnplan.planner import solve
+from attnplan.planning.planner import solve
 
 GOOD = """\
 operators: 2

@@ -14,7 +14,7 @@ from reference import brute_force_makespan
 from attnplan.bounds import best_lower_bound, lower_bounds
 from attnplan.errors import NoPlanFoundError
 from attnplan.model import Problem, Robot, merge_segments
-from attnplan.planner import solve
+from attnplan.planning.planner import solve
 from attnplan.scheduling.jobs import job_chains
 
 SETTINGS = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -11,8 +11,8 @@ from attnplan.check import check_plan
 from attnplan.workspace.astar import shortest_path
 from attnplan.workspace.generate import random_scenario
 from attnplan.workspace.grid import empty_grid, path_length, with_rectangles
-from attnplan.workspace.paper import time_augmented_astar
-from attnplan.workspace.replan import replan
+from attnplan.workspace.timed_astar import time_augmented_astar
+from attnplan.planning.replan import replan
 from attnplan.workspace.sipp import free_intervals, sipp_path
 
 

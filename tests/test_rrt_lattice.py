@@ -14,7 +14,7 @@ from attnplan.cli import main
 from attnplan.errors import InputError, NoPlanFoundError
 from attnplan.instances import random_problem
 from attnplan.io import load_problem
-from attnplan.planner import solve
+from attnplan.planning.planner import solve
 from attnplan.scheduling.exact import solve_exact
 from attnplan.scheduling.rrt import rrt_star
 

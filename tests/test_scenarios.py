@@ -11,7 +11,7 @@ from attnplan.check import check_plan
 from attnplan.cli import main
 from attnplan.io import load_plan, load_problem
 from attnplan.model import Scenario
-from attnplan.planner import solve
+from attnplan.planning.planner import solve
 from attnplan.workspace.routing import shortest_routes
 
 CORRIDOR = Path(__file__).parent.parent / "examples" / "corridor.yaml"

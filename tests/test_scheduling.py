@@ -14,7 +14,7 @@ from attnplan.errors import InfeasibleError
 from attnplan.instances import random_problem
 from attnplan.io import load_problem
 from attnplan.model import Problem, Robot
-from attnplan.planner import SOLVERS, solve
+from attnplan.planning.planner import SOLVERS, solve
 from attnplan.scheduling.exact import solve_exact
 from attnplan.scheduling.greedy import _static_rules, dispatch, justify, solve_greedy
 from attnplan.scheduling.jobs import job_chains

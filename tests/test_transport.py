@@ -29,7 +29,7 @@ from attnplan.execution.transport import (
     secret_matches, tag_ok,
 )
 from attnplan.io import write_plan
-from attnplan.planner import solve
+from attnplan.planning.planner import solve
 
 from helpers import problem
 

@@ -19,8 +19,8 @@ from .io import load_plan, load_problem, load_tree, write_data, write_plan, writ
 from .plotting import VIEWS
 from .workspace.generate import random_scenario_data
 from .model import Plan, Progress, Scenario
-from .workspace.replan import REPLAN_MODES, replan
-from .planner import SOLVERS, solve
+from .planning.replan import REPLAN_MODES, replan
+from .planning.planner import SOLVERS, solve
 
 # Robots listed one per line in the summary up to this many (more with --table).
 TABLE_ROBOTS = 20

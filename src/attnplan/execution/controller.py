@@ -546,7 +546,7 @@ class Controller:
         re-plan that has such a robot wait before its (cut) segment's end is discarded, and
         the current plan kept (the next drift check tries again).
         """
-        from ..planner import solve  # here, not at import: robots' processes never plan
+        from ..planning.planner import solve  # here, not at import: robots' processes never plan
 
         built = self.remaining_problem(now)
         if built is None:

@@ -254,7 +254,7 @@ def simulate(
     Examples
     --------
     >>> from attnplan.model import Robot, Problem
-    >>> from attnplan.planner import solve
+    >>> from attnplan.planning.planner import solve
     >>> problem = Problem(1, (Robot("a", 10, 1, ((2, 4),)), Robot("b", 10, 1, ((2, 4),))))
     >>> report = simulate(solve(problem, "greedy"), 5, FaultModel(speed_noise=0.2, message_loss=0.1), seed=1)
     >>> report.completed, max(report.summary()["max_supervised"]), report.summary()["violations"]

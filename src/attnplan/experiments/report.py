@@ -24,7 +24,7 @@ from pathlib import Path
 from ..errors import InputError
 from ..io import write_atomic
 from .store import StoredRun
-from ..workspace.replan import REPLAN_MODES
+from ..planning.replan import REPLAN_MODES
 from .table1 import PAPER_SAVINGS
 
 

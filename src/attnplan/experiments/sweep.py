@@ -35,9 +35,9 @@ from .. import __version__
 from ..errors import AttnplanError, InputError
 from ..io import kind_of, plan_to_data, problem_from_data, read_document
 from ..model import Scenario
-from ..planner import SOLVERS, solve
+from ..planning.planner import SOLVERS, solve
 from ..workspace.generate import random_scenario_data
-from ..workspace.replan import REPLAN_MODES, replan
+from ..planning.replan import REPLAN_MODES, replan
 from .store import ResultStore
 
 CONFIG_KEYS = {

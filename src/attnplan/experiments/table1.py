@@ -20,9 +20,9 @@ import numpy as np
 
 from ..errors import NoPlanFoundError
 from ..io import problem_from_data, write_atomic
-from ..planner import solve
+from ..planning.planner import solve
 from ..workspace.generate import random_scenario_data
-from ..workspace.replan import replan
+from ..planning.replan import replan
 from ..workspace.routing import shortest_routes
 
 # Table I of Zanlongo et al. (IRC 2018): average savings of re-planning over Attention RRT*

@@ -23,11 +23,11 @@ from ..check import check_plan
 from ..errors import InputError, PlanCheckError
 from ..io import plan_to_data
 from ..model import Plan, Problem, Progress, Robot, RouteRequest, Scenario
-from ..planner import solve
-from .critical import critical_segments
-from .routing import shortest_routes
+from .planner import solve
+from ..workspace.critical import critical_segments
+from ..workspace.routing import shortest_routes
 from .paper import algorithm4, paper_reroute, sipp_reroute
-from .sipp import free_intervals, sipp_path
+from ..workspace.sipp import free_intervals, sipp_path
 
 logger = logging.getLogger(__name__)
 

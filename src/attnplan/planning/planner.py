@@ -8,14 +8,14 @@ from dataclasses import replace
 from collections.abc import Callable
 from typing import Any
 
-from .check import check_plan
-from .errors import InputError, PlanCheckError
-from .model import Plan, Problem, Progress, Scenario
-from .scheduling.exact import solve_exact
-from .scheduling.greedy import solve_greedy
-from .scheduling.lattice import solve_lattice
-from .scheduling.rrt import solve_rrt
-from .scheduling.jobs import require_operators
+from ..check import check_plan
+from ..errors import InputError, PlanCheckError
+from ..model import Plan, Problem, Progress, Scenario
+from ..scheduling.exact import solve_exact
+from ..scheduling.greedy import solve_greedy
+from ..scheduling.lattice import solve_lattice
+from ..scheduling.rrt import solve_rrt
+from ..scheduling.jobs import require_operators
 
 logger = logging.getLogger(__name__)
 
@@ -75,7 +75,7 @@ def solve(problem: Problem, solver: str = "auto", **options: Any) -> Plan:
         When the checker rejects the solver's plan: a bug in attnplan, never bad input.
     """
     if isinstance(problem, Scenario):
-        raise InputError("a workspace problem needs routes first: use attnplan.workspace.replan.replan(scenario, mode)")
+        raise InputError("a workspace problem needs routes first: use attnplan.planning.replan.replan(scenario, mode)")
     if solver not in SOLVERS:
         raise InputError(f"unknown solver {solver!r}; choose one of {', '.join(sorted(SOLVERS))}")
     plan = SOLVERS[solver](problem, **options)
