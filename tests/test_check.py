@@ -126,3 +126,86 @@ def test_plan_must_match_the_problem():
     assert any("differ from the problem" in v.message for v in check_plan(longer, VALID))
     three = problem(1, (10, [(2, 4)]), (10, [(2, 4)]), (5, []))
     assert any("no policy for robot(s) r3" in v.message for v in check_plan(three, VALID))
+
+
+# --- Tampered plans that a per-breakpoint or magnitude-scaled tolerance let through. ---
+
+LANE = problem(1, (20, [(5, 10)]), (20, [(5, 10)]))
+
+
+def _late_pair(shift: float, early: float) -> Plan:
+    """r1 leaves 0 at ``shift``; r2 enters the segment ``early`` seconds before r1 leaves it."""
+    go2 = shift + 5 - early
+    return plan_of(
+        LANE,
+        [[(0, 0), (shift, 0), (shift + 20, 20)], [(0, 0), (go2, 0), (go2 + 20, 20)]],
+        [(0, "r1", shift + 5, shift + 10), (0, "r2", go2 + 5, go2 + 10)],
+        go2 + 20,
+    )
+
+
+def test_late_overlaps_are_caught_whatever_the_elapsed_time():
+    for shift, early in ((1_000.0, 0.0005), (100_000.0, 0.05)):
+        assert check_plan(LANE, _late_pair(shift, 0.0)) == []  # a hand-over at one instant
+        found = kinds(LANE, _late_pair(shift, early))
+        assert "capacity" in found and "attention" in found, (shift, early, found)
+
+
+def _equal_pieces(length: float, pieces: int, faster: float) -> list:
+    step = length / pieces
+    return [(k * step / (1 + faster), k * step) for k in range(pieces + 1)]
+
+
+def test_excess_speed_split_into_many_pieces_adds_up():
+    free = problem(1, (20, []), (20, []))
+    for faster, pieces in ((0.001, 2_000), (0.01, 20_000), (0.1, 250_000)):
+        points = _equal_pieces(20.0, pieces, faster)
+        plan = plan_of(free, [points, [(0, 0), (20, 20)]], [], 20.0)
+        messages = [v.message for v in check_plan(free, plan) if v.kind == "policy"]
+        assert any("r1: speed" in m and "> 1" in m for m in messages), (faster, messages)
+
+
+def test_time_stepping_back_in_many_small_steps_is_caught():
+    free = problem(1, (20, []), (20, []))
+    points = [(0.0, 0.0), (10.0, 10.0)]
+    points += [(10.0 - k * 1.8e-5, 10.0) for k in range(1, 200_001)]
+    points.append((points[-1][0] + 10.0, 20.0))
+    plan = plan_of(free, [points, [(0, 0), (20, 20)]], [], 20.0)
+    assert any("r1: time goes back" in v.message for v in check_plan(free, plan))
+
+
+def test_crossing_a_segment_in_zero_time_is_caught():
+    creep = [(0.0, 0.0), (5.0, 5.0)] + [(5.0, min(10.0, 5 + k * 0.000019)) for k in range(1, 263_159)] + [(15.0, 20.0)]
+    plan = plan_of(LANE, [creep, creep], [], 15.0, lower_bound=15.0, status="optimal")
+    violations = check_plan(LANE, plan)
+    for name in ("r1", "r2"):
+        assert any(v.kind == "policy" and f"{name}: speed 2 > 1 between t=0 and t=5" in v.message for v in violations), violations[:4]
+    assert any(v.kind == "bound" and "below the checker's own lower bound 20" in v.message for v in violations)
+
+
+def test_claims_below_the_checkers_own_bounds_are_refuted():
+    # Valid policies, but the claimed makespan and bound are below the longest travel time.
+    assert "bound" in kinds(TWO, replace(VALID, makespan=9.0, lower_bound=9.0))
+    # The load bound: 4 robots with 10 s of critical time each and one operator need >= 40 s.
+    busy = problem(1, *[(12, [(1, 11)])] * 4)
+    from attnplan.check import own_lower_bound
+
+    assert own_lower_bound(busy) == 40.0
+    assert own_lower_bound(problem(0, (12, []))) == 12.0
+
+
+def test_duplicate_policies_and_non_finite_numbers_are_refused():
+    twice = replace(VALID, robots=(VALID.robots[0], VALID.robots[0]))
+    assert any("more than one policy for robot(s) r1" in v.message for v in check_plan(TWO, twice))
+    nan_attention = replace(VALID, attention=(Attention(0, "r1", float("nan"), 4.0), VALID.attention[1]))
+    assert "attention" in kinds(TWO, nan_attention)
+    nan_policy = replace(VALID, policies=(Policy(((0, 0), (float("nan"), 10))), VALID.policies[1]))
+    assert any("not a finite number" in v.message for v in check_plan(TWO, nan_policy))
+    assert "makespan" in kinds(TWO, replace(VALID, makespan=float("inf")))
+
+
+def test_a_long_attention_entry_cannot_hide_behind_a_short_one():
+    # Operator 0 watches r1 for 2..12 (longer than needed, which is allowed), and r2 at 4..6.
+    # Sorted by start, r2's entry follows a short r1 entry, but the long one still overlaps it.
+    plan = replace(VALID, attention=(Attention(0, "r1", 2, 12), Attention(0, "r1", 2.5, 3), Attention(0, "r2", 4, 6)))
+    assert any("operator 0: r2 at 4 overlaps r1 until 12" in v.message for v in check_plan(TWO, plan))

@@ -14,8 +14,11 @@ from dataclasses import dataclass
 
 from .model import Plan, Policy, Problem, Robot, RouteRequest, Scenario
 
-# Absolute slack for float arithmetic, in seconds and arc-length units, scaled by magnitude.
-_TOLERANCE = 1e-6
+# A discrepancy is ignored when it is at most RELATIVE_TOLERANCE times the magnitudes involved
+# plus ABSOLUTE_TOLERANCE (seconds or arc-length units). Every test is cumulative (running
+# extremes, whole stays), so a violation split into many small pieces is judged by its total.
+RELATIVE_TOLERANCE = 1e-9
+ABSOLUTE_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -29,8 +32,9 @@ class Violation:
         return f"{self.kind}: {self.message}"
 
 
-def _tol(a: float = 0.0, b: float = 0.0) -> float:
-    return _TOLERANCE * max(1.0, abs(a), abs(b))
+def _tol(*magnitudes: float) -> float:
+    """The slack allowed for a comparison of numbers of these magnitudes."""
+    return RELATIVE_TOLERANCE * max((abs(m) for m in magnitudes), default=0.0) + ABSOLUTE_TOLERANCE
 
 
 def _some(names: list[str], shown: int = 10) -> str:
@@ -40,65 +44,81 @@ def _some(names: list[str], shown: int = 10) -> str:
 
 
 def _check_policy(robot: Robot, policy: Policy) -> list[Violation]:
-    out: list[Violation] = []
+    """Start, cumulative monotonicity and speed, end; one violation of each kind at most."""
     points = policy.breakpoints
-    name = robot.name
+    name, speed = robot.name, robot.speed
     if not points:
         return [Violation("policy", f"robot {name}: no breakpoints")]
-    # One tolerance per robot, from its largest numbers: this runs for 100,000 robots.
-    tol = _tol(robot.length, points[-1][0])
+    if not all(math.isfinite(t) and math.isfinite(x) for t, x in points):
+        return [Violation("policy", f"robot {name}: a breakpoint is not a finite number")]
+    out: list[Violation] = []
     t0, x0 = points[0]
-    if abs(t0) > tol or abs(x0) > tol:
+    if abs(t0) > _tol() or abs(x0) > _tol():
         out.append(Violation("policy", f"robot {name}: starts at (t={t0:g}, s={x0:g}), not (0, 0)"))
+    # Running extremes make every test cumulative: "x_k - x_j <= v (t_k - t_j) for all j < k"
+    # is "x_k - v t_k <= min_{j<k} (x_j - v t_j)", and monotone is "never below the running max".
+    latest, farthest, slack, slack_at = t0, x0, x0 - speed * t0, 0
+    back = reverse = fast = None
     for k in range(1, len(points)):
-        (ta, xa), (tb, xb) = points[k - 1], points[k]
-        if tb < ta - tol:
-            out.append(Violation("policy", f"robot {name}: time goes back at breakpoint {k} ({ta:g} -> {tb:g})"))
-        elif xb < xa - tol:
-            out.append(Violation("policy", f"robot {name}: reverses at breakpoint {k} (s {xa:g} -> {xb:g})"))
-        elif xb - xa > robot.speed * max(tb - ta, 0.0) + tol:
-            speed = math.inf if tb <= ta else (xb - xa) / (tb - ta)
-            out.append(
-                Violation("policy", f"robot {name}: speed {speed:g} > {robot.speed:g} between t={ta:g} and t={tb:g}")
+        t, x = points[k]
+        if back is None and t < latest - _tol(latest, t):
+            back = k, latest, t
+        if reverse is None and x < farthest - _tol(farthest, x):
+            reverse = k, farthest, x
+        here = x - speed * t
+        excess = here - slack
+        if excess > _tol(x, speed * t, slack) and (fast is None or excess > fast[2]):
+            fast = slack_at, k, excess  # report the worst stretch
+        if here < slack:
+            slack, slack_at = here, k
+        latest, farthest = max(latest, t), max(farthest, x)
+    if back is not None:
+        k, was, now = back
+        out.append(Violation("policy", f"robot {name}: time goes back at breakpoint {k} (to {now:g} after {was:g})"))
+    if reverse is not None:
+        k, was, now = reverse
+        out.append(Violation("policy", f"robot {name}: reverses at breakpoint {k} (to s={now:g} after s={was:g})"))
+    if fast is not None:
+        (ta, xa), (tb, xb) = points[fast[0]], points[fast[1]]
+        average = math.inf if tb <= ta else (xb - xa) / (tb - ta)
+        out.append(
+            Violation(
+                "policy",
+                f"robot {name}: speed {average:.9g} > {speed:g} between t={ta:g} and t={tb:g}"
+                f" (breakpoints {fast[0]}..{fast[1]}: {xb - xa:g} along in {tb - ta:g} s)",
             )
+        )
     end = points[-1][1]
-    if abs(end - robot.length) > tol:
+    if abs(end - robot.length) > _tol(end, robot.length):
         out.append(Violation("policy", f"robot {name}: ends at s={end:g}, not at its length {robot.length:g}"))
-    if any(x > robot.length + tol for _, x in points):
+    if farthest > robot.length + _tol(robot.length):
         out.append(Violation("policy", f"robot {name}: goes beyond its length {robot.length:g}"))
     return out
 
 
-def _last_time_at_or_before(points: tuple, position: float) -> float:
-    """sup{t : sigma(t) <= position} of a monotone piecewise-linear policy."""
-    for k, (t, x) in enumerate(points):
-        if x > position:
-            if k == 0:
-                return t
-            ta, xa = points[k - 1]
-            return ta + (t - ta) * (position - xa) / (x - xa)
-    return points[-1][0]
-
-
-def _first_time_at_or_after(points: tuple, position: float) -> float:
-    """inf{t : sigma(t) >= position} of a monotone piecewise-linear policy."""
-    for k in range(len(points)):
-        t, x = points[k]
-        if x >= position:
-            if k == 0:
-                return t
-            ta, xa = points[k - 1]
-            return ta + (t - ta) * (position - xa) / (x - xa) if x > xa else t
-    return math.inf
-
-
 def _stays(robot: Robot, policy: Policy) -> list[tuple[float, float]]:
-    """The time intervals during which the robot is strictly inside each critical segment."""
+    """Per critical segment, the hull of the times at which the robot is strictly inside it.
+
+    Computed piece by piece, so it holds for any policy the checks above accept (monotone up
+    to the tolerance) without assuming more; a segment never entered has an empty stay.
+    """
+    points = policy.breakpoints
     stays = []
     for s, f in robot.critical:
-        enter = _last_time_at_or_before(policy.breakpoints, s)
-        leave = _first_time_at_or_after(policy.breakpoints, f)
-        stays.append((enter, leave))
+        first, last = math.inf, -math.inf
+        for (ta, xa), (tb, xb) in zip(points, points[1:]):
+            lo, hi = min(xa, xb), max(xa, xb)
+            if hi <= s or lo >= f:
+                continue
+            if xa == xb:
+                first, last = min(first, ta, tb), max(last, ta, tb)
+                continue
+            # Where the straight piece is inside (s, f), as a time interval.
+            ua = ta + (tb - ta) * (min(max(s, lo), hi) - xa) / (xb - xa)
+            ub = ta + (tb - ta) * (min(max(f, lo), hi) - xa) / (xb - xa)
+            first, last = min(first, ua, ub), max(last, ua, ub)
+        if first <= last:
+            stays.append((first, last))
     return stays
 
 
@@ -123,11 +143,21 @@ def _check_capacity(stays: list[tuple[str, float, float]], operators: int) -> li
             out.append(
                 Violation(
                     "capacity",
-                    f"{len(inside)} robots ({', '.join(sorted(inside))}) need an operator at t={t:g}..{events[k + 1][0]:g}"
+                    f"{len(inside)} robots ({_some(sorted(inside))}) need an operator at t={t:g}..{events[k + 1][0]:g}"
                     f" but there are only {operators}",
                 )
             )
     return out
+
+
+def own_lower_bound(problem: Problem) -> float:
+    """The checker's own lower bound on any plan's makespan: the longest travel time, and the
+    critical time shared by p operators (at most p robots inside at once)."""
+    travel = max((r.length / r.speed for r in problem.robots), default=0.0)
+    critical = sum((f - s) / r.speed for r in problem.robots for s, f in r.critical)
+    if critical == 0:
+        return travel
+    return max(travel, critical / problem.operators) if problem.operators > 0 else math.inf
 
 
 def check_plan(problem: Problem | Scenario, plan: Plan) -> list[Violation]:
@@ -153,16 +183,21 @@ def check_plan(problem: Problem | Scenario, plan: Plan) -> list[Violation]:
     out: list[Violation] = []
     if plan.operators != problem.operators:
         out.append(Violation("problem", f"plan has {plan.operators} operators, problem has {problem.operators}"))
-    if abs(plan.switch_time - problem.switch_time) > _tol(problem.switch_time):
+    if not math.isfinite(plan.switch_time) or abs(plan.switch_time - problem.switch_time) > _tol(problem.switch_time):
         out.append(Violation("problem", f"plan switch_time {plan.switch_time:g} != problem's {problem.switch_time:g}"))
+    if len(plan.robots) != len(plan.policies):
+        return out + [Violation("problem", f"plan has {len(plan.robots)} robots but {len(plan.policies)} policies")]
     by_name = {r.name: r for r in problem.robots}
     plan_names = [r.name for r in plan.robots]
     missing = sorted(set(by_name) - set(plan_names))
     extra = sorted(set(plan_names) - set(by_name))
+    twice = sorted({n for n in plan_names if plan_names.count(n) > 1}) if len(set(plan_names)) < len(plan_names) else []
     if missing:
         out.append(Violation("problem", f"plan has no policy for robot(s) {_some(missing)}"))
     if extra:
         out.append(Violation("problem", f"plan has robot(s) not in the problem: {_some(extra)}"))
+    if twice:
+        return out + [Violation("problem", f"plan has more than one policy for robot(s) {_some(twice)}")]
 
     stays: list[tuple[str, float, float]] = []
     finish: dict[str, float] = {}
@@ -177,6 +212,7 @@ def check_plan(problem: Problem | Scenario, plan: Plan) -> list[Violation]:
             or any(abs(a - b) > _tol(b) for p, q in zip(planned.critical, robot.critical) for a, b in zip(p, q))
         ):
             out.append(Violation("problem", f"robot {robot.name}: length, speed or critical segments differ from the problem"))
+        # The problem's robot, not the plan's copy, is what the policy must fit.
         bad = _check_policy(robot, policy)
         out.extend(bad)
         if bad:
@@ -186,11 +222,28 @@ def check_plan(problem: Problem | Scenario, plan: Plan) -> list[Violation]:
 
     out.extend(_check_capacity(stays, problem.operators))
     out.extend(_check_attention(problem, plan, stays))
+    out.extend(_check_claims(problem, plan, finish))
+    return out
 
-    if finish and len(finish) == len(by_name):
+
+def _check_claims(problem: Problem, plan: Plan, finish: dict[str, float]) -> list[Violation]:
+    """The claimed makespan, bound and status, as far as a checker can judge them.
+
+    The makespan is recomputed; a bound above it, a makespan below the checker's own bound,
+    or "optimal" with a gap are refuted. That a bound is a true bound (and so that "optimal"
+    holds) cannot be verified here.
+    """
+    out: list[Violation] = []
+    claimed = (plan.makespan, plan.lower_bound)
+    if not all(math.isfinite(c) for c in claimed):
+        return [Violation("makespan", f"claimed makespan {plan.makespan:g} and bound {plan.lower_bound:g} must be finite")]
+    if finish and len(finish) == len(problem.robots):
         makespan = max(finish.values())
         if abs(makespan - plan.makespan) > _tol(makespan):
             out.append(Violation("makespan", f"claimed {plan.makespan:g}, but the last robot finishes at {makespan:g}"))
+    own = own_lower_bound(problem)
+    if plan.makespan < own - _tol(own):
+        out.append(Violation("bound", f"makespan {plan.makespan:g} is below the checker's own lower bound {own:g}"))
     if plan.lower_bound > plan.makespan + _tol(plan.makespan):
         out.append(Violation("bound", f"lower bound {plan.lower_bound:g} exceeds the makespan {plan.makespan:g}"))
     if plan.status == "optimal" and abs(plan.lower_bound - plan.makespan) > _tol(plan.makespan):
@@ -203,6 +256,9 @@ def _check_attention(problem: Problem, plan: Plan, stays: list[tuple[str, float,
     out: list[Violation] = []
     entries_of: dict[str, list[int]] = defaultdict(list)
     for k, a in enumerate(plan.attention):
+        if not (math.isfinite(a.start) and math.isfinite(a.end)):
+            out.append(Violation("attention", f"attention[{k}]: start and end must be finite numbers"))
+            continue
         if not 0 <= a.operator < problem.operators:
             out.append(Violation("attention", f"attention[{k}]: operator {a.operator} is not in 0..{problem.operators - 1}"))
         if a.end < a.start - _tol(a.start):
@@ -231,11 +287,15 @@ def _check_attention(problem: Problem, plan: Plan, stays: list[tuple[str, float,
 
     by_operator: dict[int, list[int]] = defaultdict(list)
     for k, a in enumerate(plan.attention):
-        by_operator[a.operator].append(k)
+        if math.isfinite(a.start) and math.isfinite(a.end):
+            by_operator[a.operator].append(k)
     for operator, ks in sorted(by_operator.items()):
         ks.sort(key=lambda k: plan.attention[k].start)
-        for k_prev, k_next in zip(ks, ks[1:]):
-            prev, nxt = plan.attention[k_prev], plan.attention[k_next]
+        # Compare each entry with the one that keeps the operator busy longest so far, so that
+        # a long entry cannot hide behind a short one that starts after it.
+        prev = plan.attention[ks[0]]
+        for k_next in ks[1:]:
+            nxt = plan.attention[k_next]
             need = 0.0 if prev.robot == nxt.robot else problem.switch_time
             if nxt.start < prev.end + need - _tol(prev.end, need):
                 what = "overlaps" if nxt.start < prev.end - _tol(prev.end) else f"leaves less than the switch time {need:g} after"
@@ -245,6 +305,8 @@ def _check_attention(problem: Problem, plan: Plan, stays: list[tuple[str, float,
                         f"operator {operator}: {nxt.robot} at {nxt.start:g} {what} {prev.robot} until {prev.end:g}",
                     )
                 )
+            if nxt.end > prev.end:
+                prev = nxt
     return out
 
 
@@ -293,6 +355,8 @@ def _check_routes(scenario: Scenario, plan: Plan) -> tuple[list[Violation], Prob
                 continue
             lo = 0.0 if k == 0 else (at[k - 1] + at[k]) / 2
             hi = at[-1] if k == last else (at[k] + at[k + 1]) / 2
+            if hi <= lo:
+                continue  # a one-cell path: the robot is at its goal from t = 0 and needs no one
             if not any(s <= lo + _tol(lo) and f >= hi - _tol(hi) for s, f in robot.critical):
                 out.append(Violation("path", f"robot {name}: dangerous cell {list(cell)} ({lo:g}..{hi:g}) is in no critical segment"))
     return out, Problem(scenario.operators, tuple(robots), scenario.switch_time)

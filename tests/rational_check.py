@@ -1,0 +1,150 @@
+"""A brute-force plan checker in exact rational arithmetic, written apart from attnplan.check.
+
+It shares no code with the checker or the solvers: every float of the plan is read as the
+exact rational it stands for (``Fraction(float)``), every test compares all pairs (of
+breakpoints, of attention entries) instead of keeping running extremes, and stays come from
+the monotone definition [sup{t: sigma(t) <= s}, inf{t: sigma(t) >= f}] instead of a sweep over
+pieces. Instead of a verdict it returns how large each violation is, so that a test can say:
+exactly valid -> the checker accepts; violated by more than its stated tolerance -> it rejects.
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+from attnplan.model import Plan, Problem
+
+# A categorical violation (wrong operator index, a robot missing): larger than any tolerance.
+CATEGORICAL = Fraction(10) ** 12
+
+
+def _q(value: float) -> Fraction:
+    return Fraction(value)
+
+
+def _policy_violations(length: Fraction, speed: Fraction, points: list[tuple[Fraction, Fraction]]) -> list[tuple[str, Fraction]]:
+    out = []
+    t0, x0 = points[0]
+    out += [("start", abs(t0)), ("start", abs(x0))]
+    for j in range(len(points)):
+        for k in range(j + 1, len(points)):
+            (tj, xj), (tk, xk) = points[j], points[k]
+            out.append(("time back", tj - tk))
+            out.append(("reverse", xj - xk))
+            out.append(("speed", (xk - xj) - speed * (tk - tj)))
+    out.append(("end", abs(points[-1][1] - length)))
+    out.append(("beyond", max(x for _, x in points) - length))
+    return [(kind, size) for kind, size in out if size > 0]
+
+
+def _enter(points, s: Fraction) -> Fraction:
+    """sup{t : sigma(t) <= s} for a monotone policy."""
+    for (ta, xa), (tb, xb) in zip(points, points[1:]):
+        if xa <= s < xb:
+            return ta + (s - xa) * (tb - ta) / (xb - xa)
+    return points[-1][0]
+
+
+def _leave(points, f: Fraction) -> Fraction:
+    """inf{t : sigma(t) >= f} for a monotone policy."""
+    if points[0][1] >= f:
+        return points[0][0]
+    for (ta, xa), (tb, xb) in zip(points, points[1:]):
+        if xa < f <= xb:
+            return ta + (f - xa) * (tb - ta) / (xb - xa)
+    return points[-1][0]
+
+
+def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
+    """Every violation of ``plan`` with its size (seconds or length units); empty when the
+    plan is exactly valid. Stays of an invalid policy are not derived (as in the checker)."""
+    out: list[tuple[str, Fraction]] = []
+    if plan.operators != problem.operators or _q(plan.switch_time) != _q(problem.switch_time):
+        out.append(("problem", CATEGORICAL))
+    by_name = {r.name: r for r in problem.robots}
+    names = [r.name for r in plan.robots]
+    if sorted(names) != sorted(by_name):
+        out.append(("robots", CATEGORICAL))
+    switch = _q(problem.switch_time)
+    stays: list[tuple[str, Fraction, Fraction]] = []
+    finish = {}
+    invalid: set[str] = set()
+    for planned, policy in zip(plan.robots, plan.policies):
+        robot = by_name.get(planned.name)
+        if robot is None:
+            continue
+        points = [(_q(t), _q(x)) for t, x in policy.breakpoints]
+        bad = _policy_violations(_q(robot.length), _q(robot.speed), points)
+        out += bad
+        if bad:
+            invalid.add(robot.name)  # its violation is counted with its size; no stays follow
+            continue
+        finish[robot.name] = next(t for t, x in points if x >= _q(robot.length))
+        for s, f in robot.critical:
+            stays.append((robot.name, _enter(points, _q(s)), _leave(points, _q(f))))
+
+    # Capacity: the total time during which more than p robots are strictly inside.
+    moments = sorted({t for _, a, b in stays for t in (a, b)})
+    over = Fraction(0)
+    for a, b in zip(moments, moments[1:]):
+        inside = sum(1 for _, s, f in stays if s <= a and b <= f)
+        if inside > problem.operators:
+            over += b - a
+    if over > 0:
+        out.append(("capacity", over))
+
+    # Attention: each stay of positive length inside one entry of its robot.
+    entries = [(a.operator, a.robot, _q(a.start), _q(a.end)) for a in plan.attention]
+    first_cover = set()
+    for name, s, f in stays:
+        if f <= s:
+            continue
+        deficits = [(max(start - s, f - end, Fraction(0)), k) for k, (_, robot, start, end) in enumerate(entries) if robot == name]
+        if not deficits:
+            out.append(("unsupervised", f - s))
+            continue
+        best = min(d for d, _ in deficits)
+        if best > 0:
+            out.append(("unsupervised", best))
+        else:
+            first_cover.add(min(k for d, k in deficits if d == 0))
+    for k, (operator, robot, start, end) in enumerate(entries):
+        if not 0 <= operator < problem.operators or robot not in by_name:
+            out.append(("operator", CATEGORICAL))
+        if end < start:
+            out.append(("backwards entry", start - end))
+        if k not in first_cover and robot not in invalid:
+            # How far this entry is from being the cover of some stay of its robot.
+            own = [max(start - s, f - end, Fraction(0)) for name, s, f in stays if name == robot and f > s]
+            size = min(own, default=CATEGORICAL)
+            out.append(("unused entry", size if size > 0 else CATEGORICAL))
+    for i in range(len(entries)):
+        for j in range(i + 1, len(entries)):
+            (oi, ri, si, ei), (oj, rj, sj, ej) = entries[i], entries[j]
+            if oi != oj:
+                continue
+            need = Fraction(0) if ri == rj else switch
+            clash = min(ei + need - sj, ej + need - si)
+            if clash > 0:
+                out.append(("operator clash", clash))
+
+    # Claims.
+    makespan, bound = _q(plan.makespan), _q(plan.lower_bound)
+    if finish and len(finish) == len(by_name):
+        out.append(("makespan", abs(max(finish.values()) - makespan)))
+    travel = max((_q(r.length) / _q(r.speed) for r in problem.robots), default=Fraction(0))
+    critical = sum((( _q(f) - _q(s)) / _q(r.speed) for r in problem.robots for s, f in r.critical), Fraction(0))
+    own = max(travel, critical / problem.operators) if problem.operators else travel
+    out.append(("below bound", own - makespan))
+    out.append(("bound above makespan", bound - makespan))
+    if plan.status == "optimal":
+        out.append(("optimal with a gap", makespan - bound))
+    return [(kind, size) for kind, size in out if size > 0]
+
+
+def scale_of(plan: Plan) -> float:
+    """The largest magnitude in the plan: the checker's relative tolerance applies to it."""
+    numbers = [abs(v) for p in plan.policies for point in p.breakpoints for v in point]
+    numbers += [abs(v) for a in plan.attention for v in (a.start, a.end)]
+    numbers += [abs(plan.makespan), abs(plan.lower_bound)] + [r.length for r in plan.robots]
+    return max(numbers, default=0.0)

@@ -1,0 +1,225 @@
+"""Property-based attacks on the checker: mutate valid solver plans (shift, split, scale, drop or
+move attention, reorder, change the claims) and require ``check_plan`` to agree with the
+brute-force rational re-check in tests/rational_check.py.
+
+The contract: a plan that is exactly valid is accepted; a plan violated by more than a few
+times the stated tolerance (1e-9 relative to the plan's magnitudes plus 1e-9) is rejected.
+Violations inside that band may go either way, and mutation sizes span ten orders of
+magnitude so that both sides of it are exercised.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from rational_check import scale_of, violation_sizes
+
+from attnplan.check import ABSOLUTE_TOLERANCE, RELATIVE_TOLERANCE, check_plan
+from attnplan.instances import random_problem
+from attnplan.model import Attention, Plan, Policy, Problem, Robot
+from attnplan.planning.planner import solve
+
+# Well past the band in which rounding makes the verdict a matter of taste.
+BAND = 100
+
+
+def _integer_problem(rng: np.random.Generator) -> Problem:
+    robots = []
+    for k in range(int(rng.integers(2, 6))):
+        length = int(rng.integers(6, 40))
+        cuts = sorted(set(rng.integers(0, length + 1, size=2 * int(rng.integers(0, 3))).tolist()))
+        cuts = cuts[: len(cuts) // 2 * 2]
+        segments = tuple((float(cuts[i]), float(cuts[i + 1])) for i in range(0, len(cuts), 2) if cuts[i] < cuts[i + 1])
+        speed = float(rng.choice([1.0, 1.0, 0.5, 2.0]))
+        robots.append(Robot(f"r{k + 1}", float(length), speed, segments))
+    operators = int(rng.integers(1, 3))
+    switch = float(rng.choice([0.0, 0.0, 1.0]))
+    return Problem(operators, tuple(robots), switch)
+
+
+def _pool() -> list[tuple[Problem, Plan]]:
+    """Valid plans from every scheduler, on integer data (so most are exactly valid)."""
+    rng = np.random.default_rng(11)
+    pool = []
+    for k in range(24):
+        problem = _integer_problem(rng)
+        solver = ("greedy", "exact", "rrt")[k % 3]
+        options = {"samples": 800, "seed": k} if solver == "rrt" else {"time_limit": 2.0}
+        try:
+            plan = solve(problem, solver, **options)
+        except Exception:  # noqa: BLE001 - RRT* may find nothing within few samples
+            continue
+        pool.append((problem, plan))
+    # A larger mission with decimals, as the benchmarks draw them.
+    problem = random_problem(8, 3, rng=np.random.default_rng(3))
+    pool.append((problem, solve(problem, "greedy")))
+    return pool
+
+
+POOL = _pool()
+
+
+def test_the_pool_is_varied_and_accepted():
+    assert len(POOL) >= 20
+    assert {plan.solver for _, plan in POOL} >= {"greedy", "exact"}
+    assert any(p.switch_time > 0 for p, _ in POOL)
+    for problem, plan in POOL:
+        assert check_plan(problem, plan) == []
+        sizes = violation_sizes(problem, plan)
+        assert all(size <= 1e-9 for _, size in sizes), sizes  # float noise at most
+
+
+SIZES = [0.0, 1e-13, 1e-10, 1e-7, 1e-5, 1e-3, 0.01, 0.1, 0.5, 1.0, 3.0]
+
+
+class _Hypothesis:
+    """Choices drawn by hypothesis (shrinkable)."""
+
+    def __init__(self, data):
+        self.data = data
+
+    def integer(self, lo: int, hi: int) -> int:
+        return self.data.draw(st.integers(lo, hi))
+
+    def choice(self, options: list):
+        return self.data.draw(st.sampled_from(options))
+
+    def permutation(self, n: int) -> list[int]:
+        return self.data.draw(st.permutations(range(n)))
+
+
+class _Seeded:
+    """The same choices from a seeded generator, for counting what the mutations reach."""
+
+    def __init__(self, seed: int):
+        self.rng = np.random.default_rng(seed)
+
+    def integer(self, lo: int, hi: int) -> int:
+        return int(self.rng.integers(lo, hi + 1))
+
+    def choice(self, options: list):
+        return options[int(self.rng.integers(len(options)))]
+
+    def permutation(self, n: int) -> list[int]:
+        return self.rng.permutation(n).tolist()
+
+
+def _shift_tail(policy: Policy, index: int, delta: float) -> Policy:
+    points = list(policy.breakpoints)
+    index = max(1, min(index, len(points) - 1)) if len(points) > 1 else 0
+    return Policy(tuple(points[:index]) + tuple((t + delta, x) for t, x in points[index:]))
+
+
+def _split_piece(policy: Policy, index: int, pieces: int, faster: float) -> Policy:
+    """Cut one piece into ``pieces`` equal ones, each ``faster`` quicker (cumulative error)."""
+    points = list(policy.breakpoints)
+    if len(points) < 2:
+        return policy
+    index = index % (len(points) - 1)
+    (ta, xa), (tb, xb) = points[index], points[index + 1]
+    duration = (tb - ta) * (1 - faster)
+    inner = [(ta + duration * j / pieces, xa + (xb - xa) * j / pieces) for j in range(1, pieces)]
+    end = ta + duration
+    rest = [(t - (tb - end), x) for t, x in points[index + 1 :]]
+    return Policy(tuple(points[: index + 1] + inner + rest))
+
+
+def _scale(policy: Policy, factor: float) -> Policy:
+    return Policy(tuple((t * factor, x) for t, x in policy.breakpoints))
+
+
+def _delay_all(plan: Plan, wait: float) -> Plan:
+    """Every robot waits ``wait`` at its start: a valid plan again, at larger magnitudes."""
+    policies = tuple(Policy(((0.0, 0.0),) + tuple((t + wait, x) for t, x in p.breakpoints)) for p in plan.policies)
+    attention = tuple(replace(a, start=a.start + wait, end=a.end + wait) for a in plan.attention)
+    return replace(plan, policies=policies, attention=attention, makespan=plan.makespan + wait, lower_bound=0.0, status="feasible")
+
+
+def mutate(pick) -> tuple[Problem, Plan, list]:
+    """A pool plan changed by one to three mutations chosen by ``pick``."""
+    problem, plan = POOL[pick.integer(0, len(POOL) - 1)]
+    if pick.choice([False, True]):
+        plan = _delay_all(plan, pick.choice([10.0, 1_000.0, 100_000.0]))
+    steps = []
+    for _ in range(pick.integer(1, 3)):
+        what = pick.choice(["shift", "split", "scale", "drop", "move", "reorder", "relabel", "claims", "robots"])
+        r = pick.integer(0, len(plan.robots) - 1)
+        size = pick.choice(SIZES) * pick.choice([1.0, -1.0])
+        policies = list(plan.policies)
+        if what == "shift":
+            policies[r] = _shift_tail(policies[r], pick.integer(0, 8), size)
+            plan = replace(plan, policies=tuple(policies))
+            if pick.choice([False, True]):  # the honest makespan, so only the timing is at fault
+                plan = replace(plan, makespan=max(p.finish_time for p in policies))
+        elif what == "split":
+            pieces = pick.choice([2, 10, 40])
+            policies[r] = _split_piece(policies[r], pick.integer(0, 8), pieces, abs(size) / 10)
+            plan = replace(plan, policies=tuple(policies), makespan=max(p.finish_time for p in policies))
+        elif what == "scale":
+            policies[r] = _scale(policies[r], 1 + size / 10)
+            plan = replace(plan, policies=tuple(policies), makespan=max(p.finish_time for p in policies))
+        elif what == "drop" and plan.attention:
+            k = pick.integer(0, len(plan.attention) - 1)
+            plan = replace(plan, attention=plan.attention[:k] + plan.attention[k + 1 :])
+        elif what == "move" and plan.attention:
+            k = pick.integer(0, len(plan.attention) - 1)
+            a = plan.attention[k]
+            end_too = pick.choice([False, True])
+            moved = replace(a, start=a.start + size, end=a.end + (size if end_too else 0.0))
+            plan = replace(plan, attention=plan.attention[:k] + (moved,) + plan.attention[k + 1 :])
+        elif what == "reorder":
+            order = pick.permutation(len(plan.attention))
+            plan = replace(plan, attention=tuple(plan.attention[k] for k in order))
+        elif what == "relabel":
+            labels = pick.permutation(plan.operators)
+            plan = replace(plan, attention=tuple(replace(a, operator=labels[a.operator]) for a in plan.attention))
+        elif what == "claims":
+            field = pick.choice(["makespan", "lower_bound", "status"])
+            if field == "status":
+                plan = replace(plan, status="optimal")
+            else:
+                plan = replace(plan, **{field: getattr(plan, field) + size})
+        elif what == "robots":
+            order = pick.permutation(len(plan.robots))
+            plan = replace(plan, robots=tuple(plan.robots[k] for k in order), policies=tuple(plan.policies[k] for k in order))
+        steps.append((what, r, size))
+    return problem, plan, steps
+
+
+def _agrees(problem: Problem, plan: Plan, steps: list) -> str:
+    """'valid' or 'invalid' when the re-check is decisive (and check agrees), else 'band'."""
+    sizes = violation_sizes(problem, plan)
+    worst = max((size for _, size in sizes), default=0)
+    tolerance = RELATIVE_TOLERANCE * scale_of(plan) + ABSOLUTE_TOLERANCE
+    verdict = check_plan(problem, plan)
+    if worst == 0:
+        assert verdict == [], (steps, [str(v) for v in verdict])
+        return "valid"
+    if worst > BAND * tolerance:
+        assert verdict != [], (steps, sizes)
+        return "invalid"
+    return "band"
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(st.data())
+def test_check_agrees_with_the_rational_recheck(data):
+    _agrees(*mutate(_Hypothesis(data)))
+
+
+def test_mutations_reach_both_verdicts():
+    """The mutations are not vacuous: seeded draws give exactly valid and clearly invalid plans."""
+    seen = {"valid": 0, "invalid": 0, "band": 0}
+    for seed in range(200):
+        seen[_agrees(*mutate(_Seeded(seed)))] += 1
+    assert seen["valid"] >= 20 and seen["invalid"] >= 60, seen
+
+
+@pytest.mark.parametrize("wait", [1_000.0, 100_000.0])
+def test_delayed_valid_plans_stay_valid_at_large_magnitudes(wait):
+    for problem, plan in POOL[:6]:
+        assert check_plan(problem, _delay_all(plan, wait)) == []
