@@ -360,3 +360,177 @@ def _check_routes(scenario: Scenario, plan: Plan) -> tuple[list[Violation], Prob
             if not any(s <= lo + _tol(lo) and f >= hi - _tol(hi) for s, f in robot.critical):
                 out.append(Violation("path", f"robot {name}: dangerous cell {list(cell)} ({lo:g}..{hi:g}) is in no critical segment"))
     return out, Problem(scenario.operators, tuple(robots), scenario.switch_time)
+
+
+# --- Robots as bodies: discs of radius r on a shared map. ---
+
+def robot_motion(path, length: float, policy: Policy) -> tuple[list[float], list[tuple[float, float]]]:
+    """Times and centre positions at which a robot's motion changes direction or pace.
+
+    Between consecutive times the centre moves in a straight line at constant velocity: the
+    breakpoints are the policy's and the instants it passes a cell centre of its path.
+    """
+    cells = [(float(c[0]), float(c[1])) for c in path]
+    at = [0.0]
+    for (xa, ya), (xb, yb) in zip(cells, cells[1:]):
+        at.append(at[-1] + math.hypot(xb - xa, yb - ya))
+    # The path's own arc lengths, rescaled onto the robot's length (equal for checked routes).
+    if at[-1] > 0 and length > 0:
+        at = [a * length / at[-1] for a in at]
+
+    def where(s: float) -> tuple[float, float]:
+        if len(cells) == 1 or s <= 0:
+            return cells[0]
+        k = max(1, min(len(at) - 1, _bisect_right(at, s)))
+        a0, a1 = at[k - 1], at[k]
+        w = 0.0 if a1 <= a0 else min(1.0, max(0.0, (s - a0) / (a1 - a0)))
+        (xa, ya), (xb, yb) = cells[k - 1], cells[k]
+        return xa + w * (xb - xa), ya + w * (yb - ya)
+
+    times, points = [], []
+    breakpoints = policy.breakpoints
+    for k, (t, s) in enumerate(breakpoints):
+        if k:
+            (ta, sa) = breakpoints[k - 1]
+            lo, hi = (sa, s) if s >= sa else (s, sa)
+            inner = [a for a in at[1:-1] if lo < a < hi]
+            for a in (inner if s >= sa else reversed(inner)):
+                times.append(ta + (t - ta) * (a - sa) / (s - sa))
+                points.append(where(a))
+        times.append(t)
+        points.append(where(s))
+    return times, points
+
+
+def _bisect_right(values: list[float], x: float) -> int:
+    lo, hi = 0, len(values)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if x < values[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+def check_collisions(robots: list[Robot], policies: list[Policy], radius: float) -> list[Violation]:
+    """Every pair of robots whose centres come closer than 2 * ``radius``, with the first
+    such time and the closest distance; robots without a path have no body.
+
+    Exact on each common time piece of two motions (the distance of two straight constant-
+    velocity motions is minimised in closed form); a spatial hash over cells of size
+    max(1, 2r) and a sort by time find the pieces that can meet. Robots are at their start
+    from t = 0 and stay at their goal after they arrive.
+    """
+    import numpy as np  # here: the rest of the checker needs no numpy
+
+    bodies = [(r, p) for r, p in zip(robots, policies) if r.path]
+    if len(bodies) < 2:
+        return []
+    motions = [robot_motion(r.path, r.length, p) for r, p in bodies]
+    horizon = max(times[-1] for times, _ in motions) + 1.0
+    owner, t0, t1, x0, y0, vx, vy = [], [], [], [], [], [], []
+    for index, (times, points) in enumerate(motions):
+        times = times + [horizon]
+        points = points + [points[-1]]
+        if times[0] > 0:
+            times, points = [0.0] + times, [points[0]] + points
+        for k in range(len(times) - 1):
+            ta, tb = times[k], times[k + 1]
+            if tb <= ta:
+                continue  # an instant: its position is also the next piece's start
+            (xa, ya), (xb, yb) = points[k], points[k + 1]
+            owner.append(index)
+            t0.append(ta)
+            t1.append(tb)
+            x0.append(xa)
+            y0.append(ya)
+            vx.append((xb - xa) / (tb - ta))
+            vy.append((yb - ya) / (tb - ta))
+    owner, t0, t1 = np.array(owner), np.array(t0), np.array(t1)
+    x0, y0, vx, vy = map(np.array, (x0, y0, vx, vy))
+    x1, y1 = x0 + vx * (t1 - t0), y0 + vy * (t1 - t0)
+
+    # Broad phase: pieces whose boxes, grown by r, share a hash cell and whose times overlap.
+    size = max(1.0, 2 * radius)
+    lo_x = np.floor((np.minimum(x0, x1) - radius) / size).astype(np.int64)
+    hi_x = np.floor((np.maximum(x0, x1) + radius) / size).astype(np.int64)
+    lo_y = np.floor((np.minimum(y0, y1) - radius) / size).astype(np.int64)
+    hi_y = np.floor((np.maximum(y0, y1) + radius) / size).astype(np.int64)
+    piece_of, cell_of = [], []
+    span = int(max((hi_x - lo_x).max(), (hi_y - lo_y).max())) + 1
+    for dx in range(span):
+        for dy in range(span):
+            keep = (lo_x + dx <= hi_x) & (lo_y + dy <= hi_y)
+            piece_of.append(np.nonzero(keep)[0])
+            cell_of.append(((lo_x + dx)[keep] << 32) + (lo_y + dy)[keep])
+    piece_of, cell_of = np.concatenate(piece_of), np.concatenate(cell_of)
+    order = np.lexsort((t0[piece_of], cell_of))
+    piece_of, cell_of = piece_of[order], cell_of[order]
+    starts = t0[piece_of]
+    # Within each cell's block the starts are sorted: entry i meets the entries after it that
+    # start no later than it ends. A cell's rank keeps the blocks apart in one searchsorted.
+    _, rank = np.unique(cell_of, return_inverse=True)
+    key = rank * (horizon + 2.0) + starts
+    reach = np.searchsorted(key, rank * (horizon + 2.0) + t1[piece_of], side="right")
+    counts = reach - np.arange(len(key)) - 1
+    first = np.repeat(np.arange(len(key)), counts)
+    offset = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    a, b = piece_of[first], piece_of[first + 1 + offset]
+    keep = owner[a] != owner[b]
+    a, b = a[keep], b[keep]
+    pairs = np.unique(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1), axis=0) if len(a) else np.zeros((0, 2), int)
+    if not len(pairs):
+        return []
+    a, b = pairs[:, 0], pairs[:, 1]
+
+    # Narrow phase: the closest approach of two straight motions on their common time.
+    u0, u1 = np.maximum(t0[a], t0[b]), np.minimum(t1[a], t1[b])
+    keep = u1 >= u0
+    a, b, u0, u1 = a[keep], b[keep], u0[keep], u1[keep]
+    dx0 = (x0[a] + vx[a] * (u0 - t0[a])) - (x0[b] + vx[b] * (u0 - t0[b]))
+    dy0 = (y0[a] + vy[a] * (u0 - t0[a])) - (y0[b] + vy[b] * (u0 - t0[b]))
+    dvx, dvy = vx[a] - vx[b], vy[a] - vy[b]
+    speed2 = dvx * dvx + dvy * dvy
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tau = np.where(speed2 > 0, -(dx0 * dvx + dy0 * dvy) / speed2, 0.0)
+    tau = np.clip(tau, 0.0, u1 - u0)
+    distance = np.hypot(dx0 + dvx * tau, dy0 + dvy * tau)
+    scale = max(1.0, float(np.abs(np.concatenate([x0, y0])).max()))
+    limit = 2 * radius - _tol(scale * 2 * radius)
+    hit = distance < limit
+    if not hit.any():
+        return []
+    # The first contact of each pair of robots: where the distance first drops below 2r.
+    when = _first_contact(dx0[hit], dy0[hit], dvx[hit], dvy[hit], u0[hit], u1[hit], limit)
+    first_of: dict[tuple[int, int], float] = {}
+    closest: dict[tuple[int, int], float] = {}
+    for i, j, t, d in zip(owner[a[hit]].tolist(), owner[b[hit]].tolist(), when.tolist(), distance[hit].tolist()):
+        pair = (min(i, j), max(i, j))
+        first_of[pair] = min(t, first_of.get(pair, math.inf))
+        closest[pair] = min(d, closest.get(pair, math.inf))
+    out = []
+    for (i, j), t in sorted(first_of.items(), key=lambda item: item[1]):
+        d = closest[(i, j)]
+        out.append(
+            Violation(
+                "collision",
+                f"robots {bodies[i][0].name} and {bodies[j][0].name} collide at t={t:.6g}: centres {d:.3f} apart"
+                f" (closest), less than 2r = {2 * radius:.3f}",
+            )
+        )
+    return out
+
+
+def _first_contact(dx0, dy0, dvx, dvy, u0, u1, limit):
+    """The first time in [u0, u1] at which |d0 + dv tau| < limit (it is known to happen)."""
+    import numpy as np
+
+    a = dvx * dvx + dvy * dvy
+    bq = 2 * (dx0 * dvx + dy0 * dvy)
+    c = dx0 * dx0 + dy0 * dy0 - limit * limit
+    inside = c < 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        root = (-bq - np.sqrt(np.maximum(bq * bq - 4 * a * c, 0.0))) / (2 * a)
+    root = np.where(inside | (a <= 0), 0.0, np.clip(root, 0.0, u1 - u0))
+    return u0 + root
