@@ -1,0 +1,171 @@
+"""The temporal plan graph (action dependency graph; Hoenig et al., RA-L 2019) of a MAPF solution.
+
+A discrete solution says, step by step, which cell each robot is in. What keeps it free of
+collisions is not its timing but the order in which robots use each *resource*: a cell, and
+for 8-connected moves the 2x2 block a diagonal move sweeps through. A robot holds the cell it
+is in, and while it moves it holds both cells and the block of a diagonal move. If, for every
+resource, each robot acquires it only after the robot that used it before has released it, no
+two robots ever hold one resource at once; then discs of radius sqrt(2)/4 never come closer
+than 2r (two robots in cells that differ are at least one cell apart at rest, and moves
+between neighbouring cells that share no resource stay at least sqrt(2)/2 apart), whatever
+the speeds and delays. Those orders are the graph's precedences; any timing that respects
+them is collision-free, which is what both the scheduler and the controller need.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from ..errors import InfeasibleError
+from ..workspace.grid import Cell, step_length
+
+Resource = tuple  # ("cell", x, y) or ("block", x, y): the 2x2 block with top-left cell (x, y)
+
+
+@dataclass(frozen=True)
+class Precedence:
+    """Move ``after_move`` of robot ``after`` may start only once move ``before_move`` of
+    robot ``before`` has ended (its robot has arrived at the move's target cell)."""
+
+    before: int
+    before_move: int
+    after: int
+    after_move: int
+
+
+@dataclass(frozen=True)
+class TemporalPlanGraph:
+    """Routes without waits, the discrete step of every move, and the cross-robot precedences."""
+
+    routes: tuple[tuple[Cell, ...], ...]
+    steps: tuple[tuple[int, ...], ...]
+    precedences: tuple[Precedence, ...]
+
+    def predecessors(self) -> list[list[list[tuple[int, int]]]]:
+        """For each robot and move, the (robot, move) pairs that must have ended before it starts."""
+        out = [[[] for _ in range(len(route) - 1)] for route in self.routes]
+        for p in self.precedences:
+            out[p.after][p.after_move].append((p.before, p.before_move))
+        return out
+
+
+def _held(a: Cell, b: Cell) -> list[Resource]:
+    """The resources a move from ``a`` to ``b`` holds besides the two cells."""
+    if a[0] != b[0] and a[1] != b[1]:
+        return [("block", min(a[0], b[0]), min(a[1], b[1]))]
+    return []
+
+
+def temporal_plan_graph(paths: Sequence[Sequence[Cell]]) -> TemporalPlanGraph:
+    """The temporal plan graph of synchronous discrete paths (one cell per step per robot).
+
+    Raises
+    ------
+    InfeasibleError
+        When the paths share a resource at one step (a conflict), or when the order of uses
+        is cyclic (robots rotating into each other's cells at one step): no timing exists.
+    """
+    routes, steps = [], []
+    # uses[resource] = [(step acquired, step released, robot, move acquiring, move releasing)]
+    uses: dict[Resource, list[tuple[int, int, int, int, int]]] = defaultdict(list)
+    for robot, path in enumerate(paths):
+        route, moved = [tuple(path[0])], []
+        for step in range(1, len(path)):
+            if tuple(path[step]) != route[-1]:
+                route.append(tuple(path[step]))
+                moved.append(step - 1)  # the move happens between step - 1 and step
+        routes.append(tuple(route))
+        steps.append(tuple(moved))
+        # A cell is held from the start of the move into it (or from t = 0) to the end of the
+        # move out of it (or forever, at the goal).
+        for k, cell in enumerate(route):
+            acquire_step, acquire_move = (moved[k - 1], k - 1) if k else (-1, -1)
+            release_step, release_move = (moved[k], k) if k < len(moved) else (1 << 60, -1)
+            uses[("cell", *cell)].append((acquire_step, release_step, robot, acquire_move, release_move))
+        for k in range(len(moved)):
+            for resource in _held(route[k], route[k + 1]):
+                uses[resource].append((moved[k], moved[k], robot, k, k))
+
+    precedences = []
+    for resource, held in uses.items():
+        held.sort()
+        for (a0, a1, i, _, release), (b0, b1, j, acquire, _) in zip(held, held[1:]):
+            # Following (j enters the cell i leaves at the same step) is fine: b0 == a1.
+            if b0 < a1 or (b0 == a1 and resource[0] == "block"):
+                raise InfeasibleError(f"robots {i} and {j} use {resource[0]} {list(resource[1:])} at step {b0} at once")
+            if i != j:
+                precedences.append(Precedence(i, release, j, acquire))
+    graph = TemporalPlanGraph(tuple(routes), tuple(steps), tuple(precedences))
+    _require_acyclic(graph)
+    return graph
+
+
+def _require_acyclic(graph: TemporalPlanGraph) -> None:
+    """Kahn's algorithm over moves: each robot's moves in order, plus the precedences."""
+    predecessors = graph.predecessors()
+    indegree = {(r, m): len(predecessors[r][m]) + (1 if m else 0) for r, route in enumerate(graph.routes) for m in range(len(route) - 1)}
+    followers = defaultdict(list)
+    for r, moves in enumerate(predecessors):
+        for m, before in enumerate(moves):
+            for b in before:
+                followers[b].append((r, m))
+    ready = [move for move, d in indegree.items() if d == 0]
+    seen = 0
+    while ready:
+        r, m = ready.pop()
+        seen += 1
+        nexts = followers[(r, m)] + ([(r, m + 1)] if m + 2 < len(graph.routes[r]) else [])
+        for n in nexts:
+            indegree[n] -= 1
+            if indegree[n] == 0:
+                ready.append(n)
+    if seen < len(indegree):
+        stuck = sorted({r for (r, m), d in indegree.items() if d > 0})
+        raise InfeasibleError(f"the order of cell uses is cyclic (robots {stuck[:10]} rotate into each other's cells)")
+
+
+def earliest_departures(
+    graph: TemporalPlanGraph, speeds: Sequence[float], *, delays: Sequence[Sequence[float]] | None = None
+) -> list[list[float]]:
+    """Each move's earliest start time when robots drive at full speed and wait only for
+    the precedences: the longest path through the graph (no operators involved).
+
+    ``delays[r][m]``, when given, is an extra wait before move m of robot r (a late start, a
+    stall): the result is what executing the graph under such delays gives.
+    """
+    predecessors = graph.predecessors()
+    duration = [[step_length(a, b) / speeds[r] for a, b in zip(route, route[1:])] for r, route in enumerate(graph.routes)]
+    departure: list[list[float | None]] = [[None] * len(d) for d in duration]
+    # Moves in discrete-step order respect every precedence (they point forward in steps,
+    # or within a step along an acyclic following chain), so a few sweeps settle them.
+    order = sorted(((graph.steps[r][m], r, m) for r in range(len(duration)) for m in range(len(duration[r]))))
+    pending = [(r, m) for _, r, m in order]
+    while pending:
+        later = []
+        for r, m in pending:
+            own = 0.0 if m == 0 else (None if departure[r][m - 1] is None else departure[r][m - 1] + duration[r][m - 1])
+            others = [departure[b][bm] + duration[b][bm] if departure[b][bm] is not None else None for b, bm in predecessors[r][m]]
+            if own is None or any(o is None for o in others):
+                later.append((r, m))
+                continue
+            departure[r][m] = max([own, *others]) + (delays[r][m] if delays is not None else 0.0)
+        if len(later) == len(pending):  # pragma: no cover - excluded by _require_acyclic
+            raise InfeasibleError("the temporal plan graph has a cycle")
+        pending = later
+    return departure  # type: ignore[return-value]
+
+
+def policy_breakpoints(route: Sequence[Cell], departures: Sequence[float], speed: float) -> tuple[tuple[float, float], ...]:
+    """(time, arc length) breakpoints of a robot that leaves its k-th route cell at
+    ``departures[k]`` and drives each move at full speed, waiting in cells in between."""
+    points = [(0.0, 0.0)]
+    at = 0.0
+    for k, start in enumerate(departures):
+        if start > points[-1][0]:
+            points.append((start, at))
+        at += step_length(route[k], route[k + 1])
+        points.append((start + step_length(route[k], route[k + 1]) / speed, at))
+    return tuple(points)
+
