@@ -1,0 +1,66 @@
+"""Moving AI scenario files: parsing, the first K agents, and errors that name the line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from attnplan.errors import InputError
+from attnplan.workspace.grid import with_rectangles, empty_grid
+from attnplan.workspace.movingai import load_map
+from attnplan.workspace.scen import parse_scen, scen_agents
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "maps"
+
+TEXT = "version 1\r\n0\tm.map\t4\t3\t0\t0\t3\t2\t3.82842712\r\n\r\n1\tm.map\t4\t3\t3\t0\t0\t2\t3.82842712\n"
+
+
+def test_rows_and_the_first_k_agents():
+    rows = parse_scen(TEXT, "s.scen")
+    assert [(r.line, r.bucket, r.start, r.goal) for r in rows] == [(2, 0, (0, 0), (3, 2)), (4, 1, (3, 0), (0, 2))]
+    grid = empty_grid(4, 3)
+    assert scen_agents(rows, 1, grid) == [((0, 0), (3, 2))]
+    assert scen_agents(rows, 2, grid) == [((0, 0), (3, 2)), ((3, 0), (0, 2))]
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("0\tm.map\t4\t3\t0\t0\t3\t2\t1\n", "line 1: expected 'version 1'"),
+        ("version 1\n0\tm.map\t4\t3\t0\t0\t3\t2\n", "line 2: expected 9 tab-separated fields, found 8"),
+        ("version 1\n0\tm.map\t4\t3\tx\t0\t3\t2\t1\n", "line 2: bucket, width, height and coordinates must be whole numbers"),
+        ("version 1\n0\tm.map\t4\t3\t0\t0\t3\t2\tnan\n", "line 2: optimal length 'nan'"),
+    ],
+)
+def test_malformed_files_name_the_line(text, message):
+    with pytest.raises(InputError, match=message):
+        parse_scen(text, "s.scen")
+
+
+@pytest.mark.parametrize(
+    ("row", "message"),
+    [
+        ("0\tm.map\t4\t3\t4\t0\t3\t2\t1", r"line 3: start \[4, 0\] is outside the 4x3 map"),
+        ("0\tm.map\t4\t3\t1\t1\t3\t2\t1", r"line 3: start \[1, 1\] is on a blocked cell"),
+        ("0\tm.map\t4\t3\t0\t0\t2\t2\t1", r"line 3: start \[0, 0\] is also the start of line 2"),
+        ("0\tm.map\t4\t3\t2\t0\t3\t2\t1", r"line 3: goal \[3, 2\] is also the goal of line 2"),
+        ("0\tm.map\t5\t3\t2\t0\t1\t2\t1", "line 3: map size 5x3 differs from the map's 4x3"),
+    ],
+)
+def test_agents_are_checked_against_the_map(row, message):
+    rows = parse_scen("version 1\n0\tm.map\t4\t3\t0\t0\t3\t2\t1\n" + row + "\n", "s.scen")
+    grid = with_rectangles(empty_grid(4, 3), obstacles=[(1, 1, 1, 1)])
+    with pytest.raises(InputError, match=message):
+        scen_agents(rows, 2, grid, "s.scen")
+    with pytest.raises(InputError, match="3 asked for, but the file has only 2 rows"):
+        scen_agents(rows, 3, grid, "s.scen")
+
+
+@pytest.mark.skipif(not SHARED.is_dir(), reason="../shared/maps is not beside the project")
+def test_the_shared_benchmark_scenarios_fit_their_maps():
+    for name in ("random-32-32-20", "den520d"):
+        grid = load_map(SHARED / f"{name}.map")
+        rows = parse_scen((SHARED / "scen" / f"{name}-random-1.scen").read_text(), name)
+        assert len(rows) == 400
+        assert len(scen_agents(rows, 400, grid, name)) == 400
