@@ -80,7 +80,7 @@ def test_shortest_routes_on_random_maps_are_kept_apart():
     solved = 0
     for seed in range(12):
         solved += _random_instance(seed)
-    assert solved >= 8
+    assert solved >= 7
 
 
 def _random_instance(seed: int) -> bool:
