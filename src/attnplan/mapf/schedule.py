@@ -69,6 +69,7 @@ def schedule_graph(
     *,
     switch_time: float = 0.0,
     time_limit: float = 30.0,
+    names: Sequence[str] | None = None,
 ) -> TimedGraph:
     """Departures that keep the graph's precedences and at most ``operators`` stays at once.
 
@@ -130,7 +131,12 @@ def schedule_graph(
                 added += 1
                 break
         else:
-            raise NoPlanFoundError("operator conflicts cannot be ordered without a cycle in the plan graph")
+            robots = sorted({timed[k][0].robot for k in crowd})
+            named = ", ".join(names[r] if names else str(r) for r in robots)
+            raise NoPlanFoundError(
+                f"no plan found: robots {named} wait for each other and for the {operators} operator(s) "
+                "(each would have to enter its critical segment before another leaves its own); re-route them"
+            )
     departures = tuple(tuple(departure[k] for k in moves) for moves in index)
     return TimedGraph(departures, tuple((s.robot, a, b) for s, a, b in timed), added)
 

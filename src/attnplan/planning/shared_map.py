@@ -1,0 +1,103 @@
+"""Robots that share a map: routes, a collision-free order, and operator attention, checked.
+
+Routes first, timing second. The routes (shortest paths, for now) are timed in discrete steps
+so that no two robots meet (``mapf.fixed``); the temporal plan graph of that solution
+(``mapf.tpg``) gives the precedences that keep any timing collision-free; the scheduler
+(``mapf.schedule``) times the graph so that at most p robots need an operator at once. The
+plan then goes through the checker and the exact collision test.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+
+from ..check import check_collisions, check_plan
+from ..errors import InputError, PlanCheckError
+from ..mapf.fixed import plan_fixed_routes
+from ..mapf.schedule import schedule_graph
+from ..mapf.tpg import policy_breakpoints, temporal_plan_graph
+from ..model import Attention, Plan, Policy, Robot, RouteRequest, Scenario
+from ..scheduling.plans import assign_operators
+from ..workspace.astar import shortest_path
+from ..workspace.critical import critical_segments
+from ..workspace.grid import Cell
+from ..workspace.routing import route
+
+DEFAULT_RADIUS = math.sqrt(2) / 4  # a diagonal move beside a stopped robot just touches it
+
+
+def plan_from_discrete(
+    scenario: Scenario, names: Sequence[str], speeds: Sequence[float], paths: Sequence[Sequence[Cell]], *, time_limit: float, solver: str
+) -> Plan:
+    """Time synchronous discrete paths through their plan graph, with attention; unchecked."""
+    started = time.monotonic()
+    graph = temporal_plan_graph(paths)
+    grid = scenario.grid
+    robots, critical = [], []
+    for name, speed, cells in zip(names, speeds, graph.routes):
+        length, segments = critical_segments(grid, cells)
+        robots.append(Robot(name, length, speed, segments, tuple(cells)))
+        critical.append(segments)
+    timed = schedule_graph(graph, speeds, critical, scenario.operators, switch_time=scenario.switch_time, time_limit=time_limit, names=names)
+    policies = tuple(Policy(policy_breakpoints(r.path, d, r.speed)) for r, d in zip(robots, timed.departures))
+    stays = [s for s in timed.stays if s[2] > s[1]]
+    # With a switch time each stay keeps its operator that much longer (see schedule_graph).
+    operators = assign_operators([(r, a, b + scenario.switch_time) for r, a, b in stays], scenario.operators) if stays else []
+    attention = tuple(Attention(o, robots[r].name, a, b) for o, (r, a, b) in zip(operators, stays))
+    makespan = max((p.finish_time for p in policies), default=0.0)
+    bound = max((shortest_time(scenario, RouteRequest(n, c[0], c[-1], s)) for n, c, s in zip(names, graph.routes, speeds)), default=0.0)
+    optimal = makespan <= bound + 1e-9 * max(1.0, bound)
+    return Plan(
+        operators=scenario.operators,
+        switch_time=scenario.switch_time,
+        robots=tuple(robots),
+        policies=policies,
+        attention=attention,
+        makespan=makespan,
+        lower_bound=makespan if optimal else bound,
+        status="optimal" if optimal else "feasible",
+        solver=solver,
+        stats={
+            "seconds": round(time.monotonic() - started, 4),
+            "discrete_steps": len(paths[0]) - 1 if paths else 0,
+            "precedences": len(graph.precedences),
+            "stay_precedences": timed.added,
+            "bound": "longest shortest-route travel time",
+        },
+    )
+
+
+def shortest_time(scenario: Scenario, request: RouteRequest) -> float:
+    """The travel time of the request's shortest route: a bound no plan can beat."""
+    path = shortest_path(scenario.grid, request.start, request.goal)
+    return critical_segments(scenario.grid, path)[0] / request.speed
+
+
+def plan_shared_map(scenario: Scenario, *, radius: float = DEFAULT_RADIUS, time_limit: float = 30.0) -> Plan:
+    """Shortest routes, kept apart and attended: a checked, collision-free plan.
+
+    Raises
+    ------
+    InputError
+        When the scenario has fixed-trajectory robots (not supported on a shared map yet).
+    InfeasibleError
+        When the routes cannot be timed without two robots meeting (the pair is named).
+    PlanCheckError
+        When the checker or the collision test rejects the plan (a bug).
+    """
+    requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
+    if len(requests) != len(scenario.robots):
+        raise InputError("robots with a fixed trajectory cannot share a map with collision avoidance yet; give them start and goal")
+    routes = [route(scenario, r).path for r in requests]
+    paths = plan_fixed_routes(routes, [r.name for r in requests])
+    plan = plan_from_discrete(
+        scenario, [r.name for r in requests], [r.speed for r in requests], paths, time_limit=time_limit, solver="shared-map"
+    )
+    violations = check_plan(scenario, plan) + check_collisions(list(plan.robots), list(plan.policies), radius)
+    if violations:
+        listing = "; ".join(str(v) for v in violations[:5])
+        raise PlanCheckError(f"internal error: a shared-map plan fails the checker ({listing}); please report this bug")
+    return plan
+

@@ -1,0 +1,52 @@
+"""Robots sharing a map: shortest routes kept apart and attended, checked with collisions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from attnplan.check import check_collisions, check_plan
+from attnplan.errors import InfeasibleError, NoPlanFoundError
+from attnplan.model import RouteRequest, Scenario
+from attnplan.planning.shared_map import DEFAULT_RADIUS, plan_shared_map
+from attnplan.planning.replan import replan
+from attnplan.workspace.generate import random_scenario
+from attnplan.workspace.grid import empty_grid, with_rectangles
+
+
+def test_two_robots_crossing_a_dangerous_column_with_one_operator():
+    grid = with_rectangles(empty_grid(5, 5), dangerous=[(2, 0, 2, 4)])
+    scenario = Scenario(1, 0.0, grid, (RouteRequest("a", (0, 2), (4, 2)), RouteRequest("b", (2, 0), (2, 4))))
+    plan = plan_shared_map(scenario)
+    assert check_plan(scenario, plan) == []
+    assert check_collisions(list(plan.robots), list(plan.policies), DEFAULT_RADIUS) == []
+    # They cross at (2, 2): one goes first, and the one operator watches them one at a time.
+    assert plan.makespan > 4.0
+    assert len(plan.attention) == 2
+
+
+def test_fixed_routes_that_block_each_other_are_refused_with_the_pair_named():
+    # The demo scenario: r1's shortest route runs through r7's goal, and r7's through r1's
+    # parking place, so no timing of these routes keeps them apart (re-routing must help).
+    scenario = random_scenario(8, 2, rng=np.random.default_rng(4), width=40, height=40)
+    paper_style = replan(scenario, "none")
+    assert check_collisions(list(paper_style.robots), list(paper_style.policies), DEFAULT_RADIUS)  # today's plans collide
+    with pytest.raises(InfeasibleError, match=r"robot r\d cannot follow its route .*robot r\d is in its way"):
+        plan_shared_map(scenario)
+
+
+def test_random_scenarios_are_planned_validly_or_refused_by_name():
+    planned = 0
+    for seed in range(10):
+        scenario = random_scenario(10, 2, rng=np.random.default_rng(seed), width=24, height=24)
+        try:
+            plan = plan_shared_map(scenario)
+        except (InfeasibleError, NoPlanFoundError) as exc:
+            assert "robot" in str(exc) or "operator" in str(exc)
+            continue
+        planned += 1
+        assert check_plan(scenario, plan) == []
+        assert check_collisions(list(plan.robots), list(plan.policies), DEFAULT_RADIUS) == []
+    assert planned >= 6
