@@ -22,6 +22,8 @@ from attnplan.check import ABSOLUTE_TOLERANCE, RELATIVE_TOLERANCE, check_plan
 from attnplan.instances import random_problem
 from attnplan.model import Attention, Plan, Policy, Problem, Robot
 from attnplan.planning.planner import solve
+from attnplan.planning.replan import replan
+from attnplan.workspace.generate import random_scenario
 
 # Well past the band in which rounding makes the verdict a matter of taste.
 BAND = 100
@@ -57,6 +59,14 @@ def _pool() -> list[tuple[Problem, Plan]]:
     # A larger mission with decimals, as the benchmarks draw them.
     problem = random_problem(8, 3, rng=np.random.default_rng(3))
     pool.append((problem, solve(problem, "greedy")))
+    # The lattice planner, and workspace plans (lengths and segments with sqrt(2) in them),
+    # checked as the routed problems they are.
+    small = Problem(1, (Robot("r1", 8.0, 1.0, ((2.0, 5.0),)), Robot("r2", 6.0, 1.0, ((1.0, 4.0),))))
+    pool.append((small, solve(small, "lattice", resolution=1.0)))
+    for seed, mode in ((1, "none"), (2, "joint")):
+        scenario = random_scenario(5, 1, rng=np.random.default_rng(seed), width=20, height=20)
+        plan = replan(scenario, mode, time_limit=2.0)
+        pool.append((Problem(plan.operators, plan.robots, plan.switch_time), plan))
     return pool
 
 
@@ -65,7 +75,8 @@ POOL = _pool()
 
 def test_the_pool_is_varied_and_accepted():
     assert len(POOL) >= 20
-    assert {plan.solver for _, plan in POOL} >= {"greedy", "exact"}
+    assert {plan.solver for _, plan in POOL} >= {"greedy", "exact", "rrt", "lattice"}
+    assert sum(1 for _, plan in POOL if plan.robots[0].path) == 2
     assert any(p.switch_time > 0 for p, _ in POOL)
     for problem, plan in POOL:
         assert check_plan(problem, plan) == []
