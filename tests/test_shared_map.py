@@ -50,3 +50,23 @@ def test_random_scenarios_are_planned_validly_or_refused_by_name():
         assert check_plan(scenario, plan) == []
         assert check_collisions(list(plan.robots), list(plan.policies), DEFAULT_RADIUS) == []
     assert planned >= 6
+
+
+@pytest.mark.parametrize("switch_time", [0.0, 1.5])
+def test_one_operator_with_a_switch_time_is_ordered_along_the_steps(switch_time):
+    """With the operators' order read from the discrete steps there is no attention deadlock:
+    every instance whose routes can be kept apart gets a valid plan."""
+    from dataclasses import replace
+
+    planned = 0
+    for seed in range(10):
+        scenario = replace(random_scenario(8, 1, rng=np.random.default_rng(seed), width=20, height=20), switch_time=switch_time)
+        try:
+            plan = plan_shared_map(scenario)
+        except InfeasibleError as exc:
+            assert "cannot follow its route" in str(exc)
+            continue
+        planned += 1
+        assert check_plan(scenario, plan) == [], [str(v) for v in check_plan(scenario, plan)][:3]
+        assert check_collisions(list(plan.robots), list(plan.policies), DEFAULT_RADIUS) == []
+    assert planned >= 7

@@ -32,6 +32,7 @@ class _Reservations:
         self.entered: dict[int, set[Cell]] = defaultdict(set)          # step -> cells moved into
         self.parked: dict[Cell, tuple[int, int]] = {}                  # cell -> (from step, robot) forever
         self.last_use: dict[Cell, int] = defaultdict(lambda: -1)       # the last step a cell is held
+        self.supervised: dict[int, int] = defaultdict(int)             # step -> robots needing an operator
 
     def holder(self, cell: Cell, step: int) -> int | None:
         parked = self.parked.get(cell)
@@ -39,7 +40,9 @@ class _Reservations:
             return parked[1]
         return self.cells[step].get(cell)
 
-    def add(self, robot: int, path: list[Cell]) -> None:
+    def add(self, robot: int, path: list[Cell], supervised: Sequence[bool]) -> None:
+        for step, flag in enumerate(supervised):
+            self.supervised[step] += flag
         for step, cell in enumerate(path):
             self.cells[step][cell] = robot
             self.last_use[cell] = max(self.last_use[cell], step)
@@ -52,9 +55,26 @@ class _Reservations:
         self.parked[path[-1]] = (len(path) - 1, robot)
 
 
-def _plan_one(route: Sequence[Cell], taken: _Reservations, horizon: int) -> tuple[list[Cell] | None, int | None]:
-    """The earliest arrival along ``route`` (A* over (index, step)); on failure, also the
-    robot most in the way (a parked robot on the route, or the holder of the start)."""
+def needs_operator(danger: Sequence[bool], k: int, k_next: int) -> bool:
+    """Whether a robot going from route cell ``k`` to ``k_next`` (the same cell: a wait) in
+    one step is strictly inside a critical segment at some time of that step.
+
+    A move touching a dangerous cell is (the segment starts halfway into the edge entering
+    it); a wait is when the cell is dangerous, unless the robot is still at its start
+    (position 0, a segment's boundary) or already at its goal (its length, another one).
+    """
+    if k_next != k:
+        return danger[k] or danger[k_next]
+    return danger[k] and 0 < k < len(danger) - 1
+
+
+def _plan_one(
+    route: Sequence[Cell], danger: Sequence[bool], taken: _Reservations, horizon: int, operators: int | None
+) -> tuple[list[int] | None, int | None]:
+    """The earliest arrival along ``route`` (A* over (index, step)), as the route index at
+    each step; with ``operators``, at most that many robots need one at any step. On
+    failure, also the robot most in the way (a parked robot on the route, or the holder of
+    the start)."""
     goal_index = len(route) - 1
     start = route[0]
     if taken.holder(start, 0) is not None:
@@ -69,7 +89,7 @@ def _plan_one(route: Sequence[Cell], taken: _Reservations, horizon: int) -> tupl
             states = [(k, step)]
             while parent[states[-1]] is not None:
                 states.append(parent[states[-1]])
-            return [route[i] for i, _ in reversed(states)], None
+            return [i for i, _ in reversed(states)], None
         if step >= horizon:
             continue
         entering_mine = cell in taken.entered[step]  # somebody follows into my cell
@@ -89,7 +109,10 @@ def _plan_one(route: Sequence[Cell], taken: _Reservations, horizon: int) -> tupl
                 options.append(k + 1)
             elif holder_next is not None and nxt in taken.parked and step + 1 >= taken.parked[nxt][0]:
                 blocker = taken.parked[nxt][1]
+        full = operators is not None and taken.supervised[step] >= operators
         for option in options:
+            if full and needs_operator(danger, k, option):
+                continue  # every operator is busy during this step
             state = (option, step + 1)
             if state not in parent:
                 parent[state] = (k, step)
@@ -102,9 +125,20 @@ def _free_forever(taken: _Reservations, cell: Cell, step: int) -> bool:
     return taken.last_use[cell] < step and cell not in taken.parked
 
 
-def plan_fixed_routes(routes: Sequence[Sequence[Cell]], names: Sequence[str], *, attempts: int = 20) -> list[list[Cell]]:
+def plan_fixed_routes(
+    routes: Sequence[Sequence[Cell]],
+    names: Sequence[str],
+    *,
+    danger: Sequence[Sequence[bool]] | None = None,
+    operators: int | None = None,
+    attempts: int = 20,
+) -> list[list[Cell]]:
     """Synchronous discrete paths (one cell per step, the same length for all) that follow
     ``routes`` with waits and keep the robots apart.
+
+    With ``danger`` (per route cell, whether it is dangerous) and ``operators``, at most
+    that many robots need an operator at any step (:func:`needs_operator`), so that the
+    operators can be ordered along the steps (see ``schedule.operator_order``).
 
     Raises
     ------
@@ -112,23 +146,26 @@ def plan_fixed_routes(routes: Sequence[Sequence[Cell]], names: Sequence[str], *,
         When no priority order found within ``attempts`` lets every robot through; the
         message names a robot and the one in its way.
     """
+    danger = [[False] * len(r) for r in routes] if danger is None else danger
     order = sorted(range(len(routes)), key=lambda r: -len(routes[r]))  # longest routes first
-    horizon = sum(len(r) for r in routes) + len(routes) + 1
+    horizon = 2 * sum(len(r) for r in routes) + len(routes) + 1
     last_failure = None
     for _ in range(attempts):
         taken = _Reservations()
-        paths: dict[int, list[Cell]] = {}
+        indices: dict[int, list[int]] = {}
         failed = None
         for r in order:
-            path, blocker = _plan_one([tuple(c) for c in routes[r]], taken, horizon)
-            if path is None:
+            route = [tuple(c) for c in routes[r]]
+            along, blocker = _plan_one(route, danger[r], taken, horizon, operators)
+            if along is None:
                 failed, last_failure = r, (r, blocker)
                 break
-            paths[r] = path
-            taken.add(r, path)
+            indices[r] = along
+            flags = [needs_operator(danger[r], a, b) for a, b in zip(along, along[1:])]
+            taken.add(r, [route[k] for k in along], flags)
         if failed is None:
-            length = max(len(p) for p in paths.values())
-            return [paths[r] + [paths[r][-1]] * (length - len(paths[r])) for r in range(len(routes))]
+            length = max(len(p) for p in indices.values())
+            return [[tuple(routes[r][k]) for k in indices[r]] + [tuple(routes[r][-1])] * (length - len(indices[r])) for r in range(len(routes))]
         order.remove(failed)
         order.insert(0, failed)
     r, blocker = last_failure

@@ -1,6 +1,13 @@
 """Timing a temporal plan graph with operator attention: at most p robots inside critical
 segments at once, every precedence of the graph kept (so the plan stays collision-free).
 
+Two ways. :func:`order_operators` takes a discrete solution in which at most p robots need
+an operator at any step (``fixed.plan_fixed_routes`` with operators makes one): colouring
+those stretches of steps names the operators, and "operator k watches A, then B" becomes
+one more precedence per pair. All precedences then point forward in steps, so the graph
+stays acyclic and its earliest timing is valid under any delays: nothing to repair.
+:func:`schedule_graph` takes any discrete solution and repairs instead, as follows.
+
 The schedule is a system of difference constraints on move departures: a robot's moves in
 order, the graph's precedences, and precedences added between stays ("robot B enters its
 segment only after robot A has left its own, plus the switch time"). Its earliest solution is
@@ -38,11 +45,128 @@ class Stay:
 
 @dataclass(frozen=True)
 class TimedGraph:
-    """Departures of every move, the stays' times, and how many stay precedences were added."""
+    """Departures of every move, the stays' times, and how many stay precedences were added;
+    ``operators`` names each stay's operator when the order fixed them (else empty)."""
 
     departures: tuple[tuple[float, ...], ...]
     stays: tuple[tuple[int, float, float], ...]  # (robot, enter, leave)
     added: int
+    operators: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class OperatorRun:
+    """Consecutive steps of a discrete solution in which robot ``robot`` needs an operator:
+    steps ``first``..``last``, route moves ``enter_move``..``leave_move``, and who watches."""
+
+    robot: int
+    first: int
+    last: int
+    enter_move: int
+    leave_move: int
+    operator: int
+
+
+def operator_runs(graph: TemporalPlanGraph, danger: Sequence[Sequence[bool]], operators: int) -> list[OperatorRun]:
+    """The stretches of steps in which each robot needs an operator, with operators named by
+    colouring (a stretch ending at step t frees its operator for one starting at t + 1).
+
+    Raises
+    ------
+    ValueError
+        When more than ``operators`` robots need one at some step (the discrete solution
+        was not planned with the operators in mind).
+    """
+    from .fixed import needs_operator
+
+    stretches = []
+    for r, (route, steps) in enumerate(zip(graph.routes, graph.steps)):
+        moving = dict(zip(steps, range(len(steps))))  # step -> move index
+        last_step = steps[-1] if steps else -1
+        k, run = 0, None
+        for t in range(last_step + 1):
+            move = moving.get(t)
+            nxt = k + 1 if move is not None else k
+            if needs_operator(danger[r], k, nxt):
+                if run is None:
+                    run = [t, t, move, move]
+                run[1] = t
+                if move is not None:
+                    run[2] = move if run[2] is None else run[2]
+                    run[3] = move
+            elif run is not None:
+                stretches.append((r, *run))
+                run = None
+            k = nxt
+        if run is not None:
+            stretches.append((r, *run))
+    stretches.sort(key=lambda s: (s[1], s[2]))
+    busy: list[tuple[int, int]] = []  # (last step, operator)
+    free = list(range(operators - 1, -1, -1))
+    out = []
+    for r, first, last, enter, leave in stretches:
+        busy.sort()
+        while busy and busy[0][0] < first:
+            free.append(busy.pop(0)[1])
+        if not free:
+            raise ValueError(f"more than {operators} robots need an operator at step {first}")
+        operator = free.pop()
+        busy.append((last, operator))
+        out.append(OperatorRun(r, first, last, enter, leave, operator))
+    return out
+
+
+def order_operators(
+    graph: TemporalPlanGraph,
+    speeds: Sequence[float],
+    critical: Sequence[Sequence[tuple[float, float]]],
+    danger: Sequence[Sequence[bool]],
+    operators: int,
+    *,
+    switch_time: float = 0.0,
+) -> TimedGraph:
+    """Earliest departures of the graph plus the operators' order taken from its steps.
+
+    Raises
+    ------
+    ValueError
+        When the discrete solution has more than ``operators`` robots needing one at a step.
+    """
+    runs = operator_runs(graph, danger, operators)
+    index, duration, edges = _constraint_graph(graph, speeds)
+    added = 0
+    for operator in range(operators):
+        mine = [run for run in runs if run.operator == operator]
+        for a, b in zip(mine, mine[1:]):
+            source = index[a.robot][a.leave_move]
+            lag = duration[source] + (switch_time if a.robot != b.robot else 0.0)
+            edges[source].append((index[b.robot][b.enter_move], lag))
+            added += 1
+    departure = _longest_paths(edges, len(duration))
+    stays, names = [], []
+    for s in graph_stays(graph, speeds, critical):
+        run = next(u for u in runs if u.robot == s.robot and u.enter_move <= s.enter_move and s.leave_move <= u.leave_move)
+        stays.append((s.robot, departure[index[s.robot][s.enter_move]] + s.enter_offset, departure[index[s.robot][s.leave_move]] + s.leave_offset))
+        names.append(run.operator)
+    departures = tuple(tuple(departure[k] for k in moves) for moves in index)
+    return TimedGraph(departures, tuple(stays), added, tuple(names))
+
+
+def _constraint_graph(graph: TemporalPlanGraph, speeds: Sequence[float]):
+    """Move indices, durations, and the edges "dep[to] >= dep[from] + lag" of a robot's own
+    moves in order and of the graph's precedences."""
+    index, duration = [], []
+    for r, route in enumerate(graph.routes):
+        index.append(list(range(len(duration), len(duration) + len(route) - 1)))
+        duration.extend(step_length(a, b) / speeds[r] for a, b in zip(route, route[1:]))
+    edges: list[list[tuple[int, float]]] = [[] for _ in range(len(duration))]
+    for moves in index:
+        for a, b in zip(moves, moves[1:]):
+            edges[a].append((b, duration[a]))
+    for p in graph.precedences:
+        a = index[p.before][p.before_move]
+        edges[a].append((index[p.after][p.after_move], duration[a]))
+    return index, duration, edges
 
 
 def graph_stays(graph: TemporalPlanGraph, speeds: Sequence[float], critical: Sequence[Sequence[tuple[float, float]]]) -> list[Stay]:
@@ -82,19 +206,8 @@ def schedule_graph(
         When repair does not finish within ``time_limit``.
     """
     deadline = time.monotonic() + time_limit
-    routes = graph.routes
-    index, duration = [], []
-    for r, route in enumerate(routes):
-        index.append(list(range(len(duration), len(duration) + len(route) - 1)))
-        duration.extend(step_length(a, b) / speeds[r] for a, b in zip(route, route[1:]))
+    index, duration, edges = _constraint_graph(graph, speeds)
     n = len(duration)
-    edges: list[list[tuple[int, float]]] = [[] for _ in range(n)]  # dep[to] >= dep[from] + lag
-    for r, moves in enumerate(index):
-        for a, b in zip(moves, moves[1:]):
-            edges[a].append((b, duration[a]))
-    for p in graph.precedences:
-        a = index[p.before][p.before_move]
-        edges[a].append((index[p.after][p.after_move], duration[a]))
     stays = graph_stays(graph, speeds, critical)
     if operators <= 0 and stays:
         raise NoPlanFoundError("robots must cross critical segments but there are no operators")

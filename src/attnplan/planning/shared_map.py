@@ -14,9 +14,9 @@ import time
 from collections.abc import Sequence
 
 from ..check import check_collisions, check_plan
-from ..errors import InputError, PlanCheckError
+from ..errors import InfeasibleError, InputError, PlanCheckError
 from ..mapf.fixed import plan_fixed_routes
-from ..mapf.schedule import schedule_graph
+from ..mapf.schedule import order_operators, schedule_graph
 from ..mapf.tpg import policy_breakpoints, temporal_plan_graph
 from ..model import Attention, Plan, Policy, Robot, RouteRequest, Scenario
 from ..scheduling.plans import assign_operators
@@ -29,9 +29,20 @@ DEFAULT_RADIUS = math.sqrt(2) / 4  # a diagonal move beside a stopped robot just
 
 
 def plan_from_discrete(
-    scenario: Scenario, names: Sequence[str], speeds: Sequence[float], paths: Sequence[Sequence[Cell]], *, time_limit: float, solver: str
+    scenario: Scenario,
+    names: Sequence[str],
+    speeds: Sequence[float],
+    paths: Sequence[Sequence[Cell]],
+    *,
+    time_limit: float,
+    solver: str,
+    attended: bool = False,
 ) -> Plan:
-    """Time synchronous discrete paths through their plan graph, with attention; unchecked."""
+    """Time synchronous discrete paths through their plan graph, with attention; unchecked.
+
+    ``attended`` says the paths never have more than p robots needing an operator at a
+    step: the operators' order is then read from the steps (no repair, no deadlock).
+    """
     started = time.monotonic()
     graph = temporal_plan_graph(paths)
     grid = scenario.grid
@@ -40,12 +51,20 @@ def plan_from_discrete(
         length, segments = critical_segments(grid, cells)
         robots.append(Robot(name, length, speed, segments, tuple(cells)))
         critical.append(segments)
-    timed = schedule_graph(graph, speeds, critical, scenario.operators, switch_time=scenario.switch_time, time_limit=time_limit, names=names)
+    if attended:
+        danger = [[bool(grid.is_dangerous(c)) for c in cells] for cells in graph.routes]
+        timed = order_operators(graph, speeds, critical, danger, scenario.operators, switch_time=scenario.switch_time)
+        named = [(o, stay) for o, stay in zip(timed.operators, timed.stays) if stay[2] > stay[1]]
+    else:
+        timed = schedule_graph(
+            graph, speeds, critical, scenario.operators, switch_time=scenario.switch_time, time_limit=time_limit, names=names
+        )
+        stays = [s for s in timed.stays if s[2] > s[1]]
+        # With a switch time each stay keeps its operator that much longer (see schedule_graph).
+        padded = [(r, a, b + scenario.switch_time) for r, a, b in stays]
+        named = list(zip(assign_operators(padded, scenario.operators), stays)) if stays else []
     policies = tuple(Policy(policy_breakpoints(r.path, d, r.speed)) for r, d in zip(robots, timed.departures))
-    stays = [s for s in timed.stays if s[2] > s[1]]
-    # With a switch time each stay keeps its operator that much longer (see schedule_graph).
-    operators = assign_operators([(r, a, b + scenario.switch_time) for r, a, b in stays], scenario.operators) if stays else []
-    attention = tuple(Attention(o, robots[r].name, a, b) for o, (r, a, b) in zip(operators, stays))
+    attention = tuple(Attention(o, robots[r].name, a, b) for o, (r, a, b) in named)
     makespan = max((p.finish_time for p in policies), default=0.0)
     bound = max((shortest_time(scenario, RouteRequest(n, c[0], c[-1], s)) for n, c, s in zip(names, graph.routes, speeds)), default=0.0)
     optimal = makespan <= bound + 1e-9 * max(1.0, bound)
@@ -91,9 +110,13 @@ def plan_shared_map(scenario: Scenario, *, radius: float = DEFAULT_RADIUS, time_
     if len(requests) != len(scenario.robots):
         raise InputError("robots with a fixed trajectory cannot share a map with collision avoidance yet; give them start and goal")
     routes = [route(scenario, r).path for r in requests]
-    paths = plan_fixed_routes(routes, [r.name for r in requests])
+    danger = [[bool(scenario.grid.is_dangerous(c)) for c in cells] for cells in routes]
+    if scenario.operators == 0 and any(len(d) > 1 and any(d) for d in danger):
+        raise InfeasibleError("infeasible: routes cross dangerous cells but there are 0 operators")
+    names = [r.name for r in requests]
+    paths = plan_fixed_routes(routes, names, danger=danger, operators=scenario.operators)
     plan = plan_from_discrete(
-        scenario, [r.name for r in requests], [r.speed for r in requests], paths, time_limit=time_limit, solver="shared-map"
+        scenario, names, [r.speed for r in requests], paths, time_limit=time_limit, solver="shared-map", attended=True
     )
     violations = check_plan(scenario, plan) + check_collisions(list(plan.robots), list(plan.policies), radius)
     if violations:
