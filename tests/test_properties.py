@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from helpers import as_reference, assert_valid
 from hypothesis import HealthCheck, given, settings
@@ -16,6 +17,7 @@ from attnplan.errors import NoPlanFoundError
 from attnplan.model import Problem, Robot, merge_segments
 from attnplan.planning.planner import solve
 from attnplan.scheduling.jobs import job_chains
+from attnplan.scheduling.lattice import lattice_is_exact
 
 SETTINGS = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -90,18 +92,48 @@ def test_every_solver_is_valid_and_ordered(p):
     assert plans["auto"].makespan <= plans["greedy"].makespan + 1e-6
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(problems(max_robots=4, max_segments=2))
-def test_coordination_space_planners_are_valid(p):
-    p = Problem(p.operators, p.robots, 0.0)
-    bound = best_lower_bound(job_chains(p)).value
-    small = math.prod(r.length + 1 for r in p.robots) <= 30_000  # the lattice's point count
-    for name, options in (("rrt", {"samples": 1500}), ("lattice", {"resolution": 1.0})):
-        if name == "lattice" and not small:
-            continue
+def small_integer_problem(rng: np.random.Generator) -> Problem:
+    """1-4 robots of integer length 4..30 with up to 2 integer segments, speeds 1, 0.5 or 2."""
+    robots = []
+    for k in range(int(rng.integers(1, 5))):
+        length = int(rng.integers(4, 31))
+        points = sorted(set(rng.integers(0, length + 1, int(rng.integers(0, 5))).tolist()))
+        if len(points) % 2:
+            points = points[:-1]
+        segments = [(float(points[j]), float(points[j + 1])) for j in range(0, len(points), 2)]
+        robots.append(Robot(f"r{k}", float(length), float(rng.choice([1.0, 1.0, 0.5, 2.0])), merge_segments(segments)))
+    return Problem(int(rng.integers(1, 4)), tuple(robots), 0.0)
+
+
+def test_coordination_space_planners_are_valid():
+    """RRT* is a random planner: it is judged by its success rate over seeds (it solved all
+    of 300 such seeds with 1,500 samples; 38 of 40 leaves room for a change of luck). The
+    lattice is a complete search: on these integer instances it must always find a plan, and
+    with a single speed it must equal the exact optimum."""
+    rrt_solved, lattice_runs, lattice_exact = 0, 0, 0
+    for seed in range(40):
+        p = small_integer_problem(np.random.default_rng([11, seed]))
+        optimum = solve(p, "exact", time_limit=20)
+        assert optimum.status == "optimal"
         try:
-            plan = solve(p, name, **options)
+            rrt = solve(p, "rrt", samples=1500, seed=seed)
         except NoPlanFoundError:
+            pass  # counted below: RRT* may fail on a few seeds, not on many
+        else:
+            rrt_solved += 1
+            assert_valid(p, rrt)
+            assert rrt.makespan >= optimum.makespan - 1e-6
+        # The lattice has one point per unit of arc length per robot; skip only the big ones.
+        if math.prod(r.length + 1 for r in p.robots) > 30_000:
             continue
-        assert_valid(p, plan)
-        assert plan.makespan >= bound - 1e-6
+        lattice = solve(p, "lattice", resolution=1.0, time_limit=math.inf)
+        lattice_runs += 1
+        assert_valid(p, lattice)
+        assert lattice.makespan >= optimum.makespan - 1e-6
+        if lattice_is_exact(p, 1.0):
+            lattice_exact += 1
+            assert lattice.makespan == pytest.approx(optimum.makespan, abs=1e-6)
+    assert rrt_solved >= 38
+    # Seeds 0..39 give 32 lattice-sized instances, 16 of them with a single speed: make sure the
+    # generator still produces enough of both for the checks above to mean something.
+    assert lattice_runs >= 25 and lattice_exact >= 10
