@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from reference import brute_force_makespan
 
 from attnplan.bounds import best_lower_bound, lower_bounds
+from attnplan.coordination import coordination_space, edges_are_free
 from attnplan.errors import NoPlanFoundError
 from attnplan.model import Problem, Robot, merge_segments
 from attnplan.planning.planner import solve
@@ -93,34 +94,42 @@ def test_every_solver_is_valid_and_ordered(p):
 
 
 def small_integer_problem(rng: np.random.Generator) -> Problem:
-    """1-4 robots of integer length 4..30 with up to 2 integer segments, speeds 1, 0.5 or 2."""
+    """1-4 robots of integer length 4..30 with up to 2 integer segments, speeds 1, 0.5 or 2,
+    and fewer operators than robots (else the straight line to the goal is usually free)."""
     robots = []
-    for k in range(int(rng.integers(1, 5))):
+    count = int(rng.integers(1, 5))
+    for k in range(count):
         length = int(rng.integers(4, 31))
-        points = sorted(set(rng.integers(0, length + 1, int(rng.integers(0, 5))).tolist()))
+        points = sorted(set(rng.integers(0, length + 1, int(rng.integers(2, 5))).tolist()))
         if len(points) % 2:
             points = points[:-1]
         segments = [(float(points[j]), float(points[j + 1])) for j in range(0, len(points), 2)]
         robots.append(Robot(f"r{k}", float(length), float(rng.choice([1.0, 1.0, 0.5, 2.0])), merge_segments(segments)))
-    return Problem(int(rng.integers(1, 4)), tuple(robots), 0.0)
+    return Problem(int(rng.integers(1, max(2, count))), tuple(robots), 0.0)
 
 
 def test_coordination_space_planners_are_valid():
-    """RRT* is a random planner: it is judged by its success rate over seeds (it solved all
-    of 300 such seeds with 1,500 samples; 38 of 40 leaves room for a change of luck). The
-    lattice is a complete search: on these integer instances it must always find a plan, and
-    with a single speed it must equal the exact optimum."""
-    rrt_solved, lattice_runs, lattice_exact = 0, 0, 0
+    """RRT* is a random planner: it is judged by its success rate over seeds, on the
+    instances where the straight line to the goal is blocked (elsewhere it starts with a
+    plan). With 1,500 samples it solved 157 of the 159 blocked ones among seeds 0..299; requiring
+    all but 2 of the blocked ones among these 40 leaves room for a change of luck (with 2
+    samples it solves 8 of 19). The lattice is a complete search: on
+    these integer instances it must always find a plan, and with a single speed it must
+    equal the exact optimum."""
+    blocked, rrt_solved, lattice_runs, lattice_exact = 0, 0, 0, 0
     for seed in range(40):
         p = small_integer_problem(np.random.default_rng([11, seed]))
         optimum = solve(p, "exact", time_limit=20)
         assert optimum.status == "optimal"
+        space = coordination_space(p)
+        straight = bool(edges_are_free(space, space.start, space.goal[None])[0])
+        blocked += not straight
         try:
             rrt = solve(p, "rrt", samples=1500, seed=seed)
         except NoPlanFoundError:
-            pass  # counted below: RRT* may fail on a few seeds, not on many
+            assert not straight, f"seed {seed}: RRT* failed with a free straight line to the goal"
         else:
-            rrt_solved += 1
+            rrt_solved += not straight
             assert_valid(p, rrt)
             assert rrt.makespan >= optimum.makespan - 1e-6
         # The lattice has one point per unit of arc length per robot; skip only the big ones.
@@ -133,7 +142,8 @@ def test_coordination_space_planners_are_valid():
         if lattice_is_exact(p, 1.0):
             lattice_exact += 1
             assert lattice.makespan == pytest.approx(optimum.makespan, abs=1e-6)
-    assert rrt_solved >= 38
-    # Seeds 0..39 give 32 lattice-sized instances, 16 of them with a single speed: make sure the
-    # generator still produces enough of both for the checks above to mean something.
-    assert lattice_runs >= 25 and lattice_exact >= 10
+    # Seeds 0..39 give 19 blocked instances, 33 lattice-sized ones and 15 of those with a
+    # single speed: make sure the generator still produces enough of each for the
+    # checks above to mean something.
+    assert blocked >= 15 and lattice_runs >= 25 and lattice_exact >= 10, (blocked, lattice_runs, lattice_exact)
+    assert rrt_solved >= blocked - 2, (rrt_solved, blocked)
