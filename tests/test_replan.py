@@ -10,7 +10,7 @@ import pytest
 from attnplan.check import check_plan
 from attnplan.workspace.astar import shortest_path
 from attnplan.workspace.generate import random_scenario
-from attnplan.workspace.grid import empty_grid, path_length, with_rectangles
+from attnplan.workspace.grid import empty_grid, path_length, step_length, with_rectangles
 from attnplan.workspace.timed_astar import time_augmented_astar
 from attnplan.planning.replan import replan
 from attnplan.workspace.sipp import free_intervals, sipp_path
@@ -60,17 +60,33 @@ def test_sipp_detours_when_waiting_costs_more():
 
 
 def test_sipp_stays_fit_in_the_free_intervals():
+    """Every random scenario has a route (the last free interval never ends), so none may be
+    missing; the route is a legal timed path, no faster than the shortest path, that never
+    waits over danger and fits each of its stays in one free interval. These 30 cross
+    danger in 12 scenarios with 14 stays: require enough of them for the test to mean something."""
     rng = np.random.default_rng(5)
-    for _ in range(20):
+    crossing, stays = 0, 0
+    for _ in range(30):
         scenario = random_scenario(1, 1, rng=rng, width=20, height=20)
-        request = scenario.robots[0]
+        grid, request = scenario.grid, scenario.robots[0]
         busy = sorted(rng.uniform(0, 40, (3, 2)).tolist())
         free = free_intervals([(min(a, b), max(a, b)) for a, b in busy], 1)
-        timed = sipp_path(scenario.grid, request.start, request.goal, free)
-        if timed is None:
-            continue
-        for enter, leave in danger_stays(scenario.grid, timed):
+        assert free[-1][1] == math.inf
+        timed = sipp_path(grid, request.start, request.goal, free)
+        assert timed is not None, (request, free)
+        cells, dep = timed.cells, timed.departures
+        assert cells[0] == request.start and cells[-1] == request.goal and len(dep) == len(cells)
+        assert all(grid.step_allowed(a, b) for a, b in zip(cells, cells[1:]))
+        arrive = [0.0] + [dep[k] + step_length(cells[k], cells[k + 1]) for k in range(len(cells) - 1)]
+        assert all(dep[k] >= arrive[k] - 1e-9 for k in range(len(cells)))  # waits are never negative
+        assert all(dep[k] == pytest.approx(arrive[k], abs=1e-9) for k in range(len(cells)) if grid.is_dangerous(cells[k]))
+        assert timed.arrival >= path_length(shortest_path(grid, request.start, request.goal)) - 1e-9
+        found = danger_stays(grid, timed)
+        crossing += bool(found)
+        stays += len(found)
+        for enter, leave in found:
             assert any(a - 1e-9 <= enter and leave <= b + 1e-9 for a, b in free), (enter, leave, free)
+    assert crossing >= 9 and stays >= 10, (crossing, stays)
 
 
 @pytest.mark.parametrize("seed", range(6))
