@@ -6,13 +6,16 @@ import math
 
 import numpy as np
 import pytest
+from reference import brute_force_makespan
 
 from attnplan.check import check_plan
+from attnplan.planning.planner import solve
+from attnplan.planning.replan import replan
 from attnplan.workspace.astar import shortest_path
 from attnplan.workspace.generate import random_scenario
 from attnplan.workspace.grid import empty_grid, path_length, step_length, with_rectangles
 from attnplan.workspace.timed_astar import time_augmented_astar
-from attnplan.planning.replan import replan
+from attnplan.workspace.routing import shortest_routes
 from attnplan.workspace.sipp import free_intervals, sipp_path
 
 
@@ -89,6 +92,21 @@ def test_sipp_stays_fit_in_the_free_intervals():
     assert crossing >= 9 and stays >= 10, (crossing, stays)
 
 
+def finish_from_policies(plan) -> float:
+    """Independently: the first time every robot is at the end of its path."""
+    return max(next(t for t, x in policy.breakpoints if x >= robot.length - 1e-9) for robot, policy in zip(plan.robots, plan.policies, strict=True))
+
+
+def reference_optimum(plan) -> float:
+    """The brute-force optimum for the plan's own routes (tests/reference.py)."""
+    return brute_force_makespan([(r.length, r.speed, list(r.critical)) for r in plan.robots], plan.operators, plan.switch_time)
+
+
+def route_bound(scenario) -> float:
+    """No route beats the shortest path: the longest shortest-path time bounds every plan."""
+    return max(path_length(shortest_path(scenario.grid, r.start, r.goal)) / r.speed for r in scenario.robots)
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_joint_is_valid_and_never_worse_than_none(seed):
     rng = np.random.default_rng(seed)
@@ -96,11 +114,29 @@ def test_joint_is_valid_and_never_worse_than_none(seed):
     none = replan(scenario, "none", solver="auto", time_limit=5)
     joint = replan(scenario, "joint", solver="auto", time_limit=5)
     assert check_plan(scenario, none) == [] and check_plan(scenario, joint) == []
+    for plan in (none, joint):
+        assert plan.makespan == pytest.approx(finish_from_policies(plan), abs=1e-9)
+        # The scheduler works on millisecond-rounded data: within rounding of the real optimum.
+        assert plan.makespan == pytest.approx(reference_optimum(plan), abs=1e-2)
+        assert plan.makespan >= route_bound(scenario) - 1e-9
     assert joint.makespan <= none.makespan + 1e-9
     assert joint.stats["makespan_without_replanning"] == pytest.approx(none.makespan)
-    saved = joint.stats["time_saved"]
-    assert saved == pytest.approx(none.makespan - joint.makespan, abs=1e-5)
-    assert set(joint.stats["robots"]) == {r.name for r in scenario.robots}
+    assert joint.stats["time_saved"] == pytest.approx(none.makespan - joint.makespan, abs=1e-5)
+    replanned = {r.name: r.path != before.path for r, before in zip(joint.robots, none.robots, strict=True)}
+    assert {name: robot["replanned"] for name, robot in joint.stats["robots"].items()} == replanned
+
+
+def test_joint_saves_time_on_the_seeded_scenarios():
+    """Seeds 0..5 above: joint re-routes and is strictly better on 4 of them (hand-run once);
+    a joint mode that only ever returned the shortest routes would pass the test above."""
+    better = 0
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        scenario = random_scenario(int(rng.integers(2, 5)), 1, rng=rng, width=24, height=24)
+        none = replan(scenario, "none", solver="auto", time_limit=5)
+        joint = replan(scenario, "joint", solver="auto", time_limit=5)
+        better += joint.makespan < none.makespan - 1e-3
+    assert better >= 3
 
 
 @pytest.mark.parametrize("mode", ["paper", "sipp"])
@@ -110,9 +146,20 @@ def test_algorithm4_modes_are_valid_and_keep_only_improvements(mode):
     plan = replan(scenario, mode, solver="auto", time_limit=8, samples=3000)
     assert check_plan(scenario, plan) == []
     assert plan.stats["replan"] == mode
-    assert plan.makespan <= plan.stats["makespan_without_replanning"] + 1e-9
+    assert plan.makespan == pytest.approx(finish_from_policies(plan), abs=1e-9)
+    assert plan.makespan >= reference_optimum(plan) - 1e-6
+    assert plan.makespan >= route_bound(scenario) - 1e-9
+    # Without re-planning, independently: the judge (RRT* for paper, the scheduler for sipp)
+    # on the shortest routes.
+    shortest = shortest_routes(scenario)
     if mode == "paper":
         assert plan.solver == "rrt"
+        before = solve(shortest, "rrt", time_limit=math.inf, seed=0, samples=3000)
+    else:
+        before = solve(shortest, "auto", time_limit=8)
+        assert before.makespan == pytest.approx(reference_optimum(before), abs=1e-2)
+    assert plan.stats["makespan_without_replanning"] == pytest.approx(before.makespan, abs=1e-6)
+    assert plan.makespan <= before.makespan + 1e-9
 
 
 def test_time_augmented_astar_avoids_danger_only_when_unsupervised():
