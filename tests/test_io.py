@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
+from pathlib import Path
 
 import pytest
 
 from attnplan.cli import main
+from attnplan.check import check_plan
 from attnplan.io import load_plan, load_problem, plan_to_data, write_plan
+from attnplan.model import Attention, Plan, Policy, Problem, Robot
 from attnplan.planning.planner import solve
+
+CORRIDOR_PLAN = Path(__file__).parent / "data" / "corridor.plan.json"
 
 GOOD = """\
 operators: 2
@@ -44,11 +50,69 @@ def test_json_problem_by_extension(tmp_path):
 
 
 def test_plan_round_trip(tmp_path):
+    """Every field of the loaded plan equals the solver's, compared field by field."""
     problem = load_problem(write(tmp_path, GOOD))
     plan = solve(problem, "greedy")
     write_plan(plan, tmp_path / "plan.json")
     again = load_plan(tmp_path / "plan.json")
-    assert plan_to_data(again) == plan_to_data(plan)
+    for field in dataclasses.fields(Plan):
+        assert getattr(again, field.name) == getattr(plan, field.name), field.name
+    assert again.robots[0].critical == ((10.0, 20.0), (40.0, 48.0))  # GOOD's segments, merged
+    assert again.policies[0].breakpoints[-1][1] == 60.0 and again.policies[1].breakpoints[-1][1] == 30.0
+
+
+# A plan written by hand: r1 takes the operator over [2, 4] (at t 2..4), then r2 over its
+# segment [1, 3] at speed 2 after waiting 3.5 s at arc length 1 (t 4..5).
+HAND_PLAN = Plan(
+    operators=1,
+    switch_time=0.0,
+    robots=(Robot("r1", 10.0, 1.0, ((2.0, 4.0),)), Robot("r2", 6.0, 2.0, ((1.0, 3.0),), ((0, 0), (1, 0), (2, 0), (3, 0), (4, 0), (5, 0), (6, 0)))),
+    policies=(
+        Policy(((0.0, 0.0), (2.0, 2.0), (4.0, 4.0), (10.0, 10.0))),
+        Policy(((0.0, 0.0), (0.5, 1.0), (4.0, 1.0), (5.0, 3.0), (6.5, 6.0))),
+    ),
+    attention=(Attention(0, "r1", 2.0, 4.0), Attention(0, "r2", 4.0, 5.0)),
+    makespan=10.0,
+    lower_bound=10.0,
+    status="optimal",
+    solver="greedy",
+    stats={"passes": 1, "rule": "most-work-remaining", "nested": {"a": [1, 2.5]}},
+)
+HAND_DATA = {
+    "format": "attnplan.plan/1",
+    "operators": 1,
+    "switch_time": 0.0,
+    "makespan": 10.0,
+    "lower_bound": 10.0,
+    "status": "optimal",
+    "solver": "greedy",
+    "stats": {"passes": 1, "rule": "most-work-remaining", "nested": {"a": [1, 2.5]}},
+    "robots": [
+        {"name": "r1", "length": 10.0, "speed": 1.0, "critical": [[2.0, 4.0]], "policy": [[0.0, 0.0], [2.0, 2.0], [4.0, 4.0], [10.0, 10.0]]},
+        {
+            "name": "r2", "length": 6.0, "speed": 2.0, "critical": [[1.0, 3.0]],
+            "path": [[0, 0], [1, 0], [2, 0], [3, 0], [4, 0], [5, 0], [6, 0]],
+            "policy": [[0.0, 0.0], [0.5, 1.0], [4.0, 1.0], [5.0, 3.0], [6.5, 6.0]],
+        },
+    ],
+    "attention": [{"operator": 0, "robot": "r1", "start": 2.0, "end": 4.0}, {"operator": 0, "robot": "r2", "start": 4.0, "end": 5.0}],
+}
+
+
+def test_plan_file_is_the_hand_written_format(tmp_path):
+    write_plan(HAND_PLAN, tmp_path / "plan.json")
+    assert json.loads((tmp_path / "plan.json").read_text()) == HAND_DATA
+    (tmp_path / "hand.json").write_text(json.dumps(HAND_DATA))
+    assert load_plan(tmp_path / "hand.json") == HAND_PLAN
+    assert check_plan(Problem(1, HAND_PLAN.robots), HAND_PLAN) == []  # the hand-written plan is itself valid
+
+
+def test_stored_plan_survives_load_and_write(tmp_path):
+    """A plan file from the repository (workspace paths, nested stats, a plan in its stats)
+    comes back byte for byte as the same JSON data."""
+    stored = json.loads(CORRIDOR_PLAN.read_text())
+    write_plan(load_plan(CORRIDOR_PLAN), tmp_path / "again.json")
+    assert json.loads((tmp_path / "again.json").read_text()) == stored
 
 
 def test_crlf_and_bom_are_accepted(tmp_path):
