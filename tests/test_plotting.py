@@ -4,6 +4,7 @@ cleanly, and the viewer works in headless Chromium."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import xml.etree.ElementTree as ET
@@ -15,13 +16,7 @@ from PIL import Image
 
 from attnplan.cli import main
 from attnplan.io import load_plan, load_problem, load_tree
-from attnplan.plotting.animation import FRAMES, animation_size
-from attnplan.plotting.figures import (
-    Scene,
-    applicable_views,
-    figure_size,
-    render_figure,
-)
+from attnplan.plotting.figures import Scene, applicable_views, render_figure
 from attnplan.plotting.html import save_html, viewer_data
 from attnplan.plotting.motion import positions, state_intervals, waits
 from attnplan.plotting.style import robot_color
@@ -31,6 +26,37 @@ DATA = Path(__file__).parent / "data"
 FIGURE4_PLAN = DATA / "figure4.plan.json"
 CORRIDOR_PLAN = DATA / "corridor.plan.json"
 CORRIDOR = ROOT / "examples" / "corridor.yaml"
+
+# Written out by hand from the figure code's constants, not computed by it: every view is
+# 11 in wide at 100 dpi (1100 px); a timeline is 1.2 + 0.32 in per operator and robot (2.48 in
+# for figure4's and corridor's 1 operator and 3 robots); a 3-robot space view 7 in, a 2-robot
+# one 6 in, the map 7 in, before/after 10.5 in, the tree 6.5 in, compare two timelines + 0.4 in.
+# GIF frames are 11 x 5.5 in at 80 dpi; there are 60 of them.
+GIF_SIZE, GIF_FRAMES = (880, 440), 60
+# The first colours of the robot palette (Tableau 10) and the supervised colour.
+BLUE, ORANGE, RED, TEAL = (0x4E, 0x79, 0xA7), (0xF2, 0x8E, 0x2B), (0xE1, 0x57, 0x59), (0x76, 0xB7, 0xB2)
+SUPERVISED, MOVING = (0xD6, 0x27, 0x28), (0x9E, 0xCA, 0xE1)
+
+
+def pixel_count(image: Image.Image, rgb: tuple[int, int, int]) -> int:
+    """How many pixels of the image have exactly this colour."""
+    return int((np.asarray(image.convert("RGB")) == rgb).all(axis=-1).sum())
+
+
+def bar_lengths(image: Image.Image, rgb: tuple[int, int, int]) -> list[int]:
+    """Top to bottom, the longest horizontal run of this colour in each band of rows that has
+    it: the pixel length of each horizontal bar (a legend patch is a shorter run)."""
+    mask = (np.asarray(image.convert("RGB")) == rgb).all(axis=-1)
+    bars, current = [], 0
+    for row in mask:
+        edges = np.flatnonzero(np.diff(np.concatenate(([0], row.astype(np.int8), [0]))))
+        longest = int((edges[1::2] - edges[::2]).max()) if len(edges) else 0
+        if longest > 1:
+            current = max(current, longest)
+        elif current:
+            bars.append(current)
+            current = 0
+    return bars + ([current] if current else [])
 
 
 def corridor_scene() -> Scene:
@@ -70,11 +96,11 @@ def test_states_cover_each_robot_until_it_finishes():
 
 # --- static figures -------------------------------------------------------------------------
 
-@pytest.mark.parametrize("plan_file, problem, views", [
-    (FIGURE4_PLAN, None, ["space", "timeline"]),
-    (CORRIDOR_PLAN, CORRIDOR, ["workspace", "space", "replan", "timeline"]),
+@pytest.mark.parametrize("plan_file, problem, views, size", [
+    (FIGURE4_PLAN, None, ["space", "timeline"], (1100, 948)),  # 7 + 2.48 in
+    (CORRIDOR_PLAN, CORRIDOR, ["workspace", "space", "replan", "timeline"], (1100, 2698)),  # 7 + 7 + 10.5 + 2.48 in
 ])
-def test_show_png_has_every_view_and_the_expected_size(tmp_path, plan_file, problem, views):
+def test_show_png_has_every_view_and_the_expected_size(tmp_path, plan_file, problem, views, size):
     out = tmp_path / "plan.png"
     argv = ["show", str(plan_file), "-o", str(out), "-q"] + (["--problem", str(problem)] if problem else [])
     assert main(argv) == 0
@@ -82,7 +108,11 @@ def test_show_png_has_every_view_and_the_expected_size(tmp_path, plan_file, prob
     assert applicable_views(scene) == views
     with Image.open(out) as image:
         assert image.format == "PNG"
-        assert image.size == figure_size(scene, views)
+        assert image.size == size
+        # Each of the three robots is drawn in its colour (bars, paths), a fourth colour nowhere.
+        for colour in (BLUE, ORANGE, RED, SUPERVISED):
+            assert pixel_count(image, colour) > 1000, colour
+        assert pixel_count(image, TEAL) == 0
 
 
 def test_show_svg_is_svg_with_labelled_axes(tmp_path):
@@ -164,7 +194,7 @@ def test_tree_view_draws_the_saved_tree(tmp_path):
     segments = [c for c in ax.collections if c.__class__.__name__ == "Line3DCollection"]
     assert len(segments) == 1 and len(segments[0].get_segments()) == int((tree.parents >= 0).sum())
     with Image.open(out) as image:
-        assert image.size == figure_size(scene, ["tree"])
+        assert image.size == (1100, 650)  # 6.5 in
 
 
 # --- animation ------------------------------------------------------------------------------
@@ -174,10 +204,10 @@ def test_gif_has_every_frame_at_the_expected_size(tmp_path):
     assert main(["show", str(CORRIDOR_PLAN), "--problem", str(CORRIDOR), "-o", str(out), "-q"]) == 0
     with Image.open(out) as image:
         assert image.format == "GIF"
-        assert image.size == animation_size()
-        assert image.n_frames == FRAMES
+        assert image.size == GIF_SIZE
+        assert image.n_frames == GIF_FRAMES
         first = np.asarray(image.convert("RGB")).copy()
-        image.seek(FRAMES // 2)
+        image.seek(GIF_FRAMES // 2)
         middle = np.asarray(image.convert("RGB"))
     assert (first != middle).any()  # the robots moved
 
@@ -289,7 +319,7 @@ def test_compare_view_draws_both_plans_on_one_time_axis(tmp_path):
     out = tmp_path / "compare.png"
     assert main(["show", str(FIGURE4_PLAN), "--compare", str(other), "--what", "compare", "-o", str(out), "-q"]) == 0
     with Image.open(out) as image:
-        assert image.size == figure_size(scene, ["compare"])
+        assert image.size == (1100, 536)  # two timelines of 2.48 in + 0.4 in
 
 
 def test_compare_needs_the_same_robots(tmp_path, capsys):
@@ -302,18 +332,50 @@ def test_compare_needs_the_same_robots(tmp_path, capsys):
     assert not (tmp_path / "x.png").exists()
 
 
-@pytest.mark.parametrize("text, views", [
-    ("operators: 1\nrobots:\n  - {name: a, length: 10}\n", ["timeline"]),
-    ("operators: 0\nrobots:\n  - {name: a, length: 10}\n  - {name: b, length: 4}\n", ["space", "timeline"]),
+@pytest.mark.parametrize("text, views, height", [
+    ("operators: 1\nrobots:\n  - {name: a, length: 10}\n", ["timeline"], 1.84),  # 1.2 + 0.32 * 2
+    ("operators: 0\nrobots:\n  - {name: a, length: 10}\n  - {name: b, length: 4}\n", ["space", "timeline"], 7.84),  # + 6
 ])
-def test_small_plans_draw_in_every_format(tmp_path, text, views):
+def test_small_plans_draw_in_every_format(tmp_path, text, views, height):
     problem, plan = tmp_path / "p.yaml", tmp_path / "p.plan.json"
     problem.write_text(text)
     assert main(["solve", str(problem), "-o", str(plan), "-q"]) == 0
     assert applicable_views(Scene(load_plan(plan))) == views
-    for kind in ("png", "gif", "html"):
+    names = ["a", "b"][: text.count("name:")]
+    for kind in ("png", "svg", "pdf", "gif", "html"):
         assert main(["show", str(plan), "-o", str(tmp_path / f"p.{kind}"), "-q"]) == 0
-        assert (tmp_path / f"p.{kind}").stat().st_size > 0
+    with Image.open(tmp_path / "p.png") as image:
+        assert image.format == "PNG" and image.size == (1100, round(100 * height))
+        for colour in (BLUE, ORANGE)[: len(names)]:
+            assert pixel_count(image, colour) > 20, colour  # the robot's tab on its row
+        assert pixel_count(image, (BLUE, ORANGE, RED)[len(names)]) == 0
+        assert max(bar_lengths(image, SUPERVISED)) < 50  # the legend's patch, no bar
+        # One moving bar per robot over its travel time: b's (4 s) is 0.4 of a's (10 s).
+        bars = [b for b in bar_lengths(image, MOVING) if b > 100]
+        assert len(bars) == len(names) and bars[0] > 800
+        if len(names) == 2:
+            assert bars[1] / bars[0] == pytest.approx(0.4, abs=0.02)
+    root = ET.parse(tmp_path / "p.svg").getroot()
+    assert root.tag == "{http://www.w3.org/2000/svg}svg"
+    assert (root.get("width"), root.get("height")) == ("792pt", f"{72 * height:g}pt")  # 72 pt per inch
+    assert sum(1 for e in root.iter() if e.tag.endswith("}path")) > 10
+    raw = (tmp_path / "p.pdf").read_bytes()
+    assert raw.startswith(b"%PDF") and len(re.findall(rb"/Type\s*/Page[^s]", raw)) == len(views)
+    with Image.open(tmp_path / "p.gif") as image:
+        assert image.format == "GIF" and image.size == GIF_SIZE and image.n_frames == GIF_FRAMES
+        first = np.asarray(image.convert("RGB")).copy()
+        image.seek(GIF_FRAMES - 1)
+        assert (np.asarray(image.convert("RGB")) != first).any()  # the robots moved
+    page = (tmp_path / "p.html").read_text()
+    data = json.loads(re.search(r'<script type="application/json" id="plan-data">(.*?)</script>', page, re.S).group(1))
+    assert data["names"] == names and len(data["times"]) == 401
+    # Along its lane robot a is at x = t (speed 1, length 10) and b at min(t, 4).
+    times = np.array(data["times"])
+    assert times[-1] == 10.0
+    assert data["x"][0] == pytest.approx(times.tolist(), abs=1e-4)
+    if len(names) == 2:
+        assert data["x"][1] == pytest.approx(np.minimum(times, 4.0).tolist(), abs=1e-4)
+    assert all(len(set(row)) == 1 for row in data["y"]) and len({row[0] for row in data["y"]}) == len(names)
 
 
 def test_large_plans_draw_their_first_robots(tmp_path, capsys):
@@ -326,10 +388,8 @@ def test_large_plans_draw_their_first_robots(tmp_path, capsys):
     assert main(["solve", str(problem), "--solver", "greedy", "-o", str(plan), "-q"]) == 0
     assert main(["show", str(plan), "--what", "timeline", "-o", str(out)]) == 0
     assert f"drawing the first {MAX_ROBOTS} of {MAX_ROBOTS + 20} robots" in capsys.readouterr().err
-    from attnplan.plotting.figures import limit_robots
-
     with Image.open(out) as image:
-        assert image.size == figure_size(Scene(limit_robots(load_plan(plan))), ["timeline"])
+        assert image.size == (1100, 2168)  # 1.2 + 0.32 * (4 operators + 60 robots) in
 
 
 def test_two_robot_space_draws_one_obstacle_per_pair_of_segments(tmp_path):
@@ -369,4 +429,4 @@ def test_planned_vs_realised_figure_from_a_noisy_run(tmp_path):
     assert top.get_title().startswith("planned (exact)") and bottom.get_title().startswith("realised")
     assert top.get_xlim()[1] >= realised.makespan  # both on the longer of the two time axes
     with Image.open(out) as image:
-        assert image.size == figure_size(scene, ["compare"])
+        assert image.size == (1100, 536)  # two timelines of 2.48 in + 0.4 in
