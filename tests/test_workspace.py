@@ -120,8 +120,18 @@ def test_real_swamp_map():
     assert grid.dangerous.sum() == 71672 + 3497  # S and W cells
     free = np.argwhere(~grid.blocked)
     rng = np.random.default_rng(0)
+    lengths = []
     for _ in range(5):
         (ay, ax), (by, bx) = free[rng.choice(len(free), 2, replace=False)]
-        path = shortest_path(grid, (int(ax), int(ay)), (int(bx), int(by)))
-        if path is not None:
-            assert all(grid.step_allowed(a, b) for a, b in zip(path, path[1:]))
+        start, goal = (int(ax), int(ay)), (int(bx), int(by))
+        path = shortest_path(grid, start, goal)
+        # The five pairs this seed draws are all connected (seen once; a None here is a change).
+        assert path is not None, (start, goal)
+        assert path[0] == start and path[-1] == goal
+        assert all(grid.step_allowed(a, b) for a, b in zip(path, path[1:]))
+        dx, dy = abs(goal[0] - start[0]), abs(goal[1] - start[1])
+        assert path_length(path) >= max(dx, dy) + (math.sqrt(2) - 1) * min(dx, dy) - 1e-9  # octile distance
+        lengths.append((path_length(path), start, goal))
+    # The reference Dijkstra (it stops at the goal) on the two shortest: the others take seconds.
+    for length, start, goal in sorted(lengths)[:2]:
+        assert length == pytest.approx(dijkstra_length(grid, start, goal))
