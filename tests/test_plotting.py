@@ -5,6 +5,7 @@ cleanly, and the viewer works in headless Chromium."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import xml.etree.ElementTree as ET
@@ -59,11 +60,40 @@ def bar_lengths(image: Image.Image, rgb: tuple[int, int, int]) -> list[int]:
     return bars + ([current] if current else [])
 
 
+def expected_position(plan, i: int, t: float) -> tuple[float, float]:
+    """Independently of motion.py: the arc length at ``t`` from the policy's pieces, then the
+    point that far along the robot's path, walked cell to cell (or along lane i at height i)."""
+    points = plan.policies[i].breakpoints
+    arc = points[0][1] if t <= points[0][0] else points[-1][1]
+    for (t0, x0), (t1, x1) in zip(points, points[1:]):
+        if t0 <= t <= t1 and t1 > t0:
+            arc = x0 + (x1 - x0) * (t - t0) / (t1 - t0)
+            break
+    path = plan.robots[i].path
+    if path is None:
+        return arc, float(i)
+    for a, b in zip(path, path[1:]):
+        step = math.dist(a, b)
+        if arc <= step:
+            return a[0] + (b[0] - a[0]) * arc / step, a[1] + (b[1] - a[1]) * arc / step
+        arc -= step
+    return float(path[-1][0]), float(path[-1][1])
+
+
 def corridor_scene() -> Scene:
     return Scene(load_plan(CORRIDOR_PLAN), load_problem(CORRIDOR).grid)
 
 
 # --- motion: the numbers every view draws ---------------------------------------------------
+
+@pytest.mark.parametrize("plan_file", [CORRIDOR_PLAN, FIGURE4_PLAN])
+def test_positions_agree_with_an_independent_walk(plan_file):
+    plan = load_plan(plan_file)
+    times = np.linspace(-1.0, plan.makespan + 1.0, 97)
+    at = positions(plan, times)
+    for i in range(len(plan.robots)):
+        assert at[i].tolist() == [pytest.approx(expected_position(plan, i, t), abs=1e-6) for t in times]
+
 
 def test_positions_follow_the_policy_along_the_path():
     plan = load_plan(CORRIDOR_PLAN)
@@ -297,10 +327,12 @@ def test_html_viewer_in_headless_chromium(tmp_path, browser, plan_file, problem)
     plan = load_plan(plan_file)
     t = plan.makespan * 15 / 400  # 15 steps of the slider's 400
     assert float(re.search(r"t = ([0-9.]+) s", clock).group(1)) == pytest.approx(t, abs=0.006)
-    expected = positions(plan, np.array([0.0, t]))
-    assert start[0] == pytest.approx(list(expected[:, 0, 0]), abs=1e-3)
-    assert moved[0] == pytest.approx(list(expected[:, 1, 0]), abs=1e-3)
-    assert moved[1] == pytest.approx(list(expected[:, 1, 1]), abs=1e-3)
+    at_start = [expected_position(plan, i, 0.0) for i in range(len(plan.robots))]
+    at_t = [expected_position(plan, i, t) for i in range(len(plan.robots))]
+    assert start[0] == pytest.approx([x for x, _ in at_start], abs=1e-3)
+    assert start[1] == pytest.approx([y for _, y in at_start], abs=1e-3)
+    assert moved[0] == pytest.approx([x for x, _ in at_t], abs=1e-3)
+    assert moved[1] == pytest.approx([y for _, y in at_t], abs=1e-3)
     assert moved != start
     assert cursor == pytest.approx(t, abs=1e-3)
     with Image.open(shot) as image:
