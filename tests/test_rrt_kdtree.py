@@ -60,7 +60,6 @@ def brute_distances(points: np.ndarray, query: np.ndarray, speeds: np.ndarray, m
 
 def check_structure(tree: KdTree, points: np.ndarray) -> None:
     """Every node hangs in the tree once, left below its parent's split, right at or above it."""
-    seen = []
 
     def subtree(k: int) -> list[int]:
         members = []
@@ -71,8 +70,7 @@ def check_structure(tree: KdTree, points: np.ndarray) -> None:
             todo += [c for c in (tree.left[j], tree.right[j]) if c >= 0]
         return members
 
-    seen = subtree(0)
-    assert sorted(seen) == list(range(len(points)))
+    assert sorted(subtree(0)) == list(range(len(points)))
     m = points.shape[1]
     for k in range(len(points)):
         d, split = tree.dim[k], points[k, tree.dim[k]]

@@ -126,7 +126,10 @@ def test_greedy_handles_100000_robots():
     p = Problem(2000, robots)
     plan = solve(p, "greedy", passes=1)
     assert plan.makespan >= plan.lower_bound > 0
-    assert len(plan.attention) == sum(len(r.critical) for r in robots)
+    assert plan.makespan >= 56.0  # the longest robot, 50 + 6, at speed 1
+    assert len(plan.attention) == 2 * 75_000  # every robot but each fourth has two segments
+    # Each stay is supervised exactly as long as its segment takes: 4 s, then 1 + i % 3 s.
+    assert sum(a.end - a.start for a in plan.attention) == pytest.approx(sum(4 + 1 + i % 3 for i in range(100_000) if i % 4))
 
 
 def test_bound_rounds_up_to_the_time_quantum():
