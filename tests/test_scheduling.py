@@ -154,12 +154,9 @@ def test_justify_never_worsens_a_dispatch():
         assert_valid(p, plan)
 
 
-@pytest.mark.xfail(strict=True, raises=IndexError, reason=(
-    "src bug: exact's greedy warm start already meets the redundant lower bound (9), so the "
-    "model's makespan domain is [9, 9]; CP-SAT 9.15's presolve then raises IndexError "
-    "'absl::btree_map::at' out of solve_exact (attnplan solve --solver exact: traceback, exit 1). "
-    "Found by test_every_solver_is_valid_and_ordered."))
 def test_exact_survives_a_warm_start_that_meets_the_bound():
+    """CP-SAT 9.15's presolve raised IndexError on a model whose makespan domain is fixed
+    (the greedy warm start already meets the bound); the solver now skips CP-SAT then."""
     # Four robots, each critical on [0, 1] and [2, 3] of a 4-long lane, one operator: the
     # eight 1 s stays run back to back (robot i's second stay fits 1 s after its first) and
     # the last robot drives 1 s more: 9, which is also the load bound 8 + 1.

@@ -209,18 +209,23 @@ def solve_exact(
         hint = greedy_schedule(chains, time_limit=min(2.0, time_limit / 5), seed=seed, target=int_bound_value).best
     horizon = int(hint.makespan) if hint else int(sum(chains.travel_time(i) for i in range(chains.robot_count)) + chains.switch_time * chains.job_count)
 
-    # Model, solve.
-    built = build_model(chains, horizon=horizon, lower_bound=int_bound_value, hint=hint)
-    solver = cp_model.CpSolver()
-    solver.parameters.max_time_in_seconds = max(0.01, time_limit - (time.monotonic() - started))
-    solver.parameters.num_workers = workers
-    solver.parameters.random_seed = seed
-    reporter = _Reporter(scaled, started, progress, real_bound.value) if progress else None
-    if reporter is not None:
-        solver.best_bound_callback = reporter.on_bound
-    status = solver.solve(built.model, reporter)
-    status_name = solver.status_name(status)
-    logger.debug("CP-SAT %s in %.3f s", status_name, solver.wall_time)
+    # Model, solve; unless the warm start already meets the bound (then it is optimal on
+    # the integer data, and CP-SAT 9.15 crashes on the model whose makespan is fixed).
+    solved = hint is not None and redundant_bound and hint.makespan <= int_bound_value
+    if solved:
+        status, status_name = cp_model.UNKNOWN, "not run: the warm start meets the bound"
+    else:
+        built = build_model(chains, horizon=horizon, lower_bound=int_bound_value, hint=hint)
+        solver = cp_model.CpSolver()
+        solver.parameters.max_time_in_seconds = max(0.01, time_limit - (time.monotonic() - started))
+        solver.parameters.num_workers = workers
+        solver.parameters.random_seed = seed
+        reporter = _Reporter(scaled, started, progress, real_bound.value) if progress else None
+        if reporter is not None:
+            solver.best_bound_callback = reporter.on_bound
+        status = solver.solve(built.model, reporter)
+        status_name = solver.status_name(status)
+        logger.debug("CP-SAT %s in %.3f s", status_name, solver.wall_time)
 
     # Read the plan back.
     found = status in (cp_model.OPTIMAL, cp_model.FEASIBLE)
@@ -258,7 +263,7 @@ def solve_exact(
             "cp_sat_status": status_name,
             "scale": scaled.scale,
             "rounding_dilation": scaled.dilation,
-            "bound": "cp-sat" if scaled.real_bound(proven) >= real_bound.value else real_bound.name,
+            "bound": "cp-sat" if not solved and scaled.real_bound(proven) >= real_bound.value else real_bound.name,
             "warm_start": warm_start,
             "redundant_bound": redundant_bound,
         },
