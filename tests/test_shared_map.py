@@ -70,3 +70,25 @@ def test_one_operator_with_a_switch_time_is_ordered_along_the_steps(switch_time)
         assert check_plan(scenario, plan) == [], [str(v) for v in check_plan(scenario, plan)][:3]
         assert check_collisions(list(plan.robots), list(plan.policies), DEFAULT_RADIUS) == []
     assert planned >= 7
+
+
+def test_a_discrete_solution_is_attended_reordered_or_repaired():
+    """A discrete solution planned without the operators (here: fixed routes, no operator
+    limit) is still turned into a valid plan: its routes re-timed with the operators."""
+    from attnplan.mapf.fixed import plan_fixed_routes
+    from attnplan.workspace.routing import route
+
+    planned = 0
+    for seed in range(8):
+        scenario = random_scenario(8, 1, rng=np.random.default_rng(seed), width=20, height=20)
+        routes = [route(scenario, r).path for r in scenario.robots]
+        try:
+            discrete = plan_fixed_routes(routes, [r.name for r in scenario.robots])
+        except InfeasibleError:
+            continue
+        plan = plan_shared_map(scenario, discrete=discrete)
+        planned += 1
+        assert check_plan(scenario, plan) == []
+        assert check_collisions(list(plan.robots), list(plan.policies), DEFAULT_RADIUS) == []
+        assert [r.path for r in plan.robots] == [tuple(map(tuple, r)) for r in routes]
+    assert planned >= 5

@@ -94,8 +94,20 @@ def shortest_time(scenario: Scenario, request: RouteRequest) -> float:
     return critical_segments(scenario.grid, path)[0] / request.speed
 
 
-def plan_shared_map(scenario: Scenario, *, radius: float = DEFAULT_RADIUS, time_limit: float = 30.0) -> Plan:
-    """Shortest routes, kept apart and attended: a checked, collision-free plan.
+def plan_shared_map(
+    scenario: Scenario,
+    *,
+    discrete: Sequence[Sequence[Cell]] | None = None,
+    radius: float = DEFAULT_RADIUS,
+    time_limit: float = 30.0,
+) -> Plan:
+    """A checked, collision-free, attended plan for robots sharing a map.
+
+    Without ``discrete`` the robots keep their shortest routes. With a discrete solution
+    (synchronous paths, e.g. from a MAPF solver, in the order of ``scenario.robots``): its
+    own steps give the operators' order when they never need more than p at once; else
+    its routes are re-timed with the operators in mind; if even that fails, the graph is
+    timed by repair.
 
     Raises
     ------
@@ -103,24 +115,39 @@ def plan_shared_map(scenario: Scenario, *, radius: float = DEFAULT_RADIUS, time_
         When the scenario has fixed-trajectory robots (not supported on a shared map yet).
     InfeasibleError
         When the routes cannot be timed without two robots meeting (the pair is named).
+    NoPlanFoundError
+        When the operators cannot be ordered (the robots are named).
     PlanCheckError
         When the checker or the collision test rejects the plan (a bug).
     """
     requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
     if len(requests) != len(scenario.robots):
         raise InputError("robots with a fixed trajectory cannot share a map with collision avoidance yet; give them start and goal")
-    routes = [route(scenario, r).path for r in requests]
+    names, speeds = [r.name for r in requests], [r.speed for r in requests]
+    if discrete is None:
+        routes = [route(scenario, r).path for r in requests]
+    else:
+        routes = [[tuple(c) for k, c in enumerate(p) if k == 0 or tuple(c) != tuple(p[k - 1])] for p in discrete]
     danger = [[bool(scenario.grid.is_dangerous(c)) for c in cells] for cells in routes]
     if scenario.operators == 0 and any(len(d) > 1 and any(d) for d in danger):
         raise InfeasibleError("infeasible: routes cross dangerous cells but there are 0 operators")
-    names = [r.name for r in requests]
-    paths = plan_fixed_routes(routes, names, danger=danger, operators=scenario.operators)
-    plan = plan_from_discrete(
-        scenario, names, [r.speed for r in requests], paths, time_limit=time_limit, solver="shared-map", attended=True
-    )
+    options = {"time_limit": time_limit, "solver": "shared-map"}
+    plan = None
+    if discrete is not None:
+        try:
+            plan = plan_from_discrete(scenario, names, speeds, discrete, attended=True, **options)
+        except ValueError:  # more than p need an operator at some step: re-time the routes
+            plan = None
+    if plan is None:
+        try:
+            paths = plan_fixed_routes(routes, names, danger=danger, operators=scenario.operators)
+            plan = plan_from_discrete(scenario, names, speeds, paths, attended=True, **options)
+        except InfeasibleError:
+            if discrete is None:
+                raise
+            plan = plan_from_discrete(scenario, names, speeds, discrete, **options)
     violations = check_plan(scenario, plan) + check_collisions(list(plan.robots), list(plan.policies), radius)
     if violations:
         listing = "; ".join(str(v) for v in violations[:5])
         raise PlanCheckError(f"internal error: a shared-map plan fails the checker ({listing}); please report this bug")
     return plan
-
