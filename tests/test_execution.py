@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 
@@ -282,9 +283,12 @@ def test_a_robot_stuck_without_reports_triggers_a_replan(controllers):
     assert all(h.time < run.execution.finished["b"] for h in history) and run.execution.replans <= 4
 
 
+_report_seq = itertools.count(1)  # reports must be fresh: every one a new seq
+
+
 def _state(controller: Controller, name: str, waypoint: int, *, sensor: str = "intersection") -> dict:
     pending = controller.tracks[name].pending
-    return {"type": "state", "seq": 1, "robot": name, "ack": None if pending is None else pending["seq"], "waypoint": waypoint,
+    return {"type": "state", "seq": next(_report_seq), "robot": name, "ack": None if pending is None else pending["seq"], "waypoint": waypoint,
             "heading": 0, "sensor": sensor, "busy": False}
 
 

@@ -2,8 +2,9 @@
 
 The controller never moves a robot into a critical segment without an operator: before the
 step that enters a segment it asks the :class:`~attnplan.execution.arbiter.AttentionArbiter`,
-and it releases the operator only once the robot has reported the waypoint where the segment
-ends. A robot that reaches a segment boundary earlier than planned waits there until the
+and it releases the operator only once a fresh report of the robot (a ``seq`` above every
+earlier one of this connection) puts it at or beyond the waypoint where the segment ends: a
+replayed or delayed report from inside or before the segment never frees an operator. A robot that reaches a segment boundary earlier than planned waits there until the
 planned entry time (so the plan's order is kept when everybody is on time), and then until
 an operator is granted.
 
@@ -137,6 +138,7 @@ class _Track:
     waiting_since: float | None = None
     waiting_total: float = 0.0
     told_wait: bool = False
+    last_seq: int | None = None  # the robot's last report: older ones are stale (replays, reordering)
     finished_at: float | None = None
     failure: RobotFailure | None = None
     # The plan this robot follows now: policy shifted to start at (time, arc length).
@@ -222,6 +224,7 @@ class Controller:
         track = self.tracks[name]
         track.connected, track.lost_since = True, None
         track.pending, track.query_seq, track.told_wait = None, None, False
+        track.last_seq = None  # an authenticated (re)connection: the robot's numbering restarts
         track.progress_at = now
         return []
 
@@ -242,6 +245,10 @@ class Controller:
         if self.done:
             return out
         track = self.tracks[name]
+        if track.last_seq is not None and state["seq"] <= track.last_seq:
+            logger.warning("dropped a stale state of %s: seq %d is not above %d (replayed or reordered)", name, state["seq"], track.last_seq)
+            return out
+        track.last_seq = state["seq"]
         if track.active:
             self._on_state(track, state, now, out)
         self._settle(now, out)
@@ -330,6 +337,10 @@ class Controller:
 
     def _on_state(self, track: _Track, state: dict[str, Any], now: float, out: Outgoing) -> None:
         k = state["waypoint"]
+        if k < track.waypoint:
+            # Robots only move forward along their routes: an earlier waypoint is an old report.
+            logger.warning("ignored a state of %s at waypoint %d: it was already at %d", track.robot.name, k, track.waypoint)
+            return
         if k != track.waypoint:
             track.waypoint = k
             track.progress_at = now
@@ -343,7 +354,7 @@ class Controller:
             self._fail(track, now, "lost the line (line sensors read unknown)", out)
             return
         grant = self.arbiter.grants.get(track.robot.name)
-        if grant is not None and track.route.segment_of_step(k) != grant.segment:
+        if grant is not None and k >= track.route.segments[grant.segment][1]:
             self.arbiter.release(track.robot.name, now)
             self._event(now, lambda: f"{track.robot.name} leaves critical segment {grant.segment + 1}, releases operator {grant.operator}")
         if pending is not None:
@@ -594,7 +605,7 @@ def validate_state(message: Any, route: Route) -> dict[str, Any]:
     kind = message.get("type")
     if kind != "state":
         raise MessageError(f"unknown message type {kind!r}")
-    missing = {"robot", "waypoint", "heading", "sensor", "busy"} - set(message)
+    missing = {"seq", "robot", "waypoint", "heading", "sensor", "busy"} - set(message)
     if missing:
         raise MessageError(f"state message without {', '.join(sorted(missing))}")
     if not isinstance(message["robot"], str):
@@ -609,6 +620,9 @@ def validate_state(message: Any, route: Route) -> dict[str, Any]:
         raise MessageError(f"state message: unknown sensor state {message['sensor']!r}")
     if not isinstance(message["busy"], bool):
         raise MessageError("state message: busy must be true or false")
+    seq = message["seq"]
+    if not isinstance(seq, int) or isinstance(seq, bool):
+        raise MessageError(f"state message: seq {seq!r} is not a whole number")
     ack = message.get("ack")
     if ack is not None and (not isinstance(ack, int) or isinstance(ack, bool)):
         raise MessageError("state message: ack must be a sequence number or null")
