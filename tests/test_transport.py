@@ -22,11 +22,12 @@ import numpy as np
 import pytest
 
 from attnplan.cli import build_parser, main
+from attnplan.errors import ExecutionError
 from attnplan.execution.controller import ControllerOptions
 from attnplan.execution.robot import FaultModel
 from attnplan.execution.transport import (
-    ControllerSession, RobotSession, SerialChannel, parse_address, read_secret, run_controller_serial, run_robot_serial, seal,
-    secret_matches, tag_ok,
+    ControllerSession, RobotSession, SerialChannel, _serial_incoming, controller_proof, new_nonce, parse_address, read_secret,
+    run_controller_serial, run_robot_serial, seal, session_key, tag_ok,
 )
 from attnplan.io import write_plan
 from attnplan.planning.planner import solve
@@ -147,11 +148,37 @@ def hang_up(conn: socket.socket) -> None:
     conn.close()
 
 
-def _hello(name: str, secret: str | None = SECRET) -> bytes:
-    message = {"type": "hello", "robot": name, "state": None}
-    if secret is not None:
-        message["secret"] = secret
-    return (json.dumps(message) + "\n").encode()
+class Peer:
+    """A hand-driven robot on a raw TCP connection: it does the handshake and tags itself."""
+
+    def __init__(self, port: int) -> None:
+        self.conn = socket.create_connection(("127.0.0.1", port), timeout=10)
+        self.reader = self.conn.makefile("rb")
+        self.key: bytes | None = None
+
+    def send(self, message: dict | bytes) -> None:
+        self.conn.sendall(message if isinstance(message, bytes) else _line(seal(message, self.key) if self.key else message))
+
+    def read(self) -> dict:
+        return json.loads(self.reader.readline())
+
+    def handshake(self, name: str, secret: str = SECRET, state: dict | None = None) -> dict:
+        """hello, challenge (its proof checked), auth; returns the controller's answer."""
+        nonce = new_nonce()
+        self.send({"type": "hello", "robot": name, "nonce": nonce})
+        challenge = self.read()
+        assert challenge["type"] == "challenge" and challenge["nonce"] == nonce
+        assert challenge["proof"] == controller_proof(SECRET.encode(), name, nonce, challenge["challenge"])
+        key = session_key(secret.encode(), name, challenge["challenge"], nonce)
+        self.conn.sendall(_line(seal({"type": "auth", "robot": name, "challenge": challenge["challenge"], "state": state}, key)))
+        answer = self.read()
+        if answer["type"] == "welcome":
+            assert tag_ok(answer, key)
+            self.key = key
+        return answer
+
+    def close(self) -> None:
+        hang_up(self.conn)
 
 
 def test_tcp_rejects_bad_peers_and_messages_and_keeps_running(processes, files):
@@ -159,44 +186,50 @@ def test_tcp_rejects_bad_peers_and_messages_and_keeps_running(processes, files):
     [answer], c = _talk(port, b"this is not json\n")
     assert answer["type"] == "error"
     hang_up(c)
-    [answer], c = _talk(port, _hello("r1", "guess"))
-    assert answer == {"type": "refused", "reason": "wrong or missing shared secret"}  # no robot's name: not authenticated
+    [answer], c = _talk(port, _line({"type": "hello", "robot": "r1", "secret": SECRET}))  # the old clear-text hello
+    assert answer == {"type": "refused", "reason": "hello needs a robot name and a nonce"}
     hang_up(c)
-    # A secret that is no valid string, a line nested too deeply: refused / rejected, no crash.
-    [answer], c = _talk(port, b'{"type": "hello", "robot": "r1", "secret": "\\ud800"}\n')
-    assert answer == {"type": "refused", "reason": "wrong or missing shared secret"}
-    hang_up(c)
+    peer = Peer(port)
+    answer = peer.handshake("r1", secret="guess")
+    assert answer == {"type": "refused", "reason": "wrong shared secret (the auth's tag is wrong)"}  # no robot's name: not authenticated
+    peer.close()
     [answer], c = _talk(port, b"[" * 5000 + b"\n")
     assert answer["type"] == "error" and "nested too deeply" in answer["reason"]
     hang_up(c)
-    [answer], c = _talk(port, _hello("r1", None))
-    assert answer["type"] == "refused" and "secret" in answer["reason"]
-    hang_up(c)
-    [answer], c = _talk(port, _hello("r9"))
+    peer = Peer(port)
+    answer = peer.handshake("r9")
     assert answer["type"] == "refused" and "unknown robot 'r9'" in answer["reason"]
-    hang_up(c)
-    [welcome], r1 = _talk(port, _hello("r1"))
+    peer.close()
+    r1 = Peer(port)
+    welcome = r1.handshake("r1")
     assert welcome["type"] == "welcome" and welcome["pose"]["waypoint"] == 0
-    # An impostor cannot take a connected robot's name.
-    [answer], c = _talk(port, _hello("r1"))
+    # An impostor cannot take a connected robot's name, even with the secret.
+    peer = Peer(port)
+    answer = peer.handshake("r1")
     assert answer["type"] == "refused" and answer["reason"] == "robot r1 is already connected"
-    hang_up(c)
-    # Malformed and unknown messages from a connected robot: rejected, the connection stays.
-    r1.sendall(b"{broken\n")
-    r1.sendall(b'{"type": "dance"}\n')
-    r1.sendall(b'[1, 2]\n')
+    peer.close()
+    # Malformed, untagged and unknown messages from a connected robot: rejected, the connection stays.
+    r1.send(b"{broken\n")
+    r1.send(b'{"type": "state", "seq": 1, "robot": "r1", "waypoint": 0, "heading": 0, "sensor": "intersection", "busy": false}\n')
+    r1.send({"type": "dance", "robot": "r1"})
+    r1.send(b"[1, 2]\n")
     # Nor can a connected robot speak for another one.
-    r1.sendall(b'{"type": "state", "robot": "r2", "waypoint": 0, "heading": 0, "sensor": "intersection", "busy": false}\n')
-    reader = r1.makefile("rb")
-    answers = [json.loads(reader.readline()) for _ in range(4)]
-    assert [a["type"] for a in answers] == ["error"] * 4 and "unknown message type 'dance'" in answers[1]["reason"]
-    assert "state of robot 'r2' sent by 'r1'" in answers[3]["reason"]
-    hang_up(r1)
+    r1.send({"type": "state", "seq": 2, "robot": "r2", "waypoint": 0, "heading": 0, "sensor": "intersection", "busy": False})
+    answers = [r1.read() for _ in range(5)]
+    assert [a["type"] for a in answers] == ["error"] * 5 and all(tag_ok(a, r1.key) for a in answers)
+    assert "bad or missing tag" in answers[1]["reason"] and "unknown message type 'dance'" in answers[2]["reason"]
+    assert "state of robot 'r2' sent by 'r1'" in answers[4]["reason"]
+    r1.close()
     # A robot process with a name the plan does not have is refused, in one line.
     stranger = robot(processes, files, "r9", port)
     assert stranger.wait(timeout=30) == 5
     err = stranger.stderr.read()
     assert err.count("\n") == 1 and "refused robot r9: unknown robot 'r9'" in err
+    # A robot with a wrong secret learns it from the controller's proof, in one line.
+    wrong = processes.start("robot", "r1", "--connect", f"127.0.0.1:{port}", "-q", env={"ATTNPLAN_SECRET": "not " + SECRET})
+    assert wrong.wait(timeout=30) == 5
+    err = wrong.stderr.read()
+    assert err.count("\n") == 1 and "does not know our shared secret" in err
     # Nor does a robot whose state file says it is half-way before the mission started.
     (files / "r3.json").write_text(json.dumps({"robot": "r3", "waypoint": 7, "cell": [7, 0], "heading": 0, "position": 7.0}))
     stale = robot(processes, files, "r3", port)
@@ -225,8 +258,6 @@ def test_secret_is_required_and_compared_exactly(tmp_path, monkeypatch, files, c
         read_secret(str(tmp_path / "empty"))
     assert read_secret(None, {"ATTNPLAN_SECRET": "abc"}) == b"abc"
     assert read_secret(str(files / "secret")) == SECRET.encode()
-    assert secret_matches(SECRET, SECRET.encode()) and not secret_matches(SECRET[:-1], SECRET.encode())
-    assert not secret_matches(None, b"x") and not secret_matches(3, b"x")
 
 
 def test_addresses_and_defaults(files, monkeypatch, capsys):
@@ -338,15 +369,26 @@ def test_serial_mission_over_a_pty_mesh(loss):
         mesh.close()
 
 
+def admit(session: ControllerSession, conn, name: str, secret: bytes, *, state: dict | None = None, wall: float = 0.0):
+    """Do the handshake of robot ``name`` on ``conn`` by hand; returns (answer, session key)."""
+    nonce = new_nonce()
+    [(_, challenge)], close = session.receive(conn, _line({"type": "hello", "robot": name, "nonce": nonce}), wall)
+    assert not close and challenge["type"] == "challenge"
+    key = session_key(secret, name, challenge["challenge"], nonce)
+    outgoing, close = session.receive(conn, _line(seal({"type": "auth", "robot": name, "challenge": challenge["challenge"], "state": state}, key)), wall)
+    return outgoing, key
+
+
 def test_controller_session_survives_garbage(plan):
     """Random lines, hellos and states from random peers: rejected or used, never a crash."""
     rng = np.random.default_rng(5)
     session = ControllerSession(plan, b"k")
-    values = [None, True, 0, -1, 7, 10**9, 1.5, float("nan"), "", "r1", "r2", "r3", "x", [], [1, 2], {}, {"a": 1}]
-    keys = ["type", "robot", "secret", "state", "waypoint", "heading", "sensor", "busy", "ack", "cell", "seq"]
-    types = ["hello", "state", "step", "welcome", "dance", None, 3]
+    values = [None, True, 0, -1, 7, 10**9, 1.5, float("nan"), "", "r1", "r2", "r3", "x", [], [1, 2], {}, {"a": 1}, "0" * 32]
+    keys_ = ["type", "robot", "nonce", "challenge", "proof", "mac", "state", "waypoint", "heading", "sensor", "busy", "ack", "cell", "seq"]
+    types = ["hello", "auth", "state", "step", "welcome", "dance", None, 3]
+    keys = {}
     for conn, name in ((10, "r1"), (11, "r2"), (12, "r3")):  # the real robots, then the noise
-        session.receive(conn, (json.dumps({"type": "hello", "robot": name, "secret": "k", "state": None}) + "\n").encode(), wall=0.0)
+        keys[conn] = admit(session, conn, name, b"k")[1]
     assert session.started_at is not None
     for k in range(3000):
         conn = [0, 1, 2, 3, 4, 5, 10, 11, 12][int(rng.integers(0, 9))]
@@ -354,15 +396,16 @@ def test_controller_session_survives_garbage(plan):
         if choice < 0.1:
             line = bytes(rng.integers(0, 256, int(rng.integers(1, 40)), dtype=np.uint8)) + b"\n"
         else:
-            message = {key: values[int(rng.integers(len(values)))] for key in keys if rng.random() < 0.5}
+            message = {key: values[int(rng.integers(len(values)))] for key in keys_ if rng.random() < 0.5}
             message["type"] = types[int(rng.integers(len(types)))]
-            if rng.random() < 0.5:
-                message["secret"] = "k"
+            if message["type"] == "hello" and rng.random() < 0.5:
+                message["nonce"] = new_nonce()
             if message["type"] == "state" and rng.random() < 0.7:
                 message.update(robot=f"r{int(rng.integers(1, 4))}", waypoint=int(rng.integers(0, 70)), heading=int(rng.integers(0, 9)),
-                               sensor=["centred", "intersection", "unknown", "up"][int(rng.integers(4))], busy=bool(rng.random() < 0.5), ack=None)
-            if message["type"] == "hello" and rng.random() < 0.5:
-                message["state"] = None
+                               sensor=["centred", "intersection", "unknown", "up"][int(rng.integers(4))], busy=bool(rng.random() < 0.5), ack=None,
+                               seq=int(rng.integers(0, 3000)))
+                if conn in keys and rng.random() < 0.8 and not any(isinstance(v, float) and v != v for v in message.values()):
+                    message = seal(message, keys[conn])  # a robot's own (tagged) nonsense
             line = (json.dumps(message, default=str) + "\n").encode()
         outgoing, close = session.receive(conn, line, wall=k * 0.01)
         assert all(isinstance(m, dict) and "type" in m for _, m in outgoing)
@@ -370,6 +413,7 @@ def test_controller_session_survives_garbage(plan):
             session.lost(conn, wall=k * 0.01)
         session.timer(k * 0.01)
         assert session.controller.arbiter.max_supervised <= plan.operators
+        assert sorted(session.conn_of) == ["r1", "r2", "r3"]  # nobody unseated a robot
     assert session.rejected > 100
 
 
@@ -415,74 +459,101 @@ def _state(name: str, seq: int, waypoint: int = 0) -> dict:
             "position": float(waypoint), "sensor": "intersection", "busy": False, "activity": "idle"}
 
 
+class SerialAdmission:
+    """Handshakes on a shared channel, through the serial controller's own line handler."""
+
+    def __init__(self, session: ControllerSession) -> None:
+        self.session = session
+
+    def __call__(self, message: dict) -> list[dict]:
+        return [m for _, m in _serial_incoming(self.session, _line(message))]
+
+    def admit(self, name: str, secret: bytes = b"s") -> tuple[list[dict], bytes]:
+        nonce = new_nonce()
+        [challenge] = self({"type": "hello", "robot": name, "nonce": nonce})
+        key = session_key(secret, name, challenge["challenge"], nonce)
+        return self(seal({"type": "auth", "robot": name, "challenge": challenge["challenge"], "state": None}, key)), key
+
+
 def test_serial_forged_hello_and_untagged_messages_do_not_unseat_a_robot(plan):
-    hello = lambda name, secret: _line({"type": "hello", "robot": name, "secret": secret, "state": None})  # noqa: E731
-    lines = [
-        hello("r1", "s"), hello("r2", "s"),
-        hello("r1", "WRONG"),  # a forged hello under a connected name
-        _line(_state("r1", 5, waypoint=3)),  # no tag
-        _line({**seal(_state("r1", 6, waypoint=3), b"s"), "waypoint": 4}),  # tag of another body
-        _line(seal(_state("r2", 1), b"not the secret")),  # tag with another key
-    ]
-    port = FakePort(b"".join(lines))
     session = ControllerSession(plan, b"s", exclusive_names=False)
-    run_controller_serial(session, SerialChannel(port), stop=_until_drained(port))
+    channel = SerialAdmission(session)
+    welcomes = []
+    for name in ("r1", "r2"):
+        answers, key = channel.admit(name)
+        assert [m["type"] for m in answers] == ["welcome"] and tag_ok(answers[0], key)
+        welcomes.append(answers[0])
+    key1 = session.keys[("serial", "r1")]
+    # A hello under a connected name is only challenged; an auth with a wrong secret is refused.
+    answers, _ = channel.admit("r1", secret=b"WRONG")
+    assert answers == [{"type": "refused", "reason": "wrong shared secret (the auth's tag is wrong)"}]  # names no robot
+    assert channel(_state("r1", 5, waypoint=3))[0]["reason"] == "bad or missing tag"  # no tag
+    channel({**seal(_state("r1", 6, waypoint=3), key1), "waypoint": 4})  # tag of another body
+    channel(seal(_state("r2", 1), b"s"))  # tagged with the secret itself, not the session key
+    channel(seal(_state("r2", 1), key1))  # tagged with another robot's session key
     assert sorted(session.conn_of) == ["r1", "r2"] and session.controller.tracks["r1"].waypoint == 0
-    assert session.rejected == 4
-    refusals = [m for m in port.written if m["type"] == "refused"]
-    assert refusals == [{"type": "refused", "reason": "wrong or missing shared secret"}]  # names no robot
-    welcomes = [m for m in port.written if m["type"] == "welcome"]
-    assert [m["robot"] for m in welcomes] == ["r1", "r2"] and all(tag_ok(m, b"s") for m in welcomes)
-    assert not tag_ok({**welcomes[0], "robot": "r2"}, b"s") and not tag_ok(welcomes[0], b"t")
+    assert session.keys[("serial", "r1")] == key1 and session.rejected == 5
+    assert not tag_ok({**welcomes[0], "robot": "r2"}, key1) and not tag_ok(welcomes[0], b"s")
 
 
-def test_serial_tagged_states_are_used_and_replays_dropped(plan):
-    hellos = [_line({"type": "hello", "robot": n, "secret": "s", "state": None}) for n in ("r1", "r2", "r3")]
-    good = seal(_state("r2", 1), b"s")
-    port = FakePort(b"".join(hellos) + _line(good) + _line(good))  # the second one is a replay
+def test_serial_tagged_states_are_used_and_replays_dropped(plan, caplog):
     session = ControllerSession(plan, b"s", exclusive_names=False)
-    run_controller_serial(session, SerialChannel(port), stop=_until_drained(port))
-    assert session.started_at is not None and session.rejected == 1
-    # Every message to a robot (commands once the mission started) carries a valid tag.
-    to_robots = [m for m in port.written if "robot" in m]
-    assert {m["type"] for m in to_robots} >= {"welcome", "step"} and all(tag_ok(m, b"s") for m in to_robots)
+    channel = SerialAdmission(session)
+    keys = {name: channel.admit(name)[1] for name in ("r1", "r2", "r3")}
+    assert session.started_at is not None
+    good = seal(_state("r2", 1), keys["r2"])
+    channel(good)
+    assert session.controller.tracks["r2"].last_seq == 1
+    assert channel(good) == []  # the replay: dropped by the controller, said in the log
+    assert "dropped a stale state of r2: seq 1 is not above 1" in caplog.text
 
 
-def test_serial_controller_survives_a_surrogate_secret_and_deep_nesting(plan):
-    port = FakePort(b'{"type":"hello","robot":"r1","secret":"\\ud800"}\n' + b"[" * 5000 + b"\n")
+def test_serial_controller_survives_a_surrogate_nonce_and_deep_nesting(plan):
+    port = FakePort(b'{"type":"hello","robot":"r1","nonce":"\\ud800"}\n' + b"[" * 5000 + b"\n")
     session = ControllerSession(plan, b"s", exclusive_names=False)
     run_controller_serial(session, SerialChannel(port), stop=_until_drained(port))  # no exception
     assert session.rejected == 2 and not session.conn_of
     assert [m["type"] for m in port.written] == ["refused", "error"] and all("robot" not in m for m in port.written)
 
 
-def test_serial_robot_checks_tags_and_ignores_refusals_once_welcomed():
+def _challenge_for(hello: dict, secret: bytes = b"s") -> dict:
+    ours = new_nonce()
+    return {"type": "challenge", "robot": hello["robot"], "nonce": hello["nonce"], "challenge": ours,
+            "proof": controller_proof(secret, hello["robot"], hello["nonce"], ours)}
+
+
+def test_robot_session_checks_proofs_tags_and_seqs_and_ignores_refusals_once_welcomed():
+    session = RobotSession("r1", b"s", FaultModel(), np.random.default_rng(0), shared_channel=True)
+    hello = session.hello()
+    assert set(hello) == {"type", "robot", "nonce"}  # no secret on the wire
+    assert session.receive(_challenge_for(hello, b"wrong"), 0.0) == []  # a forged challenge on a shared channel: ignored
+    assert session.receive(_challenge_for({"robot": "r1", "nonce": new_nonce()}), 0.0) == []  # for a hello we never sent
+    challenge = _challenge_for(session.hello())
+    [auth] = session.receive(challenge, 0.0)
+    key = session_key(b"s", "r1", challenge["challenge"], challenge["nonce"])
+    assert auth["type"] == "auth" and tag_ok(auth, key)
     welcome = {"type": "welcome", "robot": "r1", "time_scale": 1.0, "pose": {"waypoint": 0, "cell": [0, 0], "heading": 0, "position": 0.0}, "speed": 1.0}
     step = {"type": "step", "seq": 7, "robot": "r1", "target": 1, "distance": 1.0, "cell": [1, 0]}
-    data = [
-        _line(welcome),  # untagged: dropped
-        _line(seal({**welcome, "time_scale": 2.0}, b"s")),
-        _line(seal({"type": "refused", "robot": "r1", "reason": "bad state in hello"}, b"s")),  # for another process: ignored
-        _line(seal(step, b"s")),
-        _line(seal({**step, "target": 2}, b"s")),  # an old seq: dropped
-        b"[" * 5000 + b"\n",  # malformed: ignored
-    ]
-    port = FakePort(b"".join(data))
-    session = RobotSession("r1", b"s", FaultModel(), np.random.default_rng(0), shared_channel=True)
-    run_robot_serial(session, SerialChannel(port), retry_every=100.0, give_up=100.0, stop=_until_drained(port))
-    assert session.welcomed and session.time_scale == 2.0  # from the tagged welcome
-    assert session.agent is not None and session.agent.action is not None and session.agent.action.target == 1
-    hello, *answers = port.written
-    assert hello["type"] == "hello" and "mac" not in hello
-    assert answers and all(tag_ok(m, b"s") for m in answers) and [m["ack"] for m in answers] == [None, 7]
+    assert session.receive(welcome, 0.0) == [] and not session.welcomed  # untagged: dropped
+    assert session.receive(seal(welcome, b"s"), 0.0) == [] and not session.welcomed  # keyed with the secret: dropped
+    [state] = session.receive(seal({**welcome, "time_scale": 2.0}, key), 0.0)
+    assert session.welcomed and session.time_scale == 2.0 and tag_ok(state, key)
+    assert session.receive(seal(welcome, key), 0.1) == [] and session.time_scale == 2.0  # a replayed welcome
+    assert session.receive({"type": "refused", "robot": "r1", "reason": "bad state"}, 0.1) == []  # untagged: another process's
+    assert session.receive(_challenge_for(session.hello()), 0.1) == []  # welcomed: challenges are not for us
+    [answer] = session.receive(seal(step, key), 0.1)
+    assert answer["ack"] == 7 and tag_ok(answer, key) and session.agent.action.target == 1
+    assert session.receive(seal({**step, "target": 2}, key), 0.2) == []  # an old seq: dropped
+    # Over TCP a wrong proof over our own nonce means a wrong secret: one clear error.
+    tcp = RobotSession("r1", b"s", FaultModel(), np.random.default_rng(0))
+    with pytest.raises(ExecutionError, match="does not know our shared secret"):
+        tcp.receive(_challenge_for(tcp.hello(), b"wrong"), 0.0)
 
 
-def test_hello_state_must_be_the_hellos_robot(plan):
+def test_auth_state_must_be_the_auths_robot(plan):
     session = ControllerSession(plan, b"k")
-    state = _state("r2", 1)
-    outgoing, close = session.receive(1, _line({"type": "hello", "robot": "r1", "secret": "k", "state": state}), wall=0.0)
-    [(_, answer)] = outgoing
-    assert close and answer["type"] == "refused" and "state of robot 'r2' in the hello of 'r1'" in answer["reason"]
+    [(_, answer)], key = admit(session, 1, "r1", b"k", state=_state("r2", 1))
+    assert answer["type"] == "refused" and "state of robot 'r2' in the auth of 'r1'" in answer["reason"] and tag_ok(answer, key)
     assert not session.conn_of
 
 

@@ -3,9 +3,10 @@
 All carry the same messages: one JSON object per line (UTF-8, ``\\n``-terminated). The
 controller's commands carry sequence numbers that the robots' ``state`` answers acknowledge;
 retries and timeouts live in the controller (``controller.py``), so every transport gets
-them. A connection starts with ``hello`` (robot name, shared secret, and the robot's state
-when it has one) and is answered by ``welcome`` or ``refused``. On a shared serial channel
-every later message carries an HMAC-SHA256 tag (``mac``, see :func:`message_tag`).
+them. A connection starts with a challenge-response handshake (``hello``, ``challenge``,
+``auth``, then ``welcome`` or ``refused``; see :func:`session_key`): the shared secret never
+travels, and every later message in either direction carries an HMAC-SHA256 tag (``mac``)
+under a key of that session alone, so a recorded session cannot be replayed.
 """
 
 from __future__ import annotations
@@ -97,46 +98,70 @@ def read_secret(path: str | None, environ: Mapping[str, str] | None = None) -> b
     return value.encode()
 
 
-def secret_matches(given: Any, secret: bytes) -> bool:
-    """Constant-time comparison of a peer's secret with ours."""
-    if not isinstance(given, str):
-        return False
-    try:
-        # surrogateescape: a secret file that is not UTF-8 travels as lone surrogates.
-        encoded = given.encode("utf-8", "surrogateescape")
-    except UnicodeError:  # other lone surrogates ("\ud800") are no secret of ours
-        return False
-    return hmac.compare_digest(encoded, secret)
-
-
-# Message authentication on a shared serial channel: after hello, every message carries
-# "mac", an HMAC-SHA256 over the robot's name, the message's seq and the whole body.
+# The handshake (challenge-response) and message authentication. The secret never travels:
+#   robot      -> hello     {robot, nonce: N_r}
+#   controller -> challenge {robot, nonce: N_r, challenge: N_c, proof: HMAC(secret, "controller" | robot | N_r | N_c)}
+#   robot      -> auth      {robot, challenge: N_c, state}, tagged with the session key
+#   controller -> welcome   tagged with the session key (or refused)
+# with the session key K = HMAC(secret, "session" | robot | N_c | N_r). Each side proves it
+# knows the secret over a nonce the other just drew, so nothing recorded from an earlier
+# session is accepted again; every later message in either direction carries "mac", an
+# HMAC-SHA256 tag keyed with K, and the replay counters restart only with a new key.
 MAC_FIELD = "mac"
+NONCE_BYTES = 16
+# Challenges kept per connection (a serial robot repeats hello until answered), and in all.
+_CHALLENGES_PER_PEER = 4
+_CHALLENGES_IN_ALL = 256
 
 
-def message_tag(message: Mapping[str, Any], secret: bytes) -> str:
-    """The HMAC-SHA256 tag (hex) of ``message`` (its ``mac`` field aside), keyed with ``secret``."""
+def new_nonce() -> str:
+    """A fresh random nonce (hex)."""
+    return os.urandom(NONCE_BYTES).hex()
+
+
+def is_nonce(value: Any) -> bool:
+    """Whether ``value`` looks like a nonce of ours (lowercase hex of the right length)."""
+    return isinstance(value, str) and len(value) == 2 * NONCE_BYTES and all(c in "0123456789abcdef" for c in value)
+
+
+def _hmac(secret: bytes, label: str, name: str, *nonces: str) -> bytes:
+    covered = "\n".join((f"attnplan/2 {label}", json.dumps(name), *nonces)).encode()
+    return hmac.new(secret, covered, hashlib.sha256).digest()
+
+
+def controller_proof(secret: bytes, name: str, robot_nonce: str, controller_nonce: str) -> str:
+    """The controller's proof (hex) that it knows ``secret``, over the robot's fresh nonce."""
+    return _hmac(secret, "controller", name, robot_nonce, controller_nonce).hex()
+
+
+def session_key(secret: bytes, name: str, controller_nonce: str, robot_nonce: str) -> bytes:
+    """The key of one session's message tags, derived from both nonces."""
+    return _hmac(secret, "session", name, controller_nonce, robot_nonce)
+
+
+def message_tag(message: Mapping[str, Any], key: bytes) -> str:
+    """The HMAC-SHA256 tag (hex) of ``message`` (its ``mac`` field aside), keyed with ``key``."""
     body = {k: v for k, v in message.items() if k != MAC_FIELD}
     covered = b"\n".join((
-        b"attnplan-serial/1",
+        b"attnplan-message/2",
         json.dumps(body.get("robot")).encode(),
         json.dumps(body.get("seq")).encode(),
         json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False).encode(),
     ))
-    return hmac.new(secret, covered, hashlib.sha256).hexdigest()
+    return hmac.new(key, covered, hashlib.sha256).hexdigest()
 
 
-def seal(message: dict[str, Any], secret: bytes) -> dict[str, Any]:
+def seal(message: dict[str, Any], key: bytes) -> dict[str, Any]:
     """``message`` with its tag."""
-    return {**message, MAC_FIELD: message_tag(message, secret)}
+    return {**message, MAC_FIELD: message_tag(message, key)}
 
 
-def tag_ok(message: Any, secret: bytes) -> bool:
+def tag_ok(message: Any, key: bytes) -> bool:
     """Whether ``message`` carries a correct tag (constant-time comparison)."""
     if not isinstance(message, dict) or not isinstance(message.get(MAC_FIELD), str):
         return False
     try:
-        expected = message_tag(message, secret)
+        expected = message_tag(message, key)
     except (TypeError, ValueError):  # not JSON-serialisable back (NaN...)
         return False
     return hmac.compare_digest(message[MAC_FIELD].encode("ascii", "replace"), expected.encode())
@@ -163,11 +188,15 @@ def parse_address(text: str) -> tuple[str, int]:
 class ControllerSession:
     """Wraps a :class:`Controller` for a transport: connections are opaque ids.
 
-    A connection must first send ``hello`` with a known robot name and the shared secret;
-    a wrong secret, an unknown name, or a name already connected is refused and the
-    connection closed. Malformed or unknown messages are logged and answered with
-    ``error``; they never stop the controller. The mission starts once every robot is
-    connected; ``wall`` times (seconds) are turned into plan time by ``time_scale``.
+    A connection must first complete the handshake (``hello``, ``challenge``, ``auth``; see
+    above): an auth whose tag is wrong (a wrong secret, a replayed or recorded auth), an
+    unknown name, or a name already connected is refused and the connection closed. After
+    that every message must carry a correct tag under the session key, and states a
+    ``seq`` above the last one (the controller drops stale ones). Malformed or unknown
+    messages are logged and answered with ``error``; they never stop the controller. The
+    mission starts once every robot is connected; ``wall`` times (seconds) are turned into
+    plan time by ``time_scale``. ``handshake_timeout``: a challenge older than this is no
+    longer accepted.
     """
 
     def __init__(
@@ -179,12 +208,17 @@ class ControllerSession:
         options: ControllerOptions = ControllerOptions(),
         on_event: Callable[[float, str], None] | None = None,
         exclusive_names: bool = True,
+        handshake_timeout: float = 10.0,
     ) -> None:
         self.controller = Controller(plan, options, on_event=on_event)
         self.secret, self.time_scale, self.on_event = secret, time_scale, on_event
         self.exclusive_names = exclusive_names
+        self.handshake_timeout = handshake_timeout
         self.name_of: dict[Any, str] = {}
         self.conn_of: dict[str, Any] = {}
+        self.keys: dict[Any, bytes] = {}  # per admitted connection: its session key
+        # Per connection: challenge nonce -> (robot name, robot nonce, wall time issued).
+        self.challenges: dict[Any, dict[str, tuple[str, str, float]]] = {}
         self.started_at: float | None = None
         self.rejected = 0
 
@@ -208,14 +242,16 @@ class ControllerSession:
         for name, message in outgoing:
             conn = self.conn_of.get(name)
             if conn is not None:
-                routed.append((conn, {**message, "robot": name}))
+                routed.append((conn, seal({**message, "robot": name}, self.keys[conn])))
         return routed
 
     def _reject(self, conn: Any, why: str) -> list[tuple[Any, dict[str, Any]]]:
         self.rejected += 1
-        who = self.name_of.get(conn, "unidentified peer")
-        logger.warning("rejected a message from %s: %s", who, why)
-        return [(conn, {"type": "error", "reason": why})]
+        name = self.name_of.get(conn)
+        logger.warning("rejected a message from %s: %s", name or "unidentified peer", why)
+        if name is None:
+            return [(conn, {"type": "error", "reason": why})]
+        return [(conn, seal({"type": "error", "robot": name, "reason": why}, self.keys[conn]))]
 
     def receive(self, conn: Any, line: bytes, wall: float) -> tuple[list[tuple[Any, dict[str, Any]]], bool]:
         """Handle one line from ``conn``; returns the messages to send and whether to close it."""
@@ -223,15 +259,22 @@ class ControllerSession:
             message = decode(line)
         except ValueError as exc:
             return self._reject(conn, f"malformed message (not JSON: {exc})"), conn not in self.name_of
-        # On a shared channel (no exclusive names) a known robot that says hello again has
-        # restarted: it is admitted afresh, once its hello has passed every check.
-        rehello = not self.exclusive_names and isinstance(message, dict) and message.get("type") == "hello"
-        if conn not in self.name_of or rehello:
-            return self._hello(conn, message, wall)
+        kind = message.get("type") if isinstance(message, dict) else None
+        admitted = conn in self.name_of
+        # On a shared channel a robot that says hello again may have restarted: it is
+        # challenged afresh, and re-admitted only once it has passed every check.
+        if kind == "hello" and (not admitted or not self.exclusive_names):
+            return self._challenge(conn, message, wall)
+        if kind == "auth" and conn in self.challenges:
+            return self._auth(conn, message, wall)
+        if not admitted:
+            return self._refuse(conn, "the first message must be hello")
         name = self.name_of[conn]
-        if not isinstance(message, dict) or message.get("type") != "state":
-            kind = message.get("type") if isinstance(message, dict) else type(message).__name__
-            return self._reject(conn, f"unknown message type {kind!r}"), False
+        if not tag_ok(message, self.keys[conn]):
+            return self._reject(conn, "bad or missing tag"), False
+        if kind != "state":
+            shown = kind if isinstance(message, dict) else type(message).__name__
+            return self._reject(conn, f"unknown message type {shown!r}"), False
         if self.started_at is None:
             try:  # nothing to do yet, but a bad message is still rejected
                 state = validate_state(message, self.controller.tracks[name].route)
@@ -246,38 +289,62 @@ class ControllerSession:
             return self._reject(conn, str(exc)), False
         return self._route(out) + self.farewell(), False
 
-    def _hello(self, conn: Any, message: Any, wall: float) -> tuple[list[tuple[Any, dict[str, Any]]], bool]:
-        if not isinstance(message, dict) or message.get("type") != "hello":
-            return self._refuse(conn, "the first message must be hello")
-        name = message.get("robot")
-        if not secret_matches(message.get("secret"), self.secret):
+    def _challenge(self, conn: Any, message: dict[str, Any], wall: float) -> tuple[list[tuple[Any, dict[str, Any]]], bool]:
+        name, nonce = message.get("robot"), message.get("nonce")
+        if not isinstance(name, str) or len(name) > 256 or not is_nonce(nonce):
+            return self._refuse(conn, "hello needs a robot name and a nonce")
+        pending = self.challenges.setdefault(conn, {})
+        if len(pending) >= _CHALLENGES_PER_PEER:
+            del pending[next(iter(pending))]  # the oldest: a robot answers its latest hello
+        while sum(len(p) for p in self.challenges.values()) >= _CHALLENGES_IN_ALL:
+            oldest = min(((c, n) for c, p in self.challenges.items() for n in p), key=lambda cn: self.challenges[cn[0]][cn[1]][2])
+            del self.challenges[oldest[0]][oldest[1]]
+        ours = new_nonce()
+        pending[ours] = (name, nonce, wall)
+        challenge = {"type": "challenge", "robot": name, "nonce": nonce, "challenge": ours, "proof": controller_proof(self.secret, name, nonce, ours)}
+        return [(conn, challenge)], False
+
+    def _auth(self, conn: Any, message: dict[str, Any], wall: float) -> tuple[list[tuple[Any, dict[str, Any]]], bool]:
+        issued = self.challenges[conn].pop(message.get("challenge"), None) if isinstance(message.get("challenge"), str) else None
+        if not self.challenges[conn]:
+            del self.challenges[conn]
+        if issued is None or issued[0] != message.get("robot"):
+            return self._refuse(conn, "auth for no challenge of ours")
+        name, nonce, when = issued
+        key = session_key(self.secret, name, message["challenge"], nonce)
+        if not tag_ok(message, key):
             # An unauthenticated peer's refusal names no robot: on a shared channel the
             # robot of that name would hear it (and a welcomed robot ignores refusals anyway).
-            return self._refuse(conn, "wrong or missing shared secret", claimed=name)
-        if not isinstance(name, str) or name not in self.controller.tracks:
-            return self._refuse(conn, f"unknown robot {name!r}", name)
+            return self._refuse(conn, "wrong shared secret (the auth's tag is wrong)", claimed=name)
+        if wall - when > self.handshake_timeout:
+            return self._refuse(conn, f"handshake not completed within {self.handshake_timeout:g} s")
+        return self._admit(conn, name, message.get("state"), key, wall)
+
+    def _admit(self, conn: Any, name: str, state: Any, key: bytes, wall: float) -> tuple[list[tuple[Any, dict[str, Any]]], bool]:
+        if name not in self.controller.tracks:
+            return self._refuse(conn, f"unknown robot {name!r}", name, key=key)
         if name in self.conn_of and self.exclusive_names:
-            return self._refuse(conn, f"robot {name} is already connected", name)
-        state = message.get("state")
+            return self._refuse(conn, f"robot {name} is already connected", name, key=key)
         track = self.controller.tracks[name]
         if state is not None:
             try:
                 validate_state(state, track.route)
             except MessageError as exc:
-                return self._refuse(conn, f"bad state in hello: {exc}", name)
+                return self._refuse(conn, f"bad state in auth: {exc}", name, key=key)
             if state["robot"] != name:
-                return self._refuse(conn, f"bad state in hello: state of robot {state['robot']!r} in the hello of {name!r}", name)
+                return self._refuse(conn, f"bad state in auth: state of robot {state['robot']!r} in the auth of {name!r}", name, key=key)
             if self.started_at is None and state["waypoint"] != 0:
-                return self._refuse(conn, f"reports waypoint {state['waypoint']} but the mission has not started (a stale state file?)", name)
+                return self._refuse(conn, f"reports waypoint {state['waypoint']} but the mission has not started (a stale state file?)", name, key=key)
         old = self.conn_of.get(name)
         if old is not None:  # only without exclusive names: the robot restarted
             self.lost(old, wall)
-        self.name_of[conn], self.conn_of[name] = name, conn
+        self.name_of[conn], self.conn_of[name], self.keys[conn] = name, conn, key
         now = self.plan_time(wall)
         route = track.route
         pose = {"waypoint": track.waypoint, "cell": None if route.cells[track.waypoint] is None else list(route.cells[track.waypoint]),
                 "heading": track.heading, "position": route.positions[track.waypoint]}
-        out: list[tuple[Any, dict[str, Any]]] = [(conn, {"type": "welcome", "robot": name, "time_scale": self.time_scale, "pose": pose, "speed": track.robot.speed})]
+        welcome = {"type": "welcome", "robot": name, "time_scale": self.time_scale, "pose": pose, "speed": track.robot.speed}
+        out: list[tuple[Any, dict[str, Any]]] = [(conn, seal(welcome, key))]
         if self.on_event:
             self.on_event(now, f"{name} connected" + ("" if state is None else f", reports waypoint {state['waypoint']}"))
         if self.started_at is not None:
@@ -294,18 +361,21 @@ class ControllerSession:
             out += self._route(self.controller.start(0.0))
         return out, False
 
-    def _refuse(self, conn: Any, why: str, name: Any = None, *, claimed: Any = None) -> tuple[list[tuple[Any, dict[str, Any]]], bool]:
-        """Refuse ``conn``; ``name`` (put in the refusal) only for a peer that knew the secret."""
+    def _refuse(self, conn: Any, why: str, name: Any = None, *, claimed: Any = None, key: bytes | None = None) -> tuple[list[tuple[Any, dict[str, Any]]], bool]:
+        """Refuse ``conn``; ``name`` (put in the refusal, tagged with ``key``) only for a peer
+        that proved it knows the secret."""
         self.rejected += 1
         who = name if isinstance(name, str) else claimed
         logger.warning("refused a connection%s: %s", f" claiming robot {who!r}" if isinstance(who, str) else "", why)
         refusal = {"type": "refused", "reason": why}
-        if isinstance(name, str):
-            refusal["robot"] = name
+        if isinstance(name, str) and key is not None:
+            refusal = seal({**refusal, "robot": name}, key)
         return [(conn, refusal)], True
 
     def lost(self, conn: Any, wall: float) -> list[tuple[Any, dict[str, Any]]]:
+        self.challenges.pop(conn, None)
         name = self.name_of.pop(conn, None)
+        self.keys.pop(conn, None)
         if name is None or self.conn_of.get(name) != conn:
             return []
         del self.conn_of[name]
@@ -328,7 +398,7 @@ class ControllerSession:
     def farewell(self) -> list[tuple[Any, dict[str, Any]]]:
         if not self.controller.done:
             return []
-        return [(conn, {"type": "finished", "robot": name}) for name, conn in self.conn_of.items()]
+        return [(conn, seal({"type": "finished", "robot": name}, self.keys[conn])) for name, conn in self.conn_of.items()]
 
 
 # ---------------------------------------------------------------------------------------
@@ -341,10 +411,13 @@ class NameTaken(ExecutionError):
 
 
 class RobotSession:
-    """A robot agent behind a transport: hello, welcome, commands, and its state file.
+    """A robot agent behind a transport: the handshake, commands, and its state file.
 
     The state file (optional) holds the robot's pose after every completed step, so that a
-    robot process restarted mid-mission resumes from where it was and reports that.
+    robot process restarted mid-mission resumes from where it was and reports that. Every
+    message from the controller must carry a correct tag under the session key (the welcome
+    too), and a command a ``seq`` above the last one of this session; others are dropped
+    and logged. The robot's own messages after ``hello`` carry tags.
     """
 
     def __init__(
@@ -360,6 +433,11 @@ class RobotSession:
         self.finished = False
         self.saved_pose: Pose | None = self._load()
         self.welcomed = False
+        self.key: bytes | None = None  # the session key, once welcomed
+        self.nonces: list[str] = []  # our hellos not yet answered (a serial robot repeats hello)
+        self.candidates: dict[str, bytes] = {}  # challenge nonce -> session key of our auths
+        self.high_seq = -1  # the last command seq of this session
+        self.heard_at: float | None = None  # wall time of the last authenticated message
 
     def _load(self) -> Pose | None:
         if self.state_file is None or not os.path.exists(self.state_file):
@@ -384,16 +462,47 @@ class RobotSession:
         return 0.0 if self.origin is None else (wall - self.origin) / self.time_scale
 
     def hello(self) -> dict[str, Any]:
-        state = None
+        """A hello with a fresh nonce (no secret: the controller proves it knows it)."""
+        nonce = new_nonce()
+        self.nonces = [*self.nonces[-(_CHALLENGES_PER_PEER - 1):], nonce]
+        return {"type": "hello", "robot": self.name, "nonce": nonce}
+
+    def _state_now(self) -> dict[str, Any] | None:
         if self.agent is not None:
-            state = self.agent.state()
-        elif self.saved_pose is not None:
-            state = self._agent(self.saved_pose).state()
-        return {"type": "hello", "robot": self.name, "secret": self.secret.decode("utf-8", "surrogateescape"), "state": state}
+            return self.agent.state()
+        if self.saved_pose is not None:
+            return self._agent(self.saved_pose).state()
+        return None
 
     def _agent(self, pose: Pose) -> RobotAgent:
         sensor = LineSensorFSM("intersection" if pose.cell is not None else "centred")
         return RobotAgent(self.name, 1.0, SimulatedDrive(self.faults, self.rng), pose=pose, sensor=sensor)
+
+    def _sealed(self, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        assert self.key is not None
+        return [seal(m, self.key) for m in messages]
+
+    def _answer_challenge(self, message: dict[str, Any]) -> list[dict[str, Any]]:
+        nonce, ours = message.get("nonce"), message.get("challenge")
+        if nonce not in self.nonces or not is_nonce(ours):
+            return []  # for another hello (another process of this name, or one we replaced)
+        proof = message.get("proof")
+        if not isinstance(proof, str) or not hmac.compare_digest(proof.encode("ascii", "replace"), controller_proof(self.secret, self.name, nonce, ours).encode()):
+            if self.shared_channel:  # anyone on the channel may forge one: keep asking
+                logger.warning("%s: ignored a challenge whose proof is wrong (wrong secret, or a forgery)", self.name)
+                return []
+            raise ExecutionError(f"robot {self.name}: the controller does not know our shared secret (is the secret right?)")
+        self.nonces.remove(nonce)
+        key = session_key(self.secret, self.name, ours, nonce)
+        self.candidates[ours] = key
+        while len(self.candidates) > _CHALLENGES_PER_PEER:
+            del self.candidates[next(iter(self.candidates))]
+        return [seal({"type": "auth", "robot": self.name, "challenge": ours, "state": self._state_now()}, key)]
+
+    def _key_of(self, message: dict[str, Any]) -> bytes | None:
+        """The session key under which ``message``'s tag is correct, if any."""
+        keys = ([self.key] if self.key is not None else []) + list(self.candidates.values())
+        return next((key for key in keys if tag_ok(message, key)), None)
 
     def receive(self, message: Any, wall: float) -> list[dict[str, Any]]:
         """Handle one message from the controller; returns the answers."""
@@ -404,14 +513,38 @@ class RobotSession:
         if addressee != self.name and (addressee is not None or self.shared_channel):
             return []  # addressed to another robot (a shared radio channel)
         kind = message.get("type")
-        if kind == "refused" and self.welcomed and self.shared_channel:
-            # On a shared channel a refusal is for another process claiming our name.
-            logger.warning("%s: ignored a refusal (we are welcomed): %s", self.name, message.get("reason"))
+        if kind == "challenge":
+            return [] if self.welcomed else self._answer_challenge(message)
+        key = self._key_of(message)
+        if kind == "refused" and key is None and (self.welcomed or self.shared_channel):
+            # An untagged refusal: on a shared channel it is for another process claiming
+            # our name (or a forgery); a welcomed robot ignores it anyway.
+            logger.warning("%s: ignored an unauthenticated refusal: %s", self.name, message.get("reason"))
             return []
         if kind == "refused":
             reason = str(message.get("reason"))
             error = NameTaken if reason.endswith("is already connected") else ExecutionError
             raise error(f"controller refused robot {self.name}: {reason}")
+        if key is None:
+            logger.warning("%s: dropped a message with a bad or missing tag", self.name)
+            return []
+        seq = message.get("seq")
+        if kind == "welcome":
+            if key is self.key:
+                logger.warning("%s: dropped a second welcome of this session (replayed?)", self.name)
+                return []
+            # The controller's latest admission is the one that counts (a shared channel may
+            # see two auths of ours answered); older sessions' keys are dropped for good.
+            while self.candidates:
+                if self.candidates.pop(next(iter(self.candidates))) is key:
+                    break
+            self.key, self.high_seq, self.nonces = key, -1, []
+        elif _is_int(seq) and seq <= self.high_seq:
+            logger.warning("%s: dropped a message with an old seq %d (replayed?)", self.name, seq)
+            return []
+        if _is_int(seq):
+            self.high_seq = seq
+        self.heard_at = wall
         if kind == "welcome":
             self.welcomed = True
             self.time_scale = float(message.get("time_scale", 1.0))
@@ -422,7 +555,7 @@ class RobotSession:
                 pose = self.saved_pose or Pose(int(raw["waypoint"]), None if raw["cell"] is None else tuple(raw["cell"]), int(raw["heading"]), float(raw["position"]))
                 self.agent = self._agent(pose)
             self.agent.speed = float(message.get("speed", 1.0))
-            return [self.agent.state()]
+            return self._sealed([self.agent.state()])
         if kind == "finished":
             self.finished = True
             return []
@@ -436,7 +569,7 @@ class RobotSession:
         out = self.agent.handle(message, self.now(wall))
         if self.agent.pose.waypoint != before:
             self._save()
-        return out
+        return self._sealed(out)
 
     def wake_at(self) -> float | None:
         """Wall time at which the current action completes."""
@@ -446,13 +579,13 @@ class RobotSession:
         return None if due is None else self.origin + due * self.time_scale
 
     def advance(self, wall: float) -> list[dict[str, Any]]:
-        if self.agent is None:
+        if self.agent is None or self.key is None:
             return []
         before = self.agent.pose.waypoint
         out = self.agent.advance(self.now(wall))
         if self.agent.pose.waypoint != before:
             self._save()
-        return out
+        return self._sealed(out)
 
 
 def _is_int(value: Any) -> bool:
@@ -503,12 +636,20 @@ async def serve_controller(
     *,
     on_listening: Callable[[str, int], None] | None = None,
     connect_timeout: float = 60.0,
+    handshake_timeout: float = 10.0,
+    max_unauthenticated: int = 16,
 ) -> ExecutionResult:
-    """Run the mission over TCP: listen, admit robots, drive the controller to the end."""
+    """Run the mission over TCP: listen, admit robots, drive the controller to the end.
+
+    A connection must complete the handshake within ``handshake_timeout`` seconds of being
+    accepted (whatever it sends meanwhile); at most ``max_unauthenticated`` connections may
+    be in the handshake at once, and any further one is closed as soon as it is accepted.
+    """
     loop = asyncio.get_running_loop()
     writers: dict[int, asyncio.StreamWriter] = {}
     wake = asyncio.Event()
     ids = itertools.count()
+    unauthenticated: set[int] = set()
 
     def send(outgoing) -> None:
         for conn, message in outgoing:
@@ -518,16 +659,26 @@ async def serve_controller(
 
     async def connection(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         conn = next(ids)
+        if len(unauthenticated) >= max_unauthenticated:
+            logger.warning("closing connection %d at once: %d connections are already in the handshake", conn, len(unauthenticated))
+            writer.close()
+            return
+        unauthenticated.add(conn)
         writers[conn] = writer
+        # A hard deadline from accept: nothing the peer sends (blank lines, junk, hellos)
+        # moves it, so a peer that never completes the handshake cannot hold a slot.
+        deadline = loop.time() + handshake_timeout
         try:
             while not session.done:
                 try:
                     if conn in session.name_of:
+                        unauthenticated.discard(conn)
                         line = await reader.readline()
-                    else:  # a peer has a few seconds to identify itself
-                        line = await asyncio.wait_for(reader.readline(), 10.0)
+                    else:
+                        line = await asyncio.wait_for(reader.readline(), max(0.0, deadline - loop.time()))
                 except (asyncio.TimeoutError, ValueError, ConnectionError) as exc:
-                    logger.warning("closing connection %d: %s", conn, exc.__class__.__name__ if str(exc) == "" else exc)
+                    why = "no handshake within the deadline" if isinstance(exc, asyncio.TimeoutError) else exc.__class__.__name__ if str(exc) == "" else exc
+                    logger.warning("closing connection %d: %s", conn, why)
                     break
                 if not line:
                     break
@@ -544,6 +695,7 @@ async def serve_controller(
                     await writer.drain()
                     break
         finally:
+            unauthenticated.discard(conn)
             send(session.lost(conn, loop.time()))
             writers.pop(conn, None)
             writer.close()
@@ -682,17 +834,15 @@ def run_controller_serial(session: ControllerSession, channel: SerialChannel, *,
     """Run the mission over one shared serial channel (blocking).
 
     There are no connections on a shared channel: a robot is known by the name in its
-    messages, so after ``hello`` every message must carry a correct tag (see
-    :func:`message_tag`) and a ``seq`` above the last one of that robot; others are dropped
-    and logged. The controller's messages to robots carry tags too.
+    messages, and the handshake's session key of that name authenticates them (see
+    :class:`ControllerSession`; messages with a bad tag or a stale ``seq`` are dropped and
+    logged).
     """
     started = time.monotonic()
-    last_seq: dict[str, int] = {}
 
     def send(outgoing) -> None:
         for _, message in outgoing:
-            # A refusal of an unauthenticated peer names no robot and carries no tag.
-            channel.send(seal(message, session.secret) if "robot" in message else message)
+            channel.send(message)
 
     while not session.done and not (stop and stop()):
         if session.started_at is None and time.monotonic() - started > connect_timeout:
@@ -702,7 +852,7 @@ def run_controller_serial(session: ControllerSession, channel: SerialChannel, *,
         line = channel.receive_line(timeout)
         if line is not None and line.strip():
             try:
-                outgoing = _serial_incoming(session, line, last_seq)
+                outgoing = _serial_incoming(session, line)
             except Exception:  # a bug must not take the whole mission down
                 logger.exception("internal error on a message from the serial channel; dropped it")
                 outgoing = []
@@ -715,32 +865,15 @@ def run_controller_serial(session: ControllerSession, channel: SerialChannel, *,
     return session.controller.result()
 
 
-def _serial_incoming(session: ControllerSession, line: bytes, last_seq: dict[str, int]) -> list[tuple[Any, dict[str, Any]]]:
-    """One line from the shared channel: admission for hello, tag and seq checks for the rest."""
-    now = time.monotonic()
+def _serial_incoming(session: ControllerSession, line: bytes) -> list[tuple[Any, dict[str, Any]]]:
+    """One line from the shared channel, from the robot its message names."""
     try:
         message = decode(line)
     except ValueError:
-        return session.receive(("serial", None), line, now)[0]  # rejected, logged
+        message = None
     name = message.get("robot") if isinstance(message, dict) else None
-    name = name if isinstance(name, str) else None
-    if isinstance(message, dict) and message.get("type") == "hello":
-        outgoing, _close = session.receive(("serial", name), line, now)
-        if any(m.get("type") == "welcome" for _, m in outgoing):
-            last_seq.pop(name, None)  # admitted (again): its seqs start afresh
-        return outgoing
-    if not tag_ok(message, session.secret):
-        session.rejected += 1
-        logger.warning("dropped a serial message with a bad or missing tag%s", "" if name is None else f" (claiming robot {name!r})")
-        return []
-    seq = message.get("seq")
-    if name is not None and ("serial", name) in session.name_of:
-        if not _is_int(seq) or (name in last_seq and seq <= last_seq[name]):
-            session.rejected += 1
-            logger.warning("dropped a serial message from %s: seq %r is not above %r (replayed?)", name, seq, last_seq.get(name))
-            return []
-        last_seq[name] = seq
-    return session.receive(("serial", name), line, now)[0]
+    # No connection to close on a shared channel: a refusal only ends that handshake.
+    return session.receive(("serial", name if isinstance(name, str) else None), line, time.monotonic())[0]
 
 
 def run_robot_serial(
@@ -749,14 +882,11 @@ def run_robot_serial(
     """Run one robot over a serial channel (blocking): hello until welcomed, then commands.
 
     A radio link loses messages, the controller's last ``finished`` too: a robot that hears
-    nothing for ``give_up`` seconds stops (before a welcome, with an error). Messages for
-    this robot without a correct tag, or with a command ``seq`` not above the last one, are
-    dropped and logged; the robot's own messages after ``hello`` carry tags.
+    nothing authenticated for ``give_up`` seconds stops (before a welcome, with an error).
+    The session checks every message's tag and ``seq`` (see :class:`RobotSession`).
     """
     started = time.monotonic()
     last_hello = -math.inf
-    last_heard = started
-    high_seq = -1
     while not session.finished and not (stop and stop()):
         now = time.monotonic()
         if not session.welcomed:
@@ -765,7 +895,7 @@ def run_robot_serial(
             if now - last_hello >= retry_every:
                 channel.send(session.hello())
                 last_hello = now
-        elif now - last_heard > give_up:
+        elif now - (session.heard_at or started) > give_up:
             logger.warning("%s: nothing from the controller for %g s; stopping", session.name, give_up)
             return
         due = session.wake_at()
@@ -778,15 +908,6 @@ def run_robot_serial(
             except ValueError:
                 logger.warning("%s: ignored a malformed line on the serial channel", session.name)
             else:
-                if isinstance(message, dict) and message.get("robot") == session.name:
-                    seq = message.get("seq")
-                    if not tag_ok(message, session.secret):
-                        logger.warning("%s: dropped a message with a bad or missing tag", session.name)
-                    elif _is_int(seq) and seq <= high_seq:
-                        logger.warning("%s: dropped a message with an old seq %d (replayed?)", session.name, seq)
-                    else:
-                        high_seq = max(high_seq, seq) if _is_int(seq) else high_seq
-                        last_heard = time.monotonic()
-                        answers += session.receive(message, time.monotonic())
+                answers += session.receive(message, time.monotonic())
         for answer in answers:
-            channel.send(seal(answer, session.secret))
+            channel.send(answer)
