@@ -1,0 +1,221 @@
+"""The challenge-response handshake: no secret on the wire, no replay of a recorded session,
+hard limits on connections that never complete it (issue 11, section 5)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import socket
+import threading
+
+import numpy as np
+import pytest
+
+from attnplan.errors import ExecutionError
+from attnplan.execution.controller import ControllerOptions
+from attnplan.execution.robot import FaultModel
+from attnplan.execution.transport import ControllerSession, RobotSession, decode, encode, new_nonce, serve_controller
+from attnplan.planning.planner import solve
+
+from helpers import problem
+
+SECRET = b"correct horse battery staple"
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return solve(problem(1, (12, [(2, 6)]), (10, [(3, 7)])), "greedy")
+
+
+def run_mission(plan, secret: bytes = SECRET, robot_secret: bytes = SECRET, limit: int = 5000):
+    """Controller and robot sessions in one process on a virtual clock; every line is recorded.
+
+    Returns the controller session and the transcript: (sender, line) in the order sent.
+    """
+    session = ControllerSession(plan, secret, options=ControllerOptions(replan_threshold=None))
+    robots = {r.name: RobotSession(r.name, robot_secret, FaultModel(), np.random.default_rng(k)) for k, r in enumerate(plan.robots)}
+    transcript: list[tuple[str, bytes]] = []
+    inbox: list[tuple[str, bytes]] = []  # (robot name, line to the controller)
+    now = 0.0
+
+    def to_controller(name: str, messages) -> None:
+        for message in messages:
+            line = encode(message)
+            transcript.append((name, line))
+            inbox.append((name, line))
+
+    for name, robot in robots.items():
+        to_controller(name, [robot.hello()])
+    for _ in range(limit):
+        while inbox and not session.done:
+            name, line = inbox.pop(0)
+            outgoing, _close = session.receive(name, line, now)
+            for conn, message in outgoing:
+                transcript.append(("controller", encode(message)))
+                to_controller(conn, robots[conn].receive(decode(encode(message)), now))
+        if session.done:
+            for conn, message in session.farewell():
+                robots[conn].receive(message, now)
+            return session, robots, transcript
+        wakes = [t for t in [session.deadline(), *(r.wake_at() for r in robots.values())] if t is not None]
+        if not wakes:
+            return session, robots, transcript
+        now = max(now, min(wakes))
+        for name, robot in robots.items():
+            to_controller(name, robot.advance(now))
+        for conn, message in session.timer(now):
+            transcript.append(("controller", encode(message)))
+            to_controller(conn, robots[conn].receive(message, now))
+    raise AssertionError("the mission did not end")
+
+
+def test_a_mission_never_puts_the_secret_on_the_wire(plan):
+    session, robots, transcript = run_mission(plan)
+    result = session.controller.result()
+    assert result.completed and set(result.finished) == {"r1", "r2"}
+    assert all(r.finished for r in robots.values())
+    kinds = [json.loads(line)["type"] for _, line in transcript]
+    assert {"hello", "challenge", "auth", "welcome", "step", "state", "finished"} <= set(kinds)
+    wire = b"".join(line for _, line in transcript)
+    assert SECRET not in wire and SECRET.hex().encode() not in wire and b"secret" not in wire
+
+
+def test_a_recorded_session_replayed_to_a_fresh_controller_is_refused(plan):
+    _, _, transcript = run_mission(plan)
+    fresh = ControllerSession(plan, SECRET, options=ControllerOptions(replan_threshold=None))
+    answers = []
+    for sender, line in transcript:
+        if sender != "controller":  # everything the robots said, byte for byte
+            outgoing, close = fresh.receive(sender, line, 0.0)
+            answers += [m for _, m in outgoing]
+            if close:
+                fresh.lost(sender, 0.0)
+    assert not fresh.conn_of and fresh.started_at is None  # nobody admitted, the mission never started
+    reasons = [m["reason"] for m in answers if m["type"] == "refused"]
+    assert reasons.count("auth for no challenge of ours") == 2  # each robot's recorded auth
+    assert set(reasons) == {"auth for no challenge of ours", "the first message must be hello"}  # its states
+    assert {m["type"] for m in answers} <= {"challenge", "refused"}
+
+
+def test_a_recorded_session_replayed_to_a_fresh_robot_moves_nothing(plan):
+    _, _, transcript = run_mission(plan)
+    fresh = RobotSession("r1", SECRET, FaultModel(), np.random.default_rng(0))
+    fresh.hello()  # it is waiting for an answer to its own, new nonce
+    answers = []
+    for sender, line in transcript:
+        if sender == "controller" and json.loads(line).get("robot") == "r1":
+            answers += fresh.receive(decode(line), 0.0)
+    assert answers == [] and not fresh.welcomed and fresh.agent is None and not fresh.finished
+
+
+def test_a_wrong_secret_is_refused_on_either_side(plan):
+    # The robot with the wrong secret sees the controller fail to prove the secret...
+    with pytest.raises(ExecutionError, match="does not know our shared secret"):
+        run_mission(plan, robot_secret=b"not the secret")
+    # ...and a controller with a wrong secret cannot welcome it either.
+    with pytest.raises(ExecutionError, match="does not know our shared secret"):
+        run_mission(plan, secret=b"not the secret")
+
+
+# -- TCP: a real listener on 127.0.0.1 ---------------------------------------------------
+
+
+class Listener:
+    """``serve_controller`` in a thread of its own; ``stop`` cancels it."""
+
+    def __init__(self, plan, **limits) -> None:
+        self.session = ControllerSession(plan, SECRET)
+        self.ready = threading.Event()
+        self.port = 0
+        self.thread = threading.Thread(target=asyncio.run, args=(self._main(limits),), daemon=True)
+        self.thread.start()
+        assert self.ready.wait(10), "the controller did not listen"
+
+    def _listening(self, host: str, port: int) -> None:
+        self.port = port
+        self.ready.set()
+
+    async def _main(self, limits) -> None:
+        self.loop = asyncio.get_running_loop()
+        self.task = asyncio.current_task()
+        with contextlib.suppress(asyncio.CancelledError):
+            await serve_controller(self.session, "127.0.0.1", 0, on_listening=self._listening, connect_timeout=60.0, **limits)
+
+    @property
+    def running(self) -> bool:
+        return self.thread.is_alive()
+
+    def connect(self) -> socket.socket:
+        return socket.create_connection(("127.0.0.1", self.port), timeout=10)
+
+    def stop(self) -> None:
+        # Python 3.11's wait_for may swallow a cancellation that meets a timeout: ask again.
+        for _ in range(100):
+            self.loop.call_soon_threadsafe(self.task.cancel)
+            self.thread.join(timeout=0.2)
+            if not self.thread.is_alive():
+                return
+        raise AssertionError("the controller did not stop")
+
+
+def closed_by_peer(conn: socket.socket, *, keep_sending: bytes | None = None, rounds: int = 100) -> bool:
+    """Whether the controller closes ``conn`` within ``rounds`` reads of 0.1 s (sending
+    ``keep_sending`` before each)."""
+    conn.settimeout(0.1)
+    for _ in range(rounds):
+        try:
+            if keep_sending:
+                conn.sendall(keep_sending)
+            while True:
+                data = conn.recv(4096)
+                if not data:
+                    return True
+        except TimeoutError:
+            continue
+        except (ConnectionResetError, BrokenPipeError):
+            return True
+    return False
+
+
+@pytest.mark.parametrize("chatter", [b"\n", b"   \n", None])
+def test_tcp_handshake_deadline_runs_from_accept_whatever_the_peer_sends(plan, chatter):
+    listener = Listener(plan, handshake_timeout=0.5)
+    try:
+        with listener.connect() as conn:
+            if chatter is None:  # a hello, but never an auth; then hellos again (challenged, not admitted)
+                chatter = encode({"type": "hello", "robot": "r1", "nonce": new_nonce()})
+            assert closed_by_peer(conn, keep_sending=chatter, rounds=100)  # 10 s of chatter against a 0.5 s deadline
+        assert listener.running and not listener.session.conn_of  # closed by the deadline, not by the end of the run
+    finally:
+        listener.stop()
+
+
+def test_tcp_caps_unauthenticated_connections(plan):
+    listener = Listener(plan, handshake_timeout=60.0, max_unauthenticated=3)
+    try:
+        held = [listener.connect() for _ in range(3)]
+        for conn in held:  # each one is in the handshake (its hello is answered)
+            conn.sendall(encode({"type": "hello", "robot": "r1", "nonce": new_nonce()}))
+            assert json.loads(conn.makefile("rb").readline())["type"] == "challenge"
+        extra = listener.connect()
+        assert closed_by_peer(extra, rounds=20)  # closed at once, not at the deadline
+        held.pop().close()
+        # A slot is free again: the next connection is answered.
+        for _ in range(50):
+            late = listener.connect()
+            late.sendall(encode({"type": "hello", "robot": "r2", "nonce": new_nonce()}))
+            late.settimeout(0.5)
+            try:
+                line = late.makefile("rb").readline()
+            except TimeoutError:
+                line = b""
+            late.close()
+            if line:
+                break
+        assert json.loads(line)["type"] == "challenge"
+        assert listener.running
+        for conn in held:
+            conn.close()
+    finally:
+        listener.stop()
