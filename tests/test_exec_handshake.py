@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import select
 import socket
 import threading
 
@@ -218,4 +219,59 @@ def test_tcp_caps_unauthenticated_connections(plan):
         for conn in held:
             conn.close()
     finally:
+        listener.stop()
+
+
+def test_tcp_drops_a_replayed_state_and_keeps_the_operator_with_the_robot_inside(plan):
+    """A state message recorded on the wire and sent again on the robot's own connection: the
+    seq is old, so it is dropped, and the robot inside its segment keeps its operator."""
+    listener = Listener(plan)
+    robots = {name: RobotSession(name, SECRET, FaultModel(), np.random.default_rng(k)) for k, name in enumerate(("r1", "r2"))}
+    conns = {name: listener.connect() for name in robots}
+    buffers = {name: b"" for name in robots}
+    sent: dict[str, list[bytes]] = {name: [] for name in robots}
+    controller = listener.session.controller
+
+    def say(name: str, messages) -> None:
+        for message in messages:
+            sent[name].append(encode(message))
+            conns[name].sendall(sent[name][-1])
+
+    def serve(name: str) -> None:
+        """The controller's messages to robot ``name``, answered; its actions end at once."""
+        if select.select([conns[name]], [], [], 0.02)[0]:
+            buffers[name] += conns[name].recv(65536)
+        while b"\n" in buffers[name]:
+            line, _, buffers[name] = buffers[name].partition(b"\n")
+            say(name, robots[name].receive(decode(line), 0.0))
+            agent = robots[name].agent
+            if agent is not None and agent.next_time() is not None:
+                say(name, robots[name].advance(agent.next_time()))
+
+    try:
+        for name in robots:
+            say(name, [robots[name].hello()])
+        r1 = controller.tracks["r1"]
+        entry, exit_ = r1.route.segments[0]
+        for _ in range(400):  # r2 just answers; r1 drives until it is inside its segment
+            if robots["r1"].agent is not None and entry < robots["r1"].agent.pose.waypoint < exit_ and "r1" in controller.arbiter.grants:
+                break
+            for name in robots:
+                serve(name)
+        else:
+            raise AssertionError("r1 never got inside its segment")
+        inside = robots["r1"].agent.pose.waypoint
+        before = next(line for line in sent["r1"] if json.loads(line).get("type") == "state" and json.loads(line)["waypoint"] < entry)
+        conns["r1"].sendall(before)  # the replay: bytes r1 really sent, with a correct tag
+        fresh = robots["r1"]._sealed([robots["r1"].agent.state()])[0]
+        conns["r1"].sendall(encode(fresh))  # then a fresh report: when it is in, the replay was handled
+        for _ in range(100):
+            if "r1" not in controller.arbiter.grants or getattr(r1, "last_seq", None) == fresh["seq"]:
+                break
+            threading.Event().wait(0.05)
+        assert "r1" in controller.arbiter.grants, "a replayed state released r1's operator inside its segment"
+        assert r1.last_seq == fresh["seq"] and r1.waypoint == inside
+    finally:
+        for conn in conns.values():
+            conn.close()
         listener.stop()
