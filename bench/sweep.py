@@ -74,7 +74,7 @@ def measure(engine: str, runs, folder: Path) -> dict[str, float]:
             for spec in runs:
                 on_result(execute_run(spec))
         else:
-            ENGINES[engine](runs, on_result, workers=WORKERS)
+            ENGINES[engine](execute_run, runs, on_result, workers=WORKERS)
         wall = time.perf_counter() - started
         assert store.count() == len(runs)
     workers = 1 if engine == "serial" else WORKERS

@@ -193,16 +193,16 @@ def test_dask_starts_its_own_local_cluster(tmp_path):
     pytest.importorskip("distributed")
     config = sweep_from_data({**SMALL, "robots": [2], "operators": [1], "replan": ["none"]}, tmp_path / "c.yaml")
     rows = []
-    run_dask(expand_runs(config), rows.append, workers=2)
+    run_dask(execute_run, expand_runs(config), rows.append, workers=2)
     serial = [execute_run(spec) for spec in expand_runs(config)]
     assert sorted((r["key"], r["plan_hash"]) for r in rows) == sorted((r["key"], r["plan_hash"]) for r in serial)
 
 
 def test_engines_reject_options_of_the_other_engine(tmp_path):
     with pytest.raises(InputError, match="--scheduler applies to --engine dask only"):
-        run_local([], print, scheduler="tcp://localhost:8786")
+        run_local(execute_run, [], print, scheduler="tcp://localhost:8786")
     with pytest.raises(InputError, match="--workers sets the size of a local dask cluster"):
-        run_dask([], print, workers=2, scheduler="tcp://localhost:8786")
+        run_dask(execute_run, [], print, workers=2, scheduler="tcp://localhost:8786")
 
 
 def test_unreachable_scheduler_is_a_one_line_error(tmp_path, capsys):
@@ -621,13 +621,13 @@ def test_a_cancelled_future_means_the_scheduler_was_lost(tmp_path):
 
     runs = expand_runs(sweep_from_data(TINY, tmp_path / "c.yaml"))
     with pytest.raises(SchedulerLost, match=r"^lost the dask scheduler at tcp://head:8786; the finished runs are stored"):
-        _run_on_client(_LostClient(), runs, print, lambda futures: iter(list(futures)), address="tcp://head:8786")
+        _run_on_client(_LostClient(), execute_run, runs, print, lambda futures: iter(list(futures)), address="tcp://head:8786")
 
 
 def test_losing_the_scheduler_is_one_line_with_the_stored_count(tmp_path, capsys, monkeypatch):
     from attnplan.experiments import engines
 
-    def lose_after_one(runs, on_result, *, workers=None, scheduler=None):
+    def lose_after_one(work, runs, on_result, *, workers=None, scheduler=None):
         on_result(execute_run(runs[0]))
         raise engines.SchedulerLost("tcp://head:8786")
 
@@ -644,7 +644,7 @@ def test_stored_counts_only_the_runs_this_driver_stored(tmp_path, monkeypatch):
 
     db = tmp_path / "r.sqlite"
 
-    def another_driver_first(runs, on_result, *, workers=None, scheduler=None):
+    def another_driver_first(work, runs, on_result, *, workers=None, scheduler=None):
         with open_store(db) as other:
             for spec in runs:
                 row = execute_run(spec)

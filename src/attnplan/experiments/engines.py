@@ -1,36 +1,43 @@
 """Engines that execute sweep runs: a local process pool, or a dask.distributed cluster.
 
-An engine is a function ``engine(runs, on_result, *, workers, scheduler)`` that calls
-``on_result(row)`` in the calling process for every finished run, in completion order. Only
-the caller touches the results store; workers compute and send rows back. Both engines keep
+An engine is a function ``engine(work, runs, on_result, *, workers, scheduler)`` that
+computes ``work(run)`` for every run (a picklable module-level function; each run has a
+``key``) and calls ``on_result(row)`` in the calling process for every finished one, in
+completion order. Engines know nothing of sweeps: the work function comes from the caller
+(``sweep.run_sweep`` passes ``sweep.execute_run``). Only the caller touches the results
+store; workers compute and send rows back. Both engines keep
 a bounded window of runs in flight (a few per worker) rather than submitting thousands at
 once: memory stays flat, and Ctrl-C has little to cancel.
 
 On KeyboardInterrupt an engine stops submitting, hands over every run that has already
-finished, stops its workers and re-raises.
+finished, stops its workers and re-raises. Local workers also end when the driver dies
+without a word (``kill -9``): each watches a pipe whose write end only the driver holds.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import ctypes
 import itertools
 import logging
 import multiprocessing
 import os
 import signal
 import socket
+import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from ..errors import AttnplanError, InputError
-from .sweep import RunSpec, execute_run
 
 logger = logging.getLogger(__name__)
 
 OnResult = Callable[[dict[str, Any]], None]
+Work = Callable[[Any], dict[str, Any]]
 # Runs in flight per worker: enough that no worker idles while the main process stores.
 IN_FLIGHT_PER_WORKER = 2
 # Seconds a dask scheduler has to answer the handshake; a port where something else listens
@@ -96,30 +103,63 @@ def default_workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
-def _ignore_stop_signals() -> None:
+def _worker_start(driver_alive: Any) -> None:
+    """A local worker's initializer: leave stop signals to the driver, and die with it."""
     # Ctrl-C (and a batch system's SIGTERM) reach the whole process group; only the main
     # process decides what to do: store what has finished, then end the workers (SIGKILL).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # A driver killed with -9 says nothing, and a worker in a run would compute (holding
+    # hundreds of MB) for ever. The driver alone holds the write end of this pipe: when it
+    # dies, the read end sees EOF, whatever the worker is doing.
+    threading.Thread(target=_exit_when_closed, args=(driver_alive,), name="attnplan-driver-watch", daemon=True).start()
+    # Belt and braces for a run in compiled code that holds the GIL: our parent is the
+    # forkserver, which exits as soon as the driver does, and Linux then kills us.
+    _die_with_parent()
 
 
-def run_local(runs: Sequence[RunSpec], on_result: OnResult, *, workers: int | None = None, scheduler: str | None = None) -> None:
+def _exit_when_closed(connection: Any) -> None:
+    try:
+        while True:
+            connection.recv_bytes()  # the driver never writes: this returns only at EOF
+    except (EOFError, OSError):
+        pass
+    os._exit(1)
+
+
+def _die_with_parent() -> None:
+    """prctl(PR_SET_PDEATHSIG, SIGKILL) on Linux; nothing elsewhere."""
+    if not sys.platform.startswith("linux"):
+        return
+    parent = os.getppid()
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent:  # the parent died before the call took effect
+        os._exit(1)
+
+
+def run_local(work: Work, runs: Sequence[Any], on_result: OnResult, *, workers: int | None = None, scheduler: str | None = None) -> None:
     """A :class:`~concurrent.futures.ProcessPoolExecutor` of ``workers`` processes (default: one per core)."""
     if scheduler is not None:
         raise InputError("--scheduler applies to --engine dask only")
     workers = workers or default_workers()
     # forkserver, not fork: the parent may hold threads (a dask client, a progress thread),
-    # and forking those is unsafe. Preloading the solvers makes each worker start in
-    # milliseconds instead of importing numba and OR-Tools again.
+    # and forking those is unsafe. Preloading the work's module (the solvers) makes each
+    # worker start in milliseconds instead of importing numba and OR-Tools again.
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["attnplan.experiments.sweep"])
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_ignore_stop_signals)
+    context.set_forkserver_preload([work.__module__])
+    # Workers get only the read end (passed to them explicitly); the write end never leaves
+    # this process, so it closes exactly when the driver ends, however it ends.
+    watch, alive = context.Pipe(duplex=False)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_start, initargs=(watch,))
     pending: set[Future] = set()
     queue = iter(runs)
     try:
         def submit() -> None:
             for spec in queue:
-                pending.add(pool.submit(execute_run, spec))
+                pending.add(pool.submit(work, spec))
                 if len(pending) >= workers * IN_FLIGHT_PER_WORKER:
                     return
 
@@ -139,7 +179,10 @@ def run_local(runs: Sequence[RunSpec], on_result: OnResult, *, workers: int | No
     except BrokenProcessPool:
         _stop(pool)
         raise EngineError("a worker process died (out of memory? killed?); finished runs are stored, re-run to resume") from None
+    finally:
+        watch.close()
     pool.shutdown(wait=True)
+    alive.close()
 
 
 def _row(future: Future) -> dict[str, Any]:
@@ -164,7 +207,7 @@ def _stop(pool: ProcessPoolExecutor) -> None:
         process.join(timeout=5)
 
 
-def run_dask(runs: Sequence[RunSpec], on_result: OnResult, *, workers: int | None = None, scheduler: str | None = None) -> None:
+def run_dask(work: Work, runs: Sequence[Any], on_result: OnResult, *, workers: int | None = None, scheduler: str | None = None) -> None:
     """dask.distributed: a LocalCluster of ``workers`` single-threaded processes, or the
     running cluster at ``scheduler`` (``tcp://host:8786``), whose workers need attnplan installed."""
     distributed = _import_distributed()
@@ -193,7 +236,7 @@ def run_dask(runs: Sequence[RunSpec], on_result: OnResult, *, workers: int | Non
         raise EngineError(f"cannot reach the dask scheduler {scheduler or '(local)'}: {_first_line(exc)}") from None
     try:
         with _quiet_distributed():
-            _run_on_client(client, runs, on_result, distributed.as_completed, address=address)
+            _run_on_client(client, work, runs, on_result, distributed.as_completed, address=address)
     finally:
         with _quiet_distributed(), contextlib.suppress(Exception):
             client.close(timeout=5)
@@ -271,7 +314,7 @@ def _lost_errors() -> tuple[type[BaseException], ...]:
     return tuple(errors)
 
 
-def _run_on_client(client: Any, runs: Sequence[RunSpec], on_result: OnResult, as_completed: Any, *, address: str = "") -> None:
+def _run_on_client(client: Any, work: Work, runs: Sequence[Any], on_result: OnResult, as_completed: Any, *, address: str = "") -> None:
     address = address or getattr(client, "scheduler_address", None) or "(unknown)"
     lost = _lost_errors()
 
@@ -287,7 +330,7 @@ def _run_on_client(client: Any, runs: Sequence[RunSpec], on_result: OnResult, as
     pending: set[Any] = set()
     try:
         # The run key names the task, so a cluster shared by two drivers computes a run once.
-        first = [client.submit(execute_run, spec, key=f"attnplan-run-{spec.key}", pure=False) for spec in itertools.islice(queue, window)]
+        first = [client.submit(work, spec, key=f"attnplan-run-{spec.key}", pure=False) for spec in itertools.islice(queue, window)]
         stream = as_completed(first)
         pending.update(first)
         for future in stream:
@@ -300,7 +343,7 @@ def _run_on_client(client: Any, runs: Sequence[RunSpec], on_result: OnResult, as
             future.release()
             spec = next(queue, None)
             if spec is not None:
-                new = client.submit(execute_run, spec, key=f"attnplan-run-{spec.key}", pure=False)
+                new = client.submit(work, spec, key=f"attnplan-run-{spec.key}", pure=False)
                 pending.add(new)
                 stream.add(new)
     except KeyboardInterrupt:

@@ -38,6 +38,7 @@ from ..model import Scenario
 from ..planning.planner import SOLVERS, solve
 from ..workspace.generate import random_scenario_data
 from ..planning.replan import REPLAN_MODES, replan
+from .engines import ENGINES, SchedulerLost
 from .store import ResultStore
 
 CONFIG_KEYS = {
@@ -539,8 +540,6 @@ def run_sweep(
         The engine failed; ``SchedulerLost`` (the dask scheduler went away) says how many
         runs are stored.
     """
-    from .engines import ENGINES, SchedulerLost
-
     if engine not in ENGINES:
         raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
     runs = list(expand_runs(config) if runs is None else runs)
@@ -572,7 +571,7 @@ def run_sweep(
     report()
     try:
         if todo:
-            ENGINES[engine](todo, on_result, workers=workers, scheduler=scheduler)
+            ENGINES[engine](execute_run, todo, on_result, workers=workers, scheduler=scheduler)
     except KeyboardInterrupt:
         # Count what the store holds: Ctrl-C may land between a commit and our counter.
         raise SweepInterrupted(len(store.stored_keys(keys)), len(runs)) from None
