@@ -7,7 +7,8 @@ of its canonical inputs and solver settings (``sweep.run_key``) and is the table
 key: storing the same run twice is a no-op, which is what makes re-running a sweep resume it.
 
 The file identifies itself with ``PRAGMA application_id`` and a ``meta`` table; a file that
-is not SQLite, is damaged, or is some other program's database is refused with one line.
+is not SQLite, is damaged (``PRAGMA quick_check`` runs on every open, before anything is
+written), or is some other program's database is refused with one line and left unchanged.
 """
 
 from __future__ import annotations
@@ -288,6 +289,7 @@ def _prepare(db: sqlite3.Connection, path: Path, *, create: bool) -> None:
         meta = dict(db.execute("SELECT key, value FROM meta")) if "meta" in tables else {}
         if meta.get("format") != FORMAT or not {"runs", "sweeps", "sweep_runs"} <= set(tables):
             raise InputError(f"{path}: claims to be an attnplan results database but its tables are missing or wrong")
+        _check_pages(db, path)
         if db.in_transaction:
             db.commit()
     except BaseException:
@@ -299,6 +301,15 @@ def _prepare(db: sqlite3.Connection, path: Path, *, create: bool) -> None:
     if create:
         db.execute("PRAGMA journal_mode = WAL")
     db.execute("PRAGMA synchronous = FULL")
+
+
+def _check_pages(db: sqlite3.Connection, path: Path) -> None:
+    """``PRAGMA quick_check`` before anything is read or written: a damaged page elsewhere
+    than the schema would otherwise be read by a report, or written around by a sweep."""
+    problems = [text for (text,) in db.execute("PRAGMA quick_check(1)")]
+    if problems != ["ok"]:
+        shown = " ".join(" ".join(problems).split())[:200]
+        raise InputError(f"{path}: results database is damaged (quick_check: {shown}); it was left as it is: restore it or use another --db")
 
 
 def _create(db: sqlite3.Connection) -> None:
