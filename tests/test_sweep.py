@@ -80,15 +80,19 @@ def test_the_issue_example_expands_to_16_runs_with_distinct_stable_keys(tmp_path
 @pytest.mark.parametrize(
     ("change", "named"),
     [
-        ({"robotz": [2]}, "robotz: unknown key (did you mean 'robots'?)"),
+        ({"robotz": [2]}, "unknown key 'robotz' (did you mean 'robots'?)"),
         ({"robots": "two"}, "robots: must be a non-empty list of whole numbers"),
         ({"robots": [2, "x"]}, "robots[1]: must be a whole number"),
         ({"operators": []}, "operators: must be a non-empty list"),
         ({"solvers": ["exact", "simplex"]}, "solvers[1]: unknown 'simplex'"),
         ({"replan": ["teleport"]}, "replan[0]: unknown 'teleport'"),
-        ({"time_limit": -1}, "time_limit: must be a positive number"),
+        ({"time_limit": -1}, "time_limit: must be > 0, not -1"),
+        ({"time_limit": "fast"}, "time_limit: must be a number, not the text 'fast'"),
+        ({"exact_workers": 0}, "exact_workers: must be >= 1, not 0"),
+        ({"robots": [2.5]}, "robots[0]: must be a whole number, not the number 2.5"),
         ({"generator": {"size": "big"}}, "generator.size: must be WIDTHxHEIGHT"),
-        ({"generator": {"size": "12x12", "holes": 3}}, "generator.holes: unknown key"),
+        ({"generator": {"size": "12x12", "holes": 3}}, "generator: unknown key 'holes'"),
+        ({"generator": {"size": "12x12", "dangerous": -1}}, "generator.dangerous: must be >= 0, not -1"),
         ({"replan": ["paper"]}, "replan: replan 'paper' always schedules with Attention RRT*"),
         ({"seeds": {"start": 0}}, "seeds: a mapping must be {start: S, count: N}"),
     ],
@@ -691,3 +695,18 @@ def test_report_output_folder_checks(tmp_path, capsys):
     assert main([*report, "-o", str(other)]) == 2
     assert "savings.csv: not written by attnplan experiment report" in one_error_line(capsys)
     assert (other / "savings.csv").read_text() == "a,b\n"
+
+
+def test_the_sweep_validator_is_the_problem_files_validator(tmp_path):
+    """One set of field checks: whole numbers written 2.0 pass in both, and the messages match."""
+    from attnplan import io as problem_io
+    from attnplan.experiments import sweep as sweep_module
+
+    assert sweep_module._Fields is problem_io._Fields and not hasattr(sweep_module, "_closest")
+    config = sweep_from_data({**SMALL, "robots": [2.0, 3], "exact_workers": 1.0}, tmp_path / "c.yaml")
+    assert config.robots == (2, 3) and config.exact_workers == 1
+    with pytest.raises(InputError) as sweep_error:
+        sweep_from_data({**SMALL, "time_limit": float("inf")}, tmp_path / "c.yaml")
+    with pytest.raises(InputError) as problem_error:
+        problem_io.problem_from_data({"operators": 1, "robots": [{"name": "a", "length": float("inf")}]}, tmp_path / "p.yaml")
+    assert str(sweep_error.value).split(": ")[-1] == str(problem_error.value).split(": ")[-1] == "must be a finite number, not inf"

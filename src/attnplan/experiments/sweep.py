@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import socket
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -33,7 +32,8 @@ import numpy as np
 
 from .. import __version__
 from ..errors import AttnplanError, InputError
-from ..io import kind_of, plan_to_data, problem_from_data, read_document
+# One validator: the field checks (and their messages) of problem files, used here too.
+from ..io import _Fields, kind_of, plan_to_data, problem_from_data, read_document
 from ..model import Scenario
 from ..planning.planner import SOLVERS, solve
 from ..workspace.generate import random_scenario_data
@@ -174,15 +174,11 @@ def load_sweep(path: str | Path) -> SweepConfig:
 def sweep_from_data(data: Any, path: Path) -> SweepConfig:
     """Validate parsed configuration data (``path`` names it in errors, and anchors scenario files)."""
 
-    def fail(key: str, message: str) -> InputError:
-        return InputError(f"{path}: {key}: {message}")
-
+    fields = _Fields(path)
+    fail = fields.fail
     if not isinstance(data, Mapping):
         raise InputError(f"{path}: a sweep configuration must be a mapping of keys to values")
-    for key in data:
-        if key not in CONFIG_KEYS:
-            hint = _closest(str(key), CONFIG_KEYS)
-            raise fail(str(key), "unknown key" + (f" (did you mean {hint!r}?)" if hint else "") + f"; known: {', '.join(sorted(CONFIG_KEYS))}")
+    fields.mapping(data, "", CONFIG_KEYS, set())
     name = data.get("name")
     if not isinstance(name, str) or not name.strip():
         raise fail("name", "required, a non-empty text naming the sweep")
@@ -199,13 +195,7 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
             value = [value]
         if not isinstance(value, list) or not value:
             raise fail(key, f"must be a non-empty list of whole numbers, not {kind_of(value)}")
-        out = []
-        for i, v in enumerate(value):
-            if isinstance(v, bool) or not isinstance(v, int):
-                raise fail(f"{key}[{i}]", f"must be a whole number, not {kind_of(v)}")
-            if v < minimum:
-                raise fail(f"{key}[{i}]", f"must be >= {minimum}, not {v}")
-            out.append(v)
+        out = [fields.integer(v, f"{key}[{i}]", minimum=minimum) for i, v in enumerate(value)]
         if len(set(out)) != len(out):
             raise fail(key, "lists a value twice")
         return tuple(out)
@@ -272,11 +262,9 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
     if max(seeds) >= SEED_LIMIT:
         raise fail("seeds", f"seeds must be below {SEED_LIMIT}")
 
-    time_limit = data.get("time_limit", 10.0)
-    if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float)) or not math.isfinite(time_limit) or time_limit <= 0:
-        raise fail("time_limit", f"must be a positive number of seconds, not {kind_of(time_limit)}")
-    exact_workers = _positive_int(data.get("exact_workers", 1), fail, "exact_workers")
-    samples = _positive_int(data.get("samples", 25_000), fail, "samples")
+    time_limit = fields.number(data.get("time_limit", 10.0), "time_limit", positive=True)
+    exact_workers = fields.integer(data.get("exact_workers", 1), "exact_workers", minimum=1)
+    samples = fields.integer(data.get("samples", 25_000), "samples", minimum=1)
     description = data.get("description", "")
     if not isinstance(description, str):
         raise fail("description", f"must be a text, not {kind_of(description)}")
@@ -286,24 +274,17 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
         exact_workers=exact_workers, samples=samples, description=description,
     )
     if "generator" in data:
-        generator = data["generator"]
-        if not isinstance(generator, Mapping):
-            raise fail("generator", f"must be a mapping such as {{size: 40x40}}, not {kind_of(generator)}")
-        for key in generator:
-            if key not in GENERATOR_KEYS:
-                raise fail(f"generator.{key}", f"unknown key; known: {', '.join(sorted(GENERATOR_KEYS))}")
-        size = _parse_size(generator.get("size", "40x40"), fail)
+        generator = fields.mapping(data["generator"], "generator", GENERATOR_KEYS, set())
+        size = _parse_size(generator.get("size", "40x40"), fields)
         options = dict(GENERATOR_DEFAULTS)
         for key in ("dangerous", "obstacles"):
             if key in generator:
-                value = generator[key]
-                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                    raise fail(f"generator.{key}", f"must be a whole number >= 0, not {kind_of(value)}")
-                options[key] = value
+                options[key] = fields.integer(generator[key], f"generator.{key}", minimum=0)
         if "connectivity" in generator:
-            if generator["connectivity"] not in (4, 8) or isinstance(generator["connectivity"], bool):
-                raise fail("generator.connectivity", f"must be 4 or 8, not {kind_of(generator['connectivity'])}")
-            options["connectivity"] = generator["connectivity"]
+            connectivity = fields.integer(generator["connectivity"], "generator.connectivity", minimum=4)
+            if connectivity not in (4, 8):
+                raise fail("generator.connectivity", f"must be 4 or 8, not {connectivity}")
+            options["connectivity"] = connectivity
         config = SweepConfig(
             **common, robots=int_list("robots", 1, required=True), operators=int_list("operators", 0, required=True),
             size=size, generator=options,
@@ -335,32 +316,19 @@ def _check_size(config: SweepConfig) -> SweepConfig:
     return config
 
 
-def _positive_int(value: Any, fail: Callable[[str, str], InputError], key: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise fail(key, f"must be a whole number >= 1, not {kind_of(value)}")
-    return value
-
-
-def _parse_size(value: Any, fail: Callable[[str, str], InputError]) -> tuple[int, int]:
-    try:
-        if isinstance(value, str):
-            width, height = (int(v) for v in value.lower().split("x"))
-        elif isinstance(value, list) and len(value) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in value):
-            width, height = value
-        else:
-            raise ValueError
-    except ValueError:
-        raise fail("generator.size", f"must be WIDTHxHEIGHT such as 40x40, not {kind_of(value)}") from None
+def _parse_size(value: Any, fields: _Fields) -> tuple[int, int]:
+    # io.py has no WIDTHxHEIGHT parser (cli.py's --size has its own); the numbers go through
+    # the same whole-number check as every other field.
+    where = "generator.size"
+    if isinstance(value, str) and value.lower().count("x") == 1 and all(p.strip().isdigit() for p in value.lower().split("x")):
+        width, height = (int(v) for v in value.lower().split("x"))
+    elif isinstance(value, list) and len(value) == 2:
+        width, height = (fields.integer(v, where, minimum=2) for v in value)
+    else:
+        raise fields.fail(where, f"must be WIDTHxHEIGHT such as 40x40, not {kind_of(value)}")
     if not (2 <= width <= 4096 and 2 <= height <= 4096):
-        raise fail("generator.size", f"width and height must be in 2..4096, not {value}")
+        raise fields.fail(where, f"width and height must be in 2..4096, not {value}")
     return width, height
-
-
-def _closest(key: str, allowed: set[str]) -> str | None:
-    import difflib
-
-    matches = difflib.get_close_matches(key, sorted(allowed), n=1, cutoff=0.6)
-    return matches[0] if matches else None
 
 
 # -- 2. expansion into runs ----------------------------------------------------------------
