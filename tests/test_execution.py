@@ -483,3 +483,15 @@ def test_cli_simulate_bad_input_is_one_line(tmp_path, plan_file, capsys):
     with pytest.raises(SystemExit):  # every message lost: nothing could ever run
         main(["simulate", str(plan_file), "--message-loss", "1"])
     assert "must be in [0, 1)" in capsys.readouterr().err
+
+
+def test_simulate_refuses_a_lane_too_long_to_execute_in_one_line(tmp_path, capsys):
+    plan = solve(problem(1, (1e9, [(5, 10)]), (20, [(5, 10)])), "greedy")
+    path = tmp_path / "long.plan.json"
+    write_plan(plan, path)
+    assert main(["simulate", str(path), "--runs", "1"]) == 2  # before: MemoryError building 1e9 waypoints
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert "robot r1: a lane of length 1e+09 is too long to execute" in err and "at most 100,000" in err
+    # At the limit it still runs.
+    assert route_for(Robot("r", 100_000.0, 1.0, ((5.0, 10.0),))).last == 100_000

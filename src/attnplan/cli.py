@@ -201,25 +201,33 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 
 def cmd_table1(args: argparse.Namespace) -> int:
-    from .experiments.table1 import describe, run_table1, table1_rows, write_table1
+    from .experiments.engines import preflight
+    from .experiments.store import open_store
+    from .experiments.table1 import describe, run_table1, table1_config, table1_rows, write_table1
     from .plotting.table1 import save_table1_figure
 
     folder = Path(args.output)
     if not folder.is_dir():
         raise InputError(f"{folder}: folder does not exist")
-    started = time.monotonic()
-    say = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
-    cells = run_table1(
+    # The shipped table1 sweep with these options, run by the sweep machinery into a store
+    # beside the tables: a second run with the same options resumes instead of starting over.
+    config = table1_config(
         environments=args.environments, robots=tuple(args.robots), operators=tuple(args.operators), size=args.size,
-        samples=args.samples, time_limit=args.time_limit, seed=args.seed, progress=say,
+        samples=args.samples, time_limit=args.time_limit, seed=args.seed,
     )
-    note = describe(args.environments, args.samples, args.time_limit, args.seed, args.size, time.monotonic() - started)
-    md, table_csv = write_table1(cells, folder, note=note)
+    preflight("local", workers=args.workers)
+    started = time.monotonic()
+    printer = None if args.quiet else SweepProgressPrinter(sys.stderr)
+    with open_store(folder / "table1.sqlite") as store:
+        cells, _ = run_table1(config, store, workers=args.workers, progress=printer)
+    if printer:
+        printer.finish()
+    md, table_csv = write_table1(cells, folder, note=describe(config, time.monotonic() - started))
     figure = folder / "table1.png"
     save_table1_figure(table1_rows(cells), figure)
     if not args.quiet:
         print(md.read_text())
-        print(f"written: {md}, {table_csv}, {figure}")
+        print(f"written: {md}, {table_csv}, {figure} (runs in {folder / 'table1.sqlite'})")
     return 0
 
 
@@ -660,15 +668,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     experiment_parser = commands.add_parser("experiment", help="run an experiment protocol")
     experiments = experiment_parser.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
-    table1 = experiments.add_parser("table1", help="the paper's Table I: re-planning savings over 2/4/8 robots and 1/2/4/8 operators")
+    table1 = experiments.add_parser("table1", help="the paper's Table I (the shipped table1 sweep): re-planning savings over 2/4/8 robots and 1/2/4/8 operators")
     table1.add_argument("--environments", type=_positive_int, default=10, help="random environments per cell (default 10, the paper's)")
     table1.add_argument("--robots", type=_positive_int, nargs="+", default=[2, 4, 8])
     table1.add_argument("--operators", type=_positive_int, nargs="+", default=[1, 2, 4, 8])
     table1.add_argument("--size", type=_size, default=(40, 40), metavar="WxH")
     table1.add_argument("--samples", type=_positive_int, default=25_000, help="Attention RRT* samples (default 25000, the paper's)")
     table1.add_argument("--time-limit", type=_positive_float, default=10.0, metavar="S", help="seconds per scheduling call")
-    table1.add_argument("--seed", type=_seed, default=0)
-    table1.add_argument("-o", "--output", default=".", help="folder for table1.md and table1.csv (default: here)")
+    table1.add_argument("--seed", type=_seed, default=0, help="environment k of a cell is seed SEED + k (default 0)")
+    table1.add_argument("--workers", type=_positive_int, help="worker processes (default: one per core)")
+    table1.add_argument("-o", "--output", default=".", help="folder for table1.md, table1.csv, table1.png and table1.sqlite (default: here)")
     table1.add_argument("-q", "--quiet", action="store_true")
     table1.set_defaults(run=cmd_table1)
 

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InputError
 from ..model import Cell, Robot
 
 # Headings in 45 degree units, y down: 0 east, 1 south-east, 2 south, ... 6 north, 7 north-east.
@@ -48,6 +49,9 @@ SENSOR_TRANSITIONS: dict[str, frozenset[str]] = {
 }
 
 _EPS = 1e-9
+# A lane becomes one waypoint per unit of length (a cell each, as the test-bed's grid): the
+# longest lane executed. Beyond it the route alone would take gigabytes (1e9 steps).
+MAX_LANE_LENGTH = 100_000
 
 
 @dataclass(frozen=True)
@@ -90,7 +94,18 @@ def _cell(cell: Cell | None) -> str:
 
 @functools.lru_cache(maxsize=1024)  # a thousand runs of one plan need its routes once
 def route_for(robot: Robot) -> Route:
-    """The waypoints of ``robot``'s trajectory (see the module docstring)."""
+    """The waypoints of ``robot``'s trajectory (see the module docstring).
+
+    Raises
+    ------
+    InputError
+        A lane longer than :data:`MAX_LANE_LENGTH` (checked before anything is allocated).
+    """
+    if (robot.path is None or len(robot.path) < 1) and robot.length > MAX_LANE_LENGTH:
+        raise InputError(
+            f"robot {robot.name}: a lane of length {robot.length:g} is too long to execute: execution drives lanes in unit steps, "
+            f"at most {MAX_LANE_LENGTH:,} of them"
+        )
     if robot.path is not None and len(robot.path) >= 1:
         points: list[tuple[float, Cell | None]] = [(0.0, tuple(robot.path[0]))]
         for a, b in zip(robot.path, robot.path[1:]):

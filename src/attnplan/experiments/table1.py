@@ -3,7 +3,12 @@
 For every cell: the success rate and mean makespan of Attention RRT* (no re-planning), of the
 exact scheduler (no re-planning), and of each re-planning mode, and the average time saved by
 re-planning: ``paper`` over Attention RRT* (the paper's measure), ``sipp`` and ``joint`` over
-exact scheduling. Seeded: the same arguments give the same environments and plans.
+exact scheduling.
+
+There is one Table I path: ``attnplan experiment table1`` runs the shipped ``table1`` sweep
+configuration (``configs/table1.yaml``) with its options mapped onto it (:func:`table1_config`)
+through the sweep machinery, so its environments, seeds and runs are those of ``attnplan
+experiment sweep table1``; this module only turns the stored runs into the table.
 """
 
 from __future__ import annotations
@@ -16,14 +21,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
-from ..errors import NoPlanFoundError
-from ..io import problem_from_data, write_atomic
-from ..planning.planner import solve
-from ..workspace.generate import random_scenario_data
-from ..planning.replan import replan
-from ..workspace.routing import shortest_routes
+from ..io import read_document, write_atomic
+from .store import ResultStore, StoredRun
+from .sweep import SweepConfig, SweepOutcome, SweepProgress, resolve_config, run_sweep, sweep_from_data
 
 # Table I of Zanlongo et al. (IRC 2018): average savings of re-planning over Attention RRT*
 # (None: no RRT* solution at all), and RRT*'s success rates where the paper gives them.
@@ -55,7 +55,11 @@ class Cell:
         return statistics.fmean(a - b for a, b in pairs) if pairs else math.nan
 
 
-def run_table1(
+# The sweep's (solver, replan) methods -> the table's names.
+METHOD_OF = {("rrt", "none"): "rrt", ("exact", "none"): "exact", ("rrt", "paper"): "paper", ("exact", "sipp"): "sipp", ("exact", "joint"): "joint"}
+
+
+def table1_config(
     *,
     environments: int = 10,
     robots: tuple[int, ...] = (2, 4, 8),
@@ -64,31 +68,44 @@ def run_table1(
     samples: int = 25_000,
     time_limit: float = 10.0,
     seed: int = 0,
-    progress: Callable[[str], None] | None = None,
-) -> list[Cell]:
-    """Run the protocol; every plan is checked (by ``solve`` and ``replan``)."""
+) -> SweepConfig:
+    """The shipped ``table1`` sweep with these settings: environment k of a cell is seed
+    ``seed + k`` (as ``seeds: {start: seed, count: environments}`` in the file)."""
+    path = resolve_config("table1")
+    data = dict(read_document(path))
+    data.update(
+        robots=list(robots), operators=list(operators), seeds={"start": seed, "count": environments},
+        samples=samples, time_limit=time_limit, generator={**data["generator"], "size": f"{size[0]}x{size[1]}"},
+    )
+    return sweep_from_data(data, path)
+
+
+def run_table1(
+    config: SweepConfig,
+    store: ResultStore,
+    *,
+    workers: int | None = None,
+    progress: Callable[[SweepProgress], None] | None = None,
+) -> tuple[list[Cell], SweepOutcome]:
+    """Run ``config`` (from :func:`table1_config`) into ``store`` and read the cells back;
+    every plan is checked (in the runs, by ``solve`` and ``replan``). Runs already stored are
+    not run again."""
+    outcome = run_sweep(config, store, workers=workers, progress=progress)
+    return cells_from_runs(config, store.runs(config.name)), outcome
+
+
+def cells_from_runs(config: SweepConfig, runs: list[StoredRun]) -> list[Cell]:
+    """The table's cells from a sweep's stored runs, environments in seed order (so that the
+    savings pair each method's run with the other method's run on the same environment)."""
+    by_run = {(r.robots, r.operators, METHOD_OF[(r.solver, r.replan)], r.seed): r for r in runs if (r.solver, r.replan) in METHOD_OF}
     cells = []
-    for m in robots:
-        for p in operators:
+    for m in config.robots:
+        for p in config.operators:
             cell = Cell(m, p)
-            for env in range(environments):
-                data = random_scenario_data(m, p, rng=np.random.default_rng([seed, m, env]), width=size[0], height=size[1])
-                scenario = problem_from_data(data, f"<table1 m={m} env={env}>")
-                problem = shortest_routes(scenario)
-                try:
-                    cell.makespans["rrt"].append(solve(problem, "rrt", samples=samples, seed=env, time_limit=math.inf).makespan)
-                except NoPlanFoundError:
-                    cell.makespans["rrt"].append(None)
-                cell.makespans["exact"].append(solve(problem, "exact", time_limit=time_limit, seed=env).makespan)
-                for mode in ("paper", "sipp", "joint"):
-                    try:
-                        plan = replan(scenario, mode, solver="exact", time_limit=time_limit, seed=env, samples=samples)
-                        cell.makespans[mode].append(plan.makespan)
-                    except NoPlanFoundError:
-                        cell.makespans[mode].append(None)
-                if progress:
-                    progress(f"robots {m} operators {p} environment {env + 1}/{environments}: " + ", ".join(
-                        f"{k} {'-' if v[-1] is None else f'{v[-1]:.2f}'}" for k, v in cell.makespans.items()))
+            for method in METHODS:
+                for seed in config.seeds:
+                    run = by_run.get((m, p, method, seed))
+                    cell.makespans[method].append(None if run is None or not run.solved else run.makespan)
             cells.append(cell)
     return cells
 
@@ -158,9 +175,12 @@ def write_table1(cells: list[Cell], folder: str | Path, *, note: str = "") -> tu
     return md, table_csv
 
 
-def describe(environments: int, samples: int, time_limit: float, seed: int, size: tuple[int, int], seconds: float) -> str:
+def describe(config: SweepConfig, seconds: float) -> str:
+    """The protocol in one sentence, for the table's note."""
+    width, height = config.size or (0, 0)
     return (
-        f"{environments} environments per cell ({size[0]}x{size[1]} grids, 4 dangerous and 4 blocked random rectangles, "
-        f"robots at 1 cell/s whose shortest routes cross danger), RRT* with {samples} samples, {time_limit:g} s per "
-        f"scheduling call, seed {seed}; {seconds / 60:.1f} min on {time.strftime('%Y-%m-%d')}."
+        f"{len(config.seeds)} environments per cell ({width}x{height} grids, {config.generator['dangerous']} dangerous and "
+        f"{config.generator['obstacles']} blocked random rectangles, robots at 1 cell/s whose shortest routes cross danger; "
+        f"seeds {config.seeds[0]}..{config.seeds[-1]}), RRT* with {config.samples} samples, {config.time_limit:g} s per run; "
+        f"the shipped table1 sweep configuration, {seconds / 60:.1f} min on {time.strftime('%Y-%m-%d')}."
     )

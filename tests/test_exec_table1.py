@@ -1,0 +1,45 @@
+"""One Table I path: ``experiment table1`` runs the shipped table1 sweep (issue 11, section 7)."""
+
+from __future__ import annotations
+
+import csv
+import sqlite3
+from pathlib import Path
+
+from attnplan.cli import main
+from attnplan.experiments.sweep import expand_runs, load_sweep, resolve_config
+from attnplan.experiments.table1 import table1_config
+
+ROOT = Path(__file__).parent.parent
+
+
+def test_the_default_options_are_the_shipped_sweep_run_for_run():
+    shipped = expand_runs(load_sweep(resolve_config("table1")))
+    assert {r.key for r in expand_runs(table1_config())} == {r.key for r in shipped} and len(shipped) == 600
+    # Fewer cells or environments: a subset of the very same runs (same environments, same seeds).
+    subset = expand_runs(table1_config(environments=3, robots=(2, 8), operators=(1,)))
+    assert len(subset) == 2 * 1 * 3 * 5 and {r.key for r in subset} <= {r.key for r in shipped}
+    assert not (ROOT / "bench" / "merge_table1.py").exists()
+
+
+def test_experiment_table1_stores_its_runs_and_resumes(tmp_path, capsys):
+    argv = ["experiment", "table1", "--environments", "2", "--robots", "2", "--operators", "1", "--samples", "800",
+            "--time-limit", "10", "--workers", "2", "-q", "-o", str(tmp_path)]
+    assert main(argv) == 0
+    db = tmp_path / "table1.sqlite"
+    with sqlite3.connect(db) as connection:
+        stored = dict(connection.execute("SELECT key, makespan FROM runs").fetchall())
+        methods = connection.execute("SELECT solver, replan, seed, makespan FROM runs").fetchall()
+    connection.close()
+    config = table1_config(environments=2, robots=(2,), operators=(1,), samples=800, time_limit=10)
+    assert set(stored) == {r.key for r in expand_runs(config)}
+    [row] = list(csv.DictReader((tmp_path / "table1.csv").open()))
+    exact = [m for s, r, _, m in methods if (s, r) == ("exact", "none")]
+    assert abs(float(row["makespan_exact"]) - sum(exact) / len(exact)) < 1e-6  # the table is read from the stored runs
+    first = (tmp_path / "table1.csv").read_text()
+    assert main(argv) == 0  # a second run computes nothing and writes the same table
+    assert (tmp_path / "table1.csv").read_text() == first
+    with sqlite3.connect(db) as connection:
+        assert dict(connection.execute("SELECT key, makespan FROM runs").fetchall()) == stored
+    connection.close()
+    assert (tmp_path / "table1.png").stat().st_size > 0 and (tmp_path / "table1.md").read_text().startswith("# Table I")
