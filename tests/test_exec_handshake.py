@@ -153,7 +153,10 @@ class Listener:
     def stop(self) -> None:
         # Python 3.11's wait_for may swallow a cancellation that meets a timeout: ask again.
         for _ in range(100):
-            self.loop.call_soon_threadsafe(self.task.cancel)
+            if not self.thread.is_alive():  # the mission ended by itself
+                return
+            with contextlib.suppress(RuntimeError):  # its loop closed meanwhile
+                self.loop.call_soon_threadsafe(self.task.cancel)
             self.thread.join(timeout=0.2)
             if not self.thread.is_alive():
                 return
@@ -274,4 +277,79 @@ def test_tcp_drops_a_replayed_state_and_keeps_the_operator_with_the_robot_inside
     finally:
         for conn in conns.values():
             conn.close()
+        listener.stop()
+
+
+class DroppingProxy:
+    """127.0.0.1 relay to the controller that cuts its first connection after ``after`` lines
+    from the robot; later connections are relayed to the end."""
+
+    def __init__(self, target: int, after: int) -> None:
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = self.server.getsockname()[1]
+        self.target, self.after = target, after
+        self.connections = 0
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        self.server.settimeout(0.1)
+        while not self.stop.is_set():
+            try:
+                robot, _ = self.server.accept()
+            except TimeoutError:
+                continue
+            self.connections += 1
+            upstream = socket.create_connection(("127.0.0.1", self.target))
+            threading.Thread(target=self._relay, args=(robot, upstream, self.after if self.connections == 1 else None), daemon=True).start()
+
+    def _relay(self, robot: socket.socket, upstream: socket.socket, cut_after: int | None) -> None:
+        lines = 0
+        with robot, upstream:
+            while not self.stop.is_set():
+                ready, _, _ = select.select([robot, upstream], [], [], 0.1)
+                for source in ready:
+                    data = source.recv(65536)
+                    if not data:
+                        return
+                    (upstream if source is robot else robot).sendall(data)
+                    if source is robot:
+                        lines += data.count(b"\n")
+                        if cut_after is not None and lines >= cut_after:
+                            return  # both ends closed: the robot sees its connection lost
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=10)
+        self.server.close()
+
+
+def test_a_robot_whose_connection_drops_reconnects_with_a_new_handshake(plan):
+    from attnplan.execution.transport import run_robot_tcp
+
+    listener = Listener(plan)
+    listener.session.time_scale = 0.02
+    proxy = DroppingProxy(listener.port, after=6)  # hello, auth, then a few states
+    errors: list = []
+
+    def drive(name: str, port: int, seed: int) -> None:
+        try:
+            asyncio.run(run_robot_tcp(RobotSession(name, SECRET, FaultModel(), np.random.default_rng(seed)), "127.0.0.1", port, retry_for=20))
+        except Exception as exc:  # reported below
+            errors.append(exc)
+
+    robots = [threading.Thread(target=drive, args=("r1", proxy.port, 1), daemon=True),
+              threading.Thread(target=drive, args=("r2", listener.port, 2), daemon=True)]
+    try:
+        for thread in robots:
+            thread.start()
+        for thread in robots:
+            thread.join(timeout=60)
+        assert not errors and not any(t.is_alive() for t in robots), errors
+        result = listener.session.controller.result()
+        assert result.completed and set(result.finished) == {"r1", "r2"}
+        assert proxy.connections == 2  # the cut one, and the robot's second handshake
+    finally:
+        proxy.close()
         listener.stop()

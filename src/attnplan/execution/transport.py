@@ -432,7 +432,8 @@ class RobotSession:
         self.origin: float | None = None  # wall time of plan time 0 for this process
         self.finished = False
         self.saved_pose: Pose | None = self._load()
-        self.welcomed = False
+        self.welcomed = False  # in this connection's session
+        self.ever_welcomed = False  # in any: a lost connection is then worth re-opening
         self.key: bytes | None = None  # the session key, once welcomed
         self.nonces: list[str] = []  # our hellos not yet answered (a serial robot repeats hello)
         self.candidates: dict[str, bytes] = {}  # challenge nonce -> session key of our auths
@@ -460,6 +461,10 @@ class RobotSession:
 
     def now(self, wall: float) -> float:
         return 0.0 if self.origin is None else (wall - self.origin) / self.time_scale
+
+    def new_connection(self) -> None:
+        """A new connection (after a lost one): the next session needs a handshake of its own."""
+        self.welcomed, self.key, self.nonces, self.candidates, self.high_seq = False, None, [], {}, -1
 
     def hello(self) -> dict[str, Any]:
         """A hello with a fresh nonce (no secret: the controller proves it knows it)."""
@@ -546,7 +551,7 @@ class RobotSession:
             self.high_seq = seq
         self.heard_at = wall
         if kind == "welcome":
-            self.welcomed = True
+            self.welcomed = self.ever_welcomed = True
             self.time_scale = float(message.get("time_scale", 1.0))
             if self.origin is None:
                 self.origin = wall
@@ -746,6 +751,7 @@ async def run_robot_tcp(session: RobotSession, host: str, port: int, *, retry_fo
             await asyncio.sleep(0.2)
             continue
         try:
+            session.new_connection()
             writer.write(encode(session.hello()))
             await _robot_loop(session, reader, writer, loop)
         except (ConnectionError, asyncio.IncompleteReadError):
@@ -758,7 +764,7 @@ async def run_robot_tcp(session: RobotSession, host: str, port: int, *, retry_fo
         finally:
             writer.close()
         last_contact = loop.time()
-        if not session.welcomed and not session.finished:
+        if not session.ever_welcomed and not session.finished:
             raise ExecutionError(f"robot {session.name}: controller at {host}:{port} closed the connection")
 
 
