@@ -473,11 +473,10 @@ class RobotSession:
         return {"type": "hello", "robot": self.name, "nonce": nonce}
 
     def _state_now(self) -> dict[str, Any] | None:
-        if self.agent is not None:
-            return self.agent.state()
-        if self.saved_pose is not None:
-            return self._agent(self.saved_pose).state()
-        return None
+        if self.agent is None and self.saved_pose is not None:
+            # The agent that reports now is the one that drives on: its seqs go on rising.
+            self.agent = self._agent(self.saved_pose)
+        return None if self.agent is None else self.agent.state()
 
     def _agent(self, pose: Pose) -> RobotAgent:
         sensor = LineSensorFSM("intersection" if pose.cell is not None else "centred")
