@@ -43,3 +43,12 @@ def test_experiment_table1_stores_its_runs_and_resumes(tmp_path, capsys):
         assert dict(connection.execute("SELECT key, makespan FROM runs").fetchall()) == stored
     connection.close()
     assert (tmp_path / "table1.png").stat().st_size > 0 and (tmp_path / "table1.md").read_text().startswith("# Table I")
+
+
+def test_options_the_sweep_refuses_are_one_line_naming_the_command(tmp_path, capsys):
+    for extra, message in ((["--robots", "2", "2"], "experiment table1: robots: lists a value twice"),
+                           (["--seed", "2147483647", "--environments", "2"], "experiment table1: seeds: start + count must be at most")):
+        assert main(["experiment", "table1", *extra, "-q", "-o", str(tmp_path)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and err.startswith(f"attnplan: {message}"), err
+    assert list(tmp_path.iterdir()) == []  # refused before anything was written

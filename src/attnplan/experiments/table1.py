@@ -21,6 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..errors import InputError
 from ..io import read_document, write_atomic
 from .store import ResultStore, StoredRun
 from .sweep import SweepConfig, SweepOutcome, SweepProgress, resolve_config, run_sweep, sweep_from_data
@@ -77,7 +78,10 @@ def table1_config(
         robots=list(robots), operators=list(operators), seeds={"start": seed, "count": environments},
         samples=samples, time_limit=time_limit, generator={**data["generator"], "size": f"{size[0]}x{size[1]}"},
     )
-    return sweep_from_data(data, path)
+    try:
+        return sweep_from_data(data, path)
+    except InputError as exc:  # say what the user wrote (options), not the shipped file's name
+        raise InputError(f"experiment table1: {str(exc).removeprefix(f'{path}: ')}") from None
 
 
 def run_table1(
