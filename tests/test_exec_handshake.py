@@ -284,7 +284,8 @@ class DroppingProxy:
     """127.0.0.1 relay to the controller that cuts its first connection after ``after`` lines
     from the robot; later connections are relayed to the end."""
 
-    def __init__(self, target: int, after: int) -> None:
+    def __init__(self, target: int, after: int | None) -> None:
+        self.recorded = bytearray()  # every byte the robots sent, in order
         self.server = socket.create_server(("127.0.0.1", 0))
         self.port = self.server.getsockname()[1]
         self.target, self.after = target, after
@@ -315,6 +316,7 @@ class DroppingProxy:
                         return
                     (upstream if source is robot else robot).sendall(data)
                     if source is robot:
+                        self.recorded += data
                         lines += data.count(b"\n")
                         if cut_after is not None and lines >= cut_after:
                             return  # both ends closed: the robot sees its connection lost
@@ -368,3 +370,35 @@ def test_a_restarted_robot_reports_with_rising_seqs_from_its_auth_on(plan, tmp_p
     outgoing, _ = session.receive("c", encode(auth), 0.0)  # admitted: the welcome, tagged
     [report] = robot.receive(decode(encode(outgoing[0][1])), 0.0)
     assert report["type"] == "state" and report["seq"] > auth["state"]["seq"]
+
+
+def test_bytes_recorded_on_the_wire_replayed_to_a_fresh_controller_are_refused(plan):
+    from attnplan.execution.transport import run_robot_tcp
+
+    first = Listener(plan)
+    first.session.time_scale = 0.02
+    proxy = DroppingProxy(first.port, after=None)  # records r1's bytes of a whole mission
+    threads = [threading.Thread(target=asyncio.run, daemon=True, args=(
+        run_robot_tcp(RobotSession(name, SECRET, FaultModel(), np.random.default_rng(k)), "127.0.0.1", port, retry_for=20),))
+        for k, (name, port) in enumerate((("r1", proxy.port), ("r2", first.port)))]
+    try:
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(timeout=60)
+        assert first.session.controller.result().completed
+    finally:
+        proxy.close()
+        first.stop()
+    recorded = bytes(proxy.recorded)
+    assert recorded.count(b"\n") > 10 and SECRET not in recorded
+    fresh = Listener(plan)
+    try:
+        with fresh.connect() as conn:
+            conn.sendall(recorded)
+            answers = [json.loads(line) for line in conn.makefile("rb")]  # until the controller hangs up
+        assert [a["type"] for a in answers] == ["challenge", "refused"]
+        assert answers[1] == {"type": "refused", "reason": "auth for no challenge of ours"}
+        assert not fresh.session.conn_of and fresh.session.started_at is None
+    finally:
+        fresh.stop()
