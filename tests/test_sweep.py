@@ -80,15 +80,19 @@ def test_the_issue_example_expands_to_16_runs_with_distinct_stable_keys(tmp_path
 @pytest.mark.parametrize(
     ("change", "named"),
     [
-        ({"robotz": [2]}, "robotz: unknown key (did you mean 'robots'?)"),
+        ({"robotz": [2]}, "unknown key 'robotz' (did you mean 'robots'?)"),
         ({"robots": "two"}, "robots: must be a non-empty list of whole numbers"),
         ({"robots": [2, "x"]}, "robots[1]: must be a whole number"),
         ({"operators": []}, "operators: must be a non-empty list"),
         ({"solvers": ["exact", "simplex"]}, "solvers[1]: unknown 'simplex'"),
         ({"replan": ["teleport"]}, "replan[0]: unknown 'teleport'"),
-        ({"time_limit": -1}, "time_limit: must be a positive number"),
+        ({"time_limit": -1}, "time_limit: must be > 0, not -1"),
+        ({"time_limit": "fast"}, "time_limit: must be a number, not the text 'fast'"),
+        ({"exact_workers": 0}, "exact_workers: must be >= 1, not 0"),
+        ({"robots": [2.5]}, "robots[0]: must be a whole number, not the number 2.5"),
         ({"generator": {"size": "big"}}, "generator.size: must be WIDTHxHEIGHT"),
-        ({"generator": {"size": "12x12", "holes": 3}}, "generator.holes: unknown key"),
+        ({"generator": {"size": "12x12", "holes": 3}}, "generator: unknown key 'holes'"),
+        ({"generator": {"size": "12x12", "dangerous": -1}}, "generator.dangerous: must be >= 0, not -1"),
         ({"replan": ["paper"]}, "replan: replan 'paper' always schedules with Attention RRT*"),
         ({"seeds": {"start": 0}}, "seeds: a mapping must be {start: S, count: N}"),
     ],
@@ -193,16 +197,16 @@ def test_dask_starts_its_own_local_cluster(tmp_path):
     pytest.importorskip("distributed")
     config = sweep_from_data({**SMALL, "robots": [2], "operators": [1], "replan": ["none"]}, tmp_path / "c.yaml")
     rows = []
-    run_dask(expand_runs(config), rows.append, workers=2)
+    run_dask(execute_run, expand_runs(config), rows.append, workers=2)
     serial = [execute_run(spec) for spec in expand_runs(config)]
     assert sorted((r["key"], r["plan_hash"]) for r in rows) == sorted((r["key"], r["plan_hash"]) for r in serial)
 
 
 def test_engines_reject_options_of_the_other_engine(tmp_path):
     with pytest.raises(InputError, match="--scheduler applies to --engine dask only"):
-        run_local([], print, scheduler="tcp://localhost:8786")
+        run_local(execute_run, [], print, scheduler="tcp://localhost:8786")
     with pytest.raises(InputError, match="--workers sets the size of a local dask cluster"):
-        run_dask([], print, workers=2, scheduler="tcp://localhost:8786")
+        run_dask(execute_run, [], print, workers=2, scheduler="tcp://localhost:8786")
 
 
 def test_unreachable_scheduler_is_a_one_line_error(tmp_path, capsys):
@@ -621,13 +625,13 @@ def test_a_cancelled_future_means_the_scheduler_was_lost(tmp_path):
 
     runs = expand_runs(sweep_from_data(TINY, tmp_path / "c.yaml"))
     with pytest.raises(SchedulerLost, match=r"^lost the dask scheduler at tcp://head:8786; the finished runs are stored"):
-        _run_on_client(_LostClient(), runs, print, lambda futures: iter(list(futures)), address="tcp://head:8786")
+        _run_on_client(_LostClient(), execute_run, runs, print, lambda futures: iter(list(futures)), address="tcp://head:8786")
 
 
 def test_losing_the_scheduler_is_one_line_with_the_stored_count(tmp_path, capsys, monkeypatch):
     from attnplan.experiments import engines
 
-    def lose_after_one(runs, on_result, *, workers=None, scheduler=None):
+    def lose_after_one(work, runs, on_result, *, workers=None, scheduler=None):
         on_result(execute_run(runs[0]))
         raise engines.SchedulerLost("tcp://head:8786")
 
@@ -644,7 +648,7 @@ def test_stored_counts_only_the_runs_this_driver_stored(tmp_path, monkeypatch):
 
     db = tmp_path / "r.sqlite"
 
-    def another_driver_first(runs, on_result, *, workers=None, scheduler=None):
+    def another_driver_first(work, runs, on_result, *, workers=None, scheduler=None):
         with open_store(db) as other:
             for spec in runs:
                 row = execute_run(spec)
@@ -691,3 +695,18 @@ def test_report_output_folder_checks(tmp_path, capsys):
     assert main([*report, "-o", str(other)]) == 2
     assert "savings.csv: not written by attnplan experiment report" in one_error_line(capsys)
     assert (other / "savings.csv").read_text() == "a,b\n"
+
+
+def test_the_sweep_validator_is_the_problem_files_validator(tmp_path):
+    """One set of field checks: whole numbers written 2.0 pass in both, and the messages match."""
+    from attnplan import io as problem_io
+    from attnplan.experiments import sweep as sweep_module
+
+    assert sweep_module._Fields is problem_io._Fields and not hasattr(sweep_module, "_closest")
+    config = sweep_from_data({**SMALL, "robots": [2.0, 3], "exact_workers": 1.0}, tmp_path / "c.yaml")
+    assert config.robots == (2, 3) and config.exact_workers == 1
+    with pytest.raises(InputError) as sweep_error:
+        sweep_from_data({**SMALL, "time_limit": float("inf")}, tmp_path / "c.yaml")
+    with pytest.raises(InputError) as problem_error:
+        problem_io.problem_from_data({"operators": 1, "robots": [{"name": "a", "length": float("inf")}]}, tmp_path / "p.yaml")
+    assert str(sweep_error.value).split(": ")[-1] == str(problem_error.value).split(": ")[-1] == "must be a finite number, not inf"
