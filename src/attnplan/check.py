@@ -422,11 +422,57 @@ def check_collisions(robots: list[Robot], policies: list[Policy], radius: float)
     max(1, 2r) and a sort by time find the pieces that can meet. Robots are at their start
     from t = 0 and stay at their goal after they arrive.
     """
+    near = _approaches(robots, policies, radius)
+    if near is None:
+        return []
+    names, owner_a, owner_b, distance, dx0, dy0, dvx, dvy, u0, u1, scale = near
+    limit = 2 * radius - _tol(scale * 2 * radius)
+    hit = distance < limit
+    if not hit.any():
+        return []
+    # The first contact of each pair of robots: where the distance first drops below 2r.
+    when = _first_contact(dx0[hit], dy0[hit], dvx[hit], dvy[hit], u0[hit], u1[hit], limit)
+    first_of: dict[tuple[int, int], float] = {}
+    closest: dict[tuple[int, int], float] = {}
+    for i, j, t, d in zip(owner_a[hit].tolist(), owner_b[hit].tolist(), when.tolist(), distance[hit].tolist()):
+        pair = (min(i, j), max(i, j))
+        first_of[pair] = min(t, first_of.get(pair, math.inf))
+        closest[pair] = min(d, closest.get(pair, math.inf))
+    out = []
+    for (i, j), t in sorted(first_of.items(), key=lambda item: item[1]):
+        out.append(
+            Violation(
+                "collision",
+                f"robots {names[i]} and {names[j]} collide at t={t:.6g}: centres {closest[(i, j)]:.3f} apart"
+                f" (closest), less than 2r = {2 * radius:.3f}",
+            )
+        )
+    return out
+
+
+def min_separation(robots: list[Robot], policies: list[Policy], reach: float = 1.0) -> tuple[float, float, str, str] | None:
+    """The closest two robots with a path ever come: (distance, time, robot, robot), among
+    pairs whose centres come within 2 * ``reach``; None when no pair does."""
+    import numpy as np
+
+    near = _approaches(robots, policies, reach)
+    if near is None or not len(near[3]):
+        return None
+    names, owner_a, owner_b, distance, dx0, dy0, dvx, dvy, u0, u1, _ = near
+    k = int(np.argmin(distance))
+    speed2 = dvx[k] ** 2 + dvy[k] ** 2
+    tau = 0.0 if speed2 == 0 else min(max(-(dx0[k] * dvx[k] + dy0[k] * dvy[k]) / speed2, 0.0), u1[k] - u0[k])
+    return float(distance[k]), float(u0[k] + tau), names[int(owner_a[k])], names[int(owner_b[k])]
+
+
+def _approaches(robots: list[Robot], policies: list[Policy], radius: float):
+    """Closest approach on every common time piece of two robots' motions that may come
+    within 2 * ``radius`` (broad phase), or None with fewer than two bodies."""
     import numpy as np  # here: the rest of the checker needs no numpy
 
     bodies = [(r, p) for r, p in zip(robots, policies) if r.path]
     if len(bodies) < 2:
-        return []
+        return None
     motions = [robot_motion(r.path, r.length, p) for r, p in bodies]
     horizon = max(times[-1] for times, _ in motions) + 1.0
     owner, t0, t1, x0, y0, vx, vy = [], [], [], [], [], [], []
@@ -480,8 +526,6 @@ def check_collisions(robots: list[Robot], policies: list[Policy], radius: float)
     keep = owner[a] != owner[b]
     a, b = a[keep], b[keep]
     pairs = np.unique(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1), axis=0) if len(a) else np.zeros((0, 2), int)
-    if not len(pairs):
-        return []
     a, b = pairs[:, 0], pairs[:, 1]
 
     # Narrow phase: the closest approach of two straight motions on their common time.
@@ -497,29 +541,8 @@ def check_collisions(robots: list[Robot], policies: list[Policy], radius: float)
     tau = np.clip(tau, 0.0, u1 - u0)
     distance = np.hypot(dx0 + dvx * tau, dy0 + dvy * tau)
     scale = max(1.0, float(np.abs(np.concatenate([x0, y0])).max()))
-    limit = 2 * radius - _tol(scale * 2 * radius)
-    hit = distance < limit
-    if not hit.any():
-        return []
-    # The first contact of each pair of robots: where the distance first drops below 2r.
-    when = _first_contact(dx0[hit], dy0[hit], dvx[hit], dvy[hit], u0[hit], u1[hit], limit)
-    first_of: dict[tuple[int, int], float] = {}
-    closest: dict[tuple[int, int], float] = {}
-    for i, j, t, d in zip(owner[a[hit]].tolist(), owner[b[hit]].tolist(), when.tolist(), distance[hit].tolist()):
-        pair = (min(i, j), max(i, j))
-        first_of[pair] = min(t, first_of.get(pair, math.inf))
-        closest[pair] = min(d, closest.get(pair, math.inf))
-    out = []
-    for (i, j), t in sorted(first_of.items(), key=lambda item: item[1]):
-        d = closest[(i, j)]
-        out.append(
-            Violation(
-                "collision",
-                f"robots {bodies[i][0].name} and {bodies[j][0].name} collide at t={t:.6g}: centres {d:.3f} apart"
-                f" (closest), less than 2r = {2 * radius:.3f}",
-            )
-        )
-    return out
+    names = [r.name for r, _ in bodies]
+    return names, owner[a], owner[b], distance, dx0, dy0, dvx, dvy, u0, u1, scale
 
 
 def _first_contact(dx0, dy0, dvx, dvy, u0, u1, limit):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import bisect
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -12,6 +13,11 @@ Breakpoint = tuple[float, float]
 Cell = tuple[int, int]  # (x, y) on a grid: x to the right, y down
 PlanStatus = Literal["optimal", "feasible"]
 PLAN_STATUSES: tuple[str, ...] = ("optimal", "feasible")
+
+# Robots sharing a map are discs of this radius (in cells) unless the workspace says other:
+# the continuous-time MAPF convention, at which a robot moving diagonally past one standing
+# in the neighbouring cell just touches it (allowed).
+DEFAULT_ROBOT_RADIUS = math.sqrt(2.0) / 4
 
 
 def merge_segments(segments: Sequence[Sequence[float]]) -> tuple[Segment, ...]:
@@ -146,6 +152,7 @@ class Plan:
     status: PlanStatus
     solver: str
     stats: Mapping[str, Any] = field(default_factory=dict)
+    robot_radius: float | None = None  # robots are discs kept apart (None: they have no body)
 
     @property
     def gap(self) -> float:

@@ -32,6 +32,7 @@ from typing import Any
 
 from ..errors import AttnplanError
 from ..model import Attention, Plan, Policy, Problem, Robot, merge_segments
+from ..mapf.tpg import move_order
 from .arbiter import AttentionArbiter
 from .robot import Route, route_for
 
@@ -139,6 +140,8 @@ class _Track:
     waiting_total: float = 0.0
     told_wait: bool = False
     last_seq: int | None = None  # the robot's last report: older ones are stale (replays, reordering)
+    cell_waypoints: tuple[int, ...] = ()  # the waypoint of each cell of the path
+    blocked_by: str | None = None  # the robot that must pass first (the plan's order of cells)
     finished_at: float | None = None
     failure: RobotFailure | None = None
     # The plan this robot follows now: policy shifted to start at (time, arc length).
@@ -191,7 +194,13 @@ class Controller:
         self.tracks: dict[str, _Track] = {}
         for k, (robot, policy) in enumerate(zip(plan.robots, plan.policies, strict=True)):
             route = route_for(robot)
-            self.tracks[robot.name] = _Track(robot, k, route, heading=route.headings[0], policy=policy)
+            cells = tuple(w for w, c in enumerate(route.cells) if c is not None) if robot.path else ()
+            self.tracks[robot.name] = _Track(robot, k, route, heading=route.headings[0], policy=policy, cell_waypoints=cells)
+        # Robots that share a map keep the plan's order of cell uses and of stays per
+        # operator: then no delay can make two meet, or deadlock them (see mapf.tpg).
+        self.order = move_order(plan) if plan.robot_radius is not None else {}
+        self.names = [r.name for r in plan.robots]
+        self.move_of_waypoint = {t.robot.name: {w: m for m, w in enumerate(t.cell_waypoints)} for t in self.tracks.values()}
         self.arbiter = AttentionArbiter(plan.operators, plan.switch_time)
         self.seq = 0
         self.replans = 0
@@ -345,6 +354,9 @@ class Controller:
             track.waypoint = k
             track.progress_at = now
             self._check_drift(track, now)
+            for follower in self.tracks.values():
+                if follower.blocked_by == track.robot.name and follower.active:
+                    self._pump(follower, now, out)
         track.heading = state["heading"]
         pending = track.pending
         is_reply = pending is not None and state["ack"] is not None and state["ack"] in (pending["seq"], track.query_seq)
@@ -418,6 +430,19 @@ class Controller:
         if route.cells[k] is not None and track.heading != route.headings[k]:
             self._send(track, {"type": "turn", "heading": route.headings[k]}, now, out)
             return
+        first = self._must_pass_first(track, k) if self.order else None
+        if first is not None:
+            if track.blocked_by is None:
+                self._event(now, lambda: f"{name} waits {route.where(k)} for {first} to pass")
+            track.blocked_by = first
+            if track.waiting_since is None:
+                track.waiting_since = now
+            if not track.told_wait:
+                track.told_wait = True
+                self.seq += 1
+                out.append((name, {"type": "wait", "seq": self.seq}))
+            return
+        track.blocked_by = None
         segment = route.segment_of_step(k)
         grant = self.arbiter.grants.get(name)
         if segment is not None and (grant is None or grant.segment != segment):
@@ -448,6 +473,17 @@ class Controller:
             out,
         )
 
+    def _must_pass_first(self, track: _Track, k: int) -> str | None:
+        """The robot whose move must end before ``track`` leaves waypoint ``k``, if any."""
+        move = self.move_of_waypoint[track.robot.name].get(k)
+        if move is None:
+            return None  # mid-move: its cells were taken when the move began
+        for other, other_move in self.order.get((track.index, move), ()):
+            ahead = self.tracks[self.names[other]]
+            if ahead.waypoint < ahead.cell_waypoints[other_move + 1]:
+                return ahead.robot.name
+        return None
+
     def _granted(self, grant: Any, now: float, out: Outgoing) -> None:
         track = self.tracks[grant.robot]
         self._event(now, lambda: f"{grant.robot} granted operator {grant.operator} for critical segment {grant.segment + 1} {track.route.where(track.waypoint)}")
@@ -460,6 +496,8 @@ class Controller:
         active = [t for t in self.tracks.values() if t.active]
         if not active:
             self._finish(now)
+            return
+        if self.order and self._nobody_can_move(active, now):
             return
         # Deadlock: every live robot waits for an operator that a failed robot holds.
         held_by_failed = [g for g in self.arbiter.grants.values() if self.tracks[g.robot].failure is not None]
@@ -476,6 +514,32 @@ class Controller:
             for line in self.blocked:
                 self._event(now, lambda line=line: line)
             self._finish(now)
+
+    def _nobody_can_move(self, active: list[_Track], now: float) -> bool:
+        """End the run when every live robot waits for another robot to pass (or for an
+        operator none can give): it happens only behind a failed robot."""
+        waiting = [t for t in active if t.pending is None and t.hold_until is None and t.connected and t.blocked_by is not None]
+        if not waiting or any(
+            t.pending is not None or t.hold_until is not None or not t.connected
+            or (t.blocked_by is None and t.robot.name not in self.arbiter.waiting)
+            for t in active
+        ):
+            return False
+        if self.arbiter.next_free_time(now) is not None:
+            return False
+        lines = []
+        for t in active:
+            if t.blocked_by is not None:
+                ahead = self.tracks[t.blocked_by]
+                why = f"failed {ahead.route.where(ahead.waypoint)}" if ahead.failure is not None else "waiting itself"
+                lines.append(f"robot {t.robot.name} blocked {t.route.where(t.waypoint)}: waits for robot {t.blocked_by} to pass ({why})")
+            else:
+                lines.append(f"robot {t.robot.name} blocked {t.route.where(t.waypoint)}: waits for an operator")
+        self.blocked = tuple(lines)
+        for line in self.blocked:
+            self._event(now, lambda line=line: line)
+        self._finish(now)
+        return True
 
     def _finish(self, now: float) -> None:
         if self.end_time is None:

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ..check import check_plan
+from ..check import check_collisions, check_plan, min_separation
 from ..model import Attention, Plan, Policy, Problem
 from .controller import Controller, ControllerOptions, ExecutionResult, RobotFailure
 from .robot import FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive, route_for
@@ -39,6 +39,8 @@ class RunResult:
     violations: tuple[str, ...]
     messages: int
     lost: int
+    collisions: tuple[str, ...] = ()  # robots sharing a map that came closer than 2r
+    min_separation: float | None = None  # the closest two robots came (None: no bodies, or none near)
 
     @property
     def completed(self) -> bool:
@@ -140,7 +142,19 @@ def run_plan(
     if execution.completed:
         makespan = max((p.finish_time for p in policies), default=0.0)
     violations = realised_violations(plan, policies, execution.attention)
-    return RunResult(execution, policies, execution.attention, makespan, violations, link.sent, link.lost)
+    collisions, separation = realised_collisions(plan, policies)
+    return RunResult(execution, policies, execution.attention, makespan, violations, link.sent, link.lost, collisions, separation)
+
+
+def realised_collisions(plan: Plan, policies: tuple[Policy, ...]) -> tuple[tuple[str, ...], float | None]:
+    """Collisions of a realised run of robots sharing a map, by the checker's exact test,
+    and the closest the robots came; nothing for robots without a body."""
+    if plan.robot_radius is None:
+        return (), None
+    robots = list(plan.robots)
+    found = tuple(str(v) for v in check_collisions(robots, list(policies), plan.robot_radius))
+    closest = min_separation(robots, list(policies), reach=2 * plan.robot_radius)
+    return found, None if closest is None else closest[0]
 
 
 def realised_plan(plan: Plan, run: RunResult, *, stats: dict[str, Any] | None = None) -> Plan:
@@ -157,6 +171,7 @@ def realised_plan(plan: Plan, run: RunResult, *, stats: dict[str, Any] | None = 
         lower_bound=min(plan.lower_bound, makespan),
         status="feasible",
         solver="realised",
+        robot_radius=plan.robot_radius,
         stats={
             "planned_makespan": plan.makespan,
             "planned_solver": plan.solver,
@@ -226,6 +241,8 @@ class SimulationReport:
             "operators": self.operators,
             "max_supervised": [r.max_supervised for r in self.runs],
             "violations": sum(len(r.violations) for r in self.runs),
+            "collisions": sum(len(r.collisions) for r in self.runs),
+            "min_separation": min((r.min_separation for r in self.runs if r.min_separation is not None), default=None),
             "planned_makespan": self.planned_makespan,
             "mean_makespan": float(np.mean(spans)) if spans else None,
             "p95_makespan": float(np.percentile(spans, 95)) if spans else None,

@@ -14,6 +14,7 @@ them is collision-free, which is what both the scheduler and the controller need
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -169,3 +170,99 @@ def policy_breakpoints(route: Sequence[Cell], departures: Sequence[float], speed
         points.append((start + step_length(route[k], route[k + 1]) / speed, at))
     return tuple(points)
 
+
+
+def _arcs(path: Sequence[Cell], length: float) -> list[float]:
+    """Arc length at each cell centre of ``path``, scaled onto the robot's length."""
+    at = [0.0]
+    for a, b in zip(path, path[1:]):
+        at.append(at[-1] + step_length(a, b))
+    return [a * length / at[-1] for a in at] if at[-1] > 0 else at
+
+
+def _last_time_at_most(points, x: float) -> float:
+    """sup{t : sigma(t) <= x} of a monotone piecewise-linear policy."""
+    for k, (t, s) in enumerate(points):
+        if s > x + 1e-9 * max(1.0, abs(x)):
+            if k == 0:
+                return t
+            ta, sa = points[k - 1]
+            return ta + (t - ta) * (x - sa) / (s - sa)
+    return points[-1][0]
+
+
+def _first_time_at_least(points, x: float) -> float:
+    """inf{t : sigma(t) >= x} of a monotone piecewise-linear policy."""
+    for k, (t, s) in enumerate(points):
+        if s >= x - 1e-9 * max(1.0, abs(x)):
+            if k == 0:
+                return t
+            ta, sa = points[k - 1]
+            return ta + (t - ta) * (x - sa) / (s - sa) if s > sa else t
+    return math.inf
+
+
+def move_order(plan) -> dict[tuple[int, int], list[tuple[int, int]]]:
+    """What an executed plan must keep: per (robot, move), the (robot, move) pairs that must
+    have ended before it starts. Robots without a path have no moves.
+
+    The order of resource uses is read from the plan's own timing (who is in each cell, and
+    in each diagonal block, first), and the operators' order from its attention list (each
+    operator's next stay enters only after the previous one has left): any execution that
+    keeps both is collision-free and can always get an operator, whatever the delays.
+    """
+    uses: dict[Resource, list[tuple[float, float, int, int, int]]] = defaultdict(list)
+    arcs: dict[int, list[float]] = {}
+    for r, (robot, policy) in enumerate(zip(plan.robots, plan.policies)):
+        if not robot.path:
+            continue
+        path = [tuple(c) for c in robot.path]
+        at = arcs[r] = _arcs(path, robot.length)
+        points = policy.breakpoints
+        depart = [_last_time_at_most(points, a) for a in at[:-1]]
+        arrive = [_first_time_at_least(points, a) for a in at[1:]]
+        for k, cell in enumerate(path):
+            acquire, acquire_move = (depart[k - 1], k - 1) if k else (-math.inf, -1)
+            release, release_move = (arrive[k], k) if k < len(path) - 1 else (math.inf, -1)
+            uses[("cell", *cell)].append((acquire, release, r, acquire_move, release_move))
+        for k in range(len(path) - 1):
+            for resource in _held(path[k], path[k + 1]):
+                uses[resource].append((depart[k], arrive[k], r, k, k))
+    before: dict[tuple[int, int], list[tuple[int, int]]] = defaultdict(list)
+    for held in uses.values():
+        held.sort()
+        for (_, _, i, _, release), (_, _, j, acquire, _) in zip(held, held[1:]):
+            if i != j and release >= 0 and acquire >= 0:
+                before[(j, acquire)].append((i, release))
+    # The operators' order: the move in which each stay begins waits for the move in which
+    # the operator's previous stay ends.
+    index = {robot.name: r for r, robot in enumerate(plan.robots)}
+    by_operator: dict[int, list] = defaultdict(list)
+    for a in plan.attention:
+        by_operator[a.operator].append(a)
+    for entries in by_operator.values():
+        entries.sort(key=lambda a: a.start)
+        for a, b in zip(entries, entries[1:]):
+            i, j = index.get(a.robot), index.get(b.robot)
+            if i is None or j is None or i == j or i not in arcs or j not in arcs:
+                continue
+            leave = _move_at(arcs[i], _segment_of(plan, i, a)[1], leaving=True)
+            enter = _move_at(arcs[j], _segment_of(plan, j, b)[0], leaving=False)
+            if leave is not None and enter is not None:
+                before[(j, enter)].append((i, leave))
+    return dict(before)
+
+
+def _segment_of(plan, r: int, entry) -> tuple[float, float]:
+    """The critical segment of robot ``r`` whose stay the attention entry covers."""
+    robot, points = plan.robots[r], plan.policies[r].breakpoints
+    return min(robot.critical, key=lambda seg: abs(_last_time_at_most(points, seg[0]) - entry.start))
+
+
+def _move_at(at: list[float], x: float, *, leaving: bool) -> int | None:
+    """The move during which arc length ``x`` is passed (entering: at or after the move's
+    start cell; leaving: up to and including its end cell)."""
+    for k in range(len(at) - 1):
+        if (at[k] < x <= at[k + 1]) if leaving else (at[k] <= x < at[k + 1]):
+            return k
+    return None

@@ -9,23 +9,23 @@ plan then goes through the checker and the exact collision test.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 
 from ..check import check_collisions, check_plan
 from ..errors import InfeasibleError, InputError, PlanCheckError
 from ..mapf.fixed import plan_fixed_routes
 from ..mapf.schedule import order_operators, schedule_graph
 from ..mapf.tpg import policy_breakpoints, temporal_plan_graph
-from ..model import Attention, Plan, Policy, Robot, RouteRequest, Scenario
+from ..model import DEFAULT_ROBOT_RADIUS, Attention, Plan, Policy, Robot, RouteRequest, Scenario
 from ..scheduling.plans import assign_operators
 from ..workspace.astar import shortest_path
 from ..workspace.critical import critical_segments
 from ..workspace.grid import Cell
 from ..workspace.routing import route
 
-DEFAULT_RADIUS = math.sqrt(2) / 4  # a diagonal move beside a stopped robot just touches it
+DEFAULT_RADIUS = DEFAULT_ROBOT_RADIUS
 
 
 def plan_from_discrete(
@@ -146,6 +146,7 @@ def plan_shared_map(
             if discrete is None:
                 raise
             plan = plan_from_discrete(scenario, names, speeds, discrete, **options)
+    plan = replace(plan, robot_radius=radius)
     violations = check_plan(scenario, plan) + check_collisions(list(plan.robots), list(plan.policies), radius)
     if violations:
         listing = "; ".join(str(v) for v in violations[:5])
