@@ -282,24 +282,6 @@ def test_html_page_is_self_contained(tmp_path):
     assert len(data["times"]) == len(data["x"][0]) and data["times"][-1] == pytest.approx(load_plan(CORRIDOR_PLAN).makespan, abs=1e-4)
 
 
-@pytest.fixture(scope="module")
-def browser():
-    """One headless Chromium for the module's viewer tests."""
-    from browser import CHROMIUM_ARGS, find_or_install_chromium
-
-    path, why = find_or_install_chromium()
-    if path is None:
-        pytest.skip(why)
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        pytest.skip("the playwright package is not installed (pip install -e '.[dev]')")
-    with sync_playwright() as pw:
-        chromium = pw.chromium.launch(executable_path=path, args=CHROMIUM_ARGS)
-        yield chromium
-        chromium.close()
-
-
 @pytest.mark.parametrize("plan_file, problem", [(CORRIDOR_PLAN, CORRIDOR), (FIGURE4_PLAN, None)])
 def test_html_viewer_in_headless_chromium(tmp_path, browser, plan_file, problem):
     out = tmp_path / "plan.html"

@@ -7,6 +7,7 @@ import os
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import EllipseCollection
 from matplotlib.figure import Figure
 from PIL import Image
 
@@ -34,8 +35,8 @@ def frame_times(plan, frames: int = FRAMES) -> np.ndarray:
 
 
 def save_animation(scene: Scene, path: str | os.PathLike[str], *, frames: int = FRAMES) -> None:
-    """Write a GIF of the plan: robots as dots, a ring and the operator's number on the
-    robots being supervised, a cursor on the timeline."""
+    """Write a GIF of the plan: robots as dots (discs of their size when they share a map),
+    a ring and the operator's number on the robots being supervised, a timeline cursor."""
     plan = scene.plan
     fig = Figure(figsize=SIZE, dpi=DPI * 0.8, layout="constrained")
     FigureCanvasAgg(fig)  # frames are read from its pixel buffer
@@ -47,8 +48,16 @@ def save_animation(scene: Scene, path: str | os.PathLike[str], *, frames: int = 
     draw_timeline(right, plan, legend=False, title=f"operators and robots over time (makespan {plan.makespan:.2f} s)")
     times = frame_times(plan, frames)
     where = positions(plan, times)
-    dots = left.scatter(where[:, 0, 0], where[:, 0, 1], s=90, c=[robot_color(i) for i in range(len(plan.robots))],
-                        edgecolors="black", linewidths=1.0, zorder=10)
+    colours = [robot_color(i) for i in range(len(plan.robots))]
+    if plan.robot_radius is not None and has_paths(plan):
+        # Robots that share a map are drawn as the discs the checker keeps apart.
+        size = 2 * plan.robot_radius
+        dots = EllipseCollection(np.full(len(colours), size), np.full(len(colours), size), np.zeros(len(colours)), units="xy",
+                                 offsets=where[:, 0, :], offset_transform=left.transData, facecolors=colours,
+                                 edgecolors="black", linewidths=1.0, zorder=10)
+        left.add_collection(dots)
+    else:
+        dots = left.scatter(where[:, 0, 0], where[:, 0, 1], s=90, c=colours, edgecolors="black", linewidths=1.0, zorder=10)
     labels = [left.annotate("", (0, 0), xytext=(7, 7), textcoords="offset points", fontsize=8, fontweight="bold",
                             color=STATE_COLORS["supervised"], zorder=11,
                             bbox={"facecolor": "white", "alpha": 0.75, "edgecolor": "none", "pad": 1}) for _ in plan.robots]

@@ -18,6 +18,7 @@ import plotly.graph_objects as go
 from plotly.offline import get_plotlyjs
 from plotly.subplots import make_subplots
 
+from ..check import min_separation
 from ..io import write_atomic
 from ..model import Plan
 from .figures import Scene
@@ -94,11 +95,17 @@ def build_figure(scene: Scene) -> tuple[go.Figure, int]:
     ), row=1, col=1)
     robots_trace = len(fig.data) - 1
     rows = _gantt_traces(fig, plan)
+    shapes = [{"type": "line", "xref": "x2", "yref": "paper", "x0": 0, "x1": 0, "y0": 0, "y1": 0.34,
+               "line": {"color": "black", "width": 2}}]
+    if _bodies(plan):
+        # Robots that share a map are discs of their true size (shapes[1 + i], moved by the slider).
+        r = plan.robot_radius
+        shapes += [{"type": "circle", "xref": "x", "yref": "y", "x0": x - r, "x1": x + r, "y0": y - r, "y1": y + r,
+                    "fillcolor": robot_color(i), "opacity": 0.45, "line": {"color": "black", "width": 1}}
+                   for i, (x, y) in enumerate(start)]
     fig.update_layout(
         barmode="overlay", height=900, margin={"l": 80, "r": 20, "t": 40, "b": 40}, plot_bgcolor="#f2f2f2",
-        legend={"orientation": "h", "y": -0.06},
-        shapes=[{"type": "line", "xref": "x2", "yref": "paper", "x0": 0, "x1": 0, "y0": 0, "y1": 0.34,
-                 "line": {"color": "black", "width": 2}}],
+        legend={"orientation": "h", "y": -0.06}, shapes=shapes,
     )
     fig.update_yaxes(autorange="reversed", row=1, col=1, title_text="y (cells)" if has_paths(plan) else "robot")
     fig.update_xaxes(title_text="x (cells)" if has_paths(plan) else "arc length", row=1, col=1)
@@ -114,10 +121,29 @@ def build_figure(scene: Scene) -> tuple[go.Figure, int]:
     return fig, robots_trace
 
 
+def _bodies(plan: Plan) -> bool:
+    return plan.robot_radius is not None and has_paths(plan)
+
+
+def closest_approach(plan: Plan) -> dict | None:
+    """When and where the two closest robots of a shared map come nearest (None without bodies)."""
+    if not _bodies(plan):
+        return None
+    found = min_separation(list(plan.robots), list(plan.policies), reach=max(1.0, 2 * plan.robot_radius))
+    if found is None:
+        return None
+    distance, time, a, b = found
+    return {"distance": round(distance, 6), "time": round(time, 6), "robots": [a, b], "radius": plan.robot_radius}
+
+
 def viewer_data(scene: Scene, steps: int = STEPS) -> dict:
-    """What the page's script needs: times, positions and who supervises whom at each step."""
+    """What the page's script needs: times, positions and who supervises whom at each step;
+    for robots with bodies, their radius and the closest approach (one of the times)."""
     plan = scene.plan
     times = np.linspace(0.0, max(plan.makespan, 0.0), steps + 1)
+    closest = closest_approach(plan)
+    if closest is not None and 0 <= closest["time"] <= times[-1]:
+        times = np.unique(np.append(times, closest["time"]))  # the slider can stop exactly there
     where = positions(plan, times)
     index = {r.name: i for i, r in enumerate(plan.robots)}
     operator = np.full((len(plan.robots), len(times)), -1, dtype=int)
@@ -133,6 +159,8 @@ def viewer_data(scene: Scene, steps: int = STEPS) -> dict:
         "colors": [robot_color(i) for i in range(len(plan.robots))],
         "operators": plan.operators,
         "supervisedColor": STATE_COLORS["supervised"],
+        "radius": plan.robot_radius if _bodies(plan) else None,
+        "closest": None if closest is None else {**closest, "step": int(np.searchsorted(times, closest["time"]))},
     }
 
 
@@ -175,7 +203,7 @@ th, td {{ border: 1px solid #ccc; padding: 2px 8px; text-align: left; }}
 <h1>{title}</h1>
 <div id="controls"><button id="play" type="button">play</button>
 <input id="time-slider" type="range" min="0" max="{steps}" value="0" step="1" aria-label="time">
-<span id="clock"></span></div>
+<span id="clock"></span><button id="closest" type="button" hidden>closest approach</button></div>
 <div id="plot"></div>
 <h2>Numbers</h2>{numbers}
 <script type="application/json" id="plan-data">{data}</script>
@@ -199,8 +227,24 @@ th, td {{ border: 1px solid #ccc; padding: 2px 8px; text-align: left; }}
       "marker.line.color": [ops.map(o => o >= 0 ? data.supervisedColor : "black")],
       "marker.line.width": [ops.map(o => o >= 0 ? 4 : 1)],
     }}, [robots]);
-    Plotly.relayout(plot, {{"shapes[0].x0": data.times[k], "shapes[0].x1": data.times[k]}});
+    const moved = {{"shapes[0].x0": data.times[k], "shapes[0].x1": data.times[k]}};
+    if (data.radius !== null) {{
+      xs.forEach((x, i) => {{
+        moved["shapes[" + (i + 1) + "].x0"] = x - data.radius; moved["shapes[" + (i + 1) + "].x1"] = x + data.radius;
+        moved["shapes[" + (i + 1) + "].y0"] = ys[i] - data.radius; moved["shapes[" + (i + 1) + "].y1"] = ys[i] + data.radius;
+      }});
+    }}
+    Plotly.relayout(plot, moved);
     clock.textContent = "t = " + data.times[k].toFixed(2) + " s, supervised " + busy + " of " + data.operators + " operator(s)";
+    const c = data.closest;
+    if (c && k === c.step) {{
+      clock.textContent += "; closest approach: " + c.robots.join(" and ") + " " + c.distance.toFixed(3) + " cells apart";
+    }}
+  }}
+  const closest = document.getElementById("closest");
+  if (data.closest) {{
+    closest.hidden = false;
+    closest.addEventListener("click", () => {{ slider.value = data.closest.step; show(data.closest.step); }});
   }}
   slider.addEventListener("input", () => show(Number(slider.value)));
   plot.on("plotly_click", (event) => {{
@@ -231,8 +275,9 @@ def save_html(scene: Scene, path: str | os.PathLike[str], *, title: str | None =
     plan = scene.plan
     fig, robots_trace = build_figure(scene)
     title = title or f"attnplan: {len(plan.robots)} robots, {plan.operators} operator(s), makespan {plan.makespan:.2f} s"
+    data = viewer_data(scene)
     page = PAGE.format(
-        title=html.escape(title), plotly=get_plotlyjs(), steps=STEPS, numbers=_numbers(plan),
-        data=_script_json(viewer_data(scene)), figure=fig.to_json().replace("</", "<\\/"), robots_trace=robots_trace,
+        title=html.escape(title), plotly=get_plotlyjs(), steps=len(data["times"]) - 1, numbers=_numbers(plan),
+        data=_script_json(data), figure=fig.to_json().replace("</", "<\\/"), robots_trace=robots_trace,
     )
     write_atomic(path, lambda handle: handle.write(page))
