@@ -3,6 +3,12 @@
 X = [0, l_1] x ... x [0, l_m]; a point is an attention obstacle when more than p robots are
 strictly inside critical segments there. Planners reach the geometry only through this
 module, so the same planner runs with the paper's box test of an edge or the exact one.
+
+Robots that share a map (a problem with ``robot_radius``, robots with paths) add the
+coordination space's original obstacles: points where two robots' discs overlap. They are
+kept as *patches*, one per pair of path segments (of two robots) that come within 2r of each
+other; on a patch both positions are linear in the coordinates, so the point test is a
+distance and the edge test a quadratic in the edge's parameter.
 """
 
 from __future__ import annotations
@@ -19,8 +25,28 @@ _LAMBDA_EPS = 1e-12
 
 
 @dataclass(frozen=True)
+class CollisionPatches:
+    """Pairs of path segments of two robots that come within 2r: robot ``a`` on arc lengths
+    [a_lo, a_hi] is at a_at + (x_a - a_lo) * a_dir, robot ``b`` likewise; they collide where
+    the two points are closer than ``limit`` (2r, less a rounding margin)."""
+
+    a: np.ndarray       # (Q,) robot index
+    a_lo: np.ndarray    # (Q,)
+    a_hi: np.ndarray    # (Q,)
+    a_at: np.ndarray    # (Q, 2) position at a_lo
+    a_dir: np.ndarray   # (Q, 2) change of position per unit of arc length
+    b: np.ndarray
+    b_lo: np.ndarray
+    b_hi: np.ndarray
+    b_at: np.ndarray
+    b_dir: np.ndarray
+    limit: float
+
+
+@dataclass(frozen=True)
 class CoordinationSpace:
-    """The coordination space of a problem, as flat arrays of its critical segments."""
+    """The coordination space of a problem, as flat arrays of its critical segments (and of
+    its collision patches when robots share a map)."""
 
     lengths: np.ndarray        # (m,)
     speeds: np.ndarray         # (m,)
@@ -28,6 +54,7 @@ class CoordinationSpace:
     segment_start: np.ndarray  # (T,)
     segment_end: np.ndarray    # (T,)
     operators: int
+    collisions: CollisionPatches | None = None
 
     @property
     def dimension(self) -> int:
@@ -57,7 +84,114 @@ def coordination_space(problem: Problem) -> CoordinationSpace:
         segment_start=np.array(start, float),
         segment_end=np.array(end, float),
         operators=problem.operators,
+        collisions=None if problem.robot_radius is None else collision_patches(problem.robots, problem.robot_radius),
     )
+
+
+def _path_pieces(robot) -> list[tuple[float, float, np.ndarray, np.ndarray]]:
+    """(arc from, arc to, position at from, direction per unit arc) for each step of a path
+    (one piece of no length for a robot standing still)."""
+    cells = np.asarray(robot.path, float)
+    if len(cells) == 1:
+        return [(0.0, robot.length, cells[0], np.zeros(2))]
+    steps = np.hypot(*np.diff(cells, axis=0).T)
+    scale = robot.length / steps.sum() if steps.sum() > 0 else 1.0  # onto the robot's length
+    at = np.r_[0.0, np.cumsum(steps)] * scale
+    return [(at[k], at[k + 1], cells[k], (cells[k + 1] - cells[k]) / (at[k + 1] - at[k])) for k in range(len(steps))]
+
+
+def collision_patches(robots, radius: float) -> CollisionPatches:
+    """The collision patches of robots with paths (robots without one have no body)."""
+    pieces = [(i, _path_pieces(r)) for i, r in enumerate(robots) if r.path]
+    rows = []
+    for (i, mine), (j, theirs) in itertools.combinations(pieces, 2):
+        for a_lo, a_hi, a_at, a_dir in mine:
+            a_end = a_at + (a_hi - a_lo) * a_dir
+            for b_lo, b_hi, b_at, b_dir in theirs:
+                b_end = b_at + (b_hi - b_lo) * b_dir
+                if _segments_distance(a_at, a_end, b_at, b_end) < 2 * radius:
+                    rows.append((i, a_lo, a_hi, a_at, a_dir, j, b_lo, b_hi, b_at, b_dir))
+    if not rows:
+        empty = np.zeros(0)
+        return CollisionPatches(np.zeros(0, int), empty, empty, np.zeros((0, 2)), np.zeros((0, 2)),
+                                np.zeros(0, int), empty, empty, np.zeros((0, 2)), np.zeros((0, 2)), 2 * radius)
+    cols = list(zip(*rows))
+    return CollisionPatches(
+        np.array(cols[0], int), np.array(cols[1]), np.array(cols[2]), np.array(cols[3]), np.array(cols[4]),
+        np.array(cols[5], int), np.array(cols[6]), np.array(cols[7]), np.array(cols[8]), np.array(cols[9]),
+        2 * radius * (1 - 1e-9),
+    )
+
+
+def _segments_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
+    """The smallest distance between two line segments in the plane."""
+    def to_segment(x, a, b):
+        d = b - a
+        n = float(d @ d)
+        w = 0.0 if n == 0 else min(1.0, max(0.0, float((x - a) @ d) / n))
+        return float(np.hypot(*(x - (a + w * d))))
+
+    cross = lambda u, v: u[0] * v[1] - u[1] * v[0]  # noqa: E731
+    r, t = p1 - p0, q1 - q0
+    denominator = cross(r, t)
+    if denominator != 0:
+        u, v = cross(q0 - p0, t) / denominator, cross(q0 - p0, r) / denominator
+        if 0 <= u <= 1 and 0 <= v <= 1:
+            return 0.0  # they cross
+    return min(to_segment(p0, q0, q1), to_segment(p1, q0, q1), to_segment(q0, p0, p1), to_segment(q1, p0, p1))
+
+
+def points_collide(space: CoordinationSpace, points: np.ndarray) -> np.ndarray:
+    """(K,) booleans: whether two robots' discs overlap at each point of X."""
+    points = np.atleast_2d(points)
+    c = space.collisions
+    if c is None or not len(c.a):
+        return np.zeros(len(points), bool)
+    xa, xb = points[:, c.a], points[:, c.b]                                   # (K, Q)
+    on = (xa >= c.a_lo) & (xa <= c.a_hi) & (xb >= c.b_lo) & (xb <= c.b_hi)
+    pa = c.a_at + (xa - c.a_lo)[:, :, None] * c.a_dir                        # (K, Q, 2)
+    pb = c.b_at + (xb - c.b_lo)[:, :, None] * c.b_dir
+    close = np.hypot(*(pa - pb).transpose(2, 0, 1)) < c.limit
+    return (on & close).any(axis=1)
+
+
+def first_collision(space: CoordinationSpace, origin: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Per edge from ``origin``, the first lambda in [0, 1] after which two discs overlap for a
+    positive stretch (1.0 if never): on each patch the squared distance is a quadratic."""
+    ends = np.atleast_2d(ends)
+    c = space.collisions
+    if c is None or not len(c.a):
+        return np.ones(len(ends))
+    out = np.ones(len(ends))
+    for k, end in enumerate(ends):
+        lo_a, hi_a = _on_range(origin[c.a], end[c.a], c.a_lo, c.a_hi)
+        lo_b, hi_b = _on_range(origin[c.b], end[c.b], c.b_lo, c.b_hi)
+        lo, hi = np.maximum(lo_a, lo_b), np.minimum(hi_a, hi_b)
+        d0 = c.a_at + (origin[c.a] - c.a_lo)[:, None] * c.a_dir - c.b_at - (origin[c.b] - c.b_lo)[:, None] * c.b_dir
+        d1 = (end[c.a] - origin[c.a])[:, None] * c.a_dir - (end[c.b] - origin[c.b])[:, None] * c.b_dir
+        qa, qb, qc = (d1 * d1).sum(1), 2 * (d0 * d1).sum(1), (d0 * d0).sum(1) - c.limit ** 2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            disc = qb * qb - 4 * qa * qc
+            root = np.sqrt(np.maximum(disc, 0.0))
+            r0 = np.where(qa > 0, (-qb - root) / (2 * qa), np.where(qc < 0, -np.inf, np.inf))
+            r1 = np.where(qa > 0, (-qb + root) / (2 * qa), np.where(qc < 0, np.inf, -np.inf))
+        r0 = np.where((qa > 0) & (disc <= 0), np.inf, r0)
+        start, stop = np.maximum(lo, r0), np.minimum(hi, r1)
+        hit = stop - start > _LAMBDA_EPS
+        if hit.any():
+            out[k] = float(start[hit].min())
+    return out
+
+
+def _on_range(x: np.ndarray, y: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The lambda-range in [0, 1] where x + lambda (y - x) lies in [lo, hi] (empty: lo > hi)."""
+    d = y - x
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a, b = (lo - x) / d, (hi - x) / d
+    inside = (x >= lo) & (x <= hi)
+    first = np.where(d == 0, np.where(inside, 0.0, 2.0), np.minimum(a, b))
+    last = np.where(d == 0, np.where(inside, 1.0, -1.0), np.maximum(a, b))
+    return np.clip(first, 0.0, 1.0), np.clip(last, -1.0, 1.0)
 
 
 def points_are_free(space: CoordinationSpace, points: np.ndarray) -> np.ndarray:
@@ -69,7 +203,7 @@ def points_are_free(space: CoordinationSpace, points: np.ndarray) -> np.ndarray:
     points = np.atleast_2d(points)
     coords = points[:, space.segment_robot]  # (K, T)
     inside = (coords > space.segment_start) & (coords < space.segment_end)
-    return inside.sum(axis=1) <= space.operators
+    return (inside.sum(axis=1) <= space.operators) & ~points_collide(space, points)
 
 
 def point_is_free(space: CoordinationSpace, point: np.ndarray) -> bool:
@@ -133,8 +267,9 @@ def first_blocked(space: CoordinationSpace, origin: np.ndarray, ends: np.ndarray
 
 
 def edges_are_free(space: CoordinationSpace, origin: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """Exact edge test for the edges from ``origin`` to each row of ``ends``."""
-    return first_blocked(space, origin, ends) >= 1.0
+    """Exact edge test for the edges from ``origin`` to each row of ``ends`` (attention, and
+    collisions when robots share a map)."""
+    return (first_blocked(space, origin, ends) >= 1.0) & (first_collision(space, origin, ends) >= 1.0)
 
 
 def edge_times(space: CoordinationSpace, origin: np.ndarray, ends: np.ndarray) -> np.ndarray:

@@ -64,11 +64,13 @@ class Robot:
 
 @dataclass(frozen=True)
 class Problem:
-    """Robots, the number of identical operators p, and the operators' switch time."""
+    """Robots, the number of identical operators p, the operators' switch time, and (for
+    robots sharing a map) the radius of their bodies."""
 
     operators: int
     robots: tuple[Robot, ...]
     switch_time: float = 0.0
+    robot_radius: float | None = None  # robots with a path are discs kept apart (None: no bodies)
 
     @property
     def critical_robots(self) -> tuple[Robot, ...]:

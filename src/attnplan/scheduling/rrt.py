@@ -254,6 +254,8 @@ def solve_rrt(
     compile_kernel()
     if problem.switch_time > 0:
         raise InputError("the rrt solver has no notion of named operators; it needs switch_time 0 (use exact or greedy)")
+    if problem.robot_radius is not None:
+        raise InputError("the rrt solver does not yet keep robots that share a map apart; use the lattice solver")
     if metric not in METRICS or edge_test not in EDGE_TESTS:
         raise InputError(f"rrt: metric must be one of {METRICS} and edge test one of {EDGE_TESTS}")
     if samples < 1 or connect < 1 or not 0.0 <= goal_bias <= 1.0 or (steer is not None and not steer > 0):

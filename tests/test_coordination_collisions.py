@@ -1,0 +1,99 @@
+"""Robot-robot collisions as obstacles of the coordination space (its original use)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from attnplan import coordination as cs
+from attnplan.check import check_collisions
+from attnplan.errors import InputError
+from attnplan.model import DEFAULT_ROBOT_RADIUS, Problem, Robot
+from attnplan.planning.planner import solve
+from attnplan.workspace.grid import empty_grid, path_length
+
+R = DEFAULT_ROBOT_RADIUS
+
+
+def _robot(name, path, speed=1.0):
+    return Robot(name, path_length(path), speed, (), tuple(path))
+
+
+def _position(robot: Robot, s: float) -> np.ndarray:
+    """Where a robot is at arc length s: plain interpolation along its path (written apart)."""
+    cells = np.array(robot.path, float)
+    if len(cells) == 1:
+        return cells[0]
+    at = np.r_[0.0, np.cumsum(np.hypot(*np.diff(cells, axis=0).T))]
+    return np.array([np.interp(s, at, cells[:, 0]), np.interp(s, at, cells[:, 1])])
+
+
+def _random_robots(rng, count=3):
+    grid = empty_grid(4, 4)  # small, so that paths come close
+    robots = []
+    for k in range(count):
+        path = [tuple(int(v) for v in rng.integers(0, 4, 2))]
+        for _ in range(int(rng.integers(1, 5))):
+            moves = [(path[-1][0] + dx, path[-1][1] + dy) for dx, dy in grid.moves()]
+            path.append([m for m in moves if grid.inside(m)][int(rng.integers(0, 3))])
+        robots.append(_robot(f"r{k}", path))
+    return robots
+
+
+def _closest(robots, x):
+    return min(np.hypot(*(_position(robots[i], x[i]) - _position(robots[j], x[j]))) for i in range(len(robots)) for j in range(i + 1, len(robots)))
+
+
+def test_the_point_test_is_the_distance_of_the_discs():
+    colliding = free = 0
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        robots = _random_robots(rng)
+        space = cs.coordination_space(Problem(3, tuple(robots), robot_radius=R))
+        points = rng.uniform(0, 1, (300, 3)) * space.lengths
+        expected = np.array([_closest(robots, x) < 2 * R - 1e-9 for x in points])
+        assert (cs.points_collide(space, points) == expected).all(), seed
+        colliding, free = colliding + expected.sum(), free + (~expected).sum()
+    assert colliding >= 100 and free >= 100  # both kinds were drawn
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_edge_test_finds_the_first_overlap_found_by_dense_sampling(seed):
+    rng = np.random.default_rng(seed)
+    robots = _random_robots(rng)
+    space = cs.coordination_space(Problem(3, tuple(robots), robot_radius=R))
+    decided = 0
+    for _ in range(40):
+        x, y = (np.sort(rng.uniform(0, 1, (2, 3)), axis=0) * space.lengths)
+        first = cs.first_collision(space, x, y[None])[0]
+        lams = np.linspace(0, 1, 2001)
+        hits = np.array([_closest(robots, x + lam * (y - x)) < 2 * R - 1e-6 for lam in lams])
+        if hits.any():
+            # The sampled first hit is at or after the exact one, within a sample.
+            assert first <= lams[hits.argmax()] + 1e-9
+            assert first >= lams[max(hits.argmax() - 1, 0)] - 1e-9
+            decided += 1
+        elif first < 1.0:
+            # An overlap shorter than a sample, or within the sampling margin: it must be tiny.
+            end = x + first * (y - x)
+            assert _closest(robots, end) < 2 * R + 1e-3
+        else:
+            decided += 1
+    assert decided >= 35
+
+
+def test_the_lattice_keeps_crossing_robots_apart():
+    a = _robot("a", [(0, 2), (1, 2), (2, 2), (3, 2), (4, 2)])
+    b = _robot("b", [(2, 0), (2, 1), (2, 2), (2, 3), (2, 4)])
+    free = Problem(1, (a, b))
+    together = solve(free, "lattice", resolution=0.5)
+    assert check_collisions(list(together.robots), list(together.policies), R)  # both straight through
+    apart = solve(Problem(1, (a, b), robot_radius=R), "lattice", resolution=0.5)
+    assert check_collisions(list(apart.robots), list(apart.policies), R) == []
+    assert apart.makespan > together.makespan
+
+
+def test_rrt_says_it_cannot_keep_robots_apart_yet():
+    a, b = _robot("a", [(0, 0), (1, 0)]), _robot("b", [(1, 1), (0, 1)])
+    with pytest.raises(InputError, match="use the lattice solver"):
+        solve(Problem(1, (a, b), robot_radius=R), "rrt")
