@@ -97,13 +97,15 @@ def shortest_time(scenario: Scenario, request: RouteRequest) -> float:
 def plan_shared_map(
     scenario: Scenario,
     *,
+    routes: Sequence[Sequence[Cell]] | None = None,
     discrete: Sequence[Sequence[Cell]] | None = None,
     radius: float = DEFAULT_RADIUS,
     time_limit: float = 30.0,
 ) -> Plan:
     """A checked, collision-free, attended plan for robots sharing a map.
 
-    Without ``discrete`` the robots keep their shortest routes. With a discrete solution
+    With ``routes`` (one per robot, e.g. from a re-planning mode) the robots keep them;
+    with neither routes nor a discrete solution, their shortest routes. With a discrete solution
     (synchronous paths, e.g. from a MAPF solver, in the order of ``scenario.robots``): its
     own steps give the operators' order when they never need more than p at once; else
     its routes are re-timed with the operators in mind; if even that fails, the graph is
@@ -125,7 +127,7 @@ def plan_shared_map(
         raise InputError("robots with a fixed trajectory cannot share a map with collision avoidance yet; give them start and goal")
     names, speeds = [r.name for r in requests], [r.speed for r in requests]
     if discrete is None:
-        routes = [route(scenario, r).path for r in requests]
+        routes = [route(scenario, r).path for r in requests] if routes is None else [[tuple(c) for c in r] for r in routes]
     else:
         routes = [[tuple(c) for k, c in enumerate(p) if k == 0 or tuple(c) != tuple(p[k - 1])] for p in discrete]
     danger = [[bool(scenario.grid.is_dangerous(c)) for c in cells] for cells in routes]
