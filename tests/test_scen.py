@@ -64,3 +64,27 @@ def test_the_shared_benchmark_scenarios_fit_their_maps():
         rows = parse_scen((SHARED / "scen" / f"{name}-random-1.scen").read_text(), name)
         assert len(rows) == 400
         assert len(scen_agents(rows, 400, grid, name)) == 400
+
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "maps"
+
+
+def test_a_scenario_file_becomes_an_explicit_scenario(tmp_path):
+    import numpy as np
+
+    from attnplan.io import problem_from_data
+    from attnplan.workspace.generate import scen_scenario_data
+
+    data = scen_scenario_data(
+        EXAMPLES / "random-16-16.map", EXAMPLES / "random-16-16-random-1.scen", 12, 2,
+        rng=np.random.default_rng(1), dangerous_regions=3, relative_to=tmp_path,
+    )
+    rows = parse_scen((EXAMPLES / "random-16-16-random-1.scen").read_text())
+    assert [r["start"] for r in data["robots"]] == [list(r.start) for r in rows[:12]]
+    assert [r["goal"] for r in data["robots"]] == [list(r.goal) for r in rows[:12]]
+    assert len(data["workspace"]["dangerous"]) == 3
+    # The map is named relative to the folder the scenario will be written to, and loads.
+    scenario = problem_from_data(data, tmp_path / "scenario.yaml")
+    assert scenario.grid.width == 16 and len(scenario.robots) == 12 and scenario.grid.dangerous.any()
+    with pytest.raises(InputError, match="41 asked for, but the file has only 40 rows"):
+        scen_scenario_data(EXAMPLES / "random-16-16.map", EXAMPLES / "random-16-16-random-1.scen", 41, 2, rng=np.random.default_rng(1))

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..files import read_bytes
 from ..model import Scenario
 from .astar import shortest_path
 from .grid import empty_grid, with_rectangles
+from .movingai import load_map
+from .scen import parse_scen, scen_agents
 
 
 def random_scenario_data(
@@ -60,6 +65,45 @@ def random_scenario_data(
         "operators": operators,
         "workspace": {"width": width, "height": height, "connectivity": connectivity, "obstacles": blocked, "dangerous": dangerous},
         "robots": placed,
+    }
+
+
+def scen_scenario_data(
+    map_path: str | os.PathLike[str],
+    scen_path: str | os.PathLike[str],
+    agents: int,
+    operators: int,
+    *,
+    rng: np.random.Generator,
+    dangerous_regions: int = 0,
+    relative_to: str | os.PathLike[str] | None = None,
+) -> dict[str, Any]:
+    """Problem-file data for the first ``agents`` rows of a Moving AI scenario on its map,
+    with ``dangerous_regions`` random dangerous rectangles (up to 30% of the map's sides)
+    laid over it. The map is named relative to ``relative_to`` (the scenario file's folder).
+
+    Raises
+    ------
+    InputError
+        For a bad map or scenario file, or rows that do not fit the map (naming the line).
+    """
+    grid = load_map(map_path)
+    rows = parse_scen(read_bytes(scen_path, "scenario file").decode("utf-8", "replace"), str(scen_path))
+    pairs = scen_agents(rows, agents, grid, str(scen_path))
+    dangerous = []
+    for _ in range(dangerous_regions):
+        w = min(grid.width, int(rng.integers(2, max(3, int(grid.width * 0.3)) + 1)))
+        h = min(grid.height, int(rng.integers(2, max(3, int(grid.height * 0.3)) + 1)))
+        x0, y0 = int(rng.integers(0, grid.width - w + 1)), int(rng.integers(0, grid.height - h + 1))
+        dangerous.append([x0, y0, x0 + w - 1, y0 + h - 1])
+    folder = Path(relative_to) if relative_to is not None else Path.cwd()
+    name = os.path.relpath(Path(map_path).resolve(), folder.resolve())
+    return {
+        "operators": operators,
+        "workspace": {"map": name, "dangerous": dangerous},
+        "robots": [
+            {"name": f"a{k + 1}", "start": list(start), "goal": list(goal)} for k, (start, goal) in enumerate(pairs)
+        ],
     }
 
 
