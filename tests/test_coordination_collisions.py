@@ -7,7 +7,6 @@ import pytest
 
 from attnplan import coordination as cs
 from attnplan.check import check_collisions
-from attnplan.errors import InputError
 from attnplan.model import DEFAULT_ROBOT_RADIUS, Problem, Robot
 from attnplan.planning.planner import solve
 from attnplan.workspace.grid import empty_grid, path_length
@@ -93,7 +92,55 @@ def test_the_lattice_keeps_crossing_robots_apart():
     assert apart.makespan > together.makespan
 
 
-def test_rrt_says_it_cannot_keep_robots_apart_yet():
-    a, b = _robot("a", [(0, 0), (1, 0)]), _robot("b", [(1, 1), (0, 1)])
-    with pytest.raises(InputError, match="use the lattice solver"):
-        solve(Problem(1, (a, b), robot_radius=R), "rrt")
+def test_the_compiled_kernel_agrees_with_the_reference():
+    from attnplan.scheduling import rrt_kernel as kernel
+    from attnplan.scheduling.rrt import packed_patches
+
+    agree = hits = 0
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        robots = _random_robots(rng)
+        space = cs.coordination_space(Problem(3, tuple(robots), robot_radius=R))
+        patches, limit = packed_patches(space)
+        for _ in range(60):
+            x, y = np.sort(rng.uniform(0, 1, (2, 3)), axis=0) * space.lengths
+            reference = cs.first_collision(space, x, y[None])[0]
+            compiled = kernel.first_collision(x, y, patches, limit)[0]
+            assert (compiled > 1.0) == (reference >= 1.0)
+            if reference < 1.0:
+                assert compiled == pytest.approx(reference, abs=1e-9)
+                hits += 1
+            assert kernel.collides(x, patches, limit) == bool(cs.points_collide(space, x)[0])
+            agree += 1
+    assert hits >= 50
+
+
+def test_rrt_keeps_crossing_robots_apart():
+    a = _robot("a", [(0, 2), (1, 2), (2, 2), (3, 2), (4, 2)])
+    b = _robot("b", [(2, 0), (2, 1), (2, 2), (2, 3), (2, 4)])
+    solved = 0
+    for seed in range(5):
+        plan = solve(Problem(1, (a, b), robot_radius=R), "rrt", samples=2000, seed=seed)
+        assert check_collisions(list(plan.robots), list(plan.policies), R) == []
+        solved += 1
+    assert solved == 5
+
+
+def test_the_checker_finds_collisions_of_a_problem_with_bodies_and_schedulers_refuse_one():
+    a = _robot("a", [(0, 2), (1, 2), (2, 2), (3, 2), (4, 2)])
+    b = _robot("b", [(2, 0), (2, 1), (2, 2), (2, 3), (2, 4)])
+    from dataclasses import replace
+
+    from attnplan.check import check_plan
+    from attnplan.errors import InputError
+
+    crossing = solve(Problem(1, (a, b)), "lattice", resolution=0.5)
+    bodies = Problem(1, (a, b), robot_radius=R)
+    found = {v.kind for v in check_plan(bodies, replace(crossing, robot_radius=R))}
+    assert "collision" in found
+    apart = solve(bodies, "lattice", resolution=0.5)
+    assert check_plan(bodies, apart) == [] and apart.robot_radius == R
+    # A plan that does not say its robots have bodies is not one the controller keeps apart.
+    assert "problem" in {v.kind for v in check_plan(bodies, replace(apart, robot_radius=None))}
+    with pytest.raises(InputError, match="does not keep robots that share a map apart"):
+        solve(bodies, "exact")

@@ -223,6 +223,13 @@ def check_plan(problem: Problem | Scenario, plan: Plan) -> list[Violation]:
     out.extend(_check_capacity(stays, problem.operators))
     out.extend(_check_attention(problem, plan, stays))
     out.extend(_check_claims(problem, plan, finish))
+    if problem.robot_radius is not None:
+        if plan.robot_radius != problem.robot_radius:
+            out.append(Violation("problem", f"plan robot_radius {plan.robot_radius}, problem's {problem.robot_radius:g}: robots must be kept apart"))
+        if len(finish) == len(by_name):  # every policy is valid: their motions can be compared
+            order = {r.name: k for k, r in enumerate(plan.robots)}
+            robots = list(problem.robots)
+            out.extend(check_collisions(robots, [plan.policies[order[r.name]] for r in robots], problem.robot_radius))
     return out
 
 

@@ -57,6 +57,9 @@ def _as_auto(plan: Plan, lower_bound: float, started: float) -> Plan:
     )
 
 
+# The solvers that treat robot-robot collisions as coordination-space obstacles.
+BODY_SOLVERS = ("lattice", "rrt")
+
 SOLVERS: dict[str, Callable[..., Plan]] = {
     "auto": solve_auto,
     "exact": solve_exact,
@@ -78,6 +81,11 @@ def solve(problem: Problem, solver: str = "auto", **options: Any) -> Plan:
         raise InputError("a workspace problem needs routes first: use attnplan.planning.replan.replan(scenario, mode)")
     if solver not in SOLVERS:
         raise InputError(f"unknown solver {solver!r}; choose one of {', '.join(sorted(SOLVERS))}")
+    if problem.robot_radius is not None and solver not in BODY_SOLVERS:
+        raise InputError(
+            f"the {solver} solver does not keep robots that share a map apart; use {' or '.join(BODY_SOLVERS)} "
+            "(or plan the workspace with collisions, which times routes through a plan graph)"
+        )
     plan = SOLVERS[solver](problem, **options)
     violations = check_plan(problem, plan)
     if violations:

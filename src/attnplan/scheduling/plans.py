@@ -131,6 +131,7 @@ def plan_from_policies(
         status=status,
         solver=solver,
         stats=dict(stats or {}),
+        robot_radius=problem.robot_radius,
     )
 
 

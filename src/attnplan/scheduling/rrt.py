@@ -88,6 +88,15 @@ def compile_kernel() -> None:
         _compiled = True
 
 
+def packed_patches(space: cs.CoordinationSpace) -> tuple[np.ndarray, float]:
+    """The space's collision patches as the kernel's rows (none: robots without bodies)."""
+    c = space.collisions
+    if c is None or not len(c.a):
+        return np.zeros((0, kernel.PATCH_COLUMNS)), 0.0
+    rows = np.column_stack([c.a, c.a_lo, c.a_hi, c.a_at, c.a_dir, c.b, c.b_lo, c.b_hi, c.b_at, c.b_dir]).astype(float)
+    return np.ascontiguousarray(rows), float(c.limit)
+
+
 def rrt_star(
     space: cs.CoordinationSpace,
     *,
@@ -155,7 +164,8 @@ def rrt_star(
     found = np.zeros((capacity, 2))
     segments = (space.segment_robot.astype(np.int64), space.segment_start, space.segment_end)
     scratch = (np.empty(len(space.segment_robot)), np.empty(len(space.segment_robot)))
-    if kernel.edge_free(space.start, goal, *segments, space.operators, test_id, *scratch):
+    patches, limit = packed_patches(space)
+    if kernel.edge_free(space.start, goal, *segments, space.operators, test_id, *scratch, patches, limit):
         goal_cost[0] = kernel.distance(space.start, goal, space.speeds, metric_id)
     state = np.array([1, 0 if goal_cost[0] < np.inf else -1, 0, 1 if goal_cost[0] < np.inf else 0], np.int64)
     history: list[tuple[int, float, float]] = []
@@ -170,7 +180,7 @@ def rrt_star(
         count = kernel.grow(
             nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state, kd_left, kd_right, kd_dim, targets,
             space.lengths, space.speeds, *segments, space.operators, steer, gamma, metric_id, test_id,
-            connect, found, count,
+            connect, found, count, patches, limit,
         )
         done += size
         seconds = round(time.monotonic() - started, 4)
@@ -254,8 +264,6 @@ def solve_rrt(
     compile_kernel()
     if problem.switch_time > 0:
         raise InputError("the rrt solver has no notion of named operators; it needs switch_time 0 (use exact or greedy)")
-    if problem.robot_radius is not None:
-        raise InputError("the rrt solver does not yet keep robots that share a map apart; use the lattice solver")
     if metric not in METRICS or edge_test not in EDGE_TESTS:
         raise InputError(f"rrt: metric must be one of {METRICS} and edge test one of {EDGE_TESTS}")
     if samples < 1 or connect < 1 or not 0.0 <= goal_bias <= 1.0 or (steer is not None and not steer > 0):
@@ -287,7 +295,9 @@ def solve_rrt(
         path = shortcut(space, path, rng=rng, metric=metric)
     policies = cs.path_to_policies(space, path)
     shortcut_makespan = max(p.finish_time for p in policies)
-    if smooth:
+    # Re-timing keeps the order in which robots take operators, not the order in which they
+    # pass each other: robots with bodies keep the shortcut path's timing.
+    if smooth and space.collisions is None:
         retimed = _retime(problem, policies)
         # The re-timed path must pass the exact edge test like any other path.
         if cs.path_is_free(space, cs.policies_to_path(retimed)):

@@ -97,8 +97,75 @@ def box_free(x, y, seg_robot, seg_start, seg_end, operators, dimension):
     return hit.sum() <= operators
 
 
+# Collision patches (coordination.CollisionPatches) packed one per row:
+# a, a_lo, a_hi, a_x, a_y, a_dx, a_dy, b, b_lo, b_hi, b_x, b_y, b_dx, b_dy.
+PATCH_COLUMNS = 14
+
+
 @njit(cache=True)
-def edge_free(x, y, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi):
+def collides(x, patches, limit):
+    """Whether two robots' discs overlap at point ``x`` (the reference: coordination.points_collide)."""
+    for q in range(patches.shape[0]):
+        a, b = int(patches[q, 0]), int(patches[q, 7])
+        xa, xb = x[a], x[b]
+        if patches[q, 1] <= xa <= patches[q, 2] and patches[q, 8] <= xb <= patches[q, 9]:
+            dx = patches[q, 3] + (xa - patches[q, 1]) * patches[q, 5] - patches[q, 10] - (xb - patches[q, 8]) * patches[q, 12]
+            dy = patches[q, 4] + (xa - patches[q, 1]) * patches[q, 6] - patches[q, 11] - (xb - patches[q, 8]) * patches[q, 13]
+            if dx * dx + dy * dy < limit * limit:
+                return True
+    return False
+
+
+@njit(cache=True)
+def _on_range(x, y, lo, hi):
+    d = y - x
+    if d == 0.0:
+        return (0.0, 1.0) if lo <= x <= hi else (2.0, -1.0)
+    a, b = (lo - x) / d, (hi - x) / d
+    if a > b:
+        a, b = b, a
+    return max(a, 0.0), min(b, 1.0)
+
+
+@njit(cache=True)
+def first_collision(x, y, patches, limit):
+    """First lambda in [0, 1] past which two discs overlap for a positive stretch, and the
+    patch (2.0, -1 when free; the reference: coordination.first_collision)."""
+    first, which = 2.0, -1
+    for q in range(patches.shape[0]):
+        a, b = int(patches[q, 0]), int(patches[q, 7])
+        lo_a, hi_a = _on_range(x[a], y[a], patches[q, 1], patches[q, 2])
+        lo_b, hi_b = _on_range(x[b], y[b], patches[q, 8], patches[q, 9])
+        lo, hi = max(lo_a, lo_b), min(hi_a, hi_b)
+        if hi - lo <= _EPS or lo >= first:
+            continue
+        d0x = patches[q, 3] + (x[a] - patches[q, 1]) * patches[q, 5] - patches[q, 10] - (x[b] - patches[q, 8]) * patches[q, 12]
+        d0y = patches[q, 4] + (x[a] - patches[q, 1]) * patches[q, 6] - patches[q, 11] - (x[b] - patches[q, 8]) * patches[q, 13]
+        d1x = (y[a] - x[a]) * patches[q, 5] - (y[b] - x[b]) * patches[q, 12]
+        d1y = (y[a] - x[a]) * patches[q, 6] - (y[b] - x[b]) * patches[q, 13]
+        qa = d1x * d1x + d1y * d1y
+        qb = 2.0 * (d0x * d1x + d0y * d1y)
+        qc = d0x * d0x + d0y * d0y - limit * limit
+        if qa > 0.0:
+            disc = qb * qb - 4.0 * qa * qc
+            if disc <= 0.0:
+                continue
+            root = math.sqrt(disc)
+            r0, r1 = (-qb - root) / (2.0 * qa), (-qb + root) / (2.0 * qa)
+        elif qc < 0.0:
+            r0, r1 = -np.inf, np.inf
+        else:
+            continue
+        start, stop = max(lo, r0), min(hi, r1)
+        if stop - start > _EPS and start < first:
+            first, which = start, q
+    return first, which
+
+
+@njit(cache=True)
+def edge_free(x, y, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, patches, limit):
+    if patches.shape[0] and first_collision(x, y, patches, limit)[0] <= 1.0:
+        return False
     if edge_test == BOX:
         return box_free(x, y, seg_robot, seg_start, seg_end, operators, x.shape[0])
     return first_blocked(x, y, seg_robot, seg_start, seg_end, operators, lo, hi) > 1.0
@@ -114,18 +181,34 @@ def snap(point, seg_robot, seg_start, seg_end):
 
 
 @njit(cache=True)
-def steer(origin, aim, lengths, speeds, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, out):
+def steer(origin, aim, lengths, speeds, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, out, patches, limit):
     """Write into ``out`` how far from ``origin`` towards ``aim`` the robots get; False if nowhere."""
     m = origin.shape[0]
     direction = aim - origin
     if edge_test == BOX:
-        if box_free(origin, aim, seg_robot, seg_start, seg_end, operators, m):
+        if box_free(origin, aim, seg_robot, seg_start, seg_end, operators, m) and not (
+            patches.shape[0] and first_collision(origin, aim, patches, limit)[0] <= 1.0
+        ):
             out[:] = aim
             return True
         return False
-    for _ in range(m):
+    for _ in range(2 * m):
         target = origin + direction
         reach = first_blocked(origin, target, seg_robot, seg_start, seg_end, operators, lo, hi)
+        if patches.shape[0]:
+            meet, patch = first_collision(origin, target, patches, limit)
+            if meet <= _SNAP and patch >= 0:
+                # Two robots would overlap at once: hold the one with more time to spare
+                # (less of its trajectory left), and try again.
+                a, b = int(patches[patch, 0]), int(patches[patch, 7])
+                if direction[a] == 0.0 and direction[b] == 0.0:
+                    return False
+                left_a = (lengths[a] - origin[a]) / speeds[a]
+                left_b = (lengths[b] - origin[b]) / speeds[b]
+                hold = a if (direction[b] == 0.0 or (direction[a] != 0.0 and left_a < left_b)) else b
+                direction[hold] = 0.0
+                continue
+            reach = min(reach, meet)
         if reach > 1.0:
             out[:] = target
             snap(out, seg_robot, seg_start, seg_end)
@@ -317,7 +400,7 @@ def kd_within(nodes, kd_left, kd_right, kd_dim, centre, radius, inverse_speeds, 
 def _extend(
     tree, target, origin_node, work,
     lengths, speeds, inverse_speeds, seg_robot, seg_start, seg_end, operators,
-    steer_length, gamma, metric, edge_test,
+    steer_length, gamma, metric, edge_test, patches, limit,
 ):
     """One RRT* step towards ``target`` (from ``origin_node``, or from the nearest node if -1).
 
@@ -338,7 +421,7 @@ def _extend(
         aim[:] = target
     else:
         aim[:] = origin + (target - origin) * (steer_length / near_d)
-    if not steer(origin, aim, lengths, speeds, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, new):
+    if not steer(origin, aim, lengths, speeds, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, new, patches, limit):
         return -1
     moved = False
     for i in range(m):
@@ -379,7 +462,7 @@ def _extend(
     parent, cost = -1, np.inf
     for j in range(count):
         k = cand[order[j]]
-        if k == nearest or edge_free(nodes[k], new, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi):
+        if k == nearest or edge_free(nodes[k], new, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, patches, limit):
             parent, cost = k, through[order[j]]
             break
     node = size
@@ -395,9 +478,9 @@ def _extend(
         k = above[j]
         d = above_d[j]
         if cost + d < costs[k] - 1e-12:
-            if edge_free(new, nodes[k], seg_robot, seg_start, seg_end, operators, edge_test, lo, hi) and not _is_ancestor(parents, k, node):
+            if edge_free(new, nodes[k], seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, patches, limit) and not _is_ancestor(parents, k, node):
                 _reparent(parents, costs, first_child, next_sibling, k, node, cost + d, stack)
-    if edge_free(new, lengths, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi):
+    if edge_free(new, lengths, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, patches, limit):
         goal_cost[node] = distance(new, lengths, speeds, metric)
         linked[state[3]] = node
         state[3] += 1
@@ -408,7 +491,7 @@ def _extend(
 def grow(
     nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state, kd_left, kd_right, kd_dim,
     targets, lengths, speeds, seg_robot, seg_start, seg_end, operators,
-    steer_length, gamma, metric, edge_test, connect, history, history_count,
+    steer_length, gamma, metric, edge_test, connect, history, history_count, patches, limit,
 ):
     """Run RRT* over the rows of ``targets`` (already sampled, goal rows included).
 
@@ -434,6 +517,8 @@ def grow(
         target = targets[row]
         if not point_free(target, seg_robot, seg_start, seg_end, operators):
             continue
+        if patches.shape[0] and collides(target, patches, limit):
+            continue
         is_goal = True
         for i in range(m):
             if target[i] != lengths[i]:
@@ -445,7 +530,7 @@ def grow(
                 break
             node = _extend(
                 tree, target, node if step > 0 else -1, work, lengths, speeds, inverse_speeds,
-                seg_robot, seg_start, seg_end, operators, steer_length, gamma, metric, edge_test,
+                seg_robot, seg_start, seg_end, operators, steer_length, gamma, metric, edge_test, patches, limit,
             )
             if node < 0 or goal_cost[node] < np.inf:
                 break
