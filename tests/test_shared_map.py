@@ -92,3 +92,25 @@ def test_a_discrete_solution_is_attended_reordered_or_repaired():
         assert check_collisions(list(plan.robots), list(plan.policies), DEFAULT_RADIUS) == []
         assert [r.path for r in plan.robots] == [tuple(map(tuple, r)) for r in routes]
     assert planned >= 5
+
+
+def test_every_replan_mode_keeps_robots_apart_and_joint_is_never_worse_than_none():
+    from attnplan.planning.shared_map import replan_with_bodies
+
+    compared = 0
+    for seed in range(6):
+        scenario = random_scenario(6, 1, rng=np.random.default_rng(seed), width=20, height=20)
+        plans = {}
+        for mode in ("none", "sipp", "joint"):
+            try:
+                plans[mode] = replan_with_bodies(scenario, mode, time_limit=3.0)
+            except (InfeasibleError, NoPlanFoundError):
+                continue
+            plan = plans[mode]
+            assert check_plan(scenario, plan) == []
+            assert check_collisions(list(plan.robots), list(plan.policies), DEFAULT_RADIUS) == []
+            assert plan.stats["replan"] == mode and plan.robot_radius == DEFAULT_RADIUS
+        if "none" in plans and "joint" in plans:
+            compared += 1
+            assert plans["joint"].makespan <= plans["none"].makespan + 1e-9
+    assert compared >= 4

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from dataclasses import replace
 
 from ..check import check_collisions, check_plan
-from ..errors import InfeasibleError, InputError, PlanCheckError
+from ..errors import InfeasibleError, InputError, NoPlanFoundError, PlanCheckError
 from ..mapf.fixed import plan_fixed_routes
 from ..mapf.schedule import order_operators, schedule_graph
 from ..mapf.tpg import policy_breakpoints, temporal_plan_graph
@@ -154,3 +154,71 @@ def plan_shared_map(
         listing = "; ".join(str(v) for v in violations[:5])
         raise PlanCheckError(f"internal error: a shared-map plan fails the checker ({listing}); please report this bug")
     return plan
+
+
+def replan_with_bodies(
+    scenario: Scenario,
+    mode: str = "joint",
+    *,
+    radius: float = DEFAULT_RADIUS,
+    time_limit: float = 30.0,
+    seed: int = 0,
+    **replan_options,
+) -> Plan:
+    """``--replan MODE`` for robots that share a map: candidate route sets, each kept apart
+    and attended by :func:`plan_shared_map`; the plan with the smallest makespan wins.
+
+    The candidates are the shortest routes, and for a mode other than ``none`` the routes
+    that mode chooses for the operators (``replan``, bodies ignored). A candidate whose
+    routes cannot be kept apart drops out; when all do, the first reason is raised.
+
+    Raises
+    ------
+    InfeasibleError, NoPlanFoundError
+        When no candidate's routes can be timed (the robots in the way are named).
+    """
+    from .replan import REPLAN_MODES, replan
+
+    if mode not in REPLAN_MODES:
+        raise InputError(f"unknown re-planning mode {mode!r}; choose one of {', '.join(REPLAN_MODES)}")
+    started = time.monotonic()
+    requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
+    candidates: dict[str, Sequence[Sequence[Cell]] | None] = {"shortest": None}
+    if mode != "none":
+        routed = replan(scenario, mode, time_limit=max(1.0, time_limit / 3), seed=seed, **replan_options)
+        by_name = {r.name: r.path for r in routed.robots}
+        candidates[mode] = [by_name[r.name] for r in requests]
+    plans: dict[str, Plan] = {}
+    failures: list[Exception] = []
+    for name, routes in candidates.items():
+        budget = max(0.5, time_limit - (time.monotonic() - started))
+        try:
+            plans[name] = plan_shared_map(scenario, routes=routes, radius=radius, time_limit=budget)
+        except (InfeasibleError, NoPlanFoundError) as exc:
+            failures.append(exc)
+    if not plans:
+        raise failures[0]
+    chosen = min(plans, key=lambda k: (plans[k].makespan, k != "shortest"))
+    best, base = plans[chosen], plans.get("shortest")
+    shortest = {r.name: route(scenario, r).path for r in requests}
+    finish_before = {} if base is None else {r.name: p.finish_time for r, p in zip(base.robots, base.policies)}
+    per_robot = {
+        r.name: {
+            "replanned": r.path != shortest[r.name],
+            "time_saved": round(finish_before[r.name] - p.finish_time, 6) if r.name in finish_before else None,
+        }
+        for r, p in zip(best.robots, best.policies)
+    }
+    stats = {
+        **best.stats,
+        "seconds": round(time.monotonic() - started, 4),
+        "replan": mode,
+        "routes": chosen,
+        "collisions": "avoided",
+        "makespan_without_replanning": None if base is None else base.makespan,
+        "time_saved": None if base is None else round(base.makespan - best.makespan, 6),
+        "schedule_lower_bound": best.lower_bound,
+        "schedule_status": best.status,
+        "robots": per_robot,
+    }
+    return replace(best, stats=stats)
