@@ -6,9 +6,10 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser():
-    """One headless Chromium for the viewer tests of every module."""
+    """One headless Chromium per module of viewer tests (module scope: Playwright's event
+    loop must be gone before tests that call asyncio.run)."""
     from browser import CHROMIUM_ARGS, find_or_install_chromium
 
     path, why = find_or_install_chromium()
