@@ -435,24 +435,14 @@ class Controller:
             if track.blocked_by is None:
                 self._event(now, lambda: f"{name} waits {route.where(k)} for {first} to pass")
             track.blocked_by = first
-            if track.waiting_since is None:
-                track.waiting_since = now
-            if not track.told_wait:
-                track.told_wait = True
-                self.seq += 1
-                out.append((name, {"type": "wait", "seq": self.seq}))
+            self._tell_wait(track, now, out)
             return
         track.blocked_by = None
         segment = route.segment_of_step(k)
         grant = self.arbiter.grants.get(name)
         if segment is not None and (grant is None or grant.segment != segment):
             entry = track.planned_departure(route.positions[k])
-            if track.waiting_since is None:
-                track.waiting_since = now
-            if not track.told_wait:
-                track.told_wait = True
-                self.seq += 1
-                out.append((name, {"type": "wait", "seq": self.seq}))
+            self._tell_wait(track, now, out)
             if self.options.hold_to_plan and now < entry - 1e-7:
                 track.hold_until = entry
                 return
@@ -472,6 +462,15 @@ class Controller:
             now,
             out,
         )
+
+    def _tell_wait(self, track: _Track, now: float, out: Outgoing) -> None:
+        """Start counting the robot's waiting time, and tell it to wait (once)."""
+        if track.waiting_since is None:
+            track.waiting_since = now
+        if not track.told_wait:
+            track.told_wait = True
+            self.seq += 1
+            out.append((track.robot.name, {"type": "wait", "seq": self.seq}))
 
     def _must_pass_first(self, track: _Track, k: int) -> str | None:
         """The robot whose move must end before ``track`` leaves waypoint ``k``, if any."""

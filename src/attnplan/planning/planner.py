@@ -69,6 +69,17 @@ SOLVERS: dict[str, Callable[..., Plan]] = {
 }
 
 
+def require_valid(problem: Problem | Scenario, plan: Plan, what: str) -> Plan:
+    """``plan`` when the checker accepts it; else :class:`PlanCheckError` (a bug, exit 4)."""
+    violations = check_plan(problem, plan)
+    if violations:
+        listing = "; ".join(str(v) for v in violations[:5])
+        raise PlanCheckError(
+            f"internal error: {what} produced a plan that the checker rejects ({len(violations)} violation(s): {listing}); please report this bug"
+        )
+    return plan
+
+
 def solve(problem: Problem, solver: str = "auto", **options: Any) -> Plan:
     """Run the named solver and the independent checker on its plan.
 
@@ -86,11 +97,4 @@ def solve(problem: Problem, solver: str = "auto", **options: Any) -> Plan:
             f"the {solver} solver does not keep robots that share a map apart; use {' or '.join(BODY_SOLVERS)} "
             "(or plan the workspace with collisions, which times routes through a plan graph)"
         )
-    plan = SOLVERS[solver](problem, **options)
-    violations = check_plan(problem, plan)
-    if violations:
-        listing = "; ".join(str(v) for v in violations[:5])
-        raise PlanCheckError(
-            f"internal error: the {solver} solver produced a plan that the checker rejects ({len(violations)} violation(s): {listing}); please report this bug"
-        )
-    return plan
+    return require_valid(problem, SOLVERS[solver](problem, **options), f"the {solver} solver")

@@ -19,11 +19,10 @@ from collections.abc import Callable, Mapping
 from dataclasses import replace
 from typing import Any
 
-from ..check import check_plan
-from ..errors import InputError, PlanCheckError
+from ..errors import InputError
 from ..io import plan_to_data
 from ..model import Plan, Problem, Progress, Robot, RouteRequest, Scenario
-from .planner import solve
+from .planner import require_valid, solve
 from ..workspace.critical import critical_segments
 from ..workspace.routing import shortest_routes
 from .paper import algorithm4, paper_reroute, sipp_reroute
@@ -32,14 +31,6 @@ from ..workspace.sipp import free_intervals, sipp_path
 logger = logging.getLogger(__name__)
 
 REPLAN_MODES = ("none", "paper", "sipp", "joint")
-
-
-def _checked(scenario: Scenario, plan: Plan) -> Plan:
-    violations = check_plan(scenario, plan)
-    if violations:
-        listing = "; ".join(str(v) for v in violations[:5])
-        raise PlanCheckError(f"internal error: a re-planned plan fails the checker ({listing}); please report this bug")
-    return plan
 
 
 def replan(
@@ -122,7 +113,7 @@ def replan(
         status="optimal" if optimal else "feasible",
         stats=stats,
     )
-    return _checked(scenario, plan)
+    return require_valid(scenario, plan, f"re-planning ({mode})")
 
 
 def _best_response(scenario: Scenario, problem: Problem, plan: Plan, solver: str, seed: int, deadline: float, extra: Mapping[str, Any]):

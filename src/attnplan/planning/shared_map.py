@@ -13,17 +13,17 @@ import time
 from collections.abc import Sequence
 from dataclasses import replace
 
-from ..check import check_collisions, check_plan
-from ..errors import InfeasibleError, InputError, NoPlanFoundError, PlanCheckError
+from ..errors import InfeasibleError, InputError, NoPlanFoundError
 from ..mapf.fixed import plan_fixed_routes
 from ..mapf.schedule import order_operators, schedule_graph
 from ..mapf.tpg import policy_breakpoints, temporal_plan_graph
-from ..model import DEFAULT_ROBOT_RADIUS, Attention, Plan, Policy, Robot, RouteRequest, Scenario
+from ..model import DEFAULT_ROBOT_RADIUS, Attention, Plan, Policy, Problem, Robot, RouteRequest, Scenario
 from ..scheduling.plans import assign_operators
 from ..workspace.astar import shortest_path
 from ..workspace.critical import critical_segments
 from ..workspace.grid import Cell
 from ..workspace.routing import route
+from .planner import require_valid
 
 DEFAULT_RADIUS = DEFAULT_ROBOT_RADIUS
 
@@ -149,11 +149,10 @@ def plan_shared_map(
                 raise
             plan = plan_from_discrete(scenario, names, speeds, discrete, **options)
     plan = replace(plan, robot_radius=radius)
-    violations = check_plan(scenario, plan) + check_collisions(list(plan.robots), list(plan.policies), radius)
-    if violations:
-        listing = "; ".join(str(v) for v in violations[:5])
-        raise PlanCheckError(f"internal error: a shared-map plan fails the checker ({listing}); please report this bug")
-    return plan
+    # The routed problem, with bodies: the checker then tests collisions too.
+    routed = Problem(scenario.operators, plan.robots, scenario.switch_time, robot_radius=radius)
+    require_valid(scenario, plan, "the shared-map planner")
+    return require_valid(routed, plan, "the shared-map planner")
 
 
 def replan_with_bodies(
