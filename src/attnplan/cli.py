@@ -14,13 +14,16 @@ from typing import TextIO
 
 from . import __version__
 from .check import check_plan
-from .errors import AttnplanError, InputError
+from .errors import EXIT_EXECUTION, EXIT_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_INVALID_PLAN, EXIT_OK, AttnplanError, InputError
 from .io import load_plan, load_problem, load_tree, write_data, write_plan, write_tree
 from .plotting import VIEWS
-from .workspace.generate import random_scenario_data
 from .model import Plan, Progress, Scenario
-from .planning.replan import REPLAN_MODES, replan
-from .planning.planner import SOLVERS, solve
+
+# Solvers (OR-Tools, numba) are imported only by the commands that run them, so that
+# `check`, `show` and `robot` start fast; these names mirror planning.planner.SOLVERS and
+# planning.replan.REPLAN_MODES (tests/test_hardening.py keeps them equal).
+SOLVER_NAMES = ("auto", "exact", "greedy", "lattice", "rrt")
+REPLAN_MODES = ("none", "paper", "sipp", "joint")
 
 # Robots listed one per line in the summary up to this many (more with --table).
 TABLE_ROBOTS = 20
@@ -113,6 +116,9 @@ SOLVER_OPTIONS = {
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
+    from .planning.planner import solve
+    from .planning.replan import replan
+
     problem = load_problem(args.problem)
     for target in (args.output, args.save_tree):
         if target is not None and _same_file(Path(args.problem), Path(target)):
@@ -156,7 +162,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
                 f"saved {plan.stats['time_saved']:.3f}; re-routed: {', '.join(moved) if moved else 'none'}; "
                 f"schedule for these routes {plan.stats['schedule_status']} (bound {plan.stats['schedule_lower_bound']:.3f})"
             )
-    return 0
+    return EXIT_OK
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -167,12 +173,12 @@ def cmd_check(args: argparse.Namespace) -> int:
         print(f"{args.plan}: invalid plan, {len(violations)} violation(s):")
         for violation in violations:
             print(f"  {violation}")
-        return 1
+        return EXIT_INVALID_PLAN
     print(
         f"{args.plan}: valid plan for {len(plan.robots)} robots and {problem.operators} operator(s), "
         f"makespan {plan.makespan:.3f} ({plan.status})"
     )
-    return 0
+    return EXIT_OK
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -186,6 +192,8 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
+    from .workspace.generate import random_scenario_data
+
     width, height = args.size
     try:
         data = random_scenario_data(
@@ -197,7 +205,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     write_data(data, args.output)
     if not args.quiet:
         print(f"scenario written to {args.output}: {args.robots} robots, {args.operators} operator(s), {width}x{height} grid")
-    return 0
+    return EXIT_OK
 
 
 def cmd_table1(args: argparse.Namespace) -> int:
@@ -278,7 +286,7 @@ def cmd_show(args: argparse.Namespace) -> int:
         save_figure(scene, views, output)
     if not args.quiet:
         print(f"{', '.join(views)} written to {output}")
-    return 0
+    return EXIT_OK
 
 
 # -- executing plans (controller, robots, simulation) ---------------------------------------
@@ -334,7 +342,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     summary = report.summary()
     if args.json:
         print(json.dumps(summary, allow_nan=False))
-        return 0 if summary["violations"] == 0 else 4
+        return EXIT_OK if summary["violations"] == 0 else EXIT_INTERNAL
     runs, done = summary["runs"], summary["completed"]
     counts: dict[int, int] = {}
     for value in summary["max_supervised"]:
@@ -356,7 +364,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"  ... and {len(summary['failures']) - 20} more")
     if args.trace is not None:
         print(f"run 1 written to {args.trace}")
-    return 0 if summary["violations"] == 0 else 4
+    return EXIT_OK if summary["violations"] == 0 else EXIT_INTERNAL
 
 
 def _print_event(time_: float, text: str) -> None:
@@ -370,7 +378,7 @@ def _print_result(result, plan: Plan) -> int:
           f"most robots supervised at once {result.max_supervised} of {plan.operators}", flush=True)
     for line in [str(f) for f in result.failures] + list(result.blocked):
         print(f"  {line}", flush=True)
-    return 0 if result.completed else 5
+    return EXIT_OK if result.completed else EXIT_EXECUTION
 
 
 def cmd_controller(args: argparse.Namespace) -> int:
@@ -438,7 +446,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
     if not args.quiet:
         pose = session.agent.pose if session.agent is not None else None
         print(f"robot {args.name}: mission finished" + ("" if pose is None else f" at waypoint {pose.waypoint} (arc length {pose.position:.3f})"), flush=True)
-    return 0
+    return EXIT_OK
 
 
 def _add_execution_commands(commands) -> None:
@@ -567,7 +575,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                     "run the same command again to resume",
                     file=sys.stderr,
                 )
-                return 130
+                return EXIT_INTERRUPTED
     finally:
         signal.signal(signal.SIGTERM, previous)
     if printer:
@@ -579,7 +587,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             + (f", {outcome.stored_elsewhere} stored meanwhile by another driver" if outcome.stored_elsewhere else "")
             + f" in {outcome.seconds:.1f} s; results in {args.db}"
         )
-    return 0
+    return EXIT_OK
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -611,7 +619,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         print(summary_markdown(groups, savings, title=title), end="")
     if args.output is not None:
         print(f"written: {', '.join(str(p) for p in written)}", file=sys.stderr)
-    return 0
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -625,7 +633,7 @@ def build_parser() -> argparse.ArgumentParser:
     solve_parser = commands.add_parser("solve", help="compute a plan for a problem file")
     solve_parser.add_argument("problem", help="problem file (YAML, or JSON by extension)")
     solve_parser.add_argument("-o", "--output", help="write the plan (JSON) here")
-    solve_parser.add_argument("--solver", choices=sorted(SOLVERS), default="auto", help="default: auto")
+    solve_parser.add_argument("--solver", choices=SOLVER_NAMES, default="auto", help="default: auto")
     solve_parser.add_argument("--time-limit", type=_positive_float, default=10.0, metavar="S", help="seconds (default 10)")
     solve_parser.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     solve_parser.add_argument("--workers", type=_positive_int, help="exact: CP-SAT search workers (default 8)")
@@ -721,7 +729,23 @@ def main(argv: list[str] | None = None) -> int:
         return exc.exit_code
     except KeyboardInterrupt:
         print("attnplan: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+    except RecursionError:
+        # Input nesting is bounded when files are read (io.MAX_DEPTH); this is the last line
+        # of defence, and it must not exit 1, which means "invalid plan" for check.
+        print("attnplan: input nested too deeply", file=sys.stderr)
+        return EXIT_INPUT
+    except Exception as exc:  # a bug: one line by default, the traceback on request
+        if os.environ.get("ATTNPLAN_DEBUG"):
+            raise
+        print(f"attnplan: internal error: {type(exc).__name__}: {_one_line(str(exc))}; please report this bug "
+              "(ATTNPLAN_DEBUG=1 shows the traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+def _one_line(text: str, limit: int = 300) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 if __name__ == "__main__":  # pragma: no cover
