@@ -9,7 +9,8 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
+import re
+import unicodedata
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -18,12 +19,34 @@ import numpy as np
 import yaml
 
 from .errors import InputError
-from .files import read_bytes
+from .files import read_bytes, write_atomic  # noqa: F401 - write_atomic is io's public API too
 from .model import PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, merge_segments
 from .workspace.grid import Grid, empty_grid, with_rectangles
 from .workspace.movingai import load_map
 
 PLAN_FORMAT = "attnplan.plan/1"
+
+# The supported range of the numbers in a problem (README, "Problem file"). Lengths and
+# times are 0 or between MIN_MAGNITUDE and MAX_MAGNITUDE: below a microsecond a stay is
+# shorter than the checker's absolute tolerance and the solvers' millisecond grid rounds it
+# to a whole unit; above 1e9 (32 years in seconds) a double resolves only about 1e-7, and
+# CP-SAT's integer horizon (2**50 units) would no longer fit milliseconds. Within the range
+# every accepted problem is solved and checked; outside it the input is refused (exit 2).
+MIN_MAGNITUDE = 1e-6
+MAX_MAGNITUDE = 1e9
+# A stay must also be visible at the scale of the whole mission: at least this fraction of
+# the serial horizon (every robot driven alone, plus a switch per stay), which bounds every
+# solver's makespan. The checker resolves 1e-9 of the times it compares; 1e-8 leaves a
+# factor 10. (5000-long lanes with a 0.004 segment: 0.004 >= 1e-8 * 10000.)
+MIN_STAY_FRACTION = 1e-8
+# More operators than stays change nothing; a million is far beyond any real mission and
+# keeps every per-operator structure small.
+MAX_OPERATORS = 1_000_000
+# Plan files repeat the problem and add times: at most a million robots' horizon each.
+MAX_PLAN_TIME = 1e15
+# Nesting deeper than this is refused while parsing (a plan file is about 10 levels deep).
+MAX_DEPTH = 100
+
 PROBLEM_KEYS = {"operators", "switch_time", "robots", "workspace"}
 ROBOT_KEYS = {"name", "length", "speed", "critical"}
 ROUTE_KEYS = {"name", "start", "goal", "speed"}
@@ -37,23 +60,57 @@ ATTENTION_KEYS = {"operator", "robot", "start", "end"}
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):
-    """A safe YAML loader that rejects duplicate keys instead of keeping the last one."""
+    """A safe YAML loader that rejects duplicate and non-scalar keys and supports merge keys.
+
+    ``<<: *anchor`` merges the anchored mapping's keys in, and keys written beside it
+    override them (YAML 1.1 merge); two keys written in the same mapping are an error.
+    """
+
+    def compose_node(self, parent, index):  # noqa: ANN001 - PyYAML's signature
+        # PyYAML composes recursively; bound the depth here so that deep nesting is one
+        # clear error instead of a RecursionError deep inside the parser.
+        self._depth = getattr(self, "_depth", 0) + 1
+        try:
+            if self._depth > MAX_DEPTH:
+                mark = self.peek_event().start_mark
+                raise yaml.composer.ComposerError(None, None, f"nested more than {MAX_DEPTH} levels deep", mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+_MERGE_TAG = "tag:yaml.org,2002:merge"
 
 
 def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False):
     seen: set[Any] = set()
     for key_node, _ in node.value:
+        mark = key_node.start_mark
+        if key_node.tag == _MERGE_TAG:
+            continue
+        if not isinstance(key_node, yaml.ScalarNode):
+            what = "list" if isinstance(key_node, yaml.SequenceNode) else "mapping"
+            raise yaml.constructor.ConstructorError(
+                None, None, f"a key must be a name, not a {what}", mark
+            )
         key = loader.construct_object(key_node, deep=deep)
         if key in seen:
-            mark = key_node.start_mark
             raise yaml.constructor.ConstructorError(
-                None, None, f"duplicate key {key!r} (line {mark.line + 1})", mark
+                None, None, f"duplicate key {key!r}", mark
             )
         seen.add(key)
+    # SafeLoader's construct_mapping flattens merge keys first, so explicit keys win.
     return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
 
 
 _UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+# PyYAML follows YAML 1.1, where 1e9 and 2.5e3 (no sign in the exponent) are text; YAML 1.2
+# and JSON read them as numbers, and so do people. (Only this loader changes, not PyYAML's.)
+_UniqueKeyLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^(?:[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?|[-+]?\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
 
 
 def _reject_constant(name: str) -> float:
@@ -73,12 +130,16 @@ def read_document(path: str | os.PathLike[str]) -> Any:
     if path.suffix.lower() == ".json":
         try:
             return json.loads(text, parse_constant=_reject_constant)
+        except RecursionError:
+            raise InputError(f"{path}: invalid JSON: nested too deeply") from None
         except (json.JSONDecodeError, ValueError) as exc:
             detail = exc.msg if isinstance(exc, json.JSONDecodeError) else str(exc)
             where = f" (line {exc.lineno}, column {exc.colno})" if isinstance(exc, json.JSONDecodeError) else ""
             raise InputError(f"{path}: invalid JSON: {detail}{where}") from None
     try:
         return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+    except RecursionError:  # the composer is bounded; this guards the constructor
+        raise InputError(f"{path}: invalid YAML: nested more than {MAX_DEPTH} levels deep") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
@@ -118,19 +179,37 @@ class _Fields:
             raise self.fail(where, f"must be >= {_show(minimum)}, not {_show(number)}")
         return number
 
-    def integer(self, value: Any, where: str, *, minimum: int) -> int:
+    def magnitude(self, value: Any, where: str, *, zero: bool) -> float:
+        """A number that is 0 (when ``zero``) or in [MIN_MAGNITUDE, MAX_MAGNITUDE]."""
+        number = self.number(value, where, minimum=0.0 if zero else None, positive=not zero)
+        if number == 0.0:
+            return number
+        if not MIN_MAGNITUDE <= number <= MAX_MAGNITUDE:
+            allowed = "0 or " if zero else ""
+            raise self.fail(
+                where, f"{_show(number)} is outside the supported range: {allowed}{_show(MIN_MAGNITUDE)} to {_show(MAX_MAGNITUDE)}"
+            )
+        return number
+
+    def integer(self, value: Any, where: str, *, minimum: int, maximum: int | None = None) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
             if isinstance(value, float) and value.is_integer():
                 value = int(value)
             else:
                 raise self.fail(where, f"must be a whole number, not {kind_of(value)}")
         if value < minimum:
-            raise self.fail(where, f"must be >= {minimum}, not {value}")
+            raise self.fail(where, f"must be >= {minimum}, not {_show_int(value)}")
+        if maximum is not None and value > maximum:
+            raise self.fail(where, f"must be at most {maximum:,}, not {_show_int(value)}")
         return value
 
     def string(self, value: Any, where: str) -> str:
         if not isinstance(value, str) or not value.strip():
             raise self.fail(where, f"must be a non-empty string, not {kind_of(value)}")
+        bad = next((c for c in value if unicodedata.category(c) in _CONTROL), None)
+        if bad is not None:
+            # A newline would split the one-line messages (and logs) that print names.
+            raise self.fail(where, f"{value!r} contains the control character {ascii(bad)}")
         return value
 
     def sequence(self, value: Any, where: str) -> list[Any]:
@@ -160,6 +239,16 @@ def _show(number: float) -> str:
     return f"{number:g}"
 
 
+def _show_int(number: int) -> str:
+    """A whole number as written, or in scientific form when it is very long (10**41)."""
+    return str(number) if abs(number) < 10**15 else f"{float(number):.3g}"
+
+
+# Unicode categories refused in names: controls (newline, tab, escape), format characters
+# (bidirectional overrides that reorder a message) and line/paragraph separators.
+_CONTROL = {"Cc", "Cf", "Cs", "Co", "Zl", "Zp"}
+
+
 def _closest(key: str, allowed: set[str]) -> str | None:
     import difflib
 
@@ -169,14 +258,17 @@ def _closest(key: str, allowed: set[str]) -> str | None:
 
 def _robot_label(index: int, raw: Any) -> str:
     name = raw.get("name") if isinstance(raw, Mapping) else None
-    return f"robots[{index}] ({name})" if isinstance(name, str) else f"robots[{index}]"
+    clean = isinstance(name, str) and not any(unicodedata.category(c) in _CONTROL for c in name)
+    return f"robots[{index}] ({name})" if clean else f"robots[{index}]"
 
 
 def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Robot:
     robot = fields.mapping(raw, where, allowed, {"name", "length"})
     name = fields.string(robot["name"], f"{where}: name")
-    length = fields.number(robot["length"], f"{where}: length", positive=True)
-    speed = fields.number(robot.get("speed", 1.0), f"{where}: speed", positive=True)
+    length = fields.magnitude(robot["length"], f"{where}: length", zero=True)
+    speed = fields.magnitude(robot.get("speed", 1.0), f"{where}: speed", zero=False)
+    if length > 0:
+        fields.magnitude(length / speed, f"{where}: length / speed (its travel time)", zero=False)
     segments = []
     for k, segment in enumerate(fields.sequence(robot.get("critical", []), f"{where}: critical")):
         at = f"{where}: critical[{k}]"
@@ -187,6 +279,11 @@ def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Ro
         if not 0 <= start < finish <= length:
             raise fields.fail(
                 at, f"segment [{_show(start)}, {_show(finish)}] must satisfy 0 <= start < finish <= length ({_show(length)})"
+            )
+        if (finish - start) / speed < MIN_MAGNITUDE:
+            raise fields.fail(
+                at, f"segment [{_show(start)}, {_show(finish)}] takes {_show((finish - start) / speed)} s at speed {_show(speed)}; "
+                f"stays shorter than {_show(MIN_MAGNITUDE)} s are outside the supported range"
             )
         segments.append((start, finish))
     return Robot(name=name, length=length, speed=speed, critical=merge_segments(segments))
@@ -254,7 +351,7 @@ def _parse_request(fields: _Fields, raw: Any, where: str, grid: Grid | None) -> 
         name=fields.string(robot["name"], f"{where}: name"),
         start=_parse_cell(fields, robot["start"], f"{where}: start", grid),
         goal=_parse_cell(fields, robot["goal"], f"{where}: goal", grid),
-        speed=fields.number(robot.get("speed", 1.0), f"{where}: speed", positive=True),
+        speed=fields.magnitude(robot.get("speed", 1.0), f"{where}: speed", zero=False),
     )
 
 
@@ -262,8 +359,8 @@ def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> 
     """Validate parsed problem data; a ``workspace`` makes it a :class:`Scenario`."""
     fields = _Fields(Path(path))
     top = fields.mapping(data, "", PROBLEM_KEYS, {"operators", "robots"})
-    operators = fields.integer(top["operators"], "operators", minimum=0)
-    switch_time = fields.number(top.get("switch_time", 0.0), "switch_time", minimum=0.0)
+    operators = fields.integer(top["operators"], "operators", minimum=0, maximum=MAX_OPERATORS)
+    switch_time = fields.magnitude(top.get("switch_time", 0.0), "switch_time", zero=True)
     grid = _parse_workspace(fields, top["workspace"], Path(path).parent) if "workspace" in top else None
     raw_robots = fields.sequence(top["robots"], "robots")
     if not raw_robots:
@@ -279,7 +376,24 @@ def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> 
     _unique_names(fields, robots)
     if grid is not None:
         return Scenario(operators=operators, switch_time=switch_time, grid=grid, robots=tuple(robots))
-    return Problem(operators=operators, robots=tuple(robots), switch_time=switch_time)
+    problem = Problem(operators=operators, robots=tuple(robots), switch_time=switch_time)
+    _visible_stays(fields, problem)
+    return problem
+
+
+def _visible_stays(fields: _Fields, problem: Problem) -> None:
+    """Refuse a stay too short to be told apart from an instant at the mission's scale."""
+    stays = sum(len(r.critical) for r in problem.robots)
+    horizon = math.fsum(r.length / r.speed for r in problem.robots) + problem.switch_time * stays
+    shortest = MIN_STAY_FRACTION * horizon
+    for i, robot in enumerate(problem.robots):
+        for k, (s, f) in enumerate(robot.critical):
+            if (f - s) / robot.speed < shortest:
+                raise fields.fail(
+                    f"robots[{i}] ({robot.name}): critical[{k}]",
+                    f"a stay of {_show((f - s) / robot.speed)} s is outside the supported range: stays must last at least "
+                    f"{_show(shortest)} s, {_show(MIN_STAY_FRACTION)} of the mission's serial time ({_show(horizon)} s)",
+                )
 
 
 def load_problem(path: str | os.PathLike[str]) -> Problem | Scenario:
@@ -347,8 +461,8 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
     top = fields.mapping(data, "", PLAN_KEYS, PLAN_KEYS - {"stats", "switch_time"})
     if top["format"] != PLAN_FORMAT:
         raise fields.fail("format", f"must be {PLAN_FORMAT!r}, not {kind_of(top['format'])}")
-    operators = fields.integer(top["operators"], "operators", minimum=0)
-    switch_time = fields.number(top.get("switch_time", 0.0), "switch_time", minimum=0.0)
+    operators = fields.integer(top["operators"], "operators", minimum=0, maximum=MAX_OPERATORS)
+    switch_time = fields.magnitude(top.get("switch_time", 0.0), "switch_time", zero=True)
     status = top["status"]
     if status not in PLAN_STATUSES:
         raise fields.fail("status", f"must be one of {', '.join(PLAN_STATUSES)}, not {kind_of(status)}")
@@ -414,42 +528,6 @@ def _parse_policy(fields: _Fields, raw: Any, where: str) -> Policy:
 def load_plan(path: str | os.PathLike[str]) -> Plan:
     """Read a plan file and validate its structure."""
     return plan_from_data(read_document(path), path)
-
-
-def write_atomic(path: str | os.PathLike[str], write: Callable[[Any], None], *, binary: bool = False) -> None:
-    """Write a file through ``write(handle)`` so that readers see the old file or the new one.
-
-    ``handle`` is a text handle (UTF-8), or a binary one with ``binary``.
-
-    The data go to a temporary file in the same folder, which replaces the target only once
-    it is complete; on any error the temporary file is removed and the target is untouched.
-    """
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise InputError(f"{path}: folder {folder} does not exist")
-    if path.is_dir():
-        raise InputError(f"{path}: is a directory")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write: {exc.strerror or exc}") from None
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 would surprise the user
-        with (os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", encoding="utf-8")) as handle:
-            write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
 
 
 def write_plan(plan: Plan, path: str | os.PathLike[str]) -> None:
