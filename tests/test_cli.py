@@ -74,4 +74,4 @@ def test_console_script_runs_as_a_process_without_traceback(tmp_path):
     bad.write_text("operators: 1\nrobots: [{name: a, length: -1}]\n")
     result = subprocess.run([sys.executable, "-m", "attnplan", "solve", str(bad)], capture_output=True, text=True)
     assert result.returncode == 2
-    assert result.stderr.strip() == f"attnplan: {bad}: robots[0] (a): length: must be > 0, not -1"
+    assert result.stderr.strip() == f"attnplan: {bad}: robots[0] (a): length: must be > 0 (or 0 for a robot that does not move), not -1"

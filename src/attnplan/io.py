@@ -20,20 +20,12 @@ import yaml
 
 from .errors import InputError
 from .files import read_bytes, write_atomic  # noqa: F401 - write_atomic is io's public API too
-from .model import PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, merge_segments
+from .model import MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, merge_segments
 from .workspace.grid import Grid, empty_grid, with_rectangles
-from .workspace.movingai import load_map
+from .workspace.movingai import MAX_CELLS, load_map
 
 PLAN_FORMAT = "attnplan.plan/1"
 
-# The supported range of the numbers in a problem (README, "Problem file"). Lengths and
-# times are 0 or between MIN_MAGNITUDE and MAX_MAGNITUDE: below a microsecond a stay is
-# shorter than the checker's absolute tolerance and the solvers' millisecond grid rounds it
-# to a whole unit; above 1e9 (32 years in seconds) a double resolves only about 1e-7, and
-# CP-SAT's integer horizon (2**50 units) would no longer fit milliseconds. Within the range
-# every accepted problem is solved and checked; outside it the input is refused (exit 2).
-MIN_MAGNITUDE = 1e-6
-MAX_MAGNITUDE = 1e9
 # A stay must also be visible at the scale of the whole mission: at least this fraction of
 # the serial horizon (every robot driven alone, plus a switch per stay), which bounds every
 # solver's makespan. The checker resolves 1e-9 of the times it compares; 1e-8 leaves a
@@ -179,13 +171,24 @@ class _Fields:
             raise self.fail(where, f"must be >= {_show(minimum)}, not {_show(number)}")
         return number
 
-    def magnitude(self, value: Any, where: str, *, zero: bool) -> float:
-        """A number that is 0 (when ``zero``) or in [MIN_MAGNITUDE, MAX_MAGNITUDE]."""
-        number = self.number(value, where, minimum=0.0 if zero else None, positive=not zero)
+    def plan_number(self, value: Any, where: str) -> float:
+        """A time or arc length in a plan: finite, and small enough that differences stay finite."""
+        number = self.number(value, where)
+        if abs(number) > MAX_PLAN_TIME:
+            raise self.fail(where, f"{_show(number)} is outside the supported range of plan times: -{_show(MAX_PLAN_TIME)} to {_show(MAX_PLAN_TIME)}")
+        return number
+
+    def magnitude(self, value: Any, where: str, *, zero: str | None) -> float:
+        """A number in [MIN_MAGNITUDE, MAX_MAGNITUDE], or 0 unless ``zero`` is None (a text
+        saying what 0 means, for the message, or "")."""
+        number = self.number(value, where, positive=zero is None)
+        if number < 0:
+            wanted = f"> 0 (or 0 for {zero})" if zero else ">= 0"
+            raise self.fail(where, f"must be {wanted}, not {_show(number)}")
         if number == 0.0:
             return number
         if not MIN_MAGNITUDE <= number <= MAX_MAGNITUDE:
-            allowed = "0 or " if zero else ""
+            allowed = "" if zero is None else "0 or "
             raise self.fail(
                 where, f"{_show(number)} is outside the supported range: {allowed}{_show(MIN_MAGNITUDE)} to {_show(MAX_MAGNITUDE)}"
             )
@@ -265,10 +268,10 @@ def _robot_label(index: int, raw: Any) -> str:
 def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Robot:
     robot = fields.mapping(raw, where, allowed, {"name", "length"})
     name = fields.string(robot["name"], f"{where}: name")
-    length = fields.magnitude(robot["length"], f"{where}: length", zero=True)
-    speed = fields.magnitude(robot.get("speed", 1.0), f"{where}: speed", zero=False)
+    length = fields.magnitude(robot["length"], f"{where}: length", zero="a robot that does not move")
+    speed = fields.magnitude(robot.get("speed", 1.0), f"{where}: speed", zero=None)
     if length > 0:
-        fields.magnitude(length / speed, f"{where}: length / speed (its travel time)", zero=False)
+        fields.magnitude(length / speed, f"{where}: length / speed (its travel time)", zero=None)
     segments = []
     for k, segment in enumerate(fields.sequence(robot.get("critical", []), f"{where}: critical")):
         at = f"{where}: critical[{k}]"
@@ -314,8 +317,8 @@ def _parse_workspace(fields: _Fields, raw: Any, folder: Path) -> Grid:
                 raise fields.fail(where, f"missing key {key!r} (or give a 'map')")
         width = fields.integer(spec["width"], f"{where}: width", minimum=1)
         height = fields.integer(spec["height"], f"{where}: height", minimum=1)
-        if width * height > 2**26:
-            raise fields.fail(where, f"{width} x {height} cells is too large (at most {2**26:,})")
+        if width * height > MAX_CELLS:
+            raise fields.fail(where, f"{width} x {height} cells is too large (at most {MAX_CELLS:,})")
         grid = empty_grid(width, height, connectivity)
     rectangles = {}
     for key in ("obstacles", "dangerous"):
@@ -351,7 +354,7 @@ def _parse_request(fields: _Fields, raw: Any, where: str, grid: Grid | None) -> 
         name=fields.string(robot["name"], f"{where}: name"),
         start=_parse_cell(fields, robot["start"], f"{where}: start", grid),
         goal=_parse_cell(fields, robot["goal"], f"{where}: goal", grid),
-        speed=fields.magnitude(robot.get("speed", 1.0), f"{where}: speed", zero=False),
+        speed=fields.magnitude(robot.get("speed", 1.0), f"{where}: speed", zero=None),
     )
 
 
@@ -360,7 +363,7 @@ def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> 
     fields = _Fields(Path(path))
     top = fields.mapping(data, "", PROBLEM_KEYS, {"operators", "robots"})
     operators = fields.integer(top["operators"], "operators", minimum=0, maximum=MAX_OPERATORS)
-    switch_time = fields.magnitude(top.get("switch_time", 0.0), "switch_time", zero=True)
+    switch_time = fields.magnitude(top.get("switch_time", 0.0), "switch_time", zero="")
     grid = _parse_workspace(fields, top["workspace"], Path(path).parent) if "workspace" in top else None
     raw_robots = fields.sequence(top["robots"], "robots")
     if not raw_robots:
@@ -462,7 +465,7 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
     if top["format"] != PLAN_FORMAT:
         raise fields.fail("format", f"must be {PLAN_FORMAT!r}, not {kind_of(top['format'])}")
     operators = fields.integer(top["operators"], "operators", minimum=0, maximum=MAX_OPERATORS)
-    switch_time = fields.magnitude(top.get("switch_time", 0.0), "switch_time", zero=True)
+    switch_time = fields.magnitude(top.get("switch_time", 0.0), "switch_time", zero="")
     status = top["status"]
     if status not in PLAN_STATUSES:
         raise fields.fail("status", f"must be one of {', '.join(PLAN_STATUSES)}, not {kind_of(status)}")
@@ -493,8 +496,8 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
             Attention(
                 operator=fields.integer(entry["operator"], f"{where}: operator", minimum=0),
                 robot=fields.string(entry["robot"], f"{where}: robot"),
-                start=fields.number(entry["start"], f"{where}: start"),
-                end=fields.number(entry["end"], f"{where}: end"),
+                start=fields.plan_number(entry["start"], f"{where}: start"),
+                end=fields.plan_number(entry["end"], f"{where}: end"),
             )
         )
     return Plan(
@@ -503,8 +506,8 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
         robots=tuple(robots),
         policies=tuple(policies),
         attention=tuple(attention),
-        makespan=fields.number(top["makespan"], "makespan"),
-        lower_bound=fields.number(top["lower_bound"], "lower_bound"),
+        makespan=fields.plan_number(top["makespan"], "makespan"),
+        lower_bound=fields.plan_number(top["lower_bound"], "lower_bound"),
         status=status,
         solver=fields.string(top["solver"], "solver"),
         stats=dict(stats),
@@ -520,7 +523,7 @@ def _parse_policy(fields: _Fields, raw: Any, where: str) -> Policy:
         if not isinstance(point, list) or len(point) != 2:
             raise fields.fail(f"{where}[{k}]", f"must be a pair [time, arc length], not {kind_of(point)}")
         breakpoints.append(
-            (fields.number(point[0], f"{where}[{k}]: time"), fields.number(point[1], f"{where}[{k}]: arc length"))
+            (fields.plan_number(point[0], f"{where}[{k}]: time"), fields.plan_number(point[1], f"{where}[{k}]: arc length"))
         )
     return Policy(tuple(breakpoints))
 

@@ -13,6 +13,15 @@ Cell = tuple[int, int]  # (x, y) on a grid: x to the right, y down
 PlanStatus = Literal["optimal", "feasible"]
 PLAN_STATUSES: tuple[str, ...] = ("optimal", "feasible")
 
+# The supported range of lengths and times (README, "Problem file"): 0 or between these.
+# Below a microsecond a stay is shorter than the checker's absolute tolerance and the
+# solvers' millisecond grid rounds it to a whole unit; above 1e9 (32 years in seconds) a
+# double resolves only about 1e-7, and CP-SAT's integer horizon (2**50 units) no longer
+# fits milliseconds. io.py refuses anything outside (exit 2), so every accepted problem is
+# solved and checked.
+MIN_MAGNITUDE = 1e-6
+MAX_MAGNITUDE = 1e9
+
 
 def merge_segments(segments: Sequence[Sequence[float]]) -> tuple[Segment, ...]:
     """Sort critical segments and merge those that touch or overlap.

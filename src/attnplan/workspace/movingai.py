@@ -13,6 +13,13 @@ from .grid import Grid
 
 FREE, BLOCKED, DANGEROUS = set(".G"), set("@OT"), set("SW")
 
+# The most cells a grid may have, from a map file or given inline (io.py): 2**26 cells take
+# about 130 MB as the blocked and dangerous masks, before any search runs on them.
+MAX_CELLS = 2**26
+# A map file is its header, then at most MAX_CELLS characters plus a line end (CRLF) per row:
+# read no more than that, so that a wrong path (a disk image, /dev/zero) costs nothing.
+MAX_MAP_BYTES = 3 * MAX_CELLS + 2**16
+
 
 def parse_map(text: str, source: str = "<map>", connectivity: int = 8) -> Grid:
     """Parse the text of a Moving AI map (CRLF line ends accepted).
@@ -43,28 +50,37 @@ def parse_map(text: str, source: str = "<map>", connectivity: int = 8) -> Grid:
     if header.get("type", "octile") != "octile":
         raise InputError(f"{source}: map type {header['type']!r} is not supported (only 'octile')")
     height, width = int(header["height"]), int(header["width"])
+    if height * width > MAX_CELLS:
+        # Checked before anything is allocated for the cells.
+        raise InputError(f"{source}: header says {width} x {height} cells, which is too large (at most {MAX_CELLS:,})")
     body = lines[row + 1 :]
     while body and not body[-1].strip():
         body.pop()
     if len(body) != height:
         raise InputError(f"{source}: header says height {height} but the map has {len(body)} rows")
-    chars = np.array([list(line) for line in body]) if all(len(line) == width for line in body) else None
-    if chars is None:
-        bad = next(k for k, line in enumerate(body) if len(line) != width)
+    bad = next((k for k, line in enumerate(body) if len(line) != width), None)
+    if bad is not None:
         raise InputError(f"{source}: line {row + 2 + bad}: row has {len(body[bad])} cells, header says width {width}")
-    known = FREE | BLOCKED | DANGEROUS
-    unknown = ~np.isin(chars, list(known))
+    # One byte per cell (a character array of Python strings would take 60 bytes a cell).
+    encoded = "".join(body).encode("ascii", errors="replace")
+    chars = np.frombuffer(encoded, dtype=np.uint8).reshape(height, width)
+    known = np.zeros(256, dtype=bool)
+    known[[ord(c) for c in FREE | BLOCKED | DANGEROUS]] = True
+    unknown = ~known[chars]
     if unknown.any():
         y, x = map(int, np.argwhere(unknown)[0])
-        raise InputError(f"{source}: line {row + 2 + y}, column {x + 1}: unknown terrain {str(chars[y, x])!r}")
-    return Grid(width, height, np.isin(chars, list(BLOCKED)), np.isin(chars, list(DANGEROUS)), connectivity)
+        raise InputError(f"{source}: line {row + 2 + y}, column {x + 1}: unknown terrain {body[y][x]!r}")
+    blocked, dangerous = np.zeros(256, dtype=bool), np.zeros(256, dtype=bool)
+    blocked[[ord(c) for c in BLOCKED]] = True
+    dangerous[[ord(c) for c in DANGEROUS]] = True
+    return Grid(width, height, blocked[chars], dangerous[chars], connectivity)
 
 
 def load_map(path: str | os.PathLike[str], connectivity: int = 8) -> Grid:
     """Read a Moving AI ``.map`` file."""
     path = Path(path)
     try:
-        text = read_bytes(path, "map file").decode("ascii")
+        text = read_bytes(path, "map file", limit=MAX_MAP_BYTES).decode("ascii")
     except UnicodeDecodeError:
         raise InputError(f"{path}: not a text map file") from None
     return parse_map(text, str(path), connectivity)
