@@ -469,9 +469,7 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
     status = top["status"]
     if status not in PLAN_STATUSES:
         raise fields.fail("status", f"must be one of {', '.join(PLAN_STATUSES)}, not {kind_of(status)}")
-    stats = top.get("stats", {})
-    if not isinstance(stats, Mapping):
-        raise fields.fail("stats", f"must be a mapping, not {kind_of(stats)}")
+    stats = _parse_stats(fields, top.get("stats", {}), path)
     robots, policies = [], []
     for i, raw in enumerate(fields.sequence(top["robots"], "robots")):
         where = _robot_label(i, raw)
@@ -512,6 +510,30 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
         solver=fields.string(top["solver"], "solver"),
         stats=dict(stats),
     )
+
+
+# Items of a plan's free-form stats that figures and summaries read, with their types.
+STATS_NUMBERS = ("seconds", "makespan_without_replanning", "time_saved", "schedule_lower_bound")
+STATS_TEXTS = ("replan", "schedule_status")
+
+
+def _parse_stats(fields: _Fields, raw: Any, path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The plan's stats: free-form solver details, except the items that views read."""
+    if not isinstance(raw, Mapping):
+        raise fields.fail("stats", f"must be a mapping, not {kind_of(raw)}")
+    for key in STATS_NUMBERS:
+        if key in raw:
+            fields.number(raw[key], f"stats: {key}")
+    for key in STATS_TEXTS:
+        if key in raw and not isinstance(raw[key], str):
+            raise fields.fail(f"stats: {key}", f"must be a text, not {kind_of(raw[key])}")
+    per_robot = raw.get("robots", {})
+    if not isinstance(per_robot, Mapping) or not all(isinstance(entry, Mapping) for entry in per_robot.values()):
+        raise fields.fail("stats: robots", "must map robot names to mappings of details")
+    if "before" in raw:
+        # The plan without re-planning, drawn by the replan view: a plan in its own right.
+        plan_from_data(raw["before"], f"{path}: stats.before")
+    return dict(raw)
 
 
 def _parse_policy(fields: _Fields, raw: Any, where: str) -> Policy:

@@ -11,7 +11,7 @@ from matplotlib.figure import Figure
 from PIL import Image
 
 from ..io import write_atomic
-from .figures import DPI, Scene
+from .figures import DPI, Scene, plain_text
 from .lanes import draw_lanes
 from .motion import has_paths, positions
 from .style import STATE_COLORS, robot_color
@@ -33,6 +33,7 @@ def frame_times(plan, frames: int = FRAMES) -> np.ndarray:
     return np.linspace(0.0, max(plan.makespan, 0.0), frames)
 
 
+@plain_text
 def save_animation(scene: Scene, path: str | os.PathLike[str], *, frames: int = FRAMES) -> None:
     """Write a GIF of the plan: robots as dots, a ring and the operator's number on the
     robots being supervised, a cursor on the timeline."""

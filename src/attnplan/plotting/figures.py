@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -9,6 +10,7 @@ from functools import cached_property
 
 # Figures are built as matplotlib.figure.Figure, never through pyplot: no window, no display
 # needed, and the backend of a user's own session (a notebook, say) is left alone.
+import matplotlib
 from matplotlib.backends.backend_pdf import PdfPages
 from matplotlib.figure import Figure
 
@@ -201,6 +203,20 @@ def draw_view(fig, scene: Scene, view: str) -> None:
         raise ValueError(f"unknown view {view!r}")
 
 
+def plain_text(function):
+    """Run ``function`` with text drawn as written: a robot named ``$\\frac$`` is a name, not
+    mathtext (which would fail to parse it); tick labels are made while saving, so saving
+    functions need this too, not only the drawing."""
+
+    @functools.wraps(function)
+    def wrapper(*args, **kwargs):
+        with matplotlib.rc_context({"text.parse_math": False, "text.usetex": False}):
+            return function(*args, **kwargs)
+
+    return wrapper
+
+
+@plain_text
 def render_figure(scene: Scene, views: Sequence[str]):
     """One matplotlib Figure with the views stacked top to bottom."""
     heights = [view_height(scene, v) for v in views]
@@ -211,6 +227,7 @@ def render_figure(scene: Scene, views: Sequence[str]):
     return fig
 
 
+@plain_text
 def save_figure(scene: Scene, views: Sequence[str], path: str | os.PathLike[str]) -> None:
     """Write the views to ``path``: PNG or SVG (one image) or PDF (a page per view), atomically."""
     kind = os.fspath(path).rsplit(".", 1)[-1].lower()
