@@ -1,0 +1,386 @@
+"""Issue 11, sections 2-4 and 7: legal inputs are solved, malformed ones refused in one line.
+
+Every bad input must give exit 2, one line on stderr naming the file and the field, no
+traceback, and nothing written; every accepted input is solved and checked.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import re
+import stat
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from attnplan import cli
+from attnplan.cli import main
+from attnplan.errors import EXIT_CODES, InputError
+from attnplan.files import read_bytes, write_atomic
+from attnplan.io import load_plan, load_problem, read_document
+
+ROOT = Path(__file__).parent.parent
+FIGURE4 = ROOT / "examples" / "figure4.yaml"
+
+
+def write(folder: Path, name: str, text: str) -> Path:
+    path = folder / name
+    path.write_text(text)
+    return path
+
+
+def one_line_error(capsys) -> str:
+    """The single stderr line of a refused command (and nothing on stdout)."""
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("attnplan: "), captured.err
+    assert "Traceback" not in captured.err
+    return lines[0]
+
+
+def run(*argv: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    """The CLI in its own process (for what in-process calls cannot show: hangs, imports)."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.run([sys.executable, "-m", "attnplan", *argv], capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def leftovers(folder: Path) -> list[str]:
+    """Temporary files a failed write would leave behind."""
+    return [p.name for p in folder.iterdir() if p.name.endswith(".tmp")]
+
+
+# -- 2. legal inputs the solvers could not handle --------------------------------------------
+
+SHORT_SEGMENT = """operators: 1
+robots:
+  - {name: a, length: 5000, critical: [[4000, 4000.004]]}
+  - {name: b, length: 5000, critical: [[4000, 4000.004]]}
+"""
+
+
+@pytest.mark.parametrize("solver", ["exact", "greedy"])
+def test_three_decimals_at_5000_are_solved_exactly(tmp_path, capsys, solver):
+    problem = write(tmp_path, "p.yaml", SHORT_SEGMENT)
+    out = tmp_path / "plan.json"
+    assert main(["solve", str(problem), "--solver", solver, "-o", str(out), "-q"]) == 0, capsys.readouterr().err
+    plan = load_plan(out)
+    assert plan.makespan == pytest.approx(5000.004, abs=1e-9) and plan.status == "optimal"
+    assert sorted((a.start, a.end) for a in plan.attention) == pytest.approx([(4000.0, 4000.004), (4000.004, 4000.008)], abs=1e-9)
+    assert main(["check", str(problem), str(out)]) == 0
+
+
+def test_zero_length_robots_round_trip_through_every_solver(tmp_path, capsys):
+    problem = write(tmp_path, "p.yaml", "operators: 1\nrobots:\n  - {name: still, length: 0}\n"
+                    "  - {name: a, length: 5, critical: [[1, 2]]}\n  - {name: b, length: 5, critical: [[1, 2]]}\n")
+    for solver in ("exact", "greedy", "auto", "lattice", "rrt"):
+        out = tmp_path / f"{solver}.json"
+        assert main(["solve", str(problem), "--solver", solver, "-o", str(out), "-q", "--time-limit", "5"]) == 0, solver
+        plan = load_plan(out)
+        assert plan.robots[0].length == 0 and plan.policies[0].breakpoints == ((0.0, 0.0),)
+        assert plan.makespan == 6.0
+        assert main(["check", str(problem), str(out)]) == 0, capsys.readouterr().out
+
+
+def test_start_equal_to_goal_on_a_safe_cell_round_trips(tmp_path, capsys):
+    scenario = write(tmp_path, "s.yaml", "operators: 1\nworkspace: {width: 4, height: 3, dangerous: [[2, 0, 2, 2]]}\n"
+                     "robots:\n  - {name: a, start: [0, 0], goal: [0, 0]}\n  - {name: b, start: [0, 1], goal: [3, 1]}\n")
+    out = tmp_path / "plan.json"
+    assert main(["solve", str(scenario), "-o", str(out), "-q"]) == 0
+    assert load_plan(out).robots[0].length == 0
+    assert main(["check", str(scenario), str(out)]) == 0, capsys.readouterr()
+
+
+@pytest.mark.xfail(strict=True, reason="check.py (the lead's) must skip a dangerous cell whose stretch is empty "
+                   "(a one-cell path: lo == hi == 0); a robot at its goal needs no operator")
+def test_start_equal_to_goal_on_a_dangerous_cell_is_solved(tmp_path, capsys):
+    scenario = write(tmp_path, "s.yaml", "operators: 1\nworkspace: {width: 4, height: 3, dangerous: [[2, 0, 2, 2]]}\n"
+                     "robots:\n  - {name: a, start: [2, 1], goal: [2, 1]}\n  - {name: b, start: [0, 1], goal: [3, 1]}\n")
+    out = tmp_path / "plan.json"
+    assert main(["solve", str(scenario), "-o", str(out), "-q"]) == 0, capsys.readouterr().err
+    assert main(["check", str(scenario), str(out)]) == 0
+
+
+OUT_OF_RANGE = {
+    "length 1e308": ("robots: [{name: a, length: 1.0e+308}]", "robots[0] (a): length: 1e+308 is outside the supported range"),
+    "length 1e-300": ("robots: [{name: a, length: 1.0e-300}]", "robots[0] (a): length: 1e-300 is outside the supported range"),
+    "speed 1e-12": ("robots: [{name: a, length: 10, speed: 1.0e-12}]", "robots[0] (a): speed: 1e-12 is outside the supported range"),
+    "slow travel": ("robots: [{name: a, length: 2000, speed: 1.0e-6}]", "length / speed (its travel time): 2e+09"),
+    "switch 1e300": ("switch_time: 1.0e+300\nrobots: [{name: a, length: 10}]", "switch_time: 1e+300 is outside the supported range"),
+    "tiny stay": ("robots: [{name: a, length: 10, critical: [[1, 1.0000001]]}]", "critical[0]: segment [1, 1] takes 1e-07 s"),
+    "stay lost in the mission": (
+        "robots: [{name: a, length: 1.0e+9, critical: [[1, 2]]}, {name: b, length: 1.0e+9}]",
+        "robots[0] (a): critical[0]: a stay of 1 s is outside the supported range",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(OUT_OF_RANGE))
+def test_numbers_outside_the_supported_range_are_refused(tmp_path, capsys, case):
+    body, expected = OUT_OF_RANGE[case]
+    problem = write(tmp_path, "p.yaml", f"operators: 1\n{body}\n")
+    out = tmp_path / "plan.json"
+    assert main(["solve", str(problem), "-o", str(out)]) == 2
+    line = one_line_error(capsys)
+    assert f"{problem}: " in line and expected in line, line
+    assert "supported range" in line and not out.exists()
+
+
+@pytest.mark.parametrize("value", [str(10**41), "1.0e+20"])
+def test_huge_operator_counts_are_refused(tmp_path, capsys, value):
+    problem = write(tmp_path, "p.yaml", f"operators: {value}\nrobots: [{{name: a, length: 10, critical: [[1, 2]]}}]\n")
+    assert main(["solve", str(problem), "-q"]) == 2
+    assert "operators: must be at most 1,000,000" in one_line_error(capsys)
+
+
+def test_exponents_without_a_dot_or_sign_are_numbers(tmp_path):
+    problem = load_problem(write(tmp_path, "p.yaml", "operators: 1\nrobots: [{name: a, length: 1e3, critical: [[2.5e2, 5E2]]}]\n"))
+    assert problem.robots[0].length == 1000.0 and problem.robots[0].critical == ((250.0, 500.0),)
+
+
+# -- 3. malformed inputs ----------------------------------------------------------------------
+
+
+def _nested(kind: str) -> str:
+    deep = "[" * 5000 + "]" * 5000
+    return f'{{"operators": 1, "robots": {deep}}}' if kind == "json" else f"operators: 1\nrobots: {deep}\n"
+
+
+@pytest.mark.parametrize("kind", ["yaml", "json"])
+def test_deep_nesting_is_bad_input_for_solve_and_check(tmp_path, capsys, kind):
+    deep = write(tmp_path, f"deep.{kind}", _nested(kind))
+    assert main(["solve", str(deep), "-q"]) == 2
+    assert f"{deep}: invalid {kind.upper()}: nested" in one_line_error(capsys)
+    # For check, exit 1 would mean "invalid plan": a file that cannot be read is exit 2.
+    assert main(["check", str(FIGURE4), str(deep)]) == 2
+    assert "nested" in one_line_error(capsys)
+
+
+def test_complex_mapping_keys_are_refused(tmp_path, capsys):
+    problem = write(tmp_path, "p.yaml", "operators: 1\nrobots: [{name: a, length: 10}]\n? [a, b]\n: 1\n")
+    assert main(["solve", str(problem), "-q"]) == 2
+    assert "a key must be a name, not a list (line 3" in one_line_error(capsys)
+
+
+def test_merge_keys_are_supported_and_duplicates_still_refused(tmp_path, capsys):
+    problem = load_problem(write(tmp_path, "p.yaml", "operators: 1\nrobots:\n"
+                                 "  - &base {name: a, length: 10, critical: [[1, 2]]}\n"
+                                 "  - <<: *base\n    name: b\n"
+                                 "  - {<<: *base, name: c, length: 12}\n"))
+    assert [(r.name, r.length, r.critical) for r in problem.robots] == [
+        ("a", 10.0, ((1.0, 2.0),)), ("b", 10.0, ((1.0, 2.0),)), ("c", 12.0, ((1.0, 2.0),))
+    ]
+    twice = write(tmp_path, "twice.yaml", "operators: 1\nrobots:\n  - &base {name: a, length: 10}\n"
+                  "  - <<: *base\n    name: b\n    name: c\n")
+    assert main(["solve", str(twice), "-q"]) == 2
+    assert "duplicate key 'name'" in one_line_error(capsys)
+
+
+@pytest.mark.parametrize("name", ["a\\nb", "tab\\there", "bidi\\u202eflip", "bell\\a"])
+def test_control_characters_in_names_are_refused(tmp_path, capsys, name):
+    problem = write(tmp_path, "p.yaml", f'operators: 1\nrobots: [{{name: "{name}", length: 10}}]\n')
+    assert main(["solve", str(problem), "-q"]) == 2
+    line = one_line_error(capsys)
+    assert "robots[0]: name:" in line and "control character" in line
+
+
+def test_a_map_larger_than_the_cell_limit_is_refused_from_its_header(tmp_path, capsys):
+    (tmp_path / "huge.map").write_text("type octile\nheight 100000\nwidth 100000\nmap\n" + "." * 100 + "\n")
+    scenario = write(tmp_path, "s.yaml", "operators: 1\nworkspace: {map: huge.map}\nrobots: [{name: a, start: [0, 0], goal: [1, 0]}]\n")
+    assert main(["solve", str(scenario), "-q"]) == 2
+    assert "huge.map: header says 100000 x 100000 cells, which is too large (at most 67,108,864)" in one_line_error(capsys)
+
+
+def test_special_files_are_refused_before_reading(tmp_path):
+    fifo = tmp_path / "pipe.map"
+    os.mkfifo(fifo)
+    for target, kind in ((fifo, "a named pipe (FIFO)"), ("/dev/zero", "a character device")):
+        scenario = write(tmp_path, "s.yaml", f"operators: 1\nworkspace: {{map: {target}}}\nrobots: [{{name: a, start: [0, 0], goal: [1, 0]}}]\n")
+        result = run("solve", str(scenario), "-q", timeout=60)  # the old code hung or ran out of memory here
+        assert result.returncode == 2 and result.stderr.strip() == f"attnplan: {target}: is {kind}, not a map file"
+    problem_fifo = tmp_path / "problem.yaml"
+    os.mkfifo(problem_fifo)
+    result = run("check", str(problem_fifo), str(FIGURE4), timeout=60)
+    assert result.returncode == 2 and "is a named pipe (FIFO), not a file" in result.stderr
+
+
+def test_reads_are_bounded(tmp_path):
+    big = tmp_path / "big.yaml"
+    big.write_text("x" * 100)
+    with pytest.raises(InputError, match="is 100 bytes; at most 99 are read"):
+        read_bytes(big, limit=99)
+    assert read_bytes(big, limit=100) == b"x" * 100
+
+
+def test_show_draws_names_as_written(tmp_path, capsys):
+    problem = write(tmp_path, "p.yaml", 'operators: 1\nrobots:\n  - {name: "$\\\\frac$", length: 10, critical: [[2, 4]]}\n'
+                    '  - {name: "b$", length: 10, critical: [[2, 4]]}\n')
+    plan = tmp_path / "plan.json"
+    assert main(["solve", str(problem), "-o", str(plan), "-q"]) == 0
+    assert load_plan(plan).robots[0].name == "$\\frac$"
+    figure = tmp_path / "plan.png"
+    assert main(["show", str(plan), "-o", str(figure), "-q"]) == 0, capsys.readouterr().err
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("stats, field", [
+    ({"time_saved": "a lot"}, "stats: time_saved: must be a number"),
+    ({"makespan_without_replanning": [1]}, "stats: makespan_without_replanning: must be a number"),
+    ({"replan": 3}, "stats: replan: must be a text"),
+    ({"robots": [1, 2]}, "stats: robots: must map robot names"),
+    ({"before": {"format": "attnplan.plan/1"}}, "stats.before: missing key"),
+])
+def test_show_refuses_malformed_stats_items(tmp_path, capsys, stats, field):
+    plan = tmp_path / "plan.json"
+    assert main(["solve", str(FIGURE4), "-o", str(plan), "-q"]) == 0
+    data = json.loads(plan.read_text())
+    data["stats"].update(stats)
+    plan.write_text(json.dumps(data))
+    figure = tmp_path / "plan.png"
+    assert main(["show", str(plan), "-o", str(figure)]) == 2
+    line = one_line_error(capsys)
+    assert f"{plan}" in line and field in line, line
+    assert not figure.exists()
+
+
+# -- 4. output files --------------------------------------------------------------------------
+
+
+def test_output_refuses_a_fifo_without_opening_it(tmp_path, capsys):
+    fifo = tmp_path / "plan.json"
+    os.mkfifo(fifo)
+    assert main(["solve", str(FIGURE4), "-o", str(fifo), "-q"]) == 2
+    assert "is a named pipe (FIFO); refusing to replace it" in one_line_error(capsys)
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode) and leftovers(tmp_path) == []
+
+
+def test_output_refuses_a_device_node(tmp_path, capsys):
+    node = tmp_path / "null"
+    try:
+        os.mknod(node, stat.S_IFCHR | 0o666, os.makedev(1, 3))  # /dev/null's numbers, in tmp only
+    except (PermissionError, OSError) as exc:
+        pytest.skip(f"cannot create a device node here: {exc}")
+    assert main(["generate", "--robots", "2", "--operators", "1", "--size", "8x8", "-o", str(node), "-q"]) == 2
+    assert "is a character device; refusing to replace it" in one_line_error(capsys)
+    assert stat.S_ISCHR(os.lstat(node).st_mode) and leftovers(tmp_path) == []
+
+
+def test_output_refuses_read_only_files_and_folders(tmp_path, capsys):
+    kept = tmp_path / "plan.json"
+    kept.write_text("mine")
+    kept.chmod(0o444)
+    assert main(["solve", str(FIGURE4), "-o", str(kept), "-q"]) == 2
+    assert "is read-only; refusing to replace it" in one_line_error(capsys)
+    assert kept.read_text() == "mine"
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    assert main(["solve", str(FIGURE4), "-o", str(folder), "-q"]) == 2
+    assert "is a directory" in one_line_error(capsys)
+    assert leftovers(tmp_path) == []
+
+
+def test_output_keeps_the_mode_of_a_replaced_file(tmp_path):
+    secret = tmp_path / "plan.json"
+    secret.write_text("old")
+    secret.chmod(0o600)
+    assert main(["solve", str(FIGURE4), "-o", str(secret), "-q"]) == 0
+    assert stat.S_IMODE(os.stat(secret).st_mode) == 0o600 and load_plan(secret).makespan == 69.0
+    fresh = tmp_path / "fresh.json"
+    old_mask = os.umask(0o027)
+    try:
+        write_atomic(fresh, lambda handle: handle.write("{}"))
+    finally:
+        os.umask(old_mask)
+    assert stat.S_IMODE(os.stat(fresh).st_mode) == 0o640
+
+
+def test_output_through_a_symlink_replaces_its_target(tmp_path):
+    target = tmp_path / "plans" / "latest-target.json"
+    target.parent.mkdir()
+    target.write_text("old")
+    target.chmod(0o640)
+    link = tmp_path / "latest.json"
+    link.symlink_to(target)
+    assert main(["solve", str(FIGURE4), "-o", str(link), "-q"]) == 0
+    assert link.is_symlink() and os.readlink(link) == str(target)
+    assert load_plan(target).makespan == 69.0 and stat.S_IMODE(os.stat(target).st_mode) == 0o640
+    assert leftovers(tmp_path) == [] and leftovers(target.parent) == []
+
+
+def test_a_full_disk_is_one_line_and_leaves_no_temporary_file(tmp_path, capsys, monkeypatch):
+    existing = tmp_path / "plan.json"
+    existing.write_text("previous plan")
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "fsync", full)
+    assert main(["solve", str(FIGURE4), "-o", str(existing), "-q"]) == 2
+    assert one_line_error(capsys) == f"attnplan: {existing}: cannot write: no space left on the device; nothing was written"
+    assert existing.read_text() == "previous plan" and leftovers(tmp_path) == []
+
+
+def test_a_really_full_disk(tmp_path):
+    """The same on a 64 KiB tmpfs filled to the brim (root only; skipped elsewhere)."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(disk)], capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        filler = disk / "filler"
+        with open(filler, "wb", buffering=0) as handle:
+            try:
+                while True:
+                    handle.write(b"\0" * 4096)
+            except OSError:
+                pass
+        result = run("solve", str(FIGURE4), "-o", str(disk / "plan.json"), "-q")
+        assert result.returncode == 2, result.stderr
+        assert result.stderr.strip() == f"attnplan: {disk / 'plan.json'}: cannot write: no space left on the device; nothing was written"
+        assert sorted(p.name for p in disk.iterdir()) == ["filler"]
+    finally:
+        subprocess.run(["umount", str(disk)], check=True)
+
+
+# -- 7. house-keeping: imports and exit codes -------------------------------------------------
+
+
+def test_the_cli_imports_no_solver_and_no_plotting():
+    code = "import sys, attnplan.cli; print(sorted({m.split('.')[0] for m in sys.modules} & {'ortools', 'numba', 'matplotlib', 'plotly'}))"
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert result.stdout.strip() == "[]"
+
+
+def test_cli_names_match_the_registries():
+    from attnplan.planning.planner import SOLVERS
+    from attnplan.planning.replan import REPLAN_MODES
+
+    assert sorted(cli.SOLVER_NAMES) == sorted(SOLVERS) and cli.REPLAN_MODES == REPLAN_MODES
+
+
+def test_readme_lists_every_exit_code():
+    readme = (ROOT / "README.md").read_text()
+    section = readme[readme.index("| exit code | meaning |"):].split("\n\n", 1)[0]
+    table = {int(code) for code in re.findall(r"^\| *(\d+) *\|", section, flags=re.MULTILINE)}
+    assert table == set(EXIT_CODES)
+    used = {int(code) for code in re.findall(r"\b(?:return|exit_code =) (\d+)\b", (ROOT / "src/attnplan/cli.py").read_text())}
+    assert used <= set(EXIT_CODES)
+
+
+def test_an_unexpected_error_is_one_line_with_exit_4(tmp_path, capsys, monkeypatch):
+    def broken(path):
+        raise TypeError("something nobody expected")
+
+    monkeypatch.setattr(cli, "load_problem", broken)
+    monkeypatch.delenv("ATTNPLAN_DEBUG", raising=False)
+    assert main(["check", str(FIGURE4), str(FIGURE4)]) == 4
+    assert "internal error: TypeError: something nobody expected; please report this bug" in one_line_error(capsys)
+
+
+def test_read_document_refuses_what_cannot_be_a_problem(tmp_path):
+    with pytest.raises(InputError, match="is a directory"):
+        read_document(tmp_path)
