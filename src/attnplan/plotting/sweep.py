@@ -13,7 +13,16 @@ import matplotlib
 matplotlib.use("Agg")  # files only; never a window from a batch job
 import matplotlib.pyplot as plt  # noqa: E402
 
+from ..files import write_atomic  # noqa: E402
 from .style import robot_color  # noqa: E402
+
+
+def _save(fig, path: str | Path) -> None:
+    """Write a PNG through the package's one writer (atomic, regular files only), then free it."""
+    try:
+        write_atomic(path, lambda handle: fig.savefig(handle, format="png", dpi=120), binary=True)
+    finally:
+        plt.close(fig)
 
 
 def plot_makespans(groups, path: str | Path, *, title: str = "") -> Path:
@@ -53,8 +62,7 @@ def plot_makespans(groups, path: str | Path, *, title: str = "") -> Path:
     if title:
         fig.suptitle(title)
     fig.tight_layout(rect=(0, 0, 1 - 1.4 / fig.get_figwidth(), 1))
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
     return path
 
 
@@ -83,6 +91,5 @@ def plot_savings(savings, path: str | Path, *, title: str = "") -> Path:
     if title:
         ax.set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
     return path
