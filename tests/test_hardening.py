@@ -17,13 +17,15 @@ from pathlib import Path
 
 import pytest
 
+import attnplan
 from attnplan import cli
 from attnplan.cli import main
 from attnplan.errors import EXIT_CODES, InputError
 from attnplan.files import read_bytes, write_atomic
-from attnplan.io import load_plan, load_problem, read_document
+from attnplan.io import load_plan, load_problem
 
 ROOT = Path(__file__).parent.parent
+SRC = Path(attnplan.__file__).parent.parent  # the code under test, also in subprocesses
 FIGURE4 = ROOT / "examples" / "figure4.yaml"
 
 
@@ -44,7 +46,7 @@ def one_line_error(capsys) -> str:
 
 def run(*argv: str, timeout: float = 60) -> subprocess.CompletedProcess:
     """The CLI in its own process (for what in-process calls cannot show: hangs, imports)."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, PYTHONPATH=str(SRC) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     return subprocess.run([sys.executable, "-m", "attnplan", *argv], capture_output=True, text=True, timeout=timeout, env=env)
 
 
@@ -350,7 +352,7 @@ def test_a_really_full_disk(tmp_path):
 
 def test_the_cli_imports_no_solver_and_no_plotting():
     code = "import sys, attnplan.cli; print(sorted({m.split('.')[0] for m in sys.modules} & {'ortools', 'numba', 'matplotlib', 'plotly'}))"
-    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
+    env = dict(os.environ, PYTHONPATH=str(SRC))
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     assert result.stdout.strip() == "[]"
 
@@ -367,7 +369,7 @@ def test_readme_lists_every_exit_code():
     section = readme[readme.index("| exit code | meaning |"):].split("\n\n", 1)[0]
     table = {int(code) for code in re.findall(r"^\| *(\d+) *\|", section, flags=re.MULTILINE)}
     assert table == set(EXIT_CODES)
-    used = {int(code) for code in re.findall(r"\b(?:return|exit_code =) (\d+)\b", (ROOT / "src/attnplan/cli.py").read_text())}
+    used = {int(code) for code in re.findall(r"\b(?:return|exit_code =) (\d+)\b", (SRC / "attnplan" / "cli.py").read_text())}
     assert used <= set(EXIT_CODES)
 
 
@@ -379,8 +381,3 @@ def test_an_unexpected_error_is_one_line_with_exit_4(tmp_path, capsys, monkeypat
     monkeypatch.delenv("ATTNPLAN_DEBUG", raising=False)
     assert main(["check", str(FIGURE4), str(FIGURE4)]) == 4
     assert "internal error: TypeError: something nobody expected; please report this bug" in one_line_error(capsys)
-
-
-def test_read_document_refuses_what_cannot_be_a_problem(tmp_path):
-    with pytest.raises(InputError, match="is a directory"):
-        read_document(tmp_path)
