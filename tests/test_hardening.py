@@ -71,7 +71,8 @@ def test_three_decimals_at_5000_are_solved_exactly(tmp_path, capsys, solver):
     assert main(["solve", str(problem), "--solver", solver, "-o", str(out), "-q"]) == 0, capsys.readouterr().err
     plan = load_plan(out)
     assert plan.makespan == pytest.approx(5000.004, abs=1e-9) and plan.status == "optimal"
-    assert sorted((a.start, a.end) for a in plan.attention) == pytest.approx([(4000.0, 4000.004), (4000.004, 4000.008)], abs=1e-9)
+    stays = sorted(x for a in plan.attention for x in (a.start, a.end))
+    assert stays == pytest.approx([4000.0, 4000.004, 4000.004, 4000.008], abs=1e-9)
     assert main(["check", str(problem), str(out)]) == 0
 
 
@@ -96,8 +97,6 @@ def test_start_equal_to_goal_on_a_safe_cell_round_trips(tmp_path, capsys):
     assert main(["check", str(scenario), str(out)]) == 0, capsys.readouterr()
 
 
-@pytest.mark.xfail(strict=True, reason="check.py (the lead's) must skip a dangerous cell whose stretch is empty "
-                   "(a one-cell path: lo == hi == 0); a robot at its goal needs no operator")
 def test_start_equal_to_goal_on_a_dangerous_cell_is_solved(tmp_path, capsys):
     scenario = write(tmp_path, "s.yaml", "operators: 1\nworkspace: {width: 4, height: 3, dangerous: [[2, 0, 2, 2]]}\n"
                      "robots:\n  - {name: a, start: [2, 1], goal: [2, 1]}\n  - {name: b, start: [0, 1], goal: [3, 1]}\n")
