@@ -76,6 +76,19 @@ def test_three_decimals_at_5000_are_solved_exactly(tmp_path, capsys, solver):
     assert main(["check", str(problem), str(out)]) == 0
 
 
+def test_microsecond_data_are_solved_exactly_by_cp_sat():
+    from attnplan.io import problem_from_data
+    from attnplan.planning.planner import solve
+
+    # Rounded up to milliseconds these stays would each take 1 ms: CP-SAT must use finer units.
+    problem = problem_from_data({"operators": 1, "robots": [
+        {"name": "a", "length": 3e-6, "critical": [[1e-6, 2e-6]]},
+        {"name": "b", "length": 5e-6, "critical": [[1e-6, 2.5e-6]]},
+    ]})
+    plan = solve(problem, "exact", time_limit=5)
+    assert plan.makespan == pytest.approx(5e-6, rel=1e-9) and plan.status == "optimal"
+
+
 def test_zero_length_robots_round_trip_through_every_solver(tmp_path, capsys):
     problem = write(tmp_path, "p.yaml", "operators: 1\nrobots:\n  - {name: still, length: 0}\n"
                     "  - {name: a, length: 5, critical: [[1, 2]]}\n  - {name: b, length: 5, critical: [[1, 2]]}\n")

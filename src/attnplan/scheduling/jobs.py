@@ -129,14 +129,36 @@ def scale_chains(chains: JobChains[float], scale: float) -> ScaledChains:
     return ScaledChains(scaled, scale, dilation)
 
 
-def choose_scale(chains: JobChains[float], *, preferred: float = 1000.0, max_horizon: float = 2.0**50) -> float:
-    """Milliseconds unless the serial horizon would overflow CP-SAT's integers, then coarser."""
+def choose_scale(
+    chains: JobChains[float], *, preferred: float = 1000.0, max_horizon: float = 2.0**50, finest: float = 1e9
+) -> float:
+    """Integer units for CP-SAT: milliseconds, or finer when that makes the data exact.
+
+    Data with more than three decimals (a 1e-6 s stay, a switch time of 0.0001 s) get the
+    coarsest power of ten up to ``finest`` at which every term is a whole number, as long as
+    the serial horizon still fits ``max_horizon`` units; rounded up to milliseconds they would
+    be solved on a stretched clock, and worse than greedy solves them in real time. Data no
+    power of ten makes whole (grid paths: sqrt 2) stay at ``preferred``, coarser when the
+    horizon would overflow CP-SAT's integers.
+    """
     horizon = sum(chains.travel_time(i) for i in range(chains.robot_count))
     horizon += chains.switch_time * chains.job_count
+    terms = [x for row in chains.durations for x in row] + [x for row in chains.approach for x in row]
+    terms += [*chains.tail, chains.switch_time]
+    scale = preferred
+    while scale <= finest and horizon * scale <= max_horizon:
+        if all(_whole(x * scale) for x in terms):
+            return scale
+        scale *= 10.0
     scale = preferred
     while scale > 1e-6 and horizon * scale > max_horizon:
         scale /= 10.0
     return scale
+
+
+def _whole(scaled: float) -> bool:
+    """Whether a scaled term is a whole number up to the float error of its computation."""
+    return abs(scaled - round(scaled)) <= 4 * math.ulp(scaled) + 1e-9
 
 
 def require_operators(problem: Problem) -> None:
