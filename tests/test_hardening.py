@@ -150,6 +150,16 @@ def test_huge_operator_counts_are_refused(tmp_path, capsys, value):
     assert "operators: must be at most 1,000,000" in one_line_error(capsys)
 
 
+@pytest.mark.parametrize("suffix", [".yaml", ".json"])
+@pytest.mark.parametrize("digits, expected", [(400, "length: must be a finite number, not 1e+400"), (5000, "Exceeds the limit (4300 digits)")])
+def test_whole_numbers_of_hundreds_of_digits_are_refused(tmp_path, capsys, suffix, digits, expected):
+    data = '{"operators": 1, "robots": [{"name": "a", "length": 1%s}]}' % ("0" * digits)
+    problem = write(tmp_path, f"p{suffix}", data)
+    assert main(["solve", str(problem), "-q"]) == 2
+    line = one_line_error(capsys)
+    assert f"{problem}: " in line and expected in line, line
+
+
 def test_exponents_without_a_dot_or_sign_are_numbers(tmp_path):
     problem = load_problem(write(tmp_path, "p.yaml", "operators: 1\nrobots: [{name: a, length: 1e3, critical: [[2.5e2, 5E2]]}]\n"))
     assert problem.robots[0].length == 1000.0 and problem.robots[0].critical == ((250.0, 500.0),)

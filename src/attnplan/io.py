@@ -127,11 +127,13 @@ def read_document(path: str | os.PathLike[str]) -> Any:
         except (json.JSONDecodeError, ValueError) as exc:
             detail = exc.msg if isinstance(exc, json.JSONDecodeError) else str(exc)
             where = f" (line {exc.lineno}, column {exc.colno})" if isinstance(exc, json.JSONDecodeError) else ""
-            raise InputError(f"{path}: invalid JSON: {detail}{where}") from None
+            raise InputError(f"{path}: invalid JSON: {detail.split(';')[0]}{where}") from None
     try:
         return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
     except RecursionError:  # the composer is bounded; this guards the constructor
         raise InputError(f"{path}: invalid YAML: nested more than {MAX_DEPTH} levels deep") from None
+    except ValueError as exc:  # a whole number beyond Python's 4,300 digits, as in JSON
+        raise InputError(f"{path}: invalid YAML: {str(exc).split(';')[0]}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
@@ -162,7 +164,10 @@ class _Fields:
     def number(self, value: Any, where: str, *, minimum: float | None = None, positive: bool = False) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.fail(where, f"must be a number, not {kind_of(value)}")
-        number = float(value)
+        try:
+            number = float(value)
+        except OverflowError:  # a whole number of hundreds of digits
+            raise self.fail(where, f"must be a finite number, not {_show_int(value)}") from None
         if not math.isfinite(number):
             raise self.fail(where, f"must be a finite number, not {value}")
         if positive and number <= 0:
@@ -243,8 +248,11 @@ def _show(number: float) -> str:
 
 
 def _show_int(number: int) -> str:
-    """A whole number as written, or in scientific form when it is very long (10**41)."""
-    return str(number) if abs(number) < 10**15 else f"{float(number):.3g}"
+    """A whole number as written, or by its size when it is very long (10**41)."""
+    if abs(number) < 10**15:
+        return str(number)
+    digits = len(str(abs(number)))
+    return f"{'-' if number < 0 else ''}{str(abs(number))[0]}e+{digits - 1} (a number of {digits} digits)" if digits > 300 else f"{float(number):.3g}"
 
 
 # Unicode categories refused in names: controls (newline, tab, escape), format characters
