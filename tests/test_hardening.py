@@ -101,6 +101,16 @@ def test_zero_length_robots_round_trip_through_every_solver(tmp_path, capsys):
         assert main(["check", str(problem), str(out)]) == 0, capsys.readouterr().out
 
 
+@pytest.mark.filterwarnings("error")
+def test_zero_length_robots_are_drawn(tmp_path):
+    problem = write(tmp_path, "p.yaml", "operators: 1\nrobots: [{name: a, length: 0}, {name: b, length: 0}, {name: c, length: 0}]\n")
+    plan = tmp_path / "plan.json"
+    assert main(["solve", str(problem), "-o", str(plan), "-q"]) == 0
+    for name in ("plan.png", "plan.gif"):
+        assert main(["show", str(plan), "-o", str(tmp_path / name), "-q"]) == 0
+        assert (tmp_path / name).stat().st_size > 1000
+
+
 def test_start_equal_to_goal_on_a_safe_cell_round_trips(tmp_path, capsys):
     scenario = write(tmp_path, "s.yaml", "operators: 1\nworkspace: {width: 4, height: 3, dangerous: [[2, 0, 2, 2]]}\n"
                      "robots:\n  - {name: a, start: [0, 0], goal: [0, 0]}\n  - {name: b, start: [0, 1], goal: [3, 1]}\n")

@@ -15,7 +15,7 @@ def draw_lanes(ax: Axes, plan: Plan, *, title: str | None = None) -> None:
         for s, f in robot.critical:
             ax.plot([s, f], [i, i], "-", color=DANGER_COLOR, linewidth=9, solid_capstyle="butt", zorder=1)
         ax.plot(robot.length, i, "*", color=robot_color(i), markersize=10, markeredgecolor="black")
-    longest = max((r.length for r in plan.robots), default=1.0)
+    longest = max((r.length for r in plan.robots), default=1.0) or 1.0  # robots of length 0 only
     ax.set_xlim(-0.02 * longest, longest * 1.04)
     ax.set_ylim(len(plan.robots) - 0.5, -0.5)
     ax.set_yticks(range(len(plan.robots)), [r.name for r in plan.robots], fontsize=8)
