@@ -249,6 +249,19 @@ def test_reads_are_bounded(tmp_path):
     assert read_bytes(big, limit=100) == b"x" * 100
 
 
+def test_pipes_are_read_only_when_asked(tmp_path):
+    read_end, write_end = os.pipe()
+    os.write(write_end, b"s3cret\n")
+    os.close(write_end)
+    try:
+        path = f"/proc/self/fd/{read_end}"
+        with pytest.raises(InputError, match="is a named pipe"):
+            read_bytes(path)
+        assert read_bytes(path, "secret file", pipes=True) == b"s3cret\n"  # as from --secret-file <(...)
+    finally:
+        os.close(read_end)
+
+
 def test_show_draws_names_as_written(tmp_path, capsys):
     problem = write(tmp_path, "p.yaml", 'operators: 1\nrobots:\n  - {name: "$\\\\frac$", length: 10, critical: [[2, 4]]}\n'
                     '  - {name: "b$", length: 10, critical: [[2, 4]]}\n')

@@ -44,8 +44,11 @@ def _kind(mode: int) -> str:
     return "not a regular file"
 
 
-def read_bytes(path: str | os.PathLike[str], what: str = "file", *, limit: int = MAX_FILE_BYTES) -> bytes:
+def read_bytes(path: str | os.PathLike[str], what: str = "file", *, limit: int = MAX_FILE_BYTES, pipes: bool = False) -> bytes:
     """The bytes of a regular file of at most ``limit`` bytes.
+
+    With ``pipes``, a pipe is read too (waiting for its writer), for small inputs that people
+    pass by process substitution, such as a secret: ``--secret-file <(pass show robots)``.
 
     Raises
     ------
@@ -66,7 +69,9 @@ def read_bytes(path: str | os.PathLike[str], what: str = "file", *, limit: int =
         raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
     try:
         info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
+        if pipes and stat.S_ISFIFO(info.st_mode):
+            os.set_blocking(fd, True)
+        elif not stat.S_ISREG(info.st_mode):
             raise InputError(f"{path}: is {_kind(info.st_mode)}, not a {what}")
         if info.st_size > limit:
             raise InputError(f"{path}: {what} is {info.st_size:,} bytes; at most {limit:,} are read")
