@@ -153,6 +153,17 @@ def test_numbers_outside_the_supported_range_are_refused(tmp_path, capsys, case)
     assert "supported range" in line and not out.exists()
 
 
+def test_grid_speeds_keep_every_route_in_the_supported_range(tmp_path, capsys):
+    body = "operators: 1\nworkspace: {width: 6, height: 3, dangerous: [[2, 0, 3, 2]]}\nrobots:\n  - {name: a, start: [0, 0], goal: [5, 0], speed: %s}\n"
+    # The old code solved this and wrote a plan with stays of 5e-10 s that nothing could load.
+    assert main(["solve", str(write(tmp_path, "fast.yaml", body % "1.0e+9")), "-q"]) == 2
+    assert "robots[0] (a): speed: 1e+09 is outside the supported range on this 6 x 3 grid" in one_line_error(capsys)
+    scenario = write(tmp_path, "ok.yaml", body % "5.0e+5")
+    out = tmp_path / "plan.json"
+    assert main(["solve", str(scenario), "-o", str(out), "-q"]) == 0
+    assert main(["check", str(scenario), str(out)]) == 0
+
+
 @pytest.mark.parametrize("value", [str(10**41), "1.0e+20"])
 def test_huge_operator_counts_are_refused(tmp_path, capsys, value):
     problem = write(tmp_path, "p.yaml", f"operators: {value}\nrobots: [{{name: a, length: 10, critical: [[1, 2]]}}]\n")

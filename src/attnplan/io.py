@@ -27,9 +27,9 @@ from .workspace.movingai import MAX_CELLS, load_map
 PLAN_FORMAT = "attnplan.plan/1"
 
 # A stay must also be visible at the scale of the whole mission: at least this fraction of
-# the serial horizon (every robot driven alone, plus a switch per stay), which bounds every
-# solver's makespan. The checker resolves 1e-9 of the times it compares; 1e-8 leaves a
-# factor 10. (5000-long lanes with a 0.004 segment: 0.004 >= 1e-8 * 10000.)
+# a bound on every solver's makespan (the longest travel time plus all stays and switch
+# times in a row). The checker resolves 1e-9 of the times it compares; 1e-8 leaves a factor
+# 10. (5000-long lanes with a 0.004 segment: 0.004 >= 1e-8 * 5000.008.)
 MIN_STAY_FRACTION = 1e-8
 # More operators than stays change nothing; a million is far beyond any real mission and
 # keeps every per-operator structure small.
@@ -358,11 +358,23 @@ def _parse_request(fields: _Fields, raw: Any, where: str, grid: Grid | None) -> 
     robot = fields.mapping(raw, where, ROUTE_KEYS, {"name", "start", "goal"})
     if grid is None:
         raise fields.fail(where, "has 'start' and 'goal', which need a 'workspace'")
+    speed = fields.magnitude(robot.get("speed", 1.0), f"{where}: speed", zero=None)
+    # Every route of this grid must be in the supported range: its shortest stay (half a
+    # cell) at least MIN_MAGNITUDE, its longest route (every cell, diagonally) at most
+    # MAX_MAGNITUDE. Routes are found later, by several planners; this holds for them all.
+    fastest = 0.5 / MIN_MAGNITUDE
+    slowest = max(grid.width * grid.height - 1, 1) * math.sqrt(2.0) / MAX_MAGNITUDE
+    if not slowest <= speed <= fastest:
+        raise fields.fail(
+            f"{where}: speed", f"{_show(speed)} is outside the supported range on this {grid.width} x {grid.height} grid: "
+            f"{_show(slowest)} to {_show(fastest)} (half a cell must take at least {_show(MIN_MAGNITUDE)} s, "
+            f"a route through every cell at most {_show(MAX_MAGNITUDE)} s)"
+        )
     return RouteRequest(
         name=fields.string(robot["name"], f"{where}: name"),
         start=_parse_cell(fields, robot["start"], f"{where}: start", grid),
         goal=_parse_cell(fields, robot["goal"], f"{where}: goal", grid),
-        speed=fields.magnitude(robot.get("speed", 1.0), f"{where}: speed", zero=None),
+        speed=speed,
     )
 
 
@@ -395,7 +407,10 @@ def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> 
 def _visible_stays(fields: _Fields, problem: Problem) -> None:
     """Refuse a stay too short to be told apart from an instant at the mission's scale."""
     stays = sum(len(r.critical) for r in problem.robots)
-    horizon = math.fsum(r.length / r.speed for r in problem.robots) + problem.switch_time * stays
+    # Robots wait only while every operator is busy, so no plan of the solvers ends later
+    # than the longest travel time plus every stay and switch one after another.
+    horizon = max(r.length / r.speed for r in problem.robots)
+    horizon += math.fsum(r.critical_time for r in problem.robots) + problem.switch_time * stays
     shortest = MIN_STAY_FRACTION * horizon
     for i, robot in enumerate(problem.robots):
         for k, (s, f) in enumerate(robot.critical):
@@ -403,7 +418,8 @@ def _visible_stays(fields: _Fields, problem: Problem) -> None:
                 raise fields.fail(
                     f"robots[{i}] ({robot.name}): critical[{k}]",
                     f"a stay of {_show((f - s) / robot.speed)} s is outside the supported range: stays must last at least "
-                    f"{_show(shortest)} s, {_show(MIN_STAY_FRACTION)} of the mission's serial time ({_show(horizon)} s)",
+                    f"{_show(shortest)} s, {_show(MIN_STAY_FRACTION)} of the mission's time bound ({_show(horizon)} s: "
+                    "the longest travel time plus every stay and switch time)",
                 )
 
 

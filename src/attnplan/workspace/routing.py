@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ..errors import InfeasibleError, InputError
-from ..model import MAX_MAGNITUDE, Problem, Robot, RouteRequest, Scenario
+from ..errors import InfeasibleError
+from ..model import Problem, Robot, RouteRequest, Scenario
 from .astar import shortest_path
 from .critical import critical_segments
 
@@ -23,12 +23,6 @@ def route(scenario: Scenario, request: RouteRequest) -> Robot:
             "(blocked cells cut them apart)"
         )
     length, critical = critical_segments(scenario.grid, path)
-    if length / request.speed > MAX_MAGNITUDE:
-        # io.py checks the numbers of fixed trajectories; a route's length is known only here.
-        raise InputError(
-            f"robot {request.name}: its route of length {length:g} takes {length / request.speed:g} s at speed "
-            f"{request.speed:g}, beyond the supported {MAX_MAGNITUDE:g} s"
-        )
     return Robot(request.name, length, request.speed, critical, tuple(path))
 
 
