@@ -181,6 +181,14 @@ def test_whole_numbers_of_hundreds_of_digits_are_refused(tmp_path, capsys, suffi
     assert f"{problem}: " in line and expected in line, line
 
 
+def test_a_tree_with_a_huge_number_is_refused(tmp_path, capsys):
+    from attnplan.io import load_tree
+
+    tree = write(tmp_path, "tree.json", '{"format": "attnplan.tree/1", "robots": ["a"], "nodes": [[1%s]], "parents": [-1]}' % ("0" * 400))
+    with pytest.raises(InputError, match="nodes: must be lists of 1 numbers"):
+        load_tree(tree)
+
+
 def test_exponents_without_a_dot_or_sign_are_numbers(tmp_path):
     problem = load_problem(write(tmp_path, "p.yaml", "operators: 1\nrobots: [{name: a, length: 1e3, critical: [[2.5e2, 5E2]]}]\n"))
     assert problem.robots[0].length == 1000.0 and problem.robots[0].critical == ((250.0, 500.0),)

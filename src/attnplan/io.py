@@ -640,7 +640,7 @@ def load_tree(path: str | os.PathLike[str]) -> SavedTree:
         parents = np.array(fields.sequence(top["parents"], "parents"), dtype=int).reshape(-1)
         raw_path = top.get("path")
         tree_path = None if raw_path is None else np.array(raw_path, dtype=float).reshape(-1, len(robots))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise fields.fail("nodes", f"must be lists of {len(robots)} numbers, with one integer parent per node") from None
     if len(parents) != len(nodes) or (len(parents) and (parents.min() < -1 or parents.max() >= len(nodes))):
         raise fields.fail("parents", f"must hold one index in -1..{len(nodes) - 1} per node")
