@@ -414,11 +414,20 @@ def test_a_really_full_disk(tmp_path):
 # -- 7. house-keeping: imports and exit codes -------------------------------------------------
 
 
-def test_the_cli_imports_no_solver_and_no_plotting():
-    code = "import sys, attnplan.cli; print(sorted({m.split('.')[0] for m in sys.modules} & {'ortools', 'numba', 'matplotlib', 'plotly'}))"
+def test_the_cli_and_check_import_no_solver_and_no_plotting(tmp_path):
+    plan = tmp_path / "plan.json"
+    assert main(["solve", str(FIGURE4), "-o", str(plan), "-q"]) == 0
+    heavy = "{'ortools', 'numba', 'matplotlib', 'plotly'}"
+    code = (
+        "import sys, attnplan.cli\n"
+        f"print(sorted({{m.split('.')[0] for m in sys.modules}} & {heavy}))\n"
+        f"attnplan.cli.main(['check', {str(FIGURE4)!r}, {str(plan)!r}])\n"
+        f"print(sorted({{m.split('.')[0] for m in sys.modules}} & {heavy}))\n"
+    )
     env = dict(os.environ, PYTHONPATH=str(SRC))
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
-    assert result.stdout.strip() == "[]"
+    lines = result.stdout.strip().splitlines()
+    assert lines[0] == "[]" and "valid plan" in lines[1] and lines[2] == "[]", result.stdout
 
 
 def test_cli_names_match_the_registries():
