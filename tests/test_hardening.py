@@ -321,6 +321,11 @@ def test_output_refuses_a_fifo_without_opening_it(tmp_path, capsys):
     assert main(["solve", str(FIGURE4), "-o", str(fifo), "-q"]) == 2
     assert "is a named pipe (FIFO); refusing to replace it" in one_line_error(capsys)
     assert stat.S_ISFIFO(os.lstat(fifo).st_mode) and leftovers(tmp_path) == []
+    link = tmp_path / "link.json"  # a link is followed, and what it names is judged
+    link.symlink_to(fifo)
+    assert main(["solve", str(FIGURE4), "-o", str(link), "-q"]) == 2
+    assert f"{link}: is a named pipe (FIFO)" in one_line_error(capsys)
+    assert link.is_symlink() and stat.S_ISFIFO(os.lstat(fifo).st_mode)
 
 
 def test_output_refuses_a_device_node(tmp_path, capsys):
