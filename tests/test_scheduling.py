@@ -126,7 +126,10 @@ def test_greedy_handles_100000_robots():
     p = Problem(2000, robots)
     plan = solve(p, "greedy", passes=1)
     assert plan.makespan >= plan.lower_bound > 0
-    assert len(plan.attention) == sum(len(r.critical) for r in robots)
+    assert plan.makespan >= 56.0  # the longest robot, 50 + 6, at speed 1
+    assert len(plan.attention) == 2 * 75_000  # every robot but each fourth has two segments
+    # Each stay is supervised exactly as long as its segment takes: 4 s, then 1 + i % 3 s.
+    assert sum(a.end - a.start for a in plan.attention) == pytest.approx(sum(4 + 1 + i % 3 for i in range(100_000) if i % 4))
 
 
 def test_bound_rounds_up_to_the_time_quantum():
@@ -149,3 +152,15 @@ def test_justify_never_worsens_a_dispatch():
         operators = [o for row in better.operators for o in row]
         plan = plan_from_starts(p, better.starts, operator_of_stay=operators, lower_bound=0.0, status="feasible", solver="test")
         assert_valid(p, plan)
+
+
+def test_exact_survives_a_warm_start_that_meets_the_bound():
+    """CP-SAT 9.15's presolve raised IndexError on a model whose makespan domain is fixed
+    (the greedy warm start already meets the bound); the solver now skips CP-SAT then."""
+    # Four robots, each critical on [0, 1] and [2, 3] of a 4-long lane, one operator: the
+    # eight 1 s stays run back to back (robot i's second stay fits 1 s after its first) and
+    # the last robot drives 1 s more: 9, which is also the load bound 8 + 1.
+    p = problem(1, *[(4, [(0, 1), (2, 3)])] * 4)
+    plan = solve_exact(p, time_limit=5)
+    assert_valid(p, plan)
+    assert plan.makespan == pytest.approx(9.0) and plan.status == "optimal"

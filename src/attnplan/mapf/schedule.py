@@ -1,0 +1,318 @@
+"""Timing a temporal plan graph with operator attention: at most p robots inside critical
+segments at once, every precedence of the graph kept (so the plan stays collision-free).
+
+Two ways. :func:`order_operators` takes a discrete solution in which at most p robots need
+an operator at any step (``fixed.plan_fixed_routes`` with operators makes one): colouring
+those stretches of steps names the operators, and "operator k watches A, then B" becomes
+one more precedence per pair. All precedences then point forward in steps, so the graph
+stays acyclic and its earliest timing is valid under any delays: nothing to repair.
+:func:`schedule_graph` takes any discrete solution and repairs instead, as follows.
+
+The schedule is a system of difference constraints on move departures: a robot's moves in
+order, the graph's precedences, and precedences added between stays ("robot B enters its
+segment only after robot A has left its own, plus the switch time"). Its earliest solution is
+a longest path. Repair adds one stay precedence at a time, at the earliest instant where more
+than p stays overlap, delaying the stay that starts last there behind the one that ends first
+(never one that would close a cycle), until no instant is over capacity. Robots may wait
+inside a segment when the graph makes them (another robot ahead); the stay then lasts longer
+and its operator stays with it. This is a heuristic: its makespan is judged against the
+route-independent bound.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from ..errors import NoPlanFoundError
+from ..workspace.grid import step_length
+from .tpg import TemporalPlanGraph
+
+
+@dataclass(frozen=True)
+class Stay:
+    """Robot ``robot`` is inside segment ``segment``: it enters during move ``enter_move``
+    (``enter_offset`` seconds after that move starts) and leaves during ``leave_move``."""
+
+    robot: int
+    segment: int
+    enter_move: int
+    enter_offset: float
+    leave_move: int
+    leave_offset: float
+
+
+@dataclass(frozen=True)
+class TimedGraph:
+    """Departures of every move, the stays' times, and how many stay precedences were added;
+    ``operators`` names each stay's operator when the order fixed them (else empty)."""
+
+    departures: tuple[tuple[float, ...], ...]
+    stays: tuple[tuple[int, float, float], ...]  # (robot, enter, leave)
+    added: int
+    operators: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class OperatorRun:
+    """Consecutive steps of a discrete solution in which robot ``robot`` needs an operator:
+    steps ``first``..``last``, route moves ``enter_move``..``leave_move``, and who watches."""
+
+    robot: int
+    first: int
+    last: int
+    enter_move: int
+    leave_move: int
+    operator: int
+
+
+def operator_runs(graph: TemporalPlanGraph, danger: Sequence[Sequence[bool]], operators: int) -> list[OperatorRun]:
+    """The stretches of steps in which each robot needs an operator, with operators named by
+    colouring (a stretch ending at step t frees its operator for one starting at t + 1).
+
+    Raises
+    ------
+    ValueError
+        When more than ``operators`` robots need one at some step (the discrete solution
+        was not planned with the operators in mind).
+    """
+    from .fixed import needs_operator
+
+    stretches = []
+    for r, (route, steps) in enumerate(zip(graph.routes, graph.steps)):
+        moving = dict(zip(steps, range(len(steps))))  # step -> move index
+        last_step = steps[-1] if steps else -1
+        k, run = 0, None
+        for t in range(last_step + 1):
+            move = moving.get(t)
+            nxt = k + 1 if move is not None else k
+            if needs_operator(danger[r], k, nxt):
+                if run is None:
+                    run = [t, t, move, move]
+                run[1] = t
+                if move is not None:
+                    run[2] = move if run[2] is None else run[2]
+                    run[3] = move
+            elif run is not None:
+                stretches.append((r, *run))
+                run = None
+            k = nxt
+        if run is not None:
+            stretches.append((r, *run))
+    stretches.sort(key=lambda s: (s[1], s[2]))
+    busy: list[tuple[int, int]] = []  # (last step, operator)
+    free = list(range(operators - 1, -1, -1))
+    out = []
+    for r, first, last, enter, leave in stretches:
+        busy.sort()
+        while busy and busy[0][0] < first:
+            free.append(busy.pop(0)[1])
+        if not free:
+            raise ValueError(f"more than {operators} robots need an operator at step {first}")
+        operator = free.pop()
+        busy.append((last, operator))
+        out.append(OperatorRun(r, first, last, enter, leave, operator))
+    return out
+
+
+def order_operators(
+    graph: TemporalPlanGraph,
+    speeds: Sequence[float],
+    critical: Sequence[Sequence[tuple[float, float]]],
+    danger: Sequence[Sequence[bool]],
+    operators: int,
+    *,
+    switch_time: float = 0.0,
+) -> TimedGraph:
+    """Earliest departures of the graph plus the operators' order taken from its steps.
+
+    Raises
+    ------
+    ValueError
+        When the discrete solution has more than ``operators`` robots needing one at a step.
+    """
+    runs = operator_runs(graph, danger, operators)
+    index, duration, edges = _constraint_graph(graph, speeds)
+    added = 0
+    for operator in range(operators):
+        mine = [run for run in runs if run.operator == operator]
+        for a, b in zip(mine, mine[1:]):
+            source = index[a.robot][a.leave_move]
+            lag = duration[source] + (switch_time if a.robot != b.robot else 0.0)
+            edges[source].append((index[b.robot][b.enter_move], lag))
+            added += 1
+    departure = _longest_paths(edges, len(duration))
+    stays, names = [], []
+    for s in graph_stays(graph, speeds, critical):
+        run = next(u for u in runs if u.robot == s.robot and u.enter_move <= s.enter_move and s.leave_move <= u.leave_move)
+        stays.append((s.robot, departure[index[s.robot][s.enter_move]] + s.enter_offset, departure[index[s.robot][s.leave_move]] + s.leave_offset))
+        names.append(run.operator)
+    departures = tuple(tuple(departure[k] for k in moves) for moves in index)
+    return TimedGraph(departures, tuple(stays), added, tuple(names))
+
+
+def _constraint_graph(graph: TemporalPlanGraph, speeds: Sequence[float]):
+    """Move indices, durations, and the edges "dep[to] >= dep[from] + lag" of a robot's own
+    moves in order and of the graph's precedences."""
+    index, duration = [], []
+    for r, route in enumerate(graph.routes):
+        index.append(list(range(len(duration), len(duration) + len(route) - 1)))
+        duration.extend(step_length(a, b) / speeds[r] for a, b in zip(route, route[1:]))
+    edges: list[list[tuple[int, float]]] = [[] for _ in range(len(duration))]
+    for moves in index:
+        for a, b in zip(moves, moves[1:]):
+            edges[a].append((b, duration[a]))
+    for p in graph.precedences:
+        a = index[p.before][p.before_move]
+        edges[a].append((index[p.after][p.after_move], duration[a]))
+    return index, duration, edges
+
+
+def graph_stays(graph: TemporalPlanGraph, speeds: Sequence[float], critical: Sequence[Sequence[tuple[float, float]]]) -> list[Stay]:
+    """Where each critical segment of each route begins and ends, in moves."""
+    out = []
+    for r, route in enumerate(graph.routes):
+        at = [0.0]
+        for a, b in zip(route, route[1:]):
+            at.append(at[-1] + step_length(a, b))
+        for j, (s, f) in enumerate(critical[r]):
+            if len(route) < 2:
+                continue  # a robot at its goal from t = 0 is never strictly inside
+            enter = max(k for k in range(len(route) - 1) if at[k] <= s) if s > 0 else 0
+            leave = min(k for k in range(len(route) - 1) if at[k + 1] >= f)
+            out.append(Stay(r, j, enter, (s - at[enter]) / speeds[r], leave, (f - at[leave]) / speeds[r]))
+    return out
+
+
+def schedule_graph(
+    graph: TemporalPlanGraph,
+    speeds: Sequence[float],
+    critical: Sequence[Sequence[tuple[float, float]]],
+    operators: int,
+    *,
+    switch_time: float = 0.0,
+    time_limit: float = 30.0,
+    names: Sequence[str] | None = None,
+) -> TimedGraph:
+    """Departures that keep the graph's precedences and at most ``operators`` stays at once.
+
+    With a switch time every stay reserves its operator for ``switch_time`` after it ends,
+    which is conservative for consecutive stays of one robot.
+
+    Raises
+    ------
+    NoPlanFoundError
+        When repair does not finish within ``time_limit``.
+    """
+    deadline = time.monotonic() + time_limit
+    index, duration, edges = _constraint_graph(graph, speeds)
+    n = len(duration)
+    stays = graph_stays(graph, speeds, critical)
+    if operators <= 0 and stays:
+        raise NoPlanFoundError("robots must cross critical segments but there are no operators")
+    added = 0
+    while True:
+        departure = _longest_paths(edges, n)
+        timed = [
+            (s, departure[index[s.robot][s.enter_move]] + s.enter_offset, departure[index[s.robot][s.leave_move]] + s.leave_offset)
+            for s in stays
+        ]
+        crowd = _first_overload(timed, operators, switch_time)
+        if crowd is None:
+            break
+        if time.monotonic() > deadline:
+            raise NoPlanFoundError(f"operator conflicts not resolved within {time_limit:g} s ({added} stays ordered)")
+        # Delay the stay that starts last behind the one that ends first, unless that would
+        # close a cycle (the first one's exit waits for the other's entry); then try others.
+        by_start = sorted(crowd, key=lambda k: -timed[k][1])
+        by_end = sorted(crowd, key=lambda k: timed[k][2])
+        for late in by_start:
+            stay_late = timed[late][0]
+            target = index[stay_late.robot][stay_late.enter_move]
+            chosen = None
+            for early in by_end:
+                if early == late:
+                    continue
+                stay_early = timed[early][0]
+                source = index[stay_early.robot][stay_early.leave_move]
+                if not _reaches(edges, target, source):
+                    chosen = (source, stay_early.leave_offset + switch_time - stay_late.enter_offset)
+                    break
+            if chosen is not None:
+                edges[chosen[0]].append((target, chosen[1]))
+                added += 1
+                break
+        else:
+            robots = sorted({timed[k][0].robot for k in crowd})
+            named = ", ".join(names[r] if names else str(r) for r in robots)
+            raise NoPlanFoundError(
+                f"no plan found: robots {named} wait for each other and for the {operators} operator(s) "
+                "(each would have to enter its critical segment before another leaves its own); re-route them"
+            )
+    departures = tuple(tuple(departure[k] for k in moves) for moves in index)
+    return TimedGraph(departures, tuple((s.robot, a, b) for s, a, b in timed), added)
+
+
+def _longest_paths(edges: list[list[tuple[int, float]]], n: int) -> list[float]:
+    """Earliest departures: longest paths from time 0 in the (acyclic) constraint graph."""
+    indegree = [0] * n
+    for out in edges:
+        for b, _ in out:
+            indegree[b] += 1
+    ready = [k for k in range(n) if indegree[k] == 0]
+    value = [0.0] * n
+    seen = 0
+    while ready:
+        a = ready.pop()
+        seen += 1
+        base = value[a]
+        for b, lag in edges[a]:
+            if base + lag > value[b]:
+                value[b] = base + lag
+            indegree[b] -= 1
+            if indegree[b] == 0:
+                ready.append(b)
+    if seen < n:  # pragma: no cover - every added edge is checked against cycles first
+        raise NoPlanFoundError("the constraint graph has a cycle")
+    return value
+
+
+def _reaches(edges: list[list[tuple[int, float]]], start: int, goal: int) -> bool:
+    """Whether ``goal``'s departure depends on ``start``'s (a path start -> goal)."""
+    if start == goal:
+        return True
+    seen, stack = {start}, [start]
+    while stack:
+        a = stack.pop()
+        for b, _ in edges[a]:
+            if b == goal:
+                return True
+            if b not in seen:
+                seen.add(b)
+                stack.append(b)
+    return False
+
+
+def _first_overload(timed, operators: int, switch_time: float) -> list[int] | None:
+    """The stays active at the earliest instant where more than ``operators`` overlap (each
+    stay holding its operator ``switch_time`` past its end), or None."""
+    events = []
+    for k, (_, enter, leave) in enumerate(timed):
+        # Shrunk a little, so that a hand-over computed along two different sums of the
+        # same durations (equal up to rounding) is not taken for an overlap.
+        slack = 1e-9 * max(1.0, abs(leave))
+        enter, end = enter + slack, leave + switch_time - slack
+        if end > enter:
+            events.append((enter, 1, k))
+            events.append((end, -1, k))
+    events.sort(key=lambda e: (e[0], e[1]))
+    active: set[int] = set()
+    for t, delta, k in events:
+        if delta < 0:
+            active.discard(k)
+            continue
+        active.add(k)
+        if len(active) > operators:
+            return sorted(active)
+    return None
