@@ -459,3 +459,59 @@ def test_an_unexpected_error_is_one_line_with_exit_4(tmp_path, capsys, monkeypat
     monkeypatch.delenv("ATTNPLAN_DEBUG", raising=False)
     assert main(["check", str(FIGURE4), str(FIGURE4)]) == 4
     assert "internal error: TypeError: something nobody expected; please report this bug" in one_line_error(capsys)
+
+
+# -- every malformed file is an InputError ----------------------------------------------------
+
+_ODD_VALUES = [None, True, -1, 0, 1, 2**70, 10**400, 1.5, -0.0, 1e300, "x", "", "a\nb", [], {}, [1], [1, 2], [[1, 2]],
+               {"a": 1}, [[0, 0]], [1, 2, 3], "r1"]
+
+
+def _mutated(data, rng):
+    """``data`` with one to three values replaced by odd ones, or removed."""
+    import copy
+
+    data = copy.deepcopy(data)
+    for _ in range(rng.randint(1, 3)):
+        container, key = None, None
+        node = data
+        while isinstance(node, (dict, list)) and node and (container is None or rng.random() < 0.7):
+            container = node
+            key = rng.choice(list(node)) if isinstance(node, dict) else rng.randrange(len(node))
+            node = node[key]
+        if container is None:
+            continue
+        if rng.random() < 0.8:
+            container[key] = copy.deepcopy(rng.choice(_ODD_VALUES))
+        else:
+            del container[key]
+    return data
+
+
+def test_mutated_problems_and_plans_give_one_line_input_errors(tmp_path):
+    import random
+
+    from attnplan.check import check_plan
+    from attnplan.io import plan_from_data, plan_to_data, problem_from_data
+
+    problem = load_problem(FIGURE4)
+    plan_file = tmp_path / "plan.json"
+    assert main(["solve", str(FIGURE4), "-o", str(plan_file), "-q"]) == 0
+    plan = json.loads(plan_file.read_text())
+    problems = [
+        {"operators": 1, "switch_time": 0.5, "robots": [{"name": "r1", "length": 60, "speed": 1, "critical": [[10, 15], [40, 48]]}]},
+        {"operators": 1, "workspace": {"width": 8, "height": 4, "obstacles": [[3, 0, 3, 2]], "dangerous": [[5, 0, 6, 3]]},
+         "robots": [{"name": "a", "start": [0, 0], "goal": [7, 3]}, {"name": "b", "length": 10, "critical": [[1, 2]]}]},
+    ]
+    rng = random.Random(11)
+    for _ in range(1500):
+        kind = rng.randrange(3)
+        data = _mutated(plan if kind == 0 else problems[kind - 1], rng)
+        try:
+            if kind == 0:
+                check_plan(problem, plan_from_data(data, "plan.json"))  # the checker must cope with any loaded plan
+            else:
+                problem_from_data(data, "p.yaml")
+        except InputError as exc:
+            assert "\n" not in str(exc) and str(exc).startswith(("plan.json", "p.yaml")), str(exc)
+    assert plan_to_data(load_plan(plan_file))["makespan"] == 69.0
