@@ -353,6 +353,12 @@ def test_output_refuses_read_only_files_and_folders(tmp_path, capsys):
     assert leftovers(tmp_path) == []
 
 
+def test_plan_and_tree_cannot_share_a_file(tmp_path, capsys):
+    out = tmp_path / "out.json"
+    assert main(["solve", str(FIGURE4), "--solver", "rrt", "--samples", "200", "-o", str(out), "--save-tree", str(out), "-q"]) == 2
+    assert "is also the plan file (-o)" in one_line_error(capsys) and not out.exists()
+
+
 def test_output_keeps_the_mode_of_a_replaced_file(tmp_path):
     secret = tmp_path / "plan.json"
     secret.write_text("old")

@@ -123,6 +123,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     for target in (args.output, args.save_tree):
         if target is not None and _same_file(Path(args.problem), Path(target)):
             raise InputError(f"{target}: is the problem file itself; refusing to overwrite it")
+    if args.output is not None and args.save_tree is not None and _same_file(Path(args.output), Path(args.save_tree)):
+        raise InputError(f"{args.save_tree}: is also the plan file (-o); the tree would replace the plan")
     options: dict = {"time_limit": args.time_limit, "seed": args.seed}
     for name, solvers in SOLVER_OPTIONS.items():
         value = getattr(args, name)
