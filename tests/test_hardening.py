@@ -457,6 +457,18 @@ def test_readme_lists_every_exit_code():
     assert used <= set(EXIT_CODES)
 
 
+def test_a_reader_that_stops_early_is_no_error(tmp_path):
+    many = write(tmp_path, "many.yaml", "operators: 1\nrobots:\n" + "".join(f"  - {{name: r{i}, length: 10}}\n" for i in range(5000)))
+    env = dict(os.environ, PYTHONPATH=str(SRC))
+    # `attnplan solve ... --table | head -1`: the table (300 kB) outgrows the pipe, the reader is gone.
+    with subprocess.Popen([sys.executable, "-m", "attnplan", "solve", str(many), "--solver", "greedy", "--table"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env) as process:
+        assert process.stdout.readline().startswith(b"robot")
+        process.stdout.close()
+        assert process.wait(timeout=120) == 0
+        assert process.stderr.read() == b""
+
+
 def test_an_unexpected_error_is_one_line_with_exit_4(tmp_path, capsys, monkeypatch):
     def broken(path):
         raise TypeError("something nobody expected")

@@ -732,6 +732,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("attnplan: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        # The reader of our output stopped (`attnplan solve ... | head`): files are already
+        # written, so this is no failure; point stdout at /dev/null so the exit stays quiet.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
     except RecursionError:
         # Input nesting is bounded when files are read (io.MAX_DEPTH); this is the last line
         # of defence, and it must not exit 1, which means "invalid plan" for check.
