@@ -113,7 +113,7 @@ def writable_target(path: str | os.PathLike[str]) -> tuple[Path, os.stat_result 
     # os.access is True for root whatever the mode, so a file without any write bit counts
     # as read-only too: replacing it would defeat what its owner asked for.
     if not os.access(target, os.W_OK) or not info.st_mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH):
-        raise InputError(f"{path}: is read-only; refusing to replace it")
+        raise InputError(f"{path}: is read-only; refusing to replace it (make it writable, or remove it, first)")
     return target, info
 
 
