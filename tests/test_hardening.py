@@ -312,6 +312,17 @@ def test_show_refuses_malformed_stats_items(tmp_path, capsys, stats, field):
     assert not figure.exists()
 
 
+def test_plan_cells_and_operators_beyond_any_grid_are_refused(tmp_path, capsys):
+    scenario = write(tmp_path, "s.yaml", "operators: 1\nworkspace: {width: 3, height: 1}\nrobots: [{name: a, start: [0, 0], goal: [2, 0]}]\n")
+    plan = tmp_path / "plan.json"
+    assert main(["solve", str(scenario), "-o", str(plan), "-q"]) == 0
+    data = json.loads(plan.read_text())
+    data["robots"][0]["path"][0] = [10**400, 0]  # the old code drew this: OverflowError
+    plan.write_text(json.dumps(data))
+    assert main(["show", str(plan), "-o", str(tmp_path / "plan.png")]) == 2
+    assert "robots[0] (a): path[0]: must be at most 67,108,864" in one_line_error(capsys)
+
+
 # -- 4. output files --------------------------------------------------------------------------
 
 

@@ -503,7 +503,8 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
             for k, cell in enumerate(fields.sequence(raw["path"], f"{where}: path")):
                 if not isinstance(cell, list) or len(cell) != 2:
                     raise fields.fail(f"{where}: path[{k}]", f"must be a cell [x, y], not {kind_of(cell)}")
-                cells.append(tuple(fields.integer(v, f"{where}: path[{k}]", minimum=0) for v in cell))
+                # No grid is wider or taller than MAX_CELLS: larger numbers cannot be cells.
+                cells.append(tuple(fields.integer(v, f"{where}: path[{k}]", minimum=0, maximum=MAX_CELLS) for v in cell))
             robot = Robot(robot.name, robot.length, robot.speed, robot.critical, tuple(cells))
         robots.append(robot)
         if "policy" not in raw:
@@ -516,7 +517,7 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
         entry = fields.mapping(raw, where, ATTENTION_KEYS, ATTENTION_KEYS)
         attention.append(
             Attention(
-                operator=fields.integer(entry["operator"], f"{where}: operator", minimum=0),
+                operator=fields.integer(entry["operator"], f"{where}: operator", minimum=0, maximum=MAX_OPERATORS),
                 robot=fields.string(entry["robot"], f"{where}: robot"),
                 start=fields.plan_number(entry["start"], f"{where}: start"),
                 end=fields.plan_number(entry["end"], f"{where}: end"),
