@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 
@@ -282,9 +283,12 @@ def test_a_robot_stuck_without_reports_triggers_a_replan(controllers):
     assert all(h.time < run.execution.finished["b"] for h in history) and run.execution.replans <= 4
 
 
+_report_seq = itertools.count(1)  # reports must be fresh: every one a new seq
+
+
 def _state(controller: Controller, name: str, waypoint: int, *, sensor: str = "intersection") -> dict:
     pending = controller.tracks[name].pending
-    return {"type": "state", "seq": 1, "robot": name, "ack": None if pending is None else pending["seq"], "waypoint": waypoint,
+    return {"type": "state", "seq": next(_report_seq), "robot": name, "ack": None if pending is None else pending["seq"], "waypoint": waypoint,
             "heading": 0, "sensor": sensor, "busy": False}
 
 
@@ -479,3 +483,15 @@ def test_cli_simulate_bad_input_is_one_line(tmp_path, plan_file, capsys):
     with pytest.raises(SystemExit):  # every message lost: nothing could ever run
         main(["simulate", str(plan_file), "--message-loss", "1"])
     assert "must be in [0, 1)" in capsys.readouterr().err
+
+
+def test_simulate_refuses_a_lane_too_long_to_execute_in_one_line(tmp_path, capsys):
+    plan = solve(problem(1, (1e9, [(5, 10)]), (20, [(5, 10)])), "greedy")
+    path = tmp_path / "long.plan.json"
+    write_plan(plan, path)
+    assert main(["simulate", str(path), "--runs", "1"]) == 2  # before: MemoryError building 1e9 waypoints
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert "robot r1: a lane of length 1e+09 is too long to execute" in err and "at most 100,000" in err
+    # At the limit it still runs.
+    assert route_for(Robot("r", 100_000.0, 1.0, ((5.0, 10.0),))).last == 100_000
