@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import bisect
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -21,6 +22,11 @@ PLAN_STATUSES: tuple[str, ...] = ("optimal", "feasible")
 # solved and checked.
 MIN_MAGNITUDE = 1e-6
 MAX_MAGNITUDE = 1e9
+
+# Robots sharing a map are discs of this radius (in cells) unless the workspace says other:
+# the continuous-time MAPF convention, at which a robot moving diagonally past one standing
+# in the neighbouring cell just touches it (allowed).
+DEFAULT_ROBOT_RADIUS = math.sqrt(2.0) / 4
 
 
 def merge_segments(segments: Sequence[Sequence[float]]) -> tuple[Segment, ...]:
@@ -155,6 +161,7 @@ class Plan:
     status: PlanStatus
     solver: str
     stats: Mapping[str, Any] = field(default_factory=dict)
+    robot_radius: float | None = None  # robots are discs kept apart (None: they have no body)
 
     @property
     def gap(self) -> float:
