@@ -312,6 +312,23 @@ def test_show_refuses_malformed_stats_items(tmp_path, capsys, stats, field):
     assert not figure.exists()
 
 
+def test_the_robot_radius_of_a_plan_round_trips(tmp_path, capsys):
+    import dataclasses
+
+    from attnplan.io import write_plan
+
+    plan_file = tmp_path / "plan.json"
+    assert main(["solve", str(FIGURE4), "-o", str(plan_file), "-q"]) == 0
+    assert "robot_radius" not in json.loads(plan_file.read_text())  # plans without bodies unchanged
+    write_plan(dataclasses.replace(load_plan(plan_file), robot_radius=0.35), plan_file)
+    assert load_plan(plan_file).robot_radius == 0.35
+    data = json.loads(plan_file.read_text())
+    data["robot_radius"] = -1
+    plan_file.write_text(json.dumps(data))
+    assert main(["check", str(FIGURE4), str(plan_file)]) == 2
+    assert "robot_radius: must be > 0, not -1" in one_line_error(capsys)
+
+
 def test_plan_cells_and_operators_beyond_any_grid_are_refused(tmp_path, capsys):
     scenario = write(tmp_path, "s.yaml", "operators: 1\nworkspace: {width: 3, height: 1}\nrobots: [{name: a, start: [0, 0], goal: [2, 0]}]\n")
     plan = tmp_path / "plan.json"

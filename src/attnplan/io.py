@@ -45,7 +45,7 @@ ROUTE_KEYS = {"name", "start", "goal", "speed"}
 WORKSPACE_KEYS = {"width", "height", "connectivity", "obstacles", "dangerous", "map"}
 PLAN_KEYS = {
     "format", "operators", "switch_time", "makespan", "lower_bound", "status", "solver",
-    "stats", "robots", "attention",
+    "stats", "robots", "attention", "robot_radius",
 }
 PLAN_ROBOT_KEYS = ROBOT_KEYS | {"policy", "path"}
 ATTENTION_KEYS = {"operator", "robot", "start", "end"}
@@ -463,7 +463,7 @@ def plan_to_data(plan: Plan) -> dict[str, Any]:
         entry = _robot_to_data(robot)
         entry["policy"] = [[t, x] for t, x in policy.breakpoints]
         robots.append(entry)
-    return {
+    data = {
         "format": PLAN_FORMAT,
         "operators": plan.operators,
         "switch_time": plan.switch_time,
@@ -477,6 +477,9 @@ def plan_to_data(plan: Plan) -> dict[str, Any]:
             {"operator": a.operator, "robot": a.robot, "start": a.start, "end": a.end} for a in plan.attention
         ],
     }
+    if plan.robot_radius is not None:  # robots sharing a map are discs (written only then)
+        data["robot_radius"] = plan.robot_radius
+    return data
 
 
 def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
@@ -485,7 +488,7 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
     Only the file's form is checked here; whether the plan is valid is ``check.py``'s job.
     """
     fields = _Fields(Path(path))
-    top = fields.mapping(data, "", PLAN_KEYS, PLAN_KEYS - {"stats", "switch_time"})
+    top = fields.mapping(data, "", PLAN_KEYS, PLAN_KEYS - {"stats", "switch_time", "robot_radius"})
     if top["format"] != PLAN_FORMAT:
         raise fields.fail("format", f"must be {PLAN_FORMAT!r}, not {kind_of(top['format'])}")
     operators = fields.integer(top["operators"], "operators", minimum=0, maximum=MAX_OPERATORS)
@@ -534,6 +537,7 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
         status=status,
         solver=fields.string(top["solver"], "solver"),
         stats=dict(stats),
+        robot_radius=fields.magnitude(top["robot_radius"], "robot_radius", zero=None) if "robot_radius" in top else None,
     )
 
 
