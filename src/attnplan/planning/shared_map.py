@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from dataclasses import replace
 
 from ..check import check_collisions, check_plan
-from ..errors import InfeasibleError, InputError, PlanCheckError
+from ..errors import InfeasibleError, InputError, NoPlanFoundError, PlanCheckError
 from ..mapf.fixed import plan_fixed_routes
 from ..mapf.schedule import order_operators, schedule_graph
 from ..mapf.tpg import policy_breakpoints, temporal_plan_graph
@@ -97,13 +97,15 @@ def shortest_time(scenario: Scenario, request: RouteRequest) -> float:
 def plan_shared_map(
     scenario: Scenario,
     *,
+    routes: Sequence[Sequence[Cell]] | None = None,
     discrete: Sequence[Sequence[Cell]] | None = None,
     radius: float = DEFAULT_RADIUS,
     time_limit: float = 30.0,
 ) -> Plan:
     """A checked, collision-free, attended plan for robots sharing a map.
 
-    Without ``discrete`` the robots keep their shortest routes. With a discrete solution
+    With ``routes`` (one per robot, e.g. from a re-planning mode) the robots keep them;
+    with neither routes nor a discrete solution, their shortest routes. With a discrete solution
     (synchronous paths, e.g. from a MAPF solver, in the order of ``scenario.robots``): its
     own steps give the operators' order when they never need more than p at once; else
     its routes are re-timed with the operators in mind; if even that fails, the graph is
@@ -125,7 +127,7 @@ def plan_shared_map(
         raise InputError("robots with a fixed trajectory cannot share a map with collision avoidance yet; give them start and goal")
     names, speeds = [r.name for r in requests], [r.speed for r in requests]
     if discrete is None:
-        routes = [route(scenario, r).path for r in requests]
+        routes = [route(scenario, r).path for r in requests] if routes is None else [[tuple(c) for c in r] for r in routes]
     else:
         routes = [[tuple(c) for k, c in enumerate(p) if k == 0 or tuple(c) != tuple(p[k - 1])] for p in discrete]
     danger = [[bool(scenario.grid.is_dangerous(c)) for c in cells] for cells in routes]
@@ -152,3 +154,71 @@ def plan_shared_map(
         listing = "; ".join(str(v) for v in violations[:5])
         raise PlanCheckError(f"internal error: a shared-map plan fails the checker ({listing}); please report this bug")
     return plan
+
+
+def replan_with_bodies(
+    scenario: Scenario,
+    mode: str = "joint",
+    *,
+    radius: float = DEFAULT_RADIUS,
+    time_limit: float = 30.0,
+    seed: int = 0,
+    **replan_options,
+) -> Plan:
+    """``--replan MODE`` for robots that share a map: candidate route sets, each kept apart
+    and attended by :func:`plan_shared_map`; the plan with the smallest makespan wins.
+
+    The candidates are the shortest routes, and for a mode other than ``none`` the routes
+    that mode chooses for the operators (``replan``, bodies ignored). A candidate whose
+    routes cannot be kept apart drops out; when all do, the first reason is raised.
+
+    Raises
+    ------
+    InfeasibleError, NoPlanFoundError
+        When no candidate's routes can be timed (the robots in the way are named).
+    """
+    from .replan import REPLAN_MODES, replan
+
+    if mode not in REPLAN_MODES:
+        raise InputError(f"unknown re-planning mode {mode!r}; choose one of {', '.join(REPLAN_MODES)}")
+    started = time.monotonic()
+    requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
+    candidates: dict[str, Sequence[Sequence[Cell]] | None] = {"shortest": None}
+    if mode != "none":
+        routed = replan(scenario, mode, time_limit=max(1.0, time_limit / 3), seed=seed, **replan_options)
+        by_name = {r.name: r.path for r in routed.robots}
+        candidates[mode] = [by_name[r.name] for r in requests]
+    plans: dict[str, Plan] = {}
+    failures: list[Exception] = []
+    for name, routes in candidates.items():
+        budget = max(0.5, time_limit - (time.monotonic() - started))
+        try:
+            plans[name] = plan_shared_map(scenario, routes=routes, radius=radius, time_limit=budget)
+        except (InfeasibleError, NoPlanFoundError) as exc:
+            failures.append(exc)
+    if not plans:
+        raise failures[0]
+    chosen = min(plans, key=lambda k: (plans[k].makespan, k != "shortest"))
+    best, base = plans[chosen], plans.get("shortest")
+    shortest = {r.name: route(scenario, r).path for r in requests}
+    finish_before = {} if base is None else {r.name: p.finish_time for r, p in zip(base.robots, base.policies)}
+    per_robot = {
+        r.name: {
+            "replanned": r.path != shortest[r.name],
+            "time_saved": round(finish_before[r.name] - p.finish_time, 6) if r.name in finish_before else None,
+        }
+        for r, p in zip(best.robots, best.policies)
+    }
+    stats = {
+        **best.stats,
+        "seconds": round(time.monotonic() - started, 4),
+        "replan": mode,
+        "routes": chosen,
+        "collisions": "avoided",
+        "makespan_without_replanning": None if base is None else base.makespan,
+        "time_saved": None if base is None else round(base.makespan - best.makespan, 6),
+        "schedule_lower_bound": best.lower_bound,
+        "schedule_status": best.status,
+        "robots": per_robot,
+    }
+    return replace(best, stats=stats)
