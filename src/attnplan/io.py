@@ -9,7 +9,8 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
+import re
+import unicodedata
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -18,42 +19,90 @@ import numpy as np
 import yaml
 
 from .errors import InputError
-from .files import read_bytes
-from .model import PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, merge_segments
+from .files import read_bytes, write_atomic  # noqa: F401 - write_atomic is io's public API too
+from .model import MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, merge_segments
 from .workspace.grid import Grid, empty_grid, with_rectangles
-from .workspace.movingai import load_map
+from .workspace.movingai import MAX_CELLS, load_map
 
 PLAN_FORMAT = "attnplan.plan/1"
+
+# A stay must also be visible at the scale of the whole mission: at least this fraction of
+# a bound on every solver's makespan (the longest travel time plus all stays and switch
+# times in a row). The checker resolves 1e-9 of the times it compares; 1e-8 leaves a factor
+# 10. (5000-long lanes with a 0.004 segment: 0.004 >= 1e-8 * 5000.008.)
+MIN_STAY_FRACTION = 1e-8
+# More operators than stays change nothing; a million is far beyond any real mission and
+# keeps every per-operator structure small.
+MAX_OPERATORS = 1_000_000
+# Plan files repeat the problem and add times: at most a million robots' horizon each.
+MAX_PLAN_TIME = 1e15
+# Nesting deeper than this is refused while parsing (a plan file is about 10 levels deep).
+MAX_DEPTH = 100
+
 PROBLEM_KEYS = {"operators", "switch_time", "robots", "workspace"}
 ROBOT_KEYS = {"name", "length", "speed", "critical"}
 ROUTE_KEYS = {"name", "start", "goal", "speed"}
 WORKSPACE_KEYS = {"width", "height", "connectivity", "obstacles", "dangerous", "map"}
 PLAN_KEYS = {
     "format", "operators", "switch_time", "makespan", "lower_bound", "status", "solver",
-    "stats", "robots", "attention",
+    "stats", "robots", "attention", "robot_radius",
 }
 PLAN_ROBOT_KEYS = ROBOT_KEYS | {"policy", "path"}
 ATTENTION_KEYS = {"operator", "robot", "start", "end"}
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):
-    """A safe YAML loader that rejects duplicate keys instead of keeping the last one."""
+    """A safe YAML loader that rejects duplicate and non-scalar keys and supports merge keys.
+
+    ``<<: *anchor`` merges the anchored mapping's keys in, and keys written beside it
+    override them (YAML 1.1 merge); two keys written in the same mapping are an error.
+    """
+
+    def compose_node(self, parent, index):  # noqa: ANN001 - PyYAML's signature
+        # PyYAML composes recursively; bound the depth here so that deep nesting is one
+        # clear error instead of a RecursionError deep inside the parser.
+        self._depth = getattr(self, "_depth", 0) + 1
+        try:
+            if self._depth > MAX_DEPTH:
+                mark = self.peek_event().start_mark
+                raise yaml.composer.ComposerError(None, None, f"nested more than {MAX_DEPTH} levels deep", mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+_MERGE_TAG = "tag:yaml.org,2002:merge"
 
 
 def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False):
     seen: set[Any] = set()
     for key_node, _ in node.value:
+        mark = key_node.start_mark
+        if key_node.tag == _MERGE_TAG:
+            continue
+        if not isinstance(key_node, yaml.ScalarNode):
+            what = "list" if isinstance(key_node, yaml.SequenceNode) else "mapping"
+            raise yaml.constructor.ConstructorError(
+                None, None, f"a key must be a name, not a {what}", mark
+            )
         key = loader.construct_object(key_node, deep=deep)
         if key in seen:
-            mark = key_node.start_mark
             raise yaml.constructor.ConstructorError(
-                None, None, f"duplicate key {key!r} (line {mark.line + 1})", mark
+                None, None, f"duplicate key {key!r}", mark
             )
         seen.add(key)
+    # SafeLoader's construct_mapping flattens merge keys first, so explicit keys win.
     return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
 
 
 _UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+# PyYAML follows YAML 1.1, where 1e9 and 2.5e3 (no sign in the exponent) are text; YAML 1.2
+# and JSON read them as numbers, and so do people. (Only this loader changes, not PyYAML's.)
+_UniqueKeyLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^(?:[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?|[-+]?\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
 
 
 def _reject_constant(name: str) -> float:
@@ -73,12 +122,18 @@ def read_document(path: str | os.PathLike[str]) -> Any:
     if path.suffix.lower() == ".json":
         try:
             return json.loads(text, parse_constant=_reject_constant)
+        except RecursionError:
+            raise InputError(f"{path}: invalid JSON: nested too deeply") from None
         except (json.JSONDecodeError, ValueError) as exc:
             detail = exc.msg if isinstance(exc, json.JSONDecodeError) else str(exc)
             where = f" (line {exc.lineno}, column {exc.colno})" if isinstance(exc, json.JSONDecodeError) else ""
-            raise InputError(f"{path}: invalid JSON: {detail}{where}") from None
+            raise InputError(f"{path}: invalid JSON: {detail.split(';')[0]}{where}") from None
     try:
         return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+    except RecursionError:  # the composer is bounded; this guards the constructor
+        raise InputError(f"{path}: invalid YAML: nested more than {MAX_DEPTH} levels deep") from None
+    except ValueError as exc:  # a whole number beyond Python's 4,300 digits, as in JSON
+        raise InputError(f"{path}: invalid YAML: {str(exc).split(';')[0]}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
@@ -109,7 +164,10 @@ class _Fields:
     def number(self, value: Any, where: str, *, minimum: float | None = None, positive: bool = False) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.fail(where, f"must be a number, not {kind_of(value)}")
-        number = float(value)
+        try:
+            number = float(value)
+        except OverflowError:  # a whole number of hundreds of digits
+            raise self.fail(where, f"must be a finite number, not {_show_int(value)}") from None
         if not math.isfinite(number):
             raise self.fail(where, f"must be a finite number, not {value}")
         if positive and number <= 0:
@@ -118,19 +176,48 @@ class _Fields:
             raise self.fail(where, f"must be >= {_show(minimum)}, not {_show(number)}")
         return number
 
-    def integer(self, value: Any, where: str, *, minimum: int) -> int:
+    def plan_number(self, value: Any, where: str) -> float:
+        """A time or arc length in a plan: finite, and small enough that differences stay finite."""
+        number = self.number(value, where)
+        if abs(number) > MAX_PLAN_TIME:
+            raise self.fail(where, f"{_show(number)} is outside the supported range of plan times: -{_show(MAX_PLAN_TIME)} to {_show(MAX_PLAN_TIME)}")
+        return number
+
+    def magnitude(self, value: Any, where: str, *, zero: str | None) -> float:
+        """A number in [MIN_MAGNITUDE, MAX_MAGNITUDE], or 0 unless ``zero`` is None (a text
+        saying what 0 means, for the message, or "")."""
+        number = self.number(value, where, positive=zero is None)
+        if number < 0:
+            wanted = f"> 0 (or 0 for {zero})" if zero else ">= 0"
+            raise self.fail(where, f"must be {wanted}, not {_show(number)}")
+        if number == 0.0:
+            return number
+        if not MIN_MAGNITUDE <= number <= MAX_MAGNITUDE:
+            allowed = "" if zero is None else "0 or "
+            raise self.fail(
+                where, f"{_show(number)} is outside the supported range: {allowed}{_show(MIN_MAGNITUDE)} to {_show(MAX_MAGNITUDE)}"
+            )
+        return number
+
+    def integer(self, value: Any, where: str, *, minimum: int, maximum: int | None = None) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
             if isinstance(value, float) and value.is_integer():
                 value = int(value)
             else:
                 raise self.fail(where, f"must be a whole number, not {kind_of(value)}")
         if value < minimum:
-            raise self.fail(where, f"must be >= {minimum}, not {value}")
+            raise self.fail(where, f"must be >= {minimum}, not {_show_int(value)}")
+        if maximum is not None and value > maximum:
+            raise self.fail(where, f"must be at most {maximum:,}, not {_show_int(value)}")
         return value
 
     def string(self, value: Any, where: str) -> str:
         if not isinstance(value, str) or not value.strip():
             raise self.fail(where, f"must be a non-empty string, not {kind_of(value)}")
+        bad = next((c for c in value if unicodedata.category(c) in _CONTROL), None)
+        if bad is not None:
+            # A newline would split the one-line messages (and logs) that print names.
+            raise self.fail(where, f"{value!r} contains the control character {ascii(bad)}")
         return value
 
     def sequence(self, value: Any, where: str) -> list[Any]:
@@ -160,6 +247,19 @@ def _show(number: float) -> str:
     return f"{number:g}"
 
 
+def _show_int(number: int) -> str:
+    """A whole number as written, or by its size when it is very long (10**41)."""
+    if abs(number) < 10**15:
+        return str(number)
+    digits = len(str(abs(number)))
+    return f"{'-' if number < 0 else ''}{str(abs(number))[0]}e+{digits - 1} (a number of {digits} digits)" if digits > 300 else f"{float(number):.3g}"
+
+
+# Unicode categories refused in names: controls (newline, tab, escape), format characters
+# (bidirectional overrides that reorder a message) and line/paragraph separators.
+_CONTROL = {"Cc", "Cf", "Cs", "Co", "Zl", "Zp"}
+
+
 def _closest(key: str, allowed: set[str]) -> str | None:
     import difflib
 
@@ -169,14 +269,17 @@ def _closest(key: str, allowed: set[str]) -> str | None:
 
 def _robot_label(index: int, raw: Any) -> str:
     name = raw.get("name") if isinstance(raw, Mapping) else None
-    return f"robots[{index}] ({name})" if isinstance(name, str) else f"robots[{index}]"
+    clean = isinstance(name, str) and not any(unicodedata.category(c) in _CONTROL for c in name)
+    return f"robots[{index}] ({name})" if clean else f"robots[{index}]"
 
 
 def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Robot:
     robot = fields.mapping(raw, where, allowed, {"name", "length"})
     name = fields.string(robot["name"], f"{where}: name")
-    length = fields.number(robot["length"], f"{where}: length", positive=True)
-    speed = fields.number(robot.get("speed", 1.0), f"{where}: speed", positive=True)
+    length = fields.magnitude(robot["length"], f"{where}: length", zero="a robot that does not move")
+    speed = fields.magnitude(robot.get("speed", 1.0), f"{where}: speed", zero=None)
+    if length > 0:
+        fields.magnitude(length / speed, f"{where}: length / speed (its travel time)", zero=None)
     segments = []
     for k, segment in enumerate(fields.sequence(robot.get("critical", []), f"{where}: critical")):
         at = f"{where}: critical[{k}]"
@@ -187,6 +290,11 @@ def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Ro
         if not 0 <= start < finish <= length:
             raise fields.fail(
                 at, f"segment [{_show(start)}, {_show(finish)}] must satisfy 0 <= start < finish <= length ({_show(length)})"
+            )
+        if (finish - start) / speed < MIN_MAGNITUDE:
+            raise fields.fail(
+                at, f"segment [{_show(start)}, {_show(finish)}] takes {_show((finish - start) / speed)} s at speed {_show(speed)}; "
+                f"stays shorter than {_show(MIN_MAGNITUDE)} s are outside the supported range"
             )
         segments.append((start, finish))
     return Robot(name=name, length=length, speed=speed, critical=merge_segments(segments))
@@ -217,8 +325,8 @@ def _parse_workspace(fields: _Fields, raw: Any, folder: Path) -> Grid:
                 raise fields.fail(where, f"missing key {key!r} (or give a 'map')")
         width = fields.integer(spec["width"], f"{where}: width", minimum=1)
         height = fields.integer(spec["height"], f"{where}: height", minimum=1)
-        if width * height > 2**26:
-            raise fields.fail(where, f"{width} x {height} cells is too large (at most {2**26:,})")
+        if width * height > MAX_CELLS:
+            raise fields.fail(where, f"{width} x {height} cells is too large (at most {MAX_CELLS:,})")
         grid = empty_grid(width, height, connectivity)
     rectangles = {}
     for key in ("obstacles", "dangerous"):
@@ -250,11 +358,23 @@ def _parse_request(fields: _Fields, raw: Any, where: str, grid: Grid | None) -> 
     robot = fields.mapping(raw, where, ROUTE_KEYS, {"name", "start", "goal"})
     if grid is None:
         raise fields.fail(where, "has 'start' and 'goal', which need a 'workspace'")
+    speed = fields.magnitude(robot.get("speed", 1.0), f"{where}: speed", zero=None)
+    # Every route of this grid must be in the supported range: its shortest stay (half a
+    # cell) at least MIN_MAGNITUDE, its longest route (every cell, diagonally) at most
+    # MAX_MAGNITUDE. Routes are found later, by several planners; this holds for them all.
+    fastest = 0.5 / MIN_MAGNITUDE
+    slowest = max(grid.width * grid.height - 1, 1) * math.sqrt(2.0) / MAX_MAGNITUDE
+    if not slowest <= speed <= fastest:
+        raise fields.fail(
+            f"{where}: speed", f"{_show(speed)} is outside the supported range on this {grid.width} x {grid.height} grid: "
+            f"{_show(slowest)} to {_show(fastest)} (half a cell must take at least {_show(MIN_MAGNITUDE)} s, "
+            f"a route through every cell at most {_show(MAX_MAGNITUDE)} s)"
+        )
     return RouteRequest(
         name=fields.string(robot["name"], f"{where}: name"),
         start=_parse_cell(fields, robot["start"], f"{where}: start", grid),
         goal=_parse_cell(fields, robot["goal"], f"{where}: goal", grid),
-        speed=fields.number(robot.get("speed", 1.0), f"{where}: speed", positive=True),
+        speed=speed,
     )
 
 
@@ -262,8 +382,8 @@ def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> 
     """Validate parsed problem data; a ``workspace`` makes it a :class:`Scenario`."""
     fields = _Fields(Path(path))
     top = fields.mapping(data, "", PROBLEM_KEYS, {"operators", "robots"})
-    operators = fields.integer(top["operators"], "operators", minimum=0)
-    switch_time = fields.number(top.get("switch_time", 0.0), "switch_time", minimum=0.0)
+    operators = fields.integer(top["operators"], "operators", minimum=0, maximum=MAX_OPERATORS)
+    switch_time = fields.magnitude(top.get("switch_time", 0.0), "switch_time", zero="")
     grid = _parse_workspace(fields, top["workspace"], Path(path).parent) if "workspace" in top else None
     raw_robots = fields.sequence(top["robots"], "robots")
     if not raw_robots:
@@ -279,7 +399,28 @@ def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> 
     _unique_names(fields, robots)
     if grid is not None:
         return Scenario(operators=operators, switch_time=switch_time, grid=grid, robots=tuple(robots))
-    return Problem(operators=operators, robots=tuple(robots), switch_time=switch_time)
+    problem = Problem(operators=operators, robots=tuple(robots), switch_time=switch_time)
+    _visible_stays(fields, problem)
+    return problem
+
+
+def _visible_stays(fields: _Fields, problem: Problem) -> None:
+    """Refuse a stay too short to be told apart from an instant at the mission's scale."""
+    stays = sum(len(r.critical) for r in problem.robots)
+    # Robots wait only while every operator is busy, so no plan of the solvers ends later
+    # than the longest travel time plus every stay and switch one after another.
+    horizon = max(r.length / r.speed for r in problem.robots)
+    horizon += math.fsum(r.critical_time for r in problem.robots) + problem.switch_time * stays
+    shortest = MIN_STAY_FRACTION * horizon
+    for i, robot in enumerate(problem.robots):
+        for k, (s, f) in enumerate(robot.critical):
+            if (f - s) / robot.speed < shortest:
+                raise fields.fail(
+                    f"robots[{i}] ({robot.name}): critical[{k}]",
+                    f"a stay of {_show((f - s) / robot.speed)} s is outside the supported range: stays must last at least "
+                    f"{_show(shortest)} s, {_show(MIN_STAY_FRACTION)} of the mission's time bound ({_show(horizon)} s: "
+                    "the longest travel time plus every stay and switch time)",
+                )
 
 
 def load_problem(path: str | os.PathLike[str]) -> Problem | Scenario:
@@ -322,7 +463,7 @@ def plan_to_data(plan: Plan) -> dict[str, Any]:
         entry = _robot_to_data(robot)
         entry["policy"] = [[t, x] for t, x in policy.breakpoints]
         robots.append(entry)
-    return {
+    data = {
         "format": PLAN_FORMAT,
         "operators": plan.operators,
         "switch_time": plan.switch_time,
@@ -336,6 +477,9 @@ def plan_to_data(plan: Plan) -> dict[str, Any]:
             {"operator": a.operator, "robot": a.robot, "start": a.start, "end": a.end} for a in plan.attention
         ],
     }
+    if plan.robot_radius is not None:  # robots sharing a map are discs (written only then)
+        data["robot_radius"] = plan.robot_radius
+    return data
 
 
 def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
@@ -344,17 +488,15 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
     Only the file's form is checked here; whether the plan is valid is ``check.py``'s job.
     """
     fields = _Fields(Path(path))
-    top = fields.mapping(data, "", PLAN_KEYS, PLAN_KEYS - {"stats", "switch_time"})
+    top = fields.mapping(data, "", PLAN_KEYS, PLAN_KEYS - {"stats", "switch_time", "robot_radius"})
     if top["format"] != PLAN_FORMAT:
         raise fields.fail("format", f"must be {PLAN_FORMAT!r}, not {kind_of(top['format'])}")
-    operators = fields.integer(top["operators"], "operators", minimum=0)
-    switch_time = fields.number(top.get("switch_time", 0.0), "switch_time", minimum=0.0)
+    operators = fields.integer(top["operators"], "operators", minimum=0, maximum=MAX_OPERATORS)
+    switch_time = fields.magnitude(top.get("switch_time", 0.0), "switch_time", zero="")
     status = top["status"]
     if status not in PLAN_STATUSES:
         raise fields.fail("status", f"must be one of {', '.join(PLAN_STATUSES)}, not {kind_of(status)}")
-    stats = top.get("stats", {})
-    if not isinstance(stats, Mapping):
-        raise fields.fail("stats", f"must be a mapping, not {kind_of(stats)}")
+    stats = _parse_stats(fields, top.get("stats", {}), path)
     robots, policies = [], []
     for i, raw in enumerate(fields.sequence(top["robots"], "robots")):
         where = _robot_label(i, raw)
@@ -364,7 +506,8 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
             for k, cell in enumerate(fields.sequence(raw["path"], f"{where}: path")):
                 if not isinstance(cell, list) or len(cell) != 2:
                     raise fields.fail(f"{where}: path[{k}]", f"must be a cell [x, y], not {kind_of(cell)}")
-                cells.append(tuple(fields.integer(v, f"{where}: path[{k}]", minimum=0) for v in cell))
+                # No grid is wider or taller than MAX_CELLS: larger numbers cannot be cells.
+                cells.append(tuple(fields.integer(v, f"{where}: path[{k}]", minimum=0, maximum=MAX_CELLS) for v in cell))
             robot = Robot(robot.name, robot.length, robot.speed, robot.critical, tuple(cells))
         robots.append(robot)
         if "policy" not in raw:
@@ -377,10 +520,10 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
         entry = fields.mapping(raw, where, ATTENTION_KEYS, ATTENTION_KEYS)
         attention.append(
             Attention(
-                operator=fields.integer(entry["operator"], f"{where}: operator", minimum=0),
+                operator=fields.integer(entry["operator"], f"{where}: operator", minimum=0, maximum=MAX_OPERATORS),
                 robot=fields.string(entry["robot"], f"{where}: robot"),
-                start=fields.number(entry["start"], f"{where}: start"),
-                end=fields.number(entry["end"], f"{where}: end"),
+                start=fields.plan_number(entry["start"], f"{where}: start"),
+                end=fields.plan_number(entry["end"], f"{where}: end"),
             )
         )
     return Plan(
@@ -389,12 +532,37 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
         robots=tuple(robots),
         policies=tuple(policies),
         attention=tuple(attention),
-        makespan=fields.number(top["makespan"], "makespan"),
-        lower_bound=fields.number(top["lower_bound"], "lower_bound"),
+        makespan=fields.plan_number(top["makespan"], "makespan"),
+        lower_bound=fields.plan_number(top["lower_bound"], "lower_bound"),
         status=status,
         solver=fields.string(top["solver"], "solver"),
         stats=dict(stats),
+        robot_radius=fields.magnitude(top["robot_radius"], "robot_radius", zero=None) if "robot_radius" in top else None,
     )
+
+
+# Items of a plan's free-form stats that figures and summaries read, with their types.
+STATS_NUMBERS = ("seconds", "makespan_without_replanning", "time_saved", "schedule_lower_bound")
+STATS_TEXTS = ("replan", "schedule_status")
+
+
+def _parse_stats(fields: _Fields, raw: Any, path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The plan's stats: free-form solver details, except the items that views read."""
+    if not isinstance(raw, Mapping):
+        raise fields.fail("stats", f"must be a mapping, not {kind_of(raw)}")
+    for key in STATS_NUMBERS:
+        if key in raw:
+            fields.number(raw[key], f"stats: {key}")
+    for key in STATS_TEXTS:
+        if key in raw and not isinstance(raw[key], str):
+            raise fields.fail(f"stats: {key}", f"must be a text, not {kind_of(raw[key])}")
+    per_robot = raw.get("robots", {})
+    if not isinstance(per_robot, Mapping) or not all(isinstance(entry, Mapping) for entry in per_robot.values()):
+        raise fields.fail("stats: robots", "must map robot names to mappings of details")
+    if "before" in raw:
+        # The plan without re-planning, drawn by the replan view: a plan in its own right.
+        plan_from_data(raw["before"], f"{path}: stats.before")
+    return dict(raw)
 
 
 def _parse_policy(fields: _Fields, raw: Any, where: str) -> Policy:
@@ -406,7 +574,7 @@ def _parse_policy(fields: _Fields, raw: Any, where: str) -> Policy:
         if not isinstance(point, list) or len(point) != 2:
             raise fields.fail(f"{where}[{k}]", f"must be a pair [time, arc length], not {kind_of(point)}")
         breakpoints.append(
-            (fields.number(point[0], f"{where}[{k}]: time"), fields.number(point[1], f"{where}[{k}]: arc length"))
+            (fields.plan_number(point[0], f"{where}[{k}]: time"), fields.plan_number(point[1], f"{where}[{k}]: arc length"))
         )
     return Policy(tuple(breakpoints))
 
@@ -414,42 +582,6 @@ def _parse_policy(fields: _Fields, raw: Any, where: str) -> Policy:
 def load_plan(path: str | os.PathLike[str]) -> Plan:
     """Read a plan file and validate its structure."""
     return plan_from_data(read_document(path), path)
-
-
-def write_atomic(path: str | os.PathLike[str], write: Callable[[Any], None], *, binary: bool = False) -> None:
-    """Write a file through ``write(handle)`` so that readers see the old file or the new one.
-
-    ``handle`` is a text handle (UTF-8), or a binary one with ``binary``.
-
-    The data go to a temporary file in the same folder, which replaces the target only once
-    it is complete; on any error the temporary file is removed and the target is untouched.
-    """
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise InputError(f"{path}: folder {folder} does not exist")
-    if path.is_dir():
-        raise InputError(f"{path}: is a directory")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write: {exc.strerror or exc}") from None
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 would surprise the user
-        with (os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", encoding="utf-8")) as handle:
-            write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
 
 
 def write_plan(plan: Plan, path: str | os.PathLike[str]) -> None:
@@ -513,7 +645,7 @@ def load_tree(path: str | os.PathLike[str]) -> SavedTree:
         parents = np.array(fields.sequence(top["parents"], "parents"), dtype=int).reshape(-1)
         raw_path = top.get("path")
         tree_path = None if raw_path is None else np.array(raw_path, dtype=float).reshape(-1, len(robots))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise fields.fail("nodes", f"must be lists of {len(robots)} numbers, with one integer parent per node") from None
     if len(parents) != len(nodes) or (len(parents) and (parents.min() < -1 or parents.max() >= len(nodes))):
         raise fields.fail("parents", f"must hold one index in -1..{len(nodes) - 1} per node")
