@@ -25,7 +25,13 @@ def test_solve_writes_a_plan_that_check_accepts(tmp_path, capsys):
     assert data["format"] == "attnplan.plan/1" and data["status"] == "optimal" and data["makespan"] == 69.0
     assert {a["robot"] for a in data["attention"]} == {"r1", "r2", "r3"}
     assert main(["check", str(FIGURE4), str(out)]) == 0
-    assert "valid plan" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    # check can refute an optimality claim, never prove one, and says so.
+    assert "valid plan" in said and "claimed optimal by exact: check cannot verify that" in said
+    data["status"], data["lower_bound"] = "feasible", 60.0
+    out.write_text(json.dumps(data))
+    assert main(["check", str(FIGURE4), str(out)]) == 0
+    assert "claimed lower bound 60.000 from exact, not verified by check" in capsys.readouterr().out
 
 
 def test_check_lists_violations_with_exit_1(tmp_path, capsys):

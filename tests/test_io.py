@@ -140,7 +140,7 @@ BAD = {
     "missing name": ("operators: 1\nrobots: [{length: 5}]", "robots[0]: missing key 'name'"),
     "name not a string": ("operators: 1\nrobots: [{name: 7, length: 5}]", "robots[0]: name: must be a non-empty string"),
     "missing length": ("operators: 1\nrobots: [{name: a}]", "robots[0] (a): missing key 'length'"),
-    "zero length": ("operators: 1\nrobots: [{name: a, length: 0}]", "robots[0] (a): length: must be > 0"),
+    "length below the range": ("operators: 1\nrobots: [{name: a, length: 1.0e-9}]", "robots[0] (a): length: 1e-09 is outside the supported range"),
     "negative length": ("operators: 1\nrobots: [{name: a, length: -3}]", "length: must be > 0"),
     "nan length": ("operators: 1\nrobots: [{name: a, length: .nan}]", "length: must be a finite number"),
     "infinite length": ("operators: 1\nrobots: [{name: a, length: .inf}]", "length: must be a finite number"),

@@ -176,9 +176,15 @@ def cmd_check(args: argparse.Namespace) -> int:
         for violation in violations:
             print(f"  {violation}")
         return EXIT_INVALID_PLAN
+    # A checker can refute a claimed bound or "optimal", never prove one: say so.
+    claim = (
+        f"claimed optimal by {plan.solver}: check cannot verify that, only that no claim is refuted"
+        if plan.status == "optimal"
+        else f"claimed lower bound {plan.lower_bound:.3f} from {plan.solver}, not verified by check"
+    )
     print(
         f"{args.plan}: valid plan for {len(plan.robots)} robots and {problem.operators} operator(s), "
-        f"makespan {plan.makespan:.3f} ({plan.status})"
+        f"makespan {plan.makespan:.3f} ({claim})"
     )
     return EXIT_OK
 

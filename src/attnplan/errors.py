@@ -9,7 +9,7 @@ from __future__ import annotations
 
 EXIT_OK = 0
 EXIT_INVALID_PLAN = 1  # check: the plan has violations (they are listed); not an exception
-EXIT_ENGINE = 1  # experiment sweep: the engine failed (experiments.engines.EngineError)
+EXIT_ENGINE = 1  # experiment sweep: the engine failed (EngineError)
 EXIT_INPUT = 2  # bad input, including usage errors from argparse
 EXIT_NO_PLAN = 3  # infeasible, or no plan found within the limits
 EXIT_INTERNAL = 4  # a solver's (or a realised run's) plan fails the checker, or an unexpected error: a bug
@@ -28,10 +28,10 @@ EXIT_CODES: dict[int, str] = {
 
 
 class AttnplanError(Exception):
-    """Base class of every error attnplan raises on purpose (exit code 1 unless a subclass
-    says otherwise: only the sweep engine's errors keep it)."""
+    """Base class of every error attnplan raises on purpose; each subclass names its exit
+    code (raised as itself it would be a bug: exit 4)."""
 
-    exit_code = EXIT_ENGINE
+    exit_code = EXIT_INTERNAL
 
 
 class InputError(AttnplanError):
@@ -63,3 +63,9 @@ class ExecutionError(AttnplanError):
     """A mission could not be run: robots did not connect, a connection was refused (exit 5)."""
 
     exit_code = EXIT_EXECUTION
+
+
+class EngineError(AttnplanError):
+    """A sweep's engine itself failed (a worker process died, the scheduler went away): exit 1."""
+
+    exit_code = EXIT_ENGINE

@@ -32,7 +32,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
-from ..errors import AttnplanError, InputError
+from ..errors import EngineError, InputError
 
 logger = logging.getLogger(__name__)
 
@@ -46,10 +46,6 @@ HANDSHAKE_TIMEOUT = 10.0
 # The loggers of distributed that print tracebacks when a remote scheduler goes away; we
 # report that in one line instead.
 _NOISY_LOGGERS = ("distributed.client", "distributed.comm", "distributed.core", "distributed.batched", "distributed.utils")
-
-
-class EngineError(AttnplanError):
-    """The engine itself failed (a worker process died, the scheduler went away): exit 1."""
 
 
 class SchedulerLost(EngineError):
