@@ -495,3 +495,14 @@ def test_simulate_refuses_a_lane_too_long_to_execute_in_one_line(tmp_path, capsy
     assert "robot r1: a lane of length 1e+09 is too long to execute" in err and "at most 100,000" in err
     # At the limit it still runs.
     assert route_for(Robot("r", 100_000.0, 1.0, ((5.0, 10.0),))).last == 100_000
+
+
+def test_a_robot_of_length_zero_is_at_its_goal_from_the_start():
+    from attnplan.execution.robot import FaultModel
+    from attnplan.execution.simulate import simulate
+    from attnplan.model import Problem, Robot
+
+    problem = Problem(1, (Robot("still", 0.0), Robot("mover", 6.0, 1.0, ((2.0, 4.0),))))
+    report = simulate(solve(problem, "greedy"), 3, FaultModel(speed_noise=0.1), seed=2)
+    assert report.completed == 3 and report.summary()["failures"] == []
+    assert all(run.execution.finished["still"] == 0.0 for run in report.runs)

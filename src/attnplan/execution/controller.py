@@ -224,6 +224,9 @@ class Controller:
         out: Outgoing = []
         for track in self.tracks.values():
             track.progress_at = now
+            if track.route.last == 0:  # a robot of length 0 is at its goal from the start
+                self._arrive(track, now)
+                continue
             self._pump(track, now, out)
         self._settle(now, out)
         return out

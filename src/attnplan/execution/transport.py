@@ -88,7 +88,8 @@ def read_secret(path: str | None, environ: Mapping[str, str] | None = None) -> b
     """
     environ = os.environ if environ is None else environ
     if path is not None:
-        secret = read_bytes(path, "secret file").strip()
+        # pipes: a secret may come from process substitution (--secret-file <(pass show ...)).
+        secret = read_bytes(path, "secret file", pipes=True).strip()
         if not secret:
             raise InputError(f"{path}: secret file is empty")
         return secret

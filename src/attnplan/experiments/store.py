@@ -299,7 +299,17 @@ def _prepare(db: sqlite3.Connection, path: Path, *, create: bool) -> None:
     # WAL: readers (a report during a sweep) never block the writer, and a killed writer
     # leaves a log that the next open replays. FULL: a committed run survives power loss too.
     if create:
-        db.execute("PRAGMA journal_mode = WAL")
+        # Switching to WAL needs the file to itself; SQLite may answer "locked" at once
+        # (without its busy handler) while another process is opening the same new file.
+        deadline = time.monotonic() + BUSY_TIMEOUT
+        while True:
+            try:
+                db.execute("PRAGMA journal_mode = WAL")
+                break
+            except sqlite3.OperationalError as exc:
+                if "locked" not in str(exc) or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
     db.execute("PRAGMA synchronous = FULL")
 
 
