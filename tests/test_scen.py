@@ -88,3 +88,67 @@ def test_a_scenario_file_becomes_an_explicit_scenario(tmp_path):
     assert scenario.grid.width == 16 and len(scenario.robots) == 12 and scenario.grid.dangerous.any()
     with pytest.raises(InputError, match="41 asked for, but the file has only 40 rows"):
         scen_scenario_data(EXAMPLES / "random-16-16.map", EXAMPLES / "random-16-16-random-1.scen", 41, 2, rng=np.random.default_rng(1))
+
+
+def _write_problem(tmp_path, workspace_extra: str, robots: str = "") -> Path:
+    import shutil
+
+    for name in ("random-16-16.map", "random-16-16-random-1.scen"):
+        shutil.copy(EXAMPLES / name, tmp_path / name)
+    path = tmp_path / "p.yaml"
+    path.write_text("operators: 1\nworkspace:\n  map: random-16-16.map\n" + workspace_extra + robots)
+    return path
+
+
+def test_a_problem_file_takes_its_robots_from_a_scenario_file(tmp_path):
+    from attnplan.io import load_problem
+    from attnplan.model import DEFAULT_ROBOT_RADIUS
+
+    scenario = load_problem(_write_problem(tmp_path, "  scen: random-16-16-random-1.scen\n  agents: 5\n  collisions: true\n"))
+    rows = parse_scen((EXAMPLES / "random-16-16-random-1.scen").read_text())
+    assert [r.name for r in scenario.robots] == ["a1", "a2", "a3", "a4", "a5"]
+    assert [(r.start, r.goal) for r in scenario.robots] == [(r.start, r.goal) for r in rows[:5]]
+    assert scenario.collisions and scenario.robot_radius == DEFAULT_ROBOT_RADIUS
+    assert not load_problem(_write_problem(tmp_path, "", "robots: [{name: r, start: [0, 9], goal: [10, 1]}]\n")).collisions
+
+
+@pytest.mark.parametrize(
+    ("extra", "robots", "message"),
+    [
+        ("  scen: random-16-16-random-1.scen\n  agents: 3\n", "robots: [{name: r, start: [0, 9], goal: [10, 1]}]\n", "give either 'robots' or 'workspace: scen'"),
+        ("  scen: random-16-16-random-1.scen\n", "", "'scen' and 'agents' go together"),
+        ("  scen: random-16-16-random-1.scen\n  agents: 41\n", "", "41 asked for, but the file has only 40 rows"),
+        ("  robot_radius: 0.7\n", "robots: [{name: r, start: [0, 9], goal: [10, 1]}]\n", "robot_radius: must be at most 0.5"),
+        ("  collisions: yes please\n", "robots: [{name: r, start: [0, 9], goal: [10, 1]}]\n", "collisions: must be true or false"),
+        ("", "", "missing key 'robots'"),
+    ],
+)
+def test_bad_bodies_and_scenario_settings_are_one_line_errors(tmp_path, extra, robots, message):
+    from attnplan.io import load_problem
+
+    with pytest.raises(InputError, match=message):
+        load_problem(_write_problem(tmp_path, extra, robots))
+
+
+def test_generate_solve_and_check_a_benchmark_scenario_from_the_command_line(tmp_path, capsys):
+    import json
+
+    from attnplan.cli import main
+
+    out = tmp_path / "bench.yaml"
+    args = ["generate", "--map", str(EXAMPLES / "random-16-16.map"), "--scen", str(EXAMPLES / "random-16-16-random-1.scen")]
+    assert main(args + ["--agents", "6", "--operators", "2", "--dangerous", "2", "--seed", "3", "-o", str(out), "-q"]) == 0
+    plan = tmp_path / "plan.json"
+    assert main(["solve", str(out), "--replan", "none", "-o", str(plan), "-q"]) == 0
+    assert json.loads(plan.read_text())["robot_radius"] == pytest.approx(2**0.5 / 4)
+    assert main(["check", str(out), str(plan)]) == 0
+    # The same plan with its robots driven straight through each other is refused.
+    data = json.loads(plan.read_text())
+    for robot in data["robots"]:
+        robot["policy"] = [[0.0, 0.0], [robot["length"] / robot["speed"], robot["length"]]]
+    data["attention"], data["makespan"], data["lower_bound"] = [], max(r["length"] for r in data["robots"]), 0.0
+    plan.write_text(json.dumps(data))
+    capsys.readouterr()
+    assert main(["check", str(out), str(plan)]) == 1
+    assert "collision: robots" in capsys.readouterr().out
+    assert main(["generate", "--map", str(EXAMPLES / "random-16-16.map"), "--operators", "1", "-o", str(out)]) == 2

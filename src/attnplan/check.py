@@ -366,7 +366,8 @@ def _check_routes(scenario: Scenario, plan: Plan) -> tuple[list[Violation], Prob
                 continue  # a one-cell path: the robot is at its goal from t = 0 and needs no one
             if not any(s <= lo + _tol(lo) and f >= hi - _tol(hi) for s, f in robot.critical):
                 out.append(Violation("path", f"robot {name}: dangerous cell {list(cell)} ({lo:g}..{hi:g}) is in no critical segment"))
-    return out, Problem(scenario.operators, tuple(robots), scenario.switch_time)
+    radius = scenario.robot_radius if scenario.collisions else None
+    return out, Problem(scenario.operators, tuple(robots), scenario.switch_time, robot_radius=radius)
 
 
 # --- Robots as bodies: discs of radius r on a shared map. ---

@@ -146,7 +146,15 @@ def cmd_solve(args: argparse.Namespace) -> int:
         scheduling = {k: v for k, v in options.items() if k not in ("time_limit", "seed", "progress")}
         if scheduling:
             raise InputError("solver-specific options do not apply to workspace problems yet")
-        plan = replan(problem, args.replan, solver=args.solver, time_limit=args.time_limit, seed=args.seed, progress=options.get("progress"))
+        if problem.collisions:
+            from .planning.shared_map import replan_with_bodies
+
+            # Robots that share a map: routes kept apart through a plan graph (mapf/).
+            plan = replan_with_bodies(
+                problem, args.replan, radius=problem.robot_radius, time_limit=args.time_limit, seed=args.seed, solver=args.solver
+            )
+        else:
+            plan = replan(problem, args.replan, solver=args.solver, time_limit=args.time_limit, seed=args.seed, progress=options.get("progress"))
     else:
         plan = solve(problem, args.solver, **options)
     if args.output is not None:
@@ -159,11 +167,18 @@ def cmd_solve(args: argparse.Namespace) -> int:
             print(f"tree written to {args.save_tree}")
         if "replan" in plan.stats:
             moved = [name for name, r in plan.stats["robots"].items() if r["replanned"]]
+            before = plan.stats["makespan_without_replanning"]
+            change = (
+                f"makespan {before:.3f} -> {plan.makespan:.3f}, saved {plan.stats['time_saved']:.3f}"
+                if before is not None
+                else f"makespan {plan.makespan:.3f} (the shortest routes could not be kept apart)"
+            )
             print(
-                f"re-planning ({plan.stats['replan']}): makespan {plan.stats['makespan_without_replanning']:.3f} -> {plan.makespan:.3f}, "
-                f"saved {plan.stats['time_saved']:.3f}; re-routed: {', '.join(moved) if moved else 'none'}; "
+                f"re-planning ({plan.stats['replan']}): {change}; re-routed: {', '.join(moved) if moved else 'none'}; "
                 f"schedule for these routes {plan.stats['schedule_status']} (bound {plan.stats['schedule_lower_bound']:.3f})"
             )
+            if plan.robot_radius is not None:
+                print(f"robots kept apart: discs of radius {plan.robot_radius:.4g}, {plan.stats.get('precedences', 0)} precedences")
     return EXIT_OK
 
 
@@ -200,13 +215,30 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
-    from .workspace.generate import random_scenario_data
+    from .workspace.generate import random_scenario_data, scen_scenario_data
 
+    benchmark = (args.map, args.scen, args.agents)
+    if any(v is not None for v in benchmark):
+        if any(v is None for v in benchmark):
+            raise InputError("generate: --map, --scen and --agents go together (the first AGENTS rows of a Moving AI scenario)")
+        if args.robots is not None:
+            raise InputError("generate: --robots is for random scenarios; a scenario file gives --agents robots")
+        data = scen_scenario_data(
+            args.map, args.scen, args.agents, args.operators, rng=np.random.default_rng(args.seed),
+            dangerous_regions=args.dangerous if args.dangerous is not None else 0, relative_to=Path(args.output).resolve().parent,
+        )
+        data["workspace"]["collisions"] = True  # the benchmark's robots share the map
+        write_data(data, args.output)
+        if not args.quiet:
+            print(f"scenario written to {args.output}: {args.agents} agents of {args.scen}, {args.operators} operator(s), robots kept apart")
+        return EXIT_OK
+    if args.robots is None:
+        raise InputError("generate: give --robots N (a random scenario) or --map, --scen and --agents")
     width, height = args.size
     try:
         data = random_scenario_data(
             args.robots, args.operators, rng=np.random.default_rng(args.seed), width=width, height=height,
-            dangerous_regions=args.dangerous, obstacles=args.obstacles, connectivity=args.connectivity,
+            dangerous_regions=4 if args.dangerous is None else args.dangerous, obstacles=args.obstacles, connectivity=args.connectivity,
         )
     except ValueError as exc:
         raise InputError(f"generate: {exc}") from None
@@ -670,11 +702,18 @@ def build_parser() -> argparse.ArgumentParser:
     solve_parser.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     solve_parser.set_defaults(run=cmd_solve)
 
-    generate_parser = commands.add_parser("generate", help="write a random workspace scenario (the paper's Section V)")
-    generate_parser.add_argument("--robots", type=_positive_int, required=True)
+    generate_parser = commands.add_parser(
+        "generate", help="write a random workspace scenario (the paper's Section V), or one from a Moving AI .scen file"
+    )
+    generate_parser.add_argument("--robots", type=_positive_int, help="robots of a random scenario")
     generate_parser.add_argument("--operators", type=_number(int, lambda v: v >= 0, ">= 0"), required=True)
     generate_parser.add_argument("--size", type=_size, default=(40, 40), metavar="WxH", help="grid size (default 40x40)")
-    generate_parser.add_argument("--dangerous", type=_number(int, lambda v: v >= 0, ">= 0"), default=4, help="dangerous rectangles (default 4)")
+    generate_parser.add_argument("--map", help="a Moving AI .map file (with --scen and --agents)")
+    generate_parser.add_argument("--scen", help="a Moving AI .scen file: its first --agents rows become the robots")
+    generate_parser.add_argument("--agents", type=_positive_int, help="how many rows of --scen")
+    generate_parser.add_argument(
+        "--dangerous", type=_number(int, lambda v: v >= 0, ">= 0"), help="dangerous rectangles (default 4; 0 with --scen)"
+    )
     generate_parser.add_argument("--obstacles", type=_number(int, lambda v: v >= 0, ">= 0"), default=4, help="blocked rectangles (default 4)")
     generate_parser.add_argument("--connectivity", type=int, choices=(4, 8), default=8)
     generate_parser.add_argument("--seed", type=_seed, default=0)

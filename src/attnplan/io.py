@@ -12,6 +12,7 @@ import os
 import re
 import unicodedata
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,9 +21,10 @@ import yaml
 
 from .errors import InputError
 from .files import read_bytes, write_atomic  # noqa: F401 - write_atomic is io's public API too
-from .model import MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, merge_segments
+from .model import DEFAULT_ROBOT_RADIUS, MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, merge_segments
 from .workspace.grid import Grid, empty_grid, with_rectangles
 from .workspace.movingai import MAX_CELLS, load_map
+from .workspace.scen import parse_scen, scen_agents
 
 PLAN_FORMAT = "attnplan.plan/1"
 
@@ -34,6 +36,7 @@ MIN_STAY_FRACTION = 1e-8
 # More operators than stays change nothing; a million is far beyond any real mission and
 # keeps every per-operator structure small.
 MAX_OPERATORS = 1_000_000
+MAX_AGENTS = 100_000  # rows taken from a scenario file
 # Plan files repeat the problem and add times: at most a million robots' horizon each.
 MAX_PLAN_TIME = 1e15
 # Nesting deeper than this is refused while parsing (a plan file is about 10 levels deep).
@@ -42,7 +45,7 @@ MAX_DEPTH = 100
 PROBLEM_KEYS = {"operators", "switch_time", "robots", "workspace"}
 ROBOT_KEYS = {"name", "length", "speed", "critical"}
 ROUTE_KEYS = {"name", "start", "goal", "speed"}
-WORKSPACE_KEYS = {"width", "height", "connectivity", "obstacles", "dangerous", "map"}
+WORKSPACE_KEYS = {"width", "height", "connectivity", "obstacles", "dangerous", "map", "robot_radius", "collisions", "scen", "agents"}
 PLAN_KEYS = {
     "format", "operators", "switch_time", "makespan", "lower_bound", "status", "solver",
     "stats", "robots", "attention", "robot_radius",
@@ -220,6 +223,11 @@ class _Fields:
             raise self.fail(where, f"{value!r} contains the control character {ascii(bad)}")
         return value
 
+    def boolean(self, value: Any, where: str) -> bool:
+        if not isinstance(value, bool):
+            raise self.fail(where, f"must be true or false, not {kind_of(value)}")
+        return value
+
     def sequence(self, value: Any, where: str) -> list[Any]:
         if not isinstance(value, list):
             raise self.fail(where, f"must be a list, not {kind_of(value)}")
@@ -308,9 +316,40 @@ def _unique_names(fields: _Fields, robots: list[Robot]) -> None:
         seen[robot.name] = index
 
 
-def _parse_workspace(fields: _Fields, raw: Any, folder: Path) -> Grid:
+@dataclass(frozen=True)
+class _Workspace:
+    grid: Grid
+    robot_radius: float
+    collisions: bool
+    scen_robots: tuple[RouteRequest, ...] | None  # the first K agents of workspace.scen
+
+
+def _parse_workspace(fields: _Fields, raw: Any, folder: Path) -> _Workspace:
     where = "workspace"
     spec = fields.mapping(raw, where, WORKSPACE_KEYS, set())
+    grid = _parse_grid(fields, spec, folder)
+    radius = DEFAULT_ROBOT_RADIUS
+    if "robot_radius" in spec:
+        radius = fields.number(spec["robot_radius"], f"{where}: robot_radius", positive=True)
+        if radius > 0.5:
+            # Wider discs would overlap in neighbouring cells, where robots must stand.
+            raise fields.fail(f"{where}: robot_radius", f"must be at most 0.5 (half a cell), not {_show(radius)}")
+    collisions = fields.boolean(spec.get("collisions", False), f"{where}: collisions")
+    scen_robots = None
+    if "scen" in spec or "agents" in spec:
+        if "scen" not in spec or "agents" not in spec:
+            raise fields.fail(where, "'scen' and 'agents' go together: the first AGENTS rows of the scenario file")
+        scen_path = Path(fields.string(spec["scen"], f"{where}: scen"))
+        scen_path = scen_path if scen_path.is_absolute() else folder / scen_path
+        agents = fields.integer(spec["agents"], f"{where}: agents", minimum=1, maximum=MAX_AGENTS)
+        text = read_bytes(scen_path, "scenario file").decode("utf-8", "replace")
+        pairs = scen_agents(parse_scen(text, str(scen_path)), agents, grid, str(scen_path))
+        scen_robots = tuple(RouteRequest(f"a{k + 1}", start, goal) for k, (start, goal) in enumerate(pairs))
+    return _Workspace(grid, radius, collisions, scen_robots)
+
+
+def _parse_grid(fields: _Fields, spec: Mapping[str, Any], folder: Path) -> Grid:
+    where = "workspace"
     connectivity = fields.integer(spec.get("connectivity", 8), f"{where}: connectivity", minimum=4)
     if connectivity not in (4, 8):
         raise fields.fail(f"{where}: connectivity", f"must be 4 or 8, not {connectivity}")
@@ -381,10 +420,17 @@ def _parse_request(fields: _Fields, raw: Any, where: str, grid: Grid | None) -> 
 def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> Problem | Scenario:
     """Validate parsed problem data; a ``workspace`` makes it a :class:`Scenario`."""
     fields = _Fields(Path(path))
-    top = fields.mapping(data, "", PROBLEM_KEYS, {"operators", "robots"})
+    top = fields.mapping(data, "", PROBLEM_KEYS, {"operators"})
     operators = fields.integer(top["operators"], "operators", minimum=0, maximum=MAX_OPERATORS)
     switch_time = fields.magnitude(top.get("switch_time", 0.0), "switch_time", zero="")
-    grid = _parse_workspace(fields, top["workspace"], Path(path).parent) if "workspace" in top else None
+    workspace = _parse_workspace(fields, top["workspace"], Path(path).parent) if "workspace" in top else None
+    grid = None if workspace is None else workspace.grid
+    if workspace is not None and workspace.scen_robots is not None:
+        if "robots" in top:
+            raise fields.fail("robots", "give either 'robots' or 'workspace: scen' with 'agents', not both")
+        return Scenario(operators, switch_time, grid, workspace.scen_robots, workspace.robot_radius, workspace.collisions)
+    if "robots" not in top:
+        raise fields.fail("", "missing key 'robots'")
     raw_robots = fields.sequence(top["robots"], "robots")
     if not raw_robots:
         raise fields.fail("robots", "must list at least one robot")
@@ -397,8 +443,8 @@ def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> 
             raise fields.fail(where, "give either 'start' and 'goal' or 'length' and 'critical', not both")
         robots.append(_parse_request(fields, raw, where, grid) if routed else _parse_robot(fields, raw, where, ROBOT_KEYS))
     _unique_names(fields, robots)
-    if grid is not None:
-        return Scenario(operators=operators, switch_time=switch_time, grid=grid, robots=tuple(robots))
+    if workspace is not None:
+        return Scenario(operators, switch_time, grid, tuple(robots), workspace.robot_radius, workspace.collisions)
     problem = Problem(operators=operators, robots=tuple(robots), switch_time=switch_time)
     _visible_stays(fields, problem)
     return problem

@@ -106,6 +106,8 @@ class Scenario:
     switch_time: float
     grid: Any  # workspace.grid.Grid (kept untyped here so that model imports nothing else)
     robots: tuple[RouteRequest | Robot, ...]
+    robot_radius: float = DEFAULT_ROBOT_RADIUS  # the robots' discs, when ``collisions``
+    collisions: bool = False  # robots with routes must not drive through each other
 
 
 @dataclass(frozen=True)

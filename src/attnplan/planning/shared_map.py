@@ -184,7 +184,8 @@ def replan_with_bodies(
     requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
     candidates: dict[str, Sequence[Sequence[Cell]] | None] = {"shortest": None}
     if mode != "none":
-        routed = replan(scenario, mode, time_limit=max(1.0, time_limit / 3), seed=seed, **replan_options)
+        # The mode's routes for the operators alone (its plan ignores bodies: only the routes are used).
+        routed = replan(replace(scenario, collisions=False), mode, time_limit=max(1.0, time_limit / 3), seed=seed, **replan_options)
         by_name = {r.name: r.path for r in routed.robots}
         candidates[mode] = [by_name[r.name] for r in requests]
     plans: dict[str, Plan] = {}
