@@ -38,6 +38,7 @@ from ..model import Scenario
 from ..planning.planner import SOLVERS, solve
 from ..workspace.generate import random_scenario_data
 from ..planning.replan import REPLAN_MODES, replan
+from ..planning.shared_map import replan_with_bodies
 from .engines import ENGINES, SchedulerLost
 from .store import ResultStore
 
@@ -45,7 +46,7 @@ CONFIG_KEYS = {
     "name", "description", "generator", "scenarios", "robots", "operators", "solvers", "replan",
     "methods", "seeds", "time_limit", "exact_workers", "samples",
 }
-GENERATOR_KEYS = {"size", "dangerous", "obstacles", "connectivity"}
+GENERATOR_KEYS = {"size", "dangerous", "obstacles", "connectivity", "collisions"}
 GENERATOR_DEFAULTS = {"dangerous": 4, "obstacles": 4, "connectivity": 8}
 # Shipped configurations, found by name: `attnplan experiment sweep table1`.
 SHIPPED = "configs"
@@ -285,6 +286,10 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
             if connectivity not in (4, 8):
                 raise fail("generator.connectivity", f"must be 4 or 8, not {connectivity}")
             options["connectivity"] = connectivity
+        # Robots kept apart: part of a run's identity only when true, so that the keys of
+        # runs without bodies (Table I's) stay what they were.
+        if fields.boolean(generator.get("collisions", False), "generator.collisions"):
+            options["collisions"] = True
         config = SweepConfig(
             **common, robots=int_list("robots", 1, required=True), operators=int_list("operators", 0, required=True),
             size=size, generator=options,
@@ -414,10 +419,13 @@ def scenario_data(spec: RunSpec) -> dict[str, Any]:
     if s["kind"] == "file":
         return dict(s["data"])
     width, height = s["size"]
-    return random_scenario_data(
+    data = random_scenario_data(
         s["robots"], s["operators"], rng=np.random.default_rng(s["seed"]), width=width, height=height,
         dangerous_regions=s["dangerous"], obstacles=s["obstacles"], connectivity=s["connectivity"],
     )
+    if s.get("collisions"):
+        data["workspace"]["collisions"] = True
+    return data
 
 
 def execute_run(spec: RunSpec) -> dict[str, Any]:
@@ -452,7 +460,12 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
             options["workers"] = settings["exact_workers"]
         if settings["solver"] == "rrt":
             options["samples"] = settings["samples"]
-        if isinstance(problem, Scenario):
+        if isinstance(problem, Scenario) and problem.collisions:
+            plan = replan_with_bodies(
+                problem, settings["replan"], radius=problem.robot_radius, time_limit=settings["time_limit"], seed=settings["seed"],
+                solver=settings["solver"],
+            )
+        elif isinstance(problem, Scenario):
             plan = replan(
                 problem, settings["replan"], solver=settings["solver"], time_limit=settings["time_limit"], seed=settings["seed"],
                 samples=settings.get("samples", 25_000), solver_options=options,

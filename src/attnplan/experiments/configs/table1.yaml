@@ -6,7 +6,8 @@
 # paper over Attention RRT* (the paper's measure), sipp and joint over exact scheduling.
 name: table1
 description: "Table I: re-planning savings over 2/4/8 robots and 1/2/4/8 operators"
-generator: {size: 40x40, dangerous: 4, obstacles: 4, connectivity: 8}
+# The paper lets robots drive through each other: collisions off, as it assumed.
+generator: {size: 40x40, dangerous: 4, obstacles: 4, connectivity: 8, collisions: false}
 robots: [2, 4, 8]
 operators: [1, 2, 4, 8]
 methods:
