@@ -42,7 +42,11 @@ def test_experiment_table1_stores_its_runs_and_resumes(tmp_path, capsys):
     with sqlite3.connect(db) as connection:
         assert dict(connection.execute("SELECT key, makespan FROM runs").fetchall()) == stored
     connection.close()
-    assert (tmp_path / "table1.png").stat().st_size > 0 and (tmp_path / "table1.md").read_text().startswith("# Table I")
+    assert (tmp_path / "table1.md").read_text().startswith("# Table I")
+    from PIL import Image
+
+    with Image.open(tmp_path / "table1.png") as image:  # a drawn figure, not an empty file
+        assert image.format == "PNG" and len(image.convert("RGB").getcolors(1 << 20)) > 10
 
 
 def test_options_the_sweep_refuses_are_one_line_naming_the_command(tmp_path, capsys):

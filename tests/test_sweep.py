@@ -6,6 +6,7 @@ tests start one LocalCluster for the module.
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -16,6 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
+from PIL import Image
 import yaml
 
 from attnplan.cli import main
@@ -327,8 +329,19 @@ def test_report_prints_tables_and_writes_files(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "| 2 | 1 | greedy | 1 | 1 |" in out and "| 2 | 2 | greedy+sipp | 1 | 1 |" in out
     assert "## Time saved by re-planning" in out and "sipp over greedy" in out
-    for name in ("summary.md", "summary.csv", "savings.csv", "makespans.png", "savings.png"):
-        assert (out_folder / name).stat().st_size > 0, name
+    # The files hold what was printed: the same rows, as CSV too; the figures are real PNGs.
+    summary = (out_folder / "summary.md").read_text()
+    assert "| 2 | 1 | greedy | 1 | 1 |" in summary and "| 2 | 2 | greedy+sipp | 1 | 1 |" in summary
+    rows = list(csv.DictReader((out_folder / "summary.csv").open()))
+    assert {(r["robots"], r["operators"], r["solver"], r["replan"]) for r in rows} >= {("2", "1", "greedy", "none"), ("2", "2", "greedy", "sipp")}
+    assert all(int(r["runs"]) == 1 and int(r["solved"]) == 1 for r in rows)
+    savings = list(csv.DictReader((out_folder / "savings.csv").open()))
+    assert [(r["robots"], r["operators"], r["runs_sipp_over_greedy"]) for r in savings] == [("2", "1", "1"), ("2", "2", "1")]
+    assert all(float(r["savings_sipp_over_greedy"]) >= 0 for r in savings)
+    for name in ("makespans.png", "savings.png"):
+        with Image.open(out_folder / name) as image:
+            assert image.format == "PNG" and image.size[0] > 300 and image.size[1] > 200, name
+            assert len(image.convert("RGB").getcolors(1 << 20)) > 10, name  # drawn, not blank
     assert main(["experiment", "report", "--db", str(db), "--format", "csv"]) == 0
     assert capsys.readouterr().out.startswith("robots,operators,solver,replan,runs,solved")
     assert main(["experiment", "report", "--db", str(db), "--sweep", "nope"]) == 2
