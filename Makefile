@@ -42,6 +42,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/rrt.py
 	$(BIN)/python bench/workspace.py
 	$(BIN)/python bench/sweep.py
+	$(BIN)/python bench/collisions.py
 
 clean:
 	rm -rf $(VENV) out build src/*.egg-info
