@@ -152,3 +152,12 @@ def test_generate_solve_and_check_a_benchmark_scenario_from_the_command_line(tmp
     assert main(["check", str(out), str(plan)]) == 1
     assert "collision: robots" in capsys.readouterr().out
     assert main(["generate", "--map", str(EXAMPLES / "random-16-16.map"), "--operators", "1", "-o", str(out)]) == 2
+
+
+def test_robots_kept_apart_need_a_start_and_a_goal_cell_each(tmp_path):
+    from attnplan.io import load_problem
+
+    robots = "robots: [{name: r, start: [0, 9], goal: [10, 1]}, {name: s, start: [0, 9], goal: [7, 12]}]\n"
+    with pytest.raises(InputError, match=r"robots\[1\] \(s\): start: cell \[0, 9\] is also the start of robots\[0\] \(r\)"):
+        load_problem(_write_problem(tmp_path, "  collisions: true\n", robots))
+    assert len(load_problem(_write_problem(tmp_path, "", robots)).robots) == 2  # without bodies they may

@@ -444,10 +444,29 @@ def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> 
         robots.append(_parse_request(fields, raw, where, grid) if routed else _parse_robot(fields, raw, where, ROBOT_KEYS))
     _unique_names(fields, robots)
     if workspace is not None:
+        if workspace.collisions:
+            _distinct_ends(fields, robots)
         return Scenario(operators, switch_time, grid, tuple(robots), workspace.robot_radius, workspace.collisions)
     problem = Problem(operators=operators, robots=tuple(robots), switch_time=switch_time)
     _visible_stays(fields, problem)
     return problem
+
+
+def _distinct_ends(fields: _Fields, robots: list[Robot | RouteRequest]) -> None:
+    """Robots that share a map cannot start (or park) in one cell."""
+    for what in ("start", "goal"):
+        seen: dict[tuple[int, int], int] = {}
+        for i, robot in enumerate(robots):
+            if not isinstance(robot, RouteRequest):
+                continue
+            cell = getattr(robot, what)
+            if cell in seen:
+                j = seen[cell]
+                raise fields.fail(
+                    f"robots[{i}] ({robot.name}): {what}",
+                    f"cell {list(cell)} is also the {what} of robots[{j}] ({robots[j].name}); robots kept apart need a cell each",
+                )
+            seen[cell] = i
 
 
 def _visible_stays(fields: _Fields, problem: Problem) -> None:
