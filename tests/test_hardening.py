@@ -456,7 +456,8 @@ def test_a_really_full_disk(tmp_path):
 def test_the_cli_and_check_import_no_solver_and_no_plotting(tmp_path):
     plan = tmp_path / "plan.json"
     assert main(["solve", str(FIGURE4), "-o", str(plan), "-q"]) == 0
-    heavy = "{'ortools', 'numba', 'matplotlib', 'plotly'}"
+    # numpy too: a plain problem needs none of it (about half of the start-up time otherwise)
+    heavy = "{'ortools', 'numba', 'matplotlib', 'plotly', 'numpy'}"
     code = (
         "import sys, attnplan.cli\n"
         f"print(sorted({{m.split('.')[0] for m in sys.modules}} & {heavy}))\n"

@@ -9,7 +9,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 from typing import TextIO
 
 from . import __version__
@@ -215,6 +214,8 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from .workspace.generate import random_scenario_data, scen_scenario_data
 
     benchmark = (args.map, args.scen, args.agents)
@@ -476,6 +477,8 @@ def _is_loopback(host: str) -> bool:
 
 def cmd_robot(args: argparse.Namespace) -> int:
     import asyncio
+
+    import numpy as np
 
     from .execution.transport import RobotSession, SerialChannel, open_serial, parse_address, read_secret, run_robot_serial, run_robot_tcp
 

@@ -14,17 +14,17 @@ import unicodedata
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
 import yaml
 
 from .errors import InputError
 from .files import read_bytes, write_atomic  # noqa: F401 - write_atomic is io's public API too
-from .model import DEFAULT_ROBOT_RADIUS, MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, merge_segments
-from .workspace.grid import Grid, empty_grid, with_rectangles
-from .workspace.movingai import MAX_CELLS, load_map
-from .workspace.scen import parse_scen, scen_agents
+from .model import DEFAULT_ROBOT_RADIUS, MAX_CELLS, MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, merge_segments
+# Grids, maps and scenario files import numpy: loaded when a workspace is read, so that
+# `attnplan check` of a plain problem starts without it (issue 11: well under 0.3 s).
+if TYPE_CHECKING:
+    from .workspace.grid import Grid
 
 PLAN_FORMAT = "attnplan.plan/1"
 
@@ -325,6 +325,8 @@ class _Workspace:
 
 
 def _parse_workspace(fields: _Fields, raw: Any, folder: Path) -> _Workspace:
+    from .workspace.scen import parse_scen, scen_agents
+
     where = "workspace"
     spec = fields.mapping(raw, where, WORKSPACE_KEYS, set())
     grid = _parse_grid(fields, spec, folder)
@@ -349,6 +351,9 @@ def _parse_workspace(fields: _Fields, raw: Any, folder: Path) -> _Workspace:
 
 
 def _parse_grid(fields: _Fields, spec: Mapping[str, Any], folder: Path) -> Grid:
+    from .workspace.grid import empty_grid, with_rectangles
+    from .workspace.movingai import load_map
+
     where = "workspace"
     connectivity = fields.integer(spec.get("connectivity", 8), f"{where}: connectivity", minimum=4)
     if connectivity not in (4, 8):
@@ -706,6 +711,8 @@ def load_tree(path: str | os.PathLike[str]) -> SavedTree:
         raise fields.fail("format", f"must be {TREE_FORMAT!r}, not {kind_of(top['format'])}")
     robots = tuple(fields.string(name, f"robots[{i}]") for i, name in enumerate(fields.sequence(top["robots"], "robots")))
     try:
+        import numpy as np  # here: only trees need it
+
         nodes = np.array(fields.sequence(top["nodes"], "nodes"), dtype=float).reshape(-1, len(robots))
         parents = np.array(fields.sequence(top["parents"], "parents"), dtype=int).reshape(-1)
         raw_path = top.get("path")

@@ -23,6 +23,10 @@ PLAN_STATUSES: tuple[str, ...] = ("optimal", "feasible")
 MIN_MAGNITUDE = 1e-6
 MAX_MAGNITUDE = 1e9
 
+# The most cells a grid may have, from a map file or given inline: 2**26 cells take about
+# 130 MB as the blocked and dangerous masks, before any search runs on them.
+MAX_CELLS = 2**26
+
 # Robots sharing a map are discs of this radius (in cells) unless the workspace says other:
 # the continuous-time MAPF convention, at which a robot moving diagonally past one standing
 # in the neighbouring cell just touches it (allowed).

@@ -9,13 +9,11 @@ import numpy as np
 
 from ..errors import InputError
 from ..files import read_bytes
+from ..model import MAX_CELLS
 from .grid import Grid
 
 FREE, BLOCKED, DANGEROUS = set(".G"), set("@OT"), set("SW")
 
-# The most cells a grid may have, from a map file or given inline (io.py): 2**26 cells take
-# about 130 MB as the blocked and dangerous masks, before any search runs on them.
-MAX_CELLS = 2**26
 # A map file is its header, then at most MAX_CELLS characters plus a line end (CRLF) per row:
 # read no more than that, so that a wrong path (a disk image, /dev/zero) costs nothing.
 MAX_MAP_BYTES = 3 * MAX_CELLS + 2**16
