@@ -1,9 +1,10 @@
 """The independent plan checker: validates a plan against its problem using no solver code.
 
 It recomputes everything from the policies themselves: where each robot is, when it is
-strictly inside a critical segment (a stay), how many robots need an operator at once, and
+strictly inside a critical segment (a stay), how many robots need an operator at once,
 whether the attention list covers every stay with operators that are free and have had
-their switch time.
+their switch time, and, for robots that share a map, whether two discs ever overlap.
+It imports nothing of attnplan but the model (numpy only for the collision test).
 """
 
 from __future__ import annotations
