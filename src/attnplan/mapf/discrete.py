@@ -1,0 +1,694 @@
+"""Discrete multi-agent path finding on grids: LaCAM over PIBT, then large-neighbourhood search.
+
+Robots move in synchronous unit steps on a 4- or 8-connected grid (every move, straight or
+diagonal, takes one step; a wait is a step too). Two robots conflict at a step when they are in
+one cell (vertex), exchange cells (swap), or, on 8-connected grids, move along the two
+diagonals of one 2x2 block (crossing). Moving into a cell that its occupant leaves in the same
+step (following) is allowed: a temporal plan graph serialises it when the plan is timed.
+
+The first solution comes from LaCAM (Okumura, AAAI 2023): a depth-first search over
+configurations (one cell per robot) whose successors are generated lazily, one at a time,
+by PIBT (Okumura et al., AIJ 2022) under a growing set of constraints. LaCAM is complete
+(it proves an instance unsolvable by exhausting the configurations) but its first solution
+can be far from optimal in dense instances. Large-neighbourhood search (in the style of
+MAPF-LNS, Li et al. 2021/2022) then repeatedly frees a few robots, re-plans them one after
+another with space-time A* against the others' fixed paths, and keeps the result when the
+makespan, then the sum of costs, improves.
+
+The hot loops (distance tables, a PIBT step, space-time A*) are compiled with numba; the
+LaCAM search and the neighbourhood choice stay in Python.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from ..errors import InfeasibleError, InputError, NoPlanFoundError
+from ..workspace.grid import Cell, Grid
+
+log = logging.getLogger(__name__)
+
+UNREACHED = 1 << 30  # distance of a cell from which a goal cannot be reached
+
+
+@dataclass(frozen=True)
+class DiscreteSolution:
+    """Synchronous paths of all robots: ``paths[i][t]`` is robot i's cell after t steps.
+
+    All paths have ``makespan_steps + 1`` cells; each ends on its robot's goal, and the robot
+    stays there from its arrival on. ``sum_of_costs`` adds, over the robots, the step after
+    which each robot never leaves its goal again.
+    """
+
+    paths: tuple[tuple[Cell, ...], ...]
+    makespan_steps: int
+    sum_of_costs: int
+    solver: str
+    stats: dict = field(default_factory=dict, compare=False)
+
+
+@dataclass(frozen=True, eq=False)
+class _Graph:
+    """The free cells of a grid as vertices 0..n-1 with padded neighbour lists (legal moves)."""
+
+    index: np.ndarray      # int32 (height, width): vertex of a cell, -1 when blocked
+    xs: np.ndarray         # int32 (n,): cell x of each vertex
+    ys: np.ndarray         # int32 (n,)
+    neighbours: np.ndarray  # int32 (n, moves): vertices one legal move away, -1 padded
+    degree: np.ndarray     # int32 (n,)
+
+    def vertex(self, cell: Cell) -> int:
+        return int(self.index[cell[1], cell[0]])
+
+    def cell(self, vertex: int) -> Cell:
+        return int(self.xs[vertex]), int(self.ys[vertex])
+
+
+def _graph(grid: Grid) -> _Graph:
+    free = ~grid.blocked
+    index = np.full(grid.blocked.shape, -1, np.int32)
+    ys, xs = np.nonzero(free)
+    index[ys, xs] = np.arange(len(xs), dtype=np.int32)
+    moves = grid.moves()
+    neighbours = np.full((len(xs), len(moves)), -1, np.int32)
+    degree = np.zeros(len(xs), np.int32)
+
+    def free_at(x, y):
+        inside = (x >= 0) & (y >= 0) & (x < grid.width) & (y < grid.height)
+        out = np.zeros(len(x), bool)
+        out[inside] = free[y[inside], x[inside]]
+        return out
+
+    rows = np.arange(len(xs))
+    for dx, dy in moves:
+        nx, ny = xs + dx, ys + dy
+        legal = free_at(nx, ny)
+        if dx and dy:  # no corner cutting: both side cells of a diagonal move must be free
+            legal &= free_at(xs + dx, ys) & free_at(xs, ys + dy)
+        at = rows[legal]
+        neighbours[at, degree[at]] = index[ny[legal], nx[legal]]
+        degree[at] += 1
+    return _Graph(index, xs.astype(np.int32), ys.astype(np.int32), neighbours, degree)
+
+
+@njit(cache=True)
+def _distance_tables(neighbours, degree, goals):
+    """Steps from every vertex to each goal (breadth-first search from the goal; moves are symmetric)."""
+    n = neighbours.shape[0]
+    dist = np.full((goals.size, n), UNREACHED, np.int32)
+    queue = np.empty(n, np.int32)
+    for a in range(goals.size):
+        d = dist[a]
+        d[goals[a]] = 0
+        queue[0] = goals[a]
+        head, tail = 0, 1
+        while head < tail:
+            v = queue[head]
+            head += 1
+            for k in range(degree[v]):
+                u = neighbours[v, k]
+                if d[u] == UNREACHED:
+                    d[u] = d[v] + 1
+                    queue[tail] = u
+                    tail += 1
+    return dist
+
+
+# ---------------------------------------------------------------------------------------------
+# PIBT: one configuration step under LaCAM's constraints
+
+
+@njit(cache=True)
+def _next_random(rng):
+    """xorshift64*: a uniform float in [0, 1); the state lives in rng[0] so runs are seeded."""
+    x = rng[0]
+    x ^= x >> np.uint64(12)
+    x ^= x << np.uint64(25)
+    x ^= x >> np.uint64(27)
+    rng[0] = x
+    return float((x * np.uint64(2685821657736338717)) >> np.uint64(11)) / 9007199254740992.0
+
+
+@njit(cache=True)
+def _crosses(a, u, q_to, occupied_now, xs, ys, index):
+    """Would a diagonal move a -> u cross a robot moving along the other diagonal of its 2x2 block?"""
+    if xs[a] == xs[u] or ys[a] == ys[u]:
+        return False
+    side1 = index[ys[a], xs[u]]
+    side2 = index[ys[u], xs[a]]
+    j = occupied_now[side1]
+    if j != -1 and q_to[j] == side2:
+        return True
+    j = occupied_now[side2]
+    return j != -1 and q_to[j] == side1
+
+
+@njit(cache=True)
+def _sorted_candidates(i, a, out, degree, neighbours, dist, occupied_now, rng):
+    """Write robot i's options from vertex a into ``out`` (stay and moves), best first; return how many."""
+    m = degree[a] + 1
+    keys = np.empty(m)
+    for c in range(m):
+        u = a if c == 0 else neighbours[a, c - 1]
+        # Closer to the goal first; among equals prefer a free cell (no one to push), then chance.
+        occupied = occupied_now[u] != -1 and occupied_now[u] != i
+        key = dist[i, u] + (0.5 if occupied else 0.0) + 0.25 * _next_random(rng)
+        b = c - 1
+        while b >= 0 and keys[b] > key:  # insertion sort: at most 9 options
+            keys[b + 1] = keys[b]
+            out[b + 1] = out[b]
+            b -= 1
+        keys[b + 1] = key
+        out[b + 1] = u
+    return m
+
+
+@njit(cache=True)
+def _pibt(first, neighbours, degree, xs, ys, index, dist, q_from, q_to, occupied_now, occupied_next, rng,
+          frames, journal):
+    """Give robot ``first`` its next vertex, pushing (priority inheritance) robots in its way.
+
+    PIBT is recursive; this runs it with an explicit stack (``frames``: robot, options tried,
+    option count, journal mark, options) because deep recursion in compiled code is fragile.
+    Every assignment is journalled, and a push that fails is undone with everything it
+    assigned downstream, so those robots choose again later instead of being stuck in place.
+    Returns whether the robot got a vertex.
+    """
+    depth = 0
+    frames[0, 0] = first
+    frames[0, 1] = 0
+    frames[0, 2] = _sorted_candidates(first, q_from[first], frames[0, 4:], degree, neighbours, dist, occupied_now, rng)
+    size = journal[0]  # journal[0] is its length, entries from journal[1]
+    returned = -1  # -1: entering a frame, 0 / 1: the pushed robot failed / succeeded
+    while depth >= 0:
+        i = frames[depth, 0]
+        a = q_from[i]
+        if returned == 1:
+            depth -= 1
+            continue  # success travels up the whole chain
+        if returned == 0:
+            mark = frames[depth, 3]
+            while size > mark:  # undo this robot's choice and all the failed push assigned
+                j = journal[size]
+                size -= 1
+                if occupied_next[q_to[j]] == j:
+                    occupied_next[q_to[j]] = -1
+                q_to[j] = -1
+            frames[depth, 1] += 1  # and try the next option
+        returned = -1
+        pushed = False
+        while frames[depth, 1] < frames[depth, 2]:
+            u = frames[depth, 4 + frames[depth, 1]]
+            k = occupied_now[u]
+            if occupied_next[u] != -1 or (k != -1 and k != i and q_to[k] == a) or \
+                    _crosses(a, u, q_to, occupied_now, xs, ys, index):
+                frames[depth, 1] += 1  # vertex conflict, swap or crossing diagonals
+                continue
+            frames[depth, 3] = size
+            occupied_next[u] = i
+            q_to[i] = u
+            size += 1
+            journal[size] = i
+            if k == -1 or k == i or q_to[k] != -1:
+                returned = 1
+                break
+            depth += 1  # push robot k out of the way first
+            frames[depth, 0] = k
+            frames[depth, 1] = 0
+            frames[depth, 2] = _sorted_candidates(k, q_from[k], frames[depth, 4:], degree, neighbours, dist,
+                                                  occupied_now, rng)
+            pushed = True
+            break
+        if pushed:
+            continue
+        if returned == 1:
+            depth -= 1
+            continue
+        # Every option failed, staying included: the pusher wants this cell (it will try
+        # elsewhere) or a constrained robot took it.
+        returned = 0
+        depth -= 1
+    journal[0] = size
+    return returned == 1
+
+
+@njit(cache=True)
+def _configuration(neighbours, degree, xs, ys, index, dist, q_from, q_to, order, occupied_now,
+                   occupied_next, rng):
+    """Fill q_to (-1 = free, else a constraint) with a conflict-free successor of q_from.
+
+    ``occupied_now`` and ``occupied_next`` are all -1 on entry and on exit (reused buffers).
+    Returns False when the constraints conflict or PIBT cannot place every robot.
+    """
+    robots = q_from.size
+    for i in range(robots):
+        occupied_now[q_from[i]] = i
+    ok = True
+    for i in range(robots):
+        v = q_to[i]
+        if v == -1:
+            continue
+        j = occupied_now[v]
+        if occupied_next[v] != -1 or (j != -1 and j != i and q_to[j] == q_from[i]) or \
+                _crosses(q_from[i], v, q_to, occupied_now, xs, ys, index):
+            ok = False
+            break
+        occupied_next[v] = i
+    if ok:
+        frames = np.empty((robots, 4 + neighbours.shape[1] + 1), np.int32)
+        journal = np.zeros(robots + 1, np.int32)
+        for i in order:
+            if q_to[i] == -1 and not _pibt(i, neighbours, degree, xs, ys, index, dist, q_from, q_to,
+                                           occupied_now, occupied_next, rng, frames, journal):
+                ok = False
+                break
+    for i in range(robots):
+        occupied_now[q_from[i]] = -1
+        if q_to[i] != -1:
+            occupied_next[q_to[i]] = -1
+    return ok
+
+
+# ---------------------------------------------------------------------------------------------
+# LaCAM: depth-first search over configurations with lazily generated successors
+
+
+class _Node:
+    """A configuration with its parent, PIBT priorities and the queue of untried constraints."""
+
+    __slots__ = ("config", "parent", "priorities", "order", "constraints")
+
+    def __init__(self, config, parent, priorities):
+        self.config = config
+        self.parent = parent
+        self.priorities = priorities
+        self.order = np.argsort(-priorities, kind="stable").astype(np.int32)
+        # Constraints are (robots, vertices) tuples, tried breadth first: the empty one lets
+        # PIBT choose freely; deeper ones pin robots in priority order. Enumerating all of
+        # them enumerates every successor, which is what makes LaCAM complete.
+        self.constraints = deque([((), ())])
+
+
+def _lacam(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarray,
+           deadline: float, rng: np.random.Generator) -> tuple[np.ndarray | None, dict]:
+    """Configurations from starts to goals (array (T+1, robots)), or None at the deadline.
+
+    Raises InfeasibleError when every reachable configuration was explored without the goal.
+    """
+    robots = len(starts)
+    neighbours, degree = graph.neighbours, graph.degree
+    buffers = np.full(len(graph.xs), -1, np.int32), np.full(len(graph.xs), -1, np.int32)
+    pibt_rng = np.array([rng.integers(1, 2**63)], np.uint64)
+    # Initial priorities only break ties (all in [0, 1)): robots farther from their goal first.
+    start_dist = dist[np.arange(robots), starts].astype(float)
+    priorities = start_dist / (start_dist.max() + 1.0)
+    root = _Node(starts.copy(), None, priorities)
+    goal_key = goals.tobytes()
+    explored = {starts.tobytes(): root}
+    stack = [root]
+    generated = failed = 0
+    found = None
+    while stack:
+        if generated % 64 == 0 and time.perf_counter() > deadline:
+            break
+        node = stack[-1]
+        if node.config.tobytes() == goal_key:
+            found = node
+            break
+        if not node.constraints:
+            stack.pop()
+            continue
+        who, where = node.constraints.popleft()
+        depth = len(who)
+        if depth < robots:
+            robot = int(node.order[depth])
+            v = int(node.config[robot])
+            options = [v] + [int(u) for u in neighbours[v, : degree[v]]]
+            rng.shuffle(options)
+            for u in options:
+                node.constraints.append((who + (robot,), where + (u,)))
+        q_to = np.full(robots, -1, np.int32)
+        if depth:
+            q_to[list(who)] = where
+        generated += 1
+        if not _configuration(neighbours, degree, graph.xs, graph.ys, graph.index, dist, node.config,
+                              q_to, node.order, buffers[0], buffers[1], pibt_rng):
+            failed += 1
+            continue
+        key = q_to.tobytes()
+        known = explored.get(key)
+        if known is not None:
+            continue
+        # PIBT's dynamic priorities: a robot away from its goal gains one per step, one at its
+        # goal drops back to its tie-breaker; this is what breaks PIBT's livelocks.
+        at_goal = q_to == goals
+        new_priorities = np.where(at_goal, node.priorities - np.floor(node.priorities), node.priorities + 1.0)
+        child = _Node(q_to, node, new_priorities)
+        explored[key] = child
+        stack.append(child)
+    stats = {"lacam_configurations": len(explored), "lacam_generated": generated, "lacam_failed": failed}
+    if found is None:
+        if not stack:
+            raise InfeasibleError("no collision-free plan exists: LaCAM explored every reachable configuration")
+        return None, stats
+    configs = []
+    while found is not None:
+        configs.append(found.config)
+        found = found.parent
+    return np.array(configs[::-1], np.int32), stats
+
+
+# ---------------------------------------------------------------------------------------------
+# Space-time A* against fixed paths (for the neighbourhood search)
+
+
+@njit(cache=True)
+def _space_time_astar(robot, start, goal, occupancy, horizon, to_goal, neighbours, degree, xs, ys,
+                      index, parent, seen, stamp):
+    """Earliest-arrival path of one robot around the others, arriving no later than ``horizon``.
+
+    ``occupancy[t, v]`` is the robot in vertex v after t steps (-1 free; this robot's own entries
+    already cleared); beyond the last row every robot stays where the last row has it. The robot
+    must arrive after the last step another robot is on its goal and then stays there. Returns
+    the vertices after 0..arrival steps, empty when there is none within the horizon.
+    ``parent`` and ``seen`` are scratch arrays of at least (horizon + 1) * vertices entries.
+    """
+    n = neighbours.shape[0]
+    last_row = occupancy.shape[0] - 1
+    last_other = -1
+    for t in range(last_row + 1):
+        if occupancy[t, goal] != -1:
+            last_other = t
+    empty = np.empty(0, np.int32)
+    if last_other == last_row or to_goal[start] > horizon:
+        return empty
+    heap = [(np.int64(to_goal[start]), np.int64(0), np.int64(start))]
+    seen[start] = stamp
+    while heap:
+        _, neg_t, v = heapq.heappop(heap)
+        t = -neg_t
+        if v == goal and t > last_other:
+            path = np.empty(t + 1, np.int32)
+            for s in range(t, -1, -1):
+                path[s] = v
+                if s:
+                    v = parent[s * n + v]
+            return path
+        t2 = t + 1
+        if t2 > horizon:
+            continue
+        now = min(t, last_row)
+        nxt = min(t2, last_row)
+        for c in range(degree[v] + 1):
+            u = v if c == 0 else neighbours[v, c - 1]
+            if t2 + to_goal[u] > horizon or seen[t2 * n + u] == stamp:
+                continue
+            if occupancy[nxt, u] != -1:
+                continue  # vertex conflict
+            if u != v:
+                j = occupancy[now, u]
+                if j != -1 and occupancy[nxt, v] == j:
+                    continue  # swap
+                if xs[u] != xs[v] and ys[u] != ys[v]:
+                    side1 = index[ys[v], xs[u]]
+                    side2 = index[ys[u], xs[v]]
+                    j = occupancy[now, side1]
+                    if j != -1 and occupancy[nxt, side2] == j:
+                        continue  # crossing diagonals
+                    j = occupancy[now, side2]
+                    if j != -1 and occupancy[nxt, side1] == j:
+                        continue
+            seen[t2 * n + u] = stamp
+            parent[t2 * n + u] = v
+            # every step costs one, so f = t + h; among equal f the deeper state first
+            heapq.heappush(heap, (np.int64(t2 + to_goal[u]), np.int64(-t2), np.int64(u)))
+    return empty
+
+
+@njit(cache=True)
+def _write(occupancy, path, robot, value):
+    """Mark (value = robot) or clear (value = -1) a robot's path, held at its end, in the table."""
+    for t in range(occupancy.shape[0]):
+        occupancy[t, path[min(t, path.size - 1)]] = value
+
+
+def _arrivals(paths: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """Per robot the step after which it never leaves its goal again (0 if it starts there and stays)."""
+    away = paths != goals[None, :]
+    last_away = np.where(away.any(axis=0), paths.shape[0] - 1 - np.argmax(away[::-1], axis=0), -1)
+    return last_away + 1
+
+
+def _shortest_walk(graph: _Graph, to_goal: np.ndarray, start: int, rng: np.random.Generator) -> list[int]:
+    """One shortest path (vertices) by descending the distance table, ties broken at random."""
+    walk = [start]
+    v = start
+    while to_goal[v] > 0:
+        options = [int(u) for u in graph.neighbours[v, : graph.degree[v]] if to_goal[u] == to_goal[v] - 1]
+        v = options[int(rng.integers(len(options)))]
+        walk.append(v)
+    return walk
+
+
+def _neighbourhood(kind: str, graph: _Graph, dist: np.ndarray, starts: np.ndarray, occupancy: np.ndarray,
+                   routes: list[np.ndarray], arrivals: np.ndarray, size: int, rng: np.random.Generator) -> list[int]:
+    """Robots to re-plan together.
+
+    ``blocking``: a robot that arrives last (or, by chance, one delayed most) and the robots
+    standing on one of its shortest paths near the time it would pass there; ``area``: the
+    robots crossing a window around a cell such a robot's path passes; ``random``: any robots.
+    """
+    robots = len(arrivals)
+    makespan = int(arrivals.max())
+    if kind == "random":
+        return [int(r) for r in rng.choice(robots, min(size, robots), replace=False)]
+    latest = np.flatnonzero(arrivals == makespan)
+    if rng.random() < 0.3:
+        delay = arrivals - dist[np.arange(robots), starts]
+        late = np.flatnonzero(delay == delay.max()) if rng.random() < 0.5 else np.flatnonzero(delay > 0)
+        if len(late):
+            latest = late
+    focus = int(rng.choice(latest))
+    chosen = [focus]
+    last_row = occupancy.shape[0] - 1
+    if kind == "blocking":
+        walk = _shortest_walk(graph, dist[focus], int(starts[focus]), rng)
+        blockers: list[int] = []
+        for t, v in enumerate(walk):
+            for s in (t, t + 1, t - 1, t + 2):
+                if 0 <= s:
+                    j = int(occupancy[min(s, last_row), v])
+                    if j != -1 and j != focus and j not in blockers:
+                        blockers.append(j)
+        if len(blockers) > size - 1:
+            # keep the earliest blockers mostly, but not always the same ones
+            weights = np.linspace(2.0, 1.0, len(blockers))
+            picked = rng.choice(len(blockers), size - 1, replace=False, p=weights / weights.sum())
+            blockers = [blockers[k] for k in sorted(picked)]
+        chosen += blockers
+    else:  # area
+        t = int(rng.integers(0, max(1, arrivals[focus])))
+        route = routes[focus]
+        centre = int(route[min(t, route.size - 1)])
+        cx, cy = int(graph.xs[centre]), int(graph.ys[centre])
+        radius = 2
+        window = graph.index[max(0, cy - radius): cy + radius + 1, max(0, cx - radius): cx + radius + 1]
+        cells = window[window >= 0]
+        rows = occupancy[max(0, t - 3): min(last_row, t + 3) + 1][:, cells]
+        near = [int(j) for j in np.unique(rows) if j != -1 and j != focus]
+        rng.shuffle(near)
+        chosen += near[: size - 1]
+    if len(chosen) < size:
+        others = [r for r in rng.permutation(robots)[: 3 * size].tolist() if r not in chosen]
+        chosen += others[: size - len(chosen)]
+    return chosen
+
+
+def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarray, paths: np.ndarray,
+             deadline: float, rng: np.random.Generator, patience: int) -> tuple[np.ndarray, dict]:
+    """Large-neighbourhood search on (makespan, sum of costs); returns paths (T+1, robots)."""
+    robots = len(starts)
+    n = len(graph.xs)
+    arrivals = _arrivals(paths, goals)
+    makespan = int(arrivals.max())
+    paths = paths[: makespan + 1]
+    occupancy = np.full((makespan + 1, n), -1, np.int32)
+    routes = [paths[: arrivals[r] + 1, r].copy() for r in range(robots)]
+    for r in range(robots):
+        _write(occupancy, routes[r], r, r)
+    scratch_parent = np.empty((makespan + 1) * n, np.int32)
+    scratch_seen = np.zeros((makespan + 1) * n, np.int32)
+    stamp = 0
+    bound_makespan = int(dist[np.arange(robots), starts].max())
+    bound_soc = int(dist[np.arange(robots), starts].sum())
+    kinds = ["blocking", "area", "random"]
+    weights = np.ones(len(kinds))
+    size = min(8, robots)
+    iterations = accepted = since_better = 0
+    soc = int(arrivals.sum())
+    first = (makespan, soc)
+    while time.perf_counter() < deadline and since_better < patience:
+        if makespan == bound_makespan and soc == bound_soc:
+            break  # optimal in both
+        iterations += 1
+        since_better += 1
+        k = int(rng.choice(len(kinds), p=weights / weights.sum()))
+        group = _neighbourhood(kinds[k], graph, dist, starts, occupancy, routes, arrivals, size, rng)
+        old = [routes[r] for r in group]
+        for r in group:
+            _write(occupancy, routes[r], r, -1)
+        # The robot the neighbourhood was built around goes first; the rest in random order.
+        order = group[:1] + [group[j] for j in rng.permutation(len(group) - 1) + 1]
+        new: dict[int, np.ndarray] = {}
+        for r in order:
+            stamp += 1
+            path = _space_time_astar(r, int(starts[r]), int(goals[r]), occupancy, makespan, dist[r],
+                                     graph.neighbours, graph.degree, graph.xs, graph.ys, graph.index,
+                                     scratch_parent, scratch_seen, stamp)
+            if path.size == 0:
+                break
+            new[r] = path
+            _write(occupancy, path, r, r)
+        candidate = arrivals.copy()
+        if len(new) == len(group):
+            for r, path in new.items():
+                candidate[r] = path.size - 1
+        better = len(new) == len(group) and (int(candidate.max()), int(candidate.sum())) < (makespan, soc)
+        if not better:
+            for r, path in new.items():
+                _write(occupancy, path, r, -1)
+            for r, path in zip(group, old):
+                _write(occupancy, path, r, r)
+            weights[k] = max(0.05, 0.99 * weights[k])
+            continue
+        gain = makespan - int(candidate.max()), soc - int(candidate.sum())
+        for r, path in new.items():
+            routes[r] = path
+        arrivals = candidate
+        if gain[0] > 0:
+            since_better = 0
+        elif gain[1] > 0:
+            since_better = min(since_better, patience // 2)
+        makespan, soc = int(arrivals.max()), int(arrivals.sum())
+        occupancy = occupancy[: makespan + 1]  # every robot has arrived by then
+        accepted += 1
+        weights[k] = 0.9 * weights[k] + 0.1 * (1.0 + 4.0 * (gain[0] > 0) + min(gain[1], 5))
+    out = np.empty((makespan + 1, robots), np.int32)
+    for r in range(robots):
+        route = routes[r]
+        out[: route.size, r] = route
+        out[route.size:, r] = route[-1]
+    stats = {"lns_iterations": iterations, "lns_accepted": accepted, "lns_first": first,
+             "lns_neighbourhood_weights": {kind: round(float(w), 3) for kind, w in zip(kinds, weights)}}
+    return out, stats
+
+
+# ---------------------------------------------------------------------------------------------
+# The entry point
+
+
+def _vertices(graph: _Graph, grid: Grid, cells: Sequence[Cell], what: str) -> np.ndarray:
+    out = []
+    for k, cell in enumerate(cells):
+        try:
+            x, y = int(cell[0]), int(cell[1])
+        except (TypeError, ValueError, IndexError):
+            raise InputError(f"{what} of robot {k}: {cell!r} is not an (x, y) cell") from None
+        if not grid.inside((x, y)):
+            raise InputError(f"{what} of robot {k}: {(x, y)} is outside the {grid.width}x{grid.height} map")
+        if grid.is_blocked((x, y)):
+            raise InputError(f"{what} of robot {k}: {(x, y)} is a blocked cell")
+        out.append(graph.vertex((x, y)))
+    seen: dict[int, int] = {}
+    for k, v in enumerate(out):
+        if v in seen:
+            raise InputError(f"robots {seen[v]} and {k} share the {what} {graph.cell(v)}")
+        seen[v] = k
+    return np.array(out, np.int32)
+
+
+def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *, time_limit: float = 30.0,
+                   seed: int = 0, improve: bool = True, patience: int = 2000) -> DiscreteSolution:
+    """Conflict-free synchronous paths for robots from ``starts`` to ``goals`` on ``grid``.
+
+    Parameters
+    ----------
+    grid : Grid
+        The map; its connectivity (4 or 8) gives the moves, each taking one step.
+    starts, goals : sequences of (x, y) cells
+        One start and one goal per robot, all distinct.
+    time_limit : float
+        Wall-clock seconds for the whole solve (LaCAM, then improvement).
+    seed : int
+        Seeds every random choice: equal inputs and seed give equal paths up to timing.
+    improve : bool
+        Spend the time left after LaCAM's first solution on large-neighbourhood search.
+    patience : int
+        Stop improving after this many neighbourhoods without a shorter makespan.
+
+    Returns
+    -------
+    DiscreteSolution
+        ``stats`` holds the seconds for LaCAM and for the improvement, the first solution's
+        makespan and sum of costs, and the lower bounds (longest and summed shortest paths).
+
+    Raises
+    ------
+    InputError
+        A start or goal outside the map or blocked, a robot without both, or two robots
+        sharing a start or a goal.
+    InfeasibleError
+        A goal cannot be reached from its start, or no conflict-free plan exists at all.
+    NoPlanFoundError
+        LaCAM found no plan within the time limit.
+
+    Examples
+    --------
+    >>> from attnplan.workspace.grid import empty_grid
+    >>> solution = solve_discrete(empty_grid(3, 1, 4), [(0, 0)], [(2, 0)])
+    >>> solution.paths, solution.makespan_steps
+    (((0, 0), (1, 0), (2, 0)),), 2)
+    """
+    started = time.perf_counter()
+    deadline = started + time_limit
+    if len(starts) != len(goals):
+        raise InputError(f"{len(starts)} starts but {len(goals)} goals")
+    graph = _graph(grid)
+    start_v = _vertices(graph, grid, starts, "start")
+    goal_v = _vertices(graph, grid, goals, "goal")
+    if len(start_v) == 0:
+        return DiscreteSolution((), 0, 0, "lacam", {})
+    dist = _distance_tables(graph.neighbours, graph.degree, goal_v)
+    shortest = dist[np.arange(len(start_v)), start_v]
+    if (shortest >= UNREACHED).any():
+        k = int(np.argmax(shortest >= UNREACHED))
+        raise InfeasibleError(f"robot {k}: goal {tuple(goals[k])} cannot be reached from start {tuple(starts[k])}")
+    rng = np.random.default_rng(seed)
+    configs, stats = _lacam(graph, dist, start_v, goal_v, deadline, rng)
+    lacam_seconds = time.perf_counter() - started
+    if configs is None:
+        raise NoPlanFoundError(f"LaCAM found no plan for {len(start_v)} robots within {time_limit:g} s")
+    arrivals = _arrivals(configs, goal_v)
+    stats.update(lacam_seconds=lacam_seconds, lacam_makespan=int(arrivals.max()), lacam_sum_of_costs=int(arrivals.sum()),
+                 bound_makespan=int(shortest.max()), bound_sum_of_costs=int(shortest.sum()))
+    solver = "lacam"
+    if improve:
+        configs, more = _improve(graph, dist, start_v, goal_v, configs, deadline, rng, patience)
+        stats.update(more)
+        solver = "lacam+lns"
+    arrivals = _arrivals(configs, goal_v)
+    makespan = int(arrivals.max())
+    configs = configs[: makespan + 1]
+    stats["seconds"] = time.perf_counter() - started
+    xs, ys = graph.xs[configs].tolist(), graph.ys[configs].tolist()
+    paths = tuple(tuple((xs[t][r], ys[t][r]) for t in range(makespan + 1)) for r in range(len(start_v)))
+    return DiscreteSolution(paths, makespan, int(arrivals.sum()), solver, stats)
