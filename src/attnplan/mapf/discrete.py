@@ -159,9 +159,9 @@ def _sorted_candidates(i, a, out, degree, neighbours, dist, occupied_now, rng):
     keys = np.empty(m)
     for c in range(m):
         u = a if c == 0 else neighbours[a, c - 1]
-        # Closer to the goal first; among equals prefer a free cell (no one to push), then chance.
-        occupied = occupied_now[u] != -1 and occupied_now[u] != i
-        key = dist[i, u] + (0.5 if occupied else 0.0) + 0.25 * _next_random(rng)
+        # Closer to the goal first, ties broken by chance. (Preferring free cells among equals
+        # made LaCAM's first solutions 5-10x longer on dense maps: robots stop pushing through.)
+        key = dist[i, u] + 0.5 * _next_random(rng)
         b = c - 1
         while b >= 0 and keys[b] > key:  # insertion sort: at most 9 options
             keys[b + 1] = keys[b]
@@ -285,17 +285,35 @@ def _configuration(neighbours, degree, xs, ys, index, dist, q_from, q_to, order,
 class _Node:
     """A configuration with its parent, PIBT priorities and the queue of untried constraints."""
 
-    __slots__ = ("config", "parent", "priorities", "order", "constraints")
+    __slots__ = ("config", "parent", "depth", "successors", "priorities", "order", "constraints")
 
     def __init__(self, config, parent, priorities):
         self.config = config
         self.parent = parent
+        self.depth = 0 if parent is None else parent.depth + 1
+        self.successors = []  # configurations reached from this one, for LaCAM*'s rewiring
         self.priorities = priorities
         self.order = np.argsort(-priorities, kind="stable").astype(np.int32)
         # Constraints are (robots, vertices) tuples, tried breadth first: the empty one lets
         # PIBT choose freely; deeper ones pin robots in priority order. Enumerating all of
         # them enumerates every successor, which is what makes LaCAM complete.
         self.constraints = deque([((), ())])
+
+
+def _rewire(node: _Node, known: _Node) -> None:
+    """LaCAM*'s cost update for unit steps: ``known`` is reached sooner through ``node``.
+
+    Breadth first through the explored successors, every configuration keeps the parent that
+    reaches it in the fewest steps, so the goal's chain is the shortest the search has seen.
+    """
+    known.parent, known.depth = node, node.depth + 1
+    queue = deque([known])
+    while queue:
+        here = queue.popleft()
+        for nxt in here.successors:
+            if here.depth + 1 < nxt.depth:
+                nxt.parent, nxt.depth = here, here.depth + 1
+                queue.append(nxt)
 
 
 def _lacam(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarray,
@@ -347,12 +365,18 @@ def _lacam(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarra
         key = q_to.tobytes()
         known = explored.get(key)
         if known is not None:
+            node.successors.append(known)
+            if node.depth + 1 < known.depth:
+                _rewire(node, known)
+            # Back onto the stack (LaCAM): its untried constraints are where new successors are.
+            stack.append(known)
             continue
         # PIBT's dynamic priorities: a robot away from its goal gains one per step, one at its
         # goal drops back to its tie-breaker; this is what breaks PIBT's livelocks.
         at_goal = q_to == goals
         new_priorities = np.where(at_goal, node.priorities - np.floor(node.priorities), node.priorities + 1.0)
         child = _Node(q_to, node, new_priorities)
+        node.successors.append(child)
         explored[key] = child
         stack.append(child)
     stats = {"lacam_configurations": len(explored), "lacam_generated": generated, "lacam_failed": failed}
@@ -389,9 +413,9 @@ def _space_time_astar(robot, start, goal, occupancy, horizon, to_goal, neighbour
         if occupancy[t, goal] != -1:
             last_other = t
     empty = np.empty(0, np.int32)
-    if last_other == last_row or to_goal[start] > horizon:
+    if last_other == last_row or max(to_goal[start], last_other + 1) > horizon:
         return empty
-    heap = [(np.int64(to_goal[start]), np.int64(0), np.int64(start))]
+    heap = [(np.int64(max(to_goal[start], last_other + 1)), np.int64(0), np.int64(start))]
     seen[start] = stamp
     while heap:
         _, neg_t, v = heapq.heappop(heap)
@@ -410,7 +434,9 @@ def _space_time_astar(robot, start, goal, occupancy, horizon, to_goal, neighbour
         nxt = min(t2, last_row)
         for c in range(degree[v] + 1):
             u = v if c == 0 else neighbours[v, c - 1]
-            if t2 + to_goal[u] > horizon or seen[t2 * n + u] == stamp:
+            # f: steps to the goal, but no arrival before the goal is free for good
+            f = max(t2 + to_goal[u], last_other + 1)
+            if f > horizon or seen[t2 * n + u] == stamp:
                 continue
             if occupancy[nxt, u] != -1:
                 continue  # vertex conflict
@@ -430,7 +456,7 @@ def _space_time_astar(robot, start, goal, occupancy, horizon, to_goal, neighbour
             seen[t2 * n + u] = stamp
             parent[t2 * n + u] = v
             # every step costs one, so f = t + h; among equal f the deeper state first
-            heapq.heappush(heap, (np.int64(t2 + to_goal[u]), np.int64(-t2), np.int64(u)))
+            heapq.heappush(heap, (np.int64(f), np.int64(-t2), np.int64(u)))
     return empty
 
 
@@ -513,9 +539,22 @@ def _neighbourhood(kind: str, graph: _Graph, dist: np.ndarray, starts: np.ndarra
     return chosen
 
 
+def _objective(arrivals: np.ndarray) -> tuple[int, int, int]:
+    """What the search minimises, in order: makespan, robots arriving last, sum of costs.
+
+    The middle term lets the search make progress on the makespan one late robot at a time.
+    """
+    makespan = int(arrivals.max())
+    return makespan, int((arrivals == makespan).sum()), int(arrivals.sum())
+
+
 def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarray, paths: np.ndarray,
              deadline: float, rng: np.random.Generator, patience: int) -> tuple[np.ndarray, dict]:
-    """Large-neighbourhood search on (makespan, sum of costs); returns paths (T+1, robots)."""
+    """Large-neighbourhood search on (makespan, sum of costs); returns paths (T+1, robots).
+
+    Neighbourhood kinds and sizes are chosen adaptively (ALNS, as in MAPF-LNS): each keeps a
+    weight that grows with the improvements it brings and decays when it brings none.
+    """
     robots = len(starts)
     n = len(graph.xs)
     arrivals = _arrivals(paths, goals)
@@ -528,30 +567,32 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
     scratch_parent = np.empty((makespan + 1) * n, np.int32)
     scratch_seen = np.zeros((makespan + 1) * n, np.int32)
     stamp = 0
-    bound_makespan = int(dist[np.arange(robots), starts].max())
-    bound_soc = int(dist[np.arange(robots), starts].sum())
+    shortest = dist[np.arange(robots), starts]
+    optimum = (int(shortest.max()), int((shortest == shortest.max()).sum()), int(shortest.sum()))
     kinds = ["blocking", "area", "random"]
-    weights = np.ones(len(kinds))
-    size = min(8, robots)
+    kind_weights = np.ones(len(kinds))
+    sizes = [s for s in (4, 8, 16, 32) if s <= robots] or [robots]
+    size_weights = np.ones(len(sizes))
     iterations = accepted = since_better = 0
-    soc = int(arrivals.sum())
-    first = (makespan, soc)
-    while time.perf_counter() < deadline and since_better < patience:
-        if makespan == bound_makespan and soc == bound_soc:
-            break  # optimal in both
+    current = _objective(arrivals)
+    first = current
+    while time.perf_counter() < deadline and since_better < patience and current > optimum:
         iterations += 1
         since_better += 1
-        k = int(rng.choice(len(kinds), p=weights / weights.sum()))
-        group = _neighbourhood(kinds[k], graph, dist, starts, occupancy, routes, arrivals, size, rng)
+        k = int(rng.choice(len(kinds), p=kind_weights / kind_weights.sum()))
+        z = int(rng.choice(len(sizes), p=size_weights / size_weights.sum()))
+        group = _neighbourhood(kinds[k], graph, dist, starts, occupancy, routes, arrivals, sizes[z], rng)
         old = [routes[r] for r in group]
         for r in group:
             _write(occupancy, routes[r], r, -1)
-        # The robot the neighbourhood was built around goes first; the rest in random order.
+        # The robot the neighbourhood was built around goes first, and when it arrives last
+        # it must now arrive sooner (else nothing is gained and the search fails fast).
         order = group[:1] + [group[j] for j in rng.permutation(len(group) - 1) + 1]
         new: dict[int, np.ndarray] = {}
-        for r in order:
+        for position, r in enumerate(order):
+            horizon = makespan - 1 if position == 0 and kinds[k] != "random" and arrivals[r] == makespan else makespan
             stamp += 1
-            path = _space_time_astar(r, int(starts[r]), int(goals[r]), occupancy, makespan, dist[r],
+            path = _space_time_astar(r, int(starts[r]), int(goals[r]), occupancy, horizon, dist[r],
                                      graph.neighbours, graph.degree, graph.xs, graph.ys, graph.index,
                                      scratch_parent, scratch_seen, stamp)
             if path.size == 0:
@@ -559,36 +600,39 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
             new[r] = path
             _write(occupancy, path, r, r)
         candidate = arrivals.copy()
-        if len(new) == len(group):
-            for r, path in new.items():
-                candidate[r] = path.size - 1
-        better = len(new) == len(group) and (int(candidate.max()), int(candidate.sum())) < (makespan, soc)
-        if not better:
+        for r, path in new.items():
+            candidate[r] = path.size - 1
+        proposal = _objective(candidate) if len(new) == len(group) else None
+        if proposal is None or proposal >= current:
             for r, path in new.items():
                 _write(occupancy, path, r, -1)
             for r, path in zip(group, old):
                 _write(occupancy, path, r, r)
-            weights[k] = max(0.05, 0.99 * weights[k])
+            kind_weights[k] = max(0.05, 0.99 * kind_weights[k])
+            size_weights[z] = max(0.05, 0.99 * size_weights[z])
             continue
-        gain = makespan - int(candidate.max()), soc - int(candidate.sum())
         for r, path in new.items():
             routes[r] = path
         arrivals = candidate
-        if gain[0] > 0:
+        reward = 1.0 + 4.0 * (proposal[:2] < current[:2]) + min(max(current[2] - proposal[2], 0), 5)
+        if proposal[:2] < current[:2]:
             since_better = 0
-        elif gain[1] > 0:
+        else:
             since_better = min(since_better, patience // 2)
-        makespan, soc = int(arrivals.max()), int(arrivals.sum())
+        current = proposal
+        makespan = current[0]
         occupancy = occupancy[: makespan + 1]  # every robot has arrived by then
         accepted += 1
-        weights[k] = 0.9 * weights[k] + 0.1 * (1.0 + 4.0 * (gain[0] > 0) + min(gain[1], 5))
+        kind_weights[k] = 0.9 * kind_weights[k] + 0.1 * reward
+        size_weights[z] = 0.9 * size_weights[z] + 0.1 * reward
     out = np.empty((makespan + 1, robots), np.int32)
     for r in range(robots):
         route = routes[r]
         out[: route.size, r] = route
         out[route.size:, r] = route[-1]
-    stats = {"lns_iterations": iterations, "lns_accepted": accepted, "lns_first": first,
-             "lns_neighbourhood_weights": {kind: round(float(w), 3) for kind, w in zip(kinds, weights)}}
+    stats = {"lns_iterations": iterations, "lns_accepted": accepted,
+             "lns_kind_weights": {kind: round(float(w), 3) for kind, w in zip(kinds, kind_weights)},
+             "lns_size_weights": {size: round(float(w), 3) for size, w in zip(sizes, size_weights)}}
     return out, stats
 
 
