@@ -700,7 +700,7 @@ def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *,
     >>> from attnplan.workspace.grid import empty_grid
     >>> solution = solve_discrete(empty_grid(3, 1, 4), [(0, 0)], [(2, 0)])
     >>> solution.paths, solution.makespan_steps
-    (((0, 0), (1, 0), (2, 0)),), 2)
+    ((((0, 0), (1, 0), (2, 0)),), 2)
     """
     started = time.perf_counter()
     deadline = started + time_limit

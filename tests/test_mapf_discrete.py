@@ -1,0 +1,264 @@
+"""Discrete MAPF (LaCAM + PIBT, LNS): every solution goes through a conflict checker written here."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from attnplan.errors import InfeasibleError, InputError, NoPlanFoundError
+from attnplan.mapf.discrete import DiscreteSolution, solve_discrete
+from attnplan.workspace.astar import shortest_path
+from attnplan.workspace.grid import Grid, empty_grid, with_rectangles
+from attnplan.workspace.movingai import load_map
+
+MAPS = Path(__file__).resolve().parents[2] / "shared" / "maps"
+
+
+def conflicts(grid: Grid, starts, goals, solution: DiscreteSolution) -> list[str]:
+    """Everything wrong with a solution, checked from the paths alone (no solver code)."""
+    problems = []
+    paths = solution.paths
+    if len(paths) != len(starts):
+        return [f"{len(paths)} paths for {len(starts)} robots"]
+    if not paths:
+        return []
+    steps = len(paths[0]) - 1
+    if any(len(p) != steps + 1 for p in paths):
+        problems.append("paths of different lengths")
+        return problems
+    if steps != solution.makespan_steps:
+        problems.append(f"paths have {steps} steps, makespan says {solution.makespan_steps}")
+    arrivals = []
+    for r, (path, start, goal) in enumerate(zip(paths, starts, goals)):
+        if tuple(path[0]) != tuple(start):
+            problems.append(f"robot {r} starts at {path[0]}, not {start}")
+        if tuple(path[-1]) != tuple(goal):
+            problems.append(f"robot {r} ends at {path[-1]}, not {goal}")
+        for t in range(steps):
+            a, b = path[t], path[t + 1]
+            if a != b and not grid.step_allowed(a, b):
+                problems.append(f"robot {r}: illegal move {a} -> {b} at step {t}")
+        arrival = max([t + 1 for t in range(steps + 1) if path[t] != tuple(goal)], default=0)
+        arrivals.append(arrival)
+        if any(path[t] != tuple(goal) for t in range(arrival, steps + 1)):
+            problems.append(f"robot {r} leaves its goal after arriving")
+    if steps != max(arrivals):
+        problems.append(f"{steps} steps but the last robot arrives after {max(arrivals)}")
+    if sum(arrivals) != solution.sum_of_costs:
+        problems.append(f"sum of costs {solution.sum_of_costs}, recomputed {sum(arrivals)}")
+    for t in range(steps + 1):
+        where: dict = {}
+        for r, path in enumerate(paths):
+            if path[t] in where:
+                problems.append(f"robots {where[path[t]]} and {r} both in {path[t]} at step {t}")
+            where[path[t]] = r
+    for t in range(steps):
+        moves = {}
+        for r, path in enumerate(paths):
+            if path[t] != path[t + 1]:
+                moves[(path[t], path[t + 1])] = r
+        for (a, b), r in moves.items():
+            other = moves.get((b, a))
+            if other is not None and other > r:
+                problems.append(f"robots {r} and {other} swap {a} <-> {b} at step {t}")
+            if a[0] != b[0] and a[1] != b[1]:
+                # the other diagonal of the same 2x2 block, in either direction
+                for c, d in (((b[0], a[1]), (a[0], b[1])), ((a[0], b[1]), (b[0], a[1]))):
+                    other = moves.get((c, d))
+                    if other is not None and other > r:
+                        problems.append(f"robots {r} and {other} cross diagonals in step {t}")
+    return problems
+
+
+def assert_valid(grid, starts, goals, solution):
+    found = conflicts(grid, starts, goals, solution)
+    assert not found, found[:5]
+
+
+def corridor(pocket: bool) -> Grid:
+    """A corridor of 7 cells (row 0) with, optionally, one side pocket below its middle."""
+    grid = with_rectangles(empty_grid(7, 2, 4), obstacles=[(0, 1, 6, 1)])
+    if pocket:
+        blocked = grid.blocked.copy()
+        blocked[1, 3] = False
+        grid = Grid(7, 2, blocked, grid.dangerous, 4)
+    return grid
+
+
+# ---------------------------------------------------------------------------------------------
+# the checker itself
+
+
+def test_checker_catches_each_kind_of_conflict():
+    grid = empty_grid(2, 2, 8)
+    starts, goals = [(0, 0), (1, 0)], [(1, 1), (0, 1)]
+    crossing = DiscreteSolution((((0, 0), (1, 1)), ((1, 0), (0, 1))), 1, 2, "hand")
+    assert any("cross" in p for p in conflicts(grid, starts, goals, crossing))
+    swap = DiscreteSolution((((0, 0), (1, 0)), ((1, 0), (0, 0))), 1, 2, "hand")
+    assert any("swap" in p for p in conflicts(grid, [(0, 0), (1, 0)], [(1, 0), (0, 0)], swap))
+    vertex = DiscreteSolution((((0, 0), (1, 0), (1, 1)), ((1, 1), (1, 0), (0, 1))), 2, 4, "hand")
+    assert any("both in" in p for p in conflicts(grid, [(0, 0), (1, 1)], [(1, 1), (0, 1)], vertex))
+    jump = DiscreteSolution((((0, 0), (1, 1)),), 1, 1, "hand")
+    assert any("illegal" in p for p in conflicts(empty_grid(2, 2, 4), [(0, 0)], [(1, 1)], jump))
+    following = DiscreteSolution((((0, 0), (1, 0)), ((1, 0), (1, 1))), 1, 2, "hand")
+    assert conflicts(grid, [(0, 0), (1, 0)], [(1, 0), (1, 1)], following) == []
+
+
+# ---------------------------------------------------------------------------------------------
+# hand-checkable instances
+
+
+def test_corridor_swap_uses_the_side_pocket():
+    grid = corridor(pocket=True)
+    starts, goals = [(0, 0), (6, 0)], [(6, 0), (0, 0)]
+    solution = solve_discrete(grid, starts, goals, time_limit=10.0)
+    assert_valid(grid, starts, goals, solution)
+    # one robot must step into the pocket and out again: 6 + 2 steps, and 8 suffice
+    assert solution.makespan_steps == 8
+    assert any((3, 1) in path for path in solution.paths)
+
+
+def test_corridor_swap_without_a_pocket_is_infeasible():
+    with pytest.raises(InfeasibleError):
+        solve_discrete(corridor(pocket=False), [(0, 0), (6, 0)], [(6, 0), (0, 0)], time_limit=10.0)
+
+
+@pytest.mark.parametrize("connectivity", [4, 8])
+@pytest.mark.parametrize("robots", [3, 4])
+def test_rotation_in_a_2x2_block_takes_one_step(connectivity, robots):
+    grid = empty_grid(2, 2, connectivity)
+    ring = [(0, 0), (1, 0), (1, 1), (0, 1)]
+    starts, goals = ring[:robots], (ring[1:] + ring[:1])[:robots]
+    if robots == 3:  # three robots and a hole: each moves into the cell ahead, the last into the hole
+        goals = ring[1:4]
+    solution = solve_discrete(grid, starts, goals, time_limit=10.0)
+    assert_valid(grid, starts, goals, solution)
+    assert solution.makespan_steps == 1  # everyone follows the robot ahead: allowed
+    assert solution.sum_of_costs == robots
+
+
+def test_crossing_diagonals_are_refused():
+    grid = empty_grid(2, 2, 8)
+    starts, goals = [(0, 0), (1, 0)], [(1, 1), (0, 1)]
+    solution = solve_discrete(grid, starts, goals, time_limit=10.0)
+    assert_valid(grid, starts, goals, solution)
+    assert solution.makespan_steps == 2
+
+
+@pytest.mark.parametrize("connectivity", [4, 8])
+def test_crowded_room(connectivity):
+    rng = np.random.default_rng(5)
+    grid = empty_grid(8, 8, connectivity)
+    cells = [(x, y) for y in range(8) for x in range(8)]
+    picks = rng.permutation(len(cells))
+    starts = [cells[k] for k in picks[:40]]
+    goals = [cells[k] for k in rng.permutation(picks[:48])[:40]]
+    solution = solve_discrete(grid, starts, goals, time_limit=5.0, patience=300)
+    assert_valid(grid, starts, goals, solution)
+    assert solution.makespan_steps >= solution.stats["bound_makespan"]
+    assert solution.sum_of_costs <= solution.stats["lacam_sum_of_costs"]  # improvement never hurts
+
+
+def test_robot_already_at_its_goal_and_no_robots():
+    grid = empty_grid(3, 3, 8)
+    solution = solve_discrete(grid, [(1, 1)], [(1, 1)])
+    assert solution.paths == (((1, 1),),) and solution.makespan_steps == 0 and solution.sum_of_costs == 0
+    empty = solve_discrete(grid, [], [])
+    assert empty.paths == () and empty.makespan_steps == 0
+
+
+def test_same_seed_same_paths_without_improvement():
+    grid = empty_grid(8, 8, 8)
+    rng = np.random.default_rng(2)
+    cells = [(x, y) for y in range(8) for x in range(8)]
+    starts = [cells[k] for k in rng.permutation(64)[:30]]
+    goals = [cells[k] for k in rng.permutation(64)[:30]]
+    a = solve_discrete(grid, starts, goals, improve=False, seed=3)
+    b = solve_discrete(grid, starts, goals, improve=False, seed=3)
+    assert a.paths == b.paths and a.solver == "lacam"
+    assert_valid(grid, starts, goals, a)
+
+
+# ---------------------------------------------------------------------------------------------
+# random instances: success rate over seeds
+
+
+def random_instance(seed: int, connectivity: int, size: int = 12, robots: int = 24):
+    rng = np.random.default_rng(seed)
+    blocked = rng.random((size, size)) < 0.2
+    grid = Grid(size, size, blocked, np.zeros_like(blocked), connectivity)
+    free = [(int(x), int(y)) for y, x in np.argwhere(~blocked)]
+    order = rng.permutation(len(free))
+    starts = [free[k] for k in order[:robots]]
+    goals = [free[k] for k in rng.permutation(order)[:robots]]
+    pairs = [(s, g) for s, g in zip(starts, goals) if shortest_path(grid, s, g) is not None]
+    return grid, [s for s, _ in pairs], [g for _, g in pairs]
+
+
+@pytest.mark.parametrize("connectivity", [4, 8])
+def test_random_small_maps_success_rate(connectivity):
+    solved = tried = 0
+    for seed in range(25):
+        grid, starts, goals = random_instance(seed, connectivity)
+        tried += 1
+        try:
+            solution = solve_discrete(grid, starts, goals, time_limit=1.5, seed=seed, patience=100)
+        except (NoPlanFoundError, InfeasibleError):
+            continue
+        assert_valid(grid, starts, goals, solution)
+        assert solution.makespan_steps <= solution.stats["lacam_makespan"]
+        solved += 1
+    assert solved >= 0.95 * tried
+
+
+# ---------------------------------------------------------------------------------------------
+# errors
+
+
+def test_shared_start_or_goal_is_an_input_error():
+    grid = empty_grid(4, 4, 8)
+    with pytest.raises(InputError, match="share the start"):
+        solve_discrete(grid, [(0, 0), (0, 0)], [(1, 1), (2, 2)])
+    with pytest.raises(InputError, match="share the goal"):
+        solve_discrete(grid, [(0, 0), (1, 0)], [(2, 2), (2, 2)])
+    with pytest.raises(InputError, match="outside"):
+        solve_discrete(grid, [(0, 0)], [(4, 0)])
+    with pytest.raises(InputError, match="blocked"):
+        solve_discrete(with_rectangles(grid, obstacles=[(3, 3, 3, 3)]), [(0, 0)], [(3, 3)])
+    with pytest.raises(InputError, match="goals"):
+        solve_discrete(grid, [(0, 0)], [])
+
+
+def test_unreachable_goal_is_infeasible():
+    grid = with_rectangles(empty_grid(5, 5, 8), obstacles=[(2, 0, 2, 4)])
+    with pytest.raises(InfeasibleError, match="robot 1"):
+        solve_discrete(grid, [(0, 0), (0, 1)], [(1, 1), (4, 4)])
+
+
+def test_no_time_is_no_plan_found():
+    grid, starts, goals = random_instance(1, 8)
+    with pytest.raises(NoPlanFoundError):
+        solve_discrete(grid, starts, goals, time_limit=0.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# the shared benchmark maps (skipped when ../shared/maps is absent)
+
+
+def scen_rows(name: str, scen: int, count: int):
+    lines = (MAPS / "scen" / f"{name}-random-{scen}.scen").read_text().splitlines()
+    assert lines[0].startswith("version 1")
+    rows = [line.split("\t") for line in lines[1 : count + 1]]
+    return [(int(r[4]), int(r[5])) for r in rows], [(int(r[6]), int(r[7])) for r in rows]
+
+
+@pytest.mark.skipif(not (MAPS / "random-32-32-20.map").exists(), reason="shared maps not present")
+@pytest.mark.parametrize("connectivity", [4, 8])
+def test_random_32_32_20_hundred_robots(connectivity):
+    grid = load_map(MAPS / "random-32-32-20.map", connectivity)
+    starts, goals = scen_rows("random-32-32-20", 1, 100)
+    solution = solve_discrete(grid, starts, goals, time_limit=4.0, patience=300)
+    assert_valid(grid, starts, goals, solution)
+    assert solution.makespan_steps >= solution.stats["bound_makespan"]
