@@ -616,9 +616,7 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
         arrivals = candidate
         reward = 1.0 + 4.0 * (proposal[:2] < current[:2]) + min(max(current[2] - proposal[2], 0), 5)
         if proposal[:2] < current[:2]:
-            since_better = 0
-        else:
-            since_better = min(since_better, patience // 2)
+            since_better = 0  # only progress on the makespan earns more patience
         current = proposal
         makespan = current[0]
         occupancy = occupancy[: makespan + 1]  # every robot has arrived by then
@@ -677,7 +675,8 @@ def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *,
     improve : bool
         Spend the time left after LaCAM's first solution on large-neighbourhood search.
     patience : int
-        Stop improving after this many neighbourhoods without a shorter makespan.
+        Stop improving after this many neighbourhoods without progress on the makespan (a
+        shorter one, or fewer robots arriving last); sum-of-costs gains do not extend it.
 
     Returns
     -------
