@@ -105,14 +105,16 @@ def run_pymapf(grid, starts, goals, limit):
     return {"ok": seconds <= limit * 1.02, "seconds": seconds, "makespan": verdict[0], "soc": verdict[1]}
 
 
-def summary(runs, bound, bound_soc):
+def summary(runs, bound, bound_soc, ours=True):
     done = [r for r in runs if r["ok"]]
     cells = [f"{len(done)}/{len(runs)}"]
     errors = ", ".join(sorted({r.get("error", "over the limit") for r in runs if not r["ok"]}))
     if not done:
-        return cells + [f"{statistics.median(r['seconds'] for r in runs):.1f}", "-", "-", "-", errors]
+        return cells + (["-"] if ours else []) + [f"{statistics.median(r['seconds'] for r in runs):.1f}", "-", "-", "-", errors]
     ratios = [r["makespan"] / b for r, b in zip(runs, bound) if r["ok"]]
     soc_ratios = [r["soc"] / b for r, b in zip(runs, bound_soc) if r["ok"]]
+    if "first" in done[0]:
+        cells += [f"{statistics.median(r['first'] for r in done):.2f} (max {max(r['first'] for r in done):.2f})"]
     cells += [f"{statistics.median(r['seconds'] for r in done):.1f} (max {max(r['seconds'] for r in done):.1f})",
               f"{statistics.median(r['makespan'] for r in done):g}",
               f"{statistics.median(ratios):.2f} (max {max(ratios):.2f})",
@@ -153,7 +155,7 @@ def main() -> int:
                       other and {k: v for k, v in other.items()}, flush=True)
             row = [name, str(robots), str(connectivity), f"{limit:g}", f"{statistics.median(bounds):g}"]
             row += summary(ours, bounds, bounds_soc)
-            row += summary(theirs, bounds, bounds_soc)[:5] if connectivity == 4 else ["", "", "", "", ""]
+            row += summary(theirs, bounds, bounds_soc, ours=False)[:5] if connectivity == 4 else ["", "", "", "", ""]
             table.append(row)
     total = time.perf_counter() - began
     lines = [
@@ -166,14 +168,15 @@ def main() -> int:
         f"kernels once: {compile_seconds:.1f} s (not in the times below).",
         "",
         "attnplan is `attnplan.mapf.discrete.solve_discrete` (LaCAM over PIBT, then large-neighbourhood search on "
-        "makespan and sum of costs until the time limit or 2,000 neighbourhoods without makespan progress). "
+        "makespan and sum of costs until the time limit or it stops making progress; see `patience` in its docstring). "
+        "`first plan s` is LaCAM's time to its first solution, `s` the whole call. "
         "pymapf is `pymapf.LaCAM(time_limit=limit)` (version 0.9.0, pure Python, 4-connected only), on the same "
         "4-connected instances. Every move, straight or diagonal, is one step. The bound is the longest shortest "
         "path in steps (BFS on the same grid); ratio = makespan / bound per instance; SOC ratio = sum of costs / "
         "sum of shortest paths. Success = a plan within the limit that the checker in this script accepts.",
         "",
-        "| map | K | conn | limit s | bound (median) | attnplan solved | s (median) | makespan (median) | makespan / bound | SOC / bound | failures | pymapf solved | s | makespan | makespan / bound | SOC / bound |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|",
+        "| map | K | conn | limit s | bound (median) | attnplan solved | first plan s (median) | s (median) | makespan (median) | makespan / bound | SOC / bound | failures | pymapf solved | s | makespan | makespan / bound | SOC / bound |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|",
     ]
     lines += ["| " + " | ".join(row) + " |" for row in table]
     lines += [

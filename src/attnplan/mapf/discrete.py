@@ -397,7 +397,7 @@ def _lacam(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarra
 
 @njit(cache=True)
 def _space_time_astar(robot, start, goal, occupancy, horizon, to_goal, neighbours, degree, xs, ys,
-                      index, parent, seen, stamp):
+                      index, parent, seen, stamp, max_expansions):
     """Earliest-arrival path of one robot around the others, arriving no later than ``horizon``.
 
     ``occupancy[t, v]`` is the robot in vertex v after t steps (-1 free; this robot's own entries
@@ -405,6 +405,8 @@ def _space_time_astar(robot, start, goal, occupancy, horizon, to_goal, neighbour
     must arrive after the last step another robot is on its goal and then stays there. Returns
     the vertices after 0..arrival steps, empty when there is none within the horizon.
     ``parent`` and ``seen`` are scratch arrays of at least (horizon + 1) * vertices entries.
+    After ``max_expansions`` states the search gives up (also empty): inside the neighbourhood
+    search a cheap failure is worth more than an expensive success.
     """
     n = neighbours.shape[0]
     last_row = occupancy.shape[0] - 1
@@ -417,9 +419,13 @@ def _space_time_astar(robot, start, goal, occupancy, horizon, to_goal, neighbour
         return empty
     heap = [(np.int64(max(to_goal[start], last_other + 1)), np.int64(0), np.int64(start))]
     seen[start] = stamp
+    expansions = 0
     while heap:
         _, neg_t, v = heapq.heappop(heap)
         t = -neg_t
+        expansions += 1
+        if expansions > max_expansions:
+            return empty
         if v == goal and t > last_other:
             path = np.empty(t + 1, np.int32)
             for s in range(t, -1, -1):
@@ -567,6 +573,7 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
     scratch_parent = np.empty((makespan + 1) * n, np.int32)
     scratch_seen = np.zeros((makespan + 1) * n, np.int32)
     stamp = 0
+    max_expansions = max(50_000, 4 * n)
     shortest = dist[np.arange(robots), starts]
     optimum = (int(shortest.max()), int((shortest == shortest.max()).sum()), int(shortest.sum()))
     kinds = ["blocking", "area", "random"]
@@ -594,7 +601,7 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
             stamp += 1
             path = _space_time_astar(r, int(starts[r]), int(goals[r]), occupancy, horizon, dist[r],
                                      graph.neighbours, graph.degree, graph.xs, graph.ys, graph.index,
-                                     scratch_parent, scratch_seen, stamp)
+                                     scratch_parent, scratch_seen, stamp, max_expansions)
             if path.size == 0:
                 break
             new[r] = path
@@ -616,7 +623,12 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
         arrivals = candidate
         reward = 1.0 + 4.0 * (proposal[:2] < current[:2]) + min(max(current[2] - proposal[2], 0), 5)
         if proposal[:2] < current[:2]:
-            since_better = 0  # only progress on the makespan earns more patience
+            since_better = 0
+        elif proposal[0] > optimum[0]:
+            # A shorter sum of costs makes room for the late robots, so it earns half the
+            # patience back; once the makespan is optimal it earns none (that would run every
+            # big instance to its time limit for small sum-of-costs gains).
+            since_better = min(since_better, patience // 2)
         current = proposal
         makespan = current[0]
         occupancy = occupancy[: makespan + 1]  # every robot has arrived by then
@@ -676,7 +688,8 @@ def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *,
         Spend the time left after LaCAM's first solution on large-neighbourhood search.
     patience : int
         Stop improving after this many neighbourhoods without progress on the makespan (a
-        shorter one, or fewer robots arriving last); sum-of-costs gains do not extend it.
+        shorter one, or fewer robots arriving last), or half as many without any progress;
+        once the makespan equals its lower bound, after this many more in all.
 
     Returns
     -------
