@@ -10,7 +10,11 @@ The first solution comes from LaCAM (Okumura, AAAI 2023): a depth-first search o
 configurations (one cell per robot) whose successors are generated lazily, one at a time,
 by PIBT (Okumura et al., AIJ 2022) under a growing set of constraints. LaCAM is complete
 (it proves an instance unsolvable by exhausting the configurations) but its first solution
-can be far from optimal in dense instances. Large-neighbourhood search (in the style of
+can be far from optimal in dense instances. A configuration met again goes back on the stack
+and, as in LaCAM* (Okumura, IJCAI 2023), is re-parented when reached in fewer steps, so the
+plan is the shortest chain the search has seen; LaCAM*'s search on after the first solution
+(what makes it eventually optimal) is not done here: a few LaCAM restarts with fresh random
+choices and then the neighbourhood search use that time instead. Large-neighbourhood search (in the style of
 MAPF-LNS, Li et al. 2021/2022) then repeatedly frees a few robots, re-plans them one after
 another with space-time A* against the others' fixed paths, and keeps the result when the
 makespan, then the sum of costs, improves.
@@ -38,6 +42,8 @@ from ..workspace.grid import Cell, Grid
 log = logging.getLogger(__name__)
 
 UNREACHED = 1 << 30  # distance of a cell from which a goal cannot be reached
+RESTART_SHARE = 0.15  # of the time limit, for LaCAM restarts before the neighbourhood search
+MAX_RESTARTS = 16
 
 
 @dataclass(frozen=True)
@@ -173,28 +179,109 @@ def _sorted_candidates(i, a, out, degree, neighbours, dist, occupied_now, rng):
 
 
 @njit(cache=True)
-def _pibt(first, neighbours, degree, xs, ys, index, dist, q_from, q_to, occupied_now, occupied_next, rng,
-          frames, journal):
+def _passable(v_pusher, v_puller, neighbours, degree, occupied_now, goals):
+    """Exits of v_puller other than v_pusher and dead ends where a robot sits on its goal, and one of them."""
+    exits, other = 0, -1
+    for c in range(degree[v_puller]):
+        u = neighbours[v_puller, c]
+        j = occupied_now[u]
+        if u == v_pusher or (degree[u] == 1 and j != -1 and goals[j] == u):
+            continue
+        exits += 1
+        other = u
+    return exits, other
+
+
+@njit(cache=True)
+def _swap_required(pusher, puller, v_pusher, v_puller, neighbours, degree, dist, occupied_now, goals):
+    """Would pushing ``puller`` ahead of ``pusher`` only end in a dead end (so they must trade places)?"""
+    for _ in range(neighbours.shape[0]):
+        if dist[pusher, v_puller] >= dist[pusher, v_pusher]:
+            break
+        exits, other = _passable(v_pusher, v_puller, neighbours, degree, occupied_now, goals)
+        if exits >= 2:
+            return False  # a side branch to step into: PIBT's pushing does it
+        if exits <= 0:
+            break
+        v_pusher, v_puller = v_puller, other
+    return dist[puller, v_pusher] < dist[puller, v_puller] and \
+        (dist[pusher, v_pusher] == 0 or dist[pusher, v_puller] < dist[pusher, v_pusher])
+
+
+@njit(cache=True)
+def _swap_possible(v_pusher, v_puller, neighbours, degree, occupied_now, goals):
+    """Pulling backwards from v_puller, is there a branch where the two robots can pass?"""
+    origin = v_pusher
+    for _ in range(neighbours.shape[0]):
+        if v_puller == origin:
+            return False
+        exits, other = _passable(v_pusher, v_puller, neighbours, degree, occupied_now, goals)
+        if exits >= 2:
+            return True
+        if exits <= 0:
+            return False
+        v_pusher, v_puller = v_puller, other
+    return False
+
+
+@njit(cache=True)
+def _swap_partner(i, best, q_from, q_to, neighbours, degree, dist, occupied_now, goals):
+    """The robot that robot i should pull behind it instead of pushing (LaCAM3's swap), or -1.
+
+    In a corridor, two robots that each need the other's side cannot pass by pushing: PIBT
+    would push one into the dead end forever. Instead i retreats and pulls j into its cell,
+    step after step, until a branch lets them pass (Okumura, AAMAS 2024, the swap operation).
+    """
+    a = q_from[i]
+    if best == a:
+        return -1
+    j = occupied_now[best]
+    if j != -1 and q_to[j] == -1 and \
+            _swap_required(i, j, a, best, neighbours, degree, dist, occupied_now, goals) and \
+            _swap_possible(best, a, neighbours, degree, occupied_now, goals):
+        return j
+    # the "clear" case: a robot behind i must get past i, which is heading where it came from
+    for c in range(degree[a]):
+        u = neighbours[a, c]
+        k = occupied_now[u]
+        if k != -1 and best != q_from[k] and \
+                _swap_required(k, i, a, best, neighbours, degree, dist, occupied_now, goals) and \
+                _swap_possible(best, a, neighbours, degree, occupied_now, goals):
+            return k
+    return -1
+
+
+@njit(cache=True)
+def _enter_frame(frames, depth, i, q_from, q_to, neighbours, degree, dist, occupied_now, goals, rng):
+    """Set up robot i's frame: its options best first, reversed when it should pull a robot."""
+    frames[depth, 0] = i
+    frames[depth, 1] = 0
+    m = _sorted_candidates(i, q_from[i], frames[depth, 5:], degree, neighbours, dist, occupied_now, rng)
+    frames[depth, 2] = m
+    partner = _swap_partner(i, frames[depth, 5], q_from, q_to, neighbours, degree, dist, occupied_now, goals)
+    frames[depth, 4] = partner
+    if partner != -1:
+        frames[depth, 5: 5 + m] = frames[depth, 5: 5 + m][::-1].copy()
+
+
+@njit(cache=True)
+def _pibt(first, neighbours, degree, xs, ys, index, dist, goals, q_from, q_to, occupied_now, occupied_next,
+          rng, frames, journal):
     """Give robot ``first`` its next vertex, pushing (priority inheritance) robots in its way.
 
     PIBT is recursive; this runs it with an explicit stack (``frames``: robot, options tried,
-    option count, journal mark, options) because deep recursion in compiled code is fragile.
-    Every assignment is journalled, and a push that fails is undone with everything it
-    assigned downstream, so those robots choose again later instead of being stuck in place.
-    Returns whether the robot got a vertex.
+    option count, journal mark, swap partner, options) because deep recursion in compiled
+    code is fragile. Every assignment is journalled, and a push that fails is undone with
+    everything it assigned downstream, so those robots choose again later instead of being
+    stuck in place. Returns whether the robot got a vertex.
     """
     depth = 0
-    frames[0, 0] = first
-    frames[0, 1] = 0
-    frames[0, 2] = _sorted_candidates(first, q_from[first], frames[0, 4:], degree, neighbours, dist, occupied_now, rng)
+    _enter_frame(frames, 0, first, q_from, q_to, neighbours, degree, dist, occupied_now, goals, rng)
     size = journal[0]  # journal[0] is its length, entries from journal[1]
     returned = -1  # -1: entering a frame, 0 / 1: the pushed robot failed / succeeded
     while depth >= 0:
         i = frames[depth, 0]
         a = q_from[i]
-        if returned == 1:
-            depth -= 1
-            continue  # success travels up the whole chain
         if returned == 0:
             mark = frames[depth, 3]
             while size > mark:  # undo this robot's choice and all the failed push assigned
@@ -204,35 +291,42 @@ def _pibt(first, neighbours, degree, xs, ys, index, dist, q_from, q_to, occupied
                     occupied_next[q_to[j]] = -1
                 q_to[j] = -1
             frames[depth, 1] += 1  # and try the next option
-        returned = -1
-        pushed = False
-        while frames[depth, 1] < frames[depth, 2]:
-            u = frames[depth, 4 + frames[depth, 1]]
-            k = occupied_now[u]
-            if occupied_next[u] != -1 or (k != -1 and k != i and q_to[k] == a) or \
-                    _crosses(a, u, q_to, occupied_now, xs, ys, index):
-                frames[depth, 1] += 1  # vertex conflict, swap or crossing diagonals
-                continue
-            frames[depth, 3] = size
-            occupied_next[u] = i
-            q_to[i] = u
-            size += 1
-            journal[size] = i
-            if k == -1 or k == i or q_to[k] != -1:
-                returned = 1
+        if returned != 1:
+            returned = -1
+            pushed = False
+            while frames[depth, 1] < frames[depth, 2]:
+                u = frames[depth, 5 + frames[depth, 1]]
+                k = occupied_now[u]
+                if occupied_next[u] != -1 or (k != -1 and k != i and q_to[k] == a) or \
+                        _crosses(a, u, q_to, occupied_now, xs, ys, index):
+                    frames[depth, 1] += 1  # vertex conflict, swap or crossing diagonals
+                    continue
+                frames[depth, 3] = size
+                occupied_next[u] = i
+                q_to[i] = u
+                size += 1
+                journal[size] = i
+                if k == -1 or k == i or q_to[k] != -1:
+                    returned = 1
+                    break
+                depth += 1  # push robot k out of the way first
+                _enter_frame(frames, depth, k, q_from, q_to, neighbours, degree, dist, occupied_now, goals, rng)
+                pushed = True
                 break
-            depth += 1  # push robot k out of the way first
-            frames[depth, 0] = k
-            frames[depth, 1] = 0
-            frames[depth, 2] = _sorted_candidates(k, q_from[k], frames[depth, 4:], degree, neighbours, dist,
-                                                  occupied_now, rng)
-            pushed = True
-            break
-        if pushed:
-            continue
+            if pushed:
+                continue
         if returned == 1:
+            # Robot i has its vertex. If it retreated with its first (reversed) option, pull
+            # its partner into the cell it leaves.
+            partner = frames[depth, 4]
+            if frames[depth, 1] == 0 and partner != -1 and q_to[partner] == -1 and occupied_next[a] == -1 \
+                    and q_to[i] != q_from[partner] and not _crosses(q_from[partner], a, q_to, occupied_now, xs, ys, index):
+                occupied_next[a] = partner
+                q_to[partner] = a
+                size += 1
+                journal[size] = partner
             depth -= 1
-            continue
+            continue  # success travels up the whole chain
         # Every option failed, staying included: the pusher wants this cell (it will try
         # elsewhere) or a constrained robot took it.
         returned = 0
@@ -242,7 +336,7 @@ def _pibt(first, neighbours, degree, xs, ys, index, dist, q_from, q_to, occupied
 
 
 @njit(cache=True)
-def _configuration(neighbours, degree, xs, ys, index, dist, q_from, q_to, order, occupied_now,
+def _configuration(neighbours, degree, xs, ys, index, dist, goals, q_from, q_to, order, occupied_now,
                    occupied_next, rng):
     """Fill q_to (-1 = free, else a constraint) with a conflict-free successor of q_from.
 
@@ -264,10 +358,10 @@ def _configuration(neighbours, degree, xs, ys, index, dist, q_from, q_to, order,
             break
         occupied_next[v] = i
     if ok:
-        frames = np.empty((robots, 4 + neighbours.shape[1] + 1), np.int32)
+        frames = np.empty((robots, 5 + neighbours.shape[1] + 1), np.int32)
         journal = np.zeros(robots + 1, np.int32)
         for i in order:
-            if q_to[i] == -1 and not _pibt(i, neighbours, degree, xs, ys, index, dist, q_from, q_to,
+            if q_to[i] == -1 and not _pibt(i, neighbours, degree, xs, ys, index, dist, goals, q_from, q_to,
                                            occupied_now, occupied_next, rng, frames, journal):
                 ok = False
                 break
@@ -336,11 +430,11 @@ def _lacam(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarra
     generated = failed = 0
     found = None
     while stack:
-        if generated % 64 == 0 and time.perf_counter() > deadline:
-            break
         node = stack[-1]
         if node.config.tobytes() == goal_key:
             found = node
+            break
+        if generated % 64 == 0 and time.perf_counter() > deadline:
             break
         if not node.constraints:
             stack.pop()
@@ -358,7 +452,7 @@ def _lacam(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarra
         if depth:
             q_to[list(who)] = where
         generated += 1
-        if not _configuration(neighbours, degree, graph.xs, graph.ys, graph.index, dist, node.config,
+        if not _configuration(neighbours, degree, graph.xs, graph.ys, graph.index, dist, goals, node.config,
                               q_to, node.order, buffers[0], buffers[1], pibt_rng):
             failed += 1
             continue
@@ -597,6 +691,8 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
         order = group[:1] + [group[j] for j in rng.permutation(len(group) - 1) + 1]
         new: dict[int, np.ndarray] = {}
         for position, r in enumerate(order):
+            if position % 4 == 3 and time.perf_counter() > deadline:
+                break  # out of time: a neighbourhood left half re-planned is undone below
             horizon = makespan - 1 if position == 0 and kinds[k] != "random" and arrivals[r] == makespan else makespan
             stamp += 1
             path = _space_time_astar(r, int(starts[r]), int(goals[r]), occupancy, horizon, dist[r],
@@ -646,6 +742,28 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
     return out, stats
 
 
+def _restart(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarray, configs: np.ndarray,
+             until: float, rng: np.random.Generator) -> tuple[np.ndarray, int]:
+    """The best of LaCAM's first solution and fresh LaCAM runs (new random choices) until ``until``.
+
+    LaCAM's first solutions on one dense instance vary by 2-3x in makespan with the seed, and
+    the neighbourhood search improves a short plan much faster than a long one (its space-time
+    searches grow with the makespan). Restarts stop once the plan is within 1.2x the bound.
+    """
+    bound = int(dist[np.arange(len(starts)), starts].max())
+    best = _objective(_arrivals(configs, goals))
+    restarts = 0
+    while best[0] > 1.2 * bound and restarts < MAX_RESTARTS and time.perf_counter() < until:
+        other, _ = _lacam(graph, dist, starts, goals, until, rng)
+        if other is None:
+            break
+        restarts += 1
+        key = _objective(_arrivals(other, goals))
+        if key < best:
+            configs, best = other, key
+    return configs, restarts
+
+
 # ---------------------------------------------------------------------------------------------
 # The entry point
 
@@ -685,7 +803,9 @@ def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *,
     seed : int
         Seeds every random choice: equal inputs and seed give equal paths up to timing.
     improve : bool
-        Spend the time left after LaCAM's first solution on large-neighbourhood search.
+        Spend the time left after LaCAM's first solution on improving it: LaCAM restarts
+        (up to 15% of the limit, while the makespan is above 1.2x its bound), then
+        large-neighbourhood search.
     patience : int
         Stop improving after this many neighbourhoods without progress on the makespan (a
         shorter one, or fewer robots arriving last), or half as many without any progress;
@@ -738,6 +858,10 @@ def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *,
                  bound_makespan=int(shortest.max()), bound_sum_of_costs=int(shortest.sum()))
     solver = "lacam"
     if improve:
+        configs, restarts = _restart(graph, dist, start_v, goal_v, configs, started + RESTART_SHARE * time_limit, rng)
+        arrivals = _arrivals(configs, goal_v)
+        stats.update(lacam_restarts=restarts, restart_makespan=int(arrivals.max()),
+                     restart_sum_of_costs=int(arrivals.sum()))
         configs, more = _improve(graph, dist, start_v, goal_v, configs, deadline, rng, patience)
         stats.update(more)
         solver = "lacam+lns"
@@ -745,6 +869,8 @@ def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *,
     makespan = int(arrivals.max())
     configs = configs[: makespan + 1]
     stats["seconds"] = time.perf_counter() - started
+    log.debug("solve_discrete: %d robots, makespan %d (bound %d), sum of costs %d, %.2f s", len(start_v), makespan,
+              stats["bound_makespan"], int(arrivals.sum()), stats["seconds"])
     xs, ys = graph.xs[configs].tolist(), graph.ys[configs].tolist()
     paths = tuple(tuple((xs[t][r], ys[t][r]) for t in range(makespan + 1)) for r in range(len(start_v)))
     return DiscreteSolution(paths, makespan, int(arrivals.sum()), solver, stats)
