@@ -120,6 +120,18 @@ def test_corridor_swap_uses_the_side_pocket():
     assert any((3, 1) in path for path in solution.paths)
 
 
+@pytest.mark.parametrize("improve", [False, True])
+def test_trading_places_in_a_dead_end(improve):
+    # a dead end (1, 1)-(1, 2) off a 3-cell row; the robot inside wants the middle, the one in
+    # the middle wants inside: both must come out, one steps aside, 5 steps at best
+    grid = with_rectangles(empty_grid(3, 3, 8), obstacles=[(0, 1, 0, 2), (2, 1, 2, 2)])
+    starts, goals = [(1, 2), (1, 1)], [(1, 1), (1, 2)]
+    solution = solve_discrete(grid, starts, goals, time_limit=10.0, improve=improve)
+    assert_valid(grid, starts, goals, solution)
+    if improve:
+        assert solution.makespan_steps == 5
+
+
 def test_corridor_swap_without_a_pocket_is_infeasible():
     with pytest.raises(InfeasibleError):
         solve_discrete(corridor(pocket=False), [(0, 0), (6, 0)], [(6, 0), (0, 0)], time_limit=10.0)
@@ -198,10 +210,13 @@ def random_instance(seed: int, connectivity: int, size: int = 12, robots: int = 
 
 
 @pytest.mark.parametrize("connectivity", [4, 8])
-def test_random_small_maps_success_rate(connectivity):
+@pytest.mark.parametrize("size, robots, rate", [(12, 24, 0.95), (8, 30, 0.9)])
+def test_random_small_maps_success_rate(connectivity, size, robots, rate):
+    # 8x8 with 30 robots is dense (about 60% of the free cells); an instance there may also
+    # have no solution at all, which LaCAM cannot prove in the time given
     solved = tried = 0
     for seed in range(25):
-        grid, starts, goals = random_instance(seed, connectivity)
+        grid, starts, goals = random_instance(seed, connectivity, size, robots)
         tried += 1
         try:
             solution = solve_discrete(grid, starts, goals, time_limit=1.5, seed=seed, patience=100)
@@ -210,7 +225,7 @@ def test_random_small_maps_success_rate(connectivity):
         assert_valid(grid, starts, goals, solution)
         assert solution.makespan_steps <= solution.stats["lacam_makespan"]
         solved += 1
-    assert solved >= 0.95 * tried
+    assert solved >= rate * tried
 
 
 # ---------------------------------------------------------------------------------------------
