@@ -44,6 +44,7 @@ log = logging.getLogger(__name__)
 UNREACHED = 1 << 30  # distance of a cell from which a goal cannot be reached
 RESTART_SHARE = 0.15  # of the time limit, for LaCAM restarts before the neighbourhood search
 MAX_RESTARTS = 16
+PUSH_BUDGET = 32  # pushes per robot and configuration before PIBT gives up (see _pibt)
 
 
 @dataclass(frozen=True)
@@ -266,14 +267,16 @@ def _enter_frame(frames, depth, i, q_from, q_to, neighbours, degree, dist, occup
 
 @njit(cache=True)
 def _pibt(first, neighbours, degree, xs, ys, index, dist, goals, q_from, q_to, occupied_now, occupied_next,
-          rng, frames, journal):
+          rng, frames, journal, work):
     """Give robot ``first`` its next vertex, pushing (priority inheritance) robots in its way.
 
     PIBT is recursive; this runs it with an explicit stack (``frames``: robot, options tried,
     option count, journal mark, swap partner, options) because deep recursion in compiled
     code is fragile. Every assignment is journalled, and a push that fails is undone with
     everything it assigned downstream, so those robots choose again later instead of being
-    stuck in place. Returns whether the robot got a vertex.
+    stuck in place. Undoing makes the search exponential in the worst case, so it may push at
+    most ``work[0]`` robots (shared by one configuration); past that it gives up. Returns
+    whether the robot got a vertex.
     """
     depth = 0
     _enter_frame(frames, 0, first, q_from, q_to, neighbours, degree, dist, occupied_now, goals, rng)
@@ -309,6 +312,10 @@ def _pibt(first, neighbours, degree, xs, ys, index, dist, goals, q_from, q_to, o
                 if k == -1 or k == i or q_to[k] != -1:
                     returned = 1
                     break
+                work[0] -= 1
+                if work[0] < 0:
+                    journal[0] = size
+                    return False  # too much backtracking: LaCAM tries other constraints instead
                 depth += 1  # push robot k out of the way first
                 _enter_frame(frames, depth, k, q_from, q_to, neighbours, degree, dist, occupied_now, goals, rng)
                 pushed = True
@@ -360,9 +367,10 @@ def _configuration(neighbours, degree, xs, ys, index, dist, goals, q_from, q_to,
     if ok:
         frames = np.empty((robots, 5 + neighbours.shape[1] + 1), np.int32)
         journal = np.zeros(robots + 1, np.int32)
+        work = np.array([PUSH_BUDGET * robots], np.int64)
         for i in order:
             if q_to[i] == -1 and not _pibt(i, neighbours, degree, xs, ys, index, dist, goals, q_from, q_to,
-                                           occupied_now, occupied_next, rng, frames, journal):
+                                           occupied_now, occupied_next, rng, frames, journal, work):
                 ok = False
                 break
     for i in range(robots):
