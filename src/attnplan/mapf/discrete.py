@@ -10,12 +10,14 @@ The first solution comes from LaCAM (Okumura, AAAI 2023): a depth-first search o
 configurations (one cell per robot) whose successors are generated lazily, one at a time,
 by PIBT (Okumura et al., AIJ 2022) under a growing set of constraints. LaCAM is complete
 (it proves an instance unsolvable by exhausting the configurations) but its first solution
-can be far from optimal in dense instances. A configuration met again goes back on the stack
-and, as in LaCAM* (Okumura, IJCAI 2023), is re-parented when reached in fewer steps, so the
-plan is the shortest chain the search has seen; LaCAM*'s search on after the first solution
-(what makes it eventually optimal) is not done here: a few LaCAM restarts with fresh random
-choices and then the neighbourhood search use that time instead. Large-neighbourhood search (in the style of
-MAPF-LNS, Li et al. 2021/2022) then repeatedly frees a few robots, re-plans them one after
+can be far from optimal in dense instances. PIBT here has LaCAM3's swap operation (Okumura,
+AAMAS 2024): in a corridor, a robot retreats and pulls the one it faces instead of pushing it
+into a dead end. A configuration met again goes back on the stack and, as in LaCAM*
+(Okumura, IJCAI 2023), is re-parented when reached in fewer steps, so the plan is the
+shortest chain the search has seen. LaCAM*'s search on after the first solution (what makes
+it eventually optimal) is not done here: a few LaCAM restarts with fresh random choices and
+then large-neighbourhood search (in the style of MAPF-LNS, Li et al. 2021/2022) use that time
+instead. The neighbourhood search repeatedly frees a few robots, re-plans them one after
 another with space-time A* against the others' fixed paths, and keeps the result when the
 makespan, then the sum of costs, improves.
 
@@ -27,7 +29,6 @@ from __future__ import annotations
 
 import heapq
 import logging
-import math
 import time
 from collections import deque
 from collections.abc import Sequence
