@@ -164,7 +164,8 @@ def main() -> int:
         f"Written by `bench/mapf_discrete.py` on {time.strftime('%Y-%m-%d %H:%M')}: {os.cpu_count()} cores shared with "
         f"other jobs (4 other engineers on the same machine), Python {platform.python_version()}, one run per instance, "
         f"seed 0, runs one after another. Instances: the first K rows of the shared generated scen files "
-        f"(`../shared/maps/scen/<map>-random-<n>.scen`). Total {total / 60:.1f} min; compiling/loading the numba "
+        f"(`../shared/maps/scen/<map>-random-<n>.scen`); den520d on scen files 1-3 only, to keep the whole run "
+        f"under about 25 minutes. Total {total / 60:.1f} min; compiling/loading the numba "
         f"kernels once: {compile_seconds:.1f} s (not in the times below).",
         "",
         "attnplan is `attnplan.mapf.discrete.solve_discrete` (LaCAM over PIBT, then large-neighbourhood search on "
