@@ -43,6 +43,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/workspace.py
 	$(BIN)/python bench/sweep.py
 	$(BIN)/python bench/collisions.py
+	$(BIN)/python bench/mapf_discrete.py
 
 clean:
 	rm -rf $(VENV) out build src/*.egg-info

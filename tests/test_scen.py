@@ -161,3 +161,20 @@ def test_robots_kept_apart_need_a_start_and_a_goal_cell_each(tmp_path):
     with pytest.raises(InputError, match=r"robots\[1\] \(s\): start: cell \[0, 9\] is also the start of robots\[0\] \(r\)"):
         load_problem(_write_problem(tmp_path, "  collisions: true\n", robots))
     assert len(load_problem(_write_problem(tmp_path, "", robots)).robots) == 2  # without bodies they may
+
+
+def test_joint_re_routes_through_a_mapf_solution_where_fixed_routes_block_each_other(tmp_path, capsys):
+    import json
+
+    from attnplan.cli import main
+
+    out = tmp_path / "bench.yaml"
+    args = ["generate", "--map", str(EXAMPLES / "random-16-16.map"), "--scen", str(EXAMPLES / "random-16-16-random-1.scen")]
+    assert main(args + ["--agents", "10", "--operators", "2", "--dangerous", "2", "-o", str(out), "-q"]) == 0
+    plan = tmp_path / "plan.json"
+    assert main(["solve", str(out), "--replan", "none", "-o", str(plan), "-q"]) == 3  # a4 and a9 block each other
+    assert "robot a4 cannot follow its route" in capsys.readouterr().err
+    assert main(["solve", str(out), "--replan", "joint", "-o", str(plan), "-q", "--time-limit", "6"]) == 0
+    data = json.loads(plan.read_text())
+    assert data["stats"]["routes"] == "mapf" and "makespan_without_replanning" not in data["stats"]
+    assert main(["check", str(out), str(plan)]) == 0

@@ -166,7 +166,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
             print(f"tree written to {args.save_tree}")
         if "replan" in plan.stats:
             moved = [name for name, r in plan.stats["robots"].items() if r["replanned"]]
-            before = plan.stats["makespan_without_replanning"]
+            before = plan.stats.get("makespan_without_replanning")
             change = (
                 f"makespan {before:.3f} -> {plan.makespan:.3f}, saved {plan.stats['time_saved']:.3f}"
                 if before is not None

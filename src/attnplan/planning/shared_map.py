@@ -140,6 +140,8 @@ def plan_shared_map(
             plan = plan_from_discrete(scenario, names, speeds, discrete, attended=True, **options)
         except ValueError:  # more than p need an operator at some step: re-time the routes
             plan = None
+        except InfeasibleError:  # robots rotating into each other's cells: re-time the routes
+            plan = None
     if plan is None:
         try:
             paths = plan_fixed_routes(routes, names, danger=danger, operators=scenario.operators)
@@ -147,7 +149,7 @@ def plan_shared_map(
         except InfeasibleError:
             if discrete is None:
                 raise
-            plan = plan_from_discrete(scenario, names, speeds, discrete, **options)
+            plan = plan_from_discrete(scenario, names, speeds, discrete, **options)  # repair (may be cyclic too)
     plan = replace(plan, robot_radius=radius)
     # The routed problem, with bodies: the checker then tests collisions too.
     routed = Problem(scenario.operators, plan.robots, scenario.switch_time, robot_radius=radius)
@@ -167,8 +169,9 @@ def replan_with_bodies(
     """``--replan MODE`` for robots that share a map: candidate route sets, each kept apart
     and attended by :func:`plan_shared_map`; the plan with the smallest makespan wins.
 
-    The candidates are the shortest routes, and for a mode other than ``none`` the routes
-    that mode chooses for the operators (``replan``, bodies ignored). A candidate whose
+    The candidates are the shortest routes, for a mode other than ``none`` the routes that
+    mode chooses for the operators (``replan``, bodies ignored), and for ``joint`` a discrete
+    MAPF solution (``mapf.discrete``: routes chosen for collisions too). A candidate whose
     routes cannot be kept apart drops out; when all do, the first reason is raised.
 
     Raises
@@ -196,6 +199,17 @@ def replan_with_bodies(
             plans[name] = plan_shared_map(scenario, routes=routes, radius=radius, time_limit=budget)
         except (InfeasibleError, NoPlanFoundError) as exc:
             failures.append(exc)
+    if mode == "joint" and len(requests) == len(scenario.robots):
+        # Re-routing for collisions too: a discrete MAPF solution (LaCAM, then LNS), timed
+        # through its plan graph with the operators.
+        from ..mapf.discrete import solve_discrete
+
+        budget = max(0.5, (time_limit - (time.monotonic() - started)) / 2)
+        try:
+            solution = solve_discrete(scenario.grid, [r.start for r in requests], [r.goal for r in requests], time_limit=budget, seed=seed)
+            plans["mapf"] = plan_shared_map(scenario, discrete=solution.paths, radius=radius, time_limit=budget)
+        except (InfeasibleError, NoPlanFoundError) as exc:
+            failures.append(exc)
     if not plans:
         raise failures[0]
     chosen = min(plans, key=lambda k: (plans[k].makespan, k != "shortest"))
@@ -203,10 +217,8 @@ def replan_with_bodies(
     shortest = {r.name: route(scenario, r).path for r in requests}
     finish_before = {} if base is None else {r.name: p.finish_time for r, p in zip(base.robots, base.policies)}
     per_robot = {
-        r.name: {
-            "replanned": r.path != shortest[r.name],
-            "time_saved": round(finish_before[r.name] - p.finish_time, 6) if r.name in finish_before else None,
-        }
+        r.name: {"replanned": r.path != shortest[r.name]}
+        | ({"time_saved": round(finish_before[r.name] - p.finish_time, 6)} if r.name in finish_before else {})
         for r, p in zip(best.robots, best.policies)
     }
     stats = {
@@ -215,10 +227,10 @@ def replan_with_bodies(
         "replan": mode,
         "routes": chosen,
         "collisions": "avoided",
-        "makespan_without_replanning": None if base is None else base.makespan,
-        "time_saved": None if base is None else round(base.makespan - best.makespan, 6),
         "schedule_lower_bound": best.lower_bound,
         "schedule_status": best.status,
         "robots": per_robot,
     }
+    if base is not None:  # the shortest routes could be kept apart: what re-planning saved
+        stats |= {"makespan_without_replanning": base.makespan, "time_saved": round(base.makespan - best.makespan, 6)}
     return replace(best, stats=stats)
