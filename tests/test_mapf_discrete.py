@@ -69,6 +69,17 @@ def conflicts(grid: Grid, starts, goals, solution: DiscreteSolution) -> list[str
                     other = moves.get((c, d))
                     if other is not None and other > r:
                         problems.append(f"robots {r} and {other} cross diagonals in step {t}")
+        # Rotations: robots moving into each other's cells in a cycle (a plan graph cannot time them).
+        at = {path[t]: r for r, path in enumerate(paths)}
+        follows = {r: at[b] for (a, b), r in moves.items() if b in at and at[b] != r}
+        for first in follows:
+            seen, r = {first}, follows[first]
+            while r in follows and r not in seen:
+                seen.add(r)
+                r = follows[r]
+            if r == first:
+                problems.append(f"robots {sorted(seen)} rotate into each other's cells at step {t}")
+                break
     return problems
 
 
@@ -104,6 +115,9 @@ def test_checker_catches_each_kind_of_conflict():
     assert any("illegal" in p for p in conflicts(empty_grid(2, 2, 4), [(0, 0)], [(1, 1)], jump))
     following = DiscreteSolution((((0, 0), (1, 0)), ((1, 0), (1, 1))), 1, 2, "hand")
     assert conflicts(grid, [(0, 0), (1, 0)], [(1, 0), (1, 1)], following) == []
+    ring = [(0, 0), (1, 0), (1, 1)]
+    rotation = DiscreteSolution(tuple((c, ring[(k + 1) % 3]) for k, c in enumerate(ring)), 1, 3, "hand")
+    assert any("rotate" in p for p in conflicts(grid, ring, ring[1:] + ring[:1], rotation))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -139,15 +153,20 @@ def test_corridor_swap_without_a_pocket_is_infeasible():
 
 @pytest.mark.parametrize("connectivity", [4, 8])
 @pytest.mark.parametrize("robots", [3, 4])
-def test_rotation_in_a_2x2_block_takes_one_step(connectivity, robots):
+def test_following_into_a_hole_takes_one_step_and_a_full_rotation_is_impossible(connectivity, robots):
     grid = empty_grid(2, 2, connectivity)
     ring = [(0, 0), (1, 0), (1, 1), (0, 1)]
     starts, goals = ring[:robots], (ring[1:] + ring[:1])[:robots]
-    if robots == 3:  # three robots and a hole: each moves into the cell ahead, the last into the hole
-        goals = ring[1:4]
+    if robots == 4:
+        # Four robots turning around a full block would rotate into each other's cells, which
+        # no timing of the plan graph can keep: there is no plan.
+        with pytest.raises((InfeasibleError, NoPlanFoundError)):
+            solve_discrete(grid, starts, goals, time_limit=5.0)
+        return
+    goals = ring[1:4]  # three robots and a hole: each moves into the cell ahead, the last into the hole
     solution = solve_discrete(grid, starts, goals, time_limit=10.0)
     assert_valid(grid, starts, goals, solution)
-    assert solution.makespan_steps == 1  # everyone follows the robot ahead: allowed
+    assert solution.makespan_steps == 1  # everyone follows the robot ahead, the chain ends in the hole
     assert solution.sum_of_costs == robots
 
 

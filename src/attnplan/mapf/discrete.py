@@ -4,7 +4,9 @@ Robots move in synchronous unit steps on a 4- or 8-connected grid (every move, s
 diagonal, takes one step; a wait is a step too). Two robots conflict at a step when they are in
 one cell (vertex), exchange cells (swap), or, on 8-connected grids, move along the two
 diagonals of one 2x2 block (crossing). Moving into a cell that its occupant leaves in the same
-step (following) is allowed: a temporal plan graph serialises it when the plan is timed.
+step (following) is allowed: a temporal plan graph serialises it when the plan is timed. A
+cycle of following robots (a rotation) is a conflict: no timing of the plan graph can keep it
+(``_follows_back`` in PIBT and LaCAM's constraints, ``_rotates`` in space-time A*).
 
 The first solution comes from LaCAM (Okumura, AAAI 2023): a depth-first search over
 configurations (one cell per robot) whose successors are generated lazily, one at a time,
@@ -254,6 +256,27 @@ def _swap_partner(i, best, q_from, q_to, neighbours, degree, dist, occupied_now,
 
 
 @njit(cache=True)
+def _follows_back(k, a, q_from, q_to, occupied_now):
+    """Would following robot k close a rotation back into vertex ``a``? Walk the chain of
+    robots that move into the cell the next one leaves; True when it reaches ``a``.
+
+    A rotation (robots moving into each other's cells in a cycle at one step) is allowed in
+    discrete MAPF but no timing of the temporal plan graph can keep it, so it is a conflict.
+    """
+    w = k
+    for _ in range(q_from.size):
+        v = q_to[w]
+        if v == -1 or v == q_from[w]:
+            return False  # the chain ends in a robot that stays (or has not chosen yet)
+        if v == a:
+            return True
+        w = occupied_now[v]
+        if w == -1:
+            return False  # it ends in a cell that was free
+    return True  # longer than every robot: a cycle not through a (be safe)
+
+
+@njit(cache=True)
 def _enter_frame(frames, depth, i, q_from, q_to, neighbours, degree, dist, occupied_now, goals, rng):
     """Set up robot i's frame: its options best first, reversed when it should pull a robot."""
     frames[depth, 0] = i
@@ -302,8 +325,9 @@ def _pibt(first, neighbours, degree, xs, ys, index, dist, goals, q_from, q_to, o
                 u = frames[depth, 5 + frames[depth, 1]]
                 k = occupied_now[u]
                 if occupied_next[u] != -1 or (k != -1 and k != i and q_to[k] == a) or \
-                        _crosses(a, u, q_to, occupied_now, xs, ys, index):
-                    frames[depth, 1] += 1  # vertex conflict, swap or crossing diagonals
+                        _crosses(a, u, q_to, occupied_now, xs, ys, index) or \
+                        (u != a and k != -1 and k != i and q_to[k] != -1 and _follows_back(k, a, q_from, q_to, occupied_now)):
+                    frames[depth, 1] += 1  # vertex conflict, swap, crossing diagonals or rotation
                     continue
                 frames[depth, 3] = size
                 occupied_next[u] = i
@@ -328,7 +352,8 @@ def _pibt(first, neighbours, degree, xs, ys, index, dist, goals, q_from, q_to, o
             # its partner into the cell it leaves.
             partner = frames[depth, 4]
             if frames[depth, 1] == 0 and partner != -1 and q_to[partner] == -1 and occupied_next[a] == -1 \
-                    and q_to[i] != q_from[partner] and not _crosses(q_from[partner], a, q_to, occupied_now, xs, ys, index):
+                    and q_to[i] != q_from[partner] and not _crosses(q_from[partner], a, q_to, occupied_now, xs, ys, index) \
+                    and not _follows_back(i, q_from[partner], q_from, q_to, occupied_now):
                 occupied_next[a] = partner
                 q_to[partner] = a
                 size += 1
@@ -361,8 +386,9 @@ def _configuration(neighbours, degree, xs, ys, index, dist, goals, q_from, q_to,
             continue
         j = occupied_now[v]
         if occupied_next[v] != -1 or (j != -1 and j != i and q_to[j] == q_from[i]) or \
-                _crosses(q_from[i], v, q_to, occupied_now, xs, ys, index):
-            ok = False
+                _crosses(q_from[i], v, q_to, occupied_now, xs, ys, index) or \
+                (v != q_from[i] and j != -1 and j != i and q_to[j] != -1 and _follows_back(j, q_from[i], q_from, q_to, occupied_now)):
+            ok = False  # constraints that conflict, or rotate robots into each other's cells
             break
         occupied_next[v] = i
     if ok:
@@ -499,7 +525,24 @@ def _lacam(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarra
 
 
 @njit(cache=True)
-def _space_time_astar(robot, start, goal, occupancy, horizon, to_goal, neighbours, degree, xs, ys,
+def _rotates(occupancy, position, now, nxt, j, v):
+    """Would a robot leaving v follow robot j into j's cell and close a cycle back into v?
+    The chain of robots moving into the cell the next one leaves, by the table."""
+    w = j
+    for _ in range(position.shape[1]):
+        here, there = position[now, w], position[nxt, w]
+        if there == -1 or there == here:
+            return False  # it stays (or is being re-planned: it checks when it is)
+        if there == v:
+            return True
+        w = occupancy[now, there]
+        if w == -1:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _space_time_astar(robot, start, goal, occupancy, position, horizon, to_goal, neighbours, degree, xs, ys,
                       index, parent, seen, stamp, max_expansions):
     """Earliest-arrival path of one robot around the others, arriving no later than ``horizon``.
 
@@ -553,6 +596,8 @@ def _space_time_astar(robot, start, goal, occupancy, horizon, to_goal, neighbour
                 j = occupancy[now, u]
                 if j != -1 and occupancy[nxt, v] == j:
                     continue  # swap
+                if j != -1 and _rotates(occupancy, position, now, nxt, j, v):
+                    continue  # following j would close a rotation back into v (see _follows_back)
                 if xs[u] != xs[v] and ys[u] != ys[v]:
                     side1 = index[ys[v], xs[u]]
                     side2 = index[ys[u], xs[v]]
@@ -570,10 +615,12 @@ def _space_time_astar(robot, start, goal, occupancy, horizon, to_goal, neighbour
 
 
 @njit(cache=True)
-def _write(occupancy, path, robot, value):
-    """Mark (value = robot) or clear (value = -1) a robot's path, held at its end, in the table."""
+def _write(occupancy, where, path, robot, value):
+    """Mark (value = robot) or clear (value = -1) a robot's path, held at its end, in the table
+    (``occupancy[t, vertex]``: the robot there) and in ``where[t, robot]`` (its vertex)."""
     for t in range(occupancy.shape[0]):
         occupancy[t, path[min(t, path.size - 1)]] = value
+        where[t, robot] = -1 if value == -1 else path[min(t, path.size - 1)]
 
 
 def _arrivals(paths: np.ndarray, goals: np.ndarray) -> np.ndarray:
@@ -670,9 +717,10 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
     makespan = int(arrivals.max())
     paths = paths[: makespan + 1]
     occupancy = np.full((makespan + 1, n), -1, np.int32)
+    where = np.full((makespan + 1, robots), -1, np.int32)  # where[t, robot]: its vertex
     routes = [paths[: arrivals[r] + 1, r].copy() for r in range(robots)]
     for r in range(robots):
-        _write(occupancy, routes[r], r, r)
+        _write(occupancy, where, routes[r], r, r)
     scratch_parent = np.empty((makespan + 1) * n, np.int32)
     scratch_seen = np.zeros((makespan + 1) * n, np.int32)
     stamp = 0
@@ -694,7 +742,7 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
         group = _neighbourhood(kinds[k], graph, dist, starts, occupancy, routes, arrivals, sizes[z], rng)
         old = [routes[r] for r in group]
         for r in group:
-            _write(occupancy, routes[r], r, -1)
+            _write(occupancy, where, routes[r], r, -1)
         # The robot the neighbourhood was built around goes first, and when it arrives last
         # it must now arrive sooner (else nothing is gained and the search fails fast).
         order = group[:1] + [group[j] for j in rng.permutation(len(group) - 1) + 1]
@@ -704,22 +752,22 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
                 break  # out of time: a neighbourhood left half re-planned is undone below
             horizon = makespan - 1 if position == 0 and kinds[k] != "random" and arrivals[r] == makespan else makespan
             stamp += 1
-            path = _space_time_astar(r, int(starts[r]), int(goals[r]), occupancy, horizon, dist[r],
+            path = _space_time_astar(r, int(starts[r]), int(goals[r]), occupancy, where, horizon, dist[r],
                                      graph.neighbours, graph.degree, graph.xs, graph.ys, graph.index,
                                      scratch_parent, scratch_seen, stamp, max_expansions)
             if path.size == 0:
                 break
             new[r] = path
-            _write(occupancy, path, r, r)
+            _write(occupancy, where, path, r, r)
         candidate = arrivals.copy()
         for r, path in new.items():
             candidate[r] = path.size - 1
         proposal = _objective(candidate) if len(new) == len(group) else None
         if proposal is None or proposal >= current:
             for r, path in new.items():
-                _write(occupancy, path, r, -1)
+                _write(occupancy, where, path, r, -1)
             for r, path in zip(group, old):
-                _write(occupancy, path, r, r)
+                _write(occupancy, where, path, r, r)
             kind_weights[k] = max(0.05, 0.99 * kind_weights[k])
             size_weights[z] = max(0.05, 0.99 * size_weights[z])
             continue
