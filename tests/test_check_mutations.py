@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from rational_check import scale_of, violation_sizes
 
 from attnplan.check import ABSOLUTE_TOLERANCE, RELATIVE_TOLERANCE, check_plan
+from attnplan.errors import NoPlanFoundError
 from attnplan.instances import random_problem
 from attnplan.model import Attention, Plan, Policy, Problem, Robot
 from attnplan.planning.planner import solve
@@ -50,10 +51,12 @@ def _pool() -> list[tuple[Problem, Plan]]:
     for k in range(24):
         problem = _integer_problem(rng)
         solver = ("greedy", "exact", "rrt")[k % 3]
+        if solver == "rrt" and problem.switch_time > 0:
+            problem = Problem(problem.operators, problem.robots, 0.0)  # RRT* has no named operators
         options = {"samples": 800, "seed": k} if solver == "rrt" else {"time_limit": 2.0}
         try:
             plan = solve(problem, solver, **options)
-        except Exception:  # noqa: BLE001 - RRT* may find nothing within few samples
+        except NoPlanFoundError:  # RRT* may find nothing within few samples
             continue
         pool.append((problem, plan))
     # A larger mission with decimals, as the benchmarks draw them.

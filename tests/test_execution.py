@@ -14,7 +14,7 @@ from attnplan.execution.arbiter import AttentionArbiter
 import dataclasses
 
 import attnplan.execution.simulate as simulate_module
-from attnplan.execution.controller import Controller, ControllerOptions, ExecutionResult, RobotFailure, departure_time
+from attnplan.execution.controller import Controller, ControllerOptions, ExecutionResult, RobotFailure
 from attnplan.execution.robot import (
     CENTRED, INTERSECTION, LEFT, RIGHT, UNKNOWN, FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive, route_for,
 )
@@ -155,8 +155,8 @@ def test_early_robots_wait_at_the_segment_boundary(figure4_plan):
                    options=ControllerOptions(replan_threshold=None))
     assert run.completed and run.violations == ()
     r3 = [r.name for r in figure4_plan.robots].index("r3")
-    planned_entry = departure_time(figure4_plan.policies[r3], 20.0)
-    realised_entry = departure_time(run.policies[r3], 20.0)
+    planned_entry = figure4_plan.policies[r3].departure(20.0)
+    realised_entry = run.policies[r3].departure(20.0)
     assert realised_entry == pytest.approx(planned_entry)  # there early, went in on time
     assert run.execution.waiting["r3"] > 0
 
@@ -204,7 +204,7 @@ def test_replanning_triggers_on_drift(figure4_plan, controllers):
     # The late robot's planned entry into its last segment moved with the re-plans: later than
     # planned (50) and reachable from where it was at the last re-plan.
     last = adopted[-1]
-    planned_entry = departure_time(figure4_plan.policies[0], 44.0)
+    planned_entry = figure4_plan.policies[0].departure(44.0)
     assert planned_entry == 50.0
     assert controller.tracks["r1"].planned_departure(44.0) >= last.time + (44.0 - last.positions["r1"]) - 1e-6 > planned_entry + 3
 

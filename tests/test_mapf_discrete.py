@@ -12,6 +12,7 @@ from attnplan.mapf.discrete import DiscreteSolution, solve_discrete
 from attnplan.workspace.astar import shortest_path
 from attnplan.workspace.grid import Grid, empty_grid, with_rectangles
 from attnplan.workspace.movingai import load_map
+from attnplan.workspace.scen import parse_scen
 
 MAPS = Path(__file__).resolve().parents[2] / "shared" / "maps"
 
@@ -282,13 +283,11 @@ def test_no_time_is_no_plan_found():
 
 
 def scen_rows(name: str, scen: int, count: int):
-    lines = (MAPS / "scen" / f"{name}-random-{scen}.scen").read_text().splitlines()
-    assert lines[0].startswith("version 1")
-    rows = [line.split("\t") for line in lines[1 : count + 1]]
-    return [(int(r[4]), int(r[5])) for r in rows], [(int(r[6]), int(r[7])) for r in rows]
+    rows = parse_scen((MAPS / "scen" / f"{name}-random-{scen}.scen").read_text())[:count]
+    return [r.start for r in rows], [r.goal for r in rows]
 
 
-@pytest.mark.skipif(not (MAPS / "random-32-32-20.map").exists(), reason="shared maps not present")
+@pytest.mark.skipif(not (MAPS / "scen" / "random-32-32-20-random-1.scen").exists(), reason="../shared/maps is not beside the project")
 @pytest.mark.parametrize("connectivity", [4, 8])
 def test_random_32_32_20_hundred_robots(connectivity):
     grid = load_map(MAPS / "random-32-32-20.map", connectivity)

@@ -10,7 +10,8 @@ import pytest
 from attnplan.check import check_collisions
 from attnplan.errors import InfeasibleError
 from attnplan.mapf.fixed import plan_fixed_routes
-from attnplan.mapf.tpg import earliest_departures, policy_breakpoints, temporal_plan_graph
+from attnplan.mapf.schedule import earliest_departures
+from attnplan.mapf.tpg import policy_breakpoints, temporal_plan_graph
 from attnplan.model import Policy, Robot
 from attnplan.workspace.astar import shortest_path
 from attnplan.workspace.grid import empty_grid, path_length, with_rectangles

@@ -9,6 +9,7 @@ It imports nothing of attnplan but the model (numpy only for the collision test)
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import defaultdict
 from dataclasses import dataclass
@@ -390,7 +391,7 @@ def robot_motion(path, length: float, policy: Policy) -> tuple[list[float], list
     def where(s: float) -> tuple[float, float]:
         if len(cells) == 1 or s <= 0:
             return cells[0]
-        k = max(1, min(len(at) - 1, _bisect_right(at, s)))
+        k = max(1, min(len(at) - 1, bisect.bisect_right(at, s)))
         a0, a1 = at[k - 1], at[k]
         w = 0.0 if a1 <= a0 else min(1.0, max(0.0, (s - a0) / (a1 - a0)))
         (xa, ya), (xb, yb) = cells[k - 1], cells[k]
@@ -409,17 +410,6 @@ def robot_motion(path, length: float, policy: Policy) -> tuple[list[float], list
         times.append(t)
         points.append(where(s))
     return times, points
-
-
-def _bisect_right(values: list[float], x: float) -> int:
-    lo, hi = 0, len(values)
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if x < values[mid]:
-            hi = mid
-        else:
-            lo = mid + 1
-    return lo
 
 
 def check_collisions(robots: list[Robot], policies: list[Policy], radius: float) -> list[Violation]:

@@ -129,6 +129,28 @@ class Policy:
                 return t
         return self.breakpoints[-1][0]  # pragma: no cover - the loop always returns
 
+    def departure(self, position: float) -> float:
+        """The last time the robot is at arc length ``position`` (its end time beyond).
+
+        Examples
+        --------
+        >>> Policy(((0, 0), (5, 5), (8, 5), (10, 7))).departure(5)
+        8.0
+        >>> Policy(((0, 0), (5, 5), (8, 5), (10, 7))).departure(6)
+        9.0
+        """
+        eps = 1e-9
+        points = self.breakpoints
+        best = points[0][0]
+        for (ta, xa), (tb, xb) in zip(points, points[1:]):
+            if xa - eps <= position <= xb + eps:
+                best = tb if xb - xa <= eps else ta + (tb - ta) * (position - xa) / (xb - xa)
+            elif xa > position:
+                break
+        if position >= points[-1][1] - eps:
+            best = points[-1][0]
+        return best
+
     def position(self, time: float) -> float:
         """Arc length at ``time`` (held constant before 0 and after the last breakpoint)."""
         times = [t for t, _ in self.breakpoints]

@@ -155,29 +155,7 @@ class _Track:
 
     def planned_departure(self, position: float) -> float:
         """The latest planned time at ``position``: when the plan has the robot move on."""
-        return self.plan_time + departure_time(self.policy, position - self.plan_position)
-
-
-def departure_time(policy: Policy, position: float) -> float:
-    """The last time at which ``policy`` is at arc length ``position`` (its end time beyond).
-
-    Examples
-    --------
-    >>> departure_time(Policy(((0, 0), (5, 5), (8, 5), (10, 7))), 5)
-    8.0
-    >>> departure_time(Policy(((0, 0), (5, 5), (8, 5), (10, 7))), 6)
-    9.0
-    """
-    points = policy.breakpoints
-    best = points[0][0]
-    for (ta, xa), (tb, xb) in zip(points, points[1:]):
-        if xa - _EPS <= position <= xb + _EPS:
-            best = tb if xb - xa <= _EPS else ta + (tb - ta) * (position - xa) / (xb - xa)
-        elif xa > position:
-            break
-    if position >= points[-1][1] - _EPS:
-        best = points[-1][0]
-    return best
+        return self.plan_time + self.policy.departure(position - self.plan_position)
 
 
 class Controller:
@@ -643,7 +621,7 @@ class Controller:
             grant = self.arbiter.grants.get(robot.name)
             if grant is not None and robot.critical and robot.critical[0][0] <= _EPS:
                 end = robot.critical[0][1]
-                if departure_time(policy, end) > end / robot.speed + 1e-6:
+                if policy.departure(end) > end / robot.speed + 1e-6:
                     note = f"it would have {robot.name} pause inside critical segment {grant.segment + 1}"
                     self.history.append(Replan(now, reason, problem, positions, False, note))
                     self._event(now, lambda: f"re-plan discarded ({reason}): {note}; keeping the current plan")

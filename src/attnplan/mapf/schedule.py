@@ -152,6 +152,21 @@ def order_operators(
     return TimedGraph(departures, tuple(stays), added, tuple(names))
 
 
+def earliest_departures(
+    graph: TemporalPlanGraph, speeds: Sequence[float], *, delays: Sequence[Sequence[float]] | None = None
+) -> list[list[float]]:
+    """Each move's earliest start when robots drive at full speed and wait only for the
+    graph's precedences (no operators): the longest paths of its constraint graph.
+
+    ``delays[r][m]``, when given, is an extra wait before move m of robot r (a late start, a
+    stall): the result is what executing the graph under such delays gives.
+    """
+    index, duration, edges = _constraint_graph(graph, speeds)
+    extra = None if delays is None else [d for row in delays for d in row]
+    departure = _longest_paths(edges, len(duration), extra)
+    return [[departure[k] for k in moves] for moves in index]
+
+
 def _constraint_graph(graph: TemporalPlanGraph, speeds: Sequence[float]):
     """Move indices, durations, and the edges "dep[to] >= dep[from] + lag" of a robot's own
     moves in order and of the graph's precedences."""
@@ -254,8 +269,9 @@ def schedule_graph(
     return TimedGraph(departures, tuple((s.robot, a, b) for s, a, b in timed), added)
 
 
-def _longest_paths(edges: list[list[tuple[int, float]]], n: int) -> list[float]:
-    """Earliest departures: longest paths from time 0 in the (acyclic) constraint graph."""
+def _longest_paths(edges: list[list[tuple[int, float]]], n: int, delay: Sequence[float] | None = None) -> list[float]:
+    """Earliest departures: longest paths from time 0 in the (acyclic) constraint graph, each
+    node waiting ``delay[k]`` more once its constraints are met."""
     indegree = [0] * n
     for out in edges:
         for b, _ in out:
@@ -266,6 +282,8 @@ def _longest_paths(edges: list[list[tuple[int, float]]], n: int) -> list[float]:
     while ready:
         a = ready.pop()
         seen += 1
+        if delay is not None:
+            value[a] += delay[a]
         base = value[a]
         for b, lag in edges[a]:
             if base + lag > value[b]:

@@ -127,37 +127,6 @@ def _require_acyclic(graph: TemporalPlanGraph) -> None:
         raise InfeasibleError(f"the order of cell uses is cyclic (robots {stuck[:10]} rotate into each other's cells)")
 
 
-def earliest_departures(
-    graph: TemporalPlanGraph, speeds: Sequence[float], *, delays: Sequence[Sequence[float]] | None = None
-) -> list[list[float]]:
-    """Each move's earliest start time when robots drive at full speed and wait only for
-    the precedences: the longest path through the graph (no operators involved).
-
-    ``delays[r][m]``, when given, is an extra wait before move m of robot r (a late start, a
-    stall): the result is what executing the graph under such delays gives.
-    """
-    predecessors = graph.predecessors()
-    duration = [[step_length(a, b) / speeds[r] for a, b in zip(route, route[1:])] for r, route in enumerate(graph.routes)]
-    departure: list[list[float | None]] = [[None] * len(d) for d in duration]
-    # Moves in discrete-step order respect every precedence (they point forward in steps,
-    # or within a step along an acyclic following chain), so a few sweeps settle them.
-    order = sorted(((graph.steps[r][m], r, m) for r in range(len(duration)) for m in range(len(duration[r]))))
-    pending = [(r, m) for _, r, m in order]
-    while pending:
-        later = []
-        for r, m in pending:
-            own = 0.0 if m == 0 else (None if departure[r][m - 1] is None else departure[r][m - 1] + duration[r][m - 1])
-            others = [departure[b][bm] + duration[b][bm] if departure[b][bm] is not None else None for b, bm in predecessors[r][m]]
-            if own is None or any(o is None for o in others):
-                later.append((r, m))
-                continue
-            departure[r][m] = max([own, *others]) + (delays[r][m] if delays is not None else 0.0)
-        if len(later) == len(pending):  # pragma: no cover - excluded by _require_acyclic
-            raise InfeasibleError("the temporal plan graph has a cycle")
-        pending = later
-    return departure  # type: ignore[return-value]
-
-
 def policy_breakpoints(route: Sequence[Cell], departures: Sequence[float], speed: float) -> tuple[tuple[float, float], ...]:
     """(time, arc length) breakpoints of a robot that leaves its k-th route cell at
     ``departures[k]`` and drives each move at full speed, waiting in cells in between."""
@@ -178,17 +147,6 @@ def _arcs(path: Sequence[Cell], length: float) -> list[float]:
     for a, b in zip(path, path[1:]):
         at.append(at[-1] + step_length(a, b))
     return [a * length / at[-1] for a in at] if at[-1] > 0 else at
-
-
-def _last_time_at_most(points, x: float) -> float:
-    """sup{t : sigma(t) <= x} of a monotone piecewise-linear policy."""
-    for k, (t, s) in enumerate(points):
-        if s > x + 1e-9 * max(1.0, abs(x)):
-            if k == 0:
-                return t
-            ta, sa = points[k - 1]
-            return ta + (t - ta) * (x - sa) / (s - sa)
-    return points[-1][0]
 
 
 def _first_time_at_least(points, x: float) -> float:
@@ -219,7 +177,7 @@ def move_order(plan) -> dict[tuple[int, int], list[tuple[int, int]]]:
         path = [tuple(c) for c in robot.path]
         at = arcs[r] = _arcs(path, robot.length)
         points = policy.breakpoints
-        depart = [_last_time_at_most(points, a) for a in at[:-1]]
+        depart = [policy.departure(a) for a in at[:-1]]
         arrive = [_first_time_at_least(points, a) for a in at[1:]]
         for k, cell in enumerate(path):
             acquire, acquire_move = (depart[k - 1], k - 1) if k else (-math.inf, -1)
@@ -255,8 +213,8 @@ def move_order(plan) -> dict[tuple[int, int], list[tuple[int, int]]]:
 
 def _segment_of(plan, r: int, entry) -> tuple[float, float]:
     """The critical segment of robot ``r`` whose stay the attention entry covers."""
-    robot, points = plan.robots[r], plan.policies[r].breakpoints
-    return min(robot.critical, key=lambda seg: abs(_last_time_at_most(points, seg[0]) - entry.start))
+    robot = plan.robots[r]
+    return min(robot.critical, key=lambda seg: abs(plan.policies[r].departure(seg[0]) - entry.start))
 
 
 def _move_at(at: list[float], x: float, *, leaving: bool) -> int | None:

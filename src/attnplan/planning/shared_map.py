@@ -9,6 +9,7 @@ plan then goes through the checker and the exact collision test.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Sequence
 from dataclasses import replace
@@ -19,7 +20,6 @@ from ..mapf.schedule import order_operators, schedule_graph
 from ..mapf.tpg import policy_breakpoints, temporal_plan_graph
 from ..model import DEFAULT_ROBOT_RADIUS, Attention, Plan, Policy, Problem, Robot, RouteRequest, Scenario
 from ..scheduling.plans import assign_operators
-from ..workspace.astar import shortest_path
 from ..workspace.critical import critical_segments
 from ..workspace.grid import Cell
 from ..workspace.routing import route
@@ -66,7 +66,8 @@ def plan_from_discrete(
     policies = tuple(Policy(policy_breakpoints(r.path, d, r.speed)) for r, d in zip(robots, timed.departures))
     attention = tuple(Attention(o, robots[r].name, a, b) for o, (r, a, b) in named)
     makespan = max((p.finish_time for p in policies), default=0.0)
-    bound = max((shortest_time(scenario, RouteRequest(n, c[0], c[-1], s)) for n, c, s in zip(names, graph.routes, speeds)), default=0.0)
+    shortest = shortest_robots(scenario)
+    bound = max((shortest[n].travel_time for n in names), default=0.0)
     optimal = makespan <= bound + 1e-9 * max(1.0, bound)
     return Plan(
         operators=scenario.operators,
@@ -88,10 +89,11 @@ def plan_from_discrete(
     )
 
 
-def shortest_time(scenario: Scenario, request: RouteRequest) -> float:
-    """The travel time of the request's shortest route: a bound no plan can beat."""
-    path = shortest_path(scenario.grid, request.start, request.goal)
-    return critical_segments(scenario.grid, path)[0] / request.speed
+@functools.lru_cache(maxsize=8)  # candidates of one mission share it: one A* per robot
+def shortest_robots(scenario: Scenario) -> dict[str, Robot]:
+    """Each route request on its shortest route; the longest travel time among them is a
+    bound no plan can beat (the route-independent bound)."""
+    return {r.name: route(scenario, r) for r in scenario.robots if isinstance(r, RouteRequest)}
 
 
 def plan_shared_map(
@@ -127,7 +129,7 @@ def plan_shared_map(
         raise InputError("robots with a fixed trajectory cannot share a map with collision avoidance yet; give them start and goal")
     names, speeds = [r.name for r in requests], [r.speed for r in requests]
     if discrete is None:
-        routes = [route(scenario, r).path for r in requests] if routes is None else [[tuple(c) for c in r] for r in routes]
+        routes = [shortest_robots(scenario)[r.name].path for r in requests] if routes is None else [[tuple(c) for c in r] for r in routes]
     else:
         routes = [[tuple(c) for k, c in enumerate(p) if k == 0 or tuple(c) != tuple(p[k - 1])] for p in discrete]
     danger = [[bool(scenario.grid.is_dangerous(c)) for c in cells] for cells in routes]
@@ -214,7 +216,7 @@ def replan_with_bodies(
         raise failures[0]
     chosen = min(plans, key=lambda k: (plans[k].makespan, k != "shortest"))
     best, base = plans[chosen], plans.get("shortest")
-    shortest = {r.name: route(scenario, r).path for r in requests}
+    shortest = {name: robot.path for name, robot in shortest_robots(scenario).items()}
     finish_before = {} if base is None else {r.name: p.finish_time for r, p in zip(base.robots, base.policies)}
     per_robot = {
         r.name: {"replanned": r.path != shortest[r.name]}
