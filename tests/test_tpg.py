@@ -10,7 +10,7 @@ import pytest
 from attnplan.check import check_collisions
 from attnplan.errors import InfeasibleError
 from attnplan.mapf.schedule import earliest_departures
-from attnplan.mapf.tpg import policy_breakpoints, temporal_plan_graph
+from attnplan.mapf.tpg import policy_breakpoints, temporal_plan_graph, tight_lag
 from attnplan.model import Policy, Robot
 from attnplan.workspace.grid import empty_grid, path_length
 
@@ -122,3 +122,36 @@ def test_the_same_paths_timed_without_the_graph_collide():
             own_clock.append(departures)
         hits += bool(_collisions(graph, speeds, own_clock))
     assert hits >= 6
+
+
+def test_tight_lags_let_a_convoy_drive_as_one_and_keep_a_sharp_turn_apart():
+    # Straight behind the leader: no lag. Perpendicular: the discs just touch, no lag.
+    assert tight_lag(((1, 0), (2, 0)), 1.0, ((0, 0), (1, 0)), 1.0, R) == 0.0
+    assert tight_lag(((1, 0), (1, 1)), 1.0, ((0, 0), (1, 0)), 1.0, R) == 0.0
+    # The leader turns back beside the follower (45 degrees): the follower must wait, less
+    # than the strict lag (the leader's whole move), and not a moment less than needed.
+    lag = tight_lag(((1, 0), (0, 1)), 1.0, ((0, 0), (1, 0)), 1.0, R)
+    assert 0.0 < lag < math.sqrt(2)
+    robots = [Robot("a", math.sqrt(2), 1.0, (), ((1, 0), (0, 1))), Robot("b", 1.0, 1.0, (), ((0, 0), (1, 0)))]
+    def hits(start):
+        return check_collisions(robots, [Policy(policy_breakpoints(r.path, [d], 1.0)) for r, d in zip(robots, (0.0, start))], R)
+    assert hits(lag) == [] and hits(lag * 0.99) != []
+    # A faster follower must wait longer behind a straight leader.
+    assert tight_lag(((1, 0), (2, 0)), 1.0, ((0, 0), (1, 0)), 4.0, R) > 0.0
+    leader = [(1, 0), (2, 0), (3, 0), (4, 0)]
+    graph = temporal_plan_graph([leader, [(0, 0), (1, 0), (2, 0), (3, 0)]])
+    assert earliest_departures(graph, [1.0, 1.0], radius=R) == [[0.0, 1.0, 2.0], [0.0, 1.0, 2.0]]
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_every_delayed_timing_with_tight_lags_is_collision_free(seed):
+    rng = np.random.default_rng(100 + seed)
+    paths = _random_walks(rng, 6, 12, 25)
+    graph = temporal_plan_graph(paths)
+    speeds = [float(v) for v in rng.choice([0.5, 1.0, 2.0], len(paths))]
+    delays = [[float(rng.exponential(0.7)) if rng.random() < 0.3 else 0.0 for _ in range(len(route) - 1)] for route in graph.routes]
+    tight = earliest_departures(graph, speeds, radius=R)
+    assert _collisions(graph, speeds, tight) == []
+    assert _collisions(graph, speeds, earliest_departures(graph, speeds, delays=delays, radius=R)) == []
+    strict = earliest_departures(graph, speeds)
+    assert max(d[-1] for d in tight if d) <= max(d[-1] for d in strict if d) + 1e-9

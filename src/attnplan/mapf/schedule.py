@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 from ..errors import NoPlanFoundError
 from ..workspace.grid import step_length
-from .tpg import TemporalPlanGraph
+from .tpg import TemporalPlanGraph, tight_lag
 
 
 @dataclass(frozen=True)
@@ -124,8 +124,10 @@ def order_operators(
     operators: int,
     *,
     switch_time: float = 0.0,
+    radius: float | None = None,
 ) -> TimedGraph:
-    """Earliest departures of the graph plus the operators' order taken from its steps.
+    """Earliest departures of the graph plus the operators' order taken from its steps
+    (precedences with the tight lags for discs of ``radius``, when given).
 
     Raises
     ------
@@ -133,7 +135,7 @@ def order_operators(
         When the discrete solution has more than ``operators`` robots needing one at a step.
     """
     runs = operator_runs(graph, danger, operators)
-    index, duration, edges = _constraint_graph(graph, speeds)
+    index, duration, edges = _constraint_graph(graph, speeds, radius)
     added = 0
     for operator in range(operators):
         mine = [run for run in runs if run.operator == operator]
@@ -153,23 +155,29 @@ def order_operators(
 
 
 def earliest_departures(
-    graph: TemporalPlanGraph, speeds: Sequence[float], *, delays: Sequence[Sequence[float]] | None = None
+    graph: TemporalPlanGraph,
+    speeds: Sequence[float],
+    *,
+    delays: Sequence[Sequence[float]] | None = None,
+    radius: float | None = None,
 ) -> list[list[float]]:
     """Each move's earliest start when robots drive at full speed and wait only for the
     graph's precedences (no operators): the longest paths of its constraint graph.
 
     ``delays[r][m]``, when given, is an extra wait before move m of robot r (a late start, a
-    stall): the result is what executing the graph under such delays gives.
+    stall): the result is what executing the graph under such delays gives. With
+    ``radius``, precedences take the tight lags for discs of that radius.
     """
-    index, duration, edges = _constraint_graph(graph, speeds)
+    index, duration, edges = _constraint_graph(graph, speeds, radius)
     extra = None if delays is None else [d for row in delays for d in row]
     departure = _longest_paths(edges, len(duration), extra)
     return [[departure[k] for k in moves] for moves in index]
 
 
-def _constraint_graph(graph: TemporalPlanGraph, speeds: Sequence[float]):
+def _constraint_graph(graph: TemporalPlanGraph, speeds: Sequence[float], radius: float | None = None):
     """Move indices, durations, and the edges "dep[to] >= dep[from] + lag" of a robot's own
-    moves in order and of the graph's precedences."""
+    moves in order and of the graph's precedences: the strict lag (the move before has
+    ended) without ``radius``, else the tight lag for discs of that radius (``tight_lag``)."""
     index, duration = [], []
     for r, route in enumerate(graph.routes):
         index.append(list(range(len(duration), len(duration) + len(route) - 1)))
@@ -180,7 +188,17 @@ def _constraint_graph(graph: TemporalPlanGraph, speeds: Sequence[float]):
             edges[a].append((b, duration[a]))
     for p in graph.precedences:
         a = index[p.before][p.before_move]
-        edges[a].append((index[p.after][p.after_move], duration[a]))
+        lag = duration[a]
+        if radius is not None and not p.strict:
+            before, after = graph.routes[p.before], graph.routes[p.after]
+            lag = tight_lag(
+                before[p.before_move : p.before_move + 2], speeds[p.before], after[p.after_move : p.after_move + 2], speeds[p.after], radius, p.resource
+            )
+            if p.resource == "cell" and p.after_move + 1 < len(index[p.after]):
+                # The lag assumes the second robot waits in the cell until the first has
+                # left it: it may drive on only once the first robot's move has ended.
+                edges[a].append((index[p.after][p.after_move + 1], duration[a]))
+        edges[a].append((index[p.after][p.after_move], lag))
     return index, duration, edges
 
 
@@ -209,6 +227,7 @@ def schedule_graph(
     switch_time: float = 0.0,
     time_limit: float = 30.0,
     names: Sequence[str] | None = None,
+    radius: float | None = None,
 ) -> TimedGraph:
     """Departures that keep the graph's precedences and at most ``operators`` stays at once.
 
@@ -221,7 +240,7 @@ def schedule_graph(
         When repair does not finish within ``time_limit``.
     """
     deadline = time.monotonic() + time_limit
-    index, duration, edges = _constraint_graph(graph, speeds)
+    index, duration, edges = _constraint_graph(graph, speeds, radius)
     n = len(duration)
     stays = graph_stays(graph, speeds, critical)
     if operators <= 0 and stays:

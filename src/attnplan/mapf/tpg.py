@@ -14,6 +14,7 @@ them is collision-free, which is what both the scheduler and the controller need
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import defaultdict
 from collections.abc import Sequence
@@ -34,6 +35,8 @@ class Precedence:
     before_move: int
     after: int
     after_move: int
+    resource: str = "cell"  # what they share: "cell", or "block" (a diagonal move's 2x2 block)
+    strict: bool = False  # keeps the strict lag even when timing with tight lags
 
 
 @dataclass(frozen=True)
@@ -97,7 +100,12 @@ def temporal_plan_graph(paths: Sequence[Sequence[Cell]]) -> TemporalPlanGraph:
             if b0 < a1 or (b0 == a1 and resource[0] == "block"):
                 raise InfeasibleError(f"robots {i} and {j} use {resource[0]} {list(resource[1:])} at step {b0} at once")
             if i != j:
-                precedences.append(Precedence(i, release, j, acquire))
+                precedences.append(Precedence(i, release, j, acquire, resource[0]))
+        # With tight lags only consecutive users may overlap, if each also waits until the
+        # user two before it has left (then acquisitions are ordered, so all earlier ones have).
+        for (_, _, i, _, release), (_, _, j, acquire, _) in zip(held, held[2:]):
+            if i != j:
+                precedences.append(Precedence(i, release, j, acquire, resource[0], strict=True))
     graph = TemporalPlanGraph(tuple(routes), tuple(steps), tuple(precedences))
     _require_acyclic(graph)
     return graph
@@ -125,6 +133,76 @@ def _require_acyclic(graph: TemporalPlanGraph) -> None:
     if seen < len(indegree):
         stuck = sorted({r for (r, m), d in indegree.items() if d > 0})
         raise InfeasibleError(f"the order of cell uses is cyclic (robots {stuck[:10]} rotate into each other's cells)")
+
+
+def tight_lag(
+    before: tuple[Cell, Cell], before_speed: float, after: tuple[Cell, Cell], after_speed: float, radius: float, resource: str = "cell"
+) -> float:
+    """How long after move ``before`` starts move ``after`` may start, both at full speed,
+    so that the two discs stay 2r apart; at most the duration of ``before`` (the strict lag).
+
+    A precedence protects one resource the two moves share, and only while both hold it can
+    they come closer than the resource argument allows (every other pair of held resources
+    is disjoint). A cell is held by the first robot until its move out of it ends and by the
+    second from the start of its move into it; a block by each robot during its move. In
+    that window the first robot drives its move at full speed from its departure, and the
+    second its own, then waits in the cell until the first robot's move has ended (the
+    scheduler adds that precedence). Such a lag survives waits added before any move, but
+    not slower driving: execution keeps the strict order.
+    """
+    key = (
+        (before[0][0] - after[0][0], before[0][1] - after[0][1]),
+        (before[1][0] - after[0][0], before[1][1] - after[0][1]),
+        (after[1][0] - after[0][0], after[1][1] - after[0][1]),
+    )
+    first, second = step_length(*before) / before_speed, step_length(*after) / after_speed
+    return _tight_lag(key, first, second, radius, resource == "block")
+
+
+@functools.lru_cache(maxsize=4096)
+def _tight_lag(key, first: float, second: float, radius: float, block: bool) -> float:
+    (ux, uy), (wx, wy), (yx, yy) = key
+    # Touching is allowed (the checker's rule); only rounding below 2r is tolerated here.
+    need = 2.0 * radius * (1.0 - 1e-12)
+
+    def closest(lag: float) -> float:
+        start, stop = (max(0.0, lag), min(first, lag + second)) if block else (lag, first)
+        if stop <= start:
+            return math.inf
+        # Relative position (first robot minus second) is linear between these instants.
+        times = sorted({start, stop} | {t for t in (first, lag + second) if start < t < stop})
+
+        def rel(t: float) -> tuple[float, float]:
+            a = min(max(t / first, 0.0), 1.0) if first > 0 else 1.0
+            b = min(max((t - lag) / second, 0.0), 1.0) if second > 0 else 1.0
+            return ux + a * (wx - ux) - b * yx, uy + a * (wy - uy) - b * yy
+
+        best = math.inf
+        for t0, t1 in zip(times, times[1:]):
+            (px, py), (qx, qy) = rel(t0), rel(t1)
+            dx, dy = qx - px, qy - py
+            span = dx * dx + dy * dy
+            s = min(max(-(px * dx + py * dy) / span, 0.0), 1.0) if span > 0 else 0.0
+            best = min(best, math.hypot(px + s * dx, py + s * dy))
+        return best
+
+    if closest(0.0) >= need:
+        return 0.0
+    # Scan down from the strict lag (always safe) to the first unsafe lag, then bisect.
+    safe, probes = first, 32
+    for k in range(probes - 1, -1, -1):
+        lag = first * k / probes
+        if closest(lag) < need:
+            break
+        safe = lag
+    unsafe = lag
+    for _ in range(40):
+        mid = (safe + unsafe) / 2
+        if closest(mid) >= need:
+            safe = mid
+        else:
+            unsafe = mid
+    return safe
 
 
 def policy_breakpoints(route: Sequence[Cell], departures: Sequence[float], speed: float) -> tuple[tuple[float, float], ...]:

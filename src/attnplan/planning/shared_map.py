@@ -37,6 +37,7 @@ def plan_from_discrete(
     time_limit: float,
     solver: str,
     attended: bool = False,
+    radius: float = DEFAULT_RADIUS,
 ) -> Plan:
     """Time synchronous discrete paths through their plan graph, with attention; unchecked.
 
@@ -53,11 +54,11 @@ def plan_from_discrete(
         critical.append(segments)
     if attended:
         danger = [[bool(grid.is_dangerous(c)) for c in cells] for cells in graph.routes]
-        timed = order_operators(graph, speeds, critical, danger, scenario.operators, switch_time=scenario.switch_time)
+        timed = order_operators(graph, speeds, critical, danger, scenario.operators, switch_time=scenario.switch_time, radius=radius)
         named = [(o, stay) for o, stay in zip(timed.operators, timed.stays) if stay[2] > stay[1]]
     else:
         timed = schedule_graph(
-            graph, speeds, critical, scenario.operators, switch_time=scenario.switch_time, time_limit=time_limit, names=names
+            graph, speeds, critical, scenario.operators, switch_time=scenario.switch_time, time_limit=time_limit, names=names, radius=radius
         )
         stays = [s for s in timed.stays if s[2] > s[1]]
         # With a switch time each stay keeps its operator that much longer (see schedule_graph).
@@ -135,7 +136,7 @@ def plan_shared_map(
     danger = [[bool(scenario.grid.is_dangerous(c)) for c in cells] for cells in routes]
     if scenario.operators == 0 and any(len(d) > 1 and any(d) for d in danger):
         raise InfeasibleError("infeasible: routes cross dangerous cells but there are 0 operators")
-    options = {"time_limit": time_limit, "solver": "shared-map"}
+    options = {"time_limit": time_limit, "solver": "shared-map", "radius": radius}
     plan = None
     if discrete is not None:
         try:
@@ -172,8 +173,9 @@ def replan_with_bodies(
     and attended by :func:`plan_shared_map`; the plan with the smallest makespan wins.
 
     The candidates are the shortest routes, for a mode other than ``none`` the routes that
-    mode chooses for the operators (``replan``, bodies ignored), and for ``joint`` a discrete
-    MAPF solution (``mapf.discrete``: routes chosen for collisions too). A candidate whose
+    mode chooses for the operators (``replan``, bodies ignored), and for ``joint`` discrete
+    MAPF solutions (``mapf.discrete``: routes chosen for collisions too; on an 8-connected
+    map also a 4-connected one). A candidate whose
     routes cannot be kept apart drops out; when all do, the first reason is raised.
 
     Raises
@@ -204,14 +206,22 @@ def replan_with_bodies(
     if mode == "joint" and len(requests) == len(scenario.robots):
         # Re-routing for collisions too: a discrete MAPF solution (LaCAM, then LNS), timed
         # through its plan graph with the operators.
+        # On an 8-connected map a 4-connected solution competes too: it takes more steps, but
+        # straight and square moves follow each other with no lag, while diagonal ones often
+        # must wait for the robot ahead (tpg.tight_lag), so in dense cases it is faster.
         from ..mapf.discrete import solve_discrete
 
-        budget = max(0.5, (time_limit - (time.monotonic() - started)) / 2)
-        try:
-            solution = solve_discrete(scenario.grid, [r.start for r in requests], [r.goal for r in requests], time_limit=budget, seed=seed)
-            plans["mapf"] = plan_shared_map(scenario, discrete=solution.paths, radius=radius, time_limit=budget)
-        except (InfeasibleError, NoPlanFoundError) as exc:
-            failures.append(exc)
+        grids = {"mapf": scenario.grid}
+        if scenario.grid.connectivity == 8:
+            grids["mapf-4"] = replace(scenario.grid, connectivity=4)
+        share = max(0.5, (time_limit - (time.monotonic() - started)) * 0.8 / len(grids))
+        for name, grid in grids.items():
+            try:
+                solution = solve_discrete(grid, [r.start for r in requests], [r.goal for r in requests], time_limit=share, seed=seed)
+                budget = max(0.5, time_limit - (time.monotonic() - started))
+                plans[name] = plan_shared_map(scenario, discrete=solution.paths, radius=radius, time_limit=budget)
+            except (InfeasibleError, NoPlanFoundError) as exc:
+                failures.append(exc)
     if not plans:
         raise failures[0]
     chosen = min(plans, key=lambda k: (plans[k].makespan, k != "shortest"))
