@@ -295,3 +295,37 @@ def test_random_32_32_20_hundred_robots(connectivity):
     solution = solve_discrete(grid, starts, goals, time_limit=4.0, patience=300)
     assert_valid(grid, starts, goals, solution)
     assert solution.makespan_steps >= solution.stats["bound_makespan"]
+
+
+def operator_load(grid: Grid, solution: DiscreteSolution) -> list[int]:
+    """Robots needing an operator during each step, counted along each robot's route with
+    the rule of mapf.fixed (a move touching danger; a wait in danger between the route's
+    first and last cell), independently of the solver's own vertex-level count."""
+    from attnplan.mapf.fixed import needs_operator
+
+    load = [0] * solution.makespan_steps
+    for path in solution.paths:
+        route, index = [path[0]], [0]
+        for a, b in zip(path, path[1:]):
+            if b != a:
+                route.append(b)
+            index.append(len(route) - 1)
+        last = max((t for t in range(len(path)) if path[t] != path[-1]), default=-1) + 1  # final arrival
+        danger = [bool(grid.is_dangerous(c)) for c in route]
+        for t in range(min(last, solution.makespan_steps)):
+            load[t] += needs_operator(danger, index[t], index[t + 1])
+    return load
+
+
+@pytest.mark.parametrize("operators", [1, 2])
+def test_operators_cap_the_robots_in_danger_at_each_step(operators):
+    rng = np.random.default_rng(7)
+    grid = with_rectangles(empty_grid(14, 14), obstacles=[[4, 4, 5, 9]], dangerous=[[6, 2, 9, 11]])
+    free = [(x, y) for x in range(14) for y in range(14) if not grid.is_blocked((x, y))]
+    picks = rng.permutation(len(free))[:40]
+    starts, goals = [free[k] for k in picks[:20]], [free[k] for k in picks[20:]]
+    unattended = solve_discrete(grid, starts, goals, time_limit=5.0, seed=1)
+    assert max(operator_load(grid, unattended)) > operators  # the instance needs the repair
+    solution = solve_discrete(grid, starts, goals, time_limit=10.0, seed=1, operators=operators)
+    assert_valid(grid, starts, goals, solution)
+    assert solution.stats["attended"] and max(operator_load(grid, solution)) <= operators

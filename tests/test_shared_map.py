@@ -114,3 +114,25 @@ def test_every_replan_mode_keeps_robots_apart_and_joint_is_never_worse_than_none
             compared += 1
             assert plans["joint"].makespan <= plans["none"].makespan + 1e-9
     assert compared >= 4
+
+
+def test_joint_routes_crowds_round_the_danger_with_the_operators_capped():
+    """20 robots, a dangerous band across the map and one operator: joint's MAPF candidate
+    (repaired for the operator) gives a checked plan, never worse than the shortest routes."""
+    from attnplan.planning.shared_map import replan_with_bodies
+
+    rng = np.random.default_rng(7)
+    grid = with_rectangles(empty_grid(14, 14), obstacles=[[4, 4, 5, 9]], dangerous=[[6, 2, 9, 11]])
+    free = [(x, y) for x in range(14) for y in range(14) if not grid.is_blocked((x, y))]
+    picks = rng.permutation(len(free))[:40]
+    robots = tuple(RouteRequest(f"r{k}", free[a], free[b]) for k, (a, b) in enumerate(zip(picks[:20], picks[20:])))
+    scenario = Scenario(1, 0.0, grid, robots, collisions=True)
+    plan = replan_with_bodies(scenario, "joint", time_limit=8.0)
+    assert plan.stats["routes"] in ("mapf", "mapf-4")
+    assert check_plan(scenario, plan) == []
+    assert check_collisions(list(plan.robots), list(plan.policies), DEFAULT_RADIUS) == []
+    try:
+        base = plan_shared_map(scenario, time_limit=8.0)
+    except (InfeasibleError, NoPlanFoundError):
+        return
+    assert plan.makespan <= base.makespan + 1e-9

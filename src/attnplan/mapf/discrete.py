@@ -543,8 +543,13 @@ def _rotates(occupancy, position, now, nxt, j, v):
 
 @njit(cache=True)
 def _space_time_astar(robot, start, goal, occupancy, position, horizon, to_goal, neighbours, degree, xs, ys,
-                      index, parent, seen, stamp, max_expansions):
+                      index, parent, seen, stamp, max_expansions, danger, supervised, operators, soft):
     """Earliest-arrival path of one robot around the others, arriving no later than ``horizon``.
+
+    ``supervised[t]`` robots need an operator during step t -> t + 1 (zero beyond the array):
+    a step of this robot that needs one too (``_needs_operator``) is taken only while fewer
+    than ``operators`` do; with ``soft``, it may be taken anyway, and the path minimises the
+    number of such steps first, then its arrival.
 
     ``occupancy[t, v]`` is the robot in vertex v after t steps (-1 free; this robot's own entries
     already cleared); beyond the last row every robot stays where the last row has it. The robot
@@ -555,6 +560,7 @@ def _space_time_astar(robot, start, goal, occupancy, position, horizon, to_goal,
     search a cheap failure is worth more than an expensive success.
     """
     n = neighbours.shape[0]
+    scale = np.int64(horizon + 2) * 4  # above any f, so overloads order first
     last_row = occupancy.shape[0] - 1
     last_other = -1
     for t in range(last_row + 1):
@@ -567,7 +573,7 @@ def _space_time_astar(robot, start, goal, occupancy, position, horizon, to_goal,
     seen[start] = stamp
     expansions = 0
     while heap:
-        _, neg_t, v = heapq.heappop(heap)
+        key, neg_t, v = heapq.heappop(heap)
         t = -neg_t
         expansions += 1
         if expansions > max_expansions:
@@ -592,6 +598,11 @@ def _space_time_astar(robot, start, goal, occupancy, position, horizon, to_goal,
                 continue
             if occupancy[nxt, u] != -1:
                 continue  # vertex conflict
+            over = 0
+            if t < supervised.size and supervised[t] >= operators and _needs_operator(danger, v, u, start):
+                if not soft:
+                    continue  # every operator is busy during this step
+                over = 1  # soft (repair): allowed, but each such step counts before time
             if u != v:
                 j = occupancy[now, u]
                 if j != -1 and occupancy[nxt, v] == j:
@@ -609,9 +620,40 @@ def _space_time_astar(robot, start, goal, occupancy, position, horizon, to_goal,
                         continue
             seen[t2 * n + u] = stamp
             parent[t2 * n + u] = v
-            # every step costs one, so f = t + h; among equal f the deeper state first
-            heapq.heappush(heap, (np.int64(f), np.int64(-t2), np.int64(u)))
+            # every step costs one, so f = t + h; among equal f the deeper state first; when
+            # soft, overloads come first (a state keeps those of the path that reached it)
+            excess = 0
+            if soft:
+                excess = key // scale + over
+            heapq.heappush(heap, (np.int64(excess * scale + f), np.int64(-t2), np.int64(u)))
     return empty
+
+
+@njit(cache=True)
+def _needs_operator(danger, v, u, start):
+    """Whether a step from vertex v to u (u = v: a wait) needs an operator: a move touching a
+    dangerous cell, or a wait in one other than the start (a robot waiting there before it
+    first moves is at a segment's boundary; the rare return to the start is counted exactly
+    by ``_supervision``). A robot at its goal for good is past its route: no wait there."""
+    if u != v:
+        return danger[u] or danger[v]
+    return danger[v] and v != start
+
+
+@njit(cache=True)
+def _supervision(path, danger, load, value):
+    """Add ``value`` to ``load[t]`` for each step t -> t + 1 of ``path`` (held at its end after
+    its arrival) that needs an operator: a move touching a dangerous cell, or a wait in one
+    after the first move (``needs_operator`` of ``mapf.fixed``, in steps)."""
+    moved = False
+    for t in range(path.size - 1):
+        v, u = path[t], path[t + 1]
+        if u != v:
+            moved = True
+            if danger[u] or danger[v]:
+                load[t] += value
+        elif moved and danger[v]:
+            load[t] += value
 
 
 @njit(cache=True)
@@ -705,11 +747,14 @@ def _objective(arrivals: np.ndarray) -> tuple[int, int, int]:
 
 
 def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarray, paths: np.ndarray,
-             deadline: float, rng: np.random.Generator, patience: int) -> tuple[np.ndarray, dict]:
+             deadline: float, rng: np.random.Generator, patience: int,
+             danger: np.ndarray | None = None, operators: int | None = None) -> tuple[np.ndarray, dict]:
     """Large-neighbourhood search on (makespan, sum of costs); returns paths (T+1, robots).
 
     Neighbourhood kinds and sizes are chosen adaptively (ALNS, as in MAPF-LNS): each keeps a
-    weight that grows with the improvements it brings and decays when it brings none.
+    weight that grows with the improvements it brings and decays when it brings none. With
+    ``operators`` (and ``danger`` per vertex), re-planned paths keep at most that many robots
+    needing an operator at each step (the paths given must already).
     """
     robots = len(starts)
     n = len(graph.xs)
@@ -721,6 +766,12 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
     routes = [paths[: arrivals[r] + 1, r].copy() for r in range(robots)]
     for r in range(robots):
         _write(occupancy, where, routes[r], r, r)
+    capacity = robots + 1 if operators is None else operators
+    danger = np.zeros(n, np.bool_) if danger is None else danger
+    load = np.zeros(makespan + 1, np.int32)  # robots needing an operator during each step
+    if operators is not None:
+        for r in range(robots):
+            _supervision(routes[r], danger, load, 1)
     scratch_parent = np.empty((makespan + 1) * n, np.int32)
     scratch_seen = np.zeros((makespan + 1) * n, np.int32)
     stamp = 0
@@ -743,6 +794,8 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
         old = [routes[r] for r in group]
         for r in group:
             _write(occupancy, where, routes[r], r, -1)
+            if operators is not None:
+                _supervision(routes[r], danger, load, -1)
         # The robot the neighbourhood was built around goes first, and when it arrives last
         # it must now arrive sooner (else nothing is gained and the search fails fast).
         order = group[:1] + [group[j] for j in rng.permutation(len(group) - 1) + 1]
@@ -754,20 +807,28 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
             stamp += 1
             path = _space_time_astar(r, int(starts[r]), int(goals[r]), occupancy, where, horizon, dist[r],
                                      graph.neighbours, graph.degree, graph.xs, graph.ys, graph.index,
-                                     scratch_parent, scratch_seen, stamp, max_expansions)
+                                     scratch_parent, scratch_seen, stamp, max_expansions, danger, load, capacity, False)
             if path.size == 0:
                 break
             new[r] = path
             _write(occupancy, where, path, r, r)
+            if operators is not None:
+                _supervision(path, danger, load, 1)
         candidate = arrivals.copy()
         for r, path in new.items():
             candidate[r] = path.size - 1
         proposal = _objective(candidate) if len(new) == len(group) else None
+        if operators is not None and proposal is not None and load.max() > capacity:
+            proposal = None  # a robot back at its start waited there in danger (see _needs_operator)
         if proposal is None or proposal >= current:
             for r, path in new.items():
                 _write(occupancy, where, path, r, -1)
+                if operators is not None:
+                    _supervision(path, danger, load, -1)
             for r, path in zip(group, old):
                 _write(occupancy, where, path, r, r)
+                if operators is not None:
+                    _supervision(path, danger, load, 1)
             kind_weights[k] = max(0.05, 0.99 * kind_weights[k])
             size_weights[z] = max(0.05, 0.99 * size_weights[z])
             continue
@@ -785,6 +846,7 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
         current = proposal
         makespan = current[0]
         occupancy = occupancy[: makespan + 1]  # every robot has arrived by then
+        load = load[: makespan + 1]
         accepted += 1
         kind_weights[k] = 0.9 * kind_weights[k] + 0.1 * reward
         size_weights[z] = 0.9 * size_weights[z] + 0.1 * reward
@@ -797,6 +859,110 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
              "lns_kind_weights": {kind: round(float(w), 3) for kind, w in zip(kinds, kind_weights)},
              "lns_size_weights": {size: round(float(w), 3) for size, w in zip(sizes, size_weights)}}
     return out, stats
+
+
+def _attend(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarray, paths: np.ndarray,
+            danger: np.ndarray, operators: int, deadline: float, rng: np.random.Generator) -> tuple[np.ndarray | None, dict]:
+    """Repair paths (T+1, robots) until at most ``operators`` robots need an operator at each
+    step, or None at the deadline.
+
+    In the manner of MAPF-LNS2 (Li et al., AAAI 2022) with the operators' capacity as the
+    conflict: at the first step over capacity, some of the robots needing an operator there
+    are re-planned one after another by space-time A* against the others' paths and the
+    operators they use, so each comes back within capacity (waiting outside danger, or
+    going round it); the change is kept when the excess load (summed over steps) drops, the
+    makespan breaking ties. The table grows when robots must wait longer than the plan.
+    """
+    robots = len(starts)
+    n = len(graph.xs)
+    arrivals = _arrivals(paths, goals)
+    routes = [paths[: arrivals[r] + 1, r].copy() for r in range(robots)]
+    rows = int(arrivals.max()) + 1
+    stats = {"attend_iterations": 0, "attend_accepted": 0}
+
+    def tables(rows):
+        occupancy = np.full((rows, n), -1, np.int32)
+        where = np.full((rows, robots), -1, np.int32)
+        load = np.zeros(rows, np.int32)
+        for r in range(robots):
+            _write(occupancy, where, routes[r], r, r)
+            _supervision(routes[r], danger, load, 1)
+        return occupancy, where, load
+
+    def excess(load):
+        return int(np.maximum(load - operators, 0).sum())
+
+    rows = 2 * rows + 16
+    occupancy, where, load = tables(rows)
+    scratch_parent = np.empty(rows * n, np.int32)
+    scratch_seen = np.zeros(rows * n, np.int32)
+    stamp = 0
+    max_expansions = max(200_000, 20 * n)
+    current = (excess(load), int(arrivals.max()))
+    failures = 0
+    while current[0] > 0:
+        if time.perf_counter() > deadline:
+            return None, stats
+        stats["attend_iterations"] += 1
+        step = int(np.argmax(load > operators))
+        crowd = [r for r in range(robots) if _needs_at(routes[r], danger, step)]
+        size = min(len(crowd), int(load[step]) - operators + int(rng.integers(0, 3)))
+        group = [int(r) for r in rng.choice(crowd, size, replace=False)]
+        if failures > 8:  # also free a few robots near the crowd (they may be in the way)
+            group += [int(r) for r in rng.choice(robots, min(robots, 4), replace=False) if r not in group]
+        old = [routes[r] for r in group]
+        for r in group:
+            _write(occupancy, where, routes[r], r, -1)
+            _supervision(routes[r], danger, load, -1)
+        new: dict[int, np.ndarray] = {}
+        for r in group:
+            stamp += 1
+            path = _space_time_astar(r, int(starts[r]), int(goals[r]), occupancy, where, rows - 1, dist[r],
+                                     graph.neighbours, graph.degree, graph.xs, graph.ys, graph.index,
+                                     scratch_parent, scratch_seen, stamp, max_expansions, danger, load, operators, True)
+            if path.size == 0:
+                break
+            new[r] = path
+            _write(occupancy, where, path, r, r)
+            _supervision(path, danger, load, 1)
+        proposal = None
+        if len(new) == len(group):
+            proposal = (excess(load), max(new[r].size - 1 if r in new else routes[r].size - 1 for r in range(robots)))
+        if proposal is None or proposal >= current:
+            for r, path in new.items():
+                _write(occupancy, where, path, r, -1)
+                _supervision(path, danger, load, -1)
+            for r, path in zip(group, old):
+                _write(occupancy, where, path, r, r)
+                _supervision(path, danger, load, 1)
+            failures += 1
+            if failures % 16 == 0 and rows < 8 * (int(arrivals.max()) + 1) + 64:
+                # Robots may have to wait longer than the table reaches: make it longer.
+                rows *= 2
+                occupancy, where, load = tables(rows)
+                scratch_parent = np.empty(rows * n, np.int32)
+                scratch_seen = np.zeros(rows * n, np.int32)
+                stamp = 0
+            continue
+        for r, path in new.items():
+            routes[r] = path
+        current = proposal
+        failures = 0
+        stats["attend_accepted"] += 1
+    makespan = max(route.size for route in routes) - 1
+    out = np.empty((makespan + 1, robots), np.int32)
+    for r in range(robots):
+        route = routes[r]
+        out[: route.size, r] = route
+        out[route.size:, r] = route[-1]
+    return out, stats
+
+
+def _needs_at(path: np.ndarray, danger: np.ndarray, step: int) -> bool:
+    """Whether ``path`` needs an operator during step ``step`` -> ``step + 1``."""
+    load = np.zeros(max(path.size, step + 1), np.int32)
+    _supervision(path, danger, load, 1)
+    return bool(load[step])
 
 
 def _restart(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarray, configs: np.ndarray,
@@ -846,7 +1012,8 @@ def _vertices(graph: _Graph, grid: Grid, cells: Sequence[Cell], what: str) -> np
 
 
 def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *, time_limit: float = 30.0,
-                   seed: int = 0, improve: bool = True, patience: int = 2000) -> DiscreteSolution:
+                   seed: int = 0, improve: bool = True, patience: int = 2000,
+                   operators: int | None = None) -> DiscreteSolution:
     """Conflict-free synchronous paths for robots from ``starts`` to ``goals`` on ``grid``.
 
     Parameters
@@ -867,12 +1034,19 @@ def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *,
         Stop improving after this many neighbourhoods without progress on the makespan (a
         shorter one, or fewer robots arriving last), or half as many without any progress;
         once the makespan equals its lower bound, after this many more in all.
+    operators : int, optional
+        With operators, at most that many robots may need one at a step (a move touching a
+        grid's dangerous cell, or a wait in one after the robot's first move): LaCAM's plan
+        is improved for a third of the time left, repaired for the operators (``_attend``),
+        then improved within that capacity.
 
     Returns
     -------
     DiscreteSolution
         ``stats`` holds the seconds for LaCAM and for the improvement, the first solution's
-        makespan and sum of costs, and the lower bounds (longest and summed shortest paths).
+        makespan and sum of costs, and the lower bounds (longest and summed shortest paths);
+        with operators, ``attended`` says whether the repair succeeded (if not, the paths
+        are the unrepaired ones).
 
     Raises
     ------
@@ -919,9 +1093,27 @@ def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *,
         arrivals = _arrivals(configs, goal_v)
         stats.update(lacam_restarts=restarts, restart_makespan=int(arrivals.max()),
                      restart_sum_of_costs=int(arrivals.sum()))
-        configs, more = _improve(graph, dist, start_v, goal_v, configs, deadline, rng, patience)
+        attend = operators is not None and bool(grid.dangerous.any())
+        until = time.perf_counter() + (deadline - time.perf_counter()) / 3 if attend else deadline
+        configs, more = _improve(graph, dist, start_v, goal_v, configs, until, rng, patience)
         stats.update(more)
         solver = "lacam+lns"
+    if operators is not None:
+        danger = grid.dangerous[graph.ys, graph.xs].astype(np.bool_)
+        load = np.zeros(configs.shape[0], np.int32)
+        arrivals = _arrivals(configs, goal_v)
+        for r in range(len(start_v)):
+            _supervision(configs[: arrivals[r] + 1, r].copy(), danger, load, 1)
+        stats["attended"] = bool(load.max(initial=0) <= operators)
+        if not stats["attended"]:
+            repaired, more = _attend(graph, dist, start_v, goal_v, configs, danger, operators, deadline, rng)
+            stats.update(more, attend_seconds=time.perf_counter() - started)
+            if repaired is not None:
+                configs, stats["attended"] = repaired, True
+                if improve:
+                    configs, more = _improve(graph, dist, start_v, goal_v, configs, deadline, rng, patience, danger, operators)
+                    stats.update({f"attended_{k}": v for k, v in more.items()})
+                solver += "+attend"
     arrivals = _arrivals(configs, goal_v)
     makespan = int(arrivals.max())
     configs = configs[: makespan + 1]

@@ -15,6 +15,7 @@ that keep any timing collision-free.
 from __future__ import annotations
 
 import heapq
+import time
 from collections import defaultdict
 from collections.abc import Sequence
 
@@ -132,6 +133,7 @@ def plan_fixed_routes(
     danger: Sequence[Sequence[bool]] | None = None,
     operators: int | None = None,
     attempts: int = 20,
+    time_limit: float | None = None,
 ) -> list[list[Cell]]:
     """Synchronous discrete paths (one cell per step, the same length for all) that follow
     ``routes`` with waits and keep the robots apart.
@@ -143,14 +145,17 @@ def plan_fixed_routes(
     Raises
     ------
     InfeasibleError
-        When no priority order found within ``attempts`` lets every robot through; the
-        message names a robot and the one in its way.
+        When no priority order found within ``attempts`` (or ``time_limit`` seconds) lets
+        every robot through; the message names a robot and the one in its way.
     """
+    deadline = None if time_limit is None else time.monotonic() + time_limit
     danger = [[False] * len(r) for r in routes] if danger is None else danger
     order = sorted(range(len(routes)), key=lambda r: -len(routes[r]))  # longest routes first
     horizon = 2 * sum(len(r) for r in routes) + len(routes) + 1
     last_failure = None
-    for _ in range(attempts):
+    for attempt in range(attempts):
+        if attempt and deadline is not None and time.monotonic() > deadline:
+            break
         taken = _Reservations()
         indices: dict[int, list[int]] = {}
         failed = None

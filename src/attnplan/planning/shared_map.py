@@ -147,7 +147,7 @@ def plan_shared_map(
             plan = None
     if plan is None:
         try:
-            paths = plan_fixed_routes(routes, names, danger=danger, operators=scenario.operators)
+            paths = plan_fixed_routes(routes, names, danger=danger, operators=scenario.operators, time_limit=time_limit)
             plan = plan_from_discrete(scenario, names, speeds, paths, attended=True, **options)
         except InfeasibleError:
             if discrete is None:
@@ -189,39 +189,46 @@ def replan_with_bodies(
         raise InputError(f"unknown re-planning mode {mode!r}; choose one of {', '.join(REPLAN_MODES)}")
     started = time.monotonic()
     requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
-    candidates: dict[str, Sequence[Sequence[Cell]] | None] = {"shortest": None}
-    if mode != "none":
-        # The mode's routes for the operators alone (its plan ignores bodies: only the routes are used).
-        routed = replan(replace(scenario, collisions=False), mode, time_limit=max(1.0, time_limit / 3), seed=seed, **replan_options)
-        by_name = {r.name: r.path for r in routed.robots}
-        candidates[mode] = [by_name[r.name] for r in requests]
     plans: dict[str, Plan] = {}
     failures: list[Exception] = []
-    for name, routes in candidates.items():
-        budget = max(0.5, time_limit - (time.monotonic() - started))
-        try:
-            plans[name] = plan_shared_map(scenario, routes=routes, radius=radius, time_limit=budget)
-        except (InfeasibleError, NoPlanFoundError) as exc:
-            failures.append(exc)
+
+    def left() -> float:
+        return time_limit - (time.monotonic() - started)
+
     if mode == "joint" and len(requests) == len(scenario.robots):
-        # Re-routing for collisions too: a discrete MAPF solution (LaCAM, then LNS), timed
-        # through its plan graph with the operators.
-        # On an 8-connected map a 4-connected solution competes too: it takes more steps, but
-        # straight and square moves follow each other with no lag, while diagonal ones often
-        # must wait for the robot ahead (tpg.tight_lag), so in dense cases it is faster.
+        # Re-routing for collisions and operators together first, the strongest candidates:
+        # discrete MAPF solutions (LaCAM, LNS, repair for the operators), timed through
+        # their plan graphs. On an 8-connected map a 4-connected solution competes too: it
+        # takes more steps, but straight and square moves follow each other with no lag,
+        # while diagonal ones often must wait for the robot ahead (tpg.tight_lag).
         from ..mapf.discrete import solve_discrete
 
         grids = {"mapf": scenario.grid}
         if scenario.grid.connectivity == 8:
             grids["mapf-4"] = replace(scenario.grid, connectivity=4)
-        share = max(0.5, (time_limit - (time.monotonic() - started)) * 0.8 / len(grids))
         for name, grid in grids.items():
             try:
-                solution = solve_discrete(grid, [r.start for r in requests], [r.goal for r in requests], time_limit=share, seed=seed)
-                budget = max(0.5, time_limit - (time.monotonic() - started))
-                plans[name] = plan_shared_map(scenario, discrete=solution.paths, radius=radius, time_limit=budget)
+                solution = solve_discrete(
+                    grid, [r.start for r in requests], [r.goal for r in requests], time_limit=0.35 * time_limit, seed=seed,
+                    operators=scenario.operators,
+                )
+                plans[name] = plan_shared_map(scenario, discrete=solution.paths, radius=radius, time_limit=max(0.5, left()))
             except (InfeasibleError, NoPlanFoundError) as exc:
                 failures.append(exc)
+    # The shortest routes, and the mode's routes for the operators alone (its plan ignores
+    # bodies: only the routes are used), kept apart by waiting; skipped when time is out.
+    candidates: dict[str, Sequence[Sequence[Cell]] | None] = {"shortest": None}
+    if mode != "none" and (not plans or left() > 0.2 * time_limit):
+        routed = replan(replace(scenario, collisions=False), mode, time_limit=max(1.0, min(time_limit / 3, left() / 2)), seed=seed, **replan_options)
+        by_name = {r.name: r.path for r in routed.robots}
+        candidates[mode] = [by_name[r.name] for r in requests]
+    for name, routes in candidates.items():
+        if plans and left() <= 0.1 * time_limit:
+            break
+        try:
+            plans[name] = plan_shared_map(scenario, routes=routes, radius=radius, time_limit=max(0.5, left()))
+        except (InfeasibleError, NoPlanFoundError) as exc:
+            failures.append(exc)
     if not plans:
         raise failures[0]
     chosen = min(plans, key=lambda k: (plans[k].makespan, k != "shortest"))
