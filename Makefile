@@ -44,6 +44,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/sweep.py
 	$(BIN)/python bench/collisions.py
 	$(BIN)/python bench/mapf_discrete.py
+	$(BIN)/python bench/mapf.py
 
 clean:
 	rm -rf $(VENV) out build src/*.egg-info
