@@ -908,7 +908,7 @@ def _attend(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarr
         crowd = [r for r in range(robots) if _needs_at(routes[r], danger, step)]
         size = min(len(crowd), int(load[step]) - operators + int(rng.integers(0, 3)))
         group = [int(r) for r in rng.choice(crowd, size, replace=False)]
-        if failures > 8:  # also free a few robots near the crowd (they may be in the way)
+        if failures > 8:  # stuck: also free a few other robots (they may be in the way)
             group += [int(r) for r in rng.choice(robots, min(robots, 4), replace=False) if r not in group]
         old = [routes[r] for r in group]
         for r in group:
