@@ -18,7 +18,7 @@ demo: $(STAMP)
 	mkdir -p out
 	$(BIN)/attnplan solve examples/figure4.yaml -o out/figure4.plan.json --table
 	$(BIN)/attnplan check examples/figure4.yaml out/figure4.plan.json
-	$(BIN)/attnplan generate --robots 8 --operators 2 --size 40x40 --seed 4 -o out/scenario.yaml
+	$(BIN)/attnplan generate --robots 8 --operators 2 --size 40x40 --seed 4 --no-collisions -o out/scenario.yaml
 	$(BIN)/attnplan solve out/scenario.yaml --replan joint -o out/scenario.plan.json
 	$(BIN)/attnplan check out/scenario.yaml out/scenario.plan.json
 	$(BIN)/attnplan show out/figure4.plan.json -o out/figure4.png

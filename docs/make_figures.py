@@ -28,7 +28,8 @@ def make() -> None:
         figure4, scenario = ROOT / "examples" / "figure4.yaml", work / "scenario.yaml"
         run("solve", str(figure4), "--solver", "exact", "-o", str(work / "figure4.plan.json"), "-q")
         run("solve", str(figure4), "--solver", "rrt", "--save-tree", str(work / "tree.json"), "-o", str(work / "rrt.plan.json"), "-q")
-        run("generate", "--robots", "8", "--operators", "2", "--size", "40x40", "--seed", "4", "-o", str(scenario), "-q")
+        # The paper's robots, without bodies, as `make demo` (the before/after view needs them).
+        run("generate", "--robots", "8", "--operators", "2", "--size", "40x40", "--seed", "4", "--no-collisions", "-o", str(scenario), "-q")
         run("solve", str(scenario), "--replan", "joint", "-o", str(work / "scenario.plan.json"), "-q")
         plan, problem = str(work / "scenario.plan.json"), ("--problem", str(scenario))
         run("show", plan, *problem, "--what", "replan", "-o", str(OUT / "scenario-replan.png"), "-q")

@@ -1,5 +1,7 @@
 # A workspace example: three robots cross a 20 x 9 grid with a swampy band in the middle
-# (dangerous cells need an operator) and a wall with a gap. One operator.
+# (dangerous cells need an operator) and a wall with a gap. One operator. The robots have
+# bodies and are kept apart (the default); `collisions: false` in the workspace makes them
+# the paper's robots, which may drive through each other.
 operators: 1
 workspace:
   width: 20

@@ -67,7 +67,7 @@ def _pool() -> list[tuple[Problem, Plan]]:
     small = Problem(1, (Robot("r1", 8.0, 1.0, ((2.0, 5.0),)), Robot("r2", 6.0, 1.0, ((1.0, 4.0),))))
     pool.append((small, solve(small, "lattice", resolution=1.0)))
     for seed, mode in ((1, "none"), (2, "joint")):
-        scenario = random_scenario(5, 1, rng=np.random.default_rng(seed), width=20, height=20)
+        scenario = random_scenario(5, 1, rng=np.random.default_rng(seed), width=20, height=20, collisions=False)
         plan = replan(scenario, mode, time_limit=2.0)
         pool.append((Problem(plan.operators, plan.robots, plan.switch_time), plan))
     return pool

@@ -12,7 +12,7 @@ import yaml
 
 from attnplan.cli import main
 
-CONFIG = {"name": "small", "generator": {"size": "12x12"}, "robots": [2, 3], "operators": [1], "solvers": ["greedy"],
+CONFIG = {"name": "small", "generator": {"size": "12x12", "collisions": False}, "robots": [2, 3], "operators": [1], "solvers": ["greedy"],
           "replan": ["none"], "seeds": [1, 2, 3], "time_limit": 2}
 
 

@@ -16,7 +16,7 @@ psutil = pytest.importorskip("psutil")
 
 # Runs that would each take two minutes: a worker still alive after the driver is gone has
 # not noticed (one that finished its run would still be alive too, waiting for the next).
-SLOW = {"name": "slow", "generator": {"size": "12x12"}, "robots": [3], "operators": [1], "solvers": ["rrt"],
+SLOW = {"name": "slow", "generator": {"size": "12x12", "collisions": False}, "robots": [3], "operators": [1], "solvers": ["rrt"],
         "seeds": [1, 2, 3, 4], "time_limit": 120, "samples": 10**9}
 
 

@@ -26,7 +26,7 @@ ROOT = Path(__file__).parent.parent
 DATA = Path(__file__).parent / "data"
 FIGURE4_PLAN = DATA / "figure4.plan.json"
 CORRIDOR_PLAN = DATA / "corridor.plan.json"
-CORRIDOR = ROOT / "examples" / "corridor.yaml"
+CORRIDOR = DATA / "corridor.yaml"  # examples/corridor.yaml without bodies: corridor.plan.json's problem
 
 # Written out by hand from the figure code's constants, not computed by it: every view is
 # 11 in wide at 100 dpi (1100 px); a timeline is 1.2 + 0.32 in per operator and robot (2.48 in

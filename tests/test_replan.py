@@ -110,7 +110,7 @@ def route_bound(scenario) -> float:
 @pytest.mark.parametrize("seed", range(6))
 def test_joint_is_valid_and_never_worse_than_none(seed):
     rng = np.random.default_rng(seed)
-    scenario = random_scenario(int(rng.integers(2, 5)), 1, rng=rng, width=24, height=24)
+    scenario = random_scenario(int(rng.integers(2, 5)), 1, rng=rng, width=24, height=24, collisions=False)
     none = replan(scenario, "none", solver="auto", time_limit=5)
     joint = replan(scenario, "joint", solver="auto", time_limit=5)
     assert check_plan(scenario, none) == [] and check_plan(scenario, joint) == []
@@ -132,7 +132,7 @@ def test_joint_saves_time_on_the_seeded_scenarios():
     better = 0
     for seed in range(6):
         rng = np.random.default_rng(seed)
-        scenario = random_scenario(int(rng.integers(2, 5)), 1, rng=rng, width=24, height=24)
+        scenario = random_scenario(int(rng.integers(2, 5)), 1, rng=rng, width=24, height=24, collisions=False)
         none = replan(scenario, "none", solver="auto", time_limit=5)
         joint = replan(scenario, "joint", solver="auto", time_limit=5)
         better += joint.makespan < none.makespan - 1e-3
@@ -142,7 +142,7 @@ def test_joint_saves_time_on_the_seeded_scenarios():
 @pytest.mark.parametrize("mode", ["paper", "sipp"])
 def test_algorithm4_modes_are_valid_and_keep_only_improvements(mode):
     rng = np.random.default_rng(11)
-    scenario = random_scenario(4, 1, rng=rng, width=24, height=24)
+    scenario = random_scenario(4, 1, rng=rng, width=24, height=24, collisions=False)
     plan = replan(scenario, mode, solver="auto", time_limit=8, samples=3000)
     assert check_plan(scenario, plan) == []
     assert plan.stats["replan"] == mode
@@ -169,3 +169,15 @@ def test_time_augmented_astar_avoids_danger_only_when_unsupervised():
     around, _ = time_augmented_astar(grid, (0, 1), (8, 1), [(0.0, 100.0)])
     assert not any(grid.is_dangerous(c) for c in around)
     assert path_length(around) > path_length(straight)
+
+
+def test_robots_with_bodies_are_refused_here_and_planned_kept_apart_elsewhere():
+    from dataclasses import replace
+
+    from attnplan.errors import InputError
+
+    scenario = random_scenario(2, 1, rng=np.random.default_rng(0), width=12, height=12)
+    assert scenario.collisions  # the default
+    with pytest.raises(InputError, match="robots have bodies .*replan_with_bodies, or set collisions: false"):
+        replan(scenario, "none")
+    assert check_plan(scenario, replan(replace(scenario, collisions=False), "none")) != []  # no bodies: not a plan for it

@@ -109,7 +109,10 @@ def test_a_problem_file_takes_its_robots_from_a_scenario_file(tmp_path):
     assert [r.name for r in scenario.robots] == ["a1", "a2", "a3", "a4", "a5"]
     assert [(r.start, r.goal) for r in scenario.robots] == [(r.start, r.goal) for r in rows[:5]]
     assert scenario.collisions and scenario.robot_radius == DEFAULT_ROBOT_RADIUS
-    assert not load_problem(_write_problem(tmp_path, "", "robots: [{name: r, start: [0, 9], goal: [10, 1]}]\n")).collisions
+    # Robots have bodies unless the file says otherwise; `collisions: false` is the paper's assumption.
+    one = "robots: [{name: r, start: [0, 9], goal: [10, 1]}]\n"
+    assert load_problem(_write_problem(tmp_path, "", one)).collisions
+    assert not load_problem(_write_problem(tmp_path, "  collisions: false\n", one)).collisions
 
 
 @pytest.mark.parametrize(
@@ -134,6 +137,7 @@ def test_generate_solve_and_check_a_benchmark_scenario_from_the_command_line(tmp
     import json
 
     from attnplan.cli import main
+    from attnplan.io import load_problem
 
     out = tmp_path / "bench.yaml"
     args = ["generate", "--map", str(EXAMPLES / "random-16-16.map"), "--scen", str(EXAMPLES / "random-16-16-random-1.scen")]
@@ -152,15 +156,20 @@ def test_generate_solve_and_check_a_benchmark_scenario_from_the_command_line(tmp
     assert main(["check", str(out), str(plan)]) == 1
     assert "collision: robots" in capsys.readouterr().out
     assert main(["generate", "--map", str(EXAMPLES / "random-16-16.map"), "--operators", "1", "-o", str(out)]) == 2
+    # --connectivity and --no-collisions reach the scenario too.
+    assert main(args + ["--agents", "6", "--operators", "2", "--connectivity", "4", "--no-collisions", "-o", str(out), "-q"]) == 0
+    plain = load_problem(out)
+    assert plain.grid.connectivity == 4 and not plain.collisions
 
 
 def test_robots_kept_apart_need_a_start_and_a_goal_cell_each(tmp_path):
     from attnplan.io import load_problem
 
     robots = "robots: [{name: r, start: [0, 9], goal: [10, 1]}, {name: s, start: [0, 9], goal: [7, 12]}]\n"
-    with pytest.raises(InputError, match=r"robots\[1\] \(s\): start: cell \[0, 9\] is also the start of robots\[0\] \(r\)"):
-        load_problem(_write_problem(tmp_path, "  collisions: true\n", robots))
-    assert len(load_problem(_write_problem(tmp_path, "", robots)).robots) == 2  # without bodies they may
+    for default_or_true in ("", "  collisions: true\n"):
+        with pytest.raises(InputError, match=r"robots\[1\] \(s\): start: cell \[0, 9\] is also the start of robots\[0\] \(r\)"):
+            load_problem(_write_problem(tmp_path, default_or_true, robots))
+    assert len(load_problem(_write_problem(tmp_path, "  collisions: false\n", robots)).robots) == 2  # without bodies they may
 
 
 def test_joint_re_routes_through_a_mapf_solution_where_fixed_routes_block_each_other(tmp_path, capsys):
@@ -176,5 +185,6 @@ def test_joint_re_routes_through_a_mapf_solution_where_fixed_routes_block_each_o
     assert "robot a4 cannot follow its route" in capsys.readouterr().err
     assert main(["solve", str(out), "--replan", "joint", "-o", str(plan), "-q", "--time-limit", "6"]) == 0
     data = json.loads(plan.read_text())
-    assert data["stats"]["routes"] == "mapf" and "makespan_without_replanning" not in data["stats"]
+    # Either MAPF candidate (8- or 4-connected) may be the shorter within the time limit.
+    assert data["stats"]["routes"] in ("mapf", "mapf-4") and "makespan_without_replanning" not in data["stats"]
     assert main(["check", str(out), str(plan)]) == 0

@@ -14,7 +14,9 @@ from attnplan.model import Scenario
 from attnplan.planning.planner import solve
 from attnplan.workspace.routing import shortest_routes
 
-CORRIDOR = Path(__file__).parent.parent / "examples" / "corridor.yaml"
+CORRIDOR = Path(__file__).parent.parent / "examples" / "corridor.yaml"  # robots with bodies, the default
+# The same without bodies (the paper's assumption): the checker tests below tamper with its plans.
+CORRIDOR_NO_BODIES = Path(__file__).parent / "data" / "corridor.yaml"
 
 BASE = """\
 operators: 1
@@ -82,7 +84,7 @@ def test_unreachable_goal_is_infeasible(tmp_path, capsys):
 def test_moving_ai_map_relative_to_the_problem_file(tmp_path):
     (tmp_path / "maps").mkdir()
     (tmp_path / "maps" / "tiny.map").write_text("type octile\r\nheight 3\r\nwidth 5\r\nmap\r\n..S..\r\n.@S..\r\n..W..\r\n")
-    path = write(tmp_path, "operators: 1\nworkspace: {map: maps/tiny.map, dangerous: [[4, 0, 4, 0]]}\nrobots:\n"
+    path = write(tmp_path, "operators: 1\nworkspace: {map: maps/tiny.map, dangerous: [[4, 0, 4, 0]], collisions: false}\nrobots:\n"
                  "  - {name: a, start: [0, 0], goal: [4, 2]}\n  - {name: b, start: [0, 2], goal: [4, 0]}\n")
     scenario = load_problem(path)
     assert isinstance(scenario, Scenario)
@@ -96,15 +98,23 @@ def test_moving_ai_map_relative_to_the_problem_file(tmp_path):
 def test_corridor_end_to_end(tmp_path, capsys):
     out = tmp_path / "plan.json"
     assert main(["solve", str(CORRIDOR), "-o", str(out), "--replan", "none"]) == 0
-    assert "schedule for these routes optimal" in capsys.readouterr().out
+    assert "robots kept apart: discs of radius 0.3536" in capsys.readouterr().out  # the default
     plan = load_plan(out)
+    assert plan.robot_radius == pytest.approx(2**0.5 / 4)
     assert all(r.path and r.path[0][0] == 0 and r.path[-1][0] == 19 for r in plan.robots)
     assert main(["check", str(CORRIDOR), str(out)]) == 0
+    # Without bodies the shortest routes are scheduled for the operator alone, optimally; a
+    # plan for robots without bodies is no plan for the example, whose robots have them.
+    assert main(["solve", str(CORRIDOR_NO_BODIES), "-o", str(out), "--replan", "none"]) == 0
+    assert "schedule for these routes optimal" in capsys.readouterr().out
+    assert main(["check", str(CORRIDOR_NO_BODIES), str(out)]) == 0
+    assert main(["check", str(CORRIDOR), str(out)]) == 1
+    assert "robots must be kept apart" in capsys.readouterr().out
 
 
 def tampered(tmp_path, change):
     out = tmp_path / "plan.json"
-    assert main(["solve", str(CORRIDOR), "-o", str(out), "-q"]) == 0
+    assert main(["solve", str(CORRIDOR_NO_BODIES), "-o", str(out), "-q"]) == 0
     data = json.loads(out.read_text())
     change(data["robots"][0])
     out.write_text(json.dumps(data))
@@ -115,7 +125,7 @@ def test_check_catches_an_illegal_step(tmp_path, capsys):
     def jump(robot):
         robot["path"][3] = [robot["path"][3][0], robot["path"][3][1] + 3]
 
-    assert main(["check", str(CORRIDOR), str(tampered(tmp_path, jump))]) == 1
+    assert main(["check", str(CORRIDOR_NO_BODIES), str(tampered(tmp_path, jump))]) == 1
     assert "is not a legal move" in capsys.readouterr().out
 
 
@@ -123,7 +133,7 @@ def test_check_catches_an_unsupervised_dangerous_cell(tmp_path, capsys):
     def forget(robot):
         robot["critical"] = []
 
-    assert main(["check", str(CORRIDOR), str(tampered(tmp_path, forget))]) == 1
+    assert main(["check", str(CORRIDOR_NO_BODIES), str(tampered(tmp_path, forget))]) == 1
     listing = capsys.readouterr().out
     assert "is in no critical segment" in listing
 
@@ -132,7 +142,7 @@ def test_check_catches_a_wrong_start(tmp_path, capsys):
     def elsewhere(robot):
         robot["path"][0] = [0, 2]
 
-    assert main(["check", str(CORRIDOR), str(tampered(tmp_path, elsewhere))]) == 1
+    assert main(["check", str(CORRIDOR_NO_BODIES), str(tampered(tmp_path, elsewhere))]) == 1
     assert "path runs [0, 2]" in capsys.readouterr().out
 
 
@@ -143,3 +153,17 @@ def test_solve_asks_for_routes_first():
         solve(load_problem(CORRIDOR), "exact")
     with pytest.raises(InputError, match="unknown solver"):
         solve(shortest_routes(load_problem(CORRIDOR)), "magic")
+
+
+def test_generate_gives_robots_bodies_unless_told_otherwise(tmp_path, capsys):
+    bodies, plain = tmp_path / "bodies.yaml", tmp_path / "plain.yaml"
+    args = ["generate", "--robots", "8", "--operators", "2", "--size", "40x40", "--seed", "4"]  # make demo's scenario
+    assert main(args + ["-o", str(bodies)]) == 0
+    assert "robots kept apart" in capsys.readouterr().out
+    assert main(args + ["--no-collisions", "-o", str(plain)]) == 0
+    assert "robots without bodies (collisions: false)" in capsys.readouterr().out
+    with_bodies, without = load_problem(bodies), load_problem(plain)
+    assert with_bodies.collisions and not without.collisions
+    # The file says so itself, and the same seed draws the same robots (none share a cell here).
+    assert "collisions: true" in bodies.read_text() and "collisions: false" in plain.read_text()
+    assert with_bodies.robots == without.robots and len({r.start for r in with_bodies.robots}) == 8

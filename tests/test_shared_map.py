@@ -30,8 +30,10 @@ def test_two_robots_crossing_a_dangerous_column_with_one_operator():
 def test_fixed_routes_that_block_each_other_are_refused_with_the_pair_named():
     # The demo scenario: r1's shortest route runs through r7's goal, and r7's through r1's
     # parking place, so no timing of these routes keeps them apart (re-routing must help).
+    from dataclasses import replace
+
     scenario = random_scenario(8, 2, rng=np.random.default_rng(4), width=40, height=40)
-    paper_style = replan(scenario, "none")
+    paper_style = replan(replace(scenario, collisions=False), "none")  # the paper's robots, without bodies
     assert check_collisions(list(paper_style.robots), list(paper_style.policies), DEFAULT_RADIUS)  # today's plans collide
     with pytest.raises(InfeasibleError, match=r"robot r\d cannot follow its route .*robot r\d is in its way"):
         plan_shared_map(scenario)

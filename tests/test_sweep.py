@@ -34,10 +34,12 @@ from attnplan.check import check_plan
 EXAMPLES = Path(__file__).parent.parent / "examples"
 
 # Exact with one CP-SAT worker and greedy are reproducible on runs that end before their time
-# limit, which these tiny ones do; sipp's loop runs to the end whatever the clock says.
+# limit, which these tiny ones do; sipp's loop runs to the end whatever the clock says. The
+# machinery is tested with the paper's robots, without bodies (quicker; test_sweep_bodies.py
+# has sweeps with bodies, the default).
 SMALL = {
     "name": "small",
-    "generator": {"size": "12x12"},
+    "generator": {"size": "12x12", "collisions": False},
     "robots": [2, 3],
     "operators": [1, 2],
     "solvers": ["exact", "greedy"],
@@ -155,7 +157,7 @@ def test_a_failing_run_is_stored_as_failed_with_its_message(tmp_path):
     # No operator for robots whose routes cross danger: infeasible. A 3x3 grid cannot hold
     # robots whose routes cross a dangerous region: the generator gives up.
     config = sweep_from_data({**SMALL, "operators": [0], "solvers": ["greedy"], "replan": ["none"], "seeds": [1]}, tmp_path / "c.yaml")
-    tiny = sweep_from_data({**SMALL, "generator": {"size": "3x3", "dangerous": 0}, "robots": [2], "operators": [1],
+    tiny = sweep_from_data({**SMALL, "generator": {"size": "3x3", "dangerous": 0, "collisions": False}, "robots": [2], "operators": [1],
                             "solvers": ["greedy"], "replan": ["none"], "seeds": [1]}, tmp_path / "c.yaml")
     with open_store(tmp_path / "r.sqlite") as store:
         outcome = run_sweep(config, store, workers=1)
@@ -380,8 +382,8 @@ TINY = {**SMALL, "robots": [2], "operators": [1], "solvers": ["greedy"], "replan
 
 def test_an_edited_config_under_the_same_name_reports_only_its_current_runs(tmp_path, capsys):
     db = tmp_path / "r.sqlite"
-    first = write_config(tmp_path, {**TINY, "name": "mix", "generator": {"size": "12x12"}}, "a.yaml")
-    second = write_config(tmp_path, {**TINY, "name": "mix", "generator": {"size": "16x16"}}, "b.yaml")
+    first = write_config(tmp_path, {**TINY, "name": "mix", "generator": {"size": "12x12", "collisions": False}}, "a.yaml")
+    second = write_config(tmp_path, {**TINY, "name": "mix", "generator": {"size": "16x16", "collisions": False}}, "b.yaml")
     for config in (first, second):
         assert main(["experiment", "sweep", str(config), "--db", str(db), "-q", "--workers", "1"]) == 0
     with open_store(db) as store:

@@ -226,12 +226,12 @@ def cmd_generate(args: argparse.Namespace) -> int:
             raise InputError("generate: --robots is for random scenarios; a scenario file gives --agents robots")
         data = scen_scenario_data(
             args.map, args.scen, args.agents, args.operators, rng=np.random.default_rng(args.seed),
-            dangerous_regions=args.dangerous if args.dangerous is not None else 0, relative_to=Path(args.output).resolve().parent,
+            dangerous_regions=args.dangerous if args.dangerous is not None else 0, connectivity=args.connectivity,
+            collisions=args.collisions, relative_to=Path(args.output).resolve().parent,
         )
-        data["workspace"]["collisions"] = True  # the benchmark's robots share the map
         write_data(data, args.output)
         if not args.quiet:
-            print(f"scenario written to {args.output}: {args.agents} agents of {args.scen}, {args.operators} operator(s), robots kept apart")
+            print(f"scenario written to {args.output}: {args.agents} agents of {args.scen}, {args.operators} operator(s), {_bodies(args.collisions)}")
         return EXIT_OK
     if args.robots is None:
         raise InputError("generate: give --robots N (a random scenario) or --map, --scen and --agents")
@@ -240,13 +240,18 @@ def cmd_generate(args: argparse.Namespace) -> int:
         data = random_scenario_data(
             args.robots, args.operators, rng=np.random.default_rng(args.seed), width=width, height=height,
             dangerous_regions=4 if args.dangerous is None else args.dangerous, obstacles=args.obstacles, connectivity=args.connectivity,
+            collisions=args.collisions,
         )
     except ValueError as exc:
         raise InputError(f"generate: {exc}") from None
     write_data(data, args.output)
     if not args.quiet:
-        print(f"scenario written to {args.output}: {args.robots} robots, {args.operators} operator(s), {width}x{height} grid")
+        print(f"scenario written to {args.output}: {args.robots} robots, {args.operators} operator(s), {width}x{height} grid, {_bodies(args.collisions)}")
     return EXIT_OK
+
+
+def _bodies(collisions: bool) -> str:
+    return "robots kept apart" if collisions else "robots without bodies (collisions: false)"
 
 
 def cmd_table1(args: argparse.Namespace) -> int:
@@ -719,6 +724,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     generate_parser.add_argument("--obstacles", type=_number(int, lambda v: v >= 0, ">= 0"), default=4, help="blocked rectangles (default 4)")
     generate_parser.add_argument("--connectivity", type=int, choices=(4, 8), default=8)
+    generate_parser.add_argument(
+        "--collisions", action=argparse.BooleanOptionalAction, default=True,
+        help="robots are bodies kept apart (default; no two share a start or a goal cell); "
+        "--no-collisions: the paper's robots, which may drive through each other",
+    )
     generate_parser.add_argument("--seed", type=_seed, default=0)
     generate_parser.add_argument("-o", "--output", required=True, help="scenario file to write (YAML, or JSON by extension)")
     generate_parser.add_argument("-q", "--quiet", action="store_true")

@@ -336,7 +336,9 @@ def _parse_workspace(fields: _Fields, raw: Any, folder: Path) -> _Workspace:
         if radius > 0.5:
             # Wider discs would overlap in neighbouring cells, where robots must stand.
             raise fields.fail(f"{where}: robot_radius", f"must be at most 0.5 (half a cell), not {_show(radius)}")
-    collisions = fields.boolean(spec.get("collisions", False), f"{where}: collisions")
+    # Robots that share a map have bodies unless the file says otherwise (issue 12);
+    # `collisions: false` is the paper's assumption, robots that may drive through each other.
+    collisions = fields.boolean(spec.get("collisions", True), f"{where}: collisions")
     scen_robots = None
     if "scen" in spec or "agents" in spec:
         if "scen" not in spec or "agents" not in spec:

@@ -111,7 +111,10 @@ class Scenario:
     grid: Any  # workspace.grid.Grid (kept untyped here so that model imports nothing else)
     robots: tuple[RouteRequest | Robot, ...]
     robot_radius: float = DEFAULT_ROBOT_RADIUS  # the robots' discs, when ``collisions``
-    collisions: bool = False  # robots with routes must not drive through each other
+    # Robots with routes must not drive through each other. Problem files, `attnplan
+    # generate` and sweeps default to true (io.py always passes it); a Scenario built in code
+    # keeps the paper's robots without bodies unless told (bench/workspace.py relies on it).
+    collisions: bool = False
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,10 @@ Three phases, each a plain function:
    (``engines.py``) and stores every result as it arrives.
 
 :func:`execute_run` is what a worker does with one spec: generate the scenario exactly as
-``attnplan generate --size WxH --robots M --operators P --seed S`` does (or take a scenario
-file's data), then ``replan(scenario, mode, solver=..., time_limit=..., seed=S)``. It never
+``attnplan generate --size WxH --robots M --operators P --seed S`` does (or ``attnplan
+generate --map M --scen S --agents K``, or take a scenario file's data), then
+``replan(scenario, mode, solver=..., time_limit=..., seed=S)`` (``replan_with_bodies`` for
+robots kept apart). It never
 raises for a run that goes wrong: an infeasible scenario, a solver without a plan or a
 generator that cannot place the robots become a ``failed`` row with the message.
 """
@@ -32,22 +34,30 @@ import numpy as np
 
 from .. import __version__
 from ..errors import AttnplanError, InputError
+from ..files import MAX_FILE_BYTES, read_bytes
 # One validator: the field checks (and their messages) of problem files, used here too.
-from ..io import _Fields, kind_of, plan_to_data, problem_from_data, read_document
+from ..io import MAX_AGENTS, _Fields, kind_of, plan_to_data, problem_from_data, read_document
 from ..model import Scenario
 from ..planning.planner import SOLVERS, solve
-from ..workspace.generate import random_scenario_data
+from ..workspace.generate import random_scenario_data, scen_scenario_data
+from ..workspace.movingai import MAX_MAP_BYTES, parse_map
+from ..workspace.scen import parse_scen, scen_agents
 from ..planning.replan import REPLAN_MODES, replan
 from ..planning.shared_map import replan_with_bodies
 from .engines import ENGINES, SchedulerLost
 from .store import ResultStore
 
 CONFIG_KEYS = {
-    "name", "description", "generator", "scenarios", "robots", "operators", "solvers", "replan",
+    "name", "description", "generator", "scenarios", "robots", "agents", "operators", "solvers", "replan",
     "methods", "seeds", "time_limit", "exact_workers", "samples",
 }
-GENERATOR_KEYS = {"size", "dangerous", "obstacles", "connectivity", "collisions"}
+GENERATOR_KEYS = {"size", "dangerous", "obstacles", "connectivity", "collisions", "map", "scen"}
 GENERATOR_DEFAULTS = {"dangerous": 4, "obstacles": 4, "connectivity": 8}
+# The first K rows of a Moving AI scenario on its map, as `attnplan generate --scen` (no
+# dangerous rectangles unless asked for).
+SCEN_DEFAULTS = {"dangerous": 0, "connectivity": 8}
+# What is read of generator.map and generator.scen (as problem files read them).
+SCEN_FILES = {"map": ("map file", MAX_MAP_BYTES), "scen": ("scenario file", MAX_FILE_BYTES)}
 # Shipped configurations, found by name: `attnplan experiment sweep table1`.
 SHIPPED = "configs"
 # Bumped when execute_run would compute a different answer for the same key.
@@ -83,6 +93,9 @@ class SweepConfig:
     generator: Mapping[str, int] = field(default_factory=dict)
     scenarios: tuple[Path, ...] = ()
     description: str = ""
+    # generator.map and generator.scen: the first K rows of the scenario file, K in agents.
+    scen: ScenSource | None = None
+    agents: tuple[int, ...] = ()
 
     def as_data(self) -> dict[str, Any]:
         """Plain data, as recorded with the sweep in the store."""
@@ -97,11 +110,25 @@ class SweepConfig:
         if self.size is not None:
             data["generator"] = {"size": f"{self.size[0]}x{self.size[1]}", **self.generator}
             data["robots"] = list(self.robots)
+        elif self.scen is not None:
+            data["generator"] = {"map": str(self.scen.map), "scen": str(self.scen.scen), **self.generator}
+            data["agents"] = list(self.agents)
         else:
             data["scenarios"] = [str(p) for p in self.scenarios]
         if self.operators:
             data["operators"] = list(self.operators)
         return data
+
+
+@dataclass(frozen=True)
+class ScenSource:
+    """A sweep's Moving AI map and scenario file (paths as resolved against the config file),
+    with the sha256 of their bytes: a run's key names the files' contents, not where they are."""
+
+    map: Path
+    scen: Path
+    map_sha256: str
+    scen_sha256: str
 
 
 @dataclass(frozen=True)
@@ -116,6 +143,8 @@ class RunSpec:
     @property
     def label(self) -> str:
         s = self.scenario
+        if s["kind"] == "scen":
+            return f"{s['scen']} agents {s['agents']} operators {s['operators']} seed {self.settings['seed']}"
         where = s["file"] if s["kind"] == "file" else f"{s['size'][0]}x{s['size'][1]}"
         return f"{where} robots {s.get('robots', '?')} operators {s.get('operators', '?')} seed {self.settings['seed']}"
 
@@ -276,27 +305,30 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
     )
     if "generator" in data:
         generator = fields.mapping(data["generator"], "generator", GENERATOR_KEYS, set())
+        if "map" in generator or "scen" in generator:
+            return _scen_sweep(data, generator, fields, common, int_list)
+        if "agents" in data:
+            raise fail("agents", "applies to generator.scen only (the first K rows of a Moving AI scenario file); random environments sweep robots")
         size = _parse_size(generator.get("size", "40x40"), fields)
         options = dict(GENERATOR_DEFAULTS)
         for key in ("dangerous", "obstacles"):
             if key in generator:
                 options[key] = fields.integer(generator[key], f"generator.{key}", minimum=0)
         if "connectivity" in generator:
-            connectivity = fields.integer(generator["connectivity"], "generator.connectivity", minimum=4)
-            if connectivity not in (4, 8):
-                raise fail("generator.connectivity", f"must be 4 or 8, not {connectivity}")
-            options["connectivity"] = connectivity
-        # Robots kept apart: part of a run's identity only when true, so that the keys of
-        # runs without bodies (Table I's) stay what they were.
-        if fields.boolean(generator.get("collisions", False), "generator.collisions"):
+            options["connectivity"] = _connectivity(generator, fields)
+        # Robots kept apart, by default (issue 12). Part of a run's identity only when true,
+        # so that the keys of runs without bodies (Table I's, and every sweep stored before
+        # bodies were the default) stay what they were.
+        if fields.boolean(generator.get("collisions", True), "generator.collisions"):
             options["collisions"] = True
         config = SweepConfig(
             **common, robots=int_list("robots", 1, required=True), operators=int_list("operators", 0, required=True),
             size=size, generator=options,
         )
         return _check_size(config)
-    if "robots" in data:
-        raise fail("robots", "applies to generated environments only; scenario files list their own robots")
+    for key in ("robots", "agents"):
+        if key in data:
+            raise fail(key, "applies to generated environments only; scenario files list their own robots")
     files = data["scenarios"]
     if isinstance(files, str):
         files = [files]
@@ -308,9 +340,78 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
     return _check_size(SweepConfig(**common, operators=int_list("operators", 0, required=False), scenarios=scenarios))
 
 
+def _connectivity(generator: Mapping[str, Any], fields: _Fields) -> int:
+    connectivity = fields.integer(generator["connectivity"], "generator.connectivity", minimum=4)
+    if connectivity not in (4, 8):
+        raise fields.fail("generator.connectivity", f"must be 4 or 8, not {connectivity}")
+    return connectivity
+
+
+def _scen_sweep(data: Mapping[str, Any], generator: Mapping[str, Any], fields: _Fields, common: dict[str, Any], int_list) -> SweepConfig:
+    """``generator: {map, scen}`` with ``agents``: the first K rows of a Moving AI scenario
+    file on its map. Both files are read and every run's rows checked here, before anything
+    runs: the longest prefix (the largest K) covers the others."""
+    fail = fields.fail
+    for key in ("map", "scen"):
+        if key not in generator:
+            other = "scen" if key == "map" else "map"
+            raise fail("generator", f"'map' and 'scen' go together: the first K rows of a Moving AI scenario file (generator.{other}) on its map (missing generator.{key})")
+    for key in ("size", "obstacles"):
+        if key in generator:
+            raise fail(f"generator.{key}", "does not apply with generator.map: the map has its own size and obstacles")
+    if "robots" in data:
+        raise fail("robots", "with generator.scen, sweep agents (the first K rows of the scenario file) instead of robots")
+    options: dict[str, Any] = dict(SCEN_DEFAULTS)
+    if "dangerous" in generator:
+        options["dangerous"] = fields.integer(generator["dangerous"], "generator.dangerous", minimum=0)
+    if "connectivity" in generator:
+        options["connectivity"] = _connectivity(generator, fields)
+    options["collisions"] = fields.boolean(generator.get("collisions", True), "generator.collisions")
+    agents = int_list("agents", 1, required=True)
+    if max(agents) > MAX_AGENTS:
+        raise fail("agents", f"at most {MAX_AGENTS} rows of a scenario file, not {max(agents)}")
+    operators = int_list("operators", 0, required=True)
+    files = {}
+    for key, (what, limit) in SCEN_FILES.items():
+        raw = generator[key]
+        if not isinstance(raw, str) or not raw.strip():
+            raise fail(f"generator.{key}", f"must be the name of a {what}, not {kind_of(raw)}")
+        file = Path(raw) if Path(raw).is_absolute() else fields.path.parent / raw  # as scenario files: next to the config
+        try:
+            content = read_bytes(file, what, limit=limit)
+        except InputError as exc:
+            raise fail(f"generator.{key}", str(exc)) from None
+        files[key] = (file, content)
+    (map_path, map_bytes), (scen_path, scen_bytes) = files["map"], files["scen"]
+    try:
+        try:
+            grid = parse_map(map_bytes.decode("ascii"), str(map_path), options["connectivity"])
+        except UnicodeDecodeError:
+            raise InputError(f"{map_path}: not a text map file") from None
+    except InputError as exc:
+        raise fail("generator.map", str(exc)) from None
+    try:
+        rows = parse_scen(scen_bytes.decode("utf-8", "replace"), str(scen_path))
+    except InputError as exc:
+        raise fail("generator.scen", str(exc)) from None
+    if max(agents) > len(rows):
+        raise fail("agents", f"{max(agents)} rows asked for, but generator.scen {scen_path} has only {len(rows)}")
+    try:
+        scen_agents(rows, max(agents), grid, str(scen_path))
+    except InputError as exc:
+        raise fail("generator.scen", str(exc)) from None
+    source = ScenSource(map_path, scen_path, hashlib.sha256(map_bytes).hexdigest(), hashlib.sha256(scen_bytes).hexdigest())
+    return _check_size(SweepConfig(**common, operators=operators, generator=options, scen=source, agents=agents))
+
+
 def planned_runs(config: SweepConfig) -> int:
     """How many runs :func:`expand_runs` will give, without building them."""
-    environments = len(config.robots) * len(config.operators) if config.size is not None else len(config.scenarios) * max(1, len(config.operators))
+    if config.size is not None:
+        environments = len(config.robots) * len(config.operators)
+    elif config.scen is not None:
+        environments = len(config.agents) * len(config.operators)
+    else:
+        environments = len(config.scenarios) * max(1, len(config.operators))
     return environments * len(config.seeds) * len(config.methods)
 
 
@@ -355,8 +456,10 @@ def run_settings(config: SweepConfig, method: Method, seed: int) -> dict[str, An
 
 def run_key(scenario: Mapping[str, Any], settings: Mapping[str, Any]) -> str:
     """The run's identity: canonical inputs (generator parameters, or the file's content hash)
-    and solver settings. The sweep's name is not part of it, so sweeps share finished runs."""
-    inputs = {k: v for k, v in scenario.items() if k not in ("data", "file")}
+    and solver settings. The sweep's name is not part of it, so sweeps share finished runs.
+    File names are not part of it either: a scenario file's data, a map's and a .scen file's
+    contents are (by their hashes)."""
+    inputs = {k: v for k, v in scenario.items() if k not in ("data", "file", "map", "scen")}
     return canonical_hash({"format": RUN_FORMAT, "inputs": inputs, "settings": dict(settings)})
 
 
@@ -364,12 +467,27 @@ def expand_runs(config: SweepConfig) -> list[RunSpec]:
     """Every combination, in a stable order; scenario files are read (and validated) here."""
     runs = []
     if config.size is not None:
+        # Robots with bodies get a start and a goal cell each: the generator refuses the
+        # draws that older versions accepted (their runs failed), so these keys are new.
+        bodies = {"distinct_ends": True} if config.generator.get("collisions") else {}
         for robots in config.robots:
             for operators in config.operators:
                 for seed in config.seeds:
                     scenario = {
                         "kind": "generated", "size": list(config.size), "robots": robots, "operators": operators,
-                        "seed": seed, **config.generator,
+                        "seed": seed, **config.generator, **bodies,
+                    }
+                    runs.extend(_runs_for(config, scenario, seed))
+        return runs
+    if config.scen is not None:
+        source = config.scen
+        for agents in config.agents:
+            for operators in config.operators:
+                for seed in config.seeds:
+                    scenario = {
+                        "kind": "scen", "map": str(source.map), "scen": str(source.scen), "map_sha256": source.map_sha256,
+                        "scen_sha256": source.scen_sha256, "agents": agents, "operators": operators, "seed": seed,
+                        **config.generator,
                     }
                     runs.extend(_runs_for(config, scenario, seed))
         return runs
@@ -418,14 +536,23 @@ def scenario_data(spec: RunSpec) -> dict[str, Any]:
     s = spec.scenario
     if s["kind"] == "file":
         return dict(s["data"])
+    if s["kind"] == "scen":
+        # The files as the driver hashed them (a worker on another machine reads its own copy).
+        for key, (what, limit) in SCEN_FILES.items():
+            if hashlib.sha256(read_bytes(s[key], what, limit=limit)).hexdigest() != s[f"{key}_sha256"]:
+                raise InputError(f"generator.{key}: {s[key]} differs from the file the sweep started with (its sha256 changed)")
+        # The map named relative to its own folder, as `attnplan generate -o` writes it there.
+        return scen_scenario_data(
+            s["map"], s["scen"], s["agents"], s["operators"], rng=np.random.default_rng(s["seed"]),
+            dangerous_regions=s["dangerous"], connectivity=s["connectivity"], collisions=s["collisions"],
+            relative_to=Path(s["map"]).parent,
+        )
     width, height = s["size"]
-    data = random_scenario_data(
+    return random_scenario_data(
         s["robots"], s["operators"], rng=np.random.default_rng(s["seed"]), width=width, height=height,
         dangerous_regions=s["dangerous"], obstacles=s["obstacles"], connectivity=s["connectivity"],
+        collisions=bool(s.get("collisions")),
     )
-    if s.get("collisions"):
-        data["workspace"]["collisions"] = True
-    return data
 
 
 def execute_run(spec: RunSpec) -> dict[str, Any]:
@@ -437,8 +564,9 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
         "sweep": spec.sweep,
         "scenario": spec.label,
         "size": f"{s['size'][0]}x{s['size'][1]}" if s["kind"] == "generated" else None,
-        "scenario_file": s.get("file"),
-        "robots": s["robots"],
+        # A scen run: the scenario file, and its first `agents` rows as the robots.
+        "scenario_file": s["scen"] if s["kind"] == "scen" else s.get("file"),
+        "robots": s["agents"] if s["kind"] == "scen" else s["robots"],
         "operators": s["operators"],
         "seed": settings["seed"],
         "solver": settings["solver"],
@@ -454,7 +582,9 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
         except ValueError as exc:  # the generator could not place the robots
             raise InputError(f"generate: {exc}") from None
         row["inputs_hash"] = canonical_hash(data)
-        problem = problem_from_data(data, spec.label)
+        # A scen run names its map relative to the map's folder; a file's, to the file's.
+        anchor = Path(s["map"]).parent / Path(spec.label).name if s["kind"] == "scen" else spec.label
+        problem = problem_from_data(data, anchor)
         options: dict[str, Any] = {}
         if "exact_workers" in settings:
             options["workers"] = settings["exact_workers"]

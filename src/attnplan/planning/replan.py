@@ -55,9 +55,23 @@ def replan(
 
     The plan's stats record the makespan without re-planning, the time saved, and per robot
     whether it was re-planned and how much earlier it finishes.
+
+    Robots here have no bodies (the paper's assumption): a scenario with ``collisions``
+    (the default of problem files) is refused; ``planning.shared_map.replan_with_bodies``
+    plans it.
+
+    Raises
+    ------
+    InputError
+        For an unknown mode, or a scenario whose robots must be kept apart.
     """
     if mode not in REPLAN_MODES:
         raise InputError(f"unknown re-planning mode {mode!r}; choose one of {', '.join(REPLAN_MODES)}")
+    if scenario.collisions:
+        raise InputError(
+            "replan: this scenario's robots have bodies (workspace collisions: true, the default): plan it with "
+            "attnplan.planning.shared_map.replan_with_bodies, or set collisions: false for robots that may drive through each other"
+        )
     started = time.monotonic()
     deadline = started + time_limit
     problem = shortest_routes(scenario)

@@ -26,10 +26,15 @@ def random_scenario_data(
     dangerous_regions: int = 4,
     obstacles: int = 4,
     connectivity: int = 8,
+    collisions: bool = True,
     attempts: int = 200,
 ) -> dict[str, Any]:
     """Problem-file data: a grid with random dangerous and blocked rectangles, and robots whose
     shortest routes cross a dangerous region (start and goal on free, safe cells).
+
+    ``collisions`` (written into the workspace): robots are bodies kept apart, so no two
+    start in one cell or park in one cell; ``False`` is the paper's robots without bodies,
+    which may share them.
 
     Raises
     ------
@@ -56,6 +61,11 @@ def random_scenario_data(
             break
         (ay, ax), (by, bx) = open_cells[rng.choice(len(open_cells), 2, replace=False)]
         start, goal = (int(ax), int(ay)), (int(bx), int(by))
+        # A pair that would share a cell is skipped like one whose route misses danger: the
+        # draws consume the random stream as without bodies, so a seed whose robots share no
+        # cell gives the same scenario either way.
+        if collisions and any(start == tuple(r["start"]) or goal == tuple(r["goal"]) for r in placed):
+            continue
         path = shortest_path(grid, start, goal)
         if path is not None and any(grid.is_dangerous(c) for c in path):
             placed.append({"name": f"r{len(placed) + 1}", "start": list(start), "goal": list(goal), "speed": 1.0})
@@ -63,7 +73,10 @@ def random_scenario_data(
         raise ValueError(f"could not place {robots} robots whose routes cross a dangerous region on a {width}x{height} grid")
     return {
         "operators": operators,
-        "workspace": {"width": width, "height": height, "connectivity": connectivity, "obstacles": blocked, "dangerous": dangerous},
+        "workspace": {
+            "width": width, "height": height, "connectivity": connectivity, "obstacles": blocked, "dangerous": dangerous,
+            "collisions": collisions,
+        },
         "robots": placed,
     }
 
@@ -76,11 +89,15 @@ def scen_scenario_data(
     *,
     rng: np.random.Generator,
     dangerous_regions: int = 0,
+    connectivity: int = 8,
+    collisions: bool = True,
     relative_to: str | os.PathLike[str] | None = None,
 ) -> dict[str, Any]:
     """Problem-file data for the first ``agents`` rows of a Moving AI scenario on its map,
     with ``dangerous_regions`` random dangerous rectangles (up to 30% of the map's sides)
     laid over it. The map is named relative to ``relative_to`` (the scenario file's folder).
+    ``connectivity`` and ``collisions`` (robots kept apart; the rows have distinct starts and
+    goals) go into the workspace.
 
     Raises
     ------
@@ -100,7 +117,7 @@ def scen_scenario_data(
     name = os.path.relpath(Path(map_path).resolve(), folder.resolve())
     return {
         "operators": operators,
-        "workspace": {"map": name, "dangerous": dangerous},
+        "workspace": {"map": name, "connectivity": connectivity, "dangerous": dangerous, "collisions": collisions},
         "robots": [
             {"name": f"a{k + 1}", "start": list(start), "goal": list(goal)} for k, (start, goal) in enumerate(pairs)
         ],
