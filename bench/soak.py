@@ -39,7 +39,7 @@ EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 def plans(folder: Path) -> list[tuple[str, object]]:
     figure4 = solve(load_problem(EXAMPLES / "figure4.yaml"), "auto", time_limit=5)
-    attnplan(["generate", "--robots", "8", "--operators", "2", "--size", "40x40", "--seed", "4", "-o", str(folder / "x.yaml"), "-q"])
+    attnplan(["generate", "--robots", "8", "--operators", "2", "--size", "40x40", "--seed", "4", "--no-collisions", "-o", str(folder / "x.yaml"), "-q"])
     attnplan(["solve", str(folder / "x.yaml"), "-o", str(folder / "x.plan.json"), "-q", "--time-limit", "5"])
     out = [("figure4", figure4), ("workspace 8 robots", load_plan(folder / "x.plan.json"))]
     rng = np.random.default_rng(11)

@@ -43,7 +43,7 @@ WORKERS = 2
 REPETITIONS = 3
 SWEEPS = {
     "solve": {
-        "name": "bench-solve", "generator": {"size": "20x20"}, "robots": [2, 4], "operators": [1, 2],
+        "name": "bench-solve", "generator": {"size": "20x20", "collisions": False}, "robots": [2, 4], "operators": [1, 2],
         "solvers": ["greedy", "exact"], "seeds": {"start": 0, "count": 10}, "time_limit": 2,
     },
     "trivial": {
@@ -52,7 +52,7 @@ SWEEPS = {
         "operators": [1], "solvers": ["greedy"], "seeds": {"start": 0, "count": 100}, "time_limit": 1,
     },
     "rrt": {
-        "name": "bench-rrt", "generator": {"size": "20x20"}, "robots": [4], "operators": [1], "solvers": ["rrt"],
+        "name": "bench-rrt", "generator": {"size": "20x20", "collisions": False}, "robots": [4], "operators": [1], "solvers": ["rrt"],
         "seeds": {"start": 0, "count": 16}, "time_limit": 30, "samples": 25000,
     },
 }
