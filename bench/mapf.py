@@ -79,7 +79,8 @@ def second_opinion(plan, operators: int) -> str | None:
         if pairs:
             a, b = next(iter(pairs))
             return f"{plan.robots[a].name} and {plan.robots[b].name} closer than 2r at t = {times[k]:.2f}"
-    events = sorted([(a.start, 1) for a in plan.attention] + [(a.end, -1) for a in plan.attention], key=lambda e: (e[0], e[1]))
+    # A hand-over computed along two sums of the same durations may differ by rounding.
+    events = sorted([(a.start + 1e-6, 1) for a in plan.attention] + [(a.end - 1e-6, -1) for a in plan.attention])
     active = 0
     for _, step in events:
         active += step

@@ -569,11 +569,11 @@ def _space_time_astar(robot, start, goal, occupancy, position, horizon, to_goal,
     empty = np.empty(0, np.int32)
     if last_other == last_row or max(to_goal[start], last_other + 1) > horizon:
         return empty
-    heap = [(np.int64(max(to_goal[start], last_other + 1)), np.int64(0), np.int64(start))]
+    heap = [(np.int64(max(to_goal[start], last_other + 1)), np.int64(0), np.int64(start), np.int64(0))]
     seen[start] = stamp
     expansions = 0
     while heap:
-        key, neg_t, v = heapq.heappop(heap)
+        _, neg_t, v, overs = heapq.heappop(heap)
         t = -neg_t
         expansions += 1
         if expansions > max_expansions:
@@ -621,11 +621,9 @@ def _space_time_astar(robot, start, goal, occupancy, position, horizon, to_goal,
             seen[t2 * n + u] = stamp
             parent[t2 * n + u] = v
             # every step costs one, so f = t + h; among equal f the deeper state first; when
-            # soft, overloads come first (a state keeps those of the path that reached it)
-            excess = 0
-            if soft:
-                excess = key // scale + over
-            heapq.heappush(heap, (np.int64(excess * scale + f), np.int64(-t2), np.int64(u)))
+            # soft, overloads come first (counted along the path that reached the state)
+            excess = overs + over
+            heapq.heappush(heap, (np.int64(excess * scale + f), np.int64(-t2), np.int64(u), np.int64(excess)))
     return empty
 
 
@@ -904,6 +902,8 @@ def _attend(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarr
         if time.perf_counter() > deadline:
             return None, stats
         stats["attend_iterations"] += 1
+        if stats["attend_iterations"] % 200 == 0:
+            log.debug("attend: %d iterations, excess %d, makespan %d, table %d rows", stats["attend_iterations"], current[0], current[1], rows)
         step = int(np.argmax(load > operators))
         crowd = [r for r in range(robots) if _needs_at(routes[r], danger, step)]
         size = min(len(crowd), int(load[step]) - operators + int(rng.integers(0, 3)))
@@ -1037,7 +1037,7 @@ def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *,
     operators : int, optional
         With operators, at most that many robots may need one at a step (a move touching a
         grid's dangerous cell, or a wait in one after the robot's first move): LaCAM's plan
-        is improved for a third of the time left, repaired for the operators (``_attend``),
+        is improved for a tenth of the time left, repaired for the operators (``_attend``),
         then improved within that capacity.
 
     Returns
@@ -1094,7 +1094,7 @@ def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *,
         stats.update(lacam_restarts=restarts, restart_makespan=int(arrivals.max()),
                      restart_sum_of_costs=int(arrivals.sum()))
         attend = operators is not None and bool(grid.dangerous.any())
-        until = time.perf_counter() + (deadline - time.perf_counter()) / 3 if attend else deadline
+        until = time.perf_counter() + (deadline - time.perf_counter()) / 10 if attend else deadline
         configs, more = _improve(graph, dist, start_v, goal_v, configs, until, rng, patience)
         stats.update(more)
         solver = "lacam+lns"

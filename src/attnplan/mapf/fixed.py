@@ -159,7 +159,9 @@ def plan_fixed_routes(
         taken = _Reservations()
         indices: dict[int, list[int]] = {}
         failed = None
-        for r in order:
+        for k, r in enumerate(order):
+            if deadline is not None and k % 16 == 15 and time.monotonic() > deadline:
+                raise InfeasibleError(f"no way found to keep the robots apart along their routes within {time_limit:g} s")
             route = [tuple(c) for c in routes[r]]
             along, blocker = _plan_one(route, danger[r], taken, horizon, operators)
             if along is None:

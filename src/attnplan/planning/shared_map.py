@@ -207,29 +207,37 @@ def replan_with_bodies(
         if scenario.grid.connectivity == 8:
             grids["mapf-4"] = replace(scenario.grid, connectivity=4)
         for name, grid in grids.items():
+            # The second gets what the first left when the first gave no plan.
+            share = 0.35 * time_limit if plans or name == "mapf" else max(0.35 * time_limit, 0.8 * left())
             try:
                 solution = solve_discrete(
-                    grid, [r.start for r in requests], [r.goal for r in requests], time_limit=0.35 * time_limit, seed=seed,
+                    grid, [r.start for r in requests], [r.goal for r in requests], time_limit=share, seed=seed,
                     operators=scenario.operators,
                 )
-                plans[name] = plan_shared_map(scenario, discrete=solution.paths, radius=radius, time_limit=max(0.5, left()))
+                # Re-timing a solution that is not attended rarely succeeds where its repair did not.
+                timing = left() if solution.stats.get("attended", True) else min(left(), 0.1 * time_limit)
+                plans[name] = plan_shared_map(scenario, discrete=solution.paths, radius=radius, time_limit=max(0.5, timing))
             except (InfeasibleError, NoPlanFoundError) as exc:
                 failures.append(exc)
     # The shortest routes, and the mode's routes for the operators alone (its plan ignores
     # bodies: only the routes are used), kept apart by waiting; skipped when time is out.
     candidates: dict[str, Sequence[Sequence[Cell]] | None] = {"shortest": None}
-    if mode != "none" and (not plans or left() > 0.2 * time_limit):
+    # (For joint with many robots only when the MAPF candidates failed: the operator-only
+    # re-planning loop does not keep to short time limits at that size.)
+    if mode != "none" and left() > 0.2 * time_limit and (mode != "joint" or len(requests) <= 50 or not plans):
         routed = replan(replace(scenario, collisions=False), mode, time_limit=max(1.0, min(time_limit / 3, left() / 2)), seed=seed, **replan_options)
         by_name = {r.name: r.path for r in routed.robots}
         candidates[mode] = [by_name[r.name] for r in requests]
     for name, routes in candidates.items():
-        if plans and left() <= 0.1 * time_limit:
+        if left() <= 0.1 * time_limit:
             break
         try:
             plans[name] = plan_shared_map(scenario, routes=routes, radius=radius, time_limit=max(0.5, left()))
         except (InfeasibleError, NoPlanFoundError) as exc:
             failures.append(exc)
     if not plans:
+        if not failures:
+            raise NoPlanFoundError(f"no plan found within {time_limit:g} s: give more time (--time-limit)")
         raise failures[0]
     chosen = min(plans, key=lambda k: (plans[k].makespan, k != "shortest"))
     best, base = plans[chosen], plans.get("shortest")
