@@ -45,6 +45,8 @@ bench: $(STAMP)
 	$(BIN)/python bench/collisions.py
 	$(BIN)/python bench/mapf_discrete.py
 	$(BIN)/python bench/mapf.py
+	$(BIN)/python bench/mapf.py --extra
+	$(BIN)/python bench/shared_map_faults.py
 
 clean:
 	rm -rf $(VENV) out build src/*.egg-info

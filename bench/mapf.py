@@ -11,7 +11,7 @@ hide, and the operators' capacity over the attention list). In the same run: pym
 the same start/goal pairs (4-connected, unit steps; its makespan in steps is its makespan in
 seconds at unit speed), and attnplan on the 4-connected grid, like for like.
 
-    PYTHONPATH=src python bench/mapf.py [--quick]
+    PYTHONPATH=src python bench/mapf.py [--quick | --extra]
 """
 
 from __future__ import annotations
@@ -45,6 +45,11 @@ CASES = [
     ("random-32-32-20", (25, 50, 100, 200, 400), 30.0),
     ("random-64-64-20", (100, 400), 30.0),
     ("den520d", (100, 400), 60.0),
+]
+# The other counts of the issue's grid, run apart (--extra -> bench/results/mapf_extra.md).
+EXTRA = [
+    ("random-64-64-20", (25, 50, 200), 30.0),
+    ("den520d", (25, 50, 200), 60.0),
 ]
 SCENS = (1, 2, 3, 4, 5)
 
@@ -148,7 +153,7 @@ def cells(runs: list[dict], bounds: list[float], soc_bounds: list[float]) -> lis
             f"{statistics.median(r['soc'] / sb for r, _, sb in done):.2f}", errors]
 
 
-def write(table: list[list[str]], details: list[str], began: float, done: bool) -> None:
+def write(table: list[list[str]], details: list[str], began: float, done: bool, results: Path = RESULTS) -> None:
     lines = [
         "# Robots sharing a map: MAPF with operator attention",
         "",
@@ -181,8 +186,8 @@ def write(table: list[list[str]], details: list[str], began: float, done: bool) 
         "| map | K | danger | solver | scen | bound | s | makespan | SOC | routes / error |",
         "|---|---:|---|---|---:|---:|---:|---:|---:|---|",
     ] + details
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text("\n".join(lines) + "\n")
+    results.parent.mkdir(parents=True, exist_ok=True)
+    results.write_text("\n".join(lines) + "\n")
 
 
 def main() -> int:
@@ -191,7 +196,9 @@ def main() -> int:
         print(f"no scen files under {MAPS}: nothing to measure")
         return 0
     began = time.perf_counter()
-    cases = [("random-32-32-20", (25, 100), 30.0)] if quick else CASES
+    extra = "--extra" in sys.argv
+    results = RESULTS.with_name("mapf_extra.md") if extra else RESULTS
+    cases = [("random-32-32-20", (25, 100), 30.0)] if quick else EXTRA if extra else CASES
     scens = SCENS[:2] if quick else SCENS
     table, details = [], []
     for name, counts, limit in cases:
@@ -199,7 +206,7 @@ def main() -> int:
             variants = [("none", 8, "attnplan"), ("none", 4, "pymapf"), ("none", 4, "attnplan 4-conn"), ("4 rects, p = 2", 8, "attnplan")]
             if name != "random-32-32-20":
                 variants = [v for v in variants if v[2] != "attnplan 4-conn"]
-            if name == "den520d" and robots > 100:
+            if name == "den520d" and robots > 100:  # danger on den520d: K <= 100 only (time)
                 variants = [v for v in variants if v[0] == "none"]
             for danger, connectivity, solver in variants:
                 runs, bounds, soc_bounds = [], [], []
@@ -216,9 +223,9 @@ def main() -> int:
                     print(name, robots, danger, solver, scen, {k: v for k, v in result.items()}, flush=True)
                 table.append([name, str(robots), danger, solver, f"{limit:g}", f"{statistics.median(bounds):.1f}"]
                              + cells(runs, bounds, soc_bounds))
-                write(table, details, began, done=False)
-    write(table, details, began, done=True)
-    print(f"wrote {RESULTS} in {(time.perf_counter() - began) / 60:.1f} min")
+                write(table, details, began, done=False, results=results)
+    write(table, details, began, done=True, results=results)
+    print(f"wrote {results} in {(time.perf_counter() - began) / 60:.1f} min")
     return 0
 
 
