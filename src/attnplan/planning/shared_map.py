@@ -208,7 +208,8 @@ def replan_with_bodies(
             grids["mapf-4"] = replace(scenario.grid, connectivity=4)
         for name, grid in grids.items():
             # The second gets what the first left when the first gave no plan.
-            share = 0.35 * time_limit if plans or name == "mapf" else max(0.35 * time_limit, 0.8 * left())
+            share = 0.35 * time_limit if plans or name == "mapf" else max(0.35 * time_limit, left() - 0.2 * time_limit)
+            share = max(0.5, min(share, left() - 0.15 * time_limit))
             try:
                 solution = solve_discrete(
                     grid, [r.start for r in requests], [r.goal for r in requests], time_limit=share, seed=seed,
