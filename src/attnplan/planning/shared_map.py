@@ -172,11 +172,13 @@ def replan_with_bodies(
     """``--replan MODE`` for robots that share a map: candidate route sets, each kept apart
     and attended by :func:`plan_shared_map`; the plan with the smallest makespan wins.
 
-    The candidates are the shortest routes, for a mode other than ``none`` the routes that
-    mode chooses for the operators (``replan``, bodies ignored), and for ``joint`` discrete
-    MAPF solutions (``mapf.discrete``: routes chosen for collisions too; on an 8-connected
-    map also a 4-connected one). A candidate whose
-    routes cannot be kept apart drops out; when all do, the first reason is raised.
+    The candidates are, for ``joint`` first, discrete MAPF solutions (``mapf.discrete``:
+    routes chosen for collisions and the operators; on an 8-connected map also a 4-connected
+    one), then the shortest routes and, for a mode other than ``none``, the routes that mode
+    chooses for the operators (``replan``, bodies ignored; for joint with over 50 robots
+    only when the MAPF candidates gave no plan). Candidates after the first are tried only
+    while time is left. A candidate whose routes cannot be kept apart drops out; when all
+    do, the first reason is raised.
 
     Raises
     ------
