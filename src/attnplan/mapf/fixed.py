@@ -70,12 +70,13 @@ def needs_operator(danger: Sequence[bool], k: int, k_next: int) -> bool:
 
 
 def _plan_one(
-    route: Sequence[Cell], danger: Sequence[bool], taken: _Reservations, horizon: int, operators: int | None
+    route: Sequence[Cell], danger: Sequence[bool], taken: _Reservations, horizon: int, operators: int | None,
+    deadline: float | None = None,
 ) -> tuple[list[int] | None, int | None]:
     """The earliest arrival along ``route`` (A* over (index, step)), as the route index at
     each step; with ``operators``, at most that many robots need one at any step. On
     failure, also the robot most in the way (a parked robot on the route, or the holder of
-    the start)."""
+    the start). Past ``deadline`` it gives up (None, None)."""
     goal_index = len(route) - 1
     start = route[0]
     if taken.holder(start, 0) is not None:
@@ -83,8 +84,12 @@ def _plan_one(
     queue = [(goal_index, 0, 0)]  # (step + remaining cells, step, index)
     parent: dict[tuple[int, int], tuple[int, int] | None] = {(0, 0): None}
     blocker: int | None = None
+    popped = 0
     while queue:
         _, step, k = heapq.heappop(queue)
+        popped += 1
+        if deadline is not None and popped % 4096 == 0 and time.monotonic() > deadline:
+            return None, None
         cell = route[k]
         if k == goal_index and _free_forever(taken, cell, step):
             states = [(k, step)]
@@ -159,11 +164,11 @@ def plan_fixed_routes(
         taken = _Reservations()
         indices: dict[int, list[int]] = {}
         failed = None
-        for k, r in enumerate(order):
-            if deadline is not None and k % 16 == 15 and time.monotonic() > deadline:
+        for r in order:
+            if deadline is not None and time.monotonic() > deadline:
                 raise InfeasibleError(f"no way found to keep the robots apart along their routes within {time_limit:g} s")
             route = [tuple(c) for c in routes[r]]
-            along, blocker = _plan_one(route, danger[r], taken, horizon, operators)
+            along, blocker = _plan_one(route, danger[r], taken, horizon, operators, deadline)
             if along is None:
                 failed, last_failure = r, (r, blocker)
                 break
