@@ -46,6 +46,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/mapf_discrete.py
 	$(BIN)/python bench/mapf.py
 	$(BIN)/python bench/mapf.py --extra
+	$(BIN)/python bench/mapf.py --den520d
 	$(BIN)/python bench/shared_map_faults.py
 
 clean:

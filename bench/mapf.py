@@ -11,7 +11,7 @@ hide, and the operators' capacity over the attention list). In the same run: pym
 the same start/goal pairs (4-connected, unit steps; its makespan in steps is its makespan in
 seconds at unit speed), and attnplan on the 4-connected grid, like for like.
 
-    PYTHONPATH=src python bench/mapf.py [--quick | --extra]
+    PYTHONPATH=src python bench/mapf.py [--quick | --extra | --den520d]
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import math
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -37,6 +38,8 @@ from attnplan.workspace.generate import scen_scenario_data
 MAPS = Path(__file__).resolve().parent.parent.parent / "shared" / "maps"
 RESULTS = Path(__file__).parent / "results" / "mapf.md"
 RADIUS = math.sqrt(2) / 4
+COMMIT = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                        cwd=Path(__file__).parent).stdout.strip() or "unknown"
 
 # (map, robot counts, time limit s). The issue asks for K = 25..400 on every map; to keep the
 # run under an hour on 2 cores, random-64-64-20 and den520d run K = 100 and 400 only, and
@@ -51,6 +54,8 @@ EXTRA = [
     ("random-64-64-20", (25, 50, 200), 30.0),
     ("den520d", (25, 50, 200), 60.0),
 ]
+# den520d at every count, run apart (--den520d -> bench/results/mapf_den520d.md).
+DEN520D = [("den520d", (25, 50, 100, 200, 400), 60.0)]
 SCENS = (1, 2, 3, 4, 5)
 
 
@@ -159,7 +164,7 @@ def write(table: list[list[str]], details: list[str], began: float, done: bool, 
         "",
         f"Written by `bench/mapf.py` on {time.strftime('%Y-%m-%d %H:%M')}{'' if done else ' (partial: still running)'}: "
         f"{os.cpu_count()} cores shared with other jobs, Python {platform.python_version()}, one run per instance, seed 0, "
-        f"runs one after another; {(time.perf_counter() - began) / 60:.1f} min in all.",
+        f"runs one after another; {(time.perf_counter() - began) / 60:.1f} min in all; code at commit {COMMIT}.",
         "",
         "attnplan = `replan_with_bodies(scenario, \"joint\")`: LaCAM + LNS (+ the operators' repair when there is danger) on "
         "the 8- and the 4-connected grid, timed in continuous time through each solution's temporal plan graph with tight "
@@ -196,9 +201,9 @@ def main() -> int:
         print(f"no scen files under {MAPS}: nothing to measure")
         return 0
     began = time.perf_counter()
-    extra = "--extra" in sys.argv
-    results = RESULTS.with_name("mapf_extra.md") if extra else RESULTS
-    cases = [("random-32-32-20", (25, 100), 30.0)] if quick else EXTRA if extra else CASES
+    extra, den = "--extra" in sys.argv, "--den520d" in sys.argv
+    results = RESULTS.with_name("mapf_extra.md" if extra else "mapf_den520d.md" if den else "mapf.md")
+    cases = [("random-32-32-20", (25, 100), 30.0)] if quick else EXTRA if extra else DEN520D if den else CASES
     scens = SCENS[:2] if quick else SCENS
     table, details = [], []
     for name, counts, limit in cases:
