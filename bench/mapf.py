@@ -41,13 +41,11 @@ RADIUS = math.sqrt(2) / 4
 COMMIT = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                         cwd=Path(__file__).parent).stdout.strip() or "unknown"
 
-# (map, robot counts, time limit s). The issue asks for K = 25..400 on every map; to keep the
-# run under an hour on 2 cores, random-64-64-20 and den520d run K = 100 and 400 only, and
-# den520d's danger only at K = 100 (the target's case).
+# (map, robot counts, time limit s). The issue asks for K = 25..400 on every map; to keep each
+# run under an hour on 2 cores, random-64-64-20's other counts and den520d run apart.
 CASES = [
     ("random-32-32-20", (25, 50, 100, 200, 400), 30.0),
     ("random-64-64-20", (100, 400), 30.0),
-    ("den520d", (100, 400), 60.0),
 ]
 # The other counts of the issue's grid, run apart (--extra -> bench/results/mapf_extra.md).
 EXTRA = [
