@@ -232,10 +232,12 @@ def replan_with_bodies(
         by_name = {r.name: r.path for r in routed.robots}
         candidates[mode] = [by_name[r.name] for r in requests]
     for name, routes in candidates.items():
-        if left() <= 0.1 * time_limit:
+        if plans and left() <= 0.2 * time_limit or left() <= 0.1 * time_limit:
             break
         try:
-            plans[name] = plan_shared_map(scenario, routes=routes, radius=radius, time_limit=max(0.5, left()))
+            # A tenth of the limit stays for checking the plan (exact collision test included).
+            budget = left() - 0.1 * time_limit if plans else left()
+            plans[name] = plan_shared_map(scenario, routes=routes, radius=radius, time_limit=max(0.5, budget))
         except (InfeasibleError, NoPlanFoundError) as exc:
             failures.append(exc)
     if not plans:
