@@ -47,11 +47,8 @@ CASES = [
     ("random-32-32-20", (25, 50, 100, 200, 400), 30.0),
     ("random-64-64-20", (100, 400), 30.0),
 ]
-# The other counts of the issue's grid, run apart (--extra -> bench/results/mapf_extra.md).
-EXTRA = [
-    ("random-64-64-20", (25, 50, 200), 30.0),
-    ("den520d", (25, 50, 200), 60.0),
-]
+# random-64-64-20's other counts of the issue's grid, run apart (--extra -> bench/results/mapf_extra.md).
+EXTRA = [("random-64-64-20", (25, 50, 200), 30.0)]
 # den520d at every count, run apart (--den520d -> bench/results/mapf_den520d.md).
 DEN520D = [("den520d", (25, 50, 100, 200, 400), 60.0)]
 SCENS = (1, 2, 3, 4, 5)
