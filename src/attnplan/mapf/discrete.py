@@ -848,11 +848,7 @@ def _improve(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndar
         accepted += 1
         kind_weights[k] = 0.9 * kind_weights[k] + 0.1 * reward
         size_weights[z] = 0.9 * size_weights[z] + 0.1 * reward
-    out = np.empty((makespan + 1, robots), np.int32)
-    for r in range(robots):
-        route = routes[r]
-        out[: route.size, r] = route
-        out[route.size:, r] = route[-1]
+    out = _padded(routes, makespan)
     stats = {"lns_iterations": iterations, "lns_accepted": accepted,
              "lns_kind_weights": {kind: round(float(w), 3) for kind, w in zip(kinds, kind_weights)},
              "lns_size_weights": {size: round(float(w), 3) for size, w in zip(sizes, size_weights)}}
@@ -949,13 +945,16 @@ def _attend(graph: _Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarr
         current = proposal
         failures = 0
         stats["attend_accepted"] += 1
-    makespan = max(route.size for route in routes) - 1
-    out = np.empty((makespan + 1, robots), np.int32)
-    for r in range(robots):
-        route = routes[r]
+    return _padded(routes, max(route.size for route in routes) - 1), stats
+
+
+def _padded(routes: list[np.ndarray], makespan: int) -> np.ndarray:
+    """Paths (makespan + 1, robots): each route held at its end."""
+    out = np.empty((makespan + 1, len(routes)), np.int32)
+    for r, route in enumerate(routes):
         out[: route.size, r] = route
         out[route.size:, r] = route[-1]
-    return out, stats
+    return out
 
 
 def _needs_at(path: np.ndarray, danger: np.ndarray, step: int) -> bool:
