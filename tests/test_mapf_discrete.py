@@ -324,7 +324,7 @@ def test_operators_cap_the_robots_in_danger_at_each_step(operators):
     free = [(x, y) for x in range(14) for y in range(14) if not grid.is_blocked((x, y))]
     picks = rng.permutation(len(free))[:40]
     starts, goals = [free[k] for k in picks[:20]], [free[k] for k in picks[20:]]
-    unattended = solve_discrete(grid, starts, goals, time_limit=5.0, seed=1)
+    unattended = solve_discrete(grid, starts, goals, time_limit=5.0, seed=1, improve=False)
     assert max(operator_load(grid, unattended)) > operators  # the instance needs the repair
     solution = solve_discrete(grid, starts, goals, time_limit=10.0, seed=1, operators=operators)
     assert_valid(grid, starts, goals, solution)
