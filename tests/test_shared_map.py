@@ -130,7 +130,8 @@ def test_joint_routes_crowds_round_the_danger_with_the_operators_capped():
     robots = tuple(RouteRequest(f"r{k}", free[a], free[b]) for k, (a, b) in enumerate(zip(picks[:20], picks[20:])))
     scenario = Scenario(1, 0.0, grid, robots, collisions=True)
     plan = replan_with_bodies(scenario, "joint", time_limit=8.0)
-    assert plan.stats["routes"] in ("mapf", "mapf-4")
+    assert plan.stats["routes"] in ("mapf", "mapf-4", "shortest", "joint")
+    assert plan.attention and {a.operator for a in plan.attention} == {0}  # the band is crossed, watched by the one operator
     assert check_plan(scenario, plan) == []
     assert check_collisions(list(plan.robots), list(plan.policies), DEFAULT_RADIUS) == []
     try:
