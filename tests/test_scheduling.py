@@ -164,3 +164,21 @@ def test_exact_survives_a_warm_start_that_meets_the_bound():
     plan = solve_exact(p, time_limit=5)
     assert_valid(p, plan)
     assert plan.makespan == pytest.approx(9.0) and plan.status == "optimal"
+
+
+def test_the_switch_bound_counts_switches_and_a_robots_own_gaps():
+    from attnplan.bounds import resource_bound, switch_bound
+
+    # One operator, four robots with one stay of 2 s after 1 s: it must switch three times.
+    robots = tuple(Robot(f"r{k}", 4.0, 1.0, ((1.0, 3.0),)) for k in range(4))
+    p = Problem(1, robots, 3.0)
+    optimum = brute_force_makespan(as_reference(p), 1, 3.0)
+    assert optimum == pytest.approx(1 + 4 * 2 + 3 * 3 + 1)
+    assert switch_bound(job_chains(p)).value == pytest.approx(optimum)
+    assert resource_bound(job_chains(p)).value < optimum - 8
+    assert best_lower_bound(job_chains(p)).name == "switch"
+    # A robot's own next stay 0.5 s on costs only that wait, not the switch time.
+    p = Problem(1, (Robot("a", 10.0, 1.0, ((1.0, 3.0), (3.5, 5.5))), Robot("b", 10.0, 1.0, ((1.0, 3.0),))), 3.0)
+    bound = switch_bound(job_chains(p)).value
+    assert bound == pytest.approx(1 + (6 + 0.5 + 3.0) / 1 + 4.5)  # its gap 0.5, and one switch to b
+    assert bound <= brute_force_makespan(as_reference(p), 1, 3.0) + 1e-9

@@ -1,7 +1,7 @@
 """Lower bounds on the makespan, from the scheduling view (``scheduling/jobs.py``).
 
-Every bound ignores the switch time, so it stays valid with any switch time. All work on
-real or scaled integer chains alike.
+Every bound but :func:`switch_bound` ignores the switch time, so it stays valid with any
+switch time. All work on real or scaled integer chains alike.
 """
 
 from __future__ import annotations
@@ -60,6 +60,31 @@ def resource_bound(chains: JobChains) -> LowerBound:
     return LowerBound(float(heads.min() + durations.sum() / chains.operators + tails.min()), "resource")
 
 
+def switch_bound(chains: JobChains) -> LowerBound:
+    """The resource bound with what operators must spend between stays.
+
+    In each operator's sequence every stay but the last has a successor. A successor of
+    another robot costs the switch time w first; one of the same robot comes after that
+    robot has driven at least the approach to its next stay, a gap g, during which the
+    operator waits. So a stay followed in its operator's sequence costs at least
+    c = min(w, g) after it (w for a robot's last stay), and at least n - p of the n stays
+    are followed: the operators' time between the earliest critical start and the makespan
+    minus the shortest tail holds the stays and the n - p smallest c.
+    """
+    w = chains.switch_time
+    n = chains.job_count
+    p = chains.operators
+    if not w or p <= 0 or n <= p:
+        return LowerBound(0.0, "switch")
+    heads, tails, durations = _heads_tails_durations(chains)
+    costs = []
+    for i in range(chains.robot_count):
+        approach = chains.approach[i]
+        costs += [min(w, approach[j + 1]) for j in range(len(approach) - 1)] + ([w] if approach else [])
+    between = float(np.sort(np.asarray(costs, float))[: n - p].sum())
+    return LowerBound(float(heads.min() + (durations.sum() + between) / p + tails.min()), "switch")
+
+
 def _window_and_machine(heads: np.ndarray, tails: np.ndarray, durations: np.ndarray, p: int) -> tuple[float, float]:
     """Best window bound and best parallel-machine bound over the suffixes of jobs by head.
 
@@ -108,7 +133,7 @@ def window_bounds(chains: JobChains) -> tuple[LowerBound, LowerBound]:
 
 def lower_bounds(chains: JobChains) -> list[LowerBound]:
     """Every bound this module knows, weakest argument first."""
-    return [travel_bound(chains), resource_bound(chains), *window_bounds(chains)]
+    return [travel_bound(chains), resource_bound(chains), *window_bounds(chains), switch_bound(chains)]
 
 
 def best_lower_bound(chains: JobChains) -> LowerBound:
