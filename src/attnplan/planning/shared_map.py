@@ -18,8 +18,8 @@ from ..errors import InfeasibleError, InputError, NoPlanFoundError
 from ..mapf.fixed import plan_fixed_routes
 from ..mapf.schedule import order_operators, schedule_graph
 from ..mapf.tpg import policy_breakpoints, temporal_plan_graph
-from ..model import DEFAULT_ROBOT_RADIUS, Attention, Plan, Policy, Problem, Robot, RouteRequest, Scenario
-from ..scheduling.plans import assign_operators
+from ..model import DEFAULT_ROBOT_RADIUS, Plan, Policy, Problem, Robot, RouteRequest, Scenario
+from ..scheduling.plans import assign_operators, plan_from_policies
 from ..workspace.critical import critical_segments
 from ..workspace.grid import Cell
 from ..workspace.routing import route
@@ -65,20 +65,16 @@ def plan_from_discrete(
         padded = [(r, a, b + scenario.switch_time) for r, a, b in stays]
         named = list(zip(assign_operators(padded, scenario.operators), stays)) if stays else []
     policies = tuple(Policy(policy_breakpoints(r.path, d, r.speed)) for r, d in zip(robots, timed.departures))
-    attention = tuple(Attention(o, robots[r].name, a, b) for o, (r, a, b) in named)
-    makespan = max((p.finish_time for p in policies), default=0.0)
     shortest = shortest_robots(scenario)
     bound = max((shortest[n].travel_time for n in names), default=0.0)
-    optimal = makespan <= bound + 1e-9 * max(1.0, bound)
-    return Plan(
-        operators=scenario.operators,
-        switch_time=scenario.switch_time,
-        robots=tuple(robots),
-        policies=policies,
-        attention=attention,
-        makespan=makespan,
-        lower_bound=makespan if optimal else bound,
-        status="optimal" if optimal else "feasible",
+    routed = Problem(scenario.operators, tuple(robots), scenario.switch_time, robot_radius=radius)
+    return plan_from_policies(
+        routed,
+        policies,
+        stays=[stay for _, stay in named],
+        operator_of_stay=[o for o, _ in named],
+        lower_bound=bound,
+        status="feasible",  # "optimal" when the makespan meets the bound
         solver=solver,
         stats={
             "seconds": round(time.monotonic() - started, 4),
@@ -153,7 +149,6 @@ def plan_shared_map(
             if discrete is None:
                 raise
             plan = plan_from_discrete(scenario, names, speeds, discrete, **options)  # repair (may be cyclic too)
-    plan = replace(plan, robot_radius=radius)
     # The routed problem, with bodies: the checker then tests collisions too.
     routed = Problem(scenario.operators, plan.robots, scenario.switch_time, robot_radius=radius)
     require_valid(scenario, plan, "the shared-map planner")
