@@ -176,7 +176,8 @@ def test_the_switch_bound_counts_switches_and_a_robots_own_gaps():
     assert optimum == pytest.approx(1 + 4 * 2 + 3 * 3 + 1)
     assert switch_bound(job_chains(p)).value == pytest.approx(optimum)
     assert resource_bound(job_chains(p)).value < optimum - 8
-    assert best_lower_bound(job_chains(p)).name == "switch"
+    best = best_lower_bound(job_chains(p))
+    assert best.value == pytest.approx(optimum) and "switch" in best.name
     # A robot's own next stay 0.5 s on costs only that wait, not the switch time.
     p = Problem(1, (Robot("a", 10.0, 1.0, ((1.0, 3.0), (3.5, 5.5))), Robot("b", 10.0, 1.0, ((1.0, 3.0),))), 3.0)
     bound = switch_bound(job_chains(p)).value

@@ -77,15 +77,13 @@ def switch_bound(chains: JobChains) -> LowerBound:
     if not w or p <= 0 or n <= p:
         return LowerBound(0.0, "switch")
     heads, tails, durations = _heads_tails_durations(chains)
-    costs = []
-    for i in range(chains.robot_count):
-        approach = chains.approach[i]
-        costs += [min(w, approach[j + 1]) for j in range(len(approach) - 1)] + ([w] if approach else [])
-    between = float(np.sort(np.asarray(costs, float))[: n - p].sum())
+    between = float(np.sort(_after(chains))[: n - p].sum())
     return LowerBound(float(heads.min() + (durations.sum() + between) / p + tails.min()), "switch")
 
 
-def _window_and_machine(heads: np.ndarray, tails: np.ndarray, durations: np.ndarray, p: int) -> tuple[float, float]:
+def _window_and_machine(
+    heads: np.ndarray, tails: np.ndarray, durations: np.ndarray, p: int, after: np.ndarray, w: float
+) -> tuple[float, float]:
     """Best window bound and best parallel-machine bound over the suffixes of jobs by head.
 
     Window: for thresholds r0 <= head and q0 <= tail, the jobs above both need
@@ -93,9 +91,13 @@ def _window_and_machine(heads: np.ndarray, tails: np.ndarray, durations: np.ndar
     Parallel machine: if k operators serve a set J, their first jobs start no earlier than
     the k smallest heads and their last jobs leave at least the k smallest tails, so
     Cmax >= min over k <= p of (A_k + sum(d) + B_k) / k.
+    With a switch time w both also count ``after`` (what must pass after a stay before its
+    operator starts the next one, at most w, see :func:`switch_bound`): within the window,
+    or between an operator's first and last job of J, every stay of J but the operator's
+    last one in J is followed by that much, so the load grows by sum(after) - k w.
     """
     order = np.argsort(heads, kind="stable")
-    heads, tails, durations = heads[order], tails[order], durations[order]
+    heads, tails, durations, after = heads[order], tails[order], durations[order], after[order]
     n = len(heads)
     starts = np.unique(np.searchsorted(heads, np.unique(heads), side="left"))
     if n > _EXHAUSTIVE_JOBS:
@@ -107,16 +109,28 @@ def _window_and_machine(heads: np.ndarray, tails: np.ndarray, durations: np.ndar
         by_tail = np.argsort(-suffix_tails, kind="stable")
         q_sorted = suffix_tails[by_tail]
         load = np.cumsum(suffix_durations[by_tail])
+        gaps = np.cumsum(after[first:][by_tail])
         # Among equal tails only the last prefix counts (every job with tail >= q0).
         last_of_tie = np.r_[q_sorted[1:] != q_sorted[:-1], True]
-        window = r0 + q_sorted[last_of_tie] + load[last_of_tie] / p
+        operators = np.minimum(p, np.arange(1, len(load) + 1))
+        stretched = load + np.maximum(0.0, gaps - operators * w)
+        window = r0 + q_sorted[last_of_tie] + stretched[last_of_tie] / p
         best_window = max(best_window, float(window.max()))
-        k = min(p, len(suffix_tails))
-        a_k = np.cumsum(heads[first : first + k])
-        b_k = np.cumsum(q_sorted[::-1][:k])
-        machine = (a_k + load[-1] + b_k) / np.arange(1, k + 1)
+        k = np.arange(1, min(p, len(suffix_tails)) + 1)
+        a_k = np.cumsum(heads[first : first + len(k)])
+        b_k = np.cumsum(q_sorted[::-1][: len(k)])
+        machine = (a_k + load[-1] + np.maximum(0.0, gaps[-1] - k * w) + b_k) / k
         best_machine = max(best_machine, float(machine.min()))
     return best_window, best_machine
+
+
+def _after(chains: JobChains) -> np.ndarray:
+    """Per job (in :func:`_heads_tails_durations` order): min(w, the robot's gap to its next stay)."""
+    w = chains.switch_time
+    costs = []
+    for approach in chains.approach:
+        costs += [min(w, approach[j + 1]) for j in range(len(approach) - 1)] + ([w] if approach else [])
+    return np.asarray(costs, float)
 
 
 def window_bounds(chains: JobChains) -> tuple[LowerBound, LowerBound]:
@@ -124,11 +138,12 @@ def window_bounds(chains: JobChains) -> tuple[LowerBound, LowerBound]:
     heads, tails, durations = _heads_tails_durations(chains)
     if not len(durations) or chains.operators <= 0:
         return LowerBound(0.0, "window"), LowerBound(0.0, "machines")
-    p = chains.operators
-    window_a, machine_a = _window_and_machine(heads, tails, durations, p)
+    p, w, after = chains.operators, float(chains.switch_time), _after(chains)
+    window_a, machine_a = _window_and_machine(heads, tails, durations, p, after, w)
     # The same argument with time reversed (tails as heads) finds other sets.
-    window_b, machine_b = _window_and_machine(tails, heads, durations, p)
-    return LowerBound(max(window_a, window_b), "window"), LowerBound(max(machine_a, machine_b), "machines")
+    window_b, machine_b = _window_and_machine(tails, heads, durations, p, after, w)
+    suffix = " with switches" if w else ""
+    return LowerBound(max(window_a, window_b), "window" + suffix), LowerBound(max(machine_a, machine_b), "machines" + suffix)
 
 
 def lower_bounds(chains: JobChains) -> list[LowerBound]:

@@ -34,3 +34,35 @@ def random_problem(
             spans.append((start, min(total, round(start + size, decimals))))
         built.append(Robot(f"r{i + 1}", total, 1.0, merge_segments(spans)))
     return Problem(operators, tuple(built), switch_time)
+
+
+def balanced_problem(
+    robots: int,
+    *,
+    rng: np.random.Generator,
+    switch_time: float = 0.0,
+    speeds: bool = False,
+) -> Problem:
+    """Missions where the operators' load is close to the longest robot (issue 13's families).
+
+    Lengths 90-110 (integers; one decimal with ``speeds``), 3-6 critical segments of 3-12
+    each, the first 2-12 in and the next 3-20 apart (one decimal; segments that would run
+    past the goal are dropped); speed 1, or uniform in [0.5, 2] with two decimals.
+    p = round(total critical time / longest travel time), at least 1, so that neither the
+    travel bound nor the load bound dominates.
+    """
+    built = []
+    for i in range(robots):
+        total = round(float(rng.uniform(90.0, 110.0)), 1) if speeds else float(rng.integers(90, 111))
+        speed = round(float(rng.uniform(0.5, 2.0)), 2) if speeds else 1.0
+        spans, position = [], round(float(rng.uniform(2.0, 12.0)), 1)
+        for _ in range(int(rng.integers(3, 7))):
+            end = round(position + float(rng.uniform(3.0, 12.0)), 1)
+            if end > total:
+                break
+            spans.append((position, end))
+            position = round(end + float(rng.uniform(3.0, 20.0)), 1)
+        built.append(Robot(f"r{i + 1}", total, speed, tuple(spans)))
+    critical = sum((f - s) / r.speed for r in built for s, f in r.critical)
+    longest = max(r.length / r.speed for r in built)
+    return Problem(max(1, round(critical / longest)), tuple(built), switch_time)

@@ -1,9 +1,9 @@
 """Exact schedules with OR-Tools CP-SAT (the scheduling view, PRIMER.md).
 
 With no switch time the operators are identical: one cumulative resource of capacity p, and
-operators are named afterwards by interval colouring. With a switch time they are told
-apart: an optional interval per stay and operator, no overlap per operator, and the switch
-time between stays of different robots on the same operator.
+operators are named afterwards by interval colouring. With a switch time the operators are
+at most p routes through the stays (a multiple-circuit constraint), the switch time on the
+arcs between different robots' stays.
 """
 
 from __future__ import annotations
@@ -16,16 +16,13 @@ from dataclasses import dataclass
 from ortools.sat.python import cp_model
 
 from ..bounds import best_lower_bound, ceil_bound, rounded_lower_bound
-from ..errors import InputError, NoPlanFoundError
+from ..errors import NoPlanFoundError
 from ..model import Plan, Problem, Progress
 from .greedy import Dispatch, greedy_schedule, serial_schedule
 from .jobs import JobChains, ScaledChains, choose_scale, job_chains, require_operators, scale_chains
 from .plans import plan_from_starts
 
 logger = logging.getLogger(__name__)
-
-# With a switch time the model has a Boolean per pair of stays; beyond this it is too big.
-MAX_SWITCH_PAIRS = 400_000
 
 
 @dataclass
@@ -34,8 +31,16 @@ class ScheduleModel:
 
     model: cp_model.CpModel
     starts: list[list[cp_model.IntVar]]
-    presence: list[list[list[cp_model.IntVar]]] | None  # [robot][stay][operator]
+    routes: OperatorRoutes | None  # with a switch time
     makespan: cp_model.IntVar
+
+
+@dataclass
+class OperatorRoutes:
+    """Stays in chain order (node a + 1 is stay a; node 0 the depot) and the arc literals."""
+
+    stays: list[tuple[int, int]]
+    arcs: dict[tuple[int, int], cp_model.IntVar]
 
 
 def _heads_and_rests(chains: JobChains[int]) -> tuple[list[list[int]], list[list[int]]]:
@@ -88,7 +93,7 @@ def build_model(
             model.add(makespan >= starts[i][-1] + durations[-1] + chains.tail[i])
     every = [iv for row in intervals for iv in row]
     model.add_cumulative(every, [1] * len(every), p)
-    presence = _add_named_operators(model, chains, starts, heads, rests, horizon) if sw > 0 else None
+    routes = _add_operator_routes(model, chains, starts, heads, rests, horizon) if sw > 0 else None
 
     # Objective.
     model.minimize(makespan)
@@ -98,52 +103,80 @@ def build_model(
         for i, row in enumerate(starts):
             for j, var in enumerate(row):
                 model.add_hint(var, int(hint.starts[i][j]))
-                if presence is not None:
-                    for o, lit in enumerate(presence[i][j]):
-                        model.add_hint(lit, int(hint.operators[i][j] == o))
-    return ScheduleModel(model, starts, presence, makespan)
+        if routes is not None:
+            for arc, value in route_hint(routes, hint).items():
+                model.add_hint(routes.arcs[arc], value)
+    return ScheduleModel(model, starts, routes, makespan)
 
 
-def _add_named_operators(model, chains, starts, heads, rests, horizon):
-    """Assign every stay to one operator; the switch time separates different robots' stays."""
+def _add_operator_routes(model, chains, starts, heads, rests, horizon) -> OperatorRoutes:
+    """The operators as at most p routes through the stays (one multiple-circuit constraint).
+
+    Operators are alike, so a route is an operator and no operator is named: no symmetry
+    between them, and one literal per arc instead of per pair of stays and operator. An arc
+    a -> b says one operator watches b next after a: b starts after a's end plus the switch
+    time (another robot) or a's end (the same robot's later stay). Arcs that the windows
+    [head, horizon - rest] rule out are never made. Redundant: the operators' capacity over
+    stays stretched by what must follow them (see ``bounds.switch_bound``).
+    """
     p, sw = chains.operators, chains.switch_time
     stays = [(i, j) for i, row in enumerate(chains.durations) for j in range(len(row))]
-    presence = [[[model.new_bool_var(f"op{o}_r{i}_s{j}") for o in range(p)] for j in range(len(row))] for i, row in enumerate(chains.durations)]
-    per_operator = [[] for _ in range(p)]
-    for i, j in stays:
-        model.add_exactly_one(presence[i][j])
-        for o in range(p):
-            per_operator[o].append(
-                model.new_optional_fixed_size_interval_var(starts[i][j], chains.durations[i][j], presence[i][j][o], f"watch_op{o}_r{i}_s{j}")
-            )
-    for o in range(p):
-        model.add_no_overlap(per_operator[o])
-    # The first stay to become possible may as well go to operator 0 (operators are alike).
-    if stays:
-        first = min(stays, key=lambda s: heads[s[0]][s[1]])
-        model.add(presence[first[0]][first[1]][0] == 1)
-    pairs = 0
+    lo = [heads[i][j] for i, j in stays]
+    hi = [max(heads[i][j], horizon - rests[i][j]) for i, j in stays]
+    dur = [chains.durations[i][j] for i, j in stays]
+    arcs: dict[tuple[int, int], cp_model.IntVar] = {}
     for a in range(len(stays)):
-        i, j = stays[a]
-        lo_a, hi_a, d_a = heads[i][j], horizon - rests[i][j], chains.durations[i][j]
-        for b in range(a + 1, len(stays)):
-            k, l = stays[b]
+        arcs[0, a + 1] = model.new_bool_var(f"first_s{a}")
+        arcs[a + 1, 0] = model.new_bool_var(f"last_s{a}")
+    for a, (i, j) in enumerate(stays):
+        for b, (k, l) in enumerate(stays):
             if k == i:
-                continue  # a robot's own stays never overlap and need no switch
-            lo_b, hi_b, d_b = heads[k][l], horizon - rests[k][l], chains.durations[k][l]
-            if hi_a + d_a + sw <= lo_b or hi_b + d_b + sw <= lo_a:
-                continue  # the windows are too far apart to ever conflict
-            pairs += 1
-            if pairs * p > MAX_SWITCH_PAIRS:
-                raise InputError(
-                    f"too large for the exact solver with a switch time (over {MAX_SWITCH_PAIRS} operator-pair terms); use --solver greedy"
-                )
-            a_first = model.new_bool_var(f"order_r{i}_s{j}_r{k}_s{l}")
-            for o in range(p):
-                both = [presence[i][j][o], presence[k][l][o]]
-                model.add(starts[k][l] >= starts[i][j] + d_a + sw).only_enforce_if([*both, a_first])
-                model.add(starts[i][j] >= starts[k][l] + d_b + sw).only_enforce_if([*both, ~a_first])
-    return presence
+                if l <= j:
+                    continue
+                gap = 0  # the robot's own chain keeps b after a
+            else:
+                gap = sw
+            if lo[a] + dur[a] + gap > hi[b]:
+                continue  # b would have to start too late
+            lit = arcs[a + 1, b + 1] = model.new_bool_var(f"next_s{a}_s{b}")
+            if k != i or l != j + 1:
+                model.add(starts[k][l] >= starts[i][j] + dur[a] + gap).only_enforce_if(lit)
+    model.add_multiple_circuit([(u, v, lit) for (u, v), lit in arcs.items()])
+    model.add(sum(arcs[0, a + 1] for a in range(len(stays))) <= p)
+    # An operator's next stay starts no earlier than w after a stay ends, or the robot's
+    # approach to its own next stay: min(w, gap) (w after a robot's last stay).
+    stretched = []
+    for i, row in enumerate(chains.durations):
+        for j, d in enumerate(row):
+            after = min(sw, chains.approach[i][j + 1]) if j + 1 < len(row) else sw
+            stretched.append(model.new_fixed_size_interval_var(starts[i][j], d + after, f"stretched_r{i}_s{j}"))
+    model.add_cumulative(stretched, [1] * len(stretched), p)
+    return OperatorRoutes(stays, arcs)
+
+
+def operators_from_routes(routes: OperatorRoutes, chosen) -> list[int]:
+    """An operator per stay (in chain order) from the arcs ``chosen(lit)`` says are used."""
+    successor = {u: v for (u, v), lit in routes.arcs.items() if u and chosen(lit)}
+    operator = [0] * len(routes.stays)
+    firsts = [v for (u, v), lit in routes.arcs.items() if u == 0 and chosen(lit)]
+    for o, node in enumerate(firsts):
+        while node:
+            operator[node - 1] = o
+            node = successor[node]
+    return operator
+
+
+def route_hint(routes: OperatorRoutes, hint: Dispatch) -> dict[tuple[int, int], int]:
+    """The arcs of a dispatch's operator sequences (1), every other arc 0."""
+    index = {stay: a + 1 for a, stay in enumerate(routes.stays)}
+    by_operator: dict[int, list[tuple[float, int]]] = {}
+    for (i, j), node in index.items():
+        by_operator.setdefault(hint.operators[i][j], []).append((hint.starts[i][j], node))
+    used = set()
+    for sequence in by_operator.values():
+        nodes = [0] + [node for _, node in sorted(sequence)] + [0]
+        used.update(zip(nodes, nodes[1:]))
+    return {arc: int(arc in used) for arc in routes.arcs}
 
 
 class _Reporter(cp_model.CpSolverSolutionCallback):
@@ -232,8 +265,8 @@ def solve_exact(
     if found:
         int_starts = [[solver.value(v) for v in row] for row in built.starts]
         operators = None
-        if built.presence is not None:
-            operators = [next(o for o, lit in enumerate(ops) if solver.boolean_value(lit)) for row in built.presence for ops in row]
+        if built.routes is not None:
+            operators = operators_from_routes(built.routes, solver.boolean_value)
         proven = solver.best_objective_bound
     elif hint is not None:
         int_starts = [list(row) for row in hint.starts]
