@@ -35,8 +35,26 @@ SIZES = {
 }
 # A denser family (longer critical segments) where greedy rarely meets the bound at once.
 DENSE_SIZES = {8: (1, 2), 16: (2, 4), 32: (4, 8), 64: (4, 8), 128: (8, 16)}
-FAMILIES = {"standard": ((2.0, 10.0), SIZES), "dense": ((4.0, 16.0), DENSE_SIZES)}
+# Issue 13's hard regime: p = round(total critical time / longest travel time) (0 below means
+# that computed p), so neither the travel nor the load bound dominates.
+BALANCED_SIZES = {m: (0,) for m in (16, 32, 64, 128, 1000)}
+FAMILIES = {
+    "standard": ((2.0, 10.0), SIZES),
+    "dense": ((4.0, 16.0), DENSE_SIZES),
+    "balanced": (None, BALANCED_SIZES),
+    "switch": (None, BALANCED_SIZES),
+    "speeds": (None, BALANCED_SIZES),
+}
+DESCRIPTIONS = {
+    "standard": "critical segments 2-10 long",
+    "dense": "critical segments 4-16 long",
+    "balanced": "lengths 90-110, 3-6 segments of 3-12 s, p from the load",
+    "switch": "balanced with a switch time of 1.5 s",
+    "speeds": "balanced with lengths of one decimal and speeds in [0.5, 2] with two decimals",
+}
 SOLVERS = ("bound", "greedy", "exact", "plain")
+# The plain model with a switch time (a Boolean per pair of stays and operator) beyond this.
+PLAIN_SWITCH_TERMS = 400_000
 
 
 @dataclass
@@ -53,6 +71,7 @@ class Run:
     peak_mb: float
     stays: int
     valid: bool
+    p: int  # the operators used (``operators`` is 0 where the family computes p)
 
     @property
     def gap(self) -> float:
@@ -62,11 +81,75 @@ class Run:
 def _instance(family: str, robots: int, operators: int, seed: int):
     import numpy as np
 
-    from attnplan.instances import random_problem
+    from attnplan.instances import balanced_problem, random_problem
 
     segment_length = FAMILIES[family][0]
+    if segment_length is None:
+        rng = np.random.default_rng([robots, seed, list(FAMILIES).index(family)])
+        return balanced_problem(robots, rng=rng, switch_time=1.5 if family == "switch" else 0.0, speeds=family == "speeds")
     rng = np.random.default_rng([robots, operators, seed])
     return random_problem(robots, operators, rng=rng, segment_length=segment_length)
+
+
+def plain_switch_plan(problem, time_limit: float, seed: int):
+    """The model users write for a switch time: optional intervals per operator, no overlap,
+    and an order literal per pair of stays of different robots enforcing the switch."""
+    from ortools.sat.python import cp_model
+
+    from attnplan.scheduling.jobs import choose_scale, job_chains, scale_chains
+    from attnplan.scheduling.plans import plan_from_starts
+
+    real = job_chains(problem)
+    scaled = scale_chains(real, choose_scale(real))
+    chains = scaled.chains
+    p, sw = chains.operators, chains.switch_time
+    horizon = sum(chains.travel_time(i) for i in range(chains.robot_count)) + sw * chains.job_count
+    stays = [(i, j) for i, row in enumerate(chains.durations) for j in range(len(row))]
+    if len(stays) * (len(stays) - 1) // 2 * p > PLAIN_SWITCH_TERMS:
+        raise RuntimeError(f"refused: over {PLAIN_SWITCH_TERMS} operator-pair terms")
+    model = cp_model.CpModel()
+    start = {}
+    for i, row in enumerate(chains.durations):
+        clock = 0
+        for j, d in enumerate(row):
+            clock += chains.approach[i][j]
+            start[i, j] = model.new_int_var(clock, horizon, f"s{i}_{j}")
+            if j:
+                model.add(start[i, j] >= start[i, j - 1] + row[j - 1] + chains.approach[i][j])
+            clock += d
+    makespan = model.new_int_var(0, horizon, "makespan")
+    for i, row in enumerate(chains.durations):
+        if row:
+            model.add(makespan >= start[i, len(row) - 1] + row[-1] + chains.tail[i])
+        else:
+            model.add(makespan >= chains.tail[i])
+    on = {(s, o): model.new_bool_var(f"on{s}_{o}") for s in stays for o in range(p)}
+    for s in stays:
+        model.add_exactly_one(on[s, o] for o in range(p))
+    for o in range(p):
+        model.add_no_overlap([model.new_optional_fixed_size_interval_var(start[s], chains.durations[s[0]][s[1]], on[s, o], "") for s in stays])
+    for a in range(len(stays)):
+        for b in range(a + 1, len(stays)):
+            (i, j), (k, l) = stays[a], stays[b]
+            if i == k:
+                continue
+            first = model.new_bool_var("")
+            for o in range(p):
+                both = [on[stays[a], o], on[stays[b], o]]
+                model.add(start[k, l] >= start[i, j] + chains.durations[i][j] + sw).only_enforce_if([*both, first])
+                model.add(start[i, j] >= start[k, l] + chains.durations[k][l] + sw).only_enforce_if([*both, ~first])
+    model.minimize(makespan)
+    solver = cp_model.CpSolver()
+    solver.parameters.max_time_in_seconds = time_limit
+    solver.parameters.num_workers = 8
+    solver.parameters.random_seed = seed
+    status = solver.solve(model)
+    if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
+        raise RuntimeError(f"no schedule ({solver.status_name(status)})")
+    starts = [[solver.value(start[i, j]) / scaled.scale for j in range(len(row))] for i, row in enumerate(chains.durations)]
+    operators = [next(o for o in range(p) if solver.boolean_value(on[s, o])) for s in stays]
+    bound = scaled.real_bound(solver.best_objective_bound)
+    return plan_from_starts(problem, starts, operator_of_stay=operators, lower_bound=bound, status="feasible", solver="plain")
 
 
 def _child(family: str, robots: int, operators: int, seed: int, solver: str, time_limit: float, queue) -> None:
@@ -78,21 +161,26 @@ def _child(family: str, robots: int, operators: int, seed: int, solver: str, tim
     problem = _instance(family, robots, operators, seed)
     stays = sum(len(r.critical) for r in problem.robots)
     started = time.perf_counter()
-    if solver == "bound":
-        value = problem_lower_bound(problem).value
-        seconds = time.perf_counter() - started
-        makespan, bound, status, valid = float("nan"), value, "-", True
-    else:
-        if solver == "greedy":
-            plan = solve_greedy(problem, time_limit=time_limit, seed=seed)
+    nan = float("nan")
+    try:
+        if solver == "bound":
+            value = problem_lower_bound(problem).value
+            makespan, bound, status, valid = nan, value, "-", True
         else:
-            plain = solver == "plain"
-            plan = solve_exact(problem, time_limit=time_limit, seed=seed, warm_start=not plain, redundant_bound=not plain)
-        seconds = time.perf_counter() - started
-        valid = not check_plan(problem, plan)
-        makespan, bound, status = plan.makespan, plan.lower_bound, plan.status
+            if solver == "greedy":
+                plan = solve_greedy(problem, time_limit=time_limit, seed=seed)
+            elif solver == "plain" and problem.switch_time:
+                plan = plain_switch_plan(problem, time_limit, seed)
+            else:
+                plain = solver == "plain"
+                plan = solve_exact(problem, time_limit=time_limit, seed=seed, warm_start=not plain, redundant_bound=not plain)
+            valid = not check_plan(problem, plan)
+            makespan, bound, status = plan.makespan, plan.lower_bound, plan.status
+    except Exception as error:  # a refusal is a result of the benchmark, not its end
+        makespan, bound, status, valid = nan, nan, f"refused ({error})"[:80], True
+    seconds = time.perf_counter() - started
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    queue.put(Run(family, robots, operators, seed, solver, makespan, bound, status, seconds, peak, stays, valid))
+    queue.put(Run(family, robots, operators, seed, solver, makespan, bound, status, seconds, peak, stays, valid, problem.operators))
 
 
 def run_one(family: str, robots: int, operators: int, seed: int, solver: str, time_limit: float) -> Run:
@@ -125,10 +213,13 @@ def _table(runs: list[Run]) -> list[str]:
             return statistics.median(values) if values else float("nan")
 
         def opt(solver):
-            return f"{sum(r.status == 'optimal' for r in rows[solver])}/{len(rows[solver])}" if rows[solver] else "-"
+            if not rows[solver]:
+                return "-"
+            refused = sum(r.status.startswith("refused") for r in rows[solver])
+            return f"{sum(r.status == 'optimal' for r in rows[solver])}/{len(rows[solver])}" + (f" ({refused} refused)" if refused else "")
 
         lines.append(
-            f"| {m} | {p} | {_fmt(med('greedy', 'stays'), 0)} | {_fmt(med('bound', 'bound'))} | "
+            f"| {m} | {p or _fmt(med('greedy', 'p'), 0)} | {_fmt(med('greedy', 'stays'), 0)} | {_fmt(med('bound', 'bound'))} | "
             f"{_fmt(med('greedy', 'makespan'))} | {_fmt(100 * med('greedy', 'gap'), 2)}% | {_fmt(med('greedy', 'seconds'), 2)} | "
             f"{_fmt(med('exact', 'makespan'))} | {_fmt(med('exact', 'bound'))} | {_fmt(100 * med('exact', 'gap'), 2)}% | {opt('exact')} | "
             f"{_fmt(med('exact', 'seconds'), 2)} | {_fmt(med('exact', 'peak_mb'), 0)} | "
@@ -139,6 +230,9 @@ def _table(runs: list[Run]) -> list[str]:
 
 
 def _targets(runs: list[Run], time_limit: float) -> list[str]:
+    family = runs[0].family
+    if family in ("balanced", "switch", "speeds"):
+        return _hard_targets(family, runs)
     lines = []
     small = [r for r in runs if r.solver == "exact" and r.robots <= 16]
     mid = [r for r in runs if r.solver == "exact" and r.robots == 128]
@@ -160,6 +254,43 @@ def _targets(runs: list[Run], time_limit: float) -> list[str]:
     return lines
 
 
+def _hard_targets(family: str, runs: list[Run]) -> list[str]:
+    """Issue 13's targets for its families, each with the measured median and worst."""
+    exact = [r for r in runs if r.solver == "exact"]
+
+    def gaps(sizes, limit: float) -> str:
+        chosen = [r for r in exact if r.robots in sizes]
+        if not chosen:
+            return "not run"
+        values = [r.gap for r in chosen if r.makespan == r.makespan]
+        met = sum(g <= limit for g in values)
+        worst = 100 * max(values) if values else float("nan")
+        return f"{met}/{len(chosen)} runs (median {100 * statistics.median(values):.3f}%, worst {worst:.3f}%)" if values else "no plan"
+
+    if family == "balanced":
+        small = [r for r in exact if r.robots == 16]
+        lines = []
+        if small:
+            ok = sum(r.status == "optimal" and r.seconds <= 10.0 for r in small)
+            lines.append(
+                f"- m = 16 proven optimal within 10 s: {ok}/{len(small)} runs "
+                f"(median {statistics.median(r.seconds for r in small):.2f} s; target: all, median <= 2 s)."
+            )
+        return lines + [f"- m = 32-128 gap <= 0.1%: {gaps((32, 64, 128), 0.001)}.", f"- m = 1,000 gap <= 0.5%: {gaps((1000,), 0.005)}."]
+    if family == "switch":
+        refused = sum(r.status.startswith("refused") for r in exact)
+        return [
+            f"- m <= 64 gap <= 2%: {gaps((16, 32, 64), 0.02)}.",
+            f"- m = 128 and 1,000 gap <= 3%: {gaps((128, 1000), 0.03)}.",
+            f"- exact refused: {refused} of {len(exact)} runs.",
+        ]
+    optimal = sum(r.status == "optimal" for r in exact if r.robots <= 128)
+    return [
+        f"- m <= 128 gap <= 0.1%: {gaps((16, 32, 64, 128), 0.001)}.",
+        f"- proven optimal: {optimal}/{sum(r.robots <= 128 for r in exact)} runs up to m = 128.",
+    ]
+
+
 def write_report(runs: list[Run], *, time_limit: float, seeds: int, elapsed: float) -> str:
     cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")), platform.machine())
     import ortools
@@ -169,20 +300,23 @@ def write_report(runs: list[Run], *, time_limit: float, seeds: int, elapsed: flo
         "",
         f"Written by `bench/scheduling.py` on {time.strftime('%Y-%m-%d')}: {os.cpu_count()} cores ({cpu}), "
         f"Python {platform.python_version()}, OR-Tools {ortools.__version__}. {seeds} seeded instance(s) per row up to "
-        f"128 robots, 1 above (lengths 40-120, 0-4 critical segments per robot, speed 1, one decimal); time limit "
+        f"128 robots, 1 above in the standard and dense families (lengths 40-120, 0-4 critical segments per robot, speed 1, "
+        f"one decimal), {seeds} at every size in the balanced, switch and speeds families "
+        f"(`attnplan.instances.balanced_problem`; ops is the median p); time limit "
         f"{time_limit:g} s for greedy, exact and plain; each run in a fresh process, one at a time; total {elapsed / 60:.1f} min.",
         "",
         "*exact*: CP-SAT warm-started from greedy, best lower bound as a redundant constraint, horizon = greedy "
         "makespan. *plain*: the straightforward cumulative model (no warm start, no redundant bound, serial horizon; "
-        "its bound is CP-SAT's own). *bound*: `attnplan.bounds.problem_lower_bound` alone. "
+        "its bound is CP-SAT's own; with a switch time, optional intervals per operator and an order literal per pair of "
+        f"stays and operator, refused above {PLAIN_SWITCH_TERMS:,} terms). *bound*: `attnplan.bounds.problem_lower_bound` alone. "
         "Gap = (makespan - proven bound) / makespan. Medians over the seeds; `opt` counts runs proven optimal. "
         "Peak memory is the run's whole process (Python and OR-Tools included).",
     ]
-    for family, (segment_length, _) in FAMILIES.items():
+    for family in FAMILIES:
         chosen = [r for r in runs if r.family == family]
         if not chosen:
             continue
-        lines += ["", f"## {family.capitalize()}: critical segments {segment_length[0]:g}-{segment_length[1]:g} long", ""]
+        lines += ["", f"## {family.capitalize()}: {DESCRIPTIONS[family]}", ""]
         lines += _table(chosen)
         lines += ["", "Targets:", ""] + _targets(chosen, time_limit)
     invalid = [r for r in runs if not r.valid]
@@ -196,15 +330,17 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, default=3, help="instances per (robots, operators) up to 128 robots")
     parser.add_argument("--time-limit", type=float, default=10.0)
     parser.add_argument("--output", type=Path, default=RESULTS)
+    parser.add_argument("--families", nargs="+", choices=list(FAMILIES), default=list(FAMILIES))
     args = parser.parse_args()
     seeds = 1 if args.quick else args.seeds
     runs: list[Run] = []
     started = time.perf_counter()
-    for family, (_, all_sizes) in FAMILIES.items():
-        sizes = {m: all_sizes[m] for m in (8, 16)} if args.quick else all_sizes
+    for family in args.families:
+        all_sizes = FAMILIES[family][1]
+        sizes = {m: all_sizes[m] for m in (8, 16) if m in all_sizes} if args.quick else all_sizes
         for m, operator_counts in sizes.items():
             for p in operator_counts:
-                for seed in range(1, (seeds if m <= 128 else 1) + 1):
+                for seed in range(1, (seeds if m <= 128 or FAMILIES[family][0] is None else 1) + 1):
                     for solver in SOLVERS:
                         if solver == "plain" and m > 1000:
                             continue  # building the plain model alone outlasts the time limit

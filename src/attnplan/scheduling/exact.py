@@ -13,16 +13,21 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 from ortools.sat.python import cp_model
 
 from ..bounds import best_lower_bound, ceil_bound, rounded_lower_bound
 from ..errors import NoPlanFoundError
 from ..model import Plan, Problem, Progress
 from .greedy import Dispatch, greedy_schedule, serial_schedule
+from .lns import improve
 from .jobs import JobChains, ScaledChains, choose_scale, job_chains, require_operators, scale_chains
 from .plans import plan_from_starts
 
 logger = logging.getLogger(__name__)
+
+# Above this many arcs the routing model of switch times is not built; LNS improves greedy.
+MAX_ROUTE_ARCS = 30_000
 
 
 @dataclass
@@ -179,6 +184,19 @@ def route_hint(routes: OperatorRoutes, hint: Dispatch) -> dict[tuple[int, int], 
     return {arc: int(arc in used) for arc in routes.arcs}
 
 
+def route_arc_count(chains: JobChains[int], horizon: int) -> int:
+    """How many arcs between stays :func:`_add_operator_routes` would make (without making them)."""
+    heads, rests = _heads_and_rests(chains)
+    ends, latest = [], []
+    for i, row in enumerate(chains.durations):
+        for j, d in enumerate(row):
+            ends.append(heads[i][j] + d + chains.switch_time)
+            latest.append(max(heads[i][j], horizon - rests[i][j]))
+    latest = np.sort(np.asarray(latest))
+    # Arcs to stays that may start after a's earliest end plus w (a robot's own arcs are few).
+    return int((len(latest) - np.searchsorted(latest, np.asarray(ends), side="left")).sum())
+
+
 class _Reporter(cp_model.CpSolverSolutionCallback):
     """Forwards every improving solution to the progress callback, in real seconds."""
 
@@ -245,8 +263,18 @@ def solve_exact(
     # Model, solve; unless the warm start already meets the bound (then it is optimal on
     # the integer data, and CP-SAT 9.15 crashes on the model whose makespan is fixed).
     solved = hint is not None and redundant_bound and hint.makespan <= int_bound_value
+    too_big = chains.switch_time > 0 and route_arc_count(chains, horizon) > MAX_ROUTE_ARCS
     if solved:
         status, status_name = cp_model.UNKNOWN, "not run: the warm start meets the bound"
+    elif too_big:
+        # One routing model would not even be built in time: improve the warm start by
+        # large-neighbourhood search instead (its proof is the lower bound alone).
+        if hint is None:
+            hint = greedy_schedule(chains, time_limit=min(2.0, time_limit / 5), seed=seed).best
+        remaining = time_limit - (time.monotonic() - started)
+        searched = improve(chains, hint, time_limit=remaining, target=int_bound_value, seed=seed)
+        hint = searched.best
+        status, status_name = cp_model.UNKNOWN, f"not run: {route_arc_count(chains, horizon)} arcs; LNS kept {searched.improved} of {searched.steps} steps"
     else:
         built = build_model(chains, horizon=horizon, lower_bound=int_bound_value, hint=hint)
         solver = cp_model.CpSolver()
@@ -296,7 +324,7 @@ def solve_exact(
             "cp_sat_status": status_name,
             "scale": scaled.scale,
             "rounding_dilation": scaled.dilation,
-            "bound": "cp-sat" if not solved and scaled.real_bound(proven) >= real_bound.value else real_bound.name,
+            "bound": "cp-sat" if found and scaled.real_bound(proven) > real_bound.value else real_bound.name,
             "warm_start": warm_start,
             "redundant_bound": redundant_bound,
         },
