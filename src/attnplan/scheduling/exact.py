@@ -184,6 +184,29 @@ def route_hint(routes: OperatorRoutes, hint: Dispatch) -> dict[tuple[int, int], 
     return {arc: int(arc in used) for arc in routes.arcs}
 
 
+def destructive_bound(chains: JobChains[int], bound: int, upper: int, *, time_limit: float, seed: int = 0) -> tuple[int, int]:
+    """Raise ``bound`` by proving "makespan <= bound" infeasible, one unit at a time.
+
+    Each test is the model with that horizon; it stops at the first test CP-SAT cannot
+    refute within its share of ``time_limit``, or at ``upper`` (a known makespan). Returns
+    the raised bound and how many units it rose.
+    """
+    deadline = time.monotonic() + time_limit
+    travel = max((chains.travel_time(i) for i in range(chains.robot_count)), default=0)
+    start = bound
+    while bound < upper and time.monotonic() < deadline - 0.01 and max(travel, bound - 1) < bound:
+        # The domain [bound - 1, bound]: CP-SAT 9.15 crashes on a model whose makespan is fixed.
+        built = build_model(chains, horizon=bound, lower_bound=bound - 1)
+        solver = cp_model.CpSolver()
+        solver.parameters.max_time_in_seconds = max(0.01, min(1.0, deadline - time.monotonic()))
+        solver.parameters.num_workers = 2
+        solver.parameters.random_seed = seed
+        if solver.solve(built.model) != cp_model.INFEASIBLE:
+            break
+        bound += 1
+    return bound, bound - start
+
+
 def route_arc_count(chains: JobChains[int], horizon: int) -> int:
     """How many arcs between stays :func:`_add_operator_routes` would make (without making them)."""
     heads, rests = _heads_and_rests(chains)
@@ -262,6 +285,12 @@ def solve_exact(
 
     # Model, solve; unless the warm start already meets the bound (then it is optimal on
     # the integer data, and CP-SAT 9.15 crashes on the model whose makespan is fixed).
+    too_big = chains.switch_time > 0 and route_arc_count(chains, horizon) > MAX_ROUTE_ARCS
+    raised = 0
+    if hint is not None and redundant_bound and not too_big:
+        int_bound_value, raised = destructive_bound(
+            chains, int_bound_value, int(hint.makespan), time_limit=0.2 * (time_limit - (time.monotonic() - started)), seed=seed
+        )
     solved = hint is not None and redundant_bound and hint.makespan <= int_bound_value
     too_big = chains.switch_time > 0 and route_arc_count(chains, horizon) > MAX_ROUTE_ARCS
     if solved:
@@ -325,6 +354,7 @@ def solve_exact(
             "scale": scaled.scale,
             "rounding_dilation": scaled.dilation,
             "bound": "cp-sat" if found and scaled.real_bound(proven) > real_bound.value else real_bound.name,
+            "destructive_steps": raised,
             "warm_start": warm_start,
             "redundant_bound": redundant_bound,
         },

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from fractions import Fraction
 from typing import Generic, TypeVar
 
 from ..errors import InfeasibleError
@@ -138,8 +139,10 @@ def choose_scale(
     coarsest power of ten up to ``finest`` at which every term is a whole number, as long as
     the serial horizon still fits ``max_horizon`` units; rounded up to milliseconds they would
     be solved on a stretched clock, and worse than greedy solves them in real time. Data no
-    power of ten makes whole (grid paths: sqrt 2) stay at ``preferred``, coarser when the
-    horizon would overflow CP-SAT's integers.
+    power of ten makes whole but ratios of small integers (decimal lengths over decimal
+    speeds) get the least common multiple of their denominators when the horizon fits. Data
+    that nothing small makes whole (grid paths: sqrt 2) stay at ``preferred``, coarser when
+    the horizon would overflow CP-SAT's integers.
     """
     horizon = sum(chains.travel_time(i) for i in range(chains.robot_count))
     horizon += chains.switch_time * chains.job_count
@@ -150,10 +153,32 @@ def choose_scale(
         if all(_whole(x * scale) for x in terms):
             return scale
         scale *= 10.0
+    # Rational data (a distance of one decimal over a speed of two: 7.3 / 0.6): the least
+    # common multiple of the denominators makes every term whole, when it is small enough.
+    common = _common_denominator(terms, limit=max_horizon / max(horizon, 1e-9))
+    if common is not None and common >= preferred and all(_whole(x * common) for x in terms):
+        return float(common)
     scale = preferred
     while scale > 1e-6 and horizon * scale > max_horizon:
         scale /= 10.0
     return scale
+
+
+def _common_denominator(terms: list[float], *, limit: float) -> int | None:
+    """The least common multiple of the terms' denominators (as fractions of denominator at
+    most 10^7 that match the floats), times the least power of ten >= 1000; None above ``limit``."""
+    common = 1
+    for x in terms:
+        fraction = Fraction(x).limit_denominator(10**7)
+        if abs(float(fraction) - x) > 1e-12 * max(1.0, abs(x)):
+            return None  # not a ratio of small integers (sqrt 2 on a grid path)
+        common = math.lcm(common, fraction.denominator)
+        if common > limit:
+            return None
+    # Keep at least millisecond resolution, as the powers of ten do.
+    while common < 1000:
+        common *= 10
+    return common if common <= limit else None
 
 
 def _whole(scaled: float) -> bool:
