@@ -183,3 +183,101 @@ def test_the_switch_bound_counts_switches_and_a_robots_own_gaps():
     bound = switch_bound(job_chains(p)).value
     assert bound == pytest.approx(1 + (6 + 0.5 + 3.0) / 1 + 4.5)  # its gap 0.5, and one switch to b
     assert bound <= brute_force_makespan(as_reference(p), 1, 3.0) + 1e-9
+
+
+def test_rational_data_are_scaled_exactly_and_proven_optimal():
+    from attnplan.scheduling.jobs import choose_scale, scale_chains
+
+    # Speeds 0.3 and 0.7: 3 / 0.3 and 3.7 / 0.7 are whole at no power of ten, but at 210.
+    robots = (Robot("a", 10.0, 0.3, ((1.0, 4.0), (5.0, 7.1))), Robot("b", 9.1, 0.7, ((1.3, 5.0),)), Robot("c", 8.0, 0.7, ((0.1, 4.2),)))
+    p = Problem(1, robots, 0.0)
+    chains = job_chains(p)
+    scaled = scale_chains(chains, choose_scale(chains))
+    assert scaled.dilation == 0.0 and choose_scale(chains) % 21 == 0
+    plan = solve_exact(p, time_limit=10)
+    assert_valid(p, plan)
+    assert plan.status == "optimal"
+    assert plan.makespan == pytest.approx(brute_force_makespan(as_reference(p), 1))
+    # sqrt 2 is no ratio of small integers: milliseconds, and a dilated proof.
+    chains = job_chains(Problem(1, (Robot("d", 2**0.5 * 3, 1.0, ((0.0, 2**0.5),)),), 0.0))
+    assert choose_scale(chains) == 1000.0
+
+
+def test_balanced_missions_load_the_operators_like_the_longest_robot():
+    from attnplan.instances import balanced_problem
+
+    p = balanced_problem(40, rng=np.random.default_rng(3), speeds=True)
+    critical = sum(r.critical_time for r in p.robots)
+    longest = max(r.length / r.speed for r in p.robots)
+    assert p.operators == round(critical / longest)
+    for r in p.robots:
+        assert 90 <= r.length <= 110 and 0.5 <= r.speed <= 2.0 and round(r.speed, 2) == r.speed
+        assert r.critical and r.critical[-1][1] <= r.length
+        assert all(3.0 <= f - s <= 12.0 + 1e-9 for s, f in r.critical)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_destructive_bound_never_passes_the_optimum(seed):
+    from attnplan.bounds import ceil_bound
+    from attnplan.scheduling.exact import destructive_bound
+    from attnplan.scheduling.jobs import scale_chains
+
+    rng = np.random.default_rng(seed)
+    p = random_problem(3, 1, rng=rng, segments=(1, 2), length=(10.0, 20.0), segment_length=(3.0, 8.0), decimals=0, switch_time=float(seed % 2))
+    optimum = brute_force_makespan(as_reference(p), 1, p.switch_time)
+    chains = scale_chains(job_chains(p), 1.0).chains
+    static = ceil_bound(best_lower_bound(chains).value)
+    raised, steps = destructive_bound(chains, static, round(optimum) + 5, time_limit=5.0)
+    assert raised <= optimum + 1e-9
+    assert raised == static + steps
+
+
+def test_a_refuted_makespan_raises_the_bound_to_the_optimum():
+    from attnplan.scheduling.exact import destructive_bound
+    from attnplan.scheduling.jobs import scale_chains
+
+    # One operator; stays [3, 7], [0, 5] and [5, 8] of robots 13, 8 and 14 long. The load
+    # bounds say 16; the best order needs 18 (found by brute force).
+    p = problem(1, (13, [(3, 7)]), (8, [(0, 5)]), (14, [(5, 8)]))
+    optimum = brute_force_makespan(as_reference(p), 1)
+    chains = scale_chains(job_chains(p), 1.0).chains
+    static = int(best_lower_bound(chains).value)
+    assert static == 16 and optimum == 18
+    raised, _ = destructive_bound(chains, static, int(optimum), time_limit=5.0)
+    assert raised == optimum
+
+
+def test_switch_times_at_scale_are_routed_not_refused():
+    from attnplan.instances import balanced_problem
+
+    # 64 robots with a switch time: the per-operator pair model had over 400,000 terms.
+    p = balanced_problem(64, rng=np.random.default_rng(5), switch_time=1.5)
+    plan = solve_exact(p, time_limit=4, workers=2)
+    assert_valid(p, plan)
+    greedy = solve_greedy(p, time_limit=1)
+    assert plan.lower_bound == pytest.approx(greedy.lower_bound) or plan.lower_bound > greedy.lower_bound
+    assert plan.lower_bound <= plan.makespan <= greedy.makespan * 1.01
+    assert (plan.makespan - plan.lower_bound) / plan.makespan < 0.03
+
+
+def test_lns_keeps_switch_schedules_valid_and_never_worse(monkeypatch):
+    from attnplan.scheduling import exact
+    from attnplan.scheduling.greedy import dispatch as run_dispatch
+    from attnplan.scheduling.jobs import scale_chains
+    from attnplan.scheduling.lns import improve
+
+    p = random_problem(12, 3, rng=np.random.default_rng(8), segments=(2, 4), segment_length=(4.0, 12.0), switch_time=2.0)
+    chains = scale_chains(job_chains(p), 10.0).chains
+    # A poor start: first come, first served.
+    start = run_dispatch(chains, lambda i, j, rem, t: t)
+    result = improve(chains, start, time_limit=3.0, seed=1)
+    assert result.best.makespan <= start.makespan
+    starts = [[s / 10.0 for s in row] for row in result.best.starts]
+    plan = plan_from_starts(p, starts, operator_of_stay=[o for row in result.best.operators for o in row], lower_bound=0.0, status="feasible", solver="lns")
+    assert_valid(p, plan)
+    assert plan.makespan == pytest.approx(result.best.makespan / 10.0)
+    # solve_exact takes this road when the routing model would be too big.
+    monkeypatch.setattr(exact, "MAX_ROUTE_ARCS", 0)
+    plan = solve_exact(p, time_limit=3)
+    assert_valid(p, plan)
+    assert "LNS" in plan.stats["cp_sat_status"]
