@@ -12,12 +12,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from reference import brute_force_makespan
 
-from attnplan.bounds import best_lower_bound, lower_bounds
+from attnplan.bounds import best_lower_bound, lower_bounds, preemptive_bound
 from attnplan.coordination import coordination_space, edges_are_free
 from attnplan.errors import NoPlanFoundError
 from attnplan.model import Problem, Robot, merge_segments
 from attnplan.planning.planner import solve
-from attnplan.scheduling.jobs import job_chains
+from attnplan.scheduling.jobs import choose_scale, job_chains, scale_chains
 from attnplan.scheduling.lattice import lattice_is_exact
 
 SETTINGS = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -67,6 +67,22 @@ def test_exact_equals_brute_force_on_tiny_instances(p):
     assert greedy.makespan >= optimum - 1e-6
     for bound in lower_bounds(job_chains(p)):
         assert bound.value <= optimum + 1e-6, bound
+    # On the solver's integer data too, where the preemptive (max-flow) bound joins them.
+    real = job_chains(p)
+    scaled = scale_chains(real, choose_scale(real))
+    for bound in lower_bounds(scaled.chains):
+        assert scaled.real_bound(bound.value) <= optimum + 1e-6, bound
+
+
+@SETTINGS
+@given(problems(max_robots=4, max_segments=2, max_jobs=6))
+def test_the_preemptive_bound_is_sound_with_one_operator(p):
+    p = Problem(1, p.robots, 0.0)
+    optimum = brute_force_makespan(as_reference(p), 1)
+    real = job_chains(p)
+    scaled = scale_chains(real, choose_scale(real))
+    bound = preemptive_bound(scaled.chains, 0)
+    assert scaled.real_bound(bound.value) <= optimum + 1e-6
 
 
 @SETTINGS

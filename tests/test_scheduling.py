@@ -281,3 +281,19 @@ def test_lns_keeps_switch_schedules_valid_and_never_worse(monkeypatch):
     plan = solve_exact(p, time_limit=3)
     assert_valid(p, plan)
     assert "LNS" in plan.stats["cp_sat_status"]
+
+
+def test_the_preemptive_bound_sees_idle_operators_the_window_bounds_miss():
+    from attnplan.bounds import lower_bounds, preemptive_bound
+    from attnplan.scheduling.jobs import scale_chains
+
+    # Two operators; stays [4, 12], [4, 7], [1, 6], [1, 7] of robots 14, 15, 14, 9 long.
+    # The load and window bounds say 15; fitting the stays into their windows even in
+    # pieces needs 16, which is the optimum (brute force).
+    p = problem(2, (14, [(4, 12)]), (15, [(4, 7)]), (14, [(1, 6)]), (9, [(1, 7)]))
+    chains = scale_chains(job_chains(p), 1.0).chains
+    assert max(b.value for b in lower_bounds(chains) if b.name != "preemptive") == 15
+    assert preemptive_bound(chains, 15).value == 16 == brute_force_makespan(as_reference(p), 2)
+    plan = solve_exact(p, time_limit=5)
+    assert_valid(p, plan)
+    assert plan.status == "optimal" and plan.makespan == pytest.approx(16.0)

@@ -10,6 +10,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import maximum_flow
 
 from .model import Problem
 from .scheduling.jobs import JobChains, ScaledChains, choose_scale, job_chains, scale_chains
@@ -17,6 +19,8 @@ from .scheduling.jobs import JobChains, ScaledChains, choose_scale, job_chains, 
 # Above this many jobs the window bounds try quantiles of the heads instead of every head.
 _EXHAUSTIVE_JOBS = 3000
 _QUANTILES = 256
+# Above this many jobs the preemptive bound (a max flow per makespan tried) is skipped.
+_PREEMPTIVE_JOBS = 1500
 
 
 @dataclass(frozen=True)
@@ -146,9 +150,93 @@ def window_bounds(chains: JobChains) -> tuple[LowerBound, LowerBound]:
     return LowerBound(max(window_a, window_b), "window" + suffix), LowerBound(max(machine_a, machine_b), "machines" + suffix)
 
 
+def _preemptive_feasible(robots: np.ndarray, heads: np.ndarray, tails: np.ndarray, durations: np.ndarray, p: int, makespan: int) -> bool:
+    """Whether the stays fit by ``makespan`` if they could be cut into pieces: a max flow.
+
+    Source -> stay (its duration) -> (robot, interval) (the interval's length: a robot is in
+    one stay at a time) -> interval (p times its length: p operators) -> sink, over the
+    intervals between consecutive heads and deadlines (makespan - tail).
+    """
+    deadlines = makespan - tails
+    if np.any(heads + durations > deadlines):
+        return False
+    points = np.unique(np.concatenate([heads, deadlines]))
+    lengths = np.diff(points)
+    k = len(lengths)
+    n = len(heads)
+    first = np.searchsorted(points, heads)  # intervals first .. last - 1 lie in the window
+    last = np.searchsorted(points, deadlines)
+    counts = last - first
+    stay_of = np.repeat(np.arange(n), counts)
+    interval_of = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts) + np.repeat(first, counts)
+    # Nodes: 0 source, 1..n stays, then the used (robot, interval) pairs, the intervals, the sink.
+    pair_key = robots[stay_of].astype(np.int64) * k + interval_of
+    pairs, pair_of = np.unique(pair_key, return_inverse=True)
+    base_pair = 1 + n
+    base_interval = base_pair + len(pairs)
+    sink = base_interval + k
+    tail_nodes = np.concatenate([
+        np.zeros(n, np.int64),
+        1 + stay_of,
+        base_pair + np.arange(len(pairs)),
+        base_interval + np.arange(k),
+    ])
+    head_nodes = np.concatenate([
+        1 + np.arange(n),
+        base_pair + pair_of,
+        base_interval + pairs % k,
+        np.full(k, sink),
+    ])
+    capacity = np.concatenate([durations, lengths[interval_of], lengths[pairs % k], p * lengths]).astype(np.int64)
+    if capacity.max(initial=0) >= 2**31:
+        raise OverflowError("capacities beyond int32")
+    graph = csr_matrix((capacity.astype(np.int32), (tail_nodes, head_nodes)), shape=(sink + 1, sink + 1))
+    return int(maximum_flow(graph, 0, int(sink)).flow_value) == int(durations.sum())
+
+
+def preemptive_bound(chains: JobChains[int], start: int) -> LowerBound:
+    """The least makespan >= ``start`` at which the preemptive relaxation is feasible.
+
+    Relaxing only that a stay runs in one piece on one operator (a robot still watched in one
+    stay at a time, every stay inside [head, makespan - tail], at most p at once) gives a
+    feasibility test by maximum flow (Horn 1974; with heads and tails, Carlier 1984). It
+    counts the idle operators that the window bounds cannot see: times when fewer than p
+    stays can be watched. Integer chains only (scaled data); the search gallops from
+    ``start`` and then bisects.
+    """
+    n = chains.job_count
+    if not n or chains.operators <= 0 or n > _PREEMPTIVE_JOBS or not _integers(chains):
+        return LowerBound(0.0, "preemptive")
+    heads, tails, durations = (x.astype(np.int64) for x in _heads_tails_durations(chains))
+    robots = np.repeat(np.arange(chains.robot_count), [len(d) for d in chains.durations])
+    p = chains.operators
+    try:
+        if _preemptive_feasible(robots, heads, tails, durations, p, start):
+            return LowerBound(float(start), "preemptive")
+        low, step = start, 1  # low is infeasible
+        while not _preemptive_feasible(robots, heads, tails, durations, p, low + step):
+            low, step = low + step, 2 * step
+        high = low + step  # feasible
+        while high - low > 1:
+            middle = (low + high) // 2
+            low, high = (low, middle) if _preemptive_feasible(robots, heads, tails, durations, p, middle) else (middle, high)
+    except OverflowError:
+        return LowerBound(0.0, "preemptive")
+    return LowerBound(float(high), "preemptive")
+
+
+def _integers(chains: JobChains) -> bool:
+    values = [chains.switch_time, *chains.tail, *(x for row in chains.durations for x in row), *(x for row in chains.approach for x in row)]
+    return all(isinstance(x, (int, np.integer)) for x in values)
+
+
 def lower_bounds(chains: JobChains) -> list[LowerBound]:
-    """Every bound this module knows, weakest argument first."""
-    return [travel_bound(chains), resource_bound(chains), *window_bounds(chains), switch_bound(chains)]
+    """Every bound this module knows, weakest argument first (the preemptive one on integer
+    chains, searched from the best of the others)."""
+    bounds = [travel_bound(chains), resource_bound(chains), *window_bounds(chains), switch_bound(chains)]
+    if _integers(chains):
+        bounds.append(preemptive_bound(chains, math.ceil(max(b.value for b in bounds) - 1e-9)))
+    return bounds
 
 
 def best_lower_bound(chains: JobChains) -> LowerBound:
