@@ -7,6 +7,7 @@ switch time. All work on real or scaled integer chains alike.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,8 +20,11 @@ from .scheduling.jobs import JobChains, ScaledChains, choose_scale, job_chains, 
 # Above this many jobs the window bounds try quantiles of the heads instead of every head.
 _EXHAUSTIVE_JOBS = 3000
 _QUANTILES = 256
-# Above this many jobs the preemptive bound (a max flow per makespan tried) is skipped.
-_PREEMPTIVE_JOBS = 1500
+# The preemptive bound (a max flow per makespan tried): skipped above this many jobs, without
+# the robot layer above the second count, and its search stopped after so many seconds.
+_PREEMPTIVE_JOBS = 6000
+_ROBOT_LAYER_JOBS = 1500
+_PREEMPTIVE_SECONDS = 3.0
 
 
 @dataclass(frozen=True)
@@ -194,7 +198,7 @@ def _preemptive_feasible(robots: np.ndarray, heads: np.ndarray, tails: np.ndarra
     return int(maximum_flow(graph, 0, int(sink)).flow_value) == int(durations.sum())
 
 
-def preemptive_bound(chains: JobChains[int], start: int) -> LowerBound:
+def preemptive_bound(chains: JobChains[int], start: int, *, time_limit: float = _PREEMPTIVE_SECONDS) -> LowerBound:
     """The least makespan >= ``start`` at which the preemptive relaxation is feasible.
 
     Relaxing only that a stay runs in one piece on one operator (a robot still watched in one
@@ -202,27 +206,36 @@ def preemptive_bound(chains: JobChains[int], start: int) -> LowerBound:
     feasibility test by maximum flow (Horn 1974; with heads and tails, Carlier 1984). It
     counts the idle operators that the window bounds cannot see: times when fewer than p
     stays can be watched. Integer chains only (scaled data); the search gallops from
-    ``start`` and then bisects.
+    ``start`` and then bisects, and after ``time_limit`` seconds returns one more than the
+    largest makespan it has refuted. Above a few thousand stays it drops the robot layer.
     """
     n = chains.job_count
     if not n or chains.operators <= 0 or n > _PREEMPTIVE_JOBS or not _integers(chains):
         return LowerBound(0.0, "preemptive")
+    deadline = time.monotonic() + time_limit
     heads, tails, durations = (x.astype(np.int64) for x in _heads_tails_durations(chains))
-    robots = np.repeat(np.arange(chains.robot_count), [len(d) for d in chains.durations])
+    if n > _ROBOT_LAYER_JOBS:
+        robots = np.arange(n)  # each stay its own "robot": a weaker, smaller network
+    else:
+        robots = np.repeat(np.arange(chains.robot_count), [len(d) for d in chains.durations])
     p = chains.operators
+
+    def feasible(makespan: int) -> bool:
+        return _preemptive_feasible(robots, heads, tails, durations, p, makespan)
+
     try:
-        if _preemptive_feasible(robots, heads, tails, durations, p, start):
+        if feasible(start):
             return LowerBound(float(start), "preemptive")
-        low, step = start, 1  # low is infeasible
-        while not _preemptive_feasible(robots, heads, tails, durations, p, low + step):
+        low, step = start, 1  # the largest makespan proven infeasible: low + 1 is a bound
+        while time.monotonic() < deadline and not feasible(low + step):
             low, step = low + step, 2 * step
-        high = low + step  # feasible
-        while high - low > 1:
+        high = low + step
+        while high - low > 1 and time.monotonic() < deadline:
             middle = (low + high) // 2
-            low, high = (low, middle) if _preemptive_feasible(robots, heads, tails, durations, p, middle) else (middle, high)
+            low, high = (low, middle) if feasible(middle) else (middle, high)
     except OverflowError:
         return LowerBound(0.0, "preemptive")
-    return LowerBound(float(high), "preemptive")
+    return LowerBound(float(low + 1), "preemptive")
 
 
 def _integers(chains: JobChains) -> bool:

@@ -198,7 +198,7 @@ def destructive_bound(chains: JobChains[int], bound: int, upper: int, *, time_li
         # The domain [bound - 1, bound]: CP-SAT 9.15 crashes on a model whose makespan is fixed.
         built = build_model(chains, horizon=bound, lower_bound=bound - 1)
         solver = cp_model.CpSolver()
-        solver.parameters.max_time_in_seconds = max(0.01, min(1.0, deadline - time.monotonic()))
+        solver.parameters.max_time_in_seconds = max(0.01, min(0.3, deadline - time.monotonic()))  # refutations that work are quick
         solver.parameters.num_workers = 2
         solver.parameters.random_seed = seed
         if solver.solve(built.model) != cp_model.INFEASIBLE:

@@ -269,7 +269,7 @@ def solve_greedy(
             progress(Progress("greedy", time.monotonic() - started, makespan, bound.value))
 
     result = greedy_schedule(
-        chains, time_limit=time_limit, seed=seed, passes=passes, target=bound.value, progress=report
+        chains, time_limit=max(0.05, time_limit - (time.monotonic() - started)), seed=seed, passes=passes, target=bound.value, progress=report
     )
     operator_of_stay = [op for row in result.best.operators for op in row]
     return plan_from_starts(
