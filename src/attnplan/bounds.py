@@ -15,7 +15,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_flow
 
 from .model import Problem
-from .scheduling.jobs import JobChains, ScaledChains, choose_scale, job_chains, scale_chains
+from .scheduling.jobs import JobChains, ScaledChains, choose_scale, floor_chains, job_chains, scale_chains
 
 # Above this many jobs the window bounds try quantiles of the heads instead of every head.
 _EXHAUSTIVE_JOBS = 3000
@@ -277,7 +277,16 @@ def rounded_lower_bound(real: JobChains, scaled: ScaledChains, integer: LowerBou
     integer = integer or best_lower_bound(scaled.chains)
     rounded = scaled.real_bound(ceil_bound(integer.value))
     if rounded > bound.value:
-        return LowerBound(rounded, f"{integer.name}, rounded to the data's quantum")
+        bound = LowerBound(rounded, f"{integer.name}, rounded to the data's quantum")
+    if scaled.dilation > 0:
+        # Rounded up, the data prove bounds on a stretched clock only. Rounded down they are
+        # a relaxation whose optimum (a whole number of units: integer data) is at most the
+        # real optimum times the scale, so its preemptive bound holds undivided.
+        floored = floor_chains(real, scaled.scale)
+        start = ceil_bound(bound.value * scaled.scale * (1 - 1e-12))
+        below = preemptive_bound(floored, start).value / scaled.scale
+        if below > bound.value:
+            bound = LowerBound(below, "preemptive, on the data rounded down")
     return bound
 
 

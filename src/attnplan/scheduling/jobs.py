@@ -130,6 +130,24 @@ def scale_chains(chains: JobChains[float], scale: float) -> ScaledChains:
     return ScaledChains(scaled, scale, dilation)
 
 
+def floor_chains(chains: JobChains[float], scale: float) -> JobChains[int]:
+    """Every term rounded down to whole units of 1/``scale`` (snapping float noise up): a
+    relaxation of the real data, for lower bounds."""
+
+    def down(x: float) -> int:
+        scaled = x * scale
+        nearest = round(scaled)
+        return int(nearest) if abs(scaled - nearest) <= _SNAP * max(1.0, abs(scaled)) else math.floor(scaled)
+
+    return JobChains(
+        durations=tuple(tuple(down(x) for x in row) for row in chains.durations),
+        approach=tuple(tuple(down(x) for x in row) for row in chains.approach),
+        tail=tuple(down(x) for x in chains.tail),
+        operators=chains.operators,
+        switch_time=down(chains.switch_time),
+    )
+
+
 def choose_scale(
     chains: JobChains[float], *, preferred: float = 1000.0, max_horizon: float = 2.0**50, finest: float = 1e9
 ) -> float:
