@@ -1,7 +1,8 @@
 """Lower bounds on the makespan, from the scheduling view (``scheduling/jobs.py``).
 
-Every bound but :func:`switch_bound` ignores the switch time, so it stays valid with any
-switch time. All work on real or scaled integer chains alike.
+docs/bounds.md states and proves each one. The switch, window and machine bounds count the
+switch time (and hold with none); the rest ignore it, so they hold with any. All work on
+real or scaled integer chains alike, except the preemptive bound (integer chains only).
 """
 
 from __future__ import annotations
@@ -203,7 +204,7 @@ def preemptive_bound(chains: JobChains[int], start: int, *, time_limit: float = 
 
     Relaxing only that a stay runs in one piece on one operator (a robot still watched in one
     stay at a time, every stay inside [head, makespan - tail], at most p at once) gives a
-    feasibility test by maximum flow (Horn 1974; with heads and tails, Carlier 1984). It
+    feasibility test by maximum flow (after Horn 1974; docs/bounds.md). It
     counts the idle operators that the window bounds cannot see: times when fewer than p
     stays can be watched. Integer chains only (scaled data); the search gallops from
     ``start`` and then bisects, and after ``time_limit`` seconds returns one more than the
