@@ -26,6 +26,8 @@ _QUANTILES = 256
 _PREEMPTIVE_JOBS = 6000
 _ROBOT_LAYER_JOBS = 1500
 _PREEMPTIVE_SECONDS = 3.0
+# ... and stopped when one flow would have more stay-interval arcs than this (memory).
+_PREEMPTIVE_ARCS = 2_000_000
 
 
 @dataclass(frozen=True)
@@ -172,6 +174,8 @@ def _preemptive_feasible(robots: np.ndarray, heads: np.ndarray, tails: np.ndarra
     first = np.searchsorted(points, heads)  # intervals first .. last - 1 lie in the window
     last = np.searchsorted(points, deadlines)
     counts = last - first
+    if counts.sum() > _PREEMPTIVE_ARCS:
+        raise OverflowError("too many stay-interval arcs")  # wide windows: days of slack
     stay_of = np.repeat(np.arange(n), counts)
     interval_of = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts) + np.repeat(first, counts)
     # Nodes: 0 source, 1..n stays, then the used (robot, interval) pairs, the intervals, the sink.
@@ -194,7 +198,7 @@ def _preemptive_feasible(robots: np.ndarray, heads: np.ndarray, tails: np.ndarra
     ])
     capacity = np.concatenate([durations, lengths[interval_of], lengths[pairs % k], p * lengths]).astype(np.int64)
     if capacity.max(initial=0) >= 2**31:
-        raise OverflowError("capacities beyond int32")
+        raise OverflowError("capacities beyond int32")  # then no flow is tried at all
     graph = csr_matrix((capacity.astype(np.int32), (tail_nodes, head_nodes)), shape=(sink + 1, sink + 1))
     return int(maximum_flow(graph, 0, int(sink)).flow_value) == int(durations.sum())
 
@@ -224,19 +228,20 @@ def preemptive_bound(chains: JobChains[int], start: int, *, time_limit: float = 
     def feasible(makespan: int) -> bool:
         return _preemptive_feasible(robots, heads, tails, durations, p, makespan)
 
+    low = start - 1  # the largest makespan proven infeasible: low + 1 is a bound
     try:
         if feasible(start):
             return LowerBound(float(start), "preemptive")
-        low, step = start, 1  # the largest makespan proven infeasible: low + 1 is a bound
+        low, step = start, 1
         while time.monotonic() < deadline and not feasible(low + step):
             low, step = low + step, 2 * step
         high = low + step
         while high - low > 1 and time.monotonic() < deadline:
             middle = (low + high) // 2
             low, high = (low, middle) if feasible(middle) else (middle, high)
-    except OverflowError:
-        return LowerBound(0.0, "preemptive")
-    return LowerBound(float(low + 1), "preemptive")
+    except OverflowError:  # a network too big for memory or int32: what was refuted stands
+        pass
+    return LowerBound(float(max(0, low + 1)), "preemptive")
 
 
 def _integers(chains: JobChains) -> bool:
@@ -244,19 +249,21 @@ def _integers(chains: JobChains) -> bool:
     return all(isinstance(x, (int, np.integer)) for x in values)
 
 
-def lower_bounds(chains: JobChains) -> list[LowerBound]:
-    """Every bound this module knows, weakest argument first (the preemptive one on integer
-    chains, searched from the best of the others)."""
+def lower_bounds(chains: JobChains, *, upper: float | None = None) -> list[LowerBound]:
+    """Every bound this module knows, weakest argument first: the preemptive one on integer
+    chains, searched from the best of the others, unless they already reach ``upper`` (the
+    makespan of a known schedule: nothing left to prove)."""
     bounds = [travel_bound(chains), resource_bound(chains), *window_bounds(chains), switch_bound(chains)]
-    if _integers(chains):
-        bounds.append(preemptive_bound(chains, math.ceil(max(b.value for b in bounds) - 1e-9)))
+    best = max(b.value for b in bounds)
+    if _integers(chains) and (upper is None or best < upper * (1 - 1e-12)):
+        bounds.append(preemptive_bound(chains, math.ceil(best - 1e-9)))
     return bounds
 
 
-def best_lower_bound(chains: JobChains) -> LowerBound:
+def best_lower_bound(chains: JobChains, *, upper: float | None = None) -> LowerBound:
     """The strongest of :func:`lower_bounds` (the first one on ties)."""
     best = LowerBound(0.0, "none")
-    for bound in lower_bounds(chains):
+    for bound in lower_bounds(chains, upper=upper):
         if bound.value > best.value * (1 + 1e-12):
             best = bound
     return best
@@ -267,19 +274,21 @@ def ceil_bound(value: float) -> int:
     return math.ceil(value - 1e-9 * max(1.0, value))
 
 
-def rounded_lower_bound(real: JobChains, scaled: ScaledChains, integer: LowerBound | None = None) -> LowerBound:
+def rounded_lower_bound(
+    real: JobChains, scaled: ScaledChains, integer: LowerBound | None = None, *, upper: float | None = None
+) -> LowerBound:
     """The best bound of ``real``, or that of ``scaled`` rounded up to a whole unit when larger.
 
     When every time in the data is a multiple of a quantum q (0.1 s, say), so is the optimal
     makespan, so a bound of 179.05 proves 179.1. ``integer`` is ``best_lower_bound(scaled.chains)``
-    when the caller has it already.
+    when the caller has it already; ``upper`` a known makespan in seconds (see :func:`lower_bounds`).
     """
     bound = best_lower_bound(real)
-    integer = integer or best_lower_bound(scaled.chains)
+    integer = integer or best_lower_bound(scaled.chains, upper=None if upper is None else upper * scaled.scale)
     rounded = scaled.real_bound(ceil_bound(integer.value))
     if rounded > bound.value:
         bound = LowerBound(rounded, f"{integer.name}, rounded to the data's quantum")
-    if scaled.dilation > 0:
+    if scaled.dilation > 0 and (upper is None or bound.value < upper * (1 - 1e-12)):
         # Rounded up, the data prove bounds on a stretched clock only. Rounded down they are
         # a relaxation whose optimum (a whole number of units: integer data) is at most the
         # real optimum times the scale, so its preemptive bound holds undivided.
@@ -291,7 +300,7 @@ def rounded_lower_bound(real: JobChains, scaled: ScaledChains, integer: LowerBou
     return bound
 
 
-def problem_lower_bound(problem: Problem) -> LowerBound:
+def problem_lower_bound(problem: Problem, *, upper: float | None = None) -> LowerBound:
     """:func:`rounded_lower_bound` of ``problem`` at the exact solver's scale."""
     real = job_chains(problem)
-    return rounded_lower_bound(real, scale_chains(real, choose_scale(real)))
+    return rounded_lower_bound(real, scale_chains(real, choose_scale(real)), upper=upper)

@@ -262,15 +262,29 @@ def solve_greedy(
     require_operators(problem)
     started = time.monotonic()
     chains = job_chains(problem)
-    bound = problem_lower_bound(problem)
 
     def report(makespan: float) -> None:
         if progress:
             progress(Progress("greedy", time.monotonic() - started, makespan, bound.value))
 
-    result = greedy_schedule(
-        chains, time_limit=max(0.05, time_limit - (time.monotonic() - started)), seed=seed, passes=passes, target=bound.value, progress=report
-    )
+    # The priority rules against the cheap bounds first; the costly bounds (a max flow per
+    # makespan tried) only when those passes do not meet them, then the rest of the passes.
+    bound = problem_lower_bound(problem, upper=0.0)
+    rules = len(_static_rules(chains))
+    result = greedy_schedule(chains, time_limit=0.2 * time_limit, seed=seed, passes=min(rules, passes), target=bound.value, progress=report)
+    if result.best.makespan > bound.value * (1 + 1e-12) + 1e-9:
+        bound = max(bound, problem_lower_bound(problem, upper=result.best.makespan), key=lambda b: b.value)
+        if result.passes < passes and result.best.makespan > bound.value * (1 + 1e-12) + 1e-9:
+            more = greedy_schedule(
+                chains,
+                time_limit=max(0.05, time_limit - (time.monotonic() - started)),
+                seed=seed,
+                passes=passes - result.passes,
+                target=bound.value,
+                progress=report,
+            )
+            best = more if more.best.makespan < result.best.makespan else result
+            result = GreedyResult(best.best, best.rule, result.passes + more.passes)
     operator_of_stay = [op for row in result.best.operators for op in row]
     return plan_from_starts(
         problem,
