@@ -249,21 +249,22 @@ def _integers(chains: JobChains) -> bool:
     return all(isinstance(x, (int, np.integer)) for x in values)
 
 
-def lower_bounds(chains: JobChains, *, upper: float | None = None) -> list[LowerBound]:
+def lower_bounds(chains: JobChains, *, upper: float | None = None, seconds: float = _PREEMPTIVE_SECONDS) -> list[LowerBound]:
     """Every bound this module knows, weakest argument first: the preemptive one on integer
     chains, searched from the best of the others, unless they already reach ``upper`` (the
-    makespan of a known schedule: nothing left to prove)."""
+    makespan of a known schedule: nothing left to prove), for at most ``seconds`` (0: the
+    cheap bounds only)."""
     bounds = [travel_bound(chains), resource_bound(chains), *window_bounds(chains), switch_bound(chains)]
     best = max(b.value for b in bounds)
-    if _integers(chains) and (upper is None or best < upper * (1 - 1e-12)):
-        bounds.append(preemptive_bound(chains, math.ceil(best - 1e-9)))
+    if seconds > 0 and _integers(chains) and (upper is None or best < upper * (1 - 1e-12)):
+        bounds.append(preemptive_bound(chains, math.ceil(best - 1e-9), time_limit=seconds))
     return bounds
 
 
-def best_lower_bound(chains: JobChains, *, upper: float | None = None) -> LowerBound:
+def best_lower_bound(chains: JobChains, *, upper: float | None = None, seconds: float = _PREEMPTIVE_SECONDS) -> LowerBound:
     """The strongest of :func:`lower_bounds` (the first one on ties)."""
     best = LowerBound(0.0, "none")
-    for bound in lower_bounds(chains, upper=upper):
+    for bound in lower_bounds(chains, upper=upper, seconds=seconds):
         if bound.value > best.value * (1 + 1e-12):
             best = bound
     return best
@@ -275,32 +276,42 @@ def ceil_bound(value: float) -> int:
 
 
 def rounded_lower_bound(
-    real: JobChains, scaled: ScaledChains, integer: LowerBound | None = None, *, upper: float | None = None
+    real: JobChains,
+    scaled: ScaledChains,
+    integer: LowerBound | None = None,
+    *,
+    upper: float | None = None,
+    seconds: float = _PREEMPTIVE_SECONDS,
 ) -> LowerBound:
     """The best bound of ``real``, or that of ``scaled`` rounded up to a whole unit when larger.
 
     When every time in the data is a multiple of a quantum q (0.1 s, say), so is the optimal
     makespan, so a bound of 179.05 proves 179.1. ``integer`` is ``best_lower_bound(scaled.chains)``
-    when the caller has it already; ``upper`` a known makespan in seconds (see :func:`lower_bounds`).
+    when the caller has it already; ``upper`` a known makespan in seconds and ``seconds`` the
+    preemptive search's time (see :func:`lower_bounds`).
     """
     bound = best_lower_bound(real)
-    integer = integer or best_lower_bound(scaled.chains, upper=None if upper is None else upper * scaled.scale)
+    # Rounded up, the data prove bounds on a stretched clock only; with a dilation the
+    # preemptive bound is searched on the data rounded down instead (below).
+    exact_data = scaled.dilation == 0
+    integer = integer or best_lower_bound(
+        scaled.chains, upper=None if upper is None else upper * scaled.scale, seconds=seconds if exact_data else 0.0
+    )
     rounded = scaled.real_bound(ceil_bound(integer.value))
     if rounded > bound.value:
         bound = LowerBound(rounded, f"{integer.name}, rounded to the data's quantum")
-    if scaled.dilation > 0 and (upper is None or bound.value < upper * (1 - 1e-12)):
-        # Rounded up, the data prove bounds on a stretched clock only. Rounded down they are
-        # a relaxation whose optimum (a whole number of units: integer data) is at most the
-        # real optimum times the scale, so its preemptive bound holds undivided.
+    if not exact_data and seconds > 0 and (upper is None or bound.value < upper * (1 - 1e-12)):
+        # Rounded down, the data are a relaxation whose optimum (a whole number of units:
+        # integer data) is at most the real optimum times the scale: its bound holds undivided.
         floored = floor_chains(real, scaled.scale)
         start = ceil_bound(bound.value * scaled.scale * (1 - 1e-12))
-        below = preemptive_bound(floored, start).value / scaled.scale
+        below = preemptive_bound(floored, start, time_limit=seconds).value / scaled.scale
         if below > bound.value:
             bound = LowerBound(below, "preemptive, on the data rounded down")
     return bound
 
 
-def problem_lower_bound(problem: Problem, *, upper: float | None = None) -> LowerBound:
+def problem_lower_bound(problem: Problem, *, upper: float | None = None, seconds: float = _PREEMPTIVE_SECONDS) -> LowerBound:
     """:func:`rounded_lower_bound` of ``problem`` at the exact solver's scale."""
     real = job_chains(problem)
-    return rounded_lower_bound(real, scale_chains(real, choose_scale(real)), upper=upper)
+    return rounded_lower_bound(real, scale_chains(real, choose_scale(real)), upper=upper, seconds=seconds)

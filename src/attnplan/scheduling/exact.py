@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from ortools.sat.python import cp_model
 
-from ..bounds import LowerBound, best_lower_bound, ceil_bound, lower_bounds, rounded_lower_bound
+from ..bounds import best_lower_bound, ceil_bound, rounded_lower_bound
 from ..errors import NoPlanFoundError
 from ..model import Plan, Problem, Progress
 from .greedy import Dispatch, greedy_schedule, serial_schedule
@@ -275,16 +275,17 @@ def solve_exact(
     scaled = scale_chains(real, choose_scale(real))
     chains = scaled.chains
     # The cheap bounds first; the costly ones only if the warm start does not meet them.
-    int_bound = LowerBound(0.0, "none")
-    for bound in lower_bounds(chains, upper=0.0):
-        int_bound = bound if bound.value > int_bound.value * (1 + 1e-12) else int_bound
+    int_bound = best_lower_bound(chains, seconds=0.0)
     hint = None
     if warm_start:
         # Greedy on the integer data, so that the hint is a feasible solution of this model.
         hint = greedy_schedule(chains, time_limit=min(2.0, time_limit / 5), seed=seed, target=ceil_bound(int_bound.value)).best
-    int_bound = best_lower_bound(chains, upper=hint.makespan if hint else None)
-    real_bound = rounded_lower_bound(real, scaled, int_bound, upper=hint.makespan / scaled.scale if hint else None)
-    int_bound_value = ceil_bound(int_bound.value) if redundant_bound else 0
+    seconds = min(3.0, 0.3 * time_limit)  # for the preemptive bound's search
+    upper = hint.makespan if hint else None
+    int_bound = best_lower_bound(chains, upper=upper, seconds=seconds if scaled.dilation == 0 else 0.0)
+    real_bound = rounded_lower_bound(real, scaled, int_bound, upper=None if upper is None else upper / scaled.scale, seconds=seconds)
+    # A real bound also bounds the rounded-up model (its optimum is at least the real one).
+    int_bound_value = max(ceil_bound(int_bound.value), ceil_bound(real_bound.value * scaled.scale * (1 - 1e-12))) if redundant_bound else 0
     horizon = int(hint.makespan) if hint else int(sum(chains.travel_time(i) for i in range(chains.robot_count)) + chains.switch_time * chains.job_count)
 
     # Model, solve; unless the warm start already meets the bound (then it is optimal on

@@ -269,11 +269,12 @@ def solve_greedy(
 
     # The priority rules against the cheap bounds first; the costly bounds (a max flow per
     # makespan tried) only when those passes do not meet them, then the rest of the passes.
-    bound = problem_lower_bound(problem, upper=0.0)
+    bound = problem_lower_bound(problem, seconds=0.0)
     rules = len(_static_rules(chains))
     result = greedy_schedule(chains, time_limit=0.2 * time_limit, seed=seed, passes=min(rules, passes), target=bound.value, progress=report)
     if result.best.makespan > bound.value * (1 + 1e-12) + 1e-9:
-        bound = max(bound, problem_lower_bound(problem, upper=result.best.makespan), key=lambda b: b.value)
+        full = problem_lower_bound(problem, upper=result.best.makespan, seconds=min(3.0, 0.3 * time_limit))
+        bound = max(bound, full, key=lambda b: b.value)
         if result.passes < passes and result.best.makespan > bound.value * (1 + 1e-12) + 1e-9:
             more = greedy_schedule(
                 chains,
