@@ -288,16 +288,17 @@ def solve_exact(
     int_bound_value = max(ceil_bound(int_bound.value), ceil_bound(real_bound.value * scaled.scale * (1 - 1e-12))) if redundant_bound else 0
     horizon = int(hint.makespan) if hint else int(sum(chains.travel_time(i) for i in range(chains.robot_count)) + chains.switch_time * chains.job_count)
 
-    # Model, solve; unless the warm start already meets the bound (then it is optimal on
-    # the integer data, and CP-SAT 9.15 crashes on the model whose makespan is fixed).
-    too_big = chains.switch_time > 0 and route_arc_count(chains, horizon) > MAX_ROUTE_ARCS
+    arcs = route_arc_count(chains, horizon) if chains.switch_time > 0 else 0
+    too_big = arcs > MAX_ROUTE_ARCS
     raised = 0
     if hint is not None and redundant_bound and not too_big:
         int_bound_value, raised = destructive_bound(
             chains, int_bound_value, int(hint.makespan), time_limit=0.2 * (time_limit - (time.monotonic() - started)), seed=seed
         )
+
+    # Model, solve; unless the warm start already meets the bound (then it is optimal on
+    # the integer data, and CP-SAT 9.15 crashes on the model whose makespan is fixed).
     solved = hint is not None and redundant_bound and hint.makespan <= int_bound_value
-    too_big = chains.switch_time > 0 and route_arc_count(chains, horizon) > MAX_ROUTE_ARCS
     if solved:
         status, status_name = cp_model.UNKNOWN, "not run: the warm start meets the bound"
     elif too_big:
@@ -308,7 +309,7 @@ def solve_exact(
         remaining = time_limit - (time.monotonic() - started)
         searched = improve(chains, hint, time_limit=remaining, target=int_bound_value, seed=seed)
         hint = searched.best
-        status, status_name = cp_model.UNKNOWN, f"not run: {route_arc_count(chains, horizon)} arcs; LNS kept {searched.improved} of {searched.steps} steps"
+        status, status_name = cp_model.UNKNOWN, f"not run: {arcs} arcs; LNS kept {searched.improved} of {searched.steps} steps"
     else:
         built = build_model(chains, horizon=horizon, lower_bound=int_bound_value, hint=hint)
         solver = cp_model.CpSolver()
