@@ -297,3 +297,16 @@ def test_the_preemptive_bound_sees_idle_operators_the_window_bounds_miss():
     plan = solve_exact(p, time_limit=5)
     assert_valid(p, plan)
     assert plan.status == "optimal" and plan.makespan == pytest.approx(16.0)
+
+
+def test_exact_starts_from_the_better_greedy_schedule():
+    from attnplan.instances import balanced_problem
+
+    # Greedy in real seconds meets the bound here while greedy on the integer data (whose
+    # ties fall differently) ends 0.1 s above it: exact must not end worse than greedy.
+    p = balanced_problem(16, rng=np.random.default_rng([16, 3, 3]), switch_time=1.5)
+    greedy = solve_greedy(p, time_limit=2)
+    plan = solve_exact(p, time_limit=3, workers=2)
+    assert_valid(p, plan)
+    assert plan.makespan <= greedy.makespan + 1e-9
+    assert plan.status == "optimal"

@@ -184,6 +184,32 @@ def route_hint(routes: OperatorRoutes, hint: Dispatch) -> dict[tuple[int, int], 
     return {arc: int(arc in used) for arc in routes.arcs}
 
 
+def _scaled_dispatch(chains: JobChains[int], schedule: Dispatch, scale: float) -> Dispatch | None:
+    """A real-time schedule in whole units of 1/``scale`` s, or None if it does not fit ``chains``
+    (every chain gap, at most p stays at once, an operator's stays apart by the switch time)."""
+    starts = [[round(x * scale) for x in row] for row in schedule.starts]
+    events, sequences = [], {}
+    for i, row in enumerate(starts):
+        for j, start in enumerate(row):
+            end = start + chains.durations[i][j]
+            if start < (starts[i][j - 1] + chains.durations[i][j - 1] if j else 0) + chains.approach[i][j]:
+                return None
+            events += [(start, 1), (end, -1)]
+            sequences.setdefault(schedule.operators[i][j], []).append((start, end, i))
+    load = 0
+    for _, change in sorted(events, key=lambda e: (e[0], e[1])):  # ends before starts at a tie
+        load += change
+        if load > chains.operators:
+            return None
+    for sequence in sequences.values():
+        sequence.sort()
+        for (_, end, i), (start, _, k) in zip(sequence, sequence[1:]):
+            if start < end + (chains.switch_time if i != k else 0):
+                return None
+    makespan = max((chains.finish_time(i, row) for i, row in enumerate(starts)), default=0)
+    return Dispatch(tuple(map(tuple, starts)), schedule.operators, makespan)
+
+
 def destructive_bound(chains: JobChains[int], bound: int, upper: int, *, time_limit: float, seed: int = 0) -> tuple[int, int]:
     """Raise ``bound`` by proving "makespan <= bound" infeasible, one unit at a time.
 
@@ -278,8 +304,14 @@ def solve_exact(
     int_bound = best_lower_bound(chains, seconds=0.0)
     hint = None
     if warm_start:
-        # Greedy on the integer data, so that the hint is a feasible solution of this model.
-        hint = greedy_schedule(chains, time_limit=min(2.0, time_limit / 5), seed=seed, target=ceil_bound(int_bound.value)).best
+        # Greedy on the integer data, so that the hint is a feasible solution of this model;
+        # on exact data also greedy in real seconds (its ties fall differently), scaled.
+        share = min(2.0, time_limit / 5)
+        hint = greedy_schedule(chains, time_limit=share / 2, seed=seed, target=ceil_bound(int_bound.value)).best
+        if scaled.dilation == 0 and hint.makespan > ceil_bound(int_bound.value):
+            other = _scaled_dispatch(chains, greedy_schedule(real, time_limit=share / 2, seed=seed).best, scaled.scale)
+            if other is not None and other.makespan < hint.makespan:
+                hint = other
     seconds = min(3.0, 0.3 * time_limit)  # for the preemptive bound's search
     upper = hint.makespan if hint else None
     int_bound = best_lower_bound(chains, upper=upper, seconds=seconds if scaled.dilation == 0 else 0.0)
