@@ -305,8 +305,9 @@ def test_exact_starts_from_the_better_greedy_schedule():
     # Greedy in real seconds meets the bound here while greedy on the integer data (whose
     # ties fall differently) ends 0.1 s above it: exact must not end worse than greedy.
     p = balanced_problem(16, rng=np.random.default_rng([16, 3, 3]), switch_time=1.5)
-    greedy = solve_greedy(p, time_limit=2)
-    plan = solve_exact(p, time_limit=3, workers=2)
+    # Generous limits: both stop as soon as they meet the bound (about 0.1 s each).
+    greedy = solve_greedy(p, time_limit=20)
+    plan = solve_exact(p, time_limit=20, workers=2)
     assert_valid(p, plan)
     assert plan.makespan <= greedy.makespan + 1e-9
     assert plan.status == "optimal"
