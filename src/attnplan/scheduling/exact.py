@@ -339,7 +339,11 @@ def solve_exact(
         if hint is None:
             hint = greedy_schedule(chains, time_limit=min(2.0, time_limit / 5), seed=seed).best
         remaining = time_limit - (time.monotonic() - started)
-        searched = improve(chains, hint, time_limit=remaining, target=int_bound_value, seed=seed)
+        def report(makespan: int) -> None:
+            if progress:
+                progress(Progress("exact", time.monotonic() - started, makespan / scaled.scale, real_bound.value))
+
+        searched = improve(chains, hint, time_limit=remaining, target=int_bound_value, seed=seed, on_improve=report)
         hint = searched.best
         status, status_name = cp_model.UNKNOWN, f"not run: {arcs} arcs; LNS kept {searched.improved} of {searched.steps} steps"
     else:

@@ -11,6 +11,7 @@ lets the search cross plateaus of equal makespan. Works on integer chains (``job
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,10 +52,12 @@ def improve(
     routes_per_step: int = 4,
     stays_per_step: int = 24,
     step_limit: float = 0.3,
+    on_improve: Callable[[int], None] | None = None,
 ) -> LnsResult:
     """Improve ``schedule`` (operators named, switch time respected) for ``time_limit`` seconds.
 
-    Stops early once the makespan reaches ``target`` (a lower bound).
+    Stops early once the makespan reaches ``target`` (a lower bound); ``on_improve(makespan)``
+    is called whenever the makespan drops.
     """
     deadline = time.monotonic() + time_limit
     rng = np.random.default_rng(seed)
@@ -77,6 +80,8 @@ def improve(
         new_finishes = _finishes(chains, new_starts)
         key = (max(new_finishes), sum(new_finishes))
         if key < best_key:
+            if on_improve is not None and key[0] < best_key[0]:
+                on_improve(key[0])
             best_key, starts, improved = key, new_starts, improved + 1
             for r, route in zip(chosen, new_routes, strict=True):
                 routes[r] = route
