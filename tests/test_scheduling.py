@@ -311,3 +311,19 @@ def test_exact_starts_from_the_better_greedy_schedule():
     assert_valid(p, plan)
     assert plan.makespan <= greedy.makespan + 1e-9
     assert plan.status == "optimal"
+
+
+def test_dilated_solutions_are_retimed_in_real_seconds_at_any_size(monkeypatch):
+    from attnplan.instances import balanced_problem
+    from attnplan.scheduling import exact
+
+    # Two-decimal speeds: CP-SAT solves milliseconds rounded up; the plan is re-timed in real
+    # seconds by serial generation, or (many stays) by the left shift; both stay valid.
+    p = balanced_problem(12, rng=np.random.default_rng(4), speeds=True)
+    serial = solve_exact(p, time_limit=3, workers=2)
+    monkeypatch.setattr(exact, "SERIAL_TIGHTENING_JOBS", 0)
+    shifted = solve_exact(p, time_limit=3, workers=2)
+    for plan in (serial, shifted):
+        assert_valid(p, plan)
+        assert plan.stats["rounding_dilation"] > 0
+        assert plan.lower_bound <= plan.makespan

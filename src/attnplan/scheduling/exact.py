@@ -22,12 +22,15 @@ from ..model import Plan, Problem, Progress
 from .greedy import Dispatch, greedy_schedule, serial_schedule
 from .lns import improve
 from .jobs import JobChains, ScaledChains, choose_scale, job_chains, require_operators, scale_chains
-from .plans import plan_from_starts
+from .plans import assign_operators, plan_from_starts
 
 logger = logging.getLogger(__name__)
 
 # Above this many arcs the routing model of switch times is not built; LNS improves greedy.
 MAX_ROUTE_ARCS = 30_000
+# Up to this many stays a dilated solution is re-timed by serial schedule generation (cubic
+# time); above, by a left shift that keeps the operators' order (linear).
+SERIAL_TIGHTENING_JOBS = 600
 
 
 @dataclass
@@ -182,6 +185,27 @@ def route_hint(routes: OperatorRoutes, hint: Dispatch) -> dict[tuple[int, int], 
         nodes = [0] + [node for _, node in sorted(sequence)] + [0]
         used.update(zip(nodes, nodes[1:]))
     return {arc: int(arc in used) for arc in routes.arcs}
+
+
+def _left_shift(real: JobChains[float], chains: JobChains[int], int_starts, order) -> Dispatch:
+    """Real starts keeping an integer schedule's operators (named by colouring) and order.
+
+    Each stay starts once its robot has arrived and its operator is free, in real seconds;
+    real durations are no longer than the rounded ones, so no stay starts later than before.
+    Linear time, for missions where serial schedule generation would be too slow.
+    """
+    stays = [(i, s, s + chains.durations[i][j]) for i, row in enumerate(int_starts) for j, s in enumerate(row)]
+    operator = iter(assign_operators(stays, chains.operators))
+    operator_of = {(i, j): next(operator) for i, row in enumerate(int_starts) for j in range(len(row))}
+    starts = [[0.0] * len(row) for row in real.durations]
+    robot_free = [0.0] * real.robot_count
+    operator_free = [0.0] * max(1, chains.operators)
+    for i, j in order:
+        start = max(robot_free[i] + real.approach[i][j], operator_free[operator_of[i, j]])
+        starts[i][j] = start
+        robot_free[i] = operator_free[operator_of[i, j]] = start + real.durations[i][j]
+    makespan = max((real.finish_time(i, row) for i, row in enumerate(starts)), default=0.0)
+    return Dispatch(tuple(map(tuple, starts)), tuple(tuple(0 for _ in row) for row in starts), makespan)
 
 
 def _scaled_dispatch(chains: JobChains[int], schedule: Dispatch, scale: float) -> Dispatch | None:
@@ -380,7 +404,10 @@ def solve_exact(
         # Rounding durations up left slack in real time: start every stay as early as the
         # solution's order of stays allows, in real seconds (never later than before).
         order = sorted(((i, j) for i, row in enumerate(starts) for j in range(len(row))), key=lambda ij: (starts[ij[0]][ij[1]], ij))
-        tightened = serial_schedule(real, order)
+        if real.job_count <= SERIAL_TIGHTENING_JOBS:
+            tightened = serial_schedule(real, order)
+        else:
+            tightened = _left_shift(real, chains, int_starts, order)
         if tightened.makespan < max(real.finish_time(i, starts[i]) for i in range(real.robot_count)):
             starts = [list(row) for row in tightened.starts]
     return plan_from_starts(
