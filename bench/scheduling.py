@@ -324,6 +324,29 @@ def write_report(runs: list[Run], *, time_limit: float, seeds: int, elapsed: flo
     return "\n".join(lines) + "\n"
 
 
+def _sections(text: str) -> dict[str, str]:
+    """The report's family sections by title, each up to the next section or the last line."""
+    parts = text.split("\n## ")
+    found = {}
+    for part in parts[1:]:
+        title = part.split(":", 1)[0]
+        found[title] = "## " + part.split("\nPlans rejected by the checker")[0].rstrip("\n")
+    return found
+
+
+def _replace_sections(old: str, new: str, families: list[str], elapsed: float) -> str:
+    """``old`` with the sections of ``families`` taken from ``new``, each marked as re-run."""
+    fresh = _sections(new)
+    for family in families:
+        title = family.capitalize()
+        if title not in fresh:
+            continue
+        rerun = fresh[title] + f"\n\n(This section re-run alone on {time.strftime('%Y-%m-%d')}, {elapsed / 60:.1f} min.)"
+        current = _sections(old).get(title)
+        old = old.replace(current, rerun) if current else old.replace("\nPlans rejected", "\n" + rerun + "\n\nPlans rejected")
+    return old
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="sizes 8 and 16 only, one seed")
@@ -331,6 +354,9 @@ def main() -> int:
     parser.add_argument("--time-limit", type=float, default=10.0)
     parser.add_argument("--output", type=Path, default=RESULTS)
     parser.add_argument("--families", nargs="+", choices=list(FAMILIES), default=list(FAMILIES))
+    parser.add_argument(
+        "--into", action="store_true", help="replace only these families' sections of --output (a re-run), keeping the rest"
+    )
     args = parser.parse_args()
     seeds = 1 if args.quick else args.seeds
     runs: list[Run] = []
@@ -352,6 +378,8 @@ def main() -> int:
                             flush=True,
                         )
     report = write_report(runs, time_limit=args.time_limit, seeds=seeds, elapsed=time.perf_counter() - started)
+    if args.into and args.output.exists():
+        report = _replace_sections(args.output.read_text(), report, args.families, time.perf_counter() - started)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(report)
     print(report)

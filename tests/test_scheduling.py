@@ -327,3 +327,17 @@ def test_dilated_solutions_are_retimed_in_real_seconds_at_any_size(monkeypatch):
         assert_valid(p, plan)
         assert plan.stats["rounding_dilation"] > 0
         assert plan.lower_bound <= plan.makespan
+
+
+def test_bounds_on_data_rounded_down_never_pass_the_optimum():
+    from attnplan.bounds import problem_lower_bound
+
+    # Grid-like lengths (sqrt 2): milliseconds round them, so the bound also searches the data
+    # rounded down; its search must start from their own bound (14.141 s), not from the
+    # real travel time scaled up (14.143), or it "proves" more than the optimum 14.1421.
+    r = 2**0.5
+    p = Problem(1, (Robot("a", 10 * r, 1.0, ((1.0, 1.0 + r),)),), 0.0)
+    assert problem_lower_bound(p).value <= 10 * r + 1e-12
+    plan = solve_exact(p, time_limit=5)
+    assert_valid(p, plan)
+    assert plan.makespan == pytest.approx(10 * r) and plan.lower_bound <= plan.makespan

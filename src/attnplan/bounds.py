@@ -204,7 +204,8 @@ def _preemptive_feasible(robots: np.ndarray, heads: np.ndarray, tails: np.ndarra
 
 
 def preemptive_bound(chains: JobChains[int], start: int, *, time_limit: float = _PREEMPTIVE_SECONDS) -> LowerBound:
-    """The least makespan >= ``start`` at which the preemptive relaxation is feasible.
+    """The least makespan >= ``start`` (a lower bound of ``chains``) at which the preemptive
+    relaxation is feasible.
 
     Relaxing only that a stay runs in one piece on one operator (a robot still watched in one
     stay at a time, every stay inside [head, makespan - tail], at most p at once) gives a
@@ -304,7 +305,9 @@ def rounded_lower_bound(
         # Rounded down, the data are a relaxation whose optimum (a whole number of units:
         # integer data) is at most the real optimum times the scale: its bound holds undivided.
         floored = floor_chains(real, scaled.scale)
-        start = ceil_bound(bound.value * scaled.scale * (1 - 1e-12))
+        # The search starts from the rounded-down data's own bound: the real bound times the
+        # scale may exceed their optimum.
+        start = ceil_bound(best_lower_bound(floored, seconds=0.0).value)
         below = preemptive_bound(floored, start, time_limit=seconds).value / scaled.scale
         if below > bound.value:
             bound = LowerBound(below, "preemptive, on the data rounded down")
