@@ -199,20 +199,23 @@ def greedy_schedule(
     passes: int = 200,
     target: float = 0.0,
     progress: Callable[[float], None] | None = None,
+    resume: GreedyResult | None = None,
 ) -> GreedyResult:
     """Run every priority rule, then seeded random perturbations of the best rule, each
     followed by :func:`justify`.
 
-    Stops after ``passes`` passes, at ``time_limit`` seconds, or once the makespan reaches
-    ``target`` (a lower bound). ``progress(makespan)`` is called on every improvement.
+    Stops after ``passes`` passes (counting ``resume``'s), at ``time_limit`` seconds, or once
+    the makespan reaches ``target`` (a lower bound). ``progress(makespan)`` is called on every
+    improvement. ``resume`` is an earlier result of these chains that ran the priority rules:
+    the search goes on from it with the perturbations.
     """
     deadline = time.monotonic() + time_limit
     # Real-valued makespans carry rounding noise: 1089.7000000000003 meets a bound of 1089.7.
     target = target * (1 + 1e-12) + 1e-9 if target > 0 else target
     rng = np.random.default_rng(seed)
     backward_chains = reversed_chains(chains)
-    best: Dispatch | None = None
-    best_rule, count = "", 0
+    best: Dispatch | None = resume.best if resume else None
+    best_rule, count = (resume.rule, resume.passes) if resume else ("", 0)
 
     def consider(result: Dispatch, rule: str) -> None:
         nonlocal best, best_rule
@@ -224,7 +227,7 @@ def greedy_schedule(
             if progress:
                 progress(result.makespan)
 
-    for name, rule in _static_rules(chains).items():
+    for name, rule in _static_rules(chains).items() if resume is None else ():
         consider(dispatch(chains, rule), name)
         count += 1
         if best.makespan <= target or count >= passes or time.monotonic() >= deadline:
@@ -276,16 +279,15 @@ def solve_greedy(
         full = problem_lower_bound(problem, upper=result.best.makespan, seconds=min(3.0, 0.3 * time_limit))
         bound = max(bound, full, key=lambda b: b.value)
         if result.passes < passes and result.best.makespan > bound.value * (1 + 1e-12) + 1e-9:
-            more = greedy_schedule(
+            result = greedy_schedule(
                 chains,
                 time_limit=max(0.05, time_limit - (time.monotonic() - started)),
                 seed=seed,
-                passes=passes - result.passes,
+                passes=passes,
                 target=bound.value,
                 progress=report,
+                resume=result,
             )
-            best = more if more.best.makespan < result.best.makespan else result
-            result = GreedyResult(best.best, best.rule, result.passes + more.passes)
     operator_of_stay = [op for row in result.best.operators for op in row]
     return plan_from_starts(
         problem,

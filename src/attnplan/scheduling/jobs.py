@@ -66,11 +66,19 @@ def job_chains(problem: Problem) -> JobChains[float]:
 
 def ceil_scaled(value: float, scale: float) -> int:
     """``ceil(value * scale)``, snapping values a rounding error above an integer down."""
-    scaled = value * scale
+    return _rounded(value * scale, math.ceil)
+
+
+def floor_scaled(value: float, scale: float) -> int:
+    """``floor(value * scale)``, snapping values a rounding error below an integer up."""
+    return _rounded(value * scale, math.floor)
+
+
+def _rounded(scaled: float, rounding) -> int:
     nearest = round(scaled)
     if abs(scaled - nearest) <= _SNAP * max(1.0, abs(scaled)):
         return int(nearest)
-    return math.ceil(scaled)
+    return rounding(scaled)
 
 
 @dataclass(frozen=True)
@@ -135,9 +143,7 @@ def floor_chains(chains: JobChains[float], scale: float) -> JobChains[int]:
     relaxation of the real data, for lower bounds."""
 
     def down(x: float) -> int:
-        scaled = x * scale
-        nearest = round(scaled)
-        return int(nearest) if abs(scaled - nearest) <= _SNAP * max(1.0, abs(scaled)) else math.floor(scaled)
+        return floor_scaled(x, scale)
 
     return JobChains(
         durations=tuple(tuple(down(x) for x in row) for row in chains.durations),

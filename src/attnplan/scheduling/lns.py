@@ -39,7 +39,7 @@ def _routes(chains: JobChains[int], schedule: Dispatch) -> list[list[tuple[int, 
 
 
 def _finishes(chains: JobChains[int], starts) -> list[int]:
-    return [chains.finish_time(i, starts[i]) if chains.durations[i] else chains.tail[i] for i in range(chains.robot_count)]
+    return [chains.finish_time(i, starts[i]) for i in range(chains.robot_count)]
 
 
 def improve(
@@ -69,7 +69,7 @@ def improve(
     steps = improved = 0
     while time.monotonic() < deadline - 0.05 and best_key[0] > target and len(routes) > 1:
         steps += 1
-        chosen, free, moment = _neighbourhood(chains, routes, starts, rng, routes_per_step, stays_per_step)
+        chosen, free, moment = _neighbourhood(routes, starts, best_key[0], rng, routes_per_step, stays_per_step)
         if not free:
             continue
         limit = min(step_limit, deadline - time.monotonic())
@@ -93,9 +93,8 @@ def improve(
     return LnsResult(best, steps, improved)
 
 
-def _neighbourhood(chains, routes, starts, rng, routes_per_step, stays_per_step):
+def _neighbourhood(routes, starts, makespan, rng, routes_per_step, stays_per_step):
     """A few operators with stays around a random time, and their stays inside a window there."""
-    makespan = max(_finishes(chains, starts))
     t = int(rng.integers(0, max(1, makespan)))
     active = [r for r, route in enumerate(routes) if route and starts[route[0][0]][route[0][1]] <= t <= starts[route[-1][0]][route[-1][1]]]
     if len(active) < 2:
