@@ -67,6 +67,8 @@ def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
         out.append(("robots", CATEGORICAL))
     switch = _q(problem.switch_time)
     stays: list[tuple[str, Fraction, Fraction]] = []
+    padded: list[tuple[str, Fraction, Fraction]] = []  # stays with the plan's margin
+    margin = plan.margin
     finish = {}
     invalid: set[str] = set()
     for planned, policy in zip(plan.robots, plan.policies):
@@ -82,6 +84,12 @@ def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
         finish[robot.name] = next(t for t, x in points if x >= _q(robot.length))
         for s, f in robot.critical:
             stays.append((robot.name, _enter(points, _q(s)), _leave(points, _q(f))))
+            if margin is not None:
+                # The margin's padding, cut at the robot's leaving its start and at its goal.
+                pad = _q(margin.seconds) + _q(margin.fraction) * (_q(f) - _q(s)) / _q(robot.speed)
+                start, end = stays[-1][1], stays[-1][2]
+                if end > start and pad > 0:
+                    padded.append((robot.name, max(_enter(points, Fraction(0)), start - pad), min(finish[robot.name], end + pad)))
 
     # Capacity: the total time during which more than p robots are strictly inside.
     moments = sorted({t for _, a, b in stays for t in (a, b)})
@@ -108,6 +116,10 @@ def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
             out.append(("unsupervised", best))
         else:
             first_cover.add(min(k for d, k in deficits if d == 0))
+    for name, s, f in padded:
+        best = min((max(start - s, f - end, Fraction(0)) for _, robot, start, end in entries if robot == name), default=f - s)
+        if best > 0:
+            out.append(("unsupervised margin", best))
     for k, (operator, robot, start, end) in enumerate(entries):
         if not 0 <= operator < problem.operators or robot not in by_name:
             out.append(("operator", CATEGORICAL))

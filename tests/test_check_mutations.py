@@ -21,9 +21,10 @@ from rational_check import scale_of, violation_sizes
 from attnplan.check import ABSOLUTE_TOLERANCE, RELATIVE_TOLERANCE, check_plan
 from attnplan.errors import NoPlanFoundError
 from attnplan.instances import random_problem
-from attnplan.model import Attention, Plan, Policy, Problem, Robot
+from attnplan.model import Attention, Margin, Plan, Policy, Problem, Robot
 from attnplan.planning.planner import solve
 from attnplan.planning.replan import replan
+from attnplan.planning.robust import SpeedNoise
 from attnplan.workspace.generate import random_scenario
 
 # Well past the band in which rounding makes the verdict a matter of taste.
@@ -70,6 +71,19 @@ def _pool() -> list[tuple[Problem, Plan]]:
         scenario = random_scenario(5, 1, rng=np.random.default_rng(seed), width=20, height=20, collisions=False)
         plan = replan(scenario, mode, time_limit=2.0)
         pool.append((Problem(plan.operators, plan.robots, plan.switch_time), plan))
+    # Plans with a supervision margin (seconds, or a share of each stay) from every solver,
+    # and robust plans (warped to reserved times: slower than full speed, decimals).
+    for k, (solver, margin) in enumerate((("greedy", Margin(1.0)), ("exact", Margin(0.0, 0.25)), ("rrt", Margin(0.5)), ("lattice", Margin(1.0)))):
+        problem = _integer_problem(np.random.default_rng(100 + k))
+        problem = Problem(problem.operators, problem.robots, 0.0) if solver == "rrt" else problem
+        options = {"samples": 800, "seed": k} if solver == "rrt" else {"time_limit": 2.0}
+        try:
+            pool.append((problem, solve(problem, solver, margin=margin, **options)))
+        except NoPlanFoundError:
+            continue
+    for k, solver in enumerate(("greedy", "exact")):
+        problem = _integer_problem(np.random.default_rng(200 + k))
+        pool.append((problem, solve(problem, solver, robust=SpeedNoise(0.2, 0.9, 200, seed=k), time_limit=2.0)))
     return pool
 
 
@@ -79,6 +93,8 @@ POOL = _pool()
 def test_the_pool_is_varied_and_accepted():
     assert len(POOL) >= 20
     assert {plan.solver for _, plan in POOL} >= {"greedy", "exact", "rrt", "lattice"}
+    assert sum(1 for _, plan in POOL if plan.margin is not None) >= 3
+    assert sum(1 for _, plan in POOL if "robust" in plan.stats) == 2
     assert sum(1 for _, plan in POOL if plan.robots[0].path) == 2
     assert any(p.switch_time > 0 for p, _ in POOL)
     for problem, plan in POOL:
@@ -160,7 +176,7 @@ def mutate(pick) -> tuple[Problem, Plan, list]:
         plan = _delay_all(plan, pick.choice([10.0, 1_000.0, 100_000.0]))
     steps = []
     for _ in range(pick.integer(1, 3)):
-        what = pick.choice(["shift", "split", "scale", "drop", "move", "reorder", "relabel", "claims", "robots"])
+        what = pick.choice(["shift", "split", "scale", "drop", "move", "reorder", "relabel", "claims", "robots", "margin"])
         r = pick.integer(0, len(plan.robots) - 1)
         size = pick.choice(SIZES) * pick.choice([1.0, -1.0])
         policies = list(plan.policies)
@@ -200,6 +216,9 @@ def mutate(pick) -> tuple[Problem, Plan, list]:
         elif what == "robots":
             order = pick.permutation(len(plan.robots))
             plan = replace(plan, robots=tuple(plan.robots[k] for k in order), policies=tuple(plan.policies[k] for k in order))
+        elif what == "margin":  # claim a margin the plan may not keep (or drop the one it has)
+            old = plan.margin or Margin()
+            plan = replace(plan, margin=Margin(max(0.0, old.seconds + size), old.fraction) if size or plan.margin is None else None)
         steps.append((what, r, size))
     return problem, plan, steps
 

@@ -14,7 +14,7 @@ import math
 from collections import defaultdict
 from dataclasses import dataclass
 
-from .model import Plan, Policy, Problem, Robot, RouteRequest, Scenario
+from .model import Margin, Plan, Policy, Problem, Robot, RouteRequest, Scenario
 
 # A discrepancy is ignored when it is at most RELATIVE_TOLERANCE times the magnitudes involved
 # plus ABSOLUTE_TOLERANCE (seconds or arc-length units). Every test is cumulative (running
@@ -98,15 +98,16 @@ def _check_policy(robot: Robot, policy: Policy) -> list[Violation]:
     return out
 
 
-def _stays(robot: Robot, policy: Policy) -> list[tuple[float, float]]:
-    """Per critical segment, the hull of the times at which the robot is strictly inside it.
+def _stays(robot: Robot, policy: Policy) -> list[tuple[int, float, float]]:
+    """Per critical segment k entered, (k, first, last): the hull of the times at which the
+    robot is strictly inside it.
 
     Computed piece by piece, so it holds for any policy the checks above accept (monotone up
     to the tolerance) without assuming more; a segment never entered has an empty stay.
     """
     points = policy.breakpoints
     stays = []
-    for s, f in robot.critical:
+    for k, (s, f) in enumerate(robot.critical):
         first, last = math.inf, -math.inf
         for (ta, xa), (tb, xb) in zip(points, points[1:]):
             lo, hi = min(xa, xb), max(xa, xb)
@@ -120,7 +121,7 @@ def _stays(robot: Robot, policy: Policy) -> list[tuple[float, float]]:
             ub = ta + (tb - ta) * (min(max(f, lo), hi) - xa) / (xb - xa)
             first, last = min(first, ua, ub), max(last, ua, ub)
         if first <= last:
-            stays.append((first, last))
+            stays.append((k, first, last))
     return stays
 
 
@@ -162,12 +163,13 @@ def own_lower_bound(problem: Problem) -> float:
     return max(travel, critical / problem.operators) if problem.operators > 0 else math.inf
 
 
-def check_plan(problem: Problem | Scenario, plan: Plan) -> list[Violation]:
+def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None = None) -> list[Violation]:
     """Every way in which ``plan`` is not a valid plan for ``problem``; empty when valid.
 
     For a :class:`Scenario` the plan's paths are checked against the grid first (steps,
     start, goal, critical segments covering every dangerous stretch); its trajectories then
-    stand in for the route requests.
+    stand in for the route requests. With a ``margin`` (default: the one the plan declares)
+    every stay's supervision must also cover the margin's padding on both sides.
 
     Examples
     --------
@@ -181,7 +183,8 @@ def check_plan(problem: Problem | Scenario, plan: Plan) -> list[Violation]:
     """
     if isinstance(problem, Scenario):
         out, problem = _check_routes(problem, plan)
-        return out + check_plan(problem, plan)
+        return out + check_plan(problem, plan, margin=margin)
+    margin = plan.margin if margin is None else margin
     out: list[Violation] = []
     if plan.operators != problem.operators:
         out.append(Violation("problem", f"plan has {plan.operators} operators, problem has {problem.operators}"))
@@ -202,6 +205,7 @@ def check_plan(problem: Problem | Scenario, plan: Plan) -> list[Violation]:
         return out + [Violation("problem", f"plan has more than one policy for robot(s) {_some(twice)}")]
 
     stays: list[tuple[str, float, float]] = []
+    supervised: list[tuple[str, float, float, tuple[float, float]]] = []  # stays with their margin, and without
     finish: dict[str, float] = {}
     for planned, policy in zip(plan.robots, plan.policies, strict=True):
         robot = by_name.get(planned.name)
@@ -219,11 +223,17 @@ def check_plan(problem: Problem | Scenario, plan: Plan) -> list[Violation]:
         out.extend(bad)
         if bad:
             continue
-        finish[robot.name] = policy.finish_time
-        stays.extend((robot.name, a, b) for a, b in _stays(robot, policy))
+        finish[robot.name] = end = policy.finish_time
+        begin = policy.departure(0.0)  # the robot leaves its start
+        for k, a, b in _stays(robot, policy):
+            stays.append((robot.name, a, b))
+            # An instant inside needs no supervision, with or without a margin.
+            pad = 0.0 if margin is None or b - a <= _tol(a, b) else margin.pad(robot.critical[k], robot.speed)
+            # Padding stops at the robot's start and at its goal: a robot parked there needs nobody.
+            supervised.append((robot.name, max(begin, a - pad) if pad else a, min(end, b + pad) if pad else b, (a, b)))
 
     out.extend(_check_capacity(stays, problem.operators))
-    out.extend(_check_attention(problem, plan, stays))
+    out.extend(_check_attention(problem, plan, supervised, margin))
     out.extend(_check_claims(problem, plan, finish))
     if problem.robot_radius is not None:
         if plan.robot_radius != problem.robot_radius:
@@ -260,8 +270,11 @@ def _check_claims(problem: Problem, plan: Plan, finish: dict[str, float]) -> lis
     return out
 
 
-def _check_attention(problem: Problem, plan: Plan, stays: list[tuple[str, float, float]]) -> list[Violation]:
-    """Every stay lies inside one attention entry of its robot; operators are free and switched."""
+def _check_attention(
+    problem: Problem, plan: Plan, stays: list[tuple[str, float, float, tuple[float, float]]], margin: Margin | None = None
+) -> list[Violation]:
+    """Every stay (padded by the margin) lies inside one attention entry of its robot;
+    operators are free and switched."""
     out: list[Violation] = []
     entries_of: dict[str, list[int]] = defaultdict(list)
     for k, a in enumerate(plan.attention):
@@ -278,15 +291,20 @@ def _check_attention(problem: Problem, plan: Plan, stays: list[tuple[str, float,
         out.append(Violation("attention", f"attention names unknown robot {robot}"))
 
     used = [0] * len(plan.attention)
-    for name, start, end in stays:
-        if end - start <= _tol(start, end):
+    for name, start, end, inner in stays:
+        if inner[1] - inner[0] <= _tol(*inner):
             continue  # an instant inside needs no supervision
-        covering = [
-            k for k in entries_of.get(name, [])
-            if plan.attention[k].start <= start + _tol(start) and plan.attention[k].end >= end - _tol(end)
-        ]
+
+        def covers(k: int, lo: float, hi: float) -> bool:
+            return plan.attention[k].start <= lo + _tol(lo) and plan.attention[k].end >= hi - _tol(hi)
+
+        covering = [k for k in entries_of.get(name, []) if covers(k, start, end)]
+        # An entry that covers the stay but not its margin is short, not pointless.
+        for k in [k for k in entries_of.get(name, []) if covers(k, *inner)][:1] if not covering else ():
+            used[k] += 1
         if not covering:
-            out.append(Violation("attention", f"robot {name}: stay {start:g}..{end:g} is supervised by no operator"))
+            what = f"stay {start:g}..{end:g}" if margin is None else f"stay with margin {margin} ({start:g}..{end:g})"
+            out.append(Violation("attention", f"robot {name}: {what} is supervised by no operator"))
         for k in covering[:1]:
             used[k] += 1
     for k, count in enumerate(used):

@@ -14,9 +14,9 @@ from typing import TextIO
 from . import __version__
 from .check import check_plan
 from .errors import EXIT_EXECUTION, EXIT_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_INVALID_PLAN, EXIT_OK, AttnplanError, InputError
-from .io import load_plan, load_problem, load_tree, write_data, write_plan, write_tree
+from .io import MAX_MARGIN_FRACTION, load_plan, load_problem, load_tree, write_data, write_plan, write_tree
 from .plotting import VIEWS
-from .model import Plan, Progress, Scenario
+from .model import MAX_MAGNITUDE, MIN_MAGNITUDE, Margin, Plan, Progress, Scenario
 
 # Solvers (OR-Tools, numba) are imported only by the commands that run them, so that
 # `check`, `show` and `robot` start fast; these names mirror planning.planner.SOLVERS and
@@ -48,6 +48,25 @@ _positive_int = _number(int, lambda v: v > 0, ">= 1")
 _fraction = _number(float, lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
 _loss = _number(float, lambda v: 0.0 <= v < 1.0, "in [0, 1) (1 would lose every message)")
 _seed = _number(int, lambda v: 0 <= v < 2**31, "in 0..2147483647")
+_noise = _number(float, lambda v: math.isfinite(v) and v >= 0, ">= 0")
+_quantile = _number(float, lambda v: 0.5 <= v < 1.0, "in [0.5, 1)")
+
+
+def _margin(text: str) -> Margin:
+    """``--margin``: seconds ("2", "2s") or a share of each stay ("10%")."""
+    raw = text.strip()
+    try:
+        if raw.endswith("%"):
+            value = float(raw[:-1]) / 100
+            if not (math.isfinite(value) and 0 <= value <= MAX_MARGIN_FRACTION):
+                raise argparse.ArgumentTypeError(f"must be between 0% and {100 * MAX_MARGIN_FRACTION:g}%, not {text!r}")
+            return Margin(fraction=value)
+        value = float(raw[:-1] if raw.endswith("s") else raw)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not seconds (2, 2s) or a share of each stay (10%): {text!r}") from None
+    if not (math.isfinite(value) and (value == 0 or MIN_MAGNITUDE <= value <= MAX_MAGNITUDE)):
+        raise argparse.ArgumentTypeError(f"must be 0 or {MIN_MAGNITUDE:g} to {MAX_MAGNITUDE:g} seconds, not {text!r}")
+    return Margin(seconds=value)
 
 
 class ProgressPrinter:
@@ -90,6 +109,15 @@ def _summary(plan: Plan, *, table: bool) -> str:
         f"status {plan.status}  solver {plan.solver}  robots {len(plan.robots)}  operators {plan.operators}  "
         f"time {seconds:.2f} s"
     )
+    if plan.margin is not None:
+        lines.append(f"margin {plan.margin}: every stay supervised that much before and after")
+    robust = plan.stats.get("robust")
+    if isinstance(robust, dict) and "coverage" in robust:
+        lines.append(
+            f"robust to speed noise {robust['speed_noise']:g}: stays hold without re-planning in {100 * robust['coverage']:.1f}% "
+            f"of {robust['scenarios']} fresh scenarios (wanted {100 * robust['quantile']:g}%); at full speed {robust['nominal_makespan']:.3f}, "
+            f"{100 * robust['quantile']:g}% quantile {robust['makespan_quantile']:.3f}"
+        )
     return "\n".join(lines)
 
 
@@ -112,6 +140,28 @@ SOLVER_OPTIONS = {
     "save_tree": ("rrt",),
     "resolution": ("lattice",),
 }
+
+
+def _reserve_options(args: argparse.Namespace) -> dict:
+    """``margin`` and ``robust`` for :func:`attnplan.planning.planner.solve`, from the flags."""
+    from .planning.robust import SpeedNoise
+
+    out: dict = {}
+    if args.margin is not None and (args.margin.seconds > 0 or args.margin.fraction > 0):
+        out["margin"] = args.margin
+    robust_only = {"speed_noise": args.speed_noise, "stall_prob": args.stall_prob, "quantile": args.quantile, "scenarios": args.scenarios}
+    if not args.robust:
+        given = [name for name, value in robust_only.items() if value is not None]
+        if given:
+            raise InputError(f"--{given[0].replace('_', '-')} applies with --robust only")
+        return out
+    if args.speed_noise is None:
+        raise InputError("--robust needs --speed-noise F (the noise to plan for, as simulate's --speed-noise)")
+    out["robust"] = SpeedNoise(
+        args.speed_noise, args.quantile if args.quantile is not None else 0.95, args.scenarios or 1000,
+        args.stall_prob or 0.0, seed=args.seed,
+    )
+    return out
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
@@ -139,6 +189,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
         options["on_tree"] = lambda tree, path: write_tree(tree, names, path, args.save_tree)
     if not args.quiet:
         options["progress"] = ProgressPrinter(sys.stderr)
+    reserve = _reserve_options(args)
     if isinstance(problem, Scenario):
         if args.solver in ("rrt", "lattice") and args.replan != "none":
             raise InputError(f"--replan {args.replan} schedules with exact, greedy or auto, not {args.solver}")
@@ -148,14 +199,20 @@ def cmd_solve(args: argparse.Namespace) -> int:
         if problem.collisions:
             from .planning.shared_map import replan_with_bodies
 
+            if "robust" in reserve:
+                raise InputError("--robust plans robots without bodies: this workspace keeps robots apart (collisions: true)")
             # Robots that share a map: routes kept apart through a plan graph (mapf/).
             plan = replan_with_bodies(
-                problem, args.replan, radius=problem.robot_radius, time_limit=args.time_limit, seed=args.seed, solver=args.solver
+                problem, args.replan, radius=problem.robot_radius, time_limit=args.time_limit, seed=args.seed, solver=args.solver,
+                margin=reserve.get("margin"),
             )
         else:
-            plan = replan(problem, args.replan, solver=args.solver, time_limit=args.time_limit, seed=args.seed, progress=options.get("progress"))
+            plan = replan(
+                problem, args.replan, solver=args.solver, time_limit=args.time_limit, seed=args.seed, progress=options.get("progress"),
+                solver_options=reserve,
+            )
     else:
-        plan = solve(problem, args.solver, **options)
+        plan = solve(problem, args.solver, **options, **reserve)
     if args.output is not None:
         write_plan(plan, args.output)
     if not args.quiet:
@@ -184,7 +241,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
 def cmd_check(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
     plan = load_plan(args.plan)
-    violations = check_plan(problem, plan)
+    violations = check_plan(problem, plan, margin=args.margin)
     if violations:
         print(f"{args.plan}: invalid plan, {len(violations)} violation(s):")
         for violation in violations:
@@ -706,6 +763,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="workspace problems: none = shortest paths, robots wait for operators; joint (default) = re-route robots "
         "around dangerous regions when that ends the mission earlier",
     )
+    reserve = solve_parser.add_argument_group("plans that survive reality (docs/robust.md)")
+    reserve.add_argument("--margin", type=_margin, metavar="S|P%",
+                         help="pad every stay's supervision by S seconds (or P%% of the stay) on both sides")
+    reserve.add_argument("--robust", action="store_true", help="plan for speed noise: stays hold without re-planning with probability --quantile")
+    reserve.add_argument("--speed-noise", type=_noise, metavar="F", help="--robust: sigma of the log speed factor per step, as simulate's")
+    reserve.add_argument("--stall-prob", type=_fraction, metavar="F", help="--robust: chance per step of a stall of 1..10 s (default 0)")
+    reserve.add_argument("--quantile", type=_quantile, metavar="Q", help="--robust: wanted probability (default 0.95)")
+    reserve.add_argument("--scenarios", type=_positive_int, metavar="N", help="--robust: speed scenarios sampled (default 1000)")
     solve_parser.add_argument("--table", action="store_true", help="list every robot in the summary, however many")
     solve_parser.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     solve_parser.set_defaults(run=cmd_solve)
@@ -783,6 +848,7 @@ def build_parser() -> argparse.ArgumentParser:
     check_parser = commands.add_parser("check", help="verify a plan against its problem (exit 1 if invalid)")
     check_parser.add_argument("problem")
     check_parser.add_argument("plan")
+    check_parser.add_argument("--margin", type=_margin, metavar="S|P%", help="also require every stay supervised this much before and after (default: the plan's own margin)")
     check_parser.set_defaults(run=cmd_check)
     _add_execution_commands(commands)
     return parser

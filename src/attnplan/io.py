@@ -20,7 +20,7 @@ import yaml
 
 from .errors import InputError
 from .files import read_bytes, write_atomic  # noqa: F401 - write_atomic is io's public API too
-from .model import DEFAULT_ROBOT_RADIUS, MAX_CELLS, MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, merge_segments
+from .model import DEFAULT_ROBOT_RADIUS, MAX_CELLS, MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Margin, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, merge_segments
 # Grids, maps and scenario files import numpy: loaded when a workspace is read, so that
 # `attnplan check` of a plain problem starts without it (issue 11: well under 0.3 s).
 if TYPE_CHECKING:
@@ -42,14 +42,18 @@ MAX_PLAN_TIME = 1e15
 # Nesting deeper than this is refused while parsing (a plan file is about 10 levels deep).
 MAX_DEPTH = 100
 
+# A margin of more than ten times a stay on each side is surely a typo (10 for 10%).
+MAX_MARGIN_FRACTION = 10.0
+
 PROBLEM_KEYS = {"operators", "switch_time", "robots", "workspace"}
 ROBOT_KEYS = {"name", "length", "speed", "critical"}
 ROUTE_KEYS = {"name", "start", "goal", "speed"}
 WORKSPACE_KEYS = {"width", "height", "connectivity", "obstacles", "dangerous", "map", "robot_radius", "collisions", "scen", "agents"}
 PLAN_KEYS = {
     "format", "operators", "switch_time", "makespan", "lower_bound", "status", "solver",
-    "stats", "robots", "attention", "robot_radius",
+    "stats", "robots", "attention", "robot_radius", "margin",
 }
+MARGIN_KEYS = {"seconds", "fraction"}
 PLAN_ROBOT_KEYS = ROBOT_KEYS | {"policy", "path"}
 ATTENTION_KEYS = {"operator", "robot", "start", "end"}
 
@@ -551,6 +555,8 @@ def plan_to_data(plan: Plan) -> dict[str, Any]:
     }
     if plan.robot_radius is not None:  # robots sharing a map are discs (written only then)
         data["robot_radius"] = plan.robot_radius
+    if plan.margin is not None:  # supervision padded around every stay (written only then)
+        data["margin"] = {"seconds": plan.margin.seconds, "fraction": plan.margin.fraction}
     return data
 
 
@@ -560,7 +566,7 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
     Only the file's form is checked here; whether the plan is valid is ``check.py``'s job.
     """
     fields = _Fields(Path(path))
-    top = fields.mapping(data, "", PLAN_KEYS, PLAN_KEYS - {"stats", "switch_time", "robot_radius"})
+    top = fields.mapping(data, "", PLAN_KEYS, PLAN_KEYS - {"stats", "switch_time", "robot_radius", "margin"})
     if top["format"] != PLAN_FORMAT:
         raise fields.fail("format", f"must be {PLAN_FORMAT!r}, not {kind_of(top['format'])}")
     operators = fields.integer(top["operators"], "operators", minimum=0, maximum=MAX_OPERATORS)
@@ -610,7 +616,17 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
         solver=fields.string(top["solver"], "solver"),
         stats=dict(stats),
         robot_radius=fields.magnitude(top["robot_radius"], "robot_radius", zero=None) if "robot_radius" in top else None,
+        margin=_parse_margin(fields, top["margin"]) if "margin" in top else None,
     )
+
+
+def _parse_margin(fields: _Fields, raw: Any) -> Margin:
+    entry = fields.mapping(raw, "margin", MARGIN_KEYS, set())
+    seconds = fields.magnitude(entry.get("seconds", 0.0), "margin: seconds", zero="no padding")
+    fraction = fields.number(entry.get("fraction", 0.0), "margin: fraction")
+    if not 0 <= fraction <= MAX_MARGIN_FRACTION:
+        raise fields.fail("margin: fraction", f"must be between 0 and {MAX_MARGIN_FRACTION:g}, not {_show(fraction)}")
+    return Margin(seconds, fraction)
 
 
 # Items of a plan's free-form stats that figures and summaries read, with their types.

@@ -177,6 +177,28 @@ class Attention:
 
 
 @dataclass(frozen=True)
+class Margin:
+    """Supervision padded on both sides of every stay: ``seconds`` plus ``fraction`` of the
+    stay's full-speed duration (the paper's "uniformly expand all obstacles", in time).
+
+    A plan with a margin keeps an operator on a robot from ``pad`` before it enters a
+    critical segment (or from when it leaves its start) until ``pad`` after it leaves (or
+    until it reaches its goal), so that a robot up to ``pad`` early or late is supervised.
+    """
+
+    seconds: float = 0.0
+    fraction: float = 0.0
+
+    def pad(self, segment: Segment, speed: float) -> float:
+        """Seconds of padding on each side of a stay in ``segment`` for a robot of ``speed``."""
+        return self.seconds + self.fraction * (segment[1] - segment[0]) / speed
+
+    def __str__(self) -> str:
+        parts = ([f"{self.seconds:g} s"] if self.seconds else []) + ([f"{100 * self.fraction:g}%"] if self.fraction else [])
+        return " + ".join(parts) or "0 s"
+
+
+@dataclass(frozen=True)
 class Plan:
     """A solver's answer: one policy per robot, the attention list, and how good it is.
 
@@ -195,6 +217,7 @@ class Plan:
     solver: str
     stats: Mapping[str, Any] = field(default_factory=dict)
     robot_radius: float | None = None  # robots are discs kept apart (None: they have no body)
+    margin: Margin | None = None  # supervision padded around every stay (None: none)
 
     @property
     def gap(self) -> float:

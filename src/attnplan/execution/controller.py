@@ -611,6 +611,9 @@ class Controller:
         options: dict[str, Any] = {"time_limit": self.options.replan_time_limit, "seed": self.options.seed}
         if self.options.replan_solver == "greedy":
             options["passes"] = 8
+        robust = _robust_noise(self.plan)
+        if robust is not None:  # a robust plan stays robust: the rest of the mission too
+            options["robust"] = robust
         self.last_replan = now
         try:
             new = solve(problem, self.options.replan_solver, **options)
@@ -636,6 +639,20 @@ class Controller:
             if track.hold_until is not None:
                 track.hold_until = min(track.hold_until, max(now, track.planned_departure(track.plan_position)))
         self._event(now, lambda: f"re-planned the remaining mission ({reason}): {new.makespan:.3f} s to go, makespan about {now + new.makespan:.3f}")
+
+
+def _robust_noise(plan: Plan):
+    """The speed noise a robust plan was made for (None for a nominal plan); re-plans of
+    the rest of the mission sample fewer scenarios, to stay fast."""
+    from ..planning.robust import SpeedNoise
+
+    spec = plan.stats.get("robust")
+    if not isinstance(spec, dict):
+        return None
+    try:
+        return SpeedNoise(float(spec["speed_noise"]), float(spec["quantile"]), 200, float(spec.get("stall_prob", 0.0)))
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
 _STATE_FIELDS = {"type", "seq", "robot", "ack", "waypoint", "cell", "heading", "position", "sensor", "busy", "activity"}

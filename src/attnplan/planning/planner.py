@@ -10,7 +10,8 @@ from typing import Any
 
 from ..check import check_plan
 from ..errors import InputError, PlanCheckError
-from ..model import Plan, Problem, Progress, Scenario
+from ..model import Margin, Plan, Problem, Progress, Scenario
+from .robust import SpeedNoise, solve_robust, solve_with_margin
 from ..scheduling.exact import solve_exact
 from ..scheduling.greedy import solve_greedy
 from ..scheduling.lattice import solve_lattice
@@ -80,8 +81,11 @@ def require_valid(problem: Problem | Scenario, plan: Plan, what: str) -> Plan:
     return plan
 
 
-def solve(problem: Problem, solver: str = "auto", **options: Any) -> Plan:
+def solve(problem: Problem, solver: str = "auto", *, margin: Margin | None = None, robust: SpeedNoise | None = None, **options: Any) -> Plan:
     """Run the named solver and the independent checker on its plan.
+
+    ``margin`` pads every stay's supervision; ``robust`` plans for speed noise (both in
+    :mod:`attnplan.planning.robust`). The checker judges the plan on ``problem`` itself.
 
     Raises
     ------
@@ -97,4 +101,13 @@ def solve(problem: Problem, solver: str = "auto", **options: Any) -> Plan:
             f"the {solver} solver does not keep robots that share a map apart; use {' or '.join(BODY_SOLVERS)} "
             "(or plan the workspace with collisions, which times routes through a plan graph)"
         )
-    return require_valid(problem, SOLVERS[solver](problem, **options), f"the {solver} solver")
+    def plain(candidate: Problem) -> Plan:
+        return SOLVERS[solver](candidate, **options)
+
+    plan_for = plain
+    if robust is not None:
+        plan_for = lambda candidate: solve_robust(candidate, robust, plain)  # noqa: E731
+    if margin is not None and (margin.seconds > 0 or margin.fraction > 0):
+        robust_or_plain = plan_for
+        plan_for = lambda candidate: solve_with_margin(candidate, margin, robust_or_plain)  # noqa: E731
+    return require_valid(problem, plan_for(problem), f"the {solver} solver")

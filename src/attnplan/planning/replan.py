@@ -76,6 +76,8 @@ def replan(
     deadline = started + time_limit
     problem = shortest_routes(scenario)
     extra = dict(solver_options or {})
+    # Margins and robustness apply to every scheduling call, the paper's RRT* judge too.
+    reserve = {k: extra[k] for k in ("margin", "robust") if k in extra}
     share = time_limit if mode == "none" else max(0.5, time_limit / 4)
 
     def judge(candidate: Problem) -> Plan:
@@ -83,7 +85,7 @@ def replan(
         if mode == "paper":
             # The paper's judge draws all its samples, whatever the clock says: that keeps the
             # mode reproducible (a time cut would depend on the machine's load).
-            return solve(candidate, "rrt", time_limit=math.inf, seed=seed, samples=samples)
+            return solve(candidate, "rrt", time_limit=math.inf, seed=seed, samples=samples, **reserve)
         return solve(candidate, solver, time_limit=budget, seed=seed, progress=progress if candidate is problem else None, **extra)
 
     base = judge(problem)

@@ -18,12 +18,13 @@ from ..errors import InfeasibleError, InputError, NoPlanFoundError
 from ..mapf.fixed import plan_fixed_routes
 from ..mapf.schedule import order_operators, schedule_graph
 from ..mapf.tpg import policy_breakpoints, temporal_plan_graph
-from ..model import DEFAULT_ROBOT_RADIUS, Plan, Policy, Problem, Robot, RouteRequest, Scenario
+from ..model import DEFAULT_ROBOT_RADIUS, Margin, Plan, Policy, Problem, Robot, RouteRequest, Scenario
 from ..scheduling.plans import assign_operators, plan_from_policies
 from ..workspace.critical import critical_segments
 from ..workspace.grid import Cell
 from ..workspace.routing import route
 from .planner import require_valid
+from .robust import expand_segments
 
 DEFAULT_RADIUS = DEFAULT_ROBOT_RADIUS
 
@@ -38,11 +39,13 @@ def plan_from_discrete(
     solver: str,
     attended: bool = False,
     radius: float = DEFAULT_RADIUS,
+    margin: Margin | None = None,
 ) -> Plan:
     """Time synchronous discrete paths through their plan graph, with attention; unchecked.
 
     ``attended`` says the paths never have more than p robots needing an operator at a
-    step: the operators' order is then read from the steps (no repair, no deadlock).
+    step: the operators' order is then read from the steps (no repair, no deadlock). With a
+    ``margin`` the graph is timed with every critical segment expanded by it (not attended).
     """
     started = time.monotonic()
     graph = temporal_plan_graph(paths)
@@ -51,8 +54,8 @@ def plan_from_discrete(
     for name, speed, cells in zip(names, speeds, graph.routes):
         length, segments = critical_segments(grid, cells)
         robots.append(Robot(name, length, speed, segments, tuple(cells)))
-        critical.append(segments)
-    if attended:
+        critical.append(segments if margin is None else expand_segments(robots[-1], margin))
+    if attended and margin is None:
         danger = [[bool(grid.is_dangerous(c)) for c in cells] for cells in graph.routes]
         timed = order_operators(graph, speeds, critical, danger, scenario.operators, switch_time=scenario.switch_time, radius=radius)
         named = [(o, stay) for o, stay in zip(timed.operators, timed.stays) if stay[2] > stay[1]]
@@ -68,7 +71,7 @@ def plan_from_discrete(
     shortest = shortest_robots(scenario)
     bound = max((shortest[n].travel_time for n in names), default=0.0)
     routed = Problem(scenario.operators, tuple(robots), scenario.switch_time, robot_radius=radius)
-    return plan_from_policies(
+    plan = plan_from_policies(
         routed,
         policies,
         stays=[stay for _, stay in named],
@@ -84,6 +87,7 @@ def plan_from_discrete(
             "bound": "longest shortest-route travel time",
         },
     )
+    return plan if margin is None else replace(plan, margin=margin, stats={**plan.stats, "margin": {"seconds": margin.seconds, "fraction": margin.fraction}})
 
 
 @functools.lru_cache(maxsize=8)  # candidates of one mission share it: one A* per robot
@@ -100,8 +104,10 @@ def plan_shared_map(
     discrete: Sequence[Sequence[Cell]] | None = None,
     radius: float = DEFAULT_RADIUS,
     time_limit: float = 30.0,
+    margin: Margin | None = None,
 ) -> Plan:
-    """A checked, collision-free, attended plan for robots sharing a map.
+    """A checked, collision-free, attended plan for robots sharing a map (with ``margin``:
+    supervision padded around every stay).
 
     With ``routes`` (one per robot, e.g. from a re-planning mode) the robots keep them;
     with neither routes nor a discrete solution, their shortest routes. With a discrete solution
@@ -134,14 +140,18 @@ def plan_shared_map(
         raise InfeasibleError("infeasible: routes cross dangerous cells but there are 0 operators")
     options = {"time_limit": time_limit, "solver": "shared-map", "radius": radius}
     plan = None
-    if discrete is not None:
+    if margin is not None:
+        # Padded stays no longer match the discrete steps: time the graph with them instead.
+        paths = discrete if discrete is not None else plan_fixed_routes(routes, names, danger=danger, operators=scenario.operators, time_limit=time_limit)
+        plan = plan_from_discrete(scenario, names, speeds, paths, margin=margin, **options)
+    elif discrete is not None:
         try:
             plan = plan_from_discrete(scenario, names, speeds, discrete, attended=True, **options)
         except ValueError:  # more than p need an operator at some step: re-time the routes
             plan = None
         except InfeasibleError:  # robots rotating into each other's cells: re-time the routes
             plan = None
-    if plan is None:
+    if plan is None and margin is None:
         try:
             paths = plan_fixed_routes(routes, names, danger=danger, operators=scenario.operators, time_limit=time_limit)
             plan = plan_from_discrete(scenario, names, speeds, paths, attended=True, **options)
@@ -162,6 +172,7 @@ def replan_with_bodies(
     radius: float = DEFAULT_RADIUS,
     time_limit: float = 30.0,
     seed: int = 0,
+    margin: Margin | None = None,
     **replan_options,
 ) -> Plan:
     """``--replan MODE`` for robots that share a map: candidate route sets, each kept apart
@@ -214,7 +225,7 @@ def replan_with_bodies(
                 )
                 # Re-timing a solution that is not attended rarely succeeds where its repair did not.
                 timing = left() if solution.stats.get("attended", True) else min(left(), 0.1 * time_limit)
-                plans[name] = plan_shared_map(scenario, discrete=solution.paths, radius=radius, time_limit=max(0.5, timing))
+                plans[name] = plan_shared_map(scenario, discrete=solution.paths, radius=radius, time_limit=max(0.5, timing), margin=margin)
             except (InfeasibleError, NoPlanFoundError) as exc:
                 failures.append(exc)
     # The shortest routes, and the mode's routes for the operators alone (its plan ignores
@@ -232,7 +243,7 @@ def replan_with_bodies(
         try:
             # A tenth of the limit stays for checking the plan (exact collision test included).
             budget = left() - 0.1 * time_limit if plans else left()
-            plans[name] = plan_shared_map(scenario, routes=routes, radius=radius, time_limit=max(0.5, budget))
+            plans[name] = plan_shared_map(scenario, routes=routes, radius=radius, time_limit=max(0.5, budget), margin=margin)
         except (InfeasibleError, NoPlanFoundError) as exc:
             failures.append(exc)
     if not plans:

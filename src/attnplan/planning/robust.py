@@ -1,0 +1,284 @@
+"""Plans that survive reality: supervision margins, and plans robust to speed noise.
+
+Both hand a solver a transformed problem and map its plan back to the real one, so that
+every solver (exact, greedy, RRT*, lattice, and the workspace modes that call them) plans
+them, and the checker judges the result on the real problem:
+
+- a :class:`~attnplan.model.Margin` expands every critical segment by the margin's padding
+  driven at full speed, the paper's "uniformly expand all obstacles"; the plan declares the
+  margin and the checker verifies that supervision covers every stay padded by it;
+- a robust plan (:func:`solve_robust`) warps each trajectory so that driving it at unit
+  speed takes the q-quantile of the time each stretch takes under sampled speed noise, and
+  maps the warped plan back: every robot then drives slower than it can, and the slack
+  absorbs the noise. See :func:`solve_robust` for what that guarantees.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..errors import InputError
+from ..model import Margin, Plan, Policy, Problem, Robot, merge_segments
+
+# The quantile search stops when the piece quantile level is known to within this.
+_LEVEL_TOLERANCE = 1e-4
+
+
+def expand_segments(robot: Robot, margin: Margin) -> tuple[tuple[float, float], ...]:
+    """The robot's critical segments, each widened by its padding at full speed (merged)."""
+    v = robot.speed
+    wide = []
+    for s, f in robot.critical:
+        reach = margin.pad((s, f), v) * v
+        wide.append((max(0.0, s - reach), min(robot.length, f + reach)))
+    return merge_segments(wide)
+
+
+def with_margin(problem: Problem, margin: Margin) -> Problem:
+    """The problem whose plans, back on ``problem``, keep every stay supervised with ``margin``."""
+    return replace(problem, robots=tuple(replace(r, critical=expand_segments(r, margin)) for r in problem.robots))
+
+
+def solve_with_margin(problem: Problem, margin: Margin, solve: Callable[[Problem], Plan]) -> Plan:
+    """Plan ``problem`` with ``margin`` through ``solve`` (which plans a plain problem).
+
+    The solver's bound and status hold for the expanded problem (the model it states); the
+    plan carries the margin, and the checker verifies it on the real segments.
+    """
+    plan = solve(with_margin(problem, margin))
+    stats = {**plan.stats, "margin": {"seconds": margin.seconds, "fraction": margin.fraction, "model": "segments expanded by the margin"}}
+    return replace(plan, robots=problem.robots, margin=margin, stats=stats)
+
+
+@dataclass(frozen=True)
+class SpeedNoise:
+    """The drive model a robust plan is made for: the simulator's (``FaultModel``).
+
+    Per step of its route a robot's speed is multiplied by exp(sigma * N(0, 1)); with
+    ``stall_prob`` a step also stalls for uniform(stall_min, stall_max) seconds.
+    ``quantile`` is the wanted probability that no stay overruns its reservation,
+    ``scenarios`` how many speed scenarios to sample (as many again are drawn to test the plan).
+    """
+
+    sigma: float
+    quantile: float = 0.95
+    scenarios: int = 1000
+    stall_prob: float = 0.0
+    stall_min: float = 1.0
+    stall_max: float = 10.0
+    seed: int = 0
+
+
+def _steps(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+    """The robot's steps as the executor drives them (lengths) and the piece of each.
+
+    Pieces alternate: approach to segment 0, segment 0, approach to segment 1, ..., tail.
+    """
+    from ..execution.robot import route_for  # the executor's waypoints: the steps simulated
+
+    positions = np.asarray(route_for(robot).positions, dtype=float)
+    lengths = np.diff(positions)
+    middles = (positions[:-1] + positions[1:]) / 2
+    bounds = [x for segment in robot.critical for x in segment]
+    return lengths, np.searchsorted(np.asarray(bounds), middles, side="right")
+
+
+def sample_piece_times(robot: Robot, noise: SpeedNoise, count: int, rng: np.random.Generator) -> np.ndarray:
+    """``count`` sampled times of each piece of the robot's trajectory, (count, pieces)."""
+    pieces = 2 * len(robot.critical) + 1
+    lengths, piece = _steps(robot)
+    if lengths.size == 0:
+        return np.zeros((count, pieces))
+    # The simulator divides each step's time by its speed factor exp(sigma z).
+    times = lengths / robot.speed * np.exp(-noise.sigma * rng.standard_normal((count, lengths.size)))
+    if noise.stall_prob > 0:
+        stalls = rng.random((count, lengths.size)) < noise.stall_prob
+        times += stalls * rng.uniform(noise.stall_min, noise.stall_max, (count, lengths.size))
+    out = np.zeros((count, pieces))
+    for k in range(pieces):
+        chosen = piece == k
+        if chosen.any():
+            out[:, k] = times[:, chosen].sum(axis=1)
+    return out
+
+
+@dataclass(frozen=True)
+class _Reservations:
+    """Per robot the warped duration of each piece: approach a_j, stay r_j, ..., tail."""
+
+    pieces: list[np.ndarray]
+
+
+def _reservations(robots: Sequence[Robot], samples: list[np.ndarray], level: float) -> _Reservations:
+    """Piece durations at quantile ``level``: stays r_j = q(D_j); approaches such that the
+    previous stay and the approach fit together, a_j = q(D_{j-1} + G_j) - r_{j-1}; none
+    shorter than at full speed."""
+    out = []
+    for robot, times in zip(robots, samples, strict=True):
+        nominal = _nominal_pieces(robot)
+        warped = np.maximum(np.quantile(times, level, axis=0), nominal)
+        for j in range(1, len(robot.critical)):
+            stay, approach = 2 * j - 1, 2 * j
+            joint = float(np.quantile(times[:, stay] + times[:, approach], level))
+            warped[approach] = max(nominal[approach], joint - warped[stay])
+        out.append(warped)
+    return _Reservations(out)
+
+
+def _nominal_pieces(robot: Robot) -> np.ndarray:
+    bounds = [0.0] + [x for segment in robot.critical for x in segment] + [robot.length]
+    return np.diff(np.asarray(bounds)) / robot.speed
+
+
+def _covered(robots: Sequence[Robot], samples: list[np.ndarray], reserved: _Reservations) -> np.ndarray:
+    """Per scenario: does every robot, holding at each segment until its reserved entry,
+    leave every segment by the end of its reservation? (The induction behind the plan.)"""
+    ok = np.ones(samples[0].shape[0] if samples else 0, dtype=bool)
+    for robot, times, warped in zip(robots, samples, reserved.pieces, strict=True):
+        for j in range(len(robot.critical)):
+            stay, approach = 2 * j + 1, 2 * j
+            ok &= times[:, stay] <= warped[stay] * (1 + 1e-12)
+            if j == 0:
+                ok &= times[:, approach] <= warped[approach] * (1 + 1e-12)
+            else:
+                ok &= times[:, stay - 2] + times[:, approach] <= (warped[stay - 2] + warped[approach]) * (1 + 1e-12)
+    return ok
+
+
+def warp_problem(problem: Problem, reserved: _Reservations) -> Problem:
+    """Each robot's trajectory re-parametrised so that arc length is reserved time (speed 1)."""
+    robots = []
+    for robot, warped in zip(problem.robots, reserved.pieces, strict=True):
+        ends = np.cumsum(warped)
+        critical = tuple((float(ends[2 * j]), float(ends[2 * j + 1])) for j in range(len(robot.critical)))
+        robots.append(Robot(robot.name, float(ends[-1]), 1.0, critical))
+    return Problem(problem.operators, tuple(robots), problem.switch_time)
+
+
+def unwarp_policy(robot: Robot, warped: np.ndarray, policy: Policy) -> Policy:
+    """A warped robot's policy as motion along its real trajectory (knots kept as breakpoints)."""
+    real = np.asarray([0.0] + [x for segment in robot.critical for x in segment] + [robot.length])
+    knots = np.concatenate(([0.0], np.cumsum(warped)))
+    points: list[tuple[float, float]] = []
+    for (ta, wa), (tb, wb) in zip(policy.breakpoints, policy.breakpoints[1:]):
+        points.append((ta, wa))
+        if wb > wa:  # a straight piece crossing knots bends at each
+            for w in knots[(knots > wa) & (knots < wb)]:
+                points.append((ta + (tb - ta) * (w - wa) / (wb - wa), float(w)))
+    points.append(policy.breakpoints[-1])
+    mapped = [(t, float(np.interp(w, knots, real))) for t, w in points]
+    mapped[-1] = (mapped[-1][0], robot.length if abs(points[-1][1] - knots[-1]) <= 1e-9 * max(1.0, knots[-1]) else mapped[-1][1])
+    return Policy(tuple(mapped))
+
+
+def solve_robust(problem: Problem, noise: SpeedNoise, solve: Callable[[Problem], Plan]) -> Plan:
+    """A plan whose stays hold, executed without re-planning, under sampled speed noise.
+
+    Method (docs/robust.md): sample ``noise.scenarios`` speed scenarios of every robot's
+    steps; find the lowest quantile level q such that, in at least a ``noise.quantile`` share
+    of the scenarios, every stay and every approach fits the q-quantile reservations (a
+    robot that holds before each segment until its planned entry then leaves every segment
+    by the end of its reservation: the order of the plan and its capacity hold without any
+    arbiter); plan the problem warped to those reservations with ``solve``; map it back.
+
+    What it guarantees: the plan is valid (checked on the real problem); capacity holds in
+    the sampled scenarios' share the level was chosen for, and the plan's stats report the
+    share measured on as many fresh scenarios (``coverage``), the nominal makespan (every
+    robot at full speed, holding to the plan), and the makespan's quantile.
+    """
+    if problem.robot_radius is not None:
+        raise InputError("robust plans time robots without bodies: robots that share a map are not warped yet")
+    rng = np.random.default_rng(noise.seed)
+    train = [sample_piece_times(r, noise, noise.scenarios, rng) for r in problem.robots]
+    test = [sample_piece_times(r, noise, noise.scenarios, rng) for r in problem.robots]
+    lo, hi = 0.5, 1.0
+    if _covered(problem.robots, train, _reservations(problem.robots, train, lo)).mean() >= noise.quantile:
+        hi = lo
+    while hi - lo > _LEVEL_TOLERANCE:
+        mid = (lo + hi) / 2
+        if _covered(problem.robots, train, _reservations(problem.robots, train, mid)).mean() >= noise.quantile:
+            hi = mid
+        else:
+            lo = mid
+    reserved = _reservations(problem.robots, train, hi)
+    warped = solve(warp_problem(problem, reserved))
+    policies = tuple(unwarp_policy(r, w, p) for r, w, p in zip(problem.robots, reserved.pieces, warped.policies, strict=True))
+    stays = _planned_stays(warped)
+    coverage = float(_realised_ok(problem.robots, test, stays).mean())
+    finish = _realised_finish(problem.robots, test, stays)
+    stats = {
+        **warped.stats,
+        "robust": {
+            "speed_noise": noise.sigma,
+            "stall_prob": noise.stall_prob,
+            "quantile": noise.quantile,
+            "scenarios": noise.scenarios,
+            "level": round(hi, 6),
+            "coverage": coverage,
+            "nominal_makespan": _nominal_makespan(problem.robots, stays),
+            "makespan_quantile": float(np.quantile(finish, noise.quantile)),
+            "model": "stretches reserved at their quantile times (docs/robust.md)",
+        },
+    }
+    return replace(warped, robots=problem.robots, policies=policies, stats=stats)
+
+
+def _planned_stays(plan: Plan) -> list[list[tuple[float, float]]]:
+    """Per robot, (entry, reservation end) of each stay, from the warped plan's policies."""
+    out = []
+    for robot, policy in zip(plan.robots, plan.policies, strict=True):
+        row = []
+        for s, f in robot.critical:
+            row.append((policy.departure(s), _arrival(policy, f)))
+        out.append(row)
+    return out
+
+
+def _arrival(policy: Policy, position: float) -> float:
+    """The first time the policy is at ``position``."""
+    points = policy.breakpoints
+    for (ta, xa), (tb, xb) in zip(points, points[1:]):
+        if xb >= position - 1e-12 and xb > xa:
+            return ta + (tb - ta) * (max(position, xa) - xa) / (xb - xa)
+    return points[-1][0]
+
+
+def _realised(robots: Sequence[Robot], samples: list[np.ndarray], stays: list[list[tuple[float, float]]]):
+    """Per robot, per scenario: exits of every stay and the finish, holding to planned entries."""
+    for robot, times, row in zip(robots, samples, stays, strict=True):
+        clock = np.zeros(times.shape[0])
+        exits = []
+        for j, (entry, _) in enumerate(row):
+            clock = np.maximum(clock + times[:, 2 * j], entry) + times[:, 2 * j + 1]
+            exits.append(clock)
+        yield row, exits, clock + times[:, -1]
+
+
+def _realised_ok(robots, samples, stays) -> np.ndarray:
+    ok = np.ones(samples[0].shape[0] if samples else 0, dtype=bool)
+    for row, exits, _ in _realised(robots, samples, stays):
+        for (_, end), exit_ in zip(row, exits, strict=True):
+            ok &= exit_ <= end + 1e-9 * max(1.0, end)
+    return ok
+
+
+def _realised_finish(robots, samples, stays) -> np.ndarray:
+    finish = np.zeros(samples[0].shape[0] if samples else 1)
+    for _, _, end in _realised(robots, samples, stays):
+        finish = np.maximum(finish, end)
+    return finish
+
+
+def _nominal_makespan(robots: Sequence[Robot], stays: list[list[tuple[float, float]]]) -> float:
+    """Every robot at full speed, holding before each segment until its planned entry."""
+    finish = 0.0
+    for robot, row in zip(robots, stays, strict=True):
+        clock, position = 0.0, 0.0
+        for (s, f), (entry, _) in zip(robot.critical, row, strict=True):
+            clock = max(clock + (s - position) / robot.speed, entry) + (f - s) / robot.speed
+            position = f
+        finish = max(finish, clock + (robot.length - position) / robot.speed)
+    return finish
