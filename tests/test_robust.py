@@ -1,0 +1,177 @@
+"""Supervision margins and robust plans: every solver, checked on the real problem, and the
+robust plan's stated coverage re-measured here by an independent Monte Carlo."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from reference import brute_force_makespan
+
+from attnplan.check import check_plan
+from attnplan.cli import main
+from attnplan.execution.robot import FaultModel
+from attnplan.execution.simulate import simulate
+from attnplan.io import load_plan, load_problem
+from attnplan.model import Margin, Problem, Robot
+from attnplan.planning.planner import solve
+from attnplan.planning.replan import replan
+from attnplan.planning.robust import SpeedNoise, expand_segments
+from attnplan.planning.shared_map import replan_with_bodies
+from attnplan.workspace.generate import random_scenario
+
+FIGURE4 = Path(__file__).resolve().parents[1] / "examples" / "figure4.yaml"
+TWO = Problem(1, (Robot("a", 12.0, 1.0, ((2.0, 5.0),)), Robot("b", 12.0, 1.0, ((3.0, 6.0), (8.0, 9.0)))))
+
+
+def test_expanding_pads_at_full_speed_and_merges():
+    robot = Robot("a", 20.0, 2.0, ((1.0, 3.0), (6.0, 8.0), (17.0, 19.0)))
+    # 1 s at speed 2 is 2 length units each side: [0, 5] and [4, 10] merge, [15, 20] is cut at the goal.
+    assert expand_segments(robot, Margin(1.0)) == ((0.0, 10.0), (15.0, 20.0))
+    assert expand_segments(robot, Margin(0.0, 0.5)) == ((0.0, 4.0), (5.0, 9.0), (16.0, 20.0))
+
+
+@pytest.mark.parametrize("solver", ["greedy", "exact", "rrt", "lattice"])
+def test_every_solver_keeps_the_margin(solver):
+    margin = Margin(1.0)
+    options = {"samples": 3000, "seed": 1} if solver == "rrt" else {"time_limit": 3.0}
+    plan = solve(TWO, solver, margin=margin, **options)
+    assert plan.margin == margin
+    assert check_plan(TWO, plan) == []
+    nominal = solve(TWO, "exact")
+    # Without its margin the nominal plan hands the operator over with no slack at all.
+    assert check_plan(TWO, nominal, margin=margin) != []
+    assert plan.makespan >= nominal.makespan
+
+
+def test_exact_with_a_margin_is_optimal_for_the_expanded_problem():
+    problem = load_problem(FIGURE4)
+    for margin in (Margin(1.0), Margin(0.0, 0.5)):
+        plan = solve(problem, "exact", margin=margin, time_limit=5)
+        wide = [(r.length, r.speed, list(expand_segments(r, margin))) for r in problem.robots]
+        assert plan.status == "optimal"
+        assert plan.makespan == pytest.approx(brute_force_makespan(wide, problem.operators))
+        assert check_plan(problem, plan) == []
+
+
+def test_the_checker_measures_the_margin_from_the_real_stays():
+    plan = solve(TWO, "exact", margin=Margin(1.0))
+    assert check_plan(TWO, plan, margin=Margin(1.0)) == []
+    assert check_plan(TWO, plan, margin=Margin(0.0)) == []
+    # One more second than the plan keeps is found, with the stay named.
+    found = [str(v) for v in check_plan(TWO, plan, margin=Margin(2.5))]
+    assert found and all("with margin 2.5 s" in v for v in found)
+    # Shortening one attention entry by a little more than the tolerance is caught.
+    first = plan.attention[0]
+    short = replace(plan, attention=(replace(first, start=first.start + 1e-6),) + plan.attention[1:])
+    if first.start > 0:
+        assert any("supervised by no operator" in str(v) for v in check_plan(TWO, short))
+
+
+def test_padding_stops_at_the_start_and_the_goal():
+    # A segment at the very start and one at the very end: nothing to pad before or after.
+    problem = Problem(1, (Robot("a", 6.0, 1.0, ((0.0, 2.0), (5.0, 6.0))), Robot("b", 6.0, 1.0, ((1.0, 3.0),))))
+    plan = solve(problem, "exact", margin=Margin(2.0))
+    assert check_plan(problem, plan) == []
+
+
+def test_workspace_modes_keep_the_margin():
+    margin = Margin(0.5)
+    scenario = random_scenario(4, 1, rng=np.random.default_rng(3), width=16, height=16, collisions=False)
+    for mode in ("none", "joint", "paper"):
+        plan = replan(scenario, mode, time_limit=2.0, samples=2000, solver_options={"margin": margin})
+        assert plan.margin == margin
+        assert check_plan(scenario, plan) == []
+    bodies = random_scenario(4, 1, rng=np.random.default_rng(4), width=16, height=16, collisions=True)
+    plan = replan_with_bodies(bodies, "joint", radius=bodies.robot_radius, time_limit=4.0, margin=margin)
+    assert plan.margin == margin and check_plan(bodies, plan) == []
+
+
+def _hold_to_plan_coverage(problem: Problem, plan, sigma: float, runs: int, seed: int) -> float:
+    """Independently of attnplan.planning.robust: unit steps with lognormal speed factors; a
+    robot holds before each segment until the plan has it enter; does every stay end inside
+    the attention entry that covers its planned stay?"""
+    rng = np.random.default_rng(seed)
+    entries = {r.name: sorted((a.start, a.end) for a in plan.attention if a.robot == r.name) for r in problem.robots}
+    ok = np.ones(runs, dtype=bool)
+    for robot, policy in zip(problem.robots, plan.policies):
+        clock, position = np.zeros(runs), 0.0
+        for s, f in robot.critical:
+            for a, b in ((position, s), (s, f)):
+                steps = int(math.ceil(b - a - 1e-9))
+                if steps:
+                    factors = np.exp(sigma * rng.standard_normal((runs, steps)))
+                    lengths = np.full(steps, 1.0)
+                    lengths[-1] = (b - a) - (steps - 1)
+                    clock = clock + (lengths / robot.speed / factors).sum(axis=1)
+                if a == position:  # at the segment's start: hold until the planned entry
+                    planned = policy.departure(s)
+                    clock = np.maximum(clock, planned)
+                    cover = next(e for st, e in entries[robot.name] if st <= planned + 1e-9 and e > planned)
+            ok &= clock <= cover + 1e-9
+            position = f
+    return float(ok.mean())
+
+
+def test_a_robust_plan_holds_as_often_as_it_says():
+    problem = load_problem(FIGURE4)
+    noise = SpeedNoise(0.2, quantile=0.9, scenarios=500, seed=2)
+    plan = solve(problem, "greedy", robust=noise, time_limit=2)
+    assert check_plan(problem, plan) == []
+    stated = plan.stats["robust"]
+    measured = _hold_to_plan_coverage(problem, plan, 0.2, 4000, seed=9)
+    nominal = solve(problem, "exact")
+    # Binomial noise of 4000 runs is about 0.005; the plan is tested on fresh scenarios too.
+    assert measured >= 0.9 - 0.03 and abs(measured - stated["coverage"]) < 0.05
+    assert _hold_to_plan_coverage(problem, nominal, 0.2, 4000, seed=9) < 0.2  # the nominal plan has no slack
+    assert nominal.makespan < stated["nominal_makespan"] <= plan.makespan + 1e-9
+    # No noise: nothing to reserve, the nominal optimum.
+    calm = solve(problem, "exact", robust=SpeedNoise(0.0), time_limit=5)
+    assert calm.makespan == pytest.approx(nominal.makespan) and calm.stats["robust"]["coverage"] == 1.0
+
+
+def test_robust_plans_execute_and_re_plan_robustly():
+    problem = load_problem(FIGURE4)
+    plan = solve(problem, "greedy", robust=SpeedNoise(0.2, quantile=0.9, scenarios=300), time_limit=1)
+    report = simulate(plan, 6, FaultModel(speed_noise=0.2, stall_prob=0.05), seed=3)
+    summary = report.summary()
+    assert summary["completed"] == 6 and summary["violations"] == 0 and max(summary["max_supervised"]) <= 1
+
+
+def test_the_command_line_plans_and_checks_margins_and_robust_plans(tmp_path, capsys):
+    out = tmp_path / "m.json"
+    assert main(["solve", str(FIGURE4), "--margin", "10%", "-o", str(out), "-q"]) == 0
+    assert load_plan(out).margin == Margin(0.0, 0.1)
+    assert main(["check", str(FIGURE4), str(out)]) == 0
+    nominal = tmp_path / "n.json"
+    assert main(["solve", str(FIGURE4), "-o", str(nominal), "-q"]) == 0
+    assert main(["check", str(FIGURE4), str(nominal), "--margin", "1s"]) == 1
+    assert "with margin 1 s" in capsys.readouterr().out
+    robust = tmp_path / "r.json"
+    assert main(["solve", str(FIGURE4), "--robust", "--speed-noise", "0.2", "--scenarios", "200", "--solver", "greedy", "-o", str(robust)]) == 0
+    assert "stays hold without re-planning" in capsys.readouterr().out
+    assert main(["check", str(FIGURE4), str(robust)]) == 0
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--margin", "x"], "not seconds"),
+        (["--margin", "-1"], "must be 0 or"),
+        (["--margin", "5000%"], "between 0% and"),
+        (["--quantile", "0.9"], "--quantile applies with --robust only"),
+        (["--robust"], "--robust needs --speed-noise"),
+        (["--robust", "--speed-noise", "0.2", "--quantile", "1"], "in [0.5, 1)"),
+    ],
+)
+def test_bad_reserve_flags_are_one_line_errors(argv, message, capsys):
+    try:
+        code = main(["solve", str(FIGURE4), *argv])
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
