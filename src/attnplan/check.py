@@ -125,6 +125,24 @@ def _stays(robot: Robot, policy: Policy) -> list[tuple[int, float, float]]:
     return stays
 
 
+def _check_stands(robot: Robot, policy: Policy) -> tuple[list[Violation], list[tuple[float, float]]]:
+    """Per check, (position, when the robot leaves it); a violation where the robot stands
+    there less than the check's reserved time."""
+    out, stands = [], []
+    for check in robot.checks:
+        x, need = check.position, check.supervision.reserve
+        arrival = policy.breakpoints[-1][0]
+        for (ta, xa), (tb, xb) in zip(policy.breakpoints, policy.breakpoints[1:]):
+            if xa < x <= xb + _tol(x) and xb > xa:  # the piece that reaches x (policies are monotone here)
+                arrival = ta + (tb - ta) * (min(x, xb) - xa) / (xb - xa)
+                break
+        leave = policy.departure(x)
+        if leave - arrival < need - _tol(leave, need):
+            out.append(Violation("check", f"robot {robot.name}: stands {leave - arrival:g} s at its check at {x:g}, which reserves {need:g} s"))
+        stands.append((x, leave))
+    return out, stands
+
+
 def _check_capacity(stays: list[tuple[str, float, float]], operators: int) -> list[Violation]:
     """Sweep the stays; report every stretch of positive length with more than p robots inside."""
     events = []
@@ -216,8 +234,9 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
             or abs(planned.speed - robot.speed) > _tol(robot.speed)
             or len(planned.critical) != len(robot.critical)
             or any(abs(a - b) > _tol(b) for p, q in zip(planned.critical, robot.critical) for a, b in zip(p, q))
+            or [(c.position, c.supervision) for c in planned.checks] != [(c.position, c.supervision) for c in robot.checks]
         ):
-            out.append(Violation("problem", f"robot {robot.name}: length, speed or critical segments differ from the problem"))
+            out.append(Violation("problem", f"robot {robot.name}: length, speed, critical segments or checks differ from the problem"))
         # The problem's robot, not the plan's copy, is what the policy must fit.
         bad = _check_policy(robot, policy)
         out.extend(bad)
@@ -225,7 +244,12 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
             continue
         finish[robot.name] = end = policy.finish_time
         begin = policy.departure(0.0)  # the robot leaves its start
+        short, stands = _check_stands(robot, policy)
+        out.extend(short)
         for k, a, b in _stays(robot, policy):
+            # Standing at a check at the segment's end is still a stay: the operator is busy.
+            s, f = robot.critical[k]
+            b = max([b] + [leave for x, leave in stands if s < x <= f])
             stays.append((robot.name, a, b))
             # An instant inside needs no supervision, with or without a margin.
             pad = 0.0 if margin is None or b - a <= _tol(a, b) else margin.pad(robot.critical[k], robot.speed)

@@ -444,6 +444,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     from .execution.simulate import realised_plan, simulate
 
+    if len(args.plan) > 1:
+        return _compare_plans(args)
+    args.plan = args.plan[0]
     plan = _runnable_plan(args.plan)
     if args.trace is not None and _same_file(Path(args.plan), Path(args.trace)):
         raise InputError(f"{args.trace}: is the plan file itself; refusing to overwrite it")
@@ -468,6 +471,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         )
     print(f"waiting {summary['mean_waiting']:.3f} per run (all robots summed, mean over all {runs} runs)  re-plans {summary['replans']} ({summary['replans'] / runs:.2f} per run)")
     print(f"most robots supervised at once: {supervised}")
+    print(
+        f"the arbiter held a robot for an operator in {summary['held_runs']} of {runs} runs ({summary['mean_held']:.3f} s per run): "
+        "without it, capacity would have been exceeded then"
+    )
     print(f"messages {summary['messages']}  lost {summary['lost_messages']}")
     for failure in summary["failures"][:20]:
         print(f"  run {failure['run']}: {failure['report']}")
@@ -476,6 +483,38 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.trace is not None:
         print(f"run 1 written to {args.trace}")
     return EXIT_OK if summary["violations"] == 0 else EXIT_INTERNAL
+
+
+def _compare_plans(args: argparse.Namespace) -> int:
+    """``simulate PLAN PLAN ...``: the same seeded faults for every plan, side by side."""
+    import json
+
+    from .execution.simulate import simulate
+
+    if args.trace is not None:
+        raise InputError("--trace writes one run of one plan: give a single plan to trace")
+    plans = [(path, _runnable_plan(path)) for path in args.plan]
+    rows = []
+    for path, plan in plans:
+        summary = simulate(plan, args.runs, _faults(args), seed=args.seed, options=_controller_options(args)).summary()
+        rows.append({"plan": path, **summary})
+    if args.json:
+        print(json.dumps(rows, allow_nan=False))
+    else:
+        width = max(4, *(len(r["plan"]) for r in rows))
+        print(f"{args.runs} runs of each plan, the same faults for all (seed {args.seed})")
+        print(f"{'plan':<{width}}  {'planned':>9}  {'mean':>9}  {'p95':>9}  {'re-plans':>8}  {'waited':>8}  {'held':>8}  {'held in':>8}  {'done':>5}  violations")
+        for row in rows:
+            def show(value):
+                return f"{value:9.3f}" if value is not None else f"{'-':>9}"
+            print(
+                f"{row['plan']:<{width}}  {row['planned_makespan']:9.3f}  {show(row['mean_makespan'])}  {show(row['p95_makespan'])}  "
+                f"{row['replans'] / row['runs']:8.2f}  {row['mean_waiting']:8.2f}  {row['mean_held']:8.2f}  "
+                f"{100 * row['held_runs'] / row['runs']:7.1f}%  {row['completed']:5d}  {row['violations']}"
+            )
+        print("re-plans, waited (all robots, s) and held (s a robot waited for an operator: without the arbiter, capacity "
+              "exceeded) are per run; held in: share of runs where the arbiter had to hold a robot")
+    return EXIT_OK if all(r["violations"] == 0 for r in rows) else EXIT_INTERNAL
 
 
 def _print_event(time_: float, text: str) -> None:
@@ -581,7 +620,7 @@ def _add_execution_commands(commands) -> None:
                          help="resend a command or query a robot after this many plan seconds without answer (default 0.25)")
 
     sim = commands.add_parser("simulate", parents=[fault, control], help="run a plan through the controller and simulated robots")
-    sim.add_argument("plan", help="plan file (from attnplan solve)")
+    sim.add_argument("plan", nargs="+", help="plan file(s) (from attnplan solve); several are compared side by side")
     sim.add_argument("--runs", type=_positive_int, default=1)
     sim.add_argument("--message-loss", type=_loss, default=0.0, metavar="F", help="chance that any one message is lost (default 0)")
     sim.add_argument("--seed", type=_seed, default=0)

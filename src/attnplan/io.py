@@ -20,7 +20,7 @@ import yaml
 
 from .errors import InputError
 from .files import read_bytes, write_atomic  # noqa: F401 - write_atomic is io's public API too
-from .model import DEFAULT_ROBOT_RADIUS, MAX_CELLS, MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Margin, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, merge_segments
+from .model import DEFAULT_ROBOT_RADIUS, MAX_CELLS, MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Check, Margin, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, Supervision, merge_segments
 # Grids, maps and scenario files import numpy: loaded when a workspace is read, so that
 # `attnplan check` of a plain problem starts without it (issue 11: well under 0.3 s).
 if TYPE_CHECKING:
@@ -46,7 +46,7 @@ MAX_DEPTH = 100
 MAX_MARGIN_FRACTION = 10.0
 
 PROBLEM_KEYS = {"operators", "switch_time", "robots", "workspace"}
-ROBOT_KEYS = {"name", "length", "speed", "critical"}
+ROBOT_KEYS = {"name", "length", "speed", "critical", "checks"}
 ROUTE_KEYS = {"name", "start", "goal", "speed"}
 WORKSPACE_KEYS = {"width", "height", "connectivity", "obstacles", "dangerous", "map", "robot_radius", "collisions", "scen", "agents"}
 PLAN_KEYS = {
@@ -292,11 +292,18 @@ def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Ro
     speed = fields.magnitude(robot.get("speed", 1.0), f"{where}: speed", zero=None)
     if length > 0:
         fields.magnitude(length / speed, f"{where}: length / speed (its travel time)", zero=None)
-    segments = []
+    segments, checks = [], []
     for k, segment in enumerate(fields.sequence(robot.get("critical", []), f"{where}: critical")):
         at = f"{where}: critical[{k}]"
+        supervision = None
+        if isinstance(segment, Mapping):  # {segment: [s, f], supervision: {...}}
+            entry = fields.mapping(segment, at, {"segment", "supervision"}, {"segment"})
+            segment = entry["segment"]
+            if "supervision" in entry:
+                supervision = _parse_supervision(fields, entry["supervision"], f"{at}: supervision")
+            at = f"{at}: segment"
         if not isinstance(segment, list) or len(segment) != 2:
-            raise fields.fail(at, f"must be a pair [start, finish], not {kind_of(segment)}")
+            raise fields.fail(at, f"must be a pair [start, finish] (or {{segment: [start, finish], supervision: ...}}), not {kind_of(segment)}")
         start = fields.number(segment[0], f"{at}: start")
         finish = fields.number(segment[1], f"{at}: finish")
         if not 0 <= start < finish <= length:
@@ -309,7 +316,45 @@ def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Ro
                 f"stays shorter than {_show(MIN_MAGNITUDE)} s are outside the supported range"
             )
         segments.append((start, finish))
-    return Robot(name=name, length=length, speed=speed, critical=merge_segments(segments))
+        if supervision is not None:
+            if finish >= length:
+                raise fields.fail(at, "a segment with supervision time must end before the goal: the robot stands at its end for the check")
+            checks.append(Check(finish, supervision))
+    for k, raw_check in enumerate(fields.sequence(robot.get("checks", []), f"{where}: checks")):  # plan files' form
+        at = f"{where}: checks[{k}]"
+        entry = fields.mapping(raw_check, at, {"at", "extra", "dist", "mean", "sd"}, {"at"})
+        position = fields.number(entry["at"], f"{at}: at")
+        if not 0 < position < length:
+            raise fields.fail(f"{at}: at", f"must be inside the trajectory (0, {_show(length)}), not {_show(position)}")
+        checks.append(Check(position, _parse_supervision(fields, {k: v for k, v in entry.items() if k != "at"}, at)))
+    critical = merge_segments(segments)
+    for check in checks:
+        if not any(s < check.position <= f for s, f in critical):
+            raise fields.fail(f"{where}: checks", f"a check at {_show(check.position)} is not at the end of a critical segment")
+    return Robot(name=name, length=length, speed=speed, critical=critical, checks=tuple(sorted(checks, key=lambda c: c.position)))
+
+
+def _parse_supervision(fields: _Fields, raw: Any, where: str) -> Supervision:
+    """``{extra: [lo, hi]}`` or ``{dist: lognormal, mean: m, sd: s}`` (seconds)."""
+    entry = fields.mapping(raw, where, {"extra", "dist", "mean", "sd"}, set())
+    if "extra" in entry:
+        if set(entry) != {"extra"}:
+            raise fields.fail(where, "give either extra: [lo, hi] or dist: lognormal with mean and sd, not both")
+        pair = entry["extra"]
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise fields.fail(f"{where}: extra", f"must be a pair [lo, hi] of seconds, not {kind_of(pair)}")
+        low = fields.magnitude(pair[0], f"{where}: extra[0]", zero="no minimum")
+        high = fields.magnitude(pair[1], f"{where}: extra[1]", zero=None)
+        if low > high:
+            raise fields.fail(f"{where}: extra", f"lo {_show(low)} is above hi {_show(high)}")
+        return Supervision("uniform", low=low, high=high)
+    if entry.get("dist") != "lognormal" or set(entry) != {"dist", "mean", "sd"}:
+        raise fields.fail(where, "must be {extra: [lo, hi]} or {dist: lognormal, mean: m, sd: s}")
+    mean = fields.magnitude(entry["mean"], f"{where}: mean", zero=None)
+    sd = fields.magnitude(entry["sd"], f"{where}: sd", zero="a fixed time")
+    supervision = Supervision("lognormal", mean=mean, sd=sd)
+    fields.magnitude(supervision.reserve, f"{where}: its 95% quantile", zero=None)
+    return supervision
 
 
 def _unique_names(fields: _Fields, robots: list[Robot]) -> None:
@@ -529,7 +574,15 @@ def _robot_to_data(robot: Robot) -> dict[str, Any]:
     }
     if robot.path is not None:
         data["path"] = [[x, y] for x, y in robot.path]
+    if robot.checks:
+        data["checks"] = [{"at": c.position, **_supervision_to_data(c.supervision)} for c in robot.checks]
     return data
+
+
+def _supervision_to_data(supervision: Supervision) -> dict[str, Any]:
+    if supervision.dist == "uniform":
+        return {"extra": [supervision.low, supervision.high]}
+    return {"dist": "lognormal", "mean": supervision.mean, "sd": supervision.sd}
 
 
 def plan_to_data(plan: Plan) -> dict[str, Any]:
@@ -586,7 +639,7 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
                     raise fields.fail(f"{where}: path[{k}]", f"must be a cell [x, y], not {kind_of(cell)}")
                 # No grid is wider or taller than MAX_CELLS: larger numbers cannot be cells.
                 cells.append(tuple(fields.integer(v, f"{where}: path[{k}]", minimum=0, maximum=MAX_CELLS) for v in cell))
-            robot = Robot(robot.name, robot.length, robot.speed, robot.critical, tuple(cells))
+            robot = Robot(robot.name, robot.length, robot.speed, robot.critical, tuple(cells), robot.checks)
         robots.append(robot)
         if "policy" not in raw:
             raise fields.fail(where, "missing key 'policy'")

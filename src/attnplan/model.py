@@ -50,6 +50,54 @@ def merge_segments(segments: Sequence[Sequence[float]]) -> tuple[Segment, ...]:
     return tuple((s, f) for s, f in merged)
 
 
+# z of the standard normal's 95% quantile: a lognormal check reserves exp(mu + Z95 * sigma).
+Z95 = 1.6448536269514722
+
+
+@dataclass(frozen=True)
+class Supervision:
+    """Operator time at a critical segment beyond the robot's crossing (e.g. a manual check).
+
+    Uniform between ``low`` and ``high`` (``supervision: {extra: [lo, hi]}``) or lognormal
+    with ``mean`` and ``sd`` (``{dist: lognormal, mean: m, sd: s}``). Plans reserve
+    :attr:`reserve` seconds: the high end, or the lognormal's 95% quantile.
+    """
+
+    dist: Literal["uniform", "lognormal"]
+    low: float = 0.0
+    high: float = 0.0
+    mean: float = 0.0
+    sd: float = 0.0
+
+    def _log_params(self) -> tuple[float, float]:
+        sigma2 = math.log1p((self.sd / self.mean) ** 2)
+        return math.log(self.mean) - sigma2 / 2, math.sqrt(sigma2)
+
+    @property
+    def reserve(self) -> float:
+        """The seconds a plan keeps the operator for it."""
+        if self.dist == "uniform":
+            return self.high
+        mu, sigma = self._log_params()
+        return math.exp(mu + Z95 * sigma)
+
+    def draw(self, rng: Any) -> float:
+        """One realised duration (``rng``: a numpy Generator)."""
+        if self.dist == "uniform":
+            return float(rng.uniform(self.low, self.high))
+        mu, sigma = self._log_params()
+        return float(rng.lognormal(mu, sigma))
+
+
+@dataclass(frozen=True)
+class Check:
+    """At arc length ``position`` (a critical segment's end) the robot stands still, still
+    supervised, while the operator completes ``supervision``."""
+
+    position: float
+    supervision: Supervision
+
+
 @dataclass(frozen=True)
 class Robot:
     """A robot driving a fixed trajectory of ``length`` at up to ``speed``.
@@ -63,6 +111,12 @@ class Robot:
     speed: float = 1.0
     critical: tuple[Segment, ...] = ()
     path: tuple[Cell, ...] | None = None
+    checks: tuple[Check, ...] = ()  # operator time beyond crossing, at segment ends (sorted)
+
+    def check_time(self, segment: Segment) -> float:
+        """Seconds reserved for the checks in ``segment`` (s < position <= f)."""
+        s, f = segment
+        return sum(c.supervision.reserve for c in self.checks if s < c.position <= f)
 
     @property
     def travel_time(self) -> float:

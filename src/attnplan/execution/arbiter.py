@@ -51,6 +51,9 @@ class AttentionArbiter:
         self.busy = [False] * operators
         self.attention: list[Attention] = []
         self.max_supervised = 0
+        # Per robot, the time its requests waited for an operator: without the arbiter it
+        # would have entered its segment then, one robot more than there are operators.
+        self.held: dict[str, float] = {}
 
     def request(self, robot: str, segment: int, *, priority: tuple, now: float) -> None:
         """Robot ``robot`` waits at the start of its critical segment ``segment``."""
@@ -90,7 +93,9 @@ class AttentionArbiter:
             op = self._operator_for(robot, now)
             if op is None:
                 continue
-            _, segment, _ = self.waiting.pop(robot)
+            _, segment, since = self.waiting.pop(robot)
+            if now > since + _EPS:
+                self.held[robot] = self.held.get(robot, 0.0) + (now - since)
             grant = Grant(robot, segment, op, now)
             self.grants[robot] = grant
             self.busy[op] = True

@@ -27,11 +27,11 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from ..errors import AttnplanError
-from ..model import Attention, Plan, Policy, Problem, Robot, merge_segments
+from ..model import Attention, Check, Plan, Policy, Problem, Robot, merge_segments
 from ..mapf.tpg import move_order
 from .arbiter import AttentionArbiter
 from .robot import Route, route_for
@@ -98,6 +98,7 @@ class ExecutionResult:
     attention: tuple[Attention, ...]
     end_time: float
     aborted: str | None = None
+    held: dict[str, float] = field(default_factory=dict)  # time each robot's requests waited for an operator
 
     @property
     def completed(self) -> bool:
@@ -148,6 +149,8 @@ class _Track:
     plan_time: float = 0.0
     plan_position: float = 0.0
     policy: Policy = field(default_factory=lambda: Policy(((0.0, 0.0),)))
+    checks: dict[int, Check] = field(default_factory=dict)  # waypoint -> check still to do there
+    check_until: float | None = None  # standing for a check (the operator still on it)
 
     @property
     def active(self) -> bool:
@@ -167,13 +170,19 @@ class Controller:
         options: ControllerOptions = ControllerOptions(),
         *,
         on_event: Callable[[float, str], None] | None = None,
+        check_time: Callable[[str, Check], float] | None = None,
     ) -> None:
         self.plan, self.options, self.on_event = plan, options, on_event
+        # How long an operator's check really takes (the simulation draws it); else as reserved.
+        self.check_time = check_time or (lambda name, check: check.supervision.reserve)
         self.tracks: dict[str, _Track] = {}
         for k, (robot, policy) in enumerate(zip(plan.robots, plan.policies, strict=True)):
             route = route_for(robot)
             cells = tuple(w for w, c in enumerate(route.cells) if c is not None) if robot.path else ()
-            self.tracks[robot.name] = _Track(robot, k, route, heading=route.headings[0], policy=policy, cell_waypoints=cells)
+            checks = {min(range(len(route.positions)), key=lambda w: abs(route.positions[w] - c.position)): c for c in robot.checks}
+            self.tracks[robot.name] = _Track(
+                robot, k, route, heading=route.headings[0], policy=policy, cell_waypoints=cells, checks=checks
+            )
         # Robots that share a map keep the plan's order of cell uses and of stays per
         # operator: then no delay can make two meet, or deadlock them (see mapf.tpg).
         self.order = move_order(plan) if plan.robot_radius is not None else {}
@@ -277,6 +286,13 @@ class Controller:
             if track.hold_until is not None and now >= track.hold_until - _EPS:
                 track.hold_until = None
                 self._pump(track, now, out)
+            if track.check_until is not None and now >= track.check_until - _EPS:
+                track.check_until = None
+                grant = self.arbiter.grants.get(track.robot.name)
+                if grant is not None and track.waypoint >= track.route.segments[grant.segment][1]:
+                    self.arbiter.release(track.robot.name, now)
+                    self._event(now, lambda: f"{track.robot.name} checked, releases operator {grant.operator}")
+                self._pump(track, now, out)
         self._check_stuck(now)
         self._settle(now, out)
         return out
@@ -294,6 +310,8 @@ class Controller:
                 times.append(track.deadline)
             if track.hold_until is not None:
                 times.append(track.hold_until)
+            if track.check_until is not None:
+                times.append(track.check_until)
             due = self._stuck_due(track)
             if due is not None:
                 times.append(due)
@@ -314,6 +332,7 @@ class Controller:
             attention=tuple(self.arbiter.attention),
             end_time=end,
             aborted=self.aborted,
+            held=dict(self.arbiter.held),
         )
 
     def describe(self, name: str) -> str:
@@ -346,8 +365,15 @@ class Controller:
         if state["sensor"] == "unknown":
             self._fail(track, now, "lost the line (line sensors read unknown)", out)
             return
+        check = track.checks.get(k)
+        if check is not None and not state["busy"] and track.check_until is None:
+            del track.checks[k]  # the operator checks the robot, which stands still meanwhile
+            track.check_until = now + max(0.0, self.check_time(track.robot.name, check))
+            self.seq += 1
+            out.append((track.robot.name, {"type": "wait", "seq": self.seq}))
+            self._event(now, lambda: f"{track.robot.name} stands for its check {track.route.where(k)} until t={track.check_until:.3f}")
         grant = self.arbiter.grants.get(track.robot.name)
-        if grant is not None and k >= track.route.segments[grant.segment][1]:
+        if grant is not None and k >= track.route.segments[grant.segment][1] and track.check_until is None:
             self.arbiter.release(track.robot.name, now)
             self._event(now, lambda: f"{track.robot.name} leaves critical segment {grant.segment + 1}, releases operator {grant.operator}")
         if pending is not None:
@@ -403,7 +429,7 @@ class Controller:
 
     def _pump(self, track: _Track, now: float, out: Outgoing) -> None:
         """Give an idle robot its next command, or make it wait for an operator."""
-        if not track.active or track.pending is not None or not track.connected:
+        if not track.active or track.pending is not None or not track.connected or track.check_until is not None:
             return
         route, k, name = track.route, track.waypoint, track.robot.name
         if k >= route.last:
@@ -542,7 +568,7 @@ class Controller:
     def _stuck_position(self, track: _Track) -> float | None:
         """Where a robot that makes no report is late from: the target of its step, or the
         boundary where it waits for an operator; None when it is neither moving nor waiting."""
-        if not track.active or not track.connected or track.hold_until is not None:
+        if not track.active or not track.connected or track.hold_until is not None or track.check_until is not None:
             return None
         if track.pending is not None and track.pending["type"] == "step":
             return track.route.positions[track.pending["target"]]
@@ -585,7 +611,8 @@ class Controller:
         for track in active:
             x0 = track.route.positions[track.waypoint]
             remaining = [(max(s - x0, 0.0), f - x0) for s, f in track.robot.critical if f > x0 + 1e-6]
-            robots.append(Robot(track.robot.name, max(track.robot.length - x0, 0.0), track.robot.speed, merge_segments(remaining)))
+            checks = tuple(replace(c, position=c.position - x0) for w, c in sorted(track.checks.items()) if c.position > x0 + 1e-6)
+            robots.append(Robot(track.robot.name, max(track.robot.length - x0, 0.0), track.robot.speed, merge_segments(remaining), checks=checks))
         if sum(1 for r in robots if r.critical) <= 1:
             return None
         held_by_failed = sum(1 for g in self.arbiter.grants.values() if self.tracks[g.robot].failure is not None)
@@ -624,7 +651,7 @@ class Controller:
             grant = self.arbiter.grants.get(robot.name)
             if grant is not None and robot.critical and robot.critical[0][0] <= _EPS:
                 end = robot.critical[0][1]
-                if policy.departure(end) > end / robot.speed + 1e-6:
+                if policy.departure(end) > end / robot.speed + robot.check_time((0.0, end)) + 1e-6:
                     note = f"it would have {robot.name} pause inside critical segment {grant.segment + 1}"
                     self.history.append(Replan(now, reason, problem, positions, False, note))
                     self._event(now, lambda: f"re-plan discarded ({reason}): {note}; keeping the current plan")

@@ -118,10 +118,9 @@ def route_for(robot: Robot) -> Route:
         points = [(float(k), (k, 0)) for k in range(whole + 1)]
         if robot.length - whole > 1e-6:
             points.append((robot.length, None))
-    for s, f in robot.critical:
-        for boundary in (s, f):
-            if all(abs(boundary - x) > 1e-6 for x, _ in points):
-                points.append((boundary, None))
+    for boundary in [x for segment in robot.critical for x in segment] + [c.position for c in robot.checks]:
+        if all(abs(boundary - x) > 1e-6 for x, _ in points):
+            points.append((boundary, None))
     points.sort(key=lambda p: p[0])
     positions = tuple(x for x, _ in points)
     cells = tuple(c for _, c in points)

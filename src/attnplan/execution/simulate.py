@@ -70,7 +70,8 @@ def run_plan(
     message loss and latency are always ``faults``'s. ``on_event`` receives the
     controller's progress lines.
     """
-    controller = Controller(plan, options, on_event=on_event)
+    # Each check takes its own drawn time (the plan reserved its high end or 95% quantile).
+    controller = Controller(plan, options, on_event=on_event, check_time=lambda name, check: check.supervision.draw(rng))
     link = InProcessLink(faults.message_loss, faults.latency, rng)
     agents: dict[str, RobotAgent] = {}
     for robot in plan.robots:
@@ -205,7 +206,8 @@ def realised_violations(plan: Plan, policies: tuple[Policy, ...], attention: tup
             if tb > ta:
                 fastest = max(fastest, (xb - xa) / (tb - ta))
         critical = tuple((s, min(f, reached)) for s, f in robot.critical if s < reached - 1e-9)
-        robots.append(replace(robot, length=max(reached, 0.0), speed=fastest * (1 + 1e-6), critical=critical))
+        # Checks took their drawn time, not the reserved one: the grants show how long.
+        robots.append(replace(robot, length=max(reached, 0.0), speed=fastest * (1 + 1e-6), critical=critical, checks=()))
     problem = Problem(plan.operators, tuple(robots), plan.switch_time)
     finish = max((p.finish_time for p in policies), default=0.0)
     realised = Plan(plan.operators, plan.switch_time, tuple(robots), policies, attention, finish, 0.0, "feasible", "realised")
@@ -235,6 +237,7 @@ class SimulationReport:
         """The ``--json`` object."""
         spans = self.makespans
         waiting = [sum(r.execution.waiting.values()) for r in self.runs]
+        held = [sum(r.execution.held.values()) for r in self.runs]
         return {
             "runs": len(self.runs),
             "completed": self.completed,
@@ -248,6 +251,10 @@ class SimulationReport:
             "p95_makespan": float(np.percentile(spans, 95)) if spans else None,
             "replans": sum(r.execution.replans for r in self.runs),
             "mean_waiting": float(np.mean(waiting)) if waiting else 0.0,
+            # Runs in which the arbiter held a robot for an operator: without it, more robots
+            # than operators would have been inside critical segments at once.
+            "held_runs": sum(1 for h in held if h > 1e-9),
+            "mean_held": float(np.mean(held)) if held else 0.0,
             "messages": sum(r.messages for r in self.runs),
             "lost_messages": sum(r.lost for r in self.runs),
             "failures": [

@@ -101,6 +101,10 @@ def solve(problem: Problem, solver: str = "auto", *, margin: Margin | None = Non
             f"the {solver} solver does not keep robots that share a map apart; use {' or '.join(BODY_SOLVERS)} "
             "(or plan the workspace with collisions, which times routes through a plan graph)"
         )
+    if solver in ("rrt", "lattice") and any(r.checks for r in problem.robots):
+        named = ", ".join(r.name for r in problem.robots if r.checks)
+        raise InputError(f"the {solver} solver does not plan supervision times (robots {named}): use exact, greedy or auto")
+
     def plain(candidate: Problem) -> Plan:
         return SOLVERS[solver](candidate, **options)
 

@@ -154,7 +154,10 @@ def warp_problem(problem: Problem, reserved: _Reservations) -> Problem:
     for robot, warped in zip(problem.robots, reserved.pieces, strict=True):
         ends = np.cumsum(warped)
         critical = tuple((float(ends[2 * j]), float(ends[2 * j + 1])) for j in range(len(robot.critical)))
-        robots.append(Robot(robot.name, float(ends[-1]), 1.0, critical))
+        real = [0.0] + [x for segment in robot.critical for x in segment] + [robot.length]
+        knots = np.concatenate(([0.0], ends))
+        checks = tuple(replace(c, position=float(np.interp(c.position, real, knots))) for c in robot.checks)
+        robots.append(Robot(robot.name, float(ends[-1]), 1.0, critical, checks=checks))
     return Problem(problem.operators, tuple(robots), problem.switch_time)
 
 
@@ -232,7 +235,7 @@ def _planned_stays(plan: Plan) -> list[list[tuple[float, float]]]:
     for robot, policy in zip(plan.robots, plan.policies, strict=True):
         row = []
         for s, f in robot.critical:
-            row.append((policy.departure(s), _arrival(policy, f)))
+            row.append((policy.departure(s), _arrival(policy, f) + robot.check_time((s, f))))
         out.append(row)
     return out
 
@@ -252,7 +255,8 @@ def _realised(robots: Sequence[Robot], samples: list[np.ndarray], stays: list[li
         clock = np.zeros(times.shape[0])
         exits = []
         for j, (entry, _) in enumerate(row):
-            clock = np.maximum(clock + times[:, 2 * j], entry) + times[:, 2 * j + 1]
+            check = robot.check_time(robot.critical[j])  # checks take their reserved time
+            clock = np.maximum(clock + times[:, 2 * j], entry) + times[:, 2 * j + 1] + check
             exits.append(clock)
         yield row, exits, clock + times[:, -1]
 
@@ -278,7 +282,7 @@ def _nominal_makespan(robots: Sequence[Robot], stays: list[list[tuple[float, flo
     for robot, row in zip(robots, stays, strict=True):
         clock, position = 0.0, 0.0
         for (s, f), (entry, _) in zip(robot.critical, row, strict=True):
-            clock = max(clock + (s - position) / robot.speed, entry) + (f - s) / robot.speed
+            clock = max(clock + (s - position) / robot.speed, entry) + (f - s) / robot.speed + robot.check_time((s, f))
             position = f
         finish = max(finish, clock + (robot.length - position) / robot.speed)
     return finish

@@ -57,7 +57,8 @@ def job_chains(problem: Problem) -> JobChains[float]:
     durations, approach, tail = [], [], []
     for robot in problem.robots:
         v = robot.speed
-        durations.append(tuple((f - s) / v for s, f in robot.critical))
+        # A stay lasts the crossing plus the checks reserved in it (the robot stands for them).
+        durations.append(tuple((f - s) / v + robot.check_time((s, f)) for s, f in robot.critical))
         ends = [0.0] + [f for _, f in robot.critical]
         approach.append(tuple((s - ends[j]) / v for j, (s, _) in enumerate(robot.critical)))
         tail.append((robot.length - ends[-1]) / v)

@@ -15,7 +15,8 @@ Starts = Sequence[Sequence[float]]
 def policy_from_starts(robot: Robot, starts: Sequence[float]) -> Policy:
     """Drive at full speed, waiting just before a critical segment until its stay starts.
 
-    Waiting happens at the segment's start s, which needs no operator (PRIMER.md).
+    Waiting happens at the segment's start s, which needs no operator (PRIMER.md); the robot
+    stands at each check in the segment for the time reserved for it.
     """
     v = robot.speed
     points: list[tuple[float, float]] = [(0.0, 0.0)]
@@ -26,8 +27,16 @@ def policy_from_starts(robot: Robot, starts: Sequence[float]) -> Policy:
             points.append((arrival, s))
         if start > arrival:
             points.append((start, s))
-        clock, position = max(start, arrival) + (f - s) / v, f
-        points.append((clock, f))
+        clock, position = max(start, arrival), s
+        for check in robot.checks:
+            if s < check.position <= f:
+                clock += (check.position - position) / v
+                points.append((clock, check.position))
+                clock, position = clock + check.supervision.reserve, check.position
+                points.append((clock, position))
+        if f > position:
+            clock, position = clock + (f - position) / v, f
+            points.append((clock, f))
     if robot.length > position:
         points.append((clock + (robot.length - position) / v, robot.length))
     return Policy(tuple(points))
@@ -38,7 +47,7 @@ def stays_from_starts(problem: Problem, starts: Starts) -> list[tuple[int, float
     stays = []
     for i, (robot, row) in enumerate(zip(problem.robots, starts, strict=True)):
         for (s, f), start in zip(robot.critical, row, strict=True):
-            stays.append((i, start, start + (f - s) / robot.speed))
+            stays.append((i, start, start + (f - s) / robot.speed + robot.check_time((s, f))))
     return stays
 
 
