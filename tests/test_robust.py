@@ -175,3 +175,91 @@ def test_bad_reserve_flags_are_one_line_errors(argv, message, capsys):
     assert code == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+CHECKS = """
+operators: 1
+robots:
+  - name: a
+    length: 20
+    critical:
+      - {segment: [2, 6], supervision: {extra: [1, 3]}}
+      - [10, 12]
+  - name: b
+    length: 18
+    critical:
+      - {segment: [3, 7], supervision: {dist: lognormal, mean: 2, sd: 1}}
+"""
+
+
+def _time_equivalent(robot: Robot) -> tuple[float, float, list[tuple[float, float]]]:
+    """The robot as (length, speed, segments) in seconds, each check lengthening its segment."""
+    shift, segments = 0.0, []
+    for s, f in robot.critical:
+        s_t = s / robot.speed + shift
+        shift += robot.check_time((s, f))
+        segments.append((s_t, f / robot.speed + shift))
+    return robot.length / robot.speed + shift, 1.0, segments
+
+
+def test_supervision_times_are_reserved_checked_and_drawn(tmp_path):
+    path = tmp_path / "checks.yaml"
+    path.write_text(CHECKS)
+    problem = load_problem(path)
+    a, b = problem.robots
+    assert a.checks[0].position == 6.0 and a.checks[0].supervision.reserve == 3.0
+    # The lognormal's 95% quantile: exp(mu + 1.645 sigma) for mean 2, sd 1.
+    sigma = math.sqrt(math.log(1 + 0.25))
+    assert b.check_time((3.0, 7.0)) == pytest.approx(math.exp(math.log(2) - sigma**2 / 2 + 1.6448536269514722 * sigma))
+    plan = solve(problem, "exact")
+    assert plan.status == "optimal" and check_plan(problem, plan) == []
+    assert plan.makespan == pytest.approx(brute_force_makespan([_time_equivalent(r) for r in problem.robots], 1))
+    # Leaving before the check is done, or dropping the operator before, is caught.
+    early = list(plan.policies[0].breakpoints)
+    k = next(i for i, (t, x) in enumerate(early) if x == 6.0 and i + 1 < len(early) and early[i + 1][1] == 6.0)
+    hurried = [(t - (0.5 if i > k else 0.0), x) for i, (t, x) in enumerate(early)]
+    bad = replace(plan, policies=(type(plan.policies[0])(tuple(hurried)),) + plan.policies[1:])
+    assert any(v.kind == "check" for v in check_plan(problem, bad))
+    first = min((x for x in plan.attention if x.robot == "a"), key=lambda x: x.start)
+    cut = replace(plan, attention=tuple(replace(x, end=x.end - 0.5) if x == first else x for x in plan.attention))
+    assert any("supervised by no operator" in str(v) for v in check_plan(problem, cut))
+    # The plan file keeps the checks; the simulator draws them; RRT* refuses them.
+    out = tmp_path / "plan.json"
+    assert main(["solve", str(path), "-o", str(out), "-q"]) == 0
+    assert load_plan(out).robots[0].checks == a.checks
+    report = simulate(load_plan(out), 12, FaultModel(speed_noise=0.1), seed=4).summary()
+    assert report["completed"] == 12 and report["violations"] == 0
+    spans = simulate(load_plan(out), 12, FaultModel(), seed=4).makespans
+    assert max(spans) - min(spans) > 0.1  # the checks' times differ from run to run
+    with pytest.raises(Exception, match="does not plan supervision times"):
+        solve(problem, "rrt")
+    for margin_or_robust in ({"margin": Margin(1.0)}, {"robust": SpeedNoise(0.2, scenarios=200)}):
+        assert check_plan(problem, solve(problem, "greedy", **margin_or_robust)) == []
+
+
+@pytest.mark.parametrize(
+    "segment, message",
+    [
+        ("{segment: [2, 20], supervision: {extra: [1, 3]}}", "must end before the goal"),
+        ("{segment: [2, 6], supervision: {extra: [3, 1]}}", "lo 3 is above hi 1"),
+        ("{segment: [2, 6], supervision: {dist: normal, mean: 1, sd: 1}}", "must be {extra"),
+        ("{segment: [2, 6], supervision: {extra: [1, 3], mean: 2}}", "not both"),
+        ("{segment: [2, 6], supervison: {extra: [1, 3]}}", "unknown key 'supervison'"),
+    ],
+)
+def test_bad_supervision_is_a_one_line_error(tmp_path, segment, message, capsys):
+    path = tmp_path / "p.yaml"
+    path.write_text(f"operators: 1\nrobots:\n  - name: a\n    length: 20\n    critical:\n      - {segment}\n")
+    assert main(["solve", str(path), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "robots[0] (a): critical[0]" in err and "Traceback" not in err
+
+
+def test_under_the_noise_it_is_made_for_the_robust_plan_needs_no_arbiter():
+    problem = load_problem(FIGURE4)
+    nominal = solve(problem, "exact")
+    robust = solve(problem, "exact", robust=SpeedNoise(0.2, quantile=0.95), time_limit=5)
+    faults = FaultModel(speed_noise=0.2)
+    held = {name: simulate(plan, 20, faults, seed=5).summary() for name, plan in (("nominal", nominal), ("robust", robust))}
+    assert held["nominal"]["held_runs"] == 20  # every run, someone waits for the operator
+    assert held["robust"]["held_runs"] <= 3 and held["robust"]["replans"] <= 2
