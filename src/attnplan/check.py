@@ -98,6 +98,49 @@ def _check_policy(robot: Robot, policy: Policy) -> list[Violation]:
     return out
 
 
+def _check_profile(robot: Robot, policy: Policy) -> list[Violation]:
+    """Velocity-continuous motion: one speed per breakpoint, pieces of constant acceleration
+    whose positions agree with their speeds, within the speed and acceleration limits; a
+    robot with limits starts and ends at rest. One violation of each kind at most."""
+    name, points, speeds = robot.name, policy.breakpoints, policy.velocities
+    limited = robot.acceleration is not None
+    if speeds is None:
+        return [Violation("dynamics", f"robot {name}: has acceleration limits, so its policy must give the speed at every breakpoint (plan format 2)")] if limited else []
+    if len(speeds) != len(points) or not all(math.isfinite(v) for v in speeds):
+        return [Violation("dynamics", f"robot {name}: {len(speeds)} speeds for {len(points)} breakpoints, or one is not finite")]
+    found: dict[str, str] = {}
+    up = robot.acceleration if limited else math.inf
+    down = (robot.deceleration if robot.deceleration is not None else up) if limited else math.inf
+    if limited and (abs(speeds[0]) > _tol(robot.speed) or abs(speeds[-1]) > _tol(robot.speed)):
+        found["rest"] = f"robot {name}: starts at speed {speeds[0]:g} and ends at {speeds[-1]:g}; a robot with acceleration limits starts and ends at rest"
+    for k, v in enumerate(speeds):
+        if v < -_tol(robot.speed) or v > robot.speed + _tol(robot.speed):
+            found.setdefault("speed", f"robot {name}: speed {v:.9g} at breakpoint {k} is outside 0..{robot.speed:g}")
+    for k in range(len(points) - 1):
+        (ta, xa), (tb, xb), va, vb = points[k], points[k + 1], speeds[k], speeds[k + 1]
+        span = tb - ta
+        if span <= _tol(ta, tb):
+            if abs(xb - xa) > _tol(xa, xb) or abs(vb - va) > _tol(robot.speed):
+                found.setdefault("jump", f"robot {name}: jumps at t={ta:g} (breakpoints {k}..{k + 1}: speed {va:g} -> {vb:g}, s={xa:g} -> {xb:g})")
+            continue
+        # Constant acceleration from va to vb covers exactly (va + vb) / 2 * span.
+        if abs(xb - xa - (va + vb) / 2 * span) > _tol(xa, xb, robot.speed * span):
+            found.setdefault("shape", f"robot {name}: between t={ta:g} and t={tb:g} it covers {xb - xa:g}, but speeds {va:g} -> {vb:g} cover {(va + vb) / 2 * span:g}")
+        a = (vb - va) / span
+        if a > up + _tol(up) or -a > down + _tol(down):
+            limit = f"acceleration {up:g}" if a > 0 else f"deceleration {down:g}"
+            found.setdefault("limit", f"robot {name}: accelerates at {a:.9g} between t={ta:g} and t={tb:g}, beyond its {limit}")
+    return [Violation("dynamics", message) for message in found.values()]
+
+
+def _reach(piece: tuple[float, float, float, float, float, float], x: float) -> float:
+    """When a piece of constant acceleration (ta, xa, va, tb, xb, vb) reaches ``x`` (xa <= x <= xb)."""
+    ta, xa, va, tb, xb, vb = piece
+    d, a = x - xa, (vb - va) / (tb - ta)
+    root = math.sqrt(max(0.0, va * va + 2 * a * d))
+    return min(tb, ta + (2 * d / (va + root) if va + root > 0 else 0.0))
+
+
 def _stays(robot: Robot, policy: Policy) -> list[tuple[int, float, float]]:
     """Per critical segment k entered, (k, first, last): the hull of the times at which the
     robot is strictly inside it.
@@ -109,16 +152,20 @@ def _stays(robot: Robot, policy: Policy) -> list[tuple[int, float, float]]:
     stays = []
     for k, (s, f) in enumerate(robot.critical):
         first, last = math.inf, -math.inf
-        for (ta, xa), (tb, xb) in zip(points, points[1:]):
+        for piece, ((ta, xa), (tb, xb)) in enumerate(zip(points, points[1:])):
             lo, hi = min(xa, xb), max(xa, xb)
             if hi <= s or lo >= f:
                 continue
             if xa == xb:
                 first, last = min(first, ta, tb), max(last, ta, tb)
                 continue
-            # Where the straight piece is inside (s, f), as a time interval.
-            ua = ta + (tb - ta) * (min(max(s, lo), hi) - xa) / (xb - xa)
-            ub = ta + (tb - ta) * (min(max(f, lo), hi) - xa) / (xb - xa)
+            # Where the piece is inside (s, f), as a time interval.
+            if policy.velocities is not None and xb > xa and tb > ta:  # constant acceleration, monotone
+                shape = (ta, xa, policy.velocities[piece], tb, xb, policy.velocities[piece + 1])
+                ua, ub = _reach(shape, min(max(s, lo), hi)), _reach(shape, min(max(f, lo), hi))
+            else:
+                ua = ta + (tb - ta) * (min(max(s, lo), hi) - xa) / (xb - xa)
+                ub = ta + (tb - ta) * (min(max(f, lo), hi) - xa) / (xb - xa)
             first, last = min(first, ua, ub), max(last, ua, ub)
         if first <= last:
             stays.append((k, first, last))
@@ -132,9 +179,12 @@ def _check_stands(robot: Robot, policy: Policy) -> tuple[list[Violation], list[t
     for check in robot.checks:
         x, need = check.position, check.supervision.reserve
         arrival = policy.breakpoints[-1][0]
-        for (ta, xa), (tb, xb) in zip(policy.breakpoints, policy.breakpoints[1:]):
+        for k, ((ta, xa), (tb, xb)) in enumerate(zip(policy.breakpoints, policy.breakpoints[1:])):
             if xa < x <= xb + _tol(x) and xb > xa:  # the piece that reaches x (policies are monotone here)
-                arrival = ta + (tb - ta) * (min(x, xb) - xa) / (xb - xa)
+                if policy.velocities is not None and tb > ta:
+                    arrival = _reach((ta, xa, policy.velocities[k], tb, xb, policy.velocities[k + 1]), min(x, xb))
+                else:
+                    arrival = ta + (tb - ta) * (min(x, xb) - xa) / (xb - xa)
                 break
         leave = policy.departure(x)
         if leave - arrival < need - _tol(leave, need):
@@ -235,10 +285,11 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
             or len(planned.critical) != len(robot.critical)
             or any(abs(a - b) > _tol(b) for p, q in zip(planned.critical, robot.critical) for a, b in zip(p, q))
             or [(c.position, c.supervision) for c in planned.checks] != [(c.position, c.supervision) for c in robot.checks]
+            or (planned.acceleration, planned.braking) != (robot.acceleration, robot.braking)
         ):
-            out.append(Violation("problem", f"robot {robot.name}: length, speed, critical segments or checks differ from the problem"))
+            out.append(Violation("problem", f"robot {robot.name}: length, speed, critical segments, checks or acceleration limits differ from the problem"))
         # The problem's robot, not the plan's copy, is what the policy must fit.
-        bad = _check_policy(robot, policy)
+        bad = _check_policy(robot, policy) + _check_profile(robot, policy)
         out.extend(bad)
         if bad:
             continue

@@ -27,6 +27,7 @@ if TYPE_CHECKING:
     from .workspace.grid import Grid
 
 PLAN_FORMAT = "attnplan.plan/1"
+PLAN_FORMAT_2 = "attnplan.plan/2"  # breakpoints carry speeds: velocity-continuous motion
 
 # A stay must also be visible at the scale of the whole mission: at least this fraction of
 # a bound on every solver's makespan (the longest travel time plus all stays and switch
@@ -46,7 +47,7 @@ MAX_DEPTH = 100
 MAX_MARGIN_FRACTION = 10.0
 
 PROBLEM_KEYS = {"operators", "switch_time", "robots", "workspace"}
-ROBOT_KEYS = {"name", "length", "speed", "critical", "checks"}
+ROBOT_KEYS = {"name", "length", "speed", "critical", "checks", "acceleration", "deceleration"}
 ROUTE_KEYS = {"name", "start", "goal", "speed"}
 WORKSPACE_KEYS = {"width", "height", "connectivity", "obstacles", "dangerous", "map", "robot_radius", "collisions", "scen", "agents"}
 PLAN_KEYS = {
@@ -331,7 +332,14 @@ def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Ro
     for check in checks:
         if not any(s < check.position <= f for s, f in critical):
             raise fields.fail(f"{where}: checks", f"a check at {_show(check.position)} is not at the end of a critical segment")
-    return Robot(name=name, length=length, speed=speed, critical=critical, checks=tuple(sorted(checks, key=lambda c: c.position)))
+    acceleration = fields.magnitude(robot["acceleration"], f"{where}: acceleration", zero=None) if "acceleration" in robot else None
+    deceleration = fields.magnitude(robot["deceleration"], f"{where}: deceleration", zero=None) if "deceleration" in robot else None
+    if deceleration is not None and acceleration is None:
+        raise fields.fail(f"{where}: deceleration", "needs an acceleration too (the limits of a robot that changes speed gradually)")
+    return Robot(
+        name=name, length=length, speed=speed, critical=critical, checks=tuple(sorted(checks, key=lambda c: c.position)),
+        acceleration=acceleration, deceleration=deceleration,
+    )
 
 
 def _parse_supervision(fields: _Fields, raw: Any, where: str) -> Supervision:
@@ -576,6 +584,10 @@ def _robot_to_data(robot: Robot) -> dict[str, Any]:
         data["path"] = [[x, y] for x, y in robot.path]
     if robot.checks:
         data["checks"] = [{"at": c.position, **_supervision_to_data(c.supervision)} for c in robot.checks]
+    if robot.acceleration is not None:
+        data["acceleration"] = robot.acceleration
+    if robot.deceleration is not None:
+        data["deceleration"] = robot.deceleration
     return data
 
 
@@ -588,12 +600,18 @@ def _supervision_to_data(supervision: Supervision) -> dict[str, Any]:
 def plan_to_data(plan: Plan) -> dict[str, Any]:
     """The plan as plain data, in the ``attnplan.plan/1`` schema."""
     robots = []
+    # Format 2 gives each breakpoint its speed (velocity-continuous motion); plans without
+    # any are written as format 1, which every version reads.
+    profiled = any(p.velocities is not None for p in plan.policies)
     for robot, policy in zip(plan.robots, plan.policies, strict=True):
         entry = _robot_to_data(robot)
-        entry["policy"] = [[t, x] for t, x in policy.breakpoints]
+        if policy.velocities is not None:
+            entry["policy"] = [[t, x, v] for (t, x), v in zip(policy.breakpoints, policy.velocities, strict=True)]
+        else:
+            entry["policy"] = [[t, x] for t, x in policy.breakpoints]
         robots.append(entry)
     data = {
-        "format": PLAN_FORMAT,
+        "format": PLAN_FORMAT_2 if profiled else PLAN_FORMAT,
         "operators": plan.operators,
         "switch_time": plan.switch_time,
         "makespan": plan.makespan,
@@ -620,8 +638,9 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
     """
     fields = _Fields(Path(path))
     top = fields.mapping(data, "", PLAN_KEYS, PLAN_KEYS - {"stats", "switch_time", "robot_radius", "margin"})
-    if top["format"] != PLAN_FORMAT:
-        raise fields.fail("format", f"must be {PLAN_FORMAT!r}, not {kind_of(top['format'])}")
+    if top["format"] not in (PLAN_FORMAT, PLAN_FORMAT_2):
+        raise fields.fail("format", f"must be {PLAN_FORMAT!r} or {PLAN_FORMAT_2!r}, not {kind_of(top['format'])}")
+    profiled = top["format"] == PLAN_FORMAT_2
     operators = fields.integer(top["operators"], "operators", minimum=0, maximum=MAX_OPERATORS)
     switch_time = fields.magnitude(top.get("switch_time", 0.0), "switch_time", zero="")
     status = top["status"]
@@ -643,7 +662,7 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
         robots.append(robot)
         if "policy" not in raw:
             raise fields.fail(where, "missing key 'policy'")
-        policies.append(_parse_policy(fields, raw["policy"], f"{where}: policy"))
+        policies.append(_parse_policy(fields, raw["policy"], f"{where}: policy", profiled=profiled))
     _unique_names(fields, robots)
     attention = []
     for k, raw in enumerate(fields.sequence(top["attention"], "attention")):
@@ -706,18 +725,24 @@ def _parse_stats(fields: _Fields, raw: Any, path: str | os.PathLike[str]) -> dic
     return dict(raw)
 
 
-def _parse_policy(fields: _Fields, raw: Any, where: str) -> Policy:
+def _parse_policy(fields: _Fields, raw: Any, where: str, *, profiled: bool = False) -> Policy:
+    """Format 1: [time, arc length] pairs; format 2: also pieces' [time, arc length, speed]
+    triples (a policy is all pairs or all triples)."""
     points = fields.sequence(raw, where)
     if not points:
         raise fields.fail(where, "must have at least one breakpoint")
-    breakpoints = []
+    breakpoints, speeds = [], []
+    width = len(points[0]) if profiled and isinstance(points[0], list) and len(points[0]) in (2, 3) else 2
+    shape = "a triple [time, arc length, speed]" if width == 3 else "a pair [time, arc length]"
     for k, point in enumerate(points):
-        if not isinstance(point, list) or len(point) != 2:
-            raise fields.fail(f"{where}[{k}]", f"must be a pair [time, arc length], not {kind_of(point)}")
+        if not isinstance(point, list) or len(point) != width:
+            raise fields.fail(f"{where}[{k}]", f"must be {shape} like the first breakpoint, not {kind_of(point)}")
         breakpoints.append(
             (fields.plan_number(point[0], f"{where}[{k}]: time"), fields.plan_number(point[1], f"{where}[{k}]: arc length"))
         )
-    return Policy(tuple(breakpoints))
+        if width == 3:
+            speeds.append(fields.plan_number(point[2], f"{where}[{k}]: speed"))
+    return Policy(tuple(breakpoints), tuple(speeds) if width == 3 else None)
 
 
 def load_plan(path: str | os.PathLike[str]) -> Plan:

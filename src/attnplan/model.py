@@ -112,6 +112,13 @@ class Robot:
     critical: tuple[Segment, ...] = ()
     path: tuple[Cell, ...] | None = None
     checks: tuple[Check, ...] = ()  # operator time beyond crossing, at segment ends (sorted)
+    acceleration: float | None = None  # speeding up at most this (None: instant speed changes)
+    deceleration: float | None = None  # braking at most this (None: as acceleration)
+
+    @property
+    def braking(self) -> float | None:
+        """The deceleration limit (the acceleration's when not given)."""
+        return self.deceleration if self.deceleration is not None else self.acceleration
 
     def check_time(self, segment: Segment) -> float:
         """Seconds reserved for the checks in ``segment`` (s < position <= f)."""
@@ -173,9 +180,25 @@ class Scenario:
 
 @dataclass(frozen=True)
 class Policy:
-    """A piecewise-linear sigma(t): (time, arc length) breakpoints from (0, 0) to the goal."""
+    """sigma(t): (time, arc length) breakpoints from (0, 0) to the goal, piecewise linear; or,
+    with ``velocities`` (the speed at each breakpoint, plan format 2), pieces of constant
+    acceleration between them: velocity-continuous motion for robots with acceleration limits.
+    """
 
     breakpoints: tuple[Breakpoint, ...]
+    velocities: tuple[float, ...] | None = None
+
+    def _piece_time(self, k: int, position: float) -> float:
+        """When piece k (from breakpoint k to k + 1) reaches ``position`` (inside it)."""
+        (ta, xa), (tb, xb) = self.breakpoints[k], self.breakpoints[k + 1]
+        if self.velocities is None or xb <= xa:
+            return tb if xb <= xa else ta + (tb - ta) * (position - xa) / (xb - xa)
+        va, vb = self.velocities[k], self.velocities[k + 1]
+        a = (vb - va) / (tb - ta)
+        d = max(0.0, position - xa)
+        # The root of a/2 tau^2 + va tau = d in its cancellation-free form.
+        root = math.sqrt(max(0.0, va * va + 2 * a * d))
+        return min(tb, ta + (2 * d / (va + root) if va + root > 0 else 0.0))
 
     @property
     def finish_time(self) -> float:
@@ -199,9 +222,9 @@ class Policy:
         eps = 1e-9
         points = self.breakpoints
         best = points[0][0]
-        for (ta, xa), (tb, xb) in zip(points, points[1:]):
+        for k, ((ta, xa), (tb, xb)) in enumerate(zip(points, points[1:])):
             if xa - eps <= position <= xb + eps:
-                best = tb if xb - xa <= eps else ta + (tb - ta) * (position - xa) / (xb - xa)
+                best = tb if xb - xa <= eps else self._piece_time(k, min(max(position, xa), xb))
             elif xa > position:
                 break
         if position >= points[-1][1] - eps:
@@ -217,7 +240,35 @@ class Policy:
         if k == len(times):
             return self.breakpoints[-1][1]
         (t0, x0), (t1, x1) = self.breakpoints[k - 1], self.breakpoints[k]
+        if self.velocities is not None:
+            v0, v1 = self.velocities[k - 1], self.velocities[k]
+            tau = time - t0
+            return x0 + v0 * tau + (v1 - v0) / (t1 - t0) * tau * tau / 2
         return x0 + (x1 - x0) * (time - t0) / (t1 - t0)
+
+    def speed(self, time: float) -> float:
+        """The speed at ``time`` (0 outside the motion; piecewise constant without velocities)."""
+        times = [t for t, _ in self.breakpoints]
+        k = bisect.bisect_right(times, time)
+        if k == 0 or k == len(times):
+            return 0.0
+        (t0, x0), (t1, x1) = self.breakpoints[k - 1], self.breakpoints[k]
+        if self.velocities is None:
+            return (x1 - x0) / (t1 - t0)
+        v0, v1 = self.velocities[k - 1], self.velocities[k]
+        return v0 + (v1 - v0) * (time - t0) / (t1 - t0)
+
+    def linearised(self, step: float) -> Policy:
+        """Piecewise-linear breakpoints at most ``step`` apart in time along the motion (for
+        drawing); the policy itself when it is piecewise linear."""
+        if self.velocities is None:
+            return self
+        points = [self.breakpoints[0]]
+        for (ta, _), (tb, xb) in zip(self.breakpoints, self.breakpoints[1:]):
+            cuts = max(1, math.ceil((tb - ta) / step)) if tb > ta else 1
+            points += [(ta + (tb - ta) * j / cuts, self.position(ta + (tb - ta) * j / cuts)) for j in range(1, cuts)]
+            points.append((tb, xb))
+        return Policy(tuple(points))
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from ..check import check_plan
 from ..errors import InputError, PlanCheckError
 from ..model import Margin, Plan, Problem, Progress, Scenario
 from .robust import SpeedNoise, solve_robust, solve_with_margin
+from ..scheduling.dynamics import retime, solve_dynamic_exact
 from ..scheduling.exact import solve_exact
 from ..scheduling.greedy import solve_greedy
 from ..scheduling.lattice import solve_lattice
@@ -70,6 +71,28 @@ SOLVERS: dict[str, Callable[..., Plan]] = {
 }
 
 
+def solve_with_dynamics(problem: Problem, solver: str, *, time_limit: float = 10.0, seed: int = 0, **options: Any) -> Plan:
+    """Robots with acceleration limits (scheduling/dynamics.py): exact is CP-SAT over the stop
+    model; greedy re-times the instant greedy plan; auto runs both and keeps the better."""
+    if solver not in ("auto", "exact", "greedy"):
+        raise InputError(f"the {solver} solver does not plan robots with acceleration limits: use exact, greedy or auto")
+    started = time.monotonic()
+    instant = replace(problem, robots=tuple(replace(r, acceleration=None, deceleration=None) for r in problem.robots))
+    plans = []
+    if solver in ("auto", "greedy"):
+        base = solve_greedy(instant, time_limit=min(time_limit, max(0.5, time_limit / 10)), seed=seed)
+        plans.append(retime(problem, base))
+    if solver in ("auto", "exact"):
+        left = time_limit - (time.monotonic() - started)
+        exact_options = {k: v for k, v in options.items() if k in ("workers", "progress")}
+        plans.append(solve_dynamic_exact(problem, time_limit=max(0.2, left), seed=seed, **exact_options))
+    best = min(plans, key=lambda p: p.makespan)
+    if solver == "auto":
+        bound = max(p.lower_bound for p in plans)
+        best = _as_auto(best, min(bound, best.makespan), started)
+    return best
+
+
 def require_valid(problem: Problem | Scenario, plan: Plan, what: str) -> Plan:
     """``plan`` when the checker accepts it; else :class:`PlanCheckError` (a bug, exit 4)."""
     violations = check_plan(problem, plan)
@@ -101,6 +124,10 @@ def solve(problem: Problem, solver: str = "auto", *, margin: Margin | None = Non
             f"the {solver} solver does not keep robots that share a map apart; use {' or '.join(BODY_SOLVERS)} "
             "(or plan the workspace with collisions, which times routes through a plan graph)"
         )
+    if any(r.acceleration is not None for r in problem.robots):
+        if margin is not None or robust is not None:
+            raise InputError("--margin and --robust do not plan robots with acceleration limits yet")
+        return require_valid(problem, solve_with_dynamics(problem, solver, **options), f"the {solver} solver (acceleration limits)")
     if solver in ("rrt", "lattice") and any(r.checks for r in problem.robots):
         named = ", ".join(r.name for r in problem.robots if r.checks)
         raise InputError(f"the {solver} solver does not plan supervision times (robots {named}): use exact, greedy or auto")

@@ -56,6 +56,16 @@ def job_chains(problem: Problem) -> JobChains[float]:
     """The scheduling view of ``problem`` in real seconds."""
     durations, approach, tail = [], [], []
     for robot in problem.robots:
+        if robot.acceleration is not None:
+            # The free run from rest to rest crosses every stretch fastest: a relaxation.
+            from .dynamics import free_run, limits, time_at
+
+            run = free_run(robot.length, robot.speed, *limits(robot))
+            at = [0.0] + [time_at(run, x) for segment in robot.critical for x in segment] + [run[-1][0]]
+            durations.append(tuple(at[2 * j + 2] - at[2 * j + 1] for j in range(len(robot.critical))))
+            approach.append(tuple(at[2 * j + 1] - at[2 * j] for j in range(len(robot.critical))))
+            tail.append(at[-1] - at[-2])
+            continue
         v = robot.speed
         # A stay lasts the crossing plus the checks reserved in it (the robot stands for them).
         durations.append(tuple((f - s) / v + robot.check_time((s, f)) for s, f in robot.critical))
