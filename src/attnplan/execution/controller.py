@@ -423,7 +423,7 @@ class Controller:
         track.deadline = now + self.options.ack_timeout
         if not resend:
             distance = command.get("distance", 0.0)
-            track.expected_end = now + distance / track.robot.speed
+            track.expected_end = now + command.get("time", distance / track.robot.speed)
             track.progress_at = now
         out.append((track.robot.name, command))
 
@@ -445,6 +445,15 @@ class Controller:
             self._tell_wait(track, now, out)
             return
         track.blocked_by = None
+        if self.options.hold_to_plan and track.policy.velocities is not None:
+            # A profiled plan stops where it stands (a run-up point before a stay): hold there
+            # until it moves on, so that the robot then speeds up as planned.
+            x = route.positions[k]
+            leave = track.planned_departure(x)
+            if now < leave - 1e-7 and track.policy.speed(leave - track.plan_time - 1e-6) <= 1e-9:
+                self._tell_wait(track, now, out)
+                track.hold_until = leave
+                return
         segment = route.segment_of_step(k)
         grant = self.arbiter.grants.get(name)
         if segment is not None and (grant is None or grant.segment != segment):
@@ -460,15 +469,26 @@ class Controller:
         if track.waiting_since is not None:
             track.waiting_total += now - track.waiting_since
             track.waiting_since = None
-        track.told_wait = False
+        # It stood still at k if it waited there at all since reporting it (or it just started).
+        stopped, track.told_wait = k == 0 or now > track.progress_at + 1e-9, False
         target = k + 1
         cell = route.cells[target]
-        self._send(
-            track,
-            {"type": "step", "target": target, "distance": route.positions[target] - route.positions[k], "cell": None if cell is None else list(cell)},
-            now,
-            out,
-        )
+        command = {"type": "step", "target": target, "distance": route.positions[target] - route.positions[k], "cell": None if cell is None else list(cell)}
+        if track.policy.velocities is not None and track.robot.acceleration is not None:
+            command["time"] = self._profile_time(track, route.positions[k], route.positions[target], stopped)
+        self._send(track, command, now, out)
+
+    def _profile_time(self, track: _Track, a: float, b: float, stopped: bool) -> float:
+        """The step's time on the plan's speed profile; a robot standing where the plan has it
+        moving at speed u first loses the time to brake from u and start again, u/2A + u/2D."""
+        policy, shift = track.policy, track.plan_position
+        leave = policy.departure(a - shift)
+        reach = next((policy._piece_time(k, b - shift) for k, ((_, xa), (_, xb)) in enumerate(zip(policy.breakpoints, policy.breakpoints[1:])) if xa < b - shift <= xb + 1e-9), leave)
+        moving = max(0.0, reach - leave)
+        u = policy.speed(leave + 1e-9)
+        if stopped and u > 1e-9:
+            moving += u / (2 * track.robot.acceleration) + u / (2 * (track.robot.braking or track.robot.acceleration))
+        return moving if moving > 0 else (b - a) / track.robot.speed
 
     def _tell_wait(self, track: _Track, now: float, out: Outgoing) -> None:
         """Start counting the robot's waiting time, and tell it to wait (once)."""

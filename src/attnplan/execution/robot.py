@@ -208,7 +208,9 @@ class SimulatedDrive:
     def __init__(self, faults: FaultModel, rng: np.random.Generator) -> None:
         self.faults, self.rng = faults, rng
 
-    def step(self, distance: float, speed: float, ends_at_intersection: bool) -> StepOutcome:
+    def step(self, distance: float, speed: float, ends_at_intersection: bool, planned: float | None = None) -> StepOutcome:
+        """One step; ``planned`` is its time on the plan's speed profile (robots with
+        acceleration limits: speeding up, cruising, braking), else distance / speed."""
         f = self.faults
         factor = f.speed_factor * (math.exp(f.speed_noise * float(self.rng.standard_normal())) if f.speed_noise > 0 else 1.0)
         stall = float(self.rng.uniform(f.stall_min, f.stall_max)) if f.stall_prob > 0 and self.rng.random() < f.stall_prob else 0.0
@@ -220,7 +222,8 @@ class SimulatedDrive:
         readings.append(INTERSECTION if ends_at_intersection else CENTRED)
         if fails:
             readings = [CENTRED, "no line"]  # an impossible reading: the FSM goes to unknown
-        return StepOutcome(stall, distance / (speed * factor), tuple(readings), fails)
+        nominal = planned if planned is not None and planned > 0 else distance / speed
+        return StepOutcome(stall, nominal / factor, tuple(readings), fails)
 
 
 @dataclass
@@ -249,7 +252,8 @@ class _Action:
 class RobotAgent:
     """A robot executing step/turn/wait commands and reporting its state (sans-IO).
 
-    Commands (dicts): ``{"type": "step", "seq", "target", "distance", "cell"}``,
+    Commands (dicts): ``{"type": "step", "seq", "target", "distance", "cell"[, "time"]}``
+    (``time``: the step's time on the plan's speed profile, for robots with acceleration limits),
     ``{"type": "turn", "seq", "heading"}``, ``{"type": "wait", "seq"}``, ``{"type": "query",
     "seq"}``. Every command is answered by a ``state`` message carrying ``ack`` = its seq;
     a finished action sends a spontaneous ``state``. A step is idempotent: it moves the robot
@@ -280,7 +284,9 @@ class RobotAgent:
         elif kind == "step" and self.action is None:
             target = int(message["target"])
             if target == self.pose.waypoint + 1:
-                self._start_step(target, float(message["distance"]), message.get("cell"), now)
+                planned = message.get("time")
+                planned = float(planned) if isinstance(planned, (int, float)) and math.isfinite(planned) and planned > 0 else None
+                self._start_step(target, float(message["distance"]), message.get("cell"), now, planned)
         elif kind == "turn" and self.action is None:
             heading = int(message["heading"]) % 8
             turns = min((heading - self.pose.heading) % 8, (self.pose.heading - heading) % 8)
@@ -294,8 +300,8 @@ class RobotAgent:
         out.append(self.state(ack=message.get("seq")))
         return out
 
-    def _start_step(self, target: int, distance: float, cell: Any, now: float) -> None:
-        outcome = self.drive.step(distance, self.speed, cell is not None)
+    def _start_step(self, target: int, distance: float, cell: Any, now: float, planned: float | None = None) -> None:
+        outcome = self.drive.step(distance, self.speed, cell is not None, planned)
         finish = math.inf if outcome.fails else now + outcome.stall + outcome.duration
         self.action = _Action("step", target, finish, now + outcome.stall, outcome, None if cell is None else tuple(cell), self.pose.heading, distance)
         self.activity = "moving"

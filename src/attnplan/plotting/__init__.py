@@ -3,4 +3,4 @@ or plotly; each module draws one kind of view, and style.py keeps colours consis
 
 # The static views, in drawing order; kept here so that the CLI can list them without
 # importing matplotlib.
-VIEWS = ("workspace", "space", "tree", "replan", "timeline", "compare")
+VIEWS = ("workspace", "space", "tree", "replan", "timeline", "speed", "compare")

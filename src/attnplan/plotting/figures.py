@@ -19,7 +19,7 @@ from ..model import Plan, SavedTree
 from . import VIEWS  # noqa: F401 - re-exported
 from .motion import has_paths
 from .space import draw_space_2d, draw_space_3d, pairwise_robots, space_pairs
-from .timeline import draw_timeline
+from .timeline import draw_speeds, draw_timeline
 from .workspace import draw_workspace
 
 WIDTH = 11.0  # inches; every view is this wide so that stacked views line up
@@ -64,6 +64,8 @@ def applicable_views(scene: Scene) -> list[str]:
     if scene.before is not None:
         views.append("replan")
     views.append("timeline")
+    if any(p.velocities is not None for p in scene.plan.policies):
+        views.append("speed")
     if scene.other is not None:
         views.append("compare")
     return views
@@ -77,6 +79,7 @@ def why_not(scene: Scene, view: str) -> str:
         "tree": "no tree was given (save one with `solve --solver rrt --save-tree FILE`, then pass --tree FILE)",
         "replan": "the plan carries no plan from before re-planning (solve a workspace problem with --replan and at least one re-routed robot)",
         "compare": "no second plan was given (--compare PLAN)",
+        "speed": "the plan has no speed profiles (robots with acceleration limits give plans of format 2)",
     }.get(view, "")
 
 
@@ -98,6 +101,8 @@ def view_height(scene: Scene, view: str) -> float:
         return 10.5
     if view == "compare":
         return 2 * (1.2 + 0.32 * (plan.operators + len(plan.robots))) + 0.4
+    if view == "speed":
+        return 3.5
     return 1.2 + 0.32 * (plan.operators + len(plan.robots))
 
 
@@ -197,6 +202,8 @@ def draw_view(fig, scene: Scene, view: str) -> None:
         _draw_replan(fig, scene)
     elif view == "timeline":
         draw_timeline(fig.add_subplot(1, 1, 1), scene.plan)
+    elif view == "speed":
+        draw_speeds(fig.add_subplot(1, 1, 1), scene.plan)
     elif view == "compare":
         _draw_compare(fig, scene)
     else:  # pragma: no cover - the CLI validates view names

@@ -64,6 +64,9 @@ def arcs_at(plan: Plan, times: np.ndarray) -> np.ndarray:
     times = np.asarray(times, dtype=float)
     rows = []
     for policy in plan.policies:
+        if policy.velocities is not None:  # pieces of constant acceleration: not straight
+            rows.append(np.array([policy.position(float(t)) for t in times]))
+            continue
         t, x = np.asarray(policy.breakpoints, dtype=float).T
         rows.append(np.interp(times, t, x))
     return np.array(rows).reshape(len(plan.policies), len(times))
@@ -124,3 +127,8 @@ def state_intervals(plan: Plan) -> list[list[Interval]]:
         timelines.append(_merge(pieces))
     return timelines
 
+
+
+def speeds_at(plan: Plan, times: np.ndarray) -> np.ndarray:
+    """Speed of every robot at ``times``: array (robots, len(times))."""
+    return np.array([[policy.speed(float(t)) for t in times] for policy in plan.policies]).reshape(len(plan.policies), len(times))

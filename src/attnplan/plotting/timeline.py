@@ -6,7 +6,9 @@ from matplotlib.axes import Axes
 from matplotlib.patches import Patch
 
 from ..model import Plan
-from .motion import state_intervals
+import numpy as np
+
+from .motion import speeds_at, state_intervals
 from .style import STATE_COLORS, robot_color
 
 
@@ -37,3 +39,23 @@ def draw_timeline(ax: Axes, plan: Plan, *, title: str | None = None, legend: boo
     if legend:
         handles = [Patch(color=color, label=state) for state, color in STATE_COLORS.items()]
         ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
+
+
+def draw_speeds(ax: Axes, plan: Plan) -> None:
+    """Speed over time, a line per robot, with its supervised stretches drawn thick."""
+    end = max(plan.makespan, 1e-9)
+    times = np.linspace(0.0, end, 1200)
+    speeds = speeds_at(plan, times)
+    for i, robot in enumerate(plan.robots):
+        ax.plot(times, speeds[i], color=robot_color(i), linewidth=1.2, label=robot.name)
+        for a in plan.attention:
+            if a.robot == robot.name:
+                inside = (times >= a.start) & (times <= a.end)
+                ax.plot(times[inside], speeds[i][inside], color=robot_color(i), linewidth=3.5, solid_capstyle="butt")
+    ax.set_xlim(0, end * 1.02)
+    ax.set_ylim(0, max(r.speed for r in plan.robots) * 1.1 if plan.robots else 1)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("speed")
+    ax.set_title("speed over time (thick: supervised)")
+    if len(plan.robots) <= 16:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
