@@ -438,6 +438,8 @@ def _check_routes(scenario: Scenario, plan: Plan) -> tuple[list[Violation], Prob
             out.append(Violation("path", f"robot {name}: path runs {list(path[0])} -> {list(path[-1])}, not {list(wanted.start)} -> {list(wanted.goal)}"))
         if abs(robot.speed - wanted.speed) > _tol(wanted.speed):
             out.append(Violation("path", f"robot {name}: speed {robot.speed:g}, not {wanted.speed:g}"))
+        if (robot.acceleration, robot.deceleration) != (wanted.acceleration, wanted.deceleration):
+            out.append(Violation("path", f"robot {name}: acceleration limits {robot.acceleration}/{robot.deceleration}, not {wanted.acceleration}/{wanted.deceleration}"))
         at = [0.0]
         for k, (a, b) in enumerate(zip(path, path[1:])):
             dx, dy = b[0] - a[0], b[1] - a[1]

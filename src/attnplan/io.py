@@ -12,7 +12,7 @@ import os
 import re
 import unicodedata
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -48,7 +48,7 @@ MAX_MARGIN_FRACTION = 10.0
 
 PROBLEM_KEYS = {"operators", "switch_time", "robots", "workspace"}
 ROBOT_KEYS = {"name", "length", "speed", "critical", "checks", "acceleration", "deceleration"}
-ROUTE_KEYS = {"name", "start", "goal", "speed"}
+ROUTE_KEYS = {"name", "start", "goal", "speed", "acceleration", "deceleration"}
 WORKSPACE_KEYS = {"width", "height", "connectivity", "obstacles", "dangerous", "map", "robot_radius", "collisions", "scen", "agents"}
 PLAN_KEYS = {
     "format", "operators", "switch_time", "makespan", "lower_bound", "status", "solver",
@@ -332,10 +332,7 @@ def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Ro
     for check in checks:
         if not any(s < check.position <= f for s, f in critical):
             raise fields.fail(f"{where}: checks", f"a check at {_show(check.position)} is not at the end of a critical segment")
-    acceleration = fields.magnitude(robot["acceleration"], f"{where}: acceleration", zero=None) if "acceleration" in robot else None
-    deceleration = fields.magnitude(robot["deceleration"], f"{where}: deceleration", zero=None) if "deceleration" in robot else None
-    if deceleration is not None and acceleration is None:
-        raise fields.fail(f"{where}: deceleration", "needs an acceleration too (the limits of a robot that changes speed gradually)")
+    acceleration, deceleration = _parse_limits(fields, robot, where)
     return Robot(
         name=name, length=length, speed=speed, critical=critical, checks=tuple(sorted(checks, key=lambda c: c.position)),
         acceleration=acceleration, deceleration=deceleration,
@@ -473,12 +470,24 @@ def _parse_request(fields: _Fields, raw: Any, where: str, grid: Grid | None) -> 
             f"{_show(slowest)} to {_show(fastest)} (half a cell must take at least {_show(MIN_MAGNITUDE)} s, "
             f"a route through every cell at most {_show(MAX_MAGNITUDE)} s)"
         )
+    acceleration, deceleration = _parse_limits(fields, robot, where)
     return RouteRequest(
         name=fields.string(robot["name"], f"{where}: name"),
         start=_parse_cell(fields, robot["start"], f"{where}: start", grid),
         goal=_parse_cell(fields, robot["goal"], f"{where}: goal", grid),
         speed=speed,
+        acceleration=acceleration,
+        deceleration=deceleration,
     )
+
+
+def _parse_limits(fields: _Fields, robot: Mapping[str, Any], where: str) -> tuple[float | None, float | None]:
+    """A robot's ``acceleration`` and ``deceleration`` (length units / s^2), if given."""
+    acceleration = fields.magnitude(robot["acceleration"], f"{where}: acceleration", zero=None) if "acceleration" in robot else None
+    deceleration = fields.magnitude(robot["deceleration"], f"{where}: deceleration", zero=None) if "deceleration" in robot else None
+    if deceleration is not None and acceleration is None:
+        raise fields.fail(f"{where}: deceleration", "needs an acceleration too (the limits of a robot that changes speed gradually)")
+    return acceleration, deceleration
 
 
 def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> Problem | Scenario:
@@ -658,7 +667,7 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
                     raise fields.fail(f"{where}: path[{k}]", f"must be a cell [x, y], not {kind_of(cell)}")
                 # No grid is wider or taller than MAX_CELLS: larger numbers cannot be cells.
                 cells.append(tuple(fields.integer(v, f"{where}: path[{k}]", minimum=0, maximum=MAX_CELLS) for v in cell))
-            robot = Robot(robot.name, robot.length, robot.speed, robot.critical, tuple(cells), robot.checks)
+            robot = replace(robot, path=tuple(cells))
         robots.append(robot)
         if "policy" not in raw:
             raise fields.fail(where, "missing key 'policy'")

@@ -160,6 +160,8 @@ class RouteRequest:
     start: Cell
     goal: Cell
     speed: float = 1.0
+    acceleration: float | None = None  # as Robot's: None for instant speed changes
+    deceleration: float | None = None
 
 
 @dataclass(frozen=True)

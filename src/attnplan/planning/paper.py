@@ -89,7 +89,7 @@ def algorithm4(
             robots = list(problem.robots)
             for _, r, path in chosen:
                 length, critical = critical_segments(scenario.grid, path)
-                robots[r] = Robot(robots[r].name, length, robots[r].speed, critical, tuple(path))
+                robots[r] = replace(robots[r], length=length, critical=critical, path=tuple(path))
             candidate_problem = replace(problem, robots=tuple(robots))
             try:
                 candidate = judge(candidate_problem)

@@ -72,6 +72,8 @@ def replan(
             "replan: this scenario's robots have bodies (workspace collisions: true, the default): plan it with "
             "attnplan.planning.shared_map.replan_with_bodies, or set collisions: false for robots that may drive through each other"
         )
+    if mode == "paper" and any(getattr(r, "acceleration", None) is not None for r in scenario.robots):
+        raise InputError("--replan paper judges routes with Attention RRT*, which does not plan acceleration limits yet: use --replan sipp or joint")
     started = time.monotonic()
     deadline = started + time_limit
     problem = shortest_routes(scenario)
@@ -149,7 +151,7 @@ def _best_response(scenario: Scenario, problem: Problem, plan: Plan, solver: str
             if timed is None or timed.cells == robot.path:
                 continue
             length, critical = critical_segments(scenario.grid, timed.cells)
-            routed = Robot(robot.name, length, robot.speed, critical, timed.cells)
+            routed = replace(robot, length=length, critical=critical, path=tuple(timed.cells))
             candidate_problem = replace(problem, robots=problem.robots[:i] + (routed,) + problem.robots[i + 1 :])
             remaining = max(0.2, min(5.0, deadline - time.monotonic()))
             candidate = solve(candidate_problem, solver, time_limit=remaining, seed=seed, **extra)

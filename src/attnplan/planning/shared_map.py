@@ -195,6 +195,8 @@ def replan_with_bodies(
 
     if mode not in REPLAN_MODES:
         raise InputError(f"unknown re-planning mode {mode!r}; choose one of {', '.join(REPLAN_MODES)}")
+    if any(getattr(r, "acceleration", None) is not None for r in scenario.robots):
+        raise InputError("robots with acceleration limits cannot share a map with bodies yet: set collisions: false in the workspace")
     started = time.monotonic()
     requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
     plans: dict[str, Plan] = {}

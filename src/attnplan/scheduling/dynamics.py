@@ -113,8 +113,6 @@ def require_dynamics(problem: Problem) -> None:
     for robot in problem.robots:
         if robot.checks:
             raise InputError(f"robot {robot.name}: supervision times and acceleration limits together are not planned yet")
-        if robot.path is not None and robot.acceleration is not None:
-            raise InputError(f"robot {robot.name}: acceleration limits apply to robots with fixed trajectories only yet")
 
 
 def _instant_robot(robot: Robot) -> bool:

@@ -23,7 +23,7 @@ def route(scenario: Scenario, request: RouteRequest) -> Robot:
             "(blocked cells cut them apart)"
         )
     length, critical = critical_segments(scenario.grid, path)
-    return Robot(request.name, length, request.speed, critical, tuple(path))
+    return Robot(request.name, length, request.speed, critical, tuple(path), acceleration=request.acceleration, deceleration=request.deceleration)
 
 
 def shortest_routes(scenario: Scenario) -> Problem:
