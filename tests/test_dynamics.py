@@ -194,3 +194,30 @@ def test_the_speed_view_draws_profiles(tmp_path):
     instant = tmp_path / "instant.json"
     instant.write_text(json.dumps(plan_to_data(solve(load_problem(EXAMPLES / "figure4.yaml"), "greedy"))))
     assert main(["show", str(instant), "--what", "speed", "-o", str(out)]) == 2
+
+
+WORKSPACE = """
+operators: 1
+workspace: {width: 16, height: 12, collisions: false, dangerous: [[4, 0, 8, 11]]}
+robots:
+  - {name: a, start: [0, 2], goal: [15, 2], acceleration: 0.5}
+  - {name: b, start: [0, 6], goal: [15, 6], acceleration: 1.0, deceleration: 0.5}
+  - {name: c, start: [0, 9], goal: [15, 9]}
+"""
+
+
+def test_workspace_robots_with_limits_are_routed_and_profiled(tmp_path):
+    from attnplan.planning.replan import replan
+
+    path = tmp_path / "ws.yaml"
+    path.write_text(WORKSPACE)
+    scenario = load_problem(path)
+    for mode in ("none", "joint"):
+        plan = replan(scenario, mode, time_limit=2.0)
+        assert check_plan(scenario, plan) == []
+        assert plan.robots[1].acceleration == 1.0 and plan.policies[0].velocities is not None
+    # A plan whose robots forgot their limits is refused against the requests.
+    forgot = replace(plan, robots=tuple(replace(r, acceleration=None, deceleration=None) for r in plan.robots))
+    assert any("acceleration limits" in str(v) for v in check_plan(scenario, forgot))
+    with pytest.raises(InputError, match="--replan paper"):
+        replan(scenario, "paper")

@@ -91,12 +91,12 @@ def test_workspace_modes_keep_the_margin():
 
 
 def _hold_to_plan_coverage(problem: Problem, plan, sigma: float, runs: int, seed: int) -> float:
-    """Independently of attnplan.planning.robust: unit steps with lognormal speed factors; a
-    robot holds before each segment until the plan has it enter; does every stay end inside
-    the attention entry that covers its planned stay?"""
+    """Independently of attnplan.planning.robust: unit steps with lognormal speed factors (and
+    the controller's 0.02 s per step); a
+    robot holds before each segment until the plan has it enter, then enters when it gets
+    there (no arbiter). The share of runs in which never more than p robots are inside."""
     rng = np.random.default_rng(seed)
-    entries = {r.name: sorted((a.start, a.end) for a in plan.attention if a.robot == r.name) for r in problem.robots}
-    ok = np.ones(runs, dtype=bool)
+    spans = []
     for robot, policy in zip(problem.robots, plan.policies):
         clock, position = np.zeros(runs), 0.0
         for s, f in robot.critical:
@@ -106,13 +106,17 @@ def _hold_to_plan_coverage(problem: Problem, plan, sigma: float, runs: int, seed
                     factors = np.exp(sigma * rng.standard_normal((runs, steps)))
                     lengths = np.full(steps, 1.0)
                     lengths[-1] = (b - a) - (steps - 1)
-                    clock = clock + (lengths / robot.speed / factors).sum(axis=1)
+                    # Each step also takes the controller's round trip, 0.02 s.
+                    clock = clock + (lengths / robot.speed / factors).sum(axis=1) + 0.02 * steps
                 if a == position:  # at the segment's start: hold until the planned entry
-                    planned = policy.departure(s)
-                    clock = np.maximum(clock, planned)
-                    cover = next(e for st, e in entries[robot.name] if st <= planned + 1e-9 and e > planned)
-            ok &= clock <= cover + 1e-9
+                    clock = np.maximum(clock, policy.departure(s))
+                    enter = clock
+            spans.append((enter, clock))
             position = f
+    ok = np.ones(runs, dtype=bool)
+    for k, (enter, _) in enumerate(spans):
+        inside = sum(((e <= enter) & (enter < x)).astype(int) for j, (e, x) in enumerate(spans) if j != k)
+        ok &= inside < problem.operators
     return float(ok.mean())
 
 
@@ -129,7 +133,7 @@ def test_a_robust_plan_holds_as_often_as_it_says():
     assert _hold_to_plan_coverage(problem, nominal, 0.2, 4000, seed=9) < 0.2  # the nominal plan has no slack
     assert nominal.makespan < stated["nominal_makespan"] <= plan.makespan + 1e-9
     # No noise: nothing to reserve, the nominal optimum.
-    calm = solve(problem, "exact", robust=SpeedNoise(0.0), time_limit=5)
+    calm = solve(problem, "exact", robust=SpeedNoise(0.0, step_overhead=0.0), time_limit=5)
     assert calm.makespan == pytest.approx(nominal.makespan) and calm.stats["robust"]["coverage"] == 1.0
 
 

@@ -15,6 +15,8 @@ them, and the checker judges the result on the real problem:
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
@@ -59,8 +61,11 @@ class SpeedNoise:
 
     Per step of its route a robot's speed is multiplied by exp(sigma * N(0, 1)); with
     ``stall_prob`` a step also stalls for uniform(stall_min, stall_max) seconds.
-    ``quantile`` is the wanted probability that no stay overruns its reservation,
-    ``scenarios`` how many speed scenarios to sample (as many again are drawn to test the plan).
+    Every step also takes ``step_overhead`` seconds more: the controller's round trip (a
+    command and the robot's report; the simulator's message latency is 0.01 s each way).
+    ``quantile`` is the wanted probability that capacity holds without re-planning,
+    ``scenarios`` how many speed scenarios to sample (twice as many again verify the plan
+    and then measure it).
     """
 
     sigma: float
@@ -70,6 +75,7 @@ class SpeedNoise:
     stall_min: float = 1.0
     stall_max: float = 10.0
     seed: int = 0
+    step_overhead: float = 0.02
 
 
 def _steps(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
@@ -93,7 +99,7 @@ def sample_piece_times(robot: Robot, noise: SpeedNoise, count: int, rng: np.rand
     if lengths.size == 0:
         return np.zeros((count, pieces))
     # The simulator divides each step's time by its speed factor exp(sigma z).
-    times = lengths / robot.speed * np.exp(-noise.sigma * rng.standard_normal((count, lengths.size)))
+    times = lengths / robot.speed * np.exp(-noise.sigma * rng.standard_normal((count, lengths.size))) + noise.step_overhead
     if noise.stall_prob > 0:
         stalls = rng.random((count, lengths.size)) < noise.stall_prob
         times += stalls * rng.uniform(noise.stall_min, noise.stall_max, (count, lengths.size))
@@ -178,40 +184,57 @@ def unwarp_policy(robot: Robot, warped: np.ndarray, policy: Policy) -> Policy:
 
 
 def solve_robust(problem: Problem, noise: SpeedNoise, solve: Callable[[Problem], Plan]) -> Plan:
-    """A plan whose stays hold, executed without re-planning, under sampled speed noise.
+    """A plan whose operator capacity holds, executed without re-planning, under sampled
+    speed noise, with probability ``noise.quantile``.
 
     Method (docs/robust.md): sample ``noise.scenarios`` speed scenarios of every robot's
-    steps; find the lowest quantile level q such that, in at least a ``noise.quantile`` share
-    of the scenarios, every stay and every approach fits the q-quantile reservations (a
-    robot that holds before each segment until its planned entry then leaves every segment
-    by the end of its reservation: the order of the plan and its capacity hold without any
-    arbiter); plan the problem warped to those reservations with ``solve``; map it back.
+    steps. Reserve each stretch its q-quantile time (warp the problem to the reservations,
+    plan it, map the plan back); robots hold before each segment until its planned entry.
+    The level q is the lowest at which the capacity holds in a ``noise.quantile`` share of
+    the scenarios; it is searched between the median and the level at which every stay fits
+    its reservation in that share (a sufficient condition that needs no plan), with greedy
+    plans of the warped problem, then planned with ``solve`` and verified (raised towards the
+    sufficient level if ``solve``'s plan holds less often).
 
-    What it guarantees: the plan is valid (checked on the real problem); capacity holds in
-    the sampled scenarios' share the level was chosen for, and the plan's stats report the
-    share measured on as many fresh scenarios (``coverage``), the nominal makespan (every
-    robot at full speed, holding to the plan), and the makespan's quantile.
+    What it guarantees: the plan is valid (checked on the real problem); in the sampled
+    scenarios capacity holds in at least the wanted share; the stats report the share
+    measured on as many fresh scenarios (``coverage``), the share in which every stay also
+    ends within its reservation (``windows``), the makespan at full speed holding to the
+    plan, and the makespan's quantile.
     """
+    from ..scheduling.greedy import solve_greedy
+
     if problem.robot_radius is not None:
         raise InputError("robust plans time robots without bodies: robots that share a map are not warped yet")
     rng = np.random.default_rng(noise.seed)
-    train = [sample_piece_times(r, noise, noise.scenarios, rng) for r in problem.robots]
-    test = [sample_piece_times(r, noise, noise.scenarios, rng) for r in problem.robots]
-    lo, hi = 0.5, 1.0
-    if _covered(problem.robots, train, _reservations(problem.robots, train, lo)).mean() >= noise.quantile:
-        hi = lo
-    while hi - lo > _LEVEL_TOLERANCE:
-        mid = (lo + hi) / 2
-        if _covered(problem.robots, train, _reservations(problem.robots, train, mid)).mean() >= noise.quantile:
-            hi = mid
-        else:
-            lo = mid
-    reserved = _reservations(problem.robots, train, hi)
-    warped = solve(warp_problem(problem, reserved))
-    policies = tuple(unwarp_policy(r, w, p) for r, w, p in zip(problem.robots, reserved.pieces, warped.policies, strict=True))
+    # Three sets of scenarios: to choose the level, to verify the plan, to report on it.
+    train, check, test = ([sample_piece_times(r, noise, noise.scenarios, rng) for r in problem.robots] for _ in range(3))
+    robots = problem.robots
+    # The level is chosen on the sampled scenarios, so the share it holds in on others is a
+    # little lower: aim above the wanted share by one-sided 95% binomial error.
+    wanted = min(1.0, noise.quantile + 1.645 * math.sqrt(noise.quantile * (1 - noise.quantile) / noise.scenarios))
+
+    def holds(level: float) -> bool:
+        return bool(_covered(robots, train, _reservations(robots, train, level)).mean() >= wanted)
+
+    def plan_at(level: float, solver: Callable[[Problem], Plan], scenarios: list[np.ndarray]) -> tuple[_Reservations, Plan, float]:
+        reserved = _reservations(robots, train, level)
+        warped = solver(warp_problem(problem, reserved))
+        return reserved, warped, float(_capacity_ok(robots, scenarios, _planned_stays(warped), problem.operators).mean())
+
+    sufficient = _bisect(0.5, 1.0, holds)
+    quick = lambda candidate: solve_greedy(candidate, time_limit=0.5)  # noqa: E731
+    level = _bisect(0.5, sufficient, lambda level: plan_at(level, quick, train)[2] >= wanted, tolerance=1e-3)
+    # The solver's own plan, verified on other scenarios (it may hold less often than greedy's).
+    reserved, warped, share = plan_at(level, solve, check)
+    for _ in range(4):
+        if share >= noise.quantile or level >= sufficient:
+            break
+        level = (level + sufficient) / 2 if sufficient - level > 1e-3 else sufficient
+        reserved, warped, share = plan_at(level, solve, check)
+    policies = tuple(unwarp_policy(r, w, p) for r, w, p in zip(robots, reserved.pieces, warped.policies, strict=True))
     stays = _planned_stays(warped)
-    coverage = float(_realised_ok(problem.robots, test, stays).mean())
-    finish = _realised_finish(problem.robots, test, stays)
+    finish = _realised_finish(robots, test, stays)
     stats = {
         **warped.stats,
         "robust": {
@@ -219,14 +242,44 @@ def solve_robust(problem: Problem, noise: SpeedNoise, solve: Callable[[Problem],
             "stall_prob": noise.stall_prob,
             "quantile": noise.quantile,
             "scenarios": noise.scenarios,
-            "level": round(hi, 6),
-            "coverage": coverage,
-            "nominal_makespan": _nominal_makespan(problem.robots, stays),
+            "level": round(level, 6),
+            "coverage": float(_capacity_ok(robots, test, stays, problem.operators).mean()),
+            "windows": float(_realised_ok(robots, test, stays).mean()),
+            "nominal_makespan": _nominal_makespan(robots, stays),
             "makespan_quantile": float(np.quantile(finish, noise.quantile)),
             "model": "stretches reserved at their quantile times (docs/robust.md)",
         },
     }
-    return replace(warped, robots=problem.robots, policies=policies, stats=stats)
+    return replace(warped, robots=robots, policies=policies, stats=stats)
+
+
+def _bisect(lo: float, hi: float, good: Callable[[float], bool], *, tolerance: float = _LEVEL_TOLERANCE) -> float:
+    """The lowest level in [lo, hi] that is ``good`` (``good`` is monotone; hi is taken as good)."""
+    if good(lo):
+        return lo
+    while hi - lo > tolerance:
+        mid = (lo + hi) / 2
+        if good(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def _capacity_ok(robots: Sequence[Robot], samples: list[np.ndarray], stays: list[list[tuple[float, float]]], operators: int) -> np.ndarray:
+    """Per scenario: robots holding to the planned entries, are never more than ``operators``
+    of them inside critical segments at once? (No arbiter: each enters when it arrives.)"""
+    spans = []
+    for _, entries, exits, _ in _realised(robots, samples, stays):
+        spans += list(zip(entries, exits, strict=True))
+    ok = np.ones(samples[0].shape[0] if samples else 0, dtype=bool)
+    for a, (enter_a, _) in enumerate(spans):
+        inside = np.zeros(ok.shape, dtype=int)
+        for b, (enter_b, exit_b) in enumerate(spans):
+            if b != a:
+                inside += (enter_b <= enter_a) & (enter_a < exit_b)
+        ok &= inside < operators
+    return ok
 
 
 def _planned_stays(plan: Plan) -> list[list[tuple[float, float]]]:
@@ -250,20 +303,22 @@ def _arrival(policy: Policy, position: float) -> float:
 
 
 def _realised(robots: Sequence[Robot], samples: list[np.ndarray], stays: list[list[tuple[float, float]]]):
-    """Per robot, per scenario: exits of every stay and the finish, holding to planned entries."""
+    """Per robot, per scenario: entries and exits of every stay and the finish, holding to
+    the planned entries."""
     for robot, times, row in zip(robots, samples, stays, strict=True):
         clock = np.zeros(times.shape[0])
-        exits = []
+        entries, exits = [], []
         for j, (entry, _) in enumerate(row):
             check = robot.check_time(robot.critical[j])  # checks take their reserved time
-            clock = np.maximum(clock + times[:, 2 * j], entry) + times[:, 2 * j + 1] + check
+            entries.append(np.maximum(clock + times[:, 2 * j], entry))
+            clock = entries[-1] + times[:, 2 * j + 1] + check
             exits.append(clock)
-        yield row, exits, clock + times[:, -1]
+        yield row, entries, exits, clock + times[:, -1]
 
 
 def _realised_ok(robots, samples, stays) -> np.ndarray:
     ok = np.ones(samples[0].shape[0] if samples else 0, dtype=bool)
-    for row, exits, _ in _realised(robots, samples, stays):
+    for row, _, exits, _ in _realised(robots, samples, stays):
         for (_, end), exit_ in zip(row, exits, strict=True):
             ok &= exit_ <= end + 1e-9 * max(1.0, end)
     return ok
@@ -271,7 +326,7 @@ def _realised_ok(robots, samples, stays) -> np.ndarray:
 
 def _realised_finish(robots, samples, stays) -> np.ndarray:
     finish = np.zeros(samples[0].shape[0] if samples else 1)
-    for _, _, end in _realised(robots, samples, stays):
+    for *_, end in _realised(robots, samples, stays):
         finish = np.maximum(finish, end)
     return finish
 
