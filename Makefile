@@ -27,7 +27,11 @@ demo: $(STAMP)
 	$(BIN)/attnplan show out/scenario.plan.json --problem out/scenario.yaml -o out/scenario.html
 	$(BIN)/attnplan simulate out/figure4.plan.json --runs 50 --speed-noise 0.2 --message-loss 0.1 --stall-prob 0.02 --seed 1 --trace out/figure4.realised.json
 	$(BIN)/attnplan show out/figure4.plan.json --compare out/figure4.realised.json --what compare -o out/figure4-realised.png
-	@echo "figures: out/figure4.png out/figure4-realised.png out/scenario.png out/scenario.gif; viewer: out/scenario.html (open it in a browser)"
+	$(BIN)/attnplan solve examples/figure4.yaml --robust --speed-noise 0.2 -o out/figure4.robust.json -q
+	$(BIN)/attnplan simulate out/figure4.plan.json out/figure4.robust.json --runs 50 --speed-noise 0.2 --seed 1
+	$(BIN)/attnplan solve examples/figure4-accel.yaml -o out/figure4-accel.plan.json
+	$(BIN)/attnplan show out/figure4-accel.plan.json --what timeline speed -o out/figure4-accel.png
+	@echo "figures: out/figure4.png out/figure4-realised.png out/figure4-accel.png out/scenario.png out/scenario.gif; viewer: out/scenario.html (open it in a browser)"
 
 # The README's figures, from the demo scenario (docs/figures/).
 figures: $(STAMP)

@@ -144,7 +144,6 @@ def test_format_2_round_trips_and_format_1_still_loads(tmp_path):
 @pytest.mark.parametrize(
     "options, message",
     [
-        ({"solver": "rrt"}, "does not plan robots with acceleration limits"),
         ({"margin": Margin(1.0)}, "--margin and --robust"),
     ],
 )
@@ -162,6 +161,14 @@ def test_bad_limits_are_one_line_errors(tmp_path, capsys):
         assert main(["solve", str(path), "-q"]) == 2
         err = capsys.readouterr().err
         assert message in err and "robots[0] (a)" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("solver", ["rrt", "lattice"])
+def test_coordination_space_plans_are_re_timed_into_profiles(solver):
+    options = {"samples": 3000, "seed": 2} if solver == "rrt" else {}
+    plan = solve(PROBLEM, solver, **options)
+    assert check_plan(PROBLEM, plan) == [] and plan.solver == solver
+    assert all(p.velocities is not None for p in plan.policies) and plan.makespan >= PLAN.makespan - 1e-9
 
 
 def test_positions_follow_the_pieces():
@@ -219,5 +226,6 @@ def test_workspace_robots_with_limits_are_routed_and_profiled(tmp_path):
     # A plan whose robots forgot their limits is refused against the requests.
     forgot = replace(plan, robots=tuple(replace(r, acceleration=None, deceleration=None) for r in plan.robots))
     assert any("acceleration limits" in str(v) for v in check_plan(scenario, forgot))
-    with pytest.raises(InputError, match="--replan paper"):
-        replan(scenario, "paper")
+    # The paper's loop judges with Attention RRT*, whose instant plans are re-timed.
+    paper = replan(scenario, "paper", samples=2000)
+    assert check_plan(scenario, paper) == [] and paper.policies[0].velocities is not None

@@ -2,8 +2,10 @@
 
 It recomputes everything from the policies themselves: where each robot is, when it is
 strictly inside a critical segment (a stay), how many robots need an operator at once,
-whether the attention list covers every stay with operators that are free and have had
-their switch time, and, for robots that share a map, whether two discs ever overlap.
+whether the attention list covers every stay (padded by the plan's margin, and including
+the time a robot stands for a check) with operators that are free and have had their switch
+time, for robots with acceleration limits whether the speed profile is continuous and within
+the limits, and, for robots that share a map, whether two discs ever overlap.
 It imports nothing of attnplan but the model (numpy only for the collision test).
 """
 

@@ -73,11 +73,14 @@ SOLVERS: dict[str, Callable[..., Plan]] = {
 
 def solve_with_dynamics(problem: Problem, solver: str, *, time_limit: float = 10.0, seed: int = 0, **options: Any) -> Plan:
     """Robots with acceleration limits (scheduling/dynamics.py): exact is CP-SAT over the stop
-    model; greedy re-times the instant greedy plan; auto runs both and keeps the better."""
-    if solver not in ("auto", "exact", "greedy"):
-        raise InputError(f"the {solver} solver does not plan robots with acceleration limits: use exact, greedy or auto")
+    model; greedy, RRT* and lattice re-time their instant plan (stops at run-up points, the
+    plan's order of stays); auto runs exact and greedy and keeps the better."""
+    if solver not in SOLVERS:
+        raise InputError(f"unknown solver {solver!r}; choose one of {', '.join(sorted(SOLVERS))}")
     started = time.monotonic()
     instant = replace(problem, robots=tuple(replace(r, acceleration=None, deceleration=None) for r in problem.robots))
+    if solver in BODY_SOLVERS:  # the coordination-space planners: their instant plan, re-timed
+        return retime(problem, SOLVERS[solver](instant, time_limit=time_limit, seed=seed, **options), solver=solver)
     plans = []
     if solver in ("auto", "greedy"):
         base = solve_greedy(instant, time_limit=min(time_limit, max(0.5, time_limit / 10)), seed=seed)

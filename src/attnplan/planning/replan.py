@@ -72,8 +72,6 @@ def replan(
             "replan: this scenario's robots have bodies (workspace collisions: true, the default): plan it with "
             "attnplan.planning.shared_map.replan_with_bodies, or set collisions: false for robots that may drive through each other"
         )
-    if mode == "paper" and any(getattr(r, "acceleration", None) is not None for r in scenario.robots):
-        raise InputError("--replan paper judges routes with Attention RRT*, which does not plan acceleration limits yet: use --replan sipp or joint")
     started = time.monotonic()
     deadline = started + time_limit
     problem = shortest_routes(scenario)
