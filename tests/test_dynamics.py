@@ -79,7 +79,8 @@ def test_robots_with_and_without_limits_share_the_operators():
 
 def _valid_profile_plan():
     problem = load_problem(F4)
-    return problem, solve(problem, "exact", time_limit=5)
+    # One worker: the same optimal plan on every machine (there are several).
+    return problem, solve(problem, "exact", time_limit=5, workers=1)
 
 
 PROBLEM, PLAN = _valid_profile_plan()
@@ -186,10 +187,11 @@ def test_simulated_robots_follow_the_profile():
     summary = report.summary()
     assert summary["completed"] == 2 and summary["violations"] == 0
     # Each step takes its time on the profile (speeding up from rest takes 2 s for the first
-    # unit at A = 0.5, not 1 s), plus message latency: close to the plan, never faster.
+    # unit at A = 0.5, not 1 s), plus message latency: never faster than the plan, and late
+    # only by latency and the stops that hand-overs a few hundredths late force (2 s each).
     first = report.runs[0].policies[0]
     assert first.departure(1.0) == pytest.approx(PLAN.policies[0].departure(1.0), abs=0.05)
-    assert PLAN.makespan <= summary["mean_makespan"] <= PLAN.makespan * 1.05
+    assert PLAN.makespan <= summary["mean_makespan"] <= PLAN.makespan * 1.12
 
 
 def test_the_speed_view_draws_profiles(tmp_path):

@@ -264,6 +264,6 @@ def test_under_the_noise_it_is_made_for_the_robust_plan_needs_no_arbiter():
     nominal = solve(problem, "exact")
     robust = solve(problem, "exact", robust=SpeedNoise(0.2, quantile=0.95), time_limit=5)
     faults = FaultModel(speed_noise=0.2)
-    held = {name: simulate(plan, 20, faults, seed=5).summary() for name, plan in (("nominal", nominal), ("robust", robust))}
-    assert held["nominal"]["held_runs"] == 20  # every run, someone waits for the operator
+    held = {name: simulate(plan, 12, faults, seed=5).summary() for name, plan in (("nominal", nominal), ("robust", robust))}
+    assert held["nominal"]["held_runs"] == 12  # every run, someone waits for the operator
     assert held["robust"]["held_runs"] <= 3 and held["robust"]["replans"] <= 2

@@ -690,14 +690,15 @@ class Controller:
 
 def _robust_noise(plan: Plan):
     """The speed noise a robust plan was made for (None for a nominal plan); re-plans of
-    the rest of the mission sample fewer scenarios, to stay fast."""
+    the rest of the mission keep its quantile level and sample fewer scenarios, to stay fast."""
     from ..planning.robust import SpeedNoise
 
     spec = plan.stats.get("robust")
     if not isinstance(spec, dict):
         return None
     try:
-        return SpeedNoise(float(spec["speed_noise"]), float(spec["quantile"]), 200, float(spec.get("stall_prob", 0.0)))
+        level = min(1.0, max(0.5, float(spec["level"])))
+        return SpeedNoise(float(spec["speed_noise"]), float(spec["quantile"]), 200, float(spec.get("stall_prob", 0.0)), level=level)
     except (KeyError, TypeError, ValueError):
         return None
 

@@ -76,6 +76,7 @@ class SpeedNoise:
     stall_max: float = 10.0
     seed: int = 0
     step_overhead: float = 0.02
+    level: float | None = None  # reserve at this quantile level, without searching (re-plans)
 
 
 def _steps(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
@@ -222,16 +223,20 @@ def solve_robust(problem: Problem, noise: SpeedNoise, solve: Callable[[Problem],
         warped = solver(warp_problem(problem, reserved))
         return reserved, warped, float(_capacity_ok(robots, scenarios, _planned_stays(warped), problem.operators).mean())
 
-    sufficient = _bisect(0.5, 1.0, holds)
-    quick = lambda candidate: solve_greedy(candidate, time_limit=0.5)  # noqa: E731
-    level = _bisect(0.5, sufficient, lambda level: plan_at(level, quick, train)[2] >= wanted, tolerance=1e-3)
-    # The solver's own plan, verified on other scenarios (it may hold less often than greedy's).
-    reserved, warped, share = plan_at(level, solve, check)
-    for _ in range(4):
-        if share >= noise.quantile or level >= sufficient:
-            break
-        level = (level + sufficient) / 2 if sufficient - level > 1e-3 else sufficient
+    if noise.level is not None:  # a given level (the controller's re-plans keep the plan's)
+        level = noise.level
         reserved, warped, share = plan_at(level, solve, check)
+    else:
+        sufficient = _bisect(0.5, 1.0, holds)
+        quick = lambda candidate: solve_greedy(candidate, time_limit=0.5)  # noqa: E731
+        level = _bisect(0.5, sufficient, lambda level: plan_at(level, quick, train)[2] >= wanted, tolerance=1e-3)
+        # The solver's own plan, verified on other scenarios (it may hold less often than greedy's).
+        reserved, warped, share = plan_at(level, solve, check)
+        for _ in range(4):
+            if share >= noise.quantile or level >= sufficient:
+                break
+            level = (level + sufficient) / 2 if sufficient - level > 1e-3 else sufficient
+            reserved, warped, share = plan_at(level, solve, check)
     policies = tuple(unwarp_policy(r, w, p) for r, w, p in zip(robots, reserved.pieces, warped.policies, strict=True))
     stays = _planned_stays(warped)
     finish = _realised_finish(robots, test, stays)
