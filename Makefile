@@ -52,6 +52,8 @@ bench: $(STAMP)
 	$(BIN)/python bench/mapf.py --extra
 	$(BIN)/python bench/mapf.py --den520d
 	$(BIN)/python bench/shared_map_faults.py
+	$(BIN)/python bench/robust.py
+	$(BIN)/python bench/dynamics.py
 
 clean:
 	rm -rf $(VENV) out build src/*.egg-info

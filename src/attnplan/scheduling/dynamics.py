@@ -173,7 +173,6 @@ def solve_dynamic_exact(
     seed: int = 0,
     workers: int = 8,
     progress: Callable[[Progress], None] | None = None,
-    hint: Plan | None = None,
 ) -> Plan:
     """CP-SAT over the model of the module docstring. Robots without limits keep the instant
     model (one interval per stay, waits before segments at no cost)."""
