@@ -121,12 +121,13 @@ class _Reservations:
 
 def _reservations(robots: Sequence[Robot], samples: list[np.ndarray], level: float) -> _Reservations:
     """Piece durations at quantile ``level``: stays r_j = q(D_j); approaches such that the
-    previous stay and the approach fit together, a_j = q(D_{j-1} + G_j) - r_{j-1}; none
-    shorter than at full speed."""
+    previous stay and the approach fit together, a_j = q(D_{j-1} + G_j) - r_{j-1}; the tail
+    (after the last stay, which holds nobody up) its median; none shorter than at full speed."""
     out = []
     for robot, times in zip(robots, samples, strict=True):
         nominal = _nominal_pieces(robot)
         warped = np.maximum(np.quantile(times, level, axis=0), nominal)
+        warped[-1] = max(nominal[-1], float(np.median(times[:, -1])))
         for j in range(1, len(robot.critical)):
             stay, approach = 2 * j - 1, 2 * j
             joint = float(np.quantile(times[:, stay] + times[:, approach], level))
