@@ -157,8 +157,8 @@ def main() -> int:
         "Columns: planned makespan (the plan's timeline; for robust plans the robots drive slower than they can), at full speed "
         "(robots at full speed holding to the planned entries), realised mean and p95 over the completed runs, re-plans per run, "
         "held (seconds per run a robot waited for an operator, all robots: without the arbiter, capacity exceeded), held in (share "
-        "of runs with any such wait), coverage (robust plans: share of fresh sampled scenarios in which no stay overruns its "
-        "reservation, as the plan states it).",
+        "of runs with any such wait), coverage (robust plans: share of fresh sampled scenarios in which capacity holds without the "
+        "arbiter, as the plan states it).",
         "",
     ]
     text = "\n".join(header + sections)
