@@ -128,6 +128,23 @@ def test_mutated_profiles_are_refused(robot, index, size, what, down):
     assert check_plan(PROBLEM, mutated) != []
 
 
+@pytest.mark.parametrize("pieces, step, refused", [(10_000, 5e-9, True), (3, 1e-12, False)])
+def test_creeping_in_tiny_pieces_is_judged_by_its_total(pieces, step, refused):
+    """A robot that stands still (speed 0) but creeps forward in many tiny pieces, each well
+    within the tolerance, moves without speed: refused by the total (5e-5 here), not the pieces."""
+    policy = PLAN.policies[0]
+    points, speeds = list(policy.breakpoints), list(policy.velocities)
+    k = next(i for i in range(len(points) - 1) if speeds[i] == speeds[i + 1] == 0 and points[i + 1][0] > points[i][0] + 1)
+    (ta, xa), (tb, _) = points[k], points[k + 1]
+    creep = [(ta + (tb - ta) * j / pieces, xa + step * j) for j in range(1, pieces)]
+    moved = [(t, x + step * (pieces - 1)) for t, x in points[k + 1 :]]
+    mutated = Policy(tuple(points[: k + 1] + creep + moved), tuple(speeds[: k + 1] + [0.0] * (pieces - 1) + speeds[k + 1 :]))
+    problem = replace(PROBLEM, robots=(replace(PROBLEM.robots[0], length=PROBLEM.robots[0].length + step * (pieces - 1)),) + PROBLEM.robots[1:])
+    plan = replace(_with_policy(PLAN, 0, mutated), robots=problem.robots)
+    found = [str(v) for v in check_plan(problem, plan) if "covers" in str(v)]
+    assert bool(found) == refused
+
+
 def test_format_2_round_trips_and_format_1_still_loads(tmp_path):
     data = plan_to_data(PLAN)
     assert data["format"] == "attnplan.plan/2" and len(data["robots"][0]["policy"][0]) == 3

@@ -118,16 +118,20 @@ def _check_profile(robot: Robot, policy: Policy) -> list[Violation]:
     for k, v in enumerate(speeds):
         if v < -_tol(robot.speed) or v > robot.speed + _tol(robot.speed):
             found.setdefault("speed", f"robot {name}: speed {v:.9g} at breakpoint {k} is outside 0..{robot.speed:g}")
+    # Where the speeds alone take the robot: cumulative, so that positions off by a little
+    # in each of many tiny pieces are judged by how far off they end up.
+    implied = points[0][1]
     for k in range(len(points) - 1):
         (ta, xa), (tb, xb), va, vb = points[k], points[k + 1], speeds[k], speeds[k + 1]
         span = tb - ta
-        if span <= _tol(ta, tb):
-            if abs(xb - xa) > _tol(xa, xb) or abs(vb - va) > _tol(robot.speed):
-                found.setdefault("jump", f"robot {name}: jumps at t={ta:g} (breakpoints {k}..{k + 1}: speed {va:g} -> {vb:g}, s={xa:g} -> {xb:g})")
-            continue
         # Constant acceleration from va to vb covers exactly (va + vb) / 2 * span.
-        if abs(xb - xa - (va + vb) / 2 * span) > _tol(xa, xb, robot.speed * span):
-            found.setdefault("shape", f"robot {name}: between t={ta:g} and t={tb:g} it covers {xb - xa:g}, but speeds {va:g} -> {vb:g} cover {(va + vb) / 2 * span:g}")
+        implied += (va + vb) / 2 * max(span, 0.0)
+        if abs(xb - implied) > _tol(xb, implied, robot.speed * tb):
+            found.setdefault("shape", f"robot {name}: up to t={tb:g} (breakpoint {k + 1}) it covers s={xb:g}, but its speeds cover s={implied:g}")
+        if span <= _tol(ta, tb):
+            if abs(vb - va) > _tol(robot.speed):
+                found.setdefault("jump", f"robot {name}: its speed jumps at t={ta:g} (breakpoints {k}..{k + 1}: {va:g} -> {vb:g})")
+            continue
         a = (vb - va) / span
         if a > up + _tol(up) or -a > down + _tol(down):
             limit = f"acceleration {up:g}" if a > 0 else f"deceleration {down:g}"

@@ -233,6 +233,22 @@ class Policy:
             best = points[-1][0]
         return best
 
+    def arrival(self, position: float) -> float:
+        """The first time the robot is at arc length ``position`` (its end time beyond).
+
+        Examples
+        --------
+        >>> Policy(((0, 0), (5, 5), (8, 5), (10, 7))).arrival(5)
+        5.0
+        """
+        points = self.breakpoints
+        if position <= points[0][1]:
+            return points[0][0]
+        for k, ((_, xa), (_, xb)) in enumerate(zip(points, points[1:])):
+            if xa < position <= xb:
+                return float(self._piece_time(k, position))
+        return points[-1][0]
+
     def position(self, time: float) -> float:
         """Arc length at ``time`` (held constant before 0 and after the last breakpoint)."""
         times = [t for t, _ in self.breakpoints]

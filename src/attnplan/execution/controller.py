@@ -483,8 +483,7 @@ class Controller:
         moving at speed u first loses the time to brake from u and start again, u/2A + u/2D."""
         policy, shift = track.policy, track.plan_position
         leave = policy.departure(a - shift)
-        reach = next((policy._piece_time(k, b - shift) for k, ((_, xa), (_, xb)) in enumerate(zip(policy.breakpoints, policy.breakpoints[1:])) if xa < b - shift <= xb + 1e-9), leave)
-        moving = max(0.0, reach - leave)
+        moving = max(0.0, policy.arrival(b - shift) - leave)
         u = policy.speed(leave + 1e-9)
         if stopped and u > 1e-9:
             moving += u / (2 * track.robot.acceleration) + u / (2 * (track.robot.braking or track.robot.acceleration))

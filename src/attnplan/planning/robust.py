@@ -294,18 +294,9 @@ def _planned_stays(plan: Plan) -> list[list[tuple[float, float]]]:
     for robot, policy in zip(plan.robots, plan.policies, strict=True):
         row = []
         for s, f in robot.critical:
-            row.append((policy.departure(s), _arrival(policy, f) + robot.check_time((s, f))))
+            row.append((policy.departure(s), policy.arrival(f) + robot.check_time((s, f))))
         out.append(row)
     return out
-
-
-def _arrival(policy: Policy, position: float) -> float:
-    """The first time the policy is at ``position``."""
-    points = policy.breakpoints
-    for (ta, xa), (tb, xb) in zip(points, points[1:]):
-        if xb >= position - 1e-12 and xb > xa:
-            return ta + (tb - ta) * (max(position, xa) - xa) / (xb - xa)
-    return points[-1][0]
 
 
 def _realised(robots: Sequence[Robot], samples: list[np.ndarray], stays: list[list[tuple[float, float]]]):

@@ -17,13 +17,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from ortools.sat.python import cp_model
 
 from ..errors import InputError, NoPlanFoundError
 from ..model import Plan, Policy, Problem, Progress, Robot
-from .plans import assign_operators, plan_from_policies
+from .plans import assign_operators, plan_from_policies, policy_from_starts
 
 # Times in the CP-SAT model are integers of this many per second, rounded outward.
 SCALE = 1000
@@ -50,11 +50,7 @@ def free_run(length: float, speed: float, acceleration: float, deceleration: flo
 
 def time_at(points: Sequence[tuple[float, float, float]], position: float) -> float:
     """The first time a run (``free_run`` breakpoints) reaches ``position``."""
-    policy = Policy(tuple((t, x) for t, x, _ in points), tuple(v for _, _, v in points))
-    for k, ((ta, xa), (tb, xb)) in enumerate(zip(policy.breakpoints, policy.breakpoints[1:])):
-        if position <= xb and xb > xa:
-            return policy._piece_time(k, max(position, xa))
-    return points[-1][0]
+    return Policy(tuple((t, x) for t, x, _ in points), tuple(v for _, _, v in points)).arrival(position)
 
 
 def limits(robot: Robot) -> tuple[float, float]:
@@ -104,6 +100,11 @@ def make_run(robot: Robot, stops: list[tuple[float, str]], a: int, b: int) -> Ru
     return Run(a, b, points, stays)
 
 
+def _instant_runs(starts: Sequence[float]) -> list[Run]:
+    """A robot without limits as one pseudo-run whose stays' entries are its stay starts."""
+    return [Run(0, 1, [], [(j, start, 0.0) for j, start in enumerate(starts)])]
+
+
 def require_dynamics(problem: Problem) -> None:
     """Refuse what the model does not cover yet, with the reason."""
     if problem.switch_time > 0:
@@ -138,8 +139,6 @@ def plan_of_runs(problem: Problem, chosen: list[list[Run]], departures: list[lis
     policies, stays = [], []
     for i, (robot, runs, times) in enumerate(zip(problem.robots, chosen, departures, strict=True)):
         if _instant_robot(robot):
-            from .plans import policy_from_starts
-
             starts = [times[0] + off for run in runs for _, off, _ in run.stays]
             policies.append(policy_from_starts(robot, starts))
             stays += [(i, st, st + (f - s) / robot.speed) for st, (s, f) in zip(starts, robot.critical, strict=True)]
@@ -242,7 +241,7 @@ def solve_dynamic_exact(
     for robot, (stops, runs), c in zip(problem.robots, runs_of, choice, strict=True):
         if "instant" in c:
             starts = [solver.value(s) / SCALE for s in c["instant"]]
-            chosen.append([Run(0, 1, [], [(j, st, 0.0) for j, st in enumerate(starts)])])
+            chosen.append(_instant_runs(starts))
             departures.append([0.0])
             continue
         path, node = [], 0
@@ -298,8 +297,6 @@ def dynamic_lower_bound(problem: Problem, *, time_limit: float, seed: int = 0):
 
 
 def _with_bound(plan: Plan, bound: float) -> Plan:
-    from dataclasses import replace
-
     value = min(bound, plan.makespan)
     optimal = plan.makespan <= bound * (1 + 1e-9) + 1e-9
     return replace(plan, lower_bound=plan.makespan if optimal else value, status="optimal" if optimal else "feasible")
@@ -318,7 +315,7 @@ def retime(problem: Problem, instant: Plan, *, stop_at: str = "run-up", solver: 
     chosen: list[list[Run]] = []
     for i, (robot, policy) in enumerate(zip(problem.robots, instant.policies, strict=True)):
         if _instant_robot(robot):
-            runs = [Run(0, 1, [], [])]
+            runs = _instant_runs([])
             chosen.append(runs)
             order.append((0.0, i, runs[0]))
             continue
@@ -326,7 +323,7 @@ def retime(problem: Problem, instant: Plan, *, stop_at: str = "run-up", solver: 
         names = [n for _, n in stops]
         path = [0]
         for j, (s, _) in enumerate(robot.critical):
-            waited = policy.departure(s) - _arrival(policy, s) > 1e-9
+            waited = policy.departure(s) - policy.arrival(s) > 1e-9
             target = f"{'entry' if stop_at == 'entry' else 'run-up'} {j + 1}"
             if waited and target in names and names.index(target) > path[-1]:
                 path.append(names.index(target))
@@ -357,7 +354,7 @@ def retime(problem: Problem, instant: Plan, *, stop_at: str = "run-up", solver: 
         departures[i].append(depart)
         ready[i] = depart + run.duration
     for i, starts in instant_starts.items():
-        chosen[i] = [Run(0, 1, [], [(j, st, 0.0) for j, st in enumerate(starts)])]
+        chosen[i] = _instant_runs(starts)
         departures[i] = [0.0]
     bound = problem_lower_bound(problem, seconds=0)
     plan = plan_of_runs(
@@ -367,27 +364,13 @@ def retime(problem: Problem, instant: Plan, *, stop_at: str = "run-up", solver: 
     return _with_bound(plan, bound.value)
 
 
-def _arrival(policy: Policy, position: float) -> float:
-    """The first time the policy is at ``position``."""
-    for k, ((ta, xa), (tb, xb)) in enumerate(zip(policy.breakpoints, policy.breakpoints[1:])):
-        if xa < position <= xb:
-            return policy._piece_time(k, position)
-        if xa >= position:
-            return ta
-    return policy.breakpoints[-1][0]
-
-
 def _fits(intervals: list[tuple[float, float]], placed: list[tuple[float, float]], operators: int) -> bool:
+    """Whether each interval can join ``placed`` with at most ``operators`` inside at once:
+    the most placed intervals overlapping it are found at its start or at a placed start."""
     for lo, hi in intervals:
-        events = sorted([(a, 1) for a, b in placed if a < hi - 1e-9 and b > lo + 1e-9] + [(b, -1) for a, b in placed if a < hi - 1e-9 and b > lo + 1e-9], key=lambda e: (e[0], e[1]))
-        inside = sum(1 for a, b in placed if a <= lo + 1e-9 and b > lo + 1e-9)
-        if inside + 1 > operators:
-            return False
-        for t, d in events:
-            if t <= lo + 1e-9:
-                continue
-            inside += d
-            if inside + 1 > operators:
+        near = [(a, b) for a, b in placed if a < hi - 1e-9 and b > lo + 1e-9]
+        for moment in [lo] + [a for a, _ in near if a > lo]:
+            if sum(1 for a, b in near if a <= moment + 1e-9 and b > moment + 1e-9) + 1 > operators:
                 return False
     return True
 
