@@ -1,0 +1,679 @@
+"""The live operator console: one web page per operator, updated by server-sent events.
+
+The console knows nothing about the controller. Whoever runs the mission calls
+:meth:`Console.publish` with a snapshot (a JSON-ready dict, schema in docs/executing.md and
+below) after each of its events, and receives the operators' confirmations through the
+``on_confirm`` callback, in the event loop. Each operator has a page of their own behind a
+token of their own::
+
+    GET  /op/{name}?token=T           the page (self-contained HTML: no network needed)
+    GET  /op/{name}/events?token=T    text/event-stream, one ``data:`` event per snapshot
+    POST /op/{name}/confirm?token=T   {"robot": str, "segment": int} -> on_confirm
+
+The token may also come as ``Authorization: Bearer T``. A snapshot::
+
+    {"t": 12.5, "wall": 1765830000.1, "event": "r3 entered segment 1", "done": false,
+     "robots": [{"name", "length", "position", "state", "segments", "in_segment", "type"}],
+     "operators": [{"name", "skills", "on_shift", "watching", "pending", "next"}],
+     "alarms": [{"robot", "kind", "text"}]}
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import hmac
+import html
+import json
+import logging
+import secrets
+import socket
+import threading
+from collections.abc import Callable, Mapping, Sequence
+from urllib.parse import quote
+
+from aiohttp import web
+
+from ..errors import ExecutionError
+
+logger = logging.getLogger(__name__)
+
+KEEPALIVE_SECONDS = 15.0  # a comment line this often, so that proxies and dead peers show up
+STREAM_BACKLOG = 32  # snapshots queued per page; a page that falls behind loses the oldest
+RETRY_MS = 1000  # how soon a browser reconnects after the stream drops (EventSource's retry)
+MAX_BODY = 4096  # a confirmation is a few dozen bytes
+
+_WILDCARD_HOSTS = {"", "0.0.0.0", "::"}
+_UNAUTHORIZED = "401: this page needs the operator's own token (?token=... or Authorization: Bearer)"
+
+
+class Console:
+    """One page per operator, each behind its own token; updates pushed by server-sent events.
+
+    Parameters
+    ----------
+    operators
+        The operators' names, one page each.
+    tokens
+        Operator name -> token; when None, a fresh ``secrets.token_urlsafe(16)`` per operator.
+    on_confirm
+        ``on_confirm(operator, robot, segment)``, called in the event loop when an operator
+        confirms; returns None when accepted, or a one-line reason when refused.
+    """
+
+    def __init__(self, operators: Sequence[str], *, tokens: Mapping[str, str] | None = None,
+                 on_confirm: Callable[[str, str, int], str | None] | None = None) -> None:
+        names = list(operators)
+        if not names or any(not isinstance(n, str) or not n for n in names):
+            raise ValueError("the console needs at least one operator, each named by a non-empty string")
+        if len(set(names)) != len(names):
+            raise ValueError(f"operator names must be unique: {names}")
+        if tokens is None:
+            tokens = {name: secrets.token_urlsafe(16) for name in names}
+        missing = [n for n in names if not tokens.get(n)]
+        if missing:
+            raise ValueError(f"no token for operator(s) {', '.join(missing)}")
+        self.operators: tuple[str, ...] = tuple(names)
+        self.tokens: dict[str, str] = {name: tokens[name] for name in names}
+        self.on_confirm = on_confirm
+        self.host: str | None = None
+        self.port: int | None = None
+        self._latest: dict | None = None
+        self._latest_text: str | None = None
+        self._streams: set[asyncio.Queue] = set()
+        self._runner: web.AppRunner | None = None
+        self._closing = False
+
+    # --- life cycle ---------------------------------------------------------------------
+
+    async def start(self, host: str, port: int) -> None:
+        """Serve in the running loop on ``host:port`` (0: any free port, then see ``self.port``)."""
+        if self._runner is not None:
+            raise RuntimeError("the console is already started")
+        app = web.Application(client_max_size=MAX_BODY)
+        app.router.add_get("/op/{name}", self._page)
+        app.router.add_get("/op/{name}/events", self._events)
+        app.router.add_post("/op/{name}/confirm", self._confirm)
+        app.on_shutdown.append(self._close_streams)
+        # No access log: its request line would carry the operators' tokens into the logs.
+        # Streams end at once on stop; the short timeout only bounds a stuck peer.
+        runner = web.AppRunner(app, access_log=None, shutdown_timeout=2.0)
+        await runner.setup()
+        site = web.TCPSite(runner, host, port)
+        try:
+            await site.start()
+        except OSError as exc:
+            await runner.cleanup()
+            raise ExecutionError(f"operator console: cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+        self._runner, self._closing = runner, False
+        self.host, self.port = host, runner.addresses[0][1]
+
+    async def stop(self) -> None:
+        """Close every event stream, then the server."""
+        if self._runner is None:
+            return
+        runner, self._runner = self._runner, None
+        await self._close_streams()
+        await runner.cleanup()
+
+    async def _close_streams(self, _app: web.Application | None = None) -> None:
+        self._closing = True
+        for queue in self._streams:
+            _offer(queue, None)
+
+    # --- what the controller calls ------------------------------------------------------
+
+    def url(self, operator: str) -> str:
+        """The address of ``operator``'s page, token included."""
+        if operator not in self.tokens:
+            raise KeyError(f"no operator {operator!r} on this console")
+        if self.port is None or self.host is None:
+            raise RuntimeError("the console is not started")
+        host = socket.gethostname() if self.host in _WILDCARD_HOSTS else self.host
+        if ":" in host:
+            host = f"[{host}]"
+        return f"http://{host}:{self.port}/op/{quote(operator, safe='')}?token={quote(self.tokens[operator], safe='')}"
+
+    def publish(self, snapshot: dict) -> None:
+        """Send ``snapshot`` to every open page (from the loop's thread; never blocks).
+
+        Raises TypeError or ValueError if the snapshot is not JSON (NaN and infinity
+        included: browsers cannot parse them).
+        """
+        text = json.dumps(snapshot, separators=(",", ":"), allow_nan=False)
+        self._latest, self._latest_text = snapshot, text
+        for queue in self._streams:
+            _offer(queue, text)
+
+    @property
+    def latest(self) -> dict | None:
+        """The last published snapshot (a page that opens later receives it first)."""
+        return self._latest
+
+    # --- HTTP handlers -----------------------------------------------------------------
+
+    def _authorize(self, request: web.Request) -> str:
+        name = request.match_info["name"]
+        given = request.query.get("token")
+        if given is None:
+            scheme, _, value = request.headers.get("Authorization", "").partition(" ")
+            given = value.strip() if scheme.lower() == "bearer" else None
+        expected = self.tokens.get(name)
+        # Unknown operators get the same answer as wrong tokens: the names are not public.
+        if expected is None or given is None or not hmac.compare_digest(given.encode(), expected.encode()):
+            raise web.HTTPUnauthorized(text=_UNAUTHORIZED, headers={"WWW-Authenticate": 'Bearer realm="attnplan console"'})
+        return name
+
+    async def _page(self, request: web.Request) -> web.Response:
+        name = self._authorize(request)
+        nonce = secrets.token_urlsafe(12)
+        config = json.dumps({"operator": name, "token": self.tokens[name], "base": f"/op/{quote(name, safe='')}"})
+        # Escaped so that nothing in a name can close the script element.
+        config = config.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+        body = (_PAGE.replace("__NONCE__", nonce).replace("__TITLE__", html.escape(name))
+                .replace("__CONFIG__", config))
+        return web.Response(text=body, content_type="text/html", headers={
+            # The page may talk to this server only: no scripts, styles or images from elsewhere.
+            "Content-Security-Policy": (f"default-src 'none'; script-src 'nonce-{nonce}'; style-src 'nonce-{nonce}'; "
+                                        "connect-src 'self'; img-src data:; base-uri 'none'; form-action 'none'; "
+                                        "frame-ancestors 'none'"),
+            "Referrer-Policy": "no-referrer",  # the token is in the address
+            "Cache-Control": "no-store",
+            "X-Content-Type-Options": "nosniff",
+        })
+
+    async def _events(self, request: web.Request) -> web.StreamResponse:
+        self._authorize(request)
+        if self._closing:
+            raise web.HTTPServiceUnavailable(text="503: the console is shutting down")
+        response = web.StreamResponse(headers={
+            "Content-Type": "text/event-stream",
+            "Cache-Control": "no-store",
+            "X-Accel-Buffering": "no",  # a buffering reverse proxy would hold the events back
+        })
+        queue: asyncio.Queue = asyncio.Queue(maxsize=STREAM_BACKLOG)
+        # Registered before the first await, so that no snapshot falls between latest and the queue.
+        if self._latest_text is not None:
+            queue.put_nowait(self._latest_text)
+        self._streams.add(queue)
+        try:
+            await response.prepare(request)
+            await response.write(f"retry: {RETRY_MS}\n\n".encode())
+            while True:
+                try:
+                    text = await asyncio.wait_for(queue.get(), KEEPALIVE_SECONDS)
+                except asyncio.TimeoutError:
+                    await response.write(b": keep-alive\n\n")
+                    continue
+                if text is None:
+                    break
+                await response.write(f"data: {text}\n\n".encode())
+        except ConnectionResetError:
+            pass  # the page went away; its queue goes with it
+        finally:
+            self._streams.discard(queue)
+        return response
+
+    async def _confirm(self, request: web.Request) -> web.Response:
+        name = self._authorize(request)
+        # JSON only: a cross-site form cannot send it without a CORS preflight, which fails here.
+        if request.content_type != "application/json":
+            return _answer(400, "expected a JSON body (Content-Type: application/json)")
+        try:
+            body = json.loads(await request.read())
+        except (ValueError, UnicodeDecodeError):
+            return _answer(400, "the body is not valid JSON")
+        robot = body.get("robot") if isinstance(body, dict) else None
+        segment = body.get("segment") if isinstance(body, dict) else None
+        if not isinstance(robot, str) or not robot or isinstance(segment, bool) or not isinstance(segment, int) or segment < 0:
+            return _answer(400, 'expected {"robot": "<name>", "segment": <index, 0 or more>}')
+        if self.on_confirm is None:
+            return _answer(503, "no controller is listening for confirmations")
+        try:
+            reason = self.on_confirm(name, robot, segment)
+        except Exception:  # a bug in the callback must not take the console down
+            logger.exception("on_confirm failed for operator %s, robot %s, segment %d", name, robot, segment)
+            return _answer(500, "internal error while confirming; tell the mission's supervisor")
+        if reason is not None:
+            return _answer(409, str(reason).splitlines()[0] if str(reason) else "refused")
+        return web.json_response({"ok": True})
+
+
+class ConsoleThread:
+    """A console served from a fresh event loop in a daemon thread (tests, threaded callers).
+
+    ``publish`` may be called from any thread; ``on_confirm`` runs in the console's thread.
+    Raises ExecutionError (from :meth:`Console.start`) when the address cannot be bound.
+    """
+
+    def __init__(self, console: Console, host: str = "127.0.0.1", port: int = 0, *, timeout: float = 10.0) -> None:
+        self.console, self.timeout = console, timeout
+        self.loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self.loop.run_forever, name="attnplan-console", daemon=True)
+        self._thread.start()
+        try:
+            self.run(console.start(host, port))
+        except BaseException:
+            self._halt()
+            raise
+
+    @property
+    def port(self) -> int:
+        return self.console.port
+
+    def url(self, operator: str) -> str:
+        return self.console.url(operator)
+
+    def publish(self, snapshot: dict) -> None:
+        """Hand ``snapshot`` to the console's loop (returns at once)."""
+        self.loop.call_soon_threadsafe(self.console.publish, snapshot)
+
+    def close(self) -> None:
+        """Stop the console and its loop, and wait for the thread."""
+        if self.loop.is_closed():
+            return
+        try:
+            self.run(self.console.stop())
+        finally:
+            self._halt()
+
+    def run(self, coroutine):
+        """Run ``coroutine`` in the console's loop and return its result (e.g. stop, start)."""
+        future = asyncio.run_coroutine_threadsafe(coroutine, self.loop)
+        try:
+            return future.result(self.timeout)
+        except concurrent.futures.TimeoutError:
+            future.cancel()
+            raise ExecutionError(f"operator console: no answer from its thread within {self.timeout:g} s") from None
+
+    def _halt(self) -> None:
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self._thread.join(self.timeout)
+        if not self._thread.is_alive():
+            self.loop.close()
+
+    def __enter__(self) -> ConsoleThread:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _offer(queue: asyncio.Queue, item: str | None) -> None:
+    """Queue ``item``, dropping the oldest snapshot when the page has fallen behind."""
+    if queue.full():
+        queue.get_nowait()
+    queue.put_nowait(item)
+
+
+def _answer(status: int, reason: str) -> web.Response:
+    return web.json_response({"ok": False, "reason": reason}, status=status)
+
+
+# The operator's page. Everything inline (CSP nonces), no framework, nothing from the network.
+_PAGE = r"""<!doctype html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>__TITLE__ · attnplan console</title>
+<link rel="icon" href="data:,">
+<style nonce="__NONCE__">
+:root {
+  --bg: #0d1117; --panel: #161b22; --line: #30363d; --text: #e6edf3; --muted: #8b949e;
+  --moving: #58a6ff; --waiting: #f0883e; --confirming: #e3b341; --supervised: #3fb950;
+  --stalled: #ff5f56; --failed: #da3633; --done: #6e7681; --critical: rgba(227, 179, 65, 0.22);
+  --alarm: #f85149;
+}
+* { box-sizing: border-box; }
+html, body { margin: 0; height: 100%; }
+body { background: var(--bg); color: var(--text); font: 15px/1.4 system-ui, -apple-system, "Segoe UI", Roboto, "Helvetica Neue", Arial, sans-serif; display: flex; flex-direction: column; }
+.num { font-variant-numeric: tabular-nums; font-family: ui-monospace, "SF Mono", Menlo, Consolas, "DejaVu Sans Mono", monospace; }
+header { display: flex; align-items: center; gap: 14px; padding: 10px 18px; border-bottom: 1px solid var(--line); background: #010409; }
+header .brand { color: var(--muted); font-size: 13px; letter-spacing: .08em; text-transform: uppercase; }
+header .who { font-size: 20px; font-weight: 650; }
+.badge { font-size: 12px; padding: 2px 9px; border-radius: 999px; border: 1px solid var(--line); color: var(--muted); }
+.badge.on { color: var(--supervised); border-color: var(--supervised); }
+.badge.off { color: var(--waiting); border-color: var(--waiting); }
+header .spacer { flex: 1; }
+#clock { color: var(--muted); }
+#status { font-size: 12px; padding: 2px 9px; border-radius: 999px; background: #21262d; color: var(--muted); }
+#status.live { background: rgba(63,185,80,.15); color: var(--supervised); }
+#status.disconnected { background: rgba(248,81,73,.18); color: var(--alarm); }
+#complete { margin: 12px 18px 0; padding: 10px 14px; border-radius: 8px; background: rgba(63,185,80,.12); border: 1px solid var(--supervised); color: var(--supervised); font-weight: 600; }
+main { flex: 1; min-height: 0; display: grid; grid-template-columns: minmax(300px, 380px) 1fr; gap: 14px; padding: 14px 18px; }
+.col { display: flex; flex-direction: column; gap: 14px; min-height: 0; }
+.panel { background: var(--panel); border: 1px solid var(--line); border-radius: 10px; padding: 14px 16px; }
+h2 { margin: 0 0 8px; font-size: 12px; font-weight: 600; letter-spacing: .08em; text-transform: uppercase; color: var(--muted); }
+#watch { border-color: var(--supervised); box-shadow: inset 4px 0 0 var(--supervised); }
+#watch.idle { border-color: var(--line); box-shadow: none; }
+#watch-robot { font-size: 44px; font-weight: 700; line-height: 1.1; }
+#watch.idle #watch-robot { font-size: 22px; font-weight: 500; color: var(--muted); }
+#watch-detail { color: var(--muted); margin-top: 2px; }
+#watch-left { font-size: 34px; margin-top: 6px; }
+#watch-left small { font-size: 15px; color: var(--muted); }
+.bar { height: 6px; border-radius: 3px; background: #21262d; margin-top: 8px; overflow: hidden; }
+.bar > div { height: 100%; width: 0; background: var(--supervised); transition: width .2s linear; }
+#confirm-panel { border-color: var(--confirming); box-shadow: inset 4px 0 0 var(--confirming); }
+#confirm { width: 100%; font: inherit; font-size: 18px; font-weight: 650; padding: 12px; border-radius: 8px; border: 0; background: var(--confirming); color: #1f1600; cursor: pointer; }
+#confirm:hover:not(:disabled) { filter: brightness(1.1); }
+#confirm:disabled { background: #3d3a2a; color: #a39d83; cursor: default; }
+#confirm-when { margin-top: 8px; color: var(--muted); }
+#confirm-deadline { color: var(--confirming); font-weight: 600; }
+#confirm-answer { margin-top: 6px; min-height: 1.4em; }
+#confirm-answer.ok { color: var(--supervised); }
+#confirm-answer.refused { color: var(--alarm); }
+#next-line { font-size: 18px; }
+#next-in { color: var(--moving); font-weight: 600; }
+.muted { color: var(--muted); }
+#alarms.active { background: rgba(248,81,73,.12); border-color: var(--alarm); }
+#alarms.active h2 { color: var(--alarm); }
+.alarm { color: #ffd8d3; padding: 6px 10px; border-left: 4px solid var(--alarm); background: rgba(248,81,73,.16); border-radius: 4px; margin-top: 6px; font-weight: 500; }
+.alarm b { color: #fff; }
+#lanes-panel { display: flex; flex-direction: column; min-height: 0; }
+.legend { display: flex; flex-wrap: wrap; gap: 4px 14px; font-size: 12px; color: var(--muted); margin-bottom: 8px; }
+.legend span::before { content: ""; display: inline-block; width: 9px; height: 9px; border-radius: 50%; margin-right: 5px; background: var(--c); }
+#lanes { flex: 1; min-height: 0; overflow-y: auto; }
+#lanes svg { display: block; width: 100%; }
+.lane-bg { fill: transparent; }
+.lane:nth-child(even) .lane-bg { fill: rgba(255,255,255,.025); }
+.lane.mine .lane-bg { fill: rgba(63,185,80,.12); }
+.lane.pending .lane-bg { fill: rgba(227,179,65,.12); }
+.lane.alarmed .lane-bg { fill: rgba(248,81,73,.14); }
+.lane text { fill: var(--muted); font-family: ui-monospace, Menlo, Consolas, "DejaVu Sans Mono", monospace; }
+.lane.mine text, .lane.pending text, .lane.alarmed text { fill: var(--text); font-weight: 600; }
+.track { stroke: #3a424d; stroke-width: 2; }
+.seg { fill: var(--critical); stroke: rgba(227,179,65,.55); stroke-width: 1; }
+.seg.active { fill: rgba(227,179,65,.45); }
+.marker { stroke: var(--bg); stroke-width: 1.5; }
+.s-moving { fill: var(--moving); } .s-waiting { fill: var(--waiting); } .s-confirming { fill: var(--confirming); }
+.s-supervised { fill: var(--supervised); } .s-stalled { fill: var(--stalled); } .s-failed { fill: var(--failed); }
+.s-done { fill: var(--done); }
+footer { padding: 6px 18px 10px; color: var(--muted); font-size: 13px; border-top: 1px solid var(--line); white-space: nowrap; overflow: hidden; text-overflow: ellipsis; }
+body.done #watch, body.done #confirm-panel { opacity: .6; }
+@media (max-width: 760px) { main { grid-template-columns: 1fr; } }
+</style>
+</head>
+<body>
+<header>
+  <span class="brand">attnplan console</span>
+  <span class="who" id="operator"></span>
+  <span class="badge" id="shift">…</span>
+  <span class="spacer"></span>
+  <span class="num" id="clock">t = –</span>
+  <span id="status">connecting</span>
+</header>
+<div id="complete" hidden>Mission complete: every robot has finished.</div>
+<main>
+  <div class="col">
+    <section class="panel idle" id="watch" aria-live="polite">
+      <h2>Watch now</h2>
+      <div id="watch-robot">Waiting for the mission…</div>
+      <div id="watch-detail"></div>
+      <div class="num" id="watch-left" hidden></div>
+      <div class="bar" id="watch-bar-box" hidden><div id="watch-bar"></div></div>
+    </section>
+    <section class="panel" id="confirm-panel" hidden>
+      <h2>Confirmation needed</h2>
+      <button id="confirm" type="button">Confirm</button>
+      <div id="confirm-when">deadline in <span class="num" id="confirm-deadline"></span></div>
+      <div id="confirm-answer" aria-live="assertive"></div>
+    </section>
+    <section class="panel" id="next">
+      <h2>Next</h2>
+      <div id="next-line" class="muted">nothing expected</div>
+    </section>
+    <section class="panel" id="alarms" role="alert">
+      <h2>Alarms</h2>
+      <div id="alarm-list"><span class="muted">no alarms</span></div>
+    </section>
+  </div>
+  <section class="panel" id="lanes-panel">
+    <h2>Robots <span class="muted" id="robot-count"></span></h2>
+    <div class="legend" id="legend"></div>
+    <div id="lanes"></div>
+  </section>
+</main>
+<footer id="event">&nbsp;</footer>
+<script type="application/json" id="config">__CONFIG__</script>
+<script nonce="__NONCE__">
+(() => {
+  "use strict";
+  const config = JSON.parse(document.getElementById("config").textContent);
+  const auth = "?token=" + encodeURIComponent(config.token);
+  const $ = (id) => document.getElementById(id);
+  const SVG = "http://www.w3.org/2000/svg";
+  const STATES = ["moving", "waiting", "confirming", "supervised", "stalled", "failed", "done"];
+  window.consoleLatencies = [];
+  window.consoleEvents = 0;
+  window.consoleSnapshot = null;
+
+  let snap = null, me = null, receivedAt = 0;
+  let laneKey = null, lanes = {};
+  let alarmKey = null;
+  let confirmKey = null, confirmBusy = false;
+
+  $("operator").textContent = config.operator;
+  for (const s of STATES) {
+    const item = document.createElement("span");
+    item.textContent = s;
+    item.style.setProperty("--c", "var(--" + s + ")");
+    $("legend").appendChild(item);
+  }
+
+  const fmt = (seconds) => {
+    const s = Math.max(0, seconds);
+    if (s < 60) return s.toFixed(1) + " s";
+    const m = Math.floor(s / 60);
+    return m + ":" + String(Math.floor(s - 60 * m)).padStart(2, "0");
+  };
+  const since = () => (performance.now() - receivedAt) / 1000;
+  const el = (tag, attrs, parent) => {
+    const node = document.createElementNS(SVG, tag);
+    for (const k in attrs) node.setAttribute(k, attrs[k]);
+    if (parent) parent.appendChild(node);
+    return node;
+  };
+  const setStatus = (text) => { const s = $("status"); s.textContent = text; s.className = text; };
+
+  function connect() {
+    setStatus("connecting");
+    const source = new EventSource(config.base + "/events" + auth);
+    source.onopen = () => setStatus("live");
+    source.onmessage = (event) => {
+      const s = JSON.parse(event.data);
+      window.consoleEvents += 1;
+      if (typeof s.wall === "number") {
+        window.consoleLatencies.push(Date.now() / 1000 - s.wall);
+        if (window.consoleLatencies.length > 10000) window.consoleLatencies.splice(0, 5000);
+      }
+      receive(s);
+    };
+    source.onerror = () => {
+      setStatus("disconnected");
+      // EventSource retries by itself unless the server refused (e.g. a restart with new tokens).
+      if (source.readyState === EventSource.CLOSED) setTimeout(connect, 3000);
+    };
+  }
+
+  function receive(s) {
+    snap = s; window.consoleSnapshot = s; receivedAt = performance.now();
+    me = (s.operators || []).find((o) => o.name === config.operator) || null;
+    document.body.classList.toggle("done", !!s.done);
+    $("complete").hidden = !s.done;
+    const shift = $("shift");
+    if (!me) { shift.textContent = "not in this mission"; shift.className = "badge"; }
+    else { shift.textContent = me.on_shift ? "on shift" : "off shift"; shift.className = "badge " + (me.on_shift ? "on" : "off"); }
+    $("event").textContent = s.event ? "last event: " + s.event : "\u00a0";
+    renderWatch(); renderConfirm(); renderNext(); renderAlarms(); renderLanes();
+    tick();
+  }
+
+  const robotByName = (name) => (snap.robots || []).find((r) => r.name === name);
+
+  function renderWatch() {
+    const w = me && me.watching, box = $("watch");
+    box.classList.toggle("idle", !w);
+    $("watch-left").hidden = !w; $("watch-bar-box").hidden = !w;
+    if (!w) {
+      $("watch-robot").textContent = snap.done ? "Mission complete" : "Nothing to watch";
+      $("watch-detail").textContent = me && me.pending ? "confirm below to start watching" : "";
+      return;
+    }
+    $("watch-robot").textContent = w.robot;
+    const r = robotByName(w.robot);
+    const parts = ["segment " + w.segment];
+    if (r && r.type) parts.push(r.type);
+    if (r) parts.push(r.state);
+    $("watch-detail").textContent = parts.join(" · ");
+    let frac = 0;
+    if (r && r.segments && r.segments[w.segment]) {
+      const [a, b] = r.segments[w.segment];
+      frac = b > a ? Math.min(1, Math.max(0, (r.position - a) / (b - a))) : 1;
+    }
+    $("watch-bar").style.width = (100 * frac).toFixed(1) + "%";
+  }
+
+  function renderConfirm() {
+    const p = me && me.pending, button = $("confirm");
+    $("confirm-panel").hidden = !p;
+    if (!p) { confirmKey = null; return; }
+    const key = p.robot + "\u0000" + p.segment;
+    if (key !== confirmKey) {
+      confirmKey = key; confirmBusy = false;
+      button.disabled = false;
+      button.textContent = "Confirm: I'm watching " + p.robot;
+      $("confirm-answer").textContent = ""; $("confirm-answer").className = "";
+    }
+  }
+
+  $("confirm").addEventListener("click", async () => {
+    const p = me && me.pending, button = $("confirm"), answer = $("confirm-answer");
+    if (!p || confirmBusy) return;
+    const key = confirmKey;
+    confirmBusy = true; button.disabled = true;
+    answer.textContent = "sending…"; answer.className = "";
+    try {
+      const response = await fetch(config.base + "/confirm" + auth, {
+        method: "POST", headers: {"Content-Type": "application/json"},
+        body: JSON.stringify({robot: p.robot, segment: p.segment}),
+      });
+      let body = {};
+      try { body = await response.json(); } catch (e) { /* not JSON: use the status */ }
+      if (key !== confirmKey) return;  // a newer request replaced this one meanwhile
+      if (response.ok && body.ok) {
+        answer.textContent = "Confirmed: you are watching " + p.robot; answer.className = "ok";
+      } else {
+        answer.textContent = "Refused: " + (body.reason || "HTTP " + response.status); answer.className = "refused";
+        // Let the operator try again once they have read the reason.
+        setTimeout(() => { if (key === confirmKey) { confirmBusy = false; button.disabled = false; } }, 3000);
+      }
+    } catch (e) {
+      if (key !== confirmKey) return;
+      answer.textContent = "Could not reach the console; try again"; answer.className = "refused";
+      confirmBusy = false; button.disabled = false;
+    }
+  });
+
+  function renderNext() {
+    const n = me && me.next, line = $("next-line");
+    line.className = n ? "" : "muted";
+    line.textContent = "";
+    if (!n) { line.textContent = snap.done ? "nothing left" : "nothing expected"; return; }
+    const who = document.createElement("b"); who.textContent = n.robot;
+    const when = document.createElement("span"); when.id = "next-in"; when.className = "num";
+    line.append(who, " segment " + n.segment + " in ", when);
+  }
+
+  function renderAlarms() {
+    const alarms = snap.alarms || [];
+    const key = JSON.stringify(alarms);
+    if (key === alarmKey) return;  // unchanged: do not make screen readers announce it again
+    alarmKey = key;
+    const list = $("alarm-list");
+    list.textContent = "";
+    $("alarms").classList.toggle("active", alarms.length > 0);
+    if (!alarms.length) {
+      const none = document.createElement("span"); none.className = "muted"; none.textContent = "no alarms";
+      list.appendChild(none); return;
+    }
+    for (const a of alarms) {
+      const item = document.createElement("div"); item.className = "alarm";
+      const who = document.createElement("b"); who.textContent = a.robot;
+      item.append(who, " " + (a.kind || "alarm") + ": " + (a.text || ""));
+      list.appendChild(item);
+    }
+  }
+
+  function buildLanes(robots) {
+    const box = $("lanes");
+    box.textContent = ""; lanes = {};
+    const n = robots.length;
+    const laneH = n <= 14 ? 26 : n <= 30 ? 16 : 11;  // 50 robots stay readable, and scroll
+    const width = Math.max(320, box.clientWidth - 4);
+    const labelW = 58, right = 14;
+    const longest = Math.max(1e-9, ...robots.map((r) => r.length || 0));
+    const scale = (width - labelW - right) / longest;
+    const svg = el("svg", {width: width, height: n * laneH + 4, viewBox: "0 0 " + width + " " + (n * laneH + 4), role: "img",
+                           "aria-label": n + " robots along their trajectories"}, null);
+    robots.forEach((r, i) => {
+      const y = 2 + i * laneH, mid = y + laneH / 2;
+      const g = el("g", {class: "lane"}, svg);
+      g.dataset.robot = r.name;
+      el("rect", {class: "lane-bg", x: 0, y: y, width: width, height: laneH}, g);
+      const label = el("text", {x: labelW - 8, y: mid, "text-anchor": "end", "dominant-baseline": "central",
+                                "font-size": Math.min(13, laneH - 3)}, g);
+      label.textContent = r.name;
+      el("line", {class: "track", x1: labelW, x2: labelW + (r.length || 0) * scale, y1: mid, y2: mid}, g);
+      const segs = (r.segments || []).map(([a, b]) =>
+        el("rect", {class: "seg", x: labelW + a * scale, y: y + laneH * 0.18, width: Math.max(1, (b - a) * scale),
+                    height: laneH * 0.64, rx: 2}, g));
+      const marker = el("circle", {class: "marker", cy: mid, r: Math.max(3, laneH * 0.3), cx: labelW}, g);
+      lanes[r.name] = {g, segs, marker, x: (pos) => labelW + Math.max(0, Math.min(r.length || 0, pos)) * scale};
+    });
+    box.appendChild(svg);
+    $("robot-count").textContent = "(" + n + ")";
+  }
+
+  function renderLanes() {
+    const robots = snap.robots || [];
+    const key = $("lanes").clientWidth + JSON.stringify(robots.map((r) => [r.name, r.length, r.segments]));
+    if (key !== laneKey) { laneKey = key; buildLanes(robots); }
+    const watched = me && me.watching ? me.watching.robot : null;
+    const pending = me && me.pending ? me.pending.robot : null;
+    const alarmed = new Set((snap.alarms || []).map((a) => a.robot));
+    for (const r of robots) {
+      const lane = lanes[r.name];
+      lane.marker.setAttribute("cx", lane.x(r.position || 0));
+      lane.marker.setAttribute("class", "marker s-" + (STATES.includes(r.state) ? r.state : "moving"));
+      lane.segs.forEach((s, j) => s.setAttribute("class", j === r.in_segment ? "seg active" : "seg"));
+      let cls = "lane";
+      if (alarmed.has(r.name)) cls += " alarmed"; else if (r.name === watched) cls += " mine"; else if (r.name === pending) cls += " pending";
+      lane.g.setAttribute("class", cls);
+    }
+  }
+
+  // Countdowns run on between updates, from the time the snapshot arrived (no clock skew).
+  function tick() {
+    if (!snap) return;
+    const dt = snap.done ? 0 : since();
+    $("clock").textContent = "t = " + (snap.t + dt).toFixed(1) + " s";
+    if (me && me.watching) {
+      const left = $("watch-left");
+      left.textContent = "";
+      const small = document.createElement("small"); small.textContent = " left in the segment";
+      left.append(fmt(me.watching.left - dt), small);
+    }
+    if (me && me.pending) $("confirm-deadline").textContent = fmt(me.pending.deadline_in - dt);
+    const nextIn = $("next-in");
+    if (nextIn && me && me.next) nextIn.textContent = fmt(me.next.in - dt);
+  }
+  setInterval(tick, 100);
+  let resizing = null;
+  window.addEventListener("resize", () => { clearTimeout(resizing); resizing = setTimeout(() => snap && renderLanes(), 150); });
+  connect();
+})();
+</script>
+</body>
+</html>
+"""
