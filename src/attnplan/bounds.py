@@ -318,3 +318,92 @@ def problem_lower_bound(problem: Problem, *, upper: float | None = None, seconds
     """:func:`rounded_lower_bound` of ``problem`` at the exact solver's scale."""
     real = job_chains(problem)
     return rounded_lower_bound(real, scale_chains(real, choose_scale(real)), upper=upper, seconds=seconds)
+
+
+# The per-skill load bound tries every union of this many kinds of stays (by who may watch
+# them); with more kinds, each kind alone and all together.
+_TEAM_KINDS = 10
+
+
+def team_lower_bound(problem: Problem) -> LowerBound:
+    """A bound for named operators (docs/bounds.md, "Operators who are people"): the bound of
+    the same mission with identical, always available operators; per set S of kinds of stays,
+    the operator time they need (count x duration) against the time the operators able to
+    watch them are on shift, from S's earliest start, plus S's shortest way home; and per
+    stay, its earliest end with enough able operators on shift, plus its way home.
+
+    Raises :class:`InfeasibleError` when the shifts cannot hold the stays that need them."""
+    from .errors import InfeasibleError
+    from .scheduling.team import crew, stay_needs
+
+    team, needs = crew(problem), stay_needs(problem)
+    relaxed = Problem(problem.operators, tuple(_one_operator_each(r) for r in problem.robots), problem.switch_time)
+    best = problem_lower_bound(relaxed, seconds=0.5)
+    chains = job_chains(problem)
+    windows = [op.available if op.available is not None else ((0.0, math.inf),) for op in team]
+    kinds: dict[tuple[int, ...], list[tuple[float, float, float, int]]] = {}  # able -> (head, duration, rest, count)
+    for i in range(chains.robot_count):
+        clock, total = 0.0, chains.travel_time(i)
+        for j, d in enumerate(chains.durations[i]):
+            clock += chains.approach[i][j]
+            need = needs[i][j]
+            rest = total - clock - d
+            kinds.setdefault(need.able, []).append((clock, d, rest, need.count))
+            end = _earliest_end([windows[o] for o in need.able], need.count, clock, d)
+            if end == math.inf:
+                names = ", ".join(team[o].name for o in need.able)
+                raise InfeasibleError(f"infeasible: robot {problem.robots[i].name}'s critical segment {j} needs {need.count} of {names} on shift together for {d:g} s after t={clock:g}; their shifts never allow it")
+            if end + rest > best.value:
+                best = LowerBound(end + rest, "shifts (earliest end of a stay)")
+            clock += d
+    keys = list(kinds)
+    subsets = [[k] for k in keys] + [keys]
+    if len(keys) <= _TEAM_KINDS:
+        subsets = [[keys[b] for b in range(len(keys)) if mask >> b & 1] for mask in range(1, 1 << len(keys))]
+    for subset in subsets:
+        stays = [s for k in subset for s in kinds[k]]
+        able = sorted(set().union(*subset))
+        head, rest = min(s[0] for s in stays), min(s[2] for s in stays)
+        load = sum(s[1] * s[3] for s in stays)
+        end = _time_to_work(load, [windows[o] for o in able], head)
+        if end == math.inf:
+            names = ", ".join(team[o].name for o in able)
+            raise InfeasibleError(f"infeasible: {len(stays)} stays need {load:g} s of the time of {names}, more than their shifts hold after t={head:g}")
+        if end + rest > best.value * (1 + 1e-12):
+            best = LowerBound(end + rest, "load of the operators able to watch them (skills, shifts)")
+    return best
+
+
+def _one_operator_each(robot):
+    """The robot with every segment needing one operator of any skill (a relaxation)."""
+    from dataclasses import replace
+
+    return replace(robot, type=None, needs=())
+
+
+def _earliest_end(windows: list[tuple[tuple[float, float], ...]], count: int, head: float, duration: float) -> float:
+    """The earliest end of a stay of ``duration`` starting at or after ``head`` while
+    ``count`` of these operators are on shift (inf: never); some best start is ``head`` or a
+    shift's start."""
+    best = math.inf
+    for t in sorted({head, *(a for w in windows for a, _ in w if a >= head)}):
+        if sum(any(a <= t + 1e-9 and t + duration <= b + 1e-9 for a, b in w) for w in windows) >= count:
+            return t + duration
+    return best
+
+
+def _time_to_work(load: float, windows: list[tuple[tuple[float, float], ...]], head: float) -> float:
+    """The least T with the operators' shift time in [head, T] summing to ``load``."""
+    pieces = sorted((max(a, head), b) for w in windows for a, b in w if b > head)
+    if load <= 0:
+        return head
+    # The shift time up to T is piecewise linear in T; walk its breakpoints.
+    points = sorted({p for a, b in pieces for p in (a, b) if math.isfinite(p)} | {head})
+    done, previous = 0.0, head
+    for point in points + [math.inf]:
+        active = sum(1 for a, b in pieces if a <= previous and b > previous)
+        if active and done + active * (point - previous) >= load:
+            return previous + (load - done) / active
+        done += active * (point - previous) if math.isfinite(point) else 0.0
+        previous = point
+    return math.inf

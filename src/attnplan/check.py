@@ -199,39 +199,40 @@ def _check_stands(robot: Robot, policy: Policy) -> tuple[list[Violation], list[t
     return out, stands
 
 
-def _check_capacity(stays: list[tuple[str, float, float]], operators: int) -> list[Violation]:
-    """Sweep the stays; report every stretch of positive length with more than p robots inside."""
+def _check_capacity(stays: list[tuple[str, float, float, int]], operators: int) -> list[Violation]:
+    """Sweep the stays; report every stretch of positive length in which the robots inside
+    need more than p operators (a stay needs its segment's count of them)."""
     events = []
-    for name, start, end in stays:
+    for name, start, end, count in stays:
         # Shrink by the tolerance: stays that merely touch (a hand-over) are no conflict.
         a, b = start + _tol(start), end - _tol(end)
         if b > a:
-            events.append((a, 1, name))
-            events.append((b, -1, name))
-    events.sort(key=lambda e: (e[0], e[1]))  # ends (-1) before starts at the same instant
-    inside: set[str] = set()
+            events.append((a, count, name))
+            events.append((b, -count, name))
+    events.sort(key=lambda e: (e[0], e[1]))  # ends (-) before starts at the same instant
+    inside: dict[str, int] = {}
     out: list[Violation] = []
     for k, (t, delta, name) in enumerate(events):
         if delta > 0:
-            inside.add(name)
+            inside[name] = delta
         else:
-            inside.discard(name)
-        if len(inside) > operators and k + 1 < len(events) and events[k + 1][0] > t:
-            out.append(
-                Violation(
-                    "capacity",
-                    f"{len(inside)} robots ({_some(sorted(inside))}) need an operator at t={t:g}..{events[k + 1][0]:g}"
-                    f" but there are only {operators}",
-                )
-            )
+            inside.pop(name, None)
+        needed = sum(inside.values())
+        if needed > operators and k + 1 < len(events) and events[k + 1][0] > t:
+            who, when = _some(sorted(inside)), f"t={t:g}..{events[k + 1][0]:g}"
+            if needed == len(inside):
+                text = f"{needed} robots ({who}) need an operator at {when} but there are only {operators}"
+            else:
+                text = f"{len(inside)} robots ({who}) need {needed} operators at {when} but there are only {operators}"
+            out.append(Violation("capacity", text))
     return out
 
 
 def own_lower_bound(problem: Problem) -> float:
     """The checker's own lower bound on any plan's makespan: the longest travel time, and the
-    critical time shared by p operators (at most p robots inside at once)."""
+    critical time (times the operators each stay needs) shared by p operators."""
     travel = max((r.length / r.speed for r in problem.robots), default=0.0)
-    critical = sum((f - s) / r.speed for r in problem.robots for s, f in r.critical)
+    critical = sum(r.need(k).operators * (f - s) / r.speed for r in problem.robots for k, (s, f) in enumerate(r.critical))
     if critical == 0:
         return travel
     return max(travel, critical / problem.operators) if problem.operators > 0 else math.inf
@@ -262,6 +263,8 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
     out: list[Violation] = []
     if plan.operators != problem.operators:
         out.append(Violation("problem", f"plan has {plan.operators} operators, problem has {problem.operators}"))
+    elif plan.team != problem.team:
+        out.append(Violation("problem", "the plan's operators (names, skills or shifts) differ from the problem's"))
     if not math.isfinite(plan.switch_time) or abs(plan.switch_time - problem.switch_time) > _tol(problem.switch_time):
         out.append(Violation("problem", f"plan switch_time {plan.switch_time:g} != problem's {problem.switch_time:g}"))
     if len(plan.robots) != len(plan.policies):
@@ -292,8 +295,10 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
             or any(abs(a - b) > _tol(b) for p, q in zip(planned.critical, robot.critical) for a, b in zip(p, q))
             or [(c.position, c.supervision) for c in planned.checks] != [(c.position, c.supervision) for c in robot.checks]
             or (planned.acceleration, planned.braking) != (robot.acceleration, robot.braking)
+            or planned.type != robot.type
+            or [planned.need(k) for k in range(len(planned.critical))] != [robot.need(k) for k in range(len(planned.critical))]
         ):
-            out.append(Violation("problem", f"robot {robot.name}: length, speed, critical segments, checks or acceleration limits differ from the problem"))
+            out.append(Violation("problem", f"robot {robot.name}: length, speed, critical segments (with their skills and counts), checks, type or acceleration limits differ from the problem"))
         # The problem's robot, not the plan's copy, is what the policy must fit.
         bad = _check_policy(robot, policy) + _check_profile(robot, policy)
         out.extend(bad)
@@ -307,11 +312,11 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
             # Standing at a check at the segment's end is still a stay: the operator is busy.
             s, f = robot.critical[k]
             b = max([b] + [leave for x, leave in stands if s < x <= f])
-            stays.append((robot.name, a, b))
+            stays.append((robot.name, a, b, robot.need(k).operators))
             # An instant inside needs no supervision, with or without a margin.
             pad = 0.0 if margin is None or b - a <= _tol(a, b) else margin.pad(robot.critical[k], robot.speed)
             # Padding stops at the robot's start and at its goal: a robot parked there needs nobody.
-            supervised.append((robot.name, max(begin, a - pad) if pad else a, min(end, b + pad) if pad else b, (a, b)))
+            supervised.append((robot.name, max(begin, a - pad) if pad else a, min(end, b + pad) if pad else b, (a, b), robot, k))
 
     out.extend(_check_capacity(stays, problem.operators))
     out.extend(_check_attention(problem, plan, supervised, margin))
@@ -351,11 +356,16 @@ def _check_claims(problem: Problem, plan: Plan, finish: dict[str, float]) -> lis
     return out
 
 
+def _operator_label(problem: Problem, operator: int) -> str:
+    return problem.team[operator].name if problem.team and 0 <= operator < len(problem.team) else str(operator)
+
+
 def _check_attention(
-    problem: Problem, plan: Plan, stays: list[tuple[str, float, float, tuple[float, float]]], margin: Margin | None = None
+    problem: Problem, plan: Plan, stays: list[tuple[str, float, float, tuple[float, float], Robot, int]], margin: Margin | None = None
 ) -> list[Violation]:
-    """Every stay (padded by the margin) lies inside one attention entry of its robot;
-    operators are free and switched."""
+    """Every stay (padded by the margin) lies inside one attention entry of its robot, of as
+    many distinct operators as its segment asks for, each with the segment's skills and on
+    shift throughout the entry; operators are free and switched."""
     out: list[Violation] = []
     entries_of: dict[str, list[int]] = defaultdict(list)
     for k, a in enumerate(plan.attention):
@@ -364,29 +374,51 @@ def _check_attention(
             continue
         if not 0 <= a.operator < problem.operators:
             out.append(Violation("attention", f"attention[{k}]: operator {a.operator} is not in 0..{problem.operators - 1}"))
+            continue
         if a.end < a.start - _tol(a.start):
             out.append(Violation("attention", f"attention[{k}]: ends ({a.end:g}) before it starts ({a.start:g})"))
+        if problem.team:
+            person = problem.team[a.operator]
+            if person.window_of(a.start, a.end, _tol(a.start, a.end)) is None:
+                out.append(Violation("shift", f"attention[{k}]: operator {person.name} watches {a.robot} at {a.start:g}..{a.end:g}, outside their shifts"))
         entries_of[a.robot].append(k)
     names = {r.name for r in problem.robots}
     for robot in sorted(set(entries_of) - names):
         out.append(Violation("attention", f"attention names unknown robot {robot}"))
 
     used = [0] * len(plan.attention)
-    for name, start, end, inner in stays:
+    for name, start, end, inner, robot, segment in stays:
         if inner[1] - inner[0] <= _tol(*inner):
             continue  # an instant inside needs no supervision
+        count, skills = robot.need(segment).operators, robot.skills_for(segment)
 
         def covers(k: int, lo: float, hi: float) -> bool:
             return plan.attention[k].start <= lo + _tol(lo) and plan.attention[k].end >= hi - _tol(hi)
 
-        covering = [k for k in entries_of.get(name, []) if covers(k, start, end)]
+        def first_per_operator(ks: list[int]) -> list[int]:
+            seen: dict[int, int] = {}
+            for k in ks:
+                seen.setdefault(plan.attention[k].operator, k)
+            return list(seen.values())
+
+        candidates = [k for k in entries_of.get(name, []) if 0 <= plan.attention[k].operator < problem.operators]
+        covering = first_per_operator([k for k in candidates if covers(k, start, end)])
         # An entry that covers the stay but not its margin is short, not pointless.
-        for k in [k for k in entries_of.get(name, []) if covers(k, *inner)][:1] if not covering else ():
+        for k in first_per_operator([k for k in candidates if covers(k, *inner)]) if len(covering) < count else ():
             used[k] += 1
+        what = f"stay {start:g}..{end:g}" if margin is None else f"stay with margin {margin} ({start:g}..{end:g})"
         if not covering:
-            what = f"stay {start:g}..{end:g}" if margin is None else f"stay with margin {margin} ({start:g}..{end:g})"
             out.append(Violation("attention", f"robot {name}: {what} is supervised by no operator"))
-        for k in covering[:1]:
+        elif len(covering) < count:
+            who = ", ".join(_operator_label(problem, plan.attention[k].operator) for k in covering)
+            out.append(Violation("attention", f"robot {name}: {what} needs {count} operators at once, but only {len(covering)} watch it ({who})"))
+        if problem.team and skills:
+            for k in covering:
+                person = problem.team[plan.attention[k].operator]
+                if not person.can_watch(skills):
+                    missing = ", ".join(sorted(skills - person.skills))
+                    out.append(Violation("skill", f"robot {name}: operator {person.name} watches its {what} without the skill(s) {missing}"))
+        for k in covering[:count]:
             used[k] += 1
     for k, count in enumerate(used):
         if count == 0 and plan.attention[k].robot in names:
@@ -410,7 +442,7 @@ def _check_attention(
                 out.append(
                     Violation(
                         "attention",
-                        f"operator {operator}: {nxt.robot} at {nxt.start:g} {what} {prev.robot} until {prev.end:g}",
+                        f"operator {_operator_label(problem, operator)}: {nxt.robot} at {nxt.start:g} {what} {prev.robot} until {prev.end:g}",
                     )
                 )
             if nxt.end > prev.end:
@@ -446,6 +478,8 @@ def _check_routes(scenario: Scenario, plan: Plan) -> tuple[list[Violation], Prob
             out.append(Violation("path", f"robot {name}: speed {robot.speed:g}, not {wanted.speed:g}"))
         if (robot.acceleration, robot.deceleration) != (wanted.acceleration, wanted.deceleration):
             out.append(Violation("path", f"robot {name}: acceleration limits {robot.acceleration}/{robot.deceleration}, not {wanted.acceleration}/{wanted.deceleration}"))
+        if robot.type != wanted.type:
+            out.append(Violation("path", f"robot {name}: type {robot.type}, not {wanted.type}"))
         at = [0.0]
         for k, (a, b) in enumerate(zip(path, path[1:])):
             dx, dy = b[0] - a[0], b[1] - a[1]
@@ -470,7 +504,7 @@ def _check_routes(scenario: Scenario, plan: Plan) -> tuple[list[Violation], Prob
             if not any(s <= lo + _tol(lo) and f >= hi - _tol(hi) for s, f in robot.critical):
                 out.append(Violation("path", f"robot {name}: dangerous cell {list(cell)} ({lo:g}..{hi:g}) is in no critical segment"))
     radius = scenario.robot_radius if scenario.collisions else None
-    return out, Problem(scenario.operators, tuple(robots), scenario.switch_time, robot_radius=radius)
+    return out, Problem(scenario.operators, tuple(robots), scenario.switch_time, robot_radius=radius, team=scenario.team)
 
 
 # --- Robots as bodies: discs of radius r on a shared map. ---

@@ -11,7 +11,7 @@ import math
 import os
 import re
 import unicodedata
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -20,7 +20,7 @@ import yaml
 
 from .errors import InputError
 from .files import read_bytes, write_atomic  # noqa: F401 - write_atomic is io's public API too
-from .model import DEFAULT_ROBOT_RADIUS, MAX_CELLS, MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Check, Margin, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, Supervision, merge_segments
+from .model import DEFAULT_ROBOT_RADIUS, MAX_CELLS, MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Check, Margin, Need, Operator, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, Segment, Supervision, merge_segments
 # Grids, maps and scenario files import numpy: loaded when a workspace is read, so that
 # `attnplan check` of a plain problem starts without it (issue 11: well under 0.3 s).
 if TYPE_CHECKING:
@@ -47,8 +47,10 @@ MAX_DEPTH = 100
 MAX_MARGIN_FRACTION = 10.0
 
 PROBLEM_KEYS = {"operators", "switch_time", "robots", "workspace"}
-ROBOT_KEYS = {"name", "length", "speed", "critical", "checks", "acceleration", "deceleration"}
-ROUTE_KEYS = {"name", "start", "goal", "speed", "acceleration", "deceleration"}
+ROBOT_KEYS = {"name", "length", "speed", "critical", "checks", "acceleration", "deceleration", "type"}
+ROUTE_KEYS = {"name", "start", "goal", "speed", "acceleration", "deceleration", "type"}
+OPERATOR_KEYS = {"name", "skills", "available"}
+SEGMENT_KEYS = {"segment", "span", "supervision", "skill", "operators"}
 WORKSPACE_KEYS = {"width", "height", "connectivity", "obstacles", "dangerous", "map", "robot_radius", "collisions", "scen", "agents"}
 PLAN_KEYS = {
     "format", "operators", "switch_time", "makespan", "lower_bound", "status", "solver",
@@ -293,18 +295,25 @@ def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Ro
     speed = fields.magnitude(robot.get("speed", 1.0), f"{where}: speed", zero=None)
     if length > 0:
         fields.magnitude(length / speed, f"{where}: length / speed (its travel time)", zero=None)
-    segments, checks = [], []
+    segments, checks, needs = [], [], []
     for k, segment in enumerate(fields.sequence(robot.get("critical", []), f"{where}: critical")):
         at = f"{where}: critical[{k}]"
-        supervision = None
-        if isinstance(segment, Mapping):  # {segment: [s, f], supervision: {...}}
-            entry = fields.mapping(segment, at, {"segment", "supervision"}, {"segment"})
-            segment = entry["segment"]
+        supervision, need = None, Need()
+        if isinstance(segment, Mapping):  # {segment (or span): [s, f], supervision: {...}, skill: x, operators: n}
+            entry = fields.mapping(segment, at, SEGMENT_KEYS, set())
+            if ("segment" in entry) == ("span" in entry):
+                raise fields.fail(at, "give the stretch as 'span: [start, finish]' (or 'segment'), once")
+            key = "segment" if "segment" in entry else "span"
+            segment = entry[key]
             if "supervision" in entry:
                 supervision = _parse_supervision(fields, entry["supervision"], f"{at}: supervision")
-            at = f"{at}: segment"
+            need = Need(
+                fields.string(entry["skill"], f"{at}: skill") if "skill" in entry else None,
+                fields.integer(entry.get("operators", 1), f"{at}: operators", minimum=1, maximum=MAX_OPERATORS),
+            )
+            at = f"{at}: {key}"
         if not isinstance(segment, list) or len(segment) != 2:
-            raise fields.fail(at, f"must be a pair [start, finish] (or {{segment: [start, finish], supervision: ...}}), not {kind_of(segment)}")
+            raise fields.fail(at, f"must be a pair [start, finish] (or {{span: [start, finish], skill: ..., operators: n}}), not {kind_of(segment)}")
         start = fields.number(segment[0], f"{at}: start")
         finish = fields.number(segment[1], f"{at}: finish")
         if not 0 <= start < finish <= length:
@@ -317,6 +326,7 @@ def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Ro
                 f"stays shorter than {_show(MIN_MAGNITUDE)} s are outside the supported range"
             )
         segments.append((start, finish))
+        needs.append(need)
         if supervision is not None:
             if finish >= length:
                 raise fields.fail(at, "a segment with supervision time must end before the goal: the robot stands at its end for the check")
@@ -328,7 +338,7 @@ def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Ro
         if not 0 < position < length:
             raise fields.fail(f"{at}: at", f"must be inside the trajectory (0, {_show(length)}), not {_show(position)}")
         checks.append(Check(position, _parse_supervision(fields, {k: v for k, v in entry.items() if k != "at"}, at)))
-    critical = merge_segments(segments)
+    critical, merged_needs = _merge_with_needs(fields, where, segments, needs)
     for check in checks:
         if not any(s < check.position <= f for s, f in critical):
             raise fields.fail(f"{where}: checks", f"a check at {_show(check.position)} is not at the end of a critical segment")
@@ -336,7 +346,114 @@ def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Ro
     return Robot(
         name=name, length=length, speed=speed, critical=critical, checks=tuple(sorted(checks, key=lambda c: c.position)),
         acceleration=acceleration, deceleration=deceleration,
+        type=fields.string(robot["type"], f"{where}: type") if "type" in robot else None,
+        needs=merged_needs,
     )
+
+
+def _merge_with_needs(fields: _Fields, where: str, segments: list[Segment], needs: list[Need]) -> tuple[tuple[Segment, ...], tuple[Need, ...]]:
+    """Merge touching or overlapping segments of one need; those of different needs may not meet."""
+    if all(n == Need() for n in needs):
+        return merge_segments(segments), ()
+    order = sorted(range(len(segments)), key=lambda k: segments[k])
+    merged: list[list[Any]] = []
+    for k in order:
+        (s, f), need = segments[k], needs[k]
+        if merged and s <= merged[-1][1]:
+            if merged[-1][2] != need:
+                raise fields.fail(
+                    f"{where}: critical[{k}]",
+                    f"segment [{_show(s)}, {_show(f)}] meets [{_show(merged[-1][0])}, {_show(merged[-1][1])}], which asks for other operators; "
+                    "segments with different skills or counts must not touch",
+                )
+            merged[-1][1] = max(merged[-1][1], f)
+        else:
+            merged.append([s, f, need])
+    return tuple((s, f) for s, f, _ in merged), tuple(n for _, _, n in merged)
+
+
+def _parse_operators(fields: _Fields, raw: Any) -> tuple[int, tuple[Operator, ...]]:
+    """``operators: 3`` (identical, always on) or a list of named operators with skills and shifts."""
+    if not isinstance(raw, list):
+        return fields.integer(raw, "operators", minimum=0, maximum=MAX_OPERATORS), ()
+    if len(raw) > MAX_OPERATORS:
+        raise fields.fail("operators", f"must list at most {MAX_OPERATORS:,} operators, not {len(raw):,}")
+    team, seen = [], {}
+    for i, item in enumerate(raw):
+        entry = fields.mapping(item, f"operators[{i}]", OPERATOR_KEYS, {"name"})
+        name = fields.string(entry["name"], f"operators[{i}]: name")
+        if name in seen:
+            raise fields.fail(f"operators[{i}]: name", f"{name!r} is also the name of operators[{seen[name]}]")
+        seen[name] = i
+        where = f"operators[{i}] ({name})"
+        skills = frozenset(fields.string(x, f"{where}: skills[{k}]") for k, x in enumerate(fields.sequence(entry.get("skills", []), f"{where}: skills")))
+        available = None
+        if "available" in entry:
+            windows = []
+            for k, window in enumerate(fields.sequence(entry["available"], f"{where}: available")):
+                at = f"{where}: available[{k}]"
+                if not isinstance(window, list) or len(window) != 2:
+                    raise fields.fail(at, f"must be a pair [from, until] (seconds of mission time), not {kind_of(window)}")
+                a, b = fields.number(window[0], f"{at}: from", minimum=0.0), fields.plan_number(window[1], f"{at}: until")
+                if not a < b:
+                    raise fields.fail(at, f"[{_show(a)}, {_show(b)}] must end after it starts")
+                windows.append((a, b))
+            available = merge_segments(windows)  # overlapping shifts of one person are one shift
+        team.append(Operator(name, skills, available))
+    return len(team), tuple(team)
+
+
+def _operator_data(operator: Operator) -> dict[str, Any]:
+    data: dict[str, Any] = {"name": operator.name, "skills": sorted(operator.skills)}
+    if operator.available is not None:
+        data["available"] = [[a, b] for a, b in operator.available]
+    return data
+
+
+def _check_needs(fields: _Fields, robots: Sequence[Robot | RouteRequest], operators: int, team: tuple[Operator, ...]) -> None:
+    """Every critical segment can be watched by operators that exist: the skills, the count,
+    and (for a stay of its full-speed duration) a moment at which enough of them are on shift."""
+    for i, robot in enumerate(robots):
+        where = f"robots[{i}] ({robot.name})"
+        if isinstance(robot, RouteRequest):
+            if robot.type is not None and not any(robot.type in o.skills for o in team):
+                raise fields.fail(f"{where}: type", f"no operator has the skill {robot.type!r} to watch this {robot.type} robot")
+            continue
+        for k, (s, f) in enumerate(robot.critical):
+            at, need, skills = f"{where}: critical segment [{_show(s)}, {_show(f)}]", robot.need(k), robot.skills_for(k)
+            named = ", ".join(sorted(skills))
+            if not team:
+                if skills:
+                    raise fields.fail(at, f"asks for skill(s) {named}, but the {operators} operators are identical: list them by name with their skills")
+                if operators and need.operators > operators:  # no operators at all: infeasible when solving (exit 3)
+                    raise fields.fail(at, f"asks for {need.operators} operators, but there are only {operators}")
+                continue
+            able = [o for o in team if o.can_watch(skills)]
+            if not able:
+                raise fields.fail(at, f"asks for skill(s) {named}; no operator has them all")
+            if need.operators > len(able):
+                who = ", ".join(o.name for o in able)
+                raise fields.fail(at, f"asks for {need.operators} operators" + (f" with skill(s) {named}" if skills else "") + f", but only {len(able)} can watch it ({who})")
+            stay = (f - s) / robot.speed + robot.check_time((s, f))
+            earliest = s / robot.speed
+            if not _fits_shifts(able, need.operators, earliest, stay):
+                raise fields.fail(
+                    at, f"needs {need.operators} operator(s)" + (f" with skill(s) {named}" if skills else "")
+                    + f" on shift together for {_show(stay)} s after t={_show(earliest)}, and their shifts never allow it",
+                )
+
+
+def _fits_shifts(able: list[Operator], count: int, earliest: float, stay: float) -> bool:
+    """Whether ``count`` of these operators are all on shift for some [t, t + stay], t >= earliest.
+
+    Some such t is a window's start (or ``earliest``): slide any fitting interval left until
+    it meets one."""
+    windows = [o.available or ((0.0, math.inf),) for o in able]
+    candidates = {earliest, *(a for w in windows for a, _ in w if a >= earliest)}
+    for t in candidates:
+        if sum(any(a <= t and t + stay <= b for a, b in w) for w in windows) >= count:
+            return True
+    return False
 
 
 def _parse_supervision(fields: _Fields, raw: Any, where: str) -> Supervision:
@@ -478,6 +595,7 @@ def _parse_request(fields: _Fields, raw: Any, where: str, grid: Grid | None) -> 
         speed=speed,
         acceleration=acceleration,
         deceleration=deceleration,
+        type=fields.string(robot["type"], f"{where}: type") if "type" in robot else None,
     )
 
 
@@ -494,14 +612,14 @@ def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> 
     """Validate parsed problem data; a ``workspace`` makes it a :class:`Scenario`."""
     fields = _Fields(Path(path))
     top = fields.mapping(data, "", PROBLEM_KEYS, {"operators"})
-    operators = fields.integer(top["operators"], "operators", minimum=0, maximum=MAX_OPERATORS)
+    operators, team = _parse_operators(fields, top["operators"])
     switch_time = fields.magnitude(top.get("switch_time", 0.0), "switch_time", zero="")
     workspace = _parse_workspace(fields, top["workspace"], Path(path).parent) if "workspace" in top else None
     grid = None if workspace is None else workspace.grid
     if workspace is not None and workspace.scen_robots is not None:
         if "robots" in top:
             raise fields.fail("robots", "give either 'robots' or 'workspace: scen' with 'agents', not both")
-        return Scenario(operators, switch_time, grid, workspace.scen_robots, workspace.robot_radius, workspace.collisions)
+        return Scenario(operators, switch_time, grid, workspace.scen_robots, workspace.robot_radius, workspace.collisions, team=team)
     if "robots" not in top:
         raise fields.fail("", "missing key 'robots'")
     raw_robots = fields.sequence(top["robots"], "robots")
@@ -516,11 +634,12 @@ def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> 
             raise fields.fail(where, "give either 'start' and 'goal' or 'length' and 'critical', not both")
         robots.append(_parse_request(fields, raw, where, grid) if routed else _parse_robot(fields, raw, where, ROBOT_KEYS))
     _unique_names(fields, robots)
+    _check_needs(fields, robots, operators, team)
     if workspace is not None:
         if workspace.collisions:
             _distinct_ends(fields, robots)
-        return Scenario(operators, switch_time, grid, tuple(robots), workspace.robot_radius, workspace.collisions)
-    problem = Problem(operators=operators, robots=tuple(robots), switch_time=switch_time)
+        return Scenario(operators, switch_time, grid, tuple(robots), workspace.robot_radius, workspace.collisions, team=team)
+    problem = Problem(operators=operators, robots=tuple(robots), switch_time=switch_time, team=team)
     _visible_stays(fields, problem)
     return problem
 
@@ -576,7 +695,7 @@ def load_problem(path: str | os.PathLike[str]) -> Problem | Scenario:
 def problem_to_data(problem: Problem) -> dict[str, Any]:
     """The problem as plain data, in the problem-file schema."""
     return {
-        "operators": problem.operators,
+        "operators": [_operator_data(o) for o in problem.team] if problem.team else problem.operators,
         "switch_time": problem.switch_time,
         "robots": [_robot_to_data(r) for r in problem.robots],
     }
@@ -587,8 +706,13 @@ def _robot_to_data(robot: Robot) -> dict[str, Any]:
         "name": robot.name,
         "length": robot.length,
         "speed": robot.speed,
-        "critical": [[s, f] for s, f in robot.critical],
+        "critical": [
+            [s, f] if robot.need(k) == Need() else {"span": [s, f], **({"skill": robot.need(k).skill} if robot.need(k).skill else {}), "operators": robot.need(k).operators}
+            for k, (s, f) in enumerate(robot.critical)
+        ],
     }
+    if robot.type is not None:
+        data["type"] = robot.type
     if robot.path is not None:
         data["path"] = [[x, y] for x, y in robot.path]
     if robot.checks:
@@ -621,7 +745,7 @@ def plan_to_data(plan: Plan) -> dict[str, Any]:
         robots.append(entry)
     data = {
         "format": PLAN_FORMAT_2 if profiled else PLAN_FORMAT,
-        "operators": plan.operators,
+        "operators": [_operator_data(o) for o in plan.team] if plan.team else plan.operators,
         "switch_time": plan.switch_time,
         "makespan": plan.makespan,
         "lower_bound": plan.lower_bound,
@@ -630,7 +754,7 @@ def plan_to_data(plan: Plan) -> dict[str, Any]:
         "stats": dict(plan.stats),
         "robots": robots,
         "attention": [
-            {"operator": a.operator, "robot": a.robot, "start": a.start, "end": a.end} for a in plan.attention
+            {"operator": _operator_name(plan.team, a.operator), "robot": a.robot, "start": a.start, "end": a.end} for a in plan.attention
         ],
     }
     if plan.robot_radius is not None:  # robots sharing a map are discs (written only then)
@@ -650,7 +774,7 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
     if top["format"] not in (PLAN_FORMAT, PLAN_FORMAT_2):
         raise fields.fail("format", f"must be {PLAN_FORMAT!r} or {PLAN_FORMAT_2!r}, not {kind_of(top['format'])}")
     profiled = top["format"] == PLAN_FORMAT_2
-    operators = fields.integer(top["operators"], "operators", minimum=0, maximum=MAX_OPERATORS)
+    operators, team = _parse_operators(fields, top["operators"])
     switch_time = fields.magnitude(top.get("switch_time", 0.0), "switch_time", zero="")
     status = top["status"]
     if status not in PLAN_STATUSES:
@@ -677,9 +801,16 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
     for k, raw in enumerate(fields.sequence(top["attention"], "attention")):
         where = f"attention[{k}]"
         entry = fields.mapping(raw, where, ATTENTION_KEYS, ATTENTION_KEYS)
+        if team:  # named operators are named in the attention list too
+            name = fields.string(entry["operator"], f"{where}: operator")
+            index = next((j for j, o in enumerate(team) if o.name == name), None)
+            if index is None:
+                raise fields.fail(f"{where}: operator", f"{name!r} is not one of the plan's operators")
+        else:
+            index = fields.integer(entry["operator"], f"{where}: operator", minimum=0, maximum=MAX_OPERATORS)
         attention.append(
             Attention(
-                operator=fields.integer(entry["operator"], f"{where}: operator", minimum=0, maximum=MAX_OPERATORS),
+                operator=index,
                 robot=fields.string(entry["robot"], f"{where}: robot"),
                 start=fields.plan_number(entry["start"], f"{where}: start"),
                 end=fields.plan_number(entry["end"], f"{where}: end"),
@@ -698,7 +829,12 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
         stats=dict(stats),
         robot_radius=fields.magnitude(top["robot_radius"], "robot_radius", zero=None) if "robot_radius" in top else None,
         margin=_parse_margin(fields, top["margin"]) if "margin" in top else None,
+        team=team,
     )
+
+
+def _operator_name(team: tuple[Operator, ...], index: int) -> str | int:
+    return team[index].name if team and 0 <= index < len(team) else index
 
 
 def _parse_margin(fields: _Fields, raw: Any) -> Margin:

@@ -99,6 +99,38 @@ class Check:
 
 
 @dataclass(frozen=True)
+class Need:
+    """What a critical segment asks of the operators: a ``skill`` beyond the robot's type
+    (None: none), and how many ``operators`` watch it together."""
+
+    skill: str | None = None
+    operators: int = 1
+
+
+@dataclass(frozen=True)
+class Operator:
+    """A named operator: the ``skills`` it has and the windows it is ``available`` (on shift)
+    in, sorted and disjoint (None: always)."""
+
+    name: str
+    skills: frozenset[str] = frozenset()
+    available: tuple[Segment, ...] | None = None
+
+    def can_watch(self, skills: frozenset[str]) -> bool:
+        """Whether this operator has every skill in ``skills``."""
+        return skills <= self.skills
+
+    def window_of(self, start: float, end: float, slack: float = 0.0) -> Segment | None:
+        """The availability window holding all of [start, end] (up to ``slack``), or None."""
+        if self.available is None:
+            return (-math.inf, math.inf)
+        for a, b in self.available:
+            if a - slack <= start and end <= b + slack:
+                return (a, b)
+        return None
+
+
+@dataclass(frozen=True)
 class Robot:
     """A robot driving a fixed trajectory of ``length`` at up to ``speed``.
 
@@ -114,6 +146,16 @@ class Robot:
     checks: tuple[Check, ...] = ()  # operator time beyond crossing, at segment ends (sorted)
     acceleration: float | None = None  # speeding up at most this (None: instant speed changes)
     deceleration: float | None = None  # braking at most this (None: as acceleration)
+    type: str | None = None  # a robot type: only operators with this skill may watch it
+    needs: tuple[Need, ...] = ()  # per critical segment (empty: one operator of its type each)
+
+    def need(self, k: int) -> Need:
+        """What critical segment ``k`` asks of the operators."""
+        return self.needs[k] if self.needs else Need()
+
+    def skills_for(self, k: int) -> frozenset[str]:
+        """The skills an operator needs to watch this robot in critical segment ``k``."""
+        return frozenset(x for x in (self.type, self.need(k).skill) if x is not None)
 
     @property
     def braking(self) -> float | None:
@@ -138,13 +180,15 @@ class Robot:
 
 @dataclass(frozen=True)
 class Problem:
-    """Robots, the number of identical operators p, the operators' switch time, and (for
-    robots sharing a map) the radius of their bodies."""
+    """Robots, the number of operators p, the operators' switch time, and (for robots sharing
+    a map) the radius of their bodies. With a ``team`` the p operators are named people with
+    skills and shifts (``operators == len(team)``); without, they are identical and always on."""
 
     operators: int
     robots: tuple[Robot, ...]
     switch_time: float = 0.0
     robot_radius: float | None = None  # robots with a path are discs kept apart (None: no bodies)
+    team: tuple[Operator, ...] = ()
 
     @property
     def critical_robots(self) -> tuple[Robot, ...]:
@@ -162,6 +206,7 @@ class RouteRequest:
     speed: float = 1.0
     acceleration: float | None = None  # as Robot's: None for instant speed changes
     deceleration: float | None = None
+    type: str | None = None  # as Robot's
 
 
 @dataclass(frozen=True)
@@ -178,6 +223,7 @@ class Scenario:
     # generate` and sweeps default to true (io.py always passes it); a Scenario built in code
     # keeps the paper's robots without bodies unless told (bench/workspace.py relies on it).
     collisions: bool = False
+    team: tuple[Operator, ...] = ()  # named operators, as in Problem
 
 
 @dataclass(frozen=True)
@@ -291,7 +337,8 @@ class Policy:
 
 @dataclass(frozen=True)
 class Attention:
-    """Operator ``operator`` supervises ``robot`` from ``start`` to ``end``."""
+    """Operator ``operator`` (an index: into the plan's team when it has one) supervises
+    ``robot`` from ``start`` to ``end``."""
 
     operator: int
     robot: str
@@ -341,6 +388,7 @@ class Plan:
     stats: Mapping[str, Any] = field(default_factory=dict)
     robot_radius: float | None = None  # robots are discs kept apart (None: they have no body)
     margin: Margin | None = None  # supervision padded around every stay (None: none)
+    team: tuple[Operator, ...] = ()  # the named operators (Attention.operator indexes it)
 
     @property
     def gap(self) -> float:

@@ -1,8 +1,8 @@
 """The live operator console: one web page per operator, updated by server-sent events.
 
 The console knows nothing about the controller. Whoever runs the mission calls
-:meth:`Console.publish` with a snapshot (a JSON-ready dict, schema in docs/executing.md and
-below) after each of its events, and receives the operators' confirmations through the
+:meth:`Console.publish` with a snapshot (a JSON-ready dict, schema below) after each of its
+events, and receives the operators' confirmations through the
 ``on_confirm`` callback, in the event loop. Each operator has a page of their own behind a
 token of their own::
 
@@ -382,6 +382,7 @@ h2 { margin: 0 0 8px; font-size: 12px; font-weight: 600; letter-spacing: .08em; 
 .lane.alarmed .lane-bg { fill: rgba(248,81,73,.14); }
 .lane text { fill: var(--muted); font-family: ui-monospace, Menlo, Consolas, "DejaVu Sans Mono", monospace; }
 .lane.mine text, .lane.pending text, .lane.alarmed text { fill: var(--text); font-weight: 600; }
+.lane text.watcher { fill: var(--supervised); font-family: inherit; font-weight: 500; }
 .track { stroke: #3a424d; stroke-width: 2; }
 .seg { fill: var(--critical); stroke: rgba(227,179,65,.55); stroke-width: 1; }
 .seg.active { fill: rgba(227,179,65,.45); }
@@ -609,9 +610,10 @@ body.done #watch, body.done #confirm-panel { opacity: .6; }
     const box = $("lanes");
     box.textContent = ""; lanes = {};
     const n = robots.length;
-    const laneH = n <= 14 ? 26 : n <= 30 ? 16 : 11;  // 50 robots stay readable, and scroll
+    // Lanes fill the panel, between 11 px (50 robots stay readable; the panel scrolls) and 34 px.
+    const laneH = Math.max(11, Math.min(34, Math.floor((box.clientHeight - 4) / Math.max(1, n))));
     const width = Math.max(320, box.clientWidth - 4);
-    const labelW = 58, right = 14;
+    const labelW = 58, right = 44;
     const longest = Math.max(1e-9, ...robots.map((r) => r.length || 0));
     const scale = (width - labelW - right) / longest;
     const svg = el("svg", {width: width, height: n * laneH + 4, viewBox: "0 0 " + width + " " + (n * laneH + 4), role: "img",
@@ -628,8 +630,10 @@ body.done #watch, body.done #confirm-panel { opacity: .6; }
       const segs = (r.segments || []).map(([a, b]) =>
         el("rect", {class: "seg", x: labelW + a * scale, y: y + laneH * 0.18, width: Math.max(1, (b - a) * scale),
                     height: laneH * 0.64, rx: 2}, g));
-      const marker = el("circle", {class: "marker", cy: mid, r: Math.max(3, laneH * 0.3), cx: labelW}, g);
-      lanes[r.name] = {g, segs, marker, x: (pos) => labelW + Math.max(0, Math.min(r.length || 0, pos)) * scale};
+      const marker = el("circle", {class: "marker", cy: mid, r: Math.max(3, Math.min(8, laneH * 0.3)), cx: labelW}, g);
+      const watcher = el("text", {class: "watcher", x: width - 4, y: mid, "text-anchor": "end", "dominant-baseline": "central",
+                                  "font-size": Math.min(12, laneH - 3)}, g);
+      lanes[r.name] = {g, segs, marker, watcher, x: (pos) => labelW + Math.max(0, Math.min(r.length || 0, pos)) * scale};
     });
     box.appendChild(svg);
     $("robot-count").textContent = "(" + n + ")";
@@ -637,15 +641,19 @@ body.done #watch, body.done #confirm-panel { opacity: .6; }
 
   function renderLanes() {
     const robots = snap.robots || [];
-    const key = $("lanes").clientWidth + JSON.stringify(robots.map((r) => [r.name, r.length, r.segments]));
+    const key = $("lanes").clientWidth + "x" + $("lanes").clientHeight + JSON.stringify(robots.map((r) => [r.name, r.length, r.segments]));
     if (key !== laneKey) { laneKey = key; buildLanes(robots); }
     const watched = me && me.watching ? me.watching.robot : null;
     const pending = me && me.pending ? me.pending.robot : null;
     const alarmed = new Set((snap.alarms || []).map((a) => a.robot));
+    const watchers = {};  // robot -> the operators supervising it (everyone sees who watches what)
+    for (const o of snap.operators || []) if (o.watching) (watchers[o.watching.robot] = watchers[o.watching.robot] || []).push(o.name);
     for (const r of robots) {
       const lane = lanes[r.name];
       lane.marker.setAttribute("cx", lane.x(r.position || 0));
       lane.marker.setAttribute("class", "marker s-" + (STATES.includes(r.state) ? r.state : "moving"));
+      const who = (watchers[r.name] || []).join(", ");
+      if (lane.watcher.textContent !== who) lane.watcher.textContent = who;
       lane.segs.forEach((s, j) => s.setAttribute("class", j === r.in_segment ? "seg active" : "seg"));
       let cls = "lane";
       if (alarmed.has(r.name)) cls += " alarmed"; else if (r.name === watched) cls += " mine"; else if (r.name === pending) cls += " pending";

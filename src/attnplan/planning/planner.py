@@ -18,6 +18,7 @@ from ..scheduling.greedy import solve_greedy
 from ..scheduling.lattice import solve_lattice
 from ..scheduling.rrt import solve_rrt
 from ..scheduling.jobs import require_operators
+from ..scheduling.team import is_team_problem, solve_team_exact, solve_team_greedy
 
 logger = logging.getLogger(__name__)
 
@@ -96,6 +97,23 @@ def solve_with_dynamics(problem: Problem, solver: str, *, time_limit: float = 10
     return best
 
 
+def solve_team(problem: Problem, solver: str, *, margin: Margin | None = None, robust: SpeedNoise | None = None, **options: Any) -> Plan:
+    """Named operators (skills, shifts, counts; scheduling/team.py): exact is CP-SAT with an
+    optional interval per compatible operator, greedy and auto the serial schedule and CP-SAT
+    after it; RRT* and lattice search the coordination space with the matching test."""
+    if margin is not None or robust is not None:
+        raise InputError("--margin and --robust do not plan named operators (skills, shifts, counts) yet")
+    if any(r.acceleration is not None for r in problem.robots):
+        raise InputError("robots with acceleration limits cannot be planned with named operators (skills, shifts, counts) yet")
+    if solver in BODY_SOLVERS:
+        return SOLVERS[solver](problem, **options)
+    exact_options = {k: v for k, v in options.items() if k in ("time_limit", "seed", "workers", "progress")}
+    if solver == "greedy":
+        return solve_team_greedy(problem, **exact_options)
+    plan = solve_team_exact(problem, **exact_options)
+    return _as_auto(plan, plan.lower_bound, time.monotonic() - plan.stats.get("seconds", 0.0)) if solver == "auto" else plan
+
+
 def require_valid(problem: Problem | Scenario, plan: Plan, what: str) -> Plan:
     """``plan`` when the checker accepts it; else :class:`PlanCheckError` (a bug, exit 4)."""
     violations = check_plan(problem, plan)
@@ -127,6 +145,8 @@ def solve(problem: Problem, solver: str = "auto", *, margin: Margin | None = Non
             f"the {solver} solver does not keep robots that share a map apart; use {' or '.join(BODY_SOLVERS)} "
             "(or plan the workspace with collisions, which times routes through a plan graph)"
         )
+    if is_team_problem(problem):
+        return require_valid(problem, solve_team(problem, solver, margin=margin, robust=robust, **options), f"the {solver} solver (named operators)")
     if any(r.acceleration is not None for r in problem.robots):
         if margin is not None or robust is not None:
             raise InputError("--margin and --robust do not plan robots with acceleration limits yet")

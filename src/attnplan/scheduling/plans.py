@@ -110,18 +110,24 @@ def plan_from_policies(
     solver: str,
     stats: Mapping[str, Any] | None = None,
     stays: Sequence[tuple[int, float, float]] | None = None,
-    operator_of_stay: Sequence[int] | None = None,
+    operator_of_stay: Sequence[int | tuple[int, ...]] | None = None,
 ) -> Plan:
     """Assemble a plan from policies; stays are derived from them unless given.
 
-    Operators are named by :func:`assign_operators` unless ``operator_of_stay`` is given.
+    Operators are named by :func:`assign_operators` unless ``operator_of_stay`` is given (an
+    operator per stay, or a tuple of them for a stay that needs several).
     """
     stays = stays_from_policies(problem, policies) if stays is None else stays
     if operator_of_stay is None:
         operator_of_stay = assign_operators(stays, problem.operators)
+    # A stay watched by several operators (a tuple of them) is one entry each.
     attention = tuple(
         sorted(
-            (Attention(op, problem.robots[i].name, start, end) for (i, start, end), op in zip(stays, operator_of_stay, strict=True)),
+            (
+                Attention(op, problem.robots[i].name, start, end)
+                for (i, start, end), ops in zip(stays, operator_of_stay, strict=True)
+                for op in (ops if isinstance(ops, tuple) else (ops,))
+            ),
             key=lambda a: (a.start, a.operator),
         )
     )
@@ -141,6 +147,7 @@ def plan_from_policies(
         solver=solver,
         stats=dict(stats or {}),
         robot_radius=problem.robot_radius,
+        team=problem.team,
     )
 
 
@@ -148,7 +155,7 @@ def plan_from_starts(
     problem: Problem,
     starts: Starts,
     *,
-    operator_of_stay: Sequence[int] | None = None,
+    operator_of_stay: Sequence[int | tuple[int, ...]] | None = None,
     lower_bound: float,
     status: PlanStatus,
     solver: str,

@@ -23,10 +23,10 @@ def route(scenario: Scenario, request: RouteRequest) -> Robot:
             "(blocked cells cut them apart)"
         )
     length, critical = critical_segments(scenario.grid, path)
-    return Robot(request.name, length, request.speed, critical, tuple(path), acceleration=request.acceleration, deceleration=request.deceleration)
+    return Robot(request.name, length, request.speed, critical, tuple(path), acceleration=request.acceleration, deceleration=request.deceleration, type=request.type)
 
 
 def shortest_routes(scenario: Scenario) -> Problem:
     """Every robot on its shortest path (``--replan none``): robots will wait for operators."""
     robots = tuple(route(scenario, r) if isinstance(r, RouteRequest) else r for r in scenario.robots)
-    return Problem(scenario.operators, robots, scenario.switch_time)
+    return Problem(scenario.operators, robots, scenario.switch_time, team=scenario.team)

@@ -1,0 +1,354 @@
+"""Operators who are people: skills, shifts, and segments that need several of them.
+
+A stay (robot i, segment j) needs ``count`` operators at once, each with the segment's skills,
+on shift for the whole stay. Serial schedule generation places the stays in a priority order
+(greedy, and the re-timing of RRT* and lattice paths); CP-SAT places them exactly, with an
+optional interval per compatible operator and the operators' time off as fixed intervals.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from ortools.sat.python import cp_model
+
+from ..bounds import LowerBound, team_lower_bound
+from ..errors import InfeasibleError, NoPlanFoundError
+from ..model import Operator, Plan, Problem, Progress
+from .jobs import JobChains, ceil_scaled, choose_scale, floor_scaled, job_chains, require_operators, scale_chains
+from .plans import plan_from_starts
+
+logger = logging.getLogger(__name__)
+
+_EPS = 1e-9
+
+
+def is_team_problem(problem: Problem) -> bool:
+    """Whether the operators are not p identical, always available slots (or a segment needs
+    more than one of them): then this module schedules."""
+    return bool(problem.team) or any(n.operators > 1 for r in problem.robots for n in r.needs)
+
+
+def crew(problem: Problem) -> tuple[Operator, ...]:
+    """The operators: the named team, or p identical ones always on shift."""
+    return problem.team or tuple(Operator(f"operator {k}") for k in range(problem.operators))
+
+
+@dataclass(frozen=True)
+class StayNeed:
+    """Who may watch a stay (operator indices) and how many of them at once."""
+
+    able: tuple[int, ...]
+    count: int
+
+
+def stay_needs(problem: Problem) -> list[list[StayNeed]]:
+    """Per robot, per critical segment: the compatible operators and the count."""
+    team = crew(problem)
+    out = []
+    for robot in problem.robots:
+        row = []
+        for k in range(len(robot.critical)):
+            skills = robot.skills_for(k)
+            row.append(StayNeed(tuple(o for o, op in enumerate(team) if op.can_watch(skills)), robot.need(k).operators))
+        out.append(row)
+    return out
+
+
+def _windows(team: Sequence[Operator]) -> list[tuple[tuple[float, float], ...]]:
+    return [op.available if op.available is not None else ((0.0, math.inf),) for op in team]
+
+
+@dataclass
+class _Timeline:
+    """One operator's busy stays (start, end, robot) and shifts, for serial placement."""
+
+    windows: tuple[tuple[float, float], ...]
+    busy: list[tuple[float, float, int]]
+
+    def fits(self, t: float, d: float, robot: int, switch: float) -> bool:
+        if not any(a - _EPS <= t and t + d <= b + _EPS for a, b in self.windows):
+            return False
+        for a, b, other in self.busy:
+            gap = 0.0 if other == robot else switch
+            if t < b + gap - _EPS and a < t + d + gap - _EPS:
+                return False
+        return True
+
+    def earliest(self, t: float, d: float, robot: int, switch: float) -> float:
+        """The first start >= t at which this operator can take the stay (inf: never)."""
+        candidates = {t}
+        candidates.update(b + (0.0 if other == robot else switch) for _, b, other in self.busy)
+        candidates.update(a for a, _ in self.windows)
+        for c in sorted(x for x in candidates if x >= t - _EPS):
+            if self.fits(max(c, t), d, robot, switch):
+                return max(c, t)
+        return math.inf
+
+
+@dataclass(frozen=True)
+class TeamSchedule:
+    """Stay starts per robot, the operators of each stay (robot by robot), the makespan."""
+
+    starts: tuple[tuple[float, ...], ...]
+    operators: tuple[tuple[tuple[int, ...], ...], ...]
+    makespan: float
+
+
+def serial_team_schedule(
+    chains: JobChains, needs: list[list[StayNeed]], team: Sequence[Operator], order: Sequence[tuple[int, int]]
+) -> TeamSchedule:
+    """Each stay, in ``order`` (each robot's stays in chain order), starts as early as its
+    robot and ``count`` compatible operators on shift allow.
+
+    Raises :class:`InfeasibleError` when some stay finds no such moment (the shifts end)."""
+    timelines = [_Timeline(w, []) for w in _windows(team)]
+    switch = float(chains.switch_time)
+    starts = [[0.0] * len(d) for d in chains.durations]
+    chosen: list[list[tuple[int, ...]]] = [[()] * len(d) for d in chains.durations]
+    ends = [0.0] * chains.robot_count
+    last_robot: list[int | None] = [None] * len(team)
+    for i, j in order:
+        d = chains.durations[i][j]
+        need = needs[i][j]
+        t = (ends[i] if j else 0.0) + chains.approach[i][j]
+        while True:
+            fit = sorted((timelines[o].earliest(t, d, i, switch), o) for o in need.able)
+            if len(fit) < need.count or fit[need.count - 1][0] == math.inf:
+                raise InfeasibleError(
+                    f"infeasible: no {need.count} compatible operator(s) on shift for robot {i}'s stay {j} after t={t:g}"
+                )
+            if fit[need.count - 1][0] <= t + _EPS:
+                break
+            t = fit[need.count - 1][0]
+        ready = [o for when, o in fit if when <= t + _EPS]
+        # Keep the flexible operators for later: the one who watched this robot last (no
+        # switch), then the fewest skills, then the fewest compatible shifts left.
+        ready.sort(key=lambda o: (last_robot[o] != i, len(team[o].skills), o))
+        picked = tuple(sorted(ready[: need.count]))
+        for o in picked:
+            timelines[o].busy.append((t, t + d, i))
+            last_robot[o] = i
+        starts[i][j], chosen[i][j], ends[i] = t, picked, t + d
+    finish = [chains.finish_time(i, starts[i]) for i in range(chains.robot_count)]
+    return TeamSchedule(tuple(map(tuple, starts)), tuple(map(tuple, chosen)), max(finish, default=0.0))
+
+
+def _orders(chains: JobChains, rng: np.random.Generator, rule: str) -> list[tuple[int, int]]:
+    """A stay order: by release (earliest free-travel arrival), each rule's tie-break."""
+    keys = []
+    for i in range(chains.robot_count):
+        clock, total = 0.0, chains.travel_time(i)
+        for j, d in enumerate(chains.durations[i]):
+            clock += chains.approach[i][j]
+            rest = total - clock
+            noise = rng.uniform(0.8, 1.2) if rule == "random" else 1.0
+            key = {"release": (clock, -rest), "most-work": (-rest * noise, clock), "random": (clock * noise - rest * (noise - 1), -rest)}[rule]
+            keys.append((key, i, j))
+            clock += d
+    keys.sort()
+    return [(i, j) for _, i, j in keys]
+
+
+def team_schedule(
+    problem: Problem, *, time_limit: float = 1.0, seed: int = 0, target: float = 0.0, orders: Sequence[Sequence[tuple[int, int]]] = ()
+) -> TeamSchedule:
+    """The best serial schedule over priority orders (release, most work left, the given
+    ``orders``) and seeded random ones, until ``time_limit`` or ``target``."""
+    chains, needs, team = job_chains(problem), stay_needs(problem), crew(problem)
+    rng = np.random.default_rng(seed)
+    deadline = time.monotonic() + time_limit
+    best: TeamSchedule | None = None
+    candidates = [list(o) for o in orders] + [_orders(chains, rng, "release"), _orders(chains, rng, "most-work")]
+    tried = 0
+    while True:
+        order = candidates[tried] if tried < len(candidates) else _orders(chains, rng, "random")
+        schedule = serial_team_schedule(chains, needs, team, order)
+        tried += 1
+        if best is None or schedule.makespan < best.makespan:
+            best = schedule
+        if best.makespan <= target * (1 + 1e-12) + _EPS or (tried >= len(candidates) and time.monotonic() >= deadline) or tried >= 400:
+            return best
+
+
+def _plan(problem: Problem, schedule: TeamSchedule, bound: LowerBound, solver: str, stats: dict) -> Plan:
+    return plan_from_starts(
+        problem,
+        schedule.starts,
+        operator_of_stay=[ops for row in schedule.operators for ops in row],
+        lower_bound=min(bound.value, schedule.makespan),
+        status="feasible",
+        solver=solver,
+        stats={**stats, "bound": bound.name},
+    )
+
+
+def solve_team_greedy(problem: Problem, *, time_limit: float = 10.0, seed: int = 0, progress: Callable[[Progress], None] | None = None, **_: object) -> Plan:
+    """Serial schedule generation over priority orders, for named operators."""
+    require_operators(problem)
+    started = time.monotonic()
+    bound = team_lower_bound(problem)
+    schedule = team_schedule(problem, time_limit=min(time_limit, max(0.2, time_limit / 10)), seed=seed, target=bound.value)
+    if progress:
+        progress(Progress("greedy", time.monotonic() - started, schedule.makespan, bound.value))
+    return _plan(problem, schedule, bound, "greedy", {"seconds": round(time.monotonic() - started, 4)})
+
+
+def solve_team_exact(
+    problem: Problem,
+    *,
+    time_limit: float = 10.0,
+    seed: int = 0,
+    workers: int = 8,
+    progress: Callable[[Progress], None] | None = None,
+    **_: object,
+) -> Plan:
+    """CP-SAT with an optional interval per stay and compatible operator (``count`` of them
+    present), each operator's intervals and time off in one no-overlap (a circuit through its
+    stays when operators switch), the serial schedule as hint.
+
+    The optimum is proven on the integer clock; it is the real optimum when every duration
+    and shift boundary is a whole number of units there (``stats.exact_clock``)."""
+    require_operators(problem)
+    started = time.monotonic()
+    team, needs = crew(problem), stay_needs(problem)
+    real = job_chains(problem)
+    scaled = scale_chains(real, choose_scale(real))
+    chains, scale = scaled.chains, scaled.scale
+    bound = team_lower_bound(problem)
+    hint = team_schedule(problem, time_limit=min(1.0, time_limit / 10), seed=seed, target=bound.value)
+    stats: dict = {"cp_sat_status": "not run: the warm start meets the bound"}
+    if hint.makespan <= bound.value * (1 + 1e-12) + _EPS:
+        return _plan(problem, hint, bound, "exact", {**stats, "seconds": round(time.monotonic() - started, 4)})
+
+    # Shifts on the integer clock, shrunk to whole units so that a stay inside one on the
+    # integer clock is inside it in real time.
+    windows = [[(ceil_scaled(a, scale), floor_scaled(b, scale) if math.isfinite(b) else None) for a, b in w] for w in _windows(team)]
+    exact_clock = scaled.dilation == 0 and all(
+        math.isinf(b) or (abs(a * scale - round(a * scale)) < 1e-6 and abs(b * scale - round(b * scale)) < 1e-6) for w in _windows(team) for a, b in w
+    )
+    # The hint on the integer clock: its order, re-placed (rounding up may push it later).
+    order = sorted(((i, j) for i, row in enumerate(hint.starts) for j in range(len(row))), key=lambda ij: (hint.starts[ij[0]][ij[1]], ij))
+    int_hint = serial_team_schedule(chains, needs, [_integer_operator(op, w) for op, w in zip(team, windows)], order)
+    horizon = int(math.ceil(int_hint.makespan))
+
+    model = cp_model.CpModel()
+    makespan = model.new_int_var(0, horizon, "makespan")
+    model.add(makespan >= math.ceil(bound.value * scale * (1 - 1e-12) / (1 + scaled.dilation) - 1e-9))
+    starts, presence = [], {}
+    by_operator: list[list] = [[] for _ in team]
+    demands, every = [], []
+    clock_rows = []
+    for i in range(chains.robot_count):
+        row, clock = [], 0
+        total = chains.travel_time(i)
+        for j, d in enumerate(chains.durations[i]):
+            clock += chains.approach[i][j]
+            start = model.new_int_var(clock, max(clock, horizon - (total - clock)), f"s{i}_{j}")
+            row.append(start)
+            every.append(model.new_fixed_size_interval_var(start, d, f"stay{i}_{j}"))
+            demands.append(needs[i][j].count)
+            lits = []
+            for o in needs[i][j].able:
+                lit = model.new_bool_var(f"x{i}_{j}_{o}")
+                presence[i, j, o] = lit
+                lits.append(lit)
+                by_operator[o].append((i, j, model.new_optional_fixed_size_interval_var(start, d, lit, f"iv{i}_{j}_{o}")))
+            model.add(sum(lits) == needs[i][j].count)
+            clock += d
+        for j in range(1, len(row)):
+            model.add(row[j] >= row[j - 1] + chains.durations[i][j - 1] + chains.approach[i][j])
+        if row:
+            model.add(makespan >= row[-1] + chains.durations[i][-1] + chains.tail[i])
+        else:
+            model.add(makespan >= total)
+        starts.append(row)
+        clock_rows.append(clock)
+    model.add_cumulative(every, demands, len(team))  # redundant: helps propagation
+    for o, items in enumerate(by_operator):
+        off = _time_off(windows[o], horizon)
+        fixed = [model.new_fixed_size_interval_var(a, b - a, f"off{o}_{a}") for a, b in off]
+        model.add_no_overlap([iv for _, _, iv in items] + fixed)
+        if chains.switch_time > 0 and items:
+            _add_switch_circuit(model, chains, starts, presence, o, items)
+    model.minimize(makespan)
+    model.add_hint(makespan, int(int_hint.makespan))
+    for i, row in enumerate(starts):
+        for j, var in enumerate(row):
+            model.add_hint(var, int(round(int_hint.starts[i][j])))
+            for o in needs[i][j].able:
+                model.add_hint(presence[i, j, o], int(o in int_hint.operators[i][j]))
+
+    solver = cp_model.CpSolver()
+    solver.parameters.max_time_in_seconds = max(0.05, time_limit - (time.monotonic() - started))
+    solver.parameters.num_workers = workers
+    solver.parameters.random_seed = seed
+    status = solver.solve(model)
+    stats = {"cp_sat_status": solver.status_name(status), "scale": scale, "exact_clock": exact_clock}
+    if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
+        if status == cp_model.INFEASIBLE and exact_clock:
+            raise InfeasibleError("infeasible: the operators' skills and shifts leave no schedule (CP-SAT proved it)")
+        if hint is None:  # pragma: no cover - the hint always exists
+            raise NoPlanFoundError(f"CP-SAT found no schedule within {time_limit:g} s")
+        return _plan(problem, hint, bound, "exact", {**stats, "seconds": round(time.monotonic() - started, 4)})
+    found = TeamSchedule(
+        tuple(tuple(solver.value(v) / scale for v in row) for row in starts),
+        tuple(tuple(tuple(o for o in needs[i][j].able if solver.boolean_value(presence[i, j, o])) for j in range(len(row))) for i, row in enumerate(starts)),
+        0.0,
+    )
+    makespan_real = max((real.finish_time(i, found.starts[i]) for i in range(real.robot_count)), default=0.0)
+    if hint.makespan < makespan_real:  # rounding up can cost more than the hint saves
+        found, makespan_real = hint, hint.makespan
+    proven = solver.best_objective_bound / scale / (1 + scaled.dilation) if exact_clock else 0.0
+    best = LowerBound(proven, "cp-sat") if proven > bound.value else bound
+    stats["seconds"] = round(time.monotonic() - started, 4)
+    if progress:
+        progress(Progress("exact", stats["seconds"], makespan_real, best.value))
+    return _plan(problem, TeamSchedule(found.starts, found.operators, makespan_real), best, "exact", stats)
+
+
+def _integer_operator(op: Operator, windows: list[tuple[int, int | None]]) -> Operator:
+    """The operator with its shifts on the integer clock (for the serial hint)."""
+    if op.available is None:
+        return op
+    return Operator(op.name, op.skills, tuple((a, math.inf if b is None else b) for a, b in windows if b is None or b > a))
+
+
+def _time_off(windows: list[tuple[int, int | None]], horizon: int) -> list[tuple[int, int]]:
+    """The gaps between an operator's shifts up to ``horizon`` (fixed busy intervals)."""
+    off, clock = [], 0
+    for a, b in windows:
+        if a > clock:
+            off.append((clock, min(a, horizon + 1)))
+        clock = max(clock, horizon + 1 if b is None else b)
+        if clock > horizon:
+            break
+    if clock <= horizon:
+        off.append((clock, horizon + 1))
+    return [(a, b) for a, b in off if b > a]
+
+
+def _add_switch_circuit(model, chains, starts, presence, o: int, items) -> None:
+    """Operator o's route through the stays it takes: a stay after another robot's starts a
+    switch time after its end (self-loops skip the stays it does not take)."""
+    nodes = [(i, j) for i, j, _ in items]
+    arcs = []
+    for a, (i, j) in enumerate(nodes, start=1):
+        lit = presence[i, j, o]
+        arcs.append((a, a, ~lit))
+        arcs.append((0, a, model.new_bool_var("")))
+        arcs.append((a, 0, model.new_bool_var("")))
+        for b, (k, m) in enumerate(nodes, start=1):
+            if a == b or (i == k and m < j):
+                continue
+            arc = model.new_bool_var("")
+            gap = 0 if i == k else chains.switch_time
+            model.add(starts[k][m] >= starts[i][j] + chains.durations[i][j] + gap).only_enforce_if(arc)
+            arcs.append((a, b, arc))
+    arcs.append((0, 0, model.new_bool_var("")))  # an operator who watches nobody
+    model.add_circuit(arcs)
