@@ -7,7 +7,6 @@ import os
 import shutil
 import socket
 import statistics
-import threading
 import time
 import urllib.error
 import urllib.request
@@ -138,6 +137,17 @@ def test_page_with_query_or_bearer_token_is_self_contained(served):
         assert "default-src 'none'" in response.headers["Content-Security-Policy"]
         assert response.headers["Referrer-Policy"] == "no-referrer"
         assert "Access-Control-Allow-Origin" not in response.headers
+
+
+def test_names_are_quoted_in_urls_and_escaped_in_pages(served):
+    names = ["Ana María", "<b>&x", "a/b"]
+    console = served(operators=names, tokens={name: f"t{i}" for i, name in enumerate(names)})
+    assert console.url("<b>&x").endswith("/op/%3Cb%3E%26x?token=t1")
+    for name in names:
+        status, page = request(console.url(name))
+        assert status == 200 and "<b>" not in page, name
+    with pytest.raises(KeyError):
+        console.url("zoe")
 
 
 def test_generated_tokens_are_distinct_and_long():

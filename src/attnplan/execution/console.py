@@ -2,9 +2,8 @@
 
 The console knows nothing about the controller. Whoever runs the mission calls
 :meth:`Console.publish` with a snapshot (a JSON-ready dict, schema below) after each of its
-events, and receives the operators' confirmations through the
-``on_confirm`` callback, in the event loop. Each operator has a page of their own behind a
-token of their own::
+events, and receives the operators' confirmations through the ``on_confirm`` callback, in
+the event loop. Each operator has a page of their own behind a token of their own::
 
     GET  /op/{name}?token=T           the page (self-contained HTML: no network needed)
     GET  /op/{name}/events?token=T    text/event-stream, one ``data:`` event per snapshot
