@@ -325,12 +325,13 @@ def problem_lower_bound(problem: Problem, *, upper: float | None = None, seconds
 _TEAM_KINDS = 10
 
 
-def team_lower_bound(problem: Problem) -> LowerBound:
+def team_lower_bound(problem: Problem, *, seconds: float = 0.0) -> LowerBound:
     """A bound for named operators (docs/bounds.md, "Operators who are people"): the bound of
     the same mission with identical, always available operators; per set S of kinds of stays,
     the operator time they need (count x duration) against the time the operators able to
     watch them are on shift, from S's earliest start, plus S's shortest way home; and per
-    stay, its earliest end with enough able operators on shift, plus its way home.
+    stay, its earliest end with enough able operators on shift, plus its way home. ``seconds``
+    bounds the preemptive bound's search (0: the cheap bounds only).
 
     Raises :class:`InfeasibleError` when the shifts cannot hold the stays that need them."""
     from .errors import InfeasibleError
@@ -338,7 +339,7 @@ def team_lower_bound(problem: Problem) -> LowerBound:
 
     team, needs = crew(problem), stay_needs(problem)
     relaxed = Problem(problem.operators, tuple(_one_operator_each(r) for r in problem.robots), problem.switch_time)
-    best = problem_lower_bound(relaxed, seconds=0.5)
+    best = problem_lower_bound(relaxed, seconds=seconds)  # seconds: for the preemptive bound
     chains = job_chains(problem)
     windows = [op.available if op.available is not None else ((0.0, math.inf),) for op in team]
     kinds: dict[tuple[int, ...], list[tuple[float, float, float, int]]] = {}  # able -> (head, duration, rest, count)

@@ -408,7 +408,7 @@ def _runnable_plan(path: str) -> Plan:
     from .model import Problem
 
     plan = load_plan(path)
-    violations = check_plan(Problem(plan.operators, plan.robots, plan.switch_time), plan)
+    violations = check_plan(Problem(plan.operators, plan.robots, plan.switch_time, team=plan.team), plan)
     if violations:
         raise InputError(f"{path}: not a valid plan ({len(violations)} violation(s), first: {violations[0]}); see attnplan check")
     return plan
@@ -421,7 +421,20 @@ def _controller_options(args: argparse.Namespace):
     return ControllerOptions(
         replan_threshold=threshold, replan_solver=args.replan_solver, replan_time_limit=args.replan_time_limit,
         stall_timeout=args.stall_timeout, ack_timeout=args.ack_timeout, seed=getattr(args, "seed", 0),
+        confirm_timeout=args.confirm_timeout if args.confirm or getattr(args, "confirm_delay", None) is not None else None,
     )
+
+
+def _confirmations(args: argparse.Namespace):
+    """How simulated operators confirm (``--confirm-delay``, ``--confirm-miss``); None: at once."""
+    from .execution.simulate import Confirmations
+
+    if args.confirm_delay is None:
+        return Confirmations(miss=args.confirm_miss) if args.confirm else None
+    try:
+        return Confirmations.parse(args.confirm_delay, args.confirm_miss)
+    except ValueError as exc:
+        raise InputError(f"--confirm-delay {exc}") from None
 
 
 def _faults(args: argparse.Namespace):
@@ -450,7 +463,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     plan = _runnable_plan(args.plan)
     if args.trace is not None and _same_file(Path(args.plan), Path(args.trace)):
         raise InputError(f"{args.trace}: is the plan file itself; refusing to overwrite it")
-    report = simulate(plan, args.runs, _faults(args), seed=args.seed, options=_controller_options(args))
+    report = simulate(plan, args.runs, _faults(args), seed=args.seed, options=_controller_options(args), confirmations=_confirmations(args))
     if args.trace is not None:
         write_plan(realised_plan(plan, report.runs[0], stats={"run": 1, "seed": args.seed}), args.trace)
     summary = report.summary()
@@ -475,6 +488,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         f"the arbiter held a robot for an operator in {summary['held_runs']} of {runs} runs ({summary['mean_held']:.3f} s per run): "
         "without it, capacity would have been exceeded then"
     )
+    if args.confirm or args.confirm_delay is not None:
+        delay = summary["median_confirm_delay"]
+        print(
+            f"confirmations: median delay {'-' if delay is None else f'{delay:.3f}'} s, {summary['lapsed_offers']} offer(s) lapsed and re-offered, "
+            f"robots inside a segment without confirmed operators {summary['unconfirmed_entries']}, shifts overrun {summary['overtime']}"
+        )
     print(f"messages {summary['messages']}  lost {summary['lost_messages']}")
     for failure in summary["failures"][:20]:
         print(f"  run {failure['run']}: {failure['report']}")
@@ -482,7 +501,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"  ... and {len(summary['failures']) - 20} more")
     if args.trace is not None:
         print(f"run 1 written to {args.trace}")
-    return EXIT_OK if summary["violations"] == 0 else EXIT_INTERNAL
+    return EXIT_OK if summary["violations"] == 0 and summary["unconfirmed_entries"] == 0 else EXIT_INTERNAL
 
 
 def _compare_plans(args: argparse.Namespace) -> int:
@@ -496,7 +515,7 @@ def _compare_plans(args: argparse.Namespace) -> int:
     plans = [(path, _runnable_plan(path)) for path in args.plan]
     rows = []
     for path, plan in plans:
-        summary = simulate(plan, args.runs, _faults(args), seed=args.seed, options=_controller_options(args)).summary()
+        summary = simulate(plan, args.runs, _faults(args), seed=args.seed, options=_controller_options(args), confirmations=_confirmations(args)).summary()
         rows.append({"plan": path, **summary})
     if args.json:
         print(json.dumps(rows, allow_nan=False))
@@ -618,6 +637,10 @@ def _add_execution_commands(commands) -> None:
                          help="declare a robot failed after this many plan seconds without progress (default 30)")
     control.add_argument("--ack-timeout", type=_positive_float, default=0.25, metavar="S",
                          help="resend a command or query a robot after this many plan seconds without answer (default 0.25)")
+    control.add_argument("--confirm", action="store_true",
+                         help="a granted operator must confirm (\"I'm watching\") before the robot enters its segment")
+    control.add_argument("--confirm-timeout", type=_positive_float, default=10.0, metavar="S",
+                         help="with --confirm: offer another operator after this many plan seconds without confirmation (default 10)")
 
     sim = commands.add_parser("simulate", parents=[fault, control], help="run a plan through the controller and simulated robots")
     sim.add_argument("plan", nargs="+", help="plan file(s) (from attnplan solve); several are compared side by side")
@@ -626,6 +649,9 @@ def _add_execution_commands(commands) -> None:
     sim.add_argument("--seed", type=_seed, default=0)
     sim.add_argument("--trace", metavar="FILE", help="write run 1 as a plan file (realised policies and supervision)")
     sim.add_argument("--json", action="store_true", help="print one JSON object")
+    sim.add_argument("--confirm-delay", metavar="DIST",
+                     help="simulated operators confirm after this delay (implies --confirm): seconds, lognormal:MEDIAN,SIGMA or uniform:LO,HI")
+    sim.add_argument("--confirm-miss", type=_fraction, default=0.0, metavar="F", help="chance that an operator never answers an offer (default 0)")
     sim.set_defaults(run=cmd_simulate)
 
     # How a controller and its robots reach each other, besides TCP: the same for both.

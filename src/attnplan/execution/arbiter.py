@@ -1,28 +1,82 @@
 """The attention arbiter: operators are granted to robots before a critical segment, released after.
 
-At most ``operators`` grants exist at any time, whatever the timing: this is the run-time
-form of the plan's capacity constraint, and the one place that enforces it. Waiting
-requests are served in plan order (the planned start of the stay, then the robot's index),
-but the arbiter is work-conserving: a robot that is late loses its turn to a waiting robot
-rather than holding up an idle operator. An operator handed from one robot to another is
-free again only ``switch_time`` after its release.
+At most ``operators`` operators are granted at any time, whatever the timing: this is the
+run-time form of the plan's capacity constraint, and the one place that enforces it. A
+request names who may take it (the operators with the segment's skills) and how many it
+needs; an operator is granted only while on shift for the stay's expected duration.
+Waiting requests are served in plan order (the planned start of the stay, then the robot's
+index), but the arbiter is work-conserving: a robot that is late loses its turn to a waiting
+robot rather than holding up an idle operator. An operator handed from one robot to another
+is free again only ``switch_time`` after its release.
+
+With ``confirm_timeout`` set, a grant is an offer until every operator of it has confirmed
+("I'm watching"): the robot may enter only then (:attr:`Grant.confirmed`). An operator who
+does not confirm within the timeout is taken off the offer and another free able operator
+is offered instead; with none, the robot waits outside. The :attr:`log` records request,
+offer, confirmation, entry and exit times of every operator's part in every stay.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 
-from ..model import Attention
+from ..model import Attention, Operator
 
 _EPS = 1e-9
 
 
 @dataclass
 class Grant:
+    """Operators given to ``robot`` for its critical segment ``segment`` (some may still
+    have to confirm)."""
+
+    robot: str
+    segment: int
+    operators: list[int]
+    since: float
+    confirmed_at: dict[int, float] = field(default_factory=dict)  # operator -> when it confirmed
+    offered_at: dict[int, float] = field(default_factory=dict)
+    count: int = 1
+    able: tuple[int, ...] | None = None  # who may watch it (None: any operator)
+    request: _Request | None = None  # what was asked (to ask again when every offer lapsed)
+
+    @property
+    def operator(self) -> int:
+        """The first operator (the only one for segments that need one)."""
+        return self.operators[0]
+
+    @property
+    def confirmed(self) -> bool:
+        """Every operator of the grant has confirmed, and the grant is complete."""
+        return len(self.operators) >= self.count and all(o in self.confirmed_at for o in self.operators)
+
+
+@dataclass
+class AttentionRecord:
+    """One operator's part in one stay: when the robot asked, the offer, the confirmation,
+    when the robot entered and when it left (None: did not happen; ``dropped``: the operator
+    was taken off the offer for not confirming in time)."""
+
     robot: str
     segment: int
     operator: int
+    requested: float
+    offered: float
+    confirmed: float | None = None
+    entered: float | None = None
+    exited: float | None = None
+    dropped: bool = False
+
+
+@dataclass
+class _Request:
+    priority: tuple
+    segment: int
     since: float
+    able: tuple[int, ...] | None
+    count: int
+    duration: float
 
 
 class AttentionArbiter:
@@ -42,89 +96,225 @@ class AttentionArbiter:
     1
     """
 
-    def __init__(self, operators: int, switch_time: float = 0.0) -> None:
+    def __init__(
+        self, operators: int, switch_time: float = 0.0, *, team: Sequence[Operator] = (), confirm_timeout: float | None = None
+    ) -> None:
         self.operators, self.switch_time = operators, switch_time
+        self.team = tuple(team) or tuple(Operator(str(k)) for k in range(operators))
+        self.confirm_timeout = confirm_timeout
         self.grants: dict[str, Grant] = {}
-        self.waiting: dict[str, tuple[tuple, int, float]] = {}  # robot -> (priority, segment, since)
+        self.waiting: dict[str, _Request] = {}
         self.free_at = [0.0] * operators  # when each operator's last grant ended
         self.last_robot: list[str | None] = [None] * operators
         self.busy = [False] * operators
         self.attention: list[Attention] = []
+        self.log: list[AttentionRecord] = []
+        self._open: dict[tuple[str, int], AttentionRecord] = {}  # (robot, operator) -> its record now
         self.max_supervised = 0
+        # Named operators: who the plan has watch each stay, and each operator's planned
+        # stays (start, robot, segment) not yet granted. An operator is not taken from a
+        # stay it is planned for soon: a versatile operator would be used up by whoever
+        # comes first, and the robot it was planned for would wait.
+        self.planned: dict[tuple[str, int], tuple[int, ...]] = {}
+        self._served: set[tuple[str, int]] = set()
+        self.due: list[list[tuple[float, str, int]]] = [[] for _ in range(operators)]
         # Per robot, the time its requests waited for an operator: without the arbiter it
         # would have entered its segment then, one robot more than there are operators.
         self.held: dict[str, float] = {}
 
-    def request(self, robot: str, segment: int, *, priority: tuple, now: float) -> None:
-        """Robot ``robot`` waits at the start of its critical segment ``segment``."""
+    # -- requests ---------------------------------------------------------------------------
+    def request(
+        self, robot: str, segment: int, *, priority: tuple, now: float,
+        able: tuple[int, ...] | None = None, count: int = 1, duration: float = 0.0,
+    ) -> None:
+        """Robot ``robot`` waits at the start of its critical segment ``segment``; ``able``
+        operators may watch it (None: any), ``count`` of them at once, for about ``duration``."""
         if robot in self.grants:
             return
-        if robot not in self.waiting or self.waiting[robot][1] != segment:
-            self.waiting[robot] = (priority, segment, now)
+        if robot not in self.waiting or self.waiting[robot].segment != segment:
+            self.waiting[robot] = _Request(priority, segment, now, able, count, duration)
 
     def reprioritise(self, robot: str, priority: tuple) -> None:
         if robot in self.waiting:
-            _, segment, since = self.waiting[robot]
-            self.waiting[robot] = (priority, segment, since)
+            self.waiting[robot].priority = priority
 
     def withdraw(self, robot: str) -> None:
         self.waiting.pop(robot, None)
 
-    def _operator_for(self, robot: str, now: float) -> int | None:
-        best = None
-        for op in range(self.operators):
-            if self.busy[op]:
-                continue
-            need = 0.0 if self.last_robot[op] in (None, robot) else self.switch_time
-            if now + _EPS < self.free_at[op] + need:
-                continue
-            # Prefer the operator who last watched this robot (no switch), then the longest free.
-            key = (self.last_robot[op] != robot, self.free_at[op], op)
-            if best is None or key < best[0]:
-                best = (key, op)
-        return None if best is None else best[1]
+    def _usable(self, op: int, robot: str, now: float, duration: float) -> bool:
+        if self.busy[op]:
+            return False
+        need = 0.0 if self.last_robot[op] in (None, robot) else self.switch_time
+        if now + _EPS < self.free_at[op] + need:
+            return False
+        return self.team[op].window_of(now, now + duration, 1e-9) is not None
+
+    def set_plan(self, planned: dict[tuple[str, int], tuple[int, ...]], starts: dict[tuple[str, int], float]) -> None:
+        """The plan's operators per (robot, segment) and the stays' planned starts (mission time)."""
+        self.planned = dict(planned)
+        self.due = [[] for _ in range(self.operators)]
+        for key, ops in planned.items():
+            for op in ops:
+                self.due[op].append((starts[key], *key))
+        for row in self.due:
+            row.sort()
+
+    def _due_elsewhere(self, op: int, robot: str, segment: int, until: float) -> bool:
+        """Whether ``op`` is planned for another robot's stay that starts before ``until``."""
+        return any(start < until - _EPS and (r, k) != (robot, segment) and (r, k) not in self._served for start, r, k in self.due[op])
+
+    def _pick(self, robot: str, able: tuple[int, ...] | None, count: int, now: float, duration: float, exclude=(), segment: int = -1) -> list[int]:
+        """Up to ``count`` usable operators: the plan's for this stay first, then who last
+        watched this robot (no switch), then the fewest skills (keep the versatile free),
+        then the longest free; with a plan, not one due soon for another robot's stay."""
+        pool = range(self.operators) if able is None else able
+        usable = [op for op in pool if op not in exclude and self._usable(op, robot, now, duration)]
+        mine = self.planned.get((robot, segment), ())
+        if self.planned:
+            usable = [op for op in usable if op in mine or not self._due_elsewhere(op, robot, segment, now + duration)]
+        usable.sort(key=lambda op: (op not in mine, self.last_robot[op] != robot, len(self.team[op].skills), self.free_at[op], op))
+        return usable[:count]
 
     def grant_ready(self, now: float) -> list[Grant]:
-        """Grant free operators to waiting robots in priority order; returns the new grants."""
+        """Grant free operators to waiting robots in priority order; returns the new grants.
+
+        A request is granted only whole: all ``count`` operators at once."""
         granted = []
-        for robot in sorted(self.waiting, key=lambda r: self.waiting[r][0]):
-            if len(self.grants) >= self.operators:
-                break
-            op = self._operator_for(robot, now)
-            if op is None:
+        for grant in self.grants.values():
+            if len(grant.operators) < grant.count:
+                self._refill(grant, now)
+        for robot in sorted(self.waiting, key=lambda r: self.waiting[r].priority):
+            request = self.waiting[robot]
+            if sum(len(g.operators) for g in self.grants.values()) + request.count > self.operators:
                 continue
-            _, segment, since = self.waiting.pop(robot)
-            if now > since + _EPS:
-                self.held[robot] = self.held.get(robot, 0.0) + (now - since)
-            grant = Grant(robot, segment, op, now)
+            ops = self._pick(robot, request.able, request.count, now, request.duration, segment=request.segment)
+            if len(ops) < request.count:
+                continue
+            del self.waiting[robot]
+            if now > request.since + _EPS:
+                self.held[robot] = self.held.get(robot, 0.0) + (now - request.since)
+            grant = Grant(robot, request.segment, ops, now, count=request.count, able=request.able, request=request)
+            self._served.add((robot, request.segment))
+            for op in ops:
+                self._offer(grant, op, now, request.since)
             self.grants[robot] = grant
-            self.busy[op] = True
             granted.append(grant)
-        self.max_supervised = max(self.max_supervised, len(self.grants))
-        assert len(self.grants) <= self.operators  # the invariant, by construction
+        self.max_supervised = max(self.max_supervised, sum(len(g.operators) for g in self.grants.values()))
+        assert sum(len(g.operators) for g in self.grants.values()) <= self.operators  # the invariant, by construction
         return granted
 
+    def _offer(self, grant: Grant, op: int, now: float, requested: float) -> None:
+        self.busy[op] = True
+        grant.offered_at[op] = now
+        if self.confirm_timeout is None:
+            grant.confirmed_at[op] = now  # no confirmation asked: granted is watching
+        record = AttentionRecord(grant.robot, grant.segment, op, requested, now, grant.confirmed_at.get(op))
+        self.log.append(record)
+        self._open[grant.robot, op] = record
+
+    # -- confirmations ----------------------------------------------------------------------
+    def confirm(self, operator: int, robot: str, segment: int, now: float) -> str | None:
+        """Operator ``operator`` says it is watching ``robot``; None when accepted, else why not."""
+        grant = self.grants.get(robot)
+        if grant is None or grant.segment != segment or operator not in grant.operators:
+            return f"{self.team[operator].name} has no offer to watch {robot} in segment {segment + 1} (it may have gone to someone else)"
+        if operator in grant.confirmed_at:
+            return None  # a repeated click: already confirmed
+        grant.confirmed_at[operator] = now
+        self._open[robot, operator].confirmed = now
+        return None
+
+    def expire_offers(self, now: float) -> list[Grant]:
+        """Take operators who did not confirm in time off their offers and offer others;
+        returns the grants that changed."""
+        if self.confirm_timeout is None:
+            return []
+        changed = []
+        for grant in list(self.grants.values()):
+            late = [op for op in grant.operators if op not in grant.confirmed_at and now >= grant.offered_at[op] + self.confirm_timeout - _EPS]
+            if not late:
+                continue
+            for op in late:
+                grant.operators.remove(op)
+                record = self._open.pop((grant.robot, op))
+                record.dropped = True
+                self.busy[op] = False  # free, with no switch: it never watched
+            changed.append(grant)
+        for grant in changed:
+            self._refill(grant, now)
+            if not grant.operators:  # nobody to offer it to: the robot asks again, in its turn
+                del self.grants[grant.robot]
+                if grant.request is not None:
+                    self.waiting[grant.robot] = grant.request
+        return changed
+
+    def _refill(self, grant: Grant, now: float) -> None:
+        """Offer a grant short of operators to other free able ones (not to those who just
+        let it lapse, while others exist)."""
+        request_able = grant.able
+        dropped = {r.operator for r in self.log if r.robot == grant.robot and r.segment == grant.segment and r.dropped}
+        missing = grant.count - len(grant.operators)
+        duration = grant.request.duration if grant.request is not None else 0.0
+        ops = self._pick(grant.robot, request_able, missing, now, duration, exclude=set(grant.operators) | dropped, segment=grant.segment)
+        if len(ops) < missing:  # nobody else: the ones who lapsed may still come back
+            ops += self._pick(grant.robot, request_able, missing - len(ops), now, duration, exclude=set(grant.operators) | set(ops), segment=grant.segment)
+        for op in ops:
+            grant.operators.append(op)
+            self._offer(grant, op, now, grant.since)
+
+    def next_offer_deadline(self) -> float | None:
+        """When the next unconfirmed offer lapses."""
+        if self.confirm_timeout is None:
+            return None
+        times = [g.offered_at[op] + self.confirm_timeout for g in self.grants.values() for op in g.operators if op not in g.confirmed_at]
+        return min(times, default=None)
+
+    def entered(self, robot: str, now: float) -> None:
+        """The robot is let into its segment (every operator of its grant has confirmed)."""
+        grant = self.grants.get(robot)
+        if grant is None:
+            return
+        for op in grant.operators:
+            record = self._open.get((robot, op))
+            if record is not None and record.entered is None:
+                record.entered = now
+
+    # -- releases ---------------------------------------------------------------------------
     def next_free_time(self, now: float) -> float | None:
         """The next time a switching operator becomes free, when robots are waiting."""
         if not self.waiting:
             return None
         times = [self.free_at[op] + self.switch_time for op in range(self.operators) if not self.busy[op]]
+        starts = [a for o in self.team if o.available for a, _ in o.available if a > now + _EPS]
         later = [t for t in times if t > now + _EPS]
-        return min(later) if later and len(later) == len(times) else None
+        candidates = (later if later and len(later) == len(times) else []) + starts
+        return min(candidates) if candidates else None
 
     def release(self, robot: str, now: float) -> None:
         """Robot ``robot`` has left its critical segment (or the mission)."""
         grant = self.grants.pop(robot, None)
         if grant is None:
             return
-        self.busy[grant.operator] = False
-        self.free_at[grant.operator] = now
-        self.last_robot[grant.operator] = robot
-        self.attention.append(Attention(grant.operator, robot, grant.since, now))
+        for op in grant.operators:
+            self.busy[op] = False
+            record = self._open.pop((robot, op), None)
+            start = grant.confirmed_at.get(op)
+            if record is not None:
+                record.exited = now
+            if start is None:
+                continue  # offered, never confirmed: it watched nothing
+            self.free_at[op] = now
+            self.last_robot[op] = robot
+            self.attention.append(Attention(op, robot, start, now))
 
     def close(self, now: float) -> None:
         """End of the run: grants still held (a failed robot's) are recorded up to ``now``."""
         for robot in list(self.grants):
             grant = self.grants[robot]
-            self.attention.append(Attention(grant.operator, robot, grant.since, now))
+            for op in grant.operators:
+                if op in grant.confirmed_at:
+                    self.attention.append(Attention(op, robot, grant.confirmed_at[op], now))
         self.waiting.clear()
+
+    def on_shift(self, op: int, now: float) -> bool:
+        return self.team[op].window_of(now, now) is not None

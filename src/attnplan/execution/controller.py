@@ -31,9 +31,9 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from ..errors import AttnplanError
-from ..model import Attention, Check, Plan, Policy, Problem, Robot, merge_segments
+from ..model import Attention, Check, Operator, Plan, Policy, Problem, Robot, Supervision, merge_segments
 from ..mapf.tpg import move_order
-from .arbiter import AttentionArbiter
+from .arbiter import AttentionArbiter, AttentionRecord
 from .robot import Route, route_for
 
 logger = logging.getLogger(__name__)
@@ -57,7 +57,9 @@ class ControllerOptions:
     ack_timeout: resend or query after this long without answer;
     stall_timeout: a robot without progress this long is declared failed;
     reconnect_timeout: a disconnected robot is declared failed after this long;
-    watchdog: the run is stopped at this time, whatever happens (None: 20 x planned + 100).
+    watchdog: the run is stopped at this time, whatever happens (None: 20 x planned + 100);
+    confirm_timeout: a granted operator must confirm within this long, or another is offered
+    (None: no confirmation; a robot enters once granted).
     """
 
     replan_threshold: float | None = 5.0
@@ -69,6 +71,7 @@ class ControllerOptions:
     reconnect_timeout: float = 300.0
     watchdog: float | None = None
     seed: int = 0
+    confirm_timeout: float | None = None  # operators confirm before a robot enters (None: granted is watching)
 
 
 @dataclass(frozen=True)
@@ -99,6 +102,7 @@ class ExecutionResult:
     end_time: float
     aborted: str | None = None
     held: dict[str, float] = field(default_factory=dict)  # time each robot's requests waited for an operator
+    log: tuple[AttentionRecord, ...] = ()  # request, offer, confirmation, entry, exit per operator and stay
 
     @property
     def completed(self) -> bool:
@@ -171,8 +175,12 @@ class Controller:
         *,
         on_event: Callable[[float, str], None] | None = None,
         check_time: Callable[[str, Check], float] | None = None,
+        on_offer: Callable[[float, str, int, int], None] | None = None,
     ) -> None:
         self.plan, self.options, self.on_event = plan, options, on_event
+        # Told (time, robot, segment, operator) of every offer that awaits a confirmation.
+        self.on_offer = on_offer
+        self.offers_told = 0
         # How long an operator's check really takes (the simulation draws it); else as reserved.
         self.check_time = check_time or (lambda name, check: check.supervision.reserve)
         self.tracks: dict[str, _Track] = {}
@@ -188,7 +196,19 @@ class Controller:
         self.order = move_order(plan) if plan.robot_radius is not None else {}
         self.names = [r.name for r in plan.robots]
         self.move_of_waypoint = {t.robot.name: {w: m for m, w in enumerate(t.cell_waypoints)} for t in self.tracks.values()}
-        self.arbiter = AttentionArbiter(plan.operators, plan.switch_time)
+        self.arbiter = AttentionArbiter(plan.operators, plan.switch_time, team=plan.team, confirm_timeout=options.confirm_timeout)
+        team = self.arbiter.team
+        # Per robot and segment: who may watch it (None: anyone) and how many at once.
+        self.needs = {
+            r.name: [
+                (tuple(o for o, op in enumerate(team) if op.can_watch(r.skills_for(k))) if plan.team else None, r.need(k).operators)
+                for k in range(len(r.critical))
+            ]
+            for r in plan.robots
+        }
+        self.confirm_delays: list[float] = []  # observed: offer to confirmation
+        if plan.team:
+            self._adopt_operators(plan, {t.robot.name: t for t in self.tracks.values()}, 0.0)
         self.seq = 0
         self.replans = 0
         self.last_replan = -math.inf
@@ -293,9 +313,14 @@ class Controller:
                     self.arbiter.release(track.robot.name, now)
                     self._event(now, lambda: f"{track.robot.name} checked, releases operator {grant.operator}")
                 self._pump(track, now, out)
+        for grant in self.arbiter.expire_offers(now):
+            self._event(now, lambda grant=grant: f"an offer to watch {grant.robot} lapsed without confirmation; now offered to {self._names(grant.operators) or 'nobody yet'}")
         self._check_stuck(now)
         self._settle(now, out)
         return out
+
+    def _names(self, operators) -> str:
+        return ", ".join(self.arbiter.team[o].name for o in operators)
 
     def next_deadline(self) -> float | None:
         if self.done:
@@ -318,6 +343,9 @@ class Controller:
         free = self.arbiter.next_free_time(self.now)
         if free is not None:
             times.append(free)
+        lapse = self.arbiter.next_offer_deadline()
+        if lapse is not None:
+            times.append(lapse)
         return min(times)
 
     def result(self) -> ExecutionResult:
@@ -333,7 +361,31 @@ class Controller:
             end_time=end,
             aborted=self.aborted,
             held=dict(self.arbiter.held),
+            log=tuple(self.arbiter.log),
         )
+
+    def confirm(self, operator: int | str, robot: str, segment: int, now: float) -> tuple[str | None, Outgoing]:
+        """Operator ``operator`` (index or name) confirms it watches ``robot`` in critical
+        segment ``segment`` (0-based). Returns why it was refused (None: accepted) and the
+        messages to send: the robot enters once all its operators have confirmed."""
+        self.now = now
+        out: Outgoing = []
+        team = self.arbiter.team
+        index = operator if isinstance(operator, int) else next((k for k, o in enumerate(team) if o.name == operator), None)
+        if index is None or not 0 <= index < len(team) or robot not in self.tracks:
+            return f"no operator {operator!r} or robot {robot!r} in this mission", out
+        if self.done:
+            return "the mission is over", out
+        grant = self.arbiter.grants.get(robot)
+        before = None if grant is None else grant.offered_at.get(index)
+        reason = self.arbiter.confirm(index, robot, segment, now)
+        if reason is None and before is not None and grant is not None:
+            self.confirm_delays.append(now - before)
+            self._event(now, lambda: f"operator {team[index].name} confirms watching {robot} for critical segment {segment + 1}")
+            if grant.confirmed:
+                self._pump(self.tracks[robot], now, out)
+        self._settle(now, out)
+        return reason, out
 
     def describe(self, name: str) -> str:
         track = self.tracks[name]
@@ -462,10 +514,18 @@ class Controller:
             if self.options.hold_to_plan and now < entry - 1e-7:
                 track.hold_until = entry
                 return
-            self.arbiter.request(name, segment, priority=(entry, track.index), now=now)
+            able, count = self.needs[name][segment]
+            s, f = track.robot.critical[segment]
+            duration = (f - s) / track.robot.speed + track.robot.check_time((s, f))
+            self.arbiter.request(name, segment, priority=(entry, track.index), now=now, able=able, count=count, duration=duration)
             for new in self.arbiter.grant_ready(now):
                 self._granted(new, now, out)
             return
+        if segment is not None and not grant.confirmed:
+            self._tell_wait(track, now, out)  # outside, until every operator says it is watching
+            return
+        if segment is not None and route.positions[k] <= track.robot.critical[segment][0] + 1e-9:
+            self.arbiter.entered(name, now)
         if track.waiting_since is not None:
             track.waiting_total += now - track.waiting_since
             track.waiting_since = None
@@ -511,13 +571,38 @@ class Controller:
 
     def _granted(self, grant: Any, now: float, out: Outgoing) -> None:
         track = self.tracks[grant.robot]
-        self._event(now, lambda: f"{grant.robot} granted operator {grant.operator} for critical segment {grant.segment + 1} {track.route.where(track.waypoint)}")
+        whom = self._names(grant.operators) if self.plan.team else ", ".join(map(str, grant.operators))
+        self._event(now, lambda: f"{grant.robot} granted operator {whom} for critical segment {grant.segment + 1} {track.route.where(track.waypoint)}")
         self._pump(track, now, out)
+
+    def _adopt_operators(self, plan: Plan, tracks: dict[str, _Track], now: float) -> None:
+        """Tell the arbiter whom ``plan`` (starting at ``now``) has watch which stay."""
+        planned, starts = {}, {}
+        for robot, policy in zip(plan.robots, plan.policies, strict=True):
+            track = tracks[robot.name]
+            shift = track.plan_position
+            original = [k for k, (s, f) in enumerate(track.robot.critical) if f > shift + 1e-6]
+            for k, (s, f) in zip(original, robot.critical):
+                enter, leave = policy.departure(s), policy.arrival(f)
+                ops = tuple(sorted({a.operator for a in plan.attention if a.robot == robot.name and a.start <= enter + 1e-6 and a.end >= leave - 1e-6}))
+                planned[robot.name, k] = ops
+                starts[robot.name, k] = now + enter
+        self.arbiter.set_plan(planned, starts)
+
+    def _tell_offers(self, now: float) -> None:
+        """Tell ``on_offer`` of every offer made since the last call that awaits confirmation."""
+        log = self.arbiter.log
+        while self.offers_told < len(log):
+            record = log[self.offers_told]
+            self.offers_told += 1
+            if record.confirmed is None and self.on_offer is not None:
+                self.on_offer(now, record.robot, record.segment, record.operator)
 
     def _settle(self, now: float, out: Outgoing) -> None:
         """Serve operators freed by releases; end the run when nothing can happen any more."""
         for new in self.arbiter.grant_ready(now):
             self._granted(new, now, out)
+        self._tell_offers(now)
         active = [t for t in self.tracks.values() if t.active]
         if not active:
             self._finish(now)
@@ -528,7 +613,7 @@ class Controller:
         held_by_failed = [g for g in self.arbiter.grants.values() if self.tracks[g.robot].failure is not None]
         if (
             all(t.robot.name in self.arbiter.waiting and t.hold_until is None and t.pending is None for t in active)
-            and len(held_by_failed) == self.plan.operators
+            and sum(len(g.operators) for g in held_by_failed) == self.plan.operators
         ):
             holders = ", ".join(sorted(g.robot for g in held_by_failed))
             self.blocked = tuple(
@@ -626,19 +711,44 @@ class Controller:
         most one robot has critical work left (no contention), or when no operator is left.
         """
         active = [t for t in self.tracks.values() if t.active]
+        delay = self.expected_confirm_delay()
         robots = []
         for track in active:
             x0 = track.route.positions[track.waypoint]
-            remaining = [(max(s - x0, 0.0), f - x0) for s, f in track.robot.critical if f > x0 + 1e-6]
-            checks = tuple(replace(c, position=c.position - x0) for w, c in sorted(track.checks.items()) if c.position > x0 + 1e-6)
-            robots.append(Robot(track.robot.name, max(track.robot.length - x0, 0.0), track.robot.speed, merge_segments(remaining), checks=checks))
+            ahead = [k for k, (s, f) in enumerate(track.robot.critical) if f > x0 + 1e-6]
+            remaining = [(max(track.robot.critical[k][0] - x0, 0.0), track.robot.critical[k][1] - x0) for k in ahead]
+            checks = [replace(c, position=c.position - x0) for w, c in sorted(track.checks.items()) if c.position > x0 + 1e-6]
+            grant = self.arbiter.grants.get(track.robot.name)
+            if delay > 0:
+                # The observed confirmation delay, reserved like a check: the operator is held
+                # and the robot stands that long at every stay still to be confirmed.
+                for k, (s, f) in zip(ahead, remaining):
+                    if not (grant is not None and grant.segment == k and grant.confirmed) and f < track.robot.length - x0 - 1e-6:
+                        checks.append(Check(f, Supervision("uniform", delay, delay)))
+            needs = tuple(track.robot.need(k) for k in ahead) if track.robot.needs else ()
+            critical = tuple(remaining) if needs else merge_segments(remaining)
+            robots.append(Robot(
+                track.robot.name, max(track.robot.length - x0, 0.0), track.robot.speed, critical,
+                checks=tuple(sorted(checks, key=lambda c: c.position)), type=track.robot.type, needs=needs,
+            ))
         if sum(1 for r in robots if r.critical) <= 1:
             return None
-        held_by_failed = sum(1 for g in self.arbiter.grants.values() if self.tracks[g.robot].failure is not None)
-        operators = self.plan.operators - held_by_failed
+        failed = {o for g in self.arbiter.grants.values() if self.tracks[g.robot].failure is not None for o in g.operators}
+        operators = self.plan.operators - len(failed)
         if operators <= 0:
             return None  # every live robot will wait for good: _settle reports them blocked
-        return Problem(operators, tuple(robots), self.plan.switch_time), active
+        team = tuple(_shifted(o, now) for k, o in enumerate(self.plan.team) if k not in failed)
+        if self.plan.team and any(not any(o.can_watch(r.skills_for(k)) for o in team) for r in robots for k in range(len(r.critical))):
+            return None  # a skill only failed robots' operators have: those robots wait for good
+        return Problem(operators, tuple(robots), self.plan.switch_time, team=team), active
+
+    def expected_confirm_delay(self) -> float:
+        """What re-plans reserve for a confirmation: the median of the observed delays (0
+        without confirmation or before the first)."""
+        if not self.confirm_delays:
+            return 0.0
+        ordered = sorted(self.confirm_delays)
+        return ordered[len(ordered) // 2]
 
     def _replan(self, now: float, reason: str) -> None:
         """Receding horizon: plan the remaining mission from where every robot is now.
@@ -679,12 +789,25 @@ class Controller:
         self.replans += 1
         for track, policy in zip(active, new.policies, strict=True):
             track.plan_time, track.plan_position, track.policy = now, track.route.positions[track.waypoint], policy
+        if self.plan.team:
+            # The re-plan's operators are the remaining team's: map them back to the plan's.
+            index = {o.name: k for k, o in enumerate(self.plan.team)}
+            attention = tuple(replace(a, operator=index[new.team[a.operator].name]) for a in new.attention)
+            self._adopt_operators(replace(new, attention=attention), {t.robot.name: t for t in active}, now)
             waiting = self.arbiter.waiting.get(track.robot.name)
             if waiting is not None:
                 self.arbiter.reprioritise(track.robot.name, (track.planned_departure(track.plan_position), track.index))
             if track.hold_until is not None:
                 track.hold_until = min(track.hold_until, max(now, track.planned_departure(track.plan_position)))
         self._event(now, lambda: f"re-planned the remaining mission ({reason}): {new.makespan:.3f} s to go, makespan about {now + new.makespan:.3f}")
+
+
+def _shifted(operator: Operator, now: float) -> Operator:
+    """The operator's shifts from ``now`` on, in the remaining mission's clock."""
+    if operator.available is None:
+        return operator
+    windows = tuple((max(0.0, a - now), b - now) for a, b in operator.available if b > now + 1e-9)
+    return replace(operator, available=windows or ((0.0, 0.0),))
 
 
 def _robust_noise(plan: Plan):

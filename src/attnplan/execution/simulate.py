@@ -7,7 +7,10 @@ the fault model's probability and delivers the others after its latency, in orde
 
 Every run is judged twice: by what the arbiter granted (``max_supervised``) and,
 independently, by the plan checker on the realised run (true robot motion as policies,
-grants as attention): its capacity and attention violations are the run's ``violations``.
+grants as attention): its capacity, attention and skill violations are the run's
+``violations``. With confirmations, the realised motion is also compared with the attention
+log: a robot inside a segment before its operators confirmed is an ``unconfirmed`` entry.
+Simulated operators confirm after a drawn delay (:class:`Confirmations`), or miss an offer.
 """
 
 from __future__ import annotations
@@ -29,6 +32,44 @@ from .transport import InProcessLink
 
 
 @dataclass(frozen=True)
+class Confirmations:
+    """How simulated operators answer offers: after a delay (``constant``, ``lognormal``
+    with median ``a`` and sigma ``b``, or ``uniform`` in [a, b] seconds), missing an offer
+    altogether with probability ``miss``."""
+
+    kind: str = "constant"
+    a: float = 0.0
+    b: float = 0.0
+    miss: float = 0.0
+
+    @classmethod
+    def parse(cls, text: str, miss: float = 0.0) -> Confirmations:
+        """``2`` (seconds), ``lognormal:MEDIAN,SIGMA`` or ``uniform:LO,HI``."""
+        kind, _, rest = text.partition(":")
+        usage = f"{text!r}: give seconds (2), lognormal:MEDIAN,SIGMA (median > 0) or uniform:LO,HI (0 <= LO <= HI)"
+        try:
+            values = [float(kind)] * 2 if not rest else [float(x) for x in rest.split(",")]
+        except ValueError:
+            raise ValueError(usage) from None
+        kind = "constant" if not rest else kind
+        if kind not in ("constant", "lognormal", "uniform") or len(values) != 2 or not all(math.isfinite(v) and v >= 0 for v in values):
+            raise ValueError(usage)
+        if (kind == "lognormal" and values[0] <= 0) or (kind == "uniform" and values[1] < values[0]):
+            raise ValueError(usage)
+        return cls(kind, values[0], values[1], miss)
+
+    def draw(self, rng: np.random.Generator) -> float | None:
+        """One operator's delay (None: it never answers)."""
+        if self.miss > 0 and rng.random() < self.miss:
+            return None
+        if self.kind == "lognormal":
+            return float(self.a * math.exp(self.b * rng.standard_normal()))
+        if self.kind == "uniform":
+            return float(rng.uniform(self.a, self.b))
+        return self.a
+
+
+@dataclass(frozen=True)
 class RunResult:
     """One simulated execution: the controller's result and the realised motion."""
 
@@ -41,6 +82,8 @@ class RunResult:
     lost: int
     collisions: tuple[str, ...] = ()  # robots sharing a map that came closer than 2r
     min_separation: float | None = None  # the closest two robots came (None: no bodies, or none near)
+    unconfirmed: tuple[str, ...] = ()  # robots inside a segment before their operators confirmed
+    overtime: tuple[str, ...] = ()  # operators kept past their shift by a late robot
 
     @property
     def completed(self) -> bool:
@@ -63,6 +106,7 @@ def run_plan(
     options: ControllerOptions = ControllerOptions(),
     robot_faults: Mapping[str, FaultModel] | None = None,
     on_event: Callable[[float, str], None] | None = None,
+    confirmations: Confirmations | None = None,
 ) -> RunResult:
     """Execute ``plan`` once with simulated robots; see the module docstring.
 
@@ -71,7 +115,17 @@ def run_plan(
     controller's progress lines.
     """
     # Each check takes its own drawn time (the plan reserved its high end or 95% quantile).
-    controller = Controller(plan, options, on_event=on_event, check_time=lambda name, check: check.supervision.draw(rng))
+    heap: list[tuple[float, int, str, Any]] = []
+
+    def offered(now: float, robot: str, segment: int, operator: int) -> None:
+        delay = (confirmations or Confirmations()).draw(rng)
+        if delay is not None:
+            post(now + delay, "confirm", (operator, robot, segment))
+
+    controller = Controller(
+        plan, options, on_event=on_event, check_time=lambda name, check: check.supervision.draw(rng),
+        on_offer=offered if options.confirm_timeout is not None else None,
+    )
     link = InProcessLink(faults.message_loss, faults.latency, rng)
     agents: dict[str, RobotAgent] = {}
     for robot in plan.robots:
@@ -80,7 +134,6 @@ def run_plan(
             robot.name, robot.speed, SimulatedDrive((robot_faults or {}).get(robot.name, faults), rng),
             pose=Pose(0, route.cells[0], route.headings[0], 0.0), sensor=LineSensorFSM(),
         )
-    heap: list[tuple[float, int, str, Any]] = []
     counter = itertools.count()
     robot_wake: dict[str, float] = {}
     timer_at = [math.inf]
@@ -129,6 +182,10 @@ def run_plan(
             name, message = payload
             to_robots(now, controller.on_message(name, message, now))
             schedule(now)
+        elif kind == "confirm":
+            _, outgoing = controller.confirm(*payload, now)
+            to_robots(now, outgoing)
+            schedule(now)
         else:  # timer
             if payload <= timer_at[0] + 1e-12:
                 timer_at[0] = math.inf
@@ -142,9 +199,31 @@ def run_plan(
     makespan = None
     if execution.completed:
         makespan = max((p.finish_time for p in policies), default=0.0)
-    violations = realised_violations(plan, policies, execution.attention)
+    violations, overtime = realised_violations(plan, policies, execution.attention)
     collisions, separation = realised_collisions(plan, policies)
-    return RunResult(execution, policies, execution.attention, makespan, violations, link.sent, link.lost, collisions, separation)
+    unconfirmed = unconfirmed_entries(plan, policies, execution.log)
+    return RunResult(execution, policies, execution.attention, makespan, violations, link.sent, link.lost, collisions, separation, unconfirmed, overtime)
+
+
+def unconfirmed_entries(plan: Plan, policies: tuple[Policy, ...], log) -> tuple[str, ...]:
+    """Stays the realised motion began before as many operators as the segment needs had
+    confirmed (per the attention log): independent of the controller's own gate."""
+    confirmed: dict[tuple[str, int], list[float]] = {}
+    for record in log:
+        if record.confirmed is not None and not record.dropped:
+            confirmed.setdefault((record.robot, record.segment), []).append(record.confirmed)
+    out = []
+    for robot, policy in zip(plan.robots, policies, strict=True):
+        reached = policy.breakpoints[-1][1]
+        for k, (s, f) in enumerate(robot.critical):
+            if reached <= s + 1e-9:
+                break  # never got inside
+            entry = policy.departure(s)  # the last moment at the segment's start
+            times = sorted(confirmed.get((robot.name, k), []))
+            count = robot.need(k).operators
+            if len(times) < count or times[count - 1] > entry + 1e-9:
+                out.append(f"robot {robot.name} entered critical segment {k + 1} at t={entry:.3f} with {sum(t <= entry + 1e-9 for t in times)} of {count} operator(s) confirmed")
+    return tuple(out)
 
 
 def realised_collisions(plan: Plan, policies: tuple[Policy, ...]) -> tuple[tuple[str, ...], float | None]:
@@ -188,8 +267,10 @@ def realised_plan(plan: Plan, run: RunResult, *, stats: dict[str, Any] | None = 
     )
 
 
-def realised_violations(plan: Plan, policies: tuple[Policy, ...], attention: tuple[Attention, ...]) -> tuple[str, ...]:
-    """Capacity and attention violations of a realised run, by the independent checker.
+def realised_violations(plan: Plan, policies: tuple[Policy, ...], attention: tuple[Attention, ...]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Capacity, attention and skill violations of a realised run, by the independent
+    checker; and, apart, supervision past an operator's shift (a late robot is not left
+    alone in a dangerous segment: overtime, not a danger).
 
     Realised robots may drive faster than planned and may stop short of their goal, so the
     checker sees each robot with the speed it really reached and the trajectory it really
@@ -207,14 +288,18 @@ def realised_violations(plan: Plan, policies: tuple[Policy, ...], attention: tup
                 fastest = max(fastest, (xb - xa) / (tb - ta))
         critical = tuple((s, min(f, reached)) for s, f in robot.critical if s < reached - 1e-9)
         # Checks took their drawn time, not the reserved one: the grants show how long.
-        robots.append(replace(robot, length=max(reached, 0.0), speed=fastest * (1 + 1e-6), critical=critical, checks=()))
-    problem = Problem(plan.operators, tuple(robots), plan.switch_time)
+        robots.append(replace(
+            robot, length=max(reached, 0.0), speed=fastest * (1 + 1e-6), critical=critical, checks=(), needs=robot.needs[: len(critical)],
+        ))
+    problem = Problem(plan.operators, tuple(robots), plan.switch_time, team=plan.team)
     finish = max((p.finish_time for p in policies), default=0.0)
-    realised = Plan(plan.operators, plan.switch_time, tuple(robots), policies, attention, finish, 0.0, "feasible", "realised")
-    return tuple(
-        str(v) for v in check_plan(problem, realised)
-        if v.kind in ("capacity", "attention") and "is not in a critical segment" not in v.message
+    realised = Plan(plan.operators, plan.switch_time, tuple(robots), policies, attention, finish, 0.0, "feasible", "realised", team=plan.team)
+    found = check_plan(problem, realised)
+    violations = tuple(
+        str(v) for v in found
+        if v.kind in ("capacity", "attention", "skill") and "is not in a critical segment" not in v.message
     )
+    return violations, tuple(str(v) for v in found if v.kind == "shift")
 
 
 @dataclass(frozen=True)
@@ -255,6 +340,10 @@ class SimulationReport:
             # than operators would have been inside critical segments at once.
             "held_runs": sum(1 for h in held if h > 1e-9),
             "mean_held": float(np.mean(held)) if held else 0.0,
+            "unconfirmed_entries": sum(len(r.unconfirmed) for r in self.runs),
+            "overtime": sum(len(r.overtime) for r in self.runs),
+            "lapsed_offers": sum(1 for r in self.runs for rec in r.execution.log if rec.dropped),
+            "median_confirm_delay": _median([rec.confirmed - rec.offered for r in self.runs for rec in r.execution.log if rec.confirmed is not None and not rec.dropped]),
             "messages": sum(r.messages for r in self.runs),
             "lost_messages": sum(r.lost for r in self.runs),
             "failures": [
@@ -272,6 +361,7 @@ def simulate(
     seed: int = 0,
     options: ControllerOptions = ControllerOptions(),
     on_event=None,
+    confirmations: Confirmations | None = None,
 ) -> SimulationReport:
     """Run ``plan`` ``runs`` times with independent seeded faults.
 
@@ -286,7 +376,10 @@ def simulate(
     """
     seeds = np.random.SeedSequence(seed).spawn(runs)
     results = tuple(
-        run_plan(plan, faults, rng=np.random.default_rng(s), options=replace(options, seed=k), on_event=on_event if k == 0 else None)
+        run_plan(
+            plan, faults, rng=np.random.default_rng(s), options=replace(options, seed=k), on_event=on_event if k == 0 else None,
+            confirmations=confirmations,
+        )
         for k, s in enumerate(seeds)
     )
     return SimulationReport(results, plan.operators, plan.makespan)
@@ -295,3 +388,7 @@ def simulate(
 def realised_timelines(report: SimulationReport) -> list[tuple[tuple[Policy, ...], tuple[Attention, ...]]]:
     """Per run, the realised policies and attention (for the planned-vs-realised figure)."""
     return [(r.policies, r.attention) for r in report.runs]
+
+
+def _median(values: list[float]) -> float | None:
+    return float(np.median(values)) if values else None

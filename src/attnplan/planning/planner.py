@@ -109,7 +109,7 @@ def solve_team(problem: Problem, solver: str, *, margin: Margin | None = None, r
         return SOLVERS[solver](problem, **options)
     exact_options = {k: v for k, v in options.items() if k in ("time_limit", "seed", "workers", "progress")}
     if solver == "greedy":
-        return solve_team_greedy(problem, **exact_options)
+        return solve_team_greedy(problem, passes=options.get("passes"), **exact_options)
     plan = solve_team_exact(problem, **exact_options)
     return _as_auto(plan, plan.lower_bound, time.monotonic() - plan.stats.get("seconds", 0.0)) if solver == "auto" else plan
 

@@ -113,7 +113,11 @@ def serial_team_schedule(
     chosen: list[list[tuple[int, ...]]] = [[()] * len(d) for d in chains.durations]
     ends = [0.0] * chains.robot_count
     last_robot: list[int | None] = [None] * len(team)
+    placed = [0] * chains.robot_count
     for i, j in order:
+        if j != placed[i]:
+            raise ValueError(f"serial_team_schedule: robot {i}'s stay {j} comes before its stay {placed[i]} in the order")
+        placed[i] += 1
         d = chains.durations[i][j]
         need = needs[i][j]
         t = (ends[i] if j else 0.0) + chains.approach[i][j]
@@ -140,40 +144,66 @@ def serial_team_schedule(
 
 
 def _orders(chains: JobChains, rng: np.random.Generator, rule: str) -> list[tuple[int, int]]:
-    """A stay order: by release (earliest free-travel arrival), each rule's tie-break."""
+    """A stay order by a priority rule: release (the earliest free-travel arrival), most
+    work left, or release with each robot's urgency perturbed; each robot's stays in chain
+    order whatever the keys say."""
     keys = []
     for i in range(chains.robot_count):
         clock, total = 0.0, chains.travel_time(i)
+        noise = rng.uniform(0.7, 1.3) if rule == "random" else 1.0
         for j, d in enumerate(chains.durations[i]):
             clock += chains.approach[i][j]
             rest = total - clock
-            noise = rng.uniform(0.8, 1.2) if rule == "random" else 1.0
-            key = {"release": (clock, -rest), "most-work": (-rest * noise, clock), "random": (clock * noise - rest * (noise - 1), -rest)}[rule]
+            key = {"release": (clock, -rest), "most-work": (-rest, clock), "random": (clock - rest * (noise - 1), -rest)}[rule]
             keys.append((key, i, j))
             clock += d
     keys.sort()
-    return [(i, j) for _, i, j in keys]
+    # The slots a robot's stays take in the order, refilled with its stays in chain order.
+    taken: dict[int, int] = {}
+    order = []
+    for _, i, _ in keys:
+        order.append((i, taken.get(i, 0)))
+        taken[i] = taken.get(i, 0) + 1
+    return order
 
 
 def team_schedule(
-    problem: Problem, *, time_limit: float = 1.0, seed: int = 0, target: float = 0.0, orders: Sequence[Sequence[tuple[int, int]]] = ()
+    problem: Problem, *, time_limit: float = 1.0, seed: int = 0, target: float = 0.0, orders: Sequence[Sequence[tuple[int, int]]] = (),
+    steps: int | None = None,
 ) -> TeamSchedule:
-    """The best serial schedule over priority orders (release, most work left, the given
-    ``orders``) and seeded random ones, until ``time_limit`` or ``target``."""
+    """The best serial schedule over priority orders (the given ``orders``, the start order
+    of greedy dispatch with identical operators, release, most work left), then a local
+    search of the best order (swaps of neighbouring stays of different robots, sideways
+    moves allowed), until ``time_limit``, ``target`` or ``steps`` swaps (a fixed number of
+    steps makes the result independent of the machine's speed)."""
+    from .greedy import greedy_schedule
+
     chains, needs, team = job_chains(problem), stay_needs(problem), crew(problem)
     rng = np.random.default_rng(seed)
     deadline = time.monotonic() + time_limit
-    best: TeamSchedule | None = None
-    candidates = [list(o) for o in orders] + [_orders(chains, rng, "release"), _orders(chains, rng, "most-work")]
-    tried = 0
-    while True:
-        order = candidates[tried] if tried < len(candidates) else _orders(chains, rng, "random")
+    target = target * (1 + 1e-12) + _EPS
+    relaxed = greedy_schedule(chains, time_limit=min(0.05, time_limit / 4), seed=seed, passes=12).best
+    dispatched = sorted(((i, j) for i, row in enumerate(relaxed.starts) for j in range(len(row))), key=lambda ij: (relaxed.starts[ij[0]][ij[1]], ij))
+    candidates = [list(o) for o in orders] + [dispatched, _orders(chains, rng, "release"), _orders(chains, rng, "most-work")]
+    best, best_order = None, None
+    for order in candidates:
         schedule = serial_team_schedule(chains, needs, team, order)
-        tried += 1
         if best is None or schedule.makespan < best.makespan:
-            best = schedule
-        if best.makespan <= target * (1 + 1e-12) + _EPS or (tried >= len(candidates) and time.monotonic() >= deadline) or tried >= 400:
-            return best
+            best, best_order = schedule, order
+    order = list(best_order)
+    tried = 0
+    while best.makespan > target and len(order) > 1 and time.monotonic() < deadline and (steps is None or tried < steps):
+        tried += 1
+        k = int(rng.integers(len(order) - 1))
+        if order[k][0] == order[k + 1][0]:
+            continue  # one robot's stays keep their chain order
+        order[k], order[k + 1] = order[k + 1], order[k]
+        schedule = serial_team_schedule(chains, needs, team, order)
+        if schedule.makespan <= best.makespan + _EPS:
+            best = schedule if schedule.makespan < best.makespan else best
+        else:
+            order[k], order[k + 1] = order[k + 1], order[k]
+    return best
 
 
 def _plan(problem: Problem, schedule: TeamSchedule, bound: LowerBound, solver: str, stats: dict) -> Plan:
@@ -188,12 +218,16 @@ def _plan(problem: Problem, schedule: TeamSchedule, bound: LowerBound, solver: s
     )
 
 
-def solve_team_greedy(problem: Problem, *, time_limit: float = 10.0, seed: int = 0, progress: Callable[[Progress], None] | None = None, **_: object) -> Plan:
-    """Serial schedule generation over priority orders, for named operators."""
+def solve_team_greedy(
+    problem: Problem, *, time_limit: float = 10.0, seed: int = 0, passes: int | None = None, progress: Callable[[Progress], None] | None = None, **_: object
+) -> Plan:
+    """Serial schedule generation over priority orders and a local search, for named
+    operators; ``passes`` caps the search (25 swaps a pass) independently of the clock."""
     require_operators(problem)
     started = time.monotonic()
     bound = team_lower_bound(problem)
-    schedule = team_schedule(problem, time_limit=min(time_limit, max(0.2, time_limit / 10)), seed=seed, target=bound.value)
+    steps = None if passes is None else 25 * passes
+    schedule = team_schedule(problem, time_limit=min(time_limit, max(0.2, time_limit / 10)), seed=seed, target=bound.value, steps=steps)
     if progress:
         progress(Progress("greedy", time.monotonic() - started, schedule.makespan, bound.value))
     return _plan(problem, schedule, bound, "greedy", {"seconds": round(time.monotonic() - started, 4)})
@@ -220,7 +254,7 @@ def solve_team_exact(
     real = job_chains(problem)
     scaled = scale_chains(real, choose_scale(real))
     chains, scale = scaled.chains, scaled.scale
-    bound = team_lower_bound(problem)
+    bound = team_lower_bound(problem, seconds=min(2.0, 0.2 * time_limit))
     hint = team_schedule(problem, time_limit=min(1.0, time_limit / 10), seed=seed, target=bound.value)
     stats: dict = {"cp_sat_status": "not run: the warm start meets the bound"}
     if hint.makespan <= bound.value * (1 + 1e-12) + _EPS:
