@@ -4,6 +4,16 @@ X = [0, l_1] x ... x [0, l_m]; a point is an attention obstacle when more than p
 strictly inside critical segments there. Planners reach the geometry only through this
 module, so the same planner runs with the paper's box test of an edge or the exact one.
 
+With named operators (skills, segments needing several of them) "more than p" becomes a
+matching: the robots inside must get distinct operators able to watch them, ``count`` per
+segment. Every critical segment has a *kind* (the set of operators able to watch it) and a
+*weight* (its count); by Hall's theorem the robots inside are matchable iff, for every set S
+of kinds, the weight inside of kinds in S is at most the number of operators able to watch
+some kind in S (``kind_capacity[S]``, S a bit mask over the kinds). Identical operators are
+one kind of weight 1 and capacity p: the plain count. The test holds at each instant only;
+an operator who must watch a whole stay, shifts and switch times are the re-timing's job
+(``scheduling/rrt.py``).
+
 Robots that share a map (a problem with ``robot_radius``, robots with paths) add the
 coordination space's original obstacles: points where two robots' discs overlap. They are
 kept as *patches*, one per pair of path segments (of two robots) that come within 2r of each
@@ -15,13 +25,19 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
+from .errors import InputError
 from .model import Policy, Problem
 
 # Edges shorter than this (in lambda, the edge's own parameter) carry no conflict.
 _LAMBDA_EPS = 1e-12
+
+# Kinds of critical segments (distinct sets of operators able to watch them) the Hall test
+# handles: it looks at every set of kinds, 2^K of them.
+MAX_KINDS = 12
 
 
 @dataclass(frozen=True)
@@ -55,10 +71,39 @@ class CoordinationSpace:
     segment_end: np.ndarray    # (T,)
     operators: int
     collisions: CollisionPatches | None = None
+    # The matching test (module docstring); None: p identical operators (one kind, weight 1).
+    segment_kind: np.ndarray | None = None    # (T,) int: the kind of each segment
+    segment_weight: np.ndarray | None = None  # (T,) int: operators it needs at once
+    kind_capacity: np.ndarray | None = None   # (2^K,) int: operators able to watch a kind of each set
+
+    def __post_init__(self) -> None:
+        count = len(self.segment_robot)
+        if self.segment_kind is None:
+            object.__setattr__(self, "segment_kind", np.zeros(count, np.int64))
+        if self.segment_weight is None:
+            object.__setattr__(self, "segment_weight", np.ones(count, np.int64))
+        if self.kind_capacity is None:
+            object.__setattr__(self, "kind_capacity", np.array([0, self.operators], np.int64))
 
     @property
     def dimension(self) -> int:
         return len(self.lengths)
+
+    @property
+    def kinds(self) -> int:
+        """K, the number of kinds of critical segments."""
+        return len(self.kind_capacity).bit_length() - 1
+
+    @cached_property
+    def subset_weights(self) -> np.ndarray:
+        """(T, 2^K): segment t's weight where its kind is in the set of kinds S, else 0."""
+        sets = np.arange(len(self.kind_capacity))
+        return np.where((sets[None, :] >> self.segment_kind[:, None]) & 1, self.segment_weight[:, None], 0).astype(np.int64)
+
+    @cached_property
+    def never_blocked(self) -> bool:
+        """Whether the operators can watch every critical segment at once (then nothing is an obstacle)."""
+        return bool((self.subset_weights.sum(axis=0) <= self.kind_capacity).all())
 
     @property
     def start(self) -> np.ndarray:
@@ -70,22 +115,74 @@ class CoordinationSpace:
 
 
 def coordination_space(problem: Problem) -> CoordinationSpace:
-    """Build the coordination space of ``problem``."""
+    """Build the coordination space of ``problem``.
+
+    Raises
+    ------
+    InputError
+        When the critical segments come in more than ``MAX_KINDS`` kinds (sets of operators
+        able to watch them).
+    """
     robot, start, end = [], [], []
     for i, r in enumerate(problem.robots):
         for s, f in r.critical:
             robot.append(i)
             start.append(s)
             end.append(f)
+    kind, weight, capacity = segment_kinds(problem)
     return CoordinationSpace(
         lengths=np.array([r.length for r in problem.robots], float),
         speeds=np.array([r.speed for r in problem.robots], float),
-        segment_robot=np.array(robot, int),
+        segment_robot=np.array(robot, np.int64),
         segment_start=np.array(start, float),
         segment_end=np.array(end, float),
         operators=problem.operators,
         collisions=None if problem.robot_radius is None else collision_patches(problem.robots, problem.robot_radius),
+        segment_kind=kind,
+        segment_weight=weight,
+        kind_capacity=capacity,
     )
+
+
+def segment_kinds(problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per critical segment (robot by robot) its kind and weight, and the capacity of every
+    set of kinds: how many operators can watch some kind in it (bit k of the index: kind k).
+
+    Without a team every operator may watch every segment (the checker ignores skills
+    then), so there is one kind.
+    """
+    everyone = (1 << problem.operators) - 1
+    kinds: dict[int, int] = {}  # operators able to watch (a bit mask) -> kind
+    kind, weight = [], []
+    for robot in problem.robots:
+        for k in range(len(robot.critical)):
+            if problem.team:
+                skills = robot.skills_for(k)
+                able = sum(1 << o for o, op in enumerate(problem.team) if op.can_watch(skills))
+            else:
+                able = everyone
+            kind.append(kinds.setdefault(able, len(kinds)))
+            weight.append(robot.need(k).operators)
+    masks = list(kinds) or [everyone]
+    if len(masks) > MAX_KINDS:
+        raise InputError(
+            f"the coordination space has {len(masks)} kinds of critical segments (sets of operators able to "
+            f"watch them); its matching test handles at most {MAX_KINDS}: use exact or greedy"
+        )
+    union = [0] * (1 << len(masks))
+    capacity = np.zeros(1 << len(masks), np.int64)
+    for subset in range(1, 1 << len(masks)):
+        low = subset & -subset
+        union[subset] = union[subset ^ low] | masks[low.bit_length() - 1]
+        capacity[subset] = union[subset].bit_count()
+    return np.array(kind, np.int64), np.array(weight, np.int64), capacity
+
+
+def _matchable(space: CoordinationSpace, inside: np.ndarray) -> np.ndarray:
+    """Hall's test over the last axis of ``inside`` (booleans per segment): whether the robots
+    inside those segments can be given distinct able operators, as many as each needs."""
+    load = inside.astype(np.int64) @ space.subset_weights  # (..., 2^K): weight inside per set of kinds
+    return (load <= space.kind_capacity).all(axis=-1)
 
 
 def _path_pieces(robot) -> list[tuple[float, float, np.ndarray, np.ndarray]]:
@@ -195,7 +292,8 @@ def _on_range(x: np.ndarray, y: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> t
 
 
 def points_are_free(space: CoordinationSpace, points: np.ndarray) -> np.ndarray:
-    """The paper's Algorithm 2 for many points at once, with its ``>= p`` read as ``> p``.
+    """The paper's Algorithm 2 for many points at once, with its ``>= p`` read as ``> p``
+    (with named operators: the robots inside are matchable to operators able to watch them).
 
     ``points`` is (K, m); returns (K,) booleans. A robot at a segment's boundary needs no
     operator, so only positions strictly inside count.
@@ -203,11 +301,12 @@ def points_are_free(space: CoordinationSpace, points: np.ndarray) -> np.ndarray:
     points = np.atleast_2d(points)
     coords = points[:, space.segment_robot]  # (K, T)
     inside = (coords > space.segment_start) & (coords < space.segment_end)
-    return (inside.sum(axis=1) <= space.operators) & ~points_collide(space, points)
+    return _matchable(space, inside) & ~points_collide(space, points)
 
 
 def point_is_free(space: CoordinationSpace, point: np.ndarray) -> bool:
-    """True when at most p robots are strictly inside critical segments at ``point``."""
+    """True when the operators can watch the robots strictly inside critical segments at
+    ``point`` (identical operators: at most p of them)."""
     return bool(points_are_free(space, point)[0])
 
 
@@ -215,7 +314,9 @@ def edges_are_free_box(space: CoordinationSpace, origin: np.ndarray, ends: np.nd
     """The paper's Algorithm 3 (the edge's bounding box against the segments), with ``> p``.
 
     Kept for comparison: it rejects edges that pass between obstacles. A robot counts
-    once however many of its segments the box meets.
+    once however many of its segments the box meets. With kinds: the box is free when no
+    point of it is an obstacle, i.e. for every set S of kinds, each robot's heaviest segment
+    of a kind in S that the box meets, summed over robots, fits ``kind_capacity[S]``.
     """
     ends = np.atleast_2d(ends)
     lo = np.minimum(origin, ends)[:, space.segment_robot]
@@ -223,10 +324,16 @@ def edges_are_free_box(space: CoordinationSpace, origin: np.ndarray, ends: np.nd
     meets = (np.maximum(lo, space.segment_start) < np.minimum(hi, space.segment_end)) | (
         (lo == hi) & (lo > space.segment_start) & (lo < space.segment_end)
     )
-    robots = np.zeros((len(ends), space.dimension), bool)
-    rows = np.nonzero(meets)
-    robots[rows[0], space.segment_robot[rows[1]]] = True
-    return robots.sum(axis=1) <= space.operators
+    free = np.ones(len(ends), bool)
+    for subset in range(1, len(space.kind_capacity)):
+        of_subset = meets & ((subset >> space.segment_kind) & 1).astype(bool)
+        if not of_subset.any():
+            continue
+        weight = np.where(of_subset, space.segment_weight, 0)
+        heaviest = np.zeros((len(ends), space.dimension), np.int64)
+        np.maximum.at(heaviest, (slice(None), space.segment_robot), weight)
+        free &= heaviest.sum(axis=1) <= space.kind_capacity[subset]
+    return free
 
 
 def _lambda_intervals(space: CoordinationSpace, origin: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -245,14 +352,15 @@ def _lambda_intervals(space: CoordinationSpace, origin: np.ndarray, ends: np.nda
 
 
 def first_blocked(space: CoordinationSpace, origin: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """Per edge, the first lambda in [0, 1] after which more than p robots are inside (1.0 if none).
+    """Per edge, the first lambda in [0, 1] after which the robots inside are not matchable
+    (identical operators: more than p are inside; 1.0 if never).
 
     The exact edge test: along x + lambda (y - x) each robot is inside a union of
-    lambda-intervals; the edge is free when no lambda is covered more than p times
-    for a positive length.
+    lambda-intervals; the edge is free when no lambda is covered by an unmatchable set of
+    them (more than p, for identical operators) for a positive length.
     """
     ends = np.atleast_2d(ends)
-    if len(space.segment_robot) <= space.operators:
+    if space.never_blocked:
         return np.ones(len(ends))
     lo, hi = _lambda_intervals(space, origin, ends)
     lo = np.where(hi - lo > _LAMBDA_EPS, lo, 2.0)  # drop empty intervals
@@ -261,8 +369,8 @@ def first_blocked(space: CoordinationSpace, origin: np.ndarray, ends: np.ndarray
     starts = np.sort(lo, axis=1)                                          # (K, T)
     probe = starts[:, :, None]
     # An interval ending within rounding noise of the probe is a hand-over, not an overlap.
-    covered = ((lo[:, None, :] <= probe) & (hi[:, None, :] > probe + _LAMBDA_EPS)).sum(axis=2)  # (K, T)
-    blocked = (covered > space.operators) & (starts < 1.0)
+    covered = (lo[:, None, :] <= probe) & (hi[:, None, :] > probe + _LAMBDA_EPS)  # (K, T probes, T)
+    blocked = ~_matchable(space, covered) & (starts < 1.0)
     return np.where(blocked.any(axis=1), np.where(blocked, starts, 2.0).min(axis=1), 1.0)
 
 
@@ -315,18 +423,29 @@ def policies_to_path(policies: tuple[Policy, ...] | list[Policy]) -> np.ndarray:
 
 
 def attention_obstacles(space: CoordinationSpace, axes: tuple[int, ...] | None = None) -> list[np.ndarray]:
-    """Attention obstacles projected on ``axes``: boxes where more than p of those robots are inside.
+    """Attention obstacles projected on ``axes`` (the other robots outside their segments):
+    boxes where those robots inside are not matchable (identical operators: more than p).
 
     Each box is an array (len(axes), 2) of [low, high] per axis; robots of ``axes`` not in
-    the conflict span their whole trajectory.
+    the conflict span their whole trajectory. Only minimal conflicts make boxes (every
+    robot of one is needed), so with identical operators they are the groups of p + 1.
     """
     axes = tuple(range(space.dimension)) if axes is None else tuple(axes)
-    by_robot = {a: [(s, f) for r, s, f in zip(space.segment_robot, space.segment_start, space.segment_end) if r == a] for a in axes}
+    by_robot = {a: [t for t in range(len(space.segment_robot)) if space.segment_robot[t] == a] for a in axes}
+
+    def blocked(segments: tuple[int, ...]) -> bool:
+        inside = np.zeros(len(space.segment_robot), bool)
+        inside[list(segments)] = True
+        return not _matchable(space, inside)
+
     boxes = []
-    for group in itertools.combinations(axes, space.operators + 1):
-        for choice in itertools.product(*(by_robot[a] for a in group)):
-            box = np.array([[0.0, space.lengths[a]] for a in axes])
-            for a, (s, f) in zip(group, choice, strict=True):
-                box[axes.index(a)] = (s, f)
-            boxes.append(box)
+    for size in range(1, len(axes) + 1):
+        for group in itertools.combinations(axes, size):
+            for choice in itertools.product(*(by_robot[a] for a in group)):
+                if not blocked(choice) or any(blocked(choice[:k] + choice[k + 1 :]) for k in range(size) if size > 1):
+                    continue
+                box = np.array([[0.0, space.lengths[a]] for a in axes])
+                for a, t in zip(group, choice, strict=True):
+                    box[axes.index(a)] = (space.segment_start[t], space.segment_end[t])
+                boxes.append(box)
     return boxes

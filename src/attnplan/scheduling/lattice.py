@@ -5,6 +5,10 @@ non-empty set of robots by one cut and costs the time the slowest of them needs 
 speed. With integer data, speed 1 and resolution 1 the lattice holds an optimal schedule
 (stays can start at whole seconds), so the search is exact there. It grows as the product
 of the trajectories' cut counts: for a few robots only.
+
+With named operators the search uses the matching test (coordination.py), and its path is
+re-timed by the team's serial schedule, as RRT*'s is (``rrt.plan_team_path``); the lattice
+then proves nothing about optimality.
 """
 
 from __future__ import annotations
@@ -18,11 +22,13 @@ from collections.abc import Callable
 import numpy as np
 
 from .. import coordination as cs
-from ..bounds import problem_lower_bound
+from ..bounds import problem_lower_bound, team_lower_bound
 from ..errors import InputError, NoPlanFoundError
 from ..model import Plan, Problem, Progress
 from .jobs import require_operators
 from .plans import plan_from_policies
+from .rrt import plan_team_path, refuse_bodies_with_team
+from .team import is_team_problem
 
 # Refuse lattices larger than this many points: they would not fit in time or memory.
 MAX_POINTS = 20_000_000
@@ -104,22 +110,33 @@ def solve_lattice(
     resolution: float = 1.0,
     progress: Callable[[Progress], None] | None = None,
 ) -> Plan:
-    """Plan by A* over the coordination-space lattice (``seed`` is unused: the search is deterministic)."""
+    """Plan by A* over the coordination-space lattice (``seed`` is unused: the search is deterministic).
+
+    With named operators the path is re-timed by the team's serial schedule (which also
+    handles a switch time) and the bound is :func:`~attnplan.bounds.team_lower_bound`.
+    """
     require_operators(problem)
-    if problem.switch_time > 0:
+    team = is_team_problem(problem)
+    if problem.switch_time > 0 and not team:
         raise InputError("the lattice solver has no notion of named operators; it needs switch_time 0 (use exact or greedy)")
     if not (resolution > 0 and math.isfinite(resolution)):
         raise InputError(f"lattice: --resolution must be a positive number, not {resolution}")
     started = time.monotonic()
     space = cs.coordination_space(problem)
+    if team:
+        refuse_bodies_with_team(space, "lattice")
+        bound = team_lower_bound(problem)  # before the search: it refuses infeasible shifts at once
     path, expansions = lattice_path(space, resolution, time_limit=time_limit)
     if path is None:
         raise NoPlanFoundError(
             f"lattice: no path found at resolution {resolution:g} ({expansions:,} expansions in "
             f"{time.monotonic() - started:.1f} s); try a finer --resolution or a longer --time-limit"
         )
-    bound = problem_lower_bound(problem)
     policies = cs.path_to_policies(space, path)
+    if team:
+        stats = {"seconds": round(time.monotonic() - started, 4), "expansions": expansions, "resolution": resolution}
+        return plan_team_path(problem, policies, bound=bound, solver="lattice", stats=stats)
+    bound = problem_lower_bound(problem)
     makespan = max(p.finish_time for p in policies)
     exact = lattice_is_exact(problem, resolution)
     lower = makespan if exact else bound.value

@@ -10,6 +10,12 @@ discarding the whole edge), and from a blocked point it holds the robots about t
 critical segment (they wait at its boundary, which needs no operator) but for as many as
 operators are free, while the others move on. With ``edge_test="box"`` steering is the
 paper's: all or nothing.
+
+Named operators (skills, segments needing several, shifts, switch times): the point and
+edge tests are the matching test (coordination.py), which holds instant by instant but knows
+neither shifts nor switch times nor that one operator watches a whole stay. The path is
+therefore always re-timed: its order of entering segments goes through the team's serial
+schedule (``team.serial_team_schedule``), and that schedule is the plan.
 """
 
 from __future__ import annotations
@@ -17,20 +23,20 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from .. import coordination as cs
-from ..bounds import problem_lower_bound
-from ..errors import InputError, NoPlanFoundError
-from ..model import Plan, Problem, Progress
+from ..bounds import LowerBound, problem_lower_bound, team_lower_bound
+from ..errors import InfeasibleError, InputError, NoPlanFoundError
+from ..model import Plan, Policy, Problem, Progress
 from . import rrt_kernel as kernel
-from .jobs import require_operators
 from .greedy import serial_schedule
-from .jobs import job_chains
-from .plans import plan_from_policies, policy_from_starts, stays_from_policies
+from .jobs import job_chains, require_operators
+from .plans import plan_from_policies, plan_from_starts, policy_from_starts, stays_from_policies
+from .team import crew, is_team_problem, serial_team_schedule, stay_needs
 
 logger = logging.getLogger(__name__)
 
@@ -95,6 +101,15 @@ def packed_patches(space: cs.CoordinationSpace) -> tuple[np.ndarray, float]:
         return np.zeros((0, kernel.PATCH_COLUMNS)), 0.0
     rows = np.column_stack([c.a, c.a_lo, c.a_hi, c.a_at, c.a_dir, c.b, c.b_lo, c.b_hi, c.b_at, c.b_dir]).astype(float)
     return np.ascontiguousarray(rows), float(c.limit)
+
+
+def kernel_segments(space: cs.CoordinationSpace) -> tuple[np.ndarray, ...]:
+    """The space's critical segments as the kernel takes them: robot, start, end, and the
+    matching test's kind and weight per segment and capacity per set of kinds."""
+    return (
+        space.segment_robot.astype(np.int64), space.segment_start.astype(float), space.segment_end.astype(float),
+        space.segment_kind.astype(np.int64), space.segment_weight.astype(np.int64), space.kind_capacity.astype(np.int64),
+    )
 
 
 def rrt_star(
@@ -162,10 +177,10 @@ def rrt_star(
     linked = np.zeros(capacity, np.int64)
     kd_left, kd_right, kd_dim = np.full(capacity, -1, np.int64), np.full(capacity, -1, np.int64), np.zeros(capacity, np.int64)
     found = np.zeros((capacity, 2))
-    segments = (space.segment_robot.astype(np.int64), space.segment_start, space.segment_end)
-    scratch = (np.empty(len(space.segment_robot)), np.empty(len(space.segment_robot)))
+    segments = kernel_segments(space)
+    scratch = (np.empty(len(space.segment_robot)), np.empty(len(space.segment_robot)), np.zeros(len(space.kind_capacity), np.int64))
     patches, limit = packed_patches(space)
-    if kernel.edge_free(space.start, goal, *segments, space.operators, test_id, *scratch, patches, limit):
+    if kernel.edge_free(space.start, goal, *segments, test_id, *scratch, patches, limit):
         goal_cost[0] = kernel.distance(space.start, goal, space.speeds, metric_id)
     state = np.array([1, 0 if goal_cost[0] < np.inf else -1, 0, 1 if goal_cost[0] < np.inf else 0], np.int64)
     history: list[tuple[int, float, float]] = []
@@ -179,7 +194,7 @@ def rrt_star(
         before = count
         count = kernel.grow(
             nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state, kd_left, kd_right, kd_dim, targets,
-            space.lengths, space.speeds, *segments, space.operators, steer, gamma, metric_id, test_id,
+            space.lengths, space.speeds, *segments, steer, gamma, metric_id, test_id,
             connect, found, count, patches, limit,
         )
         done += size
@@ -218,19 +233,61 @@ def shortcut(space: cs.CoordinationSpace, path: np.ndarray, *, rng: np.random.Ge
     return path
 
 
-def _retime(problem: Problem, policies: tuple) -> tuple:
-    """Keep the order in which the path's robots take operators; start every stay as early
-    as that order allows (a left-justification: never later than on the path)."""
+def entry_order(problem: Problem, policies: Sequence[Policy]) -> list[tuple[int, int]]:
+    """The stays (robot, segment) in the order the robots following ``policies`` enter them."""
     stays = stays_from_policies(problem, policies)
-    index = []
-    for i, robot in enumerate(problem.robots):
-        index.extend((i, j) for j in range(len(robot.critical)))
-    order = [index[k] for k in sorted(range(len(stays)), key=lambda k: (stays[k][1], index[k]))]
-    chains = job_chains(problem)
-    retimed = serial_schedule(chains, order)
+    index = [(i, j) for i, robot in enumerate(problem.robots) for j in range(len(robot.critical))]
+    return [index[k] for k in sorted(range(len(stays)), key=lambda k: (stays[k][1], index[k]))]
+
+
+def _retime(problem: Problem, policies: tuple) -> tuple:
+    """Identical operators: keep the order in which the path's robots take operators; start
+    every stay as early as that order allows (a left-justification: never later than on the
+    path, which is kept when nothing is gained). Named operators: :func:`plan_team_path`."""
+    retimed = serial_schedule(job_chains(problem), entry_order(problem, policies))
     if retimed.makespan >= max(p.finish_time for p in policies):
         return policies
     return tuple(policy_from_starts(r, row) for r, row in zip(problem.robots, retimed.starts, strict=True))
+
+
+def refuse_bodies_with_team(space: cs.CoordinationSpace, solver: str) -> None:
+    """Raise :class:`InputError` when robots with bodies could meet: the team's re-timing
+    moves stays and does not keep bodies apart."""
+    if space.collisions is not None and len(space.collisions.a):
+        raise InputError(
+            f"the {solver} solver cannot keep robots with bodies apart while it re-times them for named "
+            "operators (skills, shifts, counts) yet"
+        )
+
+
+def plan_team_path(
+    problem: Problem, policies: Sequence[Policy], *, bound: LowerBound, solver: str, stats: dict
+) -> Plan:
+    """Named operators: the plan of a coordination-space path re-timed in its order of
+    entering segments by the team's serial schedule (skills, counts, shifts, switch time).
+
+    The re-timed plan is the result even when it is later than the path: the path itself
+    may ignore shifts, switch times, or need an operator to change hands in mid-stay.
+
+    Raises
+    ------
+    NoPlanFoundError
+        When, in that order, some stay finds no compatible operators on shift (another order
+        may still fit: try the exact solver).
+    """
+    try:
+        schedule = serial_team_schedule(job_chains(problem), stay_needs(problem), crew(problem), entry_order(problem, policies))
+    except InfeasibleError as error:
+        raise NoPlanFoundError(f"{solver}: the path's order of stays does not fit the operators' shifts ({error}); try exact") from error
+    return plan_from_starts(
+        problem,
+        schedule.starts,
+        operator_of_stay=[ops for row in schedule.operators for ops in row],
+        lower_bound=min(bound.value, schedule.makespan),
+        status="feasible",
+        solver=solver,
+        stats={**stats, "path_makespan": max((p.finish_time for p in policies), default=0.0), "bound": bound.name},
+    )
 
 
 def solve_rrt(
@@ -253,7 +310,9 @@ def solve_rrt(
 
     ``smooth`` shortcuts the found path with straight edges that pass the exact edge test,
     then re-times it (:func:`_retime`). ``on_tree(tree, path)`` receives the final tree and
-    the path found in it (before smoothing), e.g. to save them for plotting.
+    the path found in it (before smoothing), e.g. to save them for plotting. With named
+    operators the path, smoothed or not, is always re-timed by the team's serial schedule
+    (:func:`plan_team_path`), which also handles a switch time.
 
     Raises
     ------
@@ -262,7 +321,8 @@ def solve_rrt(
     """
     require_operators(problem)
     compile_kernel()
-    if problem.switch_time > 0:
+    team = is_team_problem(problem)
+    if problem.switch_time > 0 and not team:
         raise InputError("the rrt solver has no notion of named operators; it needs switch_time 0 (use exact or greedy)")
     if metric not in METRICS or edge_test not in EDGE_TESTS:
         raise InputError(f"rrt: metric must be one of {METRICS} and edge test one of {EDGE_TESTS}")
@@ -270,7 +330,9 @@ def solve_rrt(
         raise InputError("rrt: --samples and connect must be >= 1, --goal-bias in [0, 1], --steer > 0")
     started = time.monotonic()
     space = cs.coordination_space(problem)
-    bound = problem_lower_bound(problem)
+    if team:
+        refuse_bodies_with_team(space, "rrt")
+    bound = team_lower_bound(problem) if team else problem_lower_bound(problem)
     rng = np.random.default_rng(seed)
 
     def report(sample: int, seconds: float, cost: float) -> None:
@@ -295,15 +357,6 @@ def solve_rrt(
         path = shortcut(space, path, rng=rng, metric=metric)
     policies = cs.path_to_policies(space, path)
     shortcut_makespan = max(p.finish_time for p in policies)
-    # Re-timing keeps the order in which robots take operators, not the order in which they
-    # pass each other: robots with bodies keep the shortcut path's timing.
-    if smooth and space.collisions is None:
-        retimed = _retime(problem, policies)
-        # The re-timed path must pass the exact edge test like any other path.
-        if cs.path_is_free(space, cs.policies_to_path(retimed)):
-            policies = retimed
-        else:  # pragma: no cover - serial schedules respect capacity
-            logger.warning("re-timed RRT* path failed the exact edge test; keeping the shortcut path")
     stats = {
         "seconds": round(time.monotonic() - started, 4),
         "samples": result.samples,
@@ -317,4 +370,16 @@ def solve_rrt(
         "edge_test": edge_test,
         "bound": bound.name,
     }
+    if team:
+        return plan_team_path(problem, policies, bound=bound, solver="rrt", stats=stats)
+    # Re-timing keeps the order in which robots take operators, not the order in which they
+    # pass each other: robots with bodies keep the shortcut path's timing.
+    if smooth and space.collisions is None:
+        retimed = _retime(problem, policies)
+        # The re-timed path must pass the exact edge test like any other path.
+        if cs.path_is_free(space, cs.policies_to_path(retimed)):
+            policies = retimed
+        else:  # pragma: no cover - serial schedules respect capacity
+            logger.warning("re-timed RRT* path failed the exact edge test; keeping the shortcut path")
+    stats["seconds"] = round(time.monotonic() - started, 4)
     return plan_from_policies(problem, policies, lower_bound=bound.value, status="feasible", solver="rrt", stats=stats)

@@ -1,6 +1,12 @@
 """The compiled inner loop of Attention RRT* (numba): geometry of the coordination space
 and the tree operations, on flat arrays. ``rrt.py`` drives it in batches (for the time limit)
 and holds the Python-facing API; ``coordination.py`` is the reference for the same tests.
+
+The attention test is Hall's condition over kinds of critical segments (coordination.py's
+docstring): ``seg_kind`` and ``seg_weight`` per segment, ``kind_capacity`` per set of kinds
+(a bit mask), and ``load``, a scratch array as long as ``kind_capacity``. Identical
+operators are one kind of weight 1 and capacity p: the loops over sets of kinds then run
+once, and the test is the plain count.
 """
 
 from __future__ import annotations
@@ -32,26 +38,97 @@ def distance(a, b, speeds, metric):
 
 
 @njit(cache=True)
-def point_free(x, seg_robot, seg_start, seg_end, operators):
-    inside = 0
-    for t in range(seg_robot.shape[0]):
-        v = x[seg_robot[t]]
-        if seg_start[t] < v < seg_end[t]:
-            inside += 1
-            if inside > operators:
-                return False
-    return True
+def _fits_smallest(present, total, kind_capacity):
+    """A quick sufficient test: the whole weight inside fits the operators able to watch the
+    least watchable kind present (any set of kinds has at least that many). Exact for one kind."""
+    smallest = total
+    rest = present
+    while rest:
+        low = rest & -rest
+        smallest = min(smallest, kind_capacity[low])
+        rest ^= low
+    return total <= smallest
 
 
 @njit(cache=True)
-def first_blocked(x, y, seg_robot, seg_start, seg_end, operators, lo, hi):
-    """First lambda in [0, 1] past which more than p robots are inside (2.0 when free).
+def _admit(t, seg_kind, seg_weight, load, present):
+    """Count segment t as inside: add its weight to its kind's load (``load[1 << kind]``);
+    returns the kinds present (a bit mask)."""
+    bit = 1 << seg_kind[t]
+    if present & bit:
+        load[bit] += seg_weight[t]
+    else:
+        load[bit] = seg_weight[t]
+    return present | bit
+
+
+@njit(cache=True)
+def _matchable(present, load, kind_capacity):
+    """Hall's condition for every set of the ``present`` kinds, their own loads in
+    ``load[1 << kind]`` (by :func:`_admit`); fills ``load`` for the larger sets on the way."""
+    subset = 0
+    while True:
+        subset = (subset - present) & present  # the next subset of present, in increasing order
+        if subset == 0:
+            return True
+        low = subset & -subset
+        if subset != low:
+            load[subset] = load[subset ^ low] + load[low]  # subset ^ low < subset: already filled
+        if load[subset] > kind_capacity[subset]:
+            return False
+
+
+@njit(cache=True)
+def identical_operators(segments, operators):
+    """The kind arrays of p identical operators: one kind, weight 1, capacity p."""
+    return (
+        np.zeros(segments, np.int64), np.ones(segments, np.int64),
+        np.array([0, operators], np.int64), np.zeros(2, np.int64),
+    )
+
+
+# Every test below runs in two passes: the kinds present and the total weight inside (which
+# decide at once for one kind, and for most points with more), then, only when that is not
+# enough, the loads per kind for Hall's condition.
+
+
+@njit(cache=True)
+def point_free_kinds(x, seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity, load):
+    """Whether the robots strictly inside critical segments at ``x`` are matchable."""
+    present = total = 0
+    for t in range(seg_robot.shape[0]):
+        if seg_start[t] < x[seg_robot[t]] < seg_end[t]:
+            present |= 1 << seg_kind[t]
+            total += seg_weight[t]
+    if _fits_smallest(present, total, kind_capacity):
+        return True
+    present = 0
+    for t in range(seg_robot.shape[0]):
+        if seg_start[t] < x[seg_robot[t]] < seg_end[t]:
+            present = _admit(t, seg_kind, seg_weight, load, present)
+    return _matchable(present, load, kind_capacity)
+
+
+@njit(cache=True)
+def point_free(x, seg_robot, seg_start, seg_end, operators):
+    """:func:`point_free_kinds` for p identical operators: at most p robots inside."""
+    kind, weight, capacity, load = identical_operators(seg_robot.shape[0], operators)
+    return point_free_kinds(x, seg_robot, seg_start, seg_end, kind, weight, capacity, load)
+
+
+@njit(cache=True)
+def first_blocked_kinds(x, y, seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity, lo, hi, load):
+    """First lambda in [0, 1] past which the robots inside are not matchable (2.0 when free).
 
     ``lo`` and ``hi`` are scratch arrays of the segment count.
     """
     n = seg_robot.shape[0]
-    if n <= operators:
-        return 2.0
+    present = total = 0
+    for t in range(n):
+        present |= 1 << seg_kind[t]
+        total += seg_weight[t]
+    if _fits_smallest(present, total, kind_capacity):
+        return 2.0  # the operators can watch every segment at once
     for t in range(n):
         r = seg_robot[t]
         d = y[r] - x[r]
@@ -71,30 +148,66 @@ def first_blocked(x, y, seg_robot, seg_start, seg_end, operators, lo, hi):
             lo[t], hi[t] = a, b
         else:
             lo[t], hi[t] = 2.0, 2.0
+    # The set inside only grows at interval starts: test just after each start.
     first = 2.0
     for t in range(n):
         probe = lo[t]
         if probe >= 1.0 or probe >= first:
             continue
-        covered = 0
+        present = total = 0
         for u in range(n):
             if lo[u] <= probe and hi[u] > probe + _EPS:  # a hand-over is no overlap
-                covered += 1
-        if covered > operators:
+                present |= 1 << seg_kind[u]
+                total += seg_weight[u]
+        if _fits_smallest(present, total, kind_capacity):
+            continue
+        present = 0
+        for u in range(n):
+            if lo[u] <= probe and hi[u] > probe + _EPS:
+                present = _admit(u, seg_kind, seg_weight, load, present)
+        if not _matchable(present, load, kind_capacity):
             first = probe
     return first
 
 
 @njit(cache=True)
-def box_free(x, y, seg_robot, seg_start, seg_end, operators, dimension):
-    """The paper's Algorithm 3 (bounding box of the edge), counting each robot once."""
-    hit = np.zeros(dimension, np.bool_)
+def first_blocked(x, y, seg_robot, seg_start, seg_end, operators, lo, hi):
+    """:func:`first_blocked_kinds` for p identical operators: more than p robots inside."""
+    kind, weight, capacity, load = identical_operators(seg_robot.shape[0], operators)
+    return first_blocked_kinds(x, y, seg_robot, seg_start, seg_end, kind, weight, capacity, lo, hi, load)
+
+
+@njit(cache=True)
+def box_free_kinds(x, y, seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity, dimension):
+    """The paper's Algorithm 3 (bounding box of the edge), counting each robot once: for
+    every set of kinds, each robot's heaviest segment of a kind in it that the box meets."""
+    meets = np.zeros(seg_robot.shape[0], np.bool_)
+    present = 0
     for t in range(seg_robot.shape[0]):
         r = seg_robot[t]
         a, b = min(x[r], y[r]), max(x[r], y[r])
         if (max(a, seg_start[t]) < min(b, seg_end[t])) or (a == b and seg_start[t] < a < seg_end[t]):
-            hit[r] = True
-    return hit.sum() <= operators
+            meets[t] = True
+            present |= 1 << seg_kind[t]
+    heaviest = np.zeros(dimension, np.int64)
+    subset = 0
+    while True:
+        subset = (subset - present) & present
+        if subset == 0:
+            return True
+        heaviest[:] = 0
+        for t in range(seg_robot.shape[0]):
+            if meets[t] and (subset >> seg_kind[t]) & 1 and seg_weight[t] > heaviest[seg_robot[t]]:
+                heaviest[seg_robot[t]] = seg_weight[t]
+        if heaviest.sum() > kind_capacity[subset]:
+            return False
+
+
+@njit(cache=True)
+def box_free(x, y, seg_robot, seg_start, seg_end, operators, dimension):
+    """:func:`box_free_kinds` for p identical operators: at most p robots meet the box."""
+    kind, weight, capacity, _ = identical_operators(seg_robot.shape[0], operators)
+    return box_free_kinds(x, y, seg_robot, seg_start, seg_end, kind, weight, capacity, dimension)
 
 
 # Collision patches (coordination.CollisionPatches) packed one per row:
@@ -163,12 +276,12 @@ def first_collision(x, y, patches, limit):
 
 
 @njit(cache=True)
-def edge_free(x, y, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, patches, limit):
+def edge_free(x, y, seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity, edge_test, lo, hi, load, patches, limit):
     if patches.shape[0] and first_collision(x, y, patches, limit)[0] <= 1.0:
         return False
     if edge_test == BOX:
-        return box_free(x, y, seg_robot, seg_start, seg_end, operators, x.shape[0])
-    return first_blocked(x, y, seg_robot, seg_start, seg_end, operators, lo, hi) > 1.0
+        return box_free_kinds(x, y, seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity, x.shape[0])
+    return first_blocked_kinds(x, y, seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity, lo, hi, load) > 1.0
 
 
 @njit(cache=True)
@@ -181,12 +294,15 @@ def snap(point, seg_robot, seg_start, seg_end):
 
 
 @njit(cache=True)
-def steer(origin, aim, lengths, speeds, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, out, patches, limit):
+def steer(
+    origin, aim, lengths, speeds, seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity,
+    edge_test, lo, hi, load, out, patches, limit,
+):
     """Write into ``out`` how far from ``origin`` towards ``aim`` the robots get; False if nowhere."""
     m = origin.shape[0]
     direction = aim - origin
     if edge_test == BOX:
-        if box_free(origin, aim, seg_robot, seg_start, seg_end, operators, m) and not (
+        if box_free_kinds(origin, aim, seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity, m) and not (
             patches.shape[0] and first_collision(origin, aim, patches, limit)[0] <= 1.0
         ):
             out[:] = aim
@@ -194,7 +310,7 @@ def steer(origin, aim, lengths, speeds, seg_robot, seg_start, seg_end, operators
         return False
     for _ in range(2 * m):
         target = origin + direction
-        reach = first_blocked(origin, target, seg_robot, seg_start, seg_end, operators, lo, hi)
+        reach = first_blocked_kinds(origin, target, seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity, lo, hi, load)
         if patches.shape[0]:
             meet, patch = first_collision(origin, target, patches, limit)
             if meet <= _SNAP and patch >= 0:
@@ -217,28 +333,36 @@ def steer(origin, aim, lengths, speeds, seg_robot, seg_start, seg_end, operators
             out[:] = origin + reach * direction
             snap(out, seg_robot, seg_start, seg_end)
             return True
-        # Blocked at once: hold the robots about to enter a segment, but for as many as
-        # operators are free (most time left first, like the greedy scheduler).
-        inside = 0
-        for t in range(seg_robot.shape[0]):
-            if seg_start[t] < origin[seg_robot[t]] < seg_end[t]:
-                inside += 1
-        free = max(0, operators - inside)
+        # Blocked at once: hold the robots about to enter a segment whose entry the free
+        # operators could not take (most time left first, like the greedy scheduler): each
+        # enters while the robots inside and those let in before it stay matchable.
         count = 0
         entering = np.empty(m, np.int64)
         left = np.empty(m)
         for t in range(seg_robot.shape[0]):
             r = seg_robot[t]
-            if direction[r] > 0 and origin[r] == seg_start[t]:
-                entering[count] = r
+            if direction[r] > 0 and origin[r] == seg_start[t] and count < m:
+                entering[count] = t
                 left[count] = -(lengths[r] - origin[r]) / speeds[r]
                 count += 1
         if count == 0:
             return False
         order = np.argsort(left[:count])
+        admitted = np.zeros(count, np.bool_)
         held = 0
-        for k in range(free, count):
-            r = entering[order[k]]
+        for k in range(count):
+            present = 0
+            for t in range(seg_robot.shape[0]):
+                if seg_start[t] < origin[seg_robot[t]] < seg_end[t]:
+                    present = _admit(t, seg_kind, seg_weight, load, present)
+            for j in range(k):
+                if admitted[j]:
+                    present = _admit(entering[order[j]], seg_kind, seg_weight, load, present)
+            present = _admit(entering[order[k]], seg_kind, seg_weight, load, present)
+            if _matchable(present, load, kind_capacity):
+                admitted[k] = True
+                continue
+            r = seg_robot[entering[order[k]]]
             if direction[r] != 0.0:
                 direction[r] = 0.0
                 held += 1
@@ -399,7 +523,7 @@ def kd_within(nodes, kd_left, kd_right, kd_dim, centre, radius, inverse_speeds, 
 @njit(cache=True)
 def _extend(
     tree, target, origin_node, work,
-    lengths, speeds, inverse_speeds, seg_robot, seg_start, seg_end, operators,
+    lengths, speeds, inverse_speeds, seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity,
     steer_length, gamma, metric, edge_test, patches, limit,
 ):
     """One RRT* step towards ``target`` (from ``origin_node``, or from the nearest node if -1).
@@ -409,7 +533,7 @@ def _extend(
     node, or -1 when the tree could not move towards the target.
     """
     nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state, kd_left, kd_right, kd_dim = tree
-    lo, hi, new, aim, cand, through, above, above_d, stack, near = work
+    lo, hi, new, aim, cand, through, above, above_d, stack, near, load = work
     m = lengths.shape[0]
     size = state[0]
     if origin_node < 0:
@@ -421,7 +545,10 @@ def _extend(
         aim[:] = target
     else:
         aim[:] = origin + (target - origin) * (steer_length / near_d)
-    if not steer(origin, aim, lengths, speeds, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, new, patches, limit):
+    if not steer(
+        origin, aim, lengths, speeds, seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity,
+        edge_test, lo, hi, load, new, patches, limit,
+    ):
         return -1
     moved = False
     for i in range(m):
@@ -462,7 +589,7 @@ def _extend(
     parent, cost = -1, np.inf
     for j in range(count):
         k = cand[order[j]]
-        if k == nearest or edge_free(nodes[k], new, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, patches, limit):
+        if k == nearest or edge_free(nodes[k], new, seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity, edge_test, lo, hi, load, patches, limit):
             parent, cost = k, through[order[j]]
             break
     node = size
@@ -478,9 +605,9 @@ def _extend(
         k = above[j]
         d = above_d[j]
         if cost + d < costs[k] - 1e-12:
-            if edge_free(new, nodes[k], seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, patches, limit) and not _is_ancestor(parents, k, node):
+            if edge_free(new, nodes[k], seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity, edge_test, lo, hi, load, patches, limit) and not _is_ancestor(parents, k, node):
                 _reparent(parents, costs, first_child, next_sibling, k, node, cost + d, stack)
-    if edge_free(new, lengths, seg_robot, seg_start, seg_end, operators, edge_test, lo, hi, patches, limit):
+    if edge_free(new, lengths, seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity, edge_test, lo, hi, load, patches, limit):
         goal_cost[node] = distance(new, lengths, speeds, metric)
         linked[state[3]] = node
         state[3] += 1
@@ -490,7 +617,7 @@ def _extend(
 @njit(cache=True)
 def grow(
     nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state, kd_left, kd_right, kd_dim,
-    targets, lengths, speeds, seg_robot, seg_start, seg_end, operators,
+    targets, lengths, speeds, seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity,
     steer_length, gamma, metric, edge_test, connect, history, history_count, patches, limit,
 ):
     """Run RRT* over the rows of ``targets`` (already sampled, goal rows included).
@@ -507,15 +634,16 @@ def grow(
     work = (
         np.empty(seg_robot.shape[0]), np.empty(seg_robot.shape[0]), np.empty(m), np.empty(m),
         np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64),
-        np.empty(n, np.int64),
+        np.empty(n, np.int64), np.zeros(kind_capacity.shape[0], np.int64),
     )
+    load = work[10]
     tree = (nodes, parents, costs, first_child, next_sibling, goal_cost, linked, state, kd_left, kd_right, kd_dim)
     best = state[1]
     best_cost = costs[best] + goal_cost[best] if best >= 0 else np.inf
     for row in range(targets.shape[0]):
         state[2] += 1
         target = targets[row]
-        if not point_free(target, seg_robot, seg_start, seg_end, operators):
+        if not point_free_kinds(target, seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity, load):
             continue
         if patches.shape[0] and collides(target, patches, limit):
             continue
@@ -530,7 +658,8 @@ def grow(
                 break
             node = _extend(
                 tree, target, node if step > 0 else -1, work, lengths, speeds, inverse_speeds,
-                seg_robot, seg_start, seg_end, operators, steer_length, gamma, metric, edge_test, patches, limit,
+                seg_robot, seg_start, seg_end, seg_kind, seg_weight, kind_capacity, steer_length, gamma, metric,
+                edge_test, patches, limit,
             )
             if node < 0 or goal_cost[node] < np.inf:
                 break
