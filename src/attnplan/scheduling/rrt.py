@@ -7,8 +7,9 @@ dominates its parent), so no robot ever reverses. The inner loop is compiled
 
 Two choices of ours: steering stops where the edge first becomes blocked (instead of
 discarding the whole edge), and from a blocked point it holds the robots about to enter a
-critical segment (they wait at its boundary, which needs no operator) but for as many as
-operators are free, while the others move on. With ``edge_test="box"`` steering is the
+critical segment (they wait at its boundary, which needs no operator) whose entry the free
+operators could not take (identical operators: all but as many as are free), while the
+others move on. With ``edge_test="box"`` steering is the
 paper's: all or nothing.
 
 Named operators (skills, segments needing several, shifts, switch times): the point and
