@@ -269,10 +269,10 @@ def test_page_shows_the_snapshot_with_no_network(served, browser):
     finally:
         context.close()
     assert foreign == [] and errors == []
-    assert "r1" in watch and "segment 0" in watch and "drone" in watch
+    assert "r1" in watch and "segment 1" in watch and "drone" in watch
     assert confirm == "Confirm: I'm watching r2"
     assert len(alarms) == 1 and "r7" in alarms[0] and role == "alert"
-    assert "r3" in next_ and "segment 0" in next_
+    assert "r3" in next_ and "segment 1" in next_
     assert lanes == 4 and operator_name == "ana"
 
 

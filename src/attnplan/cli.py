@@ -421,7 +421,8 @@ def _controller_options(args: argparse.Namespace):
     return ControllerOptions(
         replan_threshold=threshold, replan_solver=args.replan_solver, replan_time_limit=args.replan_time_limit,
         stall_timeout=args.stall_timeout, ack_timeout=args.ack_timeout, seed=getattr(args, "seed", 0),
-        confirm_timeout=args.confirm_timeout if args.confirm or getattr(args, "confirm_delay", None) is not None else None,
+        # Operators confirm when asked to, when simulated ones are given a delay, and at the console.
+        confirm_timeout=args.confirm_timeout if args.confirm or getattr(args, "confirm_delay", None) is not None or args.console is not None else None,
     )
 
 
@@ -463,6 +464,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     plan = _runnable_plan(args.plan)
     if args.trace is not None and _same_file(Path(args.plan), Path(args.trace)):
         raise InputError(f"{args.trace}: is the plan file itself; refusing to overwrite it")
+    if args.console is not None:
+        return _simulate_live(args, plan)
     report = simulate(plan, args.runs, _faults(args), seed=args.seed, options=_controller_options(args), confirmations=_confirmations(args))
     if args.trace is not None:
         write_plan(realised_plan(plan, report.runs[0], stats={"run": 1, "seed": args.seed}), args.trace)
@@ -502,6 +505,43 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.trace is not None:
         print(f"run 1 written to {args.trace}")
     return EXIT_OK if summary["violations"] == 0 and summary["unconfirmed_entries"] == 0 else EXIT_INTERNAL
+
+
+def _console_address(text: str) -> tuple[str, int]:
+    from .execution.transport import parse_address
+
+    host, port = parse_address(text)
+    if not _is_loopback(host):
+        print(f"attnplan: warning: --console {host} is not a loopback address: the pages travel unencrypted (tokens too)",
+              file=sys.stderr, flush=True)
+    return host, port
+
+
+def _print_console(console) -> None:
+    print("operator console (each page has its own token):", flush=True)
+    for name in console.operators:
+        print(f"  {name}: {console.url(name)}", flush=True)
+
+
+def _simulate_live(args: argparse.Namespace, plan: Plan) -> int:
+    """``simulate PLAN --console HOST:PORT``: one run in real time, followed on the pages."""
+    from .execution.live import run_live_blocking
+
+    if args.runs != 1 or args.trace is not None or args.json:
+        raise InputError("--console runs one mission in real time: drop --runs, --trace and --json")
+    host, port = _console_address(args.console)
+    options = _controller_options(args)
+    if options.confirm_timeout is None:
+        from dataclasses import replace
+
+        options = replace(options, confirm_timeout=args.confirm_timeout)  # people at the pages confirm
+    confirmations = _confirmations(args) if args.confirm_delay is not None else None
+    result = run_live_blocking(
+        plan, host, port, on_listening=_print_console, time_scale=args.time_scale, faults=_faults(args), seed=args.seed,
+        options=options, confirmations=confirmations, on_event=None if args.quiet else _print_event, linger=args.linger,
+    )
+    print(f"unconfirmed entries {len(result.unconfirmed)}  violations {len(result.violations)}", flush=True)
+    return _print_result(result.execution, plan) if not result.violations and not result.unconfirmed else EXIT_INTERNAL
 
 
 def _compare_plans(args: argparse.Namespace) -> int:
@@ -564,6 +604,8 @@ def cmd_controller(args: argparse.Namespace) -> int:
         on_event=None if quiet else _print_event, exclusive_names=args.serial is None,
     )
     if args.serial is not None:
+        if args.console is not None:
+            raise InputError("--console serves the pages beside the TCP controller; it does not run with --serial yet")
         channel = SerialChannel(open_serial(args.serial, args.baud))
         if not quiet:
             print(f"controller on serial port {args.serial} at {args.baud} baud; waiting for robots: {', '.join(session.waiting_for)}", flush=True)
@@ -577,8 +619,23 @@ def cmd_controller(args: argparse.Namespace) -> int:
     def listening(bound_host: str, bound_port: int) -> None:
         print(f"listening on {bound_host}:{bound_port}; waiting for robots: {', '.join(session.waiting_for)}", flush=True)
 
+    console, console_address = None, None
+    if args.console is not None:
+        from .execution.console import Console
+        from .execution.live import operator_names
+
+        console_address = _console_address(args.console)
+        console = Console(operator_names(plan))
+        inner = listening
+
+        def listening(bound_host: str, bound_port: int) -> None:
+            _print_console(console)
+            inner(bound_host, bound_port)
+
     try:
-        result = asyncio.run(serve_controller(session, host, port, on_listening=listening, connect_timeout=args.connect_timeout))
+        result = asyncio.run(serve_controller(
+            session, host, port, on_listening=listening, connect_timeout=args.connect_timeout, console=console, console_address=console_address,
+        ))
     except OSError as exc:
         raise InputError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
     return _print_result(result, plan)
@@ -641,6 +698,8 @@ def _add_execution_commands(commands) -> None:
                          help="a granted operator must confirm (\"I'm watching\") before the robot enters its segment")
     control.add_argument("--confirm-timeout", type=_positive_float, default=10.0, metavar="S",
                          help="with --confirm: offer another operator after this many plan seconds without confirmation (default 10)")
+    control.add_argument("--console", metavar="HOST:PORT",
+                         help="serve the live operator console here (a page per operator, each behind its own token)")
 
     sim = commands.add_parser("simulate", parents=[fault, control], help="run a plan through the controller and simulated robots")
     sim.add_argument("plan", nargs="+", help="plan file(s) (from attnplan solve); several are compared side by side")
@@ -652,6 +711,10 @@ def _add_execution_commands(commands) -> None:
     sim.add_argument("--confirm-delay", metavar="DIST",
                      help="simulated operators confirm after this delay (implies --confirm): seconds, lognormal:MEDIAN,SIGMA or uniform:LO,HI")
     sim.add_argument("--confirm-miss", type=_fraction, default=0.0, metavar="F", help="chance that an operator never answers an offer (default 0)")
+    sim.add_argument("--time-scale", type=_positive_float, default=1.0, metavar="S", help="with --console: wall seconds per plan second (default 1)")
+    sim.add_argument("--linger", type=_number(float, lambda v: math.isfinite(v) and v >= 0, ">= 0"), default=5.0, metavar="S",
+                     help="with --console: keep the pages up this many seconds after the mission (default 5)")
+    sim.add_argument("-q", "--quiet", action="store_true", help="with --console: print only the final report")
     sim.set_defaults(run=cmd_simulate)
 
     # How a controller and its robots reach each other, besides TCP: the same for both.

@@ -100,7 +100,7 @@ class AttentionArbiter:
         self, operators: int, switch_time: float = 0.0, *, team: Sequence[Operator] = (), confirm_timeout: float | None = None
     ) -> None:
         self.operators, self.switch_time = operators, switch_time
-        self.team = tuple(team) or tuple(Operator(str(k)) for k in range(operators))
+        self.team = tuple(team) or tuple(Operator(f"operator {k + 1}") for k in range(operators))
         self.confirm_timeout = confirm_timeout
         self.grants: dict[str, Grant] = {}
         self.waiting: dict[str, _Request] = {}
@@ -116,7 +116,8 @@ class AttentionArbiter:
         # stay it is planned for soon: a versatile operator would be used up by whoever
         # comes first, and the robot it was planned for would wait.
         self.planned: dict[tuple[str, int], tuple[int, ...]] = {}
-        self._served: set[tuple[str, int]] = set()
+        self.served: set[tuple[str, int]] = set()
+        self.prefer = False
         self.due: list[list[tuple[float, str, int]]] = [[] for _ in range(operators)]
         # Per robot, the time its requests waited for an operator: without the arbiter it
         # would have entered its segment then, one robot more than there are operators.
@@ -149,8 +150,10 @@ class AttentionArbiter:
             return False
         return self.team[op].window_of(now, now + duration, 1e-9) is not None
 
-    def set_plan(self, planned: dict[tuple[str, int], tuple[int, ...]], starts: dict[tuple[str, int], float]) -> None:
-        """The plan's operators per (robot, segment) and the stays' planned starts (mission time)."""
+    def set_plan(self, planned: dict[tuple[str, int], tuple[int, ...]], starts: dict[tuple[str, int], float], *, prefer: bool = True) -> None:
+        """The plan's operators per (robot, segment) and the stays' planned starts (mission
+        time); ``prefer``: grant by them (named operators), else only to tell who is next."""
+        self.prefer = prefer
         self.planned = dict(planned)
         self.due = [[] for _ in range(self.operators)]
         for key, ops in planned.items():
@@ -161,7 +164,7 @@ class AttentionArbiter:
 
     def _due_elsewhere(self, op: int, robot: str, segment: int, until: float) -> bool:
         """Whether ``op`` is planned for another robot's stay that starts before ``until``."""
-        return any(start < until - _EPS and (r, k) != (robot, segment) and (r, k) not in self._served for start, r, k in self.due[op])
+        return any(start < until - _EPS and (r, k) != (robot, segment) and (r, k) not in self.served for start, r, k in self.due[op])
 
     def _pick(self, robot: str, able: tuple[int, ...] | None, count: int, now: float, duration: float, exclude=(), segment: int = -1) -> list[int]:
         """Up to ``count`` usable operators: the plan's for this stay first, then who last
@@ -169,8 +172,8 @@ class AttentionArbiter:
         then the longest free; with a plan, not one due soon for another robot's stay."""
         pool = range(self.operators) if able is None else able
         usable = [op for op in pool if op not in exclude and self._usable(op, robot, now, duration)]
-        mine = self.planned.get((robot, segment), ())
-        if self.planned:
+        mine = self.planned.get((robot, segment), ()) if self.prefer else ()
+        if self.planned and self.prefer:
             usable = [op for op in usable if op in mine or not self._due_elsewhere(op, robot, segment, now + duration)]
         usable.sort(key=lambda op: (op not in mine, self.last_robot[op] != robot, len(self.team[op].skills), self.free_at[op], op))
         return usable[:count]
@@ -194,7 +197,7 @@ class AttentionArbiter:
             if now > request.since + _EPS:
                 self.held[robot] = self.held.get(robot, 0.0) + (now - request.since)
             grant = Grant(robot, request.segment, ops, now, count=request.count, able=request.able, request=request)
-            self._served.add((robot, request.segment))
+            self.served.add((robot, request.segment))
             for op in ops:
                 self._offer(grant, op, now, request.since)
             self.grants[robot] = grant

@@ -522,7 +522,7 @@ body.done #watch, body.done #confirm-panel { opacity: .6; }
     }
     $("watch-robot").textContent = w.robot;
     const r = robotByName(w.robot);
-    const parts = ["segment " + w.segment];
+    const parts = ["segment " + (w.segment + 1)];
     if (r && r.type) parts.push(r.type);
     if (r) parts.push(r.state);
     $("watch-detail").textContent = parts.join(" · ");
@@ -582,7 +582,7 @@ body.done #watch, body.done #confirm-panel { opacity: .6; }
     if (!n) { line.textContent = snap.done ? "nothing left" : "nothing expected"; return; }
     const who = document.createElement("b"); who.textContent = n.robot;
     const when = document.createElement("span"); when.id = "next-in"; when.className = "num";
-    line.append(who, " segment " + n.segment + " in ", when);
+    line.append(who, " segment " + (n.segment + 1) + " in ", when);
   }
 
   function renderAlarms() {

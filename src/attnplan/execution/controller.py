@@ -181,6 +181,7 @@ class Controller:
         # Told (time, robot, segment, operator) of every offer that awaits a confirmation.
         self.on_offer = on_offer
         self.offers_told = 0
+        self.last_event = ""
         # How long an operator's check really takes (the simulation draws it); else as reserved.
         self.check_time = check_time or (lambda name, check: check.supervision.reserve)
         self.tracks: dict[str, _Track] = {}
@@ -207,8 +208,7 @@ class Controller:
             for r in plan.robots
         }
         self.confirm_delays: list[float] = []  # observed: offer to confirmation
-        if plan.team:
-            self._adopt_operators(plan, {t.robot.name: t for t in self.tracks.values()}, 0.0)
+        self._adopt_operators(plan, {t.robot.name: t for t in self.tracks.values()}, 0.0)
         self.seq = 0
         self.replans = 0
         self.last_replan = -math.inf
@@ -387,6 +387,63 @@ class Controller:
         self._settle(now, out)
         return reason, out
 
+    def snapshot(self, now: float) -> dict[str, Any]:
+        """The mission as the operator console shows it (execution/console.py's schema): per
+        robot where it is and what it does, per operator what it watches, what awaits its
+        confirmation and what the plan has for it next, and the alarms."""
+        team = self.arbiter.team
+        robots, alarms = [], []
+        stall_after = max(2.0, 0.2 * self.options.stall_timeout)
+        for name, track in self.tracks.items():
+            x = track.route.positions[track.waypoint]
+            grant = self.arbiter.grants.get(name)
+            inside = next((k for k, (s, f) in enumerate(track.robot.critical) if s - 1e-9 <= x < f - 1e-9 and (s < x or grant is not None and grant.segment == k and grant.confirmed)), None)
+            if track.failure is not None:
+                state = "failed"
+                alarms.append({"robot": name, "kind": "failed", "text": str(track.failure)})
+            elif track.finished_at is not None:
+                state = "done"
+            elif grant is not None and not grant.confirmed:
+                state = "confirming"
+            elif grant is not None:
+                state = "supervised"
+            elif track.pending is not None and track.pending["type"] == "step" and now > track.expected_end + stall_after:
+                state = "stalled"
+                alarms.append({"robot": name, "kind": "stalled", "text": f"{name} has not reached its next waypoint for {now - track.expected_end:.0f} s {track.route.where(track.waypoint)}"})
+            elif track.waiting_since is not None or track.hold_until is not None:
+                state = "waiting"
+            else:
+                state = "moving"
+            if track.active and not track.connected:
+                alarms.append({"robot": name, "kind": "stalled", "text": f"{name} is disconnected"})
+            robots.append({
+                "name": name, "length": track.robot.length, "position": x, "state": state, "type": track.robot.type,
+                "segments": [[s, f] for s, f in track.robot.critical], "in_segment": inside,
+            })
+        operators = []
+        for o, person in enumerate(team):
+            watching = pending = upcoming = None
+            for grant in self.arbiter.grants.values():
+                if o not in grant.operators:
+                    continue
+                track = self.tracks[grant.robot]
+                if o in grant.confirmed_at:
+                    s, f = track.robot.critical[grant.segment]
+                    left = max(0.0, track.planned_departure(f) - now) if track.waypoint < track.route.segments[grant.segment][1] else 0.0
+                    watching = {"robot": grant.robot, "segment": grant.segment, "left": left}
+                else:
+                    deadline = grant.offered_at[o] + (self.options.confirm_timeout or 0.0)
+                    pending = {"robot": grant.robot, "segment": grant.segment, "deadline_in": max(0.0, deadline - now)}
+            for start, robot, k in self.arbiter.due[o] if self.arbiter.due else ():
+                if (robot, k) not in self.arbiter.served and self.tracks[robot].active:
+                    upcoming = {"robot": robot, "segment": k, "in": max(0.0, start - now)}
+                    break
+            operators.append({
+                "name": person.name, "skills": sorted(person.skills), "on_shift": self.arbiter.on_shift(o, now),
+                "watching": watching, "pending": pending, "next": upcoming,
+            })
+        return {"t": now, "event": self.last_event, "done": self.done, "robots": robots, "operators": operators, "alarms": alarms}
+
     def describe(self, name: str) -> str:
         track = self.tracks[name]
         return track.route.where(track.waypoint)
@@ -394,7 +451,8 @@ class Controller:
     # -- internals ------------------------------------------------------------------------
     def _event(self, now: float, text: Callable[[], str]) -> None:
         if self.on_event is not None:  # formatting costs: 1,000 simulated runs need none of it
-            self.on_event(now, text())
+            self.last_event = text()
+            self.on_event(now, self.last_event)
 
     def _on_state(self, track: _Track, state: dict[str, Any], now: float, out: Outgoing) -> None:
         k = state["waypoint"]
@@ -587,7 +645,7 @@ class Controller:
                 ops = tuple(sorted({a.operator for a in plan.attention if a.robot == robot.name and a.start <= enter + 1e-6 and a.end >= leave - 1e-6}))
                 planned[robot.name, k] = ops
                 starts[robot.name, k] = now + enter
-        self.arbiter.set_plan(planned, starts)
+        self.arbiter.set_plan(planned, starts, prefer=bool(self.plan.team))
 
     def _tell_offers(self, now: float) -> None:
         """Tell ``on_offer`` of every offer made since the last call that awaits confirmation."""
@@ -789,16 +847,17 @@ class Controller:
         self.replans += 1
         for track, policy in zip(active, new.policies, strict=True):
             track.plan_time, track.plan_position, track.policy = now, track.route.positions[track.waypoint], policy
-        if self.plan.team:
-            # The re-plan's operators are the remaining team's: map them back to the plan's.
-            index = {o.name: k for k, o in enumerate(self.plan.team)}
-            attention = tuple(replace(a, operator=index[new.team[a.operator].name]) for a in new.attention)
-            self._adopt_operators(replace(new, attention=attention), {t.robot.name: t for t in active}, now)
             waiting = self.arbiter.waiting.get(track.robot.name)
             if waiting is not None:
                 self.arbiter.reprioritise(track.robot.name, (track.planned_departure(track.plan_position), track.index))
             if track.hold_until is not None:
                 track.hold_until = min(track.hold_until, max(now, track.planned_departure(track.plan_position)))
+        attention = new.attention
+        if self.plan.team:
+            # The re-plan's operators are the remaining team's: map them back to the plan's.
+            index = {o.name: k for k, o in enumerate(self.plan.team)}
+            attention = tuple(replace(a, operator=index[new.team[a.operator].name]) for a in new.attention)
+        self._adopt_operators(replace(new, attention=attention), {t.robot.name: t for t in active}, now)
         self._event(now, lambda: f"re-planned the remaining mission ({reason}): {new.makespan:.3f} s to go, makespan about {now + new.makespan:.3f}")
 
 

@@ -114,95 +114,149 @@ def run_plan(
     message loss and latency are always ``faults``'s. ``on_event`` receives the
     controller's progress lines.
     """
-    # Each check takes its own drawn time (the plan reserved its high end or 95% quantile).
-    heap: list[tuple[float, int, str, Any]] = []
+    mission = SimulatedMission(plan, faults, rng=rng, options=options, robot_faults=robot_faults, on_event=on_event, confirmations=confirmations)
+    while not mission.done and mission.next_time() is not None:
+        mission.step()
+    return mission.finish()
 
-    def offered(now: float, robot: str, segment: int, operator: int) -> None:
-        delay = (confirmations or Confirmations()).draw(rng)
-        if delay is not None:
-            post(now + delay, "confirm", (operator, robot, segment))
 
-    controller = Controller(
-        plan, options, on_event=on_event, check_time=lambda name, check: check.supervision.draw(rng),
-        on_offer=offered if options.confirm_timeout is not None else None,
-    )
-    link = InProcessLink(faults.message_loss, faults.latency, rng)
-    agents: dict[str, RobotAgent] = {}
-    for robot in plan.robots:
-        route = route_for(robot)
-        agents[robot.name] = RobotAgent(
-            robot.name, robot.speed, SimulatedDrive((robot_faults or {}).get(robot.name, faults), rng),
-            pose=Pose(0, route.cells[0], route.headings[0], 0.0), sensor=LineSensorFSM(),
+class SimulatedMission:
+    """One simulated execution as a queue of events (messages, robot wake-ups, controller
+    timers, simulated confirmations): :func:`run_plan` takes them as fast as it can, the
+    live console's driver (execution/live.py) at the wall clock's pace.
+
+    With ``confirmations`` None and confirmation on, nobody confirms by simulation: people
+    do, through :meth:`confirm` (the console)."""
+
+    def __init__(
+        self,
+        plan: Plan,
+        faults: FaultModel = FaultModel(),
+        *,
+        rng: np.random.Generator,
+        options: ControllerOptions = ControllerOptions(),
+        robot_faults: Mapping[str, FaultModel] | None = None,
+        on_event: Callable[[float, str], None] | None = None,
+        confirmations: Confirmations | None = None,
+    ) -> None:
+        self.plan, self.rng, self.confirmations = plan, rng, confirmations
+        self.heap: list[tuple[float, int, str, Any]] = []
+        self.counter = itertools.count()
+        simulated = options.confirm_timeout is not None and confirmations is not None
+        # Each check takes its own drawn time (the plan reserved its high end or 95% quantile).
+        self.controller = Controller(
+            plan, options, on_event=on_event, check_time=lambda name, check: check.supervision.draw(rng),
+            on_offer=self._offered if simulated else None,
         )
-    counter = itertools.count()
-    robot_wake: dict[str, float] = {}
-    timer_at = [math.inf]
+        self.link = InProcessLink(faults.message_loss, faults.latency, rng)
+        self.agents: dict[str, RobotAgent] = {}
+        for robot in plan.robots:
+            route = route_for(robot)
+            self.agents[robot.name] = RobotAgent(
+                robot.name, robot.speed, SimulatedDrive((robot_faults or {}).get(robot.name, faults), rng),
+                pose=Pose(0, route.cells[0], route.headings[0], 0.0), sensor=LineSensorFSM(),
+            )
+        self.robot_wake: dict[str, float] = {}
+        self.timer_at = math.inf
+        self.now = 0.0
+        self._to_robots(0.0, self.controller.start(0.0))
+        self._schedule(0.0)
 
-    def post(time: float, kind: str, payload: Any) -> None:
-        heapq.heappush(heap, (time, next(counter), kind, payload))
+    @property
+    def done(self) -> bool:
+        return self.controller.done
 
-    def to_robots(now: float, outgoing) -> None:
+    def next_time(self) -> float | None:
+        """When the next event is due (None: nothing left to happen)."""
+        return self.heap[0][0] if self.heap else None
+
+    def _offered(self, now: float, robot: str, segment: int, operator: int) -> None:
+        delay = self.confirmations.draw(self.rng)
+        if delay is not None:
+            self._post(now + delay, "confirm", (operator, robot, segment))
+
+    def _post(self, time: float, kind: str, payload: Any) -> None:
+        heapq.heappush(self.heap, (time, next(self.counter), kind, payload))
+
+    def _to_robots(self, now: float, outgoing) -> None:
         for name, message in outgoing:
-            arrival = link.transmit(now, ("robot", name))
+            arrival = self.link.transmit(now, ("robot", name))
             if arrival is not None:
-                post(arrival, "to_robot", (name, message))
+                self._post(arrival, "to_robot", (name, message))
 
-    def to_controller(now: float, name: str, messages) -> None:
+    def _to_controller(self, now: float, name: str, messages) -> None:
         for message in messages:
-            arrival = link.transmit(now, ("controller", name))
+            arrival = self.link.transmit(now, ("controller", name))
             if arrival is not None:
-                post(arrival, "to_controller", (name, message))
+                self._post(arrival, "to_controller", (name, message))
 
-    def schedule(now: float, name: str | None = None) -> None:
+    def _schedule(self, now: float, name: str | None = None) -> None:
         if name is not None:
-            wake = agents[name].next_time()
-            if wake is not None and robot_wake.get(name) != wake:
-                robot_wake[name] = wake
-                post(wake, "robot_wake", name)
-        deadline = controller.next_deadline()
-        if deadline is not None and deadline < timer_at[0] - 1e-12:
-            timer_at[0] = deadline
-            post(max(deadline, now), "timer", deadline)
+            wake = self.agents[name].next_time()
+            if wake is not None and self.robot_wake.get(name) != wake:
+                self.robot_wake[name] = wake
+                self._post(wake, "robot_wake", name)
+        deadline = self.controller.next_deadline()
+        if deadline is not None and deadline < self.timer_at - 1e-12:
+            self.timer_at = deadline
+            self._post(max(deadline, now), "timer", deadline)
 
-    now = 0.0
-    to_robots(now, controller.start(now))
-    schedule(now)
-    while heap and not controller.done:
-        now, _, kind, payload = heapq.heappop(heap)
+    def step(self) -> None:
+        """Take the next event."""
+        now, _, kind, payload = heapq.heappop(self.heap)
+        self.now = now
         if kind == "to_robot":
             name, message = payload
-            to_controller(now, name, agents[name].handle(message, now))
-            schedule(now, name)
+            self._to_controller(now, name, self.agents[name].handle(message, now))
+            self._schedule(now, name)
         elif kind == "robot_wake":
-            if robot_wake.get(payload) == now:
-                del robot_wake[payload]
-                to_controller(now, payload, agents[payload].advance(now))
-            schedule(now, payload)
+            if self.robot_wake.get(payload) == now:
+                del self.robot_wake[payload]
+                self._to_controller(now, payload, self.agents[payload].advance(now))
+            self._schedule(now, payload)
         elif kind == "to_controller":
             name, message = payload
-            to_robots(now, controller.on_message(name, message, now))
-            schedule(now)
+            self._to_robots(now, self.controller.on_message(name, message, now))
+            self._schedule(now)
         elif kind == "confirm":
-            _, outgoing = controller.confirm(*payload, now)
-            to_robots(now, outgoing)
-            schedule(now)
+            self.confirm(*payload, now)
         else:  # timer
-            if payload <= timer_at[0] + 1e-12:
-                timer_at[0] = math.inf
-            to_robots(now, controller.on_timer(now))
-            schedule(now)
-    if not controller.done:  # nothing left to happen: the controller waits for ever
-        controller.on_timer(max(now, controller.watchdog))
-    execution = controller.result()
-    end = execution.end_time
-    policies = tuple(Policy(agents[r.name].realised_breakpoints(end)) for r in plan.robots)
-    makespan = None
-    if execution.completed:
-        makespan = max((p.finish_time for p in policies), default=0.0)
-    violations, overtime = realised_violations(plan, policies, execution.attention)
-    collisions, separation = realised_collisions(plan, policies)
-    unconfirmed = unconfirmed_entries(plan, policies, execution.log)
-    return RunResult(execution, policies, execution.attention, makespan, violations, link.sent, link.lost, collisions, separation, unconfirmed, overtime)
+            if payload <= self.timer_at + 1e-12:
+                self.timer_at = math.inf
+            self._to_robots(now, self.controller.on_timer(now))
+            self._schedule(now)
+
+    def confirm(self, operator: int | str, robot: str, segment: int, now: float) -> str | None:
+        """An operator confirms (a simulated one, or a person at the console); why not, or None."""
+        self.now = max(self.now, now)
+        reason, outgoing = self.controller.confirm(operator, robot, segment, self.now)
+        self._to_robots(self.now, outgoing)
+        self._schedule(self.now)
+        return reason
+
+    def timer(self, now: float) -> None:
+        """Run the controller's timer at ``now`` (the live driver's clock)."""
+        self.now = max(self.now, now)
+        self._to_robots(self.now, self.controller.on_timer(self.now))
+        self._schedule(self.now)
+
+    def finish(self) -> RunResult:
+        """End the run (the watchdog when nothing can happen any more) and judge it."""
+        controller, plan = self.controller, self.plan
+        if not controller.done:  # nothing left to happen: the controller waits for ever
+            controller.on_timer(max(self.now, controller.watchdog))
+        execution = controller.result()
+        end = execution.end_time
+        policies = tuple(Policy(self.agents[r.name].realised_breakpoints(end)) for r in plan.robots)
+        makespan = None
+        if execution.completed:
+            makespan = max((p.finish_time for p in policies), default=0.0)
+        violations, overtime = realised_violations(plan, policies, execution.attention)
+        collisions, separation = realised_collisions(plan, policies)
+        unconfirmed = unconfirmed_entries(plan, policies, execution.log)
+        return RunResult(
+            execution, policies, execution.attention, makespan, violations, self.link.sent, self.link.lost, collisions, separation, unconfirmed, overtime,
+        )
 
 
 def unconfirmed_entries(plan: Plan, policies: tuple[Policy, ...], log) -> tuple[str, ...]:

@@ -643,8 +643,14 @@ async def serve_controller(
     connect_timeout: float = 60.0,
     handshake_timeout: float = 10.0,
     max_unauthenticated: int = 16,
+    console: Any = None,
+    console_address: tuple[str, int] | None = None,
 ) -> ExecutionResult:
     """Run the mission over TCP: listen, admit robots, drive the controller to the end.
+
+    With ``console`` (an unstarted execution.console.Console) the operators' pages are
+    served at ``console_address`` in the same loop: they follow the mission, and their
+    confirmations go to the controller.
 
     A connection must complete the handshake within ``handshake_timeout`` seconds of being
     accepted (whatever it sends meanwhile); at most ``max_unauthenticated`` connections may
@@ -696,6 +702,8 @@ async def serve_controller(
                     break
                 send(outgoing)
                 wake.set()
+                if bridge is not None:
+                    bridge.changed()
                 if close:
                     await writer.drain()
                     break
@@ -706,6 +714,12 @@ async def serve_controller(
             writer.close()
             wake.set()
 
+    bridge = None
+    if console is not None:
+        from .live import ConsoleBridge
+
+        await console.start(*(console_address or ("127.0.0.1", 0)))
+        bridge = ConsoleBridge(console, session.controller, lambda: session.plan_time(loop.time()), lambda outgoing: send(session._route(outgoing)))
     server = await asyncio.start_server(connection, host, port, limit=MAX_LINE)
     bound = server.sockets[0].getsockname()
     if on_listening:
@@ -725,10 +739,15 @@ async def serve_controller(
             due = session.deadline()
             if due is not None and loop.time() >= due:
                 send(session.timer(loop.time()))
+                if bridge is not None:
+                    bridge.changed()
         for writer in writers.values():
             with contextlib.suppress(ConnectionError):
                 await writer.drain()
     finally:
+        if bridge is not None:
+            bridge.publish()
+            await console.stop()
         server.close()
         for writer in list(writers.values()):
             writer.close()
