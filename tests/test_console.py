@@ -6,7 +6,6 @@ import json
 import os
 import shutil
 import socket
-import statistics
 import time
 import urllib.error
 import urllib.request
@@ -47,17 +46,6 @@ def small_snapshot(*, alarms=(), t=12.5, done=False):
                       operator("bo")],
         "alarms": [{"robot": "r7", "kind": "stalled", "text": "r7 has not moved for 6 s"}] if alarms else [],
     }
-
-
-def many_robots_snapshot(operators, robots, t):
-    """``robots`` robots spread along their lanes, each operator watching one of them."""
-    states = ["moving", "waiting", "supervised", "moving", "confirming"]
-    rows = [robot(f"r{i + 1}", 60.0, (t * 4 + i * 1.3) % 60.0, states[i % len(states)],
-                  [[10 + i % 7, 14 + i % 7], [40, 45]]) for i in range(robots)]
-    ops = [operator(name, watching={"robot": f"r{3 + 5 * k}", "segment": 0, "left": 2.0})
-           for k, name in enumerate(operators)]
-    return {"t": t, "wall": time.time(), "event": f"tick {t:.1f}", "done": False,
-            "robots": rows, "operators": ops, "alarms": []}
 
 
 @pytest.fixture
@@ -331,39 +319,6 @@ def test_page_reconnects_after_a_restart(served, browser):
         page.wait_for_selector("#status.live", timeout=10_000)
     finally:
         context.close()
-
-
-def test_ten_pages_follow_fifty_robots_at_ten_hertz(served, browser):
-    names = [f"op{k}" for k in range(10)]
-    console = served(operators=names, tokens={name: f"token-{name}" for name in names})
-    # Nothing published before every page is connected: a snapshot sent on connect is as old
-    # as the time the page took to open, which is not the push latency measured here.
-    pages = [open_page(browser, console.url(name)) for name in names]
-    try:
-        for _, page, _, _ in pages:
-            page.wait_for_selector("#status.live", timeout=15_000)
-        t = 0.0
-        for _ in range(30):  # ~3 s at ~10 Hz
-            time.sleep(0.1)
-            t += 0.1
-            console.publish(many_robots_snapshot(names, 50, t))
-        final = round(t, 6)
-        console.publish(dict(many_robots_snapshot(names, 50, final), event="final"))
-        for _, page, _, _ in pages:
-            page.wait_for_function("() => window.consoleSnapshot && window.consoleSnapshot.event === 'final'", timeout=15_000)
-        latencies = [x for _, page, _, _ in pages for x in page.evaluate("window.consoleLatencies")]
-        counts = [page.evaluate("window.consoleEvents") for _, page, _, _ in pages]
-        lanes = [page.locator("#lanes svg .lane").count() for _, page, _, _ in pages]
-        problems = [(foreign, errors) for _, _, foreign, errors in pages if foreign or errors]
-    finally:
-        for context, _, _, _ in pages:
-            context.close()
-    print(f"\nconsole latency over {len(latencies)} events on 10 pages: "
-          f"median {1000 * statistics.median(latencies):.1f} ms, max {1000 * max(latencies):.1f} ms")
-    assert problems == []
-    assert lanes == [50] * 10
-    assert min(counts) >= 2  # the first and the last at least; a slow page may skip stale ones
-    assert max(latencies) < 2.0
 
 
 def realistic_snapshot():

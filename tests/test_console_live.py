@@ -124,7 +124,7 @@ def test_ten_pages_follow_a_fifty_robot_mission(browser, tmp_path):
     names = operator_names(plan)
     assert len(names) == 10
     console_run = LiveRun(
-        plan, time_scale=8.0 / plan.makespan, faults=FaultModel(speed_noise=0.1), options=ControllerOptions(confirm_timeout=10.0),
+        plan, time_scale=5.0 / plan.makespan, faults=FaultModel(speed_noise=0.1), options=ControllerOptions(confirm_timeout=10.0),
         confirmations=Confirmations.parse("lognormal:2,0.5"), linger=2.0, wait=True,
     )
     pages = [open_page(browser, console_run.console.url(name)) for name in names]
@@ -136,6 +136,7 @@ def test_ten_pages_follow_a_fifty_robot_mission(browser, tmp_path):
             page.wait_for_function("() => window.consoleSnapshot && window.consoleSnapshot.done", timeout=60_000)
         latencies = [x for _, page, _, _ in pages for x in page.evaluate("window.consoleLatencies")]
         counts = [page.evaluate("window.consoleEvents") for _, page, _, _ in pages]
+        lanes = [page.locator("#lanes svg .lane").count() for _, page, _, _ in pages]
         problems = [(foreign, errors) for _, _, foreign, errors in pages if foreign or errors]
         result = console_run.join()
     finally:
@@ -144,6 +145,7 @@ def test_ten_pages_follow_a_fifty_robot_mission(browser, tmp_path):
     print(f"\nlive console: {len(latencies)} updates on 10 pages, median {1000 * statistics.median(latencies):.1f} ms, "
           f"max {1000 * max(latencies):.1f} ms after the controller's events")
     assert problems == [] and result.completed and result.unconfirmed == ()
+    assert lanes == [50] * 10
     assert min(counts) >= 20  # they followed the mission, not just its end
     assert max(latencies) < 3.0  # a loose bound that catches a broken push; bench/console.py measures
 
@@ -151,7 +153,7 @@ def test_ten_pages_follow_a_fifty_robot_mission(browser, tmp_path):
 def test_screenshot_of_a_live_team_mission(browser, tmp_path):
     plan = solve(problem_from_data(yaml.safe_load(EXAMPLE.read_text())), "greedy", time_limit=1)
     live = LiveRun(
-        plan, time_scale=0.1, faults=FaultModel(speed_noise=0.1), seed=2, options=ControllerOptions(confirm_timeout=30.0),
+        plan, time_scale=0.04, faults=FaultModel(speed_noise=0.1), seed=2, options=ControllerOptions(confirm_timeout=30.0),
         confirmations=Confirmations.parse("lognormal:2,0.5"), linger=0.5,
     )
     shot = tmp_path / "console.png"

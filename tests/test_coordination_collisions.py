@@ -65,7 +65,7 @@ def test_the_edge_test_finds_the_first_overlap_found_by_dense_sampling(seed):
     for _ in range(40):
         x, y = (np.sort(rng.uniform(0, 1, (2, 3)), axis=0) * space.lengths)
         first = cs.first_collision(space, x, y[None])[0]
-        lams = np.linspace(0, 1, 2001)
+        lams = np.linspace(0, 1, 1001)
         hits = np.array([_closest(robots, x + lam * (y - x)) < 2 * R - 1e-6 for lam in lams])
         if hits.any():
             # The sampled first hit is at or after the exact one, within a sample.

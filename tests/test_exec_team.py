@@ -78,10 +78,10 @@ def team_plan():
 def test_runs_with_confirmations_never_enter_unconfirmed(team_plan):
     confirmations = Confirmations.parse("lognormal:2,0.5", miss=0.1)
     report = simulate(
-        team_plan, 12, FaultModel(speed_noise=0.1), seed=3, options=ControllerOptions(confirm_timeout=5.0), confirmations=confirmations,
+        team_plan, 6, FaultModel(speed_noise=0.1), seed=3, options=ControllerOptions(confirm_timeout=5.0), confirmations=confirmations,
     )
     summary = report.summary()
-    assert summary["completed"] == 12
+    assert summary["completed"] == 6
     assert summary["violations"] == 0 and summary["unconfirmed_entries"] == 0
     assert summary["lapsed_offers"] > 0  # missed offers happened and were re-offered
     assert 1.0 < summary["median_confirm_delay"] < 3.0

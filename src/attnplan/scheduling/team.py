@@ -239,12 +239,15 @@ def solve_team_exact(
     time_limit: float = 10.0,
     seed: int = 0,
     workers: int = 8,
+    warm_start: bool = True,
     progress: Callable[[Progress], None] | None = None,
     **_: object,
 ) -> Plan:
     """CP-SAT with an optional interval per stay and compatible operator (``count`` of them
     present), each operator's intervals and time off in one no-overlap (a circuit through its
-    stays when operators switch), the serial schedule as hint.
+    stays when operators switch), the serial schedule as hint and the bounds as a constraint
+    (``warm_start=False``: the plain model, for the benchmark: no hint, no bound, the serial
+    schedule's makespan only as the horizon).
 
     The optimum is proven on the integer clock; it is the real optimum when every duration
     and shift boundary is a whole number of units there (``stats.exact_clock``)."""
@@ -257,7 +260,7 @@ def solve_team_exact(
     bound = team_lower_bound(problem, seconds=min(2.0, 0.2 * time_limit))
     hint = team_schedule(problem, time_limit=min(1.0, time_limit / 10), seed=seed, target=bound.value)
     stats: dict = {"cp_sat_status": "not run: the warm start meets the bound"}
-    if hint.makespan <= bound.value * (1 + 1e-12) + _EPS:
+    if warm_start and hint.makespan <= bound.value * (1 + 1e-12) + _EPS:
         return _plan(problem, hint, bound, "exact", {**stats, "seconds": round(time.monotonic() - started, 4)})
 
     # Shifts on the integer clock, shrunk to whole units so that a stay inside one on the
@@ -273,7 +276,8 @@ def solve_team_exact(
 
     model = cp_model.CpModel()
     makespan = model.new_int_var(0, horizon, "makespan")
-    model.add(makespan >= math.ceil(bound.value * scale * (1 - 1e-12) / (1 + scaled.dilation) - 1e-9))
+    if warm_start:
+        model.add(makespan >= math.ceil(bound.value * scale * (1 - 1e-12) / (1 + scaled.dilation) - 1e-9))
     starts, presence = [], {}
     by_operator: list[list] = [[] for _ in team]
     demands, every = [], []
@@ -311,12 +315,13 @@ def solve_team_exact(
         if chains.switch_time > 0 and items:
             _add_switch_circuit(model, chains, starts, presence, o, items)
     model.minimize(makespan)
-    model.add_hint(makespan, int(int_hint.makespan))
-    for i, row in enumerate(starts):
-        for j, var in enumerate(row):
-            model.add_hint(var, int(round(int_hint.starts[i][j])))
-            for o in needs[i][j].able:
-                model.add_hint(presence[i, j, o], int(o in int_hint.operators[i][j]))
+    if warm_start:
+        model.add_hint(makespan, int(int_hint.makespan))
+        for i, row in enumerate(starts):
+            for j, var in enumerate(row):
+                model.add_hint(var, int(round(int_hint.starts[i][j])))
+                for o in needs[i][j].able:
+                    model.add_hint(presence[i, j, o], int(o in int_hint.operators[i][j]))
 
     solver = cp_model.CpSolver()
     solver.parameters.max_time_in_seconds = max(0.05, time_limit - (time.monotonic() - started))
@@ -336,10 +341,10 @@ def solve_team_exact(
         0.0,
     )
     makespan_real = max((real.finish_time(i, found.starts[i]) for i in range(real.robot_count)), default=0.0)
-    if hint.makespan < makespan_real:  # rounding up can cost more than the hint saves
+    if warm_start and hint.makespan < makespan_real:  # rounding up can cost more than the hint saves
         found, makespan_real = hint, hint.makespan
     proven = solver.best_objective_bound / scale / (1 + scaled.dilation) if exact_clock else 0.0
-    best = LowerBound(proven, "cp-sat") if proven > bound.value else bound
+    best = LowerBound(proven, "cp-sat") if proven > bound.value or not warm_start else bound
     stats["seconds"] = round(time.monotonic() - started, 4)
     if progress:
         progress(Progress("exact", stats["seconds"], makespan_real, best.value))
