@@ -46,13 +46,16 @@ class LiveRun:
             while not self.go.is_set():  # the pages open first
                 await asyncio.sleep(0.01)
             try:
-                self.result = await run_live(plan, self.console, **options)
+                self.task = asyncio.ensure_future(run_live(plan, self.console, **options))
+                self.result = await self.task
             finally:
                 await self.console.stop()
 
         def target():
             try:
                 self.loop.run_until_complete(main())
+            except asyncio.CancelledError:
+                pass  # stopped by the test
             except BaseException as exc:  # reported by join
                 self.error = exc
                 self.ready.set()
@@ -60,6 +63,11 @@ class LiveRun:
         self.thread = threading.Thread(target=target, daemon=True)
         self.thread.start()
         assert self.ready.wait(10)
+
+    def stop(self):
+        """End the mission where it is (the test has seen what it needs)."""
+        self.loop.call_soon_threadsafe(self.task.cancel)
+        self.thread.join(10)
 
     def join(self, timeout=60):
         self.thread.join(timeout)
@@ -153,22 +161,25 @@ def test_ten_pages_follow_a_fifty_robot_mission(browser, tmp_path):
 def test_screenshot_of_a_live_team_mission(browser, tmp_path):
     plan = solve(problem_from_data(yaml.safe_load(EXAMPLE.read_text())), "greedy", time_limit=1)
     live = LiveRun(
-        plan, time_scale=0.04, faults=FaultModel(speed_noise=0.1), seed=2, options=ControllerOptions(confirm_timeout=30.0),
-        confirmations=Confirmations.parse("lognormal:2,0.5"), linger=0.5,
+        plan, time_scale=0.5, faults=FaultModel(speed_noise=0.1), seed=2, options=ControllerOptions(confirm_timeout=30.0),
+        confirmations=Confirmations.parse("lognormal:2,0.5"),
     )
     shot = tmp_path / "console.png"
-    context, page, foreign, errors = open_page(browser, live.console.url("cleo"), viewport=(1200, 800))
+    context, page, foreign, errors = open_page(browser, live.console.url("ana"), viewport=(1200, 800))
     try:
-        # Mid-mission: cleo watching a robot while another awaits her confirmation.
+        # Early in the mission: ana watching a robot, her next stay coming, a robot confirming.
         page.wait_for_function(
-            "() => { const s = window.consoleSnapshot; if (!s) return false; const o = s.operators.find((x) => x.name === 'cleo');"
-            " return o && o.watching && s.t > 20; }",
+            "() => { const s = window.consoleSnapshot; if (!s) return false; const o = s.operators.find((x) => x.name === 'ana');"
+            " return o && o.watching && o.next && s.robots.some((r) => r.state === 'confirming'); }",
             timeout=30_000,
         )
+        page.wait_for_timeout(200)  # the countdowns tick once
         page.screenshot(path=str(shot))
-        live.join()
+        snapshot = page.evaluate("() => window.consoleSnapshot")
     finally:
         context.close()
+        live.stop()
     assert foreign == [] and errors == [] and shot.stat().st_size > 10_000
+    assert {o["name"] for o in snapshot["operators"]} == {"ana", "ben", "cleo"}
     if os.environ.get("ATTNPLAN_UPDATE_SCREENSHOTS") == "1":
         shutil.copyfile(shot, FIGURE)
