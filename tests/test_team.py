@@ -222,3 +222,34 @@ def test_cli_solve_check_show_example(tmp_path):
     plan = load_plan(out)
     assert {plan.team[a.operator].name for a in plan.attention} <= {"ana", "ben", "cleo"}
     assert main(["show", str(out), "--what", "timeline", "-o", str(tmp_path / "t.png")]) == 0
+
+
+def test_workspace_modes_schedule_with_the_team(tmp_path, capsys):
+    data = {
+        "operators": [{"name": "ana", "skills": ["drone"], "available": [[0, 12], [20, 500]]}, {"name": "ben", "skills": ["arm"]}],
+        "workspace": {"width": 12, "height": 8, "collisions": False, "dangerous": [[4, 0, 7, 7]]},
+        "robots": [
+            {"name": "d1", "type": "drone", "start": [0, 1], "goal": [11, 1]},
+            {"name": "d2", "type": "drone", "start": [0, 4], "goal": [11, 4]},
+            {"name": "a1", "type": "arm", "start": [0, 6], "goal": [11, 6]},
+        ],
+    }
+    path = tmp_path / "ws.yaml"
+    path.write_text(yaml.safe_dump(data))
+    for mode in ("none", "joint"):
+        out = tmp_path / f"{mode}.json"
+        assert main(["solve", str(path), "--replan", mode, "-o", str(out), "-q", "--time-limit", "2"]) == 0
+        assert main(["check", str(path), str(out)]) == 0
+        plan = load_plan(out)
+        # The two drones share ana alone, around her break: never both inside at once.
+        drones = [a for a in plan.attention if a.robot.startswith("d")]
+        assert {plan.team[a.operator].name for a in drones} == {"ana"}
+    data["robots"][2]["type"] = "boat"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["solve", str(path), "-q"]) == 2
+    assert "robots[2] (a1): type: no operator has the skill 'boat'" in capsys.readouterr().err
+    data["robots"][2]["type"] = "arm"
+    data["workspace"]["collisions"] = True
+    path.write_text(yaml.safe_dump(data))
+    assert main(["solve", str(path), "-q"]) == 2
+    assert "named operators (skills, shifts) are not planned for robots that share a map" in capsys.readouterr().err

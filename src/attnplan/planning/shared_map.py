@@ -195,6 +195,11 @@ def replan_with_bodies(
 
     if mode not in REPLAN_MODES:
         raise InputError(f"unknown re-planning mode {mode!r}; choose one of {', '.join(REPLAN_MODES)}")
+    if scenario.team:
+        raise InputError(
+            "named operators (skills, shifts) are not planned for robots that share a map with bodies yet: "
+            "use identical operators, or set workspace collisions: false"
+        )
     if any(getattr(r, "acceleration", None) is not None for r in scenario.robots):
         raise InputError("robots with acceleration limits cannot share a map with bodies yet: set collisions: false in the workspace")
     started = time.monotonic()
