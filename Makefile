@@ -31,6 +31,9 @@ demo: $(STAMP)
 	$(BIN)/attnplan simulate out/figure4.plan.json out/figure4.robust.json --runs 50 --speed-noise 0.2 --seed 1
 	$(BIN)/attnplan solve examples/figure4-accel.yaml -o out/figure4-accel.plan.json
 	$(BIN)/attnplan show out/figure4-accel.plan.json --what timeline speed -o out/figure4-accel.png
+	$(BIN)/attnplan solve examples/team12.yaml -o out/team12.plan.json
+	$(BIN)/attnplan check examples/team12.yaml out/team12.plan.json
+	$(BIN)/attnplan simulate out/team12.plan.json --runs 20 --confirm-delay lognormal:2,0.5 --seed 1
 	@echo "figures: out/figure4.png out/figure4-realised.png out/figure4-accel.png out/scenario.png out/scenario.gif; viewer: out/scenario.html (open it in a browser)"
 
 # The README's figures, from the demo scenario (docs/figures/).
@@ -54,6 +57,9 @@ bench: $(STAMP)
 	$(BIN)/python bench/shared_map_faults.py
 	$(BIN)/python bench/robust.py
 	$(BIN)/python bench/dynamics.py
+	$(BIN)/python bench/team.py
+	$(BIN)/python bench/confirm.py
+	$(BIN)/python bench/console.py
 
 clean:
 	rm -rf $(VENV) out build src/*.egg-info

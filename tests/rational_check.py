@@ -59,14 +59,16 @@ def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
     """Every violation of ``plan`` with its size (seconds or length units); empty when the
     plan is exactly valid. Stays of an invalid policy are not derived (as in the checker)."""
     out: list[tuple[str, Fraction]] = []
-    if plan.operators != problem.operators or _q(plan.switch_time) != _q(problem.switch_time):
+    if plan.operators != problem.operators or _q(plan.switch_time) != _q(problem.switch_time) or plan.team != problem.team:
         out.append(("problem", CATEGORICAL))
+    team = problem.team
     by_name = {r.name: r for r in problem.robots}
     names = [r.name for r in plan.robots]
     if sorted(names) != sorted(by_name):
         out.append(("robots", CATEGORICAL))
     switch = _q(problem.switch_time)
     stays: list[tuple[str, Fraction, Fraction]] = []
+    needs: list[tuple[int, frozenset]] = []  # per stay: how many operators, which skills
     padded: list[tuple[str, Fraction, Fraction]] = []  # stays with the plan's margin
     margin = plan.margin
     finish = {}
@@ -75,6 +77,8 @@ def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
         robot = by_name.get(planned.name)
         if robot is None:
             continue
+        if planned.type != robot.type or [planned.need(k) for k in range(len(planned.critical))] != [robot.need(k) for k in range(len(robot.critical))]:
+            out.append(("problem", CATEGORICAL))
         points = [(_q(t), _q(x)) for t, x in policy.breakpoints]
         bad = _policy_violations(_q(robot.length), _q(robot.speed), points)
         out += bad
@@ -82,8 +86,9 @@ def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
             invalid.add(robot.name)  # its violation is counted with its size; no stays follow
             continue
         finish[robot.name] = next(t for t, x in points if x >= _q(robot.length))
-        for s, f in robot.critical:
+        for k, (s, f) in enumerate(robot.critical):
             stays.append((robot.name, _enter(points, _q(s)), _leave(points, _q(f))))
+            needs.append((robot.need(k).operators, robot.skills_for(k)))
             if margin is not None:
                 # The margin's padding, cut at the robot's leaving its start and at its goal.
                 pad = _q(margin.seconds) + _q(margin.fraction) * (_q(f) - _q(s)) / _q(robot.speed)
@@ -91,11 +96,11 @@ def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
                 if end > start and pad > 0:
                     padded.append((robot.name, max(_enter(points, Fraction(0)), start - pad), min(finish[robot.name], end + pad)))
 
-    # Capacity: the total time during which more than p robots are strictly inside.
+    # Capacity: the total time during which the robots strictly inside need more than p operators.
     moments = sorted({t for _, a, b in stays for t in (a, b)})
     over = Fraction(0)
     for a, b in zip(moments, moments[1:]):
-        inside = sum(1 for _, s, f in stays if s <= a and b <= f)
+        inside = sum(count for (_, s, f), (count, _) in zip(stays, needs) if s <= a and b <= f)
         if inside > problem.operators:
             over += b - a
     if over > 0:
@@ -104,18 +109,28 @@ def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
     # Attention: each stay of positive length inside one entry of its robot.
     entries = [(a.operator, a.robot, _q(a.start), _q(a.end)) for a in plan.attention]
     first_cover = set()
-    for name, s, f in stays:
+    for (name, s, f), (count, skills) in zip(stays, needs):
         if f <= s:
             continue
-        deficits = [(max(start - s, f - end, Fraction(0)), k) for k, (_, robot, start, end) in enumerate(entries) if robot == name]
-        if not deficits:
-            out.append(("unsupervised", f - s))
+        # Per able operator its best entry for this stay; the count-th best operator decides.
+        best_of: dict[int, tuple[Fraction, int]] = {}
+        for k, (operator, robot, start, end) in enumerate(entries):
+            if robot != name or not 0 <= operator < problem.operators:
+                continue
+            if team and not skills <= team[operator].skills:
+                continue
+            candidate = (max(start - s, f - end, Fraction(0)), k)
+            if operator not in best_of or candidate < best_of[operator]:
+                best_of[operator] = candidate
+        ranked = sorted(best_of.values())
+        if len(ranked) < count:
+            out.append(("unsupervised", f - s if not ranked else CATEGORICAL))
             continue
-        best = min(d for d, _ in deficits)
-        if best > 0:
-            out.append(("unsupervised", best))
+        worst = ranked[count - 1][0]
+        if worst > 0:
+            out.append(("unsupervised", worst))
         else:
-            first_cover.add(min(k for d, k in deficits if d == 0))
+            first_cover.update(k for d, k in ranked[:count])
     for name, s, f in padded:
         best = min((max(start - s, f - end, Fraction(0)) for _, robot, start, end in entries if robot == name), default=f - s)
         if best > 0:
@@ -125,6 +140,10 @@ def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
             out.append(("operator", CATEGORICAL))
         if end < start:
             out.append(("backwards entry", start - end))
+        if team and 0 <= operator < len(team) and team[operator].available is not None:
+            outside = min(max(_q(a) - start, end - _q(b), Fraction(0)) for a, b in team[operator].available)
+            if outside > 0:
+                out.append(("off shift", outside))
         if k not in first_cover and robot not in invalid:
             # How far this entry is from being the cover of some stay of its robot.
             own = [max(start - s, f - end, Fraction(0)) for name, s, f in stays if name == robot and f > s]
@@ -145,7 +164,7 @@ def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
     if finish and len(finish) == len(by_name):
         out.append(("makespan", abs(max(finish.values()) - makespan)))
     travel = max((_q(r.length) / _q(r.speed) for r in problem.robots), default=Fraction(0))
-    critical = sum((( _q(f) - _q(s)) / _q(r.speed) for r in problem.robots for s, f in r.critical), Fraction(0))
+    critical = sum((r.need(k).operators * (_q(f) - _q(s)) / _q(r.speed) for r in problem.robots for k, (s, f) in enumerate(r.critical)), Fraction(0))
     own = max(travel, critical / problem.operators) if problem.operators else travel
     out.append(("below bound", own - makespan))
     out.append(("bound above makespan", bound - makespan))

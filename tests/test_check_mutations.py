@@ -21,7 +21,7 @@ from rational_check import scale_of, violation_sizes
 from attnplan.check import ABSOLUTE_TOLERANCE, RELATIVE_TOLERANCE, check_plan
 from attnplan.errors import NoPlanFoundError
 from attnplan.instances import random_problem
-from attnplan.model import Attention, Margin, Plan, Policy, Problem, Robot
+from attnplan.model import Attention, Margin, Need, Operator, Plan, Policy, Problem, Robot
 from attnplan.planning.planner import solve
 from attnplan.planning.replan import replan
 from attnplan.planning.robust import SpeedNoise
@@ -84,7 +84,31 @@ def _pool() -> list[tuple[Problem, Plan]]:
     for k, solver in enumerate(("greedy", "exact")):
         problem = _integer_problem(np.random.default_rng(200 + k))
         pool.append((problem, solve(problem, solver, robust=SpeedNoise(0.2, 0.9, 200, seed=k), time_limit=2.0)))
+    # Named operators: skills, shifts with breaks, segments needing two (every team solver).
+    for k, solver in enumerate(("greedy", "exact", "rrt", "greedy", "exact")):
+        problem = _team_problem(np.random.default_rng(300 + k), switch=k >= 3)
+        options = {"samples": 800, "seed": k} if solver == "rrt" else {"time_limit": 2.0}
+        try:
+            pool.append((problem, solve(problem, solver, **options)))
+        except NoPlanFoundError:
+            continue
     return pool
+
+
+def _team_problem(rng: np.random.Generator, *, switch: bool) -> Problem:
+    """Integer robots with types and needs, three named operators (one with a break)."""
+    base = _integer_problem(rng)
+    team = (
+        Operator("ana", frozenset({"arm", "drone"})),
+        Operator("ben", frozenset({"arm"}), ((0.0, 6.0), (9.0, 500.0))),
+        Operator("cleo", frozenset({"drone"})),
+    )
+    robots = []
+    for k, robot in enumerate(base.robots):
+        kind = ("arm", "drone", None)[k % 3]
+        needs = tuple(Need(None, 2 if kind == "arm" and j == 0 else 1) for j in range(len(robot.critical)))
+        robots.append(replace(robot, type=kind, needs=needs if robot.critical else ()))
+    return Problem(3, tuple(robots), 1.0 if switch else 0.0, team=team)
 
 
 POOL = _pool()
@@ -97,6 +121,7 @@ def test_the_pool_is_varied_and_accepted():
     assert sum(1 for _, plan in POOL if "robust" in plan.stats) == 2
     assert sum(1 for _, plan in POOL if plan.robots[0].path) == 2
     assert any(p.switch_time > 0 for p, _ in POOL)
+    assert sum(1 for p, _ in POOL if p.team) >= 4
     for problem, plan in POOL:
         assert check_plan(problem, plan) == []
         sizes = violation_sizes(problem, plan)
@@ -176,7 +201,7 @@ def mutate(pick) -> tuple[Problem, Plan, list]:
         plan = _delay_all(plan, pick.choice([10.0, 1_000.0, 100_000.0]))
     steps = []
     for _ in range(pick.integer(1, 3)):
-        what = pick.choice(["shift", "split", "scale", "drop", "move", "reorder", "relabel", "claims", "robots", "margin"])
+        what = pick.choice(["shift", "split", "scale", "drop", "move", "reorder", "relabel", "reassign", "claims", "robots", "margin"])
         r = pick.integer(0, len(plan.robots) - 1)
         size = pick.choice(SIZES) * pick.choice([1.0, -1.0])
         policies = list(plan.policies)
@@ -207,6 +232,10 @@ def mutate(pick) -> tuple[Problem, Plan, list]:
         elif what == "relabel":
             labels = pick.permutation(plan.operators)
             plan = replace(plan, attention=tuple(replace(a, operator=labels[a.operator]) for a in plan.attention))
+        elif what == "reassign" and plan.attention:  # one entry to another operator (skills, shifts, clashes)
+            k = pick.integer(0, len(plan.attention) - 1)
+            moved = replace(plan.attention[k], operator=pick.integer(0, max(0, plan.operators - 1)))
+            plan = replace(plan, attention=plan.attention[:k] + (moved,) + plan.attention[k + 1 :])
         elif what == "claims":
             field = pick.choice(["makespan", "lower_bound", "status"])
             if field == "status":
@@ -250,6 +279,22 @@ def test_mutations_reach_both_verdicts():
     for seed in range(200):
         seen[_agrees(*mutate(_Seeded(seed)))] += 1
     assert seen["valid"] >= 20 and seen["invalid"] >= 60, seen
+
+
+def test_team_plans_mutated_are_judged_like_the_recheck():
+    """Named operators: entries moved to other operators or relabelled break skills, shifts and
+    counts; the checker says so exactly when the re-check does."""
+    kinds = set()
+    team_pool = [(problem, plan) for problem, plan in POOL if problem.team]
+    for seed in range(120):
+        pick = _Seeded(seed)
+        problem, plan = team_pool[pick.integer(0, len(team_pool) - 1)]
+        k = pick.integer(0, len(plan.attention) - 1)
+        moved = replace(plan.attention[k], operator=pick.integer(0, 2))
+        mutated = replace(plan, attention=plan.attention[:k] + (moved,) + plan.attention[k + 1 :])
+        _agrees(problem, mutated, [("reassign", k)])
+        kinds |= {v.kind for v in check_plan(problem, mutated)}
+    assert {"skill", "attention", "shift"} <= kinds, kinds
 
 
 @pytest.mark.parametrize("wait", [1_000.0, 100_000.0])
