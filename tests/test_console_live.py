@@ -88,6 +88,12 @@ def _one_operator_plan():
 def test_a_click_on_confirm_lets_the_robot_in(browser):
     plan = _one_operator_plan()
     live = LiveRun(plan, time_scale=0.1, options=ControllerOptions(confirm_timeout=60.0), linger=1.0)
+    refused = browser.new_page()
+    try:  # the page without its token, and with another's: 401
+        assert refused.goto(live.console.url("ana").split("?")[0]).status == 401
+        assert refused.goto(live.console.url("ana").split("?")[0] + "?token=nope").status == 401
+    finally:
+        refused.close()
     context, page, foreign, errors = open_page(browser, live.console.url("ana"))
     try:
         page.wait_for_selector("#confirm-panel:not([hidden])", timeout=20_000)
