@@ -41,6 +41,9 @@ def make() -> None:
         run("show", str(work / "figure4.plan.json"), "--compare", str(work / "realised.plan.json"), "--what", "compare",
             "-o", str(OUT / "planned-vs-realised.png"), "-q")
         run("show", str(work / "rrt.plan.json"), "--tree", str(work / "tree.json"), "--what", "tree", "-o", str(OUT / "figure4-tree.png"), "-q")
+        # Named operators: who watches whom, and the breaks (hatched).
+        run("solve", str(ROOT / "examples" / "team12.yaml"), "--solver", "exact", "-o", str(work / "team12.plan.json"), "-q")
+        run("show", str(work / "team12.plan.json"), "--what", "timeline", "-o", str(OUT / "team12-timeline.png"), "-q")
     from attnplan.plotting.table1 import read_table1_csv, save_table1_figure
 
     save_table1_figure(read_table1_csv(ROOT / "bench" / "results" / "table1.csv"), OUT / "table1.png")

@@ -11,10 +11,13 @@ the event loop. Each operator has a page of their own behind a token of their ow
 
 The token may also come as ``Authorization: Bearer T``. A snapshot::
 
-    {"t": 12.5, "wall": 1765830000.1, "event": "r3 entered segment 1", "done": false,
+    {"t": 12.5, "wall": 1765830000.1, "rate": 1.0, "event": "r3 entered segment 1", "done": false,
      "robots": [{"name", "length", "position", "state", "segments", "in_segment", "type"}],
      "operators": [{"name", "skills", "on_shift", "watching", "pending", "next"}],
      "alarms": [{"robot", "kind", "text"}]}
+
+``wall`` is when the earliest event the snapshot shows happened (the pages measure their lag
+from it); ``rate`` the mission seconds per wall second (the pages' countdowns run at it).
 """
 
 from __future__ import annotations
@@ -663,7 +666,7 @@ body.done #watch, body.done #confirm-panel { opacity: .6; }
   // Countdowns run on between updates, from the time the snapshot arrived (no clock skew).
   function tick() {
     if (!snap) return;
-    const dt = snap.done ? 0 : since();
+    const dt = snap.done ? 0 : since() * (typeof snap.rate === "number" ? snap.rate : 1);  // mission seconds per wall second
     $("clock").textContent = "t = " + (snap.t + dt).toFixed(1) + " s";
     if (me && me.watching) {
       const left = $("watch-left");

@@ -33,10 +33,11 @@ class ConsoleBridge:
     """
 
     def __init__(
-        self, console: Console, controller: Controller, clock: Callable[[], float], send: Callable[[Outgoing], None], *, interval: float = 0.05
+        self, console: Console, controller: Controller, clock: Callable[[], float], send: Callable[[Outgoing], None], *,
+        interval: float = 0.05, rate: float = 1.0,
     ) -> None:
         self.console, self.controller, self.clock, self.send = console, controller, clock, send
-        self.interval = interval
+        self.interval, self.rate = interval, rate  # rate: mission seconds per wall second (the pages' countdowns)
         self.pending_since: float | None = None  # wall time of the first event not yet published
         self.last_published = -float("inf")
         self.handle: asyncio.TimerHandle | None = None
@@ -68,6 +69,7 @@ class ConsoleBridge:
         snapshot = self.controller.snapshot(self.clock())
         # When the earliest event not yet shown happened: the pages measure their lag from it.
         snapshot["wall"] = self.pending_since if self.pending_since is not None else time.time()
+        snapshot["rate"] = self.rate
         self.pending_since = None
         self.last_published = time.monotonic()
         self.console.publish(snapshot)
@@ -97,7 +99,7 @@ async def run_live(
         return max(mission.now, (loop.time() - started) / time_scale)
 
     wake = asyncio.Event()
-    bridge = ConsoleBridge(console, mission.controller, clock, lambda outgoing: None)
+    bridge = ConsoleBridge(console, mission.controller, clock, lambda outgoing: None, rate=1.0 / time_scale)
 
     def confirm(operator: str, robot: str, segment: int) -> str | None:
         # Through the mission, which queues the controller's answer for the simulated robots.

@@ -719,7 +719,9 @@ async def serve_controller(
         from .live import ConsoleBridge
 
         await console.start(*(console_address or ("127.0.0.1", 0)))
-        bridge = ConsoleBridge(console, session.controller, lambda: session.plan_time(loop.time()), lambda outgoing: send(session._route(outgoing)))
+        bridge = ConsoleBridge(
+            console, session.controller, lambda: session.plan_time(loop.time()), lambda outgoing: send(session._route(outgoing)), rate=1.0 / session.time_scale,
+        )
     server = await asyncio.start_server(connection, host, port, limit=MAX_LINE)
     bound = server.sockets[0].getsockname()
     if on_listening:

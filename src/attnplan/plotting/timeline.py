@@ -16,7 +16,20 @@ def draw_timeline(ax: Axes, plan: Plan, *, title: str | None = None, legend: boo
     """Operators on top (bars coloured by the robot they supervise), robots below
     (moving, waiting, supervised), and the makespan as a dashed line."""
     index = {r.name: i for i, r in enumerate(plan.robots)}
-    labels = [f"operator {k + 1}" for k in range(plan.operators)] + [r.name for r in plan.robots]
+    if plan.team:  # named operators: their names and skills, their time off hatched
+        labels = [f"{o.name} [{', '.join(sorted(o.skills))}]" if o.skills else o.name for o in plan.team]
+        horizon = max(plan.makespan, 1e-9) * 1.02
+        for row, person in enumerate(plan.team):
+            clock = 0.0
+            for a, b in (person.available or ((0.0, float("inf")),)) + ((horizon, horizon),):
+                if a > clock:
+                    ax.broken_barh([(clock, min(a, horizon) - clock)], (row - 0.4, 0.8), facecolors="none", edgecolors="0.6", hatch="///", linewidth=0)
+                clock = max(clock, b)
+                if clock >= horizon:
+                    break
+    else:
+        labels = [f"operator {k + 1}" for k in range(plan.operators)]
+    labels += [r.name for r in plan.robots]
     rows = len(labels)
     for a in plan.attention:
         row = a.operator
