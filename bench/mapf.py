@@ -16,7 +16,6 @@ seconds at unit speed), and attnplan on the 4-connected grid, like for like.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import platform

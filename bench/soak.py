@@ -30,7 +30,6 @@ from attnplan.execution.robot import FaultModel
 from attnplan.execution.simulate import run_plan
 from attnplan.instances import random_problem
 from attnplan.io import load_plan, load_problem, write_plan
-from attnplan.model import Problem, Robot
 from attnplan.planning.planner import solve
 
 RESULTS = Path(__file__).parent / "results" / "soak.md"

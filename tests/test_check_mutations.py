@@ -21,7 +21,7 @@ from rational_check import scale_of, violation_sizes
 from attnplan.check import ABSOLUTE_TOLERANCE, RELATIVE_TOLERANCE, check_plan
 from attnplan.errors import NoPlanFoundError
 from attnplan.instances import random_problem
-from attnplan.model import Attention, Margin, Need, Operator, Plan, Policy, Problem, Robot
+from attnplan.model import Margin, Need, Operator, Plan, Policy, Problem, Robot
 from attnplan.planning.planner import solve
 from attnplan.planning.replan import replan
 from attnplan.planning.robust import SpeedNoise

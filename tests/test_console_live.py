@@ -12,7 +12,6 @@ import threading
 from pathlib import Path
 
 import numpy as np
-import pytest
 import yaml
 
 from attnplan.execution.console import Console

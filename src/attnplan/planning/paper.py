@@ -18,7 +18,7 @@ from dataclasses import replace
 
 from .. import coordination as cs
 from ..errors import NoPlanFoundError
-from ..model import Plan, Problem, Robot, RouteRequest, Scenario
+from ..model import Plan, Problem, RouteRequest, Scenario
 from ..workspace.critical import critical_segments
 from ..workspace.grid import Cell
 from ..workspace.sipp import free_intervals, sipp_path

@@ -21,7 +21,7 @@ from typing import Any
 
 from ..errors import InputError
 from ..io import plan_to_data
-from ..model import Plan, Problem, Progress, Robot, RouteRequest, Scenario
+from ..model import Plan, Problem, Progress, RouteRequest, Scenario
 from .planner import require_valid, solve
 from ..workspace.critical import critical_segments
 from ..workspace.routing import shortest_routes

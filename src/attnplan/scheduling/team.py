@@ -18,7 +18,7 @@ import numpy as np
 from ortools.sat.python import cp_model
 
 from ..bounds import LowerBound, team_lower_bound
-from ..errors import InfeasibleError, NoPlanFoundError
+from ..errors import InfeasibleError
 from ..model import Operator, Plan, Problem, Progress
 from .jobs import JobChains, ceil_scaled, choose_scale, floor_scaled, job_chains, require_operators, scale_chains
 from .plans import plan_from_starts
@@ -101,12 +101,13 @@ class TeamSchedule:
 
 
 def serial_team_schedule(
-    chains: JobChains, needs: list[list[StayNeed]], team: Sequence[Operator], order: Sequence[tuple[int, int]]
+    chains: JobChains, needs: list[list[StayNeed]], team: Sequence[Operator], order: Sequence[tuple[int, int]], names: Sequence[str] = ()
 ) -> TeamSchedule:
     """Each stay, in ``order`` (each robot's stays in chain order), starts as early as its
     robot and ``count`` compatible operators on shift allow.
 
-    Raises :class:`InfeasibleError` when some stay finds no such moment (the shifts end)."""
+    Raises :class:`InfeasibleError` when some stay finds no such moment (the shifts end);
+    ``names`` (of the robots) make its message readable."""
     timelines = [_Timeline(w, []) for w in _windows(team)]
     switch = float(chains.switch_time)
     starts = [[0.0] * len(d) for d in chains.durations]
@@ -124,15 +125,17 @@ def serial_team_schedule(
         while True:
             fit = sorted((timelines[o].earliest(t, d, i, switch), o) for o in need.able)
             if len(fit) < need.count or fit[need.count - 1][0] == math.inf:
+                who = names[i] if i < len(names) else f"#{i}"
+                able = ", ".join(team[o].name for o in need.able) or "nobody"
                 raise InfeasibleError(
-                    f"infeasible: no {need.count} compatible operator(s) on shift for robot {i}'s stay {j} after t={t:g}"
+                    f"infeasible: robot {who}'s critical segment {j + 1} finds no {need.count} of its operators ({able}) on shift for {d:g} s after t={t:g}"
                 )
             if fit[need.count - 1][0] <= t + _EPS:
                 break
             t = fit[need.count - 1][0]
         ready = [o for when, o in fit if when <= t + _EPS]
-        # Keep the flexible operators for later: the one who watched this robot last (no
-        # switch), then the fewest skills, then the fewest compatible shifts left.
+        # Keep the versatile operators for later: the one who watched this robot last (no
+        # switch) first, then the fewest skills.
         ready.sort(key=lambda o: (last_robot[o] != i, len(team[o].skills), o))
         picked = tuple(sorted(ready[: need.count]))
         for o in picked:
@@ -179,6 +182,7 @@ def team_schedule(
     from .greedy import greedy_schedule
 
     chains, needs, team = job_chains(problem), stay_needs(problem), crew(problem)
+    names = [r.name for r in problem.robots]
     rng = np.random.default_rng(seed)
     deadline = time.monotonic() + time_limit
     target = target * (1 + 1e-12) + _EPS
@@ -187,7 +191,7 @@ def team_schedule(
     candidates = [list(o) for o in orders] + [dispatched, _orders(chains, rng, "release"), _orders(chains, rng, "most-work")]
     best, best_order = None, None
     for order in candidates:
-        schedule = serial_team_schedule(chains, needs, team, order)
+        schedule = serial_team_schedule(chains, needs, team, order, names)
         if best is None or schedule.makespan < best.makespan:
             best, best_order = schedule, order
     order = list(best_order)
@@ -332,8 +336,6 @@ def solve_team_exact(
     if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
         if status == cp_model.INFEASIBLE and exact_clock:
             raise InfeasibleError("infeasible: the operators' skills and shifts leave no schedule (CP-SAT proved it)")
-        if hint is None:  # pragma: no cover - the hint always exists
-            raise NoPlanFoundError(f"CP-SAT found no schedule within {time_limit:g} s")
         return _plan(problem, hint, bound, "exact", {**stats, "seconds": round(time.monotonic() - started, 4)})
     found = TeamSchedule(
         tuple(tuple(solver.value(v) / scale for v in row) for row in starts),
