@@ -36,8 +36,8 @@ from ..model import Plan, Policy, Problem, Progress
 from . import rrt_kernel as kernel
 from .greedy import serial_schedule
 from .jobs import job_chains, require_operators
-from .plans import plan_from_policies, plan_from_starts, policy_from_starts, stays_from_policies
-from .team import crew, is_team_problem, serial_team_schedule, stay_needs
+from .plans import plan_from_policies, policy_from_starts, stays_from_policies
+from .team import crew, is_team_problem, serial_team_schedule, stay_needs, team_plan
 
 logger = logging.getLogger(__name__)
 
@@ -280,15 +280,7 @@ def plan_team_path(
         schedule = serial_team_schedule(job_chains(problem), stay_needs(problem), crew(problem), entry_order(problem, policies))
     except InfeasibleError as error:
         raise NoPlanFoundError(f"{solver}: the path's order of stays does not fit the operators' shifts ({error}); try exact") from error
-    return plan_from_starts(
-        problem,
-        schedule.starts,
-        operator_of_stay=[ops for row in schedule.operators for ops in row],
-        lower_bound=min(bound.value, schedule.makespan),
-        status="feasible",
-        solver=solver,
-        stats={**stats, "path_makespan": max((p.finish_time for p in policies), default=0.0), "bound": bound.name},
-    )
+    return team_plan(problem, schedule, bound, solver, {**stats, "path_makespan": max((p.finish_time for p in policies), default=0.0)})
 
 
 def solve_rrt(

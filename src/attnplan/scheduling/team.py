@@ -210,7 +210,8 @@ def team_schedule(
     return best
 
 
-def _plan(problem: Problem, schedule: TeamSchedule, bound: LowerBound, solver: str, stats: dict) -> Plan:
+def team_plan(problem: Problem, schedule: TeamSchedule, bound: LowerBound, solver: str, stats: dict) -> Plan:
+    """The plan of a team schedule (one attention entry per operator of a stay), its bound capped at its makespan."""
     return plan_from_starts(
         problem,
         schedule.starts,
@@ -234,7 +235,7 @@ def solve_team_greedy(
     schedule = team_schedule(problem, time_limit=min(time_limit, max(0.2, time_limit / 10)), seed=seed, target=bound.value, steps=steps)
     if progress:
         progress(Progress("greedy", time.monotonic() - started, schedule.makespan, bound.value))
-    return _plan(problem, schedule, bound, "greedy", {"seconds": round(time.monotonic() - started, 4)})
+    return team_plan(problem, schedule, bound, "greedy", {"seconds": round(time.monotonic() - started, 4)})
 
 
 def solve_team_exact(
@@ -265,7 +266,7 @@ def solve_team_exact(
     hint = team_schedule(problem, time_limit=min(1.0, time_limit / 10), seed=seed, target=bound.value)
     stats: dict = {"cp_sat_status": "not run: the warm start meets the bound"}
     if warm_start and hint.makespan <= bound.value * (1 + 1e-12) + _EPS:
-        return _plan(problem, hint, bound, "exact", {**stats, "seconds": round(time.monotonic() - started, 4)})
+        return team_plan(problem, hint, bound, "exact", {**stats, "seconds": round(time.monotonic() - started, 4)})
 
     # Shifts on the integer clock, shrunk to whole units so that a stay inside one on the
     # integer clock is inside it in real time.
@@ -336,7 +337,7 @@ def solve_team_exact(
     if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
         if status == cp_model.INFEASIBLE and exact_clock:
             raise InfeasibleError("infeasible: the operators' skills and shifts leave no schedule (CP-SAT proved it)")
-        return _plan(problem, hint, bound, "exact", {**stats, "seconds": round(time.monotonic() - started, 4)})
+        return team_plan(problem, hint, bound, "exact", {**stats, "seconds": round(time.monotonic() - started, 4)})
     found = TeamSchedule(
         tuple(tuple(solver.value(v) / scale for v in row) for row in starts),
         tuple(tuple(tuple(o for o in needs[i][j].able if solver.boolean_value(presence[i, j, o])) for j in range(len(row))) for i, row in enumerate(starts)),
@@ -350,7 +351,7 @@ def solve_team_exact(
     stats["seconds"] = round(time.monotonic() - started, 4)
     if progress:
         progress(Progress("exact", stats["seconds"], makespan_real, best.value))
-    return _plan(problem, TeamSchedule(found.starts, found.operators, makespan_real), best, "exact", stats)
+    return team_plan(problem, TeamSchedule(found.starts, found.operators, makespan_real), best, "exact", stats)
 
 
 def _integer_operator(op: Operator, windows: list[tuple[int, int | None]]) -> Operator:
