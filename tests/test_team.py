@@ -164,6 +164,9 @@ def test_plan_file_names_operators_and_round_trips(tmp_path):
         (lambda d: d["operators"][0].update(available=[[0, 3]]), "robots[0] (d1): critical segment [5, 10]: needs 1 operator(s) with skill(s) drone on shift together for 5 s after t=5, and their shifts never allow it"),
         (lambda d: d["operators"].append({"name": "ana"}), "operators[2]: name: 'ana' is also the name of operators[0]"),
         (lambda d: d["operators"][1].update(available=[[5, 2]]), "operators[1] (ben): available[0]: [5, 2] must end after it starts"),
+        (lambda d: d["operators"][1].update(available=[]), "operators[1] (ben): available: must list at least one shift"),
+        (lambda d: d["operators"][1].update(skills="arm"), "operators[1] (ben): skills: must be a list"),
+        (lambda d: d["robots"][1]["critical"][1].update(operators=0), "operators: must be >= 1, not 0"),
         (lambda d: d["robots"][1]["critical"].append({"span": [15, 17], "skill": "drone"}), "segments with different skills or counts must not touch"),
     ],
 )

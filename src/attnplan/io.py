@@ -398,6 +398,8 @@ def _parse_operators(fields: _Fields, raw: Any) -> tuple[int, tuple[Operator, ..
                 if not a < b:
                     raise fields.fail(at, f"[{_show(a)}, {_show(b)}] must end after it starts")
                 windows.append((a, b))
+            if not windows:
+                raise fields.fail(f"{where}: available", "must list at least one shift [from, until] (leave it out for an operator always on)")
             available = merge_segments(windows)  # overlapping shifts of one person are one shift
         team.append(Operator(name, skills, available))
     return len(team), tuple(team)
@@ -448,7 +450,7 @@ def _fits_shifts(able: list[Operator], count: int, earliest: float, stay: float)
 
     Some such t is a window's start (or ``earliest``): slide any fitting interval left until
     it meets one."""
-    windows = [o.available or ((0.0, math.inf),) for o in able]
+    windows = [o.available if o.available is not None else ((0.0, math.inf),) for o in able]
     candidates = {earliest, *(a for w in windows for a, _ in w if a >= earliest)}
     for t in candidates:
         if sum(any(a <= t and t + stay <= b for a, b in w) for w in windows) >= count:
