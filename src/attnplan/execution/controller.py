@@ -574,7 +574,8 @@ class Controller:
                 return
             able, count = self.needs[name][segment]
             s, f = track.robot.critical[segment]
-            duration = (f - s) / track.robot.speed + track.robot.check_time((s, f))
+            # The operator is bound from the offer: the shift must hold the confirmation too.
+            duration = (f - s) / track.robot.speed + track.robot.check_time((s, f)) + self.expected_confirm_delay()
             self.arbiter.request(name, segment, priority=(entry, track.index), now=now, able=able, count=count, duration=duration)
             for new in self.arbiter.grant_ready(now):
                 self._granted(new, now, out)
