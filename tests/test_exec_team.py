@@ -38,6 +38,15 @@ def test_arbiter_grants_only_able_operators_on_shift_and_whole_counts():
     assert arbiter.max_supervised == 2
 
 
+def test_shift_grace_lets_an_operator_finish_a_stay_just_past_the_shift():
+    arbiter = AttentionArbiter(3, team=_team(), shift_grace=2.0)
+    arbiter.request("d", 0, priority=(0, 0), now=7.0, able=(0,), count=1, duration=4.0)  # ends at 11, ana leaves at 10
+    assert [g.operators for g in arbiter.grant_ready(7.0)] == [[0]]
+    arbiter.release("d", 11.0)
+    arbiter.request("e", 0, priority=(0, 0), now=9.0, able=(0,), count=1, duration=4.0)  # would end at 13: beyond the grace
+    assert arbiter.grant_ready(9.0) == []
+
+
 def test_arbiter_confirmation_lapse_reoffer_and_log():
     arbiter = AttentionArbiter(3, team=_team(), confirm_timeout=4.0)
     arbiter.request("a", 0, priority=(0, 0), now=0.0, able=(1, 2), count=1, duration=3.0)

@@ -420,7 +420,7 @@ def _controller_options(args: argparse.Namespace):
     threshold = None if args.replan_threshold == 0 else args.replan_threshold
     return ControllerOptions(
         replan_threshold=threshold, replan_solver=args.replan_solver, replan_time_limit=args.replan_time_limit,
-        stall_timeout=args.stall_timeout, ack_timeout=args.ack_timeout, seed=getattr(args, "seed", 0),
+        stall_timeout=args.stall_timeout, ack_timeout=args.ack_timeout, seed=getattr(args, "seed", 0), shift_grace=args.shift_grace,
         # Operators confirm when asked to, when simulated ones are given a delay, and at the console.
         confirm_timeout=args.confirm_timeout if args.confirm or getattr(args, "confirm_delay", None) is not None or args.console is not None else None,
     )
@@ -698,6 +698,8 @@ def _add_execution_commands(commands) -> None:
                          help="a granted operator must confirm (\"I'm watching\") before the robot enters its segment")
     control.add_argument("--confirm-timeout", type=_positive_float, default=10.0, metavar="S",
                          help="with --confirm: offer another operator after this many plan seconds without confirmation (default 10)")
+    control.add_argument("--shift-grace", type=_number(float, lambda v: math.isfinite(v) and v >= 0, ">= 0"), default=5.0, metavar="S",
+                         help="named operators may take a stay planned to end up to S plan seconds after their shift (default 5)")
     control.add_argument("--console", metavar="HOST:PORT",
                          help="serve the live operator console here (a page per operator, each behind its own token)")
 

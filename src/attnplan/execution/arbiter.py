@@ -3,7 +3,8 @@
 At most ``operators`` operators are granted at any time, whatever the timing: this is the
 run-time form of the plan's capacity constraint, and the one place that enforces it. A
 request names who may take it (the operators with the segment's skills) and how many it
-needs; an operator is granted only while on shift for the stay's expected duration.
+needs; an operator is granted only while on shift for the stay's expected duration (up to a
+grace at the shift's end).
 Waiting requests are served in plan order (the planned start of the stay, then the robot's
 index), but the arbiter is work-conserving: a robot that is late loses its turn to a waiting
 robot rather than holding up an idle operator. An operator handed from one robot to another
@@ -97,9 +98,11 @@ class AttentionArbiter:
     """
 
     def __init__(
-        self, operators: int, switch_time: float = 0.0, *, team: Sequence[Operator] = (), confirm_timeout: float | None = None
+        self, operators: int, switch_time: float = 0.0, *, team: Sequence[Operator] = (), confirm_timeout: float | None = None,
+        shift_grace: float = 0.0,
     ) -> None:
         self.operators, self.switch_time = operators, switch_time
+        self.shift_grace = shift_grace  # a stay may end this long after the shift
         self.team = tuple(team) or tuple(Operator(f"operator {k + 1}") for k in range(operators))
         self.confirm_timeout = confirm_timeout
         self.grants: dict[str, Grant] = {}
@@ -148,7 +151,7 @@ class AttentionArbiter:
         need = 0.0 if self.last_robot[op] in (None, robot) else self.switch_time
         if now + _EPS < self.free_at[op] + need:
             return False
-        return self.team[op].window_of(now, now + duration, 1e-9) is not None
+        return self.team[op].window_of(now, max(now, now + duration - self.shift_grace), 1e-9) is not None
 
     def set_plan(self, planned: dict[tuple[str, int], tuple[int, ...]], starts: dict[tuple[str, int], float], *, prefer: bool = True) -> None:
         """The plan's operators per (robot, segment) and the stays' planned starts (mission

@@ -59,7 +59,10 @@ class ControllerOptions:
     reconnect_timeout: a disconnected robot is declared failed after this long;
     watchdog: the run is stopped at this time, whatever happens (None: 20 x planned + 100);
     confirm_timeout: a granted operator must confirm within this long, or another is offered
-    (None: no confirmation; a robot enters once granted).
+    (None: no confirmation; a robot enters once granted);
+    shift_grace: an operator may take a stay whose planned end is at most this long after the
+    end of its shift (a robot a little late on a plan that ends a stay as the shift ends would
+    otherwise wait the whole break).
     """
 
     replan_threshold: float | None = 5.0
@@ -72,6 +75,7 @@ class ControllerOptions:
     watchdog: float | None = None
     seed: int = 0
     confirm_timeout: float | None = None  # operators confirm before a robot enters (None: granted is watching)
+    shift_grace: float = 5.0  # a stay may be granted if it would end at most this long after the shift
 
 
 @dataclass(frozen=True)
@@ -197,7 +201,9 @@ class Controller:
         self.order = move_order(plan) if plan.robot_radius is not None else {}
         self.names = [r.name for r in plan.robots]
         self.move_of_waypoint = {t.robot.name: {w: m for m, w in enumerate(t.cell_waypoints)} for t in self.tracks.values()}
-        self.arbiter = AttentionArbiter(plan.operators, plan.switch_time, team=plan.team, confirm_timeout=options.confirm_timeout)
+        self.arbiter = AttentionArbiter(
+            plan.operators, plan.switch_time, team=plan.team, confirm_timeout=options.confirm_timeout, shift_grace=options.shift_grace,
+        )
         team = self.arbiter.team
         # Per robot and segment: who may watch it (None: anyone) and how many at once.
         self.needs = {
