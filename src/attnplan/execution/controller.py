@@ -643,13 +643,16 @@ class Controller:
     def _adopt_operators(self, plan: Plan, tracks: dict[str, _Track], now: float) -> None:
         """Tell the arbiter whom ``plan`` (starting at ``now``) has watch which stay."""
         planned, starts = {}, {}
+        entries: dict[str, list[Attention]] = {}
+        for a in plan.attention:
+            entries.setdefault(a.robot, []).append(a)
         for robot, policy in zip(plan.robots, plan.policies, strict=True):
             track = tracks[robot.name]
             shift = track.plan_position
             original = [k for k, (s, f) in enumerate(track.robot.critical) if f > shift + 1e-6]
             for k, (s, f) in zip(original, robot.critical):
                 enter, leave = policy.departure(s), policy.arrival(f)
-                ops = tuple(sorted({a.operator for a in plan.attention if a.robot == robot.name and a.start <= enter + 1e-6 and a.end >= leave - 1e-6}))
+                ops = tuple(sorted({a.operator for a in entries.get(robot.name, ()) if a.start <= enter + 1e-6 and a.end >= leave - 1e-6}))
                 planned[robot.name, k] = ops
                 starts[robot.name, k] = now + enter
         self.arbiter.set_plan(planned, starts, prefer=bool(self.plan.team))
