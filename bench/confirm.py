@@ -75,6 +75,7 @@ def main() -> int:
             spans = [x for p in parts for x in p[1]]
             delays = [x for p in parts for x in p[2]]
             total = {key: sum(s[key] for s in summaries) for key in ("runs", "completed", "violations", "unconfirmed_entries", "lapsed_offers", "overtime")}
+            total["max_overtime"] = max(s["max_overtime"] for s in summaries)
             rows.append((case, total, spans, delays, sum(p[3] for p in parts), time.perf_counter() - started))
             print(case, total, flush=True)
     lines = [
@@ -85,7 +86,7 @@ def main() -> int:
         f"ana [drone], ben [arm], cleo [drone, arm], breaks of ana 30-45 s and cleo 25-40 s); its exact plan, makespan "
         f"{plan.makespan:.3f} ({plan.status}). Confirmation timeout 10 s (then another able operator is offered the stay).",
         "",
-        "| case | runs | completed | inside unconfirmed | capacity/attention/skill violations | offers lapsed | median delay (s) | mean makespan | p95 makespan | re-plans per run | shift overruns | seconds |",
+        "| case | runs | completed | inside unconfirmed | capacity/attention/skill violations | offers lapsed | median delay (s) | mean makespan | p95 makespan | re-plans per run | shift overruns (longest, s) | seconds |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for case, total, spans, delays, replans, seconds in rows:
@@ -94,15 +95,16 @@ def main() -> int:
         delay = f"{np.median(delays):.3f}" if delays else "-"
         lines.append(
             f"| {case} | {total['runs']} | {total['completed']} | {total['unconfirmed_entries']} | {total['violations']} | "
-            f"{total['lapsed_offers']} | {delay} | {mean} | {p95} | {replans / total['runs']:.2f} | {total['overtime']} | {seconds:.0f} |"
+            f"{total['lapsed_offers']} | {delay} | {mean} | {p95} | {replans / total['runs']:.2f} | {total['overtime']} ({total['max_overtime']:.2f}) | {seconds:.0f} |"
         )
     lines += [
         "",
         "'inside unconfirmed' compares each robot's realised motion (when it left a segment's start) with the attention log "
         "(when its operators confirmed); the violations are the plan checker's on the realised run (more operators needed than "
         "there are, a stay not covered by enough operators, an operator without the segment's skill). A shift overrun is an "
-        "operator kept past the end of a shift by a robot that was slower than planned: the controller never leaves a robot "
-        "alone inside a segment, and grants only operators whose shift holds the stay's planned duration.",
+        "operator kept past the end of a shift by a robot that was slower than planned, or by a stay granted within the "
+        "shift grace (5 s: a stay may be planned to end when the shift ends, and a robot a little late would otherwise wait out "
+        "the break): the controller never leaves a robot alone inside a segment.",
         "",
         f"{time.perf_counter() - began:.0f} s in all.",
         "",

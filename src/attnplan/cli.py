@@ -495,7 +495,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         delay = summary["median_confirm_delay"]
         print(
             f"confirmations: median delay {'-' if delay is None else f'{delay:.3f}'} s, {summary['lapsed_offers']} offer(s) lapsed and re-offered, "
-            f"robots inside a segment without confirmed operators {summary['unconfirmed_entries']}, shifts overrun {summary['overtime']}"
+            f"robots inside a segment without confirmed operators {summary['unconfirmed_entries']}, "
+            f"shifts overrun {summary['overtime']} (at most {summary['max_overtime']:.3f} s)"
         )
     print(f"messages {summary['messages']}  lost {summary['lost_messages']}")
     for failure in summary["failures"][:20]:

@@ -86,6 +86,13 @@ class RunResult:
     overtime: tuple[str, ...] = ()  # operators kept past their shift by a late robot
 
     @property
+    def overtime_seconds(self) -> float:
+        """The longest an operator was kept past the end of a shift (0: never)."""
+        return shift_overrun(self.execution.attention, self.team)
+
+    team: tuple = ()  # the plan's named operators (for overtime_seconds)
+
+    @property
     def completed(self) -> bool:
         return self.execution.completed and self.makespan is not None
 
@@ -256,7 +263,21 @@ class SimulatedMission:
         unconfirmed = unconfirmed_entries(plan, policies, execution.log)
         return RunResult(
             execution, policies, execution.attention, makespan, violations, self.link.sent, self.link.lost, collisions, separation, unconfirmed, overtime,
+            plan.team,
         )
+
+
+def shift_overrun(attention, team) -> float:
+    """The longest any attention entry runs past the end of the shift it started in."""
+    worst = 0.0
+    for a in attention:
+        if not team or team[a.operator].available is None:
+            continue
+        for start, end in team[a.operator].available:
+            if start - 1e-9 <= a.start <= end + 1e-9:
+                worst = max(worst, a.end - end)
+                break
+    return worst
 
 
 def unconfirmed_entries(plan: Plan, policies: tuple[Policy, ...], log) -> tuple[str, ...]:
@@ -396,6 +417,7 @@ class SimulationReport:
             "mean_held": float(np.mean(held)) if held else 0.0,
             "unconfirmed_entries": sum(len(r.unconfirmed) for r in self.runs),
             "overtime": sum(len(r.overtime) for r in self.runs),
+            "max_overtime": max((r.overtime_seconds for r in self.runs), default=0.0),
             "lapsed_offers": sum(1 for r in self.runs for rec in r.execution.log if rec.dropped),
             "median_confirm_delay": _median([rec.confirmed - rec.offered for r in self.runs for rec in r.execution.log if rec.confirmed is not None and not rec.dropped]),
             "messages": sum(r.messages for r in self.runs),
