@@ -276,7 +276,10 @@ def solve_team_exact(
     )
     # The hint on the integer clock: its order, re-placed (rounding up may push it later).
     order = sorted(((i, j) for i, row in enumerate(hint.starts) for j in range(len(row))), key=lambda ij: (hint.starts[ij[0]][ij[1]], ij))
-    int_hint = serial_team_schedule(chains, needs, [_integer_operator(op, w) for op, w in zip(team, windows)], order)
+    try:
+        int_hint = serial_team_schedule(chains, needs, [_integer_operator(op, w) for op, w in zip(team, windows)], order)
+    except InfeasibleError:  # shifts shrunk to whole units no longer hold a stay: keep the real schedule
+        return team_plan(problem, hint, bound, "exact", {"cp_sat_status": "not run: the shifts do not fit the integer clock", "seconds": round(time.monotonic() - started, 4)})
     horizon = int(math.ceil(int_hint.makespan))
 
     model = cp_model.CpModel()
@@ -286,7 +289,6 @@ def solve_team_exact(
     starts, presence = [], {}
     by_operator: list[list] = [[] for _ in team]
     demands, every = [], []
-    clock_rows = []
     for i in range(chains.robot_count):
         row, clock = [], 0
         total = chains.travel_time(i)
@@ -311,7 +313,6 @@ def solve_team_exact(
         else:
             model.add(makespan >= total)
         starts.append(row)
-        clock_rows.append(clock)
     model.add_cumulative(every, demands, len(team))  # redundant: helps propagation
     for o, items in enumerate(by_operator):
         off = _time_off(windows[o], horizon)
