@@ -137,7 +137,9 @@ def test_ten_pages_follow_a_fifty_robot_mission(browser, tmp_path):
     names = operator_names(plan)
     assert len(names) == 10
     console_run = LiveRun(
-        plan, time_scale=5.0 / plan.makespan, faults=FaultModel(speed_noise=0.1), options=ControllerOptions(confirm_timeout=10.0),
+        # No re-plans and no speed noise: the pages, not the controller, are under test here
+        # (bench/console.py measures the full mission).
+        plan, time_scale=5.0 / plan.makespan, options=ControllerOptions(confirm_timeout=10.0, replan_threshold=None),
         confirmations=Confirmations.parse("lognormal:2,0.5"), linger=2.0, wait=True,
     )
     pages = [open_page(browser, console_run.console.url(name)) for name in names]
