@@ -164,9 +164,21 @@ class _Track:
     def active(self) -> bool:
         return self.finished_at is None and self.failure is None
 
+    departures: dict[float, float] = field(default_factory=dict)  # planned_departure, per waypoint position
+
     def planned_departure(self, position: float) -> float:
-        """The latest planned time at ``position``: when the plan has the robot move on."""
-        return self.plan_time + self.policy.departure(position - self.plan_position)
+        """The latest planned time at ``position``: when the plan has the robot move on.
+
+        Cached per position (the route's waypoints): the drift checks ask on every event."""
+        cached = self.departures.get(position)
+        if cached is None:
+            cached = self.departures[position] = self.plan_time + self.policy.departure(position - self.plan_position)
+        return cached
+
+    def follow(self, time: float, position: float, policy: Policy) -> None:
+        """From ``time`` on, at ``position``, the robot follows ``policy`` (a re-plan)."""
+        self.plan_time, self.plan_position, self.policy = time, position, policy
+        self.departures.clear()
 
 
 class Controller:
@@ -856,7 +868,7 @@ class Controller:
         self.history.append(Replan(now, reason, problem, positions, True))
         self.replans += 1
         for track, policy in zip(active, new.policies, strict=True):
-            track.plan_time, track.plan_position, track.policy = now, track.route.positions[track.waypoint], policy
+            track.follow(now, track.route.positions[track.waypoint], policy)
             waiting = self.arbiter.waiting.get(track.robot.name)
             if waiting is not None:
                 self.arbiter.reprioritise(track.robot.name, (track.planned_departure(track.plan_position), track.index))

@@ -198,11 +198,14 @@ class SimulatedMission:
                 self._post(arrival, "to_controller", (name, message))
 
     def _schedule(self, now: float, name: str | None = None) -> None:
+        """Post robot ``name``'s next wake-up, or (``name`` None: after a controller event) the
+        controller's next timer. Only the controller's own events move its deadlines."""
         if name is not None:
             wake = self.agents[name].next_time()
             if wake is not None and self.robot_wake.get(name) != wake:
                 self.robot_wake[name] = wake
                 self._post(wake, "robot_wake", name)
+            return
         deadline = self.controller.next_deadline()
         if deadline is not None and deadline < self.timer_at - 1e-12:
             self.timer_at = deadline
