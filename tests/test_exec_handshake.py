@@ -311,10 +311,14 @@ class DroppingProxy:
             while not self.stop.is_set():
                 ready, _, _ = select.select([robot, upstream], [], [], 0.1)
                 for source in ready:
-                    data = source.recv(65536)
+                    try:
+                        data = source.recv(65536)
+                        if data:
+                            (upstream if source is robot else robot).sendall(data)
+                    except OSError:  # a peer reset its end: the connection is over, as on a real link
+                        return
                     if not data:
                         return
-                    (upstream if source is robot else robot).sendall(data)
                     if source is robot:
                         self.recorded += data
                         lines += data.count(b"\n")
