@@ -129,8 +129,9 @@ def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
         worst = ranked[count - 1][0]
         if worst > 0:
             out.append(("unsupervised", worst))
-        else:
-            first_cover.update(k for d, k in ranked[:count])
+        # The count best entries are this stay's covers, short or not (a short one is counted
+        # above by how much): the others of the count are not unused for it.
+        first_cover.update(k for d, k in ranked[:count] if d == 0 or count > 1)
     for name, s, f in padded:
         best = min((max(start - s, f - end, Fraction(0)) for _, robot, start, end in entries if robot == name), default=f - s)
         if best > 0:
