@@ -28,6 +28,18 @@ _EPS = 1e-9
 
 
 @dataclass
+class _Request:
+    """A robot waiting at a segment: its turn, since when, who may watch it, how many, how long."""
+
+    priority: tuple
+    segment: int
+    since: float
+    able: tuple[int, ...] | None
+    count: int
+    duration: float
+
+
+@dataclass
 class Grant:
     """Operators given to ``robot`` for its critical segment ``segment`` (some may still
     have to confirm)."""
@@ -36,11 +48,14 @@ class Grant:
     segment: int
     operators: list[int]
     since: float
+    request: _Request  # what was asked: who may watch, how many, how long (asked again when every offer lapsed)
     confirmed_at: dict[int, float] = field(default_factory=dict)  # operator -> when it confirmed
     offered_at: dict[int, float] = field(default_factory=dict)
-    count: int = 1
-    able: tuple[int, ...] | None = None  # who may watch it (None: any operator)
-    request: _Request | None = None  # what was asked (to ask again when every offer lapsed)
+    lapsed: set[int] = field(default_factory=set)  # operators who let their offer of it lapse
+
+    @property
+    def count(self) -> int:
+        return self.request.count
 
     @property
     def operator(self) -> int:
@@ -68,16 +83,6 @@ class AttentionRecord:
     entered: float | None = None
     exited: float | None = None
     dropped: bool = False
-
-
-@dataclass
-class _Request:
-    priority: tuple
-    segment: int
-    since: float
-    able: tuple[int, ...] | None
-    count: int
-    duration: float
 
 
 class AttentionArbiter:
@@ -199,7 +204,7 @@ class AttentionArbiter:
             del self.waiting[robot]
             if now > request.since + _EPS:
                 self.held[robot] = self.held.get(robot, 0.0) + (now - request.since)
-            grant = Grant(robot, request.segment, ops, now, count=request.count, able=request.able, request=request)
+            grant = Grant(robot, request.segment, ops, now, request)
             self.served.add((robot, request.segment))
             for op in ops:
                 self._offer(grant, op, now, request.since)
@@ -244,26 +249,24 @@ class AttentionArbiter:
                 grant.operators.remove(op)
                 record = self._open.pop((grant.robot, op))
                 record.dropped = True
+                grant.lapsed.add(op)
                 self.busy[op] = False  # free, with no switch: it never watched
             changed.append(grant)
         for grant in changed:
             self._refill(grant, now)
             if not grant.operators:  # nobody to offer it to: the robot asks again, in its turn
                 del self.grants[grant.robot]
-                if grant.request is not None:
-                    self.waiting[grant.robot] = grant.request
+                self.waiting[grant.robot] = grant.request
         return changed
 
     def _refill(self, grant: Grant, now: float) -> None:
         """Offer a grant short of operators to other free able ones (not to those who just
         let it lapse, while others exist)."""
-        request_able = grant.able
-        dropped = {r.operator for r in self.log if r.robot == grant.robot and r.segment == grant.segment and r.dropped}
+        able, duration = grant.request.able, grant.request.duration
         missing = grant.count - len(grant.operators)
-        duration = grant.request.duration if grant.request is not None else 0.0
-        ops = self._pick(grant.robot, request_able, missing, now, duration, exclude=set(grant.operators) | dropped, segment=grant.segment)
+        ops = self._pick(grant.robot, able, missing, now, duration, exclude=set(grant.operators) | grant.lapsed, segment=grant.segment)
         if len(ops) < missing:  # nobody else: the ones who lapsed may still come back
-            ops += self._pick(grant.robot, request_able, missing - len(ops), now, duration, exclude=set(grant.operators) | set(ops), segment=grant.segment)
+            ops += self._pick(grant.robot, able, missing - len(ops), now, duration, exclude=set(grant.operators) | set(ops), segment=grant.segment)
         for op in ops:
             grant.operators.append(op)
             self._offer(grant, op, now, grant.since)

@@ -20,6 +20,7 @@ from ortools.sat.python import cp_model
 from ..bounds import LowerBound, team_lower_bound
 from ..errors import InfeasibleError
 from ..model import Operator, Plan, Problem, Progress
+from .greedy import greedy_schedule
 from .jobs import JobChains, ceil_scaled, choose_scale, floor_scaled, job_chains, require_operators, scale_chains
 from .plans import plan_from_starts
 
@@ -146,41 +147,28 @@ def serial_team_schedule(
     return TeamSchedule(tuple(map(tuple, starts)), tuple(map(tuple, chosen)), max(finish, default=0.0))
 
 
-def _orders(chains: JobChains, rng: np.random.Generator, rule: str) -> list[tuple[int, int]]:
-    """A stay order by a priority rule: release (the earliest free-travel arrival), most
-    work left, or release with each robot's urgency perturbed; each robot's stays in chain
-    order whatever the keys say."""
+def _orders(chains: JobChains, rule: str) -> list[tuple[int, int]]:
+    """A stay order by a priority rule: release (the earliest free-travel arrival) or most
+    work left. Both keep each robot's stays in chain order (its keys only grow along it)."""
     keys = []
     for i in range(chains.robot_count):
         clock, total = 0.0, chains.travel_time(i)
-        noise = rng.uniform(0.7, 1.3) if rule == "random" else 1.0
         for j, d in enumerate(chains.durations[i]):
             clock += chains.approach[i][j]
             rest = total - clock
-            key = {"release": (clock, -rest), "most-work": (-rest, clock), "random": (clock - rest * (noise - 1), -rest)}[rule]
-            keys.append((key, i, j))
+            keys.append(((clock, -rest) if rule == "release" else (-rest, clock), i, j))
             clock += d
-    keys.sort()
-    # The slots a robot's stays take in the order, refilled with its stays in chain order.
-    taken: dict[int, int] = {}
-    order = []
-    for _, i, _ in keys:
-        order.append((i, taken.get(i, 0)))
-        taken[i] = taken.get(i, 0) + 1
-    return order
+    return [(i, j) for _, i, j in sorted(keys)]
 
 
 def team_schedule(
-    problem: Problem, *, time_limit: float = 1.0, seed: int = 0, target: float = 0.0, orders: Sequence[Sequence[tuple[int, int]]] = (),
-    steps: int | None = None,
+    problem: Problem, *, time_limit: float = 1.0, seed: int = 0, target: float = 0.0, steps: int | None = None,
 ) -> TeamSchedule:
-    """The best serial schedule over priority orders (the given ``orders``, the start order
-    of greedy dispatch with identical operators, release, most work left), then a local
+    """The best serial schedule over priority orders (the start order of greedy dispatch
+    with identical operators, release, most work left), then a local
     search of the best order (swaps of neighbouring stays of different robots, sideways
     moves allowed), until ``time_limit``, ``target`` or ``steps`` swaps (a fixed number of
     steps makes the result independent of the machine's speed)."""
-    from .greedy import greedy_schedule
-
     chains, needs, team = job_chains(problem), stay_needs(problem), crew(problem)
     names = [r.name for r in problem.robots]
     rng = np.random.default_rng(seed)
@@ -188,7 +176,7 @@ def team_schedule(
     target = target * (1 + 1e-12) + _EPS
     relaxed = greedy_schedule(chains, time_limit=min(0.05, time_limit / 4), seed=seed, passes=12).best
     dispatched = sorted(((i, j) for i, row in enumerate(relaxed.starts) for j in range(len(row))), key=lambda ij: (relaxed.starts[ij[0]][ij[1]], ij))
-    candidates = [list(o) for o in orders] + [dispatched, _orders(chains, rng, "release"), _orders(chains, rng, "most-work")]
+    candidates = [dispatched, _orders(chains, "release"), _orders(chains, "most-work")]
     best, best_order = None, None
     for order in candidates:
         schedule = serial_team_schedule(chains, needs, team, order, names)
