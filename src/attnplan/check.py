@@ -38,7 +38,7 @@ class Violation:
 
 def _tol(*magnitudes: float) -> float:
     """The slack allowed for a comparison of numbers of these magnitudes."""
-    return RELATIVE_TOLERANCE * max((abs(m) for m in magnitudes), default=0.0) + ABSOLUTE_TOLERANCE
+    return RELATIVE_TOLERANCE * (max(map(abs, magnitudes)) if magnitudes else 0.0) + ABSOLUTE_TOLERANCE
 
 
 def _some(names: list[str], shown: int = 10) -> str:

@@ -115,6 +115,7 @@ class AttentionArbiter:
         self.free_at = [0.0] * operators  # when each operator's last grant ended
         self.last_robot: list[str | None] = [None] * operators
         self.busy = [False] * operators
+        self.in_use = 0  # operators granted now (offered or watching): at most ``operators``
         self.attention: list[Attention] = []
         self.log: list[AttentionRecord] = []
         self._open: dict[tuple[str, int], AttentionRecord] = {}  # (robot, operator) -> its record now
@@ -190,32 +191,39 @@ class AttentionArbiter:
         """Grant free operators to waiting robots in priority order; returns the new grants.
 
         A request is granted only whole: all ``count`` operators at once."""
-        granted = []
-        for grant in self.grants.values():
-            if len(grant.operators) < grant.count:
-                self._refill(grant, now)
-        for robot in sorted(self.waiting, key=lambda r: self.waiting[r].priority):
-            request = self.waiting[robot]
-            if sum(len(g.operators) for g in self.grants.values()) + request.count > self.operators:
-                continue
-            ops = self._pick(robot, request.able, request.count, now, request.duration, segment=request.segment)
-            if len(ops) < request.count:
-                continue
-            del self.waiting[robot]
-            if now > request.since + _EPS:
-                self.held[robot] = self.held.get(robot, 0.0) + (now - request.since)
-            grant = Grant(robot, request.segment, ops, now, request)
-            self.served.add((robot, request.segment))
-            for op in ops:
-                self._offer(grant, op, now, request.since)
-            self.grants[robot] = grant
-            granted.append(grant)
-        self.max_supervised = max(self.max_supervised, sum(len(g.operators) for g in self.grants.values()))
-        assert sum(len(g.operators) for g in self.grants.values()) <= self.operators  # the invariant, by construction
+        granted: list[Grant] = []
+        if self.confirm_timeout is not None:  # only lapsed offers leave a grant short
+            for grant in self.grants.values():
+                if len(grant.operators) < grant.count:
+                    self._refill(grant, now)
+        in_use = self.in_use
+        if self.waiting and in_use < self.operators:
+            for robot in sorted(self.waiting, key=lambda r: self.waiting[r].priority):
+                request = self.waiting[robot]
+                if in_use + request.count > self.operators:
+                    continue
+                ops = self._pick(robot, request.able, request.count, now, request.duration, segment=request.segment)
+                if len(ops) < request.count:
+                    continue
+                del self.waiting[robot]
+                if now > request.since + _EPS:
+                    self.held[robot] = self.held.get(robot, 0.0) + (now - request.since)
+                grant = Grant(robot, request.segment, ops, now, request)
+                self.served.add((robot, request.segment))
+                for op in ops:
+                    self._offer(grant, op, now, request.since)
+                self.grants[robot] = grant
+                granted.append(grant)
+                in_use += len(ops)
+                if in_use >= self.operators:
+                    break
+        self.max_supervised = max(self.max_supervised, self.in_use)
+        assert self.in_use == in_use <= self.operators  # the invariant, by construction
         return granted
 
     def _offer(self, grant: Grant, op: int, now: float, requested: float) -> None:
         self.busy[op] = True
+        self.in_use += 1
         grant.offered_at[op] = now
         if self.confirm_timeout is None:
             grant.confirmed_at[op] = now  # no confirmation asked: granted is watching
@@ -251,6 +259,7 @@ class AttentionArbiter:
                 record.dropped = True
                 grant.lapsed.add(op)
                 self.busy[op] = False  # free, with no switch: it never watched
+                self.in_use -= 1
             changed.append(grant)
         for grant in changed:
             self._refill(grant, now)
@@ -304,6 +313,7 @@ class AttentionArbiter:
         grant = self.grants.pop(robot, None)
         if grant is None:
             return
+        self.in_use -= len(grant.operators)
         for op in grant.operators:
             self.busy[op] = False
             record = self._open.pop((robot, op), None)

@@ -24,6 +24,8 @@ re-planned (receding horizon) with the library's solvers; see :meth:`Controller.
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import logging
 import math
 from collections.abc import Callable
@@ -55,6 +57,9 @@ class ControllerOptions:
     replan_solver / replan_time_limit: the solver of the receding-horizon re-plan;
     hold_to_plan: robots early at a segment wait for its planned entry time;
     ack_timeout: resend or query after this long without answer;
+    query_interval: a robot still busy past its expected end is queried again after
+    ack_timeout, then twice as long each time, up to this (a stalled robot is not polled
+    four times a second);
     stall_timeout: a robot without progress this long is declared failed;
     reconnect_timeout: a disconnected robot is declared failed after this long;
     watchdog: the run is stopped at this time, whatever happens (None: 20 x planned + 100);
@@ -70,6 +75,7 @@ class ControllerOptions:
     replan_time_limit: float = 0.05
     hold_to_plan: bool = True
     ack_timeout: float = 0.25
+    query_interval: float = 2.0
     stall_timeout: float = 30.0
     reconnect_timeout: float = 300.0
     watchdog: float | None = None
@@ -140,6 +146,7 @@ class _Track:
     pending: dict[str, Any] | None = None
     query_seq: int | None = None
     acked: bool = False
+    polls: int = 0  # busy answers past the expected end since the command: the query interval doubles
     deadline: float = math.inf
     expected_end: float = 0.0
     progress_at: float = 0.0
@@ -159,6 +166,11 @@ class _Track:
     policy: Policy = field(default_factory=lambda: Policy(((0.0, 0.0),)))
     checks: dict[int, Check] = field(default_factory=dict)  # waypoint -> check still to do there
     check_until: float | None = None  # standing for a check (the operator still on it)
+    # This track's entries in the controller's deadline heaps: (due, stamp) of the current
+    # one (due None: none); entries with another stamp are stale.
+    timer_entry: tuple[float | None, int] = (None, -1)
+    stuck_entry: tuple[float | None, int] = (None, -1)
+    flags: tuple[bool, bool, bool, bool] = (False, False, False, False)  # its part in the controller's counts (_flags)
 
     @property
     def active(self) -> bool:
@@ -212,6 +224,16 @@ class Controller:
         # operator: then no delay can make two meet, or deadlock them (see mapf.tpg).
         self.order = move_order(plan) if plan.robot_radius is not None else {}
         self.names = [r.name for r in plan.robots]
+        self.followers: dict[str, set[str]] = {}  # robot -> the robots waiting for it to pass
+        # Deadlines in heaps of (due, stamp, robot), re-armed only for the robots an event
+        # touched (_dirty, in the order touched) and only when their due time changed: the
+        # controller's work per event is O(log m) in the fleet's size m, not a scan of every
+        # robot. An entry whose stamp is not its robot's current one is stale and skipped.
+        self._stamps = itertools.count()
+        self._timers: list[tuple[float, int, str]] = []  # resend, query, reconnect, hold and check ends
+        self._stuck: list[tuple[float, int, str]] = []  # when a robot moving or waiting runs late (before the floor)
+        self._dirty: dict[str, None] = dict.fromkeys(self.tracks)
+        self._counts = [0, 0, 0, 0]  # robots: live, settled, blocked by a robot, waiting for an operator (see _flags)
         self.move_of_waypoint = {t.robot.name: {w: m for m, w in enumerate(t.cell_waypoints)} for t in self.tracks.values()}
         self.arbiter = AttentionArbiter(
             plan.operators, plan.switch_time, team=plan.team, confirm_timeout=options.confirm_timeout, shift_grace=options.shift_grace,
@@ -229,8 +251,8 @@ class Controller:
         self._adopt_operators(plan, {t.robot.name: t for t in self.tracks.values()}, 0.0)
         self.seq = 0
         self.replans = 0
-        self.last_replan = -math.inf
-        self.last_drift_check = -math.inf
+        self.last_replan = self.last_drift_check = -math.inf
+        self._floor = -math.inf  # no drift re-plan before this: _stuck_floor(), kept when those two change
         self.history: list[Replan] = []  # every re-plan attempt that got as far as a problem
         self.now = 0.0
         watchdog = options.watchdog if options.watchdog is not None else 20 * plan.makespan + 100.0
@@ -259,6 +281,7 @@ class Controller:
     def on_connect(self, name: str, now: float) -> Outgoing:
         """A (re)connected robot: forget what was in flight; its first state message follows."""
         track = self.tracks[name]
+        self._dirty[name] = None
         track.connected, track.lost_since = True, None
         track.pending, track.query_seq, track.told_wait = None, None, False
         track.last_seq = None  # an authenticated (re)connection: the robot's numbering restarts
@@ -268,6 +291,7 @@ class Controller:
     def on_disconnect(self, name: str, now: float) -> Outgoing:
         track = self.tracks[name]
         if track.connected and not self.done:
+            self._dirty[name] = None
             track.connected, track.lost_since = False, now
             self._event(now, lambda: f"{name} disconnected {track.route.where(track.waypoint)}")
         return []
@@ -303,7 +327,16 @@ class Controller:
             self.aborted = f"watchdog stopped the run at t={self.watchdog:.3f}"
             self._finish(now)
             return out
-        for track in self.tracks.values():
+        self._flush()
+        due = []
+        while self._timers and self._timers[0][0] <= now + _EPS:
+            _, stamp, name = heapq.heappop(self._timers)
+            track = self.tracks[name]
+            if stamp == track.timer_entry[1]:
+                track.timer_entry = (None, -1)  # spent: re-armed at the next flush
+                due.append(track)
+        for track in sorted(due, key=lambda t: t.index):  # in the fleet's order, as a scan would
+            self._dirty[track.robot.name] = None
             if not track.active:
                 continue
             if not track.connected:
@@ -332,6 +365,7 @@ class Controller:
                     self._event(now, lambda: f"{track.robot.name} checked, releases operator {grant.operator}")
                 self._pump(track, now, out)
         for grant in self.arbiter.expire_offers(now):
+            self._dirty[grant.robot] = None  # it may wait for an operator again
             self._event(now, lambda grant=grant: f"an offer to watch {grant.robot} lapsed without confirmation; now offered to {self._names(grant.operators) or 'nobody yet'}")
         self._check_stuck(now)
         self._settle(now, out)
@@ -341,23 +375,17 @@ class Controller:
         return ", ".join(self.arbiter.team[o].name for o in operators)
 
     def next_deadline(self) -> float | None:
+        """When ``on_timer`` is next due (None: the run is over)."""
         if self.done:
             return None
+        self._flush()
         times = [self.watchdog]
-        for track in self.tracks.values():
-            if not track.active:
-                continue
-            if not track.connected and track.lost_since is not None:
-                times.append(track.lost_since + self.options.reconnect_timeout)
-            elif track.pending is not None:
-                times.append(track.deadline)
-            if track.hold_until is not None:
-                times.append(track.hold_until)
-            if track.check_until is not None:
-                times.append(track.check_until)
-            due = self._stuck_due(track)
-            if due is not None:
-                times.append(due)
+        due = self._top(self._timers, "timer_entry")
+        if due is not None:
+            times.append(due)
+        stuck = self._top(self._stuck, "stuck_entry")
+        if stuck is not None:
+            times.append(max(stuck, self._floor))
         free = self.arbiter.next_free_time(self.now)
         if free is not None:
             times.append(free)
@@ -398,6 +426,7 @@ class Controller:
         before = None if grant is None else grant.offered_at.get(index)
         reason = self.arbiter.confirm(index, robot, segment, now)
         if reason is None and before is not None and grant is not None:
+            self._dirty[robot] = None
             self.confirm_delays.append(now - before)
             self._event(now, lambda: f"operator {team[index].name} confirms watching {robot} for critical segment {segment + 1}")
             if grant.confirmed:
@@ -473,6 +502,7 @@ class Controller:
             self.on_event(now, self.last_event)
 
     def _on_state(self, track: _Track, state: dict[str, Any], now: float, out: Outgoing) -> None:
+        self._dirty[track.robot.name] = None
         k = state["waypoint"]
         if k < track.waypoint:
             # Robots only move forward along their routes: an earlier waypoint is an old report.
@@ -482,9 +512,9 @@ class Controller:
             track.waypoint = k
             track.progress_at = now
             self._check_drift(track, now)
-            for follower in self.tracks.values():
-                if follower.blocked_by == track.robot.name and follower.active:
-                    self._pump(follower, now, out)
+            for name in sorted(self.followers.get(track.robot.name, ()), key=lambda n: self.tracks[n].index):
+                if self.tracks[name].active:
+                    self._pump(self.tracks[name], now, out)
         track.heading = state["heading"]
         pending = track.pending
         is_reply = pending is not None and state["ack"] is not None and state["ack"] in (pending["seq"], track.query_seq)
@@ -513,7 +543,11 @@ class Controller:
                 track.pending = None
             elif state["busy"]:
                 if is_reply:
-                    track.deadline = max(now + self.options.ack_timeout, track.expected_end + self.options.ack_timeout)
+                    wait = self.options.ack_timeout
+                    if now > track.expected_end:  # late (slow or stalled), but alive: poll less often
+                        track.polls += 1
+                        wait = min(wait * 2 ** track.polls, max(wait, self.options.query_interval))
+                    track.deadline = max(now + wait, track.expected_end + self.options.ack_timeout)
                 return
             elif is_reply:
                 track.pending = None  # the robot did not do it (it was elsewhere): dispatch anew
@@ -525,6 +559,7 @@ class Controller:
         self._pump(track, now, out)
 
     def _arrive(self, track: _Track, now: float) -> None:
+        self._dirty[track.robot.name] = None
         track.finished_at = now
         track.hold_until = None
         self.arbiter.release(track.robot.name, now)
@@ -532,6 +567,7 @@ class Controller:
         self._event(now, lambda: f"{track.robot.name} at its goal {track.route.where(track.waypoint)}")
 
     def _fail(self, track: _Track, now: float, reason: str, out: Outgoing) -> None:
+        self._dirty[track.robot.name] = None
         track.failure = RobotFailure(track.robot.name, now, track.waypoint, track.route.where(track.waypoint), reason)
         track.pending, track.hold_until = None, None
         if track.waiting_since is not None:  # a failed robot waits no more
@@ -548,6 +584,8 @@ class Controller:
         self.seq += 1
         command["seq"] = self.seq
         track.pending, track.acked, track.query_seq = command, False, None
+        if not resend:
+            track.polls = 0
         track.deadline = now + self.options.ack_timeout
         if not resend:
             distance = command.get("distance", 0.0)
@@ -557,6 +595,7 @@ class Controller:
 
     def _pump(self, track: _Track, now: float, out: Outgoing) -> None:
         """Give an idle robot its next command, or make it wait for an operator."""
+        self._dirty[track.robot.name] = None
         if not track.active or track.pending is not None or not track.connected or track.check_until is not None:
             return
         route, k, name = track.route, track.waypoint, track.robot.name
@@ -569,10 +608,10 @@ class Controller:
         if first is not None:
             if track.blocked_by is None:
                 self._event(now, lambda: f"{name} waits {route.where(k)} for {first} to pass")
-            track.blocked_by = first
+            self._behind(track, first)
             self._tell_wait(track, now, out)
             return
-        track.blocked_by = None
+        self._behind(track, None)
         if self.options.hold_to_plan and track.policy.velocities is not None:
             # A profiled plan stops where it stands (a run-up point before a stay): hold there
             # until it moves on, so that the robot then speeds up as planned.
@@ -635,6 +674,16 @@ class Controller:
             self.seq += 1
             out.append((track.robot.name, {"type": "wait", "seq": self.seq}))
 
+    def _behind(self, track: _Track, ahead: str | None) -> None:
+        """The robot ``track`` now waits for to pass (None: none); kept in ``followers``."""
+        if track.blocked_by == ahead:
+            return
+        if track.blocked_by is not None:
+            self.followers[track.blocked_by].discard(track.robot.name)
+        if ahead is not None:
+            self.followers.setdefault(ahead, set()).add(track.robot.name)
+        track.blocked_by = ahead
+
     def _must_pass_first(self, track: _Track, k: int) -> str | None:
         """The robot whose move must end before ``track`` leaves waypoint ``k``, if any."""
         move = self.move_of_waypoint[track.robot.name].get(k)
@@ -683,18 +732,19 @@ class Controller:
         for new in self.arbiter.grant_ready(now):
             self._granted(new, now, out)
         self._tell_offers(now)
-        active = [t for t in self.tracks.values() if t.active]
-        if not active:
+        self._flush()
+        live, settled, behind, waits = self._counts
+        if not live:
             self._finish(now)
             return
-        if self.order and self._nobody_can_move(active, now):
+        if self.order and behind and settled == live and self._nobody_can_move(now):
+            return
+        if waits < live:
             return
         # Deadlock: every live robot waits for an operator that a failed robot holds.
         held_by_failed = [g for g in self.arbiter.grants.values() if self.tracks[g.robot].failure is not None]
-        if (
-            all(t.robot.name in self.arbiter.waiting and t.hold_until is None and t.pending is None for t in active)
-            and sum(len(g.operators) for g in held_by_failed) == self.plan.operators
-        ):
+        if sum(len(g.operators) for g in held_by_failed) == self.plan.operators:
+            active = [t for t in self.tracks.values() if t.active]
             holders = ", ".join(sorted(g.robot for g in held_by_failed))
             self.blocked = tuple(
                 f"robot {t.robot.name} blocked {t.route.where(t.waypoint)}: waits for an operator, "
@@ -705,20 +755,15 @@ class Controller:
                 self._event(now, lambda line=line: line)
             self._finish(now)
 
-    def _nobody_can_move(self, active: list[_Track], now: float) -> bool:
+    def _nobody_can_move(self, now: float) -> bool:
         """End the run when every live robot waits for another robot to pass (or for an
-        operator none can give): it happens only behind a failed robot."""
-        waiting = [t for t in active if t.pending is None and t.hold_until is None and t.connected and t.blocked_by is not None]
-        if not waiting or any(
-            t.pending is not None or t.hold_until is not None or not t.connected
-            or (t.blocked_by is None and t.robot.name not in self.arbiter.waiting)
-            for t in active
-        ):
-            return False
+        operator none can give): it happens only behind a failed robot. Called when the
+        counts say every live robot is settled (idle, connected, waiting) and one is behind
+        another robot."""
         if self.arbiter.next_free_time(now) is not None:
             return False
         lines = []
-        for t in active:
+        for t in (t for t in self.tracks.values() if t.active):
             if t.blocked_by is not None:
                 ahead = self.tracks[t.blocked_by]
                 why = f"failed {ahead.route.where(ahead.waypoint)}" if ahead.failure is not None else "waiting itself"
@@ -760,26 +805,85 @@ class Controller:
             return track.route.positions[track.waypoint]
         return None
 
-    def _stuck_due(self, track: _Track) -> float | None:
-        """When ``on_timer`` should look at a robot that may be stuck (moving or waiting)."""
+    def _stuck_late(self, track: _Track) -> float | None:
+        """When a robot that is moving or waiting (and makes no report) runs
+        ``replan_threshold`` late; None when it is neither, or re-plans are off."""
         threshold = self.options.replan_threshold
         if threshold is None:
             return None
         position = self._stuck_position(track)
-        if position is None:
-            return None
-        spacing = max(threshold, self.options.ack_timeout)
-        return max(track.planned_departure(position) + threshold, self.last_drift_check + spacing, self.last_replan + threshold)
+        return None if position is None else track.planned_departure(position) + threshold
+
+    def _stuck_floor(self) -> float:
+        """No drift re-plan before this: one drift check per threshold, one re-plan per threshold."""
+        threshold = self.options.replan_threshold or 0.0
+        return max(self.last_drift_check + max(threshold, self.options.ack_timeout), self.last_replan + threshold)
 
     def _check_stuck(self, now: float) -> None:
-        """Drift without a report: a robot moving or waiting past its planned departure."""
-        for track in self.tracks.values():
-            due = self._stuck_due(track)
-            if due is not None and now >= due - _EPS:
-                self.last_drift_check = now
-                late = now - track.planned_departure(self._stuck_position(track) or 0.0)
-                self._replan(now, f"{track.robot.name} {late:.3f} s late, {'moving' if track.pending else 'waiting'}")
-                return
+        """Drift without a report: a robot moving or waiting past its planned departure
+        (the latest of them names the re-plan)."""
+        due = self._top(self._stuck, "stuck_entry")
+        if due is None or now < max(due, self._floor) - _EPS:
+            return
+        track = self.tracks[self._stuck[0][2]]
+        self.last_drift_check = now
+        self._floor = self._stuck_floor()
+        late = now - track.planned_departure(self._stuck_position(track) or 0.0)
+        self._replan(now, f"{track.robot.name} {late:.3f} s late, {'moving' if track.pending else 'waiting'}")
+
+    # -- the deadline heaps and counts ------------------------------------------------------
+    def _timer_due(self, track: _Track) -> float:
+        """The earliest of a live robot's own timeouts (resend or query, reconnection, end of
+        a hold or a check); a disconnected robot has only its reconnection's."""
+        if not track.connected:
+            return math.inf if track.lost_since is None else track.lost_since + self.options.reconnect_timeout
+        due = track.deadline if track.pending is not None else math.inf
+        if track.hold_until is not None and track.hold_until < due:
+            due = track.hold_until
+        if track.check_until is not None and track.check_until < due:
+            due = track.check_until
+        return due
+
+    def _flags(self, track: _Track) -> tuple[bool, bool, bool, bool]:
+        """Whether the robot is live; settled (idle, connected, waiting for a robot or an
+        operator); idle behind another robot; idle waiting for an operator."""
+        if not track.active:
+            return (False, False, False, False)
+        idle = track.pending is None and track.hold_until is None
+        waits = idle and track.robot.name in self.arbiter.waiting
+        behind = idle and track.connected and track.blocked_by is not None
+        return (True, behind or (waits and track.connected), behind, waits)
+
+    def _flush(self) -> None:
+        """Re-arm the deadlines and recount the robots that events have touched since."""
+        if not self._dirty:
+            return
+        counts = self._counts
+        for name in self._dirty:
+            track = self.tracks[name]
+            flags = self._flags(track)
+            due = self._timer_due(track) if flags[0] else math.inf
+            if due != track.timer_entry[0]:
+                track.timer_entry = (None, -1) if due == math.inf else (due, next(self._stamps))
+                if due < math.inf:
+                    heapq.heappush(self._timers, (due, track.timer_entry[1], name))
+            late = self._stuck_late(track) if flags[0] else None
+            if late != track.stuck_entry[0]:
+                track.stuck_entry = (late, -1 if late is None else next(self._stamps))
+                if late is not None:
+                    heapq.heappush(self._stuck, (late, track.stuck_entry[1], name))
+            if flags != track.flags:
+                for k in range(4):
+                    counts[k] += flags[k] - track.flags[k]
+                track.flags = flags
+        self._dirty.clear()
+
+    def _top(self, heap: list[tuple[float, int, str]], entry: str) -> float | None:
+        """The earliest current entry of ``heap`` (stale ones dropped: their stamp is not the
+        track's ``entry``'s), or None."""
+        while heap and heap[0][1] != getattr(self.tracks[heap[0][2]], entry)[1]:
+            heapq.heappop(heap)
+        return heap[0][0] if heap else None
 
     def remaining_problem(self, now: float) -> tuple[Problem, list[_Track]] | None:
         """The problem of the remaining mission, from where every live robot is now, and the
@@ -851,6 +955,7 @@ class Controller:
         if robust is not None:  # a robust plan stays robust: the rest of the mission too
             options["robust"] = robust
         self.last_replan = now
+        self._floor = self._stuck_floor()
         try:
             new = solve(problem, self.options.replan_solver, **options)
         except AttnplanError as exc:
@@ -868,6 +973,7 @@ class Controller:
         self.history.append(Replan(now, reason, problem, positions, True))
         self.replans += 1
         for track, policy in zip(active, new.policies, strict=True):
+            self._dirty[track.robot.name] = None  # its planned departures, and so when it runs late, change
             track.follow(now, track.route.positions[track.waypoint], policy)
             waiting = self.arbiter.waiting.get(track.robot.name)
             if waiting is not None:
@@ -906,7 +1012,7 @@ def _robust_noise(plan: Plan):
         return None
 
 
-_STATE_FIELDS = {"type", "seq", "robot", "ack", "waypoint", "cell", "heading", "position", "sensor", "busy", "activity"}
+_REQUIRED = ("seq", "robot", "waypoint", "heading", "sensor", "busy")
 _SENSORS = {"centred", "left_of_line", "right_of_line", "intersection", "unknown"}
 
 
@@ -917,25 +1023,28 @@ def validate_state(message: Any, route: Route) -> dict[str, Any]:
     kind = message.get("type")
     if kind != "state":
         raise MessageError(f"unknown message type {kind!r}")
-    missing = {"seq", "robot", "waypoint", "heading", "sensor", "busy"} - set(message)
-    if missing:
-        raise MessageError(f"state message without {', '.join(sorted(missing))}")
-    if not isinstance(message["robot"], str):
+    try:
+        seq, robot, k, h, sensor, busy = (message[key] for key in _REQUIRED)
+    except KeyError:
+        missing = set(_REQUIRED) - set(message)
+        raise MessageError(f"state message without {', '.join(sorted(missing))}") from None
+    # type() is int, not isinstance: JSON's true and false are no numbers here.
+    if not isinstance(robot, str):
         raise MessageError("state message: robot must be a name")
-    k = message["waypoint"]
-    if not isinstance(k, int) or isinstance(k, bool) or not 0 <= k <= route.last:
+    if type(k) is not int or not 0 <= k < len(route.positions):
         raise MessageError(f"state message: waypoint {k!r} is not in 0..{route.last}")
-    h = message["heading"]
-    if not isinstance(h, int) or isinstance(h, bool) or not 0 <= h < 8:
+    if type(h) is not int or not 0 <= h < 8:
         raise MessageError(f"state message: heading {h!r} is not in 0..7")
-    if message["sensor"] not in _SENSORS:
-        raise MessageError(f"state message: unknown sensor state {message['sensor']!r}")
-    if not isinstance(message["busy"], bool):
+    if sensor not in _SENSORS:
+        raise MessageError(f"state message: unknown sensor state {sensor!r}")
+    if busy is not True and busy is not False:
         raise MessageError("state message: busy must be true or false")
-    seq = message["seq"]
-    if not isinstance(seq, int) or isinstance(seq, bool):
+    if type(seq) is not int:
         raise MessageError(f"state message: seq {seq!r} is not a whole number")
     ack = message.get("ack")
-    if ack is not None and (not isinstance(ack, int) or isinstance(ack, bool)):
+    if ack is not None and type(ack) is not int:
         raise MessageError("state message: ack must be a sequence number or null")
-    return {key: message.get(key) for key in _STATE_FIELDS}
+    return {
+        "type": kind, "seq": seq, "robot": robot, "ack": ack, "waypoint": k, "cell": message.get("cell"), "heading": h,
+        "position": message.get("position"), "sensor": sensor, "busy": busy, "activity": message.get("activity"),
+    }

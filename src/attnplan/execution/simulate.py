@@ -2,7 +2,9 @@
 
 Nothing sleeps: the next event (a message arriving, a robot finishing a step, a controller
 timeout) is taken from a heap and the clock jumps to it, so a thousand faulty runs of a
-mission take seconds. Messages go through an in-process transport that loses each one with
+mission take seconds. The controller's timer is not in the heap: its next deadline changes
+only with the controller's own events, so it is asked once after each and fires only when
+something is due. Messages go through an in-process transport that loses each one with
 the fault model's probability and delivers the others after its latency, in order.
 
 Every run is judged twice: by what the arbiter granted (``max_supervised``) and,
@@ -164,10 +166,9 @@ class SimulatedMission:
                 pose=Pose(0, route.cells[0], route.headings[0], 0.0), sensor=LineSensorFSM(),
             )
         self.robot_wake: dict[str, float] = {}
-        self.timer_at = math.inf
         self.now = 0.0
         self._to_robots(0.0, self.controller.start(0.0))
-        self._schedule(0.0)
+        self.timer_at = self._deadline()
 
     @property
     def done(self) -> bool:
@@ -175,7 +176,13 @@ class SimulatedMission:
 
     def next_time(self) -> float | None:
         """When the next event is due (None: nothing left to happen)."""
-        return self.heap[0][0] if self.heap else None
+        due = min(self.heap[0][0], self.timer_at) if self.heap else self.timer_at
+        return None if due == math.inf else max(due, self.now)
+
+    def _deadline(self) -> float:
+        """The controller's next timer (inf: none): asked after each of its events only."""
+        deadline = self.controller.next_deadline()
+        return math.inf if deadline is None else deadline
 
     def _offered(self, now: float, robot: str, segment: int, operator: int) -> None:
         delay = self.confirmations.draw(self.rng)
@@ -197,58 +204,49 @@ class SimulatedMission:
             if arrival is not None:
                 self._post(arrival, "to_controller", (name, message))
 
-    def _schedule(self, now: float, name: str | None = None) -> None:
-        """Post robot ``name``'s next wake-up, or (``name`` None: after a controller event) the
-        controller's next timer. Only the controller's own events move its deadlines."""
-        if name is not None:
-            wake = self.agents[name].next_time()
-            if wake is not None and self.robot_wake.get(name) != wake:
-                self.robot_wake[name] = wake
-                self._post(wake, "robot_wake", name)
-            return
-        deadline = self.controller.next_deadline()
-        if deadline is not None and deadline < self.timer_at - 1e-12:
-            self.timer_at = deadline
-            self._post(max(deadline, now), "timer", deadline)
+    def _wake(self, name: str) -> None:
+        """Post robot ``name``'s next wake-up (when its action completes)."""
+        wake = self.agents[name].next_time()
+        if wake is not None and self.robot_wake.get(name) != wake:
+            self.robot_wake[name] = wake
+            self._post(wake, "robot_wake", name)
 
     def step(self) -> None:
         """Take the next event."""
+        if not self.heap or self.timer_at < self.heap[0][0]:
+            self.timer(self.timer_at)
+            return
         now, _, kind, payload = heapq.heappop(self.heap)
         self.now = now
         if kind == "to_robot":
             name, message = payload
             self._to_controller(now, name, self.agents[name].handle(message, now))
-            self._schedule(now, name)
+            self._wake(name)
         elif kind == "robot_wake":
             if self.robot_wake.get(payload) == now:
                 del self.robot_wake[payload]
                 self._to_controller(now, payload, self.agents[payload].advance(now))
-            self._schedule(now, payload)
+            self._wake(payload)
         elif kind == "to_controller":
             name, message = payload
             self._to_robots(now, self.controller.on_message(name, message, now))
-            self._schedule(now)
-        elif kind == "confirm":
+            self.timer_at = self._deadline()
+        else:  # confirm
             self.confirm(*payload, now)
-        else:  # timer
-            if payload <= self.timer_at + 1e-12:
-                self.timer_at = math.inf
-            self._to_robots(now, self.controller.on_timer(now))
-            self._schedule(now)
 
     def confirm(self, operator: int | str, robot: str, segment: int, now: float) -> str | None:
         """An operator confirms (a simulated one, or a person at the console); why not, or None."""
         self.now = max(self.now, now)
         reason, outgoing = self.controller.confirm(operator, robot, segment, self.now)
         self._to_robots(self.now, outgoing)
-        self._schedule(self.now)
+        self.timer_at = self._deadline()
         return reason
 
     def timer(self, now: float) -> None:
         """Run the controller's timer at ``now`` (the live driver's clock)."""
         self.now = max(self.now, now)
         self._to_robots(self.now, self.controller.on_timer(self.now))
-        self._schedule(self.now)
+        self.timer_at = self._deadline()
 
     def finish(self) -> RunResult:
         """End the run (the watchdog when nothing can happen any more) and judge it."""

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..bounds import problem_lower_bound
+from ..bounds import problem_lower_bound, resource_bound, travel_bound
 from ..model import Plan, Problem, Progress
 from .jobs import JobChains, job_chains, require_operators
 from .plans import plan_from_starts
@@ -270,11 +270,15 @@ def solve_greedy(
         if progress:
             progress(Progress("greedy", time.monotonic() - started, makespan, bound.value))
 
-    # The priority rules against the cheap bounds first; the costly bounds (a max flow per
-    # makespan tried) only when those passes do not meet them, then the rest of the passes.
-    bound = problem_lower_bound(problem, seconds=0.0)
+    # The priority rules against the trivial bounds first (a re-plan at run time is often
+    # uncontended: the first rule meets its travel time); the other cheap bounds when those
+    # passes do not meet them, the costly ones (a max flow per makespan tried) only when
+    # those do not either, then the rest of the passes.
+    bound = max(travel_bound(chains), resource_bound(chains), key=lambda b: b.value)
     rules = len(_static_rules(chains))
     result = greedy_schedule(chains, time_limit=0.2 * time_limit, seed=seed, passes=min(rules, passes), target=bound.value, progress=report)
+    if result.best.makespan > bound.value * (1 + 1e-12) + 1e-9:
+        bound = max(bound, problem_lower_bound(problem, seconds=0.0), key=lambda b: b.value)
     if result.best.makespan > bound.value * (1 + 1e-12) + 1e-9:
         full = problem_lower_bound(problem, upper=result.best.makespan, seconds=min(3.0, 0.3 * time_limit))
         bound = max(bound, full, key=lambda b: b.value)
