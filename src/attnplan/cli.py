@@ -328,7 +328,7 @@ def cmd_table1(args: argparse.Namespace) -> int:
     )
     preflight("local", workers=args.workers)
     started = time.monotonic()
-    printer = None if args.quiet else SweepProgressPrinter(sys.stderr)
+    printer = None if args.quiet else RunsProgressBar(sys.stderr)
     with open_store(folder / "table1.sqlite") as store:
         cells, _ = run_table1(config, store, workers=args.workers, progress=printer)
     if printer:
@@ -456,7 +456,7 @@ def _setup_logging() -> None:
 def cmd_simulate(args: argparse.Namespace) -> int:
     import json
 
-    from .execution.simulate import realised_plan, simulate
+    from .execution.simulate import realised_plan
 
     if len(args.plan) > 1:
         return _compare_plans(args)
@@ -466,7 +466,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise InputError(f"{args.trace}: is the plan file itself; refusing to overwrite it")
     if args.console is not None:
         return _simulate_live(args, plan)
-    report = simulate(plan, args.runs, _faults(args), seed=args.seed, options=_controller_options(args), confirmations=_confirmations(args))
+    report = _simulate_runs(args, plan)
     if args.trace is not None:
         write_plan(realised_plan(plan, report.runs[0], stats={"run": 1, "seed": args.seed}), args.trace)
     summary = report.summary()
@@ -499,6 +499,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"shifts overrun {summary['overtime']} (at most {summary['max_overtime']:.3f} s)"
         )
     print(f"messages {summary['messages']}  lost {summary['lost_messages']}")
+    if summary["timed_out"]:
+        print(f"runs stopped at the time limit of {args.run_time_limit:g} wall seconds: {summary['timed_out']} (reported below; judged as far as they got)")
     for failure in summary["failures"][:20]:
         print(f"  run {failure['run']}: {failure['report']}")
     if len(summary["failures"]) > 20:
@@ -506,6 +508,36 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.trace is not None:
         print(f"run 1 written to {args.trace}")
     return EXIT_OK if summary["violations"] == 0 and summary["unconfirmed_entries"] == 0 else EXIT_INTERNAL
+
+
+def _simulate_runs(args: argparse.Namespace, plan: Plan, *, label: str = ""):
+    """``args.runs`` runs of ``plan`` on ``args.workers`` processes, with a progress bar on
+    stderr for long ones (and their rate, unless -q)."""
+    from .execution.simulate import simulate
+    from .experiments.sweep import SweepProgress
+
+    started = time.monotonic()
+    printer = None if args.quiet else RunsProgressBar(sys.stderr, silent=2.0)
+
+    def progress(done: int, total: int) -> None:
+        if printer is not None:
+            elapsed = time.monotonic() - started
+            printer(SweepProgress(done=done, total=total, skipped=0, failed=0, elapsed=elapsed, finished_now=done))
+
+    limit = None if args.run_time_limit == 0 else args.run_time_limit
+    try:
+        report = simulate(
+            plan, args.runs, _faults(args), seed=args.seed, options=_controller_options(args), confirmations=_confirmations(args),
+            workers=args.workers, progress=progress, time_limit=limit,
+        )
+    finally:
+        if printer is not None:
+            printer.finish()
+    elapsed = time.monotonic() - started
+    if not args.quiet and elapsed >= 2.0:
+        print(f"attnplan: {label}{args.runs} runs in {elapsed:.1f} s ({args.runs / elapsed:.2f} runs/s, {args.workers} process{'es' if args.workers > 1 else ''})",
+              file=sys.stderr, flush=True)
+    return report
 
 
 def _console_address(text: str) -> tuple[str, int]:
@@ -549,14 +581,12 @@ def _compare_plans(args: argparse.Namespace) -> int:
     """``simulate PLAN PLAN ...``: the same seeded faults for every plan, side by side."""
     import json
 
-    from .execution.simulate import simulate
-
     if args.trace is not None:
         raise InputError("--trace writes one run of one plan: give a single plan to trace")
     plans = [(path, _runnable_plan(path)) for path in args.plan]
     rows = []
     for path, plan in plans:
-        summary = simulate(plan, args.runs, _faults(args), seed=args.seed, options=_controller_options(args), confirmations=_confirmations(args)).summary()
+        summary = _simulate_runs(args, plan, label=f"{path}: ").summary()
         rows.append({"plan": path, **summary})
     if args.json:
         print(json.dumps(rows, allow_nan=False))
@@ -717,7 +747,11 @@ def _add_execution_commands(commands) -> None:
     sim.add_argument("--time-scale", type=_positive_float, default=1.0, metavar="S", help="with --console: wall seconds per plan second (default 1)")
     sim.add_argument("--linger", type=_number(float, lambda v: math.isfinite(v) and v >= 0, ">= 0"), default=5.0, metavar="S",
                      help="with --console: keep the pages up this many seconds after the mission (default 5)")
-    sim.add_argument("-q", "--quiet", action="store_true", help="with --console: print only the final report")
+    sim.add_argument("--workers", type=_positive_int, default=1, metavar="N",
+                     help="run the runs on N processes (default 1); the same results whatever N")
+    sim.add_argument("--run-time-limit", type=_number(float, lambda v: math.isfinite(v) and v >= 0, ">= 0"), default=300.0, metavar="S",
+                     help="stop a run still going after S wall seconds and report it (default 300; 0: no limit)")
+    sim.add_argument("-q", "--quiet", action="store_true", help="no progress bar; with --console, print only the final report")
     sim.set_defaults(run=cmd_simulate)
 
     # How a controller and its robots reach each other, besides TCP: the same for both.
@@ -742,12 +776,14 @@ def _add_execution_commands(commands) -> None:
     bot.add_argument("-q", "--quiet", action="store_true")
     bot.set_defaults(run=cmd_robot)
 
-class SweepProgressPrinter:
-    """A progress bar on stderr: runs done/total, runs per second, ETA. Redrawn in place on a
-    terminal; elsewhere (logs, CI) one line at most every ``every`` seconds, and the last."""
+class RunsProgressBar:
+    """A progress bar on stderr (sweeps, simulations): runs done/total, runs per second, ETA.
+    Redrawn in place on a terminal; elsewhere (logs, CI) one line at most every ``every``
+    seconds, and the last. Nothing at all for the first ``silent`` seconds: a short job
+    needs no bar."""
 
-    def __init__(self, stream: TextIO, *, every: float = 10.0, width: int = 24) -> None:
-        self.stream, self.every, self.width = stream, every, width
+    def __init__(self, stream: TextIO, *, every: float = 10.0, width: int = 24, silent: float = 0.0) -> None:
+        self.stream, self.every, self.width, self.silent = stream, every, width, silent
         self.tty = stream.isatty()
         self.last_print = -math.inf
         self.drawn = False
@@ -755,6 +791,8 @@ class SweepProgressPrinter:
     def __call__(self, progress) -> None:
         now = time.monotonic()
         last = progress.done >= progress.total
+        if progress.elapsed < self.silent:
+            return
         if not self.tty and not last and now - self.last_print < self.every:
             return
         self.last_print = now
@@ -800,7 +838,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     config = load_sweep(resolve_config(args.config))
     runs = expand_runs(config)
     preflight(args.engine, workers=args.workers, scheduler=args.scheduler)
-    printer = None if args.quiet else SweepProgressPrinter(sys.stderr)
+    printer = None if args.quiet else RunsProgressBar(sys.stderr)
 
     def terminate(signum, frame):  # SIGTERM (a batch scheduler's stop) ends like Ctrl-C
         raise KeyboardInterrupt

@@ -19,6 +19,8 @@ offer, confirmation, entry and exit times of every operator's part in every stay
 
 from __future__ import annotations
 
+import bisect
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -116,6 +118,8 @@ class AttentionArbiter:
         self.last_robot: list[str | None] = [None] * operators
         self.busy = [False] * operators
         self.in_use = 0  # operators granted now (offered or watching): at most ``operators``
+        self._soonest: float | None = None  # when the first free operator's switch time ends (None: to recompute)
+        self._shift_starts = sorted(a for o in self.team if o.available for a, _ in o.available)
         self.attention: list[Attention] = []
         self.log: list[AttentionRecord] = []
         self._open: dict[tuple[str, int], AttentionRecord] = {}  # (robot, operator) -> its record now
@@ -224,6 +228,7 @@ class AttentionArbiter:
     def _offer(self, grant: Grant, op: int, now: float, requested: float) -> None:
         self.busy[op] = True
         self.in_use += 1
+        self._soonest = None
         grant.offered_at[op] = now
         if self.confirm_timeout is None:
             grant.confirmed_at[op] = now  # no confirmation asked: granted is watching
@@ -260,6 +265,7 @@ class AttentionArbiter:
                 grant.lapsed.add(op)
                 self.busy[op] = False  # free, with no switch: it never watched
                 self.in_use -= 1
+                self._soonest = None
             changed.append(grant)
         for grant in changed:
             self._refill(grant, now)
@@ -302,11 +308,14 @@ class AttentionArbiter:
         """The next time a switching operator becomes free, when robots are waiting."""
         if not self.waiting:
             return None
-        times = [self.free_at[op] + self.switch_time for op in range(self.operators) if not self.busy[op]]
-        starts = [a for o in self.team if o.available for a, _ in o.available if a > now + _EPS]
-        later = [t for t in times if t > now + _EPS]
-        candidates = (later if later and len(later) == len(times) else []) + starts
-        return min(candidates) if candidates else None
+        if self._soonest is None:  # recomputed only after a grant, a release or a lapse
+            self._soonest = min((self.free_at[op] + self.switch_time for op in range(self.operators) if not self.busy[op]), default=math.inf)
+        # A free operator's switch ends then, if none is usable already; or a shift starts.
+        soonest = self._soonest if now + _EPS < self._soonest < math.inf else math.inf
+        k = bisect.bisect_right(self._shift_starts, now + _EPS)
+        if k < len(self._shift_starts):
+            soonest = min(soonest, self._shift_starts[k])
+        return None if soonest == math.inf else soonest
 
     def release(self, robot: str, now: float) -> None:
         """Robot ``robot`` has left its critical segment (or the mission)."""
@@ -314,6 +323,7 @@ class AttentionArbiter:
         if grant is None:
             return
         self.in_use -= len(grant.operators)
+        self._soonest = None
         for op in grant.operators:
             self.busy[op] = False
             record = self._open.pop((robot, op), None)

@@ -321,12 +321,7 @@ class Controller:
         if self.done:
             return out
         if now >= self.watchdog - _EPS:
-            for track in self.tracks.values():
-                if track.active:
-                    self._fail(track, now, f"watchdog: mission not finished by t={self.watchdog:.3f}", out)
-            self.aborted = f"watchdog stopped the run at t={self.watchdog:.3f}"
-            self._finish(now)
-            return out
+            return self.abort(now, f"watchdog stopped the run at t={self.watchdog:.3f}", f"watchdog: mission not finished by t={self.watchdog:.3f}")
         self._flush()
         due = []
         while self._timers and self._timers[0][0] <= now + _EPS:
@@ -371,6 +366,20 @@ class Controller:
         self._settle(now, out)
         return out
 
+    def abort(self, now: float, reason: str, failure: str) -> Outgoing:
+        """Stop the run now (the watchdog, a driver's time limit): every robot not at its goal
+        fails with ``failure``, where it is, and keeps any operator it holds; no re-plan."""
+        self.now = now
+        out: Outgoing = []
+        if self.done:
+            return out
+        self.aborted = reason
+        for track in self.tracks.values():
+            if track.active:
+                self._fail(track, now, failure, out)
+        self._finish(now)
+        return out
+
     def _names(self, operators) -> str:
         return ", ".join(self.arbiter.team[o].name for o in operators)
 
@@ -379,20 +388,22 @@ class Controller:
         if self.done:
             return None
         self._flush()
-        times = [self.watchdog]
-        due = self._top(self._timers, "timer_entry")
-        if due is not None:
-            times.append(due)
+        due = self.watchdog
+        timer = self._top(self._timers, "timer_entry")
+        if timer is not None and timer < due:
+            due = timer
         stuck = self._top(self._stuck, "stuck_entry")
-        if stuck is not None:
-            times.append(max(stuck, self._floor))
-        free = self.arbiter.next_free_time(self.now)
-        if free is not None:
-            times.append(free)
-        lapse = self.arbiter.next_offer_deadline()
-        if lapse is not None:
-            times.append(lapse)
-        return min(times)
+        if stuck is not None and max(stuck, self._floor) < due:
+            due = max(stuck, self._floor)
+        if self.arbiter.waiting:
+            free = self.arbiter.next_free_time(self.now)
+            if free is not None and free < due:
+                due = free
+        if self.options.confirm_timeout is not None:
+            lapse = self.arbiter.next_offer_deadline()
+            if lapse is not None and lapse < due:
+                due = lapse
+        return due
 
     def result(self) -> ExecutionResult:
         end = self.end_time if self.end_time is not None else self.now
@@ -577,7 +588,7 @@ class Controller:
         # A failed robot inside a critical segment keeps its operator: nobody leaves a
         # robot unsupervised in a dangerous region.
         self._event(now, lambda: str(track.failure))
-        if self.options.replan_threshold is not None:
+        if self.options.replan_threshold is not None and self.aborted is None:
             self._replan(now, f"{track.robot.name} failed")
 
     def _send(self, track: _Track, command: dict[str, Any], now: float, out: Outgoing, *, resend: bool = False) -> None:
@@ -729,8 +740,9 @@ class Controller:
 
     def _settle(self, now: float, out: Outgoing) -> None:
         """Serve operators freed by releases; end the run when nothing can happen any more."""
-        for new in self.arbiter.grant_ready(now):
-            self._granted(new, now, out)
+        if self.arbiter.waiting or self.options.confirm_timeout is not None:
+            for new in self.arbiter.grant_ready(now):
+                self._granted(new, now, out)
         self._tell_offers(now)
         self._flush()
         live, settled, behind, waits = self._counts

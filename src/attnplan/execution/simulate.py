@@ -20,6 +20,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from typing import Any
@@ -93,6 +94,7 @@ class RunResult:
         return shift_overrun(self.execution.attention, self.team)
 
     team: tuple = ()  # the plan's named operators (for overtime_seconds)
+    timed_out: bool = False  # stopped at the wall-clock limit of a run (judged as far as it got)
 
     @property
     def completed(self) -> bool:
@@ -116,16 +118,17 @@ def run_plan(
     robot_faults: Mapping[str, FaultModel] | None = None,
     on_event: Callable[[float, str], None] | None = None,
     confirmations: Confirmations | None = None,
+    time_limit: float | None = None,
 ) -> RunResult:
     """Execute ``plan`` once with simulated robots; see the module docstring.
 
     ``robot_faults`` gives some robots a drive of their own (the others use ``faults``);
     message loss and latency are always ``faults``'s. ``on_event`` receives the
-    controller's progress lines.
+    controller's progress lines. A run still going after ``time_limit`` wall seconds is
+    stopped where it is (``RunResult.timed_out``) and judged as far as it got.
     """
     mission = SimulatedMission(plan, faults, rng=rng, options=options, robot_faults=robot_faults, on_event=on_event, confirmations=confirmations)
-    while not mission.done and mission.next_time() is not None:
-        mission.step()
+    mission.run(time_limit)
     return mission.finish()
 
 
@@ -167,6 +170,7 @@ class SimulatedMission:
             )
         self.robot_wake: dict[str, float] = {}
         self.now = 0.0
+        self.timed_out = False
         self._to_robots(0.0, self.controller.start(0.0))
         self.timer_at = self._deadline()
 
@@ -210,6 +214,21 @@ class SimulatedMission:
         if wake is not None and self.robot_wake.get(name) != wake:
             self.robot_wake[name] = wake
             self._post(wake, "robot_wake", name)
+
+    def run(self, time_limit: float | None = None) -> None:
+        """Take every event as fast as possible, to the end of the run; after ``time_limit``
+        wall seconds (None: none), stop the run where it is (the controller aborts it)."""
+        heap, controller = self.heap, self.controller
+        deadline = math.inf if time_limit is None else time.monotonic() + time_limit
+        count = 0
+        while not controller.done and (heap or self.timer_at < math.inf):
+            self.step()
+            count += 1
+            if count % 1024 == 0 and time.monotonic() > deadline:
+                self.timed_out = True
+                limit = f"time limit: the run was stopped after {time_limit:g} wall seconds, at t={self.now:.3f}"
+                self._to_robots(self.now, controller.abort(self.now, limit, limit))
+                return
 
     def step(self) -> None:
         """Take the next event."""
@@ -264,7 +283,7 @@ class SimulatedMission:
         unconfirmed = unconfirmed_entries(plan, policies, execution.log)
         return RunResult(
             execution, policies, execution.attention, makespan, violations, self.link.sent, self.link.lost, collisions, separation, unconfirmed, overtime,
-            plan.team,
+            plan.team, self.timed_out,
         )
 
 
@@ -421,11 +440,12 @@ class SimulationReport:
             "max_overtime": max((r.overtime_seconds for r in self.runs), default=0.0),
             "lapsed_offers": sum(1 for r in self.runs for rec in r.execution.log if rec.dropped),
             "median_confirm_delay": _median([rec.confirmed - rec.offered for r in self.runs for rec in r.execution.log if rec.confirmed is not None and not rec.dropped]),
+            "timed_out": sum(r.timed_out for r in self.runs),
             "messages": sum(r.messages for r in self.runs),
             "lost_messages": sum(r.lost for r in self.runs),
             "failures": [
                 {"run": k + 1, "report": str(f)}
-                for k, r in enumerate(self.runs) for f in (*r.failures, *r.execution.blocked)
+                for k, r in enumerate(self.runs) for f in ((r.execution.aborted,) if r.timed_out else (*r.failures, *r.execution.blocked))
             ],
         }
 
@@ -439,8 +459,17 @@ def simulate(
     options: ControllerOptions = ControllerOptions(),
     on_event=None,
     confirmations: Confirmations | None = None,
+    workers: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+    time_limit: float | None = None,
 ) -> SimulationReport:
     """Run ``plan`` ``runs`` times with independent seeded faults.
+
+    Run k draws its faults from ``SeedSequence(seed).spawn(runs)[k]`` and re-plans with seed
+    k, so the report is the same whatever ``workers``: the number of processes that share
+    the runs (1: this one). ``progress(done, runs)`` is told as runs complete; ``on_event``
+    receives run 1's controller lines; ``time_limit`` stops a run after that many wall
+    seconds (:func:`run_plan`).
 
     Examples
     --------
@@ -451,15 +480,83 @@ def simulate(
     >>> report.completed, max(report.summary()["max_supervised"]), report.summary()["violations"]
     (5, 1, 0)
     """
-    seeds = np.random.SeedSequence(seed).spawn(runs)
-    results = tuple(
-        run_plan(
-            plan, faults, rng=np.random.default_rng(s), options=replace(options, seed=k), on_event=on_event if k == 0 else None,
-            confirmations=confirmations,
+    job = _Runs(plan, faults, seed, options, confirmations, time_limit)
+    results: list[RunResult | None] = [None] * runs
+    done = 0
+
+    def finished(k: int, result: RunResult) -> None:
+        nonlocal done
+        results[k] = result
+        done += 1
+        if progress is not None:
+            progress(done, runs)
+
+    first = 0
+    if on_event is not None or workers <= 1 or runs <= 1:  # run 1's events are told here, in this process
+        finished(0, job.run(0, on_event))
+        first = 1
+    if workers <= 1:
+        for k in range(first, runs):
+            finished(k, job.run(k))
+    elif first < runs:
+        for k, result in _in_processes(job, range(first, runs), workers):
+            finished(k, result)
+    return SimulationReport(tuple(results), plan.operators, plan.makespan)
+
+
+@dataclass(frozen=True)
+class _Runs:
+    """Everything a run needs but its number: what a worker process is given once."""
+
+    plan: Plan
+    faults: FaultModel
+    seed: int
+    options: ControllerOptions
+    confirmations: Confirmations | None
+    time_limit: float | None
+
+    def run(self, k: int, on_event=None) -> RunResult:
+        """Run k (0-based), seeded by its number alone."""
+        rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(k,)))  # = SeedSequence(seed).spawn(runs)[k]
+        return run_plan(
+            self.plan, self.faults, rng=rng, options=replace(self.options, seed=k), on_event=on_event,
+            confirmations=self.confirmations, time_limit=self.time_limit,
         )
-        for k, s in enumerate(seeds)
-    )
-    return SimulationReport(results, plan.operators, plan.makespan)
+
+
+_WORKER_RUNS: _Runs | None = None
+
+
+def _worker_start(job: _Runs) -> None:
+    global _WORKER_RUNS
+    _WORKER_RUNS = job
+
+
+def _worker_chunk(ks: list[int]) -> list[tuple[int, RunResult]]:
+    assert _WORKER_RUNS is not None
+    return [(k, _WORKER_RUNS.run(k)) for k in ks]
+
+
+def _in_processes(job: _Runs, ks: range, workers: int):
+    """(k, result) of every run in ``ks``, from ``workers`` processes, as they complete."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    from ..errors import ExecutionError
+
+    # Chunks small enough to keep both the processes and a progress bar busy, large enough
+    # that sending a plan's results back costs little next to running them.
+    size = max(1, min(50, len(ks) // (workers * 8)))
+    chunks = [list(ks[i : i + size]) for i in range(0, len(ks), size)]
+    # Spawned, not forked: a worker owes nothing to the state (threads, locks) of this one.
+    context = multiprocessing.get_context("spawn")
+    try:
+        with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=context, initializer=_worker_start, initargs=(job,)) as pool:
+            for future in as_completed([pool.submit(_worker_chunk, chunk) for chunk in chunks]):
+                yield from future.result()
+    except BrokenProcessPool as exc:
+        raise ExecutionError(f"a simulation worker process died ({exc}); run again with fewer --workers or without") from None
 
 
 def realised_timelines(report: SimulationReport) -> list[tuple[tuple[Policy, ...], tuple[Attention, ...]]]:
