@@ -65,13 +65,15 @@ def _check_policy(robot: Robot, policy: Policy) -> list[Violation]:
     back = reverse = fast = None
     for k in range(1, len(points)):
         t, x = points[k]
-        if back is None and t < latest - _tol(latest, t):
+        # Each test first without its (positive) tolerance: the tolerance is costly, and the
+        # test can only fail past the plain comparison.
+        if back is None and t < latest and t < latest - _tol(latest, t):
             back = k, latest, t
-        if reverse is None and x < farthest - _tol(farthest, x):
+        if reverse is None and x < farthest and x < farthest - _tol(farthest, x):
             reverse = k, farthest, x
         here = x - speed * t
         excess = here - slack
-        if excess > _tol(x, speed * t, slack) and (fast is None or excess > fast[2]):
+        if excess > 0 and excess > _tol(x, speed * t, slack) and (fast is None or excess > fast[2]):
             fast = slack_at, k, excess  # report the worst stretch
         if here < slack:
             slack, slack_at = here, k

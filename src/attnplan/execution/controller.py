@@ -523,7 +523,8 @@ class Controller:
             track.waypoint = k
             track.progress_at = now
             self._check_drift(track, now)
-            for name in sorted(self.followers.get(track.robot.name, ()), key=lambda n: self.tracks[n].index):
+            waiting = self.followers.get(track.robot.name)
+            for name in sorted(waiting, key=lambda n: self.tracks[n].index) if waiting else ():
                 if self.tracks[name].active:
                     self._pump(self.tracks[name], now, out)
         track.heading = state["heading"]

@@ -169,6 +169,7 @@ class SimulatedMission:
                 pose=Pose(0, route.cells[0], route.headings[0], 0.0), sensor=LineSensorFSM(),
             )
         self.robot_wake: dict[str, float] = {}
+        self.channels = {r.name: (("robot", r.name), ("controller", r.name)) for r in plan.robots}  # each in order
         self.now = 0.0
         self.timed_out = False
         self._to_robots(0.0, self.controller.start(0.0))
@@ -198,15 +199,15 @@ class SimulatedMission:
 
     def _to_robots(self, now: float, outgoing) -> None:
         for name, message in outgoing:
-            arrival = self.link.transmit(now, ("robot", name))
+            arrival = self.link.transmit(now, self.channels[name][0])
             if arrival is not None:
-                self._post(arrival, "to_robot", (name, message))
+                heapq.heappush(self.heap, (arrival, next(self.counter), "to_robot", (name, message)))
 
     def _to_controller(self, now: float, name: str, messages) -> None:
         for message in messages:
-            arrival = self.link.transmit(now, ("controller", name))
+            arrival = self.link.transmit(now, self.channels[name][1])
             if arrival is not None:
-                self._post(arrival, "to_controller", (name, message))
+                heapq.heappush(self.heap, (arrival, next(self.counter), "to_controller", (name, message)))
 
     def _wake(self, name: str) -> None:
         """Post robot ``name``'s next wake-up (when its action completes)."""
