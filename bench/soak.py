@@ -48,8 +48,8 @@ RESULTS = ROOT / "bench" / "results" / "soak.md"
 EXAMPLES = ROOT / "examples"
 BASELINE = "8f2cb38"  # main before issue 16: the code whose 1.8 runs/s the issue measured
 NOISE = FaultModel(speed_noise=0.2, message_loss=0.1, stall_prob=0.02)
-# Runs per measurement (new code, old code): about ten seconds each.
-SPEED_RUNS = {16: (60, 12), 50: (20, 3), 200: (5, 1)}
+# Runs per measurement (new code, old code, new code on two processes): about ten seconds each.
+SPEED_RUNS = {16: (60, 12, 120), 50: (20, 3, 40), 200: (5, 1, 10)}
 TARGETS = {16: 20.0, 50: 5.0, 200: 1.0}
 
 # One measurement in a fresh interpreter, of whichever code PYTHONPATH names.
@@ -60,7 +60,8 @@ from attnplan.execution.simulate import simulate
 from attnplan.io import load_plan
 plan = load_plan(sys.argv[1])
 started = time.perf_counter()
-report = simulate(plan, int(sys.argv[2]), FaultModel(speed_noise=0.2, message_loss=0.1, stall_prob=0.02), seed=1)
+options = {"workers": int(sys.argv[3])} if len(sys.argv) > 3 else {}  # the old code has no workers
+report = simulate(plan, int(sys.argv[2]), FaultModel(speed_noise=0.2, message_loss=0.1, stall_prob=0.02), seed=1, **options)
 seconds = time.perf_counter() - started
 s = report.summary()
 print(json.dumps({"rate": len(report.runs) / seconds, "completed": s["completed"], "violations": s["violations"],
@@ -93,19 +94,20 @@ def speed(folder: Path, plans: dict[int, Path], repeats: int) -> list[dict]:
     codes = {"new": str(ROOT / "src"), "old": str(old / "src")}
     rows = []
     for robots, path in plans.items():
-        rates: dict[str, list[float]] = {"new": [], "old": []}
+        rates: dict[str, list[float]] = {"new": [], "old": [], "new2": []}
         last: dict[str, dict] = {}
         for _ in range(repeats):
-            for code, runs in zip(("new", "old"), SPEED_RUNS[robots]):
-                env = {**os.environ, "PYTHONPATH": codes[code]}
-                out = subprocess.run([sys.executable, "-c", _RATE, str(path), str(runs)], env=env, check=True, capture_output=True, text=True)
+            for code, runs in zip(("new", "old", "new2"), SPEED_RUNS[robots]):
+                env = {**os.environ, "PYTHONPATH": codes[code.rstrip("2")]}
+                workers = ["2"] if code == "new2" else []
+                out = subprocess.run([sys.executable, "-c", _RATE, str(path), str(runs), *workers], env=env, check=True, capture_output=True, text=True)
                 last[code] = json.loads(out.stdout)
                 rates[code].append(last[code]["rate"])
                 print(f"speed: {robots} robots, {code} code: {last[code]['rate']:.2f} runs/s", flush=True)
         plan = load_plan(path)
         rows.append({
             "robots": robots, "operators": plan.operators, "planned": plan.makespan, "rates": rates,
-            "new": statistics.median(rates["new"]), "old": statistics.median(rates["old"]),
+            "new": statistics.median(rates["new"]), "old": statistics.median(rates["old"]), "new2": statistics.median(rates["new2"]),
             "runs": SPEED_RUNS[robots], "last": last,
         })
     return rows
@@ -269,26 +271,28 @@ def report(rows, small: dict, big: dict, tcp: list[dict], missions, repeats: int
         "",
         "Noisy runs: speed noise 0.2 (log speed factor per step), message loss 0.1, stall probability 0.02 per step "
         "(stalls of 1..10 plan s), re-plan threshold 5 s; greedy plans; seed 1. Each measurement is a fresh process "
-        f"running the same plan file with one code or the other, in turns, {repeats} times; medians of runs/s.",
+        f"running the same plan file with one code or the other, in turns, {repeats} times; medians of runs/s. The targets "
+        "are for one process; the last column is this code on two processes (`simulate --workers 2`, spawn included).",
         "",
-        "| robots | operators | planned makespan | runs per measurement (new, old) | old runs/s | new runs/s | ratio | target | met |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| robots | operators | planned makespan | runs per measurement (new, old, new x2) | old runs/s | new runs/s | ratio | target | met | new, 2 processes |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|",
     ]
     for r in rows:
         target = TARGETS[r["robots"]]
         lines.append(
-            f"| {r['robots']} | {r['operators']} | {r['planned']:.1f} | {r['runs'][0]}, {r['runs'][1]} | {r['old']:.2f} | {r['new']:.2f} | "
-            f"{r['new'] / r['old']:.1f} | {target:g} | {'yes' if r['new'] >= target else 'no'} |"
+            f"| {r['robots']} | {r['operators']} | {r['planned']:.1f} | {', '.join(map(str, r['runs']))} | {r['old']:.2f} | {r['new']:.2f} | "
+            f"{r['new'] / r['old']:.1f} | {target:g} | {'yes' if r['new'] >= target else 'no'} | {r['new2']:.2f} |"
         )
     lines += ["", "Every measurement (runs/s, in the order run):", ""]
     for r in rows:
-        lines.append(f"- {r['robots']} robots: new {', '.join(f'{x:.2f}' for x in r['rates']['new'])}; old {', '.join(f'{x:.2f}' for x in r['rates']['old'])}")
+        shown = "; ".join(f"{code} {', '.join(f'{x:.2f}' for x in r['rates'][code])}" for code in ("new", "old", "new2"))
+        lines.append(f"- {r['robots']} robots: {shown}")
     lines += ["", "Last measurement of each: both codes must give valid runs. The runs differ a little (the new code polls a robot "
               "that is busy past its expected end less and less often); the mean makespans are over the runs both codes made "
               "(the same seeds):", ""]
     for r in rows:
         common = min(len(r["last"]["new"]["makespans"]), len(r["last"]["old"]["makespans"]))
-        for code in ("new", "old"):
+        for code in ("new", "old", "new2"):
             m = r["last"][code]
             spans = [x for x in m["makespans"][:common] if x is not None]
             mean = f"{statistics.mean(spans):.2f}" if spans else "-"
@@ -347,6 +351,8 @@ def run(argv: list[str]) -> int:
         tcp.append(tcp_mission(plans[50], folder, "fleet50", time_scale=0.2))
     text = report(rows, small, big, tcp, missions, args.repeats, time.monotonic() - started)
     RESULTS.write_text(text)
+    raw = {"speed": rows, "soak": {k: v for k, v in small.items() if k != "ratios"}, "soak_200": {k: v for k, v in big.items() if k != "ratios"}, "tcp": tcp}
+    RESULTS.with_suffix(".json").write_text(json.dumps(raw, indent=1))
     print(text)
     clean = all(s["violations"] == 0 and s["over_capacity"] == 0 and s["unreported"] == 0 for s in (small, big))
     return 0 if clean and all(m["code"] == 0 for m in tcp) else 1

@@ -290,7 +290,7 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
         robot = by_name.get(planned.name)
         if robot is None:
             continue
-        if (
+        if planned is not robot and (  # the problem's own robot object agrees with itself
             abs(planned.length - robot.length) > _tol(robot.length)
             or abs(planned.speed - robot.speed) > _tol(robot.speed)
             or len(planned.critical) != len(robot.critical)
