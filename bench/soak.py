@@ -287,9 +287,10 @@ def report(rows, small: dict, big: dict, tcp: list[dict], missions, repeats: int
     for r in rows:
         shown = "; ".join(f"{code} {', '.join(f'{x:.2f}' for x in r['rates'][code])}" for code in ("new", "old", "new2"))
         lines.append(f"- {r['robots']} robots: {shown}")
-    lines += ["", "Last measurement of each: both codes must give valid runs. The runs differ a little (the new code polls a robot "
-              "that is busy past its expected end less and less often); the mean makespans are over the runs both codes made "
-              "(the same seeds):", ""]
+    lines += ["", "Last measurement of each: both codes must give valid runs. Their runs are not the same runs: the new code polls "
+              "a robot busy past its expected end less and less often, and its simulator orders events at the same instant "
+              "differently, and a run diverges from the first such difference on. The mean makespans are over the runs both codes "
+              "made (the same seeds); a single run says nothing about bias (docs/executing.md compares 100, 20 and 6 runs):", ""]
     for r in rows:
         common = min(len(r["last"]["new"]["makespans"]), len(r["last"]["old"]["makespans"]))
         for code in ("new", "old", "new2"):

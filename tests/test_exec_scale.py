@@ -177,3 +177,21 @@ def test_workers_must_be_positive(tmp_path, capsys, workers):
     with pytest.raises(SystemExit) as stop:
         main(["simulate", str(tmp_path / "p.json"), "--workers", str(workers)])
     assert stop.value.code == 2 and "--workers" in capsys.readouterr().err
+
+
+def test_ctrl_c_stops_a_simulation_on_several_processes_at_once_and_cleanly(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    plan = solve(load_problem(EXAMPLES / "random16.yaml"), "greedy")
+    write_plan(plan, tmp_path / "p.json")
+    proc = subprocess.Popen([sys.executable, "-m", "attnplan", "simulate", str(tmp_path / "p.json"), "--runs", "5000", "--workers", "2",
+                             "--speed-noise", "0.2", "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(4.0)  # the workers are up and running chunks
+    proc.send_signal(signal.SIGINT)
+    started = time.monotonic()
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130 and time.monotonic() - started < 10
+    assert "Traceback" not in err and out == ""

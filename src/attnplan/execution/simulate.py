@@ -529,8 +529,11 @@ _WORKER_RUNS: _Runs | None = None
 
 
 def _worker_start(job: _Runs) -> None:
+    import signal
+
     global _WORKER_RUNS
     _WORKER_RUNS = job
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: no worker tracebacks
 
 
 def _worker_chunk(ks: list[int]) -> list[tuple[int, RunResult]]:
@@ -552,12 +555,18 @@ def _in_processes(job: _Runs, ks: range, workers: int):
     chunks = [list(ks[i : i + size]) for i in range(0, len(ks), size)]
     # Spawned, not forked: a worker owes nothing to the state (threads, locks) of this one.
     context = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(min(workers, len(chunks)), mp_context=context, initializer=_worker_start, initargs=(job,))
     try:
-        with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=context, initializer=_worker_start, initargs=(job,)) as pool:
-            for future in as_completed([pool.submit(_worker_chunk, chunk) for chunk in chunks]):
-                yield from future.result()
+        for future in as_completed([pool.submit(_worker_chunk, chunk) for chunk in chunks]):
+            yield from future.result()
     except BrokenProcessPool as exc:
         raise ExecutionError(f"a simulation worker process died ({exc}); run again with fewer --workers or without") from None
+    except BaseException:  # Ctrl-C, SIGTERM, a failing run: stop the workers now, not after their chunks
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
 
 
 def realised_timelines(report: SimulationReport) -> list[tuple[tuple[Policy, ...], tuple[Attention, ...]]]:
