@@ -4,18 +4,21 @@ its wall-clock limit is stopped and reported; busy robots are polled less and le
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from attnplan.cli import RunsProgressBar, main
+from attnplan.execution.arbiter import AttentionArbiter
 from attnplan.execution.controller import Controller, ControllerOptions
 from attnplan.execution.robot import FaultModel
 from attnplan.execution.simulate import Confirmations, SimulatedMission, run_plan, simulate
 from attnplan.experiments.sweep import SweepProgress
 from attnplan.instances import random_problem
 from attnplan.io import load_problem, write_plan
+from attnplan.model import Operator
 from attnplan.planning.planner import solve
 from attnplan.planning.shared_map import plan_shared_map
 from attnplan.workspace.generate import random_scenario
@@ -47,12 +50,10 @@ def scanned_deadline(c: Controller) -> float | None:
             elif t.robot.name in c.arbiter.waiting:
                 times.append(max(t.planned_departure(t.route.positions[t.waypoint]) + threshold, floor))
     a = c.arbiter
-    if a.waiting:
-        free = [a.free_at[o] + a.switch_time for o in range(a.operators) if not a.busy[o]]
-        starts = [s for o in a.team if o.available for s, _ in o.available if s > c.now + 1e-9]
-        if free and min(free) > c.now + 1e-9:
-            starts.append(min(free))
-        times += [min(starts)] if starts else []
+    if a.waiting:  # an operator's switch ends or a shift starts
+        later = [a.free_at[o] + a.switch_time for o in range(a.operators) if not a.busy[o]]
+        later += [s for o in a.team if o.available for s, _ in o.available]
+        times += [min(t for t in later if t > c.now + 1e-9)] if any(t > c.now + 1e-9 for t in later) else []
     if c.options.confirm_timeout is not None:
         times += [g.offered_at[o] + c.options.confirm_timeout for g in a.grants.values() for o in g.operators if o not in g.confirmed_at]
     return min(times)
@@ -97,6 +98,32 @@ def test_heaps_match_the_scan_for_robots_that_share_a_map_and_for_confirmed_name
     follow(shared, seed=1)
     team = solve(load_problem(EXAMPLES / "team12.yaml"), "greedy")
     follow(team, ControllerOptions(confirm_timeout=4.0), seed=2, confirmations=Confirmations("lognormal", 2.0, 0.8, miss=0.4))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_arbiter_that_remembers_finding_nothing_grants_as_one_that_always_looks(seed):
+    rng = np.random.default_rng(seed)
+    team = (Operator("a", frozenset({"x"}), ((0.0, 30.0), (45.0, 200.0))), Operator("b", frozenset({"y"})),
+            Operator("c", frozenset({"x", "y"}), ((10.0, 200.0),)), Operator("d", frozenset()))
+    switch = float(rng.choice([0.5, 2.0]))
+    arbiters = [AttentionArbiter(4, switch, team=team) for _ in range(2)]
+    now, granted = 0.0, [[], []]
+    for _ in range(400):
+        now += float(rng.choice([0.0, 0.1, 0.7, 3.0]))
+        robot, action = f"r{int(rng.integers(12))}", rng.random()
+        able = tuple(sorted(rng.choice(4, size=int(rng.integers(1, 4)), replace=False).tolist())) if rng.random() < 0.7 else None
+        ask = dict(priority=(float(rng.random()), 0), now=now, able=able, count=int(rng.choice([1, 1, 2])), duration=float(rng.uniform(1, 8)))
+        segment, pick = int(rng.integers(3)), float(rng.random())
+        for arbiter in arbiters:  # the same step for both
+            if action < 0.5 and robot not in arbiter.grants:
+                arbiter.request(robot, segment, **ask)
+            elif action < 0.8 and arbiter.grants:
+                arbiter.release(sorted(arbiter.grants)[int(pick * len(arbiter.grants))], now)
+        arbiters[1]._nothing_until = (-1, -math.inf)  # this one always looks
+        for k, arbiter in enumerate(arbiters):
+            granted[k].append(sorted((g.robot, tuple(g.operators)) for g in arbiter.grant_ready(now)))
+        assert granted[0][-1] == granted[1][-1] and arbiters[0].waiting.keys() == arbiters[1].waiting.keys()
+    assert sum(len(g) for g in granted[0]) > 20  # it did grant, often
 
 
 def test_a_disconnected_robot_has_only_its_reconnection_deadline():

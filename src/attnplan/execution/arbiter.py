@@ -118,7 +118,13 @@ class AttentionArbiter:
         self.last_robot: list[str | None] = [None] * operators
         self.busy = [False] * operators
         self.in_use = 0  # operators granted now (offered or watching): at most ``operators``
-        self._soonest: float | None = None  # when the first free operator's switch time ends (None: to recompute)
+        self._free_times: list[float] | None = None  # when free operators' switch times end, sorted (None: to recompute)
+        # grant_ready found nothing to grant at this version of the state; until the time
+        # below (an operator's switch ends, a shift starts) nothing can change that but a
+        # new version: a request, an offer, a release, a lapse, a new plan. Time alone only
+        # takes operators away (shifts end, planned stays come due).
+        self._version = 0
+        self._nothing_until: tuple[int, float] = (-1, -math.inf)
         self._shift_starts = sorted(a for o in self.team if o.available for a, _ in o.available)
         self.attention: list[Attention] = []
         self.log: list[AttentionRecord] = []
@@ -147,6 +153,7 @@ class AttentionArbiter:
             return
         if robot not in self.waiting or self.waiting[robot].segment != segment:
             self.waiting[robot] = _Request(priority, segment, now, able, count, duration)
+            self._version += 1
 
     def reprioritise(self, robot: str, priority: tuple) -> None:
         if robot in self.waiting:
@@ -168,6 +175,7 @@ class AttentionArbiter:
         time); ``prefer``: grant by them (named operators), else only to tell who is next."""
         self.prefer = prefer
         self.planned = dict(planned)
+        self._version += 1
         self.due = [[] for _ in range(self.operators)]
         for key, ops in planned.items():
             for op in ops:
@@ -201,7 +209,8 @@ class AttentionArbiter:
                 if len(grant.operators) < grant.count:
                     self._refill(grant, now)
         in_use = self.in_use
-        if self.waiting and in_use < self.operators:
+        version, until = self._nothing_until
+        if self.waiting and in_use < self.operators and not (version == self._version and now < until - _EPS):
             for robot in sorted(self.waiting, key=lambda r: self.waiting[r].priority):
                 request = self.waiting[robot]
                 if in_use + request.count > self.operators:
@@ -221,6 +230,9 @@ class AttentionArbiter:
                 in_use += len(ops)
                 if in_use >= self.operators:
                     break
+            if not granted:
+                soonest = self.next_free_time(now)
+                self._nothing_until = (self._version, math.inf if soonest is None else soonest)
         self.max_supervised = max(self.max_supervised, self.in_use)
         assert self.in_use == in_use <= self.operators  # the invariant, by construction
         return granted
@@ -228,7 +240,8 @@ class AttentionArbiter:
     def _offer(self, grant: Grant, op: int, now: float, requested: float) -> None:
         self.busy[op] = True
         self.in_use += 1
-        self._soonest = None
+        self._free_times = None
+        self._version += 1
         grant.offered_at[op] = now
         if self.confirm_timeout is None:
             grant.confirmed_at[op] = now  # no confirmation asked: granted is watching
@@ -265,13 +278,15 @@ class AttentionArbiter:
                 grant.lapsed.add(op)
                 self.busy[op] = False  # free, with no switch: it never watched
                 self.in_use -= 1
-                self._soonest = None
+                self._free_times = None
+                self._version += 1
             changed.append(grant)
         for grant in changed:
             self._refill(grant, now)
             if not grant.operators:  # nobody to offer it to: the robot asks again, in its turn
                 del self.grants[grant.robot]
                 self.waiting[grant.robot] = grant.request
+                self._version += 1
         return changed
 
     def _refill(self, grant: Grant, now: float) -> None:
@@ -305,16 +320,17 @@ class AttentionArbiter:
 
     # -- releases ---------------------------------------------------------------------------
     def next_free_time(self, now: float) -> float | None:
-        """The next time a switching operator becomes free, when robots are waiting."""
+        """When robots are waiting, the next time an operator could become usable: a free
+        operator's switch time ends, or a shift starts (None: neither will happen)."""
         if not self.waiting:
             return None
-        if self._soonest is None:  # recomputed only after a grant, a release or a lapse
-            self._soonest = min((self.free_at[op] + self.switch_time for op in range(self.operators) if not self.busy[op]), default=math.inf)
-        # A free operator's switch ends then, if none is usable already; or a shift starts.
-        soonest = self._soonest if now + _EPS < self._soonest < math.inf else math.inf
-        k = bisect.bisect_right(self._shift_starts, now + _EPS)
-        if k < len(self._shift_starts):
-            soonest = min(soonest, self._shift_starts[k])
+        if self._free_times is None:  # recomputed only after an offer, a release or a lapse
+            self._free_times = sorted(self.free_at[op] + self.switch_time for op in range(self.operators) if not self.busy[op])
+        soonest = math.inf
+        for times in (self._free_times, self._shift_starts):
+            k = bisect.bisect_right(times, now + _EPS)
+            if k < len(times):
+                soonest = min(soonest, times[k])
         return None if soonest == math.inf else soonest
 
     def release(self, robot: str, now: float) -> None:
@@ -323,7 +339,8 @@ class AttentionArbiter:
         if grant is None:
             return
         self.in_use -= len(grant.operators)
-        self._soonest = None
+        self._free_times = None
+        self._version += 1
         for op in grant.operators:
             self.busy[op] = False
             record = self._open.pop((robot, op), None)
