@@ -60,6 +60,8 @@ bench: $(STAMP)
 	$(BIN)/python bench/team.py
 	$(BIN)/python bench/confirm.py
 	$(BIN)/python bench/console.py
+	$(BIN)/python bench/soak.py
+	$(BIN)/python bench/soak_quality.py
 
 clean:
 	rm -rf $(VENV) out build src/*.egg-info
