@@ -493,7 +493,7 @@ def simulate(
             progress(done, runs)
 
     first = 0
-    if on_event is not None or workers <= 1 or runs <= 1:  # run 1's events are told here, in this process
+    if runs > 0 and (on_event is not None or workers <= 1 or runs == 1):  # run 1's events are told here, in this process
         finished(0, job.run(0, on_event))
         first = 1
     if workers <= 1:
