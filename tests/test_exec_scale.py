@@ -1,6 +1,8 @@
 """Execution at fleet scale (issue 16): the controller's deadline heaps and counts agree with a
-scan of every robot at every event; runs are the same on any number of processes; a run past
-its wall-clock limit is stopped and reported; busy robots are polled less and less often."""
+scan of every robot at every event, and the arbiter that remembers finding nothing grants as
+one that always looks; runs are the same on any number of processes, and Ctrl-C stops them
+cleanly; a run past its wall-clock limit is stopped and reported; busy robots are polled less
+and less often."""
 
 from __future__ import annotations
 
