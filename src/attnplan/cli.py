@@ -450,7 +450,12 @@ def _faults(args: argparse.Namespace):
 def _setup_logging() -> None:
     import logging
 
-    logging.basicConfig(level=logging.WARNING, format="attnplan: %(levelname)s: %(message)s", stream=sys.stderr)
+    # ATTNPLAN_LOG_LEVEL=INFO (or DEBUG) shows more of what the controller and transports do.
+    level = getattr(logging, os.environ.get("ATTNPLAN_LOG_LEVEL", "WARNING").upper(), logging.WARNING)
+    logging.basicConfig(level=level, format="attnplan: %(levelname)s: %(name)s: %(message)s" if level < logging.WARNING else "attnplan: %(levelname)s: %(message)s",
+                        stream=sys.stderr)
+    for noisy in ("amqtt", "transitions", "aiomqtt", "asyncio"):  # their INFO is per packet
+        logging.getLogger(noisy).setLevel(max(level, logging.WARNING))
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -628,12 +633,15 @@ def cmd_controller(args: argparse.Namespace) -> int:
 
     _setup_logging()
     plan = _runnable_plan(args.plan)
+    if args.mqtt is not None:
+        return _controller_mqtt(args, plan)
     secret = read_secret(args.secret_file)
     quiet = args.quiet
     session = ControllerSession(
         plan, secret, time_scale=args.time_scale, options=_controller_options(args),
         on_event=None if quiet else _print_event, exclusive_names=args.serial is None,
     )
+    session.controller.warm_up()
     if args.serial is not None:
         if args.console is not None:
             raise InputError("--console serves the pages beside the TCP controller; it does not run with --serial yet")
@@ -672,6 +680,109 @@ def cmd_controller(args: argparse.Namespace) -> int:
     return _print_result(result, plan)
 
 
+def _broker_link(args: argparse.Namespace):
+    """The broker of ``--mqtt`` and its options (username, password, TLS)."""
+    from .execution.transport import parse_address
+    from .execution.vda5050.mqtt import BrokerLink
+    from .files import read_bytes
+
+    host, port = parse_address(args.mqtt)
+    if port == 0:
+        raise InputError("--mqtt: port 0 is not a port to connect to")
+    password = None
+    if args.mqtt_password_file is not None:
+        password = read_bytes(args.mqtt_password_file, "MQTT password file", pipes=True).decode("utf-8", "replace").strip()
+    elif os.environ.get("ATTNPLAN_MQTT_PASSWORD"):
+        password = os.environ["ATTNPLAN_MQTT_PASSWORD"]
+    if password is not None and args.mqtt_username is None:
+        raise InputError("an MQTT password needs --mqtt-username")
+    for option, path in (("--mqtt-ca", args.mqtt_ca), ("--mqtt-cert", args.mqtt_cert), ("--mqtt-key", args.mqtt_key)):
+        if path is not None and not os.path.isfile(path):
+            raise InputError(f"{option} {path}: no such file")
+    if (args.mqtt_cert is None) != (args.mqtt_key is None):
+        raise InputError("--mqtt-cert and --mqtt-key go together (a client certificate and its key)")
+    return BrokerLink(host, port, username=args.mqtt_username, password=password, tls=args.mqtt_tls, ca_file=args.mqtt_ca,
+                      cert_file=args.mqtt_cert, key_file=args.mqtt_key)
+
+
+def _vda_topics(args: argparse.Namespace):
+    from .execution.vda5050.messages import Topics
+
+    try:
+        return Topics(args.interface_name, args.manufacturer)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+
+
+def _controller_mqtt(args: argparse.Namespace, plan: Plan) -> int:
+    """The controller as VDA 5050 master control through an MQTT broker."""
+    import asyncio
+
+    from .execution.simulate import realised_collisions, realised_violations
+    from .execution.vda5050.master import Vda5050Master
+    from .execution.vda5050.mqtt import run_master
+
+    if args.serial is not None:
+        raise InputError("--mqtt and --serial: choose one way to reach the robots")
+    if args.console is not None or args.confirm:
+        raise InputError(f"{'--console' if args.console is not None else '--confirm'}: operators confirm at the console, "
+                         "which serves its pages beside the TCP controller; it does not run with --mqtt yet")
+    link = _broker_link(args)
+    master = Vda5050Master(plan, _vda_topics(args), options=_controller_options(args), time_scale=args.time_scale,
+                           on_event=None if args.quiet else _print_event)
+    master.controller.warm_up()
+
+    def connected() -> None:
+        if not args.quiet:
+            print(f"VDA 5050 master control on {link} ({master.topics.topic('+', '#')}); waiting for AGVs: {', '.join(master.waiting_for)}", flush=True)
+
+    result = asyncio.run(run_master(master, link, connect_timeout=args.connect_timeout, on_connected=connected))
+    code = _print_result(result, plan)
+    policies = master.realised_policies()
+    violations, _ = realised_violations(plan, policies, result.attention)
+    collisions, closest = realised_collisions(plan, policies)
+    for report in master.reports:
+        print(f"  safety: {report}", flush=True)
+    print(f"realised run (as the AGVs reported it): {len(violations)} violations"
+          + ("" if plan.robot_radius is None else f", {len(collisions)} collisions" + ("" if closest is None else f" (closest approach {closest:.3f})"))
+          + ("" if not violations + collisions else ": " + "; ".join((violations + collisions)[:3])), flush=True)
+    violations = violations + collisions
+    if master.rejected:
+        print(f"  {master.rejected} malformed or foreign messages ignored", flush=True)
+    return EXIT_INTERNAL if violations else code
+
+
+def cmd_broker(args: argparse.Namespace) -> int:
+    import asyncio
+    import signal
+
+    from .execution.transport import parse_address
+    from .execution.vda5050.mqtt import serve_broker
+
+    _setup_logging()
+    host, port = parse_address(args.listen)
+    if not _is_loopback(host):
+        print(f"attnplan: warning: --listen {host} is not a loopback address: the embedded broker has no authentication "
+              "(use Mosquitto or another broker with passwords and TLS in production)", file=sys.stderr, flush=True)
+
+    async def serve() -> dict[str, int]:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for number in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(number, stop.set)
+
+        def listening(bound_host: str, bound_port: int) -> None:
+            print(f"broker listening on {bound_host}:{bound_port}", flush=True)
+
+        return await serve_broker(host, port, drop=args.drop, seed=args.seed, on_listening=listening, stop=stop)
+
+    counts = asyncio.run(serve())
+    if args.drop > 0:
+        total = counts["dropped"] + counts["passed"]
+        print(f"broker: dropped {counts['dropped']} of {total} best-effort messages", flush=True)
+    return EXIT_OK
+
+
 def _is_loopback(host: str) -> bool:
     import ipaddress
 
@@ -691,6 +802,8 @@ def cmd_robot(args: argparse.Namespace) -> int:
     from .execution.transport import RobotSession, SerialChannel, open_serial, parse_address, read_secret, run_robot_serial, run_robot_tcp
 
     _setup_logging()
+    if args.mqtt is not None:
+        return _robot_mqtt(args)
     secret = read_secret(args.secret_file)
     session = RobotSession(
         args.name, secret, _faults(args), np.random.default_rng(args.seed), state_file=args.state_file, shared_channel=args.serial is not None
@@ -705,6 +818,31 @@ def cmd_robot(args: argparse.Namespace) -> int:
     if not args.quiet:
         pose = session.agent.pose if session.agent is not None else None
         print(f"robot {args.name}: mission finished" + ("" if pose is None else f" at waypoint {pose.waypoint} (arc length {pose.position:.3f})"), flush=True)
+    return EXIT_OK
+
+
+def _robot_mqtt(args: argparse.Namespace) -> int:
+    """A simulated VDA 5050 AGV through an MQTT broker."""
+    import asyncio
+
+    import numpy as np
+
+    from .execution.vda5050.agv import SimulatedAgv
+    from .execution.vda5050.mqtt import run_agv
+
+    if args.serial is not None:
+        raise InputError("--mqtt and --serial: choose one way to reach the controller")
+    link = _broker_link(args)
+    try:
+        agv = SimulatedAgv(args.name, _vda_topics(args), _faults(args), np.random.default_rng(args.seed), state_file=args.state_file)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    asyncio.run(run_agv(agv, link, retry_for=args.retry_for, linger=args.linger))
+    if agv.cancelled:
+        print(f"AGV {args.name}: order cancelled by master control at node {agv.last_node_id or '(none)'}", flush=True)
+        return EXIT_EXECUTION
+    if not args.quiet:
+        print(f"AGV {args.name}: order driven to its end at node {agv.last_node_id}", flush=True)
     return EXIT_OK
 
 
@@ -759,7 +897,18 @@ def _add_execution_commands(commands) -> None:
     link.add_argument("--serial", metavar="DEVICE", help="use this serial port (radio modem) instead of TCP")
     link.add_argument("--baud", type=_positive_int, default=115200)
     link.add_argument("--secret-file", metavar="PATH", help="file holding the shared secret (default: $ATTNPLAN_SECRET)")
-    ctl = commands.add_parser("controller", parents=[control, link], help="execute a plan over TCP (or serial) with robot processes")
+    # VDA 5050 over MQTT (instead of TCP or serial): the same for both.
+    mqtt = argparse.ArgumentParser(add_help=False)
+    mqtt.add_argument("--mqtt", metavar="HOST:PORT", help="speak VDA 5050 through the MQTT broker here (e.g. attnplan broker, Mosquitto)")
+    mqtt.add_argument("--interface-name", default="uagv", help="VDA 5050 interfaceName, the topics' first level (default uagv)")
+    mqtt.add_argument("--manufacturer", default="attnplan", help="VDA 5050 manufacturer of the AGVs (default attnplan)")
+    mqtt.add_argument("--mqtt-username", metavar="NAME", help="broker username")
+    mqtt.add_argument("--mqtt-password-file", metavar="PATH", help="file holding the broker password (default: $ATTNPLAN_MQTT_PASSWORD)")
+    mqtt.add_argument("--mqtt-tls", action="store_true", help="TLS to the broker, verified with the system's CAs")
+    mqtt.add_argument("--mqtt-ca", metavar="PATH", help="TLS to the broker, verified with this CA file")
+    mqtt.add_argument("--mqtt-cert", metavar="PATH", help="client certificate for mutual TLS (with --mqtt-key)")
+    mqtt.add_argument("--mqtt-key", metavar="PATH", help="the client certificate's key")
+    ctl = commands.add_parser("controller", parents=[control, link, mqtt], help="execute a plan over TCP, serial or VDA 5050 (MQTT) with robot processes")
     ctl.add_argument("plan", help="plan file (from attnplan solve)")
     ctl.add_argument("--listen", default="127.0.0.1:7000", metavar="HOST:PORT", help="default 127.0.0.1:7000 (port 0: any free port)")
     ctl.add_argument("--time-scale", type=_positive_float, default=1.0, metavar="S", help="wall seconds per plan second (default 1)")
@@ -767,14 +916,22 @@ def _add_execution_commands(commands) -> None:
     ctl.add_argument("-q", "--quiet", action="store_true", help="print only the final report")
     ctl.set_defaults(run=cmd_controller, seed=0)
 
-    bot = commands.add_parser("robot", parents=[fault, link], help="run one simulated robot that takes commands from a controller")
+    bot = commands.add_parser("robot", parents=[fault, link, mqtt], help="run one simulated robot (or, with --mqtt, VDA 5050 AGV) that takes commands from a controller")
     bot.add_argument("name", help="the robot's name in the plan")
     bot.add_argument("--connect", default="127.0.0.1:7000", metavar="HOST:PORT", help="the controller (default 127.0.0.1:7000)")
     bot.add_argument("--state-file", metavar="PATH", help="keep the robot's pose here, to resume after a restart")
     bot.add_argument("--seed", type=_seed, default=0)
     bot.add_argument("--retry-for", type=_positive_float, default=30.0, metavar="S", help="keep trying to reach the controller this long (default 30)")
+    bot.add_argument("--linger", type=_number(float, lambda v: math.isfinite(v) and v >= 0, ">= 0"), default=5.0, metavar="S",
+                     help="with --mqtt: keep reporting S seconds after the order is driven (default 5; a lost last state is sent again)")
     bot.add_argument("-q", "--quiet", action="store_true")
     bot.set_defaults(run=cmd_robot)
+
+    broker = commands.add_parser("broker", help="run an embedded MQTT broker (amqtt) for VDA 5050 demos and tests")
+    broker.add_argument("--listen", default="127.0.0.1:1883", metavar="HOST:PORT", help="default 127.0.0.1:1883 (port 0: any free port)")
+    broker.add_argument("--drop", type=_fraction, default=0.0, metavar="F", help="lose this share of the best-effort (QoS 0) messages (default 0)")
+    broker.add_argument("--seed", type=_seed, default=0)
+    broker.set_defaults(run=cmd_broker)
 
 class RunsProgressBar:
     """A progress bar on stderr (sweeps, simulations): runs done/total, runs per second, ETA.

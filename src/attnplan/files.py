@@ -117,6 +117,18 @@ def writable_target(path: str | os.PathLike[str]) -> tuple[Path, os.stat_result 
     return target, info
 
 
+def check_state_file(path: str) -> None:
+    """:class:`InputError` unless a robot's state file can be written at ``path`` (checked at
+    start, not after joining the mission)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise InputError(f"{path}: state file is a folder")
+    if not os.path.isdir(folder):
+        raise InputError(f"{path}: state file folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{path}: state file folder {folder} is not writable")
+
+
 def write_atomic(path: str | os.PathLike[str], write: Callable[[Any], None], *, binary: bool = False) -> None:
     """Write a file through ``write(handle)`` so that readers see the old file or the new one.
 

@@ -67,7 +67,10 @@ class ControllerOptions:
     (None: no confirmation; a robot enters once granted);
     shift_grace: an operator may take a stay whose planned end is at most this long after the
     end of its shift (a robot a little late on a plan that ends a stay as the shift ends would
-    otherwise wait the whole break).
+    otherwise wait the whole break);
+    run_ahead: a step runs on to the next point that needs a decision (the entry of a segment
+    not yet granted, a precedence not yet met, a check, the goal), and the robot turns by itself
+    on the way: a VDA 5050 order's released base (execution/vda5050).
     """
 
     replan_threshold: float | None = 5.0
@@ -82,6 +85,7 @@ class ControllerOptions:
     seed: int = 0
     confirm_timeout: float | None = None  # operators confirm before a robot enters (None: granted is watching)
     shift_grace: float = 5.0  # a stay may be granted if it would end at most this long after the shift
+    run_ahead: bool = False  # steps run on to the next point that needs a decision; robots turn by themselves (VDA 5050 orders)
 
 
 @dataclass(frozen=True)
@@ -380,6 +384,18 @@ class Controller:
         self._finish(now)
         return out
 
+    def fail(self, name: str, now: float, reason: str) -> Outgoing:
+        """Declare robot ``name`` failed now (a transport's safety check stopped it): it
+        keeps any operator it holds, the rest of the mission goes on (re-planned)."""
+        self.now = now
+        out: Outgoing = []
+        track = self.tracks[name]
+        if self.done or not track.active:
+            return out
+        self._fail(track, now, reason, out)
+        self._settle(now, out)
+        return out
+
     def _names(self, operators) -> str:
         return ", ".join(self.arbiter.team[o].name for o in operators)
 
@@ -613,7 +629,7 @@ class Controller:
         route, k, name = track.route, track.waypoint, track.robot.name
         if k >= route.last:
             return
-        if route.cells[k] is not None and track.heading != route.headings[k]:
+        if route.cells[k] is not None and track.heading != route.headings[k] and not self.options.run_ahead:
             self._send(track, {"type": "turn", "heading": route.headings[k]}, now, out)
             return
         first = self._must_pass_first(track, k) if self.order else None
@@ -659,12 +675,31 @@ class Controller:
             track.waiting_since = None
         # It stood still at k if it waited there at all since reporting it (or it just started).
         stopped, track.told_wait = k == 0 or now > track.progress_at + 1e-9, False
-        target = k + 1
+        target = self._run_end(track, k) if self.options.run_ahead else k + 1
         cell = route.cells[target]
         command = {"type": "step", "target": target, "distance": route.positions[target] - route.positions[k], "cell": None if cell is None else list(cell)}
         if track.policy.velocities is not None and track.robot.acceleration is not None:
             command["time"] = self._profile_time(track, route.positions[k], route.positions[target], stopped)
         self._send(track, command, now, out)
+
+    def _run_end(self, track: _Track, k: int) -> int:
+        """The last waypoint of a run from ``k`` that needs no decision on the way (run_ahead).
+
+        It stops before a segment the robot holds no confirmed grant for, at a precedence not
+        yet met (met ones stay met: the robot ahead only moves on), at a check and at the goal.
+        A profiled plan runs step by step: it holds at its own stop points."""
+        route, j = track.route, k + 1
+        if track.policy.velocities is not None:
+            return j
+        grant = self.arbiter.grants.get(track.robot.name)
+        while j < route.last and j not in track.checks:
+            segment = route.segment_of_step(j)
+            if segment is not None and (grant is None or grant.segment != segment or not grant.confirmed or j == route.segments[segment][0]):
+                break
+            if self.order and self._must_pass_first(track, j) is not None:
+                break
+            j += 1
+        return j
 
     def _profile_time(self, track: _Track, a: float, b: float, stopped: bool) -> float:
         """The step's time on the plan's speed profile; a robot standing where the plan has it
@@ -946,6 +981,21 @@ class Controller:
             return 0.0
         ordered = sorted(self.confirm_delays)
         return ordered[len(ordered) // 2]
+
+    def warm_up(self) -> None:
+        """Load (and compile) the re-planner now, before the mission: a cold solver takes a
+        second or more, and a live mission's loop would stand still meanwhile (robots then
+        look stalled). Plans the whole mission once and keeps nothing."""
+        if self.options.replan_threshold is None:
+            return
+        from ..planning.planner import solve
+
+        built = self.remaining_problem(self.now)
+        if built is not None:
+            try:
+                solve(built[0], self.options.replan_solver, time_limit=self.options.replan_time_limit, seed=self.options.seed)
+            except AttnplanError:
+                pass  # the mission's re-plans will say so
 
     def _replan(self, now: float, reason: str) -> None:
         """Receding horizon: plan the remaining mission from where every robot is now.

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ExecutionError, InputError
-from ..files import read_bytes
+from ..files import check_state_file, read_bytes
 from ..io import write_atomic
 from ..model import Plan
 from .controller import Controller, ControllerOptions, ExecutionResult, MessageError, validate_state
@@ -427,7 +427,7 @@ class RobotSession:
         self.name, self.secret, self.faults, self.rng, self.state_file = name, secret, faults, rng, state_file
         self.shared_channel = shared_channel
         if state_file is not None:
-            _check_writable(state_file)
+            check_state_file(state_file)
         self.agent: RobotAgent | None = None
         self.time_scale = 1.0
         self.origin: float | None = None  # wall time of plan time 0 for this process
@@ -616,18 +616,6 @@ def _pose_of(data: Any, name: str) -> Pose:
     if not (isinstance(position, (int, float)) and not isinstance(position, bool) and math.isfinite(position) and position >= 0):
         raise ValueError(f"position must be a finite number >= 0, not {position!r}")
     return Pose(waypoint, None if cell is None else (cell[0], cell[1]), heading, float(position))
-
-
-def _check_writable(path: str) -> None:
-    """:class:`InputError` unless a state file can be written at ``path`` (checked at start,
-    not after joining the mission)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    if os.path.isdir(path):
-        raise InputError(f"{path}: state file is a folder")
-    if not os.path.isdir(folder):
-        raise InputError(f"{path}: state file folder {folder} does not exist")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise InputError(f"{path}: state file folder {folder} is not writable")
 
 
 # ---------------------------------------------------------------------------------------

@@ -1,0 +1,477 @@
+"""attnplan as VDA 5050 master control (sans-IO): the controller's steps become orders.
+
+Each robot of the plan is an AGV (``serialNumber`` = robot name) with one order along its
+route: a node per waypoint (cell centres on a map, arc lengths on a lane), an edge per step.
+The :class:`~attnplan.execution.controller.Controller` runs with ``run_ahead``: each of its
+steps runs to the next point that needs a decision (the entry of a critical segment without a
+granted operator, a precedence not yet met, a check, the goal), and the master releases the
+order's base exactly that far, with an order update (``orderUpdateId`` + 1) that stitches on
+the previous base end; the rest of the route (up to ``horizon`` nodes) is the horizon. So an
+AGV's released base ends before a critical segment until an operator is granted.
+
+The AGVs' ``state`` messages become the controller's state reports: the waypoint of
+``lastNodeSequenceId``, busy while driving or while released nodes remain, acknowledged when
+the AGV holds the update that carried the step. Safety stays with the arbiter: an AGV that
+reports a node past its released base (or an ``agvPosition`` off it), or a state whose ``headerId`` is not above the last one
+of its connection, is stopped (``startPause``), reported and failed; a lost connection (the
+broker's last will, CONNECTIONBROKEN) is a disconnection: the robot fails if it is not back
+within the controller's ``reconnect_timeout``. Malformed or foreign messages are logged and
+ignored. Like the controller, the master takes the time and returns what to publish.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+import math
+import secrets
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from ...errors import InputError
+from ...model import Plan, Policy
+from ..controller import Controller, ControllerOptions, ExecutionResult, MessageError
+from ..robot import Route, route_for
+from .messages import QOS, RETAIN, Publish, Topics, check_level, validate
+
+logger = logging.getLogger(__name__)
+
+GRID_MAP = "attnplan-grid"
+
+
+def node_positions(route: Route, lane: bool) -> list[tuple[float, float]]:
+    """Where each waypoint is: on a lane at (arc length, 0); on a map a cell (c, r) at its
+    centre (c + 0.5, -(r + 0.5)) in a right-handed frame whose origin is the map's top-left
+    corner (VDA 5050 maps: x right, y up; map rows run down), a point on the line between
+    cells where it lies."""
+    if lane:
+        return [(x, 0.0) for x in route.positions]
+    points: list[tuple[float, float] | None] = [None if c is None else (c[0] + 0.5, -(c[1] + 0.5)) for c in route.cells]
+    for k, point in enumerate(points):
+        if point is None:
+            a = max(i for i in range(k) if route.cells[i] is not None)
+            b = min(i for i in range(k + 1, len(points)) if route.cells[i] is not None)
+            pa, pb = points[a], points[b]
+            assert pa is not None and pb is not None
+            f = (route.positions[k] - route.positions[a]) / (route.positions[b] - route.positions[a])
+            points[k] = (pa[0] + f * (pb[0] - pa[0]), pa[1] + f * (pb[1] - pa[1]))
+    return [p for p in points if p is not None]
+
+
+@dataclass
+class _Order:
+    """The order the master has given an AGV: its id, the waypoint of sequenceId 0, the
+    latest update, and the base of that update (stitch .. released)."""
+
+    order_id: str
+    first: int
+    update_id: int = 0
+    stitch: int = 0
+    released: int = 0
+    taken: bool = False  # seen in a state of the AGV
+
+
+@dataclass
+class _Agv:
+    """The master's view of one AGV."""
+
+    name: str
+    route: Route
+    speed: float
+    node_ids: list[str]
+    points: list[tuple[float, float]]
+    map_id: str
+    online: bool = False
+    reported: bool = False  # a state since it came online
+    header: int | None = None  # headerId of its last state on this connection
+    order: _Order | None = None
+    orders: dict[str, int] = field(default_factory=dict)  # our orderIds -> waypoint of their sequenceId 0
+    released: int = 0  # the last waypoint ever released to it
+    waypoint: int = 0  # the last one it reported
+    last_order: tuple[tuple[str, int], float] | None = None  # (orderId, orderUpdateId) last sent, and when (plan time)
+    step_seq: int | None = None  # the controller's step the latest order update carries
+    query_seq: int | None = None
+    seq: int = 0
+    stopped: str | None = None  # why the master stopped it
+    arrivals: list[tuple[float, int]] = field(default_factory=list)  # (plan time, waypoint) first reported
+    releases: list[tuple[float, int]] = field(default_factory=list)  # (plan time, waypoint) released up to
+
+
+class Vda5050Master:
+    """Master control of ``plan``'s robots over VDA 5050 (see the module docstring).
+
+    Times: ``wall`` (seconds, monotonic) in and out; plan time = (wall - start) / ``time_scale``.
+    ``clock`` gives the unix time of the messages' timestamps.
+    """
+
+    def __init__(
+        self,
+        plan: Plan,
+        topics: Topics = Topics(),
+        *,
+        options: ControllerOptions = ControllerOptions(),
+        time_scale: float = 1.0,
+        horizon: int = 20,
+        position_tolerance: float = 0.5,
+        resend_interval: float = 0.2,
+        on_event: Callable[[float, str], None] | None = None,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
+        for robot in plan.robots:
+            try:
+                check_level(robot.name, "robot name")
+            except ValueError as exc:
+                raise InputError(f"{exc} (it is the AGV's serial number)") from None
+        self.plan, self.topics, self.time_scale, self.horizon, self.on_event = plan, topics, time_scale, horizon, on_event
+        self.position_tolerance = position_tolerance  # metres an agvPosition may lie off the released base
+        self.resend_interval = resend_interval  # wall seconds between two sendings of one order update
+        self.clock = clock or time.time
+        self.controller = Controller(plan, replace(options, run_ahead=True), on_event=on_event)
+        self.agvs: dict[str, _Agv] = {}
+        for robot in plan.robots:
+            route = route_for(robot)
+            lane = not robot.path  # robot.route_for: a robot without a grid path drives a lane
+            ids = [f"{robot.name}-w{k}" if lane or c is None else f"x{c[0]}y{c[1]}" for k, c in enumerate(route.cells)]
+            self.agvs[robot.name] = _Agv(robot.name, route, robot.speed, ids, node_positions(route, lane), f"lane-{robot.name}" if lane else GRID_MAP)
+        self.run_id = secrets.token_hex(4)  # orderIds of this master differ from any earlier one's
+        self.order_numbers = itertools.count(1)
+        self.headers: dict[tuple[str, str], int] = {}
+        self.started_at: float | None = None
+        self.now = 0.0
+        self.rejected = 0  # malformed or foreign messages ignored
+        self.farewell_sent = False
+        self.reports: list[str] = []  # safety reports: AGVs stopped, and why
+
+    # -- the interface of a driver ----------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        return self.controller.done
+
+    @property
+    def waiting_for(self) -> list[str]:
+        return [a.name for a in self.agvs.values() if not (a.online and a.reported)]
+
+    def subscriptions(self) -> list[tuple[str, int]]:
+        return [(self.topics.pattern("state"), QOS["state"]), (self.topics.pattern("connection"), QOS["connection"])]
+
+    def plan_time(self, wall: float) -> float:
+        return 0.0 if self.started_at is None else (wall - self.started_at) / self.time_scale
+
+    def deadline(self) -> float | None:
+        """Wall time of the controller's next timer, if any."""
+        if self.started_at is None:
+            return None
+        due = self.controller.next_deadline()
+        return None if due is None else self.started_at + due * self.time_scale
+
+    def receive(self, topic: str, payload: bytes, wall: float) -> list[Publish]:
+        """One MQTT message; returns what to publish. Never raises on a bad message."""
+        parsed = self.topics.parse(topic)
+        agv = self.agvs.get(parsed[0]) if parsed else None
+        if parsed is None or agv is None:
+            return self._ignore(f"a message on a foreign topic {topic!r}")
+        kind = parsed[1]
+        try:
+            message = validate(kind, json.loads(payload.decode("utf-8")))
+        except (ValueError, RecursionError) as exc:  # MessageInvalid, JSON or UTF-8 errors
+            return self._ignore(f"a malformed {kind} message of {agv.name}: {exc}")
+        if message["serialNumber"] != agv.name or message["manufacturer"] != self.topics.manufacturer:
+            return self._ignore(f"a {kind} message on {agv.name}'s topic from {message['manufacturer']}/{message['serialNumber']}")
+        self.now = self.plan_time(wall)
+        if kind == "connection":
+            out = self._connection(agv, message, wall)
+        elif kind == "state":
+            out = self._state(agv, message, wall)
+        else:
+            out = []
+        return out + self.farewell()
+
+    def timer(self, wall: float) -> list[Publish]:
+        if self.started_at is None:
+            return []
+        self.now = self.plan_time(wall)
+        return self._translate(self.controller.on_timer(self.now)) + self.farewell()
+
+    def result(self) -> ExecutionResult:
+        return self.controller.result()
+
+    # -- connection and state ---------------------------------------------------------------
+    def _ignore(self, why: str) -> list[Publish]:
+        self.rejected += 1
+        logger.warning("ignored %s", why)
+        return []
+
+    def _connection(self, agv: _Agv, message: dict[str, Any], wall: float) -> list[Publish]:
+        # In the order they arrive: a broker publishes an old connection's last will before it
+        # admits a new connection of the same client (it closes the old one first). Timestamps
+        # cannot order them: a will's is that of its connection's start (6.14).
+        state = message["connectionState"]
+        if state == "ONLINE":
+            agv.header = None  # a new connection: maybe a new process, numbering its states from 0
+            if not agv.online:
+                agv.online, agv.reported = True, False
+                self._event(lambda: f"{agv.name} online")
+                if self.started_at is not None:
+                    return self._translate(self.controller.on_connect(agv.name, self.now))
+            return []
+        if agv.online:
+            agv.online, agv.header = False, None  # a new connection may be a new process, numbering from 0
+            self._event(lambda: f"{agv.name} {'went offline' if state == 'OFFLINE' else 'lost its connection (last will)'}")
+            if self.started_at is not None:
+                return self._translate(self.controller.on_disconnect(agv.name, self.now))
+        return []
+
+    def _state(self, agv: _Agv, message: dict[str, Any], wall: float) -> list[Publish]:
+        if agv.stopped is not None:
+            return []
+        # Only a state that names a node of the AGV's route counts, also for its headerId: a
+        # foreign one must not make the AGV's own next states look stale.
+        k = self._waypoint(agv, message) if self.started_at is not None else None
+        if k is False:
+            return []
+        header = message["headerId"]
+        if agv.header is not None and header <= agv.header:
+            return self._stop(agv, f"sent a stale state (headerId {header}, not above {agv.header})")
+        agv.header = header
+        if not agv.online:
+            # A state is the surest sign of a connection: its ONLINE may be lost or overtaken.
+            logger.info("%s: a state before its ONLINE: online", agv.name)
+            self._connection(agv, {"connectionState": "ONLINE"}, wall)
+            agv.header = header
+        if self.started_at is None:
+            if message["lastNodeId"] not in ("", agv.node_ids[0]):
+                self._event(lambda: f"{agv.name} reports node {message['lastNodeId']!r}, but the mission has not started: waiting for it at its start")
+                return []
+            agv.reported = True
+            return self._start(wall) if not self.waiting_for else []
+        if k is None:  # no order taken yet; or it lost its pose (restarted without a state file): where it was seen
+            if agv.order is not None and agv.order.taken:
+                logger.warning("%s reports no last node; taken to be at waypoint %d", agv.name, agv.waypoint)
+            k = agv.waypoint
+        if k > agv.released:
+            return self._stop(agv, f"reports waypoint {k} past its released base (waypoint {agv.released})")
+        off = self._off_base(agv, k, message.get("agvPosition"))
+        if off is not None:
+            return self._stop(agv, off)
+        out: list[Publish] = []
+        order = agv.order
+        ours = order is not None and message["orderId"] == order.order_id
+        holds = ours and (bool(message["nodeStates"]) or k >= order.released)  # type: ignore[union-attr]
+        if order is not None and not holds and not message["nodeStates"]:
+            if ours or order.taken or order.first != k:
+                out += self._new_order(agv, k)  # it had ours and lost it (a restart): a new one from where it stands
+            else:
+                out += self._send_order(agv)  # not taken yet: lost on the way
+        elif order is not None and not holds:
+            logger.warning("%s drives an order that is not ours (%s)", agv.name, message["orderId"])
+        if ours:
+            order.taken = True  # type: ignore[union-attr]
+        if k > agv.waypoint:
+            agv.arrivals.append((self.now, k))
+            agv.waypoint = k
+        first = agv.orders.get(message["orderId"], 0)
+        ahead = any(n["released"] and first + n["sequenceId"] // 2 > k for n in message["nodeStates"]) if holds else False
+        ack = None
+        if holds and agv.step_seq is not None and message["orderUpdateId"] >= order.update_id:  # type: ignore[union-attr]
+            ack = agv.step_seq
+        elif agv.query_seq is not None:
+            ack, agv.query_seq = agv.query_seq, None
+        fatal = [e for e in message["errors"] if e["errorLevel"] == "FATAL"]
+        route = agv.route
+        agv.seq += 1
+        report = {
+            "type": "state", "seq": agv.seq, "robot": agv.name, "ack": ack, "waypoint": k,
+            "cell": None if route.cells[k] is None else list(route.cells[k]), "heading": route.headings[k], "position": route.positions[k],
+            "sensor": "unknown" if fatal else "centred", "busy": bool(message["driving"]) or ahead,
+        }
+        if fatal:
+            self._event(lambda: f"{agv.name} reports a fatal error: " + "; ".join(f"{e['errorType']} {e.get('errorDescription', '')}".strip() for e in fatal))
+        logger.debug("t=%.3f %s: state %d at waypoint %d (update %d of %s; ours %s, holds %s), busy %s, ack %s", self.now, agv.name, header, k,
+                     message["orderUpdateId"], message["orderId"], ours, holds, report["busy"], ack)
+        try:
+            out += self._translate(self.controller.on_message(agv.name, report, self.now))
+        except MessageError as exc:  # pragma: no cover - the report is ours
+            logger.warning("%s: %s", agv.name, exc)
+        return out
+
+    def _off_base(self, agv: _Agv, k: int, position: dict[str, Any] | None) -> str | None:
+        """Why ``position`` (the state's agvPosition) is not on the released base from
+        waypoint ``k`` on, within ``position_tolerance``; None when it is (or none is given)."""
+        if position is None or not position["positionInitialized"] or position["mapId"] != agv.map_id:
+            return None
+        p = (position["x"], position["y"])
+        points = agv.points[k: agv.released + 1]
+        gap = min([math.dist(p, points[0])] + [_to_segment(p, a, b) for a, b in zip(points, points[1:])])
+        if gap <= self.position_tolerance:
+            return None
+        return f"reports position ({p[0]:.3f}, {p[1]:.3f}), {gap:.3f} off its released base (waypoints {k}..{agv.released})"
+
+    def _waypoint(self, agv: _Agv, message: dict[str, Any]) -> int | None | bool:
+        """The waypoint of the AGV's last node; None when it has none; False (and logged)
+        when it names a node that is not on its route."""
+        node, sequence = message["lastNodeId"], message["lastNodeSequenceId"]
+        if node == "" and sequence == 0:
+            return None
+        first = agv.orders.get(message["orderId"])
+        k = None if first is None or sequence % 2 else first + sequence // 2
+        if k is None or k >= len(agv.node_ids) or agv.node_ids[k] != node:
+            self._ignore(f"a state of {agv.name} at node {node!r} (sequenceId {sequence}) of order {message['orderId']!r}: not a node of its route")
+            return False
+        return k
+
+    def _start(self, wall: float) -> list[Publish]:
+        self.started_at = wall
+        self.now = 0.0
+        self._event(lambda: f"all {len(self.agvs)} AGVs online: mission starts")
+        return self._translate(self.controller.start(0.0))
+
+    def _stop(self, agv: _Agv, why: str) -> list[Publish]:
+        """Stop the AGV (instant action startPause), report it and fail its robot."""
+        report = f"{agv.name} {why}: stopped"
+        self.reports.append(report)
+        logger.error("%s", report)
+        out = [self._instant(agv, "startPause", "HARD")]
+        if agv.stopped is None and self.started_at is not None and not self.done:
+            agv.stopped = why
+            out += self._translate(self.controller.fail(agv.name, self.now, f"VDA 5050: {why}; stopped with startPause"))
+        return out
+
+    # -- what the master sends ----------------------------------------------------------------
+    def _translate(self, outgoing) -> list[Publish]:
+        out: list[Publish] = []
+        for name, command in outgoing:
+            agv = self.agvs[name]
+            kind = command["type"]
+            if kind == "step":
+                agv.step_seq = command["seq"]
+                if command["target"] > agv.released:
+                    agv.released = command["target"]
+                    agv.releases.append((self.now, agv.released))
+                out += self._update(agv)
+                logger.debug("%s: step %d to %d at t=%.3f: update %d released to %d", name, command["seq"], command["target"], self.now,
+                             agv.order.update_id, agv.order.released)  # type: ignore[union-attr]
+            elif kind == "query":
+                agv.query_seq = command["seq"]
+                out.append(self._instant(agv, "stateRequest", "NONE"))
+            # wait: the base ends where the AGV stands; turn: never with run_ahead
+        return out
+
+    def _new_order(self, agv: _Agv, k: int) -> list[Publish]:
+        order_id = f"{agv.name}-{self.run_id}-{next(self.order_numbers)}"
+        agv.orders[order_id] = k
+        agv.order = _Order(order_id, k, 0, k, max(k, agv.released))
+        return self._send_order(agv)
+
+    def _update(self, agv: _Agv) -> list[Publish]:
+        """The order update that releases up to ``agv.released`` (or, when it is out already,
+        the same update again: a resend the AGV ignores if it has it)."""
+        order = agv.order
+        if order is None:
+            return self._new_order(agv, agv.waypoint)
+        if agv.released > order.released:
+            order.update_id += 1
+            order.stitch, order.released = order.released, agv.released
+        return self._send_order(agv)
+
+    def _send_order(self, agv: _Agv) -> list[Publish]:
+        """The AGV's order as it stands; the same update again only ``resend_interval`` wall
+        seconds after its last sending. The controller resends after ``ack_timeout`` plan
+        seconds, which at a small time scale is milliseconds: twenty AGVs resending that
+        often would flood the broker, delay every message and cause more resends."""
+        order = agv.order
+        assert order is not None
+        key = (order.order_id, order.update_id)
+        if agv.last_order is not None and agv.last_order[0] == key and (self.now - agv.last_order[1]) * self.time_scale < self.resend_interval:
+            return []
+        agv.last_order = (key, self.now)
+        return [self._order_message(agv)]
+
+    def _order_message(self, agv: _Agv) -> Publish:
+        order = agv.order
+        assert order is not None
+        route, last = agv.route, agv.route.last
+        end = min(last, order.released + self.horizon)
+        speed = agv.speed / self.time_scale  # metres per wall second
+
+        def seq(k: int) -> int:
+            return 2 * (k - order.first)
+
+        nodes = [
+            {"nodeId": agv.node_ids[k], "sequenceId": seq(k), "released": k <= order.released,
+             "nodePosition": {"x": agv.points[k][0], "y": agv.points[k][1], "mapId": agv.map_id}, "actions": []}
+            for k in range(order.stitch, end + 1)
+        ]
+        edges = [
+            {"edgeId": f"{agv.node_ids[k]}-{agv.node_ids[k + 1]}", "sequenceId": seq(k) + 1, "released": k + 1 <= order.released,
+             "startNodeId": agv.node_ids[k], "endNodeId": agv.node_ids[k + 1], "maxSpeed": speed,
+             "length": route.positions[k + 1] - route.positions[k], "actions": []}
+            for k in range(order.stitch, end)
+        ]
+        return self._publish(agv, "order", {"orderId": order.order_id, "orderUpdateId": order.update_id, "nodes": nodes, "edges": edges})
+
+    def _instant(self, agv: _Agv, action: str, blocking: str) -> Publish:
+        action_id = f"{action}-{self.run_id}-{next(self.order_numbers)}"
+        return self._publish(agv, "instantActions", {"actions": [{"actionType": action, "actionId": action_id, "blockingType": blocking}]})
+
+    def _publish(self, agv: _Agv, kind: str, body: dict[str, Any]) -> Publish:
+        header_id = self.headers.get((agv.name, kind), 0)
+        self.headers[(agv.name, kind)] = header_id + 1
+        message = validate(kind, {**self.topics.header(agv.name, header_id, self.clock()), **body})
+        return (self.topics.topic(agv.name, kind), message, QOS[kind], RETAIN.get(kind, False))
+
+    def farewell(self) -> list[Publish]:
+        """At the end: AGVs that did not reach their goal get cancelOrder (once)."""
+        if not self.done or self.farewell_sent:
+            return []
+        self.farewell_sent = True
+        finished = self.controller.result().finished
+        return [self._instant(a, "cancelOrder", "HARD") for a in self.agvs.values() if a.name not in finished]
+
+    def _event(self, text: Callable[[], str]) -> None:
+        if self.on_event is not None:
+            self.on_event(self.now, text())
+
+    # -- the realised run ------------------------------------------------------------------------
+    def realised_policies(self) -> tuple[Policy, ...]:
+        """Each robot's motion as the AGVs reported it: at a waypoint from its report until
+        the base beyond it was released (it cannot have left before), then straight on to the
+        next waypoint it reported. Supervision is judged on these (simulate.realised_violations)."""
+        end = self.controller.result().end_time
+        policies = []
+        for agv in self.agvs.values():
+            points = [(0.0, 0.0)]
+            releases = list(agv.releases)
+            for t, k in agv.arrivals:
+                x = agv.route.positions[k]
+                t_prev, x_prev = points[-1]
+                # The release that let it leave x_prev: the first one beyond x_prev.
+                leave = next((r for r, w in releases if agv.route.positions[w] > x_prev + 1e-12), t_prev)
+                leave = min(max(leave, t_prev), t)
+                if leave > t_prev:
+                    points.append((leave, x_prev))
+                points.append((max(t, points[-1][0]), x))
+            if points[-1][0] < end:
+                points.append((end, points[-1][1]))
+            policies.append(Policy(tuple(_dedupe(points))))
+        return tuple(policies)
+
+
+def _to_segment(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
+    """Distance from point p to segment ab."""
+    (px, py), (ax, ay), (bx, by) = p, a, b
+    dx, dy = bx - ax, by - ay
+    length2 = dx * dx + dy * dy
+    f = 0.0 if length2 == 0 else max(0.0, min(1.0, ((px - ax) * dx + (py - ay) * dy) / length2))
+    return math.hypot(px - ax - f * dx, py - ay - f * dy)
+
+
+def _dedupe(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    out: list[tuple[float, float]] = []
+    for t, x in points:
+        if out and t <= out[-1][0] + 1e-12 and abs(x - out[-1][1]) <= 1e-12:
+            continue
+        out.append((t, x))
+    return out
