@@ -125,8 +125,8 @@ def test_a_wrong_secret_is_refused_on_either_side(plan):
 class Listener:
     """``serve_controller`` in a thread of its own; ``stop`` cancels it."""
 
-    def __init__(self, plan, **limits) -> None:
-        self.session = ControllerSession(plan, SECRET)
+    def __init__(self, plan, options=None, **limits) -> None:
+        self.session = ControllerSession(plan, SECRET) if options is None else ControllerSession(plan, SECRET, options=options)
         self.ready = threading.Event()
         self.port = 0
         self.thread = threading.Thread(target=asyncio.run, args=(self._main(limits),), daemon=True)
@@ -334,8 +334,10 @@ class DroppingProxy:
 def test_a_robot_whose_connection_drops_reconnects_with_a_new_handshake(plan):
     from attnplan.execution.transport import run_robot_tcp
 
-    listener = Listener(plan)
-    listener.session.time_scale = 0.02
+    # Only the watchdog bounds the run: a robot thread starved of CPU on a loaded machine is
+    # no stalled robot (at 0.05 s per plan second, 30 plan seconds are 1.5 wall seconds).
+    listener = Listener(plan, options=ControllerOptions(stall_timeout=1e5))
+    listener.session.time_scale = 0.05
     proxy = DroppingProxy(listener.port, after=6)  # hello, auth, then a few states
     errors: list = []
 

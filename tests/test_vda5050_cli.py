@@ -1,0 +1,149 @@
+"""VDA 5050 from the command line: attnplan broker, controller --mqtt, robot --mqtt as processes.
+
+A mission through the embedded broker that loses 10% of the best-effort messages, with one
+AGV killed and restarted from its state file; and the one-line errors of bad options. All on
+127.0.0.1; every process is killed in ``finally``.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from attnplan.cli import main
+from attnplan.io import write_plan
+from attnplan.planning.planner import solve
+
+from helpers import problem
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def plan_file(tmp_path_factory):
+    plan = solve(problem(1, (60, [(5, 12), (18, 26), (44, 50)]), (58, [(15, 24), (36, 40), (45, 52)]), (55, [(20, 30)])), "greedy")
+    path = tmp_path_factory.mktemp("vda") / "plan.json"
+    write_plan(plan, path)
+    return path
+
+
+class Spawned:
+    """The processes of one test, their output read in threads (no pipe fills up)."""
+
+    def __init__(self) -> None:
+        self.running: list[tuple[subprocess.Popen, list[str], queue.Queue]] = []
+
+    def start(self, *args: str) -> subprocess.Popen:
+        process = subprocess.Popen([sys.executable, "-m", "attnplan", *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+        lines: list[str] = []
+        fresh: queue.Queue = queue.Queue()
+
+        def read() -> None:
+            for line in process.stdout:
+                lines.append(line)
+                fresh.put(line)
+
+        threading.Thread(target=read, daemon=True).start()
+        self.running.append((process, lines, fresh))
+        return process
+
+    def output(self, process: subprocess.Popen) -> str:
+        return "".join(next(lines for p, lines, _ in self.running if p is process))
+
+    def wait_line(self, process: subprocess.Popen, start: str, timeout: float = 30.0) -> str:
+        fresh = next(q for p, _, q in self.running if p is process)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                line = fresh.get(timeout=0.2)
+            except queue.Empty:
+                assert process.poll() is None, self.output(process)
+                continue
+            if line.startswith(start):
+                return line
+        raise AssertionError(f"no line {start!r}: {self.output(process)}")
+
+    def close(self) -> None:
+        for process, _, _ in self.running:
+            if process.poll() is None:
+                process.kill()
+            process.wait(timeout=10)
+
+
+@pytest.fixture
+def spawned():
+    group = Spawned()
+    yield group
+    group.close()
+
+
+def last_node(path: Path) -> int:
+    try:
+        return int(json.loads(path.read_text())["lastNodeId"].rsplit("w", 1)[1])
+    except (OSError, ValueError, KeyError, IndexError):
+        return -1
+
+
+def test_mission_through_a_lossy_broker_with_an_agv_killed_and_restarted(spawned, plan_file, tmp_path):
+    broker = spawned.start("broker", "--listen", "127.0.0.1:0", "--drop", "0.1", "--seed", "2")
+    port = int(spawned.wait_line(broker, "broker listening on").split(":")[-1])
+    mqtt = ("--mqtt", f"127.0.0.1:{port}")
+    robots = {name: spawned.start("robot", name, *mqtt, "--state-file", str(tmp_path / f"{name}.json"), "--seed", str(k), "--linger", "1")
+              for k, name in enumerate(("r1", "r2", "r3"))}
+    ctl = spawned.start("controller", str(plan_file), *mqtt, "--time-scale", "0.03", "--connect-timeout", "40", "--stall-timeout", "100000")
+    deadline = time.monotonic() + 40
+    while last_node(tmp_path / "r2.json") < 12:
+        assert time.monotonic() < deadline and ctl.poll() is None, spawned.output(ctl)
+        time.sleep(0.02)
+    robots["r2"].send_signal(signal.SIGKILL)
+    robots["r2"].wait(timeout=10)
+    killed_at = last_node(tmp_path / "r2.json")
+    robots["r2"] = spawned.start("robot", "r2", *mqtt, "--state-file", str(tmp_path / "r2.json"), "--seed", "9", "--linger", "1")
+    assert ctl.wait(timeout=90) == 0, spawned.output(ctl)
+    out = spawned.output(ctl)
+    assert "3/3 robots at their goal" in out and "most robots supervised at once 1 of 1" in out
+    assert "realised run (as the AGVs reported it): 0 violations" in out
+    assert "r2 lost its connection (last will)" in out and "r2 online" in out.split("r2 lost its connection")[1]
+    assert 12 <= killed_at < 58
+    for name, process in robots.items():
+        assert process.wait(timeout=30) == 0, (name, spawned.output(process))
+        assert f"AGV {name}: order driven to its end" in spawned.output(process)
+    broker.send_signal(signal.SIGTERM)
+    assert broker.wait(timeout=20) == 0
+    dropped = spawned.output(broker).split("dropped ")[1].split()
+    assert int(dropped[0]) > 0 and int(dropped[0]) < 0.2 * int(dropped[2])
+
+
+@pytest.mark.parametrize("args, wanted", [
+    (["--mqtt", "localhost"], "address must be HOST:PORT"),
+    (["--mqtt", "127.0.0.1:0"], "--mqtt: port 0 is not a port to connect to"),
+    (["--mqtt", "127.0.0.1:1", "--mqtt-cert", "cert.pem"], "--mqtt-cert cert.pem: no such file"),
+    (["--mqtt", "127.0.0.1:1", "--manufacturer", "a/b"], "manufacturer 'a/b' cannot be a VDA 5050 topic level"),
+    (["--mqtt", "127.0.0.1:1", "--serial", "/dev/null"], "--mqtt and --serial"),
+    (["--mqtt", "127.0.0.1:1", "--confirm"], "--confirm: operators confirm at the console"),
+    (["--mqtt", "127.0.0.1:1", "--mqtt-password-file", "/nonexistent/pw"], "/nonexistent/pw"),
+])
+def test_bad_mqtt_options_are_one_line_errors(plan_file, args, wanted, capsys):
+    assert main(["controller", str(plan_file), *args]) == 2
+    err = capsys.readouterr().err
+    assert wanted in err and err.count("\n") == 1, err
+
+
+def test_robot_names_must_be_topic_levels_and_brokers_must_be_reachable(plan_file, tmp_path, capsys):
+    assert main(["robot", "a b", "--mqtt", "127.0.0.1:1"]) == 2
+    assert "serial number 'a b' cannot be a VDA 5050 topic level" in capsys.readouterr().err
+    (tmp_path / "state.json").write_text("{not json")
+    assert main(["robot", "r1", "--mqtt", "127.0.0.1:1", "--state-file", str(tmp_path / "state.json")]) == 2
+    assert "not an AGV state file" in capsys.readouterr().err
+    # nobody listens on port 1: the controller gives up after its connect timeout
+    assert main(["controller", str(plan_file), "--mqtt", "127.0.0.1:1", "--connect-timeout", "1", "-q"]) == 5
+    err = capsys.readouterr().err
+    assert "MQTT broker at mqtt://127.0.0.1:1" in err and err.count("\n") == 1, err
