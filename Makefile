@@ -62,6 +62,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/console.py
 	$(BIN)/python bench/soak.py
 	$(BIN)/python bench/soak_quality.py
+	$(BIN)/python bench/vda5050.py
 
 clean:
 	rm -rf $(VENV) out build src/*.egg-info
