@@ -18,13 +18,14 @@ def _robot(name, path, speed=1.0):
     return Robot(name, path_length(path), speed, (), tuple(path))
 
 
-def _position(robot: Robot, s: float) -> np.ndarray:
-    """Where a robot is at arc length s: plain interpolation along its path (written apart)."""
+def _position(robot: Robot, s):
+    """Where a robot is at arc length s (a number or an array of them): plain interpolation
+    along its path (written apart)."""
     cells = np.array(robot.path, float)
     if len(cells) == 1:
-        return cells[0]
+        return np.broadcast_to(cells[0], np.shape(s) + (2,))
     at = np.r_[0.0, np.cumsum(np.hypot(*np.diff(cells, axis=0).T))]
-    return np.array([np.interp(s, at, cells[:, 0]), np.interp(s, at, cells[:, 1])])
+    return np.stack([np.interp(s, at, cells[:, 0]), np.interp(s, at, cells[:, 1])], axis=-1)
 
 
 def _random_robots(rng, count=3):
@@ -41,6 +42,12 @@ def _random_robots(rng, count=3):
 
 def _closest(robots, x):
     return min(np.hypot(*(_position(robots[i], x[i]) - _position(robots[j], x[j]))) for i in range(len(robots)) for j in range(i + 1, len(robots)))
+
+
+def _closest_along(robots, points):
+    """The closest approach of any two robots at each row of points (one row per sample)."""
+    at = [_position(robot, points[:, i]) for i, robot in enumerate(robots)]
+    return np.min([np.linalg.norm(at[i] - at[j], axis=-1) for i in range(len(robots)) for j in range(i + 1, len(robots))], axis=0)
 
 
 def test_the_point_test_is_the_distance_of_the_discs():
@@ -66,7 +73,7 @@ def test_the_edge_test_finds_the_first_overlap_found_by_dense_sampling(seed):
         x, y = (np.sort(rng.uniform(0, 1, (2, 3)), axis=0) * space.lengths)
         first = cs.first_collision(space, x, y[None])[0]
         lams = np.linspace(0, 1, 1001)
-        hits = np.array([_closest(robots, x + lam * (y - x)) < 2 * R - 1e-6 for lam in lams])
+        hits = _closest_along(robots, x + lams[:, None] * (y - x)) < 2 * R - 1e-6
         if hits.any():
             # The sampled first hit is at or after the exact one, within a sample.
             assert first <= lams[hits.argmax()] + 1e-9
