@@ -14,6 +14,7 @@ from collections import defaultdict
 import numpy as np
 import pytest
 
+from attnplan.execution.controller import ControllerOptions
 from attnplan.execution.robot import FaultModel, route_for
 from attnplan.execution.simulate import realised_collisions, realised_violations
 from attnplan.execution.vda5050.agv import SimulatedAgv
@@ -137,6 +138,38 @@ def test_base_ends_before_a_critical_segment_until_an_operator_is_granted(lanes)
         # and it ends at the next decision: a segment's entry, or the goal
         entries = [e for e, _ in route.segments]
         assert last in entries or last == route.last or any(e < last <= x for e, x in route.segments), (name, last)
+
+
+def test_with_confirmation_a_segment_is_released_only_after_the_operator_confirms(lanes):
+    """confirm_timeout set (controller --confirm): a grant is an offer; the order update that
+    releases the segment comes from Vda5050Master.deliver of the confirmation, not before."""
+    bus = Bus(lanes, seed=4, options=ControllerOptions(confirm_timeout=10.0))
+    arbiter, confirmed, releases = bus.master.controller.arbiter, {}, []
+    while not bus.master.done:
+        before = len(bus.sent)
+        bus.step()
+        for name, grant in list(arbiter.grants.items()):
+            offered = min(grant.offered_at.values())
+            if not grant.confirmed and bus.master.plan_time(bus.now) >= offered + 1.0:  # the operator takes a second
+                reason, outgoing = bus.master.controller.confirm(0, name, grant.segment, bus.master.plan_time(bus.now))
+                assert reason is None
+                confirmed[(name, grant.segment)] = bus.now
+                bus.post("agv", bus.master.deliver(outgoing, bus.now))
+        releases += [(bus.now, t.split("/")[3], m) for t, m in bus.sent[before:] if t.endswith("/order")]
+    result = bus.master.result()
+    assert result.completed and judge(bus, lanes) == ([], [])
+    assert len(confirmed) == sum(len(r.critical) for r in lanes.robots)
+    first_release = {}
+    for now, name, message in releases:
+        last = max(int(n["nodeId"].rsplit("w", 1)[1]) for n in message["nodes"] if n["released"])
+        for j, (entry, _) in enumerate(route_for(next(r for r in lanes.robots if r.name == name)).segments):
+            if last > entry:
+                assert confirmed.get((name, j), float("inf")) <= now, (name, j, now)
+                first_release.setdefault((name, j), now)
+    assert first_release == confirmed  # each released at once on its confirmation
+    assert_protocol(bus)
+    # Waiting a second for each of 7 confirmations makes the mission longer than planned.
+    assert result.end_time > lanes.makespan + 1.0
 
 
 def test_an_agv_past_its_released_base_is_stopped_reported_and_failed(lanes):

@@ -14,6 +14,7 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.request
 from pathlib import Path
 
 import pytest
@@ -122,13 +123,52 @@ def test_mission_through_a_lossy_broker_with_an_agv_killed_and_restarted(spawned
     assert int(dropped[0]) > 0 and int(dropped[0]) < 0.2 * int(dropped[2])
 
 
+def test_operators_confirm_at_the_console_before_an_agv_gets_its_segment(spawned, plan_file):
+    """controller --mqtt --console: each segment is released to the AGV by an order update
+    only after the operator has confirmed it on the page."""
+    broker = spawned.start("broker", "--listen", "127.0.0.1:0")
+    mqtt = ("--mqtt", f"127.0.0.1:{int(spawned.wait_line(broker, 'broker listening on').split(':')[-1])}")
+    ctl = spawned.start("controller", str(plan_file), *mqtt, "--time-scale", "0.03", "--connect-timeout", "40", "--stall-timeout", "100000",
+                        "--console", "127.0.0.1:0")
+    spawned.wait_line(ctl, "operator console")
+    base, token = spawned.wait_line(ctl, "  ").split(": ", 1)[1].strip().split("?token=")
+    confirmed, early, stream = [], [], urllib.request.urlopen(f"{base}/events?token={token}", timeout=60)
+
+    def operator() -> None:  # read the pushed snapshots; confirm every offer once
+        for raw in stream:
+            line = raw.decode().strip()
+            if line.startswith("data: "):
+                snapshot = json.loads(line[6:])
+                # An AGV past a segment's start: its operator must have confirmed it before.
+                early.extend((r["name"], k, r["position"]) for r in snapshot["robots"] for k, (start, _) in enumerate(r["segments"])
+                             if r["position"] > start + 1e-9 and (r["name"], k) not in confirmed)
+                pending = snapshot["operators"][0]["pending"]
+                if pending and (pending["robot"], pending["segment"]) not in confirmed:
+                    confirmed.append((pending["robot"], pending["segment"]))
+                    body = json.dumps({"robot": pending["robot"], "segment": pending["segment"]}).encode()
+                    request = urllib.request.Request(f"{base}/confirm?token={token}", data=body, headers={"Content-Type": "application/json"})
+                    assert json.loads(urllib.request.urlopen(request, timeout=10).read())["ok"]
+                if snapshot["done"]:
+                    return
+
+    threading.Thread(target=operator, daemon=True).start()
+    robots = [spawned.start("robot", name, *mqtt, "--linger", "1") for name in ("r1", "r2", "r3")]
+    assert ctl.wait(timeout=90) == 0, spawned.output(ctl)
+    out = spawned.output(ctl)
+    assert "3/3 robots at their goal" in out and "realised run (as the AGVs reported it): 0 violations" in out
+    assert sorted(confirmed) == [("r1", 0), ("r1", 1), ("r1", 2), ("r2", 0), ("r2", 1), ("r2", 2), ("r3", 0)]
+    assert out.count("confirms watching") == 7 and early == []
+    for process in robots:
+        assert process.wait(timeout=30) == 0, spawned.output(process)
+
+
 @pytest.mark.parametrize("args, wanted", [
     (["--mqtt", "localhost"], "address must be HOST:PORT"),
     (["--mqtt", "127.0.0.1:0"], "--mqtt: port 0 is not a port to connect to"),
     (["--mqtt", "127.0.0.1:1", "--mqtt-cert", "cert.pem"], "--mqtt-cert cert.pem: no such file"),
     (["--mqtt", "127.0.0.1:1", "--manufacturer", "a/b"], "manufacturer 'a/b' cannot be a VDA 5050 topic level"),
     (["--mqtt", "127.0.0.1:1", "--serial", "/dev/null"], "--mqtt and --serial"),
-    (["--mqtt", "127.0.0.1:1", "--confirm"], "--confirm: operators confirm at the console"),
+    (["--mqtt", "127.0.0.1:1", "--confirm"], "--confirm with --mqtt: operators confirm at the console; add --console HOST:PORT"),
     (["--mqtt", "127.0.0.1:1", "--mqtt-password-file", "/nonexistent/pw"], "/nonexistent/pw"),
 ])
 def test_bad_mqtt_options_are_one_line_errors(plan_file, args, wanted, capsys):

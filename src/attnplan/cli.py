@@ -724,19 +724,28 @@ def _controller_mqtt(args: argparse.Namespace, plan: Plan) -> int:
 
     if args.serial is not None:
         raise InputError("--mqtt and --serial: choose one way to reach the robots")
-    if args.console is not None or args.confirm:
-        raise InputError(f"{'--console' if args.console is not None else '--confirm'}: operators confirm at the console, "
-                         "which serves its pages beside the TCP controller; it does not run with --mqtt yet")
+    if args.confirm and args.console is None:
+        raise InputError("--confirm with --mqtt: operators confirm at the console; add --console HOST:PORT")
     link = _broker_link(args)
     master = Vda5050Master(plan, _vda_topics(args), options=_controller_options(args), time_scale=args.time_scale,
                            on_event=None if args.quiet else _print_event)
     master.controller.warm_up()
+    console, console_address = None, None
+    if args.console is not None:
+        from .execution.console import Console
+        from .execution.live import operator_names
+
+        console_address = _console_address(args.console)
+        console = Console(operator_names(plan))
 
     def connected() -> None:
+        if console is not None:
+            _print_console(console)
         if not args.quiet:
             print(f"VDA 5050 master control on {link} ({master.topics.topic('+', '#')}); waiting for AGVs: {', '.join(master.waiting_for)}", flush=True)
 
-    result = asyncio.run(run_master(master, link, connect_timeout=args.connect_timeout, on_connected=connected))
+    result = asyncio.run(run_master(master, link, connect_timeout=args.connect_timeout, on_connected=connected,
+                                    console=console, console_address=console_address))
     code = _print_result(result, plan)
     policies = master.realised_policies()
     violations, _ = realised_violations(plan, policies, result.attention)

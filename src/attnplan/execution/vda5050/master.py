@@ -198,6 +198,14 @@ class Vda5050Master:
     def result(self) -> ExecutionResult:
         return self.controller.result()
 
+    def deliver(self, outgoing, wall: float) -> list[Publish]:
+        """What to publish for messages the controller gave outside :meth:`receive` and
+        :meth:`timer` (an operator's confirmation at the console: the order update that
+        releases the segment)."""
+        if self.started_at is not None:
+            self.now = self.plan_time(wall)
+        return self._translate(outgoing) + self.farewell()
+
     # -- connection and state ---------------------------------------------------------------
     def _ignore(self, why: str) -> list[Publish]:
         self.rejected += 1

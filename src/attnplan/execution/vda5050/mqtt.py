@@ -73,12 +73,15 @@ async def _publish(client, outgoing: list[Publish]) -> None:
         await client.publish(topic, encode(message), qos=qos, retain=retain)
 
 
-async def _pump(client, receive: Callable, timer: Callable, deadline: Callable, finished: Callable[[], bool], check: Callable[[], None]) -> None:
+async def _pump(client, receive: Callable, timer: Callable, deadline: Callable, finished: Callable[[], bool], check: Callable[[], None],
+                outbox: list[Publish] | None = None, wake: asyncio.Event | None = None) -> None:
     """Move messages between ``client`` and a sans-IO peer until ``finished()``: each message
     to ``receive(topic, payload, wall)``, ``timer(wall)`` when ``deadline()`` is due; ``check()``
-    may raise to stop. A bug on one message is logged, never fatal."""
+    may raise to stop. ``outbox`` holds what others (the console) gave to publish; they set
+    ``wake``. A bug on one message is logged, never fatal."""
     loop = asyncio.get_running_loop()
     inbox: asyncio.Queue = asyncio.Queue()
+    wake = wake or asyncio.Event()
 
     async def read() -> None:
         async for message in client.messages:
@@ -90,8 +93,10 @@ async def _pump(client, receive: Callable, timer: Callable, deadline: Callable, 
             check()
             due = deadline()
             timeout = 0.5 if due is None else min(0.5, max(0.0, due - loop.time()))
-            getter = asyncio.ensure_future(inbox.get())
-            done, _ = await asyncio.wait({getter, reader}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+            getter, woken = asyncio.ensure_future(inbox.get()), asyncio.ensure_future(wake.wait())
+            done, _ = await asyncio.wait({getter, woken, reader}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+            wake.clear()
+            woken.cancel()
             if getter not in done:
                 getter.cancel()
             if reader in done:
@@ -111,6 +116,9 @@ async def _pump(client, receive: Callable, timer: Callable, deadline: Callable, 
             due = deadline()
             if due is not None and loop.time() >= due:
                 out += timer(loop.time())
+            if outbox:
+                out += outbox
+                outbox.clear()
             await _publish(client, out)
     finally:
         reader.cancel()
@@ -119,36 +127,74 @@ async def _pump(client, receive: Callable, timer: Callable, deadline: Callable, 
 
 
 async def run_master(master: Vda5050Master, link: BrokerLink, *, connect_timeout: float = 60.0, retry_for: float = 30.0,
-                     on_connected: Callable[[], None] | None = None) -> ExecutionResult:
+                     on_connected: Callable[[], None] | None = None, console: Any = None,
+                     console_address: tuple[str, int] | None = None) -> ExecutionResult:
     """Run the mission through the broker at ``link`` (reconnecting for ``retry_for`` s after a
-    lost connection); ``connect_timeout``: seconds for every AGV to come online."""
+    lost connection); ``connect_timeout``: seconds for every AGV to come online.
+
+    With ``console`` (an unstarted execution.console.Console) the operators' pages are served
+    at ``console_address`` in the same loop; a confirmation there becomes the order update
+    that releases the segment."""
     import aiomqtt
 
     loop = asyncio.get_running_loop()
     started = last_contact = loop.time()
     connected = False
+    outbox: list[Publish] = []
+    wake = asyncio.Event()
+    receive, timer = master.receive, master.timer
+    bridge = None
+    if console is not None:
+        from ..live import ConsoleBridge
+
+        def send(outgoing) -> None:
+            outbox.extend(master.deliver(outgoing, loop.time()))
+            wake.set()
+
+        address = console_address or ("127.0.0.1", 0)
+        try:
+            await console.start(*address)
+        except OSError as exc:
+            raise InputError(f"cannot serve the console on {address[0]}:{address[1]}: {exc.strerror or exc}") from None
+        bridge = ConsoleBridge(console, master.controller, lambda: master.plan_time(loop.time()), send, rate=1.0 / master.time_scale)
+
+        def receive(topic: str, payload: bytes, wall: float) -> list[Publish]:
+            out = master.receive(topic, payload, wall)
+            bridge.changed()
+            return out
+
+        def timer(wall: float) -> list[Publish]:
+            out = master.timer(wall)
+            bridge.changed()
+            return out
 
     def check() -> None:
         if master.started_at is None and loop.time() - started > connect_timeout:
             raise ExecutionError(f"AGVs did not come online within {connect_timeout:g} s: {', '.join(master.waiting_for)}")
 
-    while not master.done:
-        try:
-            async with link.client(f"attnplan-master-{master.run_id}") as client:
-                for topic, qos in master.subscriptions():
-                    await client.subscribe(topic, qos)
-                if on_connected is not None and not connected:
-                    on_connected()
-                connected = True
-                last_contact = loop.time()
-                await _pump(client, master.receive, master.timer, master.deadline, lambda: master.done, check)
-                await _publish(client, master.farewell())
-        except aiomqtt.MqttError as exc:
-            # never connected at all: give up after connect_timeout
-            if loop.time() - last_contact > (retry_for if connected else min(retry_for, connect_timeout)):
-                raise ExecutionError(f"MQTT broker at {link}: {exc}") from None
-            logger.warning("MQTT broker at %s: %s; reconnecting", link, exc)
-            await asyncio.sleep(0.5)
+    try:
+        while not master.done:
+            try:
+                async with link.client(f"attnplan-master-{master.run_id}") as client:
+                    for topic, qos in master.subscriptions():
+                        await client.subscribe(topic, qos)
+                    if on_connected is not None and not connected:
+                        on_connected()
+                    connected = True
+                    last_contact = loop.time()
+                    await _pump(client, receive, timer, master.deadline, lambda: master.done, check, outbox, wake)
+                    await _publish(client, outbox + master.farewell())
+                    outbox.clear()
+            except aiomqtt.MqttError as exc:
+                # never connected at all: give up after connect_timeout
+                if loop.time() - last_contact > (retry_for if connected else min(retry_for, connect_timeout)):
+                    raise ExecutionError(f"MQTT broker at {link}: {exc}") from None
+                logger.warning("MQTT broker at %s: %s; reconnecting", link, exc)
+                await asyncio.sleep(0.5)
+    finally:
+        if bridge is not None:
+            bridge.publish()
+            await console.stop()
     return master.result()
 
 
