@@ -1,7 +1,8 @@
 """VDA 5050 from the command line: attnplan broker, controller --mqtt, robot --mqtt as processes.
 
 A mission through the embedded broker that loses 10% of the best-effort messages, with one
-AGV killed and restarted from its state file; and the one-line errors of bad options. All on
+AGV killed and restarted from its state file; one whose broker is killed and restarted;
+operators confirming at the console; and the one-line errors of bad options. All on
 127.0.0.1; every process is killed in ``finally``.
 """
 
@@ -121,6 +122,31 @@ def test_mission_through_a_lossy_broker_with_an_agv_killed_and_restarted(spawned
     assert broker.wait(timeout=20) == 0
     dropped = spawned.output(broker).split("dropped ")[1].split()
     assert int(dropped[0]) > 0 and int(dropped[0]) < 0.2 * int(dropped[2])
+
+
+def test_mission_survives_the_broker_killed_and_restarted(spawned, plan_file, tmp_path):
+    """A broker that dies mid-mission (no last wills: it is gone) and comes back on the same
+    port: master and AGVs reconnect and resubscribe, lost orders are sent again."""
+    broker = spawned.start("broker", "--listen", "127.0.0.1:0")
+    address = spawned.wait_line(broker, "broker listening on").split()[-1]
+    mqtt = ("--mqtt", address)
+    robots = [spawned.start("robot", name, *mqtt, "--state-file", str(tmp_path / f"{name}.json"), "--linger", "1") for name in ("r1", "r2", "r3")]
+    ctl = spawned.start("controller", str(plan_file), *mqtt, "--time-scale", "0.03", "--connect-timeout", "40", "--stall-timeout", "100000")
+    deadline = time.monotonic() + 40
+    while last_node(tmp_path / "r1.json") < 10:
+        assert time.monotonic() < deadline and ctl.poll() is None, spawned.output(ctl)
+        time.sleep(0.02)
+    broker.send_signal(signal.SIGKILL)
+    broker.wait(timeout=10)
+    time.sleep(1.0)  # nobody can reach it meanwhile
+    again = spawned.start("broker", "--listen", address)
+    spawned.wait_line(again, "broker listening on")
+    assert ctl.wait(timeout=90) == 0, spawned.output(ctl)
+    out = spawned.output(ctl)
+    assert "3/3 robots at their goal" in out and "realised run (as the AGVs reported it): 0 violations" in out
+    assert "reconnecting" in out  # the master lost the broker, and found it again
+    for process in robots:
+        assert process.wait(timeout=30) == 0, spawned.output(process)
 
 
 def test_operators_confirm_at_the_console_before_an_agv_gets_its_segment(spawned, plan_file):
