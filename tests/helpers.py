@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import json
+import threading
+import urllib.request
+from collections.abc import Callable
+
 from attnplan.check import check_plan
 from attnplan.model import Plan, Problem, Robot, merge_segments
 
@@ -23,3 +28,32 @@ def as_reference(p: Problem) -> list:
 def assert_valid(p: Problem, plan: Plan) -> None:
     violations = check_plan(p, plan)
     assert violations == [], [str(v) for v in violations]
+
+
+def console_operator(url: str, confirmed: list, seen: Callable[[dict], None] | None = None) -> threading.Thread:
+    """An operator at its console page ``url`` (with its token), in a thread: reads the pushed
+    snapshots (each to ``seen``) and confirms every offer once, appending (robot, segment) to
+    ``confirmed`` before it posts, until the mission is done."""
+    base, token = url.split("?token=")
+    stream = urllib.request.urlopen(f"{base}/events?token={token}", timeout=60)
+
+    def operator() -> None:
+        for raw in stream:
+            line = raw.decode().strip()
+            if not line.startswith("data: "):
+                continue
+            snapshot = json.loads(line[6:])
+            if seen is not None:
+                seen(snapshot)
+            pending = snapshot["operators"][0]["pending"]
+            if pending and (pending["robot"], pending["segment"]) not in confirmed:
+                confirmed.append((pending["robot"], pending["segment"]))
+                body = json.dumps({"robot": pending["robot"], "segment": pending["segment"]}).encode()
+                request = urllib.request.Request(f"{base}/confirm?token={token}", data=body, headers={"Content-Type": "application/json"})
+                assert json.loads(urllib.request.urlopen(request, timeout=10).read())["ok"]
+            if snapshot["done"]:
+                return
+
+    thread = threading.Thread(target=operator, daemon=True)
+    thread.start()
+    return thread

@@ -32,7 +32,7 @@ from attnplan.execution.transport import (
 from attnplan.io import write_plan
 from attnplan.planning.planner import solve
 
-from helpers import problem
+from helpers import console_operator, problem
 
 SECRET = "correct horse battery staple"
 
@@ -604,8 +604,6 @@ def test_listening_beyond_loopback_warns(files, monkeypatch, capsys):
 
 def test_tcp_controller_with_the_console_waits_for_each_confirmation(processes, files):
     """controller --console: robots enter only when the operator confirms at the console."""
-    import urllib.request
-
     ctl = processes.start(
         "controller", str(files / "plan.json"), "--listen", "127.0.0.1:0", "--secret-file", str(files / "secret"),
         "--time-scale", "0.04", "--connect-timeout", "40", "--stall-timeout", "100000", "--console", "127.0.0.1:0",
@@ -614,26 +612,8 @@ def test_tcp_controller_with_the_console_waits_for_each_confirmation(processes, 
     assert lines[0].startswith("operator console"), lines
     url = lines[1].split(": ", 1)[1].strip()
     port = parse_address(lines[2].split()[2].rstrip(";"))[1]
-    base, token = url.split("?token=")
-    confirmed, stream = [], urllib.request.urlopen(f"{base}/events?token={token}", timeout=60)
-
-    def operator():  # read the pushed snapshots; confirm every offer once
-        for raw in stream:
-            line = raw.decode().strip()
-            if not line.startswith("data: "):
-                continue
-            snapshot = json.loads(line[6:])
-            pending = snapshot["operators"][0]["pending"]
-            if pending and (pending["robot"], pending["segment"]) not in confirmed:
-                confirmed.append((pending["robot"], pending["segment"]))
-                body = json.dumps({"robot": pending["robot"], "segment": pending["segment"]}).encode()
-                request = urllib.request.Request(f"{base}/confirm?token={token}", data=body, headers={"Content-Type": "application/json"})
-                assert json.loads(urllib.request.urlopen(request, timeout=10).read())["ok"]
-            if snapshot["done"]:
-                return
-
-    reader = threading.Thread(target=operator, daemon=True)
-    reader.start()
+    confirmed: list = []
+    console_operator(url, confirmed)
     robots = [robot(processes, files, name, port) for name in ("r1", "r2", "r3")]
     out, err = ctl.communicate(timeout=90)
     assert ctl.returncode == 0, out + err

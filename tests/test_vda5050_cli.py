@@ -15,7 +15,6 @@ import subprocess
 import sys
 import threading
 import time
-import urllib.request
 from pathlib import Path
 
 import pytest
@@ -24,7 +23,7 @@ from attnplan.cli import main
 from attnplan.io import write_plan
 from attnplan.planning.planner import solve
 
-from helpers import problem
+from helpers import console_operator, problem
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -157,27 +156,15 @@ def test_operators_confirm_at_the_console_before_an_agv_gets_its_segment(spawned
     ctl = spawned.start("controller", str(plan_file), *mqtt, "--time-scale", "0.03", "--connect-timeout", "40", "--stall-timeout", "100000",
                         "--console", "127.0.0.1:0")
     spawned.wait_line(ctl, "operator console")
-    base, token = spawned.wait_line(ctl, "  ").split(": ", 1)[1].strip().split("?token=")
-    confirmed, early, stream = [], [], urllib.request.urlopen(f"{base}/events?token={token}", timeout=60)
+    url = spawned.wait_line(ctl, "  ").split(": ", 1)[1].strip()
+    confirmed: list = []
+    early: list = []
 
-    def operator() -> None:  # read the pushed snapshots; confirm every offer once
-        for raw in stream:
-            line = raw.decode().strip()
-            if line.startswith("data: "):
-                snapshot = json.loads(line[6:])
-                # An AGV past a segment's start: its operator must have confirmed it before.
-                early.extend((r["name"], k, r["position"]) for r in snapshot["robots"] for k, (start, _) in enumerate(r["segments"])
-                             if r["position"] > start + 1e-9 and (r["name"], k) not in confirmed)
-                pending = snapshot["operators"][0]["pending"]
-                if pending and (pending["robot"], pending["segment"]) not in confirmed:
-                    confirmed.append((pending["robot"], pending["segment"]))
-                    body = json.dumps({"robot": pending["robot"], "segment": pending["segment"]}).encode()
-                    request = urllib.request.Request(f"{base}/confirm?token={token}", data=body, headers={"Content-Type": "application/json"})
-                    assert json.loads(urllib.request.urlopen(request, timeout=10).read())["ok"]
-                if snapshot["done"]:
-                    return
+    def seen(snapshot: dict) -> None:  # an AGV past a segment's start: its operator must have confirmed it before
+        early.extend((r["name"], k, r["position"]) for r in snapshot["robots"] for k, (start, _) in enumerate(r["segments"])
+                     if r["position"] > start + 1e-9 and (r["name"], k) not in confirmed)
 
-    threading.Thread(target=operator, daemon=True).start()
+    console_operator(url, confirmed, seen)
     robots = [spawned.start("robot", name, *mqtt, "--linger", "1") for name in ("r1", "r2", "r3")]
     assert ctl.wait(timeout=90) == 0, spawned.output(ctl)
     out = spawned.output(ctl)
