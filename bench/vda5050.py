@@ -2,7 +2,9 @@
 
 Writes bench/results/vda5050.md and vda5050.json. For each plan (the Figure 4 plan; a
 20-robot workspace plan of robots with bodies, ``attnplan generate --robots 20 --operators 3
---size 30x30 --seed 3``), in one run:
+--size 30x30 --seed 3``, solved with ``--time-limit 30``: the shared-map planner shares
+its time between its stages, and with the default 10 s a loaded machine may skip the joint
+re-plan; one run here got a makespan of 50.4 instead of 36.9), in one run:
 
 - VDA 5050: ``attnplan broker``, ``attnplan controller --mqtt``, one ``attnplan robot --mqtt``
   process per robot (simulated AGVs, no faults): clean, and with 10% of the best-effort
@@ -144,7 +146,7 @@ def main() -> None:
         plans = {"Figure 4 (3 robots, lanes)": folder / "figure4.json", "workspace (20 robots with bodies, 30x30)": folder / "ws20.json"}
         assert attnplan(["solve", str(ROOT / "examples" / "figure4.yaml"), "-o", str(plans["Figure 4 (3 robots, lanes)"]), "-q"]) == 0
         assert attnplan(["generate", "--robots", "20", "--operators", "3", "--size", "30x30", "--seed", "3", "-o", str(folder / "ws20.yaml"), "-q"]) == 0
-        assert attnplan(["solve", str(folder / "ws20.yaml"), "-o", str(plans["workspace (20 robots with bodies, 30x30)"]), "-q"]) == 0
+        assert attnplan(["solve", str(folder / "ws20.yaml"), "--time-limit", "30", "-o", str(plans["workspace (20 robots with bodies, 30x30)"]), "-q"]) == 0
         for scale, repeats in ((0.1, args.repeats), (1.0, args.real)):
             for name, path in plans.items():
                 kill = load_plan(path).robots[1].name
