@@ -182,7 +182,7 @@ def test_an_agv_past_its_released_base_is_stopped_reported_and_failed(lanes):
             base = [n for n in message["nodeStates"] if n["released"]] or [{"sequenceId": message["lastNodeSequenceId"]}]
             seq = base[-1]["sequenceId"] + 6
             lied.append(seq)
-            k = bus.master.agvs["r2"].orders[message["orderId"]] + seq // 2
+            k = bus.master.agvs["r2"].orders[message["orderId"]].first + seq // 2
             return {**message, "lastNodeId": f"r2-w{k}", "lastNodeSequenceId": seq, "nodeStates": [], "edgeStates": []}
         return message
 
@@ -278,6 +278,33 @@ def test_a_killed_agv_restarts_from_its_state_file(lanes, tmp_path):
     r2_orders = {m["orderId"] for t, m in bus.sent if t.endswith("/r2/order")}
     assert len(r2_orders) == 2  # a new order from where it stood after the restart
     assert_protocol(bus)
+
+
+def test_an_agv_that_drives_an_earlier_order_of_ours_is_followed_on_it(lanes):
+    """The race of a restart (seen in bench/vda5050.py): the master takes a state without
+    nodes for a lost order and sends a new one, while the AGV took an update of the earlier
+    order that crossed it. The AGV refuses the new order while it has nodes to drive; the
+    master takes the earlier order up again instead of waiting for a robot that never comes."""
+    bus = Bus(lanes, seed=5)
+    r2 = bus.master.agvs["r2"]
+    bus.run(stop=lambda: r2.order is not None and r2.order.taken and r2.waypoint >= 3 and bus.agvs["r2"].nodes)
+    earlier = r2.order.order_id
+
+    def state(**fields) -> bytes:  # the AGV's own next state (its headerId), fields replaced
+        return json.dumps({**bus.agvs["r2"].state(bus.now)[1], **fields}).encode()
+
+    # A state with our order and nothing left to drive: the master gives r2 a new order...
+    sent = bus.master.receive("uagv/v2/attnplan/r2/state", state(nodeStates=[], edgeStates=[], driving=False), bus.now)
+    assert [m["orderId"] for _, m, _, _ in sent if "orderId" in m] != [earlier] and r2.order.order_id != earlier
+    bus.post("agv", sent)  # ...which the AGV, driving the earlier one, refuses
+    # ...and then the AGV reports the earlier order with nodes to drive: taken up again.
+    bus.post("agv", bus.master.receive("uagv/v2/attnplan/r2/state", state(), bus.now))
+    assert r2.order.order_id == earlier
+    bus.run()
+    result = bus.master.result()
+    assert result.completed, [str(f) for f in result.failures]
+    assert judge(bus, lanes) == ([], [])
+    assert any(e["errorType"] == "orderError" for _, m in bus.sent if m.get("serialNumber") == "r2" and "errors" in m for e in m["errors"])
 
 
 def test_a_lost_connection_fails_the_robot_after_the_reconnect_timeout(lanes):

@@ -88,7 +88,7 @@ class _Agv:
     reported: bool = False  # a state since it came online
     header: int | None = None  # headerId of its last state on this connection
     order: _Order | None = None
-    orders: dict[str, int] = field(default_factory=dict)  # our orderIds -> waypoint of their sequenceId 0
+    orders: dict[str, _Order] = field(default_factory=dict)  # every order we gave it, by orderId
     released: int = 0  # the last waypoint ever released to it
     waypoint: int = 0  # the last one it reported
     last_order: tuple[tuple[str, int], float] | None = None  # (orderId, orderUpdateId) last sent, and when (plan time)
@@ -265,6 +265,15 @@ class Vda5050Master:
         if off is not None:
             return self._stop(agv, off)
         out: list[Publish] = []
+        earlier = agv.orders.get(message["orderId"])
+        if earlier is not None and earlier is not agv.order and message["nodeStates"]:
+            # It drives an earlier order of ours: a restarted AGV that kept its order in its state
+            # file took an update of it that crossed the new order we sent, and refuses the new
+            # one while it has nodes to drive. Take the earlier order up again and release on it
+            # what the new one was to release.
+            logger.warning("%s drives our earlier order %s: taking it up again", agv.name, earlier.order_id)
+            agv.order = earlier
+            out += self._update(agv)
         order = agv.order
         ours = order is not None and message["orderId"] == order.order_id
         holds = ours and (bool(message["nodeStates"]) or k >= order.released)  # type: ignore[union-attr]
@@ -280,7 +289,7 @@ class Vda5050Master:
         if k > agv.waypoint:
             agv.arrivals.append((self.now, k))
             agv.waypoint = k
-        first = agv.orders.get(message["orderId"], 0)
+        first = agv.orders[message["orderId"]].first if message["orderId"] in agv.orders else 0
         ahead = any(n["released"] and first + n["sequenceId"] // 2 > k for n in message["nodeStates"]) if holds else False
         ack = None
         if holds and agv.step_seq is not None and message["orderUpdateId"] >= order.update_id:  # type: ignore[union-attr]
@@ -323,8 +332,8 @@ class Vda5050Master:
         node, sequence = message["lastNodeId"], message["lastNodeSequenceId"]
         if node == "" and sequence == 0:
             return None
-        first = agv.orders.get(message["orderId"])
-        k = None if first is None or sequence % 2 else first + sequence // 2
+        order = agv.orders.get(message["orderId"])
+        k = None if order is None or sequence % 2 else order.first + sequence // 2
         if k is None or k >= len(agv.node_ids) or agv.node_ids[k] != node:
             self._ignore(f"a state of {agv.name} at node {node!r} (sequenceId {sequence}) of order {message['orderId']!r}: not a node of its route")
             return False
@@ -369,8 +378,7 @@ class Vda5050Master:
 
     def _new_order(self, agv: _Agv, k: int) -> list[Publish]:
         order_id = f"{agv.name}-{self.run_id}-{next(self.order_numbers)}"
-        agv.orders[order_id] = k
-        agv.order = _Order(order_id, k, 0, k, max(k, agv.released))
+        agv.order = agv.orders[order_id] = _Order(order_id, k, 0, k, max(k, agv.released))
         return self._send_order(agv)
 
     def _update(self, agv: _Agv) -> list[Publish]:
