@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from attnplan.cli import main
-from attnplan.io import write_plan
+from attnplan.io import load_plan, write_plan
 from attnplan.planning.planner import solve
 
 from helpers import console_operator, problem
@@ -99,7 +99,9 @@ def test_mission_through_a_lossy_broker_with_an_agv_killed_and_restarted(spawned
     mqtt = ("--mqtt", f"127.0.0.1:{port}")
     robots = {name: spawned.start("robot", name, *mqtt, "--state-file", str(tmp_path / f"{name}.json"), "--seed", str(k), "--linger", "1")
               for k, name in enumerate(("r1", "r2", "r3"))}
-    ctl = spawned.start("controller", str(plan_file), *mqtt, "--time-scale", "0.03", "--connect-timeout", "40", "--stall-timeout", "100000")
+    trace = tmp_path / "realised.json"
+    ctl = spawned.start("controller", str(plan_file), *mqtt, "--time-scale", "0.03", "--connect-timeout", "40", "--stall-timeout", "100000",
+                        "--trace", str(trace))
     deadline = time.monotonic() + 40
     while last_node(tmp_path / "r2.json") < 12:
         assert time.monotonic() < deadline and ctl.poll() is None, spawned.output(ctl)
@@ -114,6 +116,12 @@ def test_mission_through_a_lossy_broker_with_an_agv_killed_and_restarted(spawned
     assert "realised run (as the AGVs reported it): 0 violations" in out
     assert "r2 lost its connection (last will)" in out and "r2 online" in out.split("r2 lost its connection")[1]
     assert 12 <= killed_at < 58
+    # The realised run as the AGVs reported it: a plan file to compare with the plan.
+    realised, planned = load_plan(trace), load_plan(plan_file)
+    assert realised.solver == "realised" and realised.stats["completed"] and realised.stats["violations"] == []
+    assert [p.breakpoints[-1][1] for p in realised.policies] == pytest.approx([r.length for r in planned.robots])
+    assert len(realised.attention) == sum(len(r.critical) for r in planned.robots)
+    assert main(["show", str(plan_file), "--compare", str(trace), "--what", "compare", "-o", str(tmp_path / "compare.png")]) == 0
     for name, process in robots.items():
         assert process.wait(timeout=30) == 0, (name, spawned.output(process))
         assert f"AGV {name}: order driven to its end" in spawned.output(process)
@@ -183,9 +191,13 @@ def test_operators_confirm_at_the_console_before_an_agv_gets_its_segment(spawned
     (["--mqtt", "127.0.0.1:1", "--serial", "/dev/null"], "--mqtt and --serial"),
     (["--mqtt", "127.0.0.1:1", "--confirm"], "--confirm with --mqtt: operators confirm at the console; add --console HOST:PORT"),
     (["--mqtt", "127.0.0.1:1", "--mqtt-password-file", "/nonexistent/pw"], "/nonexistent/pw"),
+    (["--trace", "realised.json"], "--trace: the realised run is reconstructed from VDA 5050 states; it needs --mqtt"),
+    (["--mqtt", "127.0.0.1:1", "--trace", "PLAN"], "is the plan file itself; refusing to overwrite it"),
 ])
 def test_bad_mqtt_options_are_one_line_errors(plan_file, args, wanted, capsys):
-    assert main(["controller", str(plan_file), *args]) == 2
+    before = plan_file.read_bytes()
+    assert main(["controller", str(plan_file), *[str(plan_file) if a == "PLAN" else a for a in args]]) == 2
+    assert plan_file.read_bytes() == before
     err = capsys.readouterr().err
     assert wanted in err and err.count("\n") == 1, err
 

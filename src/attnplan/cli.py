@@ -635,6 +635,8 @@ def cmd_controller(args: argparse.Namespace) -> int:
     plan = _runnable_plan(args.plan)
     if args.mqtt is not None:
         return _controller_mqtt(args, plan)
+    if args.trace is not None:
+        raise InputError("--trace: the realised run is reconstructed from VDA 5050 states; it needs --mqtt")
     secret = read_secret(args.secret_file)
     quiet = args.quiet
     session = ControllerSession(
@@ -718,7 +720,7 @@ def _controller_mqtt(args: argparse.Namespace, plan: Plan) -> int:
     """The controller as VDA 5050 master control through an MQTT broker."""
     import asyncio
 
-    from .execution.simulate import realised_collisions, realised_violations
+    from .execution.simulate import executed_plan, realised_collisions, realised_violations
     from .execution.vda5050.master import Vda5050Master
     from .execution.vda5050.mqtt import run_master
 
@@ -726,6 +728,8 @@ def _controller_mqtt(args: argparse.Namespace, plan: Plan) -> int:
         raise InputError("--mqtt and --serial: choose one way to reach the robots")
     if args.confirm and args.console is None:
         raise InputError("--confirm with --mqtt: operators confirm at the console; add --console HOST:PORT")
+    if args.trace is not None and _same_file(Path(args.plan), Path(args.trace)):
+        raise InputError(f"{args.trace}: is the plan file itself; refusing to overwrite it")
     link = _broker_link(args)
     master = Vda5050Master(plan, _vda_topics(args), options=_controller_options(args), time_scale=args.time_scale,
                            on_event=None if args.quiet else _print_event)
@@ -758,6 +762,9 @@ def _controller_mqtt(args: argparse.Namespace, plan: Plan) -> int:
     violations = violations + collisions
     if master.rejected:
         print(f"  {master.rejected} malformed or foreign messages ignored", flush=True)
+    if args.trace is not None:
+        write_plan(executed_plan(plan, policies, result, stats={"transport": "VDA 5050", "violations": violations, "safety": master.reports}), args.trace)
+        print(f"realised run written to {args.trace}", flush=True)
     return EXIT_INTERNAL if violations else code
 
 
@@ -922,6 +929,7 @@ def _add_execution_commands(commands) -> None:
     ctl.add_argument("--listen", default="127.0.0.1:7000", metavar="HOST:PORT", help="default 127.0.0.1:7000 (port 0: any free port)")
     ctl.add_argument("--time-scale", type=_positive_float, default=1.0, metavar="S", help="wall seconds per plan second (default 1)")
     ctl.add_argument("--connect-timeout", type=_positive_float, default=60.0, metavar="S", help="seconds to wait for all robots (default 60)")
+    ctl.add_argument("--trace", metavar="FILE", help="with --mqtt: write the realised run, as the AGVs reported it, as a plan file (show --compare)")
     ctl.add_argument("-q", "--quiet", action="store_true", help="print only the final report")
     ctl.set_defaults(run=cmd_controller, seed=0)
 

@@ -335,29 +335,37 @@ def realised_collisions(plan: Plan, policies: tuple[Policy, ...]) -> tuple[tuple
 
 def realised_plan(plan: Plan, run: RunResult, *, stats: dict[str, Any] | None = None) -> Plan:
     """The realised run as a plan (policies = true motion, attention = grants), for files."""
-    finish = max((p.finish_time for p in run.policies), default=0.0)
-    makespan = run.makespan if run.makespan is not None else finish
+    return executed_plan(plan, run.policies, run.execution, run.makespan,
+                         stats={"completed": run.completed, "messages": run.messages, "lost_messages": run.lost, **(stats or {})})
+
+
+def executed_plan(plan: Plan, policies: tuple[Policy, ...], execution: ExecutionResult, makespan: float | None = None, *,
+                  stats: dict[str, Any] | None = None) -> Plan:
+    """A mission as it went, as a plan file (``show --compare``, ``check``): ``policies`` the
+    robots' motion (simulated, or as real robots reported it), attention the controller's
+    grants; ``makespan`` None: when the last robot stopped."""
+    finish = max((p.finish_time for p in policies), default=0.0)
+    makespan = makespan if makespan is not None else finish
     return Plan(
         operators=plan.operators,
         switch_time=plan.switch_time,
         robots=plan.robots,
-        policies=run.policies,
-        attention=run.attention,
+        policies=policies,
+        attention=execution.attention,
         makespan=makespan,
         lower_bound=min(plan.lower_bound, makespan),
         status="feasible",
         solver="realised",
         robot_radius=plan.robot_radius,
+        team=plan.team,
         stats={
             "planned_makespan": plan.makespan,
             "planned_solver": plan.solver,
-            "completed": run.completed,
-            "replans": run.execution.replans,
-            "max_supervised": run.max_supervised,
-            "waiting": dict(run.execution.waiting),
-            "failures": [str(f) for f in run.failures] + list(run.execution.blocked),
-            "messages": run.messages,
-            "lost_messages": run.lost,
+            "completed": execution.completed,
+            "replans": execution.replans,
+            "max_supervised": execution.max_supervised,
+            "waiting": dict(execution.waiting),
+            "failures": [str(f) for f in execution.failures] + list(execution.blocked),
             **(stats or {}),
         },
     )
