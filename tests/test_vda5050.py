@@ -82,7 +82,9 @@ def assert_protocol(bus: Bus) -> None:
                 else:
                     assert update["orderUpdateId"] == last["orderUpdateId"] + 1
                     stitch = [n for n in last["nodes"] if n["released"]][-1]
-                    assert update["nodes"][0] == stitch  # stitches on the previous base end, unchanged
+                    # stitches on the previous base end, unchanged; or (an order the AGV has
+                    # not reported yet) goes out whole again, from its first node
+                    assert update["nodes"][0] == stitch or update["nodes"][0] == updates[0]["nodes"][0], order_id
             last = update
 
 
@@ -305,6 +307,27 @@ def test_an_agv_that_drives_an_earlier_order_of_ours_is_followed_on_it(lanes):
     assert result.completed, [str(f) for f in result.failures]
     assert judge(bus, lanes) == ([], [])
     assert any(e["errorType"] == "orderError" for _, m in bus.sent if m.get("serialNumber") == "r2" and "errors" in m for e in m["errors"])
+
+
+def test_an_order_the_agv_has_not_reported_goes_out_whole_with_each_update(lanes):
+    """If the first update of a new order is lost, a later update alone would start at a base
+    end the AGV never had, and it would refuse every resend (seen in bench/vda5050.py after a
+    restart): until the AGV reports the order, every update carries it from its first node."""
+    bus = Bus(lanes, seed=5)
+    r2 = bus.master.agvs["r2"]
+    bus.run(stop=lambda: r2.order is not None and r2.order.taken and r2.waypoint >= 3 and bus.agvs["r2"].nodes)
+    k = r2.waypoint
+    restarted = json.dumps({**bus.agvs["r2"].state(bus.now)[1], "nodeStates": [], "edgeStates": [], "driving": False}).encode()
+    [first] = [m for _, m, _, _ in bus.master.receive("uagv/v2/attnplan/r2/state", restarted, bus.now) if "nodes" in m]  # to be lost
+    target = r2.released + 2
+    [update] = [m for _, m, _, _ in bus.master.deliver([("r2", {"type": "step", "seq": 10**6, "target": target})], bus.now) if "nodes" in m]
+    assert update["orderId"] == first["orderId"] and update["orderUpdateId"] == 1
+    assert update["nodes"][0] == first["nodes"][0] == {**first["nodes"][0], "sequenceId": 0, "nodeId": f"r2-w{k}"}
+    assert sum(n["released"] for n in update["nodes"]) == target - k + 1
+    # A fresh AGV standing at waypoint k takes it as its order.
+    agv = SimulatedAgv("r2", Topics(), FaultModel(), np.random.default_rng(0), clock=bus.clock)
+    agv.receive("uagv/v2/attnplan/r2/order", json.dumps(update).encode(), bus.now)
+    assert agv.order_id == update["orderId"] and agv.errors == []
 
 
 def test_a_lost_connection_fails_the_robot_after_the_reconnect_timeout(lanes):

@@ -415,16 +415,22 @@ class Vda5050Master:
         def seq(k: int) -> int:
             return 2 * (k - order.first)
 
+        # An order the AGV has not reported yet goes out whole, from its first node: if the
+        # first update was lost, a later one alone would start at a base end the AGV never had,
+        # and it would refuse every resend. An AGV that has the order refuses the whole one
+        # (it does not stitch); its next state shows the order taken, and the resend stitches.
+        start = order.stitch if order.taken else order.first
+
         nodes = [
             {"nodeId": agv.node_ids[k], "sequenceId": seq(k), "released": k <= order.released,
              "nodePosition": {"x": agv.points[k][0], "y": agv.points[k][1], "mapId": agv.map_id}, "actions": []}
-            for k in range(order.stitch, end + 1)
+            for k in range(start, end + 1)
         ]
         edges = [
             {"edgeId": f"{agv.node_ids[k]}-{agv.node_ids[k + 1]}", "sequenceId": seq(k) + 1, "released": k + 1 <= order.released,
              "startNodeId": agv.node_ids[k], "endNodeId": agv.node_ids[k + 1], "maxSpeed": speed,
              "length": route.positions[k + 1] - route.positions[k], "actions": []}
-            for k in range(order.stitch, end)
+            for k in range(start, end)
         ]
         return self._publish(agv, "order", {"orderId": order.order_id, "orderUpdateId": order.update_id, "nodes": nodes, "edges": edges})
 
