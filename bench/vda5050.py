@@ -2,9 +2,9 @@
 
 Writes bench/results/vda5050.md and vda5050.json. For each plan (the Figure 4 plan; a
 20-robot workspace plan of robots with bodies, ``attnplan generate --robots 20 --operators 3
---size 30x30 --seed 3``, solved with ``--time-limit 30``: the shared-map planner shares
-its time between its stages, and with the default 10 s a loaded machine may skip the joint
-re-plan; one run here got a makespan of 50.4 instead of 36.9), in one run:
+--size 30x30 --seed 3``, solved with ``--time-limit 30``; the shared-map planner shares its
+time between stages and searches on parallel workers, so its plan varies between runs: 36.9,
+46.0 and 50.4 s here; the table gives the planned makespan), in one run:
 
 - VDA 5050: ``attnplan broker``, ``attnplan controller --mqtt``, one ``attnplan robot --mqtt``
   process per robot (simulated AGVs, no faults): clean, and with 10% of the best-effort
