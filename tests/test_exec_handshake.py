@@ -126,7 +126,7 @@ class Listener:
     """``serve_controller`` in a thread of its own; ``stop`` cancels it."""
 
     def __init__(self, plan, options=None, **limits) -> None:
-        self.session = ControllerSession(plan, SECRET) if options is None else ControllerSession(plan, SECRET, options=options)
+        self.session = ControllerSession(plan, SECRET, options=options or ControllerOptions())
         self.ready = threading.Event()
         self.port = 0
         self.thread = threading.Thread(target=asyncio.run, args=(self._main(limits),), daemon=True)

@@ -193,6 +193,7 @@ def test_operators_confirm_at_the_console_before_an_agv_gets_its_segment(spawned
     (["--mqtt", "127.0.0.1:1", "--mqtt-password-file", "/nonexistent/pw"], "/nonexistent/pw"),
     (["--trace", "realised.json"], "--trace: the realised run is reconstructed from VDA 5050 states; it needs --mqtt"),
     (["--mqtt", "127.0.0.1:1", "--trace", "PLAN"], "is the plan file itself; refusing to overwrite it"),
+    (["--mqtt", "127.0.0.1:1", "--trace", "/nonexistent/realised.json"], "/nonexistent/realised.json: folder /nonexistent does not exist"),
 ])
 def test_bad_mqtt_options_are_one_line_errors(plan_file, args, wanted, capsys):
     before = plan_file.read_bytes()

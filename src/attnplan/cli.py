@@ -728,8 +728,12 @@ def _controller_mqtt(args: argparse.Namespace, plan: Plan) -> int:
         raise InputError("--mqtt and --serial: choose one way to reach the robots")
     if args.confirm and args.console is None:
         raise InputError("--confirm with --mqtt: operators confirm at the console; add --console HOST:PORT")
-    if args.trace is not None and _same_file(Path(args.plan), Path(args.trace)):
-        raise InputError(f"{args.trace}: is the plan file itself; refusing to overwrite it")
+    if args.trace is not None:
+        from .files import writable_target
+
+        if _same_file(Path(args.plan), Path(args.trace)):
+            raise InputError(f"{args.trace}: is the plan file itself; refusing to overwrite it")
+        writable_target(args.trace)  # now, not after a mission on real AGVs that could not then be recorded
     link = _broker_link(args)
     master = Vda5050Master(plan, _vda_topics(args), options=_controller_options(args), time_scale=args.time_scale,
                            on_event=None if args.quiet else _print_event)
