@@ -15,11 +15,13 @@ import asyncio
 import contextlib
 import hashlib
 import hmac
+import ipaddress
 import itertools
 import json
 import logging
 import math
 import os
+import random
 import time
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -619,7 +621,113 @@ def _pose_of(data: Any, name: str) -> Pose:
 
 
 # ---------------------------------------------------------------------------------------
+# Connections in the handshake: limits per source address, eviction (sans-IO)
+
+
+class PendingHandshakes:
+    """The connections that have not authenticated yet, and whom to close for a new one.
+
+    At most ``per_address`` of them may come from one source address and at most
+    ``in_all`` in all. A new connection is never turned away: when it meets a cap, the
+    oldest pending connection (of its own address at the per-address cap; of the address
+    holding the most at the overall cap) is evicted for it. Connections that have not sent
+    a hello go before those that have, oldest first. So an idle peer can hold only a few
+    slots and only briefly, and a robot that says hello at once is evicted last: an
+    attacker can delay a robot but not lock it out.
+    """
+
+    def __init__(self, in_all: int = 64, per_address: int = 8) -> None:
+        if in_all < 1 or per_address < 1:
+            raise ValueError("the caps on connections in the handshake must be at least 1")
+        self.in_all, self.per_address = in_all, per_address
+        self.order = itertools.count()
+        # conn -> [source address, arrival order, whether it has said hello]
+        self.pending: dict[Any, list[Any]] = {}
+        self.evicted = 0
+
+    def __len__(self) -> int:
+        return len(self.pending)
+
+    def __contains__(self, conn: Any) -> bool:
+        return conn in self.pending
+
+    def count(self, address: Any) -> int:
+        """How many pending connections come from ``address``."""
+        return sum(1 for entry in self.pending.values() if entry[0] == address)
+
+    def _victim(self, among: list[Any]) -> Any:
+        return min(among, key=lambda conn: (self.pending[conn][2], self.pending[conn][1]))
+
+    def arrive(self, conn: Any, address: Any) -> list[Any]:
+        """Take ``conn`` in; returns the connections evicted for it (to be closed)."""
+        evicted = []
+        while self.count(address) >= self.per_address:
+            evicted.append(self._victim([c for c, entry in self.pending.items() if entry[0] == address]))
+            del self.pending[evicted[-1]]
+        while len(self.pending) >= self.in_all:
+            # From the address holding the most: many peers behind a few addresses cannot
+            # evict the robots of other addresses while they hold only a fair share.
+            counts: dict[Any, int] = {}
+            for entry in self.pending.values():
+                counts[entry[0]] = counts.get(entry[0], 0) + 1
+            most = max(counts.values())
+            evicted.append(self._victim([c for c, entry in self.pending.items() if counts[entry[0]] == most]))
+            del self.pending[evicted[-1]]
+        self.pending[conn] = [address, next(self.order), False]
+        self.evicted += len(evicted)
+        return evicted
+
+    def said_hello(self, conn: Any) -> None:
+        """``conn`` sent a well-formed hello (and was challenged)."""
+        if conn in self.pending:
+            self.pending[conn][2] = True
+
+    def leave(self, conn: Any) -> None:
+        """``conn`` authenticated or closed."""
+        self.pending.pop(conn, None)
+
+
+# ---------------------------------------------------------------------------------------
 # TCP (asyncio): one JSON message per line
+
+
+def source_address(peername: Any) -> str:
+    """The source a connection counts against for the per-address cap: its IP address
+    (an IPv4-mapped IPv6 address as IPv4), or its /64 for IPv6, which one host may fill."""
+    host = peername[0] if isinstance(peername, tuple) and peername else peername
+    try:
+        address = ipaddress.ip_address(str(host).split("%")[0])
+    except ValueError:
+        return str(host)
+    if isinstance(address, ipaddress.IPv6Address):
+        if address.ipv4_mapped is not None:
+            return str(address.ipv4_mapped)
+        return str(ipaddress.ip_network(f"{address}/64", strict=False))
+    return str(address)
+
+
+class _ClosureLog:
+    """Warnings about unauthenticated connections the controller closed, at most one every
+    ``every`` seconds with the counts since the last: a peer that opens sockets in a loop
+    must not flood the log."""
+
+    def __init__(self, every: float = 5.0) -> None:
+        self.every, self.last = every, -math.inf
+        self.counts: dict[str, int] = {}
+        self.latest = ""
+
+    def note(self, now: float, why: str, detail: str) -> None:
+        self.counts[why] = self.counts.get(why, 0) + 1
+        self.latest = detail
+        if now - self.last >= self.every:
+            self.flush(now)
+
+    def flush(self, now: float) -> None:
+        if self.counts:
+            summary = ", ".join(f"{n} {why}" for why, n in self.counts.items())
+            logger.warning("closed unauthenticated connections: %s (latest: %s)", summary, self.latest)
+        self.counts.clear()
+        self.last = now
 
 
 async def serve_controller(
@@ -630,7 +738,9 @@ async def serve_controller(
     on_listening: Callable[[str, int], None] | None = None,
     connect_timeout: float = 60.0,
     handshake_timeout: float = 10.0,
-    max_unauthenticated: int = 16,
+    hello_timeout: float = 2.0,
+    max_unauthenticated: int = 64,
+    max_unauthenticated_per_address: int = 8,
     console: Any = None,
     console_address: tuple[str, int] | None = None,
 ) -> ExecutionResult:
@@ -640,15 +750,20 @@ async def serve_controller(
     served at ``console_address`` in the same loop: they follow the mission, and their
     confirmations go to the controller.
 
-    A connection must complete the handshake within ``handshake_timeout`` seconds of being
-    accepted (whatever it sends meanwhile); at most ``max_unauthenticated`` connections may
-    be in the handshake at once, and any further one is closed as soon as it is accepted.
+    Connections that have not authenticated are limited so that nobody without the secret
+    can keep a robot out (see :class:`PendingHandshakes`): a connection must send its hello
+    within ``hello_timeout`` seconds of being accepted and complete the handshake within
+    ``handshake_timeout`` (hard deadlines, whatever it sends meanwhile); at most
+    ``max_unauthenticated_per_address`` may come from one source address and
+    ``max_unauthenticated`` in all, and a new connection at a cap evicts the oldest one
+    (those without a hello first) instead of being turned away.
     """
     loop = asyncio.get_running_loop()
     writers: dict[int, asyncio.StreamWriter] = {}
     wake = asyncio.Event()
     ids = itertools.count()
-    unauthenticated: set[int] = set()
+    pending = PendingHandshakes(max_unauthenticated, max_unauthenticated_per_address)
+    closures = _ClosureLog()
 
     def send(outgoing) -> None:
         for conn, message in outgoing:
@@ -658,26 +773,35 @@ async def serve_controller(
 
     async def connection(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         conn = next(ids)
-        if len(unauthenticated) >= max_unauthenticated:
-            logger.warning("closing connection %d at once: %d connections are already in the handshake", conn, len(unauthenticated))
-            writer.close()
-            return
-        unauthenticated.add(conn)
+        address = source_address(writer.get_extra_info("peername"))
+        for victim in pending.arrive(conn, address):
+            closures.note(loop.time(), "evicted for newer ones at the cap", f"connection {victim}")
+            evicted = writers.get(victim)
+            if evicted is not None:
+                evicted.close()  # its reader sees the end of the stream; its task cleans up
         writers[conn] = writer
-        # A hard deadline from accept: nothing the peer sends (blank lines, junk, hellos)
-        # moves it, so a peer that never completes the handshake cannot hold a slot.
-        deadline = loop.time() + handshake_timeout
+        # Hard deadlines from accept: nothing the peer sends (blank lines, junk, hellos)
+        # moves them, so a peer that never completes the handshake cannot hold a slot; an
+        # idle one is gone after the short first one.
+        accepted = loop.time()
+        hello_by, deadline = accepted + min(hello_timeout, handshake_timeout), accepted + handshake_timeout
+        said_hello = False
         try:
             while not session.done:
                 try:
                     if conn in session.name_of:
-                        unauthenticated.discard(conn)
                         line = await reader.readline()
                     else:
-                        line = await asyncio.wait_for(reader.readline(), max(0.0, deadline - loop.time()))
-                except (asyncio.TimeoutError, ValueError, ConnectionError) as exc:
-                    why = "no handshake within the deadline" if isinstance(exc, asyncio.TimeoutError) else exc.__class__.__name__ if str(exc) == "" else exc
-                    logger.warning("closing connection %d: %s", conn, why)
+                        due = deadline if said_hello else hello_by
+                        line = await asyncio.wait_for(reader.readline(), max(0.0, due - loop.time()))
+                except asyncio.TimeoutError:
+                    if said_hello:
+                        closures.note(loop.time(), f"without a handshake within {handshake_timeout:g} s", f"connection {conn} from {address}")
+                    else:
+                        closures.note(loop.time(), f"without a hello within {min(hello_timeout, handshake_timeout):g} s", f"connection {conn} from {address}")
+                    break
+                except (ValueError, ConnectionError) as exc:
+                    logger.warning("closing connection %d: %s", conn, exc.__class__.__name__ if str(exc) == "" else exc)
                     break
                 if not line:
                     break
@@ -688,6 +812,11 @@ async def serve_controller(
                 except Exception:  # a bug must not take the whole mission down
                     logger.exception("internal error on a message from connection %d; closing it", conn)
                     break
+                if conn in session.name_of:
+                    pending.leave(conn)
+                elif conn in session.challenges and not said_hello:
+                    said_hello = True
+                    pending.said_hello(conn)
                 send(outgoing)
                 wake.set()
                 if bridge is not None:
@@ -696,9 +825,10 @@ async def serve_controller(
                     await writer.drain()
                     break
         finally:
-            unauthenticated.discard(conn)
+            pending.leave(conn)
             send(session.lost(conn, loop.time()))
-            writers.pop(conn, None)
+            if writers.get(conn) is writer:
+                del writers[conn]
             writer.close()
             wake.set()
 
@@ -735,6 +865,7 @@ async def serve_controller(
             with contextlib.suppress(ConnectionError):
                 await writer.drain()
     finally:
+        closures.flush(loop.time())
         if bridge is not None:
             bridge.publish()
             await console.stop()
@@ -746,44 +877,71 @@ async def serve_controller(
     return session.controller.result()
 
 
-async def run_robot_tcp(session: RobotSession, host: str, port: int, *, retry_for: float = 30.0) -> None:
-    """Connect to the controller (retrying for ``retry_for`` s), execute commands until the
-    mission is finished; reconnect after a lost connection."""
+async def run_robot_tcp(
+    session: RobotSession, host: str, port: int, *, retry_for: float = 30.0, welcome_timeout: float = 15.0, backoff: tuple[float, float] = (0.2, 2.0)
+) -> None:
+    """Connect to the controller, execute commands until the mission is finished; reconnect
+    after a lost connection.
+
+    A connection that cannot be opened, or that ends before the controller's welcome (closed,
+    evicted by a controller under a flood of idle connections, or no welcome within
+    ``welcome_timeout`` s), is tried again, with a delay doubling from ``backoff[0]`` to
+    ``backoff[1]`` s, until ``retry_for`` s have passed since the last welcomed session (or
+    the start). A refusal ends the robot at once with its reason (a wrong secret, an
+    unknown name), except "already connected", which is retried the same way.
+    """
     loop = asyncio.get_running_loop()
     last_contact = loop.time()
+    delay = backoff[0]
+    attempts = 0
+    why = ""
     while not session.finished:
+        if attempts and loop.time() - last_contact > retry_for:
+            raise ExecutionError(f"robot {session.name}: {why} (for {retry_for:g} s, {attempts} attempts)")
+        if attempts:
+            # Jitter (not from the session's generator, which drives the robot's faults):
+            # robots turned away together do not all come back in the same instant.
+            await asyncio.sleep(delay * random.uniform(0.5, 1.5))
+            delay = min(2 * delay, backoff[1])
+        attempts += 1
         try:
             reader, writer = await asyncio.open_connection(host, port, limit=MAX_LINE)
         except OSError as exc:
-            if loop.time() - last_contact > retry_for:
-                raise ExecutionError(f"robot {session.name}: cannot connect to {host}:{port}: {exc.strerror or exc}") from None
-            await asyncio.sleep(0.2)
+            why = f"cannot connect to {host}:{port}: {exc.strerror or exc}"
+            delay = backoff[0]  # nothing listens yet (a controller starting): keep trying briskly
             continue
+        welcome_by = loop.time() + welcome_timeout
+        why = f"the controller at {host}:{port} closed the connection before its welcome"
         try:
             session.new_connection()
             writer.write(encode(session.hello()))
-            await _robot_loop(session, reader, writer, loop)
-        except (ConnectionError, asyncio.IncompleteReadError):
-            pass
-        except NameTaken:
-            if loop.time() - last_contact > retry_for:
-                raise
-            await asyncio.sleep(0.2)
-            continue
+            await _robot_loop(session, reader, writer, loop, welcome_by=welcome_by)
+            if not session.welcomed and loop.time() >= welcome_by:
+                why = f"the controller at {host}:{port} sent no welcome within {welcome_timeout:g} s"
+        except (ConnectionError, asyncio.IncompleteReadError) as exc:
+            why = f"the connection to the controller at {host}:{port} failed before its welcome ({exc.__class__.__name__})"
+        except NameTaken as exc:
+            why = str(exc).removeprefix(f"robot {session.name}: ")
         finally:
             writer.close()
-        last_contact = loop.time()
-        if not session.ever_welcomed and not session.finished:
-            raise ExecutionError(f"robot {session.name}: controller at {host}:{port} closed the connection")
+        if session.welcomed:  # this session went on: a lost connection is re-opened at once
+            last_contact, delay, attempts = loop.time(), backoff[0], 0
+        elif not session.finished:
+            logger.info("%s: %s; trying again", session.name, why)
 
 
-async def _robot_loop(session: RobotSession, reader, writer, loop) -> None:
+async def _robot_loop(session: RobotSession, reader, writer, loop, *, welcome_by: float = math.inf) -> None:
     while not session.finished:
         due = session.wake_at()
+        if not session.welcomed:
+            due = welcome_by if due is None else min(due, welcome_by)
         timeout = None if due is None else max(0.0, due - loop.time())
         try:
             line = await asyncio.wait_for(reader.readline(), timeout)
         except asyncio.TimeoutError:
+            if not session.welcomed and loop.time() >= welcome_by:
+                logger.info("%s: no welcome within the deadline", session.name)
+                return  # a stalled handshake: try a new connection
             for message in session.advance(loop.time()):
                 writer.write(encode(message))
             continue
