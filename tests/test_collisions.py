@@ -34,7 +34,7 @@ def test_a_swap_in_a_corridor_collides_where_the_cells_would_not_say_so():
     a, b = robot("a", [(0, 0), (1, 0), (2, 0)]), robot("b", [(2, 0), (1, 0), (0, 0)])
     found = pairs([a, b], [full_speed(a), full_speed(b)])
     # Centres 2 apart closing at 2 cells/s reach 2r = 0.7071 at t = (2 - 0.7071) / 2.
-    assert len(found) == 1 and "robots a and b collide at t=0.646447: centres 0.000 apart" in found[0]
+    assert len(found) == 1 and "robots a and b collide at t=0.646447: centres 0 apart" in found[0]
 
 
 def test_passing_diagonally_beside_a_stopped_robot_just_touches_and_is_allowed():

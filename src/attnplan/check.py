@@ -14,13 +14,16 @@ from __future__ import annotations
 import bisect
 import math
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from .model import Margin, Plan, Policy, Problem, Robot, RouteRequest, Scenario
 
-# A discrepancy is ignored when it is at most RELATIVE_TOLERANCE times the magnitudes involved
-# plus ABSOLUTE_TOLERANCE (seconds or arc-length units). Every test is cumulative (running
-# extremes, whole stays), so a violation split into many small pieces is judged by its total.
+# The one tolerance rule, for every comparison the checker makes (times, positions, speeds,
+# and the plan's copies of the problem's data): a discrepancy is ignored when it is at most
+# RELATIVE_TOLERANCE times the magnitudes involved plus ABSOLUTE_TOLERANCE (seconds or
+# arc-length units). Positions within it of a critical segment's end are at that end (not
+# inside). Every test is cumulative (running extremes, whole stays), so a violation split
+# into many small pieces is judged by its total.
 RELATIVE_TOLERANCE = 1e-9
 ABSOLUTE_TOLERANCE = 1e-9
 
@@ -39,6 +42,35 @@ class Violation:
 def _tol(*magnitudes: float) -> float:
     """The slack allowed for a comparison of numbers of these magnitudes."""
     return RELATIVE_TOLERANCE * (max(map(abs, magnitudes)) if magnitudes else 0.0) + ABSOLUTE_TOLERANCE
+
+
+def _close(a: float, b: float) -> bool:
+    """Whether two numbers agree under the tolerance rule."""
+    return abs(a - b) <= _tol(a, b)
+
+
+def _same(x, y) -> bool:
+    """Whether two pieces of problem data agree: numbers under the tolerance rule, the rest
+    exactly; tuples, frozen dataclasses and sets of them item by item."""
+    if isinstance(x, bool) or isinstance(y, bool) or x is None or y is None or isinstance(x, str):
+        return x == y
+    if isinstance(x, (int, float)) and isinstance(y, (int, float)):
+        return math.isfinite(x) and math.isfinite(y) and _close(x, y) or x == y
+    if isinstance(x, (tuple, list)) and isinstance(y, (tuple, list)):
+        return len(x) == len(y) and all(_same(a, b) for a, b in zip(x, y))
+    if hasattr(x, "__dataclass_fields__") and type(x) is type(y):
+        return all(_same(getattr(x, f), getattr(y, f)) for f in x.__dataclass_fields__)
+    return x == y
+
+
+def _distinct(*values: float, digits: int = 6) -> list[str]:
+    """The values printed with ``digits`` significant digits, or more where that would make
+    different numbers look equal (a message must show the violation it reports)."""
+    for shown in range(digits, 18):
+        texts = [f"{v:.{shown}g}" for v in values]
+        if len(set(texts)) == len(set(values)):
+            return texts
+    return [repr(v) for v in values]
 
 
 def _some(names: list[str], shown: int = 10) -> str:
@@ -80,10 +112,12 @@ def _check_policy(robot: Robot, policy: Policy) -> list[Violation]:
         latest, farthest = max(latest, t), max(farthest, x)
     if back is not None:
         k, was, now = back
-        out.append(Violation("policy", f"robot {name}: time goes back at breakpoint {k} (to {now:g} after {was:g})"))
+        now, was = _distinct(now, was)
+        out.append(Violation("policy", f"robot {name}: time goes back at breakpoint {k} (to {now} after {was})"))
     if reverse is not None:
         k, was, now = reverse
-        out.append(Violation("policy", f"robot {name}: reverses at breakpoint {k} (to s={now:g} after s={was:g})"))
+        now, was = _distinct(now, was)
+        out.append(Violation("policy", f"robot {name}: reverses at breakpoint {k} (to s={now} after s={was})"))
     if fast is not None:
         (ta, xa), (tb, xb) = points[fast[0]], points[fast[1]]
         average = math.inf if tb <= ta else (xb - xa) / (tb - ta)
@@ -96,7 +130,8 @@ def _check_policy(robot: Robot, policy: Policy) -> list[Violation]:
         )
     end = points[-1][1]
     if abs(end - robot.length) > _tol(end, robot.length):
-        out.append(Violation("policy", f"robot {name}: ends at s={end:g}, not at its length {robot.length:g}"))
+        shown, length = _distinct(end, robot.length)
+        out.append(Violation("policy", f"robot {name}: ends at s={shown}, not at its length {length}"))
     if farthest > robot.length + _tol(robot.length):
         out.append(Violation("policy", f"robot {name}: goes beyond its length {robot.length:g}"))
     return out
@@ -159,6 +194,8 @@ def _stays(robot: Robot, policy: Policy) -> list[tuple[int, float, float]]:
     points = policy.breakpoints
     stays = []
     for k, (s, f) in enumerate(robot.critical):
+        # Within the tolerance of an end is at that end, not inside (the one rule).
+        s, f = s + _tol(s), f - _tol(f)
         first, last = math.inf, -math.inf
         for piece, ((ta, xa), (tb, xb)) in enumerate(zip(points, points[1:])):
             lo, hi = min(xa, xb), max(xa, xb)
@@ -186,19 +223,29 @@ def _check_stands(robot: Robot, policy: Policy) -> tuple[list[Violation], list[t
     out, stands = [], []
     for check in robot.checks:
         x, need = check.position, check.supervision.reserve
-        arrival = policy.breakpoints[-1][0]
-        for k, ((ta, xa), (tb, xb)) in enumerate(zip(policy.breakpoints, policy.breakpoints[1:])):
-            if xa < x <= xb + _tol(x) and xb > xa:  # the piece that reaches x (policies are monotone here)
-                if policy.velocities is not None and tb > ta:
-                    arrival = _reach((ta, xa, policy.velocities[k], tb, xb, policy.velocities[k + 1]), min(x, xb))
-                else:
-                    arrival = ta + (tb - ta) * (min(x, xb) - xa) / (xb - xa)
-                break
-        leave = policy.departure(x)
+        # At the check is within the tolerance of it, on the way in and on the way out alike.
+        arrival, leave = _time_at(policy, x - _tol(x)), _time_at(policy, x + _tol(x))
         if leave - arrival < need - _tol(leave, need):
-            out.append(Violation("check", f"robot {robot.name}: stands {leave - arrival:g} s at its check at {x:g}, which reserves {need:g} s"))
+            stood, reserved = _distinct(leave - arrival, need)
+            out.append(Violation("check", f"robot {robot.name}: stands {stood} s at its check at {x:g}, which reserves {reserved} s"))
         stands.append((x, leave))
     return out, stands
+
+
+def _time_at(policy: Policy, x: float) -> float:
+    """The first time a (monotone) policy reaches arc length ``x``; its last breakpoint's
+    time when it never gets beyond ``x``."""
+    points = policy.breakpoints
+    if x <= points[0][1]:
+        return points[0][0]
+    if x >= max(p[1] for p in points):
+        return points[-1][0]
+    for k, ((ta, xa), (tb, xb)) in enumerate(zip(points, points[1:])):
+        if xa < x <= xb:
+            if policy.velocities is not None and tb > ta:
+                return _reach((ta, xa, policy.velocities[k], tb, xb, policy.velocities[k + 1]), x)
+            return ta + (tb - ta) * (x - xa) / (xb - xa)
+    return points[-1][0]
 
 
 def _check_capacity(stays: list[tuple[str, float, float, int]], operators: int) -> list[Violation]:
@@ -221,7 +268,7 @@ def _check_capacity(stays: list[tuple[str, float, float, int]], operators: int) 
             inside.pop(name, None)
         needed = sum(inside.values())
         if needed > operators and k + 1 < len(events) and events[k + 1][0] > t:
-            who, when = _some(sorted(inside)), f"t={t:g}..{events[k + 1][0]:g}"
+            who, when = _some(sorted(inside)), "t={}..{}".format(*_distinct(t, events[k + 1][0]))
             if needed == len(inside):
                 text = f"{needed} robots ({who}) need an operator at {when} but there are only {operators}"
             else:
@@ -245,8 +292,8 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
 
     For a :class:`Scenario` the plan's paths are checked against the grid first (steps,
     start, goal, critical segments covering every dangerous stretch); its trajectories then
-    stand in for the route requests. With a ``margin`` (default: the one the plan declares)
-    every stay's supervision must also cover the margin's padding on both sides.
+    stand in for the route requests. The plan's own margin is always verified; with a
+    ``margin`` every stay's supervision must also cover that margin's padding on both sides.
 
     Examples
     --------
@@ -261,14 +308,17 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
     if isinstance(problem, Scenario):
         out, problem = _check_routes(problem, plan)
         return out + check_plan(problem, plan, margin=margin)
-    margin = plan.margin if margin is None else margin
+    # The plan's own claim is always verified; a margin asked for here is required as well.
+    margins = [m for m in (plan.margin, margin) if m is not None]
     out: list[Violation] = []
     if plan.operators != problem.operators:
         out.append(Violation("problem", f"plan has {plan.operators} operators, problem has {problem.operators}"))
-    elif plan.team != problem.team:
-        out.append(Violation("problem", "the plan's operators (names, skills or shifts) differ from the problem's"))
-    if not math.isfinite(plan.switch_time) or abs(plan.switch_time - problem.switch_time) > _tol(problem.switch_time):
-        out.append(Violation("problem", f"plan switch_time {plan.switch_time:g} != problem's {problem.switch_time:g}"))
+    else:
+        plan, problems = _in_problem_team(problem, plan)
+        out.extend(problems)
+    if not math.isfinite(plan.switch_time) or not _close(plan.switch_time, problem.switch_time):
+        ours, theirs = _distinct(plan.switch_time, problem.switch_time)
+        out.append(Violation("problem", f"plan switch_time {ours} != problem's {theirs}"))
     if len(plan.robots) != len(plan.policies):
         return out + [Violation("problem", f"plan has {len(plan.robots)} robots but {len(plan.policies)} policies")]
     by_name = {r.name: r for r in problem.robots}
@@ -286,25 +336,24 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
     stays: list[tuple[str, float, float]] = []
     supervised: list[tuple[str, float, float, tuple[float, float]]] = []  # stays with their margin, and without
     finish: dict[str, float] = {}
+    failed: set[str] = set()
     for planned, policy in zip(plan.robots, plan.policies, strict=True):
         robot = by_name.get(planned.name)
         if robot is None:
             continue
-        if planned is not robot and (  # the problem's own robot object agrees with itself
-            abs(planned.length - robot.length) > _tol(robot.length)
-            or abs(planned.speed - robot.speed) > _tol(robot.speed)
-            or len(planned.critical) != len(robot.critical)
-            or any(abs(a - b) > _tol(b) for p, q in zip(planned.critical, robot.critical) for a, b in zip(p, q))
-            or [(c.position, c.supervision) for c in planned.checks] != [(c.position, c.supervision) for c in robot.checks]
-            or (planned.acceleration, planned.braking) != (robot.acceleration, robot.braking)
-            or planned.type != robot.type
-            or [planned.need(k) for k in range(len(planned.critical))] != [robot.need(k) for k in range(len(planned.critical))]
+        if planned is not robot and not (  # the problem's own robot object agrees with itself
+            _same((planned.length, planned.speed, planned.critical), (robot.length, robot.speed, robot.critical))
+            and _same([(c.position, c.supervision) for c in planned.checks], [(c.position, c.supervision) for c in robot.checks])
+            and _same((planned.acceleration, planned.braking), (robot.acceleration, robot.braking))
+            and planned.type == robot.type
+            and [planned.need(k) for k in range(len(planned.critical))] == [robot.need(k) for k in range(len(planned.critical))]
         ):
             out.append(Violation("problem", f"robot {robot.name}: length, speed, critical segments (with their skills and counts), checks, type or acceleration limits differ from the problem"))
         # The problem's robot, not the plan's copy, is what the policy must fit.
         bad = _check_policy(robot, policy) + _check_profile(robot, policy)
         out.extend(bad)
         if bad:
+            failed.add(robot.name)  # its stays are unknown: its attention is not judged either
             continue
         finish[robot.name] = end = policy.finish_time
         begin = policy.departure(0.0)  # the robot leaves its start
@@ -315,17 +364,20 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
             s, f = robot.critical[k]
             b = max([b] + [leave for x, leave in stands if s < x <= f])
             stays.append((robot.name, a, b, robot.need(k).operators))
-            # An instant inside needs no supervision, with or without a margin.
-            pad = 0.0 if margin is None or b - a <= _tol(a, b) else margin.pad(robot.critical[k], robot.speed)
+            # An instant inside needs no supervision, with or without a margin; of two margins
+            # the wider padding holds the narrower.
+            pad, widest = 0.0, None
+            if margins and b - a > _tol(a, b):
+                pad, widest = max((m.pad(robot.critical[k], robot.speed), str(m)) for m in margins)
             # Padding stops at the robot's start and at its goal: a robot parked there needs nobody.
-            supervised.append((robot.name, max(begin, a - pad) if pad else a, min(end, b + pad) if pad else b, (a, b), robot, k))
+            supervised.append((robot.name, max(begin, a - pad) if pad else a, min(end, b + pad) if pad else b, (a, b), robot, k, widest))
 
     out.extend(_check_capacity(stays, problem.operators))
-    out.extend(_check_attention(problem, plan, supervised, margin))
+    out.extend(_check_attention(problem, plan, supervised, failed))
     out.extend(_check_claims(problem, plan, finish))
     if problem.robot_radius is not None:
-        if plan.robot_radius != problem.robot_radius:
-            out.append(Violation("problem", f"plan robot_radius {plan.robot_radius}, problem's {problem.robot_radius:g}: robots must be kept apart"))
+        if plan.robot_radius is None or not _close(plan.robot_radius, problem.robot_radius):
+            out.append(Violation("problem", f"plan robot_radius {plan.robot_radius}, problem's {problem.robot_radius!r}: robots must be kept apart"))
         if len(finish) == len(by_name):  # every policy is valid: their motions can be compared
             order = {r.name: k for k, r in enumerate(plan.robots)}
             robots = list(problem.robots)
@@ -347,15 +399,35 @@ def _check_claims(problem: Problem, plan: Plan, finish: dict[str, float]) -> lis
     if finish and len(finish) == len(problem.robots):
         makespan = max(finish.values())
         if abs(makespan - plan.makespan) > _tol(makespan):
-            out.append(Violation("makespan", f"claimed {plan.makespan:g}, but the last robot finishes at {makespan:g}"))
+            claimed, real = _distinct(plan.makespan, makespan)
+            out.append(Violation("makespan", f"claimed {claimed}, but the last robot finishes at {real}"))
     own = own_lower_bound(problem)
     if plan.makespan < own - _tol(own):
-        out.append(Violation("bound", f"makespan {plan.makespan:g} is below the checker's own lower bound {own:g}"))
+        makespan, bound = _distinct(plan.makespan, own)
+        out.append(Violation("bound", f"makespan {makespan} is below the checker's own lower bound {bound}"))
     if plan.lower_bound > plan.makespan + _tol(plan.makespan):
-        out.append(Violation("bound", f"lower bound {plan.lower_bound:g} exceeds the makespan {plan.makespan:g}"))
+        bound, makespan = _distinct(plan.lower_bound, plan.makespan)
+        out.append(Violation("bound", f"lower bound {bound} exceeds the makespan {makespan}"))
     if plan.status == "optimal" and abs(plan.lower_bound - plan.makespan) > _tol(plan.makespan):
-        out.append(Violation("status", f"'optimal' claimed with bound {plan.lower_bound:g} below makespan {plan.makespan:g}"))
+        bound, makespan = _distinct(plan.lower_bound, plan.makespan)
+        out.append(Violation("status", f"'optimal' claimed with bound {bound} below makespan {makespan}"))
     return out
+
+
+def _in_problem_team(problem: Problem, plan: Plan) -> tuple[Plan, list[Violation]]:
+    """The plan with its attention entries indexing the problem's team. A team is a set of
+    named people: the plan may list them in any order, each as the problem has them."""
+    if not problem.team and not plan.team:
+        return plan, []
+    theirs = {person.name: k for k, person in enumerate(problem.team)}
+    ours = {person.name: person for person in plan.team}
+    if len(ours) != len(plan.team) or set(ours) != set(theirs) or not all(_same(ours[n], problem.team[k]) for n, k in theirs.items()):
+        return plan, [Violation("problem", "the plan's operators (names, skills or shifts) differ from the problem's")]
+    index = [theirs[person.name] for person in plan.team]
+    if index == list(range(len(index))):
+        return plan, []
+    attention = tuple(replace(a, operator=index[a.operator]) if 0 <= a.operator < len(index) else a for a in plan.attention)
+    return replace(plan, attention=attention, team=problem.team), []
 
 
 def _operator_label(problem: Problem, operator: int) -> str:
@@ -363,11 +435,12 @@ def _operator_label(problem: Problem, operator: int) -> str:
 
 
 def _check_attention(
-    problem: Problem, plan: Plan, stays: list[tuple[str, float, float, tuple[float, float], Robot, int]], margin: Margin | None = None
+    problem: Problem, plan: Plan, stays: list[tuple[str, float, float, tuple[float, float], Robot, int, str | None]], failed: set[str]
 ) -> list[Violation]:
-    """Every stay (padded by the margin) lies inside one attention entry of its robot, of as
+    """Every stay (padded by its margin) lies inside one attention entry of its robot, of as
     many distinct operators as its segment asks for, each with the segment's skills and on
-    shift throughout the entry; operators are free and switched."""
+    shift throughout the entry; operators are free and switched. Entries of robots whose
+    policy is invalid (``failed``) are not judged against stays nobody knows."""
     out: list[Violation] = []
     entries_of: dict[str, list[int]] = defaultdict(list)
     for k, a in enumerate(plan.attention):
@@ -382,14 +455,16 @@ def _check_attention(
         if problem.team:
             person = problem.team[a.operator]
             if person.window_of(a.start, a.end, _tol(a.start, a.end)) is None:
-                out.append(Violation("shift", f"attention[{k}]: operator {person.name} watches {a.robot} at {a.start:g}..{a.end:g}, outside their shifts"))
+                texts = _distinct(a.start, a.end, *(t for w in person.available or () for t in w))
+                shifts = ", ".join(f"{texts[2 + 2 * j]}..{texts[3 + 2 * j]}" for j in range(len(person.available or ())))
+                out.append(Violation("shift", f"attention[{k}]: operator {person.name} watches {a.robot} at {texts[0]}..{texts[1]}, outside their shifts ({shifts})"))
         entries_of[a.robot].append(k)
     names = {r.name for r in problem.robots}
     for robot in sorted(set(entries_of) - names):
         out.append(Violation("attention", f"attention names unknown robot {robot}"))
 
     used = [0] * len(plan.attention)
-    for name, start, end, inner, robot, segment in stays:
+    for name, start, end, inner, robot, segment, margin in stays:
         if inner[1] - inner[0] <= _tol(*inner):
             continue  # an instant inside needs no supervision
         count, skills = robot.need(segment).operators, robot.skills_for(segment)
@@ -408,7 +483,8 @@ def _check_attention(
         # An entry that covers the stay but not its margin is short, not pointless.
         for k in first_per_operator([k for k in candidates if covers(k, *inner)]) if len(covering) < count else ():
             used[k] += 1
-        what = f"stay {start:g}..{end:g}" if margin is None else f"stay with margin {margin} ({start:g}..{end:g})"
+        lo, hi = _distinct(start, end)
+        what = f"stay {lo}..{hi}" if margin is None else f"stay with margin {margin} ({lo}..{hi})"
         if not covering:
             out.append(Violation("attention", f"robot {name}: {what} is supervised by no operator"))
         elif len(covering) < count:
@@ -423,7 +499,7 @@ def _check_attention(
         for k in covering[:count]:
             used[k] += 1
     for k, count in enumerate(used):
-        if count == 0 and plan.attention[k].robot in names:
+        if count == 0 and plan.attention[k].robot in names and plan.attention[k].robot not in failed:
             a = plan.attention[k]
             out.append(Violation("attention", f"attention[{k}]: robot {a.robot} is not in a critical segment for all of {a.start:g}..{a.end:g}"))
 
@@ -441,12 +517,8 @@ def _check_attention(
             need = 0.0 if prev.robot == nxt.robot else problem.switch_time
             if nxt.start < prev.end + need - _tol(prev.end, need):
                 what = "overlaps" if nxt.start < prev.end - _tol(prev.end) else f"leaves less than the switch time {need:g} after"
-                out.append(
-                    Violation(
-                        "attention",
-                        f"operator {_operator_label(problem, operator)}: {nxt.robot} at {nxt.start:g} {what} {prev.robot} until {prev.end:g}",
-                    )
-                )
+                begins, ends = _distinct(nxt.start, prev.end)
+                out.append(Violation("attention", f"operator {_operator_label(problem, operator)}: {nxt.robot} at {begins} {what} {prev.robot} until {ends}"))
             if nxt.end > prev.end:
                 prev = nxt
     return out
@@ -510,12 +582,22 @@ def _check_routes(scenario: Scenario, plan: Plan) -> tuple[list[Violation], Prob
 
 
 # --- Robots as bodies: discs of radius r on a shared map. ---
+#
+# A robot's centre moves along its path's straight segments; along each, its arc length is the
+# policy's: linear in time (plan format 1) or of constant acceleration (format 2). So between
+# consecutive instants at which a robot passes a breakpoint or a cell centre, its centre is
+# p0 + v tau + a tau^2 / 2, and the gap between two robots on a common time piece is a
+# quadratic curve d(tau). Its squared length is a quartic whose derivative, a cubic, has at
+# most three roots: the closest approach and the first contact are found exactly (the roots
+# bracketed between the cubic's own turning points and bisected to machine precision), never
+# by sampling.
 
-def robot_motion(path, length: float, policy: Policy) -> tuple[list[float], list[tuple[float, float]]]:
-    """Times and centre positions at which a robot's motion changes direction or pace.
+def robot_motion(path, length: float, policy: Policy) -> list[tuple[float, float, float, float, float, float, float, float]]:
+    """Pieces (t0, t1, x0, y0, vx, vy, ax, ay) of a robot's centre motion: from t0 to t1 it is
+    at (x0, y0) + v tau + a tau^2 / 2, tau = t - t0, along one straight segment of its path.
 
-    Between consecutive times the centre moves in a straight line at constant velocity: the
-    breakpoints are the policy's and the instants it passes a cell centre of its path.
+    The pieces start at the policy's breakpoints and at the instants the robot passes a cell
+    centre of its path; pieces of zero duration are left out.
     """
     cells = [(float(c[0]), float(c[1])) for c in path]
     at = [0.0]
@@ -525,49 +607,66 @@ def robot_motion(path, length: float, policy: Policy) -> tuple[list[float], list
     if at[-1] > 0 and length > 0:
         at = [a * length / at[-1] for a in at]
 
-    def where(s: float) -> tuple[float, float]:
-        if len(cells) == 1 or s <= 0:
-            return cells[0]
+    def segment(s: float) -> tuple[float, float, float, float, float]:
+        """The path segment holding arc length s: its start point, unit direction, start arc."""
+        if len(cells) == 1:
+            return cells[0][0], cells[0][1], 0.0, 0.0, 0.0
         k = max(1, min(len(at) - 1, bisect.bisect_right(at, s)))
-        a0, a1 = at[k - 1], at[k]
-        w = 0.0 if a1 <= a0 else min(1.0, max(0.0, (s - a0) / (a1 - a0)))
         (xa, ya), (xb, yb) = cells[k - 1], cells[k]
-        return xa + w * (xb - xa), ya + w * (yb - ya)
+        span = at[k] - at[k - 1]
+        ex, ey = ((xb - xa) / span, (yb - ya) / span) if span > 0 else (0.0, 0.0)
+        return xa, ya, ex, ey, at[k - 1]
 
-    times, points = [], []
-    breakpoints = policy.breakpoints
-    for k, (t, s) in enumerate(breakpoints):
-        if k:
-            (ta, sa) = breakpoints[k - 1]
-            lo, hi = (sa, s) if s >= sa else (s, sa)
-            inner = [a for a in at[1:-1] if lo < a < hi]
-            for a in (inner if s >= sa else reversed(inner)):
-                times.append(ta + (t - ta) * (a - sa) / (s - sa))
-                points.append(where(a))
-        times.append(t)
-        points.append(where(s))
-    return times, points
+    pieces = []
+    points, speeds = policy.breakpoints, policy.velocities
+    for k in range(len(points) - 1):
+        (ta, sa), (tb, sb) = points[k], points[k + 1]
+        if tb <= ta:
+            continue
+        if speeds is None:
+            va, accel = (sb - sa) / (tb - ta), 0.0
+        else:
+            va, accel = speeds[k], (speeds[k + 1] - speeds[k]) / (tb - ta)
+        lo, hi = min(sa, sb), max(sa, sb)
+        # When the piece passes the cell centres strictly inside it (its arc is monotone).
+        cuts = [ta]
+        for a in at[1:-1]:
+            if lo < a < hi:
+                if speeds is None:
+                    cuts.append(ta + (tb - ta) * (a - sa) / (sb - sa))
+                elif sb > sa:
+                    cuts.append(_reach((ta, sa, va, tb, sb, speeds[k + 1]), a))
+        cuts = sorted(cuts) + [tb]
+        for u0, u1 in zip(cuts, cuts[1:]):
+            if u1 <= u0:
+                continue
+            tau = u0 - ta
+            s0, w0 = sa + va * tau + accel * tau * tau / 2, va + accel * tau
+            middle = (u1 - u0) / 2
+            xa, ya, ex, ey, a0 = segment(s0 + w0 * middle + accel * middle * middle / 2)
+            pieces.append((u0, u1, xa + ex * (s0 - a0), ya + ey * (s0 - a0), ex * w0, ey * w0, ex * accel, ey * accel))
+    return pieces
 
 
 def check_collisions(robots: list[Robot], policies: list[Policy], radius: float) -> list[Violation]:
     """Every pair of robots whose centres come closer than 2 * ``radius``, with the first
     such time and the closest distance; robots without a path have no body.
 
-    Exact on each common time piece of two motions (the distance of two straight constant-
-    velocity motions is minimised in closed form); a spatial hash over cells of size
-    max(1, 2r) and a sort by time find the pieces that can meet. Robots are at their start
-    from t = 0 and stay at their goal after they arrive.
+    Exact on each common time piece of two motions (straight, or of constant acceleration:
+    see above); a spatial hash over cells of size max(1, 2r) and a sort by time find the
+    pieces that can meet. Robots are at their start from t = 0 and stay at their goal after
+    they arrive.
     """
     near = _approaches(robots, policies, radius)
     if near is None:
         return []
-    names, owner_a, owner_b, distance, dx0, dy0, dvx, dvy, u0, u1, scale = near
+    names, owner_a, owner_b, distance, _, gap, u0, u1, scale = near
     limit = 2 * radius - _tol(scale * 2 * radius)
     hit = distance < limit
     if not hit.any():
         return []
     # The first contact of each pair of robots: where the distance first drops below 2r.
-    when = _first_contact(dx0[hit], dy0[hit], dvx[hit], dvy[hit], u0[hit], u1[hit], limit)
+    when = _first_contact(*(g[hit] for g in gap), u0[hit], u1[hit], limit)
     first_of: dict[tuple[int, int], float] = {}
     closest: dict[tuple[int, int], float] = {}
     for i, j, t, d in zip(owner_a[hit].tolist(), owner_b[hit].tolist(), when.tolist(), distance[hit].tolist()):
@@ -576,11 +675,11 @@ def check_collisions(robots: list[Robot], policies: list[Policy], radius: float)
         closest[pair] = min(d, closest.get(pair, math.inf))
     out = []
     for (i, j), t in sorted(first_of.items(), key=lambda item: item[1]):
+        shown, bound = _distinct(closest[(i, j)], 2 * radius)
         out.append(
             Violation(
                 "collision",
-                f"robots {names[i]} and {names[j]} collide at t={t:.6g}: centres {closest[(i, j)]:.3f} apart"
-                f" (closest), less than 2r = {2 * radius:.3f}",
+                f"robots {names[i]} and {names[j]} collide at t={t:.6g}: centres {shown} apart (closest), less than 2r = {bound}",
             )
         )
     return out
@@ -594,51 +693,47 @@ def min_separation(robots: list[Robot], policies: list[Policy], reach: float = 1
     near = _approaches(robots, policies, reach)
     if near is None or not len(near[3]):
         return None
-    names, owner_a, owner_b, distance, dx0, dy0, dvx, dvy, u0, u1, _ = near
+    names, owner_a, owner_b, distance, when, *_ = near
     k = int(np.argmin(distance))
-    speed2 = dvx[k] ** 2 + dvy[k] ** 2
-    tau = 0.0 if speed2 == 0 else min(max(-(dx0[k] * dvx[k] + dy0[k] * dvy[k]) / speed2, 0.0), u1[k] - u0[k])
-    return float(distance[k]), float(u0[k] + tau), names[int(owner_a[k])], names[int(owner_b[k])]
+    return float(distance[k]), float(when[k]), names[int(owner_a[k])], names[int(owner_b[k])]
 
 
 def _approaches(robots: list[Robot], policies: list[Policy], radius: float):
-    """Closest approach on every common time piece of two robots' motions that may come
-    within 2 * ``radius`` (broad phase), or None with fewer than two bodies."""
+    """Closest approach (distance and time) on every common time piece of two robots'
+    motions that may come within 2 * ``radius`` (broad phase), with each piece's gap
+    (d0, v, a per axis) for the first contact; None with fewer than two bodies."""
     import numpy as np  # here: the rest of the checker needs no numpy
 
     bodies = [(r, p) for r, p in zip(robots, policies) if r.path]
     if len(bodies) < 2:
         return None
     motions = [robot_motion(r.path, r.length, p) for r, p in bodies]
-    horizon = max(times[-1] for times, _ in motions) + 1.0
-    owner, t0, t1, x0, y0, vx, vy = [], [], [], [], [], [], []
-    for index, (times, points) in enumerate(motions):
-        times = times + [horizon]
-        points = points + [points[-1]]
-        if times[0] > 0:
-            times, points = [0.0] + times, [points[0]] + points
-        for k in range(len(times) - 1):
-            ta, tb = times[k], times[k + 1]
-            if tb <= ta:
-                continue  # an instant: its position is also the next piece's start
-            (xa, ya), (xb, yb) = points[k], points[k + 1]
-            owner.append(index)
-            t0.append(ta)
-            t1.append(tb)
-            x0.append(xa)
-            y0.append(ya)
-            vx.append((xb - xa) / (tb - ta))
-            vy.append((yb - ya) / (tb - ta))
-    owner, t0, t1 = np.array(owner), np.array(t0), np.array(t1)
-    x0, y0, vx, vy = map(np.array, (x0, y0, vx, vy))
-    x1, y1 = x0 + vx * (t1 - t0), y0 + vy * (t1 - t0)
+    horizon = max([p.breakpoints[-1][0] for _, p in bodies] + [m[-1][1] for m in motions if m]) + 1.0
+    rows = []
+    for index, ((robot, policy), pieces) in enumerate(zip(bodies, motions)):
+        start = _place(robot, policy, pieces, first=True)
+        goal = _place(robot, policy, pieces, first=False)
+        begin = pieces[0][0] if pieces else horizon
+        if begin > 0:  # at its start from t = 0
+            rows.append((index, 0.0, begin, *start, 0.0, 0.0, 0.0, 0.0))
+        rows.extend((index, *piece) for piece in pieces)
+        end = pieces[-1][1] if pieces else horizon
+        if end < horizon:  # at its goal after it arrives
+            rows.append((index, end, horizon, *goal, 0.0, 0.0, 0.0, 0.0))
+    table = np.array(rows, dtype=float)
+    owner = table[:, 0].astype(np.int64)
+    t0, t1, x0, y0, vx, vy, ax, ay = table[:, 1:].T
+    h = t1 - t0
+    x1, y1 = x0 + vx * h + ax * h * h / 2, y0 + vy * h + ay * h * h / 2
 
     # Broad phase: pieces whose boxes, grown by r, share a hash cell and whose times overlap.
+    # A piece runs along one straight segment with a monotone arc, so its ends bound it.
     size = max(1.0, 2 * radius)
-    lo_x = np.floor((np.minimum(x0, x1) - radius) / size).astype(np.int64)
-    hi_x = np.floor((np.maximum(x0, x1) + radius) / size).astype(np.int64)
-    lo_y = np.floor((np.minimum(y0, y1) - radius) / size).astype(np.int64)
-    hi_y = np.floor((np.maximum(y0, y1) + radius) / size).astype(np.int64)
+    grow = radius + 1e-9 * max(1.0, float(np.abs(table[:, 3:5]).max()))
+    lo_x = np.floor((np.minimum(x0, x1) - grow) / size).astype(np.int64)
+    hi_x = np.floor((np.maximum(x0, x1) + grow) / size).astype(np.int64)
+    lo_y = np.floor((np.minimum(y0, y1) - grow) / size).astype(np.int64)
+    hi_y = np.floor((np.maximum(y0, y1) + grow) / size).astype(np.int64)
     piece_of, cell_of = [], []
     span = int(max((hi_x - lo_x).max(), (hi_y - lo_y).max())) + 1
     for dx in range(span):
@@ -664,32 +759,117 @@ def _approaches(robots: list[Robot], policies: list[Policy], radius: float):
     pairs = np.unique(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1), axis=0) if len(a) else np.zeros((0, 2), int)
     a, b = pairs[:, 0], pairs[:, 1]
 
-    # Narrow phase: the closest approach of two straight motions on their common time.
+    # Narrow phase: the gap d(tau) = d0 + v tau + a tau^2 / 2 on the common time [u0, u1].
     u0, u1 = np.maximum(t0[a], t0[b]), np.minimum(t1[a], t1[b])
     keep = u1 >= u0
     a, b, u0, u1 = a[keep], b[keep], u0[keep], u1[keep]
-    dx0 = (x0[a] + vx[a] * (u0 - t0[a])) - (x0[b] + vx[b] * (u0 - t0[b]))
-    dy0 = (y0[a] + vy[a] * (u0 - t0[a])) - (y0[b] + vy[b] * (u0 - t0[b]))
-    dvx, dvy = vx[a] - vx[b], vy[a] - vy[b]
-    speed2 = dvx * dvx + dvy * dvy
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tau = np.where(speed2 > 0, -(dx0 * dvx + dy0 * dvy) / speed2, 0.0)
-    tau = np.clip(tau, 0.0, u1 - u0)
-    distance = np.hypot(dx0 + dvx * tau, dy0 + dvy * tau)
-    scale = max(1.0, float(np.abs(np.concatenate([x0, y0])).max()))
+    ta_, tb_ = u0 - t0[a], u0 - t0[b]
+    gap = (
+        (x0[a] + vx[a] * ta_ + ax[a] * ta_ * ta_ / 2) - (x0[b] + vx[b] * tb_ + ax[b] * tb_ * tb_ / 2),
+        (y0[a] + vy[a] * ta_ + ay[a] * ta_ * ta_ / 2) - (y0[b] + vy[b] * tb_ + ay[b] * tb_ * tb_ / 2),
+        (vx[a] + ax[a] * ta_) - (vx[b] + ax[b] * tb_),
+        (vy[a] + ay[a] * ta_) - (vy[b] + ay[b] * tb_),
+        ax[a] - ax[b],
+        ay[a] - ay[b],
+    )
+    candidates = _turning_points(*gap, u1 - u0)
+    squared = _gap_squared(*gap, candidates)
+    best = np.argmin(squared, axis=1)
+    rows_ = np.arange(len(best))
+    distance = np.sqrt(squared[rows_, best])
+    when = u0 + candidates[rows_, best]
+    scale = max(1.0, float(np.abs(table[:, 3:5]).max()))
     names = [r.name for r, _ in bodies]
-    return names, owner[a], owner[b], distance, dx0, dy0, dvx, dvy, u0, u1, scale
+    return names, owner[a], owner[b], distance, when, gap, u0, u1, scale
 
 
-def _first_contact(dx0, dy0, dvx, dvy, u0, u1, limit):
-    """The first time in [u0, u1] at which |d0 + dv tau| < limit (it is known to happen)."""
+def _place(robot: Robot, policy: Policy, pieces, *, first: bool) -> tuple[float, float]:
+    """Where a robot stands before its first piece (its start) or after its last (its goal)."""
+    if pieces:
+        if first:
+            return pieces[0][2], pieces[0][3]
+        t0, t1, x, y, vx, vy, ax, ay = pieces[-1]
+        h = t1 - t0
+        return x + vx * h + ax * h * h / 2, y + vy * h + ay * h * h / 2
+    # No motion at all: it stands at the path point of its (only) arc length.
+    s = policy.breakpoints[-1][1] if not first else policy.breakpoints[0][1]
+    cells = [(float(c[0]), float(c[1])) for c in robot.path]
+    return cells[-1] if s > 0 and len(cells) > 1 else cells[0]
+
+
+def _gap_squared(dx, dy, vx, vy, ax, ay, tau):
+    """|d(tau)|^2 for each row's gap at each of its candidate times (rows x candidates)."""
+    x = dx[:, None] + vx[:, None] * tau + ax[:, None] * tau * tau / 2
+    y = dy[:, None] + vy[:, None] * tau + ay[:, None] * tau * tau / 2
+    return x * x + y * y
+
+
+def _bisect(function, lo, hi, rising, steps: int = 64):
+    """Per row, the point of [lo, hi] where ``function`` (monotone there, rising or falling
+    as ``rising`` says) crosses zero, to machine precision."""
     import numpy as np
 
-    a = dvx * dvx + dvy * dvy
-    bq = 2 * (dx0 * dvx + dy0 * dvy)
-    c = dx0 * dx0 + dy0 * dy0 - limit * limit
-    inside = c < 0
+    for _ in range(steps):
+        middle = (lo + hi) / 2
+        above = function(middle) > 0
+        go_low = np.where(rising, above, ~above)
+        hi = np.where(go_low, middle, hi)
+        lo = np.where(go_low, lo, middle)
+    return (lo + hi) / 2
+
+
+def _turning_points(dx, dy, vx, vy, ax, ay, length):
+    """Per row, the times in [0, length] at which |d|^2 may be extreme: both ends and the roots
+    of (d . d'), a cubic; absent roots are given as ``length``. Shape (rows, 5)."""
+    import numpy as np
+
+    # g(tau) = d . d' = c0 + c1 tau + c2 tau^2 + c3 tau^3
+    c0 = dx * vx + dy * vy
+    c1 = vx * vx + vy * vy + dx * ax + dy * ay
+    c2 = 1.5 * (vx * ax + vy * ay)
+    c3 = 0.5 * (ax * ax + ay * ay)
+
+    def g(tau):
+        return ((c3 * tau + c2) * tau + c1) * tau + c0
+
+    # g' = c1 + 2 c2 tau + 3 c3 tau^2: its roots split [0, length] into pieces where g is
+    # monotone (the stable form of the quadratic's roots).
+    qa, qb, qc = 3 * c3, 2 * c2, c1
+    disc = qb * qb - 4 * qa * qc
+    real = (qa > 0) & (disc > 0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        root = (-bq - np.sqrt(np.maximum(bq * bq - 4 * a * c, 0.0))) / (2 * a)
-    root = np.where(inside | (a <= 0), 0.0, np.clip(root, 0.0, u1 - u0))
-    return u0 + root
+        q = -0.5 * (qb + np.copysign(np.sqrt(np.maximum(disc, 0.0)), qb))
+        r1 = np.where(real & (qa != 0), q / qa, length)
+        r2 = np.where(real & (q != 0), qc / q, length)
+    r1 = np.nan_to_num(r1, nan=length, posinf=length, neginf=length)
+    r2 = np.nan_to_num(r2, nan=length, posinf=length, neginf=length)
+    edges = np.sort(np.stack([np.zeros_like(length), np.clip(r1, 0, length), np.clip(r2, 0, length), length], axis=1), axis=1)
+    roots = []
+    for k in range(3):
+        lo, hi = edges[:, k], edges[:, k + 1]
+        glo, ghi = g(lo), g(hi)
+        crosses = (hi > lo) & (np.sign(glo) != np.sign(ghi)) & (glo != 0)
+        root = _bisect(g, lo.copy(), hi.copy(), glo < ghi)
+        roots.append(np.where(crosses, root, length))
+    return np.stack([np.zeros_like(length), length] + roots, axis=1)
+
+
+def _first_contact(dx, dy, vx, vy, ax, ay, u0, u1, limit):
+    """The first time in [u0, u1] at which |d(tau)| < limit (it is known to happen): |d|^2 is
+    monotone between its turning points, so the first piece that dips below is bisected."""
+    import numpy as np
+
+    length = u1 - u0
+    times = np.sort(_turning_points(dx, dy, vx, vy, ax, ay, length), axis=1)
+    below = _gap_squared(dx, dy, vx, vy, ax, ay, times) - limit * limit
+    dips = np.minimum(below[:, :-1], below[:, 1:]) < 0
+    piece = np.argmax(dips, axis=1)
+    rows = np.arange(len(piece))
+    lo, hi = times[rows, piece], times[rows, piece + 1]
+    inside = below[rows, piece] < 0
+
+    def excess(tau):
+        return _gap_squared(dx, dy, vx, vy, ax, ay, tau[:, None])[:, 0] - limit * limit
+
+    crossing = _bisect(excess, lo.copy(), hi.copy(), np.zeros(len(lo), bool))
+    return u0 + np.where(inside, lo, crossing)

@@ -119,6 +119,16 @@ def _reject_constant(name: str) -> float:
     raise ValueError(f"{name} is not a number")
 
 
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object whose keys are all different (as in YAML files: the last must not win)."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"duplicate key {key!r}")
+        out[key] = value
+    return out
+
+
 def read_document(path: str | os.PathLike[str]) -> Any:
     """Read a YAML or JSON file (JSON when the name ends in ``.json``) into Python data."""
     path = Path(path)
@@ -131,7 +141,7 @@ def read_document(path: str | os.PathLike[str]) -> Any:
         raise InputError(f"{path}: file is empty")
     if path.suffix.lower() == ".json":
         try:
-            return json.loads(text, parse_constant=_reject_constant)
+            return json.loads(text, parse_constant=_reject_constant, object_pairs_hook=_unique_keys)
         except RecursionError:
             raise InputError(f"{path}: invalid JSON: nested too deeply") from None
         except (json.JSONDecodeError, ValueError) as exc:
