@@ -96,6 +96,14 @@ class _Agv:
     query_seq: int | None = None
     seq: int = 0
     stopped: str | None = None  # why the master stopped it
+    step: float = 0.0  # its route's longest edge: a report may always be one node on (a burst of states)
+    seen_at: float | None = None  # plan time of its last accepted state (after the start)
+    seen_x: float = 0.0  # the furthest arc length an accepted state put it at
+    pos_x: float | None = None  # the arc length of its last agvPosition (None: none yet on this process)
+    pause_seen: bool = False  # under a safety stop: a state has shown it paused
+    pause_x: float = 0.0  # where it stood then
+    moving: bool = False  # under a safety stop, seen moving again (one fault per such episode)
+    paused_at: float | None = None  # wall time of the last startPause of a safety stop
     arrivals: list[tuple[float, int]] = field(default_factory=list)  # (plan time, waypoint) first reported
     releases: list[tuple[float, int]] = field(default_factory=list)  # (plan time, waypoint) released up to
 
@@ -117,6 +125,8 @@ class Vda5050Master:
         horizon: int = 20,
         position_tolerance: float = 0.5,
         resend_interval: float = 0.2,
+        speed_margin: float = 1.0,
+        report_latency: float = 0.2,
         on_event: Callable[[float, str], None] | None = None,
         clock: Callable[[], float] | None = None,
     ) -> None:
@@ -128,6 +138,11 @@ class Vda5050Master:
         self.plan, self.topics, self.time_scale, self.horizon, self.on_event = plan, topics, time_scale, horizon, on_event
         self.position_tolerance = position_tolerance  # metres an agvPosition may lie off the released base
         self.resend_interval = resend_interval  # wall seconds between two sendings of one order update
+        # A report further on than the AGV can have driven since its last one is a fault: at
+        # most (1 + speed_margin) x its speed (a noisy drive is faster than planned), plus what
+        # report_latency wall seconds of delay to its last report, a node and the position
+        # tolerance allow (states that arrive in a burst).
+        self.speed_margin, self.report_latency = speed_margin, report_latency
         self.clock = clock or time.time
         self.controller = Controller(plan, replace(options, run_ahead=True), on_event=on_event)
         self.agvs: dict[str, _Agv] = {}
@@ -135,7 +150,8 @@ class Vda5050Master:
             route = route_for(robot)
             lane = not robot.path  # robot.route_for: a robot without a grid path drives a lane
             ids = [f"{robot.name}-w{k}" if lane or c is None else f"x{c[0]}y{c[1]}" for k, c in enumerate(route.cells)]
-            self.agvs[robot.name] = _Agv(robot.name, route, robot.speed, ids, node_positions(route, lane), f"lane-{robot.name}" if lane else GRID_MAP)
+            self.agvs[robot.name] = _Agv(robot.name, route, robot.speed, ids, node_positions(route, lane), f"lane-{robot.name}" if lane else GRID_MAP,
+                                         step=max((b - a for a, b in zip(route.positions, route.positions[1:])), default=0.0))
         self.run_id = secrets.token_hex(4)  # orderIds of this master differ from any earlier one's
         self.order_numbers = itertools.count(1)
         self.headers: dict[tuple[str, str], int] = {}
@@ -143,7 +159,7 @@ class Vda5050Master:
         self.now = 0.0
         self.rejected = 0  # malformed or foreign messages ignored
         self.farewell_sent = False
-        self.reports: list[str] = []  # safety reports: AGVs stopped, and why
+        self.reports: list[str] = []  # safety faults: what no honest AGV reports, the AGV stopped for it (a violation of the run)
 
     # -- the interface of a driver ----------------------------------------------------------
     @property
@@ -216,17 +232,21 @@ class Vda5050Master:
         # In the order they arrive: a broker publishes an old connection's last will before it
         # admits a new connection of the same client (it closes the old one first). Timestamps
         # cannot order them: a will's is that of its connection's start (6.14).
+        # The headerIds of states restart (a new process numbers from 0) only after the AGV went
+        # away: its OFFLINE or the broker's last will. An ONLINE while it is online (the retained
+        # one again, the same process back after a broker restart, or anybody's forgery)
+        # resets nothing: else a forged ONLINE would let a forged state through.
         state = message["connectionState"]
         if state == "ONLINE":
-            agv.header = None  # a new connection: maybe a new process, numbering its states from 0
             if not agv.online:
+                agv.header, agv.pos_x = None, None  # maybe a new process: numbers from 0, stands at its last node
                 agv.online, agv.reported = True, False
                 self._event(lambda: f"{agv.name} online")
                 if self.started_at is not None:
                     return self._translate(self.controller.on_connect(agv.name, self.now))
             return []
         if agv.online:
-            agv.online, agv.header = False, None  # a new connection may be a new process, numbering from 0
+            agv.online, agv.header, agv.pos_x = False, None, None  # a new connection may be a new process, numbering from 0
             self._event(lambda: f"{agv.name} {'went offline' if state == 'OFFLINE' else 'lost its connection (last will)'}")
             if self.started_at is not None:
                 return self._translate(self.controller.on_disconnect(agv.name, self.now))
@@ -234,7 +254,11 @@ class Vda5050Master:
 
     def _state(self, agv: _Agv, message: dict[str, Any], wall: float) -> list[Publish]:
         if agv.stopped is not None:
-            return []
+            return self._watch_stopped(agv, message, wall)
+        if self.started_at is not None and not self.done and message["orderId"] not in agv.orders and (message["nodeStates"] or message["driving"]):
+            # No order of ours: nobody may have given it one (an order of an earlier master
+            # run, kept over a restart, has no nodes left: it is not driven).
+            return self._stop(agv, f"drives order {message['orderId']!r}, which the master never sent")
         # Only a state that names a node of the AGV's route counts, also for its headerId: a
         # foreign one must not make the AGV's own next states look stale.
         k = self._waypoint(agv, message) if self.started_at is not None else None
@@ -264,6 +288,13 @@ class Vda5050Master:
         off = self._off_base(agv, k, message.get("agvPosition"))
         if off is not None:
             return self._stop(agv, off)
+        arc = self._arc(agv, k, agv.released, message.get("agvPosition"))
+        fault = None if self.done else self._contradiction(agv, k, arc, message)
+        if fault is not None:
+            return self._stop(agv, fault)
+        agv.seen_at, agv.seen_x = self.now, max(agv.seen_x, agv.route.positions[k], arc if arc is not None else -math.inf)
+        if arc is not None:
+            agv.pos_x = arc if agv.pos_x is None else max(agv.pos_x, arc)
         out: list[Publish] = []
         earlier = agv.orders.get(message["orderId"])
         if earlier is not None and earlier is not agv.order and message["nodeStates"]:
@@ -314,6 +345,86 @@ class Vda5050Master:
             logger.warning("%s: %s", agv.name, exc)
         return out
 
+    def _contradiction(self, agv: _Agv, k: int, arc: float | None, message: dict[str, Any]) -> str | None:
+        """Why the state (at waypoint ``k``, its agvPosition at arc length ``arc``) cannot be
+        the AGV's own: what it holds the master never sent, it went backwards, or it got
+        further than it can have driven since its last state. None when it can be."""
+        order = agv.orders.get(message["orderId"])
+        if order is not None and message["orderUpdateId"] > order.update_id:
+            return (f"reports update {message['orderUpdateId']} of order {order.order_id}, which the master never sent "
+                    f"(its last is {order.update_id})")
+        if order is not None:
+            for node in message["nodeStates"]:
+                w = order.first + node["sequenceId"] // 2
+                if node["sequenceId"] % 2 or w >= len(agv.node_ids) or agv.node_ids[w] != node["nodeId"]:
+                    return f"holds node {node['nodeId']!r} (sequenceId {node['sequenceId']}) of order {order.order_id}, which the master never sent"
+                if node["released"] and w > agv.released:
+                    return f"holds node {node['nodeId']!r} released, past its released base (waypoint {agv.released}): the master never released it"
+        if k < agv.waypoint:
+            return f"reports waypoint {k}, behind waypoint {agv.waypoint} it reported before (an AGV only drives forward)"
+        tolerance = self.position_tolerance
+        if arc is not None and agv.pos_x is not None and arc < agv.pos_x - tolerance:
+            return f"reports its position {agv.pos_x - arc:.3f} m back along its route (an AGV only drives forward)"
+        if agv.seen_at is not None:
+            x = max(agv.route.positions[k], arc if arc is not None else -math.inf)
+            dt = max(0.0, self.now - agv.seen_at)
+            limit = agv.seen_x + tolerance + agv.step + agv.speed * ((1.0 + self.speed_margin) * dt + self.report_latency / self.time_scale)
+            if x > limit + 1e-9:
+                return (f"reports arc length {x:.3f}, {x - agv.seen_x:.3f} further on than {dt:.3f} s before: "
+                        f"more than it can have driven (at most to {limit:.3f})")
+        return None
+
+    def _arc(self, agv: _Agv, k: int, end: int, position: dict[str, Any] | None) -> float | None:
+        """The arc length of ``position`` (an agvPosition) along the route between waypoints
+        ``k`` and ``end``: of the nearest point of that stretch (the first of equals); None
+        without a usable position."""
+        if position is None or not position["positionInitialized"] or position["mapId"] != agv.map_id:
+            return None
+        p, route = (position["x"], position["y"]), agv.route
+        best, arc = math.dist(p, agv.points[k]), route.positions[k]
+        for j in range(k, min(end, route.last)):
+            (ax, ay), (bx, by) = agv.points[j], agv.points[j + 1]
+            dx, dy = bx - ax, by - ay
+            length2 = dx * dx + dy * dy
+            f = 0.0 if length2 == 0 else max(0.0, min(1.0, ((p[0] - ax) * dx + (p[1] - ay) * dy) / length2))
+            gap = math.hypot(p[0] - ax - f * dx, p[1] - ay - f * dy)
+            if gap < best - 1e-9:
+                best, arc = gap, route.positions[j] + f * (route.positions[j + 1] - route.positions[j])
+        return arc
+
+    def _watch_stopped(self, agv: _Agv, message: dict[str, Any], wall: float) -> list[Publish]:
+        """A state of an AGV under the master's safety stop: until it shows itself paused, the
+        startPause again (it may be lost); once paused, an AGV that drives, gets further on or
+        is no longer paused was resumed by a message the master never sent (it sends no
+        stopPause): a fault, and startPause with cancelOrder (nothing left to resume)."""
+        if self.done or self.started_at is None:
+            return []
+        order = agv.orders.get(message["orderId"])
+        sequence = message["lastNodeSequenceId"]
+        k = None if order is None or sequence % 2 else order.first + sequence // 2
+        if k is not None and not (k < len(agv.node_ids) and agv.node_ids[k] == message["lastNodeId"]):
+            k = None
+        arc = self._arc(agv, agv.waypoint, agv.route.last, message.get("agvPosition"))
+        known = [v for v in (None if k is None else agv.route.positions[k], arc) if v is not None]
+        x = max(known) if known else None  # how far on it is, if it says so
+        still = message["paused"] and not message["driving"]
+        due = agv.paused_at is None or wall - agv.paused_at >= self.resend_interval
+        if not agv.pause_seen:
+            if still:
+                agv.pause_seen, agv.pause_x = True, agv.seen_x if x is None else x
+                return []
+            return self._pause(agv, wall) if due else []
+        moved = x is not None and x > agv.pause_x + self.position_tolerance
+        if still and not moved:
+            agv.moving = False
+            return []
+        if not agv.moving:
+            agv.moving = True
+            what = "drives" if message["driving"] else "got further on" if moved else "is no longer paused"
+            self._report(agv, f"{what} under the master's safety stop (resumed by a message the master never sent)")
+            due = True
+        return self._pause(agv, wall, cancel=True) if due else []
+
     def _off_base(self, agv: _Agv, k: int, position: dict[str, Any] | None) -> str | None:
         """Why ``position`` (the state's agvPosition) is not on the released base from
         waypoint ``k`` on, within ``position_tolerance``; None when it is (or none is given)."""
@@ -345,12 +456,25 @@ class Vda5050Master:
         self._event(lambda: f"all {len(self.agvs)} AGVs online: mission starts")
         return self._translate(self.controller.start(0.0))
 
-    def _stop(self, agv: _Agv, why: str) -> list[Publish]:
-        """Stop the AGV (instant action startPause), report it and fail its robot."""
+    def _report(self, agv: _Agv, why: str) -> None:
         report = f"{agv.name} {why}: stopped"
         self.reports.append(report)
         logger.error("%s", report)
+        self._event(lambda: f"safety fault: {report}")
+
+    def _pause(self, agv: _Agv, wall: float, cancel: bool = False) -> list[Publish]:
+        agv.paused_at = wall
         out = [self._instant(agv, "startPause", "HARD")]
+        return out + [self._instant(agv, "cancelOrder", "HARD")] if cancel else out
+
+    def _stop(self, agv: _Agv, why: str) -> list[Publish]:
+        """A safety fault: stop the AGV (instant action startPause), report it and fail its
+        robot, which keeps any operator it holds. What it reports from now on is not believed;
+        it is watched for moving again (:meth:`_watch_stopped`)."""
+        self._report(agv, why)
+        out = [self._instant(agv, "startPause", "HARD")]
+        if agv.stopped is None and self.started_at is not None:
+            agv.paused_at = self.started_at + self.now * self.time_scale  # wall time: resent no sooner than resend_interval
         if agv.stopped is None and self.started_at is not None and not self.done:
             agv.stopped = why
             out += self._translate(self.controller.fail(agv.name, self.now, f"VDA 5050: {why}; stopped with startPause"))
