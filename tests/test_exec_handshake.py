@@ -195,31 +195,26 @@ def test_tcp_handshake_deadline_runs_from_accept_whatever_the_peer_sends(plan, c
         listener.stop()
 
 
-def test_tcp_caps_unauthenticated_connections(plan):
+def test_tcp_caps_unauthenticated_connections_by_evicting_the_oldest(plan):
+    """At the cap a new connection is not turned away (idle peers would lock every robot
+    out): the oldest connection in the handshake goes instead. More in test_transport_attacks."""
     listener = Listener(plan, handshake_timeout=60.0, max_unauthenticated=3)
     try:
         held = [listener.connect() for _ in range(3)]
         for conn in held:  # each one is in the handshake (its hello is answered)
             conn.sendall(encode({"type": "hello", "robot": "r1", "nonce": new_nonce()}))
             assert json.loads(conn.makefile("rb").readline())["type"] == "challenge"
-        extra = listener.connect()
-        assert closed_by_peer(extra, rounds=20)  # closed at once, not at the deadline
-        held.pop().close()
-        # A slot is free again: the next connection is answered.
-        for _ in range(50):
-            late = listener.connect()
-            late.sendall(encode({"type": "hello", "robot": "r2", "nonce": new_nonce()}))
-            late.settimeout(0.5)
-            try:
-                line = late.makefile("rb").readline()
-            except TimeoutError:
-                line = b""
-            late.close()
-            if line:
-                break
-        assert json.loads(line)["type"] == "challenge"
+        late = listener.connect()
+        assert closed_by_peer(held[0], rounds=20)  # evicted at once, not at the deadline
+        late.sendall(encode({"type": "hello", "robot": "r2", "nonce": new_nonce()}))
+        late.settimeout(10)
+        assert json.loads(late.makefile("rb").readline())["type"] == "challenge"
+        for conn in held[1:]:  # the others are still in their handshake
+            conn.settimeout(0.2)
+            with pytest.raises(TimeoutError):
+                conn.recv(1)
         assert listener.running
-        for conn in held:
+        for conn in (*held, late):
             conn.close()
     finally:
         listener.stop()

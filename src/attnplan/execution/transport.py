@@ -803,7 +803,7 @@ async def serve_controller(
                 except (ValueError, ConnectionError) as exc:
                     logger.warning("closing connection %d: %s", conn, exc.__class__.__name__ if str(exc) == "" else exc)
                     break
-                if not line:
+                if not line or writer.is_closing():  # the end, or evicted (its partial line is no message)
                     break
                 if not line.strip():
                     continue
@@ -822,7 +822,8 @@ async def serve_controller(
                 if bridge is not None:
                     bridge.changed()
                 if close:
-                    await writer.drain()
+                    with contextlib.suppress(ConnectionError):  # the peer is gone already
+                        await writer.drain()
                     break
         finally:
             pending.leave(conn)
@@ -919,7 +920,7 @@ async def run_robot_tcp(
             if not session.welcomed and loop.time() >= welcome_by:
                 why = f"the controller at {host}:{port} sent no welcome within {welcome_timeout:g} s"
         except (ConnectionError, asyncio.IncompleteReadError) as exc:
-            why = f"the connection to the controller at {host}:{port} failed before its welcome ({exc.__class__.__name__})"
+            why = f"the controller at {host}:{port} closed the connection before its welcome ({exc.__class__.__name__})"
         except NameTaken as exc:
             why = str(exc).removeprefix(f"robot {session.name}: ")
         finally:
