@@ -23,12 +23,14 @@ EPOCH = 1.9e9  # unix time of the bus's time 0 (timestamps)
 
 class Bus:
     def __init__(self, plan, *, drop: float = 0.0, seed: int = 0, latency: float = 0.002, time_scale: float = 0.1,
-                 faults: FaultModel = FaultModel(), state_dir=None, options=None) -> None:
+                 faults: FaultModel = FaultModel(), state_dir=None, options=None, on_event=None) -> None:
         self.now = 0.0
         self.rng = random.Random(seed)
         self.drop, self.latency, self.state_dir, self.faults = drop, latency, state_dir, faults
         self.topics = Topics()
         kwargs = {} if options is None else {"options": options}
+        if on_event is not None:
+            kwargs["on_event"] = on_event
         self.master = Vda5050Master(plan, self.topics, time_scale=time_scale, clock=self.clock, **kwargs)
         self.queue: list[tuple[float, int, str, str, bytes]] = []
         self.count = 0
@@ -63,10 +65,10 @@ class Bus:
             self.count += 1
             self.queue.append((self.now + self.latency, self.count, to, topic, json.dumps(message).encode()))
 
-    def inject(self, to: str, topic: str, payload: bytes) -> None:
-        """A raw message (of anybody) into the bus."""
+    def inject(self, to: str, topic: str, payload: bytes, at: float | None = None) -> None:
+        """A raw message (of anybody) into the bus, delivered now or at time ``at``."""
         self.count += 1
-        self.queue.append((self.now, self.count, to, topic, payload))
+        self.queue.append((self.now if at is None else at, self.count, to, topic, payload))
 
     def step(self) -> None:
         dues = [q[0] for q in self.queue] + [a.wake_at() for a in self.agvs.values()]

@@ -757,6 +757,9 @@ def _controller_mqtt(args: argparse.Namespace, plan: Plan) -> int:
     code = _print_result(result, plan)
     policies = master.realised_policies()
     violations, _ = realised_violations(plan, policies, result.attention)
+    # The master's safety faults (a state no honest AGV sends: forged, replayed, past what was
+    # released) are violations too: the record they would have written cannot be believed.
+    violations = tuple(violations) + tuple(f"safety fault: {report}" for report in master.reports)
     collisions, closest = realised_collisions(plan, policies)
     for report in master.reports:
         print(f"  safety: {report}", flush=True)

@@ -395,8 +395,9 @@ class Vda5050Master:
     def _watch_stopped(self, agv: _Agv, message: dict[str, Any], wall: float) -> list[Publish]:
         """A state of an AGV under the master's safety stop: until it shows itself paused, the
         startPause again (it may be lost); once paused, an AGV that drives, gets further on or
-        is no longer paused was resumed by a message the master never sent (it sends no
-        stopPause): a fault, and startPause with cancelOrder (nothing left to resume)."""
+        is no longer paused with nodes to drive was resumed by a message the master never sent
+        (it sends no stopPause): a fault, and startPause with cancelOrder (nothing left to
+        resume)."""
         if self.done or self.started_at is None:
             return []
         order = agv.orders.get(message["orderId"])
@@ -407,7 +408,9 @@ class Vda5050Master:
         arc = self._arc(agv, agv.waypoint, agv.route.last, message.get("agvPosition"))
         known = [v for v in (None if k is None else agv.route.positions[k], arc) if v is not None]
         x = max(known) if known else None  # how far on it is, if it says so
-        still = message["paused"] and not message["driving"]
+        # Still: not driving, and paused or with nothing left to drive (cancelled: a stopPause
+        # then resumes nothing, only a new order would, and that shows).
+        still = not message["driving"] and (message["paused"] or not message["nodeStates"])
         due = agv.paused_at is None or wall - agv.paused_at >= self.resend_interval
         if not agv.pause_seen:
             if still:
