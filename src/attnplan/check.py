@@ -166,7 +166,8 @@ def _check_profile(robot: Robot, policy: Policy) -> list[Violation]:
         if abs(xb - implied) > _tol(xb, implied, robot.speed * tb):
             found.setdefault("shape", f"robot {name}: up to t={tb:g} (breakpoint {k + 1}) it covers s={xb:g}, but its speeds cover s={implied:g}")
         if span <= _tol(ta, tb):
-            if abs(vb - va) > _tol(robot.speed):
+            # Only a robot with acceleration limits cannot change its speed at once.
+            if limited and abs(vb - va) > _tol(robot.speed):
                 found.setdefault("jump", f"robot {name}: its speed jumps at t={ta:g} (breakpoints {k}..{k + 1}: {va:g} -> {vb:g})")
             continue
         a = (vb - va) / span

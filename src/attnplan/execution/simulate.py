@@ -275,7 +275,9 @@ class SimulatedMission:
             controller.on_timer(max(self.now, controller.watchdog))
         execution = controller.result()
         end = execution.end_time
-        policies = tuple(Policy(self.agents[r.name].realised_breakpoints(end)) for r in plan.robots)
+        policies = tuple(
+            true_motion(planned, self.agents[r.name].realised_breakpoints(end)) for r, planned in zip(plan.robots, plan.policies, strict=True)
+        )
         makespan = None
         if execution.completed:
             makespan = max((p.finish_time for p in policies), default=0.0)
@@ -286,6 +288,31 @@ class SimulatedMission:
             execution, policies, execution.attention, makespan, violations, self.link.sent, self.link.lost, collisions, separation, unconfirmed, overtime,
             plan.team, self.timed_out,
         )
+
+
+def true_motion(planned: Policy, points: tuple[tuple[float, float], ...]) -> Policy:
+    """A simulated robot's motion from its step ends ``points``: the simulated drive moves each
+    step at one speed. For a robot whose plan gives speeds (format 2) the motion is written in
+    that form too, speeds and all: where its speed changes at a step's end the change is
+    instant (two breakpoints at one time), which ``check`` reports for a robot with
+    acceleration limits; a realised run is recorded as it was, not as the plan wished."""
+    if planned.velocities is None:
+        return Policy(points)
+    times: list[tuple[float, float]] = [points[0]]
+    speeds = [0.0]
+    for (ta, xa), (tb, xb) in zip(points, points[1:]):
+        if tb <= ta:
+            continue
+        pace = max(0.0, (xb - xa) / (tb - ta))
+        if pace != speeds[-1]:
+            times.append((ta, xa))
+            speeds.append(pace)
+        times.append((tb, xb))
+        speeds.append(pace)
+    if speeds[-1] != 0.0:
+        times.append(times[-1])
+        speeds.append(0.0)
+    return Policy(tuple(times), tuple(speeds))
 
 
 def shift_overrun(attention, team) -> float:
@@ -394,6 +421,7 @@ def realised_violations(plan: Plan, policies: tuple[Policy, ...], attention: tup
         # Checks took their drawn time, not the reserved one: the grants show how long.
         robots.append(replace(
             robot, length=max(reached, 0.0), speed=fastest * (1 + 1e-6), critical=critical, checks=(), needs=robot.needs[: len(critical)],
+            acceleration=None, deceleration=None,  # judged on supervision only, not on its drive
         ))
     problem = Problem(plan.operators, tuple(robots), plan.switch_time, team=plan.team)
     finish = max((p.finish_time for p in policies), default=0.0)

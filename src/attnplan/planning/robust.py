@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..bounds import problem_lower_bound
 from ..errors import InputError
 from ..model import Margin, Plan, Policy, Problem, Robot, merge_segments
 
@@ -240,6 +241,9 @@ def solve_robust(problem: Problem, noise: SpeedNoise, solve: Callable[[Problem],
             reserved, warped, share = plan_at(level, solve, check)
     policies = tuple(unwarp_policy(r, w, p) for r, w, p in zip(robots, reserved.pieces, warped.policies, strict=True))
     stays = _planned_stays(warped)
+    # The warped problem's bound and status are not the real problem's (its reservations are
+    # longer than the stretches): the plan states a bound on the problem it names.
+    bound = min(problem_lower_bound(problem, upper=warped.makespan).value, warped.makespan)
     finish = _realised_finish(robots, test, stays)
     stats = {
         **warped.stats,
@@ -254,9 +258,12 @@ def solve_robust(problem: Problem, noise: SpeedNoise, solve: Callable[[Problem],
             "nominal_makespan": _nominal_makespan(robots, stays),
             "makespan_quantile": float(np.quantile(finish, noise.quantile)),
             "model": "stretches reserved at their quantile times (docs/robust.md)",
+            "warped_lower_bound": warped.lower_bound,
+            "warped_status": warped.status,
         },
     }
-    return replace(warped, robots=robots, policies=policies, stats=stats)
+    status = "optimal" if warped.makespan <= bound * (1 + 1e-9) else "feasible"
+    return replace(warped, robots=robots, policies=policies, stats=stats, lower_bound=bound, status=status)
 
 
 def _bisect(lo: float, hi: float, good: Callable[[float], bool], *, tolerance: float = _LEVEL_TOLERANCE) -> float:
