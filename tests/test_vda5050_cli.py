@@ -1,5 +1,8 @@
 """VDA 5050 from the command line: attnplan broker, controller --mqtt, robot --mqtt as processes.
 
+Every process logs in (a password file for the broker, one login per AGV and the master);
+tests/test_vda5050_broker_security.py attacks the broker.
+
 A mission through the embedded broker that loses 10% of the best-effort messages, with one
 AGV killed and restarted from its state file; one whose broker is killed and restarted;
 operators confirming at the console; and the one-line errors of bad options. All on
@@ -20,6 +23,7 @@ from pathlib import Path
 import pytest
 
 from attnplan.cli import main
+from attnplan.execution.vda5050.security import hash_password
 from attnplan.io import load_plan, write_plan
 from attnplan.planning.planner import solve
 
@@ -34,6 +38,19 @@ def plan_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("vda") / "plan.json"
     write_plan(plan, path)
     return path
+
+
+@pytest.fixture(scope="module")
+def logins(tmp_path_factory):
+    """The broker's password file option and each user's login options (the broker refuses
+    to start without a way to authenticate; few PBKDF2 iterations: the tests log in often)."""
+    folder = tmp_path_factory.mktemp("vda-logins")
+    users = {}
+    for name in ("master", "r1", "r2", "r3"):
+        (folder / f"{name}.secret").write_text(f"pw-{name}\n")
+        users[name] = ("--mqtt-username", name, "--mqtt-password-file", str(folder / f"{name}.secret"))
+    (folder / "passwd").write_text("".join(f"{name}:{hash_password(f'pw-{name}', iterations=1000)}\n" for name in users))
+    return ("--password-file", str(folder / "passwd")), users
 
 
 class Spawned:
@@ -93,14 +110,15 @@ def last_node(path: Path) -> int:
         return -1
 
 
-def test_mission_through_a_lossy_broker_with_an_agv_killed_and_restarted(spawned, plan_file, tmp_path):
-    broker = spawned.start("broker", "--listen", "127.0.0.1:0", "--drop", "0.1", "--seed", "2")
+def test_mission_through_a_lossy_broker_with_an_agv_killed_and_restarted(spawned, plan_file, tmp_path, logins):
+    passwords, users = logins
+    broker = spawned.start("broker", "--listen", "127.0.0.1:0", "--drop", "0.1", "--seed", "2", *passwords)
     port = int(spawned.wait_line(broker, "broker listening on").split(":")[-1])
     mqtt = ("--mqtt", f"127.0.0.1:{port}")
-    robots = {name: spawned.start("robot", name, *mqtt, "--state-file", str(tmp_path / f"{name}.json"), "--seed", str(k), "--linger", "1")
+    robots = {name: spawned.start("robot", name, *mqtt, *users[name], "--state-file", str(tmp_path / f"{name}.json"), "--seed", str(k), "--linger", "1")
               for k, name in enumerate(("r1", "r2", "r3"))}
     trace = tmp_path / "realised.json"
-    ctl = spawned.start("controller", str(plan_file), *mqtt, "--time-scale", "0.03", "--connect-timeout", "40", "--stall-timeout", "100000",
+    ctl = spawned.start("controller", str(plan_file), *mqtt, *users["master"], "--time-scale", "0.03", "--connect-timeout", "40", "--stall-timeout", "100000",
                         "--trace", str(trace))
     deadline = time.monotonic() + 40
     while last_node(tmp_path / "r2.json") < 12:
@@ -109,7 +127,7 @@ def test_mission_through_a_lossy_broker_with_an_agv_killed_and_restarted(spawned
     robots["r2"].send_signal(signal.SIGKILL)
     robots["r2"].wait(timeout=10)
     killed_at = last_node(tmp_path / "r2.json")
-    robots["r2"] = spawned.start("robot", "r2", *mqtt, "--state-file", str(tmp_path / "r2.json"), "--seed", "9", "--linger", "1")
+    robots["r2"] = spawned.start("robot", "r2", *mqtt, *users["r2"], "--state-file", str(tmp_path / "r2.json"), "--seed", "9", "--linger", "1")
     assert ctl.wait(timeout=90) == 0, spawned.output(ctl)
     out = spawned.output(ctl)
     assert "3/3 robots at their goal" in out and "most robots supervised at once 1 of 1" in out
@@ -131,14 +149,16 @@ def test_mission_through_a_lossy_broker_with_an_agv_killed_and_restarted(spawned
     assert int(dropped[0]) > 0 and int(dropped[0]) < 0.2 * int(dropped[2])
 
 
-def test_mission_survives_the_broker_killed_and_restarted(spawned, plan_file, tmp_path):
+def test_mission_survives_the_broker_killed_and_restarted(spawned, plan_file, tmp_path, logins):
     """A broker that dies mid-mission (no last wills: it is gone) and comes back on the same
     port: master and AGVs reconnect and resubscribe, lost orders are sent again."""
-    broker = spawned.start("broker", "--listen", "127.0.0.1:0")
+    passwords, users = logins
+    broker = spawned.start("broker", "--listen", "127.0.0.1:0", *passwords)
     address = spawned.wait_line(broker, "broker listening on").split()[-1]
     mqtt = ("--mqtt", address)
-    robots = [spawned.start("robot", name, *mqtt, "--state-file", str(tmp_path / f"{name}.json"), "--linger", "1") for name in ("r1", "r2", "r3")]
-    ctl = spawned.start("controller", str(plan_file), *mqtt, "--time-scale", "0.03", "--connect-timeout", "40", "--stall-timeout", "100000")
+    robots = [spawned.start("robot", name, *mqtt, *users[name], "--state-file", str(tmp_path / f"{name}.json"), "--linger", "1")
+              for name in ("r1", "r2", "r3")]
+    ctl = spawned.start("controller", str(plan_file), *mqtt, *users["master"], "--time-scale", "0.03", "--connect-timeout", "40", "--stall-timeout", "100000")
     deadline = time.monotonic() + 40
     while last_node(tmp_path / "r1.json") < 10:
         assert time.monotonic() < deadline and ctl.poll() is None, spawned.output(ctl)
@@ -146,7 +166,7 @@ def test_mission_survives_the_broker_killed_and_restarted(spawned, plan_file, tm
     broker.send_signal(signal.SIGKILL)
     broker.wait(timeout=10)
     time.sleep(1.0)  # nobody can reach it meanwhile
-    again = spawned.start("broker", "--listen", address)
+    again = spawned.start("broker", "--listen", address, *passwords)
     spawned.wait_line(again, "broker listening on")
     assert ctl.wait(timeout=90) == 0, spawned.output(ctl)
     out = spawned.output(ctl)
@@ -156,12 +176,13 @@ def test_mission_survives_the_broker_killed_and_restarted(spawned, plan_file, tm
         assert process.wait(timeout=30) == 0, spawned.output(process)
 
 
-def test_operators_confirm_at_the_console_before_an_agv_gets_its_segment(spawned, plan_file):
+def test_operators_confirm_at_the_console_before_an_agv_gets_its_segment(spawned, plan_file, logins):
     """controller --mqtt --console: each segment is released to the AGV by an order update
     only after the operator has confirmed it on the page."""
-    broker = spawned.start("broker", "--listen", "127.0.0.1:0")
+    passwords, users = logins
+    broker = spawned.start("broker", "--listen", "127.0.0.1:0", *passwords)
     mqtt = ("--mqtt", f"127.0.0.1:{int(spawned.wait_line(broker, 'broker listening on').split(':')[-1])}")
-    ctl = spawned.start("controller", str(plan_file), *mqtt, "--time-scale", "0.03", "--connect-timeout", "40", "--stall-timeout", "100000",
+    ctl = spawned.start("controller", str(plan_file), *mqtt, *users["master"], "--time-scale", "0.03", "--connect-timeout", "40", "--stall-timeout", "100000",
                         "--console", "127.0.0.1:0")
     spawned.wait_line(ctl, "operator console")
     url = spawned.wait_line(ctl, "  ").split(": ", 1)[1].strip()
@@ -173,7 +194,7 @@ def test_operators_confirm_at_the_console_before_an_agv_gets_its_segment(spawned
                      if r["position"] > start + 1e-9 and (r["name"], k) not in confirmed)
 
     console_operator(url, confirmed, seen)
-    robots = [spawned.start("robot", name, *mqtt, "--linger", "1") for name in ("r1", "r2", "r3")]
+    robots = [spawned.start("robot", name, *mqtt, *users[name], "--linger", "1") for name in ("r1", "r2", "r3")]
     assert ctl.wait(timeout=90) == 0, spawned.output(ctl)
     out = spawned.output(ctl)
     assert "3/3 robots at their goal" in out and "realised run (as the AGVs reported it): 0 violations" in out

@@ -97,7 +97,8 @@ class Agv:
     reported. The paho network thread handles messages; a driver thread moves the AGV.
     """
 
-    def __init__(self, serial: str, host: str, port: int, manufacturer: str = "attnplan", interface: str = "uagv") -> None:
+    def __init__(self, serial: str, host: str, port: int, manufacturer: str = "attnplan", interface: str = "uagv",
+                 login: tuple[str, str] | None = None) -> None:
         self.serial, self.manufacturer = serial, manufacturer
         self.prefix = f"{interface}/v2/{manufacturer}/{serial}/"
         self.lock = threading.Lock()  # all state below; publishing too, so headerIds go out in order
@@ -122,6 +123,8 @@ class Agv:
         self.crashes: list[str] = []
         self.stopping = threading.Event()
         self.client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"agv-{serial}-{os.getpid()}", protocol=mqtt.MQTTv311)
+        if login is not None:  # the broker's user name and password of this AGV
+            self.client.username_pw_set(*login)
         self._set_will()
         self.client.on_connect, self.client.on_message, self.client.on_disconnect = self._on_connect, self._on_message, self._on_disconnect
         self.client.reconnect_delay_set(0.1, 1.0)
@@ -577,7 +580,7 @@ def controller_help() -> str:
                           timeout=60, env=dict(os.environ, PYTHONPATH=str(SRC) + os.pathsep + os.environ.get("PYTHONPATH", ""))).stdout
 
 
-def test_attnplan_master_runs_figure4_on_independent_agvs(tmp_path: Path):
+def test_attnplan_master_runs_figure4_on_independent_agvs(tmp_path: Path, monkeypatch):
     options = controller_help()
     if "--mqtt" not in options:
         pytest.skip("attnplan controller has no --mqtt yet (the VDA 5050 master control)")
@@ -587,17 +590,25 @@ def test_attnplan_master_runs_figure4_on_independent_agvs(tmp_path: Path):
     assert main(["solve", str(FIGURE4), "-o", str(plan_file), "-q"]) == 0
     robots = [robot["name"] for robot in json.loads(plan_file.read_text())["robots"]]
     assert len(robots) == 3
+    # Each AGV and the master log in (attnplan broker refuses to start without a password file).
+    passwd = tmp_path / "passwd"
+    for name in ["master", *robots]:
+        monkeypatch.setenv("ATTNPLAN_MQTT_PASSWORD", f"pw-{name}")
+        assert main(["broker", "--add-user", name, "--password-file", str(passwd)]) == 0
+    monkeypatch.delenv("ATTNPLAN_MQTT_PASSWORD")
+    (tmp_path / "master.secret").write_text("pw-master\n")
     port = free_port()
     spawned: list[Spawned] = []
     agvs: list[Agv] = []
     ended = False
     try:
-        broker = Spawned("broker", "--listen", f"127.0.0.1:{port}")
+        broker = Spawned("broker", "--listen", f"127.0.0.1:{port}", "--password-file", str(passwd))
         spawned.append(broker)
         assert broker.wait_line("broker listening on", timeout=30) == f"broker listening on 127.0.0.1:{port}"
         for name in robots:  # online before the master: it finds them retained
-            agvs.append(Agv(name, "127.0.0.1", port))
+            agvs.append(Agv(name, "127.0.0.1", port, login=(name, f"pw-{name}")))
         controller = Spawned("controller", str(plan_file), "--mqtt", f"127.0.0.1:{port}", "--time-scale", "0.03", "--connect-timeout", "30",
+                             "--mqtt-username", "master", "--mqtt-password-file", str(tmp_path / "master.secret"),
                              *patience, "-q")
         spawned.append(controller)
         with suppress(subprocess.TimeoutExpired):

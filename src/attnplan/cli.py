@@ -704,7 +704,7 @@ def _broker_link(args: argparse.Namespace):
     if (args.mqtt_cert is None) != (args.mqtt_key is None):
         raise InputError("--mqtt-cert and --mqtt-key go together (a client certificate and its key)")
     return BrokerLink(host, port, username=args.mqtt_username, password=password, tls=args.mqtt_tls, ca_file=args.mqtt_ca,
-                      cert_file=args.mqtt_cert, key_file=args.mqtt_key)
+                      cert_file=args.mqtt_cert, key_file=args.mqtt_key, max_message_size=args.mqtt_max_message_size)
 
 
 def _vda_topics(args: argparse.Namespace):
@@ -783,10 +783,21 @@ def cmd_broker(args: argparse.Namespace) -> int:
     from .execution.vda5050.mqtt import serve_broker
 
     _setup_logging()
+    if args.print_acl:
+        from .execution.vda5050.security import builtin_acl_text
+
+        print(builtin_acl_text(args.interface_name, args.master_username), end="", flush=True)
+        return EXIT_OK
+    if args.add_user is not None:
+        return _broker_add_user(args)
+    policy = _broker_policy(args)
     host, port = parse_address(args.listen)
-    if not _is_loopback(host):
-        print(f"attnplan: warning: --listen {host} is not a loopback address: the embedded broker has no authentication "
-              "(use Mosquitto or another broker with passwords and TLS in production)", file=sys.stderr, flush=True)
+    if policy.acl is None:
+        print("attnplan: warning: --allow-anonymous: no authentication and no ACL, anyone who can reach the broker can steer the AGVs "
+              "(give it --password-file outside demos on loopback)", file=sys.stderr, flush=True)
+    elif not _is_loopback(host) and args.tls_cert is None:
+        print(f"attnplan: warning: --listen {host} is not a loopback address and the broker has no TLS: passwords and orders "
+              "cross the network in the clear (add --tls-cert and --tls-key)", file=sys.stderr, flush=True)
 
     async def serve() -> dict[str, int]:
         stop = asyncio.Event()
@@ -797,12 +808,64 @@ def cmd_broker(args: argparse.Namespace) -> int:
         def listening(bound_host: str, bound_port: int) -> None:
             print(f"broker listening on {bound_host}:{bound_port}", flush=True)
 
-        return await serve_broker(host, port, drop=args.drop, seed=args.seed, on_listening=listening, stop=stop)
+        tls = None if args.tls_cert is None else (args.tls_cert, args.tls_key)
+        return await serve_broker(host, port, policy=policy, drop=args.drop, seed=args.seed, tls=tls, client_ca=args.tls_ca,
+                                  on_listening=listening, stop=stop)
 
     counts = asyncio.run(serve())
     if args.drop > 0:
         total = counts["dropped"] + counts["passed"]
         print(f"broker: dropped {counts['dropped']} of {total} best-effort messages", flush=True)
+    return EXIT_OK
+
+
+def _broker_policy(args: argparse.Namespace):
+    """What ``attnplan broker`` enforces, from its options; secure unless told otherwise: no
+    password file, no client CA and no --allow-anonymous is an error, not an open broker."""
+    from .execution.vda5050.messages import Topics
+    from .execution.vda5050.security import BrokerPolicy, builtin_acl, load_acl, load_password_file
+
+    if args.allow_anonymous and (args.password_file or args.acl_file or args.tls_ca):
+        raise InputError("--allow-anonymous is the open broker of demos (no passwords, no ACL): "
+                         "it does not go with --password-file, --acl-file or --tls-ca")
+    if not args.allow_anonymous and args.password_file is None and args.tls_ca is None:
+        raise InputError("attnplan broker needs --password-file F (make one with --add-user NAME) or client certificates "
+                         "(--tls-ca), or --allow-anonymous for an open broker on loopback")
+    if (args.tls_cert is None) != (args.tls_key is None):
+        raise InputError("--tls-cert and --tls-key go together (the broker's certificate and its key)")
+    if args.tls_ca is not None and args.tls_cert is None:
+        raise InputError("--tls-ca (client certificates) needs TLS: add --tls-cert and --tls-key")
+    for option, path in (("--tls-cert", args.tls_cert), ("--tls-key", args.tls_key), ("--tls-ca", args.tls_ca)):
+        if path is not None and not os.path.isfile(path):
+            raise InputError(f"{option} {path}: no such file")
+    try:
+        Topics(args.interface_name, "attnplan")
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    if args.allow_anonymous:
+        return BrokerPolicy(allow_anonymous=True, max_message_size=args.max_message_size)
+    passwords = None if args.password_file is None else load_password_file(args.password_file)
+    acl = load_acl(args.acl_file) if args.acl_file is not None else builtin_acl(args.interface_name, args.master_username)
+    return BrokerPolicy(passwords=passwords, acl=acl, client_certificates=args.tls_ca is not None, max_message_size=args.max_message_size)
+
+
+def _broker_add_user(args: argparse.Namespace) -> int:
+    """``attnplan broker --add-user NAME --password-file F``: the password from
+    $ATTNPLAN_MQTT_PASSWORD or the first line of stdin (never argv, which others can read)."""
+    from .execution.vda5050.security import add_user
+
+    if args.password_file is None:
+        raise InputError("--add-user NAME needs --password-file F (the file to write)")
+    password = os.environ.get("ATTNPLAN_MQTT_PASSWORD")
+    if not password:
+        if sys.stdin is None or sys.stdin.isatty():
+            import getpass
+
+            password = getpass.getpass(f"password for {args.add_user}: ")
+        else:
+            password = sys.stdin.readline().rstrip("\r\n")
+    new = add_user(args.password_file, args.add_user, password)
+    print(f"{'added' if new else 'changed the password of'} user {args.add_user} in {args.password_file}", flush=True)
     return EXIT_OK
 
 
@@ -931,6 +994,8 @@ def _add_execution_commands(commands) -> None:
     mqtt.add_argument("--mqtt-ca", metavar="PATH", help="TLS to the broker, verified with this CA file")
     mqtt.add_argument("--mqtt-cert", metavar="PATH", help="client certificate for mutual TLS (with --mqtt-key)")
     mqtt.add_argument("--mqtt-key", metavar="PATH", help="the client certificate's key")
+    mqtt.add_argument("--mqtt-max-message-size", type=_number(int, lambda v: 1024 <= v <= 256 << 20, "1024..268435456"), default=1 << 20,
+                      metavar="BYTES", help="drop received messages larger than this unread, refuse to send them (default 1048576)")
     ctl = commands.add_parser("controller", parents=[control, link, mqtt], help="execute a plan over TCP, serial or VDA 5050 (MQTT) with robot processes")
     ctl.add_argument("plan", help="plan file (from attnplan solve)")
     ctl.add_argument("--listen", default="127.0.0.1:7000", metavar="HOST:PORT", help="default 127.0.0.1:7000 (port 0: any free port)")
@@ -951,8 +1016,21 @@ def _add_execution_commands(commands) -> None:
     bot.add_argument("-q", "--quiet", action="store_true")
     bot.set_defaults(run=cmd_robot)
 
-    broker = commands.add_parser("broker", help="run an embedded MQTT broker (amqtt) for VDA 5050 demos and tests")
+    broker = commands.add_parser("broker", help="run an embedded MQTT broker (amqtt) for VDA 5050, with passwords and ACLs")
     broker.add_argument("--listen", default="127.0.0.1:1883", metavar="HOST:PORT", help="default 127.0.0.1:1883 (port 0: any free port)")
+    broker.add_argument("--password-file", metavar="F", help="Mosquitto password file (username:$7$... lines, mosquitto_passwd or --add-user)")
+    broker.add_argument("--acl-file", metavar="F", help="Mosquitto acl_file (default: the built-in ACL, see --print-acl)")
+    broker.add_argument("--allow-anonymous", action="store_true", help="no authentication and no ACL: an open broker, for demos on loopback")
+    broker.add_argument("--master-username", default="master", metavar="NAME",
+                        help="the built-in ACL's master control, who alone writes order and instantActions (default master)")
+    broker.add_argument("--interface-name", default="uagv", help="VDA 5050 interfaceName of the built-in ACL's topics (default uagv)")
+    broker.add_argument("--max-message-size", type=_number(int, lambda v: 1024 <= v <= 256 << 20, "1024..268435456"), default=1 << 20, metavar="BYTES",
+                        help="a larger publish closes its sender's connection unread (default 1048576)")
+    broker.add_argument("--tls-cert", metavar="F", help="TLS: the broker's certificate (with --tls-key)")
+    broker.add_argument("--tls-key", metavar="F", help="TLS: the certificate's key")
+    broker.add_argument("--tls-ca", metavar="F", help="require client certificates signed by this CA; a certificate's common name is its username")
+    broker.add_argument("--add-user", metavar="NAME", help="set NAME's password in --password-file (from $ATTNPLAN_MQTT_PASSWORD or stdin) and exit")
+    broker.add_argument("--print-acl", action="store_true", help="print the built-in ACL (a Mosquitto acl_file) and exit")
     broker.add_argument("--drop", type=_fraction, default=0.0, metavar="F", help="lose this share of the best-effort (QoS 0) messages (default 0)")
     broker.add_argument("--seed", type=_seed, default=0)
     broker.set_defaults(run=cmd_broker)

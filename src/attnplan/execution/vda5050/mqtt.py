@@ -26,8 +26,13 @@ from ..controller import ExecutionResult
 from .agv import SimulatedAgv
 from .master import Vda5050Master
 from .messages import Publish
+from .security import BrokerPolicy, retain_allowed
 
 logger = logging.getLogger(__name__)
+
+#: Bytes of a message's payload, by default, beyond which the broker closes the sender's
+#: connection and the clients drop it unparsed: a whole order of about 3,000 nodes fits.
+MAX_MESSAGE_SIZE = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -44,6 +49,7 @@ class BrokerLink:
     cert_file: str | None = None
     key_file: str | None = None
     keepalive: int = 15  # 6.14: the broker's heartbeat "around 15 seconds"
+    max_message_size: int = MAX_MESSAGE_SIZE  # larger payloads are dropped unread, and never sent
 
     def client(self, identifier: str, will: Publish | None = None):
         import aiomqtt
@@ -68,24 +74,44 @@ def encode(message: dict[str, Any]) -> bytes:
     return json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
 
 
-async def _publish(client, outgoing: list[Publish]) -> None:
+async def _publish(client, outgoing: list[Publish], limit: int = MAX_MESSAGE_SIZE) -> None:
     for topic, message, qos, retain in outgoing:
-        await client.publish(topic, encode(message), qos=qos, retain=retain)
+        payload = encode(message)
+        if len(payload) > limit:  # the broker would close the connection, again after every reconnect
+            raise ExecutionError(f"a message on {topic} of {len(payload)} bytes is over the limit of {limit} (--mqtt-max-message-size)")
+        await client.publish(topic, payload, qos=qos, retain=retain)
+
+
+def _admissible(message, limit: int) -> bool:
+    """Whether a received message goes on to the master or AGV: not over the size limit (a
+    broker without one passes anything), not retained unless a connection or factsheet (a
+    retained order, instant action or state left on a broker such as Mosquitto, whose ACLs
+    cannot refuse retention, would start or cancel a later mission)."""
+    size = len(message.payload) if isinstance(message.payload, (bytes, bytearray, str)) else 0
+    if size > limit:
+        logger.warning("dropped a message on %s of %d bytes (limit %d)", message.topic, size, limit)
+        return False
+    if message.retain and not retain_allowed(str(message.topic)):
+        logger.warning("ignored a retained message on %s (only connection and factsheet are retained)", message.topic)
+        return False
+    return True
 
 
 async def _pump(client, receive: Callable, timer: Callable, deadline: Callable, finished: Callable[[], bool], check: Callable[[], None],
-                outbox: list[Publish] | None = None, wake: asyncio.Event | None = None) -> None:
+                outbox: list[Publish] | None = None, wake: asyncio.Event | None = None, limit: int = MAX_MESSAGE_SIZE) -> None:
     """Move messages between ``client`` and a sans-IO peer until ``finished()``: each message
     to ``receive(topic, payload, wall)``, ``timer(wall)`` when ``deadline()`` is due; ``check()``
     may raise to stop. ``outbox`` holds what others (the console) gave to publish; they set
-    ``wake``. A bug on one message is logged, never fatal."""
+    ``wake``. A bug on one message is logged, never fatal; an oversized or retained one
+    (:func:`_admissible`) is dropped before it is parsed."""
     loop = asyncio.get_running_loop()
     inbox: asyncio.Queue = asyncio.Queue()
     wake = wake or asyncio.Event()
 
     async def read() -> None:
         async for message in client.messages:
-            inbox.put_nowait(message)
+            if _admissible(message, limit):
+                inbox.put_nowait(message)
 
     reader = asyncio.create_task(read())
     try:
@@ -119,7 +145,7 @@ async def _pump(client, receive: Callable, timer: Callable, deadline: Callable, 
             if outbox:
                 out += outbox
                 outbox.clear()
-            await _publish(client, out)
+            await _publish(client, out, limit)
     finally:
         reader.cancel()
         with contextlib.suppress(BaseException):
@@ -182,8 +208,8 @@ async def run_master(master: Vda5050Master, link: BrokerLink, *, connect_timeout
                         on_connected()
                     connected = True
                     last_contact = loop.time()
-                    await _pump(client, receive, timer, master.deadline, lambda: master.done, check, outbox, wake)
-                    await _publish(client, outbox + master.farewell())
+                    await _pump(client, receive, timer, master.deadline, lambda: master.done, check, outbox, wake, link.max_message_size)
+                    await _publish(client, outbox + master.farewell(), link.max_message_size)
                     outbox.clear()
             except aiomqtt.MqttError as exc:
                 # never connected at all: give up after connect_timeout
@@ -217,10 +243,10 @@ async def run_agv(agv: SimulatedAgv, link: BrokerLink, *, retry_for: float = 30.
             async with link.client(f"{agv.topics.manufacturer}-{agv.serial}", will=agv.will()) as client:
                 for kind in ("order", "instantActions"):
                     await client.subscribe(agv.topics.topic(agv.serial, kind), 0)
-                await _publish(client, agv.online(loop.time()))
+                await _publish(client, agv.online(loop.time()), link.max_message_size)
                 last_contact = loop.time()
-                await _pump(client, agv.receive, agv.advance, agv.wake_at, finished, lambda: None)
-                await _publish(client, [agv.state(loop.time()), agv.offline()])
+                await _pump(client, agv.receive, agv.advance, agv.wake_at, finished, lambda: None, limit=link.max_message_size)
+                await _publish(client, [agv.state(loop.time()), agv.offline()], link.max_message_size)
                 return
         except aiomqtt.MqttError as exc:
             if loop.time() - last_contact > retry_for:
@@ -233,9 +259,9 @@ async def run_agv(agv: SimulatedAgv, link: BrokerLink, *, retry_for: float = 30.
 
 try:
     from amqtt.contexts import Action
-    from amqtt.plugins.base import BaseTopicPlugin
+    from amqtt.plugins.base import BaseAuthPlugin, BaseTopicPlugin
 except ImportError:  # pragma: no cover - amqtt is a dependency
-    BaseTopicPlugin = object  # type: ignore[assignment,misc]
+    BaseAuthPlugin = BaseTopicPlugin = object  # type: ignore[assignment,misc]
 
 
 class DropPlugin(BaseTopicPlugin):  # type: ignore[misc,valid-type]
@@ -284,24 +310,179 @@ def free_port(host: str) -> int:
         return probe.getsockname()[1]
 
 
-async def serve_broker(host: str, port: int, *, drop: float = 0.0, seed: int = 0, on_listening: Callable[[str, int], None] | None = None,
-                       stop: asyncio.Event | None = None) -> dict[str, int]:
-    """Run an MQTT 3.1.1 broker (amqtt) on ``host:port`` until ``stop`` is set; with ``drop``
-    it loses that share of the QoS 0 messages. Returns the drop counts."""
+class AuthPlugin(BaseAuthPlugin):  # type: ignore[misc,valid-type]
+    """An amqtt auth plugin that admits a client by its password (Mosquitto's hashes) and, with
+    client certificates, by its certificate (the common name is its username, and must equal
+    the username it gives); a last will it may not publish (or retain) refuses the connection,
+    since the broker would otherwise publish it unchecked when the connection breaks."""
+
+    @dataclass
+    class Config:
+        policy: Any = None
+
+    async def authenticate(self, *, session=None) -> bool:
+        policy: BrokerPolicy = self.config.policy
+        if policy.acl is None and policy.allow_anonymous:
+            return True
+        why = await self._refusal(policy, session)
+        if why is not None:
+            logger.warning("broker: refused client %r (user %r): %s", session.client_id, session.username, why)
+        return why is None
+
+    @staticmethod
+    async def _refusal(policy: BrokerPolicy, session) -> str | None:
+        if policy.client_certificates:
+            certificate = session.ssl_object.getpeercert() if session.ssl_object is not None else None
+            names = [value for part in (certificate or {}).get("subject", ()) for key, value in part if key == "commonName"]
+            if not names:
+                return "no client certificate with a common name"
+            if session.username not in (None, names[0]):
+                return f"username is not the certificate's common name {names[0]!r}"
+            session.username = names[0]
+        if policy.passwords is not None:
+            if session.username is None or session.password is None:
+                return "no username and password"
+            # PBKDF2 takes a tenth of a second: not on the loop that moves every message
+            if not await asyncio.to_thread(policy.password_ok, session.username, str(session.password)):
+                return "wrong username or password"
+        elif not policy.client_certificates and not policy.allow_anonymous:
+            return "no way to authenticate"
+        if session.will_flag and session.will_topic:
+            if session.will_retain and not retain_allowed(session.will_topic):
+                return f"a retained last will on {session.will_topic} (only connection and factsheet are retained)"
+            if policy.acl is not None and not policy.acl.allowed(session.username, session.client_id, session.will_topic, "write"):
+                return f"a last will on {session.will_topic}, which it may not publish"
+        return None
+
+
+class AclPlugin(BaseTopicPlugin):  # type: ignore[misc,valid-type]
+    """An amqtt topic plugin that enforces the policy's ACL (Mosquitto's rules) on every
+    publish, subscription and delivery."""
+
+    @dataclass
+    class Config:
+        policy: Any = None
+
+    async def topic_filtering(self, *, session=None, topic: str | None = None, action=None) -> bool:
+        acl = self.config.policy.acl
+        if acl is None:
+            return True
+        if session is None or topic is None:
+            return False
+        user, client = session.username, session.client_id
+        if action == Action.PUBLISH:
+            allowed = acl.allowed(user, client, topic, "write")
+        elif action == Action.SUBSCRIBE:
+            allowed = acl.may_subscribe(user, client, topic)
+        else:  # RECEIVE: a message that matched a subscription; refusals here are routine
+            return acl.allowed(user, client, topic, "read")
+        if not allowed:
+            logger.warning("broker: refused %s of %r (user %r) on %s", "a publish" if action == Action.PUBLISH else "a subscription",
+                           client, user, topic)
+        return allowed
+
+
+class MessageTooLarge(Exception):
+    """A packet longer than the broker's limit: the connection is closed before it is read."""
+
+
+class _LimitedReader:
+    """amqtt's stream adapter with a size limit: a packet part longer than ``limit`` (a
+    publish's payload is read in one piece) closes the connection before a byte of it is
+    buffered, so a 50 MB publish costs the broker nothing."""
+
+    def __init__(self, reader: asyncio.StreamReader, limit: int, peer: str) -> None:
+        from amqtt.adapters import StreamReaderAdapter
+
+        self._inner = StreamReaderAdapter(reader)
+        self.limit, self.peer = limit, peer
+
+    async def read(self, n: int = -1) -> bytes:
+        if n < 0 or n > self.limit:
+            logger.warning("broker: closed the connection of %s: a packet of %s bytes (limit %d)", self.peer, "unbounded" if n < 0 else n, self.limit)
+            raise MessageTooLarge(n)
+        return await self._inner.read(n)
+
+    def feed_eof(self) -> None:
+        self._inner.feed_eof()
+
+
+def _broker_class():
+    from amqtt.adapters import StreamWriterAdapter
     from amqtt.broker import Broker
 
+    class SecureBroker(Broker):
+        """amqtt's broker with the policy's size limit, retained rule and ACL on retained
+        deliveries (amqtt sends retained messages without asking the topic plugins)."""
+
+        policy: BrokerPolicy
+        client_ca: str | None = None
+
+        async def stream_connected(self, reader, writer, listener_name: str) -> None:
+            peer = "{}:{}".format(*(writer.get_extra_info("peername") or ("?", "?"))[:2])
+            try:
+                await self._client_connected(listener_name, _LimitedReader(reader, self.policy.max_message_size, peer), StreamWriterAdapter(writer))
+            except MessageTooLarge:  # in CONNECT; later ones end amqtt's reader loop
+                writer.close()
+
+        def _create_ssl_context(self, listener):  # type: ignore[override]
+            context = Broker._create_ssl_context(listener)
+            if self.client_ca is not None:  # no certificate, no TLS handshake
+                context.verify_mode = ssl.CERT_REQUIRED
+            return context
+
+        async def _handle_message_delivery(self, client_session, handler, wait_deliver) -> bool:
+            message = wait_deliver.result()
+            packet = getattr(message, "publish_packet", None)
+            if packet is not None and packet.retain_flag and message.topic and not retain_allowed(message.topic):
+                # refused whole: no VDA 5050 party retains these, and a retained order or
+                # instant action would steer every later mission
+                logger.warning("broker: refused a retained message of %r (user %r) on %s (only connection and factsheet are retained)",
+                               client_session.client_id, client_session.username, message.topic)
+                return True
+            return await super()._handle_message_delivery(client_session, handler, wait_deliver)
+
+        async def _publish_retained_messages_for_subscription(self, subscription, session) -> None:
+            topic_filter, qos = subscription
+            # amqtt also calls this for every client's subscriptions when a client connects:
+            # only a subscription of this session's own gets retained messages
+            if not any(s is session for s, _ in list(self._subscriptions.get(topic_filter, ()))):
+                return
+            acl = self.policy.acl
+            handler = self._get_handler(session)
+            tasks = [asyncio.ensure_future(handler.mqtt_publish(m.topic, m.data, min(qos, m.qos or qos), retain=True))
+                     for topic, m in list(self._retained_messages.items())
+                     if handler and self._matches(topic, topic_filter) and (acl is None or acl.allowed(session.username, session.client_id, topic, "read"))]
+            if tasks:
+                await asyncio.wait(tasks)
+
+    return SecureBroker
+
+
+async def serve_broker(host: str, port: int, *, policy: BrokerPolicy, drop: float = 0.0, seed: int = 0,
+                       tls: tuple[str, str] | None = None, client_ca: str | None = None,
+                       on_listening: Callable[[str, int], None] | None = None, stop: asyncio.Event | None = None) -> dict[str, int]:
+    """Run an MQTT 3.1.1 broker (amqtt) on ``host:port`` until ``stop`` is set, enforcing
+    ``policy`` (authentication, ACL, retained rule, size limit); ``tls`` (certificate, key)
+    makes it TLS, ``client_ca`` then requires client certificates signed by that CA. With
+    ``drop`` it loses that share of the QoS 0 messages. Returns the drop counts."""
     if port == 0:
         port = free_port(host)
-    plugins: dict[str, Any] = {"amqtt.plugins.authentication.AnonymousAuthPlugin": {"allow_anonymous": True}}
+    plugins: dict[str, Any] = {f"{__name__}.AuthPlugin": {"policy": policy}, f"{__name__}.AclPlugin": {"policy": policy}}
     if drop > 0:
         plugins[f"{__name__}.DropPlugin"] = {"rate": drop, "seed": seed}
-    broker = Broker({"listeners": {"default": {"type": "tcp", "bind": f"{host}:{port}"}}, "plugins": plugins})
+    listener: dict[str, Any] = {"type": "tcp", "bind": f"{host}:{port}"}
+    if tls is not None:
+        listener.update(ssl=True, certfile=tls[0], keyfile=tls[1], cafile=client_ca)
+    broker = _broker_class()({"listeners": {"default": listener}, "plugins": plugins})
+    broker.policy, broker.client_ca = policy, client_ca
     if isinstance(getattr(broker, "_subscriptions", None), dict) and not broker._subscriptions:
         broker._subscriptions = _SnapshotSubscriptions()
     try:
         await broker.start()
-    except Exception as exc:  # amqtt wraps the OSError of a taken port
-        raise InputError(f"cannot listen on {host}:{port}: {exc}") from None
+    except Exception as exc:  # amqtt wraps the OSError of a taken port, and a bad certificate
+        cause = exc.__cause__ or exc
+        raise InputError(f"cannot listen on {host}:{port}: {getattr(cause, 'strerror', None) or cause}") from None
     try:
         if on_listening is not None:
             on_listening(host, port)
