@@ -144,13 +144,15 @@ def test_an_online_again_resets_nothing_and_an_honest_run_has_no_fault(lanes):
 
 # -- a forged order update, a forged stopPause ---------------------------------------------------
 
-def test_a_forged_order_update_and_a_forged_stop_pause_are_faults(lanes):
+@pytest.mark.parametrize("echo", [True, False], ids=["the master hears the order topic", "a broker that keeps it from the master"])
+def test_a_forged_order_update_and_a_forged_stop_pause_are_faults(lanes, echo):
     """Issue 26: r1 waits at 18, the entry of segment 2 ([18, 26]), for r2's operator. A
     forged update (orderUpdateId + 1) releases up to r1-w27; each startPause of the master is
     answered by a forged stopPause 0.2 s later. The AGV reports the update the master never
-    sent: a fault; resumed under the safety stop: another, and cancelOrder. It never gets
-    through the segment; the controller never has it inside without an operator."""
-    bus = Bus(lanes, seed=3)
+    sent (or the master hears the order, which it never published): a fault; resumed under
+    the safety stop: another, and cancelOrder. It never gets through the segment; the
+    controller never has it inside without an operator."""
+    bus = Bus(lanes, seed=3, echo=echo)
     watch = Watch(bus, lanes, physical=False)  # the AGV does drive a few centimetres in before it is stopped
     tracks, arbiter = bus.master.controller.tracks, bus.master.controller.arbiter
     watch.run(stop=lambda: tracks["r1"].waypoint == 18 and "r1" in arbiter.waiting and not bus.agvs["r1"].driving(bus.now))
@@ -175,7 +177,8 @@ def test_a_forged_order_update_and_a_forged_stop_pause_are_faults(lanes):
                 resume = {**header("r1", 10**6 + message["headerId"]), "actions": [{"actionType": "stopPause", "actionId": f"x{message['headerId']}", "blockingType": "HARD"}]}
                 bus.inject("agv", topic, json.dumps(resume).encode(), at=bus.now + 0.2)
     reports = bus.master.reports
-    assert reports and "which the master never sent" in reports[0] and reports[0].startswith("r1 reports update"), reports
+    expected = "r1 was sent order" if echo else "r1 reports update"
+    assert reports and reports[0].startswith(expected) and "the master never" in reports[0], reports
     # resumed once (it drives again): a fault; then cancelled, a stopPause resumes nothing
     assert len(reports) == 2 and "r1 drives under the master's safety stop" in reports[1], reports
     assert bus.agvs["r1"].where(bus.now)["x"] < 19.0  # stopped at the entry: never through [18, 26]
@@ -235,6 +238,20 @@ def test_a_stop_pause_after_a_safety_stop_is_a_fault(lanes):
     assert bus.agvs["r3"].paused and bus.agvs["r3"].cancelled
     watch.run()
     assert count(bus, lanes) >= 2
+
+
+def test_an_instant_action_the_master_never_published_is_a_fault(lanes):
+    """The master hears its AGVs' instantActions topic (it alone writes it): somebody's
+    cancelOrder is a fault at once, before the AGV reports anything."""
+    bus = Bus(lanes, seed=3)
+    watch = Watch(bus, lanes)
+    watch.run(stop=lambda: bus.master.controller.tracks["r3"].waypoint == 7)
+    cancel = {**header("r3", 5), "actions": [{"actionType": "cancelOrder", "actionId": "x", "blockingType": "HARD"}]}
+    bus.inject("agv", "uagv/v2/attnplan/r3/instantActions", json.dumps(cancel).encode())
+    watch.run(until=bus.now + 0.001)
+    assert bus.master.reports == ["r3 was sent instant actions cancelOrder that the master never published (somebody else writes its instantActions topic): stopped"]
+    watch.run()
+    assert {f.robot for f in bus.master.result().failures} == {"r3"} and count(bus, lanes) > 0
 
 
 # -- honest runs: no fault -------------------------------------------------------------------------

@@ -1,7 +1,9 @@
 """An in-process MQTT stand-in for VDA 5050 tests: the master and simulated AGVs, one clock.
 
 Messages go through topics as JSON bytes (as over a broker), each QoS 0 one lost with
-``drop``, delivered after ``latency`` seconds in the order sent. An AGV can be killed (the
+``drop``, delivered after ``latency`` seconds in the order sent; what goes to an AGV's order
+and instantActions topics reaches the master too (it subscribes to them), unless ``echo`` is
+False. An AGV can be killed (the
 broker then publishes its last will) and restarted (a new process with the same state file).
 Every message published is kept, for schema checks.
 """
@@ -23,7 +25,7 @@ EPOCH = 1.9e9  # unix time of the bus's time 0 (timestamps)
 
 class Bus:
     def __init__(self, plan, *, drop: float = 0.0, seed: int = 0, latency: float = 0.002, time_scale: float = 0.1,
-                 faults: FaultModel = FaultModel(), state_dir=None, options=None, on_event=None) -> None:
+                 faults: FaultModel = FaultModel(), state_dir=None, options=None, on_event=None, echo: bool = True) -> None:
         self.now = 0.0
         self.rng = random.Random(seed)
         self.drop, self.latency, self.state_dir, self.faults = drop, latency, state_dir, faults
@@ -38,6 +40,9 @@ class Bus:
         self.wills: dict[str, tuple] = {}
         self.agvs: dict[str, SimulatedAgv] = {}
         self.taps: list = []  # functions (topic, message) -> message or None: tamper with AGV messages
+        # Like a broker: what goes to the AGVs on a topic the master subscribes to goes to it too
+        # (echo False: a broker whose ACL does not let it read them).
+        self.echo = {pattern.rsplit("/", 1)[1] for pattern, _ in self.master.subscriptions()} & {"order", "instantActions"} if echo else set()
         for k, robot in enumerate(plan.robots):
             self.start_agv(robot.name, seed=k)
 
@@ -64,11 +69,15 @@ class Bus:
                 continue
             self.count += 1
             self.queue.append((self.now + self.latency, self.count, to, topic, json.dumps(message).encode()))
+            if to == "agv" and topic.rsplit("/", 1)[1] in self.echo:
+                self.count += 1
+                self.queue.append((self.now + self.latency, self.count, "master", topic, json.dumps(message).encode()))
 
     def inject(self, to: str, topic: str, payload: bytes, at: float | None = None) -> None:
         """A raw message (of anybody) into the bus, delivered now or at time ``at``."""
-        self.count += 1
-        self.queue.append((self.now if at is None else at, self.count, to, topic, payload))
+        for whom in [to, "master"] if to == "agv" and topic.rsplit("/", 1)[1] in self.echo else [to]:
+            self.count += 1
+            self.queue.append((self.now if at is None else at, self.count, whom, topic, payload))
 
     def step(self) -> None:
         dues = [q[0] for q in self.queue] + [a.wake_at() for a in self.agvs.values()]

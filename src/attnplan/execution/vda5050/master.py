@@ -40,6 +40,7 @@ from .messages import QOS, RETAIN, Publish, Topics, check_level, validate
 logger = logging.getLogger(__name__)
 
 GRID_MAP = "attnplan-grid"
+ECHOES = 256  # messages per topic kept to recognise our own when the broker sends them back
 
 
 def node_positions(route: Route, lane: bool) -> list[tuple[float, float]]:
@@ -155,6 +156,9 @@ class Vda5050Master:
         self.run_id = secrets.token_hex(4)  # orderIds of this master differ from any earlier one's
         self.order_numbers = itertools.count(1)
         self.headers: dict[tuple[str, str], int] = {}
+        # What it published on each AGV's order and instantActions topics, by headerId (the
+        # latest ECHOES of each): the broker sends them back; anything else there is not ours.
+        self.published: dict[tuple[str, str], dict[int, dict[str, Any]]] = {}
         self.started_at: float | None = None
         self.now = 0.0
         self.rejected = 0  # malformed or foreign messages ignored
@@ -171,7 +175,10 @@ class Vda5050Master:
         return [a.name for a in self.agvs.values() if not (a.online and a.reported)]
 
     def subscriptions(self) -> list[tuple[str, int]]:
-        return [(self.topics.pattern("state"), QOS["state"]), (self.topics.pattern("connection"), QOS["connection"])]
+        """The AGVs' state and connection; and the topics only the master may write (order,
+        instantActions): a message there that it did not publish is a forgery. (A broker whose
+        ACL does not let the master read them just sends nothing back.)"""
+        return [(self.topics.pattern(kind), QOS[kind]) for kind in ("state", "connection", "order", "instantActions")]
 
     def plan_time(self, wall: float) -> float:
         return 0.0 if self.started_at is None else (wall - self.started_at) / self.time_scale
@@ -201,6 +208,8 @@ class Vda5050Master:
             out = self._connection(agv, message, wall)
         elif kind == "state":
             out = self._state(agv, message, wall)
+        elif kind in ("order", "instantActions"):
+            out = self._heard(agv, kind, message)
         else:
             out = []
         return out + self.farewell()
@@ -345,6 +354,22 @@ class Vda5050Master:
             logger.warning("%s: %s", agv.name, exc)
         return out
 
+    def _heard(self, agv: _Agv, kind: str, message: dict[str, Any]) -> list[Publish]:
+        """A message on the AGV's order or instantActions topic: ours back from the broker, or
+        somebody else's, a safety fault (the AGV may act on it). An AGV already stopped is
+        watched by its states instead (a forged stopPause that resumes it shows there; else
+        each startPause of the master answered by one would be a fault without end)."""
+        if self.published.get((agv.name, kind), {}).get(message["headerId"]) == message:
+            return []
+        if kind == "order":
+            what = f"order {message['orderId']} update {message['orderUpdateId']}"
+        else:
+            what = "instant actions " + ", ".join(a["actionType"] for a in message["actions"])
+        if agv.stopped is not None or self.done:
+            logger.warning("%s was sent %s that the master never published", agv.name, what)
+            return []
+        return self._stop(agv, f"was sent {what} that the master never published (somebody else writes its {kind} topic)")
+
     def _contradiction(self, agv: _Agv, k: int, arc: float | None, message: dict[str, Any]) -> str | None:
         """Why the state (at waypoint ``k``, its agvPosition at arc length ``arc``) cannot be
         the AGV's own: what it holds the master never sent, it went backwards, or it got
@@ -456,6 +481,8 @@ class Vda5050Master:
     def _start(self, wall: float) -> list[Publish]:
         self.started_at = wall
         self.now = 0.0
+        for agv in self.agvs.values():  # each stands at its start now: how far it gets is bounded from here on
+            agv.seen_at, agv.seen_x = 0.0, agv.route.positions[0]
         self._event(lambda: f"all {len(self.agvs)} AGVs online: mission starts")
         return self._translate(self.controller.start(0.0))
 
@@ -569,6 +596,9 @@ class Vda5050Master:
         header_id = self.headers.get((agv.name, kind), 0)
         self.headers[(agv.name, kind)] = header_id + 1
         message = validate(kind, {**self.topics.header(agv.name, header_id, self.clock()), **body})
+        sent = self.published.setdefault((agv.name, kind), {})
+        sent[header_id] = message
+        sent.pop(header_id - ECHOES, None)
         return (self.topics.topic(agv.name, kind), message, QOS[kind], RETAIN.get(kind, False))
 
     def farewell(self) -> list[Publish]:
