@@ -6,7 +6,7 @@ Writes bench/results/vda5050.md and vda5050.json. For each plan (the Figure 4 pl
 time between stages and searches on parallel workers, so its plan varies between runs: 36.9,
 46.0 and 50.4 s here; the table gives the planned makespan), in one run:
 
-- VDA 5050: ``attnplan broker``, ``attnplan controller --mqtt``, one ``attnplan robot --mqtt``
+- VDA 5050: ``attnplan broker`` (a password file, the built-in ACL), ``attnplan controller --mqtt``, one ``attnplan robot --mqtt``
   process per robot (simulated AGVs, no faults): clean, and with 10% of the best-effort
   messages dropped by the broker and one AGV killed (SIGKILL) halfway and restarted from its
   state file;
@@ -39,6 +39,7 @@ from pathlib import Path
 
 from attnplan.cli import main as attnplan
 from attnplan.execution.robot import route_for
+from attnplan.execution.vda5050.security import hash_password
 from attnplan.io import load_plan
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -50,22 +51,33 @@ def start(*args: str, env: dict | None = None) -> subprocess.Popen:
                             cwd=ROOT, env={**os.environ, **(env or {})})
 
 
+def logins(folder: Path, names: list[str]) -> tuple[Path, dict[str, dict]]:
+    """A password file for the broker (the production hash) and each user's environment
+    (ATTNPLAN_MQTT_PASSWORD; --mqtt-username goes on the command line)."""
+    passwd = folder / f"passwd-{len(names)}"
+    passwd.write_text("".join(f"{name}:{hash_password(f'bench-{name}')}\n" for name in ["master", *names]))
+    return passwd, {name: {"ATTNPLAN_MQTT_PASSWORD": f"bench-{name}"} for name in ["master", *names]}
+
+
 def vda_mission(plan_path: Path, folder: Path, tag: str, *, time_scale: float, drop: float, kill: str | None) -> dict:
     plan = load_plan(plan_path)
+    passwd, env = logins(folder, [r.name for r in plan.robots])
     procs: list[subprocess.Popen] = []
     try:
-        broker = start("broker", "--listen", "127.0.0.1:0", "--drop", str(drop), "--seed", str(len(tag)))
+        broker = start("broker", "--listen", "127.0.0.1:0", "--password-file", str(passwd), "--drop", str(drop), "--seed", str(len(tag)))
         procs.append(broker)
         port = int(broker.stdout.readline().strip().rsplit(":", 1)[1])
         mqtt = ("--mqtt", f"127.0.0.1:{port}")
         started = time.monotonic()
 
         def robot(name: str) -> subprocess.Popen:
-            return start("robot", name, *mqtt, "--state-file", str(folder / f"{tag}-{name}.json"), "-q", "--retry-for", "120")
+            return start("robot", name, *mqtt, "--mqtt-username", name, "--state-file", str(folder / f"{tag}-{name}.json"), "-q", "--retry-for", "120",
+                         env=env[name])
 
         robots = {r.name: robot(r.name) for r in plan.robots}
         procs += robots.values()
-        ctl = start("controller", str(plan_path), *mqtt, "--time-scale", str(time_scale), "-q", "--connect-timeout", "120")
+        ctl = start("controller", str(plan_path), *mqtt, "--mqtt-username", "master", "--time-scale", str(time_scale), "-q", "--connect-timeout", "120",
+                    env=env["master"])
         procs.append(ctl)
         if kill is not None:
             state = folder / f"{tag}-{kill}.json"
