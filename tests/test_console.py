@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 import shutil
 import socket
@@ -53,8 +54,8 @@ def served():
     """Start a console (with the given callback) on a free port; closed after the test."""
     threads = []
 
-    def serve(operators=("ana", "bo"), tokens=TOKENS, on_confirm=None):
-        thread = ConsoleThread(Console(list(operators), tokens=tokens, on_confirm=on_confirm), "127.0.0.1", 0)
+    def serve(operators=("ana", "bo"), tokens=TOKENS, on_confirm=None, **options):
+        thread = ConsoleThread(Console(list(operators), tokens=tokens, on_confirm=on_confirm, **options), "127.0.0.1", 0)
         threads.append(thread)
         return thread
 
@@ -215,6 +216,164 @@ def test_publish_refuses_what_browsers_cannot_parse():
     assert console.latest is None
 
 
+# --- what strangers on the network may send (tests/test_console_attacks.py: on real processes) ---
+
+@pytest.mark.parametrize("options", [{"max_connections": 0}, {"max_connections": True}, {"max_connections": 2.5},
+                                     {"idle_timeout": 0}, {"idle_timeout": float("nan")}, {"idle_timeout": float("inf")},
+                                     {"idle_timeout": "5"}, {"streams_per_operator": 0}])
+def test_limits_are_checked(options):
+    with pytest.raises(ValueError):
+        Console(["ana"], **options)
+
+
+def raw_connection(port, data=b""):
+    conn = socket.create_connection(("127.0.0.1", port), timeout=5)
+    if data:
+        conn.sendall(data)
+    return conn
+
+
+def closed_within(conn, seconds):
+    """True when the server closes ``conn`` within ``seconds`` (what it sends meanwhile is read)."""
+    conn.settimeout(seconds)
+    end = time.monotonic() + seconds
+    try:
+        while time.monotonic() < end:
+            if not conn.recv(65536):
+                return True
+    except socket.timeout:
+        return False
+    except OSError:
+        return True
+    return False
+
+
+def open_stream(port, name="ana"):
+    stream = urllib.request.urlopen(f"http://127.0.0.1:{port}/op/{name}/events?token={TOKENS[name]}", timeout=5)
+    assert stream.readline() == b"retry: 1000\n"
+    return stream
+
+
+def test_a_newcomer_replaces_the_longest_idle_connection(served):
+    console = served(max_connections=4, idle_timeout=30)
+    idle = []
+    for _ in range(10):
+        idle.append(raw_connection(console.port))
+        time.sleep(0.05)  # one after another (within one accept batch, none is set up enough to be replaced)
+    try:
+        assert wait_until(lambda: console.console.connections == 4)
+        # The six oldest were closed to make room; the four newest are held.
+        assert all(closed_within(conn, 2) for conn in idle[:6])
+        assert not any(closed_within(conn, 0.2) for conn in idle[6:])
+        assert request(console.url("ana"))[0] == 200  # the operator's page takes an idle one's place
+        assert console.console.connections <= 4
+    finally:
+        for conn in idle:
+            conn.close()
+
+
+def test_a_console_full_of_streams_closes_newcomers_at_once(served):
+    console = served(max_connections=2)
+    console.publish({"t": 1.0})
+    streams = [open_stream(console.port), open_stream(console.port, "bo")]
+    try:
+        assert wait_until(lambda: console.console.connections == 2)
+        newcomer = raw_connection(console.port, b"GET /op/ana HTTP/1.1\r\n")
+        assert closed_within(newcomer, 2)  # refused: nothing idle to replace
+        newcomer.close()
+        console.publish({"t": 2.0})
+        assert [read_event(stream) for stream in streams] == [{"t": 1.0}, {"t": 1.0}]
+        assert [read_event(stream) for stream in streams] == [{"t": 2.0}, {"t": 2.0}]
+    finally:
+        for stream in streams:
+            stream.close()
+
+
+def test_idle_half_sent_and_slow_bodies_are_closed_after_the_idle_timeout(served):
+    console = served(idle_timeout=0.5)
+    port = console.port
+    silent, half = raw_connection(port), raw_connection(port, b"GET /op/ana?token=token-of-ana HTTP/1.1\r\nHost: x\r\n")
+    started = time.monotonic()
+    assert closed_within(silent, 3) and closed_within(half, 3)
+    assert 0.4 < time.monotonic() - started < 3
+    slow = raw_connection(port, f"POST /op/ana/confirm?token={TOKENS['ana']} HTTP/1.1\r\nHost: x\r\n"
+                                "Content-Type: application/json\r\nContent-Length: 40\r\n\r\n{".encode())
+    slow.settimeout(5)
+    answer = slow.recv(4096)
+    slow.close()
+    assert answer.startswith(b"HTTP/1.1 408") and b"did not arrive within 0.5 s" in answer
+
+
+def test_the_newest_streams_of_an_operator_replace_the_oldest(served):
+    console = served(streams_per_operator=2)
+    console.publish({"t": 1.0})
+    first, second, other = open_stream(console.port), open_stream(console.port), open_stream(console.port, "bo")
+    third = open_stream(console.port)
+    try:
+        lines = first.read().split(b"\n")  # to its end: the server closes the replaced stream
+        assert b"event: replaced" in lines
+        console.publish({"t": 2.0})
+        for stream in (second, other, third):
+            assert read_event(stream) == {"t": 1.0} and read_event(stream) == {"t": 2.0}
+    finally:
+        for stream in (first, second, other, third):
+            stream.close()
+
+
+def send_raw(port, data):
+    with raw_connection(port, data) as conn:
+        answer = b""
+        while chunk := conn.recv(65536):
+            answer += chunk
+    return answer
+
+
+def test_malformed_requests_get_400_and_leave_no_traceback(served, caplog):
+    caplog.set_level(logging.DEBUG)
+    console = served(on_confirm=lambda *args: None)
+    port, token = console.port, TOKENS["ana"].encode()
+    deep = b"[" * 2000 + b"]" * 2000
+    for data in [
+        b"GET /op/ana HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer \xff\xfe\r\nConnection: close\r\n\r\n",
+        b"GET /op/ana HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer " + token + b"\xe9\r\nConnection: close\r\n\r\n",
+        b"GET /op/ana HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer\r\nConnection: close\r\n\r\n",
+        b"POST /op/ana/confirm?token=" + token + b" HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: "
+        + str(len(deep)).encode() + b"\r\nConnection: close\r\n\r\n" + deep,
+        b"\x16\x03\x01\x00\xa5\x01\x00\x00\xa1\x03\x03\r\n\r\n",
+        b"GET /op/\xff HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n",
+    ]:
+        answer = send_raw(port, data)
+        assert answer.split(b" ")[1] == b"400", (data[:60], answer[:200])
+    assert send_raw(port, b"GET /op/ana HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer " + token + b"\r\nConnection: close\r\n\r\n").startswith(b"HTTP/1.1 200")
+    assert "Traceback" not in caplog.text and all(record.exc_info is None for record in caplog.records)
+    assert all(record.levelno < logging.WARNING for record in caplog.records)  # the network's noise, not ours
+
+
+def test_the_json_depth_scanner():
+    assert console_module._nesting('{"robot": "[[[[[[", "segment": 1}') == 1
+    assert console_module._nesting('{"a": "\\"[[["}') == 1
+    assert console_module._nesting("[[[]], {}]") == 3
+    assert console_module._parse_json(b'{"robot": "r1", "segment": 0}') == {"robot": "r1", "segment": 0}
+    assert console_module._parse_json(b"[[[[[1]]]]]") is None and console_module._parse_json(b'"\xff"') is None
+
+
+@pytest.mark.parametrize("debug", [False, True])
+def test_a_failing_callback_is_one_log_line(served, caplog, monkeypatch, debug):
+    def on_confirm(*args):
+        raise RuntimeError("controller bug")
+
+    if debug:
+        monkeypatch.setenv("ATTNPLAN_DEBUG", "1")
+    else:
+        monkeypatch.delenv("ATTNPLAN_DEBUG", raising=False)
+    console = served(on_confirm=on_confirm)
+    status, body = post_json(f"http://127.0.0.1:{console.port}/op/ana", "/confirm", {"robot": "r1", "segment": 0}, TOKENS["ana"])
+    assert status == 500 and "Traceback" not in body and "controller bug" not in body
+    (record,) = [r for r in caplog.records if r.name == "attnplan.execution.console"]
+    assert "RuntimeError: controller bug" in record.getMessage()
+    assert (record.exc_info is not None) == debug
+
+
 # --- in headless Chromium -------------------------------------------------------------------
 
 def open_page(browser, url, *, viewport=(1200, 800)):
@@ -319,6 +478,27 @@ def test_page_reconnects_after_a_restart(served, browser):
         page.wait_for_selector("#status.live", timeout=10_000)
     finally:
         context.close()
+
+
+def test_a_replaced_page_says_so_and_stops_reconnecting(served, browser):
+    console = served(streams_per_operator=1)
+    console.publish(small_snapshot())
+    old = open_page(browser, console.url("ana"))
+    try:
+        old[1].wait_for_selector("#status.live", timeout=10_000)
+        new = open_page(browser, console.url("ana"))
+        try:
+            new[1].wait_for_selector("#status.live", timeout=10_000)
+            old[1].wait_for_selector("#status.replaced", timeout=10_000)
+            old[1].wait_for_timeout(1500)  # past the browser's retry (1 s): it has not taken the stream back
+            assert new[1].get_attribute("#status", "class") == "live"
+            assert old[1].get_attribute("#status", "class") == "replaced"
+            assert len(console.console._streams["ana"]) == 1
+        finally:
+            new[0].close()
+    finally:
+        old[0].close()
+    assert old[2] == [] and old[3] == [] and new[2] == [] and new[3] == []
 
 
 def realistic_snapshot():

@@ -629,8 +629,8 @@ def _printable(text: str, limit: int = 200) -> str:
 
 
 def _describe(exc: BaseException) -> str:
-    first = str(exc).splitlines()[0] if str(exc) else ""
-    return _printable(f"{type(exc).__name__}: {first}" if first else type(exc).__name__)
+    text = " ".join(str(exc).split())
+    return _printable(f"{type(exc).__name__}: {text}" if text else type(exc).__name__)
 
 
 def _log_bug(what: str, exc: BaseException) -> None:
