@@ -34,7 +34,7 @@ from test_exec_handshake import Listener, closed_by_peer
 from test_transport import SECRET, Processes, controller, robot, waypoint_of
 
 # The controller's default deadline for the first hello, and what a loaded machine may add.
-HELLO_TIMEOUT = 2.0
+HELLO_TIMEOUT, HANDSHAKE_TIMEOUT = 2.0, 10.0
 SLACK = 3.0
 
 
@@ -63,15 +63,16 @@ def processes():
 
 
 class Attacker:
-    """Peers without the secret, in a thread: ``idle`` sockets that send nothing and ``slow``
-    ones that send junk one byte every ``byte_every`` s, each reopened ``pause`` s after the
-    controller closes it. ``lifetimes``: seconds from connect to the end of the stream, for
-    every socket the controller closed."""
+    """Peers without the secret, in a thread: ``idle`` sockets that send nothing, ``slow``
+    ones that send junk one byte every ``byte_every`` s, and ``hello`` ones that send a
+    well-formed hello (no secret needed) and then nothing; each reopened ``pause`` s after
+    the controller closes it. ``lifetimes``: per kind, seconds from connect to the end of
+    the stream of every socket the controller closed."""
 
-    def __init__(self, port: int, idle: int = 40, slow: int = 4, pause: float = 1.0, byte_every: float = 1.0) -> None:
+    def __init__(self, port: int, idle: int = 40, slow: int = 4, hello: int = 0, pause: float = 1.0, byte_every: float = 1.0) -> None:
         self.port, self.pause, self.byte_every = port, pause, byte_every
-        self.kinds = ["idle"] * idle + ["slow"] * slow
-        self.lifetimes: list[float] = []
+        self.kinds = ["idle"] * idle + ["slow"] * slow + ["hello"] * hello
+        self.lifetimes: dict[str, list[float]] = {kind: [] for kind in ("idle", "slow", "hello")}
         self.opened = 0
         self.stop = threading.Event()
         self.first_round = threading.Event()  # every socket opened once
@@ -95,6 +96,8 @@ class Attacker:
                         except OSError:  # the controller is gone (the mission is over)
                             reopen_at[i] = now + self.pause
                             continue
+                        if kind == "hello":
+                            conn.sendall(encode({"type": "hello", "robot": "r1", "nonce": new_nonce()}))
                         conn.setblocking(False)
                         sockets[i], born[i], next_byte[i] = conn, time.monotonic(), time.monotonic() + self.byte_every
                         selector.register(conn, selectors.EVENT_READ, i)
@@ -116,7 +119,7 @@ class Attacker:
                     except OSError:
                         data = b""
                     if not data:  # closed by the controller
-                        self.lifetimes.append(time.monotonic() - born[i])
+                        self.lifetimes[self.kinds[i]].append(time.monotonic() - born[i])
                         selector.unregister(sockets[i])
                         sockets[i].close()
                         sockets[i], reopen_at[i] = None, time.monotonic() + self.pause
@@ -226,12 +229,17 @@ def test_a_new_connection_at_the_cap_evicts_the_oldest_idle_one_not_a_robot_in_i
         listener.stop()
 
 
-def test_robots_get_in_past_a_full_cap_of_idle_sockets_that_used_to_lock_them_out(small_plan):
+@pytest.mark.parametrize("attack", ["the probe's 16 idle sockets", "16 hellos held and reopened"])
+def test_robots_get_in_past_a_full_cap_of_idle_sockets_that_used_to_lock_them_out(small_plan, attack):
     """The probe's attack: 16 idle sockets, then the robots. Before, the global cap turned
-    every robot away and each exited at once; now each newcomer evicts an idle one."""
+    every robot away and each exited at once; now each newcomer evicts an idle one. Peers
+    that say hello (no secret needed) and hold their handshake are evicted oldest first."""
     listener = Listener(small_plan, options=ControllerOptions(stall_timeout=1e5), hello_timeout=30.0, max_unauthenticated=16, max_unauthenticated_per_address=16)
     listener.session.time_scale = 0.02
-    held = [listener.connect() for _ in range(16)]
+    if attack.startswith("16 hellos"):
+        attacker, held = Attacker(listener.port, idle=0, slow=0, hello=16, pause=0.1), []
+    else:
+        attacker, held = None, [listener.connect() for _ in range(16)]
     errors: list = []
 
     def drive(name: str, seed: int) -> None:
@@ -251,6 +259,8 @@ def test_robots_get_in_past_a_full_cap_of_idle_sockets_that_used_to_lock_them_ou
     finally:
         for conn in held:
             conn.close()
+        if attacker is not None:
+            attacker.close()
         listener.stop()
 
 
@@ -376,11 +386,11 @@ def test_a_wrong_secret_still_ends_the_robot_at_once_under_attack(small_plan, ca
 
 
 def test_tcp_mission_completes_and_a_restarted_robot_gets_back_in_while_attackers_hold_sockets(processes, files):
-    """40 idle and 4 slow-junk sockets, each reopened a second after the controller closes
-    it, from before the robots start to the end; r2 is killed mid-mission and restarted from
-    its state file."""
+    """40 idle, 4 slow-junk and 4 hello-only sockets, each reopened a second after the
+    controller closes it, from before the robots start to the end; r2 is killed mid-mission
+    and restarted from its state file."""
     ctl, port = controller(processes, files)
-    attacker = Attacker(port, idle=40, slow=4)
+    attacker = Attacker(port, idle=40, slow=4, hello=4)
     try:
         robots = {name: robot(processes, files, name, port, "--seed", str(k)) for k, name in enumerate(("r1", "r2", "r3"))}
         deadline = time.monotonic() + 40
@@ -401,7 +411,10 @@ def test_tcp_mission_completes_and_a_restarted_robot_gets_back_in_while_attacker
         assert attacker.opened > reopened_before  # the attack went on through the restart
     finally:
         attacker.close()
-    # Every attacking socket was closed within the deadline for the first hello (many at once,
-    # evicted by newer ones), and the controller said so without a line per socket.
-    assert len(attacker.lifetimes) >= 44 and max(attacker.lifetimes) < HELLO_TIMEOUT + SLACK, sorted(attacker.lifetimes)[-5:]
+    # Every attacking socket without a hello was closed within the deadline for the first
+    # hello (many at once, evicted by newer ones), those with one within the handshake's;
+    # the controller said so without a line per socket.
+    idle = attacker.lifetimes["idle"] + attacker.lifetimes["slow"]
+    assert len(idle) >= 44 and max(idle) < HELLO_TIMEOUT + SLACK, sorted(idle)[-5:]
+    assert attacker.lifetimes["hello"] and max(attacker.lifetimes["hello"]) < HANDSHAKE_TIMEOUT + SLACK
     assert "closed unauthenticated connections" in err and "Traceback" not in err and err.count("\n") < 40, err
