@@ -10,6 +10,7 @@ checked in process. Every test ends by itself; all traffic goes to 127.0.0.1.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import selectors
 import signal
@@ -225,6 +226,19 @@ def test_a_new_connection_at_the_cap_evicts_the_oldest_idle_one_not_a_robot_in_i
         assert listener.running and not listener.session.conn_of
         for conn in (talker, first, second, newest):
             conn.close()
+    finally:
+        listener.stop()
+
+
+@pytest.mark.parametrize("junk", [b"x" * 70_000, b"junk\n", b'{"type": "state"}\n', b"\xff\xfe\n"])
+def test_a_stranger_sending_junk_or_an_oversized_line_is_closed_at_once(small_plan, junk):
+    listener = Listener(small_plan, hello_timeout=30.0, handshake_timeout=30.0)
+    try:
+        with listener.connect() as conn:
+            with contextlib.suppress(OSError):  # the controller may close before all is sent
+                conn.sendall(junk)
+            assert closed_by_peer(conn, rounds=20)  # long before either deadline
+        assert listener.running and not listener.session.conn_of
     finally:
         listener.stop()
 

@@ -6,7 +6,10 @@ retries and timeouts live in the controller (``controller.py``), so every transp
 them. A connection starts with a challenge-response handshake (``hello``, ``challenge``,
 ``auth``, then ``welcome`` or ``refused``; see :func:`session_key`): the shared secret never
 travels, and every later message in either direction carries an HMAC-SHA256 tag (``mac``)
-under a key of that session alone, so a recorded session cannot be replayed.
+under a key of that session alone, so a recorded session cannot be replayed. On TCP the
+connections still in the handshake are limited per source address and in all, and a new one
+evicts the oldest instead of being turned away (:class:`PendingHandshakes`), so that peers
+without the secret can delay a robot but not keep it out.
 """
 
 from __future__ import annotations
@@ -775,7 +778,7 @@ async def serve_controller(
         conn = next(ids)
         address = source_address(writer.get_extra_info("peername"))
         for victim in pending.arrive(conn, address):
-            closures.note(loop.time(), "evicted for newer ones at the cap", f"connection {victim}")
+            closures.note(loop.time(), "evicted for newer ones at the cap", f"connection {victim}, for connection {conn} from {address}")
             evicted = writers.get(victim)
             if evicted is not None:
                 evicted.close()  # its reader sees the end of the stream; its task cleans up
@@ -801,7 +804,11 @@ async def serve_controller(
                         closures.note(loop.time(), f"without a hello within {min(hello_timeout, handshake_timeout):g} s", f"connection {conn} from {address}")
                     break
                 except (ValueError, ConnectionError) as exc:
-                    logger.warning("closing connection %d: %s", conn, exc.__class__.__name__ if str(exc) == "" else exc)
+                    why = exc.__class__.__name__ if str(exc) == "" else str(exc)
+                    if conn in session.name_of:
+                        logger.warning("closing connection %d: %s", conn, why)
+                    else:  # a stranger's resets are counted with the rest, not a line each
+                        closures.note(loop.time(), "failed (reset, or a line over 64 KiB)", f"connection {conn} from {address}: {why}")
                     break
                 if not line or writer.is_closing():  # the end, or evicted (its partial line is no message)
                     break
