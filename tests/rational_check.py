@@ -4,7 +4,8 @@ It shares no code with the checker or the solvers: every float of the plan is re
 exact rational it stands for (``Fraction(float)``), every test compares all pairs (of
 breakpoints, of attention entries) instead of keeping running extremes, and stays come from
 the monotone definition [sup{t: sigma(t) <= s}, inf{t: sigma(t) >= f}] instead of a sweep over
-pieces. Instead of a verdict it returns how large each violation is, so that a test can say:
+pieces (with the checker's one tolerance rule: a position within its tolerance of a segment's
+end is at that end). Instead of a verdict it returns how large each violation is, so that a test can say:
 exactly valid -> the checker accepts; violated by more than its stated tolerance -> it rejects.
 """
 
@@ -12,6 +13,9 @@ from __future__ import annotations
 
 from fractions import Fraction
 
+from dataclasses import replace
+
+from attnplan.check import ABSOLUTE_TOLERANCE, RELATIVE_TOLERANCE
 from attnplan.model import Plan, Problem
 
 # A categorical violation (wrong operator index, a robot missing): larger than any tolerance.
@@ -20,6 +24,24 @@ CATEGORICAL = Fraction(10) ** 12
 
 def _q(value: float) -> Fraction:
     return Fraction(value)
+
+
+def _slack(value: Fraction) -> Fraction:
+    """The checker's stated tolerance for a quantity of this magnitude (its one rule: a
+    position within it of a segment's end is at that end, not inside)."""
+    return _q(RELATIVE_TOLERANCE) * abs(value) + _q(ABSOLUTE_TOLERANCE)
+
+
+def _same_team(problem: Problem, plan: Plan) -> Plan | None:
+    """The plan with its entries indexing the problem's team (a team is a set of named
+    people), or None when the teams differ; numbers compared exactly here."""
+    ours = {person.name: person for person in plan.team}
+    theirs = {person.name: k for k, person in enumerate(problem.team)}
+    if len(ours) != len(plan.team) or ours.keys() != theirs.keys() or any(ours[n] != problem.team[k] for n, k in theirs.items()):
+        return None
+    index = [theirs[person.name] for person in plan.team]
+    entries = tuple(replace(a, operator=index[a.operator]) if 0 <= a.operator < len(index) else a for a in plan.attention)
+    return replace(plan, attention=entries, team=problem.team)
 
 
 def _policy_violations(length: Fraction, speed: Fraction, points: list[tuple[Fraction, Fraction]]) -> list[tuple[str, Fraction]]:
@@ -55,12 +77,15 @@ def _leave(points, f: Fraction) -> Fraction:
     return points[-1][0]
 
 
-def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
+def violation_sizes(problem: Problem, plan: Plan, margin=None) -> list[tuple[str, Fraction]]:
     """Every violation of ``plan`` with its size (seconds or length units); empty when the
-    plan is exactly valid. Stays of an invalid policy are not derived (as in the checker)."""
+    plan is exactly valid. Stays of an invalid policy are not derived (as in the checker).
+    A ``margin`` is required on top of the plan's own."""
     out: list[tuple[str, Fraction]] = []
-    if plan.operators != problem.operators or _q(plan.switch_time) != _q(problem.switch_time) or plan.team != problem.team:
+    same = _same_team(problem, plan)
+    if plan.operators != problem.operators or _q(plan.switch_time) != _q(problem.switch_time) or same is None:
         out.append(("problem", CATEGORICAL))
+    plan = same or plan
     team = problem.team
     by_name = {r.name: r for r in problem.robots}
     names = [r.name for r in plan.robots]
@@ -70,7 +95,7 @@ def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
     stays: list[tuple[str, Fraction, Fraction]] = []
     needs: list[tuple[int, frozenset]] = []  # per stay: how many operators, which skills
     padded: list[tuple[str, Fraction, Fraction]] = []  # stays with the plan's margin
-    margin = plan.margin
+    margins = [m for m in (plan.margin, margin) if m is not None]
     finish = {}
     invalid: set[str] = set()
     for planned, policy in zip(plan.robots, plan.policies):
@@ -79,6 +104,12 @@ def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
             continue
         if planned.type != robot.type or [planned.need(k) for k in range(len(planned.critical))] != [robot.need(k) for k in range(len(robot.critical))]:
             out.append(("problem", CATEGORICAL))
+        # The plan's copy of the robot's numbers: off by how much (the checker's one rule).
+        if len(planned.critical) != len(robot.critical):
+            out.append(("problem", CATEGORICAL))
+        ours = [planned.length, planned.speed] + [v for segment in planned.critical for v in segment]
+        theirs = [robot.length, robot.speed] + [v for segment in robot.critical for v in segment]
+        out += [("copy", abs(_q(a) - _q(b))) for a, b in zip(ours, theirs)]
         points = [(_q(t), _q(x)) for t, x in policy.breakpoints]
         bad = _policy_violations(_q(robot.length), _q(robot.speed), points)
         out += bad
@@ -87,11 +118,12 @@ def violation_sizes(problem: Problem, plan: Plan) -> list[tuple[str, Fraction]]:
             continue
         finish[robot.name] = next(t for t, x in points if x >= _q(robot.length))
         for k, (s, f) in enumerate(robot.critical):
-            stays.append((robot.name, _enter(points, _q(s)), _leave(points, _q(f))))
+            s, f = _q(s), _q(f)
+            stays.append((robot.name, _enter(points, s + _slack(s)), _leave(points, f - _slack(f))))
             needs.append((robot.need(k).operators, robot.skills_for(k)))
-            if margin is not None:
+            for margin in margins:
                 # The margin's padding, cut at the robot's leaving its start and at its goal.
-                pad = _q(margin.seconds) + _q(margin.fraction) * (_q(f) - _q(s)) / _q(robot.speed)
+                pad = _q(margin.seconds) + _q(margin.fraction) * (f - s) / _q(robot.speed)
                 start, end = stays[-1][1], stays[-1][2]
                 if end > start and pad > 0:
                     padded.append((robot.name, max(_enter(points, Fraction(0)), start - pad), min(finish[robot.name], end + pad)))

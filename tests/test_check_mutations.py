@@ -194,14 +194,27 @@ def _delay_all(plan: Plan, wait: float) -> Plan:
     return replace(plan, policies=policies, attention=attention, makespan=plan.makespan + wait, lower_bound=0.0, status="feasible")
 
 
+def _nudge_boundary_waits(policy: Policy, segments, delta: float) -> Policy:
+    """Every wait at a critical segment's end moved ``delta`` along (inside or outside it)."""
+    ends = {x for segment in segments for x in segment}
+    points = list(policy.breakpoints)
+    for k in range(len(points) - 1):
+        (ta, xa), (tb, xb) = points[k], points[k + 1]
+        if xa == xb and xa in ends and tb > ta:
+            points[k], points[k + 1] = (ta, xa + delta), (tb, xb + delta)
+    return Policy(tuple(points))
+
+
 def mutate(pick) -> tuple[Problem, Plan, list]:
-    """A pool plan changed by one to three mutations chosen by ``pick``."""
+    """A pool plan changed by one to three mutations chosen by ``pick``; the last step may
+    be a margin the check is asked to require (("require", margin))."""
     problem, plan = POOL[pick.integer(0, len(POOL) - 1)]
     if pick.choice([False, True]):
         plan = _delay_all(plan, pick.choice([10.0, 1_000.0, 100_000.0]))
     steps = []
     for _ in range(pick.integer(1, 3)):
-        what = pick.choice(["shift", "split", "scale", "drop", "move", "reorder", "relabel", "reassign", "claims", "robots", "margin"])
+        what = pick.choice(["shift", "split", "scale", "drop", "move", "reorder", "relabel", "reassign", "claims", "robots", "margin",
+                            "nudge", "copy", "team", "require"])
         r = pick.integer(0, len(plan.robots) - 1)
         size = pick.choice(SIZES) * pick.choice([1.0, -1.0])
         policies = list(plan.policies)
@@ -248,16 +261,37 @@ def mutate(pick) -> tuple[Problem, Plan, list]:
         elif what == "margin":  # claim a margin the plan may not keep (or drop the one it has)
             old = plan.margin or Margin()
             plan = replace(plan, margin=Margin(max(0.0, old.seconds + size), old.fraction) if size or plan.margin is None else None)
+        elif what == "nudge":  # waits at segment ends moved just inside or outside
+            policies[r] = _nudge_boundary_waits(policies[r], plan.robots[r].critical, size)
+            plan = replace(plan, policies=tuple(policies))
+        elif what == "copy":  # the plan's copy of a robot's data off by a little or a lot
+            robots = list(plan.robots)
+            field = pick.choice(["length", "speed", "critical"])
+            if field == "critical" and robots[r].critical:
+                (s, f), *rest = robots[r].critical
+                robots[r] = replace(robots[r], critical=((s, f + size * 1e-3), *rest))
+            elif field != "critical":
+                robots[r] = replace(robots[r], **{field: max(1e-3, getattr(robots[r], field) + size * 1e-3)})
+            plan = replace(plan, robots=tuple(robots))
+        elif what == "team" and plan.team:  # the same people listed in another order (valid)
+            order = pick.permutation(len(plan.team))
+            position = {old: new for new, old in enumerate(order)}
+            plan = replace(plan, team=tuple(plan.team[k] for k in order), attention=tuple(replace(a, operator=position[a.operator]) for a in plan.attention))
+        elif what == "require":  # check asked for a margin on top of the plan's own
+            steps.append(("require", Margin(abs(size))))
+            continue
         steps.append((what, r, size))
     return problem, plan, steps
 
 
 def _agrees(problem: Problem, plan: Plan, steps: list) -> str:
     """'valid' or 'invalid' when the re-check is decisive (and check agrees), else 'band'."""
-    sizes = violation_sizes(problem, plan)
+    required = [m for what, m in (s[:2] for s in steps) if what == "require"]
+    margin = max(required, key=lambda m: m.seconds) if required else None
+    sizes = violation_sizes(problem, plan, margin)
     worst = max((size for _, size in sizes), default=0)
     tolerance = RELATIVE_TOLERANCE * scale_of(plan) + ABSOLUTE_TOLERANCE
-    verdict = check_plan(problem, plan)
+    verdict = check_plan(problem, plan, margin=margin)
     if worst == 0:
         assert verdict == [], (steps, [str(v) for v in verdict])
         return "valid"
