@@ -7,8 +7,7 @@ check), a forged order update that drives an AGV into a segment without an opera
 stopPause that resumes a robot under a safety stop, and states that contradict what the
 master released. Each is a safety fault: the robot is stopped, keeps its operator, and the run
 is not clean. Honest runs (drops, noisy drives, repeated ONLINEs) stay free of faults. Then
-the same forged-state attack on real processes (attnplan broker, controller, robots) by a
-paho-mqtt client.
+both attacks on real processes (attnplan broker, controller, robots) by a paho-mqtt client.
 """
 
 from __future__ import annotations
@@ -30,7 +29,7 @@ from attnplan.io import write_plan
 from attnplan.planning.planner import solve
 
 from helpers import problem
-from vda5050_bus import Bus
+from vda5050_bus import EPOCH, Bus
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -81,11 +80,8 @@ def last_state(bus: Bus, name: str) -> dict:
 
 
 def header(name: str, header_id: int = 0) -> dict:
-    return {"headerId": header_id, "timestamp": timestamp(bus_clock()), "version": "2.1.0", "manufacturer": "attnplan", "serialNumber": name}
-
-
-def bus_clock() -> float:
-    return 1.9e9
+    """A message header for ``name``: anybody can write one."""
+    return {"headerId": header_id, "timestamp": timestamp(EPOCH), "version": "2.1.0", "manufacturer": "attnplan", "serialNumber": name}
 
 
 def at_node(bus: Bus, name: str, state: dict, k: int) -> dict:
@@ -287,82 +283,151 @@ def test_a_restart_after_the_last_will_is_no_fault_but_a_forged_first_state_is(l
 
 # -- on real processes ---------------------------------------------------------------------------
 
-def test_processes_a_forged_exit_by_another_client_fails_the_run(lanes, tmp_path):
-    """attnplan broker, controller and robots as processes; a paho-mqtt client replays issue
-    26's attack on r2 inside segment 1: ONLINE, a state at the segment's end, ONLINE. The
-    controller reports the fault, exits non-zero with a count > 0, and no two robots are ever
-    inside segments at once (the real AGVs' states, as the attacker hears them)."""
-    mqtt = pytest.importorskip("paho.mqtt.client")
-    plan_file = tmp_path / "plan.json"
-    write_plan(lanes, plan_file)
-    help_text = subprocess.run([sys.executable, "-m", "attnplan", "broker", "--help"], capture_output=True, text=True, cwd=ROOT).stdout
-    broker_args = ["--allow-anonymous"] if "--allow-anonymous" in help_text else []  # an open broker: the case the master must survive
-    processes: list[subprocess.Popen] = []
+class Mission:
+    """``attnplan broker`` (open: the case the master must survive), ``controller --mqtt`` and
+    one ``robot --mqtt`` per robot as processes, and an attacker: a paho-mqtt client that hears
+    every state (``on_state``) and may publish anything. Every process is killed at the end."""
 
-    def start(*args: str) -> subprocess.Popen:
+    def __init__(self, plan, tmp_path: Path) -> None:
+        self.mqtt = pytest.importorskip("paho.mqtt.client")
+        self.plan, self.processes = plan, []
+        plan_file = tmp_path / "plan.json"
+        write_plan(plan, plan_file)
+        help_text = subprocess.run([sys.executable, "-m", "attnplan", "broker", "--help"], capture_output=True, text=True, cwd=ROOT).stdout
+        broker = self._start("broker", "--listen", "127.0.0.1:0", *(["--allow-anonymous"] if "--allow-anonymous" in help_text else []))
+        lines: list[str] = []
+        deadline = time.monotonic() + 30
+        while not (found := re.search(r"127\.0\.0\.1:(\d+)", lines[-1] if lines else "")) and time.monotonic() < deadline:
+            lines.append(broker.stdout.readline())
+            assert lines[-1] or broker.poll() is None, "".join(lines)
+        assert found, "".join(lines)
+        self.port = int(found.group(1))
+        threading.Thread(target=lambda: [None for _ in broker.stdout], daemon=True).start()
+        address = f"127.0.0.1:{self.port}"
+        self.controller = self._start("controller", str(plan_file), "--mqtt", address, "--time-scale", "0.1", "--connect-timeout", "60")
+        for robot in plan.robots:
+            self._start("robot", robot.name, "--mqtt", address, "-q", "--linger", "1")
+        self.positions: dict[str, float] = {}
+        self.inside_at_once = 0
+        self.furthest: dict[str, int] = {}
+
+    def _start(self, *args: str) -> subprocess.Popen:
         process = subprocess.Popen([sys.executable, "-m", "attnplan", *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
-        processes.append(process)
+        self.processes.append(process)
         return process
 
-    try:
-        broker = start("broker", "--listen", "127.0.0.1:0", *broker_args)
-        port = None
-        deadline = time.monotonic() + 30
-        lines = []
-        while port is None and time.monotonic() < deadline:
-            line = broker.stdout.readline()
-            lines.append(line)
-            found = re.search(r"127\.0\.0\.1:(\d+)", line)
-            if found:
-                port = int(found.group(1))
-            assert line or broker.poll() is None, "".join(lines)
-        assert port, "".join(lines)
-        threading.Thread(target=lambda: [None for _ in broker.stdout], daemon=True).start()
-        address = f"127.0.0.1:{port}"
-        controller = start("controller", str(plan_file), "--mqtt", address, "--time-scale", "0.1", "--connect-timeout", "60")
-        for name in ("r1", "r2", "r3"):
-            start("robot", name, "--mqtt", address, "-q", "--linger", "1")
-        out, positions, inside_at_once, attacked = [], {}, [0], threading.Event()
-        robots = {r.name: r for r in lanes.robots}
-        client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="attacker")
+    def run(self, on_message, topics=("uagv/v2/attnplan/+/state",)) -> str:
+        """The mission, ``on_message(client, topic, message)`` called on each message of ``topics``
+        that is not the attacker's own (headerId 10**6 and above); the controller's output."""
+        robots = {r.name: r for r in self.plan.robots}
+        client = self.mqtt.Client(self.mqtt.CallbackAPIVersion.VERSION2, client_id="attacker")
 
-        def on_message(_client, _userdata, message) -> None:
-            state = json.loads(message.payload)
-            if state.get("headerId", 0) >= 10**6 or "agvPosition" not in state:
+        def hear(_client, _userdata, raw) -> None:
+            message = json.loads(raw.payload)
+            if message.get("headerId", 0) >= 10**6:
                 return  # our own forgery
-            name = state["serialNumber"]
-            positions[name] = state["agvPosition"]["x"]
-            inside_at_once[0] = max(inside_at_once[0], sum(inside(robots[n], x) for n, x in positions.items()))
-            if name == "r2" and not attacked.is_set() and state["lastNodeId"] == "r2-w18":
-                attacked.set()
-                topic = "uagv/v2/attnplan/r2/"
-                online = json.dumps({**header("r2"), "connectionState": "ONLINE"})
-                seq = 2 * 24  # r2's first order starts at waypoint 0
-                forged = {**state, "headerId": 10**6, "lastNodeId": "r2-w24", "lastNodeSequenceId": seq, "driving": False,
-                          "nodeStates": [n for n in state["nodeStates"] if n["sequenceId"] > seq],
-                          "edgeStates": [e for e in state["edgeStates"] if e["sequenceId"] > seq],
-                          "agvPosition": {**state["agvPosition"], "x": 24.0}}
-                client.publish(topic + "connection", online, qos=1)
-                client.publish(topic + "state", json.dumps(forged))
-                client.publish(topic + "connection", online, qos=1)
+            if raw.topic.endswith("/state") and "agvPosition" in message:
+                name = message["serialNumber"]
+                self.positions[name] = message["agvPosition"]["x"]
+                self.furthest[name] = max(self.furthest.get(name, 0), int(message["lastNodeId"].rsplit("w", 1)[1]) if "-w" in message["lastNodeId"] else 0)
+                self.inside_at_once = max(self.inside_at_once, sum(inside(robots[n], x) for n, x in self.positions.items()))
+            on_message(client, raw.topic, message)
 
-        client.on_message = on_message
-        client.connect("127.0.0.1", port)
-        client.subscribe("uagv/v2/attnplan/+/state")
+        client.on_message = hear
+        client.connect("127.0.0.1", self.port)
+        for topic in topics:
+            client.subscribe(topic)
         client.loop_start()
         try:
-            out = controller.communicate(timeout=120)[0]
+            return self.controller.communicate(timeout=120)[0]
         finally:
             client.loop_stop()
             client.disconnect()
-        assert attacked.is_set(), out
-        assert controller.returncode != 0, out
-        found = re.search(r"^realised run \(as the AGVs reported it\): (\d+) violations", out, re.M)
-        assert found and int(found.group(1)) > 0, out
-        assert "safety: r2 " in out and "r2 leaves critical segment 1" not in out, out
-        assert inside_at_once[0] <= lanes.operators, out
-    finally:
-        for process in processes:
+
+    def close(self) -> None:
+        for process in self.processes:
             if process.poll() is None:
                 process.kill()
             process.wait(timeout=10)
+
+
+def realised_count(out: str) -> int:
+    found = re.search(r"^realised run \(as the AGVs reported it\): (\d+) violations", out, re.M)
+    assert found, out
+    return int(found.group(1))
+
+
+def test_processes_a_forged_exit_by_another_client_fails_the_run(lanes, tmp_path):
+    """Issue 26's attack by another client of the broker on r2 inside segment 1 ([15, 24]),
+    at 18: ONLINE, a state at the segment's end, ONLINE. The controller reports the fault,
+    exits non-zero with a count > 0, and no two robots are ever inside segments at once (the
+    real AGVs' states, as the attacker hears them)."""
+    mission = Mission(lanes, tmp_path)
+    attacked = threading.Event()
+
+    def attack(client, topic, state) -> None:
+        if state["serialNumber"] == "r2" and not attacked.is_set() and state["lastNodeId"] == "r2-w18":
+            attacked.set()
+            base = "uagv/v2/attnplan/r2/"
+            online = json.dumps({**header("r2"), "connectionState": "ONLINE"})
+            seq = 2 * 24  # r2's first order starts at waypoint 0
+            forged = {**state, "headerId": 10**6, "lastNodeId": "r2-w24", "lastNodeSequenceId": seq, "driving": False,
+                      "nodeStates": [n for n in state["nodeStates"] if n["sequenceId"] > seq],
+                      "edgeStates": [e for e in state["edgeStates"] if e["sequenceId"] > seq],
+                      "agvPosition": {**state["agvPosition"], "x": 24.0}}
+            client.publish(base + "connection", online, qos=1)
+            client.publish(base + "state", json.dumps(forged))
+            client.publish(base + "connection", online, qos=1)
+
+    try:
+        out = mission.run(attack)
+        assert attacked.is_set(), out
+        assert mission.controller.returncode != 0 and realised_count(out) > 0, out
+        assert "safety: r2 " in out and "r2 leaves critical segment 1" not in out, out
+        assert mission.inside_at_once <= lanes.operators, out
+    finally:
+        mission.close()
+
+
+def test_processes_a_forged_order_update_and_stop_pauses_fail_the_run(lanes, tmp_path):
+    """Issue 26's second attack: r1 waits at 18, the entry of segment 2 ([18, 26]); another
+    client sends it an order update (orderUpdateId + 1) released to r1-w27 and answers each
+    startPause of the master with a stopPause 0.2 s later. Faults, exit non-zero, a count > 0,
+    and r1 never gets through its segment."""
+    mission = Mission(lanes, tmp_path)
+    orders: list[dict] = []
+    attacked = threading.Event()
+    timers: list[threading.Timer] = []
+
+    def attack(client, topic, message) -> None:
+        base = "uagv/v2/attnplan/r1/"
+        if topic == base + "order":
+            orders.append(message)
+        elif topic == base + "instantActions" and attacked.is_set() and message["actions"][0]["actionType"] == "startPause":
+            resume = {**header("r1", 10**6 + message["headerId"]), "actions": [{"actionType": "stopPause", "actionId": f"x{message['headerId']}", "blockingType": "HARD"}]}
+            timers.append(threading.Timer(0.2, client.publish, (base + "instantActions", json.dumps(resume))))
+            timers[-1].start()
+        elif topic == base + "state" and not attacked.is_set() and message["lastNodeId"] == "r1-w18" and not message["driving"] and orders:
+            order = orders[-1]
+            end = max((n for n in order["nodes"] if n["released"]), key=lambda n: n["sequenceId"])
+            if end["nodeId"] != "r1-w18" or order["orderId"] != message["orderId"]:
+                return  # its operator is granted already: nothing to forge
+            attacked.set()
+            seq0 = end["sequenceId"] - 2 * 18  # sequenceId of waypoint 0 (its first order starts there)
+            nodes = [{"nodeId": f"r1-w{k}", "sequenceId": seq0 + 2 * k, "released": True, "nodePosition": {"x": float(k), "y": 0.0, "mapId": "lane-r1"},
+                      "actions": []} for k in range(18, 28)]
+            edges = [{"edgeId": f"r1-w{k}-r1-w{k + 1}", "sequenceId": seq0 + 2 * k + 1, "released": True, "startNodeId": f"r1-w{k}",
+                      "endNodeId": f"r1-w{k + 1}", "maxSpeed": 10.0, "length": 1.0, "actions": []} for k in range(18, 27)]
+            forged = {**header("r1", 10**6), "orderId": order["orderId"], "orderUpdateId": order["orderUpdateId"] + 1, "nodes": nodes, "edges": edges}
+            client.publish(base + "order", json.dumps(forged))
+
+    try:
+        out = mission.run(attack, topics=("uagv/v2/attnplan/+/state", "uagv/v2/attnplan/r1/order", "uagv/v2/attnplan/r1/instantActions"))
+        for timer in timers:
+            timer.cancel()
+        assert attacked.is_set(), out
+        assert mission.controller.returncode != 0 and realised_count(out) > 0, out
+        assert "safety: r1 was sent order" in out, out
+        assert mission.furthest["r1"] < 26, (mission.furthest, out)  # never through [18, 26]
+    finally:
+        mission.close()

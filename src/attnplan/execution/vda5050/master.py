@@ -11,12 +11,31 @@ AGV's released base ends before a critical segment until an operator is granted.
 
 The AGVs' ``state`` messages become the controller's state reports: the waypoint of
 ``lastNodeSequenceId``, busy while driving or while released nodes remain, acknowledged when
-the AGV holds the update that carried the step. Safety stays with the arbiter: an AGV that
-reports a node past its released base (or an ``agvPosition`` off it), or a state whose ``headerId`` is not above the last one
-of its connection, is stopped (``startPause``), reported and failed; a lost connection (the
-broker's last will, CONNECTIONBROKEN) is a disconnection: the robot fails if it is not back
-within the controller's ``reconnect_timeout``. Malformed or foreign messages are logged and
-ignored. Like the controller, the master takes the time and returns what to publish.
+the AGV holds the update that carried the step. Safety stays with the arbiter, and the master
+believes no state that the AGV cannot have sent (anybody who can publish on the broker can
+speak for an AGV). A safety fault, when a state
+
+- puts the AGV past its released base (its last node, a released node it holds, or an
+  ``agvPosition`` more than ``position_tolerance`` off the base);
+- goes backwards (a last node behind one it reported, its position back along the route);
+- gets further than it can have driven since its last state (at most (1 + ``speed_margin``)
+  x its speed, plus ``report_latency`` wall seconds, a node and the tolerance);
+- holds what the master never sent (an ``orderUpdateId`` above its last, a node not of its
+  order, an order it never gave);
+- has a ``headerId`` not above the last: the count restarts only after the AGV went away
+  (its OFFLINE or the broker's last will, CONNECTIONBROKEN), and an ONLINE while it is online
+  resets nothing; a restarted AGV's first state is held to the same rules;
+
+or when a message the master did not publish turns up on an AGV's ``order`` or
+``instantActions`` topic (it subscribes to them: only it may write there), or an AGV under a
+safety stop drives, gets further on or is no longer paused with nodes to drive (the master
+sends no stopPause). A fault stops the AGV (``startPause``; ``cancelOrder`` too once it moved
+again), is reported (:attr:`Vda5050Master.reports`, counted as violations of the realised
+run) and fails the robot, which keeps any operator it holds: the forged state never reaches
+the controller, so it frees no operator. A lost connection is a disconnection: the robot
+fails if it is not back within the controller's ``reconnect_timeout``. Malformed or foreign
+messages are logged and ignored. Like the controller, the master takes the time and returns
+what to publish.
 """
 
 from __future__ import annotations
