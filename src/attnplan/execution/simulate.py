@@ -31,7 +31,27 @@ from ..check import check_collisions, check_plan, min_separation
 from ..model import Attention, Plan, Policy, Problem
 from .controller import Controller, ControllerOptions, ExecutionResult, RobotFailure
 from .robot import FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive, route_for
-from .transport import InProcessLink
+
+
+class InProcessLink:
+    """Messages inside one process (simulation): each lost with ``loss``, else delivered after
+    ``latency`` plan seconds, in order per channel."""
+
+    def __init__(self, loss: float, latency: float, rng: np.random.Generator) -> None:
+        self.loss, self.latency, self.rng = loss, latency, rng
+        self.last: dict[Any, float] = {}
+        self.sent = 0
+        self.lost = 0
+
+    def transmit(self, now: float, channel: Any) -> float | None:
+        """Arrival time of a message sent now on ``channel``, or None when it is lost."""
+        self.sent += 1
+        if self.loss > 0 and self.rng.random() < self.loss:
+            self.lost += 1
+            return None
+        arrival = max(now + self.latency, self.last.get(channel, 0.0))
+        self.last[channel] = arrival
+        return arrival
 
 
 @dataclass(frozen=True)

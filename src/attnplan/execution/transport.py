@@ -44,27 +44,6 @@ logger = logging.getLogger(__name__)
 MAX_LINE = 64 * 1024
 
 
-class InProcessLink:
-    """Messages inside one process (simulation): each lost with ``loss``, else delivered after
-    ``latency`` plan seconds, in order per channel."""
-
-    def __init__(self, loss: float, latency: float, rng: np.random.Generator) -> None:
-        self.loss, self.latency, self.rng = loss, latency, rng
-        self.last: dict[Any, float] = {}
-        self.sent = 0
-        self.lost = 0
-
-    def transmit(self, now: float, channel: Any) -> float | None:
-        """Arrival time of a message sent now on ``channel``, or None when it is lost."""
-        self.sent += 1
-        if self.loss > 0 and self.rng.random() < self.loss:
-            self.lost += 1
-            return None
-        arrival = max(now + self.latency, self.last.get(channel, 0.0))
-        self.last[channel] = arrival
-        return arrival
-
-
 def encode(message: dict[str, Any]) -> bytes:
     """One message as one line."""
     return (json.dumps(message, separators=(",", ":"), allow_nan=False) + "\n").encode()
