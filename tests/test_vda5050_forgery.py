@@ -250,6 +250,22 @@ def test_an_instant_action_the_master_never_published_is_a_fault(lanes):
     assert {f.robot for f in bus.master.result().failures} == {"r3"} and count(bus, lanes) > 0
 
 
+def test_an_agv_that_does_not_pause_is_cancelled(lanes):
+    """An AGV not paused a second after a safety stop (it ignores startPause, or somebody
+    answers each) gets cancelOrder too: then it has nothing left to drive."""
+    bus = Bus(lanes, seed=3)
+    watch = Watch(bus, lanes)
+    watch.run(stop=lambda: bus.master.controller.tracks["r3"].waypoint == 7)
+    bus.agvs["r3"]._pause = lambda wall: None  # it does not pause
+    real = last_state(bus, "r3")
+    bus.master.receive("uagv/v2/attnplan/r3/state", json.dumps(real).encode(), bus.now)  # stale: a fault
+    watch.run(until=bus.now + 0.5)
+    assert not bus.agvs["r3"].cancelled
+    watch.run(until=bus.now + 1.0)
+    assert bus.agvs["r3"].cancelled and not bus.agvs["r3"].driving(bus.now)
+    assert len(bus.master.reports) == 1
+
+
 # -- honest runs: no fault -------------------------------------------------------------------------
 
 @pytest.mark.parametrize("seed", range(4))

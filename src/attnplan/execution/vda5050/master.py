@@ -124,6 +124,7 @@ class _Agv:
     pause_x: float = 0.0  # where it stood then
     moving: bool = False  # under a safety stop, seen moving again (one fault per such episode)
     paused_at: float | None = None  # wall time of the last startPause of a safety stop
+    stopped_wall: float | None = None  # wall time of the safety stop
     arrivals: list[tuple[float, int]] = field(default_factory=list)  # (plan time, waypoint) first reported
     releases: list[tuple[float, int]] = field(default_factory=list)  # (plan time, waypoint) released up to
 
@@ -316,7 +317,9 @@ class Vda5050Master:
         off = self._off_base(agv, k, message.get("agvPosition"))
         if off is not None:
             return self._stop(agv, off)
-        arc = self._arc(agv, k, agv.released, message.get("agvPosition"))
+        # Where on the edge from its last node it is (that is where an AGV is): a projection on
+        # the whole base could pick a later pass of the same place, and look like a jump.
+        arc = self._arc(agv, k, min(k + 1, agv.released), message.get("agvPosition"))
         fault = None if self.done else self._contradiction(agv, k, arc, message)
         if fault is not None:
             return self._stop(agv, fault)
@@ -460,7 +463,10 @@ class Vda5050Master:
             if still:
                 agv.pause_seen, agv.pause_x = True, agv.seen_x if x is None else x
                 return []
-            return self._pause(agv, wall) if due else []
+            # Not paused a second after the stop: an AGV that does not pause, or whose every
+            # startPause somebody answers. cancelOrder too: then it has nothing left to drive.
+            late = agv.stopped_wall is not None and wall - agv.stopped_wall >= 1.0
+            return self._pause(agv, wall, cancel=late) if due else []
         moved = x is not None and x > agv.pause_x + self.position_tolerance
         if still and not moved:
             agv.moving = False
@@ -523,7 +529,7 @@ class Vda5050Master:
         self._report(agv, why)
         out = [self._instant(agv, "startPause", "HARD")]
         if agv.stopped is None and self.started_at is not None:
-            agv.paused_at = self.started_at + self.now * self.time_scale  # wall time: resent no sooner than resend_interval
+            agv.paused_at = agv.stopped_wall = self.started_at + self.now * self.time_scale  # wall time: resent no sooner than resend_interval
         if agv.stopped is None and self.started_at is not None and not self.done:
             agv.stopped = why
             out += self._translate(self.controller.fail(agv.name, self.now, f"VDA 5050: {why}; stopped with startPause"))
