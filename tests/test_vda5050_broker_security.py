@@ -124,12 +124,12 @@ class Client:
     """A paho-mqtt client that keeps what it receives (topic, payload, retain)."""
 
     def __init__(self, port: int, username: str | None = None, secret: str | None = None, *, will: tuple[str, bytes, bool] | None = None,
-                 client_id: str | None = None) -> None:
+                 client_id: str | None = None, tls: dict[str, str] | None = None, clean: bool = True) -> None:
         self.received: queue.Queue = queue.Queue()
         self.connected: queue.Queue = queue.Queue()
         self.subscribed: queue.Queue = queue.Queue()
         self.client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id or f"test-{username}-{os.getpid()}-{id(self)}",
-                                  protocol=mqtt.MQTTv311)
+                                  protocol=mqtt.MQTTv311, clean_session=clean)
         if username is not None:
             self.client.username_pw_set(username, password(username) if secret is None else secret)
         if will is not None:
@@ -137,10 +137,17 @@ class Client:
         self.client.on_connect = lambda c, u, flags, reason, props: self.connected.put(reason)
         self.client.on_message = lambda c, u, m: self.received.put((m.topic, m.payload, m.retain))
         self.client.on_subscribe = lambda c, u, mid, codes, props: self.subscribed.put([code.value for code in codes])
-        self.client.connect("127.0.0.1", port)
+        if tls is not None:
+            self.client.tls_set(**tls)
+        self.client.on_disconnect = lambda *args: self.connected.put(None)
+        try:
+            self.client.connect("127.0.0.1", port)
+        except OSError:  # a TLS handshake refused
+            self.accepted = False
+            return
         self.client.loop_start()
         reason = self.connected.get(timeout=10)
-        self.accepted = not reason.is_failure
+        self.accepted = reason is not None and not reason.is_failure
 
     def subscribe(self, topic: str) -> list[int]:
         self.client.subscribe(topic, 1)
@@ -186,6 +193,7 @@ CANCEL = {"headerId": 1, "timestamp": "2026-12-22T00:00:00.000Z", "version": "2.
     ({"passwd": "master:$7$1000$c2FsdA==$AAAA\n"}, ["--password-file", "passwd"], "passwd:1: user 'master': malformed hash"),
     ({"passwd": "# users\n\nr1\n"}, ["--password-file", "passwd"], "passwd:3: not a 'username:hash' line"),
     ({"passwd": "r1:plaintext\n"}, ["--password-file", "passwd"], "passwd:1: user 'r1': not a $7$ or $6$ hash"),
+    ({"passwd": "# nobody yet\n"}, ["--password-file", "passwd"], "passwd: no users"),
     ({"passwd": "GOOD", "acl": "user master\ntopic write uagv/#/order\n"}, ["--password-file", "passwd", "--acl-file", "acl"],
      "acl:2: '#' must be a whole last level"),
     ({"passwd": "GOOD", "acl": "user master\nallow uagv/#\n"}, ["--password-file", "passwd", "--acl-file", "acl"],
@@ -262,6 +270,28 @@ def test_bogus_credentials_are_refused(broker):
     assert not Client(port, "r2", will=(f"{PREFIX}/r2/state", b"{}", True)).accepted
     assert Client(port, "r2", will=(f"{PREFIX}/r2/connection", b'{"connectionState": "CONNECTIONBROKEN"}', True)).accepted
     good.close()
+
+
+def test_nobody_can_take_over_an_agvs_session_by_its_client_id(broker):
+    """amqtt cleared a session (its subscriptions) or rewrote it (username, will) when a client
+    with its id connected, before checking that client's credentials: a stranger could cut an
+    AGV off its orders. Refused credentials, and another user's, now touch nothing."""
+    _, port = broker()
+    master, r1 = Client(port, "master"), Client(port, "r1", client_id="attnplan-r1")
+    assert r1.subscribe(f"{PREFIX}/r1/order") == [1]
+    for clean in (True, False):
+        assert not Client(port, "mallory", "x", client_id="attnplan-r1", clean=clean).accepted
+        assert not Client(port, "r1", "wrong", client_id="attnplan-r1", clean=clean).accepted
+        assert not Client(port, "r2", client_id="attnplan-r1", clean=clean).accepted
+    time.sleep(0.2)
+    master.publish(f"{PREFIX}/r1/order", {"orderId": "still-heard"})
+    assert [json.loads(p)["orderId"] for _, p, _ in r1.until(f"{PREFIX}/r1/order")] == ["still-heard"]
+    r1.publish(f"{PREFIX}/r1/state", state("r1"))  # and its username is still its own
+    assert master.subscribe(f"{PREFIX}/+/state") == [1]
+    r1.publish(f"{PREFIX}/r1/state", state("r1"))
+    assert [t for t, _, _ in master.until(f"{PREFIX}/r1/state")] == [f"{PREFIX}/r1/state"]
+    master.close()
+    r1.close()
 
 
 def test_an_agv_cannot_speak_for_another_agv_nor_give_orders(broker):
@@ -406,6 +436,55 @@ def test_a_mission_completes_with_authenticated_agvs_while_an_agv_forges(broker,
     assert "safety:" not in out
     for robot in robots:
         assert robot.process.wait(timeout=30) == 0, robot.output()
+
+
+# -- client certificates -------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def certificates(tmp_path_factory):
+    """A CA, the broker's certificate for 127.0.0.1, and client certificates of master and r1
+    (openssl; P-256 keys, quick to make)."""
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed")
+    folder = tmp_path_factory.mktemp("certs")
+
+    def run(*args: str) -> None:
+        subprocess.run(["openssl", *args], cwd=folder, check=True, capture_output=True, timeout=60)
+
+    key = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    run("req", "-x509", *key, "-keyout", "ca.key", "-out", "ca.pem", "-days", "2", "-subj", "/CN=attnplan test CA")
+    (folder / "san.ext").write_text("subjectAltName=IP:127.0.0.1\n")
+    for name, extra in (("broker", ["-extfile", "san.ext"]), ("master", []), ("r1", [])):
+        run("req", *key, "-keyout", f"{name}.key", "-out", f"{name}.csr", "-subj", f"/CN={'127.0.0.1' if name == 'broker' else name}")
+        run("x509", "-req", "-in", f"{name}.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-out", f"{name}.pem", "-days", "2", *extra)
+    return folder
+
+
+def test_client_certificates_name_the_user(processes, certificates):
+    """--tls-ca: a client is its certificate's common name; no certificate, no connection."""
+    c = certificates
+    process = processes("broker", "--listen", "127.0.0.1:0", "--tls-cert", str(c / "broker.pem"), "--tls-key", str(c / "broker.key"),
+                        "--tls-ca", str(c / "ca.pem"))
+    port = int(process.wait_line("broker listening on").split(":")[-1])
+
+    def tls(name: str | None) -> dict[str, str]:
+        return {"ca_certs": str(c / "ca.pem")} | ({} if name is None else {"certfile": str(c / f"{name}.pem"), "keyfile": str(c / f"{name}.key")})
+
+    assert not Client(port, tls=tls(None)).accepted
+    assert not Client(port, "master", "x", tls=tls("r1")).accepted  # r1's certificate cannot log in as the master
+    master = Client(port, tls=tls("master"))
+    assert master.accepted and master.subscribe(f"{PREFIX}/#") == [1]
+    r1 = Client(port, tls=tls("r1"))
+    r1.publish(f"{PREFIX}/r1/instantActions", CANCEL)  # r1 is no master
+    # attnplan's own AGV over mutual TLS: its ONLINE arrives
+    robot = processes("robot", "r1", "--mqtt", f"127.0.0.1:{port}", "--mqtt-ca", str(c / "ca.pem"), "--mqtt-cert", str(c / "r1.pem"),
+                      "--mqtt-key", str(c / "r1.key"))
+    seen = master.until(f"{PREFIX}/r1/connection", timeout=30)
+    assert [t for t, _, _ in seen] == [f"{PREFIX}/r1/connection"] and json.loads(seen[0][1])["connectionState"] == "ONLINE"
+    robot.kill()
+    for client in (master, r1):
+        client.close()
 
 
 # -- the same files on Mosquitto ---------------------------------------------------------------

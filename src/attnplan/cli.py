@@ -845,6 +845,8 @@ def _broker_policy(args: argparse.Namespace):
     if args.allow_anonymous:
         return BrokerPolicy(allow_anonymous=True, max_message_size=args.max_message_size)
     passwords = None if args.password_file is None else load_password_file(args.password_file)
+    if passwords == {}:
+        raise InputError(f"{args.password_file}: no users (add one with attnplan broker --add-user NAME --password-file F)")
     acl = load_acl(args.acl_file) if args.acl_file is not None else builtin_acl(args.interface_name, args.master_username)
     return BrokerPolicy(passwords=passwords, acl=acl, client_certificates=args.tls_ca is not None, max_message_size=args.max_message_size)
 

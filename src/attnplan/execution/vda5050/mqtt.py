@@ -410,6 +410,9 @@ class _LimitedReader:
 def _broker_class():
     from amqtt.adapters import StreamWriterAdapter
     from amqtt.broker import Broker
+    from amqtt.errors import AMQTTError, MQTTError, NoDataError
+    from amqtt.mqtt.protocol.broker_handler import BrokerProtocolHandler
+    from amqtt.utils import gen_client_id
 
     class SecureBroker(Broker):
         """amqtt's broker with the policy's size limit, retained rule and ACL on retained
@@ -417,6 +420,54 @@ def _broker_class():
 
         policy: BrokerPolicy
         client_ca: str | None = None
+
+        async def _initialize_client_session(self, reader, writer, remote_address: str, remote_port: int):
+            """amqtt's, with the client authenticated first: amqtt cleared the session of the
+            same client id (its subscriptions), or rewrote it (username, will), before checking
+            the credentials, so anyone could cut an AGV off its orders by naming its client id.
+            A refused client, or one of another user than the session's, now touches nothing."""
+            try:
+                handler, session = await BrokerProtocolHandler.init_from_connect(reader, writer, self.plugins_manager)
+            except (AMQTTError, NoDataError) as exc:
+                raise AMQTTError(exc) from exc
+            except MQTTError:
+                await writer.close()
+                raise
+            why = await self._refusal(session)
+            if why is not None:
+                logger.warning("broker: refused client %r (user %r) from %s:%s: %s", session.client_id, session.username, remote_address, remote_port, why)
+                handler.attach(session, reader, writer)
+                with contextlib.suppress(Exception):
+                    await handler.mqtt_connack_authorize(False)
+                await writer.close()
+                raise AMQTTError("refused")
+            # from here on as amqtt 0.12.1 does it
+            if session.clean_session:
+                if session.client_id:
+                    await self._delete_session(session.client_id)
+                else:
+                    session.client_id = gen_client_id()
+                session.parent = 0
+            elif session.client_id in self._sessions:
+                existing, _ = self._sessions[session.client_id]
+                for name in ("will_flag", "will_message", "will_topic", "will_qos", "keep_alive", "username", "password"):
+                    setattr(existing, name, getattr(session, name))
+                session = existing
+                session.parent = 1
+            else:
+                session.parent = 0
+            delay = self.config.get("timeout-disconnect-delay", 0)
+            if session.keep_alive > 0 and isinstance(delay, int):
+                session.keep_alive += delay
+            return handler, session
+
+        async def _refusal(self, session) -> str | None:
+            if not await self._authenticate(session, None):
+                return "not authenticated"
+            existing = self._sessions.get(session.client_id) if session.client_id else None
+            if self.policy.acl is not None and existing is not None and existing[0].username != session.username:
+                return f"client id {session.client_id!r} is a session of another user"
+            return None
 
         async def stream_connected(self, reader, writer, listener_name: str) -> None:
             peer = "{}:{}".format(*(writer.get_extra_info("peername") or ("?", "?"))[:2])
