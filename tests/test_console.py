@@ -320,6 +320,20 @@ def test_the_newest_streams_of_an_operator_replace_the_oldest(served):
             stream.close()
 
 
+def test_a_page_that_reads_nothing_is_dropped(served, monkeypatch):
+    monkeypatch.setattr(console_module, "SEND_TIMEOUT", 0.3)
+    console = served()
+    reader = raw_connection(console.port, f"GET /op/ana/events?token={TOKENS['ana']} HTTP/1.1\r\nHost: x\r\n\r\n".encode())
+    reader.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # it reads nothing: the server's buffer fills
+    try:
+        assert wait_until(lambda: console.console.connections == 1)
+        big = {"t": 1.0, "pad": "x" * 200_000}
+        assert wait_until(lambda: console.publish(big) or console.console.connections == 0, timeout=20)
+        assert console.console._streams["ana"] == []
+    finally:
+        reader.close()
+
+
 def send_raw(port, data):
     with raw_connection(port, data) as conn:
         answer = b""

@@ -93,6 +93,15 @@ def processes():
     group.close()
 
 
+def wait_for(condition, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if condition():
+            return True
+        time.sleep(0.02)
+    return condition()
+
+
 def read_line(process: subprocess.Popen, timeout: float = 30.0) -> str:
     lines: queue.Queue = queue.Queue()
     threading.Thread(target=lambda: lines.put(process.stdout.readline()), daemon=True).start()
@@ -175,30 +184,30 @@ class Descriptors:
 
 
 class Flood:
-    """``count`` idle connections to ``port``, each reopened as soon as the server closes it."""
+    """``count`` idle connections to ``port``, each reopened when the server closes it."""
 
-    def __init__(self, port: int, count: int) -> None:
-        self.port, self.count = port, count
+    def __init__(self, port: int, count: int, rate: float = 200.0) -> None:
+        self.port, self.count, self.rate = port, count, rate
         self.selector = selectors.DefaultSelector()
-        self.opened = self.closed_by_server = self.refused = 0
+        self.opened = self.closed_by_server = 0
         self.stopping = threading.Event()
         self.filled = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _open(self) -> None:
-        try:
-            conn = socket.create_connection(("127.0.0.1", self.port), timeout=2)
-        except OSError:
-            self.refused += 1
-            return
+        # Non-blocking: a connection the server's queue drops waits for the kernel's retry
+        # alongside the others, not in front of them.
+        conn = socket.socket()
         conn.setblocking(False)
-        self.selector.register(conn, selectors.EVENT_READ)
+        conn.connect_ex(("127.0.0.1", self.port))
+        self.selector.register(conn, selectors.EVENT_READ)  # readable: closed by the server, or refused
         self.opened += 1
 
     def _run(self) -> None:
         for _ in range(self.count):
             self._open()
         self.filled.set()
+        owed, credit, tick = 0, 0.0, time.monotonic()
         while not self.stopping.is_set():
             closed = 0
             for key, _ in self.selector.select(0.05):
@@ -213,8 +222,14 @@ class Flood:
                 key.fileobj.close()
                 closed += 1
             self.closed_by_server += closed
-            for _ in range(closed):  # the attacker keeps the pressure on
+            # The attacker keeps the pressure on, reopening up to `rate` a second (without a
+            # limit it would be a flood of new connections: another attack, costly to the test).
+            owed += closed
+            credit = min(credit + (time.monotonic() - tick) * self.rate, self.rate)
+            tick = time.monotonic()
+            while owed and credit >= 1:
                 self._open()
+                owed, credit = owed - 1, credit - 1
 
     def __enter__(self) -> Flood:
         self.thread.start()
@@ -250,7 +265,8 @@ def test_a_flood_of_idle_connections_leaves_the_controller_its_descriptors(proce
     time.sleep(0.1)
     before = watch.now()
     with Flood(console_port, 600) as flood:
-        time.sleep(0.5)  # the console has seen them all
+        # The console full of the attacker's connections before the operator's page loads.
+        assert wait_for(lambda: watch.now() >= before + MAX_CONNECTIONS, 30), watch.now()
         page = exchange(console_port, f"GET {urlsplit(url).path}?{urlsplit(url).query} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n".encode())
         assert status(page) == 200 and b'id="confirm"' in page
         confirmed: list = []

@@ -317,8 +317,8 @@ class Console:
     @property
     def connections(self) -> int:
         """Connections open now (each one descriptor), at most ``max_connections``."""
-        self._prune()
-        return len(self._connections)
+        # No pruning here: tests read this from another thread than the loop's.
+        return sum(1 for sock in list(self._connections) if sock.fileno() != -1)
 
     # --- HTTP handlers -----------------------------------------------------------------
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -133,12 +133,18 @@ async def run_live(
     return result
 
 
-def run_live_blocking(plan: Plan, host: str, port: int, *, on_listening: Callable[[Console], None] | None = None, **options: Any) -> RunResult:
-    """:func:`run_live` with its own console and loop (the command line)."""
+def run_live_blocking(plan: Plan, host: str, port: int, *, on_listening: Callable[[Console], None] | None = None,
+                      console_options: Mapping[str, Any] | None = None, **options: Any) -> RunResult:
+    """:func:`run_live` with its own console and loop (the command line).
+
+    ``console_options`` go to :class:`Console` (``max_connections``, ``idle_timeout``,
+    ``streams_per_operator``); the other options to :func:`run_live`.
+    """
     names = operator_names(plan)
+    console_options = dict(console_options or {})
 
     async def main() -> RunResult:
-        console = Console(names)
+        console = Console(names, **console_options)
         await console.start(host, port)
         try:
             if on_listening is not None:
