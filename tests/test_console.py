@@ -368,7 +368,9 @@ def test_the_json_depth_scanner():
     assert console_module._nesting('{"a": "\\"[[["}') == 1
     assert console_module._nesting("[[[]], {}]") == 3
     assert console_module._parse_json(b'{"robot": "r1", "segment": 0}') == {"robot": "r1", "segment": 0}
-    assert console_module._parse_json(b"[[[[[1]]]]]") is None and console_module._parse_json(b'"\xff"') is None
+    invalid = console_module._INVALID
+    assert console_module._parse_json(b"[[[[[1]]]]]") is invalid and console_module._parse_json(b'"\xff"') is invalid
+    assert console_module._parse_json(b"null") is None and console_module._parse_json(b"{nope") is invalid
 
 
 @pytest.mark.parametrize("debug", [False, True])

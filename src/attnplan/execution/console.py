@@ -72,7 +72,7 @@ ACCEPT_RETRY = 1.0  # seconds before accepting again when the process is out of 
 _WILDCARD_HOSTS = {"", "0.0.0.0", "::"}
 _UNAUTHORIZED = "401: this page needs the operator's own token (?token=... or Authorization: Bearer)"
 _TOKEN68 = re.compile(r"[A-Za-z0-9\-._~+/]+=*")  # RFC 6750's b64token
-_REPLACED = object()  # the queue's sentinel: a newer stream of the same operator took this one's place
+_INVALID = object()  # what _parse_json gives for a body that is no JSON value (None is JSON's null)
 
 
 class Console:
@@ -132,6 +132,7 @@ class Console:
         self._connections: dict[socket.socket, _Connection] = {}
         self._by_protocol: dict[object, _Connection] = {}
         self._sweeper: asyncio.Task | None = None
+        self._tasks: set[asyncio.Task] = set()  # the loop keeps only weak references to tasks
         self._starved = False  # out of descriptors: said once per shortage
 
     # --- life cycle ---------------------------------------------------------------------
@@ -218,7 +219,9 @@ class Console:
             sock.setblocking(False)
             conn = _Connection(sock, self._loop.time() + self.idle_timeout)
             self._connections[sock] = conn
-            self._loop.create_task(self._serve(conn, self._runner.server))
+            task = self._loop.create_task(self._serve(conn, self._runner.server))
+            self._tasks.add(task)
+            task.add_done_callback(self._tasks.discard)
 
     def _listen_again(self, listener: socket.socket) -> None:
         if listener in self._listeners:
@@ -421,7 +424,7 @@ class Console:
         except web.RequestPayloadError:
             return _answer(400, "the body is malformed (its length or encoding)", close=True)
         body = _parse_json(data)
-        if body is None:
+        if body is _INVALID:
             return _answer(400, f"the body is not valid JSON (UTF-8, nested at most {MAX_JSON_DEPTH} deep)")
         robot = body.get("robot") if isinstance(body, dict) else None
         segment = body.get("segment") if isinstance(body, dict) else None
@@ -576,18 +579,18 @@ async def _listen(loop: asyncio.AbstractEventLoop, host: str, port: int) -> list
     return listeners
 
 
-def _parse_json(data: bytes) -> object | None:
-    """The body's JSON value, or None when it is not UTF-8, not JSON, or nested too deep."""
+def _parse_json(data: bytes) -> object:
+    """The body's JSON value, or _INVALID when it is not UTF-8, not JSON, or nested too deep."""
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError:
-        return None
+        return _INVALID
     if _nesting(text) > MAX_JSON_DEPTH:
-        return None  # before the parser: deep nesting costs it a recursion per level
+        return _INVALID  # before the parser: deep nesting costs it a recursion per level
     try:
         return json.loads(text)
     except (ValueError, RecursionError):
-        return None
+        return _INVALID
 
 
 def _nesting(text: str) -> int:
