@@ -18,7 +18,8 @@ from attnplan.errors import InputError
 from attnplan.io import load_problem, plan_from_data, plan_to_data
 from attnplan.model import Margin, Policy, Problem, Robot
 from attnplan.planning.planner import solve
-from attnplan.scheduling.dynamics import free_run, relaxed_problem, retime, time_at
+from attnplan.scheduling.dynamics import relaxed_problem, retime
+from attnplan.scheduling.kinematics import free_run, time_at
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 F4 = EXAMPLES / "figure4-accel.yaml"

@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_flow
 
+from .errors import InfeasibleError
 from .model import Problem
-from .scheduling.jobs import JobChains, ScaledChains, choose_scale, floor_chains, job_chains, scale_chains
+from .scheduling.jobs import JobChains, ScaledChains, choose_scale, crew, floor_chains, job_chains, scale_chains, stay_needs
 
 # Above this many jobs the window bounds try quantiles of the heads instead of every head.
 _EXHAUSTIVE_JOBS = 3000
@@ -334,9 +335,6 @@ def team_lower_bound(problem: Problem, *, seconds: float = 0.0) -> LowerBound:
     bounds the preemptive bound's search (0: the cheap bounds only).
 
     Raises :class:`InfeasibleError` when the shifts cannot hold the stays that need them."""
-    from .errors import InfeasibleError
-    from .scheduling.team import crew, stay_needs
-
     team, needs = crew(problem), stay_needs(problem)
     relaxed = Problem(problem.operators, tuple(_one_operator_each(r) for r in problem.robots), problem.switch_time)
     best = problem_lower_bound(relaxed, seconds=seconds)  # seconds: for the preemptive bound
@@ -377,8 +375,6 @@ def team_lower_bound(problem: Problem, *, seconds: float = 0.0) -> LowerBound:
 
 def _one_operator_each(robot):
     """The robot with every segment needing one operator of any skill (a relaxation)."""
-    from dataclasses import replace
-
     return replace(robot, type=None, needs=())
 
 

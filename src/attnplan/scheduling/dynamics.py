@@ -21,42 +21,16 @@ from dataclasses import dataclass, replace
 
 from ortools.sat.python import cp_model
 
+from ..bounds import LowerBound, problem_lower_bound
 from ..errors import InputError, NoPlanFoundError
 from ..model import Plan, Policy, Problem, Progress, Robot
+from .exact import solve_exact
+from .jobs import job_chains
+from .kinematics import free_run, limits, time_at
 from .plans import assign_operators, plan_from_policies, policy_from_starts
 
 # Times in the CP-SAT model are integers of this many per second, rounded outward.
 SCALE = 1000
-
-
-def free_run(length: float, speed: float, acceleration: float, deceleration: float) -> list[tuple[float, float, float]]:
-    """The time-optimal motion over ``length`` from rest to rest: (t, x, v) breakpoints of a
-    trapezoid (accelerate, cruise, brake) or, when there is no room to reach ``speed``, a triangle."""
-    if length <= 0:
-        return [(0.0, 0.0, 0.0)]
-    up, down = speed * speed / (2 * acceleration), speed * speed / (2 * deceleration)
-    if up + down <= length:
-        t1 = speed / acceleration
-        t2 = t1 + (length - up - down) / speed
-        points = [(0.0, 0.0, 0.0), (t1, up, speed)]
-        if t2 > t1:
-            points.append((t2, length - down, speed))
-        points.append((t2 + speed / deceleration, length, 0.0))
-        return points
-    peak = math.sqrt(2 * length * acceleration * deceleration / (acceleration + deceleration))
-    t1 = peak / acceleration
-    return [(0.0, 0.0, 0.0), (t1, peak * peak / (2 * acceleration), peak), (t1 + peak / deceleration, length, 0.0)]
-
-
-def time_at(points: Sequence[tuple[float, float, float]], position: float) -> float:
-    """The first time a run (``free_run`` breakpoints) reaches ``position``."""
-    return Policy(tuple((t, x) for t, x, _ in points), tuple(v for _, _, v in points)).arrival(position)
-
-
-def limits(robot: Robot) -> tuple[float, float]:
-    """(acceleration, deceleration) of a robot with limits."""
-    assert robot.acceleration is not None
-    return robot.acceleration, robot.braking or robot.acceleration
 
 
 def stop_points(robot: Robot) -> list[tuple[float, str]]:
@@ -270,7 +244,6 @@ def relaxed_problem(problem: Problem) -> Problem:
     """The robots warped to the times of their free runs (speed 1, lengths in seconds):
     every plan within the limits is, stretch by stretch, no faster, so the optimum of this
     instant-stop problem bounds every plan's makespan from below."""
-    from .jobs import job_chains
 
     chains = job_chains(problem)  # the free runs' times for robots with limits
     robots = []
@@ -286,8 +259,6 @@ def relaxed_problem(problem: Problem) -> Problem:
 def dynamic_lower_bound(problem: Problem, *, time_limit: float, seed: int = 0):
     """The better of the scheduling bounds of the free runs and the exact solver's proven
     bound on the relaxed problem (:func:`relaxed_problem`), as a LowerBound."""
-    from ..bounds import LowerBound, problem_lower_bound
-    from .exact import solve_exact
 
     cheap = problem_lower_bound(problem, seconds=0)
     relaxed = solve_exact(relaxed_problem(problem), time_limit=time_limit, seed=seed, workers=1)
@@ -307,7 +278,6 @@ def retime(problem: Problem, instant: Plan, *, stop_at: str = "run-up", solver: 
     that it waited for in ``instant`` (at the segment's start, ``stop_at="entry"``, as the
     instant plan does; or at the run-up point), and the runs are placed in the order of the
     instant plan's stays, each as early as its robot and the operators allow."""
-    from ..bounds import problem_lower_bound
 
     require_dynamics(problem)
     started = time.monotonic()

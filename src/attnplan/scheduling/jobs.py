@@ -14,7 +14,8 @@ from fractions import Fraction
 from typing import Generic, TypeVar
 
 from ..errors import InfeasibleError
-from ..model import Problem
+from ..model import Operator, Problem
+from .kinematics import free_run, limits, time_at
 
 Number = TypeVar("Number", int, float)
 
@@ -58,8 +59,6 @@ def job_chains(problem: Problem) -> JobChains[float]:
     for robot in problem.robots:
         if robot.acceleration is not None:
             # The free run from rest to rest crosses every stretch fastest: a relaxation.
-            from .dynamics import free_run, limits, time_at
-
             run = free_run(robot.length, robot.speed, *limits(robot))
             at = [0.0] + [time_at(run, x) for segment in robot.critical for x in segment] + [run[-1][0]]
             durations.append(tuple(at[2 * j + 2] - at[2 * j + 1] for j in range(len(robot.critical))))
@@ -229,3 +228,31 @@ def require_operators(problem: Problem) -> None:
         raise InfeasibleError(
             f"infeasible: robot(s) {names}{more} have critical segments but there are 0 operators to supervise them"
         )
+
+
+# --- Who may watch each stay: the operators as the scheduling view sees them. ---
+
+def crew(problem: Problem) -> tuple[Operator, ...]:
+    """The operators: the named team, or p identical ones always on shift."""
+    return problem.team or tuple(Operator(f"operator {k}") for k in range(problem.operators))
+
+
+@dataclass(frozen=True)
+class StayNeed:
+    """Who may watch a stay (operator indices) and how many of them at once."""
+
+    able: tuple[int, ...]
+    count: int
+
+
+def stay_needs(problem: Problem) -> list[list[StayNeed]]:
+    """Per robot, per critical segment: the compatible operators and the count."""
+    team = crew(problem)
+    out = []
+    for robot in problem.robots:
+        row = []
+        for k in range(len(robot.critical)):
+            skills = robot.skills_for(k)
+            row.append(StayNeed(tuple(o for o, op in enumerate(team) if op.can_watch(skills)), robot.need(k).operators))
+        out.append(row)
+    return out

@@ -37,7 +37,8 @@ from . import rrt_kernel as kernel
 from .greedy import serial_schedule
 from .jobs import job_chains, require_operators
 from .plans import plan_from_policies, policy_from_starts, stays_from_policies
-from .team import crew, is_team_problem, serial_team_schedule, stay_needs, team_plan
+from .jobs import crew, stay_needs
+from .team import is_team_problem, serial_team_schedule, team_plan
 
 logger = logging.getLogger(__name__)
 

@@ -21,7 +21,7 @@ from ..bounds import LowerBound, team_lower_bound
 from ..errors import InfeasibleError
 from ..model import Operator, Plan, Problem, Progress
 from .greedy import greedy_schedule
-from .jobs import JobChains, ceil_scaled, choose_scale, floor_scaled, job_chains, require_operators, scale_chains
+from .jobs import JobChains, StayNeed, ceil_scaled, choose_scale, crew, floor_scaled, job_chains, require_operators, scale_chains, stay_needs
 from .plans import plan_from_starts
 
 logger = logging.getLogger(__name__)
@@ -33,32 +33,6 @@ def is_team_problem(problem: Problem) -> bool:
     """Whether the operators are not p identical, always available slots (or a segment needs
     more than one of them): then this module schedules."""
     return bool(problem.team) or any(n.operators > 1 for r in problem.robots for n in r.needs)
-
-
-def crew(problem: Problem) -> tuple[Operator, ...]:
-    """The operators: the named team, or p identical ones always on shift."""
-    return problem.team or tuple(Operator(f"operator {k}") for k in range(problem.operators))
-
-
-@dataclass(frozen=True)
-class StayNeed:
-    """Who may watch a stay (operator indices) and how many of them at once."""
-
-    able: tuple[int, ...]
-    count: int
-
-
-def stay_needs(problem: Problem) -> list[list[StayNeed]]:
-    """Per robot, per critical segment: the compatible operators and the count."""
-    team = crew(problem)
-    out = []
-    for robot in problem.robots:
-        row = []
-        for k in range(len(robot.critical)):
-            skills = robot.skills_for(k)
-            row.append(StayNeed(tuple(o for o, op in enumerate(team) if op.can_watch(skills)), robot.need(k).operators))
-        out.append(row)
-    return out
 
 
 def _windows(team: Sequence[Operator]) -> list[tuple[tuple[float, float], ...]]:
