@@ -272,6 +272,17 @@ def test_bogus_credentials_are_refused(broker):
     good.close()
 
 
+def test_a_refused_login_is_a_one_line_error_at_once(broker, processes, plan_file, tmp_path):
+    _, port = broker()
+    (tmp_path / "wrong").write_text("not-the-password\n")
+    ctl = processes("controller", str(plan_file), "--mqtt", f"127.0.0.1:{port}", "--mqtt-username", "master", "--mqtt-password-file",
+                    str(tmp_path / "wrong"), "--connect-timeout", "60", "-q")
+    robot = processes("robot", "r1", "--mqtt", f"127.0.0.1:{port}")
+    assert ctl.process.wait(timeout=30) == 5 and robot.process.wait(timeout=30) == 5
+    assert "refused the login (user 'master')" in ctl.output() and ctl.output().count("\n") == 1, ctl.output()
+    assert "AGV r1: MQTT broker at mqtt://127.0.0.1" in robot.output() and "refused the login (no username)" in robot.output()
+
+
 def test_nobody_can_take_over_an_agvs_session_by_its_client_id(broker):
     """amqtt cleared a session (its subscriptions) or rewrote it (username, will) when a client
     with its id connected, before checking that client's credentials: a stranger could cut an

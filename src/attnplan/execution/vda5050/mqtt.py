@@ -152,6 +152,15 @@ async def _pump(client, receive: Callable, timer: Callable, deadline: Callable, 
             await reader
 
 
+def _check_login(exc: Exception, link: BrokerLink, who: str) -> None:
+    """A broker that refuses the login (CONNACK 4 or 5; MQTT 5's 134, 135) will refuse it again:
+    say so at once instead of retrying until the timeout."""
+    code = getattr(getattr(exc, "rc", None), "value", getattr(exc, "rc", None))
+    if code in (4, 5, 134, 135):
+        user = "no username" if link.username is None else f"user {link.username!r}"
+        raise ExecutionError(f"{who}: MQTT broker at {link} refused the login ({user}): {exc}") from None
+
+
 async def run_master(master: Vda5050Master, link: BrokerLink, *, connect_timeout: float = 60.0, retry_for: float = 30.0,
                      on_connected: Callable[[], None] | None = None, console: Any = None,
                      console_address: tuple[str, int] | None = None) -> ExecutionResult:
@@ -212,6 +221,7 @@ async def run_master(master: Vda5050Master, link: BrokerLink, *, connect_timeout
                     await _publish(client, outbox + master.farewell(), link.max_message_size)
                     outbox.clear()
             except aiomqtt.MqttError as exc:
+                _check_login(exc, link, "master control")
                 # never connected at all: give up after connect_timeout
                 if loop.time() - last_contact > (retry_for if connected else min(retry_for, connect_timeout)):
                     raise ExecutionError(f"MQTT broker at {link}: {exc}") from None
@@ -249,6 +259,7 @@ async def run_agv(agv: SimulatedAgv, link: BrokerLink, *, retry_for: float = 30.
                 await _publish(client, [agv.state(loop.time()), agv.offline()], link.max_message_size)
                 return
         except aiomqtt.MqttError as exc:
+            _check_login(exc, link, f"AGV {agv.serial}")
             if loop.time() - last_contact > retry_for:
                 raise ExecutionError(f"AGV {agv.serial}: MQTT broker at {link}: {exc}") from None
             await asyncio.sleep(0.2)
