@@ -4,7 +4,9 @@ Each attack of issue 26 against the embedded broker, on real processes: bogus cr
 an AGV's credentials speaking for another AGV or giving orders, retained messages left to
 poison later missions, a 50 MB publish; and a mission that completes with an authenticated
 master and AGVs while an attacker with an AGV's credentials forges messages throughout. The
-same password file and ACL on Mosquitto, when it is installed. Attackers are plain
+same password file and ACL on Mosquitto, when it is installed, where retained messages that
+Mosquitto keeps must neither cancel an AGV's order nor start a mission (the clients ignore
+them). Attackers are plain
 paho-mqtt clients or raw sockets. Every "never arrives" is proved after a message that is
 allowed has arrived, so that no test passes because nothing arrived at all.
 """
@@ -177,7 +179,8 @@ class Client:
 def state(serial: str, **fields: Any) -> dict[str, Any]:
     return {"headerId": 1, "timestamp": "2026-12-22T00:00:00.000Z", "version": "2.1.0", "manufacturer": "attnplan", "serialNumber": serial,
             "orderId": "", "orderUpdateId": 0, "lastNodeId": "", "lastNodeSequenceId": 0, "nodeStates": [], "edgeStates": [], "driving": False,
-            **fields}
+            "paused": False, "actionStates": [], "batteryState": {"batteryCharge": 80.0, "charging": False}, "operatingMode": "AUTOMATIC",
+            "errors": [], "safetyState": {"eStop": "NONE", "fieldViolation": False}, **fields}
 
 
 CANCEL = {"headerId": 1, "timestamp": "2026-12-22T00:00:00.000Z", "version": "2.1.0", "manufacturer": "attnplan", "serialNumber": "r1",
@@ -503,8 +506,11 @@ def test_client_certificates_name_the_user(processes, certificates):
 MOSQUITTO = shutil.which("mosquitto") or ("/usr/sbin/mosquitto" if Path("/usr/sbin/mosquitto").exists() else None)
 
 
-@pytest.mark.skipif(MOSQUITTO is None, reason="mosquitto is not installed")
-def test_the_password_file_and_acl_work_on_mosquitto(tmp_path):
+@pytest.fixture
+def mosquitto(tmp_path):
+    """Mosquitto with our password file and the built-in ACL as its acl_file; its port."""
+    if MOSQUITTO is None:
+        pytest.skip("mosquitto is not installed")
     port = free_port()
     acl = tmp_path / "acl"
     acl.write_text(builtin_acl_text())
@@ -523,19 +529,48 @@ def test_the_password_file_and_acl_work_on_mosquitto(tmp_path):
             except OSError:
                 assert time.monotonic() < deadline and broker.poll() is None, broker.stderr.read() if broker.poll() is not None else "no listener"
                 time.sleep(0.05)
-        assert not Client(port, "master", "wrong").accepted and not Client(port).accepted
-        master, r2 = Client(port, "master"), Client(port, "r2")
-        assert master.accepted and r2.accepted
-        master.subscribe(f"{PREFIX}/#")
-        r2.publish(f"{PREFIX}/r1/state", state("r1"))
-        r2.publish(f"{PREFIX}/r1/instantActions", CANCEL)
-        r2.publish(f"{PREFIX}/r2/state", state("r2"))
-        assert [t for t, _, _ in master.until(f"{PREFIX}/r2/state")] == [f"{PREFIX}/r2/state"]
-        master.close()
-        r2.close()
+        yield port
     finally:
         broker.terminate()
         broker.wait(timeout=10)
+
+
+def test_the_password_file_and_acl_work_on_mosquitto(mosquitto):
+    port = mosquitto
+    assert not Client(port, "master", "wrong").accepted and not Client(port).accepted
+    master, r2 = Client(port, "master"), Client(port, "r2")
+    assert master.accepted and r2.accepted
+    master.subscribe(f"{PREFIX}/#")
+    r2.publish(f"{PREFIX}/r1/state", state("r1"))
+    r2.publish(f"{PREFIX}/r1/instantActions", CANCEL)
+    r2.publish(f"{PREFIX}/r2/state", state("r2"))
+    assert [t for t, _, _ in master.until(f"{PREFIX}/r2/state")] == [f"{PREFIX}/r2/state"]
+    master.close()
+    r2.close()
+
+
+def test_retained_messages_left_on_mosquitto_neither_cancel_nor_start_a_mission(mosquitto, processes, plan_file, tmp_path):
+    """Mosquitto's ACL cannot refuse retention: a retained cancelOrder (with the master's
+    credentials) and retained ONLINE + states of every AGV are kept there. The AGV ignores
+    the cancelOrder (it made r1 exit 5 within 0.7 s); the master does not start a mission on
+    the states (it said "all 3 AGVs online" with no AGV running)."""
+    port = mosquitto
+    master = Client(port, "master")
+    master.publish(f"{PREFIX}/r1/instantActions", CANCEL, retain=True)
+    master.close()
+    for name in ("r1", "r2", "r3"):
+        agv = Client(port, name)
+        agv.publish(f"{PREFIX}/{name}/connection", {"connectionState": "ONLINE", "headerId": 0, "timestamp": "2026-12-22T00:00:00.000Z",
+                                                   "version": "2.1.0", "manufacturer": "attnplan", "serialNumber": name}, retain=True)
+        agv.publish(f"{PREFIX}/{name}/state", state(name), retain=True)
+        agv.close()
+    mqtt_at = ("--mqtt", f"127.0.0.1:{port}")
+    ctl = processes("controller", str(plan_file), *mqtt_at, *credentials(tmp_path, "master"), "--connect-timeout", "2")
+    robot = processes("robot", "r1", *mqtt_at, *credentials(tmp_path, "r1"))
+    assert ctl.process.wait(timeout=60) == 5, ctl.output()
+    assert "AGVs did not come online within 2 s" in ctl.output() and "mission starts" not in ctl.output()
+    assert robot.process.poll() is None, robot.output()  # the retained cancelOrder did not end it
+    assert "ignored a retained message on uagv/v2/attnplan/r1/instantActions" in robot.output()
 
 
 @pytest.mark.skipif(shutil.which("mosquitto_passwd") is None, reason="mosquitto_passwd is not installed")
