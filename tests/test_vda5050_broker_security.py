@@ -204,6 +204,9 @@ CANCEL = {"headerId": 1, "timestamp": "2026-12-22T00:00:00.000Z", "version": "2.
     ({"passwd": "GOOD"}, ["--password-file", "passwd", "--acl-file", "missing.acl"], "missing.acl: no such ACL file"),
     ({"passwd": "GOOD"}, ["--password-file", "passwd", "--allow-anonymous"], "--allow-anonymous is the open broker"),
     ({"passwd": "GOOD"}, ["--password-file", "passwd", "--tls-cert", "cert.pem"], "--tls-cert and --tls-key go together"),
+    ({"passwd": "GOOD", "junk.pem": "junk"}, ["--password-file", "passwd", "--tls-cert", "junk.pem", "--tls-key", "junk.pem"],
+     "junk.pem, junk.pem: not a PEM certificate and its key"),
+    ({"passwd": "GOOD"}, ["--password-file", "passwd", "--listen", "TAKEN"], "address already in use"),
     ({"passwd": "GOOD"}, ["--password-file", "passwd", "--interface-name", "a/b"], "cannot be a VDA 5050 topic level"),
     (None, ["--add-user", "r1"], "--add-user NAME needs --password-file F"),
 ])
@@ -211,7 +214,11 @@ def test_bad_broker_options_are_one_line_errors(tmp_path, monkeypatch, capsys, s
     monkeypatch.chdir(tmp_path)
     for name, text in (setup or {}).items():
         (tmp_path / name).write_text(f"master:{hash_password('x', iterations=1000)}\n" if text == "GOOD" else text)
-    assert main(["broker", "--listen", "127.0.0.1:0", *args]) == 2
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        address = "127.0.0.1:{}".format(taken.getsockname()[1])
+        assert main(["broker", "--listen", "127.0.0.1:0", *[address if a == "TAKEN" else a for a in args]]) == 2
     err = capsys.readouterr().err
     assert wanted in err and err.count("\n") == 1, err
 

@@ -521,6 +521,20 @@ def _broker_class():
     return SecureBroker
 
 
+def _check_tls_files(tls: tuple[str, str], client_ca: str | None) -> None:
+    """The certificate, key and CA load, or an InputError naming them (not amqtt's traceback)."""
+    context = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
+    try:
+        context.load_cert_chain(tls[0], tls[1])
+    except (OSError, ssl.SSLError) as exc:
+        raise InputError(f"{tls[0]}, {tls[1]}: not a PEM certificate and its key ({getattr(exc, 'reason', None) or exc.strerror or exc})") from None
+    if client_ca is not None:
+        try:
+            context.load_verify_locations(cafile=client_ca)
+        except (OSError, ssl.SSLError) as exc:
+            raise InputError(f"{client_ca}: not a PEM CA certificate ({getattr(exc, 'reason', None) or exc.strerror or exc})") from None
+
+
 async def serve_broker(host: str, port: int, *, policy: BrokerPolicy, drop: float = 0.0, seed: int = 0,
                        tls: tuple[str, str] | None = None, client_ca: str | None = None,
                        on_listening: Callable[[str, int], None] | None = None, stop: asyncio.Event | None = None) -> dict[str, int]:
@@ -535,16 +549,22 @@ async def serve_broker(host: str, port: int, *, policy: BrokerPolicy, drop: floa
         plugins[f"{__name__}.DropPlugin"] = {"rate": drop, "seed": seed}
     listener: dict[str, Any] = {"type": "tcp", "bind": f"{host}:{port}"}
     if tls is not None:
+        _check_tls_files(tls, client_ca)
         listener.update(ssl=True, certfile=tls[0], keyfile=tls[1], cafile=client_ca)
     broker = _broker_class()({"listeners": {"default": listener}, "plugins": plugins})
     broker.policy, broker.client_ca = policy, client_ca
     if isinstance(getattr(broker, "_subscriptions", None), dict) and not broker._subscriptions:
         broker._subscriptions = _SnapshotSubscriptions()
+    amqtt_logger = logging.getLogger("amqtt.broker")
+    level = amqtt_logger.level
+    amqtt_logger.setLevel(logging.CRITICAL)  # it logs a failed start with a traceback; the error below says it in one line
     try:
         await broker.start()
-    except Exception as exc:  # amqtt wraps the OSError of a taken port, and a bad certificate
+    except Exception as exc:  # amqtt wraps the OSError of a taken port
         cause = exc.__cause__ or exc
         raise InputError(f"cannot listen on {host}:{port}: {getattr(cause, 'strerror', None) or cause}") from None
+    finally:
+        amqtt_logger.setLevel(level)
     try:
         if on_listening is not None:
             on_listening(host, port)
