@@ -845,14 +845,21 @@ def _turning_points(dx, dy, vx, vy, ax, ay, length):
     r1 = np.nan_to_num(r1, nan=length, posinf=length, neginf=length)
     r2 = np.nan_to_num(r2, nan=length, posinf=length, neginf=length)
     edges = np.sort(np.stack([np.zeros_like(length), np.clip(r1, 0, length), np.clip(r2, 0, length), length], axis=1), axis=1)
-    roots = []
-    for k in range(3):
-        lo, hi = edges[:, k], edges[:, k + 1]
-        glo, ghi = g(lo), g(hi)
-        crosses = (hi > lo) & (np.sign(glo) != np.sign(ghi)) & (glo != 0)
-        root = _bisect(g, lo.copy(), hi.copy(), glo < ghi)
-        roots.append(np.where(crosses, root, length))
-    return np.stack([np.zeros_like(length), length] + roots, axis=1)
+    roots = np.repeat(length[:, None], 3, axis=1)
+    # Without relative acceleration g is linear: its root in closed form (most pieces).
+    straight = (c3 == 0) & (c2 == 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        roots[:, 0] = np.where(straight & (c1 > 0), np.clip(-c0 / c1, 0, length), length)
+    curved = np.nonzero(~straight)[0]
+    if len(curved):
+        c0, c1, c2, c3 = c0[curved], c1[curved], c2[curved], c3[curved]
+        for k in range(3):
+            lo, hi = edges[curved, k], edges[curved, k + 1]
+            glo, ghi = g(lo), g(hi)
+            crosses = (hi > lo) & (np.sign(glo) != np.sign(ghi)) & (glo != 0)
+            root = _bisect(g, lo.copy(), hi.copy(), glo < ghi)
+            roots[curved, k] = np.where(crosses, root, length[curved])
+    return np.concatenate([np.zeros_like(length)[:, None], length[:, None], roots], axis=1)
 
 
 def _first_contact(dx, dy, vx, vy, ax, ay, u0, u1, limit):
