@@ -282,6 +282,23 @@ def test_bogus_credentials_are_refused(broker):
     good.close()
 
 
+def test_the_open_broker_says_so_and_still_refuses_retained_orders(processes):
+    process = processes("broker", "--listen", "127.0.0.1:0", "--allow-anonymous")
+    port = int(process.wait_line("broker listening on").split(":")[-1])
+    assert "--allow-anonymous: no authentication and no ACL" in process.output()
+    anyone, later = Client(port), Client(port)
+    assert anyone.accepted
+    anyone.publish(f"{PREFIX}/r1/instantActions", CANCEL, retain=True)
+    anyone.publish(f"{PREFIX}/r1/connection", {"connectionState": "ONLINE"}, retain=True)
+    time.sleep(0.2)
+    assert later.subscribe(f"{PREFIX}/#") == [1]
+    time.sleep(0.3)
+    anyone.publish(f"{PREFIX}/r1/order", {"orderId": "live"})
+    assert [(t.rsplit("/", 1)[1], r) for t, _, r in later.until(f"{PREFIX}/r1/order")] == [("connection", True), ("order", False)]
+    anyone.close()
+    later.close()
+
+
 def test_a_refused_login_is_a_one_line_error_at_once(broker, processes, plan_file, tmp_path):
     _, port = broker()
     (tmp_path / "wrong").write_text("not-the-password\n")

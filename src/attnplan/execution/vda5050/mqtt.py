@@ -3,9 +3,16 @@
 The drivers only move messages and keep the clock: the master (:mod:`.master`) and the AGV
 (:mod:`.agv`) are sans-IO. Both reconnect after a lost broker connection; the AGV sets its last
 will (CONNECTIONBROKEN, retained, QoS 1) on every connection and says ONLINE once connected.
-The embedded broker is for demos and tests; :class:`DropPlugin` makes it lose a share of the
-best-effort (QoS 0) messages, as a lossy wireless network would. A QoS 1 message (connection)
-is never dropped: on a real network the protocol resends it until it is acknowledged.
+Both drop a received message over the size limit, or retained on a topic that VDA 5050 does
+not retain, before parsing it.
+
+The embedded broker enforces a :class:`~.security.BrokerPolicy`: :class:`AuthPlugin`
+(passwords, client certificates), :class:`AclPlugin` (Mosquitto's ACL rules), and a subclass
+of amqtt's broker for what amqtt's plugins cannot see (the retain flag, the packet size,
+retained deliveries, a session named by a client not yet authenticated). :class:`DropPlugin`
+makes it lose a share of the best-effort (QoS 0) messages, as a lossy wireless network would.
+A QoS 1 message (connection) is never dropped: on a real network the protocol resends it
+until it is acknowledged.
 """
 
 from __future__ import annotations
@@ -333,8 +340,6 @@ class AuthPlugin(BaseAuthPlugin):  # type: ignore[misc,valid-type]
 
     async def authenticate(self, *, session=None) -> bool:
         policy: BrokerPolicy = self.config.policy
-        if policy.acl is None and policy.allow_anonymous:
-            return True
         why = await self._refusal(policy, session)
         if why is not None:
             logger.warning("broker: refused client %r (user %r): %s", session.client_id, session.username, why)
@@ -342,6 +347,10 @@ class AuthPlugin(BaseAuthPlugin):  # type: ignore[misc,valid-type]
 
     @staticmethod
     async def _refusal(policy: BrokerPolicy, session) -> str | None:
+        if session.will_flag and session.will_topic and session.will_retain and not retain_allowed(session.will_topic):
+            return f"a retained last will on {session.will_topic} (only connection and factsheet are retained)"
+        if policy.acl is None and policy.allow_anonymous:  # the open broker
+            return None
         if policy.client_certificates:
             certificate = session.ssl_object.getpeercert() if session.ssl_object is not None else None
             names = [value for part in (certificate or {}).get("subject", ()) for key, value in part if key == "commonName"]
@@ -358,11 +367,9 @@ class AuthPlugin(BaseAuthPlugin):  # type: ignore[misc,valid-type]
                 return "wrong username or password"
         elif not policy.client_certificates and not policy.allow_anonymous:
             return "no way to authenticate"
-        if session.will_flag and session.will_topic:
-            if session.will_retain and not retain_allowed(session.will_topic):
-                return f"a retained last will on {session.will_topic} (only connection and factsheet are retained)"
-            if policy.acl is not None and not policy.acl.allowed(session.username, session.client_id, session.will_topic, "write"):
-                return f"a last will on {session.will_topic}, which it may not publish"
+        if session.will_flag and session.will_topic and policy.acl is not None \
+                and not policy.acl.allowed(session.username, session.client_id, session.will_topic, "write"):
+            return f"a last will on {session.will_topic}, which it may not publish"
         return None
 
 
@@ -445,13 +452,12 @@ def _broker_class():
                 await writer.close()
                 raise
             why = await self._refusal(session)
-            if why is not None:
-                logger.warning("broker: refused client %r (user %r) from %s:%s: %s", session.client_id, session.username, remote_address, remote_port, why)
+            if why is not None:  # AuthPlugin has logged why
                 handler.attach(session, reader, writer)
                 with contextlib.suppress(Exception):
                     await handler.mqtt_connack_authorize(False)
                 await writer.close()
-                raise AMQTTError("refused")
+                raise AMQTTError(f"refused client {session.client_id!r} from {remote_address}:{remote_port}: {why}")
             # from here on as amqtt 0.12.1 does it
             if session.clean_session:
                 if session.client_id:
@@ -477,7 +483,8 @@ def _broker_class():
                 return "not authenticated"
             existing = self._sessions.get(session.client_id) if session.client_id else None
             if self.policy.acl is not None and existing is not None and existing[0].username != session.username:
-                return f"client id {session.client_id!r} is a session of another user"
+                logger.warning("broker: refused client %r (user %r): its client id is a session of another user", session.client_id, session.username)
+                return "its client id is a session of another user"
             return None
 
         async def stream_connected(self, reader, writer, listener_name: str) -> None:
