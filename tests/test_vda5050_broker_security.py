@@ -310,6 +310,22 @@ def test_a_refused_login_is_a_one_line_error_at_once(broker, processes, plan_fil
     assert "AGV r1: MQTT broker at mqtt://127.0.0.1" in robot.output() and "refused the login (no username)" in robot.output()
 
 
+def test_only_a_refused_connack_is_a_refused_login():
+    """paho's own error codes 4 and 5 ("no connection", "connection refused": a broker being
+    restarted) are no refused login: the AGV must retry, not exit."""
+    from aiomqtt.exceptions import MqttCodeError, MqttConnectError
+
+    from attnplan.errors import ExecutionError
+    from attnplan.execution.vda5050.mqtt import BrokerLink, _check_login
+
+    link = BrokerLink("127.0.0.1", 1883, username="r1")
+    for code in (4, 5, 7):
+        _check_login(MqttCodeError(code, "Unexpected disconnection"), link, "AGV r1")
+    for code in (4, 5):
+        with pytest.raises(ExecutionError, match="refused the login .user 'r1'."):
+            _check_login(MqttConnectError(code), link, "AGV r1")
+
+
 def test_nobody_can_take_over_an_agvs_session_by_its_client_id(broker):
     """amqtt cleared a session (its subscriptions) or rewrote it (username, will) when a client
     with its id connected, before checking that client's credentials: a stranger could cut an

@@ -168,7 +168,7 @@ def test_mission_survives_the_broker_killed_and_restarted(spawned, plan_file, tm
     time.sleep(1.0)  # nobody can reach it meanwhile
     again = spawned.start("broker", "--listen", address, *passwords)
     spawned.wait_line(again, "broker listening on")
-    assert ctl.wait(timeout=90) == 0, spawned.output(ctl)
+    assert ctl.wait(timeout=90) == 0, "\n".join([spawned.output(ctl), *map(spawned.output, robots), spawned.output(again)])
     out = spawned.output(ctl)
     assert "3/3 robots at their goal" in out and "realised run (as the AGVs reported it): 0 violations" in out
     assert "reconnecting" in out  # the master lost the broker, and found it again

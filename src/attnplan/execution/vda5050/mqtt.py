@@ -160,9 +160,15 @@ async def _pump(client, receive: Callable, timer: Callable, deadline: Callable, 
 
 
 def _check_login(exc: Exception, link: BrokerLink, who: str) -> None:
-    """A broker that refuses the login (CONNACK 4 or 5; MQTT 5's 134, 135) will refuse it again:
-    say so at once instead of retrying until the timeout."""
-    code = getattr(getattr(exc, "rc", None), "value", getattr(exc, "rc", None))
+    """A broker that refuses the login (a CONNACK of 4 or 5, as paho reports them 134 and 135)
+    will refuse it again: say so at once instead of retrying until the timeout. Only a
+    CONNACK: other errors carry paho's own codes (4 and 5 there are "no connection" and
+    "connection refused", which a broker being restarted gives)."""
+    from aiomqtt.exceptions import MqttConnectError
+
+    if not isinstance(exc, MqttConnectError):
+        return
+    code = getattr(exc.rc, "value", exc.rc)
     if code in (4, 5, 134, 135):
         user = "no username" if link.username is None else f"user {link.username!r}"
         raise ExecutionError(f"{who}: MQTT broker at {link} refused the login ({user}): {exc}") from None
