@@ -13,6 +13,7 @@ allowed has arrived, so that no test passes because nothing arrived at all.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import queue
@@ -30,7 +31,7 @@ import pytest
 
 from attnplan.cli import main
 from attnplan.execution.vda5050.mqtt import _admissible
-from attnplan.execution.vda5050.security import builtin_acl_text, hash_password, load_acl, load_password_file, verify_password
+from attnplan.execution.vda5050.security import builtin_acl_text, hash_password, load_password_file, parse_acl, verify_password
 from attnplan.io import write_plan
 from attnplan.planning.planner import solve
 
@@ -223,13 +224,13 @@ def test_bad_broker_options_are_one_line_errors(tmp_path, monkeypatch, capsys, s
     assert wanted in err and err.count("\n") == 1, err
 
 
-def test_add_user_writes_mosquitto_hashes_from_stdin_never_argv(tmp_path):
+def test_add_user_writes_mosquitto_hashes_from_stdin_never_argv(tmp_path, monkeypatch, capsys):
     passwd = tmp_path / "passwd"
+    monkeypatch.delenv("ATTNPLAN_MQTT_PASSWORD", raising=False)
     for name, secret in (("master", "one"), ("r1", "two"), ("master", "three")):
-        done = subprocess.run([sys.executable, "-m", "attnplan", "broker", "--add-user", name, "--password-file", str(passwd)],
-                              input=secret + "\n", capture_output=True, text=True, cwd=ROOT, timeout=60)
-        assert done.returncode == 0, done.stderr
-    assert "changed the password of user master" in done.stdout
+        monkeypatch.setattr(sys, "stdin", io.StringIO(secret + "\n"))
+        assert main(["broker", "--add-user", name, "--password-file", str(passwd)]) == 0
+    assert "changed the password of user master" in capsys.readouterr().out
     users = load_password_file(passwd)
     assert sorted(users) == ["master", "r1"] and users["r1"].startswith("$7$100000$")
     assert verify_password("three", users["master"]) and not verify_password("one", users["master"]) and verify_password("two", users["r1"])
@@ -239,18 +240,12 @@ def test_add_user_writes_mosquitto_hashes_from_stdin_never_argv(tmp_path):
 def test_the_readme_acl_is_the_built_in_one():
     readme = (ROOT / "README.md").read_text()
     assert builtin_acl_text() in readme
-    acl = load_acl_text(builtin_acl_text())
+    acl = parse_acl(builtin_acl_text(), "built-in")
     assert acl.allowed("master", "m", f"{PREFIX}/r1/order", "write") and not acl.allowed("r1", "c", f"{PREFIX}/r1/order", "write")
     assert acl.allowed("r1", "c", f"{PREFIX}/r1/state", "write") and not acl.allowed("r1", "c", f"{PREFIX}/r2/state", "write")
     assert not acl.allowed("r+", "c", f"{PREFIX}/r1/state", "write") and not acl.allowed(None, "c", f"{PREFIX}/r1/state", "write")
     assert acl.may_subscribe("master", "m", f"{PREFIX}/+/state") and not acl.may_subscribe("r1", "c", "#")
     assert acl.may_subscribe("r1", "c", f"{PREFIX}/r1/order") and not acl.may_subscribe("r1", "c", f"{PREFIX}/+/order")
-
-
-def load_acl_text(text: str):
-    from attnplan.execution.vda5050.security import parse_acl
-
-    return parse_acl(text, "test")
 
 
 def test_clients_drop_oversized_and_retained_messages_before_parsing():
@@ -368,6 +363,21 @@ def test_an_agv_cannot_speak_for_another_agv_nor_give_orders(broker):
     assert r1.received.empty()
     for client in (master, r1, r2):
         client.close()
+
+
+def test_an_acl_file_replaces_the_built_in_acl(broker, tmp_path):
+    """Mosquitto's acl_file: here r1 may also write r2's state, and nobody a visualization
+    (a deny wins over the built-in grant)."""
+    acl = tmp_path / "acl"
+    acl.write_text(builtin_acl_text() + f"pattern deny uagv/v2/+/%u/visualization\nuser r1\ntopic write {PREFIX}/r2/state\n")
+    _, port = broker("--acl-file", str(acl))
+    master, r1 = Client(port, "master"), Client(port, "r1")
+    assert master.subscribe(f"{PREFIX}/#") == [1]
+    for kind in ("r2/state", "r3/state", "r1/visualization", "r1/factsheet"):
+        r1.publish(f"{PREFIX}/{kind}", state("r1"))
+    assert [t for t, _, _ in master.until(f"{PREFIX}/r1/factsheet")] == [f"{PREFIX}/r2/state", f"{PREFIX}/r1/factsheet"]
+    master.close()
+    r1.close()
 
 
 def test_retained_orders_actions_and_states_are_refused(broker):

@@ -33,13 +33,9 @@ from ..controller import ExecutionResult
 from .agv import SimulatedAgv
 from .master import Vda5050Master
 from .messages import Publish
-from .security import BrokerPolicy, retain_allowed
+from .security import MAX_MESSAGE_SIZE, BrokerPolicy, retain_allowed
 
 logger = logging.getLogger(__name__)
-
-#: Bytes of a message's payload, by default, beyond which the broker closes the sender's
-#: connection and the clients drop it unparsed: a whole order of about 3,000 nodes fits.
-MAX_MESSAGE_SIZE = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -432,11 +428,19 @@ class _LimitedReader:
 
 
 def _broker_class():
+    import amqtt
     from amqtt.adapters import StreamWriterAdapter
     from amqtt.broker import Broker
     from amqtt.errors import AMQTTError, MQTTError, NoDataError
     from amqtt.mqtt.protocol.broker_handler import BrokerProtocolHandler
     from amqtt.utils import gen_client_id
+
+    # the methods below replace amqtt 0.12's own; were they renamed, the policy would not hold
+    missing = [name for name in ("_initialize_client_session", "_handle_message_delivery", "_publish_retained_messages_for_subscription",
+                                 "stream_connected", "_create_ssl_context", "_authenticate", "_client_connected") if not hasattr(Broker, name)]
+    if missing:
+        raise ExecutionError(f"amqtt {getattr(amqtt, '__version__', '?')} is not the amqtt 0.12 attnplan broker was written "
+                             f"for (no Broker.{missing[0]}); install amqtt 0.12")
 
     class SecureBroker(Broker):
         """amqtt's broker with the policy's size limit, retained rule and ACL on retained

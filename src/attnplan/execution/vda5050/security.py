@@ -45,6 +45,9 @@ MASTER_WRITES = ("order", "instantActions")
 #: own default is 101; the broker verifies a password once per client and caches success).
 DEFAULT_ITERATIONS = 100_000
 ACCESSES = ("read", "write", "readwrite", "deny")
+#: Bytes of a message's payload, by default, beyond which the broker closes the sender's
+#: connection and the clients drop it unparsed: a whole order of about 3,000 nodes fits.
+MAX_MESSAGE_SIZE = 1 << 20
 
 
 def retain_allowed(topic: str) -> bool:
@@ -337,7 +340,7 @@ class BrokerPolicy:
     acl: Acl | None = None
     allow_anonymous: bool = False
     client_certificates: bool = False
-    max_message_size: int = 1 << 20
+    max_message_size: int = MAX_MESSAGE_SIZE
     _verified: set[bytes] = field(default_factory=set, repr=False)
 
     def password_ok(self, username: str, password: str) -> bool:
