@@ -50,8 +50,8 @@ def _close(a: float, b: float) -> bool:
 
 
 def _same(x, y) -> bool:
-    """Whether two pieces of problem data agree: numbers under the tolerance rule, the rest
-    exactly; tuples, frozen dataclasses and sets of them item by item."""
+    """Whether two pieces of problem data agree: numbers under the tolerance rule, tuples and
+    frozen dataclasses item by item, the rest (names, skills) exactly."""
     if isinstance(x, bool) or isinstance(y, bool) or x is None or y is None or isinstance(x, str):
         return x == y
     if isinstance(x, (int, float)) and isinstance(y, (int, float)):
