@@ -97,12 +97,13 @@ def verify_password(password: str, encoded: str) -> bool:
     """Whether ``password`` matches a Mosquitto ``$7$`` or ``$6$`` hash (in constant time)."""
     try:
         kind, iterations, salt, digest = _parse_hash(encoded)
-    except ValueError:
+        secret = password.encode()
+    except ValueError:  # also a password that is no UTF-8 (lone surrogates)
         return False
     if kind == "7":
-        computed = hashlib.pbkdf2_hmac("sha512", password.encode(), salt, iterations)
+        computed = hashlib.pbkdf2_hmac("sha512", secret, salt, iterations)
     else:
-        computed = hashlib.sha512(password.encode() + salt).digest()
+        computed = hashlib.sha512(secret + salt).digest()
     return hmac.compare_digest(computed, digest)
 
 
@@ -137,7 +138,7 @@ def add_user(path: str | os.PathLike, name: str, password: str, *, iterations: i
     if target.exists():
         load_password_file(target)  # a malformed file is not rewritten
         for line in target.read_text(encoding="utf-8").splitlines():
-            if line.partition(":")[0] == name and not line.lstrip().startswith("#"):
+            if line.strip().partition(":")[0] == name and not line.lstrip().startswith("#"):
                 new = False
                 continue
             kept.append(line)
