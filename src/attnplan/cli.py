@@ -511,7 +511,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if len(summary["failures"]) > 20:
         print(f"  ... and {len(summary['failures']) - 20} more")
     if args.trace is not None:
-        print(f"run 1 written to {args.trace}")
+        limited = any(r.acceleration is not None for r in plan.robots)
+        print(f"run 1 written to {args.trace}" + (
+            " (with speeds: the simulated drive moves each step at one speed, so `check` reports its speed changing at once at"
+            " waypoints against the acceleration limits; docs/executing.md)" if limited else ""))
     return EXIT_OK if summary["violations"] == 0 and summary["unconfirmed_entries"] == 0 else EXIT_INTERNAL
 
 
