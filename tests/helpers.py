@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
+import resource
+import subprocess
+import sys
 import threading
+import time
 import urllib.request
 from collections.abc import Callable
 
@@ -57,3 +62,38 @@ def console_operator(url: str, confirmed: list, seen: Callable[[dict], None] | N
     thread = threading.Thread(target=operator, daemon=True)
     thread.start()
     return thread
+
+
+class Processes:
+    """``attnplan`` subprocesses of one test; every one is killed at the end, whatever happened.
+    ``descriptors`` starts one with that soft limit on open files."""
+
+    def __init__(self) -> None:
+        self.running: list[subprocess.Popen] = []
+
+    def start(self, *args: str, env: dict | None = None, descriptors: int | None = None) -> subprocess.Popen:
+        def limit() -> None:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (descriptors, resource.getrlimit(resource.RLIMIT_NOFILE)[1]))
+
+        process = subprocess.Popen(
+            [sys.executable, "-m", "attnplan", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            env={**os.environ, **(env or {})}, preexec_fn=limit if descriptors is not None else None,
+        )
+        self.running.append(process)
+        return process
+
+    def close(self) -> None:
+        for process in self.running:
+            if process.poll() is None:
+                process.kill()
+            process.communicate(timeout=10)
+
+
+def wait_for(condition: Callable[[], bool], timeout: float = 5.0) -> bool:
+    """Whether ``condition()`` holds within ``timeout`` seconds (polled every 20 ms)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if condition():
+            return True
+        time.sleep(0.02)
+    return condition()

@@ -19,6 +19,8 @@ from attnplan.errors import ExecutionError
 from attnplan.execution import console as console_module
 from attnplan.execution.console import Console, ConsoleThread
 
+from helpers import wait_for
+
 FIGURE = Path(__file__).resolve().parent.parent / "docs" / "figures" / "console.png"
 TOKENS = {"ana": "token-of-ana", "bo": "token-of-bo"}
 
@@ -79,13 +81,7 @@ def post_json(base, path, body, token):
                    headers={"Content-Type": "application/json"})
 
 
-def wait_until(condition, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return condition()
+
 
 
 # --- HTTP, no browser -----------------------------------------------------------------------
@@ -180,7 +176,7 @@ def test_events_stream_latest_first_then_each_publish_and_close_on_stop():
     thread = ConsoleThread(console)
     try:
         thread.publish({"t": 1.0, "n": 1})
-        assert wait_until(lambda: console.latest == {"t": 1.0, "n": 1})
+        assert wait_for(lambda: console.latest == {"t": 1.0, "n": 1})
         stream = urllib.request.urlopen(f"http://127.0.0.1:{thread.port}/op/ana/events?token=t", timeout=5)
         assert stream.headers["Content-Type"] == "text/event-stream"
         assert read_event(stream) == {"t": 1.0, "n": 1}
@@ -261,7 +257,7 @@ def test_a_newcomer_replaces_the_longest_idle_connection(served):
         idle.append(raw_connection(console.port))
         time.sleep(0.05)  # one after another (within one accept batch, none is set up enough to be replaced)
     try:
-        assert wait_until(lambda: console.console.connections == 4)
+        assert wait_for(lambda: console.console.connections == 4)
         # The six oldest were closed to make room; the four newest are held.
         assert all(closed_within(conn, 2) for conn in idle[:6])
         assert not any(closed_within(conn, 0.2) for conn in idle[6:])
@@ -277,7 +273,7 @@ def test_a_console_full_of_streams_closes_newcomers_at_once(served):
     console.publish({"t": 1.0})
     streams = [open_stream(console.port), open_stream(console.port, "bo")]
     try:
-        assert wait_until(lambda: console.console.connections == 2)
+        assert wait_for(lambda: console.console.connections == 2)
         newcomer = raw_connection(console.port, b"GET /op/ana HTTP/1.1\r\n")
         assert closed_within(newcomer, 2)  # refused: nothing idle to replace
         newcomer.close()
@@ -326,9 +322,9 @@ def test_a_page_that_reads_nothing_is_dropped(served, monkeypatch):
     reader = raw_connection(console.port, f"GET /op/ana/events?token={TOKENS['ana']} HTTP/1.1\r\nHost: x\r\n\r\n".encode())
     reader.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # it reads nothing: the server's buffer fills
     try:
-        assert wait_until(lambda: console.console.connections == 1)
+        assert wait_for(lambda: console.console.connections == 1)
         big = {"t": 1.0, "pad": "x" * 200_000}
-        assert wait_until(lambda: console.publish(big) or console.console.connections == 0, timeout=20)
+        assert wait_for(lambda: console.publish(big) or console.console.connections == 0, timeout=20)
         assert console.console._streams["ana"] == []
     finally:
         reader.close()

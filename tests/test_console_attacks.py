@@ -11,14 +11,12 @@ Every test ends by itself; all traffic goes to 127.0.0.1.
 
 from __future__ import annotations
 
-import json
 import os
 import queue
 import resource
 import selectors
 import socket
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -31,7 +29,7 @@ from attnplan.execution.transport import parse_address
 from attnplan.io import write_plan
 from attnplan.planning.planner import solve
 
-from helpers import console_operator, problem
+from helpers import Processes, console_operator, problem, wait_for
 
 SECRET = "correct horse battery staple"
 CONTROLLER_FDS = 512  # the controller's descriptor limit: above the console's cap, below the flood
@@ -59,31 +57,6 @@ def files(tmp_path):
     write_plan(solve(problem(1, (10, [(2, 4)])), "greedy"), tmp_path / "one.json")
     (tmp_path / "secret").write_text(SECRET + "\n")
     return tmp_path
-
-
-class Processes:
-    """Subprocesses of one test; every one is killed at the end, whatever happened."""
-
-    def __init__(self) -> None:
-        self.running: list[subprocess.Popen] = []
-
-    def start(self, *args: str, env: dict | None = None, descriptors: int | None = None) -> subprocess.Popen:
-        def limit() -> None:
-            if descriptors is not None:
-                resource.setrlimit(resource.RLIMIT_NOFILE, (descriptors, resource.getrlimit(resource.RLIMIT_NOFILE)[1]))
-
-        process = subprocess.Popen(
-            [sys.executable, "-m", "attnplan", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            env={**os.environ, **(env or {})}, preexec_fn=limit,
-        )
-        self.running.append(process)
-        return process
-
-    def close(self) -> None:
-        for process in self.running:
-            if process.poll() is None:
-                process.kill()
-            process.communicate(timeout=10)
 
 
 @pytest.fixture

@@ -13,7 +13,6 @@ import select
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -32,7 +31,7 @@ from attnplan.execution.transport import (
 from attnplan.io import write_plan
 from attnplan.planning.planner import solve
 
-from helpers import console_operator, problem
+from helpers import Processes, console_operator, problem
 
 SECRET = "correct horse battery staple"
 
@@ -47,27 +46,6 @@ def files(tmp_path, plan):
     write_plan(plan, tmp_path / "plan.json")
     (tmp_path / "secret").write_text(SECRET + "\n")
     return tmp_path
-
-
-class Processes:
-    """Subprocesses of one test; every one is killed at the end, whatever happened."""
-
-    def __init__(self) -> None:
-        self.running: list[subprocess.Popen] = []
-
-    def start(self, *args: str, env: dict | None = None) -> subprocess.Popen:
-        process = subprocess.Popen(
-            [sys.executable, "-m", "attnplan", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            env={**os.environ, **(env or {})},
-        )
-        self.running.append(process)
-        return process
-
-    def close(self) -> None:
-        for process in self.running:
-            if process.poll() is None:
-                process.kill()
-            process.wait(timeout=10)
 
 
 @pytest.fixture
