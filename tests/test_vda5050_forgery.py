@@ -125,6 +125,24 @@ def test_a_forged_exit_is_a_fault_and_the_operator_stays(lanes, variant):
     assert count(bus, lanes) > 0
 
 
+def test_a_forged_exit_just_ahead_of_the_agv_frees_nothing(lanes):
+    """A forged state at the segment's end that r2, at 22, could almost reach (within the
+    allowance: no fault yet) is held until an AGV at its planned speed can be there; r2's own
+    next state, at 23, comes first and contradicts it: a fault, and the operator stays."""
+    events: list[str] = []
+    bus = Bus(lanes, seed=3, on_event=lambda t, e: events.append(e))
+    watch = Watch(bus, lanes)
+    watch.run(stop=lambda: bus.master.controller.tracks["r2"].waypoint == 22)
+    real = last_state(bus, "r2")
+    forged = {**at_node(bus, "r2", real, 24), "headerId": real["headerId"] + 1, "driving": True}
+    bus.master.receive("uagv/v2/attnplan/r2/state", json.dumps(forged).encode(), bus.now)
+    assert bus.master.reports == [] and bus.master.agvs["r2"].held is not None  # plausible: held, not believed
+    watch.run()
+    assert not any(e.startswith("r2 leaves critical segment 1") for e in events), events
+    assert len(bus.master.reports) >= 1 and "r2 sent a stale state" in bus.master.reports[0], bus.master.reports
+    assert "r2" in bus.master.controller.arbiter.grants and count(bus, lanes) > 0
+
+
 def test_an_online_again_resets_nothing_and_an_honest_run_has_no_fault(lanes):
     """The retained ONLINE again (the master resubscribed), a duplicate: no fault, no reset."""
     bus = Bus(lanes, seed=3)

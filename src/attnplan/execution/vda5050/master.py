@@ -125,6 +125,7 @@ class _Agv:
     moving: bool = False  # under a safety stop, seen moving again (one fault per such episode)
     paused_at: float | None = None  # wall time of the last startPause of a safety stop
     stopped_wall: float | None = None  # wall time of the safety stop
+    held: tuple[float, int, float | None, dict[str, Any]] | None = None  # a state not believed yet: (plan time it can be, waypoint, arc, state)
     arrivals: list[tuple[float, int]] = field(default_factory=list)  # (plan time, waypoint) first reported
     releases: list[tuple[float, int]] = field(default_factory=list)  # (plan time, waypoint) released up to
 
@@ -204,11 +205,14 @@ class Vda5050Master:
         return 0.0 if self.started_at is None else (wall - self.started_at) / self.time_scale
 
     def deadline(self) -> float | None:
-        """Wall time of the controller's next timer, if any."""
+        """Wall time of the next timer (the controller's, or when a held state can be true), if any."""
         if self.started_at is None:
             return None
         due = self.controller.next_deadline()
-        return None if due is None else self.started_at + due * self.time_scale
+        if due is None:
+            return None
+        held = [a.held[0] for a in self.agvs.values() if a.held is not None and a.stopped is None]
+        return self.started_at + min([due, *held]) * self.time_scale
 
     def receive(self, topic: str, payload: bytes, wall: float) -> list[Publish]:
         """One MQTT message; returns what to publish. Never raises on a bad message."""
@@ -238,7 +242,14 @@ class Vda5050Master:
         if self.started_at is None:
             return []
         self.now = self.plan_time(wall)
-        return self._translate(self.controller.on_timer(self.now)) + self.farewell()
+        out: list[Publish] = []
+        for agv in self.agvs.values():
+            if agv.held is not None and agv.held[0] <= self.now + 1e-9:
+                _, k, arc, message = agv.held
+                agv.held = None
+                if agv.stopped is None and not self.done:
+                    out += self._believe(agv, message, k, arc)
+        return out + self._translate(self.controller.on_timer(self.now)) + self.farewell()
 
     def result(self) -> ExecutionResult:
         return self.controller.result()
@@ -323,6 +334,24 @@ class Vda5050Master:
         fault = None if self.done else self._contradiction(agv, k, arc, message)
         if fault is not None:
             return self._stop(agv, fault)
+        agv.held = None  # a later state that agrees with it: this one says more
+        x = max(agv.route.positions[k], arc if arc is not None else -math.inf)
+        if agv.seen_at is not None and not self.done and x > agv.seen_x + self.position_tolerance + 1e-9:
+            # What it reports frees operators and cells: believed only once the AGV can be there
+            # at its planned speed (its orders' maxSpeed), within the position tolerance. A
+            # report that came sooner (a drive faster than planned, a burst of states; or a
+            # forgery ahead of the AGV, which its next state then contradicts: a fault that
+            # frees nothing) waits until then. No other client can hurry that time.
+            can_be = agv.seen_at + (x - agv.seen_x - self.position_tolerance) / agv.speed
+            if can_be > self.now + 1e-9:
+                logger.debug("%s: state %d at waypoint %d held until t=%.3f", agv.name, header, k, can_be)
+                agv.held = (can_be, k, arc, message)
+                return []
+        return self._believe(agv, message, k, arc)
+
+    def _believe(self, agv: _Agv, message: dict[str, Any], k: int, arc: float | None) -> list[Publish]:
+        """A state found true: what the AGV did becomes the controller's report."""
+        header = message["headerId"]
         agv.seen_at, agv.seen_x = self.now, max(agv.seen_x, agv.route.positions[k], arc if arc is not None else -math.inf)
         if arc is not None:
             agv.pos_x = arc if agv.pos_x is None else max(agv.pos_x, arc)
@@ -409,9 +438,12 @@ class Vda5050Master:
                     return f"holds node {node['nodeId']!r} released, past its released base (waypoint {agv.released}): the master never released it"
         if k < agv.waypoint:
             return f"reports waypoint {k}, behind waypoint {agv.waypoint} it reported before (an AGV only drives forward)"
+        if agv.held is not None and k < agv.held[1]:
+            return f"reports waypoint {k}, behind waypoint {agv.held[1]} of its state just before (headerId {agv.held[3]['headerId']}): one of them is not the AGV's"
         tolerance = self.position_tolerance
-        if arc is not None and agv.pos_x is not None and arc < agv.pos_x - tolerance:
-            return f"reports its position {agv.pos_x - arc:.3f} m back along its route (an AGV only drives forward)"
+        before = [x for x in (agv.pos_x, None if agv.held is None else agv.held[2]) if x is not None]
+        if arc is not None and before and arc < max(before) - tolerance:
+            return f"reports its position {max(before) - arc:.3f} m back along its route (an AGV only drives forward)"
         if agv.seen_at is not None:
             x = max(agv.route.positions[k], arc if arc is not None else -math.inf)
             dt = max(0.0, self.now - agv.seen_at)
@@ -527,6 +559,7 @@ class Vda5050Master:
         robot, which keeps any operator it holds. What it reports from now on is not believed;
         it is watched for moving again (:meth:`_watch_stopped`)."""
         self._report(agv, why)
+        agv.held = None  # nothing it said is believed now
         out = [self._instant(agv, "startPause", "HARD")]
         if agv.stopped is None and self.started_at is not None:
             agv.paused_at = agv.stopped_wall = self.started_at + self.now * self.time_scale  # wall time: resent no sooner than resend_interval
