@@ -5,6 +5,16 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+from helpers import Processes  # noqa: E402 - after the path that finds it
+
+
+@pytest.fixture
+def processes():
+    """``attnplan`` subprocesses of one test, killed at its end."""
+    group = Processes()
+    yield group
+    group.close()
+
 
 @pytest.fixture(scope="module")
 def browser():

@@ -59,22 +59,6 @@ def files(tmp_path):
     return tmp_path
 
 
-@pytest.fixture
-def processes():
-    group = Processes()
-    yield group
-    group.close()
-
-
-def wait_for(condition, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return condition()
-
-
 def read_line(process: subprocess.Popen, timeout: float = 30.0) -> str:
     lines: queue.Queue = queue.Queue()
     threading.Thread(target=lambda: lines.put(process.stdout.readline()), daemon=True).start()

@@ -48,13 +48,6 @@ def files(tmp_path, plan):
     return tmp_path
 
 
-@pytest.fixture
-def processes():
-    group = Processes()
-    yield group
-    group.close()
-
-
 def first_line(process: subprocess.Popen, timeout: float = 30.0) -> str:
     lines: queue.Queue = queue.Queue()
     threading.Thread(target=lambda: lines.put(process.stdout.readline()), daemon=True).start()

@@ -26,13 +26,12 @@ from attnplan.errors import ExecutionError
 from attnplan.execution.controller import ControllerOptions
 from attnplan.execution.robot import FaultModel
 from attnplan.execution.transport import PendingHandshakes, RobotSession, encode, new_nonce, run_robot_tcp, source_address
-from attnplan.io import write_plan
 from attnplan.planning.planner import solve
 
 from helpers import problem
 from test_exec_handshake import SECRET as SECRET_BYTES
 from test_exec_handshake import Listener, closed_by_peer
-from test_transport import SECRET, Processes, controller, robot, waypoint_of
+from test_transport import SECRET, controller, files, plan, robot, waypoint_of  # noqa: F401 - fixtures
 
 # The controller's default deadline for the first hello, and what a loaded machine may add.
 HELLO_TIMEOUT, HANDSHAKE_TIMEOUT = 2.0, 10.0
@@ -40,27 +39,8 @@ SLACK = 3.0
 
 
 @pytest.fixture(scope="module")
-def plan():
-    return solve(problem(1, (60, [(5, 12), (18, 26), (44, 50)]), (58, [(15, 24), (36, 40), (45, 52)]), (55, [(20, 30)])), "greedy")
-
-
-@pytest.fixture(scope="module")
 def small_plan():
     return solve(problem(1, (12, [(2, 6)]), (10, [(3, 7)])), "greedy")
-
-
-@pytest.fixture
-def files(tmp_path, plan):
-    write_plan(plan, tmp_path / "plan.json")
-    (tmp_path / "secret").write_text(SECRET + "\n")
-    return tmp_path
-
-
-@pytest.fixture
-def processes():
-    group = Processes()
-    yield group
-    group.close()
 
 
 class Attacker:
