@@ -32,7 +32,10 @@ safety stop drives, gets further on or is no longer paused with nodes to drive (
 sends no stopPause). A fault stops the AGV (``startPause``; ``cancelOrder`` too once it moved
 again), is reported (:attr:`Vda5050Master.reports`, counted as violations of the realised
 run) and fails the robot, which keeps any operator it holds: the forged state never reaches
-the controller, so it frees no operator. A lost connection is a disconnection: the robot
+the controller, so it frees no operator. A state that is further on than the AGV can be at
+its planned speed (within the tolerance), but not so far as to be a fault, is held, not
+believed, until the AGV can be there: a forgery just ahead of the AGV is then contradicted by
+the AGV's own next state before it frees an operator or a cell. A lost connection is a disconnection: the robot
 fails if it is not back within the controller's ``reconnect_timeout``. Malformed or foreign
 messages are logged and ignored. Like the controller, the master takes the time and returns
 what to publish.
