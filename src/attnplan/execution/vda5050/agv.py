@@ -188,8 +188,8 @@ class SimulatedAgv:
     def receive(self, topic: str, payload: bytes, wall: float) -> list[Publish]:
         parsed = self.topics.parse(topic)
         if parsed is None or parsed[0] != self.serial or parsed[1] not in ("order", "instantActions"):
-            # info, not warning: amqtt 0.12 sends a new client the retained messages of every
-            # client's subscriptions (the other AGVs' connection topics)
+            # info, not warning: a broker without ACLs (or amqtt 0.12 unpatched) may send a new
+            # client the retained messages of other clients' subscriptions
             logger.info("%s: ignored a message on %s", self.serial, topic)
             return []
         kind = parsed[1]
