@@ -115,6 +115,20 @@ def test_shared_map_mission_keeps_robots_apart_with_drops(shared):
     assert first["nodes"][0]["nodePosition"] == {"x": c + 0.5, "y": -(r + 0.5), "mapId": "attnplan-grid"}
 
 
+def test_a_stall_lasts_as_many_plan_seconds_at_any_time_scale(shared):
+    """The fault model's stalls are plan seconds. r6 stalls 3 s on its third edge: at time
+    scale 0.1 that once stood it 30 plan seconds, and it failed on 'no progress for 30 s'."""
+    faults = FaultModel(speed_noise=0.2, stall_prob=0.05, stall_min=0.5, stall_max=3.0)
+    third = {}
+    for scale in (1.0, 0.1):
+        bus = Bus(shared, drop=0.2, seed=1, latency=0.01, time_scale=scale, faults=faults)
+        bus.run()
+        result = bus.master.result()
+        assert result.completed, [str(f) for f in result.failures]
+        assert not bus.master.reports
+        third[scale] = next(t for t, k in bus.master.agvs["r6"].arrivals if k >= 3)
+    assert 5.0 < third[1.0] < 7.0 and third[0.1] == pytest.approx(third[1.0], abs=0.5)
+
 def test_base_ends_before_a_critical_segment_until_an_operator_is_granted(lanes):
     bus = Bus(lanes, seed=2)
     granted: dict[str, list[tuple[float, int]]] = defaultdict(list)

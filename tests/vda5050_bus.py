@@ -28,7 +28,7 @@ class Bus:
                  faults: FaultModel = FaultModel(), state_dir=None, options=None, on_event=None, echo: bool = True) -> None:
         self.now = 0.0
         self.rng = random.Random(seed)
-        self.drop, self.latency, self.state_dir, self.faults = drop, latency, state_dir, faults
+        self.drop, self.latency, self.state_dir, self.faults, self.time_scale = drop, latency, state_dir, faults, time_scale
         self.topics = Topics()
         kwargs = {} if options is None else {"options": options}
         if on_event is not None:
@@ -51,7 +51,8 @@ class Bus:
 
     def start_agv(self, name: str, seed: int = 0) -> SimulatedAgv:
         state_file = None if self.state_dir is None else str(self.state_dir / f"{name}.json")
-        agv = SimulatedAgv(name, self.topics, self.faults, np.random.default_rng(seed), state_file=state_file, clock=self.clock)
+        agv = SimulatedAgv(name, self.topics, self.faults, np.random.default_rng(seed), state_file=state_file, clock=self.clock,
+                           time_scale=self.time_scale)
         self.agvs[name] = agv
         self.wills[name] = agv.will()
         self.post("master", agv.online(self.now))

@@ -925,7 +925,8 @@ def _robot_mqtt(args: argparse.Namespace) -> int:
         raise InputError("--mqtt and --serial: choose one way to reach the controller")
     link = _broker_link(args)
     try:
-        agv = SimulatedAgv(args.name, _vda_topics(args), _faults(args), np.random.default_rng(args.seed), state_file=args.state_file)
+        agv = SimulatedAgv(args.name, _vda_topics(args), _faults(args), np.random.default_rng(args.seed), state_file=args.state_file,
+                           time_scale=args.time_scale)
     except ValueError as exc:
         raise InputError(str(exc)) from None
     asyncio.run(run_agv(agv, link, retry_for=args.retry_for, linger=args.linger))
@@ -1015,6 +1016,9 @@ def _add_execution_commands(commands) -> None:
     bot.add_argument("--connect", default="127.0.0.1:7000", metavar="HOST:PORT", help="the controller (default 127.0.0.1:7000)")
     bot.add_argument("--state-file", metavar="PATH", help="keep the robot's pose here, to resume after a restart")
     bot.add_argument("--seed", type=_seed, default=0)
+    bot.add_argument("--time-scale", type=_positive_float, default=1.0, metavar="S",
+                     help="with --mqtt: the controller's wall seconds per plan second, for the plan seconds of --stall-prob's stalls "
+                          "(default 1; over TCP the controller tells the robot)")
     bot.add_argument("--retry-for", type=_positive_float, default=30.0, metavar="S", help="keep trying to reach the controller this long (default 30)")
     bot.add_argument("--linger", type=_number(float, lambda v: math.isfinite(v) and v >= 0, ">= 0"), default=5.0, metavar="S",
                      help="with --mqtt: keep reporting S seconds after the order is driven (default 5; a lost last state is sent again)")

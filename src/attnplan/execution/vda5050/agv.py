@@ -9,7 +9,8 @@ event and at least every ``state_interval`` seconds, ``visualization`` while dri
 ``connection`` (retained, with the last will) and a ``factsheet``. Instant actions:
 startPause, stopPause, cancelOrder, stateRequest, factsheetRequest. A fresh AGV stands where
 its first order starts (a simulation's convenience); with a state file it keeps its last node
-and position over restarts. Times are wall seconds; speeds are the edges' ``maxSpeed``.
+and position over restarts. Times are wall seconds; speeds are the edges' ``maxSpeed``; the
+fault model's stalls are plan seconds (as in ``simulate``), ``time_scale`` wall seconds each.
 """
 
 from __future__ import annotations
@@ -55,8 +56,12 @@ class SimulatedAgv:
     def __init__(
         self, serial: str, topics: Topics, faults: FaultModel, rng: np.random.Generator, *,
         state_file: str | None = None, state_interval: float = 1.0, visualization_interval: float = 0.5, clock=None,
+        time_scale: float = 1.0,
     ) -> None:
         self.serial = check_level(serial, "serial number")
+        if not (math.isfinite(time_scale) and time_scale > 0):
+            raise ValueError(f"time_scale must be a positive number, not {time_scale!r}")
+        self.time_scale = time_scale  # wall seconds per plan second: what a stall of the fault model lasts
         self.topics, self.state_interval, self.visualization_interval = topics, state_interval, visualization_interval
         self.clock = clock or time.time
         self.drive = SimulatedDrive(faults, rng)
@@ -313,7 +318,11 @@ class SimulatedAgv:
             self.leg = _Leg(edge, node, start, end, wall, math.inf)
             self._error("lineLost", "the line sensors lost the line", "FATAL", edgeId=edge["edgeId"])
             return
-        self.leg = _Leg(edge, node, start, end, wall + outcome.stall, wall + outcome.stall + outcome.duration)
+        # The drive's duration is in wall seconds already (maxSpeed is per wall second); its stall
+        # is in plan seconds: unscaled, a 3 s stall at time scale 0.1 stood the AGV for 30 plan
+        # seconds, the controller's stall timeout.
+        stall = outcome.stall * self.time_scale
+        self.leg = _Leg(edge, node, start, end, wall + stall, wall + stall + outcome.duration)
         self.next_visualization = wall
 
     def advance(self, wall: float, *, force: bool = False) -> list[Publish]:
