@@ -20,12 +20,11 @@ from rational_check import scale_of, violation_sizes
 
 from attnplan.check import ABSOLUTE_TOLERANCE, RELATIVE_TOLERANCE, check_plan
 from attnplan.errors import NoPlanFoundError
-from attnplan.instances import random_problem
+from attnplan.instances import random_problem, random_scenario
 from attnplan.model import Margin, Need, Operator, Plan, Policy, Problem, Robot
 from attnplan.planning.planner import solve
 from attnplan.planning.replan import replan
 from attnplan.planning.robust import SpeedNoise
-from attnplan.workspace.generate import random_scenario
 
 # Well past the band in which rounding makes the verdict a matter of taste.
 BAND = 100

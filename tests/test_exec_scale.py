@@ -18,12 +18,11 @@ from attnplan.execution.controller import Controller, ControllerOptions
 from attnplan.execution.robot import FaultModel
 from attnplan.execution.simulate import Confirmations, SimulatedMission, run_plan, simulate
 from attnplan.experiments.sweep import SweepProgress
-from attnplan.instances import random_problem
+from attnplan.instances import random_problem, random_scenario
 from attnplan.io import load_problem, write_plan
 from attnplan.model import Operator
 from attnplan.planning.planner import solve
 from attnplan.planning.shared_map import plan_shared_map
-from attnplan.workspace.generate import random_scenario
 
 EXAMPLES = Path(__file__).parent.parent / "examples"
 FAULTS = FaultModel(speed_noise=0.2, message_loss=0.1, stall_prob=0.02, failure_prob=0.002)

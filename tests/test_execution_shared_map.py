@@ -11,7 +11,7 @@ import pytest
 from attnplan.execution.robot import FaultModel
 from attnplan.execution.simulate import realised_collisions, simulate
 from attnplan.planning.shared_map import DEFAULT_RADIUS, plan_shared_map
-from attnplan.workspace.generate import random_scenario
+from attnplan.instances import random_scenario
 
 FAULTS = FaultModel(speed_noise=0.2, message_loss=0.1, stall_prob=0.02)
 

@@ -9,7 +9,7 @@ from attnplan.check import min_separation
 from attnplan.plotting.figures import Scene
 from attnplan.plotting.html import save_html, viewer_data
 from attnplan.planning.shared_map import plan_shared_map
-from attnplan.workspace.generate import random_scenario
+from attnplan.instances import random_scenario
 
 
 @pytest.fixture(scope="module")

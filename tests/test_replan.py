@@ -12,7 +12,7 @@ from attnplan.check import check_plan
 from attnplan.planning.planner import solve
 from attnplan.planning.replan import replan
 from attnplan.workspace.astar import shortest_path
-from attnplan.workspace.generate import random_scenario
+from attnplan.instances import random_scenario
 from attnplan.workspace.grid import empty_grid, path_length, step_length, with_rectangles
 from attnplan.workspace.timed_astar import time_augmented_astar
 from attnplan.workspace.routing import shortest_routes

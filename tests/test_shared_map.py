@@ -11,7 +11,7 @@ from attnplan.errors import InfeasibleError, NoPlanFoundError
 from attnplan.model import RouteRequest, Scenario
 from attnplan.planning.shared_map import DEFAULT_RADIUS, plan_shared_map
 from attnplan.planning.replan import replan
-from attnplan.workspace.generate import random_scenario
+from attnplan.instances import random_scenario
 from attnplan.workspace.grid import empty_grid, with_rectangles
 
 

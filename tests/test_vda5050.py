@@ -21,7 +21,7 @@ from attnplan.execution.vda5050.agv import SimulatedAgv
 from attnplan.execution.vda5050.messages import MessageInvalid, Topics, timestamp, validate
 from attnplan.planning.planner import solve
 from attnplan.planning.shared_map import plan_shared_map
-from attnplan.workspace.generate import random_scenario
+from attnplan.instances import random_scenario
 
 from helpers import problem
 from vda5050_bus import EPOCH, Bus

@@ -1,10 +1,15 @@
-"""Seeded random Problem-1 instances (robots with trajectories and critical segments)."""
+"""Seeded random instances: Problem-1 missions (robots with trajectories and critical
+segments) and workspace scenarios (workspace/generate.py's data, validated as a file is)."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-from .model import Problem, Robot, merge_segments
+from .io import problem_from_data
+from .model import Problem, Robot, Scenario, merge_segments
+from .workspace.generate import random_scenario_data
 
 
 def random_problem(
@@ -66,3 +71,8 @@ def balanced_problem(
     critical = sum((f - s) / r.speed for r in built for s, f in r.critical)
     longest = max(r.length / r.speed for r in built)
     return Problem(max(1, round(critical / longest)), tuple(built), switch_time)
+
+
+def random_scenario(robots: int, operators: int, *, rng: np.random.Generator, **options: Any) -> Scenario:
+    """:func:`attnplan.workspace.generate.random_scenario_data`, validated into a :class:`Scenario`."""
+    return problem_from_data(random_scenario_data(robots, operators, rng=rng, **options), "<generated>")

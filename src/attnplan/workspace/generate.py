@@ -9,7 +9,6 @@ from typing import Any
 import numpy as np
 
 from ..files import read_bytes
-from ..model import Scenario
 from .astar import shortest_path
 from .grid import empty_grid, with_rectangles
 from .movingai import load_map
@@ -122,10 +121,3 @@ def scen_scenario_data(
             {"name": f"a{k + 1}", "start": list(start), "goal": list(goal)} for k, (start, goal) in enumerate(pairs)
         ],
     }
-
-
-def random_scenario(robots: int, operators: int, *, rng: np.random.Generator, **options: Any) -> Scenario:
-    """:func:`random_scenario_data`, validated into a :class:`Scenario`."""
-    from ..io import problem_from_data
-
-    return problem_from_data(random_scenario_data(robots, operators, rng=rng, **options), "<generated>")
