@@ -38,7 +38,7 @@ import time
 from pathlib import Path
 
 from attnplan.cli import main as attnplan
-from attnplan.execution.robot import route_for
+from attnplan.waypoints import route_for
 from attnplan.execution.vda5050.security import hash_password
 from attnplan.io import load_plan
 

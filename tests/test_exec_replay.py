@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from attnplan.execution.controller import Controller, ControllerOptions, MessageError
-from attnplan.execution.robot import FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive, route_for
+from attnplan.execution.robot import FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive
+from attnplan.waypoints import route_for
 from attnplan.planning.planner import solve
 
 from helpers import problem

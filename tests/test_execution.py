@@ -16,13 +16,14 @@ import dataclasses
 import attnplan.execution.simulate as simulate_module
 from attnplan.execution.controller import Controller, ControllerOptions, ExecutionResult, RobotFailure
 from attnplan.execution.robot import (
-    CENTRED, INTERSECTION, LEFT, RIGHT, UNKNOWN, FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive, route_for,
+    CENTRED, INTERSECTION, LEFT, RIGHT, UNKNOWN, FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive,
 )
 from attnplan.execution.simulate import RunResult, SimulationReport, realised_plan, realised_timelines, run_plan, simulate
 from attnplan.instances import random_problem
 from attnplan.io import load_plan, write_plan
 from attnplan.model import Policy, Problem, Robot
 from attnplan.planning.planner import solve
+from attnplan.waypoints import route_for
 
 from helpers import problem
 

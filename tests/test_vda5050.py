@@ -15,13 +15,14 @@ import numpy as np
 import pytest
 
 from attnplan.execution.controller import ControllerOptions
-from attnplan.execution.robot import FaultModel, route_for
+from attnplan.execution.robot import FaultModel
 from attnplan.execution.simulate import realised_collisions, realised_violations
 from attnplan.execution.vda5050.agv import SimulatedAgv
 from attnplan.execution.vda5050.messages import MessageInvalid, Topics, timestamp, validate
+from attnplan.instances import random_scenario
 from attnplan.planning.planner import solve
 from attnplan.planning.shared_map import plan_shared_map
-from attnplan.instances import random_scenario
+from attnplan.waypoints import route_for
 
 from helpers import problem
 from vda5050_bus import EPOCH, Bus

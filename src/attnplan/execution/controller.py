@@ -36,7 +36,7 @@ from ..errors import AttnplanError
 from ..model import Attention, Check, Operator, Plan, Policy, Problem, Robot, Supervision, merge_segments
 from ..mapf.tpg import move_order
 from .arbiter import AttentionArbiter, AttentionRecord
-from .robot import Route, route_for
+from ..waypoints import Route, route_for
 
 logger = logging.getLogger(__name__)
 

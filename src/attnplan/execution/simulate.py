@@ -30,7 +30,8 @@ import numpy as np
 from ..check import check_collisions, check_plan, min_separation
 from ..model import Attention, Plan, Policy, Problem
 from .controller import Controller, ControllerOptions, ExecutionResult, RobotFailure
-from .robot import FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive, route_for
+from ..waypoints import route_for
+from .robot import FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive
 
 
 class InProcessLink:

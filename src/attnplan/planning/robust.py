@@ -25,6 +25,7 @@ import numpy as np
 from ..bounds import problem_lower_bound
 from ..errors import InputError
 from ..model import Margin, Plan, Policy, Problem, Robot, merge_segments
+from ..waypoints import route_for  # the executor's waypoints: the steps simulated
 
 # The quantile search stops when the piece quantile level is known to within this.
 _LEVEL_TOLERANCE = 1e-4
@@ -85,7 +86,6 @@ def _steps(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
 
     Pieces alternate: approach to segment 0, segment 0, approach to segment 1, ..., tail.
     """
-    from ..execution.robot import route_for  # the executor's waypoints: the steps simulated
 
     positions = np.asarray(route_for(robot).positions, dtype=float)
     lengths = np.diff(positions)

@@ -56,7 +56,7 @@ from typing import Any
 from ...errors import InputError
 from ...model import Plan, Policy
 from ..controller import Controller, ControllerOptions, ExecutionResult, MessageError
-from ..robot import Route, route_for
+from ...waypoints import Route, route_for
 from .messages import QOS, RETAIN, Publish, Topics, check_level, validate
 
 logger = logging.getLogger(__name__)
@@ -173,7 +173,7 @@ class Vda5050Master:
         self.agvs: dict[str, _Agv] = {}
         for robot in plan.robots:
             route = route_for(robot)
-            lane = not robot.path  # robot.route_for: a robot without a grid path drives a lane
+            lane = not robot.path  # waypoints.route_for: a robot without a grid path drives a lane
             ids = [f"{robot.name}-w{k}" if lane or c is None else f"x{c[0]}y{c[1]}" for k, c in enumerate(route.cells)]
             self.agvs[robot.name] = _Agv(robot.name, route, robot.speed, ids, node_positions(route, lane), f"lane-{robot.name}" if lane else GRID_MAP,
                                          step=max((b - a for a, b in zip(route.positions, route.positions[1:])), default=0.0))
