@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ...errors import InputError
+from ...files import read_bytes
 
 #: Topics (their last level) that may be retained: VDA 5050 retains an AGV's connection, and
 #: AGVs keep their factsheet there too; neither can start a mission or cancel an order.
@@ -109,9 +110,12 @@ def verify_password(password: str, encoded: str) -> bool:
 
 def load_password_file(path: str | os.PathLike) -> dict[str, str]:
     """username -> hash of a Mosquitto password file; a bad line is an InputError naming it."""
-    lines = _read_lines(path, "password file")
+    return _passwords(_read_text(path, "password file"), path)
+
+
+def _passwords(text: str, path: str | os.PathLike) -> dict[str, str]:
     users: dict[str, str] = {}
-    for number, line in lines:
+    for number, line in _lines(text):
         name, colon, encoded = line.partition(":")
         if not colon or not name:
             raise InputError(f"{path}:{number}: not a 'username:hash' line")
@@ -136,8 +140,9 @@ def add_user(path: str | os.PathLike, name: str, password: str, *, iterations: i
     kept: list[str] = []
     new = True
     if target.exists():
-        load_password_file(target)  # a malformed file is not rewritten
-        for line in target.read_text(encoding="utf-8").splitlines():
+        text = _read_text(target, "password file")
+        _passwords(text, target)  # a malformed file is not rewritten
+        for line in text.splitlines():
             if line.strip().partition(":")[0] == name and not line.lstrip().startswith("#"):
                 new = False
                 continue
@@ -159,16 +164,16 @@ def add_user(path: str | os.PathLike, name: str, password: str, *, iterations: i
     return new
 
 
-def _read_lines(path: str | os.PathLike, what: str) -> list[tuple[int, str]]:
-    """The numbered lines of a text file that are not blank or comments."""
+def _read_text(path: str | os.PathLike, what: str) -> str:
+    """A user's text file, read as every user file is (files.read_bytes: a regular file, bounded)."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such {what}") from None
+        return read_bytes(path, what).decode("utf-8")
     except UnicodeDecodeError:
         raise InputError(f"{path}: the {what} is not UTF-8 text") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read the {what}: {exc.strerror or exc}") from None
+
+
+def _lines(text: str) -> list[tuple[int, str]]:
+    """The numbered lines of a text that are not blank or comments."""
     return [(number, line.strip()) for number, line in enumerate(text.splitlines(), 1) if line.strip() and not line.lstrip().startswith("#")]
 
 
@@ -192,13 +197,7 @@ def topic_matches(topic_filter: str, topic: str) -> bool:
     >>> topic_matches("uagv/v2/+/r1/#", "uagv/v2/acme/r1/state"), topic_matches("uagv/v2/+/r1/state", "uagv/v2/acme/r2/state")
     (True, False)
     """
-    pattern, levels = topic_filter.split("/"), topic.split("/")
-    for k, want in enumerate(pattern):
-        if want == "#":
-            return True
-        if k >= len(levels) or (want != "+" and want != levels[k]):
-            return False
-    return len(pattern) == len(levels)
+    return filter_covered(topic_filter, topic)  # a concrete topic is a filter without wildcards
 
 
 def filter_covered(rule: str, subscription: str) -> bool:
@@ -299,10 +298,10 @@ def parse_acl(text: str, source: str) -> Acl:
 
 def load_acl(path: str | os.PathLike) -> Acl:
     """The ACL of a Mosquitto ``acl_file`` (InputError naming file and line if malformed)."""
-    lines = _read_lines(path, "ACL file")
-    if not lines:
+    text = _read_text(path, "ACL file")
+    if not _lines(text):
         raise InputError(f"{path}: an empty ACL file (it would let nobody publish anything)")
-    return parse_acl(Path(path).read_text(encoding="utf-8"), str(path))
+    return parse_acl(text, str(path))
 
 
 def builtin_acl_text(interface_name: str = "uagv", master: str = "master") -> str:
