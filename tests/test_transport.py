@@ -79,17 +79,24 @@ def waypoint_of(files: Path, name: str) -> int:
         return -1
 
 
+def kill_and_restart(processes: Processes, files: Path, ctl: subprocess.Popen, port: int, robots: dict, name: str, *, at: int = 12) -> int:
+    """Kill robot ``name`` (SIGKILL) once it has reached waypoint ``at``, start it again from
+    its state file (in ``robots``); the waypoint it was killed at."""
+    deadline = time.monotonic() + 40
+    while waypoint_of(files, name) < at:
+        assert time.monotonic() < deadline and ctl.poll() is None, f"{name} made no progress"
+        time.sleep(0.05)
+    robots[name].send_signal(signal.SIGKILL)
+    robots[name].wait(timeout=10)
+    killed_at = waypoint_of(files, name)
+    robots[name] = robot(processes, files, name, port, "--seed", "9")
+    return killed_at
+
+
 def test_tcp_mission_survives_a_robot_killed_and_restarted(processes, files):
     ctl, port = controller(processes, files)
     robots = {name: robot(processes, files, name, port, "--speed-noise", "0.1", "--seed", str(k)) for k, name in enumerate(("r1", "r2", "r3"))}
-    deadline = time.monotonic() + 40
-    while waypoint_of(files, "r2") < 12:
-        assert time.monotonic() < deadline and ctl.poll() is None, "r2 made no progress"
-        time.sleep(0.05)
-    robots["r2"].send_signal(signal.SIGKILL)
-    robots["r2"].wait(timeout=10)
-    killed_at = waypoint_of(files, "r2")
-    robots["r2"] = robot(processes, files, "r2", port, "--seed", "9")
+    killed_at = kill_and_restart(processes, files, ctl, port, robots, "r2")
     out, err = ctl.communicate(timeout=60)
     assert ctl.returncode == 0, out + err
     assert "3/3 robots at their goal" in out and "most robots supervised at once 1 of 1" in out

@@ -13,7 +13,6 @@ import asyncio
 import contextlib
 import json
 import selectors
-import signal
 import socket
 import threading
 import time
@@ -31,7 +30,7 @@ from attnplan.planning.planner import solve
 from helpers import problem
 from test_exec_handshake import SECRET as SECRET_BYTES
 from test_exec_handshake import Listener, closed_by_peer
-from test_transport import SECRET, controller, files, plan, robot, waypoint_of  # noqa: F401 - fixtures
+from test_transport import SECRET, controller, files, kill_and_restart, plan, robot  # noqa: F401 - fixtures
 
 # The controller's default deadline for the first hello, and what a loaded machine may add.
 HELLO_TIMEOUT, HANDSHAKE_TIMEOUT = 2.0, 10.0
@@ -387,15 +386,8 @@ def test_tcp_mission_completes_and_a_restarted_robot_gets_back_in_while_attacker
     attacker = Attacker(port, idle=40, slow=4, hello=4)
     try:
         robots = {name: robot(processes, files, name, port, "--seed", str(k)) for k, name in enumerate(("r1", "r2", "r3"))}
-        deadline = time.monotonic() + 40
-        while waypoint_of(files, "r2") < 12:
-            assert time.monotonic() < deadline and ctl.poll() is None, "r2 made no progress"
-            time.sleep(0.05)
-        robots["r2"].send_signal(signal.SIGKILL)
-        robots["r2"].wait(timeout=10)
-        killed_at = waypoint_of(files, "r2")
-        reopened_before = attacker.opened
-        robots["r2"] = robot(processes, files, "r2", port, "--seed", "9")
+        killed_at = kill_and_restart(processes, files, ctl, port, robots, "r2")
+        reopened_before = attacker.opened  # as r2 starts again
         out, err = ctl.communicate(timeout=60)
         assert ctl.returncode == 0, out + err
         assert "3/3 robots at their goal" in out
