@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..model import Robot, RouteRequest
 from .grid import Cell, Grid, step_length
 
 
@@ -40,3 +41,18 @@ def critical_segments(grid: Grid, path: list[Cell] | tuple[Cell, ...]) -> tuple[
             segments.append((start, finish))
         k = end + 1
     return length, tuple(segments)
+
+
+def routed_robot(grid: Grid, request: RouteRequest, cells: list[Cell] | tuple[Cell, ...]) -> Robot:
+    """The robot of ``request`` driving along ``cells`` (a legal path from its start to its goal).
+
+    Its length and critical segments follow the half-edge rule of :func:`critical_segments`;
+    name, speed, type and acceleration limits are the request's. Every planner that gives a
+    workspace robot a route builds its :class:`~attnplan.model.Robot` here, so that all of
+    them read the map the same way.
+    """
+    length, critical = critical_segments(grid, cells)
+    return Robot(
+        request.name, length, request.speed, critical, tuple(cells),
+        acceleration=request.acceleration, deceleration=request.deceleration, type=request.type,
+    )

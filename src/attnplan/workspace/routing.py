@@ -5,11 +5,11 @@ from __future__ import annotations
 from ..errors import InfeasibleError
 from ..model import Problem, Robot, RouteRequest, Scenario
 from .astar import shortest_path
-from .critical import critical_segments
+from .critical import routed_robot
 
 
 def route(scenario: Scenario, request: RouteRequest) -> Robot:
-    """The robot driving ``request``'s shortest path, with the path's critical segments.
+    """The robot driving ``request``'s shortest path (:func:`~.critical.routed_robot`).
 
     Raises
     ------
@@ -22,8 +22,7 @@ def route(scenario: Scenario, request: RouteRequest) -> Robot:
             f"infeasible: robot {request.name} has no route from {list(request.start)} to {list(request.goal)} "
             "(blocked cells cut them apart)"
         )
-    length, critical = critical_segments(scenario.grid, path)
-    return Robot(request.name, length, request.speed, critical, tuple(path), acceleration=request.acceleration, deceleration=request.deceleration, type=request.type)
+    return routed_robot(scenario.grid, request, path)
 
 
 def shortest_routes(scenario: Scenario) -> Problem:
