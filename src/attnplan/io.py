@@ -24,7 +24,7 @@ from .model import DEFAULT_ROBOT_RADIUS, MAX_CELLS, MAX_MAGNITUDE, MIN_MAGNITUDE
 # Grids, maps and scenario files import numpy: loaded when a workspace is read, so that
 # `attnplan check` of a plain problem starts without it (issue 11: well under 0.3 s).
 if TYPE_CHECKING:
-    from .workspace.grid import Grid
+    from .workspace.grid import Grid, Zone
 
 PLAN_FORMAT = "attnplan.plan/1"
 PLAN_FORMAT_2 = "attnplan.plan/2"  # breakpoints carry speeds: velocity-continuous motion
@@ -51,7 +51,9 @@ ROBOT_KEYS = {"name", "length", "speed", "critical", "checks", "acceleration", "
 ROUTE_KEYS = {"name", "start", "goal", "speed", "acceleration", "deceleration", "type"}
 OPERATOR_KEYS = {"name", "skills", "available"}
 SEGMENT_KEYS = {"segment", "span", "supervision", "skill", "operators"}
-WORKSPACE_KEYS = {"width", "height", "connectivity", "obstacles", "dangerous", "map", "robot_radius", "collisions", "scen", "agents"}
+WORKSPACE_KEYS = {"width", "height", "connectivity", "obstacles", "dangerous", "map", "terrain", "robot_radius", "collisions", "scen", "agents"}
+ZONE_KEYS = {"rect", "skill", "operators", "supervision"}  # a dangerous rectangle with properties
+TERRAIN_KEYS = ZONE_KEYS - {"rect"}  # the properties of a map's own dangerous cells
 PLAN_KEYS = {
     "format", "operators", "switch_time", "makespan", "lower_bound", "status", "solver",
     "stats", "robots", "attention", "robot_radius", "margin",
@@ -507,12 +509,12 @@ class _Workspace:
     scen_robots: tuple[RouteRequest, ...] | None  # the first K agents of workspace.scen
 
 
-def _parse_workspace(fields: _Fields, raw: Any, folder: Path) -> _Workspace:
+def _parse_workspace(fields: _Fields, raw: Any, folder: Path, operators: int, team: tuple[Operator, ...]) -> _Workspace:
     from .workspace.scen import parse_scen, scen_agents
 
     where = "workspace"
     spec = fields.mapping(raw, where, WORKSPACE_KEYS, set())
-    grid = _parse_grid(fields, spec, folder)
+    grid = _parse_grid(fields, spec, folder, operators, team)
     radius = DEFAULT_ROBOT_RADIUS
     if "robot_radius" in spec:
         radius = fields.number(spec["robot_radius"], f"{where}: robot_radius", positive=True)
@@ -535,8 +537,8 @@ def _parse_workspace(fields: _Fields, raw: Any, folder: Path) -> _Workspace:
     return _Workspace(grid, radius, collisions, scen_robots)
 
 
-def _parse_grid(fields: _Fields, spec: Mapping[str, Any], folder: Path) -> Grid:
-    from .workspace.grid import empty_grid, with_rectangles
+def _parse_grid(fields: _Fields, spec: Mapping[str, Any], folder: Path, operators: int, team: tuple[Operator, ...]) -> Grid:
+    from .workspace.grid import ZoneConflict, empty_grid, with_rectangles
     from .workspace.movingai import load_map
 
     where = "workspace"
@@ -557,19 +559,65 @@ def _parse_grid(fields: _Fields, spec: Mapping[str, Any], folder: Path) -> Grid:
         if width * height > MAX_CELLS:
             raise fields.fail(where, f"{width} x {height} cells is too large (at most {MAX_CELLS:,})")
         grid = empty_grid(width, height, connectivity)
-    rectangles = {}
+    terrain = None
+    if "terrain" in spec:
+        if "map" not in spec:
+            raise fields.fail(f"{where}: terrain", "is what a map's own dangerous cells (S, W) ask for: it needs a 'map' (give rectangles their properties in 'dangerous')")
+        if not grid.dangerous.any():
+            raise fields.fail(f"{where}: terrain", "the map has no dangerous cells (S or W) to give it to")
+        terrain = _parse_zone(fields, spec["terrain"], f"{where}: terrain", TERRAIN_KEYS, operators, team)
+    rectangles: dict[str, list[tuple[int, int, int, int]]] = {}
+    zones = []
     for key in ("obstacles", "dangerous"):
         boxes = []
         for k, box in enumerate(fields.sequence(spec.get(key, []), f"{where}: {key}")):
             at = f"{where}: {key}[{k}]"
+            if key == "dangerous" and isinstance(box, Mapping):  # {rect: [x0, y0, x1, y1], skill: ..., operators: k, supervision: ...}
+                zones.append(_parse_zone(fields, box, at, ZONE_KEYS, operators, team))
+                box, at = box["rect"], f"{at}: rect"
+            elif key == "dangerous":
+                zones.append(None)
             if not isinstance(box, list) or len(box) != 4:
-                raise fields.fail(at, f"must be [x0, y0, x1, y1], not {kind_of(box)}")
+                form = " (or {rect: [x0, y0, x1, y1], skill: ..., operators: k, supervision: ...})" if key == "dangerous" and not at.endswith("rect") else ""
+                raise fields.fail(at, f"must be [x0, y0, x1, y1]{form}, not {kind_of(box)}")
             x0, y0, x1, y1 = (fields.integer(v, at, minimum=0) for v in box)
             if not (x0 <= x1 < grid.width and y0 <= y1 < grid.height):
                 raise fields.fail(at, f"rectangle {box} must satisfy 0 <= x0 <= x1 < {grid.width} and 0 <= y0 <= y1 < {grid.height}")
             boxes.append((x0, y0, x1, y1))
         rectangles[key] = boxes
-    return with_rectangles(grid, rectangles["obstacles"], rectangles["dangerous"])
+    try:
+        return with_rectangles(grid, rectangles["obstacles"], rectangles["dangerous"], zones=zones, terrain=terrain)
+    except ZoneConflict as conflict:
+        def label(index: int) -> str:
+            return f"{where}: terrain" if index < 0 else f"{where}: dangerous[{index}]"
+
+        first, second = (conflict.first, conflict.second) if conflict.first >= 0 else (conflict.second, conflict.first)
+        raise fields.fail(label(first), conflict.reason.format(other=label(second).removeprefix(f"{where}: "))) from None
+
+
+def _parse_zone(fields: _Fields, raw: Any, where: str, allowed: set[str], operators: int, team: tuple[Operator, ...]) -> Zone:
+    """A dangerous rectangle's (or a map terrain's) properties, as a lane segment gives them:
+    ``skill``, ``operators`` (a count) and ``supervision`` (a check when the robot leaves)."""
+    from .workspace.grid import Zone
+
+    entry = fields.mapping(raw, where, allowed, allowed & {"rect"})
+    skill = fields.string(entry["skill"], f"{where}: skill") if "skill" in entry else None
+    count = fields.integer(entry.get("operators", 1), f"{where}: operators", minimum=1, maximum=MAX_OPERATORS)
+    supervision = _parse_supervision(fields, entry["supervision"], f"{where}: supervision") if "supervision" in entry else None
+    if not team:
+        if skill is not None:
+            raise fields.fail(f"{where}: skill", f"asks for the skill {skill!r}, but the {operators} operators are identical: list them by name with their skills")
+        if operators and count > operators:  # no operators at all: infeasible when solving (exit 3), as on lanes
+            raise fields.fail(f"{where}: operators", f"asks for {count} operators, but there are only {operators}")
+    else:
+        able = [o for o in team if skill is None or skill in o.skills]
+        if not able:
+            raise fields.fail(f"{where}: skill", f"asks for the skill {skill!r}; no operator has it")
+        if count > len(able):
+            who = ", ".join(o.name for o in able)
+            with_skill = f" with the skill {skill!r}" if skill is not None else ""
+            raise fields.fail(f"{where}: operators", f"asks for {count} operators{with_skill}, but only {len(able)} can watch it ({who})")
+    return Zone(skill, count, supervision)
 
 
 def _parse_cell(fields: _Fields, raw: Any, where: str, grid: Grid) -> tuple[int, int]:
@@ -626,7 +674,7 @@ def problem_from_data(data: Any, path: str | os.PathLike[str] = "<problem>") -> 
     top = fields.mapping(data, "", PROBLEM_KEYS, {"operators"})
     operators, team = _parse_operators(fields, top["operators"])
     switch_time = fields.magnitude(top.get("switch_time", 0.0), "switch_time", zero="")
-    workspace = _parse_workspace(fields, top["workspace"], Path(path).parent) if "workspace" in top else None
+    workspace = _parse_workspace(fields, top["workspace"], Path(path).parent, operators, team) if "workspace" in top else None
     grid = None if workspace is None else workspace.grid
     if workspace is not None and workspace.scen_robots is not None:
         if "robots" in top:
