@@ -13,10 +13,12 @@ from typing import TextIO
 
 from . import __version__
 from .check import check_plan
-from .errors import EXIT_EXECUTION, EXIT_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_INVALID_PLAN, EXIT_OK, AttnplanError, InputError
+from .errors import (
+    EXIT_EXECUTION, EXIT_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_INVALID_PLAN, EXIT_OK, AttnplanError, InputError, PlanCheckError,
+)
 from .io import MAX_MARGIN_FRACTION, load_plan, load_problem, load_tree, write_data, write_plan, write_tree
 from .plotting import VIEWS
-from .model import MAX_MAGNITUDE, MIN_MAGNITUDE, Margin, Plan, Progress, Scenario
+from .model import MAX_MAGNITUDE, MIN_MAGNITUDE, Margin, Plan, Progress
 
 # Solvers (OR-Tools, numba) are imported only by the commands that run them, so that
 # `check`, `show` and `robot` start fast; these names mirror planning.planner.SOLVERS and
@@ -128,45 +130,60 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
-# Solver-specific options: (argparse destination, solvers that take it).
-SOLVER_OPTIONS = {
-    "workers": ("exact",),
-    "samples": ("rrt",),
-    "steer": ("rrt",),
-    "gamma": ("rrt",),
-    "goal_bias": ("rrt",),
-    "metric": ("rrt",),
-    "edge_test": ("rrt",),
-    "save_tree": ("rrt",),
-    "resolution": ("lattice",),
+# Solver-specific flags: argparse destination -> the option of planning.application.SOLVER_OPTIONS.
+SOLVER_FLAGS = {
+    "workers": "workers", "samples": "samples", "steer": "steer", "gamma": "gamma", "goal_bias": "goal_bias",
+    "metric": "metric", "edge_test": "edge_test", "save_tree": "on_tree", "resolution": "resolution",
 }
 
+# What a planning error asks for, in the problem's words, and the flag of solve that gives it.
+SOLVE_HINTS = (
+    ("time limit", "--time-limit"), ("more time", "--time-limit"), ("resolution", "--resolution"), ("samples", "--samples"),
+    ("solver", "--solver"), ("re-planning", "--replan"), ("margin", "--margin"), ("robust", "--robust"),
+)
 
-def _reserve_options(args: argparse.Namespace) -> dict:
-    """``margin`` and ``robust`` for :func:`attnplan.planning.planner.solve`, from the flags."""
+
+class _FlagHints:
+    """Appends the flags that give what an error asks for: library messages speak of the
+    problem ("a longer time limit"), the command line adds "(--time-limit)". A bug
+    (PlanCheckError) gets none: no flag fixes it."""
+
+    def __init__(self, hints: tuple[tuple[str, str], ...]) -> None:
+        self.hints = hints
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind, exc, traceback) -> bool:
+        if isinstance(exc, AttnplanError) and not isinstance(exc, PlanCheckError) and len(exc.args) == 1:
+            text = str(exc)
+            flags = list(dict.fromkeys(flag for phrase, flag in self.hints if phrase in text.lower() and flag not in text))
+            if flags:
+                exc.args = (f"{text} ({', '.join(flags)})",)
+        return False
+
+
+def _reserve_options(args: argparse.Namespace):
+    """The margin and the speed noise of a robust plan, from the flags."""
     from .planning.robust import SpeedNoise
 
-    out: dict = {}
-    if args.margin is not None and (args.margin.seconds > 0 or args.margin.fraction > 0):
-        out["margin"] = args.margin
     robust_only = {"speed_noise": args.speed_noise, "stall_prob": args.stall_prob, "quantile": args.quantile, "scenarios": args.scenarios}
     if not args.robust:
         given = [name for name, value in robust_only.items() if value is not None]
         if given:
             raise InputError(f"--{given[0].replace('_', '-')} applies with --robust only")
-        return out
+        return args.margin, None
     if args.speed_noise is None:
         raise InputError("--robust needs --speed-noise F (the noise to plan for, as simulate's --speed-noise)")
-    out["robust"] = SpeedNoise(
+    noise = SpeedNoise(
         args.speed_noise, args.quantile if args.quantile is not None else 0.95, args.scenarios or 1000,
         args.stall_prob or 0.0, seed=args.seed,
     )
-    return out
+    return args.margin, noise
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    from .planning.planner import solve
-    from .planning.replan import replan
+    from .planning.application import PlanRequest, checked_plan, option_conflicts
 
     problem = load_problem(args.problem)
     for target in (args.output, args.save_tree):
@@ -174,45 +191,23 @@ def cmd_solve(args: argparse.Namespace) -> int:
             raise InputError(f"{target}: is the problem file itself; refusing to overwrite it")
     if args.output is not None and args.save_tree is not None and _same_file(Path(args.output), Path(args.save_tree)):
         raise InputError(f"{args.save_tree}: is also the plan file (-o); the tree would replace the plan")
-    options: dict = {"time_limit": args.time_limit, "seed": args.seed}
-    for name, solvers in SOLVER_OPTIONS.items():
-        value = getattr(args, name)
-        if value is None:
-            continue
-        if args.solver not in solvers:
-            flag = "--" + name.replace("_", "-")
-            raise InputError(f"{flag} applies to --solver {' or '.join(solvers)} only, not {args.solver}")
-        if name != "save_tree":
-            options[name] = value
+    given = {dest: option for dest, option in SOLVER_FLAGS.items() if getattr(args, dest) is not None}
+    options = {option: getattr(args, dest) for dest, option in given.items()}
     if args.save_tree is not None:
         names = [r.name for r in problem.robots]
         options["on_tree"] = lambda tree, path: write_tree(tree, names, path, args.save_tree)
-    if not args.quiet:
-        options["progress"] = ProgressPrinter(sys.stderr)
-    reserve = _reserve_options(args)
-    if isinstance(problem, Scenario):
-        if args.solver in ("rrt", "lattice") and args.replan != "none":
-            raise InputError(f"--replan {args.replan} schedules with exact, greedy or auto, not {args.solver}")
-        scheduling = {k: v for k, v in options.items() if k not in ("time_limit", "seed", "progress")}
-        if scheduling:
-            raise InputError("solver-specific options do not apply to workspace problems yet")
-        if problem.collisions:
-            from .planning.shared_map import replan_with_bodies
-
-            if "robust" in reserve:
-                raise InputError("--robust plans robots without bodies: this workspace keeps robots apart (collisions: true)")
-            # Robots that share a map: routes kept apart through a plan graph (mapf/).
-            plan = replan_with_bodies(
-                problem, args.replan, radius=problem.robot_radius, time_limit=args.time_limit, seed=args.seed, solver=args.solver,
-                margin=reserve.get("margin"),
-            )
-        else:
-            plan = replan(
-                problem, args.replan, solver=args.solver, time_limit=args.time_limit, seed=args.seed, progress=options.get("progress"),
-                solver_options=reserve,
-            )
-    else:
-        plan = solve(problem, args.solver, **options, **reserve)
+    margin, robust = _reserve_options(args)
+    request = PlanRequest(
+        problem, args.solver, args.replan, margin=margin, robust=robust, time_limit=args.time_limit, seed=args.seed,
+        progress=None if args.quiet else ProgressPrinter(sys.stderr), options=options,
+    )
+    # The flag the user typed, rather than the option's name, in the refusal.
+    flags = {option: "--" + dest.replace("_", "-") for dest, option in given.items()}
+    conflict = next(iter(option_conflicts(request).items()), None)
+    if conflict is not None:
+        raise InputError(f"{flags[conflict[0]]} {conflict[1]}")
+    with _FlagHints(SOLVE_HINTS):
+        plan = checked_plan(request)
     if args.output is not None:
         write_plan(plan, args.output)
     if not args.quiet:
@@ -1196,9 +1191,10 @@ def build_parser() -> argparse.ArgumentParser:
     solve_parser.add_argument("--save-tree", metavar="FILE", help="rrt: write the tree (JSON) for plotting")
     solve_parser.add_argument("--resolution", type=_positive_float, help="lattice: cut every this many length units (default 1)")
     solve_parser.add_argument(
-        "--replan", choices=REPLAN_MODES, default="joint",
+        "--replan", choices=REPLAN_MODES,
         help="workspace problems: none = shortest paths, robots wait for operators; joint (default) = re-route robots "
-        "around dangerous regions when that ends the mission earlier",
+        "around dangerous regions when that ends the mission earlier; paper = the paper's Algorithm 4 (Attention RRT* judges); "
+        "sipp = its loop with SIPP and the solver",
     )
     reserve = solve_parser.add_argument_group("plans that survive reality (docs/robust.md)")
     reserve.add_argument("--margin", type=_margin, metavar="S|P%",

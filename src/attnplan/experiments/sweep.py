@@ -11,10 +11,10 @@ Three phases, each a plain function:
 
 :func:`execute_run` is what a worker does with one spec: generate the scenario exactly as
 ``attnplan generate --size WxH --robots M --operators P --seed S`` does (or ``attnplan
-generate --map M --scen S --agents K``, or take a scenario file's data), then
-``replan(scenario, mode, solver=..., time_limit=..., seed=S)`` (``replan_with_bodies`` for
-robots kept apart). It never
-raises for a run that goes wrong: an infeasible scenario, a solver without a plan or a
+generate --map M --scen S --agents K``, or take a scenario file's data), then plan it through
+the application layer as ``attnplan solve`` does (:func:`attnplan.planning.application.checked_plan`
+with the run's solver, re-planning mode, time limit and seed). It never raises for a run
+that goes wrong: an infeasible scenario, a solver without a plan or a
 generator that cannot place the robots become a ``failed`` row with the message.
 """
 
@@ -25,7 +25,7 @@ import json
 import socket
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -37,13 +37,13 @@ from ..errors import AttnplanError, InputError
 from ..files import MAX_FILE_BYTES, read_bytes
 # One validator: the field checks (and their messages) of problem files, used here too.
 from ..io import MAX_AGENTS, _Fields, kind_of, plan_to_data, problem_from_data, read_document
-from ..model import Scenario
-from ..planning.planner import SOLVERS, solve
+from ..model import Problem, Scenario
+from ..planning.application import MODE_SOLVERS, PlanRequest, checked_plan, option_conflicts
+from ..planning.planner import SOLVERS
 from ..workspace.generate import random_scenario_data, scen_scenario_data
 from ..workspace.movingai import MAX_MAP_BYTES, parse_map
 from ..workspace.scen import parse_scen, scen_agents
-from ..planning.replan import REPLAN_MODES, replan
-from ..planning.shared_map import replan_with_bodies
+from ..planning.replan import REPLAN_MODES
 from .engines import ENGINES, SchedulerLost
 from .store import ResultStore
 
@@ -62,6 +62,11 @@ SCEN_FILES = {"map": ("map file", MAX_MAP_BYTES), "scen": ("scenario file", MAX_
 SHIPPED = "configs"
 # Bumped when execute_run would compute a different answer for the same key.
 RUN_FORMAT = 1
+# The format of runs of robots with bodies that re-plan with exact or with the paper's RRT*:
+# before it, their exact_workers and samples did not reach the re-planning mode's scheduling
+# calls (CP-SAT ran with its default workers, RRT* with 25000 samples), so their answers may
+# differ from a format-1 run of the same settings: they get keys of their own.
+RUN_FORMAT_BODIES_REPLANNED = 2
 # Seeds are numpy/solver seeds: below 2**31. A sweep has at most this many runs (its keys
 # are held in memory, and one SQLite file holds it); split a bigger grid into several sweeps.
 SEED_LIMIT = 2**31
@@ -272,10 +277,12 @@ def sweep_from_data(data: Any, path: Path) -> SweepConfig:
         methods = [Method(s, r) for s in name_list("solvers", solvers, None) for r in name_list("replan", REPLAN_MODES, ("none",))]
     for method in methods:
         key = "methods" if "methods" in data else "replan"
+        # A sweep names paper's judge itself (rrt, not auto), so that its tables say which solver ran.
         if method.replan == "paper" and method.solver != "rrt":
             raise fail(key, f"replan 'paper' always schedules with Attention RRT* (the paper's judge): pair it with solver rrt, not {method.solver}")
-        if method.replan in ("sipp", "joint") and method.solver in ("rrt", "lattice"):
-            raise fail(key, f"replan {method.replan!r} schedules with exact, greedy or auto, not {method.solver}")
+        if method.solver not in MODE_SOLVERS[method.replan]:
+            *first, last = MODE_SOLVERS[method.replan]
+            raise fail(key, f"replan {method.replan!r} schedules with {', '.join(first)} or {last}, not {method.solver}")
 
     seeds_raw = data.get("seeds", [0])
     if isinstance(seeds_raw, Mapping):
@@ -454,13 +461,19 @@ def run_settings(config: SweepConfig, method: Method, seed: int) -> dict[str, An
     return settings
 
 
-def run_key(scenario: Mapping[str, Any], settings: Mapping[str, Any]) -> str:
+def run_key(scenario: Mapping[str, Any], settings: Mapping[str, Any], *, bodies: bool = False) -> str:
     """The run's identity: canonical inputs (generator parameters, or the file's content hash)
     and solver settings. The sweep's name is not part of it, so sweeps share finished runs.
     File names are not part of it either: a scenario file's data, a map's and a .scen file's
-    contents are (by their hashes)."""
+    contents are (by their hashes). ``bodies``: the scenario's robots are kept apart."""
     inputs = {k: v for k, v in scenario.items() if k not in ("data", "file", "map", "scen")}
-    return canonical_hash({"format": RUN_FORMAT, "inputs": inputs, "settings": dict(settings)})
+    return canonical_hash({"format": run_format(settings, bodies=bodies), "inputs": inputs, "settings": dict(settings)})
+
+
+def run_format(settings: Mapping[str, Any], *, bodies: bool) -> int:
+    """:data:`RUN_FORMAT`, or :data:`RUN_FORMAT_BODIES_REPLANNED` for the runs it names."""
+    replanned = settings["replan"] != "none" and ("exact_workers" in settings or settings["replan"] == "paper")
+    return RUN_FORMAT_BODIES_REPLANNED if bodies and replanned else RUN_FORMAT
 
 
 def expand_runs(config: SweepConfig) -> list[RunSpec]:
@@ -477,7 +490,7 @@ def expand_runs(config: SweepConfig) -> list[RunSpec]:
                         "kind": "generated", "size": list(config.size), "robots": robots, "operators": operators,
                         "seed": seed, **config.generator, **bodies,
                     }
-                    runs.extend(_runs_for(config, scenario, seed))
+                    runs.extend(_runs_for(config, scenario, seed, bodies=bool(bodies)))
         return runs
     if config.scen is not None:
         source = config.scen
@@ -489,7 +502,7 @@ def expand_runs(config: SweepConfig) -> list[RunSpec]:
                         "scen_sha256": source.scen_sha256, "agents": agents, "operators": operators, "seed": seed,
                         **config.generator,
                     }
-                    runs.extend(_runs_for(config, scenario, seed))
+                    runs.extend(_runs_for(config, scenario, seed, bodies=bool(config.generator["collisions"])))
         return runs
     seen: dict[str, tuple[int, Path]] = {}
     for index, file in enumerate(config.scenarios):
@@ -515,18 +528,18 @@ def expand_runs(config: SweepConfig) -> list[RunSpec]:
                 "robots": len(problem.robots), "operators": operators,
             }
             for seed in config.seeds:
-                runs.extend(_runs_for(config, scenario, seed))
+                runs.extend(_runs_for(config, scenario, seed, bodies=isinstance(problem, Scenario) and problem.collisions))
     keys = [r.key for r in runs]
     if len(set(keys)) != len(keys):  # files that differ only in operators, overridden to the same count
         raise InputError(f"{config.path}: scenarios: two files give the same run (they differ only in what 'operators' overrides)")
     return runs
 
 
-def _runs_for(config: SweepConfig, scenario: dict[str, Any], seed: int) -> list[RunSpec]:
+def _runs_for(config: SweepConfig, scenario: dict[str, Any], seed: int, *, bodies: bool) -> list[RunSpec]:
     out = []
     for method in config.methods:
         settings = run_settings(config, method, seed)
-        out.append(RunSpec(run_key(scenario, settings), config.name, scenario, settings))
+        out.append(RunSpec(run_key(scenario, settings, bodies=bodies), config.name, scenario, settings))
     return out
 
 
@@ -584,24 +597,7 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
         row["inputs_hash"] = canonical_hash(data)
         # A scen run names its map relative to the map's folder; a file's, to the file's.
         anchor = Path(s["map"]).parent / Path(spec.label).name if s["kind"] == "scen" else spec.label
-        problem = problem_from_data(data, anchor)
-        options: dict[str, Any] = {}
-        if "exact_workers" in settings:
-            options["workers"] = settings["exact_workers"]
-        if settings["solver"] == "rrt":
-            options["samples"] = settings["samples"]
-        if isinstance(problem, Scenario) and problem.collisions:
-            plan = replan_with_bodies(
-                problem, settings["replan"], radius=problem.robot_radius, time_limit=settings["time_limit"], seed=settings["seed"],
-                solver=settings["solver"],
-            )
-        elif isinstance(problem, Scenario):
-            plan = replan(
-                problem, settings["replan"], solver=settings["solver"], time_limit=settings["time_limit"], seed=settings["seed"],
-                samples=settings.get("samples", 25_000), solver_options=options,
-            )
-        else:
-            plan = solve(problem, settings["solver"], time_limit=settings["time_limit"], seed=settings["seed"], **options)
+        plan = checked_plan(run_request(problem_from_data(data, anchor), settings))
     except AttnplanError as exc:
         row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
     except Exception as exc:  # noqa: BLE001 - a bug in one run must not end a sweep of thousands
@@ -622,6 +618,22 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
     row["seconds"] = round(time.monotonic() - started, 4)
     row["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     return row
+
+
+def run_request(problem: Problem | Scenario, settings: Mapping[str, Any]) -> PlanRequest:
+    """The plan request of a run: its solver, mode, time limit and seed, with the sweep's
+    ``exact_workers`` and ``samples`` where they apply (they are the sweep's settings for
+    whichever runs use them, not demands of every run: robots with bodies under replan
+    ``none`` run no solver, for one)."""
+    options: dict[str, Any] = {}
+    if "exact_workers" in settings:
+        options["workers"] = settings["exact_workers"]
+    if "samples" in settings:
+        options["samples"] = settings["samples"]
+    replan = settings["replan"] if isinstance(problem, Scenario) else None
+    request = PlanRequest(problem, settings["solver"], replan, time_limit=settings["time_limit"], seed=settings["seed"], options=options)
+    unused = option_conflicts(request)
+    return replace(request, options={k: v for k, v in options.items() if k not in unused}) if unused else request
 
 
 # -- 4. the sweep ----------------------------------------------------------------------------
