@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -27,13 +28,17 @@ def random_scenario_data(
     connectivity: int = 8,
     collisions: bool = True,
     attempts: int = 200,
+    zone: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Problem-file data: a grid with random dangerous and blocked rectangles, and robots whose
     shortest routes cross a dangerous region (start and goal on free, safe cells).
 
     ``collisions`` (written into the workspace): robots are bodies kept apart, so no two
     start in one cell or park in one cell; ``False`` is the paper's robots without bodies,
-    which may share them.
+    which may share them. ``zone`` (problem-file keys ``skill``, ``operators``,
+    ``supervision``) is given to every dangerous rectangle; the same properties everywhere,
+    so that overlapping rectangles never conflict. It draws nothing: a seed gives the same
+    grid and robots with or without it.
 
     Raises
     ------
@@ -73,8 +78,8 @@ def random_scenario_data(
     return {
         "operators": operators,
         "workspace": {
-            "width": width, "height": height, "connectivity": connectivity, "obstacles": blocked, "dangerous": dangerous,
-            "collisions": collisions,
+            "width": width, "height": height, "connectivity": connectivity, "obstacles": blocked,
+            "dangerous": _with_zone(dangerous, zone), "collisions": collisions,
         },
         "robots": placed,
     }
@@ -91,12 +96,14 @@ def scen_scenario_data(
     connectivity: int = 8,
     collisions: bool = True,
     relative_to: str | os.PathLike[str] | None = None,
+    zone: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Problem-file data for the first ``agents`` rows of a Moving AI scenario on its map,
     with ``dangerous_regions`` random dangerous rectangles (up to 30% of the map's sides)
     laid over it. The map is named relative to ``relative_to`` (the scenario file's folder).
     ``connectivity`` and ``collisions`` (robots kept apart; the rows have distinct starts and
-    goals) go into the workspace.
+    goals) go into the workspace; ``zone`` (``skill``, ``operators``, ``supervision``) is
+    given to the rectangles and, when the map has swamp or water, to its terrain.
 
     Raises
     ------
@@ -116,8 +123,16 @@ def scen_scenario_data(
     name = os.path.relpath(Path(map_path).resolve(), folder.resolve())
     return {
         "operators": operators,
-        "workspace": {"map": name, "connectivity": connectivity, "dangerous": dangerous, "collisions": collisions},
+        "workspace": {
+            "map": name, "connectivity": connectivity, "dangerous": _with_zone(dangerous, zone), "collisions": collisions,
+            **({"terrain": dict(zone)} if zone and grid.dangerous.any() else {}),
+        },
         "robots": [
             {"name": f"a{k + 1}", "start": list(start), "goal": list(goal)} for k, (start, goal) in enumerate(pairs)
         ],
     }
+
+
+def _with_zone(rectangles: list[list[int]], zone: Mapping[str, Any] | None) -> list[Any]:
+    """Dangerous rectangles as problem-file entries: plain, or each ``{rect: ..., **zone}``."""
+    return [{"rect": box, **zone} for box in rectangles] if zone else rectangles
