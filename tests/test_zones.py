@@ -311,3 +311,44 @@ def test_random_scenarios_with_zones_keep_their_grid_and_robots():
     plan = replan(scenario, "none")
     assert check_plan(shortest_routes(scenario), plan) == []
     assert all(r.needs == tuple(Need(None, 2) for _ in r.critical) for r in plan.robots)
+
+
+def test_a_grid_with_zones_stays_an_immutable_key_and_routes_as_before():
+    from attnplan.workspace.astar import shortest_path
+
+    plain = with_rectangles(empty_grid(8, 5), obstacles=[[3, 0, 3, 3]], dangerous=[[5, 0, 6, 4]])
+    zoned = with_rectangles(empty_grid(8, 5), obstacles=[[3, 0, 3, 3]], dangerous=[[5, 0, 6, 4]], zones=[Zone("weld", 2)])
+    assert {zoned: 1}[zoned] == 1 and zoned != plain  # hashed by identity, as plain grids are
+    with pytest.raises(ValueError):
+        zoned.zone[0, 5] = 0
+    assert shortest_path(zoned, (0, 0), (7, 0)) == shortest_path(plain, (0, 0), (7, 0))
+    four = dataclasses.replace(zoned, connectivity=4)
+    assert four.zone is zoned.zone and four.zone_at((5, 0)) == Zone("weld", 2)
+
+
+def test_zone_needs_and_checks_survive_the_plan_file(tmp_path):
+    from attnplan.io import load_plan, write_plan
+
+    scenario = problem_from_data(scenario_data([WELD, [7, 0, 7, 2]]), "p.yaml")
+    plan = replan(scenario, "none")
+    write_plan(plan, tmp_path / "plan.json")
+    again = load_plan(tmp_path / "plan.json")
+    assert [(r.critical, r.needs, r.checks) for r in again.robots] == [(r.critical, r.needs, r.checks) for r in plan.robots]
+    assert check_plan(scenario, again) == [] and check_plan(shortest_routes(scenario), again) == []
+
+
+@pytest.mark.parametrize(
+    "connectivity, obstacles, joined",
+    [(8, [], True), (4, [], False), (8, [[4, 1, 4, 1]], False)],  # a blocked cell beside the diagonal: no move
+)
+def test_zones_of_two_skills_meeting_at_a_corner(connectivity, obstacles, joined):
+    # weld at (3, 0)..(4, 0), agv at (5, 1)..(5, 2): they meet only across the corner of (4, 0) and (5, 1).
+    data = scenario_data(
+        [{"rect": [3, 0, 4, 0], "skill": "weld"}, {"rect": [5, 1, 5, 2], "skill": "agv"}],
+        connectivity=connectivity, obstacles=obstacles,
+    )
+    if joined:
+        with pytest.raises(InputError, match=r"dangerous\[1\]: asks for the skill 'agv' and joins dangerous\[0\]"):
+            problem_from_data(data, "p.yaml")
+    else:
+        assert problem_from_data(data, "p.yaml").grid.zone_at((5, 1)) == Zone("agv")

@@ -588,11 +588,7 @@ def _parse_grid(fields: _Fields, spec: Mapping[str, Any], folder: Path, operator
     try:
         return with_rectangles(grid, rectangles["obstacles"], rectangles["dangerous"], zones=zones, terrain=terrain)
     except ZoneConflict as conflict:
-        def label(index: int) -> str:
-            return f"{where}: terrain" if index < 0 else f"{where}: dangerous[{index}]"
-
-        first, second = (conflict.first, conflict.second) if conflict.first >= 0 else (conflict.second, conflict.first)
-        raise fields.fail(label(first), conflict.reason.format(other=label(second).removeprefix(f"{where}: "))) from None
+        raise fields.fail(f"{where}: dangerous[{conflict.first}]", conflict.reason) from None
 
 
 def _parse_zone(fields: _Fields, raw: Any, where: str, allowed: set[str], operators: int, team: tuple[Operator, ...]) -> Zone:

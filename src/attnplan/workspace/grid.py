@@ -106,12 +106,18 @@ def empty_grid(width: int, height: int, connectivity: int = 8) -> Grid:
 
 class ZoneConflict(ValueError):
     """Two zones that a route can pass between without leaving danger ask for what one
-    critical segment cannot hold. ``first`` and ``second`` name them: the index of a
-    dangerous rectangle, or -1 for the grid's own dangerous cells (a map's terrain)."""
+    critical segment cannot hold. ``first`` (a dangerous rectangle's index) is the zone the
+    message speaks of, ``second`` the other: an index, or -1 for the grid's own dangerous
+    cells (a map's terrain); the message names them as a problem file does,
+    ``dangerous[k]`` and ``terrain``."""
 
     def __init__(self, first: int, second: int, reason: str) -> None:
         super().__init__(reason)
         self.first, self.second, self.reason = first, second, reason
+
+
+def _zone_name(index: int) -> str:
+    return "terrain" if index < 0 else f"dangerous[{index}]"
 
 
 def with_rectangles(grid: Grid, obstacles=(), dangerous=(), *, zones: Sequence[Zone | None] | None = None, terrain: Zone | None = None) -> Grid:
@@ -173,7 +179,7 @@ class _ZoneTable:
 def _zone_cells(grid: Grid, rectangles, zones: list[Zone | None], terrain: Zone | None) -> tuple[np.ndarray, _ZoneTable]:
     """The zone number of every cell before obstacles, and the zones' table."""
     table = _ZoneTable([], [], [])
-    zone = np.zeros((grid.height, grid.width), dtype=np.int64)
+    zone = np.zeros((grid.height, grid.width), dtype=np.int32)
     if grid.zone is not None:  # a grid that has zones already keeps them
         for z, old in enumerate(grid.zones, start=1):
             zone[grid.zone == z] = table.number(old, -1, -1)
@@ -193,7 +199,7 @@ def _zone_cells(grid: Grid, rectangles, zones: list[Zone | None], terrain: Zone 
             ):
                 if mine is not None and theirs is not None and mine != theirs:
                     asked = f"the skills {theirs!r} and {mine!r}" if what == "skill" else "two different supervision checks"
-                    raise ZoneConflict(index, source, f"shares cells with {{other}}: a cell cannot ask for {asked}")
+                    raise ZoneConflict(index, source, f"shares cells with {_zone_name(source)}: a cell cannot ask for {asked}")
             combined = Zone(
                 new.skill or before.skill, max(new.operators, before.operators),
                 new.supervision or before.supervision,
@@ -227,9 +233,11 @@ def _one_skill_per_region(connectivity: int, zone: np.ndarray, table: _ZoneTable
             other = seen.setdefault(region, z)
             if table.zones[other - 1].skill != table.zones[z - 1].skill:
                 first, second = table.skill_from[z - 1], table.skill_from[other - 1]
+                if first < 0:  # speak of the rectangle, not of the map's terrain
+                    first, second, z, other = second, first, other, z
                 raise ZoneConflict(
                     first, second,
-                    f"asks for the skill {table.zones[z - 1].skill!r} and joins {{other}}, which asks for "
+                    f"asks for the skill {table.zones[z - 1].skill!r} and joins {_zone_name(second)}, which asks for "
                     f"{table.zones[other - 1].skill!r}, without a safe cell between them: a route through both is one "
                     "critical segment, which asks for one skill",
                 )
