@@ -352,3 +352,11 @@ def test_zones_of_two_skills_meeting_at_a_corner(connectivity, obstacles, joined
             problem_from_data(data, "p.yaml")
     else:
         assert problem_from_data(data, "p.yaml").grid.zone_at((5, 1)) == Zone("agv")
+
+
+def test_a_robot_type_no_operator_can_give_is_refused_on_a_map_as_on_a_lane():
+    typed = [{"name": "r1", "start": [0, 1], "goal": [9, 1], "type": "paint"}]
+    with pytest.raises(InputError, match=r"robots\[0\] \(r1\): type: no operator has the skill 'paint'"):
+        problem_from_data(scenario_data([[4, 0, 4, 2]], robots=typed), "p.yaml")
+    with pytest.raises(InputError, match=r"robots\[0\] \(r1\): type: asks for the skill 'paint', but the 2 operators are identical"):
+        problem_from_data(scenario_data([[4, 0, 4, 2]], robots=typed, operators=2), "p.yaml")

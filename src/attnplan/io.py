@@ -429,7 +429,9 @@ def _check_needs(fields: _Fields, robots: Sequence[Robot | RouteRequest], operat
     and (for a stay of its full-speed duration) a moment at which enough of them are on shift."""
     for i, robot in enumerate(robots):
         where = f"robots[{i}] ({robot.name})"
-        if isinstance(robot, RouteRequest):
+        if isinstance(robot, RouteRequest):  # its segments come with its route (workspace/routing.py checks them)
+            if robot.type is not None and not team:
+                raise fields.fail(f"{where}: type", f"asks for the skill {robot.type!r}, but the {operators} operators are identical: list them by name with their skills")
             if robot.type is not None and not any(robot.type in o.skills for o in team):
                 raise fields.fail(f"{where}: type", f"no operator has the skill {robot.type!r} to watch this {robot.type} robot")
             continue
