@@ -89,7 +89,7 @@ def test_save_tree_writes_the_tree(tmp_path):
 
 def test_solver_specific_options_are_checked(capsys):
     assert main(["solve", FIGURE4, "--solver", "exact", "--samples", "10"]) == 2
-    assert "--samples applies to --solver rrt only" in capsys.readouterr().err
+    assert "--samples applies to the rrt solver only, not exact" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("seed", range(8))

@@ -207,9 +207,9 @@ def test_dask_starts_its_own_local_cluster(tmp_path):
 
 
 def test_engines_reject_options_of_the_other_engine(tmp_path):
-    with pytest.raises(InputError, match="--scheduler applies to --engine dask only"):
+    with pytest.raises(InputError, match="a scheduler address applies to the dask engine only"):
         run_local(execute_run, [], print, scheduler="tcp://localhost:8786")
-    with pytest.raises(InputError, match="--workers sets the size of a local dask cluster"):
+    with pytest.raises(InputError, match="a number of worker processes sets the size of a local dask cluster"):
         run_dask(execute_run, [], print, workers=2, scheduler="tcp://localhost:8786")
 
 
@@ -562,7 +562,9 @@ def test_failed_sweeps_leave_no_database_behind(tmp_path, capsys):
     assert f"{duplicate}: scenarios[1]: {tmp_path / 'two.yaml'} has the same contents as scenarios[0] {tmp_path / 'one.yaml'}" in err
     config = write_config(tmp_path, TINY)
     assert main(["experiment", "sweep", str(config), "--db", str(db), "--scheduler", "tcp://127.0.0.1:9"]) == 2
-    assert "--scheduler applies to --engine dask only" in one_error_line(capsys)
+    # The library speaks of the problem; the command line names the flags.
+    err = one_error_line(capsys)
+    assert "a scheduler address applies to the dask engine only" in err and err.endswith("(--scheduler, --engine)"), err
     assert not db.exists()
 
 
@@ -574,7 +576,8 @@ def test_only_tcp_scheduler_addresses_are_accepted(tmp_path, capsys, address):
     db = tmp_path / "r.sqlite"
     assert main(["experiment", "sweep", str(config), "--db", str(db), "--engine", "dask", "--scheduler", address, "-q"]) == 2
     err = one_error_line(capsys)
-    assert err.startswith(f"attnplan: --scheduler {address}: ") and ("only tcp://HOST:PORT" in err or "expected tcp://HOST:PORT" in err), err
+    assert err.startswith(f"attnplan: dask scheduler {address}: ") and ("only tcp://HOST:PORT" in err or "expected tcp://HOST:PORT" in err), err
+    assert err.endswith(" (--scheduler)"), err
     assert not db.exists()
 
 
@@ -605,7 +608,7 @@ def test_a_port_that_is_not_a_dask_scheduler_fails_within_the_handshake_deadline
         config = write_config(tmp_path, TINY)
         db = tmp_path / "r.sqlite"
         assert main(["experiment", "sweep", str(config), "--db", str(db), "--engine", "dask", "--scheduler", address, "-q"]) == 1
-        assert one_error_line(capsys) == f"attnplan: --scheduler {address}: is not a dask scheduler (no handshake within 0.5 s)"
+        assert one_error_line(capsys) == f"attnplan: {address}: is not a dask scheduler (no handshake within 0.5 s) (--scheduler)"
         assert not db.exists()
     finally:
         stop.set()

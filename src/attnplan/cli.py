@@ -136,16 +136,25 @@ SOLVER_FLAGS = {
     "metric": "metric", "edge_test": "edge_test", "save_tree": "on_tree", "resolution": "resolution",
 }
 
-# What a planning error asks for, in the problem's words, and the flag of solve that gives it.
+# Library messages speak of the problem ("give it more time (a longer time limit)"); the
+# command line adds the flags that give what an error asks for: (phrase, flag) per command.
+# solve's apply to planning errors only (not to a problem file's, which name its fields).
 SOLVE_HINTS = (
     ("time limit", "--time-limit"), ("more time", "--time-limit"), ("resolution", "--resolution"), ("samples", "--samples"),
     ("solver", "--solver"), ("re-planning", "--replan"), ("margin", "--margin"), ("robust", "--robust"),
 )
+RESULTS_HINTS = (("results database", "--db"),)
+SWEEP_HINTS = (
+    ("scheduler address", "--scheduler"), ("is not a dask scheduler", "--scheduler"), ("tcp://host:port", "--scheduler"),
+    ("dask engine", "--engine"), ("worker processes", "--workers"), *RESULTS_HINTS,
+)
+REPORT_HINTS = (("force the overwrite", "--force"), *RESULTS_HINTS)
+SIMULATE_HINTS = (("worker processes", "--workers"),)
+LINK_HINTS = (("secret file", "--secret-file"),)
 
 
 class _FlagHints:
-    """Appends the flags that give what an error asks for: library messages speak of the
-    problem ("a longer time limit"), the command line adds "(--time-limit)". A bug
+    """Appends to an error the flags that give what it asks for ("(--time-limit)"). A bug
     (PlanCheckError) gets none: no flag fixes it."""
 
     def __init__(self, hints: tuple[tuple[str, str], ...]) -> None:
@@ -644,7 +653,8 @@ def cmd_controller(args: argparse.Namespace) -> int:
     session.controller.warm_up()
     if args.serial is not None:
         if args.console is not None:
-            raise InputError("--console serves the pages beside the TCP controller; it does not run with --serial yet")
+            raise InputError("--console serves the pages from the controller's event loop, which the TCP and MQTT links have; "
+                             "the serial link runs a blocking loop over the port, without one: use TCP or --mqtt to follow a mission at the console")
         channel = SerialChannel(open_serial(args.serial, args.baud))
         if not quiet:
             print(f"controller on serial port {args.serial} at {args.baud} baud; waiting for robots: {', '.join(session.waiting_for)}", flush=True)
@@ -977,7 +987,7 @@ def _add_execution_commands(commands) -> None:
     sim.add_argument("--run-time-limit", type=_number(float, lambda v: math.isfinite(v) and v >= 0, ">= 0"), default=300.0, metavar="S",
                      help="stop a run still going after S wall seconds and report it (default 300; 0: no limit)")
     sim.add_argument("-q", "--quiet", action="store_true", help="no progress bar; with --console, print only the final report")
-    sim.set_defaults(run=cmd_simulate)
+    sim.set_defaults(run=cmd_simulate, flag_hints=SIMULATE_HINTS)
 
     # How a controller and its robots reach each other, besides TCP: the same for both.
     link = argparse.ArgumentParser(add_help=False)
@@ -1004,7 +1014,7 @@ def _add_execution_commands(commands) -> None:
     ctl.add_argument("--connect-timeout", type=_positive_float, default=60.0, metavar="S", help="seconds to wait for all robots (default 60)")
     ctl.add_argument("--trace", metavar="FILE", help="with --mqtt: write the realised run, as the AGVs reported it, as a plan file (show --compare)")
     ctl.add_argument("-q", "--quiet", action="store_true", help="print only the final report")
-    ctl.set_defaults(run=cmd_controller, seed=0)
+    ctl.set_defaults(run=cmd_controller, seed=0, flag_hints=LINK_HINTS)
 
     bot = commands.add_parser("robot", parents=[fault, link, mqtt], help="run one simulated robot (or, with --mqtt, VDA 5050 AGV) that takes commands from a controller")
     bot.add_argument("name", help="the robot's name in the plan")
@@ -1018,7 +1028,7 @@ def _add_execution_commands(commands) -> None:
     bot.add_argument("--linger", type=_number(float, lambda v: math.isfinite(v) and v >= 0, ">= 0"), default=5.0, metavar="S",
                      help="with --mqtt: keep reporting S seconds after the order is driven (default 5; a lost last state is sent again)")
     bot.add_argument("-q", "--quiet", action="store_true")
-    bot.set_defaults(run=cmd_robot)
+    bot.set_defaults(run=cmd_robot, flag_hints=LINK_HINTS)
 
     broker = commands.add_parser("broker", help="run an embedded MQTT broker (amqtt) for VDA 5050, with passwords and ACLs")
     broker.add_argument("--listen", default="127.0.0.1:1883", metavar="HOST:PORT", help="default 127.0.0.1:1883 (port 0: any free port)")
@@ -1257,7 +1267,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--db", default="results.sqlite", help="results database (SQLite; default results.sqlite)")
     sweep.add_argument("--retry-failed", action="store_true", help="run again the runs stored as failed (default: a failure is a result)")
     sweep.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no summary")
-    sweep.set_defaults(run=cmd_sweep)
+    sweep.set_defaults(run=cmd_sweep, flag_hints=SWEEP_HINTS)
     report = experiments.add_parser("report", help="summary tables and figures of a results database")
     report.add_argument("--db", default="results.sqlite", help="results database (default results.sqlite)")
     report.add_argument("--sweep", help="only this sweep's runs (default: every run stored)")
@@ -1265,7 +1275,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("-o", "--output", metavar="FOLDER", help="also write summary.md, summary.csv, savings.csv and figures here")
     report.add_argument("--no-figures", action="store_true", help="with -o: tables only")
     report.add_argument("--force", action="store_true", help="with -o: write even into a folder whose report files attnplan did not write")
-    report.set_defaults(run=cmd_report)
+    report.set_defaults(run=cmd_report, flag_hints=REPORT_HINTS)
 
     show_parser = commands.add_parser("show", help="draw a plan: figures (.png/.svg/.pdf), an animation (.gif) or an interactive page (.html)")
     show_parser.add_argument("plan", help="plan file (JSON) written by solve")
@@ -1291,7 +1301,8 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``attnplan`` command; returns the exit code."""
     args = build_parser().parse_args(argv)
     try:
-        return args.run(args)
+        with _FlagHints(getattr(args, "flag_hints", ())):
+            return args.run(args)
     except AttnplanError as exc:
         print(f"attnplan: {exc}", file=sys.stderr)
         return exc.exit_code

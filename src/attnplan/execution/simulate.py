@@ -617,7 +617,7 @@ def _in_processes(job: _Runs, ks: range, workers: int):
         for future in as_completed([pool.submit(_worker_chunk, chunk) for chunk in chunks]):
             yield from future.result()
     except BrokenProcessPool as exc:
-        raise ExecutionError(f"a simulation worker process died ({exc}); run again with fewer --workers or without") from None
+        raise ExecutionError(f"a simulation worker process died ({exc}); run again on fewer worker processes, or in this process alone") from None
     except BaseException:  # Ctrl-C, SIGTERM, a failing run: stop the workers now, not after their chunks
         for process in list(getattr(pool, "_processes", {}).values()):
             process.terminate()

@@ -79,7 +79,7 @@ def read_secret(path: str | None, environ: Mapping[str, str] | None = None) -> b
         return secret
     value = environ.get(SECRET_ENV, "").strip()
     if not value:
-        raise InputError(f"no shared secret: pass --secret-file PATH or set {SECRET_ENV}")
+        raise InputError(f"no shared secret: give a secret file or set {SECRET_ENV}")
     return value.encode()
 
 

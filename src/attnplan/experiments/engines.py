@@ -64,12 +64,12 @@ def preflight(engine: str, *, workers: int | None = None, scheduler: str | None 
         raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
     if engine == "local":
         if scheduler is not None:
-            raise InputError("--scheduler applies to --engine dask only")
+            raise InputError("a scheduler address applies to the dask engine only (the local engine starts its own processes)")
         return
     _import_distributed()
     if scheduler is not None:
         if workers is not None:
-            raise InputError("--workers sets the size of a local dask cluster; with --scheduler the cluster's workers run the sweep")
+            raise InputError("a number of worker processes sets the size of a local dask cluster; with a scheduler address the cluster's own workers run the sweep")
         probe_scheduler(scheduler)
 
 
@@ -77,7 +77,7 @@ def _import_distributed() -> Any:
     try:
         import distributed
     except ImportError:
-        raise InputError("--engine dask needs dask.distributed: pip install 'dask[distributed]'") from None
+        raise InputError("the dask engine needs dask.distributed: pip install 'dask[distributed]'") from None
     return distributed
 
 
@@ -87,11 +87,11 @@ def scheduler_host_port(address: str) -> tuple[str, int]:
     if not sep:
         scheme, rest = "", address
     if scheme not in ("", "tcp"):
-        raise InputError(f"--scheduler {address}: only tcp://HOST:PORT addresses are supported, not {scheme}://")
+        raise InputError(f"dask scheduler {address}: only tcp://HOST:PORT addresses are supported, not {scheme}://")
     host, _, port = rest.rpartition(":")
     host = host.strip("[]")
     if not host or not port.isdigit() or not 0 < int(port) < 65536 or any(c.isspace() or c in "/?#@" for c in host):
-        raise InputError(f"--scheduler {address}: expected tcp://HOST:PORT")
+        raise InputError(f"dask scheduler {address}: expected tcp://HOST:PORT")
     return host, int(port)
 
 
@@ -139,7 +139,7 @@ def _die_with_parent() -> None:
 def run_local(work: Work, runs: Sequence[Any], on_result: OnResult, *, workers: int | None = None, scheduler: str | None = None) -> None:
     """A :class:`~concurrent.futures.ProcessPoolExecutor` of ``workers`` processes (default: one per core)."""
     if scheduler is not None:
-        raise InputError("--scheduler applies to --engine dask only")
+        raise InputError("a scheduler address applies to the dask engine only (the local engine starts its own processes)")
     workers = workers or default_workers()
     # forkserver, not fork: the parent may hold threads (a dask client, a progress thread),
     # and forking those is unsafe. Preloading the work's module (the solvers) makes each
@@ -208,7 +208,7 @@ def run_dask(work: Work, runs: Sequence[Any], on_result: OnResult, *, workers: i
     running cluster at ``scheduler`` (``tcp://host:8786``), whose workers need attnplan installed."""
     distributed = _import_distributed()
     if scheduler is not None and workers is not None:
-        raise InputError("--workers sets the size of a local dask cluster; with --scheduler the cluster's workers run the sweep")
+        raise InputError("a number of worker processes sets the size of a local dask cluster; with a scheduler address the cluster's own workers run the sweep")
     cluster = None
     try:
         if scheduler is None:
@@ -225,7 +225,7 @@ def run_dask(work: Work, runs: Sequence[Any], on_result: OnResult, *, workers: i
             try:
                 client = distributed.Client(scheduler, timeout="20s")
             except (ValueError, TypeError) as exc:
-                raise InputError(f"--scheduler {scheduler}: {_first_line(exc)}") from None
+                raise InputError(f"dask scheduler {scheduler}: {_first_line(exc)}") from None
     except OSError as exc:
         if cluster is not None:
             cluster.close()
@@ -268,12 +268,12 @@ def probe_scheduler(address: str, timeout: float | None = None) -> None:
         with _quiet_distributed():
             reply = asyncio.run(bounded())
     except (TimeoutError, asyncio.TimeoutError):
-        raise EngineError(f"--scheduler {address}: is not a dask scheduler (no handshake within {timeout:g} s)") from None
+        raise EngineError(f"{address}: is not a dask scheduler (no handshake within {timeout:g} s)") from None
     except Exception as exc:  # noqa: BLE001 - closed, garbage, refused: all mean "not a scheduler"
-        raise EngineError(f"--scheduler {address}: is not a dask scheduler (handshake failed: {type(exc).__name__}: {_first_line(exc)})") from None
+        raise EngineError(f"{address}: is not a dask scheduler (handshake failed: {type(exc).__name__}: {_first_line(exc)})") from None
     if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
         kind = reply.get("type") if isinstance(reply, dict) else type(reply).__name__
-        raise EngineError(f"--scheduler {address}: is not a dask scheduler (it answered as {kind})")
+        raise EngineError(f"{address}: is not a dask scheduler (it answered as {kind})")
 
 
 @contextlib.contextmanager

@@ -233,11 +233,11 @@ def check_report_folder(folder: Path) -> None:
             raise InputError(f"{summary}: cannot read: {exc.strerror or exc}") from None
         if first == MARKER:
             return
-        raise InputError(f"{summary}: not written by attnplan experiment report; refusing to overwrite it (use another folder, or --force)")
+        raise InputError(f"{summary}: not written by attnplan experiment report; refusing to overwrite it (use another folder, or force the overwrite)")
     for name in REPORT_FILES:
         if (folder / name).exists():
             raise InputError(f"{folder / name}: not written by attnplan experiment report (the folder has no report's summary.md); "
-                             "refusing to overwrite it (use another folder, or --force)")
+                             "refusing to overwrite it (use another folder, or force the overwrite)")
 
 
 def write_report(runs: list[StoredRun], folder: str | Path, *, title: str, figures: bool = True, force: bool = False) -> list[Path]:

@@ -204,7 +204,7 @@ class ResultStore:
         except sqlite3.OperationalError as exc:
             raise _operational_error(self.path, exc) from None
         except sqlite3.DatabaseError as exc:
-            raise InputError(f"{self.path}: results database is damaged ({exc}); restore it or use another --db") from None
+            raise InputError(f"{self.path}: results database is damaged ({exc}); restore it or use another results database") from None
 
 
 def _operational_error(path: Path, exc: sqlite3.OperationalError) -> InputError:
@@ -319,7 +319,7 @@ def _check_pages(db: sqlite3.Connection, path: Path) -> None:
     problems = [text for (text,) in db.execute("PRAGMA quick_check(1)")]
     if problems != ["ok"]:
         shown = " ".join(" ".join(problems).split())[:200]
-        raise InputError(f"{path}: results database is damaged (quick_check: {shown}); it was left as it is: restore it or use another --db")
+        raise InputError(f"{path}: results database is damaged (quick_check: {shown}); it was left as it is: restore it or use another results database")
 
 
 def _create(db: sqlite3.Connection) -> None:

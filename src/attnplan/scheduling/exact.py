@@ -396,7 +396,7 @@ def solve_exact(
         operators = [o for row in hint.operators for o in row] if chains.switch_time > 0 else None
         proven = int_bound_value
     else:
-        raise NoPlanFoundError(f"CP-SAT found no schedule within {time_limit:g} s ({status_name}); try a longer --time-limit")
+        raise NoPlanFoundError(f"CP-SAT found no schedule within {time_limit:g} s ({status_name}); give it more time (a longer time limit)")
     # The plain model (no redundant bound) reports CP-SAT's own proof only, as a baseline should.
     bound = max(real_bound.value, scaled.real_bound(proven)) if redundant_bound else scaled.real_bound(proven)
     starts = [[s / scaled.scale for s in row] for row in int_starts]

@@ -49,7 +49,7 @@ def lattice_path(space: cs.CoordinationSpace, resolution: float = 1.0, *, time_l
     if math.prod(shape) > MAX_POINTS:
         raise InputError(
             f"lattice: {math.prod(shape):,} points at resolution {resolution:g} (more than {MAX_POINTS:,}); "
-            "use a coarser --resolution or another solver"
+            "use a coarser resolution or another solver"
         )
     moves = np.array([bits for bits in itertools.product((0, 1), repeat=m) if any(bits)], int)
     goal = tuple(s - 1 for s in shape)
@@ -120,7 +120,7 @@ def solve_lattice(
     if problem.switch_time > 0 and not team:
         raise InputError("the lattice solver has no notion of named operators; it needs switch_time 0 (use exact or greedy)")
     if not (resolution > 0 and math.isfinite(resolution)):
-        raise InputError(f"lattice: --resolution must be a positive number, not {resolution}")
+        raise InputError(f"lattice: the resolution must be a positive length, not {resolution}")
     started = time.monotonic()
     space = cs.coordination_space(problem)
     if team:
@@ -130,7 +130,7 @@ def solve_lattice(
     if path is None:
         raise NoPlanFoundError(
             f"lattice: no path found at resolution {resolution:g} ({expansions:,} expansions in "
-            f"{time.monotonic() - started:.1f} s); try a finer --resolution or a longer --time-limit"
+            f"{time.monotonic() - started:.1f} s); try a finer resolution or a longer time limit"
         )
     policies = cs.path_to_policies(space, path)
     if team:

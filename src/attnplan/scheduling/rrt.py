@@ -321,7 +321,7 @@ def solve_rrt(
     if metric not in METRICS or edge_test not in EDGE_TESTS:
         raise InputError(f"rrt: metric must be one of {METRICS} and edge test one of {EDGE_TESTS}")
     if samples < 1 or connect < 1 or not 0.0 <= goal_bias <= 1.0 or (steer is not None and not steer > 0):
-        raise InputError("rrt: --samples and connect must be >= 1, --goal-bias in [0, 1], --steer > 0")
+        raise InputError("rrt: the samples and connect must be >= 1, the goal bias in [0, 1], the steering length > 0")
     started = time.monotonic()
     space = cs.coordination_space(problem)
     if team:
@@ -344,7 +344,7 @@ def solve_rrt(
         raise NoPlanFoundError(
             f"rrt: no path to the goal after {result.samples} samples and {time.monotonic() - started:.1f} s; "
             f"the tree got within {result.closest_to_goal:.3f} {'s' if metric == 'time' else 'units'} of the goal "
-            f"({100 * (1 - result.closest_to_goal / total):.0f}% of the way); try more --samples or a longer --time-limit"
+            f"({100 * (1 - result.closest_to_goal / total):.0f}% of the way); try more samples or a longer time limit"
         )
     path = result.path
     if smooth:
