@@ -21,11 +21,19 @@ route-independent bound.
 
 from __future__ import annotations
 
+import bisect
 import time
+from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from ..errors import NoPlanFoundError
+from ..errors import InfeasibleError, NoPlanFoundError
+from ..model import Policy, Robot
+from ..scheduling.jobs import StayNeed
+from ..scheduling.kinematics import free_run, limits
+from ..scheduling.mission import Leg
+from ..scheduling.mission import Precedence as MissionPrecedence
+from ..scheduling.mission import Stay as MissionStay
 from ..workspace.grid import step_length
 from .tpg import TemporalPlanGraph, tight_lag
 
@@ -353,3 +361,228 @@ def _first_overload(timed, operators: int, switch_time: float) -> list[int] | No
         if len(active) > operators:
             return sorted(active)
     return None
+
+
+# --- The plan graph as a mission of the planning core (scheduling/mission.py). ---
+#
+# Each robot with a body drives legs between the places where it may wait: every cell of its
+# route for a robot without acceleration limits (a leg per move, so that it may wait at any
+# cell, as the discrete solution does); for a robot with limits, rest-to-rest runs between
+# the cells where it stops (its start and goal, where the discrete solution waits, the cell
+# before each critical segment, its checks), plus the cells that break a cycle of
+# precedences between legs (see :func:`leg_stops`). A graph precedence "move m of A ends
+# before move n of B starts" becomes a precedence between the legs holding them, with the
+# lag from A's leg's departure to the end of move m minus the offset of move n's start in
+# B's leg (for two plain moves at full speed, the tight lag for discs instead).
+
+
+def cell_arcs(route: Sequence) -> list[float]:
+    """Arc length at each cell centre of a route."""
+    at = [0.0]
+    for a, b in zip(route, route[1:]):
+        at.append(at[-1] + step_length(a, b))
+    return at
+
+
+def _snap(x: float, arcs: Sequence[float]) -> float:
+    """``x``, or the arc in ``arcs`` it equals up to rounding (one float per place)."""
+    k = bisect.bisect_left(arcs, x)
+    for j in (k - 1, k):
+        if 0 <= j < len(arcs) and abs(arcs[j] - x) <= 1e-9 * max(1.0, abs(x)):
+            return arcs[j]
+    return x
+
+
+def legs_along(robot: Robot, stops: Sequence[float], stretch: Sequence[float] | None = None) -> list[Leg]:
+    """The robot's legs between consecutive ``stops`` (arc lengths from 0 to its length).
+
+    Without acceleration limits a leg drives at full speed and stands at each check inside
+    it for the check's reserved time; with limits it is the free run from rest to rest
+    between its ends and its checks (standing at each). ``stretch[i]``
+    (at least 1; a robust plan's reservation) slows leg i's driving down by that factor: a
+    constant-speed leg drives slower, a run is the same run on a slower clock (its speeds
+    and accelerations only fall).
+    """
+    checks = sorted((c.position, c.supervision.reserve) for c in robot.checks)
+    legs = []
+    for i, (a, b) in enumerate(zip(stops, stops[1:])):
+        c = 1.0 if stretch is None else max(1.0, stretch[i])
+        mine = [(x, r) for x, r in checks if a + 1e-9 * max(1.0, a) < x <= b + 1e-9 * max(1.0, b)]
+        if robot.acceleration is None:
+            points, clock, here = [(0.0, a)], 0.0, a
+            for x, reserve in mine:
+                clock += (x - here) / robot.speed * c
+                points.append((clock, x))
+                clock, here = clock + reserve, x
+                points.append((clock, x))
+            if b > here:
+                points.append((clock + (b - here) / robot.speed * c, b))
+            legs.append(Leg(points[-1][0], tuple(points)))
+            continue
+        acc, dec = limits(robot)
+        points, speeds, clock, here = [(0.0, a)], [0.0], 0.0, a
+        stands = dict(mine)
+        for mark in sorted({b, *stands}):
+            if mark > here:
+                for t, dx, v in free_run(mark - here, robot.speed, acc, dec)[1:]:
+                    points.append((clock + t * c, here + dx))
+                    speeds.append(v / c)
+                clock, here = points[-1][0], mark
+                points[-1] = (clock, mark)
+            if stands.get(mark, 0.0) > 0:
+                clock += stands[mark]
+                points.append((clock, mark))
+                speeds.append(0.0)
+        legs.append(Leg(clock, tuple(points), tuple(speeds)))
+    return legs
+
+
+def leg_time(leg: Leg, x: float, *, leaving: bool) -> float:
+    """When the leg is at arc length ``x`` (offset after its departure): the first time
+    (arriving) or the last (``leaving``)."""
+    policy = Policy(leg.points, leg.speeds)
+    return policy.departure(x) if leaving else policy.arrival(x)
+
+
+def leg_of(stops: Sequence[float], x: float, *, leaving: bool) -> int:
+    """The leg at which the robot is at ``x``: the one it leaves ``x`` on (``leaving``, the
+    leg starting at or running through ``x``) or arrives at ``x`` on."""
+    legs = len(stops) - 1
+    if leaving:
+        return min(max(bisect.bisect_right(stops, x + 1e-9 * max(1.0, x)) - 1, 0), legs - 1)
+    return min(max(bisect.bisect_left(stops, x - 1e-9 * max(1.0, x)) - 1, 0), legs - 1)
+
+
+def stays_along(
+    robot: int,
+    legs: Sequence[Leg],
+    stops: Sequence[float],
+    segments: Sequence[tuple[float, float]],
+    needs: Sequence[StayNeed],
+    checks: Sequence[float] = (),
+) -> list[MissionStay]:
+    """The stays of robot ``robot`` on its legs: each segment from its leg and offset of
+    entry (the last time at its start) to those of exit (the last time at its end, after any
+    check there; ``checks`` are their positions). Segments of no length need nobody and get
+    no stay."""
+    out = []
+    if len(stops) < 2:
+        return out
+    for j, ((s, f), need) in enumerate(zip(segments, needs, strict=True)):
+        if f <= s:
+            continue
+        enter, leave = leg_of(stops, s, leaving=True), leg_of(stops, f, leaving=False)
+        entry = (enter, leg_time(legs[enter], s, leaving=True))
+        exit_ = (leave, leg_time(legs[leave], f, leaving=True))
+        if leave + 1 < len(legs) and abs(stops[leave + 1] - f) <= 1e-9 * max(1.0, f) and any(abs(c - f) <= 1e-9 * max(1.0, f) for c in checks):
+            # A check at a place of waiting: the robot is at its check (and keeps its
+            # operators) until it drives on.
+            exit_ = (leave + 1, 0.0)
+        out.append(MissionStay(robot, j, entry, exit_, need.able, need.count))
+    return out
+
+
+def leg_stops(graph: TemporalPlanGraph, robots: Sequence[Robot], wanted: Sequence[Sequence[float]], *, all_targets: bool = False) -> list[list[float]]:
+    """Per robot of the graph, the arc lengths where its legs begin and end.
+
+    A robot without acceleration limits stops at every cell. A robot with limits stops at
+    its start and goal, at the arcs ``wanted`` for it (snapped to its cells where they are
+    cells; it stands at its checks inside its runs), and wherever a precedence into the middle of one of its legs takes part in a
+    cycle of legs: legs that each wait for a point further along the other. Stopping at
+    every precedence's target leaves no cycle (the moves' graph has none), so the loop ends.
+    With ``all_targets`` it stops at every precedence's target at once (a robot then never
+    has to brake for a robot ahead while it drives: what a plan meant to absorb noise wants).
+    """
+    arcs = [cell_arcs(route) for route in graph.routes]
+    stops: list[set[float]] = []
+    for r, robot in enumerate(robots):
+        if robot.acceleration is None or len(arcs[r]) < 2:
+            stops.append(set(arcs[r]))
+            continue
+        mine = {arcs[r][0], arcs[r][-1]} | {_snap(x, arcs[r]) for x in wanted[r] if 0 < x < arcs[r][-1]}
+        stops.append(mine)
+    limited = [robot.acceleration is not None for robot in robots]
+    if all_targets:
+        for p in graph.precedences:
+            if limited[p.after]:
+                stops[p.after].add(arcs[p.after][p.after_move])
+        return [sorted(s) for s in stops]
+    while True:
+        ordered = [sorted(s) for s in stops]
+        edges = []
+        for p in graph.precedences:
+            before = leg_of(ordered[p.before], arcs[p.before][p.before_move + 1], leaving=False)
+            after = leg_of(ordered[p.after], arcs[p.after][p.after_move], leaving=True)
+            edges.append(((p.before, before), (p.after, after), p))
+        stuck = _cyclic_legs(ordered, edges)
+        if not stuck:
+            return ordered
+        added = False
+        for a, b, p in edges:
+            x = arcs[p.after][p.after_move]
+            if a in stuck and b in stuck and x not in stops[p.after]:
+                stops[p.after].add(x)
+                added = True
+        if not added:  # pragma: no cover - a cycle of legs maps to one of moves, which has none
+            raise InfeasibleError("the order of cell uses is cyclic")
+
+
+def _cyclic_legs(stops: Sequence[Sequence[float]], edges) -> set[tuple[int, int]]:
+    """The legs that Kahn's algorithm cannot order (on or behind a cycle); empty if none."""
+    indegree = {(r, i): (1 if i else 0) for r, s in enumerate(stops) for i in range(len(s) - 1)}
+    followers: dict[tuple[int, int], list[tuple[int, int]]] = defaultdict(list)
+    for a, b, _ in edges:
+        followers[a].append(b)
+        indegree[b] += 1
+    ready = [n for n, d in indegree.items() if d == 0]
+    while ready:
+        r, i = ready.pop()
+        for n in followers[(r, i)] + ([(r, i + 1)] if i + 2 < len(stops[r]) else []):
+            indegree[n] -= 1
+            if indegree[n] == 0:
+                ready.append(n)
+    return {n for n, d in indegree.items() if d > 0}
+
+
+def graph_precedences(
+    graph: TemporalPlanGraph,
+    robots: Sequence[Robot],
+    stops: Sequence[Sequence[float]],
+    legs: Sequence[Sequence[Leg]],
+    chain_of: Sequence[int],
+    *,
+    radius: float | None,
+    tight: Sequence[bool],
+) -> tuple[list[MissionPrecedence], list[tuple[float, float] | None]]:
+    """The graph's precedences between legs (robot ``r`` of the graph is chain
+    ``chain_of[r]`` of the mission), and for each strict one the arc lengths it ties (the
+    end of the leader's move, the start of the follower's; None for a tight lag).
+
+    Between two robots with ``tight[r]`` (legs = moves at full speed, no stands) a
+    precedence that is not strict takes the tight lag for discs of ``radius``, and a robot
+    following another into a cell drives on only once the other's move has ended (as
+    :func:`_constraint_graph`). Every other precedence is strict: the follower reaches the
+    start of its move only once the leader has reached the end of its own, whatever their
+    motions (a run, a stand at a check, a reserved slower drive).
+    """
+    arcs = [cell_arcs(route) for route in graph.routes]
+    out, anchors = [], []
+    for p in graph.precedences:
+        a, b = p.before, p.after
+        la = leg_of(stops[a], arcs[a][p.before_move + 1], leaving=False)
+        lb = leg_of(stops[b], arcs[b][p.after_move], leaving=True)
+        before, after = (chain_of[a], la), (chain_of[b], lb)
+        if radius is not None and tight[a] and tight[b] and not p.strict:
+            move_a = graph.routes[a][p.before_move : p.before_move + 2]
+            move_b = graph.routes[b][p.after_move : p.after_move + 2]
+            out.append(MissionPrecedence(before, after, tight_lag(move_a, robots[a].speed, move_b, robots[b].speed, radius, p.resource)))
+            anchors.append(None)
+            if p.resource == "cell" and p.after_move + 1 < len(legs[b]):
+                out.append(MissionPrecedence(before, (chain_of[b], p.after_move + 1), legs[a][la].duration))
+                anchors.append(None)
+            continue
+        reach = leg_time(legs[a][la], arcs[a][p.before_move + 1], leaving=False)
+        start = leg_time(legs[b][lb], arcs[b][p.after_move], leaving=True)
+        out.append(MissionPrecedence(before, after, reach - start))
+        anchors.append((arcs[a][p.before_move + 1], arcs[b][p.after_move]))
+    return out, anchors
