@@ -81,3 +81,65 @@ def test_console_script_runs_as_a_process_without_traceback(tmp_path):
     result = subprocess.run([sys.executable, "-m", "attnplan", "solve", str(bad)], capture_output=True, text=True)
     assert result.returncode == 2
     assert result.stderr.strip() == f"attnplan: {bad}: robots[0] (a): length: must be > 0 (or 0 for a robot that does not move), not -1"
+
+
+def test_planning_errors_get_the_flag_that_gives_what_they_ask_for(monkeypatch, capsys):
+    from attnplan.errors import NoPlanFoundError, PlanCheckError
+    from attnplan.planning import application
+
+    def no_plan(request):
+        raise NoPlanFoundError("no plan found within 1 s: give it more time (a longer time limit)")
+
+    monkeypatch.setattr(application, "checked_plan", no_plan)
+    assert main(["solve", str(FIGURE4), "-q"]) == 3
+    assert capsys.readouterr().err.strip() == "attnplan: no plan found within 1 s: give it more time (a longer time limit) (--time-limit)"
+
+    def bug(request):  # no flag fixes a bug: none is named
+        raise PlanCheckError("internal error: the greedy solver produced a plan that the checker rejects; please report this bug")
+
+    monkeypatch.setattr(application, "checked_plan", bug)
+    assert main(["solve", str(FIGURE4), "-q"]) == 4
+    assert "(--" not in capsys.readouterr().err
+
+
+def test_every_solver_flag_is_an_option_of_the_application_layer():
+    from attnplan.cli import SOLVER_FLAGS, build_parser
+    from attnplan.planning.application import SOLVER_OPTIONS
+
+    assert set(SOLVER_FLAGS.values()) == set(SOLVER_OPTIONS)
+    solve = build_parser().parse_args(["solve", str(FIGURE4)])
+    assert all(hasattr(solve, dest) for dest in SOLVER_FLAGS)
+
+
+# The library's messages in these modules speak of the problem; the command line names flags.
+PROBLEM_WORDS = [
+    "scheduling/exact.py", "scheduling/lattice.py", "scheduling/rrt.py", "planning/application.py",
+    *(f"experiments/{p.name}" for p in (ROOT / "src" / "attnplan" / "experiments").glob("*.py")),
+    *(f"execution/{p.name}" for p in (ROOT / "src" / "attnplan" / "execution").glob("*.py")),
+]
+
+
+def test_library_messages_name_no_command_line_flags():
+    import ast
+    import re
+
+    flag = re.compile(r"(?<![\w-])--[a-z][a-z-]+|(?<![\w-])-o\b")
+    found = []
+    for name in PROBLEM_WORDS:
+        tree = ast.parse((ROOT / "src" / "attnplan" / name).read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Raise) and node.exc is not None:
+                for part in ast.walk(node.exc):
+                    if isinstance(part, ast.Constant) and isinstance(part.value, str) and flag.search(part.value):
+                        found.append(f"{name}:{node.lineno}: {part.value}")
+    assert not found, found
+
+
+def test_console_beside_the_serial_controller_is_refused_with_the_reason(tmp_path, capsys):
+    plan, secret = tmp_path / "plan.json", tmp_path / "secret"
+    secret.write_text("s3cret\n")
+    assert main(["solve", str(FIGURE4), "-o", str(plan), "-q"]) == 0
+    assert main(["controller", str(plan), "--serial", str(tmp_path / "no-such-port"), "--console", "127.0.0.1:0",
+                 "--secret-file", str(secret), "-q"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "the serial link runs a blocking loop over the port" in err and "yet" not in err, err
