@@ -96,8 +96,29 @@ class Case:
         return max(0.0, (self.makespan - self.bound) / self.makespan) if self.makespan > 0 else 0.0
 
 
+ENV = dict(os.environ)
+
+
 def attnplan(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "attnplan", *args], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "attnplan", *args], capture_output=True, text=True, env=ENV)
+
+
+def git(*args: str) -> str:
+    return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True).stdout.strip()
+
+
+def measured_source(revision: str | None, folder: Path) -> Path:
+    """The src/ folder measured: the working tree's, or ``revision``'s exported into ``folder``
+    (other engineers' half-made edits in the shared tree then change nothing), put first on
+    the path of this process and of every `attnplan` it starts."""
+    if revision is None:
+        return ROOT / "src"
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", revision, "src"], capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
+    source = folder / "src"
+    ENV["PYTHONPATH"] = os.pathsep.join(filter(None, [str(source), os.environ.get("PYTHONPATH")]))
+    sys.path.insert(0, str(source))
+    return source
 
 
 def one_line(done: subprocess.CompletedProcess) -> str:
@@ -139,21 +160,26 @@ def run_case(case: Case, folder: Path, runs: int, repeats: int, workers: int, si
     return case
 
 
+def warm_up(folder: Path) -> None:
+    """Solve and run two examples untimed, so that numba's compiled kernels (A*, MAPF, the
+    controller's) are in their cache before the first timed case (a fresh export has none)."""
+    for example in ("corridor.yaml", "figure4.yaml"):
+        plan = folder / f"warm-up-{example}.json"
+        attnplan("solve", str(ROOT / "examples" / example), "-o", str(plan), "-q")
+        attnplan("simulate", str(plan), *FAULTS, "--runs", "1", "--json", "-q")
+
+
 # -- the mix ------------------------------------------------------------------------------
 
 
 def draw_features(rng: np.random.Generator) -> tuple[str, ...]:
-    """Three to six features, uniformly among the sets a mission can carry today: someone
-    drives (bodies or lanes), at most one of margin and robust, and k-operator segments and
-    supervision checks only where there are lane segments to carry them (a map's dangerous
-    rectangles cannot say `operators: k` or `supervision:` yet, issue 27's map zones)."""
+    """Three to six features, uniformly among the sets a mission can carry: someone drives
+    (bodies or lanes), and at most one of margin and robust (solve's flags)."""
     while True:
         chosen = set(rng.choice(FEATURES, int(rng.integers(3, 7)), replace=False).tolist())
         if not chosen & {"bodies", "lanes"}:
             continue
         if {"margin", "robust"} <= chosen:
-            continue
-        if chosen & {"k-operator segments", "checks"} and "lanes" not in chosen:
             continue
         return tuple(f for f in FEATURES if f in chosen)
 
@@ -169,9 +195,11 @@ def mix_mission(k: int, seed: int = MIX_SEED) -> tuple[dict, list[str], tuple[st
     Skills: robots typed agv/forklift/drone at random, operator i watches types i and i+1
     (mod 3), so every type has two operators. Shifts: named operators, operator i off from
     10 + 10 i to 18 + 10 i s. k-operator segments: a lane segment needs 2 operators with
-    chance 0.15. Checks: a lane segment ending before the goal has supervision extra [1, 3] s
-    with chance 0.25. (Each at least once: the first segment that can carry it when chance
-    gave none.) Margin 1 s; robust: speed noise 0.2.
+    chance 0.15, a dangerous rectangle (a zone) with chance 0.5. Checks: a lane segment ending
+    before the goal, or a zone, has supervision extra [1, 3] s with chance 0.25 (one check
+    for all, so that overlapping zones never conflict). Each at least once on lanes and on
+    the map: the first segment or rectangle that can carry it when chance gave none.
+    Margin 1 s; robust: speed noise 0.2.
     """
     from attnplan.instances import random_problem
     from attnplan.io import problem_to_data
@@ -189,6 +217,15 @@ def mix_mission(k: int, seed: int = MIX_SEED) -> tuple[dict, list[str], tuple[st
     if bodies:
         data.update(random_scenario_data(bodies, operators, rng=rng, width=40, height=40))
         entries += data.pop("robots")
+        zones = [{"rect": rect} for rect in data["workspace"]["dangerous"]]
+        for key, wanted, chance, value in (("operators", "k-operator segments", 0.5, 2), ("supervision", "checks", 0.25, {"extra": [1, 3]})):
+            if wanted in has:
+                for zone in zones:
+                    if rng.random() < chance:
+                        zone[key] = value
+                if not any(key in zone for zone in zones):
+                    zones[0][key] = value
+        data["workspace"]["dangerous"] = [zone if len(zone) > 1 else zone["rect"] for zone in zones]
     if lanes:
         problem = random_problem(lanes, operators, rng=rng, length=(40.0, 120.0), segments=(1, 3))
         for robot in problem_to_data(problem)["robots"]:
@@ -209,7 +246,7 @@ def mix_mission(k: int, seed: int = MIX_SEED) -> tuple[dict, list[str], tuple[st
             ("operators", "k-operator segments", lambda robot, s: True),
             ("supervision", "checks", lambda robot, s: s[1] < robot["length"]),
         ):
-            if wanted in has and not any(isinstance(s, dict) and key in s for r in lane_entries for s in r["critical"]):
+            if wanted in has and lane_entries and not any(isinstance(s, dict) and key in s for r in lane_entries for s in r["critical"]):
                 robot, i = next((r, i) for r in lane_entries for i, s in enumerate(r["critical"]) if fits(r, s if isinstance(s, list) else s["span"]))
                 segment = robot["critical"][i] if isinstance(robot["critical"][i], dict) else {"span": robot["critical"][i]}
                 segment[key] = 2 if key == "operators" else {"extra": [1, 3]}
@@ -248,7 +285,7 @@ def seconds_of(case: Case) -> str:
 
 
 def refusal_keys(cases: list[Case]) -> dict[str, str]:
-    """Message -> a letter, in order of first appearance."""
+    """Message -> a letter, in order of first appearance (one key for all tables)."""
     keys: dict[str, str] = {}
     for case in cases:
         if not case.solved and case.message not in keys:
@@ -256,8 +293,15 @@ def refusal_keys(cases: list[Case]) -> dict[str, str]:
     return keys
 
 
+def refused(case: Case) -> bool:
+    """A refusal proper: bad input (exit 2) or no plan (exit 3); any other exit is an error."""
+    return not case.solved and case.message.startswith(("exit 2:", "exit 3:"))
+
+
 def result_of(case: Case, keys: dict[str, str]) -> str:
-    return f"{case.status} ({case.plan_solver})" if case.solved else f"**refused** [{keys[case.message]}]"
+    if case.solved:
+        return f"{case.status} ({case.plan_solver})"
+    return f"**{'refused' if refused(case) else 'error'}** [{keys[case.message]}]"
 
 
 def check_of(case: Case) -> str:
@@ -281,11 +325,11 @@ SIM_HEADER = "| completed | violations | collisions | realised mean | p95 |"
 def legend(keys: dict[str, str]) -> list[str]:
     if not keys:
         return []
-    return ["", "Refusals (the one-line message of `attnplan solve`):", ""] + [f"- [{key}] {message}" for message, key in keys.items()]
+    return ["", "## Refusals and errors", "", "The one-line message of `attnplan solve`, keyed as in the tables (exit 2: bad input, "
+            "exit 3: no plan, exit 4: an internal error):", ""] + [f"- [{key}] {message}" for message, key in keys.items()]
 
 
-def small_table(cases: list[Case]) -> list[str]:
-    keys = refusal_keys(cases)
+def small_table(cases: list[Case], keys: dict[str, str]) -> list[str]:
     lines = [
         f"| mission | flags | result | makespan | bound | gap | s | check {SIM_HEADER}",
         "|---|---|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|",
@@ -294,11 +338,10 @@ def small_table(cases: list[Case]) -> list[str]:
         gap = "-" if c.gap is None else f"{100 * c.gap:.1f}%"
         lines.append(f"| {c.problem.stem} | {' '.join(c.flags) or 'no flag'} | {result_of(c, keys)} | {num(c.makespan)} | {num(c.bound)} | {gap} | "
                      f"{seconds_of(c)} | {check_of(c)} | " + " | ".join(sim_cells(c)) + " |")
-    return lines + legend(keys)
+    return lines
 
 
-def exact_table(cases: list[Case]) -> list[str]:
-    keys = refusal_keys(cases)
+def exact_table(cases: list[Case], keys: dict[str, str]) -> list[str]:
     lines = [
         "| mission | robots | result | makespan | bound | gap | s | solver's own s | stats: status | check | optimal within 10 s |",
         "|---|---:|---|---:|---:|---:|---:|---:|---|---|---|",
@@ -309,11 +352,10 @@ def exact_table(cases: list[Case]) -> list[str]:
         met = "yes" if c.solved and c.status == "optimal" and statistics.median(c.seconds) <= SMALL_TIME_LIMIT else "**no**"
         lines.append(f"| {c.problem.stem} | {c.robots} | {result_of(c, keys)} | {num(c.makespan)} | {num(c.bound)} | {gap} | {seconds_of(c)} | "
                      f"{num(c.solver_seconds, 2)} | {stats} | {check_of(c)} | {met} |")
-    return lines + legend(keys)
+    return lines
 
 
-def mix_table(cases: list[Case]) -> list[str]:
-    keys = refusal_keys(cases)
+def mix_table(cases: list[Case], keys: dict[str, str]) -> list[str]:
     lines = [
         f"| # | robots | features | time limit | result | makespan | bound | gap | s | check {SIM_HEADER}",
         "|---:|---:|---|---:|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|",
@@ -322,16 +364,17 @@ def mix_table(cases: list[Case]) -> list[str]:
         gap = "-" if c.gap is None else f"{100 * c.gap:.1f}%"
         lines.append(f"| {c.label.removeprefix('mix-')} | {c.robots} | {', '.join(c.features)} | {c.time_limit:g} | {result_of(c, keys)} | {num(c.makespan)} | "
                      f"{num(c.bound)} | {gap} | {seconds_of(c)} | {check_of(c)} | " + " | ".join(sim_cells(c)) + " |")
-    return lines + legend(keys)
+    return lines
 
 
 def targets(small: list[Case], exact: list[Case], mix: list[Case]) -> list[str]:
     planned = small + mix
     lines = ["| target | measured |", "|---|---|"]
     if planned:
-        refused = sum(not c.solved for c in planned)
-        lines.append(f"| 0 refusals | {refused} of {len(planned)} cases refused ({sum(not c.solved for c in small)} of {len(small)} small, "
-                     f"{sum(not c.solved for c in mix)} of {len(mix)} mix) |")
+        failed = [c for c in planned if not c.solved]
+        lines.append(f"| 0 refusals | {len(failed)} of {len(planned)} cases not planned ({sum(not c.solved for c in small)} of {len(small)} small, "
+                     f"{sum(not c.solved for c in mix)} of {len(mix)} mix): {sum(map(refused, failed))} refused (exit 2 or 3), "
+                     f"{len(failed) - sum(map(refused, failed))} errors |")
         solved = [c for c in planned if c.solved]
         lines.append(f"| every plan valid for `check` | {sum(bool(c.check_ok) for c in solved)} of {len(solved)} plans valid |")
         ran = [c for c in solved if c.sim is not None]
@@ -360,6 +403,7 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=1, help="processes per `attnplan simulate` (default 1)")
     parser.add_argument("--mix-seed", type=int, default=MIX_SEED)
     parser.add_argument("--keep", type=Path, help="keep the mix's problem files and every plan in this folder")
+    parser.add_argument("--at", metavar="REV", help="measure attnplan's src/ as committed at REV (a clean export), not the working tree")
     parser.add_argument("-o", "--output", type=Path, default=RESULTS)
     args = parser.parse_args()
     runs = args.runs if not args.quick or "--runs" in sys.argv else QUICK_RUNS
@@ -377,6 +421,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.keep or Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
+        measured_source(args.at, Path(tmp))
+        warm_up(Path(tmp))
         if args.cases in ("small", "all"):
             from attnplan.io import load_problem
 
@@ -404,40 +450,49 @@ def main() -> int:
                 report(case)
 
     command = "python bench/compose.py " + shlex.join(sys.argv[1:])
+    revision = git("rev-parse", "--short", args.at or "HEAD")
+    if args.at:
+        measured = f"attnplan at commit {revision} (`--at {args.at}`: a clean export of its src/)"
+    else:
+        dirty = git("status", "--porcelain", "--", "src")
+        measured = f"attnplan's working tree at commit {revision}" + (" with uncommitted changes in src/" if dirty else "")
     lines = [
         "# One mission, every feature (issue 27)" + (" — QUICK RUN (smoke test)" if args.quick else ""),
         "",
         f"Written by `bench/compose.py` on {time.strftime('%Y-%m-%d %H:%M')}: {os.cpu_count()} cores (shared with other work), "
-        f"Python {platform.python_version()}. Command: `{command.strip()}`.",
+        f"Python {platform.python_version()}; {measured}. Command: `{command.strip()}`.",
         "",
         f"Every case is planned by `attnplan solve` (solver auto unless stated; time limit 10 s, 30 s for the mix's 50-robot missions), "
         f"its plan given to `attnplan check`, and run {runs} times by `attnplan simulate {' '.join(FAULTS)} --seed 0`. "
         f"Seconds are wall seconds of `attnplan solve` (about 1 s of it is starting Python and importing), "
         f"{'the median of ' + str(args.repeats) + ' solves' if args.repeats > 1 else 'one solve'}; gap = (makespan - bound) / makespan. "
-        "A refused case is any non-zero exit of `solve`, with its message.",
+        "Two examples are solved and run untimed first (numba's compile cache). A case not planned is any non-zero exit of `solve`: refused (exit 2, bad input; 3, no plan) or an error (exit 4, a bug), "
+        "with its message under \"Refusals and errors\".",
     ]
     if args.quick:
         lines += ["", f"**This is a quick run** (`--quick`: {runs} simulated runs per case, not the issue's 200): a smoke test of today's "
                   "refusals, not the measurement."]
+    keys = refusal_keys(small + exact + mix)
     lines += ["", "## Targets", ""] + targets(small, exact, mix)
     if small:
         lines += ["", "## The 30 small cases (examples/compose/)", "",
                   "10 missions x {no flag, `--margin 1`, `--robust --speed-noise 0.2`}; what each mission adds is its file's first comment.", ""]
-        lines += small_table(small)
+        lines += small_table(small, keys)
     if exact:
         lines += ["", "## The 10 missions with `--solver exact --time-limit 10`", "",
                   "No flag. `stats: status` lists the plan's stats keys ending in `status` (the CP-SAT model's own verdict where the solver "
                   "records one). Target: `optimal` within 10 s for every mission of at most 6 robots.", ""]
-        lines += exact_table(exact)
+        lines += exact_table(exact, keys)
     if mix:
         lines += ["", f"## The random mix (20 missions, seed {args.mix_seed})", "",
                   "Three to six features per mission, drawn uniformly among the sets a mission can carry (`bench/compose.py`'s `mix_mission` "
                   "says how each is generated): bodies (a 40x40 grid with 4 dangerous and 4 blocked rectangles), lanes (random fixed "
                   "trajectories), acceleration, switch time, skills (typed robots, named operators with two skills each), shifts (a break "
                   "per named operator, staggered), k-operator segments (2 operators) and supervision checks (extra [1, 3] s) on lane "
-                  "segments (a map's dangerous rectangles cannot carry them yet), margin (`--margin 1`) or robust (`--robust "
-                  "--speed-noise 0.2`). Robots 8, 16, 24, 32, 50 in turn; operators ceil(robots / 8), at least 2 (3 with skills).", ""]
-        lines += mix_table(mix)
+                  "segments and on the map's dangerous rectangles (zones), margin (`--margin 1`) or robust (`--robust "
+                  "--speed-noise 0.2`), at most one of the two. Robots 8, 16, 24, 32, 50 in turn; operators ceil(robots / 8), at least 2 (3 with skills).", ""]
+        lines += mix_table(mix, keys)
+    lines += legend(keys)
     lines += ["", f"{time.perf_counter() - began:.0f} s in all.", ""]
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text("\n".join(lines))
