@@ -12,13 +12,12 @@ from ..check import check_plan
 from ..errors import InputError, PlanCheckError
 from ..model import Margin, Plan, Problem, Progress, Scenario
 from .robust import SpeedNoise, solve_robust, solve_with_margin
-from ..scheduling.dynamics import retime, solve_dynamic_exact
 from ..scheduling.exact import solve_exact
 from ..scheduling.greedy import solve_greedy
 from ..scheduling.lattice import solve_lattice
 from ..scheduling.rrt import solve_rrt
 from ..scheduling.jobs import require_operators
-from ..scheduling.team import is_team_problem, solve_team_exact, solve_team_greedy
+from ..scheduling.lanes import retime_lanes, solve_lanes_auto, solve_lanes_exact, solve_lanes_greedy
 
 logger = logging.getLogger(__name__)
 
@@ -72,46 +71,30 @@ SOLVERS: dict[str, Callable[..., Plan]] = {
 }
 
 
-def solve_with_dynamics(problem: Problem, solver: str, *, time_limit: float = 10.0, seed: int = 0, **options: Any) -> Plan:
-    """Robots with acceleration limits (scheduling/dynamics.py): exact is CP-SAT over the stop
-    model; greedy, RRT* and lattice re-time their instant plan (stops at run-up points, the
-    plan's order of stays); auto runs exact and greedy and keeps the better."""
-    if solver not in SOLVERS:
-        raise InputError(f"unknown solver {solver!r}; choose one of {', '.join(sorted(SOLVERS))}")
-    started = time.monotonic()
-    instant = replace(problem, robots=tuple(replace(r, acceleration=None, deceleration=None) for r in problem.robots))
-    if solver in BODY_SOLVERS:  # the coordination-space planners: their instant plan, re-timed
-        return retime(problem, SOLVERS[solver](instant, time_limit=time_limit, seed=seed, **options), solver=solver)
-    plans = []
-    if solver in ("auto", "greedy"):
-        base = solve_greedy(instant, time_limit=min(time_limit, max(0.5, time_limit / 10)), seed=seed)
-        plans.append(retime(problem, base))
-    if solver in ("auto", "exact"):
-        left = time_limit - (time.monotonic() - started)
-        exact_options = {k: v for k, v in options.items() if k in ("workers", "progress")}
-        plans.append(solve_dynamic_exact(problem, time_limit=max(0.2, left), seed=seed, **exact_options))
-    best = min(plans, key=lambda p: p.makespan)
-    if solver == "auto":
-        bound = max(p.lower_bound for p in plans)
-        best = _as_auto(best, min(bound, best.makespan), started)
-    return best
+def uses_core(problem: Problem) -> bool:
+    """Whether the problem needs the planning core's general model (scheduling/mission.py):
+    robots with acceleration limits, named operators, or segments that need several. The
+    specialised solvers above stay the fastest on what they cover: identical operators,
+    instant speed changes."""
+    return bool(problem.team) or any(r.acceleration is not None or any(n.operators > 1 for n in r.needs) for r in problem.robots)
 
 
-def solve_team(problem: Problem, solver: str, *, margin: Margin | None = None, robust: SpeedNoise | None = None, **options: Any) -> Plan:
-    """Named operators (skills, shifts, counts; scheduling/team.py): exact is CP-SAT with an
-    optional interval per compatible operator, greedy and auto the serial schedule and CP-SAT
-    after it; RRT* and lattice search the coordination space with the matching test."""
-    if margin is not None or robust is not None:
-        raise InputError("--margin and --robust do not plan named operators (skills, shifts, counts) yet")
-    if any(r.acceleration is not None for r in problem.robots):
-        raise InputError("robots with acceleration limits cannot be planned with named operators (skills, shifts, counts) yet")
+CORE_SOLVERS: dict[str, Callable[..., Plan]] = {"auto": solve_lanes_auto, "exact": solve_lanes_exact, "greedy": solve_lanes_greedy}
+
+
+def _solve_once(problem: Problem, solver: str, options: dict[str, Any]) -> Plan:
+    """One solver on one problem, unchecked. RRT* and lattice search the coordination space
+    with instant speed changes (the matching test for named operators); robots with
+    acceleration limits then have their plan re-timed on the core."""
     if solver in BODY_SOLVERS:
+        if any(r.acceleration is not None for r in problem.robots):
+            instant = replace(problem, robots=tuple(replace(r, acceleration=None, deceleration=None) for r in problem.robots))
+            return retime_lanes(problem, SOLVERS[solver](instant, **options), solver=solver)
         return SOLVERS[solver](problem, **options)
-    exact_options = {k: v for k, v in options.items() if k in ("time_limit", "seed", "workers", "progress")}
-    if solver == "greedy":
-        return solve_team_greedy(problem, passes=options.get("passes"), **exact_options)
-    plan = solve_team_exact(problem, **exact_options)
-    return _as_auto(plan, plan.lower_bound, time.monotonic() - plan.stats.get("seconds", 0.0)) if solver == "auto" else plan
+    if uses_core(problem):
+        known = {k: v for k, v in options.items() if k in ("time_limit", "seed", "workers", "progress", "passes")}
+        return CORE_SOLVERS[solver](problem, **known)
+    return SOLVERS[solver](problem, **options)
 
 
 def require_valid(problem: Problem | Scenario, plan: Plan, what: str) -> Plan:
@@ -145,18 +128,12 @@ def solve(problem: Problem, solver: str = "auto", *, margin: Margin | None = Non
             f"the {solver} solver does not keep robots that share a map apart; use {' or '.join(BODY_SOLVERS)} "
             "(or plan the workspace with collisions, which times routes through a plan graph)"
         )
-    if is_team_problem(problem):
-        return require_valid(problem, solve_team(problem, solver, margin=margin, robust=robust, **options), f"the {solver} solver (named operators)")
-    if any(r.acceleration is not None for r in problem.robots):
-        if margin is not None or robust is not None:
-            raise InputError("--margin and --robust do not plan robots with acceleration limits yet")
-        return require_valid(problem, solve_with_dynamics(problem, solver, **options), f"the {solver} solver (acceleration limits)")
     if solver in ("rrt", "lattice") and any(r.checks for r in problem.robots):
         named = ", ".join(r.name for r in problem.robots if r.checks)
         raise InputError(f"the {solver} solver does not plan supervision times (robots {named}): use exact, greedy or auto")
 
     def plain(candidate: Problem) -> Plan:
-        return SOLVERS[solver](candidate, **options)
+        return _solve_once(candidate, solver, options)
 
     plan_for = plain
     if robust is not None:

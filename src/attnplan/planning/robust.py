@@ -22,9 +22,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..bounds import problem_lower_bound
 from ..errors import InputError
-from ..model import Margin, Plan, Policy, Problem, Robot, merge_segments
+from ..model import Margin, Need, Plan, Policy, Problem, Robot
+from ..scheduling.jobs import StayNeed
+from ..scheduling.lanes import composed_bound
+from ..scheduling.mission import Chain, Mission, earliest_schedule, lane_chain, policies_of
 from ..waypoints import route_for  # the executor's waypoints: the steps simulated
 
 # The quantile search stops when the piece quantile level is known to within this.
@@ -33,17 +35,39 @@ _LEVEL_TOLERANCE = 1e-4
 
 def expand_segments(robot: Robot, margin: Margin) -> tuple[tuple[float, float], ...]:
     """The robot's critical segments, each widened by its padding at full speed (merged)."""
+    return _expanded(robot, margin).critical
+
+
+def _expanded(robot: Robot, margin: Margin) -> Robot:
+    """The robot with every segment widened by its padding at full speed (a robot with
+    limits covers that stretch no faster, so the padding in time holds for it too); segments
+    that then overlap merge, and a merged one asks for what each of its parts asked (the
+    most operators; a skill, which two different skills cannot share)."""
     v = robot.speed
     wide = []
-    for s, f in robot.critical:
+    for k, (s, f) in enumerate(robot.critical):
         reach = margin.pad((s, f), v) * v
-        wide.append((max(0.0, s - reach), min(robot.length, f + reach)))
-    return merge_segments(wide)
+        wide.append((max(0.0, s - reach), min(robot.length, f + reach), robot.need(k)))
+    merged: list[list] = []
+    for s, f, need in wide:
+        if merged and s <= merged[-1][1]:
+            last = merged[-1]
+            if need.skill is not None and last[2].skill is not None and need.skill != last[2].skill:
+                raise InputError(
+                    f"robot {robot.name}: the margin {margin} joins critical segments that need the skills "
+                    f"{last[2].skill!r} and {need.skill!r}; one stay cannot ask for both: use a smaller margin"
+                )
+            last[1] = max(last[1], f)
+            last[2] = Need(last[2].skill or need.skill, max(last[2].operators, need.operators))
+        else:
+            merged.append([s, f, need])
+    needs = tuple(n for *_, n in merged) if robot.needs else ()
+    return replace(robot, critical=tuple((s, f) for s, f, _ in merged), needs=needs)
 
 
 def with_margin(problem: Problem, margin: Margin) -> Problem:
     """The problem whose plans, back on ``problem``, keep every stay supervised with ``margin``."""
-    return replace(problem, robots=tuple(replace(r, critical=expand_segments(r, margin)) for r in problem.robots))
+    return replace(problem, robots=tuple(_expanded(r, margin) for r in problem.robots))
 
 
 def solve_with_margin(problem: Problem, margin: Margin, solve: Callable[[Problem], Plan]) -> Plan:
@@ -100,8 +124,12 @@ def sample_piece_times(robot: Robot, noise: SpeedNoise, count: int, rng: np.rand
     lengths, piece = _steps(robot)
     if lengths.size == 0:
         return np.zeros((count, pieces))
+    base = lengths / robot.speed
+    if robot.acceleration is not None:  # each step as much longer as its piece is with the limits
+        constant = _constant_pieces(robot)
+        base = base * np.where(constant > 0, _nominal_pieces(robot) / np.where(constant > 0, constant, 1.0), 1.0)[piece]
     # The simulator divides each step's time by its speed factor exp(sigma z).
-    times = lengths / robot.speed * np.exp(-noise.sigma * rng.standard_normal((count, lengths.size))) + noise.step_overhead
+    times = base * np.exp(-noise.sigma * rng.standard_normal((count, lengths.size))) + noise.step_overhead
     if noise.stall_prob > 0:
         stalls = rng.random((count, lengths.size)) < noise.stall_prob
         times += stalls * rng.uniform(noise.stall_min, noise.stall_max, (count, lengths.size))
@@ -137,9 +165,33 @@ def _reservations(robots: Sequence[Robot], samples: list[np.ndarray], level: flo
     return _Reservations(out)
 
 
-def _nominal_pieces(robot: Robot) -> np.ndarray:
+def _constant_pieces(robot: Robot) -> np.ndarray:
+    """The pieces' times at full speed (approach, stay, ..., tail), checks not counted."""
     bounds = [0.0] + [x for segment in robot.critical for x in segment] + [robot.length]
     return np.diff(np.asarray(bounds)) / robot.speed
+
+
+def _held_chain(robot: Robot) -> Chain:
+    """A robot with limits as a robust plan drives it: stopping at the run-up point of every
+    stay, where it holds until its planned entry."""
+    return lane_chain(robot, 0, [StayNeed((), 1)] * len(robot.critical), ["run-up"] * len(robot.critical))
+
+
+def _nominal_pieces(robot: Robot) -> np.ndarray:
+    """The pieces' times never waiting: at full speed, or, with limits, on the held chain
+    (braking to each run-up point and speeding up again), checks not counted."""
+    if robot.acceleration is None:
+        return _constant_pieces(robot)
+    chain = _held_chain(robot)
+    departures = np.concatenate(([0.0], np.cumsum([leg.duration for leg in chain.legs])))
+    marks = [0.0]
+    for j, stay in enumerate(chain.stays):
+        marks += [departures[stay.entry[0]] + stay.entry[1], departures[stay.exit[0]] + stay.exit[1] - robot.check_time(robot.critical[j])]
+    marks.append(float(departures[-1]))
+    pieces = np.diff(np.asarray(marks))
+    for j in range(1, len(chain.stays) + 1):  # the checks' standing belongs to no piece (the tail is 2n)
+        pieces[2 * j] -= robot.check_time(robot.critical[j - 1])
+    return np.maximum(pieces, 0.0)
 
 
 def _covered(robots: Sequence[Robot], samples: list[np.ndarray], reserved: _Reservations) -> np.ndarray:
@@ -166,8 +218,8 @@ def warp_problem(problem: Problem, reserved: _Reservations) -> Problem:
         real = [0.0] + [x for segment in robot.critical for x in segment] + [robot.length]
         knots = np.concatenate(([0.0], ends))
         checks = tuple(replace(c, position=float(np.interp(c.position, real, knots))) for c in robot.checks)
-        robots.append(Robot(robot.name, float(ends[-1]), 1.0, critical, checks=checks))
-    return Problem(problem.operators, tuple(robots), problem.switch_time)
+        robots.append(replace(robot, length=float(ends[-1]), speed=1.0, critical=critical, checks=checks, acceleration=None, deceleration=None, path=None))
+    return replace(problem, robots=tuple(robots), robot_radius=None)
 
 
 def unwarp_policy(robot: Robot, warped: np.ndarray, policy: Policy) -> Policy:
@@ -239,11 +291,16 @@ def solve_robust(problem: Problem, noise: SpeedNoise, solve: Callable[[Problem],
                 break
             level = (level + sufficient) / 2 if sufficient - level > 1e-3 else sufficient
             reserved, warped, share = plan_at(level, solve, check)
-    policies = tuple(unwarp_policy(r, w, p) for r, w, p in zip(robots, reserved.pieces, warped.policies, strict=True))
     stays = _planned_stays(warped)
+    policies = tuple(
+        unwarp_policy(r, w, p) if r.acceleration is None else held_policy(r, [entry for entry, _ in row])
+        for r, w, p, row in zip(robots, reserved.pieces, warped.policies, stays, strict=True)
+    )
     # The warped problem's bound and status are not the real problem's (its reservations are
     # longer than the stretches): the plan states a bound on the problem it names.
-    bound = min(problem_lower_bound(problem, upper=warped.makespan).value, warped.makespan)
+    # Robots with limits hold on their own chains: they may finish before the warped plan.
+    makespan = max((p.finish_time for p in policies), default=0.0)
+    bound = min(composed_bound(problem).value, makespan)
     finish = _realised_finish(robots, test, stays)
     stats = {
         **warped.stats,
@@ -262,8 +319,15 @@ def solve_robust(problem: Problem, noise: SpeedNoise, solve: Callable[[Problem],
             "warped_status": warped.status,
         },
     }
-    status = "optimal" if warped.makespan <= bound * (1 + 1e-9) else "feasible"
-    return replace(warped, robots=robots, policies=policies, stats=stats, lower_bound=bound, status=status)
+    status = "optimal" if makespan <= bound * (1 + 1e-9) else "feasible"
+    return replace(warped, robots=robots, policies=policies, stats=stats, lower_bound=bound, status=status, makespan=makespan)
+
+
+def held_policy(robot: Robot, entries: Sequence[float]) -> Policy:
+    """A robot with limits on its held chain, entering stay j no earlier than ``entries[j]``."""
+    chain = _held_chain(robot)
+    released = replace(chain, stays=tuple(replace(s, release=e) for s, e in zip(chain.stays, entries, strict=True)))
+    return policies_of(earliest_schedule(Mission((released,), ())))[0]
 
 
 def _bisect(lo: float, hi: float, good: Callable[[float], bool], *, tolerance: float = _LEVEL_TOLERANCE) -> float:
@@ -339,9 +403,8 @@ def _nominal_makespan(robots: Sequence[Robot], stays: list[list[tuple[float, flo
     """Every robot at full speed, holding before each segment until its planned entry."""
     finish = 0.0
     for robot, row in zip(robots, stays, strict=True):
-        clock, position = 0.0, 0.0
-        for (s, f), (entry, _) in zip(robot.critical, row, strict=True):
-            clock = max(clock + (s - position) / robot.speed, entry) + (f - s) / robot.speed + robot.check_time((s, f))
-            position = f
-        finish = max(finish, clock + (robot.length - position) / robot.speed)
+        pieces, clock = _nominal_pieces(robot), 0.0
+        for j, (entry, _) in enumerate(row):
+            clock = max(clock + pieces[2 * j], entry) + pieces[2 * j + 1] + robot.check_time(robot.critical[j])
+        finish = max(finish, clock + pieces[-1])
     return finish
