@@ -184,5 +184,5 @@ def plan_fixed_routes(
     other = f" (robot {names[blocker]} is in its way)" if blocker is not None else ""
     raise InfeasibleError(
         f"infeasible: robot {names[r]} cannot follow its route without driving through another robot{other}; "
-        "re-route (--replan joint) or move a start or goal"
+        "re-route the robots (joint re-planning) or move a start or goal"
     )

@@ -474,10 +474,14 @@ def stays_along(
         enter, leave = leg_of(stops, s, leaving=True), leg_of(stops, f, leaving=False)
         entry = (enter, leg_time(legs[enter], s, leaving=True))
         exit_ = (leave, leg_time(legs[leave], f, leaving=True))
-        if leave + 1 < len(legs) and abs(stops[leave + 1] - f) <= 1e-9 * max(1.0, f) and any(abs(c - f) <= 1e-9 * max(1.0, f) for c in checks):
-            # A check at a place of waiting: the robot is at its check (and keeps its
-            # operators) until it drives on.
-            exit_ = (leave + 1, 0.0)
+        if any(abs(c - f) <= 1e-9 * max(1.0, f) for c in checks) and f < stops[-1]:
+            # At a check the robot is still watched until it has driven on past it; from rest
+            # (a run) that takes a moment to cover the checker's tolerance, so the stay ends
+            # a few tolerances beyond the check. A check at a place of waiting: when it drives on.
+            beyond = f + 4e-9 * (2.0 + abs(f))
+            if abs(stops[leave + 1] - f) <= 1e-9 * max(1.0, f):
+                leave += 1
+            exit_ = (leave, leg_time(legs[leave], min(beyond, stops[leave + 1]), leaving=False))
         out.append(MissionStay(robot, j, entry, exit_, need.able, need.count))
     return out
 

@@ -233,10 +233,14 @@ def route_bound(scenario: Scenario) -> float:
     return max(times)
 
 
-def _schedule(shared: SharedMission, *, time_limit: float, seed: int, attended: bool) -> Schedule:
+def _schedule(shared: SharedMission, *, time_limit: float, seed: int, target: float = 0.0) -> Schedule:
+    """The core's greedy on the mission: the discrete solution's order of entries first, the
+    priority orders, then a local search of a fixed number of swaps (so that the answer does
+    not depend on the machine's speed) within ``time_limit``, stopping at ``target``."""
     names = [r.name for r in shared.robots]
     order = shared.order() if shared.keys else None
-    return schedule_mission(shared.mission, time_limit=time_limit, seed=seed, order=order, names=names)
+    steps = max(100, 30 * len(shared.mission.stays))
+    return schedule_mission(shared.mission, time_limit=time_limit, seed=seed, order=order, names=names, target=target, steps=steps)
 
 
 def _core_plan(scenario: Scenario, shared: SharedMission, schedule: Schedule, *, radius: float, started: float, stats: dict) -> Plan:
@@ -291,7 +295,7 @@ def plan_from_discrete(
     try:
         shared = shared_mission(scenario, graph, paths, radius=radius, margin=margin)
         budget = max(0.1, min(1.0, time_limit / 4) if plans else time_limit / 2)
-        schedule = _schedule(shared, time_limit=budget, seed=seed, attended=attended)
+        schedule = _schedule(shared, time_limit=budget, seed=seed, target=route_bound(scenario))
         plans.append(_core_plan(scenario, shared, schedule, radius=radius, started=started, stats={**stats, "precedences": len(shared.mission.precedences)}))
     except (InfeasibleError, NoPlanFoundError) as exc:
         failures.append(exc)
@@ -721,8 +725,6 @@ class _Realised:
                 s, f = self.shared.segments[i][stay.segment]
                 real_entry = self.departure[(i, stay.entry[0])] + self.offset(i, stay.entry[0], s, leaving=True)
                 real_exit = self.departure[(i, stay.exit[0])] + self.offset(i, stay.exit[0], f, leaving=True)
-                if stay.exit[1] == 0.0 and stay.exit[0] > stay.entry[0]:  # a check at a place of waiting: until it drives on
-                    real_exit = self.departure[(i, stay.exit[0])]
                 out.append((i, ops, entry, exit_, real_entry, real_exit))
         return out
 
@@ -836,7 +838,7 @@ def robust_shared_plan(
         calls[0] += 1
         stretch = _stretch(steps, train, legs, level)
         shared = shared_mission(scenario, graph, paths, radius=radius, margin=margin, stretch=stretch, stops=base.stops, robust=True)
-        schedule = _schedule(shared, time_limit=budget, seed=seed, attended=False)
+        schedule = _schedule(shared, time_limit=budget, seed=seed)
         ok, windows = _holds(_Realised(shared, schedule, steps, scenarios), shared.mission, counted)
         return shared, schedule, float(ok.mean()), float(windows.mean())
 
