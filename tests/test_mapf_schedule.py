@@ -81,3 +81,57 @@ def test_one_operator_serialises_two_robots_crossing_a_dangerous_column():
     assert plan.makespan == pytest.approx(5.0)
     _, two, _ = _plan(grid, graph, [1.0, 1.0], 2)
     assert two.makespan == pytest.approx(4.0)
+
+
+# --- The plan graph as a mission of the planning core (planning/shared_map.py builds it). ---
+
+
+def _walk_scenario(paths, rng, accelerations):
+    from attnplan.model import RouteRequest, Scenario
+
+    requests = tuple(
+        RouteRequest(f"r{k}", tuple(p[0]), tuple(p[-1]), speed=float(rng.choice([0.5, 1.0, 2.0])), acceleration=a)
+        for k, (p, a) in enumerate(zip(paths, accelerations))
+    )
+    return Scenario(1, 0.0, empty_grid(6, 6), requests, robot_radius=R, collisions=True)
+
+
+def test_the_mission_of_a_graph_times_it_as_its_constraint_graph_does():
+    """Robots at full speed: the mission's precedences (tight lags, the follower's extra
+    edge) give every move the earliest departure the graph's own longest paths give."""
+    from attnplan.mapf.schedule import earliest_departures
+    from attnplan.planning.shared_map import shared_mission
+    from attnplan.scheduling.mission import earliest_schedule
+
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        paths = _random_walks(rng, 6, 6, 15)
+        scenario = _walk_scenario(paths, rng, [None] * len(paths))
+        graph = temporal_plan_graph(paths)
+        mission = shared_mission(scenario, graph, paths, radius=R).mission
+        speeds = [r.speed for r in scenario.robots]
+        expected = earliest_departures(graph, speeds, radius=R)
+        got = earliest_schedule(mission).departures
+        for want, have in zip(expected, got, strict=True):
+            assert have == pytest.approx(want, abs=1e-9)
+
+
+def test_strict_lags_keep_robots_with_acceleration_limits_apart_in_any_mix():
+    """Robots with limits drive rest-to-rest runs through the walks' cells: the mission's
+    earliest timing (strict lags into and out of every run) is collision-free for the exact
+    disc test, and the runs are within the limits (the checker's profile test)."""
+    from attnplan.planning.shared_map import shared_mission
+    from attnplan.scheduling.mission import earliest_schedule, policies_of
+
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        paths = _random_walks(rng, 6, 6, 15)
+        limits = [float(rng.choice([0.5, 2.0])) if rng.random() < 0.6 else None for _ in paths]
+        scenario = _walk_scenario(paths, rng, limits)
+        graph = temporal_plan_graph(paths)
+        shared = shared_mission(scenario, graph, paths, radius=R)
+        policies = policies_of(earliest_schedule(shared.mission))
+        assert check_collisions(list(shared.robots), policies, R) == [], seed
+        problem = Problem(0, shared.robots, 0.0)
+        plan = Plan(0, 0.0, shared.robots, tuple(policies), (), max(p.finish_time for p in policies), 0.0, "feasible", "tpg")
+        assert [v for v in check_plan(problem, plan) if v.kind in ("policy", "dynamics")] == [], seed

@@ -138,3 +138,27 @@ def test_joint_routes_crowds_round_the_danger_with_the_operators_capped():
     except (InfeasibleError, NoPlanFoundError):
         return
     assert plan.makespan <= base.makespan + 1e-9
+
+
+def test_random_scenarios_with_named_operators_on_shifts_plan_like_identical_ones():
+    """The same random missions with the operators as named people (one with a break): every
+    mission whose routes can be kept apart plans, within the shifts, and checks."""
+    from dataclasses import replace
+
+    from attnplan.model import Operator
+
+    team = (Operator("ana"), Operator("ben", available=((0.0, 10.0), (20.0, 10_000.0))))
+    planned = 0
+    for seed in range(6):
+        scenario = random_scenario(8, 2, rng=np.random.default_rng(seed), width=20, height=20)
+        named = replace(scenario, team=team)
+        try:
+            plain = plan_shared_map(scenario, time_limit=3.0)
+        except (InfeasibleError, NoPlanFoundError):
+            continue
+        plan = plan_shared_map(named, time_limit=3.0)
+        planned += 1
+        assert check_plan(named, plan) == [], [str(v) for v in check_plan(named, plan)][:3]
+        assert not [a for a in plan.attention if a.operator == 1 and a.start < 20.0 and a.end > 10.0]  # ben's break
+        assert plan.team == team and plain.team == ()
+    assert planned >= 4

@@ -461,8 +461,9 @@ def replan_with_bodies(
     with over 50 robots only when the MAPF candidates gave no plan). Candidates after the
     first are tried only while time is left. A candidate whose routes cannot be kept apart
     drops out; when all do, the first reason is raised. Robots with a fixed trajectory keep
-    it and share the operators. With ``robust`` the winner's routes are then planned for the
-    speed noise (:func:`robust_shared_plan`): candidates are compared on their nominal plans.
+    it and share the operators. With ``robust`` the nominal winner's routes and the shortest
+    ones are then planned for the speed noise (:func:`robust_shared_plan`), and the robust
+    plans compete (so that what re-planning saved compares robust plans).
 
     Raises
     ------
@@ -538,8 +539,13 @@ def replan_with_bodies(
     chosen = min(plans, key=lambda k: (plans[k].makespan, k != "shortest"))
     best, base = plans[chosen], plans.get("shortest")
     if robust is not None:
-        budget = max(1.0, time_limit - (time.monotonic() - started))
-        best = robust_shared_plan(scenario, paths_of[chosen], robust, radius=radius, margin=margin, time_limit=budget, seed=seed)
+        # The winner and the shortest routes planned for the noise; the robust plans compete.
+        names = [chosen] + (["shortest"] if base is not None and chosen != "shortest" else [])
+        for k, name in enumerate(names):
+            budget = max(1.0, (time_limit - (time.monotonic() - started)) / (len(names) - k))
+            plans[name] = robust_shared_plan(scenario, paths_of[name], robust, radius=radius, margin=margin, time_limit=budget, seed=seed)
+        chosen = min(names, key=lambda k: (plans[k].makespan, k != "shortest"))
+        best, base = plans[chosen], plans.get("shortest") if base is not None else None
     best = require_checked(scenario, best, radius)
     shortest = {name: robot.path for name, robot in shortest_robots(scenario).items()}
     finish_before = {} if base is None else {r.name: p.finish_time for r, p in zip(base.robots, base.policies)}
