@@ -8,7 +8,6 @@ before its time limit, so the plans are reproducible.
 
 from __future__ import annotations
 
-import inspect
 import json
 from pathlib import Path
 
@@ -22,7 +21,6 @@ from attnplan.experiments.sweep import execute_run, expand_runs, sweep_from_data
 from attnplan.io import load_problem, plan_from_data, plan_to_data
 from attnplan.model import Margin, Scenario
 from attnplan.planning.application import PlanRequest, checked_plan, option_conflicts
-from attnplan.planning.shared_map import replan_with_bodies
 
 EXAMPLES = Path(__file__).parent.parent / "examples"
 FIGURE4 = EXAMPLES / "figure4.yaml"
@@ -111,14 +109,12 @@ def test_a_margin_of_zero_is_no_margin():
     assert plan.margin is None and check_plan(problem, plan) == []
 
 
-@pytest.mark.skipif("robust" not in inspect.signature(replan_with_bodies).parameters,
-                    reason="planning.shared_map plans robust plans for robots with bodies in a change of its own")
 def test_robust_plans_of_robots_with_bodies_are_planned_and_checked():
     from attnplan.planning.robust import SpeedNoise
 
     corridor = load_problem(CORRIDOR)
     plan = checked_plan(PlanRequest(corridor, "auto", "none", robust=SpeedNoise(0.1, scenarios=100), time_limit=10))
-    assert check_plan(corridor, plan) == []
+    assert check_plan(corridor, plan) == [] and plan.stats["robust"]["speed_noise"] == 0.1
 
 
 @pytest.mark.parametrize("which", ["figure4", "paper"])

@@ -218,11 +218,11 @@ def checked_plan(request: PlanRequest) -> Plan:
             solver_options={**options, **reserve}, progress=request.progress,
         )
     # Robots that share a map: the solver and its options choose the mode's candidate routes
-    # (bodies ignored there); the shared-map planner times every candidate. Only what is
-    # given is passed, so that a planner without an option is called as before.
+    # (bodies ignored there); the shared-map planner times every candidate.
     routing: dict[str, Any] = {"solver": request.solver, **samples}
     if options and mode != "none":
         routing["solver_options"] = options
     return replan_with_bodies(
-        problem, mode, radius=problem.robot_radius, time_limit=request.time_limit, seed=request.seed, **reserve, **routing,
+        problem, mode, radius=problem.robot_radius, time_limit=request.time_limit, seed=request.seed, margin=margin,
+        robust=request.robust, **routing,
     )
