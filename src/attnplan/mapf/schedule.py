@@ -486,7 +486,7 @@ def stays_along(
     return out
 
 
-def leg_stops(graph: TemporalPlanGraph, robots: Sequence[Robot], wanted: Sequence[Sequence[float]], *, all_targets: bool = False) -> list[list[float]]:
+def leg_stops(graph: TemporalPlanGraph, robots: Sequence[Robot], wanted: Sequence[Sequence[float]]) -> list[list[float]]:
     """Per robot of the graph, the arc lengths where its legs begin and end.
 
     A robot without acceleration limits stops at every cell. A robot with limits stops at
@@ -494,8 +494,6 @@ def leg_stops(graph: TemporalPlanGraph, robots: Sequence[Robot], wanted: Sequenc
     cells; it stands at its checks inside its runs), and wherever a precedence into the middle of one of its legs takes part in a
     cycle of legs: legs that each wait for a point further along the other. Stopping at
     every precedence's target leaves no cycle (the moves' graph has none), so the loop ends.
-    With ``all_targets`` it stops at every precedence's target at once (a robot then never
-    has to brake for a robot ahead while it drives: what a plan meant to absorb noise wants).
     """
     arcs = [cell_arcs(route) for route in graph.routes]
     stops: list[set[float]] = []
@@ -505,12 +503,6 @@ def leg_stops(graph: TemporalPlanGraph, robots: Sequence[Robot], wanted: Sequenc
             continue
         mine = {arcs[r][0], arcs[r][-1]} | {_snap(x, arcs[r]) for x in wanted[r] if 0 < x < arcs[r][-1]}
         stops.append(mine)
-    limited = [robot.acceleration is not None for robot in robots]
-    if all_targets:
-        for p in graph.precedences:
-            if limited[p.after]:
-                stops[p.after].add(arcs[p.after][p.after_move])
-        return [sorted(s) for s in stops]
     while True:
         ordered = [sorted(s) for s in stops]
         edges = []

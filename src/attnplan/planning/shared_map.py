@@ -23,12 +23,16 @@ Decisions (docs in ARCHITECTURE.md, "Robots that share a map"):
   move only once the leader has reached the end of its own (the resource is free), which keeps
   discs apart whatever the speed profile. Between two robots at full speed the tight lags stay.
 - A robust plan (``robust=SpeedNoise``) reserves each leg its quantile time under the noise
-  (sampled per executed step, as ``planning.robust`` does for lanes) and drives it that much
-  slower; every precedence is then strict on the reserved times, and a robot with limits stops
-  at every precedence's target, so that holding to the planned entries and keeping the plan
-  graph's order (what the controller does) keeps the operators' schedule whenever every leg
-  ends within its reservation. The level is the lowest at which the schedule holds, simulated
-  on sampled scenarios, in the wanted share; the stats report it measured on fresh ones.
+  (sampled per executed step, as ``planning.robust`` does for lanes; one factor per leg, the
+  largest over its prefixes, so that a run stays velocity-continuous and every point inside
+  it is reserved too) and drives it that much slower; every precedence is then strict on the
+  reserved times, so that holding to the planned entries and keeping the plan graph's order
+  (what the controller does) keeps the operators' schedule whenever every leg ends within its
+  reservation: no robot then waits for another beyond the plan (a robot with limits passes a
+  precedence's target inside a run only after the leader's reserved arrival; stopping there
+  everywhere instead cost 40% more on the corridor). The level is the lowest at which the
+  schedule holds, simulated on sampled scenarios, in the wanted share; the stats report it
+  measured on fresh ones.
 """
 
 from __future__ import annotations
@@ -161,7 +165,7 @@ def shared_mission(
     """The scenario's robots on the graph's routes (requests, in order) and their lanes, as
     one mission (module docstring). ``stretch`` per robot and leg slows legs down (a robust
     plan's reservations); ``stops`` reuses the legs of an earlier call; ``robust`` makes
-    every precedence strict and a robot with limits stop at every precedence's target."""
+    every precedence strict (on the reserved times: no tight lags, which assume full speed)."""
     requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
     routed = {r.name: routed_robot(scenario.grid, r, cells) for r, cells in zip(requests, graph.routes, strict=True)}
     robots = tuple(routed[r.name] if isinstance(r, RouteRequest) else r for r in scenario.robots)
@@ -180,7 +184,7 @@ def shared_mission(
             if b is not None:
                 path = paths[b] if paths is not None else graph.routes[b]
                 wanted.append(_wanted_stops(robots[i], path, cell_arcs(graph.routes[b]), segments[i]))
-        graph_stops = leg_stops(graph, bodies, wanted, all_targets=robust)
+        graph_stops = leg_stops(graph, bodies, wanted)
         stops = []
         for i, b in enumerate(body):
             if b is not None:
