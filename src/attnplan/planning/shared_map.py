@@ -134,19 +134,19 @@ def segment_needs(robot: Robot, segments: Sequence[tuple[float, float]], team: S
     return out
 
 
-def _wanted_stops(robot: Robot, path: Sequence[Cell], arcs: Sequence[float], segments) -> list[float]:
+def _wanted_stops(path: Sequence[Cell], arcs: Sequence[float], segments, approach: Sequence[bool]) -> list[float]:
     """Where a robot with acceleration limits stops besides its start and goal: the cells its
-    discrete path waits in, and the cell before each stay (to wait for operators outside)."""
-    wanted = {arcs[k] for k in range(len(arcs)) if False}
-    route_index = 0
+    discrete path waits in, and the cell before each stay with ``approach`` (to wait for its
+    operators outside the segment)."""
+    wanted, k = set(), 0
     for a, b in zip(path, path[1:]):
         if tuple(a) == tuple(b):
-            wanted.add(arcs[route_index])
+            wanted.add(arcs[k])
         else:
-            route_index += 1
-    for s, _ in segments:
+            k += 1
+    for (s, _), stop in zip(segments, approach, strict=True):
         before = [x for x in arcs if x < s - 1e-9 * max(1.0, s)]
-        if before:
+        if stop and before:
             wanted.add(before[-1])
     return sorted(wanted)
 
@@ -161,11 +161,14 @@ def shared_mission(
     stretch: Sequence[Sequence[float] | None] | None = None,
     stops: Sequence[Sequence[float]] | None = None,
     robust: bool = False,
+    approach: Sequence[Sequence[bool] | None] | None = None,
 ) -> SharedMission:
     """The scenario's robots on the graph's routes (requests, in order) and their lanes, as
     one mission (module docstring). ``stretch`` per robot and leg slows legs down (a robust
     plan's reservations); ``stops`` reuses the legs of an earlier call; ``robust`` makes
-    every precedence strict (on the reserved times: no tight lags, which assume full speed)."""
+    every precedence strict (on the reserved times: no tight lags, which assume full speed);
+    ``approach`` says per robot with limits and stay whether it stops at the cell before it
+    (default: before every stay)."""
     requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
     routed = {r.name: routed_robot(scenario.grid, r, cells) for r, cells in zip(requests, graph.routes, strict=True)}
     robots = tuple(routed[r.name] if isinstance(r, RouteRequest) else r for r in scenario.robots)
@@ -183,7 +186,8 @@ def shared_mission(
         for i, b in enumerate(body):
             if b is not None:
                 path = paths[b] if paths is not None else graph.routes[b]
-                wanted.append(_wanted_stops(robots[i], path, cell_arcs(graph.routes[b]), segments[i]))
+                before = approach[i] if approach is not None and approach[i] is not None else [True] * len(segments[i])
+                wanted.append(_wanted_stops(path, cell_arcs(graph.routes[b]), segments[i], before))
         graph_stops = leg_stops(graph, bodies, wanted)
         stops = []
         for i, b in enumerate(body):
@@ -297,9 +301,8 @@ def plan_from_discrete(
         except (InfeasibleError, NoPlanFoundError, ValueError) as exc:
             failures.append(exc)
     try:
-        shared = shared_mission(scenario, graph, paths, radius=radius, margin=margin)
         budget = max(0.1, min(1.0, time_limit / 4) if plans else time_limit / 2)
-        schedule = _schedule(shared, time_limit=budget, seed=seed, target=route_bound(scenario))
+        shared, schedule = _best_stops(scenario, graph, paths, radius=radius, margin=margin, time_limit=budget, seed=seed)
         plans.append(_core_plan(scenario, shared, schedule, radius=radius, started=started, stats={**stats, "precedences": len(shared.mission.precedences)}))
     except (InfeasibleError, NoPlanFoundError) as exc:
         failures.append(exc)
@@ -309,6 +312,56 @@ def plan_from_discrete(
         raise next((f for f in failures if not isinstance(f, ValueError)), failures[0])
     plan = min(plans, key=lambda p: p.makespan)
     return plan if margin is None else replace(plan, margin=margin)
+
+
+def _best_stops(
+    scenario: Scenario, graph: TemporalPlanGraph, paths, *, radius: float, margin: Margin | None, time_limit: float, seed: int
+) -> tuple[SharedMission, Schedule]:
+    """The mission scheduled by the core; with robots with acceleration limits, the best of
+    three choices of where they stop before their stays: before every stay, before none
+    (they drive through at speed, waiting further back when they must), and before those
+    where the second choice's schedule held them (the dynamics' "waited" rule)."""
+    target = route_bound(scenario)
+    shared = shared_mission(scenario, graph, paths, radius=radius, margin=margin)
+    if all(r.acceleration is None for r in shared.robots if r.path is not None):
+        return shared, _schedule(shared, time_limit=time_limit, seed=seed, target=target)
+    share = time_limit / 3
+    results, failure = [], None
+    flying = [None if r.acceleration is None else [False] * len(shared.segments[i]) for i, r in enumerate(shared.robots)]
+    choices = [None, flying]
+    k = 0
+    while k < len(choices):
+        try:
+            mission = shared if choices[k] is None else shared_mission(scenario, graph, paths, radius=radius, margin=margin, approach=choices[k])
+            results.append((mission, _schedule(mission, time_limit=share, seed=seed, target=target)))
+        except InfeasibleError as exc:
+            failure = failure or exc
+        if choices[k] is flying and results and results[-1][0] is not shared:
+            waited = _waited(*results[-1])
+            if waited != flying:
+                choices.append(waited)
+        k += 1
+    if not results:
+        raise failure
+    return min(results, key=lambda r: r[1].makespan)
+
+
+def _waited(shared: SharedMission, schedule: Schedule) -> list[list[bool] | None]:
+    """Per robot with limits and stay: whether the schedule holds the robot before the leg
+    on which it enters the stay (its departure later than the previous leg's end)."""
+    out: list[list[bool] | None] = []
+    for i, robot in enumerate(shared.robots):
+        if robot.acceleration is None or robot.path is None:
+            out.append(None)
+            continue
+        chain, times = schedule.chains[i], schedule.departures[i]
+        row = [False] * len(shared.segments[i])
+        for stay in chain.stays:
+            k = stay.entry[0]
+            ready = times[k - 1] + chain.legs[k - 1].duration if k else 0.0
+            row[stay.segment] = times[k] > ready + 1e-9 * max(1.0, ready)
+        out.append(row)
+    return out
 
 
 def _plain(scenario: Scenario, graph: TemporalPlanGraph) -> bool:
@@ -835,7 +888,9 @@ def robust_shared_plan(
     started = time.monotonic()
     deadline = started + time_limit
     graph = temporal_plan_graph(paths)
-    base = shared_mission(scenario, graph, paths, radius=radius, margin=margin, robust=True)
+    # Where robots with limits stop: as in the best nominal plan of these paths.
+    nominal_mission, _ = _best_stops(scenario, graph, paths, radius=radius, margin=margin, time_limit=min(1.0, time_limit / 10), seed=seed)
+    base = shared_mission(scenario, graph, paths, radius=radius, margin=margin, stops=nominal_mission.stops, robust=True)
     legs = [c.legs for c in base.mission.chains]
     steps = [_steps_of(r, base.stops[i], legs[i]) for i, r in enumerate(base.robots)]
     rng = np.random.default_rng(noise.seed)
