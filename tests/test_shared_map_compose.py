@@ -297,3 +297,16 @@ def test_every_feature_at_once_plans_and_checks():
         if "robust" in options:
             assert ROBUST_KEYS <= set(plan.stats["robust"])
         assert plan.policies[0].velocities is not None and plan.robots[3].path is None
+
+
+# --- The exact solver on a shared map's mission. ---
+
+
+@pytest.mark.parametrize("name", ["03-corridor-switch.yaml", "05-corridor-shifts.yaml"])
+def test_exact_times_a_small_shared_map_mission_optimally_for_its_model(name):
+    scenario = _load(name)
+    greedy = replan_with_bodies(scenario, "none", radius=scenario.robot_radius, time_limit=4.0, solver="greedy")
+    exact = replan_with_bodies(scenario, "none", radius=scenario.robot_radius, time_limit=4.0, solver="exact", solver_options={"workers": 1})
+    _valid(scenario, exact)
+    assert exact.makespan <= greedy.makespan + 1e-9
+    assert exact.stats.get("model_status") in ("optimal", None)  # None: the greedy met the route-independent bound

@@ -63,7 +63,7 @@ from ..mapf.tpg import TemporalPlanGraph, policy_breakpoints, temporal_plan_grap
 from ..model import DEFAULT_ROBOT_RADIUS, Margin, Operator, Plan, Policy, Problem, Robot, RouteRequest, Scenario
 from ..scheduling.jobs import StayNeed, crew
 from ..scheduling.kinematics import free_run, limits
-from ..scheduling.mission import Chain, Leg, Mission, Schedule, lane_chain, plan_of, schedule_mission
+from ..scheduling.mission import Chain, Leg, Mission, Schedule, lane_chain, plan_of, schedule_mission, solve_mission_exact
 from ..scheduling.plans import assign_operators, plan_from_policies
 from ..waypoints import route_for
 from ..workspace.critical import routed_robot
@@ -73,6 +73,8 @@ from .planner import require_valid
 from .robust import SpeedNoise, expand_segments
 
 DEFAULT_RADIUS = DEFAULT_ROBOT_RADIUS
+# The most robots whose shared-map mission the exact solver times (CP-SAT after the greedy).
+EXACT_ROBOTS = 8
 
 
 # --- The shared map as a mission of the planning core. ---
@@ -270,9 +272,15 @@ def plan_from_discrete(
     radius: float = DEFAULT_RADIUS,
     margin: Margin | None = None,
     seed: int = 0,
+    exact: bool = False,
+    workers: int = 8,
 ) -> Plan:
     """Time synchronous discrete paths (of the scenario's route requests, in order) through
     their plan graph, with attention; unchecked.
+
+    With ``exact`` and at most :data:`EXACT_ROBOTS` robots, CP-SAT then times the core's
+    mission (warm-started from the greedy's schedule, on ``workers`` threads): optimal for
+    that model (these routes, their plan graph, these stops) when it says so.
 
     The planning core times every scenario (module docstring). For identical operators and
     robots at full speed without checks or counts, the graph is also timed as before and the
@@ -303,7 +311,16 @@ def plan_from_discrete(
     try:
         budget = max(0.1, min(1.0, time_limit / 4) if plans else time_limit / 2)
         shared, schedule = _best_stops(scenario, graph, paths, radius=radius, margin=margin, time_limit=budget, seed=seed)
-        plans.append(_core_plan(scenario, shared, schedule, radius=radius, started=started, stats={**stats, "precedences": len(shared.mission.precedences)}))
+        found = {"precedences": len(shared.mission.precedences)}
+        bound = route_bound(scenario)
+        if exact and len(shared.robots) <= EXACT_ROBOTS and schedule.makespan > bound * (1 + 1e-9) + 1e-9:
+            left = max(0.5, time_limit - (time.monotonic() - started)) / 2
+            better, info = solve_mission_exact(shared.mission, time_limit=left, seed=seed, workers=workers, hint=schedule, horizon=schedule.makespan, lower=bound)
+            found |= {"model_status": info.get("model_status"), "timing": "planning core (CP-SAT, warm-started from serial schedules)"}
+            if better is not None and better.makespan < schedule.makespan:
+                schedule = better
+        plan = _core_plan(scenario, shared, schedule, radius=radius, started=started, stats={**stats, "precedences": len(shared.mission.precedences)})
+        plans.append(replace(plan, stats={**plan.stats, **found}))
     except (InfeasibleError, NoPlanFoundError) as exc:
         failures.append(exc)
     if not plans:
@@ -467,7 +484,8 @@ def require_checked(scenario: Scenario, plan: Plan, radius: float) -> Plan:
 
 
 def _plan_routes(
-    scenario: Scenario, *, routes, discrete, radius: float, time_limit: float, margin: Margin | None, seed: int
+    scenario: Scenario, *, routes, discrete, radius: float, time_limit: float, margin: Margin | None, seed: int, exact: bool = False,
+    workers: int = 8,
 ) -> tuple[Plan, list[list[Cell]]]:
     """The unchecked plan of :func:`plan_shared_map` and the discrete paths it timed."""
     requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
@@ -480,7 +498,7 @@ def _plan_routes(
     lanes = [r for r in scenario.robots if not isinstance(r, RouteRequest)]
     if scenario.operators == 0 and (any(len(d) > 1 and any(d) for d in danger) or any(r.critical for r in lanes)):
         raise InfeasibleError("infeasible: robots must cross dangerous cells or critical segments but there are 0 operators")
-    options = {"time_limit": time_limit, "solver": "shared-map", "radius": radius, "margin": margin, "seed": seed}
+    options = {"time_limit": time_limit, "solver": "shared-map", "radius": radius, "margin": margin, "seed": seed, "exact": exact, "workers": workers}
     attended = margin is None  # padded stays no longer match the discrete steps
     if discrete is not None:
         try:
@@ -532,6 +550,9 @@ def replan_with_bodies(
     if mode not in REPLAN_MODES:
         raise InputError(f"unknown re-planning mode {mode!r}; choose one of {', '.join(REPLAN_MODES)}")
     started = time.monotonic()
+    # The exact solver times each candidate's mission with CP-SAT too (small missions only).
+    exact = replan_options.get("solver") == "exact"
+    workers = int((replan_options.get("solver_options") or {}).get("workers", 8))
     requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
     plans: dict[str, Plan] = {}
     paths_of: dict[str, list[list[Cell]]] = {}
@@ -544,7 +565,7 @@ def replan_with_bodies(
 
     def attempt(name: str, **where) -> None:
         try:
-            plans[name], paths_of[name] = _plan_routes(scenario, radius=radius, margin=margin, seed=seed, **where)
+            plans[name], paths_of[name] = _plan_routes(scenario, radius=radius, margin=margin, seed=seed, exact=exact, workers=workers, **where)
         except (InfeasibleError, NoPlanFoundError) as exc:
             failures.append(exc)
 
