@@ -160,17 +160,30 @@ def test_format_2_round_trips_and_format_1_still_loads(tmp_path):
     assert main(["check", str(F4), str(path)]) == 2
 
 
-@pytest.mark.parametrize(
-    "options, message",
-    [
-        ({"margin": Margin(1.0)}, "--margin and --robust"),
-    ],
-)
-def test_what_the_model_does_not_cover_is_refused(options, message):
-    with pytest.raises(InputError, match=message):
-        solve(PROBLEM, options.pop("solver", "exact"), **options)
-    with pytest.raises(InputError, match="switch times"):
-        solve(replace(PROBLEM, switch_time=1.0), "exact")
+def test_limits_plan_with_margins_switch_times_checks_and_named_operators():
+    """Every feature beside acceleration limits plans on the core, and the checker accepts it."""
+    from attnplan.model import Check, Need, Operator, Supervision
+
+    cases = {
+        "margin": (PROBLEM, {"margin": Margin(1.0)}),
+        "switch": (replace(PROBLEM, switch_time=1.0), {}),
+        "checks": (replace(PROBLEM, robots=(replace(PROBLEM.robots[0], checks=(Check(12.0, Supervision("uniform", 1.0, 2.0)),)),) + PROBLEM.robots[1:]), {}),
+        "team": (
+            replace(
+                PROBLEM, operators=2, team=(Operator("ana", frozenset({"arm"}), ((0.0, 30.0), (40.0, 1e6))), Operator("bo", frozenset({"arm"}))),
+                robots=(replace(PROBLEM.robots[0], needs=(Need(None, 2), Need(), Need())),) + PROBLEM.robots[1:],
+            ),
+            {},
+        ),
+    }
+    for name, (problem, options) in cases.items():
+        for solver in ("greedy", "exact"):
+            plan = solve(problem, solver, time_limit=5, **options)
+            assert check_plan(problem, plan) == [], (name, solver)
+            assert all(p.velocities is not None for p in plan.policies), name
+            assert plan.lower_bound <= plan.makespan + 1e-9
+    margin = solve(PROBLEM, "exact", margin=Margin(1.0), time_limit=5)
+    assert margin.makespan >= PLAN.makespan - 1e-9 and margin.margin == Margin(1.0)
 
 
 def test_bad_limits_are_one_line_errors(tmp_path, capsys):

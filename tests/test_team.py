@@ -254,5 +254,6 @@ def test_workspace_modes_schedule_with_the_team(tmp_path, capsys):
     data["robots"][2]["type"] = "arm"
     data["workspace"]["collisions"] = True
     path.write_text(yaml.safe_dump(data))
-    assert main(["solve", str(path), "-q"]) == 2
-    assert "named operators (skills, shifts) are not planned for robots that share a map" in capsys.readouterr().err
+    out = tmp_path / "bodies.json"
+    assert main(["solve", str(path), "-o", str(out), "-q", "--time-limit", "5"]) == 0
+    assert main(["check", str(path), str(out)]) == 0

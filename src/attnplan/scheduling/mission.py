@@ -235,7 +235,9 @@ def _earliest(t: float, d: float, busy: Sequence[tuple[float, float, int]], wind
 def serial_schedule(mission: Mission, order: Sequence[int], names: Sequence[str] = ()) -> Schedule:
     """Place the stays in ``order`` (indices into ``mission.stays``; each robot's in chain
     order): each enters as early as its robot, the precedences and ``count`` able operators,
-    free and on shift for all of it, allow. The operators then keep that order (edges of the
+    free and on shift for all of it, allow. Stays that enter on one leg (a robot with limits
+    driving through several segments without stopping) move together: they are placed at
+    once, when the first of them comes. The operators then keep their order (edges of the
     timing), so later placements can delay a placed stay but never make two overlap.
 
     Raises :class:`InfeasibleError` when a stay finds no operators (shifts end, or it would
@@ -247,60 +249,85 @@ def serial_schedule(mission: Mission, order: Sequence[int], names: Sequence[str]
     busy: list[list[int]] = [[] for _ in team]
     picked_of: dict[int, tuple[int, ...]] = {}
     last_robot: list[int | None] = [None] * len(team)
-    placed_upto = [0] * len(mission.chains)
     offsets, k = [], 0
     for chain in mission.chains:
         offsets.append(k)
         k += len(chain.stays)
+    placed_upto = list(offsets)
 
     def times(index: int) -> tuple[float, float, int]:
         s = stays[index]
         return timing.at(s.entry, s.robot), timing.at(s.exit, s.robot), s.robot
 
     for index in order:
+        if index in picked_of:
+            continue  # placed with the first stay of its leg
         stay = stays[index]
-        i = stay.robot
-        if index - offsets[i] != placed_upto[i]:
-            raise ValueError(f"serial_schedule: robot {i}'s stay {index - offsets[i]} comes before its stay {placed_upto[i]}")
-        placed_upto[i] += 1
-        entry_leg = (i, stay.entry[0])
-        t = max(timing.at(stay.entry, i), stay.release)
+        i, a = stay.robot, stay.entry[0]
+        if index != placed_upto[i]:
+            raise ValueError(f"serial_schedule: robot {i}'s stay {index - offsets[i]} comes before its stay {placed_upto[i] - offsets[i]}")
+        group = [index]
+        while group[-1] + 1 < offsets[i] + len(mission.chains[i].stays) and stays[group[-1] + 1].entry[0] == a:
+            group.append(group[-1] + 1)
+        placed_upto[i] = group[-1] + 1
+        depart = max([timing.t[i][a]] + [stays[g].release - stays[g].entry[1] for g in group])
         excluded: set[int] = set()
         while True:
             journal: list = []
-            timing.raise_to(entry_leg, t - stay.entry[1], journal)
-            d = timing.at(stay.exit, i) - timing.at(stay.entry, i)
+            timing.raise_to((i, a), depart, journal)
+            spans = [(timing.at(stays[g].entry, i), timing.at(stays[g].exit, i)) for g in group]
             timing.undo(journal)
-            able = [o for o in stay.able if o not in excluded]
-            fit = sorted((_earliest(t, d, [times(x) for x in busy[o]], windows[o], i, switch), o) for o in able)
-            if len(fit) < stay.count or fit[stay.count - 1][0] == math.inf:
-                who = names[i] if i < len(names) else f"#{i}"
-                crew_names = ", ".join(team[o].name for o in stay.able) or "nobody"
-                raise InfeasibleError(
-                    f"infeasible: robot {who}'s critical segment {stay.segment + 1} finds no {stay.count} of its operators "
-                    f"({crew_names}) free and on shift for {d:g} s after t={t:g}"
+            picks: dict[int, tuple[int, ...]] = {}
+            tentative: dict[int, list[tuple[float, float, int]]] = {}
+            later = 0.0
+            for g, (t, x) in zip(group, spans):
+                need = stays[g]
+                fit = sorted(
+                    (_earliest(t, x - t, [times(y) for y in busy[o]] + tentative.get(o, []), windows[o], i, switch), o)
+                    for o in need.able if o not in excluded
                 )
-            if fit[stay.count - 1][0] > t + _tol(t):
-                t = fit[stay.count - 1][0]
+                if len(fit) < need.count or fit[need.count - 1][0] == math.inf:
+                    who = names[i] if i < len(names) else f"#{i}"
+                    crew_names = ", ".join(team[o].name for o in need.able) or "nobody"
+                    raise InfeasibleError(
+                        f"infeasible: robot {who}'s critical segment {need.segment + 1} finds no {need.count} of its operators "
+                        f"({crew_names}) free and on shift for {x - t:g} s after t={t:g}"
+                    )
+                if fit[need.count - 1][0] > t + _tol(t):
+                    later = fit[need.count - 1][0] - t
+                    break
+                ready = [o for when, o in fit if when <= t + _tol(t)]
+                # Keep the versatile operators for later: the one who watched this robot last
+                # (no switch) first, then the fewest skills.
+                ready.sort(key=lambda o: (last_robot[o] != i, len(team[o].skills), o))
+                picks[g] = tuple(sorted(ready[: need.count]))
+                for o in picks[g]:
+                    tentative.setdefault(o, []).append((t, x, i))
+            if later > 0:
+                depart += later
                 continue
-            ready = [o for when, o in fit if when <= t + _tol(t)]
-            # Keep the versatile operators for later: the one who watched this robot last (no
-            # switch) first, then the fewest skills.
-            ready.sort(key=lambda o: (last_robot[o] != i, len(team[o].skills), o))
-            picked = tuple(sorted(ready[: stay.count]))
-            ok = timing.raise_to(entry_leg, t - stay.entry[1], journal)
+            ok = timing.raise_to((i, a), depart, journal)
+            for g in group:
+                if held and ok:
+                    ok = _keep_order(timing, stays, busy, picks[g], g, timing.at(stays[g].entry, i), switch, journal)
+                if ok:
+                    for o in picks[g]:
+                        busy[o].append(g)
+                    picked_of[g] = picks[g]
             if held and ok:
-                ok = _keep_order(timing, stays, busy, picked, index, t, switch, journal) and _shifts_hold(
-                    timing, stays, busy, picked_of, windows, journal
-                )
+                ok = _shifts_hold(timing, stays, busy, picked_of, windows, journal)
             if ok:
                 break
+            for g in group:  # these operators would close a cycle: try others
+                for o in picks[g]:
+                    if g in busy[o]:
+                        busy[o].remove(g)
+                picked_of.pop(g, None)
+                excluded.update(picks[g])
             timing.undo(journal)
-            excluded.update(picked)  # these operators would close a cycle: try others
-        for o in picked:
-            busy[o].append(index)
-            last_robot[o] = i
-        picked_of[index] = picked
+        for g in group:
+            for o in picks[g]:
+                last_robot[o] = i
     operators = tuple(tuple(picked_of.get(offsets[i] + j, ()) for j in range(len(c.stays))) for i, c in enumerate(mission.chains))
     departures = tuple(tuple(row) for row in timing.t)
     return Schedule(mission.chains, departures, operators, timing.finish())
@@ -519,6 +546,12 @@ def _drive(robot: Robot, x0: float, x1: float) -> Leg:
     return Leg(clock, tuple((t, x) for t, x, _ in points3), tuple(v for *_, v in points3))
 
 
+def _beyond(x: float) -> float:
+    """A distance past ``x`` beyond any comparison's tolerance (the checker's is 1e-9
+    relative plus 1e-9): where a robot has clearly left ``x``."""
+    return 4e-9 * max(1.0, abs(x))
+
+
 def _distinct(points: list[tuple[float, float]]) -> tuple[tuple[float, float], ...]:
     out = [points[0]]
     for p in points[1:]:
@@ -557,7 +590,9 @@ def lane_chain(robot: Robot, index: int, needs: Sequence[StayNeed], stops: Seque
                 places.append(s)
         named = [f"{c} {j + 1}" for j, c in enumerate(stops) if c != "fly"]
         model = "velocity-continuous, stops at " + (", ".join(named) if named else "no stay")
-    places = sorted(set(p for p in places if p < robot.length or p == 0.0))
+    # A robot does not wait where it is checked: standing there, it is still being checked.
+    checked = [c.position for c in robot.checks]
+    places = sorted(set(p for p in places if (p < robot.length or p == 0.0) and not any(abs(p - c) <= _beyond(c) for c in checked)))
     bounds = places + [robot.length]
     legs = [_drive(robot, a, b) for a, b in zip(bounds, bounds[1:])]
     if not legs:
@@ -567,7 +602,11 @@ def lane_chain(robot: Robot, index: int, needs: Sequence[StayNeed], stops: Seque
         enter = max(k for k, a in enumerate(bounds[:-1]) if a <= s + 1e-12)
         leave = max(k for k, a in enumerate(bounds[:-1]) if a < f - 1e-12)
         need = needs[j]
-        stays.append(Stay(index, j, (enter, _offset(legs[enter], s, False)), (leave, _offset(legs[leave], f, True)), need.able, need.count))
+        exit_ = _offset(legs[leave], f, True)
+        if any(s < c <= f for c in checked):  # checked until clearly gone from the check
+            end = legs[leave].points[-1][1]
+            exit_ = _offset(legs[leave], f + _beyond(f), False) if f + _beyond(f) <= end else legs[leave].duration
+        stays.append(Stay(index, j, (enter, _offset(legs[enter], s, False)), (leave, exit_), need.able, need.count))
     return Chain(tuple(legs), tuple(stays), model)
 
 
@@ -658,7 +697,7 @@ def _clock(mission: Mission, choices: Sequence[Sequence[Chain]], preferred: floa
     terms += [x for op in mission.team for w in (op.available or ()) for x in w if math.isfinite(x)]
     scale = 1.0
     while scale <= 1e6:
-        if all(abs(x * scale - round(x * scale)) <= 1e-6 * max(1.0, abs(x * scale)) for x in terms):
+        if all(abs(x * scale - round(x * scale)) <= 1e-6 + 1e-12 * abs(x * scale) for x in terms):
             g = math.gcd(*(int(round(x * scale)) for x in terms))
             return (scale / g if g > 1 else scale), True
         scale *= 10
@@ -719,8 +758,6 @@ def solve_mission_exact(
             for k, d in enumerate(durations):
                 deps.append(model.new_int_var(clock, max(clock, top - (total - clock)), f"d{i}_{c}_{k}"))
                 clock += d
-            if deps:
-                model.add(deps[0] == 0).only_enforce_if(lit)
             for k in range(1, len(deps)):
                 model.add(deps[k] >= deps[k - 1] + durations[k - 1]).only_enforce_if(lit)
             if deps:
