@@ -169,8 +169,8 @@ def shared_mission(
     one mission (module docstring). ``stretch`` per robot and leg slows legs down (a robust
     plan's reservations); ``stops`` reuses the legs of an earlier call; ``robust`` makes
     every precedence strict (on the reserved times: no tight lags, which assume full speed);
-    ``approach`` says per robot with limits and stay whether it stops at the cell before it
-    (default: before every stay)."""
+    ``approach`` says per robot with limits and stay whether it stops before it: at the cell
+    before it on the map, at its run-up point on a lane (default: before every stay)."""
     requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
     routed = {r.name: routed_robot(scenario.grid, r, cells) for r, cells in zip(requests, graph.routes, strict=True)}
     robots = tuple(routed[r.name] if isinstance(r, RouteRequest) else r for r in scenario.robots)
@@ -196,7 +196,8 @@ def shared_mission(
             if b is not None:
                 stops.append(graph_stops[b])
                 continue
-            lane = lane_chain(replace(robots[i], critical=segments[i]), i, needs[i])
+            choice = None if approach is None or approach[i] is None else ["run-up" if a else "fly" for a in approach[i]]
+            lane = lane_chain(replace(robots[i], critical=segments[i]), i, needs[i], choice)
             stops.append([leg.points[0][1] for leg in lane.legs] + [robots[i].length])
     chains, legs_of = [], []
     for i, robot in enumerate(robots):
@@ -340,7 +341,7 @@ def _best_stops(
     where the second choice's schedule held them (the dynamics' "waited" rule)."""
     target = route_bound(scenario)
     shared = shared_mission(scenario, graph, paths, radius=radius, margin=margin)
-    if all(r.acceleration is None for r in shared.robots if r.path is not None):
+    if all(r.acceleration is None for r in shared.robots):
         return shared, _schedule(shared, time_limit=time_limit, seed=seed, target=target)
     share = time_limit / 3
     results, failure = [], None
@@ -368,7 +369,7 @@ def _waited(shared: SharedMission, schedule: Schedule) -> list[list[bool] | None
     on which it enters the stay (its departure later than the previous leg's end)."""
     out: list[list[bool] | None] = []
     for i, robot in enumerate(shared.robots):
-        if robot.acceleration is None or robot.path is None:
+        if robot.acceleration is None:
             out.append(None)
             continue
         chain, times = schedule.chains[i], schedule.departures[i]
