@@ -603,7 +603,8 @@ def lane_chain(robot: Robot, index: int, needs: Sequence[StayNeed], stops: Seque
         leave = max(k for k, a in enumerate(bounds[:-1]) if a < f - 1e-12)
         need = needs[j]
         exit_ = _offset(legs[leave], f, True)
-        if any(s < c <= f for c in checked):  # checked until clearly gone from the check
+        if robot.acceleration is not None and any(s < c <= f for c in checked):
+            # Checked until clearly gone from the check: from rest, that takes a moment.
             end = legs[leave].points[-1][1]
             exit_ = _offset(legs[leave], f + _beyond(f), False) if f + _beyond(f) <= end else legs[leave].duration
         stays.append(Stay(index, j, (enter, _offset(legs[enter], s, False)), (leave, exit_), need.able, need.count))
@@ -697,7 +698,8 @@ def _clock(mission: Mission, choices: Sequence[Sequence[Chain]], preferred: floa
     terms += [x for op in mission.team for w in (op.available or ()) for x in w if math.isfinite(x)]
     scale = 1.0
     while scale <= 1e6:
-        if all(abs(x * scale - round(x * scale)) <= 1e-6 + 1e-12 * abs(x * scale) for x in terms):
+        # Whole as the rounding sees it (ceil_scaled snaps within 1e-9 relative).
+        if all(abs(x * scale - round(x * scale)) <= 1e-9 * max(1.0, abs(x * scale)) for x in terms):
             g = math.gcd(*(int(round(x * scale)) for x in terms))
             return (scale / g if g > 1 else scale), True
         scale *= 10
