@@ -63,7 +63,7 @@ from ..mapf.tpg import TemporalPlanGraph, policy_breakpoints, temporal_plan_grap
 from ..model import DEFAULT_ROBOT_RADIUS, Margin, Operator, Plan, Policy, Problem, Robot, RouteRequest, Scenario
 from ..scheduling.jobs import StayNeed, crew
 from ..scheduling.kinematics import free_run, limits
-from ..scheduling.mission import Chain, Leg, Mission, Schedule, lane_chain, plan_of, schedule_mission, solve_mission_exact
+from ..scheduling.mission import Chain, Leg, Mission, Schedule, lane_chain, plan_of, schedule_mission, schedule_order, solve_mission_exact
 from ..scheduling.plans import assign_operators, plan_from_policies
 from ..waypoints import route_for
 from ..workspace.critical import routed_robot
@@ -244,14 +244,21 @@ def route_bound(scenario: Scenario) -> float:
     return max(times)
 
 
-def _schedule(shared: SharedMission, *, time_limit: float, seed: int, target: float = 0.0) -> Schedule:
-    """The core's greedy on the mission: the discrete solution's order of entries first, the
-    priority orders, then a local search of a fixed number of swaps (so that the answer does
-    not depend on the machine's speed) within ``time_limit``, stopping at ``target``."""
+def _schedule(shared: SharedMission, *, time_limit: float, seed: int, target: float = 0.0, order: Sequence[int] | None = None) -> Schedule:
+    """The core's greedy on the mission: ``order`` (default: the discrete solution's order of
+    entries) first, the priority orders, then a local search of a fixed number of swaps (so
+    that the answer does not depend on the machine's speed) within ``time_limit``, stopping
+    at ``target``. When no order places every stay and ``order`` was given, once more with
+    the discrete solution's order."""
     names = [r.name for r in shared.robots]
-    order = shared.order() if shared.keys else None
     steps = max(100, 30 * len(shared.mission.stays))
-    return schedule_mission(shared.mission, time_limit=time_limit, seed=seed, order=order, names=names, target=target, steps=steps)
+    first = order if order is not None else (shared.order() if shared.keys else None)
+    try:
+        return schedule_mission(shared.mission, time_limit=time_limit, seed=seed, order=first, names=names, target=target, steps=steps)
+    except InfeasibleError:
+        if order is None or not shared.keys:
+            raise
+        return schedule_mission(shared.mission, time_limit=time_limit, seed=seed, order=shared.order(), names=names, target=target, steps=steps)
 
 
 def _core_plan(scenario: Scenario, shared: SharedMission, schedule: Schedule, *, radius: float, started: float, stats: dict) -> Plan:
@@ -620,11 +627,17 @@ def replan_with_bodies(
     if robust is not None:
         # The winner and the shortest routes planned for the noise; the robust plans compete.
         names = [chosen] + (["shortest"] if base is not None and chosen != "shortest" else [])
+        robust_plans: dict[str, Plan] = {}
         for k, name in enumerate(names):
             budget = max(1.0, (time_limit - (time.monotonic() - started)) / (len(names) - k))
-            plans[name] = robust_shared_plan(scenario, paths_of[name], robust, radius=radius, margin=margin, time_limit=budget, seed=seed)
-        chosen = min(names, key=lambda k: (plans[k].makespan, k != "shortest"))
-        best, base = plans[chosen], plans.get("shortest") if base is not None else None
+            try:
+                robust_plans[name] = robust_shared_plan(scenario, paths_of[name], robust, radius=radius, margin=margin, time_limit=budget, seed=seed)
+            except (InfeasibleError, NoPlanFoundError) as exc:
+                failures.insert(0, exc)
+        if not robust_plans:
+            raise failures[0]
+        chosen = min(robust_plans, key=lambda k: (robust_plans[k].makespan, k != "shortest"))
+        best, base = robust_plans[chosen], robust_plans.get("shortest")
     best = require_checked(scenario, best, radius)
     shortest = {name: robot.path for name, robot in shortest_robots(scenario).items()}
     finish_before = {} if base is None else {r.name: p.finish_time for r, p in zip(base.robots, base.policies)}
@@ -911,7 +924,8 @@ def robust_shared_plan(
     deadline = started + time_limit
     graph = temporal_plan_graph(paths)
     # Where robots with limits stop: as in the best nominal plan of these paths.
-    nominal_mission, _ = _best_stops(scenario, graph, paths, radius=radius, margin=margin, time_limit=min(1.0, time_limit / 10), seed=seed)
+    nominal_mission, nominal_schedule = _best_stops(scenario, graph, paths, radius=radius, margin=margin, time_limit=min(1.0, time_limit / 10), seed=seed)
+    first = schedule_order(nominal_schedule)  # the nominal plan's order of entries: a strong first order
     base = shared_mission(scenario, graph, paths, radius=radius, margin=margin, stops=nominal_mission.stops, robust=True)
     legs = [c.legs for c in base.mission.chains]
     steps = [_steps_of(r, base.stops[i], legs[i]) for i, r in enumerate(base.robots)]
@@ -921,11 +935,19 @@ def robust_shared_plan(
     counted = not scenario.team and scenario.switch_time == 0 and all(s.count == 1 for s in base.mission.stays)
     calls = [0]
 
-    def at(level: float, scenarios, budget: float) -> tuple[SharedMission, Schedule, float, float]:
+    failures: list[InfeasibleError] = []
+
+    def at(level: float, scenarios, budget: float) -> tuple[SharedMission | None, Schedule | None, float, float]:
+        """The mission reserved at ``level``, its schedule and how often it holds (0 when the
+        serial schedules place no order of it: a level that does not do)."""
         calls[0] += 1
         stretch = _stretch(steps, train, legs, level)
         shared = shared_mission(scenario, graph, paths, radius=radius, margin=margin, stretch=stretch, stops=base.stops, robust=True)
-        schedule = _schedule(shared, time_limit=budget, seed=seed)
+        try:
+            schedule = _schedule(shared, time_limit=budget, seed=seed, order=first)
+        except InfeasibleError as exc:
+            failures.append(exc)
+            return None, None, 0.0, 0.0
         ok, windows = _holds(_Realised(shared, schedule, steps, scenarios), shared.mission, counted)
         return shared, schedule, float(ok.mean()), float(windows.mean())
 
@@ -945,11 +967,16 @@ def robust_shared_plan(
         level = hi
     final = max(0.2, min(2.0, (deadline - time.monotonic()) / 3))
     shared, schedule, share, _ = at(level, check, final)
-    for _ in range(4):
-        if share >= noise.quantile or level >= 1.0 or noise.level is not None:
+    for _ in range(5):
+        if schedule is not None and (share >= noise.quantile or level >= 1.0 or noise.level is not None):
             break
-        level = (level + 1.0) / 2 if 1.0 - level > 1e-3 else 1.0
+        level = (level + 1.0) / 2 if 1.0 - level > 1e-2 else 1.0
         shared, schedule, share, _ = at(level, check, final)
+    if schedule is None:
+        raise NoPlanFoundError(
+            f"no schedule found for the routes reserved for speed noise {noise.sigma:g} (each order of the stays left a robot "
+            f"waiting for itself; {failures[-1]}); plan without noise or with less of it"
+        )
     realised = _Realised(shared, schedule, steps, test)
     ok, windows = _holds(realised, shared.mission, counted)
     nominal = _Realised(shared, schedule, steps, [st.nominal[None, :] for st in steps])
