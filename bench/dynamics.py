@@ -3,8 +3,8 @@ instant-stop plan re-timed to respect the limits (what modelling dynamics saves)
 
 Missions: examples/figure4-accel.yaml (A = D = 0.5) and examples/random16-accel.yaml (16
 robots, 3 operators, A = D uniform in [0.2, 2]). For each: `attnplan solve --solver exact`
-(the stop model of scheduling/dynamics.py, 10 s) and greedy (the instant greedy plan re-timed,
-stopping at run-up points); the exact instant plan (acceleration ignored) re-timed stopping
+(the planning core's CP-SAT over every robot's stop choices, 10 s) and greedy (the core's serial schedule,
+stopping at run-up points where its relaxation waited); the exact instant plan (acceleration ignored) re-timed stopping
 where it waits, as it would be executed (baseline); the bound (free runs scheduled exactly);
 every plan checked. Five repetitions (median seconds). Writes bench/results/dynamics.md.
 
@@ -31,7 +31,7 @@ def main() -> int:
     from attnplan.check import check_plan
     from attnplan.io import load_problem
     from attnplan.planning.planner import solve
-    from attnplan.scheduling.dynamics import retime
+    from attnplan.scheduling.lanes import retime_lanes
 
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeats", type=int, default=5)
@@ -49,7 +49,7 @@ def main() -> int:
                 results.setdefault(solver, []).append((plan, time.perf_counter() - started))
             started = time.perf_counter()
             nominal = solve(instant, "exact", time_limit=10)
-            baseline = retime(problem, nominal, stop_at="entry", solver="instant, re-timed")
+            baseline = retime_lanes(problem, nominal, stop_at="entry", solver="instant, re-timed")
             results.setdefault("instant", []).append((baseline, time.perf_counter() - started, nominal))
         for plan, _, *rest in (r for k in results for r in results[k]):
             assert check_plan(problem, plan) == [], name

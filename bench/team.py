@@ -66,7 +66,7 @@ def main() -> int:
     from attnplan.check import check_plan
     from attnplan.io import problem_from_data
     from attnplan.planning.planner import require_valid, solve
-    from attnplan.scheduling.team import solve_team_exact
+    from attnplan.scheduling.lanes import solve_lanes_plain
 
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeats", type=int, default=3)
@@ -90,7 +90,7 @@ def main() -> int:
     for name, problem in missions.items():
         runs = {
             "exact": lambda p: solve(p, "exact", time_limit=args.time_limit, workers=2),
-            "CP-SAT plain model": lambda p: require_valid(p, solve_team_exact(p, time_limit=args.time_limit, workers=2, warm_start=False), "plain"),
+            "CP-SAT plain model": lambda p: require_valid(p, solve_lanes_plain(p, time_limit=args.time_limit, workers=2), "plain"),
             "greedy": lambda p: solve(p, "greedy", time_limit=1.0),
         }
         if len(problem.robots) <= 12:

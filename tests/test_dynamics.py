@@ -18,7 +18,8 @@ from attnplan.errors import InputError
 from attnplan.io import load_problem, plan_from_data, plan_to_data
 from attnplan.model import Margin, Policy, Problem, Robot
 from attnplan.planning.planner import solve
-from attnplan.scheduling.dynamics import relaxed_problem, retime
+from attnplan.scheduling.lanes import retime_lanes
+from attnplan.scheduling.mission import relaxed_mission, solve_mission_exact
 from attnplan.scheduling.kinematics import free_run, time_at
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -42,12 +43,13 @@ def test_exact_is_optimal_on_figure4_with_acceleration():
     assert check_plan(problem, plan) == []
     assert plan.status == "optimal" and plan.makespan == pytest.approx(71.0)
     # The relaxed problem's optimum is the bound that proves it, and the instant optimum is below.
-    assert solve(relaxed_problem(problem), "exact").makespan == pytest.approx(71.0)
+    relaxed, _ = solve_mission_exact(relaxed_mission(problem), time_limit=5, workers=2)
+    assert relaxed.makespan == pytest.approx(71.0)
     instant = replace(problem, robots=tuple(replace(r, acceleration=None) for r in problem.robots))
     nominal = solve(instant, "exact")
     assert nominal.makespan == pytest.approx(69.0)
     # The instant plan re-timed to respect A: stopping where it waited costs more.
-    baseline = retime(problem, nominal, stop_at="entry")
+    baseline = retime_lanes(problem, nominal, solver="greedy", stop_at="entry")
     assert check_plan(problem, baseline) == [] and baseline.makespan > plan.makespan + 1
     assert check_plan(problem, nominal) != []  # instant stops break the limits
     greedy = solve(problem, "greedy")

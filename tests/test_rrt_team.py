@@ -16,9 +16,9 @@ from attnplan.instances import random_problem
 from attnplan.io import problem_from_data
 from attnplan.model import Need, Operator, Problem, Robot
 from attnplan.scheduling import rrt_kernel as kernel
+from attnplan.planning.planner import solve
 from attnplan.scheduling.lattice import solve_lattice
 from attnplan.scheduling.rrt import kernel_segments, solve_rrt
-from attnplan.scheduling.team import solve_team_exact
 
 SKILLS = ("arm", "wheeled", "night")
 
@@ -202,7 +202,7 @@ TEAM = {
 def test_coordination_space_solvers_plan_named_operators(solver, switch_time):
     problem = problem_from_data({**TEAM, "switch_time": switch_time} if switch_time else TEAM)
     bound = team_lower_bound(problem).value
-    optimum = solve_team_exact(problem, time_limit=5.0, workers=1).makespan
+    optimum = solve(problem, "exact", time_limit=5.0, workers=1).makespan
     runs = [solve_rrt(problem, seed=seed, samples=2000) for seed in range(3)] if solver == "rrt" else [solve_lattice(problem)]
     for plan in runs:
         assert_valid(problem, plan)

@@ -1,4 +1,4 @@
-"""Named operators: skills, shifts, segments needing several operators (scheduling/team.py)."""
+"""Named operators: skills, shifts, segments needing several operators (the planning core, scheduling/mission.py and lanes.py)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,6 @@ from attnplan.errors import InfeasibleError, InputError
 from attnplan.io import load_plan, plan_from_data, plan_to_data, problem_from_data
 from attnplan.model import Attention
 from attnplan.planning.planner import solve
-from attnplan.scheduling.team import solve_team_exact, solve_team_greedy
 from reference import brute_force_team_makespan
 
 EXAMPLE = Path(__file__).parent.parent / "examples" / "team12.yaml"
@@ -80,10 +79,10 @@ def test_exact_matches_brute_force_and_greedy_is_valid():
             raise
         if optimum == float("inf"):
             with pytest.raises(InfeasibleError):
-                solve_team_exact(problem, time_limit=5, workers=1)
+                solve(problem, "exact", time_limit=5, workers=1)
             continue
-        exact = solve_team_exact(problem, time_limit=10, workers=1)
-        greedy = solve_team_greedy(problem, time_limit=1)
+        exact = solve(problem, "exact", time_limit=10, workers=1)
+        greedy = solve(problem, "greedy", time_limit=1)
         assert check_plan(problem, exact) == [], data
         assert check_plan(problem, greedy) == [], data
         assert exact.makespan == pytest.approx(optimum, abs=1e-6), data

@@ -232,6 +232,12 @@ def require_operators(problem: Problem) -> None:
 
 # --- Who may watch each stay: the operators as the scheduling view sees them. ---
 
+def named_operators(problem: Problem) -> bool:
+    """Whether the operators are not p identical, always available slots (or a segment needs
+    more than one of them): then every stay needs its own choice of operators."""
+    return bool(problem.team) or any(n.operators > 1 for r in problem.robots for n in r.needs)
+
+
 def crew(problem: Problem) -> tuple[Operator, ...]:
     """The operators: the named team, or p identical ones always on shift."""
     return problem.team or tuple(Operator(f"operator {k}") for k in range(problem.operators))

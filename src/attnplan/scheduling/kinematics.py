@@ -1,6 +1,6 @@
 """Time-optimal motion of one robot with acceleration limits: the free run from rest to rest
 (a trapezoid or a triangle) and when it reaches a point. Used by the scheduling view (the
-free runs' bound) and by the plans with acceleration limits (scheduling/dynamics.py)."""
+free runs' bound) and by the planning core's chains of robots with limits (scheduling/mission.py)."""
 
 from __future__ import annotations
 

@@ -115,30 +115,40 @@ def solve_lanes_exact(
     return plan_of(problem, best, lower_bound=best_bound.value, solver="exact", stats=stats)
 
 
-def retime_lanes(problem: Problem, instant: Plan, *, solver: str) -> Plan:
-    """A plan of an instant-stop planner (RRT*, lattice: robots without limits, any
-    operators) re-timed on the core: every robot with limits stops at the run-up point of
-    each stay it waited for in ``instant``, and the stays are placed in ``instant``'s order
-    of entering them, each as early as its robot and the operators allow."""
+def retime_lanes(problem: Problem, instant: Plan, *, solver: str, stop_at: str = "run-up") -> Plan:
+    """The plan of an instant-stop planner re-timed on the core (:func:`retime_policies`)."""
+    return retime_policies(problem, instant.policies, solver=solver, stop_at=stop_at, stats={"retimed_from": instant.solver})
+
+
+def retime_policies(problem: Problem, policies, *, solver: str, stop_at: str = "run-up", stats: dict | None = None) -> Plan:
+    """Motion planned with instant speed changes (RRT*, lattice, an instant plan) re-timed
+    on the core: every robot with limits stops before each stay it waited for (at the
+    run-up point, or at the segment's start with ``stop_at="entry"``), and the stays are
+    placed in the order the policies enter them, each as early as its robot and the
+    operators (skills, counts, shifts, switch time) allow. The result may be later than the
+    policies: they may ignore shifts or switch times.
+
+    Raises :class:`InfeasibleError` when, in that order, a stay finds no operators."""
     started = time.monotonic()
     stops: list[list[str] | None] = []
-    for robot, policy in zip(problem.robots, instant.policies, strict=True):
+    for robot, policy in zip(problem.robots, policies, strict=True):
         if robot.acceleration is None:
             stops.append(None)
             continue
-        stops.append(["run-up" if policy.departure(s) - policy.arrival(s) > 1e-9 else "fly" for s, _ in robot.critical])
+        stops.append([stop_at if policy.departure(s) - policy.arrival(s) > 1e-9 else "fly" for s, _ in robot.critical])
     entries, index = [], 0
-    for robot, policy in zip(problem.robots, instant.policies, strict=True):
+    for robot, policy in zip(problem.robots, policies, strict=True):
         for s, _ in robot.critical:
             entries.append((policy.departure(s), index))
             index += 1
     order = [x for _, x in sorted(entries)]
-    mission = lane_mission(problem, stops)
-    schedule = serial_schedule(mission, order, [r.name for r in problem.robots])
+    schedule = serial_schedule(lane_mission(problem, stops), order, [r.name for r in problem.robots])
     bound = composed_bound(problem)
-    stats = {"seconds": round(time.monotonic() - started, 4), "retimed_from": instant.solver, "bound": bound.name, "core": "serial schedule in the path's order"}
+    stats = {
+        **(stats or {}), "seconds": round(time.monotonic() - started, 4), "bound": bound.name, "stop_at": stop_at,
+        "path_makespan": max((p.finish_time for p in policies), default=0.0), "core": "serial schedule in the path's order",
+    }
     return plan_of(problem, schedule, lower_bound=bound.value, solver=solver, stats=stats)
-
 
 
 # auto runs CP-SAT after the serial schedule up to this many stays: beyond it the model with
@@ -156,3 +166,14 @@ def solve_lanes_auto(
     else:
         plan = solve_lanes_exact(problem, time_limit=time_limit, seed=seed, workers=workers, progress=progress)
     return replace(plan, solver="auto", stats={**plan.stats, "chosen": plan.solver})
+
+
+def solve_lanes_plain(problem: Problem, *, time_limit: float = 10.0, seed: int = 0, workers: int = 8) -> Plan:
+    """CP-SAT on the core's model as a user would write it: no hint, no bound as a
+    constraint, the serial schedule's makespan only as the horizon (the benchmarks' baseline)."""
+    started = time.monotonic()
+    greedy = greedy_lanes(problem, time_limit=0.2, seed=seed)
+    found, info = solve_mission_exact(lane_mission(problem, alternatives=True), time_limit=time_limit, seed=seed, workers=workers, horizon=greedy.makespan)
+    best = found if found is not None else greedy
+    bound = LowerBound(info["bound"], "cp-sat on an exact clock")
+    return plan_of(problem, best, lower_bound=bound.value, solver="exact", stats={**info, "seconds": round(time.monotonic() - started, 4), "bound": bound.name})

@@ -7,7 +7,7 @@ speed. With integer data, speed 1 and resolution 1 the lattice holds an optimal 
 of the trajectories' cut counts: for a few robots only.
 
 With named operators the search uses the matching test (coordination.py), and its path is
-re-timed by the team's serial schedule, as RRT*'s is (``rrt.plan_team_path``); the lattice
+re-timed by the core's serial schedule, as RRT*'s is (``rrt.plan_team_path``); the lattice
 then proves nothing about optimality.
 """
 
@@ -28,7 +28,7 @@ from ..model import Plan, Problem, Progress
 from .jobs import require_operators
 from .plans import plan_from_policies
 from .rrt import plan_team_path, refuse_bodies_with_team
-from .team import is_team_problem
+from .jobs import named_operators
 
 # Refuse lattices larger than this many points: they would not fit in time or memory.
 MAX_POINTS = 20_000_000
@@ -116,7 +116,7 @@ def solve_lattice(
     handles a switch time) and the bound is :func:`~attnplan.bounds.team_lower_bound`.
     """
     require_operators(problem)
-    team = is_team_problem(problem)
+    team = named_operators(problem)
     if problem.switch_time > 0 and not team:
         raise InputError("the lattice solver has no notion of named operators; it needs switch_time 0 (use exact or greedy)")
     if not (resolution > 0 and math.isfinite(resolution)):

@@ -16,7 +16,7 @@ Named operators (skills, segments needing several, shifts, switch times): the po
 edge tests are the matching test (coordination.py), which holds instant by instant but knows
 neither shifts nor switch times nor that one operator watches a whole stay. The path is
 therefore always re-timed: its order of entering segments goes through the team's serial
-schedule (``team.serial_team_schedule``), and that schedule is the plan.
+schedule (``lanes.retime_policies``, the planning core), and that schedule is the plan.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -37,8 +37,8 @@ from . import rrt_kernel as kernel
 from .greedy import serial_schedule
 from .jobs import job_chains, require_operators
 from .plans import plan_from_policies, policy_from_starts, stays_from_policies
-from .jobs import crew, stay_needs
-from .team import is_team_problem, serial_team_schedule, team_plan
+from .jobs import named_operators
+from .lanes import retime_policies
 
 logger = logging.getLogger(__name__)
 
@@ -257,8 +257,8 @@ def refuse_bodies_with_team(space: cs.CoordinationSpace, solver: str) -> None:
     moves stays and does not keep bodies apart."""
     if space.collisions is not None and len(space.collisions.a):
         raise InputError(
-            f"the {solver} solver cannot keep robots with bodies apart while it re-times them for named "
-            "operators (skills, shifts, counts) yet"
+            f"the {solver} solver keeps robots with bodies apart only along its own path, which named operators "
+            "(skills, shifts, counts) re-time: plan the workspace, whose plan graph keeps bodies apart under any timing"
         )
 
 
@@ -278,10 +278,10 @@ def plan_team_path(
         may still fit: try the exact solver).
     """
     try:
-        schedule = serial_team_schedule(job_chains(problem), stay_needs(problem), crew(problem), entry_order(problem, policies))
+        plan = retime_policies(problem, policies, solver=solver, stats=stats)
     except InfeasibleError as error:
         raise NoPlanFoundError(f"{solver}: the path's order of stays does not fit the operators' shifts ({error}); try exact") from error
-    return team_plan(problem, schedule, bound, solver, {**stats, "path_makespan": max((p.finish_time for p in policies), default=0.0)})
+    return replace(plan, lower_bound=min(max(bound.value, plan.lower_bound), plan.makespan), stats={**plan.stats, "bound": bound.name if bound.value >= plan.lower_bound else plan.stats["bound"]})
 
 
 def solve_rrt(
@@ -315,7 +315,7 @@ def solve_rrt(
     """
     require_operators(problem)
     compile_kernel()
-    team = is_team_problem(problem)
+    team = named_operators(problem)
     if problem.switch_time > 0 and not team:
         raise InputError("the rrt solver has no notion of named operators; it needs switch_time 0 (use exact or greedy)")
     if metric not in METRICS or edge_test not in EDGE_TESTS:
