@@ -19,7 +19,7 @@ from dataclasses import replace
 from .. import coordination as cs
 from ..errors import NoPlanFoundError
 from ..model import Plan, Problem, RouteRequest, Scenario
-from ..workspace.critical import critical_segments
+from ..workspace.critical import routed_robot
 from ..workspace.grid import Cell
 from ..workspace.sipp import free_intervals, sipp_path
 from ..workspace.timed_astar import time_augmented_astar
@@ -87,9 +87,8 @@ def algorithm4(
         accepted = False
         if chosen:
             robots = list(problem.robots)
-            for _, r, path in chosen:
-                length, critical = critical_segments(scenario.grid, path)
-                robots[r] = replace(robots[r], length=length, critical=critical, path=tuple(path))
+            for _, r, path in chosen:  # the new route's zones ask for their skills, counts and checks
+                robots[r] = routed_robot(scenario.grid, requests[robots[r].name], path)
             candidate_problem = replace(problem, robots=tuple(robots))
             try:
                 candidate = judge(candidate_problem)
