@@ -17,7 +17,12 @@ seed 0): violations, collisions, realised makespan mean and p95. The CLI is the 
 `solve`) is recorded with its one-line message. Cases run one after another (the two cores
 are shared). Writes bench/results/compose.md.
 
-    python bench/compose.py [--runs N] [--cases small|mix|all] [--quick] [-o PATH] [--keep DIR]
+    python bench/compose.py [--runs N] [--cases small|mix|all] [--quick] [-o PATH] [--keep DIR] [--at REV]
+                            [--time-limit S] [--time-limit-large S] [--repeats N] [--workers N]
+
+`--quick` (10 runs a case) keeps the time limits, so its refusals and plans are the real
+run's; `--quick --cases small --time-limit 3` is a faster smoke test. `--at HEAD` measures
+the last commit's src/ rather than a working tree other engineers are editing.
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ FLAGS = {
 FAULTS = ["--speed-noise", "0.2", "--message-loss", "0.1", "--stall-prob", "0.02"]
 QUICK_RUNS = 10
 SMALL_TIME_LIMIT = 10.0
+EXACT_SECONDS = 10.0  # the issue's target: proven optimal within 10 s
 LARGE_TIME_LIMIT = 30.0  # the mix's 50-robot missions (the issue's gap target: auto, 30 s)
 EXACT_ROBOTS = 6  # the issue's target: exact proven optimal on every mission of at most 6 robots
 
@@ -349,7 +355,7 @@ def exact_table(cases: list[Case], keys: dict[str, str]) -> list[str]:
     for c in cases:
         gap = "-" if c.gap is None else f"{100 * c.gap:.1f}%"
         stats = ", ".join(f"{k} {v}" for k, v in c.stats_status.items()) or "-"
-        met = "yes" if c.solved and c.status == "optimal" and statistics.median(c.seconds) <= SMALL_TIME_LIMIT else "**no**"
+        met = "yes" if c.solved and c.status == "optimal" and statistics.median(c.seconds) <= EXACT_SECONDS else "**no**"
         lines.append(f"| {c.problem.stem} | {c.robots} | {result_of(c, keys)} | {num(c.makespan)} | {num(c.bound)} | {gap} | {seconds_of(c)} | "
                      f"{num(c.solver_seconds, 2)} | {stats} | {check_of(c)} | {met} |")
     return lines
@@ -382,9 +388,12 @@ def targets(small: list[Case], exact: list[Case], mix: list[Case]) -> list[str]:
         lines.append(f"| 0 violations, 0 collisions in every simulated run | {sum(c.sim['violations'] for c in ran)} violations, "
                      f"{sum(c.sim['collisions'] for c in ran)} collisions in {runs} runs of {len(ran)} plans"
                      + (f"; {len(solved) - len(ran)} plan(s) not simulated" if len(ran) < len(solved) else "") + " |")
+        incomplete = [c.label for c in ran if c.sim["completed"] < c.sim["runs"]]
+        lines.append(f"| (every run completes) | {sum(c.sim['completed'] for c in ran)} of {runs} runs completed"
+                     + (f"; runs that did not complete (a robot failed or blocked under the faults): {', '.join(incomplete)}" if incomplete else "") + " |")
     if exact:
         small_ones = [c for c in exact if c.robots <= EXACT_ROBOTS]
-        met = sum(c.solved and c.status == "optimal" and statistics.median(c.seconds) <= SMALL_TIME_LIMIT for c in small_ones)
+        met = sum(c.solved and c.status == "optimal" and statistics.median(c.seconds) <= EXACT_SECONDS for c in small_ones)
         lines.append(f"| exact proven optimal within 10 s, missions of at most {EXACT_ROBOTS} robots | {met} of {len(small_ones)} (`--solver exact --time-limit 10`, no flag) |")
     large = [c for c in mix if c.robots >= 50]
     if large:
@@ -400,6 +409,10 @@ def main() -> int:
     parser.add_argument("--cases", choices=("small", "mix", "all"), default="all")
     parser.add_argument("--quick", action="store_true", help=f"a smoke test: {QUICK_RUNS} runs per case (unless --runs is given)")
     parser.add_argument("--repeats", type=int, default=1, help="solves per case (median seconds; default 1)")
+    parser.add_argument("--time-limit", type=float, default=SMALL_TIME_LIMIT, metavar="S",
+                        help=f"solve's time limit for the small cases and the mix below 50 robots (default {SMALL_TIME_LIMIT:g})")
+    parser.add_argument("--time-limit-large", type=float, default=LARGE_TIME_LIMIT, metavar="S",
+                        help=f"solve's time limit for the mix's 50-robot missions (default {LARGE_TIME_LIMIT:g})")
     parser.add_argument("--workers", type=int, default=1, help="processes per `attnplan simulate` (default 1)")
     parser.add_argument("--mix-seed", type=int, default=MIX_SEED)
     parser.add_argument("--keep", type=Path, help="keep the mix's problem files and every plan in this folder")
@@ -407,6 +420,8 @@ def main() -> int:
     parser.add_argument("-o", "--output", type=Path, default=RESULTS)
     args = parser.parse_args()
     runs = args.runs if not args.quick or "--runs" in sys.argv else QUICK_RUNS
+    if args.at:  # resolved once: commits land while the benchmark runs
+        args.at = git("rev-parse", "--verify", f"{args.at}^{{commit}}") or parser.error(f"--at {args.at}: no such commit")
     began = time.perf_counter()
     small: list[Case] = []
     exact: list[Case] = []
@@ -430,10 +445,10 @@ def main() -> int:
                 count = len(load_problem(mission).robots)
                 for name, flags in FLAGS.items():
                     slug = {"no flag": "plain", "--margin 1": "margin", "--robust --speed-noise 0.2": "robust"}[name]
-                    case = Case(f"{mission.stem}-{slug}", mission, flags, count, SMALL_TIME_LIMIT)
+                    case = Case(f"{mission.stem}-{slug}", mission, flags, count, args.time_limit)
                     small.append(run_case(case, folder, runs, args.repeats, args.workers))
                     report(case)
-                case = Case(f"{mission.stem}-exact", mission, [], count, SMALL_TIME_LIMIT, solver="exact")
+                case = Case(f"{mission.stem}-exact", mission, [], count, args.time_limit, solver="exact")
                 exact.append(run_case(case, folder, 0, args.repeats, args.workers, simulate=False))
                 report(case)
         if args.cases in ("mix", "all"):
@@ -444,7 +459,7 @@ def main() -> int:
                 problem = folder / f"mix-{k + 1:02d}.yaml"
                 problem.write_text(f"# bench/compose.py mix mission {k + 1} (seed {args.mix_seed}): {', '.join(features)}\n"
                                    + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
-                limit = LARGE_TIME_LIMIT if count >= 50 else SMALL_TIME_LIMIT
+                limit = args.time_limit_large if count >= 50 else args.time_limit
                 case = Case(f"mix-{k + 1:02d}", problem, flags, count, limit, features=features)
                 mix.append(run_case(case, folder, runs, args.repeats, args.workers))
                 report(case)
@@ -452,7 +467,7 @@ def main() -> int:
     command = "python bench/compose.py " + shlex.join(sys.argv[1:])
     revision = git("rev-parse", "--short", args.at or "HEAD")
     if args.at:
-        measured = f"attnplan at commit {revision} (`--at {args.at}`: a clean export of its src/)"
+        measured = f"attnplan at commit {revision} (`--at`: a clean export of its src/)"
     else:
         dirty = git("status", "--porcelain", "--", "src")
         measured = f"attnplan's working tree at commit {revision}" + (" with uncommitted changes in src/" if dirty else "")
@@ -462,7 +477,8 @@ def main() -> int:
         f"Written by `bench/compose.py` on {time.strftime('%Y-%m-%d %H:%M')}: {os.cpu_count()} cores (shared with other work), "
         f"Python {platform.python_version()}; {measured}. Command: `{command.strip()}`.",
         "",
-        f"Every case is planned by `attnplan solve` (solver auto unless stated; time limit 10 s, 30 s for the mix's 50-robot missions), "
+        f"Every case is planned by `attnplan solve` (solver auto unless stated; time limit {args.time_limit:g} s, "
+        f"{args.time_limit_large:g} s for the mix's 50-robot missions), "
         f"its plan given to `attnplan check`, and run {runs} times by `attnplan simulate {' '.join(FAULTS)} --seed 0`. "
         f"Seconds are wall seconds of `attnplan solve` (about 1 s of it is starting Python and importing), "
         f"{'the median of ' + str(args.repeats) + ' solves' if args.repeats > 1 else 'one solve'}; gap = (makespan - bound) / makespan. "
@@ -480,7 +496,7 @@ def main() -> int:
         lines += small_table(small, keys)
     if exact:
         lines += ["", "## The 10 missions with `--solver exact --time-limit 10`", "",
-                  "No flag. `stats: status` lists the plan's stats keys ending in `status` (the CP-SAT model's own verdict where the solver "
+                  f"No flag, time limit {args.time_limit:g} s. `stats: status` lists the plan's stats keys ending in `status` (the CP-SAT model's own verdict where the solver "
                   "records one). Target: `optimal` within 10 s for every mission of at most 6 robots.", ""]
         lines += exact_table(exact, keys)
     if mix:
