@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from ..model import Attention, Operator
@@ -141,6 +141,9 @@ class AttentionArbiter:
         # Per robot, the time its requests waited for an operator: without the arbiter it
         # would have entered its segment then, one robot more than there are operators.
         self.held: dict[str, float] = {}
+        # Robots that cannot come to their planned stays now (the controller's: behind another
+        # robot, failed): their stays keep no operator from others. Call changed() when it does.
+        self.held_back: Callable[[str], bool] = lambda robot: False
 
     # -- requests ---------------------------------------------------------------------------
     def request(
@@ -160,7 +163,13 @@ class AttentionArbiter:
             self.waiting[robot].priority = priority
 
     def withdraw(self, robot: str) -> None:
+        """Robot ``robot`` asks no more (at its goal, failed, or held back before a segment)."""
         self.waiting.pop(robot, None)
+        self._version += 1  # its planned stays may keep operators no more (held_back)
+
+    def changed(self) -> None:
+        """Something the arbiter cannot see changed (:attr:`held_back`): search again."""
+        self._version += 1
 
     def _usable(self, op: int, robot: str, now: float, duration: float) -> bool:
         if self.busy[op]:
@@ -184,8 +193,22 @@ class AttentionArbiter:
             row.sort()
 
     def _due_elsewhere(self, op: int, robot: str, segment: int, until: float) -> bool:
-        """Whether ``op`` is planned for another robot's stay that starts before ``until``."""
-        return any(start < until - _EPS and (r, k) != (robot, segment) and (r, k) not in self.served for start, r, k in self.due[op])
+        """Whether ``op`` is planned for another robot's stay that starts before ``until``.
+
+        Not for a robot that cannot come to that stay now: one held back (behind another
+        robot, failed: :attr:`held_back`) or waiting for an earlier stay of its own. Keeping
+        an operator for it could keep it for ever: the robot it waits for may be the one
+        asking (a late robot's planned stay stays due)."""
+        for start, r, k in self.due[op]:
+            if start >= until - _EPS:
+                return False  # sorted by start
+            if (r, k) == (robot, segment) or (r, k) in self.served:
+                continue
+            waiting = self.waiting.get(r)
+            if (waiting is not None and waiting.segment != k) or self.held_back(r):
+                continue
+            return True
+        return False
 
     def _pick(self, robot: str, able: tuple[int, ...] | None, count: int, now: float, duration: float, exclude=(), segment: int = -1) -> list[int]:
         """Up to ``count`` usable operators: the plan's for this stay first, then who last

@@ -24,6 +24,7 @@ re-planned (receding horizon) with the library's solvers; see :meth:`Controller.
 
 from __future__ import annotations
 
+import bisect
 import heapq
 import itertools
 import logging
@@ -191,10 +192,26 @@ class _Track:
             cached = self.departures[position] = self.plan_time + self.policy.departure(position - self.plan_position)
         return cached
 
+    standing: dict[tuple[float, float], float] = field(default_factory=dict)  # planned_standing, per step
+
+    def planned_standing(self, a: float, b: float) -> float:
+        """How long the plan has the robot stand still strictly between positions ``a`` and
+        ``b`` (a step of its route): a profiled plan's run-up stop before a stay, or a stop
+        where a precedence points, need not lie on a waypoint. Cached per step."""
+        cached = self.standing.get((a, b))
+        if cached is None:
+            lo, hi = a - self.plan_position + 1e-9, b - self.plan_position - 1e-9
+            points = self.policy.breakpoints
+            cached = self.standing[a, b] = sum(
+                tb - ta for (ta, xa), (tb, xb) in zip(points, points[1:]) if tb > ta and xb - xa <= 1e-12 and lo < xa < hi
+            )
+        return cached
+
     def follow(self, time: float, position: float, policy: Policy) -> None:
         """From ``time`` on, at ``position``, the robot follows ``policy`` (a re-plan)."""
         self.plan_time, self.plan_position, self.policy = time, position, policy
         self.departures.clear()
+        self.standing.clear()
 
 
 class Controller:
@@ -242,6 +259,7 @@ class Controller:
         self.arbiter = AttentionArbiter(
             plan.operators, plan.switch_time, team=plan.team, confirm_timeout=options.confirm_timeout, shift_grace=options.shift_grace,
         )
+        self.arbiter.held_back = self._held_back
         team = self.arbiter.team
         # Per robot and segment: who may watch it (None: anyone) and how many at once.
         self.needs = {
@@ -642,10 +660,16 @@ class Controller:
         self._behind(track, None)
         if self.options.hold_to_plan and track.policy.velocities is not None:
             # A profiled plan stops where it stands (a run-up point before a stay): hold there
-            # until it moves on, so that the robot then speeds up as planned.
+            # until it moves on, so that the robot then speeds up as planned. A stop between
+            # two waypoints is held at the first of them, as long as the plan stands there:
+            # the step then takes only its moving time (a step that crept for the length of
+            # the stop would look stalled, and would be declared failed past stall_timeout).
             x = route.positions[k]
             leave = track.planned_departure(x)
-            if now < leave - 1e-7 and track.policy.speed(leave - track.plan_time - 1e-6) <= 1e-9:
+            standing = track.planned_standing(x, route.positions[k + 1])
+            if standing > 0.0:
+                leave += standing
+            if now < leave - 1e-7 and (standing > 0.0 or track.policy.speed(leave - track.plan_time - 1e-6) <= 1e-9):
                 self._tell_wait(track, now, out)
                 track.hold_until = leave
                 return
@@ -656,6 +680,15 @@ class Controller:
             self._tell_wait(track, now, out)
             if self.options.hold_to_plan and now < entry - 1e-7:
                 track.hold_until = entry
+                return
+            waits_for = self._waits_inside(track, segment) if self.order else None
+            if waits_for is not None:
+                # Inside, it would wait (the plan's order of cells) for a robot that has yet to
+                # get an operator: holding one meanwhile could starve that robot of it.
+                if track.blocked_by is None:
+                    self._event(now, lambda: f"{name} waits {route.where(k)}: inside critical segment {segment + 1} it would wait for {waits_for}, which has no operator yet")
+                self.arbiter.withdraw(name)
+                self._behind(track, waits_for)
                 return
             able, count = self.needs[name][segment]
             s, f = track.robot.critical[segment]
@@ -702,13 +735,16 @@ class Controller:
         return j
 
     def _profile_time(self, track: _Track, a: float, b: float, stopped: bool) -> float:
-        """The step's time on the plan's speed profile; a robot standing where the plan has it
-        moving at speed u first loses the time to brake from u and start again, u/2A + u/2D."""
+        """The step's time on the plan's speed profile, less any stop the plan makes inside it
+        (held at ``a``: see _pump); a robot standing where the plan has it moving at speed u
+        first loses the time to brake from u and start again, u/2A + u/2D (not when the plan
+        itself stops inside the step: it brakes and speeds up there anyway)."""
         policy, shift = track.policy, track.plan_position
         leave = policy.departure(a - shift)
-        moving = max(0.0, policy.arrival(b - shift) - leave)
+        standing = track.planned_standing(a, b)
+        moving = max(0.0, policy.arrival(b - shift) - leave - standing)
         u = policy.speed(leave + 1e-9)
-        if stopped and u > 1e-9:
+        if stopped and u > 1e-9 and standing <= 0.0:
             moving += u / (2 * track.robot.acceleration) + u / (2 * (track.robot.braking or track.robot.acceleration))
         return moving if moving > 0 else (b - a) / track.robot.speed
 
@@ -725,6 +761,8 @@ class Controller:
         """The robot ``track`` now waits for to pass (None: none); kept in ``followers``."""
         if track.blocked_by == ahead:
             return
+        if (track.blocked_by is None) != (ahead is None):
+            self.arbiter.changed()  # held back, or no more: its planned stays keep operators or not
         if track.blocked_by is not None:
             self.followers[track.blocked_by].discard(track.robot.name)
         if ahead is not None:
@@ -741,6 +779,51 @@ class Controller:
             if ahead.waypoint < ahead.cell_waypoints[other_move + 1]:
                 return ahead.robot.name
         return None
+
+    def _held_back(self, name: str) -> bool:
+        """Whether robot ``name`` cannot come to its planned stays now (behind another robot,
+        or failed): the arbiter keeps no operator for them (AttentionArbiter.held_back)."""
+        track = self.tracks[name]
+        return track.blocked_by is not None or track.failure is not None
+
+    def _waits_inside(self, track: _Track, segment: int) -> str | None:
+        """A robot that ``track``, once inside critical segment ``segment``, would wait for
+        (the plan's move order), directly or through robots it waits for in turn, while that
+        robot still has to be granted an operator before it gets there, or has failed; None
+        when every robot it may wait for inside can get there without a new operator.
+
+        A robot holding operators inside a segment while it waits for a robot that needs one
+        is how skills, shifts and late robots deadlock a shared map: the plan had them
+        watched by different operators, the arbiter (work-conserving) may have given the
+        one they both can use to the first to come. Waiting outside holds nothing."""
+        entry, exit_ = track.route.segments[segment]
+        moves = self.move_of_waypoint[track.robot.name]
+        stack = [(track.index, moves[w]) for w in track.cell_waypoints if entry <= w < exit_]
+        seen: set[tuple[int, int]] = set()
+        while stack:
+            for other, other_move in self.order.get(stack.pop(), ()):
+                if (other, other_move) in seen:
+                    continue
+                seen.add((other, other_move))
+                ahead = self.tracks[self.names[other]]
+                end = ahead.cell_waypoints[other_move + 1]
+                if ahead.waypoint >= end:
+                    continue  # it has passed
+                if ahead.failure is not None or self._needs_grant(ahead, end):
+                    return ahead.robot.name
+                # It may in turn wait for others on its way there: from its current move on.
+                current = bisect.bisect_right(ahead.cell_waypoints, ahead.waypoint) - 1
+                stack.extend((other, m) for m in range(max(current, 0), other_move + 1))
+        return None
+
+    def _needs_grant(self, track: _Track, end: int) -> bool:
+        """Whether robot ``track`` enters a critical segment it holds no grant for before it
+        reaches waypoint ``end``."""
+        grant = self.arbiter.grants.get(track.robot.name)
+        for j, (entry, exit_) in enumerate(track.route.segments):
+            if entry < end and exit_ > track.waypoint and (grant is None or grant.segment != j):
+                return True
+        return False
 
     def _granted(self, grant: Any, now: float, out: Outgoing) -> None:
         track = self.tracks[grant.robot]
