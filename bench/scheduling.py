@@ -153,7 +153,7 @@ def plain_switch_plan(problem, time_limit: float, seed: int):
 
 
 def _child(family: str, robots: int, operators: int, seed: int, solver: str, time_limit: float, queue) -> None:
-    from attnplan.bounds import problem_lower_bound
+    from attnplan.scheduling.bounds import problem_lower_bound
     from attnplan.check import check_plan
     from attnplan.scheduling.exact import solve_exact
     from attnplan.scheduling.greedy import solve_greedy
@@ -308,7 +308,7 @@ def write_report(runs: list[Run], *, time_limit: float, seeds: int, elapsed: flo
         "*exact*: CP-SAT warm-started from greedy, best lower bound as a redundant constraint, horizon = greedy "
         "makespan. *plain*: the straightforward cumulative model (no warm start, no redundant bound, serial horizon; "
         "its bound is CP-SAT's own; with a switch time, optional intervals per operator and an order literal per pair of "
-        f"stays and operator, refused above {PLAIN_SWITCH_TERMS:,} terms). *bound*: `attnplan.bounds.problem_lower_bound` alone. "
+        f"stays and operator, refused above {PLAIN_SWITCH_TERMS:,} terms). *bound*: `attnplan.scheduling.bounds.problem_lower_bound` alone. "
         "Gap = (makespan - proven bound) / makespan. Medians over the seeds; `opt` counts runs proven optimal. "
         "Peak memory is the run's whole process (Python and OR-Tools included).",
     ]

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from reference import brute_force_makespan
 
-from attnplan.bounds import best_lower_bound, lower_bounds, preemptive_bound
+from attnplan.scheduling.bounds import best_lower_bound, lower_bounds, preemptive_bound
 from attnplan.coordination import coordination_space, edges_are_free
 from attnplan.errors import NoPlanFoundError
 from attnplan.model import Problem, Robot, merge_segments

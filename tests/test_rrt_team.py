@@ -10,7 +10,7 @@ import pytest
 from helpers import assert_valid
 
 from attnplan import coordination as cs
-from attnplan.bounds import team_lower_bound
+from attnplan.scheduling.bounds import team_lower_bound
 from attnplan.errors import InputError
 from attnplan.instances import random_problem
 from attnplan.io import problem_from_data

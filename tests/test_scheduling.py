@@ -9,7 +9,7 @@ import pytest
 from helpers import as_reference, assert_valid, problem
 from reference import brute_force_makespan
 
-from attnplan.bounds import best_lower_bound, problem_lower_bound
+from attnplan.scheduling.bounds import best_lower_bound, problem_lower_bound
 from attnplan.errors import InfeasibleError
 from attnplan.instances import random_problem
 from attnplan.io import load_problem
@@ -167,7 +167,7 @@ def test_exact_survives_a_warm_start_that_meets_the_bound():
 
 
 def test_the_switch_bound_counts_switches_and_a_robots_own_gaps():
-    from attnplan.bounds import resource_bound, switch_bound
+    from attnplan.scheduling.bounds import resource_bound, switch_bound
 
     # One operator, four robots with one stay of 2 s after 1 s: it must switch three times.
     robots = tuple(Robot(f"r{k}", 4.0, 1.0, ((1.0, 3.0),)) for k in range(4))
@@ -218,7 +218,7 @@ def test_balanced_missions_load_the_operators_like_the_longest_robot():
 
 @pytest.mark.parametrize("seed", range(12))
 def test_the_destructive_bound_never_passes_the_optimum(seed):
-    from attnplan.bounds import ceil_bound
+    from attnplan.scheduling.bounds import ceil_bound
     from attnplan.scheduling.exact import destructive_bound
     from attnplan.scheduling.jobs import scale_chains
 
@@ -284,7 +284,7 @@ def test_lns_keeps_switch_schedules_valid_and_never_worse(monkeypatch):
 
 
 def test_the_preemptive_bound_sees_idle_operators_the_window_bounds_miss():
-    from attnplan.bounds import lower_bounds, preemptive_bound
+    from attnplan.scheduling.bounds import lower_bounds, preemptive_bound
     from attnplan.scheduling.jobs import scale_chains
 
     # Two operators; stays [4, 12], [4, 7], [1, 6], [1, 7] of robots 14, 15, 14, 9 long.
@@ -330,7 +330,7 @@ def test_dilated_solutions_are_retimed_in_real_seconds_at_any_size(monkeypatch):
 
 
 def test_bounds_on_data_rounded_down_never_pass_the_optimum():
-    from attnplan.bounds import problem_lower_bound
+    from attnplan.scheduling.bounds import problem_lower_bound
 
     # Grid-like lengths (sqrt 2): milliseconds round them, so the bound also searches the data
     # rounded down; its search must start from their own bound (14.141 s), not from the

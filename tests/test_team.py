@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from attnplan.bounds import team_lower_bound
+from attnplan.scheduling.bounds import team_lower_bound
 from attnplan.check import check_plan
 from attnplan.cli import main
 from attnplan.errors import InfeasibleError, InputError

@@ -1,4 +1,4 @@
-"""Lower bounds on the makespan, from the scheduling view (``scheduling/jobs.py``).
+"""Lower bounds on the makespan, from the scheduling view (``jobs.py``).
 
 docs/bounds.md states and proves each one. The switch, window and machine bounds count the
 switch time (and hold with none); the rest ignore it, so they hold with any. All work on
@@ -15,9 +15,9 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_flow
 
-from .errors import InfeasibleError
-from .model import Problem
-from .scheduling.jobs import JobChains, ScaledChains, choose_scale, crew, floor_chains, job_chains, scale_chains, stay_needs
+from ..errors import InfeasibleError
+from ..model import Problem
+from .jobs import JobChains, ScaledChains, choose_scale, crew, floor_chains, job_chains, scale_chains, stay_needs
 
 # Above this many jobs the window bounds try quantiles of the heads instead of every head.
 _EXHAUSTIVE_JOBS = 3000

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from ortools.sat.python import cp_model
 
-from ..bounds import best_lower_bound, ceil_bound, rounded_lower_bound
+from .bounds import best_lower_bound, ceil_bound, rounded_lower_bound
 from ..errors import NoPlanFoundError
 from ..model import Plan, Problem, Progress
 from .greedy import Dispatch, greedy_schedule, serial_schedule

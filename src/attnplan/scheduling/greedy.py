@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..bounds import problem_lower_bound, resource_bound, travel_bound
+from .bounds import problem_lower_bound, resource_bound, travel_bound
 from ..model import Plan, Problem, Progress
 from .jobs import JobChains, job_chains, require_operators
 from .plans import plan_from_starts

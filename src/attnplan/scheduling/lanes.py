@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 
-from ..bounds import LowerBound, problem_lower_bound, team_lower_bound
+from .bounds import LowerBound, problem_lower_bound, team_lower_bound
 from ..model import Plan, Problem, Progress
 from .greedy import greedy_schedule
 from .jobs import job_chains, require_operators

@@ -22,7 +22,7 @@ from collections.abc import Callable
 import numpy as np
 
 from .. import coordination as cs
-from ..bounds import problem_lower_bound, team_lower_bound
+from .bounds import problem_lower_bound, team_lower_bound
 from ..errors import InputError, NoPlanFoundError
 from ..model import Plan, Problem, Progress
 from .jobs import require_operators

@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .. import coordination as cs
-from ..bounds import LowerBound, problem_lower_bound, team_lower_bound
+from .bounds import LowerBound, problem_lower_bound, team_lower_bound
 from ..errors import InfeasibleError, InputError, NoPlanFoundError
 from ..model import Plan, Policy, Problem, Progress
 from . import rrt_kernel as kernel
