@@ -14,14 +14,21 @@ local search) time it; for identical operators the graph is also timed as before
 (``mapf.schedule``: the operators' order read from the steps, or repair) and the shorter plan
 wins. Every plan then goes through the checker and the exact collision test.
 
-Decisions (docs in ARCHITECTURE.md, "Robots that share a map"):
+Decisions:
 
 - A robot with acceleration limits drives rest-to-rest runs (``kinematics.free_run``): it
-  stops at its start, its goal, where the discrete solution waits, at the cell before each
-  stay, and wherever a precedence into the middle of a run would close a cycle of legs. A
-  precedence between legs with such motion is strict: the follower reaches the start of its
-  move only once the leader has reached the end of its own (the resource is free), which keeps
-  discs apart whatever the speed profile. Between two robots at full speed the tight lags stay.
+  stops at its start, its goal, where the discrete solution waits, and wherever a precedence
+  into the middle of a run would close a cycle of legs; before its stays it stops at the cell
+  before each, at none, or where that second choice's schedule held it, whichever plans
+  shorter. A precedence between legs with such motion is strict: the follower reaches the
+  start of its move only once the leader has reached the end of its own (the resource is
+  free), which keeps discs apart whatever the speed profile. Between two robots at full speed
+  (no checks, not reserved) the tight lags stay.
+- At a check the robot stands, still watched, for the check's reserved time; its stay ends a
+  few checker tolerances after it drives on (a run from rest takes a moment to leave it).
+- With the exact solver, CP-SAT (``scheduling.mission.solve_mission_exact``) times the
+  missions of at most :data:`EXACT_ROBOTS` robots, warm-started from the serial schedules:
+  optimal for the model it states (these routes, their plan graph, these stops).
 - A robust plan (``robust=SpeedNoise``) reserves each leg its quantile time under the noise
   (sampled per executed step, as ``planning.robust`` does for lanes; one factor per leg, the
   largest over its prefixes, so that a run stays velocity-continuous and every point inside
@@ -53,7 +60,6 @@ from ..mapf.schedule import (
     graph_precedences,
     leg_of,
     leg_stops,
-    leg_time,
     legs_along,
     order_operators,
     schedule_graph,
