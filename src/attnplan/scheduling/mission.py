@@ -219,15 +219,17 @@ def _windows(team: Sequence[Operator]) -> list[tuple[tuple[float, float], ...]]:
 def _earliest(t: float, d: float, busy: Sequence[tuple[float, float, int]], windows, robot: int, switch: float) -> float:
     """The first start >= t of an interval of ``d`` inside a window and clear of ``busy``
     (entry, exit, robot) by the switch time (none after the same robot); inf: never."""
-    spans = sorted((a - (0.0 if r == robot else switch), b + (0.0 if r == robot else switch)) for a, b, r in busy)
+    spans = sorted((a - switch, b + switch) if r != robot else (a, b) for a, b, r in busy)
     for lo, hi in windows:
         c = max(t, lo)
+        tol = _EPS * max(1.0, abs(c) + d)  # one magnitude: the times of one mission
         for a, b in spans:
-            if c + d <= hi + _tol(hi) and c + d <= a + _tol(a):
+            if b <= c + tol:
+                continue
+            if a >= c + d - tol:
                 break
-            if b > c - _tol(c) and a < c + d - _tol(c + d):
-                c = b
-        if c + d <= hi + _tol(hi):
+            c = b
+        if c + d <= hi + tol:
             return c
     return math.inf
 
@@ -255,9 +257,13 @@ def serial_schedule(mission: Mission, order: Sequence[int], names: Sequence[str]
         k += len(chain.stays)
     placed_upto = list(offsets)
 
-    def times(index: int) -> tuple[float, float, int]:
-        s = stays[index]
-        return timing.at(s.entry, s.robot), timing.at(s.exit, s.robot), s.robot
+    # Without precedences a placed stay never moves: its times are kept, not re-read.
+    fixed_times: list[list[tuple[float, float, int]]] = [[] for _ in team]
+
+    def busy_times(o: int) -> list[tuple[float, float, int]]:
+        if not held:
+            return fixed_times[o]
+        return [(timing.at(stays[y].entry, stays[y].robot), timing.at(stays[y].exit, stays[y].robot), stays[y].robot) for y in busy[o]]
 
     for index in order:
         if index in picked_of:
@@ -274,16 +280,19 @@ def serial_schedule(mission: Mission, order: Sequence[int], names: Sequence[str]
         excluded: set[int] = set()
         while True:
             journal: list = []
-            timing.raise_to((i, a), depart, journal)
-            spans = [(timing.at(stays[g].entry, i), timing.at(stays[g].exit, i)) for g in group]
-            timing.undo(journal)
+            if not held and all(stays[g].exit[0] == a for g in group):  # on this leg: offsets alone
+                spans = [(depart + stays[g].entry[1], depart + stays[g].exit[1]) for g in group]
+            else:
+                timing.raise_to((i, a), depart, journal)
+                spans = [(timing.at(stays[g].entry, i), timing.at(stays[g].exit, i)) for g in group]
+                timing.undo(journal)
             picks: dict[int, tuple[int, ...]] = {}
             tentative: dict[int, list[tuple[float, float, int]]] = {}
             later = 0.0
             for g, (t, x) in zip(group, spans):
                 need = stays[g]
                 fit = sorted(
-                    (_earliest(t, x - t, [times(y) for y in busy[o]] + tentative.get(o, []), windows[o], i, switch), o)
+                    (_earliest(t, x - t, busy_times(o) + tentative.get(o, []), windows[o], i, switch), o)
                     for o in need.able if o not in excluded
                 )
                 if len(fit) < need.count or fit[need.count - 1][0] == math.inf:
@@ -313,6 +322,8 @@ def serial_schedule(mission: Mission, order: Sequence[int], names: Sequence[str]
                 if ok:
                     for o in picks[g]:
                         busy[o].append(g)
+                        if not held:
+                            fixed_times[o].append((timing.at(stays[g].entry, i), timing.at(stays[g].exit, i), i))
                     picked_of[g] = picks[g]
             if held and ok:
                 ok = _shifts_hold(timing, stays, busy, picked_of, windows, journal)
