@@ -312,7 +312,7 @@ def plan_from_discrete(
     stats = {
         "discrete_steps": len(paths[0]) - 1 if paths else 0,
         "precedences": len(graph.precedences),
-        "bound": "longest shortest-route travel time",
+        "bound": "longest shortest-route travel time (as fast as the limits allow)",
     }
     if margin is not None:
         stats["margin"] = {"seconds": margin.seconds, "fraction": margin.fraction}
@@ -989,7 +989,7 @@ def robust_shared_plan(
     stats = {
         "discrete_steps": len(paths[0]) - 1 if paths else 0,
         "precedences": len(shared.mission.precedences),
-        "bound": "longest shortest-route travel time",
+        "bound": "longest shortest-route travel time (as fast as the limits allow)",
         "robust": {
             "speed_noise": noise.sigma,
             "stall_prob": noise.stall_prob,
