@@ -657,6 +657,19 @@ class Controller:
             self._behind(track, first)
             self._tell_wait(track, now, out)
             return
+        segment = route.segment_of_step(k)
+        grant = self.arbiter.grants.get(name)
+        if self.order and segment is not None and (grant is None or grant.segment != segment):
+            # Inside, it would wait (the plan's order of cells) for a robot that has yet to
+            # get an operator: holding one meanwhile could starve that robot of it.
+            inside = self._waits_inside(track, segment)
+            if inside is not None:
+                if track.blocked_by != inside:
+                    self._event(now, lambda: f"{name} waits {route.where(k)}: inside critical segment {segment + 1} it would wait for {inside}, which has no operator yet")
+                self.arbiter.withdraw(name)
+                self._behind(track, inside)
+                self._tell_wait(track, now, out)
+                return
         self._behind(track, None)
         if self.options.hold_to_plan and track.policy.velocities is not None:
             # A profiled plan stops where it stands (a run-up point before a stay): hold there
@@ -673,27 +686,18 @@ class Controller:
                 self._tell_wait(track, now, out)
                 track.hold_until = leave
                 return
-        segment = route.segment_of_step(k)
-        grant = self.arbiter.grants.get(name)
         if segment is not None and (grant is None or grant.segment != segment):
             entry = track.planned_departure(route.positions[k])
             self._tell_wait(track, now, out)
             if self.options.hold_to_plan and now < entry - 1e-7:
                 track.hold_until = entry
                 return
-            waits_for = self._waits_inside(track, segment) if self.order else None
-            if waits_for is not None:
-                # Inside, it would wait (the plan's order of cells) for a robot that has yet to
-                # get an operator: holding one meanwhile could starve that robot of it.
-                if track.blocked_by is None:
-                    self._event(now, lambda: f"{name} waits {route.where(k)}: inside critical segment {segment + 1} it would wait for {waits_for}, which has no operator yet")
-                self.arbiter.withdraw(name)
-                self._behind(track, waits_for)
-                return
             able, count = self.needs[name][segment]
             s, f = track.robot.critical[segment]
             # The operator is bound from the offer: the shift must hold the confirmation too.
-            duration = (f - s) / track.robot.speed + track.robot.check_time((s, f)) + self.expected_confirm_delay()
+            # A profiled plan's crossing takes longer than at full speed (it may start from rest).
+            crossing = max((f - s) / track.robot.speed, track.plan_time + track.policy.arrival(f - track.plan_position) - entry)
+            duration = crossing + track.robot.check_time((s, f)) + self.expected_confirm_delay()
             self.arbiter.request(name, segment, priority=(entry, track.index), now=now, able=able, count=count, duration=duration)
             for new in self.arbiter.grant_ready(now):
                 self._granted(new, now, out)
@@ -1039,7 +1043,7 @@ class Controller:
                 # and the robot stands that long at every stay still to be confirmed.
                 for k, (s, f) in zip(ahead, remaining):
                     if not (grant is not None and grant.segment == k and grant.confirmed) and f < track.robot.length - x0 - 1e-6:
-                        checks.append(Check(f, Supervision("uniform", delay, delay)))
+                        checks = _with_time_at(checks, f, delay)
             needs = tuple(track.robot.need(k) for k in ahead) if track.robot.needs else ()
             critical = tuple(remaining) if needs else merge_segments(remaining)
             robots.append(Robot(
@@ -1133,6 +1137,18 @@ class Controller:
             attention = tuple(replace(a, operator=index[new.team[a.operator].name]) for a in new.attention)
         self._adopt_operators(replace(new, attention=attention), {t.robot.name: t for t in active}, now)
         self._event(now, lambda: f"re-planned the remaining mission ({reason}): {new.makespan:.3f} s to go, makespan about {now + new.makespan:.3f}")
+
+
+def _with_time_at(checks: list[Check], position: float, extra: float) -> list[Check]:
+    """``checks`` with ``extra`` seconds more standing at ``position``: added to a check
+    already there (a checked zone's exit), else a check of its own. Two checks at one point
+    would be planned as one, and the plan refused by the checker."""
+    for k, check in enumerate(checks):
+        if abs(check.position - position) <= 1e-6:
+            total = check.supervision.reserve + extra
+            checks[k] = replace(check, supervision=Supervision("uniform", total, total))
+            return checks
+    return [*checks, Check(position, Supervision("uniform", extra, extra))]
 
 
 def _shifted(operator: Operator, now: float) -> Operator:
