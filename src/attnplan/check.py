@@ -79,6 +79,11 @@ def _some(names: list[str], shown: int = 10) -> str:
     return ", ".join(names[:shown]) + more
 
 
+def _cells(path) -> tuple[tuple[int, int], ...] | None:
+    """A path as a tuple of (x, y) cells (plans read from files may hold lists)."""
+    return None if path is None else tuple((int(c[0]), int(c[1])) for c in path)
+
+
 def _check_policy(robot: Robot, policy: Policy) -> list[Violation]:
     """Start, cumulative monotonicity and speed, end; one violation of each kind at most."""
     points = policy.breakpoints
@@ -350,6 +355,16 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
             and [planned.need(k) for k in range(len(planned.critical))] == [robot.need(k) for k in range(len(planned.critical))]
         ):
             out.append(Violation("problem", f"robot {robot.name}: length, speed, critical segments (with their skills and counts), checks, type or acceleration limits differ from the problem"))
+        elif planned is not robot and _cells(planned.path) != _cells(robot.path):
+            # What runs is the plan's robot: a path of its own would drive (and be drawn) where
+            # the collision test below, which follows the problem's path, never looked.
+            ours, theirs = _cells(planned.path), _cells(robot.path)
+            if ours is None or theirs is None:
+                text = f"the plan gives it {'no path' if ours is None else 'a path'}, the problem {'none' if theirs is None else 'one'}"
+            else:
+                k = next((k for k, (a, b) in enumerate(zip(ours, theirs)) if a != b), min(len(ours), len(theirs)))
+                text = f"its path differs from the problem's at cell {k} ({list(ours[k]) if k < len(ours) else 'none'}, not {list(theirs[k]) if k < len(theirs) else 'none'})"
+            out.append(Violation("problem", f"robot {robot.name}: {text}"))
         # The problem's robot, not the plan's copy, is what the policy must fit.
         bad = _check_policy(robot, policy) + _check_profile(robot, policy)
         out.extend(bad)
@@ -569,6 +584,7 @@ def _check_routes(scenario: Scenario, plan: Plan) -> tuple[list[Violation], Prob
         if abs(at[-1] - robot.length) > _tol(at[-1]):
             out.append(Violation("path", f"robot {name}: length {robot.length:g}, but the path is {at[-1]:g} long"))
         last = len(path) - 1
+        told: set[tuple[int, str]] = set()  # one message per critical segment and what it lacks
         for k, cell in enumerate(path):
             if not (0 <= cell[0] < grid.width and 0 <= cell[1] < grid.height) or not grid.dangerous[cell[1], cell[0]]:
                 continue
@@ -576,10 +592,57 @@ def _check_routes(scenario: Scenario, plan: Plan) -> tuple[list[Violation], Prob
             hi = at[-1] if k == last else (at[k] + at[k + 1]) / 2
             if hi <= lo:
                 continue  # a one-cell path: the robot is at its goal from t = 0 and needs no one
-            if not any(s <= lo + _tol(lo) and f >= hi - _tol(hi) for s, f in robot.critical):
+            held = [j for j, (s, f) in enumerate(robot.critical) if s <= lo + _tol(lo) and f >= hi - _tol(hi)]
+            if not held:
                 out.append(Violation("path", f"robot {name}: dangerous cell {list(cell)} ({lo:g}..{hi:g}) is in no critical segment"))
+                continue
+            beyond = _zone_of(grid, path[k + 1]) if k < last and 0 <= path[k + 1][0] < grid.width and 0 <= path[k + 1][1] < grid.height else None
+            for what, text in _zone_shortfalls(robot, held[0], _zone_of(grid, cell), beyond, (at[k] + at[k + 1]) / 2 if k < last else None):
+                if (held[0], what) not in told:
+                    told.add((held[0], what))
+                    out.append(Violation("zone", f"robot {name}: dangerous cell {list(cell)} {text}"))
     radius = scenario.robot_radius if scenario.collisions else None
     return out, Problem(scenario.operators, tuple(robots), scenario.switch_time, robot_radius=radius, team=scenario.team)
+
+
+def _zone_of(grid, cell):
+    """What a cell of the map asks beyond one operator (a zone with a skill, a count or a
+    check: an object with ``skill``, ``operators`` and ``supervision``), or None for a safe or
+    plain dangerous cell. Read from the grid's zone numbers and their table, as data."""
+    zones = getattr(grid, "zone", None)
+    if zones is None or not grid.dangerous[cell[1], cell[0]]:
+        return None
+    number = int(zones[cell[1], cell[0]])
+    return grid.zones[number - 1] if number > 0 else None
+
+
+def _zone_text(zone) -> str:
+    parts = [f"the skill {zone.skill}"] if zone.skill is not None else []
+    parts += [f"{zone.operators} operators together"] if zone.operators > 1 else []
+    parts += [f"a check of {zone.supervision.reserve:g} s where a robot leaves it"] if zone.supervision is not None else []
+    return "the zone asking for " + ", ".join(parts[:-1]) + (" and " if len(parts) > 1 else "") + parts[-1] if parts else "a plain zone"
+
+
+def _zone_shortfalls(robot: Robot, segment: int, zone, beyond, exit_at: float | None) -> list[tuple[str, str]]:
+    """What ``robot`` fails to ask, in critical ``segment``, of the ``zone`` of one of its
+    cells: its skill, its count, and a check where the robot leaves a checked zone (halfway
+    along the edge out of the cell, at ``exit_at``, unless the next cell's zone, ``beyond``,
+    has the same check; None: the cell is the robot's goal, where it stops needing anyone)."""
+    if zone is None:
+        return []
+    s, f = robot.critical[segment]
+    where = f"of {_zone_text(zone)}"
+    out = []
+    if zone.skill is not None and zone.skill not in robot.skills_for(segment):
+        asked = "operators with " + ", ".join(sorted(robot.skills_for(segment))) if robot.skills_for(segment) else "any operator"
+        out.append(("skill", f"{where}: the robot's critical segment {s:g}..{f:g} asks for {asked}, without the zone's skill {zone.skill}"))
+    if robot.need(segment).operators < zone.operators:
+        count = robot.need(segment).operators
+        out.append(("count", f"{where}: the robot's critical segment {s:g}..{f:g} asks for {count} operator{'s' if count > 1 else ''}, not the zone's {zone.operators}"))
+    leaving = exit_at is not None and zone.supervision is not None and (beyond is None or not _same(beyond.supervision, zone.supervision))
+    if leaving and not any(_close(c.position, exit_at) and _same(c.supervision, zone.supervision) for c in robot.checks):
+        out.append(("check", f"{where}: the robot leaves the zone at s={exit_at:g} without a check there with the zone's supervision"))
+    return out
 
 
 # --- Robots as bodies: discs of radius r on a shared map. ---
