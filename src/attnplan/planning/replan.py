@@ -23,7 +23,7 @@ from ..errors import InputError
 from ..io import plan_to_data
 from ..model import Plan, Problem, Progress, RouteRequest, Scenario
 from .planner import require_valid, solve
-from ..workspace.critical import critical_segments
+from ..workspace.critical import routed_robot
 from ..workspace.routing import shortest_routes
 from .paper import algorithm4, paper_reroute, sipp_reroute
 from ..workspace.sipp import free_intervals, sipp_path
@@ -148,8 +148,8 @@ def _best_response(scenario: Scenario, problem: Problem, plan: Plan, solver: str
             timed = sipp_path(scenario.grid, request.start, request.goal, free_intervals(others, scenario.operators), speed=request.speed)
             if timed is None or timed.cells == robot.path:
                 continue
-            length, critical = critical_segments(scenario.grid, timed.cells)
-            routed = replace(robot, length=length, critical=critical, path=tuple(timed.cells))
+            # Built as every routed robot is: the new route's zones ask for their skills, counts and checks.
+            routed = routed_robot(scenario.grid, request, timed.cells)
             candidate_problem = replace(problem, robots=problem.robots[:i] + (routed,) + problem.robots[i + 1 :])
             remaining = max(0.2, min(5.0, deadline - time.monotonic()))
             candidate = solve(candidate_problem, solver, time_limit=remaining, seed=seed, **extra)

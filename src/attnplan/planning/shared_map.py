@@ -74,7 +74,7 @@ from ..scheduling.plans import assign_operators, plan_from_policies
 from ..waypoints import route_for
 from ..workspace.critical import routed_robot
 from ..workspace.grid import Cell
-from ..workspace.routing import route
+from ..workspace.routing import operator_load_bound, route
 from .planner import require_valid
 from .robust import SpeedNoise, expand_segments
 
@@ -236,9 +236,11 @@ def shared_mission(
     return SharedMission(mission, robots, tuple(tuple(s) for s in stops), tuple(segments), tuple(anchors), tuple(body), tuple(keys))
 
 
-def route_bound(scenario: Scenario) -> float:
-    """The route-independent bound: the longest time any robot needs for its shortest route
-    (or its lane), driving it as fast as its limits allow, never waiting."""
+@functools.lru_cache(maxsize=8)  # every candidate of one mission states the same bound
+def route_bounds(scenario: Scenario) -> tuple[tuple[float, str], ...]:
+    """Route-independent bounds on the makespan, (value, name): the longest time any robot
+    needs for its shortest route (or its lane), as fast as its limits allow, never waiting;
+    and the operators' least work over any routes, shared (``routing.operator_load_bound``)."""
     shortest = shortest_robots(scenario)
     times = [0.0]
     for r in scenario.robots:
@@ -247,7 +249,18 @@ def route_bound(scenario: Scenario) -> float:
             times.append(robot.length / robot.speed)
         else:
             times.append(free_run(robot.length, robot.speed, *limits(robot))[-1][0])
-    return max(times)
+    travel = (max(times), "longest shortest-route travel time (as fast as the limits allow)")
+    return travel, (operator_load_bound(scenario), "operators' least work on any routes, shared")
+
+
+def route_bound(scenario: Scenario) -> float:
+    """The best of :func:`route_bounds`: no plan of the scenario, on any routes, beats it."""
+    return max(value for value, _ in route_bounds(scenario))
+
+
+def route_bound_name(scenario: Scenario) -> str:
+    """Which of :func:`route_bounds` binds."""
+    return max(route_bounds(scenario))[1]
 
 
 def _schedule(shared: SharedMission, *, time_limit: float, seed: int, target: float = 0.0, order: Sequence[int] | None = None) -> Schedule:
@@ -312,7 +325,7 @@ def plan_from_discrete(
     stats = {
         "discrete_steps": len(paths[0]) - 1 if paths else 0,
         "precedences": len(graph.precedences),
-        "bound": "longest shortest-route travel time (as fast as the limits allow)",
+        "bound": route_bound_name(scenario),
     }
     if margin is not None:
         stats["margin"] = {"seconds": margin.seconds, "fraction": margin.fraction}
@@ -989,7 +1002,7 @@ def robust_shared_plan(
     stats = {
         "discrete_steps": len(paths[0]) - 1 if paths else 0,
         "precedences": len(shared.mission.precedences),
-        "bound": "longest shortest-route travel time (as fast as the limits allow)",
+        "bound": route_bound_name(scenario),
         "robust": {
             "speed_noise": noise.sigma,
             "stall_prob": noise.stall_prob,
