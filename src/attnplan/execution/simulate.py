@@ -336,6 +336,33 @@ def true_motion(planned: Policy, points: tuple[tuple[float, float], ...]) -> Pol
     return Policy(tuple(times), tuple(speeds))
 
 
+def reported_policy(positions: tuple[float, ...], arrivals: list[tuple[float, int]], releases: list[tuple[float, int]], end: float) -> Policy:
+    """A robot's motion as it reported it, for links that see no true motion (TCP, serial,
+    VDA 5050): at a waypoint from its first report there until the controller released the
+    way beyond it (it cannot have left before: the first release past the waypoint), then
+    straight on to the next waypoint it reported; held to ``end``. ``arrivals`` and
+    ``releases`` are (plan time, waypoint) in time order. Each stay it gives holds the true
+    one (left no earlier, reported no later), so supervision judged on it is judged on the
+    safe side; the realised order of moves is the controller's."""
+    points = [(0.0, 0.0)]
+    for t, k in arrivals:
+        x = positions[k]
+        t_prev, x_prev = points[-1]
+        leave = next((r for r, w in releases if positions[w] > x_prev + 1e-12), t_prev)
+        leave = min(max(leave, t_prev), t)
+        if leave > t_prev:
+            points.append((leave, x_prev))
+        points.append((max(t, points[-1][0]), x))
+    if points[-1][0] < end:
+        points.append((end, points[-1][1]))
+    out: list[tuple[float, float]] = []
+    for t, x in points:
+        if out and t <= out[-1][0] + 1e-12 and abs(x - out[-1][1]) <= 1e-12:
+            continue
+        out.append((t, x))
+    return Policy(tuple(out))
+
+
 def shift_overrun(attention, team) -> float:
     """The longest any attention entry runs past the end of the shift it started in."""
     worst = 0.0

@@ -34,9 +34,10 @@ import numpy as np
 from ..errors import ExecutionError, InputError
 from ..files import check_state_file, read_bytes
 from ..io import write_atomic
-from ..model import Plan
+from ..model import Plan, Policy
 from .controller import Controller, ControllerOptions, ExecutionResult, MessageError, validate_state
 from .robot import FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive
+from .simulate import reported_policy
 
 logger = logging.getLogger(__name__)
 
@@ -206,6 +207,10 @@ class ControllerSession:
         self.challenges: dict[Any, dict[str, tuple[str, str, float]]] = {}
         self.started_at: float | None = None
         self.rejected = 0
+        # The motion as the robots reported it (realised_policies): per robot the (plan time,
+        # waypoint) of each new waypoint reported and of each step sent.
+        self.arrivals: dict[str, list[tuple[float, int]]] = {name: [] for name in self.controller.tracks}
+        self.releases: dict[str, list[tuple[float, int]]] = {name: [] for name in self.controller.tracks}
 
     @property
     def done(self) -> bool:
@@ -228,7 +233,26 @@ class ControllerSession:
             conn = self.conn_of.get(name)
             if conn is not None:
                 routed.append((conn, seal({**message, "robot": name}, self.keys[conn])))
+                if message.get("type") == "step":
+                    self.releases[name].append((self.controller.now, message["target"]))
         return routed
+
+    def _reported(self, name: str, now: float) -> None:
+        """Note robot ``name``'s waypoint if the controller has taken a new one from it."""
+        k = self.controller.tracks[name].waypoint
+        arrivals = self.arrivals[name]
+        if k > (arrivals[-1][1] if arrivals else 0):
+            arrivals.append((now, k))
+
+    def realised_policies(self) -> tuple[Policy, ...]:
+        """Each robot's motion as it reported it, in the plan's order (simulate.reported_policy):
+        what an executed run over TCP or serial is judged on (simulate.realised_violations,
+        realised_collisions), as VDA 5050 runs are on their states."""
+        end = self.controller.result().end_time
+        return tuple(
+            reported_policy(track.route.positions, self.arrivals[name], self.releases[name], end)
+            for name, track in self.controller.tracks.items()
+        )
 
     def _reject(self, conn: Any, why: str) -> list[tuple[Any, dict[str, Any]]]:
         self.rejected += 1
@@ -268,10 +292,12 @@ class ControllerSession:
             except MessageError as exc:
                 return self._reject(conn, str(exc)), False
             return [], False
+        now = self.plan_time(wall)
         try:
-            out = self.controller.on_message(name, message, self.plan_time(wall))
+            out = self.controller.on_message(name, message, now)
         except MessageError as exc:
             return self._reject(conn, str(exc)), False
+        self._reported(name, now)
         return self._route(out) + self.farewell(), False
 
     def _challenge(self, conn: Any, message: dict[str, Any], wall: float) -> tuple[list[tuple[Any, dict[str, Any]]], bool]:
@@ -339,6 +365,7 @@ class ControllerSession:
                     out += self._route(self.controller.on_message(name, state, now))
                 except MessageError as exc:  # pragma: no cover - validated above, its name too
                     logger.warning("%s: %s", name, exc)
+                self._reported(name, now)
         elif not self.waiting_for:
             self.started_at = wall
             if self.on_event:

@@ -56,6 +56,7 @@ from typing import Any
 from ...errors import InputError
 from ...model import Plan, Policy
 from ..controller import Controller, ControllerOptions, ExecutionResult, MessageError
+from ..simulate import reported_policy
 from ...waypoints import Route, route_for
 from .messages import QOS, RETAIN, Publish, Topics, check_level, validate
 
@@ -678,25 +679,10 @@ class Vda5050Master:
     def realised_policies(self) -> tuple[Policy, ...]:
         """Each robot's motion as the AGVs reported it: at a waypoint from its report until
         the base beyond it was released (it cannot have left before), then straight on to the
-        next waypoint it reported. Supervision is judged on these (simulate.realised_violations)."""
+        next waypoint it reported (simulate.reported_policy). Supervision is judged on these
+        (simulate.realised_violations)."""
         end = self.controller.result().end_time
-        policies = []
-        for agv in self.agvs.values():
-            points = [(0.0, 0.0)]
-            releases = list(agv.releases)
-            for t, k in agv.arrivals:
-                x = agv.route.positions[k]
-                t_prev, x_prev = points[-1]
-                # The release that let it leave x_prev: the first one beyond x_prev.
-                leave = next((r for r, w in releases if agv.route.positions[w] > x_prev + 1e-12), t_prev)
-                leave = min(max(leave, t_prev), t)
-                if leave > t_prev:
-                    points.append((leave, x_prev))
-                points.append((max(t, points[-1][0]), x))
-            if points[-1][0] < end:
-                points.append((end, points[-1][1]))
-            policies.append(Policy(tuple(_dedupe(points))))
-        return tuple(policies)
+        return tuple(reported_policy(agv.route.positions, agv.arrivals, agv.releases, end) for agv in self.agvs.values())
 
 
 def _to_segment(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
@@ -706,12 +692,3 @@ def _to_segment(p: tuple[float, float], a: tuple[float, float], b: tuple[float, 
     length2 = dx * dx + dy * dy
     f = 0.0 if length2 == 0 else max(0.0, min(1.0, ((px - ax) * dx + (py - ay) * dy) / length2))
     return math.hypot(px - ax - f * dx, py - ay - f * dy)
-
-
-def _dedupe(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
-    out: list[tuple[float, float]] = []
-    for t, x in points:
-        if out and t <= out[-1][0] + 1e-12 and abs(x - out[-1][1]) <= 1e-12:
-            continue
-        out.append((t, x))
-    return out
