@@ -525,20 +525,26 @@ def _plan_routes(
     lanes = [r for r in scenario.robots if not isinstance(r, RouteRequest)]
     if scenario.operators == 0 and (any(len(d) > 1 and any(d) for d in danger) or any(r.critical for r in lanes)):
         raise InfeasibleError("infeasible: robots must cross dangerous cells or critical segments but there are 0 operators")
-    options = {"time_limit": time_limit, "solver": "shared-map", "radius": radius, "margin": margin, "seed": seed, "exact": exact, "workers": workers}
+    deadline = time.monotonic() + time_limit
+    options = {"solver": "shared-map", "radius": radius, "margin": margin, "seed": seed, "exact": exact, "workers": workers}
+
+    def left() -> float:  # each step gets what the earlier ones left (half a second at least)
+        return max(0.5, deadline - time.monotonic())
+
     attended = margin is None  # padded stays no longer match the discrete steps
     if discrete is not None:
         try:
-            return plan_from_discrete(scenario, names, speeds, discrete, attended=attended, **options), [list(map(tuple, p)) for p in discrete]
+            plan = plan_from_discrete(scenario, names, speeds, discrete, attended=attended, time_limit=left(), **options)
+            return plan, [list(map(tuple, p)) for p in discrete]
         except (ValueError, InfeasibleError, NoPlanFoundError):
             pass  # more than p need an operator at a step, or robots rotate: re-time the routes
     try:
-        paths = plan_fixed_routes(routes, names, danger=danger, operators=scenario.operators, time_limit=time_limit)
-        return plan_from_discrete(scenario, names, speeds, paths, attended=attended, **options), paths
+        paths = plan_fixed_routes(routes, names, danger=danger, operators=scenario.operators, time_limit=left())
+        return plan_from_discrete(scenario, names, speeds, paths, attended=attended, time_limit=left(), **options), paths
     except InfeasibleError:
         if discrete is None:
             raise
-        plan = plan_from_discrete(scenario, names, speeds, discrete, **{**options, "time_limit": max(0.5, time_limit)})  # repair (may be cyclic too)
+        plan = plan_from_discrete(scenario, names, speeds, discrete, time_limit=left(), **options)  # repair (may be cyclic too)
         return plan, [list(map(tuple, p)) for p in discrete]
 
 
