@@ -36,6 +36,7 @@ from attnplan.model import Attention, Margin, Plan, Policy, Problem, Robot
 from attnplan.planning.application import PlanRequest, checked_plan
 from attnplan.planning.robust import SpeedNoise
 
+from test_transport import first_line
 from vda5050_bus import Bus
 
 FAULTS = FaultModel(speed_noise=0.2, message_loss=0.1, stall_prob=0.02)
@@ -132,13 +133,13 @@ def test_the_simulate_command_runs_a_composed_plan_under_faults(plans, tmp_path,
 # --- The console: operators confirm on their pages. ---
 
 
-def operators_at_their_pages(console: Console, names, confirmed: list) -> list[threading.Thread]:
-    """Each named operator at its own page (with its own token), in a thread: reads the pushed
-    snapshots and confirms every offer made to it, once, appending (operator, robot,
-    segment) to ``confirmed`` before it posts, until the mission is done."""
+def operators_at_their_pages(urls: dict[str, str], confirmed: list) -> list[threading.Thread]:
+    """Each named operator at its own page (``urls``: name -> the page's address with its
+    token), in a thread: reads the pushed snapshots and confirms every offer made to it, once,
+    appending (operator, robot, segment) to ``confirmed`` before it posts, until the mission
+    is done."""
 
-    def operator(name: str) -> None:
-        url = console.url(name)
+    def operator(name: str, url: str) -> None:
         base, token = url.split("?token=")
         stream = urllib.request.urlopen(f"{base}/events?token={token}", timeout=60)
         for raw in stream:
@@ -156,7 +157,7 @@ def operators_at_their_pages(console: Console, names, confirmed: list) -> list[t
             if snapshot["done"]:
                 return
 
-    threads = [threading.Thread(target=operator, args=(name,), daemon=True) for name in names]
+    threads = [threading.Thread(target=operator, args=item, daemon=True) for item in urls.items()]
     for thread in threads:
         thread.start()
     return threads
@@ -173,7 +174,7 @@ def test_operators_confirm_at_the_console_in_a_live_composed_mission(plans):
         console = Console(names)
         await console.start("127.0.0.1", 0)
         try:
-            threads = await asyncio.to_thread(operators_at_their_pages, console, names, confirmed)
+            threads = operators_at_their_pages({name: console.url(name) for name in names}, confirmed)
             await asyncio.sleep(0.3)  # the pages are open
             result = await run_live(plan, console, time_scale=0.02, faults=FAULTS, seed=4,
                                     options=ControllerOptions(confirm_timeout=30.0, stall_timeout=1e5), linger=0.3)
@@ -222,7 +223,7 @@ def test_a_composed_mission_over_tcp_with_robot_processes_and_console_confirmati
     controller = threading.Thread(target=run, daemon=True)
     controller.start()
     assert listening.wait(20) and "error" not in outcome, outcome
-    operators = operators_at_their_pages(console, names, confirmed)
+    operators = operators_at_their_pages({name: console.url(name) for name in names}, confirmed)
     robots = [
         processes.start("robot", robot.name, "--connect", f"127.0.0.1:{address['port']}", "--speed-noise", "0.2", "--stall-prob", "0.02",
                         "--seed", str(k), "-q", env={"ATTNPLAN_SECRET": SECRET})
@@ -241,6 +242,39 @@ def test_a_composed_mission_over_tcp_with_robot_processes_and_console_confirmati
     assert judge(plan, policies, result.attention) == ((), ())
     assert unconfirmed_entries(plan, policies, result.log) == ()
     assert {(robot, segment) for _, robot, segment in confirmed} >= {(r.name, k) for r in plan.robots for k in range(len(r.critical))}
+
+
+def test_the_controller_and_robot_commands_run_a_composed_mission_with_console_confirmations(plans, processes, tmp_path):
+    """attnplan controller --console --confirm and four attnplan robot processes (speed noise,
+    stalls) on real sockets; every operator confirms at its own page. (The command prints no
+    check of the realised run over TCP: the test above judges the same session's reports.)"""
+    plan = plans["margin"]
+    write_plan(plan, tmp_path / "plan.json")
+    (tmp_path / "secret").write_text(SECRET + "\n")
+    ctl = processes.start(
+        "controller", str(tmp_path / "plan.json"), "--listen", "127.0.0.1:0", "--secret-file", str(tmp_path / "secret"),
+        "--time-scale", "0.04", "--connect-timeout", "40", "--stall-timeout", "100000", "--console", "127.0.0.1:0", "--confirm",
+    )
+    lines = [first_line(ctl) for _ in range(2 + len(plan.team))]
+    assert lines[0].startswith("operator console") and lines[-1].startswith("listening on 127.0.0.1:"), lines
+    urls = dict(line.strip().split(": ", 1) for line in lines[1:-1])
+    port = int(lines[-1].split()[2].rstrip(";").rsplit(":", 1)[1])
+    confirmed: list = []
+    operators_at_their_pages(urls, confirmed)
+    robots = [
+        processes.start("robot", robot.name, "--connect", f"127.0.0.1:{port}", "--speed-noise", "0.2", "--stall-prob", "0.02",
+                        "--seed", str(k), "-q", env={"ATTNPLAN_SECRET": SECRET})
+        for k, robot in enumerate(plan.robots)
+    ]
+    out, err = ctl.communicate(timeout=120)
+    assert ctl.returncode == 0, out + err
+    assert "4/4 robots at their goal" in out
+    supervised = int(out.split("most robots supervised at once ")[1].split()[0])
+    assert supervised <= 3
+    stays = sum(len(r.critical) for r in plan.robots) + sum(n.operators - 1 for r in plan.robots for n in r.needs)
+    assert out.count("confirms watching") >= stays  # every operator of every stay, at its page
+    for process in robots:
+        assert process.wait(timeout=20) == 0
 
 
 # --- VDA 5050: the master and simulated AGVs on the in-process bus. ---

@@ -46,7 +46,7 @@ def logins(tmp_path_factory):
     to start without a way to authenticate; few PBKDF2 iterations: the tests log in often)."""
     folder = tmp_path_factory.mktemp("vda-logins")
     users = {}
-    for name in ("master", "r1", "r2", "r3"):
+    for name in ("master", "r1", "r2", "r3", "r4"):
         (folder / f"{name}.secret").write_text(f"pw-{name}\n")
         users[name] = ("--mqtt-username", name, "--mqtt-password-file", str(folder / f"{name}.secret"))
     (folder / "passwd").write_text("".join(f"{name}:{hash_password(f'pw-{name}', iterations=1000)}\n" for name in users))
@@ -200,6 +200,48 @@ def test_operators_confirm_at_the_console_before_an_agv_gets_its_segment(spawned
     assert "3/3 robots at their goal" in out and "realised run (as the AGVs reported it): 0 violations" in out
     assert sorted(confirmed) == [("r1", 0), ("r1", 1), ("r1", 2), ("r2", 0), ("r2", 1), ("r2", 2), ("r3", 0)]
     assert out.count("confirms watching") == 7 and early == []
+    for process in robots:
+        assert process.wait(timeout=30) == 0, spawned.output(process)
+
+
+@pytest.fixture(scope="module")
+def composed_file(tmp_path_factory):
+    """A plan with every feature (tests/test_execution_compose.py's mission, with a margin)."""
+    from attnplan.io import problem_from_data
+    from attnplan.model import Margin
+    from attnplan.planning.application import PlanRequest, checked_plan
+    from test_execution_compose import MISSION
+
+    plan = checked_plan(PlanRequest(problem_from_data(MISSION), replan="none", time_limit=2.0, margin=Margin(1.0)))
+    path = tmp_path_factory.mktemp("vda-composed") / "plan.json"
+    write_plan(plan, path)
+    return path
+
+
+def test_a_composed_mission_through_a_lossy_broker_with_operators_confirming_at_the_console(spawned, composed_file, logins):
+    """Robots with bodies and acceleration limits, a lane robot, named operators on shifts, a
+    zone needing two of them and a check: AGV processes with speed noise and stalls, a broker
+    losing 10% of the best-effort messages, every operator confirming at its own page. The
+    realised run, as the AGVs reported it, has no violation and no collision."""
+    from test_execution_compose import operators_at_their_pages
+
+    passwords, users = logins
+    plan = load_plan(composed_file)
+    broker = spawned.start("broker", "--listen", "127.0.0.1:0", "--drop", "0.1", "--seed", "3", *passwords)
+    mqtt = ("--mqtt", f"127.0.0.1:{int(spawned.wait_line(broker, 'broker listening on').split(':')[-1])}")
+    ctl = spawned.start("controller", str(composed_file), *mqtt, *users["master"], "--time-scale", "0.03", "--connect-timeout", "40",
+                        "--stall-timeout", "100000", "--console", "127.0.0.1:0")
+    spawned.wait_line(ctl, "operator console")
+    urls = dict(spawned.wait_line(ctl, "  ").strip().split(": ", 1) for _ in plan.team)
+    confirmed: list = []
+    operators_at_their_pages(urls, confirmed)
+    robots = [spawned.start("robot", r.name, *mqtt, *users[r.name], "--speed-noise", "0.2", "--stall-prob", "0.02", "--seed", str(k), "--linger", "1")
+              for k, r in enumerate(plan.robots)]
+    assert ctl.wait(timeout=120) == 0, spawned.output(ctl)
+    out = spawned.output(ctl)
+    assert "4/4 robots at their goal" in out, out
+    assert "realised run (as the AGVs reported it): 0 violations, 0 collisions" in out, out
+    assert {(robot, segment) for _, robot, segment in confirmed} >= {(r.name, k) for r in plan.robots for k in range(len(r.critical))}
     for process in robots:
         assert process.wait(timeout=30) == 0, spawned.output(process)
 
