@@ -230,3 +230,23 @@ def test_a_composed_plan_survives_its_file_and_the_command_line(tmp_path):
     again = load_plan(path)
     assert check_plan(scenario, again) == []
     assert check_plan(scenario, with_robot(again, 0, needs=())) != []
+
+
+# --- Known gap, left to the planners and the checker together. ---
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "a robot whose route starts in a dangerous cell is at its critical segment's boundary (arc 0) by the "
+    "half-edge rule, so neither the planners nor the checker give it an operator while it waits there; "
+    "PRIMER.md says it needs one from t = 0. Fixing the checker alone would reject the planners' plans."
+))
+def test_a_robot_waiting_at_its_start_in_a_dangerous_cell_is_supervised():
+    grid = with_rectangles(empty_grid(6, 3), dangerous=[[0, 0, 1, 2]])
+    scenario = Scenario(1, 0.0, grid, (RouteRequest("a", (0, 0), (5, 0)), RouteRequest("b", (0, 2), (5, 2))), collisions=True)
+    plan = replan_with_bodies(scenario, "none", time_limit=2.0)
+    waiting = [k for k, p in enumerate(plan.policies) if p.departure(0.0) > 0]
+    assert waiting  # one robot waits in its dangerous start cell while the one operator watches the other
+    k = waiting[0]
+    name, departs = plan.robots[k].name, plan.policies[k].departure(0.0)
+    watched = [a for a in plan.attention if a.robot == name]
+    assert min(a.start for a in watched) <= 0.0 or check_plan(scenario, plan) != [], (name, departs, watched)

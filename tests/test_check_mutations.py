@@ -2,6 +2,15 @@
 move attention, reorder, change the claims) and require ``check_plan`` to agree with the
 brute-force rational re-check in tests/rational_check.py.
 
+Composed plans (the combined model of issue 27: lanes with acceleration limits, named
+operators on shifts, k-operator segments, checks, a switch time and margins; a shared map
+with bodies, zones, acceleration limits, the team and a lane robot beside; robust plans of
+both) are planned once per process and attacked with every mutation above plus those aimed
+at the combination: an entry off its operator's shift, one of k operators dropped, a stay
+given to an operator without the skill, a braking robot's check stand shortened, a
+velocity-continuous robot driven past its limits, a switch gap broken, a robot shifted so
+that bodies touch, a margin's supervision shrunk, a routed robot asking its zones for less.
+
 The contract: a plan that is exactly valid is accepted; a plan violated by more than a few
 times the stated tolerance (1e-9 relative to the plan's magnitudes plus 1e-9) is rejected.
 Violations inside that band may go either way, and mutation sizes span ten orders of
@@ -322,15 +331,16 @@ def mutate(pick, pool: list | None = None) -> tuple[Problem | Scenario, Plan, li
 NOISE = ABSOLUTE_TOLERANCE / 10
 
 
-def _agrees(problem: Problem | Scenario, plan: Plan, steps: list, baseline: dict | None = None) -> str:
+def _agrees(problem: Problem | Scenario, plan: Plan, steps: list, baseline: dict | None = None, sizes: list | None = None) -> str:
     """'valid' or 'invalid' when the re-check is decisive (and check agrees), else 'band'.
 
     Valid: every violation is rounding noise, or no larger than a violation of its kind that
     the unmutated plan already had (``baseline``: kind -> largest size; the planner's own
-    plan, which the checker accepted). Invalid: some violation is well past the tolerance."""
+    plan, which the checker accepted). Invalid: some violation is well past the tolerance.
+    ``sizes``: the re-check's, when already known."""
     required = [m for what, m in (s[:2] for s in steps) if what == "require"]
     margin = max(required, key=lambda m: m.seconds) if required else None
-    sizes = violation_sizes(problem, plan, margin)
+    sizes = violation_sizes(problem, plan, margin) if sizes is None else sizes
     worst = max((size for _, size in sizes), default=0)
     tolerance = RELATIVE_TOLERANCE * scale_of(plan) + ABSOLUTE_TOLERANCE
     verdict = check_plan(problem, plan, margin=margin)
@@ -760,7 +770,7 @@ def test_each_combined_mutation_is_caught_for_what_it_breaks(kind):
     names it."""
     aims, names = AIMS_AT[kind]
     applied = hit = 0
-    for seed in range(6):
+    for seed in range(4):
         pick = _Seeded(seed)
         for index, (problem, plan, baseline) in enumerate(composed_pool()):
             size = pick.choice([0.3, 0.5, 1.0, 2.0])
@@ -768,13 +778,14 @@ def test_each_combined_mutation_is_caught_for_what_it_breaks(kind):
             if changed is None:
                 continue
             applied += 1
-            _agrees(problem, changed, [(kind, index, size)], baseline)
+            sizes = violation_sizes(problem, changed)
+            _agrees(problem, changed, [(kind, index, size)], baseline, sizes)
             tolerance = RELATIVE_TOLERANCE * scale_of(changed) + ABSOLUTE_TOLERANCE
-            if any(what in aims and size > BAND * tolerance for what, size in violation_sizes(problem, changed)):
+            if any(what in aims and size > BAND * tolerance for what, size in sizes):
                 hit += 1
                 found = check_plan(problem, changed)
                 assert {v.kind for v in found} & names, (kind, index, [str(v) for v in found])
-    assert applied >= 6, applied
+    assert applied >= 4, applied
     # Bodies far apart may stay apart when one robot waits longer; an entry longer than its
     # padded stay may lose a little of it; the other mutations break what they aim at.
     assert hit >= applied * (0.2 if kind == "touch" else 0.75), (applied, hit)

@@ -5,8 +5,12 @@ strictly inside a critical segment (a stay), how many robots need an operator at
 whether the attention list covers every stay (padded by the plan's margin, and including
 the time a robot stands for a check) with operators that are free and have had their switch
 time, for robots with acceleration limits whether the speed profile is continuous and within
-the limits, and, for robots that share a map, whether two discs ever overlap.
-It imports nothing of attnplan but the model (numpy only for the collision test).
+the limits, and, for robots that share a map, whether two discs ever overlap. On a workspace
+it checks the routes on the grid and reads the map's zones itself: each routed robot must
+ask, for every dangerous cell it crosses, that cell's skill and count of operators, and have
+a check with the zone's supervision where it leaves a checked zone.
+It imports nothing of attnplan but the model (numpy only for the collision test); the grid
+is read as data (its arrays and zone table), never through the workspace's code.
 """
 
 from __future__ import annotations
@@ -297,8 +301,9 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
     """Every way in which ``plan`` is not a valid plan for ``problem``; empty when valid.
 
     For a :class:`Scenario` the plan's paths are checked against the grid first (steps,
-    start, goal, critical segments covering every dangerous stretch); its trajectories then
-    stand in for the route requests. The plan's own margin is always verified; with a
+    start, goal, critical segments covering every dangerous stretch and asking what its zone
+    asks: skill, count, a check on the way out); its trajectories then stand in for the route
+    requests. A plan's robot keeps the problem's path (a robot without one has no body). The plan's own margin is always verified; with a
     ``margin`` every stay's supervision must also cover that margin's padding on both sides.
 
     Examples
