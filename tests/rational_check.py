@@ -209,7 +209,7 @@ def _arcs(robot: Robot) -> tuple[list[tuple[Fraction, Fraction]], list[Fraction]
     return cells, at
 
 
-def _centre_pieces(robot: Robot, pieces: list[_Piece], end: Fraction, horizon: Fraction):
+def _centre_pieces(robot: Robot, pieces: list[_Piece], horizon: Fraction):
     """(u0, u1, P0, P1, P2) per piece of the centre's motion: P0 + P1 tau + P2 tau^2 (vectors,
     tau = t - u0) on [u0, u1], from t = 0 (at its start) to ``horizon`` (at its goal)."""
     cells, at = _arcs(robot)
@@ -380,7 +380,7 @@ def collision_sizes(robots: list[Robot], policies, radius: float) -> list[tuple[
         motions.append(_pieces(points, speeds))
         ends.append(points[-1][0])
     horizon = max(ends) + 1
-    centres = [_centre_pieces(robot, pieces, end, horizon) for (robot, _), pieces, end in zip(bodies, motions, ends)]
+    centres = [_centre_pieces(robot, pieces, horizon) for (robot, _), pieces in zip(bodies, motions)]
     boxes = [_bounds(c) for c in centres]
     out = []
     for i in range(len(bodies)):

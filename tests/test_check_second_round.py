@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from rational_check import violation_sizes
+from rational_check import collision_sizes, violation_sizes
 
 from attnplan.check import check_collisions, check_plan, min_separation
 from attnplan.errors import InputError
@@ -87,6 +87,22 @@ def test_a_wait_then_an_accelerating_crossing_reports_the_true_closest_approach(
     assert dense - 1e-4 * 1.5 <= closest <= dense + 1e-9  # sampled every 1e-4 s, speeds at most 1 and 0.5
     verdict = messages([a, b], [pa, pb])
     assert bool(verdict) == (closest < 2 * R)
+
+
+def test_the_rational_re_check_finds_the_same_closest_approaches_by_its_own_quartics():
+    """tests/rational_check.py measures bodies apart from the checker (rationals, the quartic
+    of the squared distance per common piece): the braking robot comes 0.5 from the one ahead
+    (2r - 0.5 too close), the mirror case stays clear, a diagonal pass just touches (allowed)."""
+    a, b = body("a", [(0, 0), (1, 0), (2, 0)]), body("b", [(1, 0), (2, 0), (3, 0)])
+    pa, pb = Policy(((0.0, 0.0), (4.0, 2.0)), (1.0, 0.0)), Policy(((0.0, 0.0), (4.0, 2.0)))
+    (kind, size), = collision_sizes([a, b], [pa, pb], R)
+    assert kind == "collision" and float(size) == pytest.approx(2 * R - 0.5, abs=1e-15)
+    b = body("b", [(0.5, 2), (0.5, 1), (0.5, 0), (0.5, -1), (0.5, -2)])
+    assert collision_sizes([a, b], [pa, Policy(((0.0, 0.0), (4.0, 4.0)))], R) == []
+    # A diagonal move past a robot standing in the neighbouring cell: closest exactly 2r.
+    mover, standing = body("m", [(0, 0), (1, 1)]), body("s", [(1, 0)])
+    found = collision_sizes([mover, standing], [Policy(((0.0, 0.0), (2.0, math.sqrt(2)))), Policy(((0.0, 0.0),))], R)
+    assert all(float(size) <= 1e-15 for _, size in found), found
 
 
 def test_a_plan_with_speeds_and_bodies_goes_through_check_plan():

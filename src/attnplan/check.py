@@ -303,8 +303,9 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
     For a :class:`Scenario` the plan's paths are checked against the grid first (steps,
     start, goal, critical segments covering every dangerous stretch and asking what its zone
     asks: skill, count, a check on the way out); its trajectories then stand in for the route
-    requests. A plan's robot keeps the problem's path (a robot without one has no body). The plan's own margin is always verified; with a
-    ``margin`` every stay's supervision must also cover that margin's padding on both sides.
+    requests. A plan's robot keeps the problem's path (a robot without one has no body). The
+    plan's own margin is always verified; with a ``margin`` every stay's supervision must
+    also cover that margin's padding on both sides.
 
     Examples
     --------
@@ -611,9 +612,10 @@ def _check_routes(scenario: Scenario, plan: Plan) -> tuple[list[Violation], Prob
 
 
 def _zone_of(grid, cell):
-    """What a cell of the map asks beyond one operator (a zone with a skill, a count or a
-    check: an object with ``skill``, ``operators`` and ``supervision``), or None for a safe or
-    plain dangerous cell. Read from the grid's zone numbers and their table, as data."""
+    """What a dangerous cell of the map asks (its zone: an object with ``skill``,
+    ``operators`` and ``supervision``), or None for a safe cell and on a grid without zones
+    (whose dangerous cells ask for one operator of any skill). Read from the grid's zone
+    numbers and their table, as data."""
     zones = getattr(grid, "zone", None)
     if zones is None or not grid.dangerous[cell[1], cell[0]]:
         return None
@@ -622,6 +624,7 @@ def _zone_of(grid, cell):
 
 
 def _zone_text(zone) -> str:
+    """The zone in a message, by what it asks."""
     parts = [f"the skill {zone.skill}"] if zone.skill is not None else []
     parts += [f"{zone.operators} operators together"] if zone.operators > 1 else []
     parts += [f"a check of {zone.supervision.reserve:g} s where a robot leaves it"] if zone.supervision is not None else []
