@@ -22,6 +22,7 @@ route-independent bound.
 from __future__ import annotations
 
 import bisect
+import math
 import time
 from collections import defaultdict
 from collections.abc import Sequence
@@ -509,35 +510,57 @@ def leg_stops(graph: TemporalPlanGraph, robots: Sequence[Robot], wanted: Sequenc
         for p in graph.precedences:
             before = leg_of(ordered[p.before], arcs[p.before][p.before_move + 1], leaving=False)
             after = leg_of(ordered[p.after], arcs[p.after][p.after_move], leaving=True)
-            edges.append(((p.before, before), (p.after, after), p))
-        stuck = _cyclic_legs(ordered, edges)
-        if not stuck:
+            edges.append(((p.before, before), (p.after, after), arcs[p.before][p.before_move + 1], arcs[p.after][p.after_move]))
+        cuts = _cycle_cuts(ordered, edges)
+        if not cuts:
             return ordered
-        added = False
-        for a, b, p in edges:
-            x = arcs[p.after][p.after_move]
-            if a in stuck and b in stuck and x not in stops[p.after]:
-                stops[p.after].add(x)
-                added = True
-        if not added:  # pragma: no cover - a cycle of legs maps to one of moves, which has none
-            raise InfeasibleError("the order of cell uses is cyclic")
+        for r, x in cuts:
+            stops[r].add(x)
 
 
-def _cyclic_legs(stops: Sequence[Sequence[float]], edges) -> set[tuple[int, int]]:
-    """The legs that Kahn's algorithm cannot order (on or behind a cycle); empty if none."""
-    indegree = {(r, i): (1 if i else 0) for r, s in enumerate(stops) for i in range(len(s) - 1)}
-    followers: dict[tuple[int, int], list[tuple[int, int]]] = defaultdict(list)
-    for a, b, _ in edges:
-        followers[a].append(b)
-        indegree[b] += 1
-    ready = [n for n, d in indegree.items() if d == 0]
-    while ready:
-        r, i = ready.pop()
-        for n in followers[(r, i)] + ([(r, i + 1)] if i + 2 < len(stops[r]) else []):
-            indegree[n] -= 1
-            if indegree[n] == 0:
-                ready.append(n)
-    return {n for n, d in indegree.items() if d > 0}
+def _cycle_cuts(stops: Sequence[Sequence[float]], edges) -> list[tuple[int, float]]:
+    """Where to cut legs so that cycles of legs open: per leg on a cycle (a strongly connected
+    component of the legs' graph) that a cycle enters no earlier than it leaves, the first
+    such entry (robot, arc). A cycle of legs maps to none of moves only because some leg is
+    entered at the start of a move at or beyond the end of a move it is left after (the
+    moves' graph has no path between them); cutting it there opens that cycle, and cutting
+    nothing else keeps the robot's runs long."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    index = {(r, i): k for k, (r, i) in enumerate((r, i) for r, s in enumerate(stops) for i in range(len(s) - 1))}
+    rows, cols = [], []
+    for r, s in enumerate(stops):
+        for i in range(len(s) - 2):
+            rows.append(index[(r, i)])
+            cols.append(index[(r, i + 1)])
+    for a, b, _, _ in edges:
+        rows.append(index[a])
+        cols.append(index[b])
+    n = len(index)
+    if not n:
+        return []
+    count, label = connected_components(coo_matrix(([1] * len(rows), (rows, cols)), shape=(n, n)), directed=True, connection="strong")
+    if count == n:
+        return []
+    leaving: dict[tuple[int, int], float] = {}  # per leg on a cycle: the first point it is left from
+    entering: dict[tuple[int, int], list[float]] = defaultdict(list)
+    for a, b, x_a, x_b in edges:
+        if label[index[a]] == label[index[b]]:
+            leaving[a] = min(leaving.get(a, math.inf), x_a)
+            entering[b].append(x_b)
+    cuts = []
+    for node, targets in entering.items():
+        r, i = node
+        end = stops[r][i + 1]
+        first = min(leaving.get(node, math.inf), end if (r, i + 1) in index and label[index[(r, i + 1)]] == label[index[node]] else math.inf)
+        # Entered at the start of a move beyond (or at) the end of the move it is left after.
+        later = [x for x in targets if x >= first - 1e-9 * max(1.0, x) and x > stops[r][i] + 1e-9 * max(1.0, x)]
+        if later:
+            cuts.append((r, min(later)))
+    if not cuts:  # pragma: no cover - a cycle of legs maps to one of moves, which has none
+        raise InfeasibleError("the order of cell uses is cyclic")
+    return cuts
 
 
 def graph_precedences(

@@ -69,7 +69,19 @@ from ..mapf.tpg import TemporalPlanGraph, policy_breakpoints, temporal_plan_grap
 from ..model import DEFAULT_ROBOT_RADIUS, Margin, Operator, Plan, Policy, Problem, Robot, RouteRequest, Scenario
 from ..scheduling.jobs import StayNeed, crew
 from ..scheduling.kinematics import free_run, limits
-from ..scheduling.mission import Chain, Leg, Mission, Schedule, lane_chain, plan_of, schedule_mission, schedule_order, solve_mission_exact
+from ..scheduling.mission import (
+    Chain,
+    Leg,
+    Mission,
+    Schedule,
+    earliest_schedule,
+    lane_chain,
+    plan_of,
+    schedule_mission,
+    schedule_order,
+    serial_schedule,
+    solve_mission_exact,
+)
 from ..scheduling.plans import assign_operators, plan_from_policies
 from ..waypoints import route_for
 from ..workspace.critical import routed_robot
@@ -81,6 +93,8 @@ from .robust import SpeedNoise, expand_segments
 DEFAULT_RADIUS = DEFAULT_ROBOT_RADIUS
 # The most robots whose shared-map mission the exact solver times (CP-SAT after the greedy).
 EXACT_ROBOTS = 8
+# Missions with more legs than this are timed by their first order's serial schedule alone.
+LARGE_MISSION_LEGS = 2000
 
 
 # --- The shared map as a mission of the planning core. ---
@@ -272,6 +286,17 @@ def _schedule(shared: SharedMission, *, time_limit: float, seed: int, target: fl
     names = [r.name for r in shared.robots]
     steps = max(100, 30 * len(shared.mission.stays))
     first = order if order is not None else (shared.order() if shared.keys else None)
+    if sum(len(c.legs) for c in shared.mission.chains) > LARGE_MISSION_LEGS:
+        # At scale one order's serial schedule takes a fraction of a second, but one that
+        # finds no placement can take a hundred times longer, and the greedy's other orders
+        # and swaps are not bounded by its time limit: one order alone, when it places. The
+        # order of the earliest entries the precedences allow (the operators aside) fails
+        # least often (the discrete one failed on 200 robots with shifts where it placed).
+        release = earliest_schedule(shared.mission)
+        try:
+            return serial_schedule(shared.mission, order if order is not None else schedule_order(release), names)
+        except InfeasibleError:
+            pass
     try:
         return schedule_mission(shared.mission, time_limit=time_limit, seed=seed, order=first, names=names, target=target, steps=steps)
     except InfeasibleError:
@@ -370,11 +395,12 @@ def _best_stops(
     if all(r.acceleration is None for r in shared.robots):
         return shared, _schedule(shared, time_limit=time_limit, seed=seed, target=target)
     share = time_limit / 3
+    deadline = time.monotonic() + time_limit
     results, failure = [], None
     flying = [None if r.acceleration is None else [False] * len(shared.segments[i]) for i, r in enumerate(shared.robots)]
     choices = [None, flying]
     k = 0
-    while k < len(choices):
+    while k < len(choices) and (not results or time.monotonic() < deadline):  # the further choices while time is left
         try:
             mission = shared if choices[k] is None else shared_mission(scenario, graph, paths, radius=radius, margin=margin, approach=choices[k])
             results.append((mission, _schedule(mission, time_limit=share, seed=seed, target=target)))
