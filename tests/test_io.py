@@ -278,3 +278,15 @@ def test_write_problem_round_trip(tmp_path, name):
     problem = load_problem(write(tmp_path, GOOD))
     write_problem(problem, tmp_path / name)
     assert load_problem(tmp_path / name) == problem
+
+
+def test_wider_bodies_than_the_plan_graph_keeps_apart_are_refused(tmp_path):
+    from attnplan.errors import InputError
+
+    text = (Path(__file__).parent.parent / "examples" / "corridor.yaml").read_text()
+    path = tmp_path / "wide.yaml"
+    path.write_text(text.replace("  connectivity: 8\n", "  connectivity: 8\n  robot_radius: 0.4\n"))
+    with pytest.raises(InputError, match=r"robot_radius: robots kept apart \(collisions: true\) are planned up to 0.353553"):
+        load_problem(path)
+    path.write_text(text.replace("  connectivity: 8\n", "  connectivity: 8\n  robot_radius: 0.4\n  collisions: false\n"))
+    assert load_problem(path).robot_radius == 0.4

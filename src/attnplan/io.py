@@ -526,6 +526,14 @@ def _parse_workspace(fields: _Fields, raw: Any, folder: Path, operators: int, te
     # Robots that share a map have bodies unless the file says otherwise (issue 12);
     # `collisions: false` is the paper's assumption, robots that may drive through each other.
     collisions = fields.boolean(spec.get("collisions", True), f"{where}: collisions")
+    if collisions and radius > DEFAULT_ROBOT_RADIUS * (1 + 1e-12):
+        # The plan graph keeps discs apart up to the radius at which a robot moving diagonally
+        # past one in the neighbouring cell just touches it; wider ones would need the corner
+        # cells of every diagonal move too, which the planners do not reserve.
+        raise fields.fail(
+            f"{where}: robot_radius",
+            f"robots kept apart (collisions: true) are planned up to {DEFAULT_ROBOT_RADIUS:.6g} (sqrt(2)/4 of a cell), not {_show(radius)}",
+        )
     scen_robots = None
     if "scen" in spec or "agents" in spec:
         if "scen" not in spec or "agents" not in spec:

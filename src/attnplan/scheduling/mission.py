@@ -446,6 +446,8 @@ def schedule_mission(
     candidates = ([list(order)] if order is not None else []) + _priority_orders(mission)
     best, best_order, failure = None, None, None
     for candidate in candidates:
+        if best is not None and time.monotonic() >= deadline:
+            break  # out of time: the first order that placed everything is the answer
         try:
             schedule = serial_schedule(mission, candidate, names)
         except InfeasibleError as exc:
