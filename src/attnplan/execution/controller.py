@@ -8,6 +8,12 @@ replayed or delayed report from inside or before the segment never frees an oper
 planned entry time (so the plan's order is kept when everybody is on time), and then until
 an operator is granted.
 
+Robots that share a map keep the plan's order of moves (:func:`attnplan.mapf.tpg.move_order`),
+which no delay can turn into a collision; a robot that would wait inside a segment for a
+robot still to be granted an operator waits outside instead (holding an operator there could
+starve that robot: a deadlock), and a robot with a speed profile stops where the plan stops
+it (at the waypoint before a stop that lies between two).
+
 It is sans-IO: ``start``, ``on_message``, ``on_timer``, ``on_connect`` and ``on_disconnect``
 take the time (in plan seconds) and return the messages to send as ``(robot, message)``
 pairs; ``next_deadline`` says when ``on_timer`` is due. The discrete-event simulation and the
