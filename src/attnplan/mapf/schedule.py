@@ -28,6 +28,8 @@ from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from ..errors import InfeasibleError, NoPlanFoundError
 from ..model import Policy, Robot
 from ..scheduling.jobs import StayNeed
@@ -504,13 +506,37 @@ def leg_stops(graph: TemporalPlanGraph, robots: Sequence[Robot], wanted: Sequenc
             continue
         mine = {arcs[r][0], arcs[r][-1]} | {_snap(x, arcs[r]) for x in wanted[r] if 0 < x < arcs[r][-1]}
         stops.append(mine)
+    # A robot that stops at every cell has a leg per move: its ends of precedences never move.
+    # The others' legs are found for all their precedences at once (leg_of, vectorised).
+    every_cell = [robot.acceleration is None or len(arcs[r]) < 2 for r, robot in enumerate(robots)]
+    precedences = graph.precedences
+    x_before = np.array([arcs[p.before][p.before_move + 1] for p in precedences], dtype=float)
+    x_after = np.array([arcs[p.after][p.after_move] for p in precedences], dtype=float)
+    befores: dict[int, list[int]] = {}
+    afters: dict[int, list[int]] = {}
+    for k, p in enumerate(precedences):
+        if not every_cell[p.before]:
+            befores.setdefault(p.before, []).append(k)
+        if not every_cell[p.after]:
+            afters.setdefault(p.after, []).append(k)
+    by_before = {r: np.asarray(ks) for r, ks in befores.items()}
+    by_after = {r: np.asarray(ks) for r, ks in afters.items()}
     while True:
         ordered = [sorted(s) for s in stops]
-        edges = []
-        for p in graph.precedences:
-            before = leg_of(ordered[p.before], arcs[p.before][p.before_move + 1], leaving=False)
-            after = leg_of(ordered[p.after], arcs[p.after][p.after_move], leaving=True)
-            edges.append(((p.before, before), (p.after, after), arcs[p.before][p.before_move + 1], arcs[p.after][p.after_move]))
+        before_leg = np.array([p.before_move for p in precedences], dtype=np.int64)
+        after_leg = np.array([p.after_move for p in precedences], dtype=np.int64)
+        for r, ks in by_before.items():  # arriving at x: bisect_left of x - tol, minus one
+            at = np.asarray(ordered[r])
+            x = x_before[ks]
+            before_leg[ks] = np.clip(np.searchsorted(at, x - 1e-9 * np.maximum(1.0, x), side="left") - 1, 0, len(at) - 2)
+        for r, ks in by_after.items():  # leaving x: bisect_right of x + tol, minus one
+            at = np.asarray(ordered[r])
+            x = x_after[ks]
+            after_leg[ks] = np.clip(np.searchsorted(at, x + 1e-9 * np.maximum(1.0, x), side="right") - 1, 0, len(at) - 2)
+        edges = [
+            ((p.before, int(b)), (p.after, int(a)), float(xb), float(xa))
+            for p, b, a, xb, xa in zip(precedences, before_leg, after_leg, x_before, x_after)
+        ]
         cuts = _cycle_cuts(ordered, edges)
         if not cuts:
             return ordered

@@ -639,10 +639,14 @@ def replan_with_bodies(
         grids = {"mapf": scenario.grid}
         if scenario.grid.connectivity == 8:
             grids["mapf-4"] = replace(scenario.grid, connectivity=4)
+        timing_cost = 0.0  # what timing a candidate took: the next must leave room for as much
         for name, grid in grids.items():
             # The second gets what the first left when the first gave no plan.
             share = 0.35 * horizon if plans or name == "mapf" else max(0.35 * horizon, left() - 0.2 * horizon)
-            share = max(0.5, min(share, left() - 0.15 * horizon))
+            share = min(share, left() - 0.15 * horizon - timing_cost)
+            if plans and share < 0.5:
+                break  # no room to time another candidate within the limit
+            share = max(0.5, share)
             try:
                 solution = solve_discrete(
                     grid, [r.start for r in requests], [r.goal for r in requests], time_limit=share, seed=seed,
@@ -653,7 +657,9 @@ def replan_with_bodies(
                 continue
             # Re-timing a solution that is not attended rarely succeeds where its repair did not.
             timing = left() if solution.stats.get("attended", True) else min(left(), 0.1 * horizon)
+            began = time.monotonic()
             attempt(name, routes=None, discrete=solution.paths, time_limit=max(0.5, timing))
+            timing_cost = max(timing_cost, time.monotonic() - began)
     # The shortest routes, and the mode's routes for the operators alone (its plan ignores
     # bodies: only the routes are used), kept apart by waiting; skipped when time is out.
     candidates: dict[str, Sequence[Sequence[Cell]] | None] = {"shortest": None}

@@ -178,15 +178,22 @@ class _Timing:
         """Depart ``node`` at ``value`` or later, and everything after it accordingly; False
         (a positive cycle) when that would move ``guard``."""
         stack = [(node, value)]
+        t = self.t
         while stack:
             (i, k), v = stack.pop()
-            if v <= self.t[i][k] + _tol(v) * 1e-3:
+            current = t[i][k]
+            # Not later beyond rounding (1e-12 relative): float noise must not ripple on.
+            if v <= current + 1e-12 * (v if v > 1.0 else 1.0):
                 continue
             if (i, k) == guard:
                 return False
-            journal.append(((i, k), self.t[i][k]))
-            self.t[i][k] = v
-            stack.extend((n, v + lag) for n, lag in self._successors(i, k))
+            journal.append(((i, k), current))
+            t[i][k] = v
+            row = self.durations[i]
+            if k + 1 < len(row):
+                stack.append(((i, k + 1), v + row[k]))
+            for n, lag in self.out.get((i, k), ()):
+                stack.append((n, v + lag))
         return True
 
     def add_edge(self, before: Node, after: Node, lag: float, journal: list) -> bool:
