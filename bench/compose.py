@@ -175,6 +175,47 @@ def warm_up(folder: Path) -> None:
         attnplan("simulate", str(plan), *FAULTS, "--runs", "1", "--json", "-q")
 
 
+# -- at scale -----------------------------------------------------------------------------
+
+
+SCALE_ROBOTS = 200
+
+
+def scale_missions() -> list[tuple[str, dict]]:
+    """Two 200-robot missions with every feature: lanes (limits on half, checks, two-operator
+    segments, typed robots and six named operators with skills, one on a break, switch time
+    1) and a 48x48 shared map (bodies, limits on half, the same team, switch time 1)."""
+    from attnplan.workspace.generate import random_scenario_data
+
+    rng = np.random.default_rng(200)
+    team = [{"name": f"o{k}", "skills": ["agv", "lift"] if k % 2 else ["agv"], **({"available": [[0, 40], [60, 100000]]} if k == 0 else {})} for k in range(6)]
+    lanes = []
+    for i in range(SCALE_ROBOTS):
+        length = int(rng.integers(40, 80))
+        cuts = sorted(int(x) for x in rng.choice(np.arange(3, length - 3), size=4, replace=False))
+        first = {"span": [cuts[0], cuts[1]], "operators": 2} if rng.random() < 0.1 else [cuts[0], cuts[1]]
+        second = {"span": [cuts[2], cuts[3]], "skill": "lift", "supervision": {"extra": [1, 2]}} if rng.random() < 0.3 else [cuts[2], cuts[3]]
+        robot = {"name": f"r{i + 1}", "length": length, "type": "agv", "critical": [first, second]}
+        if i % 2:
+            robot["acceleration"] = 0.5
+        lanes.append(robot)
+    data = random_scenario_data(SCALE_ROBOTS, 6, rng=rng, width=48, height=48, dangerous_regions=6, collisions=True)
+    for i, robot in enumerate(data["robots"]):
+        robot["type"] = "agv"
+        if i % 2:
+            robot["acceleration"] = 0.5
+    data |= {"operators": team, "switch_time": 1.0}
+    return [("scale-lanes", {"operators": team, "switch_time": 1.0, "robots": lanes}), ("scale-map", data)]
+
+
+def scale_table(cases: list[Case], keys: dict[str, str]) -> list[str]:
+    rows = ["| mission | solver | result | makespan | bound | gap | seconds | check |", "|---|---|---|---:|---:|---:|---:|---|"]
+    for case in cases:
+        rows.append(f"| {case.label} | {case.solver} | {result_of(case, keys)} | {num(case.makespan)} | {num(case.bound)} | "
+                    f"{'-' if case.gap is None else f'{100 * case.gap:.1f}%'} | {seconds_of(case)} | {check_of(case)} |")
+    return rows
+
+
 # -- the mix ------------------------------------------------------------------------------
 
 
@@ -406,7 +447,7 @@ def targets(small: list[Case], exact: list[Case], mix: list[Case]) -> list[str]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=200, help="simulated runs per case (default 200)")
-    parser.add_argument("--cases", choices=("small", "mix", "all"), default="all")
+    parser.add_argument("--cases", choices=("small", "mix", "scale", "all"), default="all")
     parser.add_argument("--quick", action="store_true", help=f"a smoke test: {QUICK_RUNS} runs per case (unless --runs is given)")
     parser.add_argument("--repeats", type=int, default=1, help="solves per case (median seconds; default 1)")
     parser.add_argument("--time-limit", type=float, default=SMALL_TIME_LIMIT, metavar="S",
@@ -426,6 +467,7 @@ def main() -> int:
     small: list[Case] = []
     exact: list[Case] = []
     mix: list[Case] = []
+    scale: list[Case] = []
     missions = sorted(EXAMPLES.glob("*.yaml"))
 
     def report(case: Case) -> None:
@@ -464,6 +506,17 @@ def main() -> int:
                 mix.append(run_case(case, folder, runs, args.repeats, args.workers))
                 report(case)
 
+        if args.cases in ("scale", "all"):
+            import yaml
+
+            for label, data in scale_missions():
+                problem = folder / f"{label}.yaml"
+                problem.write_text(f"# bench/compose.py {label}: {SCALE_ROBOTS} robots, every feature\n" + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
+                for solver in ("greedy", "auto"):
+                    case = Case(f"{label}-{solver}", problem, [], SCALE_ROBOTS, 10.0, solver=solver)
+                    scale.append(run_case(case, folder, 0, args.repeats, args.workers, simulate=False))
+                    report(case)
+
     command = "python bench/compose.py " + shlex.join(sys.argv[1:])
     revision = git("rev-parse", "--short", args.at or "HEAD")
     if args.at:
@@ -488,7 +541,7 @@ def main() -> int:
     if args.quick:
         lines += ["", f"**This is a quick run** (`--quick`: {runs} simulated runs per case, not the issue's 200): a smoke test of today's "
                   "refusals, not the measurement."]
-    keys = refusal_keys(small + exact + mix)
+    keys = refusal_keys(small + exact + mix + scale)
     lines += ["", "## Targets", ""] + targets(small, exact, mix)
     if small:
         lines += ["", "## The 30 small cases (examples/compose/)", "",
@@ -508,6 +561,12 @@ def main() -> int:
                   "segments and on the map's dangerous rectangles (zones), margin (`--margin 1`) or robust (`--robust "
                   "--speed-noise 0.2`), at most one of the two. Robots 8, 16, 24, 32, 50 in turn; operators ceil(robots / 8), at least 2 (3 with skills).", ""]
         lines += mix_table(mix, keys)
+    if scale:
+        lines += ["", f"## At scale: {SCALE_ROBOTS} robots with every feature, time limit 10 s", "",
+                  "`bench/compose.py`'s `scale_missions`: lanes (limits on half the robots, checks, two-operator segments, typed robots, six "
+                  "named operators with skills, one on a break, switch time 1) and a 48x48 shared map (bodies, limits on half, the same team). "
+                  "Target: greedy under 10 s. Seconds include starting Python.", ""]
+        lines += scale_table(scale, keys)
     lines += legend(keys)
     lines += ["", f"{time.perf_counter() - began:.0f} s in all.", ""]
     args.output.parent.mkdir(parents=True, exist_ok=True)

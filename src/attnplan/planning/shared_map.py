@@ -399,13 +399,16 @@ def _best_stops(
     results, failure = [], None
     flying = [None if r.acceleration is None else [False] * len(shared.segments[i]) for i, r in enumerate(shared.robots)]
     choices = [None, flying]
-    k = 0
-    while k < len(choices) and (not results or time.monotonic() < deadline):  # the further choices while time is left
+    k, cost = 0, 0.0
+    # The further choices while time is left for one more (each takes about as long as the first).
+    while k < len(choices) and (not results or time.monotonic() + cost < deadline):
+        began = time.monotonic()
         try:
             mission = shared if choices[k] is None else shared_mission(scenario, graph, paths, radius=radius, margin=margin, approach=choices[k])
             results.append((mission, _schedule(mission, time_limit=share, seed=seed, target=target)))
         except InfeasibleError as exc:
             failure = failure or exc
+        cost = max(cost, time.monotonic() - began)
         if choices[k] is flying and results and results[-1][0] is not shared:
             waited = _waited(*results[-1])
             if waited != flying:
@@ -656,7 +659,8 @@ def replan_with_bodies(
                 failures.append(exc)
                 continue
             # Re-timing a solution that is not attended rarely succeeds where its repair did not.
-            timing = left() if solution.stats.get("attended", True) else min(left(), 0.1 * horizon)
+            # (A sixth of the limit stays for checking the plan, the exact collision test included.)
+            timing = left() - horizon / 6 if solution.stats.get("attended", True) else min(left(), 0.1 * horizon)
             began = time.monotonic()
             attempt(name, routes=None, discrete=solution.paths, time_limit=max(0.5, timing))
             timing_cost = max(timing_cost, time.monotonic() - began)
