@@ -616,6 +616,7 @@ def replan_with_bodies(
     exact = replan_options.get("solver") == "exact"
     workers = int((replan_options.get("solver_options") or {}).get("workers", 8))
     requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
+    shortest_robots(scenario)  # a goal no route reaches is refused first, naming the robot
     plans: dict[str, Plan] = {}
     paths_of: dict[str, list[list[Cell]]] = {}
     failures: list[Exception] = []
