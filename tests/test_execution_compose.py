@@ -292,6 +292,22 @@ def test_a_composed_mission_over_vda5050_through_a_lossy_bus(plans, kind):
         assert judge(plan, bus.master.realised_policies(), result.attention) == ((), ())
 
 
+def test_times_that_are_numpy_numbers_go_out_as_json_numbers(plans):
+    """A robust plan's re-plans give numpy times: the controller's deadlines (the drivers'
+    clocks follow them) are plain floats, and the simulated AGV's states stay valid when its
+    clock is numpy's (a state with a numpy speed was refused by its own message check)."""
+    plan = plans["robust"]
+    bus = Bus(plan, drop=0.1, seed=1, faults=FaultModel(speed_noise=0.2, stall_prob=0.02))
+    for agv in bus.agvs.values():  # every AGV's clock as numpy's
+        for name in ("receive", "advance"):
+            method = getattr(agv, name)
+            setattr(agv, name, lambda *args, _method=method, **kwargs: _method(*args[:-1], np.float64(args[-1]), **kwargs))
+    deadlines: list = []
+    bus.run(stop=lambda: deadlines.append(bus.master.controller.next_deadline()) and False)
+    assert bus.master.result().completed
+    assert {type(d) for d in deadlines} <= {float, type(None)}
+
+
 # --- What the composed plans found. ---
 
 

@@ -443,7 +443,7 @@ class Controller:
             lapse = self.arbiter.next_offer_deadline()
             if lapse is not None and lapse < due:
                 due = lapse
-        return due
+        return float(due)  # a re-plan's times are numpy's: drivers put them in messages (JSON)
 
     def result(self) -> ExecutionResult:
         end = self.end_time if self.end_time is not None else self.now

@@ -191,6 +191,7 @@ class SimulatedAgv:
 
     # -- messages in ---------------------------------------------------------------------------
     def receive(self, topic: str, payload: bytes, wall: float) -> list[Publish]:
+        wall = float(wall)  # positions and speeds computed from it go out as JSON numbers
         parsed = self.topics.parse(topic)
         if parsed is None or parsed[0] != self.serial or parsed[1] not in ("order", "instantActions"):
             # info, not warning: a broker without ACLs (or amqtt 0.12 unpatched) may send a new
@@ -327,6 +328,7 @@ class SimulatedAgv:
 
     def advance(self, wall: float, *, force: bool = False) -> list[Publish]:
         """Everything due by ``wall``: edges completed, the next edge started, messages."""
+        wall = float(wall)
         out: list[Publish] = []
         changed = force
         was_driving = self.driving(wall)
