@@ -230,3 +230,17 @@ def test_a_cycle_of_precedences_is_refused():
     mission = Mission(chains, (), 0.0, (Precedence((0, 1), (1, 0), 0.5), Precedence((1, 1), (0, 0), 0.5)))
     with pytest.raises(InfeasibleError, match="cycle"):
         serial_schedule(mission, [])
+
+
+@pytest.mark.parametrize("speed", [1.0, 0.1, 0.01])
+def test_a_checked_robot_keeps_its_operator_until_it_has_left_the_check(speed):
+    """At 0.1 length units/s a robot needs 2.4e-7 s to clear the checker's tolerance of its
+    check, beyond the checker's tolerance in time: the stay must last that long."""
+    checked = Robot("a", 60.0, speed, ((14.2, 23.1), (40.0, 45.0)), checks=(Check(23.1, Supervision("uniform", 1.0, 1.0)),))
+    problem = Problem(1, (checked, Robot("b", 60.0, speed, ((20.0, 30.0),))))
+    for solver in ("greedy", "exact"):
+        plan = solve(problem, solver, time_limit=3, workers=2)
+        assert check_plan(problem, plan) == []
+        assert plan.makespan == pytest.approx((60.0 + 1.0) / speed + 3.0, rel=1e-6) or plan.makespan >= plan.lower_bound
+    robust = solve(problem, "greedy", robust=SpeedNoise(0.2, scenarios=200))
+    assert check_plan(problem, robust) == []

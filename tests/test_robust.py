@@ -216,8 +216,11 @@ def test_supervision_times_are_reserved_checked_and_drawn(tmp_path):
     sigma = math.sqrt(math.log(1 + 0.25))
     assert b.check_time((3.0, 7.0)) == pytest.approx(math.exp(math.log(2) - sigma**2 / 2 + 1.6448536269514722 * sigma))
     plan = solve(problem, "exact")
-    assert plan.status == "optimal" and check_plan(problem, plan) == []
+    # Optimal for the model on its clock; a checked robot keeps its operator until it has
+    # clearly left the check (nanoseconds), which the proven bound leaves out.
+    assert plan.stats["model_status"] == "optimal" and check_plan(problem, plan) == []
     assert plan.makespan == pytest.approx(brute_force_makespan([_time_equivalent(r) for r in problem.robots], 1))
+    assert plan.makespan - plan.lower_bound < 1e-5
     # Leaving before the check is done, or dropping the operator before, is caught.
     early = list(plan.policies[0].breakpoints)
     k = next(i for i, (t, x) in enumerate(early) if x == 6.0 and i + 1 < len(early) and early[i + 1][1] == 6.0)

@@ -73,10 +73,13 @@ SOLVERS: dict[str, Callable[..., Plan]] = {
 
 def uses_core(problem: Problem) -> bool:
     """Whether the problem needs the planning core's general model (scheduling/mission.py):
-    robots with acceleration limits, named operators, or segments that need several. The
-    specialised solvers above stay the fastest on what they cover: identical operators,
-    instant speed changes."""
-    return bool(problem.team) or any(r.acceleration is not None or any(n.operators > 1 for n in r.needs) for r in problem.robots)
+    robots with acceleration limits or checks, named operators, or segments that need
+    several. The specialised solvers above stay the fastest on what they cover: identical
+    operators, instant speed changes, stays that end where the robot leaves its segment (a
+    checked robot is watched until it has clearly left its check, which the core times)."""
+    return bool(problem.team) or any(
+        r.acceleration is not None or r.checks or any(n.operators > 1 for n in r.needs) for r in problem.robots
+    )
 
 
 CORE_SOLVERS: dict[str, Callable[..., Plan]] = {"auto": solve_lanes_auto, "exact": solve_lanes_exact, "greedy": solve_lanes_greedy}

@@ -62,6 +62,9 @@ class Stay:
     able: tuple[int, ...]
     count: int = 1
     release: float = 0.0  # entered no earlier (a robust plan's planned entry)
+    # Of the exit's offset, what only clears the checker's tolerance of a check: left out of
+    # the exact clock (a relaxation of a few nanoseconds; the real timing keeps it).
+    clearance: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -622,12 +625,15 @@ def lane_chain(robot: Robot, index: int, needs: Sequence[StayNeed], stops: Seque
         enter = max(k for k, a in enumerate(bounds[:-1]) if a <= s + 1e-12)
         leave = max(k for k, a in enumerate(bounds[:-1]) if a < f - 1e-12)
         need = needs[j]
-        exit_ = _offset(legs[leave], f, True)
-        if robot.acceleration is not None and any(s < c <= f for c in checked):
-            # Checked until clearly gone from the check: from rest, that takes a moment.
+        exit_ = clearance = _offset(legs[leave], f, True)
+        if any(s < c <= f for c in checked):
+            # Checked until clearly gone from the check (the checker: beyond its tolerance of
+            # it). From rest that takes a moment; at full speed an instant, which a robust
+            # plan may stretch (it drives slower than full speed), hence the wide margin.
             end = legs[leave].points[-1][1]
-            exit_ = _offset(legs[leave], f + _beyond(f), False) if f + _beyond(f) <= end else legs[leave].duration
-        stays.append(Stay(index, j, (enter, _offset(legs[enter], s, False)), (leave, exit_), need.able, need.count))
+            beyond = f + (_beyond(f) if robot.acceleration is not None else 25 * _beyond(f))
+            exit_ = _offset(legs[leave], beyond, False) if beyond <= end else legs[leave].duration
+        stays.append(Stay(index, j, (enter, _offset(legs[enter], s, False)), (leave, exit_), need.able, need.count, clearance=exit_ - clearance))
     return Chain(tuple(legs), tuple(stays), model)
 
 
@@ -714,7 +720,7 @@ def _clock(mission: Mission, choices: Sequence[Sequence[Chain]], preferred: floa
     for options in choices:
         for chain in options:
             terms += [leg.duration for leg in chain.legs]
-            terms += [x for s in chain.stays for x in (s.entry[1], s.exit[1], s.release)]
+            terms += [x for s in chain.stays for x in (s.entry[1], s.exit[1] - s.clearance, s.release)]
     terms += [x for op in mission.team for w in (op.available or ()) for x in w if math.isfinite(x)]
     scale = 1.0
     while scale <= 1e6:
@@ -787,11 +793,11 @@ def solve_mission_exact(
             row = []
             for stay in chain.stays:
                 lo = deps[stay.entry[0]] + _down(stay.entry[1], scale)
-                hi = deps[stay.exit[0]] + _up(stay.exit[1], scale)
+                hi = deps[stay.exit[0]] + _up(stay.exit[1] - stay.clearance, scale)
                 if stay.release > 0:
                     model.add(lo >= _up(stay.release, scale)).only_enforce_if(lit)
                 if stay.entry[0] == stay.exit[0]:  # on one leg: a fixed size
-                    size = _up(stay.exit[1], scale) - _down(stay.entry[1], scale)
+                    size = _up(stay.exit[1] - stay.clearance, scale) - _down(stay.entry[1], scale)
                 else:
                     size = model.new_int_var(0, top, "")
                     model.add(size == hi - lo)
