@@ -246,14 +246,15 @@ def test_a_composed_mission_over_tcp_with_robot_processes_and_console_confirmati
 
 def test_the_controller_and_robot_commands_run_a_composed_mission_with_console_confirmations(plans, processes, tmp_path):
     """attnplan controller --console --confirm and four attnplan robot processes (speed noise,
-    stalls) on real sockets; every operator confirms at its own page. (The command prints no
-    check of the realised run over TCP: the test above judges the same session's reports.)"""
+    stalls) on real sockets; every operator confirms at its own page. The command judges the
+    realised run as the robots reported it and writes it (--trace), which check accepts."""
     plan = plans["margin"]
     write_plan(plan, tmp_path / "plan.json")
     (tmp_path / "secret").write_text(SECRET + "\n")
     ctl = processes.start(
         "controller", str(tmp_path / "plan.json"), "--listen", "127.0.0.1:0", "--secret-file", str(tmp_path / "secret"),
         "--time-scale", "0.04", "--connect-timeout", "40", "--stall-timeout", "100000", "--console", "127.0.0.1:0", "--confirm",
+        "--trace", str(tmp_path / "realised.json"),
     )
     lines = [first_line(ctl) for _ in range(2 + len(plan.team))]
     assert lines[0].startswith("operator console") and lines[-1].startswith("listening on 127.0.0.1:"), lines
@@ -269,6 +270,8 @@ def test_the_controller_and_robot_commands_run_a_composed_mission_with_console_c
     out, err = ctl.communicate(timeout=120)
     assert ctl.returncode == 0, out + err
     assert "4/4 robots at their goal" in out
+    assert "realised run (as the robots reported it): 0 violations, 0 collisions" in out, out
+    assert (tmp_path / "realised.json").exists()
     supervised = int(out.split("most robots supervised at once ")[1].split()[0])
     assert supervised <= 3
     stays = sum(len(r.critical) for r in plan.robots) + sum(n.operators - 1 for r in plan.robots for n in r.needs)

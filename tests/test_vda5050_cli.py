@@ -254,7 +254,7 @@ def test_a_composed_mission_through_a_lossy_broker_with_operators_confirming_at_
     (["--mqtt", "127.0.0.1:1", "--serial", "/dev/null"], "--mqtt and --serial"),
     (["--mqtt", "127.0.0.1:1", "--confirm"], "--confirm with --mqtt: operators confirm at the console; add --console HOST:PORT"),
     (["--mqtt", "127.0.0.1:1", "--mqtt-password-file", "/nonexistent/pw"], "/nonexistent/pw"),
-    (["--trace", "realised.json"], "--trace: the realised run is reconstructed from VDA 5050 states; it needs --mqtt"),
+    (["--trace", "PLAN"], "is the plan file itself; refusing to overwrite it"),
     (["--mqtt", "127.0.0.1:1", "--trace", "PLAN"], "is the plan file itself; refusing to overwrite it"),
     (["--mqtt", "127.0.0.1:1", "--trace", "/nonexistent/realised.json"], "/nonexistent/realised.json: folder /nonexistent does not exist"),
 ])

@@ -643,7 +643,11 @@ def cmd_controller(args: argparse.Namespace) -> int:
     if args.mqtt is not None:
         return _controller_mqtt(args, plan)
     if args.trace is not None:
-        raise InputError("--trace: the realised run is reconstructed from VDA 5050 states; it needs --mqtt")
+        from .files import writable_target
+
+        if _same_file(Path(args.plan), Path(args.trace)):
+            raise InputError(f"{args.trace}: is the plan file itself; refusing to overwrite it")
+        writable_target(args.trace)  # now, not after a mission on real robots that could not then be recorded
     secret = read_secret(args.secret_file)
     quiet = args.quiet
     session = ControllerSession(
@@ -659,7 +663,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
         if not quiet:
             print(f"controller on serial port {args.serial} at {args.baud} baud; waiting for robots: {', '.join(session.waiting_for)}", flush=True)
         result = run_controller_serial(session, channel, connect_timeout=args.connect_timeout)
-        return _print_result(result, plan)
+        return _judge_realised(plan, session.realised_policies(), result, "the robots", args.trace, _print_result(result, plan), stats={"transport": "serial"})
     host, port = parse_address(args.listen)
     if not _is_loopback(host):
         print(f"attnplan: warning: --listen {host} is not a loopback address: robots on other machines can connect, "
@@ -687,7 +691,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
         ))
     except OSError as exc:
         raise InputError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
-    return _print_result(result, plan)
+    return _judge_realised(plan, session.realised_policies(), result, "the robots", args.trace, _print_result(result, plan), stats={"transport": "TCP"})
 
 
 def _broker_link(args: argparse.Namespace):
@@ -728,7 +732,6 @@ def _controller_mqtt(args: argparse.Namespace, plan: Plan) -> int:
     """The controller as VDA 5050 master control through an MQTT broker."""
     import asyncio
 
-    from .execution.simulate import executed_plan, realised_collisions, realised_violations
     from .execution.vda5050.master import Vda5050Master
     from .execution.vda5050.mqtt import run_master
 
@@ -763,23 +766,33 @@ def _controller_mqtt(args: argparse.Namespace, plan: Plan) -> int:
     result = asyncio.run(run_master(master, link, connect_timeout=args.connect_timeout, on_connected=connected,
                                     console=console, console_address=console_address))
     code = _print_result(result, plan)
-    policies = master.realised_policies()
-    violations, _ = realised_violations(plan, policies, result.attention)
-    # The master's safety faults (a state no honest AGV sends: forged, replayed, past what was
-    # released) are violations too: the record they would have written cannot be believed.
-    violations = tuple(violations) + tuple(f"safety fault: {report}" for report in master.reports)
-    collisions, closest = realised_collisions(plan, policies)
     for report in master.reports:
         print(f"  safety: {report}", flush=True)
-    print(f"realised run (as the AGVs reported it): {len(violations)} violations"
-          + ("" if plan.robot_radius is None else f", {len(collisions)} collisions" + ("" if closest is None else f" (closest approach {closest:.3f})"))
-          + ("" if not violations + collisions else ": " + "; ".join((violations + collisions)[:3])), flush=True)
-    violations = violations + collisions
+    # The master's safety faults (a state no honest AGV sends: forged, replayed, past what was
+    # released) are violations too: the record they would have written cannot be believed.
+    faults = tuple(f"safety fault: {report}" for report in master.reports)
     if master.rejected:
         print(f"  {master.rejected} malformed or foreign messages ignored", flush=True)
-    if args.trace is not None:
-        write_plan(executed_plan(plan, policies, result, stats={"transport": "VDA 5050", "violations": violations, "safety": master.reports}), args.trace)
-        print(f"realised run written to {args.trace}", flush=True)
+    return _judge_realised(plan, master.realised_policies(), result, "the AGVs", args.trace, code,
+                           faults=faults, stats={"transport": "VDA 5050", "safety": master.reports})
+
+
+def _judge_realised(plan, policies, result, who: str, trace: str | None, code: int, *, faults: tuple = (), stats: dict | None = None) -> int:
+    """The independent check of a run as the robots reported it: capacity, supervision and
+    (bodies) collisions, printed in one line; the realised run written to ``trace``; exit 4
+    when the run broke the plan's promises."""
+    from .execution.simulate import executed_plan, realised_collisions, realised_violations
+
+    violations, _ = realised_violations(plan, policies, result.attention)
+    violations = tuple(violations) + tuple(faults)
+    collisions, closest = realised_collisions(plan, policies)
+    print(f"realised run (as {who} reported it): {len(violations)} violations"
+          + ("" if plan.robot_radius is None else f", {len(collisions)} collisions" + ("" if closest is None else f" (closest approach {closest:.3f})"))
+          + ("" if not violations + collisions else ": " + "; ".join((violations + collisions)[:3])), flush=True)
+    violations = violations + tuple(collisions)
+    if trace is not None:
+        write_plan(executed_plan(plan, policies, result, stats={**(stats or {}), "violations": violations}), trace)
+        print(f"realised run written to {trace}", flush=True)
     return EXIT_INTERNAL if violations else code
 
 
@@ -1012,7 +1025,7 @@ def _add_execution_commands(commands) -> None:
     ctl.add_argument("--listen", default="127.0.0.1:7000", metavar="HOST:PORT", help="default 127.0.0.1:7000 (port 0: any free port)")
     ctl.add_argument("--time-scale", type=_positive_float, default=1.0, metavar="S", help="wall seconds per plan second (default 1)")
     ctl.add_argument("--connect-timeout", type=_positive_float, default=60.0, metavar="S", help="seconds to wait for all robots (default 60)")
-    ctl.add_argument("--trace", metavar="FILE", help="with --mqtt: write the realised run, as the AGVs reported it, as a plan file (show --compare)")
+    ctl.add_argument("--trace", metavar="FILE", help="write the realised run, as the robots or AGVs reported it, as a plan file (show --compare)")
     ctl.add_argument("-q", "--quiet", action="store_true", help="print only the final report")
     ctl.set_defaults(run=cmd_controller, seed=0, flag_hints=LINK_HINTS)
 
