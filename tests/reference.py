@@ -79,54 +79,11 @@ def brute_force_team_makespan(robots, team, switch_time: float = 0.0) -> float:
     stays and every choice of ``count`` able operators per stay; each stay starts at the first
     moment its robot and all its operators allow (free, switched, on shift for the whole stay).
     """
-    jobs, tails = _jobs([(length, speed, segments) for length, speed, segments, _ in robots])
-    needs = [need for *_, wanted in robots for need in wanted]
-    shifts = [list(windows) if windows is not None else [(0.0, float("inf"))] for _, windows in team]
-    options = []
-    for skills, count in needs:
-        able = [o for o, (has, _) in enumerate(team) if set(skills) <= set(has)]
-        options.append(list(itertools.combinations(able, count)))
-    if not jobs:
-        return max(tails)
-    best = float("inf")
-    for order in itertools.permutations(range(len(jobs))):
-        if not _keeps_chains(order, jobs):
-            continue
-        for choice in itertools.product(*options):
-            placed = [[] for _ in team]
-            robot_free, finish, ok = {}, {}, True
-            for k in order:
-                r, j, d, a = jobs[k]
-                t0 = robot_free.get(r, 0.0) + a
-                chosen = choice[k]
-
-                def fits(t):
-                    for op in chosen:
-                        if not any(w0 <= t + 1e-12 and t + d <= w1 + 1e-12 for w0, w1 in shifts[op]):
-                            return False
-                        for r2, s2, e2 in placed[op]:
-                            g = 0.0 if r2 == r else switch_time
-                            if not (t + d + g <= s2 + 1e-12 or t >= e2 + g - 1e-12):
-                                return False
-                    return True
-
-                candidates = sorted({t0, *(e + (0.0 if r2 == r else switch_time) for op in chosen for r2, _, e in placed[op]), *(w0 for op in chosen for w0, _ in shifts[op])})
-                start = next((t for t in candidates if t >= t0 - 1e-12 and fits(max(t, t0))), None)
-                if start is None:
-                    ok = False
-                    break
-                start = max(start, t0)
-                for op in chosen:
-                    placed[op].append((r, start, start + d))
-                robot_free[r] = start + d
-            if not ok:
-                continue
-            for r, tail in enumerate(tails):
-                finish[r] = robot_free.get(r, 0.0) + tail if r in robot_free else tail
-            # A robot without stays drives straight through.
-            total = max(robot_free.get(r, 0.0) + tails[r] if any(jb[0] == r for jb in jobs) else robots[r][0] / robots[r][1] for r in range(len(robots)))
-            best = min(best, total)
-    return best
+    chains = []
+    for length, speed, segments, _ in robots:
+        ends = [0.0] + [f for _, f in segments]
+        chains.append(([(s - ends[j]) / speed for j, (s, _) in enumerate(segments)], [(f - s) / speed for s, f in segments], (length - ends[-1]) / speed))
+    return _team_makespan(chains, [need for *_, wanted in robots for need in wanted], team, switch_time)
 
 
 def brute_force_choice_makespan(robots, team, switch_time: float = 0.0) -> float:

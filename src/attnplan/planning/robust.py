@@ -260,7 +260,7 @@ def solve_robust(problem: Problem, noise: SpeedNoise, solve: Callable[[Problem],
     from ..scheduling.greedy import solve_greedy
 
     if problem.robot_radius is not None:
-        raise InputError("robust plans time robots without bodies: robots that share a map are not warped yet")
+        raise InputError("robust plans of robots with bodies come from their map: plan the workspace, whose plan graph keeps bodies apart under any timing (a warped coordination space would keep them apart only in warped time)")
     rng = np.random.default_rng(noise.seed)
     # Three sets of scenarios: to choose the level, to verify the plan, to report on it.
     train, check, test = ([sample_piece_times(r, noise, noise.scenarios, rng) for r in problem.robots] for _ in range(3))
@@ -304,23 +304,28 @@ def solve_robust(problem: Problem, noise: SpeedNoise, solve: Callable[[Problem],
     finish = _realised_finish(robots, test, stays)
     stats = {
         **warped.stats,
-        "robust": {
-            "speed_noise": noise.sigma,
-            "stall_prob": noise.stall_prob,
-            "quantile": noise.quantile,
-            "scenarios": noise.scenarios,
-            "level": round(level, 6),
-            "coverage": float(_capacity_ok(robots, test, stays, problem.operators).mean()),
-            "windows": float(_realised_ok(robots, test, stays).mean()),
-            "nominal_makespan": _nominal_makespan(robots, stays),
-            "makespan_quantile": float(np.quantile(finish, noise.quantile)),
-            "model": "stretches reserved at their quantile times (docs/robust.md)",
-            "warped_lower_bound": warped.lower_bound,
-            "warped_status": warped.status,
-        },
+        "robust": robust_stats(
+            noise, level,
+            coverage=float(_capacity_ok(robots, test, stays, problem.operators).mean()),
+            windows=float(_realised_ok(robots, test, stays).mean()),
+            nominal_makespan=_nominal_makespan(robots, stays),
+            makespan_quantile=float(np.quantile(finish, noise.quantile)),
+            model="stretches reserved at their quantile times (docs/robust.md)",
+            warped_lower_bound=warped.lower_bound, warped_status=warped.status,
+        ),
     }
     status = "optimal" if makespan <= bound * (1 + 1e-9) else "feasible"
     return replace(warped, robots=robots, policies=policies, stats=stats, lower_bound=bound, status=status, makespan=makespan)
+
+
+def robust_stats(noise: SpeedNoise, level: float, *, coverage: float, windows: float, nominal_makespan: float, makespan_quantile: float, model: str, **more) -> dict:
+    """What a robust plan states in ``stats["robust"]`` (the CLI summary and the controller's
+    robust re-plans read it), whichever planner made it."""
+    return {
+        "speed_noise": noise.sigma, "stall_prob": noise.stall_prob, "quantile": noise.quantile, "scenarios": noise.scenarios,
+        "level": round(level, 6), "coverage": coverage, "windows": windows, "nominal_makespan": nominal_makespan,
+        "makespan_quantile": makespan_quantile, "model": model, **more,
+    }
 
 
 def held_policy(robot: Robot, entries: Sequence[float]) -> Policy:

@@ -88,7 +88,7 @@ from ..workspace.critical import routed_robot
 from ..workspace.grid import Cell
 from ..workspace.routing import operator_load_bound, route
 from .planner import require_valid
-from .robust import SpeedNoise, expand_segments
+from .robust import SpeedNoise, expand_segments, robust_stats
 
 DEFAULT_RADIUS = DEFAULT_ROBOT_RADIUS
 # The most robots whose shared-map mission the exact solver times (CP-SAT after the greedy).
@@ -1046,19 +1046,13 @@ def robust_shared_plan(
         "discrete_steps": len(paths[0]) - 1 if paths else 0,
         "precedences": len(shared.mission.precedences),
         "bound": route_bound_name(scenario),
-        "robust": {
-            "speed_noise": noise.sigma,
-            "stall_prob": noise.stall_prob,
-            "quantile": noise.quantile,
-            "scenarios": noise.scenarios,
-            "level": round(level, 6),
-            "coverage": float(ok.mean()),
-            "windows": float(windows.mean()),
-            "nominal_makespan": float(nominal.finish()[0]) if nominal.count else 0.0,
-            "makespan_quantile": float(np.quantile(realised.finish(), noise.quantile)) if realised.count else 0.0,
-            "model": "legs reserved at their quantile times, plan-graph order strict, holding to planned entries (docs/robust.md)",
-            "schedules": calls[0],
-        },
+        "robust": robust_stats(
+            noise, level, coverage=float(ok.mean()), windows=float(windows.mean()),
+            nominal_makespan=float(nominal.finish()[0]) if nominal.count else 0.0,
+            makespan_quantile=float(np.quantile(realised.finish(), noise.quantile)) if realised.count else 0.0,
+            model="legs reserved at their quantile times, plan-graph order strict, holding to planned entries (docs/robust.md)",
+            schedules=calls[0],
+        ),
     }
     if margin is not None:
         stats["margin"] = {"seconds": margin.seconds, "fraction": margin.fraction}
