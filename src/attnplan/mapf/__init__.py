@@ -1,1 +1,2 @@
-"""Many robots on one map: discrete MAPF (PIBT, LaCAM), the temporal plan graph, improvement."""
+"""Many robots on one map: discrete MAPF (``discrete``: LaCAM over PIBT, LNS, the operators'
+repair), fixed routes (``fixed``), the temporal plan graph (``tpg``) and its timing (``schedule``)."""
