@@ -25,7 +25,7 @@ from urllib.parse import urlsplit
 import pytest
 
 from attnplan.execution.console import IDLE_TIMEOUT, MAX_CONNECTIONS, STREAMS_PER_OPERATOR
-from attnplan.execution.transport import parse_address
+from attnplan.execution.links import parse_address
 from attnplan.io import write_plan
 from attnplan.planning.planner import solve
 

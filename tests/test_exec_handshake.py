@@ -14,9 +14,12 @@ import numpy as np
 import pytest
 
 from attnplan.errors import ExecutionError
+from attnplan.execution.authentication import new_nonce
 from attnplan.execution.controller import ControllerOptions
+from attnplan.execution.links import serve_controller
+from attnplan.execution.protocol import decode, encode
 from attnplan.execution.robot import FaultModel
-from attnplan.execution.transport import ControllerSession, RobotSession, decode, encode, new_nonce, serve_controller
+from attnplan.execution.sessions import ControllerSession, RobotSession
 from attnplan.planning.planner import solve
 
 from helpers import problem
@@ -327,7 +330,7 @@ class DroppingProxy:
 
 
 def test_a_robot_whose_connection_drops_reconnects_with_a_new_handshake(plan):
-    from attnplan.execution.transport import run_robot_tcp
+    from attnplan.execution.links import run_robot_tcp
 
     # Only the watchdog bounds the run: a robot thread starved of CPU on a loaded machine is
     # no stalled robot (at 0.05 s per plan second, 30 plan seconds are 1.5 wall seconds).
@@ -374,7 +377,7 @@ def test_a_restarted_robot_reports_with_rising_seqs_from_its_auth_on(plan, tmp_p
 
 
 def test_bytes_recorded_on_the_wire_replayed_to_a_fresh_controller_are_refused(plan):
-    from attnplan.execution.transport import run_robot_tcp
+    from attnplan.execution.links import run_robot_tcp
 
     first = Listener(plan)
     first.session.time_scale = 0.02

@@ -8,7 +8,8 @@ import itertools
 import numpy as np
 import pytest
 
-from attnplan.execution.controller import Controller, ControllerOptions, MessageError
+from attnplan.execution.controller import Controller, ControllerOptions
+from attnplan.execution.protocol import MessageError
 from attnplan.execution.robot import FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive
 from attnplan.waypoints import route_for
 from attnplan.planning.planner import solve

@@ -14,11 +14,12 @@ from attnplan.execution.arbiter import AttentionArbiter
 import dataclasses
 
 import attnplan.execution.simulate as simulate_module
-from attnplan.execution.controller import Controller, ControllerOptions, ExecutionResult, RobotFailure
+from attnplan.execution.controller import Controller, ControllerOptions, ExecutionResult
 from attnplan.execution.robot import (
     CENTRED, INTERSECTION, LEFT, RIGHT, UNKNOWN, FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive,
 )
 from attnplan.execution.simulate import RunResult, SimulationReport, realised_plan, realised_timelines, run_plan, simulate
+from attnplan.execution.track import RobotFailure
 from attnplan.instances import random_problem
 from attnplan.io import load_plan, write_plan
 from attnplan.model import Policy, Problem, Robot

@@ -30,7 +30,8 @@ from attnplan.execution.controller import ControllerOptions
 from attnplan.execution.live import operator_names, run_live
 from attnplan.execution.robot import FaultModel
 from attnplan.execution.simulate import Confirmations, realised_collisions, realised_violations, run_plan, simulate, unconfirmed_entries
-from attnplan.execution.transport import ControllerSession, serve_controller
+from attnplan.execution.links import serve_controller
+from attnplan.execution.sessions import ControllerSession
 from attnplan.io import problem_from_data, write_plan
 from attnplan.model import Attention, Margin, Plan, Policy, Problem, Robot
 from attnplan.planning.application import PlanRequest, checked_plan

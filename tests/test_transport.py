@@ -22,12 +22,11 @@ import pytest
 
 from attnplan.cli import build_parser, main
 from attnplan.errors import ExecutionError
+from attnplan.execution.authentication import controller_proof, new_nonce, read_secret, seal, session_key, tag_ok
 from attnplan.execution.controller import ControllerOptions
+from attnplan.execution.links import SerialChannel, _serial_incoming, parse_address, run_controller_serial, run_robot_serial
 from attnplan.execution.robot import FaultModel
-from attnplan.execution.transport import (
-    ControllerSession, RobotSession, SerialChannel, _serial_incoming, controller_proof, new_nonce, parse_address, read_secret,
-    run_controller_serial, run_robot_serial, seal, session_key, tag_ok,
-)
+from attnplan.execution.sessions import ControllerSession, RobotSession
 from attnplan.io import write_plan
 from attnplan.planning.planner import solve
 

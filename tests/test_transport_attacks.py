@@ -22,9 +22,12 @@ import pytest
 
 from attnplan.cli import main
 from attnplan.errors import ExecutionError
+from attnplan.execution.authentication import new_nonce
 from attnplan.execution.controller import ControllerOptions
+from attnplan.execution.links import PendingHandshakes, run_robot_tcp, source_address
+from attnplan.execution.protocol import encode
 from attnplan.execution.robot import FaultModel
-from attnplan.execution.transport import PendingHandshakes, RobotSession, encode, new_nonce, run_robot_tcp, source_address
+from attnplan.execution.sessions import RobotSession
 from attnplan.planning.planner import solve
 
 from helpers import problem

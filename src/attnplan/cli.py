@@ -553,7 +553,7 @@ def _simulate_runs(args: argparse.Namespace, plan: Plan, *, label: str = ""):
 
 
 def _console_address(text: str) -> tuple[str, int]:
-    from .execution.transport import parse_address
+    from .execution.links import parse_address
 
     host, port = parse_address(text)
     if not _is_loopback(host):
@@ -636,7 +636,9 @@ def _print_result(result, plan: Plan) -> int:
 def cmd_controller(args: argparse.Namespace) -> int:
     import asyncio
 
-    from .execution.transport import ControllerSession, SerialChannel, open_serial, parse_address, read_secret, run_controller_serial, serve_controller
+    from .execution.authentication import read_secret
+    from .execution.links import SerialChannel, open_serial, parse_address, run_controller_serial, serve_controller
+    from .execution.sessions import ControllerSession
 
     _setup_logging()
     plan = _runnable_plan(args.plan)
@@ -696,7 +698,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
 
 def _broker_link(args: argparse.Namespace):
     """The broker of ``--mqtt`` and its options (username, password, TLS)."""
-    from .execution.transport import parse_address
+    from .execution.links import parse_address
     from .execution.vda5050.mqtt import BrokerLink
     from .files import read_bytes
 
@@ -800,7 +802,7 @@ def cmd_broker(args: argparse.Namespace) -> int:
     import asyncio
     import signal
 
-    from .execution.transport import parse_address
+    from .execution.links import parse_address
     from .execution.vda5050.mqtt import serve_broker
 
     _setup_logging()
@@ -908,7 +910,9 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from .execution.transport import RobotSession, SerialChannel, open_serial, parse_address, read_secret, run_robot_serial, run_robot_tcp
+    from .execution.authentication import read_secret
+    from .execution.links import SerialChannel, open_serial, parse_address, run_robot_serial, run_robot_tcp
+    from .execution.sessions import RobotSession
 
     _setup_logging()
     if args.mqtt is not None:

@@ -1,1 +1,3 @@
-"""Running plans on robots: robot agents, the attention arbiter, the controller, transports."""
+"""Running plans on robots: robot agents, the attention arbiter, the controller, the links to
+the robots' processes (protocol, authentication, sessions, links), the simulation and the
+operator console."""

@@ -25,35 +25,37 @@ is sent again, a robot busy for longer than expected is queried. A robot without
 ``stall_timeout`` (or disconnected for ``reconnect_timeout``) is declared failed, and the
 report says where. When a robot runs late on the plan by more than ``replan_threshold`` (at a
 new waypoint, or still moving or waiting, seen on the timer), the remaining mission is
-re-planned (receding horizon) with the library's solvers; see :meth:`Controller._replan`.
+re-planned (receding horizon) with the library's solvers.
+
+This module has the controller's options, its result and the dispatch: reports in,
+commands out, operators requested, granted and released, the plan's order of moves kept.
+Its other parts: ``timers.py`` (what it does when time passes: resends, queries, stalled
+and lost robots, the watchdog; when it is next due), ``replanning.py`` (the receding-horizon
+re-plan), ``snapshot.py`` (what the operator console shows), ``track.py`` (what it keeps
+per robot) and ``protocol.py`` (the messages it sends and accepts).
 """
 
 from __future__ import annotations
 
 import bisect
-import heapq
 import itertools
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
-from ..errors import AttnplanError
-from ..model import Attention, Check, Operator, Plan, Policy, Problem, Robot, Supervision, merge_segments
+from ..model import Attention, Check, Plan
 from ..mapf.tpg import move_order
 from .arbiter import AttentionArbiter, AttentionRecord
-from ..waypoints import Route, route_for
+from .protocol import MessageError, Outgoing, validate_state
+from .replanning import Replan, Replanning
+from .snapshot import ConsoleView
+from .timers import Timers
+from .track import RobotFailure, Track
+from ..waypoints import route_for
 
 logger = logging.getLogger(__name__)
-
-_EPS = 1e-9
-
-Outgoing = list[tuple[str, dict[str, Any]]]
-
-
-class MessageError(ValueError):
-    """A message from a robot that the controller cannot use (malformed or unknown type)."""
 
 
 @dataclass(frozen=True)
@@ -96,20 +98,6 @@ class ControllerOptions:
 
 
 @dataclass(frozen=True)
-class RobotFailure:
-    """A robot that did not reach its goal, where it was, and why."""
-
-    robot: str
-    time: float
-    waypoint: int
-    where: str
-    reason: str
-
-    def __str__(self) -> str:
-        return f"robot {self.robot} failed at t={self.time:.3f} {self.where}: {self.reason}"
-
-
-@dataclass(frozen=True)
 class ExecutionResult:
     """What the controller saw: finish times, failures, waiting, re-plans, supervision."""
 
@@ -130,97 +118,7 @@ class ExecutionResult:
         return not self.failures and not self.blocked and self.aborted is None
 
 
-@dataclass(frozen=True)
-class Replan:
-    """One re-planning attempt: when, why, the remaining problem, and whether it was adopted.
-
-    ``positions``: each planned robot's arc length when the problem was built; ``note``:
-    why a solved re-plan was not adopted (None if it was).
-    """
-
-    time: float
-    reason: str
-    problem: Problem
-    positions: dict[str, float]
-    adopted: bool
-    note: str | None = None
-
-
-@dataclass
-class _Track:
-    robot: Robot
-    index: int
-    route: Route
-    waypoint: int = 0
-    heading: int = 0
-    connected: bool = True
-    pending: dict[str, Any] | None = None
-    query_seq: int | None = None
-    acked: bool = False
-    polls: int = 0  # busy answers past the expected end since the command: the query interval doubles
-    deadline: float = math.inf
-    expected_end: float = 0.0
-    progress_at: float = 0.0
-    lost_since: float | None = None
-    hold_until: float | None = None
-    waiting_since: float | None = None
-    waiting_total: float = 0.0
-    told_wait: bool = False
-    last_seq: int | None = None  # the robot's last report: older ones are stale (replays, reordering)
-    cell_waypoints: tuple[int, ...] = ()  # the waypoint of each cell of the path
-    blocked_by: str | None = None  # the robot that must pass first (the plan's order of cells)
-    finished_at: float | None = None
-    failure: RobotFailure | None = None
-    # The plan this robot follows now: policy shifted to start at (time, arc length).
-    plan_time: float = 0.0
-    plan_position: float = 0.0
-    policy: Policy = field(default_factory=lambda: Policy(((0.0, 0.0),)))
-    checks: dict[int, Check] = field(default_factory=dict)  # waypoint -> check still to do there
-    check_until: float | None = None  # standing for a check (the operator still on it)
-    # This track's entries in the controller's deadline heaps: (due, stamp) of the current
-    # one (due None: none); entries with another stamp are stale.
-    timer_entry: tuple[float | None, int] = (None, -1)
-    stuck_entry: tuple[float | None, int] = (None, -1)
-    flags: tuple[bool, bool, bool, bool] = (False, False, False, False)  # its part in the controller's counts (_flags)
-
-    @property
-    def active(self) -> bool:
-        return self.finished_at is None and self.failure is None
-
-    departures: dict[float, float] = field(default_factory=dict)  # planned_departure, per waypoint position
-
-    def planned_departure(self, position: float) -> float:
-        """The latest planned time at ``position``: when the plan has the robot move on.
-
-        Cached per position (the route's waypoints): the drift checks ask on every event."""
-        cached = self.departures.get(position)
-        if cached is None:
-            cached = self.departures[position] = self.plan_time + self.policy.departure(position - self.plan_position)
-        return cached
-
-    standing: dict[tuple[float, float], float] = field(default_factory=dict)  # planned_standing, per step
-
-    def planned_standing(self, a: float, b: float) -> float:
-        """How long the plan has the robot stand still strictly between positions ``a`` and
-        ``b`` (a step of its route): a profiled plan's run-up stop before a stay, or a stop
-        where a precedence points, need not lie on a waypoint. Cached per step."""
-        cached = self.standing.get((a, b))
-        if cached is None:
-            lo, hi = a - self.plan_position + 1e-9, b - self.plan_position - 1e-9
-            points = self.policy.breakpoints
-            cached = self.standing[a, b] = sum(
-                tb - ta for (ta, xa), (tb, xb) in zip(points, points[1:]) if tb > ta and xb - xa <= 1e-12 and lo < xa < hi
-            )
-        return cached
-
-    def follow(self, time: float, position: float, policy: Policy) -> None:
-        """From ``time`` on, at ``position``, the robot follows ``policy`` (a re-plan)."""
-        self.plan_time, self.plan_position, self.policy = time, position, policy
-        self.departures.clear()
-        self.standing.clear()
-
-
-class Controller:
+class Controller(Timers, Replanning, ConsoleView):
     """Executes ``plan`` (see the module docstring). Robots are addressed by name."""
 
     def __init__(
@@ -239,12 +137,12 @@ class Controller:
         self.last_event = ""
         # How long an operator's check really takes (the simulation draws it); else as reserved.
         self.check_time = check_time or (lambda name, check: check.supervision.reserve)
-        self.tracks: dict[str, _Track] = {}
+        self.tracks: dict[str, Track] = {}
         for k, (robot, policy) in enumerate(zip(plan.robots, plan.policies, strict=True)):
             route = route_for(robot)
             cells = tuple(w for w, c in enumerate(route.cells) if c is not None) if robot.path else ()
             checks = {min(range(len(route.positions)), key=lambda w: abs(route.positions[w] - c.position)): c for c in robot.checks}
-            self.tracks[robot.name] = _Track(
+            self.tracks[robot.name] = Track(
                 robot, k, route, heading=route.headings[0], policy=policy, cell_waypoints=cells, checks=checks
             )
         # Robots that share a map keep the plan's order of cell uses and of stays per
@@ -343,57 +241,6 @@ class Controller:
         self._settle(now, out)
         return out
 
-    def on_timer(self, now: float) -> Outgoing:
-        self.now = now
-        out: Outgoing = []
-        if self.done:
-            return out
-        if now >= self.watchdog - _EPS:
-            return self.abort(now, f"watchdog stopped the run at t={self.watchdog:.3f}", f"watchdog: mission not finished by t={self.watchdog:.3f}")
-        self._flush()
-        due = []
-        while self._timers and self._timers[0][0] <= now + _EPS:
-            _, stamp, name = heapq.heappop(self._timers)
-            track = self.tracks[name]
-            if stamp == track.timer_entry[1]:
-                track.timer_entry = (None, -1)  # spent: re-armed at the next flush
-                due.append(track)
-        for track in sorted(due, key=lambda t: t.index):  # in the fleet's order, as a scan would
-            self._dirty[track.robot.name] = None
-            if not track.active:
-                continue
-            if not track.connected:
-                if track.lost_since is not None and now - track.lost_since >= self.options.reconnect_timeout - _EPS:
-                    self._fail(track, now, f"disconnected for {now - track.lost_since:.3f} s", out)
-                continue
-            if track.pending is not None and now >= track.deadline - _EPS:
-                if now - track.progress_at >= self.options.stall_timeout - _EPS:
-                    self._fail(track, now, f"no progress for {now - track.progress_at:.3f} s", out)
-                    continue
-                if not track.acked:
-                    self._send(track, dict(track.pending), now, out, resend=True)
-                else:
-                    self.seq += 1
-                    track.query_seq = self.seq
-                    out.append((track.robot.name, {"type": "query", "seq": self.seq}))
-                    track.deadline = now + self.options.ack_timeout
-            if track.hold_until is not None and now >= track.hold_until - _EPS:
-                track.hold_until = None
-                self._pump(track, now, out)
-            if track.check_until is not None and now >= track.check_until - _EPS:
-                track.check_until = None
-                grant = self.arbiter.grants.get(track.robot.name)
-                if grant is not None and track.waypoint >= track.route.segments[grant.segment][1]:
-                    self.arbiter.release(track.robot.name, now)
-                    self._event(now, lambda: f"{track.robot.name} checked, releases operator {grant.operator}")
-                self._pump(track, now, out)
-        for grant in self.arbiter.expire_offers(now):
-            self._dirty[grant.robot] = None  # it may wait for an operator again
-            self._event(now, lambda grant=grant: f"an offer to watch {grant.robot} lapsed without confirmation; now offered to {self._names(grant.operators) or 'nobody yet'}")
-        self._check_stuck(now)
-        self._settle(now, out)
-        return out
-
     def abort(self, now: float, reason: str, failure: str) -> Outgoing:
         """Stop the run now (the watchdog, a driver's time limit): every robot not at its goal
         fails with ``failure``, where it is, and keeps any operator it holds; no re-plan."""
@@ -422,28 +269,6 @@ class Controller:
 
     def _names(self, operators) -> str:
         return ", ".join(self.arbiter.team[o].name for o in operators)
-
-    def next_deadline(self) -> float | None:
-        """When ``on_timer`` is next due (None: the run is over)."""
-        if self.done:
-            return None
-        self._flush()
-        due = self.watchdog
-        timer = self._top(self._timers, "timer_entry")
-        if timer is not None and timer < due:
-            due = timer
-        stuck = self._top(self._stuck, "stuck_entry")
-        if stuck is not None and max(stuck, self._floor) < due:
-            due = max(stuck, self._floor)
-        if self.arbiter.waiting:
-            free = self.arbiter.next_free_time(self.now)
-            if free is not None and free < due:
-                due = free
-        if self.options.confirm_timeout is not None:
-            lapse = self.arbiter.next_offer_deadline()
-            if lapse is not None and lapse < due:
-                due = lapse
-        return float(due)  # a re-plan's times are numpy's: drivers put them in messages (JSON)
 
     def result(self) -> ExecutionResult:
         end = self.end_time if self.end_time is not None else self.now
@@ -485,63 +310,6 @@ class Controller:
         self._settle(now, out)
         return reason, out
 
-    def snapshot(self, now: float) -> dict[str, Any]:
-        """The mission as the operator console shows it (execution/console.py's schema): per
-        robot where it is and what it does, per operator what it watches, what awaits its
-        confirmation and what the plan has for it next, and the alarms."""
-        team = self.arbiter.team
-        robots, alarms = [], []
-        stall_after = max(2.0, 0.2 * self.options.stall_timeout)
-        for name, track in self.tracks.items():
-            x = track.route.positions[track.waypoint]
-            grant = self.arbiter.grants.get(name)
-            inside = next((k for k, (s, f) in enumerate(track.robot.critical) if s - 1e-9 <= x < f - 1e-9 and (s < x or grant is not None and grant.segment == k and grant.confirmed)), None)
-            if track.failure is not None:
-                state = "failed"
-                alarms.append({"robot": name, "kind": "failed", "text": str(track.failure)})
-            elif track.finished_at is not None:
-                state = "done"
-            elif grant is not None and not grant.confirmed:
-                state = "confirming"
-            elif grant is not None:
-                state = "supervised"
-            elif track.pending is not None and track.pending["type"] == "step" and now > track.expected_end + stall_after:
-                state = "stalled"
-                alarms.append({"robot": name, "kind": "stalled", "text": f"{name} has not reached its next waypoint for {now - track.expected_end:.0f} s {track.route.where(track.waypoint)}"})
-            elif track.waiting_since is not None or track.hold_until is not None:
-                state = "waiting"
-            else:
-                state = "moving"
-            if track.active and not track.connected:
-                alarms.append({"robot": name, "kind": "stalled", "text": f"{name} is disconnected"})
-            robots.append({
-                "name": name, "length": track.robot.length, "position": x, "state": state, "type": track.robot.type,
-                "segments": [[s, f] for s, f in track.robot.critical], "in_segment": inside,
-            })
-        operators = []
-        for o, person in enumerate(team):
-            watching = pending = upcoming = None
-            for grant in self.arbiter.grants.values():
-                if o not in grant.operators:
-                    continue
-                track = self.tracks[grant.robot]
-                if o in grant.confirmed_at:
-                    s, f = track.robot.critical[grant.segment]
-                    left = max(0.0, track.planned_departure(f) - now) if track.waypoint < track.route.segments[grant.segment][1] else 0.0
-                    watching = {"robot": grant.robot, "segment": grant.segment, "left": left}
-                else:
-                    deadline = grant.offered_at[o] + (self.options.confirm_timeout or 0.0)
-                    pending = {"robot": grant.robot, "segment": grant.segment, "deadline_in": max(0.0, deadline - now)}
-            for start, robot, k in self.arbiter.due[o] if self.arbiter.due else ():
-                if (robot, k) not in self.arbiter.served and self.tracks[robot].active:
-                    upcoming = {"robot": robot, "segment": k, "in": max(0.0, start - now)}
-                    break
-            operators.append({
-                "name": person.name, "skills": sorted(person.skills), "on_shift": self.arbiter.on_shift(o, now),
-                "watching": watching, "pending": pending, "next": upcoming,
-            })
-        return {"t": now, "event": self.last_event, "done": self.done, "robots": robots, "operators": operators, "alarms": alarms}
-
     def describe(self, name: str) -> str:
         track = self.tracks[name]
         return track.route.where(track.waypoint)
@@ -552,7 +320,7 @@ class Controller:
             self.last_event = text()
             self.on_event(now, self.last_event)
 
-    def _on_state(self, track: _Track, state: dict[str, Any], now: float, out: Outgoing) -> None:
+    def _on_state(self, track: Track, state: dict[str, Any], now: float, out: Outgoing) -> None:
         self._dirty[track.robot.name] = None
         k = state["waypoint"]
         if k < track.waypoint:
@@ -610,7 +378,7 @@ class Controller:
             return
         self._pump(track, now, out)
 
-    def _arrive(self, track: _Track, now: float) -> None:
+    def _arrive(self, track: Track, now: float) -> None:
         self._dirty[track.robot.name] = None
         track.finished_at = now
         track.hold_until = None
@@ -618,7 +386,7 @@ class Controller:
         self.arbiter.withdraw(track.robot.name)
         self._event(now, lambda: f"{track.robot.name} at its goal {track.route.where(track.waypoint)}")
 
-    def _fail(self, track: _Track, now: float, reason: str, out: Outgoing) -> None:
+    def _fail(self, track: Track, now: float, reason: str, out: Outgoing) -> None:
         self._dirty[track.robot.name] = None
         track.failure = RobotFailure(track.robot.name, now, track.waypoint, track.route.where(track.waypoint), reason)
         track.pending, track.hold_until = None, None
@@ -632,7 +400,7 @@ class Controller:
         if self.options.replan_threshold is not None and self.aborted is None:
             self._replan(now, f"{track.robot.name} failed")
 
-    def _send(self, track: _Track, command: dict[str, Any], now: float, out: Outgoing, *, resend: bool = False) -> None:
+    def _send(self, track: Track, command: dict[str, Any], now: float, out: Outgoing, *, resend: bool = False) -> None:
         self.seq += 1
         command["seq"] = self.seq
         track.pending, track.acked, track.query_seq = command, False, None
@@ -645,7 +413,7 @@ class Controller:
             track.progress_at = now
         out.append((track.robot.name, command))
 
-    def _pump(self, track: _Track, now: float, out: Outgoing) -> None:
+    def _pump(self, track: Track, now: float, out: Outgoing) -> None:
         """Give an idle robot its next command, or make it wait for an operator."""
         self._dirty[track.robot.name] = None
         if not track.active or track.pending is not None or not track.connected or track.check_until is not None:
@@ -725,7 +493,7 @@ class Controller:
             command["time"] = self._profile_time(track, route.positions[k], route.positions[target], stopped)
         self._send(track, command, now, out)
 
-    def _run_end(self, track: _Track, k: int) -> int:
+    def _run_end(self, track: Track, k: int) -> int:
         """The last waypoint of a run from ``k`` that needs no decision on the way (run_ahead).
 
         It stops before a segment the robot holds no confirmed grant for, at a precedence not
@@ -744,7 +512,7 @@ class Controller:
             j += 1
         return j
 
-    def _profile_time(self, track: _Track, a: float, b: float, stopped: bool) -> float:
+    def _profile_time(self, track: Track, a: float, b: float, stopped: bool) -> float:
         """The step's time on the plan's speed profile, less any stop the plan makes inside it
         (held at ``a``: see _pump); a robot standing where the plan has it moving at speed u
         first loses the time to brake from u and start again, u/2A + u/2D (not when the plan
@@ -758,7 +526,7 @@ class Controller:
             moving += u / (2 * track.robot.acceleration) + u / (2 * (track.robot.braking or track.robot.acceleration))
         return moving if moving > 0 else (b - a) / track.robot.speed
 
-    def _tell_wait(self, track: _Track, now: float, out: Outgoing) -> None:
+    def _tell_wait(self, track: Track, now: float, out: Outgoing) -> None:
         """Start counting the robot's waiting time, and tell it to wait (once)."""
         if track.waiting_since is None:
             track.waiting_since = now
@@ -767,7 +535,7 @@ class Controller:
             self.seq += 1
             out.append((track.robot.name, {"type": "wait", "seq": self.seq}))
 
-    def _behind(self, track: _Track, ahead: str | None) -> None:
+    def _behind(self, track: Track, ahead: str | None) -> None:
         """The robot ``track`` now waits for to pass (None: none); kept in ``followers``."""
         if track.blocked_by == ahead:
             return
@@ -779,7 +547,7 @@ class Controller:
             self.followers.setdefault(ahead, set()).add(track.robot.name)
         track.blocked_by = ahead
 
-    def _must_pass_first(self, track: _Track, k: int) -> str | None:
+    def _must_pass_first(self, track: Track, k: int) -> str | None:
         """The robot whose move must end before ``track`` leaves waypoint ``k``, if any."""
         move = self.move_of_waypoint[track.robot.name].get(k)
         if move is None:
@@ -796,7 +564,7 @@ class Controller:
         track = self.tracks[name]
         return track.blocked_by is not None or track.failure is not None
 
-    def _waits_inside(self, track: _Track, segment: int) -> str | None:
+    def _waits_inside(self, track: Track, segment: int) -> str | None:
         """A robot that ``track``, once inside critical segment ``segment``, would wait for
         (the plan's move order), directly or through robots it waits for in turn, while that
         robot still has to be granted an operator before it gets there, or has failed; None
@@ -826,7 +594,7 @@ class Controller:
                 stack.extend((other, m) for m in range(max(current, 0), other_move + 1))
         return None
 
-    def _needs_grant(self, track: _Track, end: int) -> bool:
+    def _needs_grant(self, track: Track, end: int) -> bool:
         """Whether robot ``track`` enters a critical segment it holds no grant for before it
         reaches waypoint ``end``."""
         grant = self.arbiter.grants.get(track.robot.name)
@@ -841,7 +609,7 @@ class Controller:
         self._event(now, lambda: f"{grant.robot} granted operator {whom} for critical segment {grant.segment + 1} {track.route.where(track.waypoint)}")
         self._pump(track, now, out)
 
-    def _adopt_operators(self, plan: Plan, tracks: dict[str, _Track], now: float) -> None:
+    def _adopt_operators(self, plan: Plan, tracks: dict[str, Track], now: float) -> None:
         """Tell the arbiter whom ``plan`` (starting at ``now``) has watch which stay."""
         planned, starts = {}, {}
         entries: dict[str, list[Attention]] = {}
@@ -925,294 +693,3 @@ class Controller:
                     track.waiting_total += now - track.waiting_since
                     track.waiting_since = None
             self.arbiter.close(now)
-
-    def _check_drift(self, track: _Track, now: float) -> None:
-        """Robot ``track`` has just reached a new waypoint: re-plan if it is late there."""
-        threshold = self.options.replan_threshold
-        if threshold is None or track.waypoint >= track.route.last:
-            return  # at its goal: its lateness changes nothing for the others
-        late = now - track.planned_departure(track.route.positions[track.waypoint])
-        if late > threshold and now - self.last_replan >= threshold:
-            self._replan(now, f"{track.robot.name} {late:.3f} s late")
-
-    def _stuck_position(self, track: _Track) -> float | None:
-        """Where a robot that makes no report is late from: the target of its step, or the
-        boundary where it waits for an operator; None when it is neither moving nor waiting."""
-        if not track.active or not track.connected or track.hold_until is not None or track.check_until is not None:
-            return None
-        if track.pending is not None and track.pending["type"] == "step":
-            return track.route.positions[track.pending["target"]]
-        if track.robot.name in self.arbiter.waiting:
-            return track.route.positions[track.waypoint]
-        return None
-
-    def _stuck_late(self, track: _Track) -> float | None:
-        """When a robot that is moving or waiting (and makes no report) runs
-        ``replan_threshold`` late; None when it is neither, or re-plans are off."""
-        threshold = self.options.replan_threshold
-        if threshold is None:
-            return None
-        position = self._stuck_position(track)
-        return None if position is None else track.planned_departure(position) + threshold
-
-    def _stuck_floor(self) -> float:
-        """No drift re-plan before this: one drift check per threshold, one re-plan per threshold."""
-        threshold = self.options.replan_threshold or 0.0
-        return max(self.last_drift_check + max(threshold, self.options.ack_timeout), self.last_replan + threshold)
-
-    def _check_stuck(self, now: float) -> None:
-        """Drift without a report: a robot moving or waiting past its planned departure
-        (the latest of them names the re-plan)."""
-        due = self._top(self._stuck, "stuck_entry")
-        if due is None or now < max(due, self._floor) - _EPS:
-            return
-        track = self.tracks[self._stuck[0][2]]
-        self.last_drift_check = now
-        self._floor = self._stuck_floor()
-        late = now - track.planned_departure(self._stuck_position(track) or 0.0)
-        self._replan(now, f"{track.robot.name} {late:.3f} s late, {'moving' if track.pending else 'waiting'}")
-
-    # -- the deadline heaps and counts ------------------------------------------------------
-    def _timer_due(self, track: _Track) -> float:
-        """The earliest of a live robot's own timeouts (resend or query, reconnection, end of
-        a hold or a check); a disconnected robot has only its reconnection's."""
-        if not track.connected:
-            return math.inf if track.lost_since is None else track.lost_since + self.options.reconnect_timeout
-        due = track.deadline if track.pending is not None else math.inf
-        if track.hold_until is not None and track.hold_until < due:
-            due = track.hold_until
-        if track.check_until is not None and track.check_until < due:
-            due = track.check_until
-        return due
-
-    def _flags(self, track: _Track) -> tuple[bool, bool, bool, bool]:
-        """Whether the robot is live; settled (idle, connected, waiting for a robot or an
-        operator); idle behind another robot; idle waiting for an operator."""
-        if not track.active:
-            return (False, False, False, False)
-        idle = track.pending is None and track.hold_until is None
-        waits = idle and track.robot.name in self.arbiter.waiting
-        behind = idle and track.connected and track.blocked_by is not None
-        return (True, behind or (waits and track.connected), behind, waits)
-
-    def _flush(self) -> None:
-        """Re-arm the deadlines and recount the robots that events have touched since."""
-        if not self._dirty:
-            return
-        counts = self._counts
-        for name in self._dirty:
-            track = self.tracks[name]
-            flags = self._flags(track)
-            due = self._timer_due(track) if flags[0] else math.inf
-            if due != track.timer_entry[0]:
-                track.timer_entry = (None, -1) if due == math.inf else (due, next(self._stamps))
-                if due < math.inf:
-                    heapq.heappush(self._timers, (due, track.timer_entry[1], name))
-            late = self._stuck_late(track) if flags[0] else None
-            if late != track.stuck_entry[0]:
-                track.stuck_entry = (late, -1 if late is None else next(self._stamps))
-                if late is not None:
-                    heapq.heappush(self._stuck, (late, track.stuck_entry[1], name))
-            if flags != track.flags:
-                for k in range(4):
-                    counts[k] += flags[k] - track.flags[k]
-                track.flags = flags
-        self._dirty.clear()
-
-    def _top(self, heap: list[tuple[float, int, str]], entry: str) -> float | None:
-        """The earliest current entry of ``heap`` (stale ones dropped: their stamp is not the
-        track's ``entry``'s), or None."""
-        while heap and heap[0][1] != getattr(self.tracks[heap[0][2]], entry)[1]:
-            heapq.heappop(heap)
-        return heap[0][0] if heap else None
-
-    def remaining_problem(self, now: float) -> tuple[Problem, list[_Track]] | None:
-        """The problem of the remaining mission, from where every live robot is now, and the
-        live robots in its order; None when nothing is worth re-planning.
-
-        Per live robot: the length still to go, its critical segments still ahead shifted by
-        its position (a segment it is inside, holding an operator, starts at 0). Operators:
-        the plan's less those that failed robots hold for good. Nothing to re-plan when at
-        most one robot has critical work left (no contention), or when no operator is left.
-        """
-        active = [t for t in self.tracks.values() if t.active]
-        delay = self.expected_confirm_delay()
-        robots = []
-        for track in active:
-            x0 = track.route.positions[track.waypoint]
-            ahead = [k for k, (s, f) in enumerate(track.robot.critical) if f > x0 + 1e-6]
-            remaining = [(max(track.robot.critical[k][0] - x0, 0.0), track.robot.critical[k][1] - x0) for k in ahead]
-            checks = [replace(c, position=c.position - x0) for w, c in sorted(track.checks.items()) if c.position > x0 + 1e-6]
-            grant = self.arbiter.grants.get(track.robot.name)
-            if delay > 0:
-                # The observed confirmation delay, reserved like a check: the operator is held
-                # and the robot stands that long at every stay still to be confirmed.
-                for k, (s, f) in zip(ahead, remaining):
-                    if not (grant is not None and grant.segment == k and grant.confirmed) and f < track.robot.length - x0 - 1e-6:
-                        checks = _with_time_at(checks, f, delay)
-            needs = tuple(track.robot.need(k) for k in ahead) if track.robot.needs else ()
-            critical = tuple(remaining) if needs else merge_segments(remaining)
-            robots.append(Robot(
-                track.robot.name, max(track.robot.length - x0, 0.0), track.robot.speed, critical,
-                checks=tuple(sorted(checks, key=lambda c: c.position)), type=track.robot.type, needs=needs,
-            ))
-        if sum(1 for r in robots if r.critical) <= 1:
-            return None
-        failed = {o for g in self.arbiter.grants.values() if self.tracks[g.robot].failure is not None for o in g.operators}
-        operators = self.plan.operators - len(failed)
-        if operators <= 0:
-            return None  # every live robot will wait for good: _settle reports them blocked
-        team = tuple(_shifted(o, now) for k, o in enumerate(self.plan.team) if k not in failed)
-        if self.plan.team and any(not any(o.can_watch(r.skills_for(k)) for o in team) for r in robots for k in range(len(r.critical))):
-            return None  # a skill only failed robots' operators have: those robots wait for good
-        return Problem(operators, tuple(robots), self.plan.switch_time, team=team), active
-
-    def expected_confirm_delay(self) -> float:
-        """What re-plans reserve for a confirmation: the median of the observed delays (0
-        without confirmation or before the first)."""
-        if not self.confirm_delays:
-            return 0.0
-        ordered = sorted(self.confirm_delays)
-        return ordered[len(ordered) // 2]
-
-    def warm_up(self) -> None:
-        """Load (and compile) the re-planner now, before the mission: a cold solver takes a
-        second or more, and a live mission's loop would stand still meanwhile (robots then
-        look stalled). Plans the whole mission once and keeps nothing."""
-        if self.options.replan_threshold is None:
-            return
-        from ..planning.planner import solve
-
-        built = self.remaining_problem(self.now)
-        if built is not None:
-            try:
-                solve(built[0], self.options.replan_solver, time_limit=self.options.replan_time_limit, seed=self.options.seed)
-            except AttnplanError:
-                pass  # the mission's re-plans will say so
-
-    def _replan(self, now: float, reason: str) -> None:
-        """Receding horizon: plan the remaining mission from where every robot is now.
-
-        A robot inside a critical segment holds an operator and cannot pause there: a
-        re-plan that has such a robot wait before its (cut) segment's end is discarded, and
-        the current plan kept (the next drift check tries again).
-        """
-        from ..planning.planner import solve  # here, not at import: robots' processes never plan
-
-        built = self.remaining_problem(now)
-        if built is None:
-            return
-        problem, active = built
-        positions = {t.robot.name: t.route.positions[t.waypoint] for t in active}
-        options: dict[str, Any] = {"time_limit": self.options.replan_time_limit, "seed": self.options.seed}
-        if self.options.replan_solver == "greedy":
-            options["passes"] = 8
-        robust = _robust_noise(self.plan)
-        if robust is not None:  # a robust plan stays robust: the rest of the mission too
-            options["robust"] = robust
-        self.last_replan = now
-        self._floor = self._stuck_floor()
-        try:
-            new = solve(problem, self.options.replan_solver, **options)
-        except AttnplanError as exc:
-            logger.warning("re-plan at t=%.3f failed (%s); keeping the current plan", now, exc)
-            return
-        for track, robot, policy in zip(active, problem.robots, new.policies, strict=True):
-            grant = self.arbiter.grants.get(robot.name)
-            if grant is not None and robot.critical and robot.critical[0][0] <= _EPS:
-                end = robot.critical[0][1]
-                if policy.departure(end) > end / robot.speed + robot.check_time((0.0, end)) + 1e-6:
-                    note = f"it would have {robot.name} pause inside critical segment {grant.segment + 1}"
-                    self.history.append(Replan(now, reason, problem, positions, False, note))
-                    self._event(now, lambda: f"re-plan discarded ({reason}): {note}; keeping the current plan")
-                    return
-        self.history.append(Replan(now, reason, problem, positions, True))
-        self.replans += 1
-        for track, policy in zip(active, new.policies, strict=True):
-            self._dirty[track.robot.name] = None  # its planned departures, and so when it runs late, change
-            track.follow(now, track.route.positions[track.waypoint], policy)
-            waiting = self.arbiter.waiting.get(track.robot.name)
-            if waiting is not None:
-                self.arbiter.reprioritise(track.robot.name, (track.planned_departure(track.plan_position), track.index))
-            if track.hold_until is not None:
-                track.hold_until = min(track.hold_until, max(now, track.planned_departure(track.plan_position)))
-        attention = new.attention
-        if self.plan.team:
-            # The re-plan's operators are the remaining team's: map them back to the plan's.
-            index = {o.name: k for k, o in enumerate(self.plan.team)}
-            attention = tuple(replace(a, operator=index[new.team[a.operator].name]) for a in new.attention)
-        self._adopt_operators(replace(new, attention=attention), {t.robot.name: t for t in active}, now)
-        self._event(now, lambda: f"re-planned the remaining mission ({reason}): {new.makespan:.3f} s to go, makespan about {now + new.makespan:.3f}")
-
-
-def _with_time_at(checks: list[Check], position: float, extra: float) -> list[Check]:
-    """``checks`` with ``extra`` seconds more standing at ``position``: added to a check
-    already there (a checked zone's exit), else a check of its own. Two checks at one point
-    would be planned as one, and the plan refused by the checker."""
-    for k, check in enumerate(checks):
-        if abs(check.position - position) <= 1e-6:
-            total = check.supervision.reserve + extra
-            checks[k] = replace(check, supervision=Supervision("uniform", total, total))
-            return checks
-    return [*checks, Check(position, Supervision("uniform", extra, extra))]
-
-
-def _shifted(operator: Operator, now: float) -> Operator:
-    """The operator's shifts from ``now`` on, in the remaining mission's clock."""
-    if operator.available is None:
-        return operator
-    windows = tuple((max(0.0, a - now), b - now) for a, b in operator.available if b > now + 1e-9)
-    return replace(operator, available=windows or ((0.0, 0.0),))
-
-
-def _robust_noise(plan: Plan):
-    """The speed noise a robust plan was made for (None for a nominal plan); re-plans of
-    the rest of the mission keep its quantile level and sample fewer scenarios, to stay fast."""
-    from ..planning.robust import SpeedNoise
-
-    spec = plan.stats.get("robust")
-    if not isinstance(spec, dict):
-        return None
-    try:
-        level = min(1.0, max(0.5, float(spec["level"])))
-        return SpeedNoise(float(spec["speed_noise"]), float(spec["quantile"]), 200, float(spec.get("stall_prob", 0.0)), level=level)
-    except (KeyError, TypeError, ValueError):
-        return None
-
-
-_REQUIRED = ("seq", "robot", "waypoint", "heading", "sensor", "busy")
-_SENSORS = {"centred", "left_of_line", "right_of_line", "intersection", "unknown"}
-
-
-def validate_state(message: Any, route: Route) -> dict[str, Any]:
-    """The robot's ``state`` message, checked field by field; :class:`MessageError` if not."""
-    if not isinstance(message, dict):
-        raise MessageError(f"a message must be a JSON object, not {type(message).__name__}")
-    kind = message.get("type")
-    if kind != "state":
-        raise MessageError(f"unknown message type {kind!r}")
-    try:
-        seq, robot, k, h, sensor, busy = (message[key] for key in _REQUIRED)
-    except KeyError:
-        missing = set(_REQUIRED) - set(message)
-        raise MessageError(f"state message without {', '.join(sorted(missing))}") from None
-    # type() is int, not isinstance: JSON's true and false are no numbers here.
-    if not isinstance(robot, str):
-        raise MessageError("state message: robot must be a name")
-    if type(k) is not int or not 0 <= k < len(route.positions):
-        raise MessageError(f"state message: waypoint {k!r} is not in 0..{route.last}")
-    if type(h) is not int or not 0 <= h < 8:
-        raise MessageError(f"state message: heading {h!r} is not in 0..7")
-    if sensor not in _SENSORS:
-        raise MessageError(f"state message: unknown sensor state {sensor!r}")
-    if busy is not True and busy is not False:
-        raise MessageError("state message: busy must be true or false")
-    if type(seq) is not int:
-        raise MessageError(f"state message: seq {seq!r} is not a whole number")
-    ack = message.get("ack")
-    if ack is not None and type(ack) is not int:
-        raise MessageError("state message: ack must be a sequence number or null")
-    return {
-        "type": kind, "seq": seq, "robot": robot, "ack": ack, "waypoint": k, "cell": message.get("cell"), "heading": h,
-        "position": message.get("position"), "sensor": sensor, "busy": busy, "activity": message.get("activity"),
-    }

@@ -20,7 +20,8 @@ import numpy as np
 from ..model import Plan
 from .arbiter import AttentionArbiter
 from .console import Console
-from .controller import Controller, ControllerOptions, Outgoing
+from .controller import Controller, ControllerOptions
+from .protocol import Outgoing
 from .robot import FaultModel
 from .simulate import Confirmations, RunResult, SimulatedMission
 

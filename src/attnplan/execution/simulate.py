@@ -29,9 +29,10 @@ import numpy as np
 
 from ..check import check_collisions, check_plan, min_separation
 from ..model import Attention, Plan, Policy, Problem
-from .controller import Controller, ControllerOptions, ExecutionResult, RobotFailure
+from .controller import Controller, ControllerOptions, ExecutionResult
 from ..waypoints import route_for
 from .robot import FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive
+from .track import RobotFailure
 
 
 class InProcessLink:

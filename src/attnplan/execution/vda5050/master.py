@@ -55,7 +55,8 @@ from typing import Any
 
 from ...errors import InputError
 from ...model import Plan, Policy
-from ..controller import Controller, ControllerOptions, ExecutionResult, MessageError
+from ..controller import Controller, ControllerOptions, ExecutionResult
+from ..protocol import MessageError
 from ..simulate import reported_policy
 from ...waypoints import Route, route_for
 from .messages import QOS, RETAIN, Publish, Topics, check_level, validate
