@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import importlib.util
 import math
-import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -34,8 +32,9 @@ from attnplan.workspace.grid import path_length
 from attnplan.workspace.movingai import load_map
 from attnplan.workspace.scen import parse_scen, scen_agents
 
+from results_file import header, ratio, table, write
+
 MAPS = Path(__file__).resolve().parent.parent.parent / "shared" / "maps"
-RESULTS = Path(__file__).parent / "results" / "collisions.md"
 RUNS = 5
 BEFORE = "4a55d40"  # the checker before issue 26
 
@@ -92,23 +91,20 @@ def main() -> None:
                     timed[label] = (found, statistics.median(seconds), max(seconds))
                 rows.append((name, agents, motion, sum(len(r.path) for r in robots), timed["today"], timed["before"]))
                 print(rows[-1], flush=True)
-    lines = [
-        "# Collision checking (bench/collisions.py)",
-        "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores (shared), Python {platform.python_version()}; "
-        f"median and worst of {RUNS} runs each. Robots drive shortest paths after a random delay in [0, 10] s",
-        "(scen file 1, first K rows), so many pairs collide; radius sqrt(2)/4. At full speed (format 1), or speeding up",
-        "and braking at 0.5 (format 2). Today's test follows the real motion (a cubic's roots per common piece); the",
+    lines = header(
+        "Collision checking (bench/collisions.py)",
+        f"Median and worst of {RUNS} runs each. Robots drive shortest paths after a random delay in [0, 10] s "
+        "(scen file 1, first K rows), so many pairs collide; radius sqrt(2)/4. At full speed (format 1), or speeding up "
+        "and braking at 0.5 (format 2). Today's test follows the real motion (a cubic's roots per common piece); the "
         f"test before issue 26 ({BEFORE}) joins breakpoints with straight lines, so its pairs for format 2 are wrong.",
-        "",
-        "| map | robots | motion | path cells | colliding pairs | median s | worst s | before: pairs | before: median s | ratio |",
-        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    lines += [f"| {n} | {k} | {m} | {c} | {t[0]} | {t[1]:.3f} | {t[2]:.3f} | {b[0]} | {b[1]:.3f} | {t[1] / b[1]:.2f} |"
-              for n, k, m, c, t, b in rows]
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text("\n".join(lines) + "\n")
-    print(f"written {RESULTS}")
+        note="shared",
+    )
+    lines += [""] + table(
+        ["map", "robots", "motion", "path cells", "colliding pairs", "median s", "worst s", "before: pairs", "before: median s", "ratio"],
+        [(n, k, m, c, t[0], t[1], t[2], b[0], b[1], ratio(t[1], b[1])) for n, k, m, c, t, b in rows],
+        align="lrlrrrrrrr", digits={"ratio": 2},
+    )
+    print(f"written {write('collisions', lines)}")
 
 
 if __name__ == "__main__":

@@ -31,8 +31,6 @@ import argparse
 import json
 import math
 import os
-import platform
-import shlex
 import statistics
 import subprocess
 import sys
@@ -43,8 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-RESULTS = ROOT / "bench" / "results" / "compose.md"
+from results_file import RESULTS, ROOT, header, median, number, percent, table, write
+
 EXAMPLES = ROOT / "examples" / "compose"
 FLAGS = {
     "no flag": [],
@@ -209,11 +207,11 @@ def scale_missions() -> list[tuple[str, dict]]:
 
 
 def scale_table(cases: list[Case], keys: dict[str, str]) -> list[str]:
-    rows = ["| mission | solver | result | makespan | bound | gap | seconds | check |", "|---|---|---|---:|---:|---:|---:|---|"]
-    for case in cases:
-        rows.append(f"| {case.label} | {case.solver} | {result_of(case, keys)} | {num(case.makespan)} | {num(case.bound)} | "
-                    f"{'-' if case.gap is None else f'{100 * case.gap:.1f}%'} | {seconds_of(case)} | {check_of(case)} |")
-    return rows
+    return table(
+        ["mission", "solver", "result", "makespan", "bound", "gap", "seconds", "check"],
+        [(c.label, c.solver, result_of(c, keys), c.makespan, c.bound, percent(c.gap), seconds_of(c), check_of(c)) for c in cases],
+        align="lllrrrrl", digits=PLANNED,
+    )
 
 
 # -- the mix ------------------------------------------------------------------------------
@@ -323,12 +321,8 @@ def mix_mission(k: int, seed: int = MIX_SEED) -> tuple[dict, list[str], tuple[st
 # -- report -------------------------------------------------------------------------------
 
 
-def num(value: float | None, digits: int = 3) -> str:
-    return "-" if value is None else f"{value:.{digits}f}"
-
-
 def seconds_of(case: Case) -> str:
-    return "-" if not case.seconds else f"{statistics.median(case.seconds):.2f}"
+    return number(median(case.seconds), 2)
 
 
 def refusal_keys(cases: list[Case]) -> dict[str, str]:
@@ -363,10 +357,11 @@ def sim_cells(case: Case) -> list[str]:
     if case.sim is None:
         return [case.sim_message or "-"] + ["-"] * 4
     s = case.sim
-    return [f"{s['completed']}/{s['runs']}", str(s["violations"]), str(s["collisions"]), num(s["mean_makespan"], 2), num(s["p95_makespan"], 2)]
+    return [f"{s['completed']}/{s['runs']}", str(s["violations"]), str(s["collisions"]), number(s["mean_makespan"], 2), number(s["p95_makespan"], 2)]
 
 
-SIM_HEADER = "| completed | violations | collisions | realised mean | p95 |"
+SIM_COLUMNS = ["completed", "violations", "collisions", "realised mean", "p95"]
+PLANNED = {"makespan": 3, "bound": 3}  # a plan file's numbers, whole ones included
 
 
 def legend(keys: dict[str, str]) -> list[str]:
@@ -377,71 +372,65 @@ def legend(keys: dict[str, str]) -> list[str]:
 
 
 def small_table(cases: list[Case], keys: dict[str, str]) -> list[str]:
-    lines = [
-        f"| mission | flags | result | makespan | bound | gap | s | check {SIM_HEADER}",
-        "|---|---|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|",
-    ]
-    for c in cases:
-        gap = "-" if c.gap is None else f"{100 * c.gap:.1f}%"
-        lines.append(f"| {c.problem.stem} | {' '.join(c.flags) or 'no flag'} | {result_of(c, keys)} | {num(c.makespan)} | {num(c.bound)} | {gap} | "
-                     f"{seconds_of(c)} | {check_of(c)} | " + " | ".join(sim_cells(c)) + " |")
-    return lines
+    return table(
+        ["mission", "flags", "result", "makespan", "bound", "gap", "s", "check", *SIM_COLUMNS],
+        [[c.problem.stem, " ".join(c.flags) or "no flag", result_of(c, keys), c.makespan, c.bound, percent(c.gap), seconds_of(c), check_of(c),
+          *sim_cells(c)] for c in cases],
+        align="lllrrrrl" + "r" * len(SIM_COLUMNS), digits=PLANNED,
+    )
 
 
 def exact_table(cases: list[Case], keys: dict[str, str]) -> list[str]:
-    lines = [
-        "| mission | robots | result | makespan | bound | gap | s | solver's own s | stats: status | check | optimal within 10 s |",
-        "|---|---:|---|---:|---:|---:|---:|---:|---|---|---|",
-    ]
+    rows = []
     for c in cases:
-        gap = "-" if c.gap is None else f"{100 * c.gap:.1f}%"
         stats = ", ".join(f"{k} {v}" for k, v in c.stats_status.items()) or "-"
         met = "yes" if c.solved and c.status == "optimal" and statistics.median(c.seconds) <= EXACT_SECONDS else "**no**"
-        lines.append(f"| {c.problem.stem} | {c.robots} | {result_of(c, keys)} | {num(c.makespan)} | {num(c.bound)} | {gap} | {seconds_of(c)} | "
-                     f"{num(c.solver_seconds, 2)} | {stats} | {check_of(c)} | {met} |")
-    return lines
+        rows.append((c.problem.stem, c.robots, result_of(c, keys), c.makespan, c.bound, percent(c.gap), seconds_of(c),
+                     number(c.solver_seconds, 2), stats, check_of(c), met))
+    return table(
+        ["mission", "robots", "result", "makespan", "bound", "gap", "s", "solver's own s", "stats: status", "check", "optimal within 10 s"],
+        rows, align="lrlrrrrrlll", digits=PLANNED,
+    )
 
 
 def mix_table(cases: list[Case], keys: dict[str, str]) -> list[str]:
-    lines = [
-        f"| # | robots | features | time limit | result | makespan | bound | gap | s | check {SIM_HEADER}",
-        "|---:|---:|---|---:|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|",
-    ]
-    for c in cases:
-        gap = "-" if c.gap is None else f"{100 * c.gap:.1f}%"
-        lines.append(f"| {c.label.removeprefix('mix-')} | {c.robots} | {', '.join(c.features)} | {c.time_limit:g} | {result_of(c, keys)} | {num(c.makespan)} | "
-                     f"{num(c.bound)} | {gap} | {seconds_of(c)} | {check_of(c)} | " + " | ".join(sim_cells(c)) + " |")
-    return lines
+    return table(
+        ["#", "robots", "features", "time limit", "result", "makespan", "bound", "gap", "s", "check", *SIM_COLUMNS],
+        [[c.label.removeprefix("mix-"), c.robots, ", ".join(c.features), f"{c.time_limit:g}", result_of(c, keys), c.makespan, c.bound,
+          percent(c.gap), seconds_of(c), check_of(c), *sim_cells(c)] for c in cases],
+        align="rrlrlrrrrl" + "r" * len(SIM_COLUMNS), digits=PLANNED,
+    )
 
 
 def targets(small: list[Case], exact: list[Case], mix: list[Case]) -> list[str]:
     planned = small + mix
-    lines = ["| target | measured |", "|---|---|"]
+    rows = []
     if planned:
         failed = [c for c in planned if not c.solved]
-        lines.append(f"| 0 refusals | {len(failed)} of {len(planned)} cases not planned ({sum(not c.solved for c in small)} of {len(small)} small, "
+        rows.append(("0 refusals", f"{len(failed)} of {len(planned)} cases not planned ({sum(not c.solved for c in small)} of {len(small)} small, "
                      f"{sum(not c.solved for c in mix)} of {len(mix)} mix): {sum(map(refused, failed))} refused (exit 2 or 3), "
-                     f"{len(failed) - sum(map(refused, failed))} errors |")
+                     f"{len(failed) - sum(map(refused, failed))} errors"))
         solved = [c for c in planned if c.solved]
-        lines.append(f"| every plan valid for `check` | {sum(bool(c.check_ok) for c in solved)} of {len(solved)} plans valid |")
+        rows.append(("every plan valid for `check`", f"{sum(bool(c.check_ok) for c in solved)} of {len(solved)} plans valid"))
         ran = [c for c in solved if c.sim is not None]
         runs = sum(c.sim["runs"] for c in ran)
-        lines.append(f"| 0 violations, 0 collisions in every simulated run | {sum(c.sim['violations'] for c in ran)} violations, "
+        rows.append(("0 violations, 0 collisions in every simulated run", f"{sum(c.sim['violations'] for c in ran)} violations, "
                      f"{sum(c.sim['collisions'] for c in ran)} collisions in {runs} runs of {len(ran)} plans"
-                     + (f"; {len(solved) - len(ran)} plan(s) not simulated" if len(ran) < len(solved) else "") + " |")
+                     + (f"; {len(solved) - len(ran)} plan(s) not simulated" if len(ran) < len(solved) else "")))
         incomplete = [c.label for c in ran if c.sim["completed"] < c.sim["runs"]]
-        lines.append(f"| (every run completes) | {sum(c.sim['completed'] for c in ran)} of {runs} runs completed"
-                     + (f"; runs that did not complete (a robot failed or blocked under the faults): {', '.join(incomplete)}" if incomplete else "") + " |")
+        rows.append(("(every run completes)", f"{sum(c.sim['completed'] for c in ran)} of {runs} runs completed"
+                     + (f"; runs that did not complete (a robot failed or blocked under the faults): {', '.join(incomplete)}" if incomplete else "")))
     if exact:
         small_ones = [c for c in exact if c.robots <= EXACT_ROBOTS]
         met = sum(c.solved and c.status == "optimal" and statistics.median(c.seconds) <= EXACT_SECONDS for c in small_ones)
-        lines.append(f"| exact proven optimal within 10 s, missions of at most {EXACT_ROBOTS} robots | {met} of {len(small_ones)} (`--solver exact --time-limit 10`, no flag) |")
+        rows.append((f"exact proven optimal within 10 s, missions of at most {EXACT_ROBOTS} robots",
+                     f"{met} of {len(small_ones)} (`--solver exact --time-limit 10`, no flag)"))
     large = [c for c in mix if c.robots >= 50]
     if large:
         gaps = [c.gap for c in large if c.solved and c.gap is not None]
-        worst = f"worst {100 * max(gaps):.1f}%" if gaps else "none solved"
-        lines.append(f"| gap <= 5% on the mix at 50 robots (auto, 30 s) | {sum(g <= 0.05 for g in gaps)} of {len(large)} missions; {worst} |")
-    return lines
+        worst = f"worst {percent(max(gaps))}" if gaps else "none solved"
+        rows.append(("gap <= 5% on the mix at 50 robots (auto, 30 s)", f"{sum(g <= 0.05 for g in gaps)} of {len(large)} missions; {worst}"))
+    return table(["target", "measured"], rows, align="ll")
 
 
 def main() -> int:
@@ -458,7 +447,7 @@ def main() -> int:
     parser.add_argument("--mix-seed", type=int, default=MIX_SEED)
     parser.add_argument("--keep", type=Path, help="keep the mix's problem files and every plan in this folder")
     parser.add_argument("--at", metavar="REV", help="measure attnplan's src/ as committed at REV (a clean export), not the working tree")
-    parser.add_argument("-o", "--output", type=Path, default=RESULTS)
+    parser.add_argument("-o", "--output", type=Path, default=RESULTS / "compose.md")
     args = parser.parse_args()
     runs = args.runs if not args.quick or "--runs" in sys.argv else QUICK_RUNS
     if args.at:  # resolved once: commits land while the benchmark runs
@@ -471,7 +460,7 @@ def main() -> int:
     missions = sorted(EXAMPLES.glob("*.yaml"))
 
     def report(case: Case) -> None:
-        result = f"{case.status} {num(case.makespan)} (bound {num(case.bound)})" if case.solved else case.message
+        result = f"{case.status} {number(case.makespan)} (bound {number(case.bound)})" if case.solved else case.message
         sim = "" if case.sim is None else f"; {case.sim['violations']} violations, {case.sim['collisions']} collisions"
         print(f"{case.label}: {result}; {seconds_of(case)} s{'' if case.check_ok in (None, True) else '; CHECK FAILED'}{sim}", flush=True)
 
@@ -517,18 +506,10 @@ def main() -> int:
                     scale.append(run_case(case, folder, 0, args.repeats, args.workers, simulate=False))
                     report(case)
 
-    command = "python bench/compose.py " + shlex.join(sys.argv[1:])
-    revision = git("rev-parse", "--short", args.at or "HEAD")
-    if args.at:
-        measured = f"attnplan at commit {revision} (`--at`: a clean export of its src/)"
-    else:
-        dirty = git("status", "--porcelain", "--", "src")
-        measured = f"attnplan's working tree at commit {revision}" + (" with uncommitted changes in src/" if dirty else "")
-    lines = [
-        "# One mission, every feature (issue 27)" + (" — QUICK RUN (smoke test)" if args.quick else ""),
-        "",
-        f"Written by `bench/compose.py` on {time.strftime('%Y-%m-%d %H:%M')}: {os.cpu_count()} cores (shared with other work), "
-        f"Python {platform.python_version()}; {measured}. Command: `{command.strip()}`.",
+    code = f"at commit {git('rev-parse', '--short', args.at)} (`--at`: a clean export of its src/)" if args.at else None
+    lines = header("One mission, every feature (issue 27)" + (" — QUICK RUN (smoke test)" if args.quick else ""), code=code,
+                   note="shared with other work")
+    lines += [
         "",
         f"Every case is planned by `attnplan solve` (solver auto unless stated; time limit {args.time_limit:g} s, "
         f"{args.time_limit_large:g} s for the mix's 50-robot missions), "
@@ -569,8 +550,7 @@ def main() -> int:
         lines += scale_table(scale, keys)
     lines += legend(keys)
     lines += ["", f"{time.perf_counter() - began:.0f} s in all.", ""]
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text("\n".join(lines))
+    write("compose", lines, output=args.output)
     print("\n".join(lines))
     return 0
 

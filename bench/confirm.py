@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -23,8 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from results_file import header, table, write
+
 ROOT = Path(__file__).resolve().parent.parent
-RESULTS = ROOT / "bench" / "results" / "confirm.md"
 
 CASES = {
     "no confirmation": dict(confirm=None, speed_noise=0.0, stall_prob=0.0, miss=0.0),
@@ -78,25 +78,22 @@ def main() -> int:
             total["max_overtime"] = max(s["max_overtime"] for s in summaries)
             rows.append((case, total, spans, delays, sum(p[3] for p in parts), time.perf_counter() - started))
             print(case, total, flush=True)
-    lines = [
-        "# Confirmation before entering: 1,000 simulated runs",
-        "",
-        f"Written by `bench/confirm.py` on {time.strftime('%Y-%m-%d %H:%M')}: {os.cpu_count()} cores, Python "
-        f"{platform.python_version()}; {args.runs} runs per case, seeded. Mission: examples/team12.yaml (12 robots, operators "
+    lines = header(
+        "Confirmation before entering: 1,000 simulated runs",
+        f"{args.runs} runs per case, seeded. Mission: examples/team12.yaml (12 robots, operators "
         f"ana [drone], ben [arm], cleo [drone, arm], breaks of ana 30-45 s and cleo 25-40 s); its exact plan, makespan "
         f"{plan.makespan:.3f} ({plan.status}). Confirmation timeout 10 s (then another able operator is offered the stay).",
-        "",
-        "| case | runs | completed | inside unconfirmed | capacity/attention/skill violations | offers lapsed | median delay (s) | mean makespan | p95 makespan | re-plans per run | shift overruns (longest, s) | seconds |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    for case, total, spans, delays, replans, seconds in rows:
-        mean = f"{np.mean(spans):.3f}" if spans else "-"
-        p95 = f"{np.percentile(spans, 95):.3f}" if spans else "-"
-        delay = f"{np.median(delays):.3f}" if delays else "-"
-        lines.append(
-            f"| {case} | {total['runs']} | {total['completed']} | {total['unconfirmed_entries']} | {total['violations']} | "
-            f"{total['lapsed_offers']} | {delay} | {mean} | {p95} | {replans / total['runs']:.2f} | {total['overtime']} ({total['max_overtime']:.2f}) | {seconds:.0f} |"
-        )
+    )
+    lines += [""] + table(
+        ["case", "runs", "completed", "inside unconfirmed", "capacity/attention/skill violations", "offers lapsed", "median delay (s)",
+         "mean makespan", "p95 makespan", "re-plans per run", "shift overruns (longest, s)", "seconds"],
+        [(case, total["runs"], total["completed"], total["unconfirmed_entries"], total["violations"], total["lapsed_offers"],
+          float(np.median(delays)) if delays else None, float(np.mean(spans)) if spans else None,
+          float(np.percentile(spans, 95)) if spans else None, replans / total["runs"],
+          f"{total['overtime']} ({total['max_overtime']:.2f})", seconds)
+         for case, total, spans, delays, replans, seconds in rows],
+        align="lrrrrrrrrrrr", digits={"re-plans per run": 2, "seconds": 0},
+    )
     lines += [
         "",
         "'inside unconfirmed' compares each robot's realised motion (when it left a segment's start) with the attention log "
@@ -109,7 +106,7 @@ def main() -> int:
         f"{time.perf_counter() - began:.0f} s in all.",
         "",
     ]
-    RESULTS.write_text("\n".join(lines))
+    write("confirm", lines)
     print("\n".join(lines))
     return 0
 

@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import os
-import platform
 import sys
 import threading
 import time
@@ -23,8 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from results_file import header, table, write
+
 ROOT = Path(__file__).resolve().parent.parent
-RESULTS = ROOT / "bench" / "results" / "console.md"
 sys.path.insert(0, str(ROOT / "tests"))
 
 
@@ -100,22 +99,19 @@ def main() -> int:
             rows.append((speedup, result, latencies, counts, wall))
             print(speedup, np.median(latencies), np.percentile(latencies, 95), latencies.max(), flush=True)
         browser.close()
-    lines = [
-        "# The live console: ten pages, fifty robots",
-        "",
-        f"Written by `bench/console.py` on {time.strftime('%Y-%m-%d %H:%M')}: {os.cpu_count()} cores (shared by the "
-        f"simulated mission, the console server and ten Chromium pages), Python {platform.python_version()}. Mission: 50 "
-        f"random robots, 10 identical operators, planned makespan {plan.makespan:.1f} s; confirmations lognormal (median 2 s) "
-        "by simulated operators, speed noise 0.1. Updates are published at most every 50 ms (and always after the last event).",
-        "",
-        "| mission clock | wall seconds | updates per page (min) | median latency (ms) | p95 (ms) | max (ms) | completed | inside unconfirmed |",
-        "|---|---:|---:|---:|---:|---:|---|---:|",
-    ]
-    for speedup, result, latencies, counts, wall in rows:
-        lines.append(
-            f"| {'real time' if speedup == 1 else f'{speedup:g}x faster'} | {wall:.0f} | {min(counts)} | {1000 * np.median(latencies):.0f} | "
-            f"{1000 * np.percentile(latencies, 95):.0f} | {1000 * latencies.max():.0f} | {result.completed} | {len(result.unconfirmed)} |"
-        )
+    lines = header(
+        "The live console: ten pages, fifty robots",
+        f"Mission: 50 random robots, 10 identical operators, planned makespan {plan.makespan:.1f} s; confirmations lognormal "
+        "(median 2 s) by simulated operators, speed noise 0.1. Updates are published at most every 50 ms (and always after the last event).",
+        libraries=("playwright",), note="shared by the simulated mission, the console server and ten Chromium pages",
+    )
+    lines += [""] + table(
+        ["mission clock", "wall seconds", "updates per page (min)", "median latency (ms)", "p95 (ms)", "max (ms)", "completed", "inside unconfirmed"],
+        [("real time" if speedup == 1 else f"{speedup:g}x faster", wall, min(counts), 1000 * float(np.median(latencies)),
+          1000 * float(np.percentile(latencies, 95)), 1000 * float(latencies.max()), str(result.completed), len(result.unconfirmed))
+         for speedup, result, latencies, counts, wall in rows],
+        align="lrrrrrlr", digits=0,
+    )
     lines += [
         "",
         "Latency: from the controller's event (the earliest one an update carries) to the page receiving the update, on one "
@@ -125,7 +121,7 @@ def main() -> int:
         f"{time.perf_counter() - began:.0f} s in all.",
         "",
     ]
-    RESULTS.write_text("\n".join(lines))
+    write("console", lines)
     print("\n".join(lines))
     return 0
 

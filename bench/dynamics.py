@@ -14,16 +14,14 @@ every plan checked. Five repetitions (median seconds). Writes bench/results/dyna
 from __future__ import annotations
 
 import argparse
-import os
-import platform
-import statistics
 import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
+from results_file import header, median, number, percent, ratio, table, write
+
 ROOT = Path(__file__).resolve().parent.parent
-RESULTS = ROOT / "bench" / "results" / "dynamics.md"
 MISSIONS = {"figure4-accel": ROOT / "examples" / "figure4-accel.yaml", "random16-accel": ROOT / "examples" / "random16-accel.yaml"}
 
 
@@ -57,25 +55,23 @@ def main() -> int:
         bound = max(p.lower_bound for k in ("exact", "greedy") for p, *_ in results[k])
         nominal = results["instant"][0][2]
         rows.append((name, problem, exact, results, bound, nominal))
-    lines = [
-        "# Acceleration limits",
-        "",
-        f"Written by `bench/dynamics.py` on {time.strftime('%Y-%m-%d %H:%M')}: {os.cpu_count()} cores, Python "
-        f"{platform.python_version()}; {args.repeats} repetitions (median seconds), {(time.perf_counter() - began):.0f} s in all. "
+    lines = header(
+        "Acceleration limits",
+        f"{args.repeats} repetitions (median seconds), {(time.perf_counter() - began):.0f} s in all. "
         "Every plan below passes `check` (speed, acceleration and deceleration limits, continuous velocity, supervision of "
         "the real motion).",
-        "",
-        "| mission | robots | p | bound (accounts for A) | exact | gap | exact s | greedy | instant plan | instant re-timed (stops where it waits) | re-timed vs exact |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-    ]
+    )
+    table_rows = []
     for name, problem, exact, results, bound, nominal in rows:
-        spans = {k: statistics.median(p.makespan for p, *_ in results[k]) for k in results}
-        seconds = statistics.median(s for _, s, *_ in results["exact"])
-        lines.append(
-            f"| {name} | {len(problem.robots)} | {problem.operators} | {bound:.3f} | {spans['exact']:.3f} | "
-            f"{100 * (spans['exact'] - bound) / spans['exact']:.2f}% | {seconds:.2f} | {spans['greedy']:.3f} | {nominal.makespan:.3f} | "
-            f"{spans['instant']:.3f} | {spans['instant'] / spans['exact']:.3f} |"
-        )
+        spans = {k: median(p.makespan for p, *_ in results[k]) for k in results}
+        table_rows.append((name, len(problem.robots), problem.operators, bound, spans["exact"], percent(ratio(spans["exact"] - bound, spans["exact"]), 2),
+                           number(median(s for _, s, *_ in results["exact"]), 2), spans["greedy"], nominal.makespan, spans["instant"],
+                           ratio(spans["instant"], spans["exact"])))
+    lines += [""] + table(
+        ["mission", "robots", "p", "bound (accounts for A)", "exact", "gap", "exact s", "greedy", "instant plan",
+         "instant re-timed (stops where it waits)", "re-timed vs exact"],
+        table_rows, align="lrrrrrrrrrr",
+    )
     lines += [
         "",
         "The bound is the makespan bound of the robots' free runs (each robot alone, from rest to rest at full limits: no "
@@ -85,7 +81,7 @@ def main() -> int:
         "the limits, it stops where it waits and enters those stays from rest.",
         "",
     ]
-    RESULTS.write_text("\n".join(lines))
+    write("dynamics", lines)
     print("\n".join(lines))
     return 0
 

@@ -17,10 +17,7 @@ seconds at unit speed), and attnplan on the 4-connected grid, like for like.
 from __future__ import annotations
 
 import math
-import os
-import platform
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -34,11 +31,10 @@ from attnplan.model import Scenario
 from attnplan.planning.shared_map import replan_with_bodies, shortest_robots
 from attnplan.workspace.generate import scen_scenario_data
 
+from results_file import header, table, write
+
 MAPS = Path(__file__).resolve().parent.parent.parent / "shared" / "maps"
-RESULTS = Path(__file__).parent / "results" / "mapf.md"
 RADIUS = math.sqrt(2) / 4
-COMMIT = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                        cwd=Path(__file__).parent).stdout.strip() or "unknown"
 
 # (map, robot counts, time limit s). The issue asks for K = 25..400 on every map; to keep each
 # run under an hour on 2 cores, random-64-64-20's other counts and den520d run apart.
@@ -152,13 +148,14 @@ def cells(runs: list[dict], bounds: list[float], soc_bounds: list[float]) -> lis
             f"{statistics.median(r['soc'] / sb for r, _, sb in done):.2f}", errors]
 
 
-def write(table: list[list[str]], details: list[str], began: float, done: bool, results: Path = RESULTS) -> None:
-    lines = [
-        "# Robots sharing a map: MAPF with operator attention",
-        "",
-        f"Written by `bench/mapf.py` on {time.strftime('%Y-%m-%d %H:%M')}{'' if done else ' (partial: still running)'}: "
-        f"{os.cpu_count()} cores shared with other jobs, Python {platform.python_version()}, one run per instance, seed 0, "
-        f"runs one after another; {(time.perf_counter() - began) / 60:.1f} min in all; code at commit {COMMIT}.",
+def write_results(rows: list[list[str]], details: list[str], began: float, done: bool, name: str = "mapf") -> None:
+    lines = header(
+        "Robots sharing a map: MAPF with operator attention",
+        ("" if done else "(Partial: still running.) ") + f"One run per instance, seed 0, runs one after another; "
+        f"{(time.perf_counter() - began) / 60:.1f} min in all.",
+        libraries=("scipy", "pymapf"), note="shared with other jobs",
+    )
+    lines += [
         "",
         "attnplan = `replan_with_bodies(scenario, \"joint\")`: LaCAM + LNS (+ the operators' repair when there is danger) on "
         "the 8- and the 4-connected grid, timed in continuous time through each solution's temporal plan graph with tight "
@@ -170,10 +167,9 @@ def write(table: list[list[str]], details: list[str], began: float, done: bool, 
         "pairs, no danger (it has no operators); 4-conn attnplan = attnplan on the 4-connected grid (bounds in 4-connected "
         "steps), like for like with pymapf. Success = a plan within 1.05x the limit that both checkers accept.",
         "",
-        "| map | K | danger | solver | limit s | bound (median) | solved | s (median, max) | makespan (median) | makespan / bound | SOC / bound | failures |",
-        "|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
-    lines += ["| " + " | ".join(row) + " |" for row in table]
+    lines += table(["map", "K", "danger", "solver", "limit s", "bound (median)", "solved", "s (median, max)", "makespan (median)",
+                    "makespan / bound", "SOC / bound", "failures"], rows, align="lrllrrrrrrrl")
     lines += [
         "",
         "Targets (issue 12, 2 cores): random-32-32-20 K = 200 with danger and p = 2 within 30 s in 5/5; K = 400 without "
@@ -182,11 +178,9 @@ def write(table: list[list[str]], details: list[str], began: float, done: bool, 
         "",
         "## Every run",
         "",
-        "| map | K | danger | solver | scen | bound | s | makespan | SOC | routes / error |",
-        "|---|---:|---|---|---:|---:|---:|---:|---:|---|",
-    ] + details
-    results.parent.mkdir(parents=True, exist_ok=True)
-    results.write_text("\n".join(lines) + "\n")
+    ]
+    lines += table(["map", "K", "danger", "solver", "scen", "bound", "s", "makespan", "SOC", "routes / error"], details, align="lrllrrrrrl")
+    write(name, lines)
 
 
 def main() -> int:
@@ -196,10 +190,10 @@ def main() -> int:
         return 0
     began = time.perf_counter()
     extra, den = "--extra" in sys.argv, "--den520d" in sys.argv
-    results = RESULTS.with_name("mapf_extra.md" if extra else "mapf_den520d.md" if den else "mapf.md")
+    results = "mapf_extra" if extra else "mapf_den520d" if den else "mapf"
     cases = [("random-32-32-20", (25, 100), 30.0)] if quick else EXTRA if extra else DEN520D if den else CASES
     scens = SCENS[:2] if quick else SCENS
-    table, details = [], []
+    summary, details = [], []
     for name, counts, limit in cases:
         for robots in counts:
             variants = [("none", 8, "attnplan"), ("none", 4, "pymapf"), ("none", 4, "attnplan 4-conn"), ("4 rects, p = 2", 8, "attnplan")]
@@ -217,14 +211,14 @@ def main() -> int:
                     result = run_pymapf(problem, limit) if solver == "pymapf" else run_ours(problem, limit)
                     runs.append(result)
                     shown = [f"{result['seconds']:.1f}"] + ([f"{result['makespan']:.1f}", f"{result['soc']:.0f}"] if result["ok"] else ["", ""])
-                    details.append("| " + " | ".join([name, str(robots), danger, solver, str(scen), f"{bounds[-1]:.1f}"] + shown
-                                                     + [result.get("routes") or result.get("error", "")]) + " |")
+                    details.append([name, str(robots), danger, solver, str(scen), f"{bounds[-1]:.1f}"] + shown
+                                   + [result.get("routes") or result.get("error", "")])
                     print(name, robots, danger, solver, scen, {k: v for k, v in result.items()}, flush=True)
-                table.append([name, str(robots), danger, solver, f"{limit:g}", f"{statistics.median(bounds):.1f}"]
-                             + cells(runs, bounds, soc_bounds))
-                write(table, details, began, done=False, results=results)
-    write(table, details, began, done=True, results=results)
-    print(f"wrote {results} in {(time.perf_counter() - began) / 60:.1f} min")
+                summary.append([name, str(robots), danger, solver, f"{limit:g}", f"{statistics.median(bounds):.1f}"]
+                               + cells(runs, bounds, soc_bounds))
+                write_results(summary, details, began, done=False, name=results)
+    write_results(summary, details, began, done=True, name=results)
+    print(f"wrote bench/results/{results}.md in {(time.perf_counter() - began) / 60:.1f} min")
     return 0
 
 

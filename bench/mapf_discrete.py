@@ -11,8 +11,6 @@ checked by a conflict checker written here (vertex, swap, crossing diagonals, le
 
 from __future__ import annotations
 
-import os
-import platform
 import statistics
 import sys
 import time
@@ -25,8 +23,9 @@ from attnplan.mapf.discrete import solve_discrete
 from attnplan.workspace.grid import Grid
 from attnplan.workspace.movingai import load_map
 
+from results_file import header, table, write
+
 MAPS = Path(__file__).resolve().parent.parent.parent / "shared" / "maps"
-RESULTS = Path(__file__).parent / "results" / "mapf_discrete.md"
 
 # (map, robots, scen files, time limit in seconds)
 CASES = [("random-32-32-20", k, (1, 2, 3, 4, 5), 30.0) for k in (25, 50, 100, 200, 400)] + [
@@ -134,7 +133,7 @@ def main() -> int:
     solve_discrete(warm, *scen_rows("random-32-32-20", 1, 10), time_limit=5.0)
     compile_seconds = time.perf_counter() - compile_started
     cases = [(m, k, scens[:1], limit) for m, k, scens, limit in CASES if k <= 100] if quick else CASES
-    table, details = [], []
+    summary_rows, details = [], []
     for name, robots, scens, limit in cases:
         for connectivity in (8, 4):
             grid = load_map(MAPS / f"{name}.map", connectivity)
@@ -156,17 +155,17 @@ def main() -> int:
             row = [name, str(robots), str(connectivity), f"{limit:g}", f"{statistics.median(bounds):g}"]
             row += summary(ours, bounds, bounds_soc)
             row += summary(theirs, bounds, bounds_soc, ours=False)[:5] if connectivity == 4 else ["", "", "", "", ""]
-            table.append(row)
+            summary_rows.append(row)
     total = time.perf_counter() - began
-    lines = [
-        "# Discrete MAPF benchmark",
-        "",
-        f"Written by `bench/mapf_discrete.py` on {time.strftime('%Y-%m-%d %H:%M')}: {os.cpu_count()} cores shared with "
-        f"other jobs (4 other engineers on the same machine), Python {platform.python_version()}, one run per instance, "
-        f"seed 0, runs one after another. Instances: the first K rows of the shared generated scen files "
-        f"(`../shared/maps/scen/<map>-random-<n>.scen`); den520d on scen files 1-3 only, to keep the whole run "
+    lines = header(
+        "Discrete MAPF benchmark",
+        "One run per instance, seed 0, runs one after another. Instances: the first K rows of the shared generated scen files "
+        "(`../shared/maps/scen/<map>-random-<n>.scen`); den520d on scen files 1-3 only, to keep the whole run "
         f"under about 25 minutes. Total {total / 60:.1f} min; compiling/loading the numba "
         f"kernels once: {compile_seconds:.1f} s (not in the times below).",
+        libraries=("pymapf",), note="shared with other jobs",
+    )
+    lines += [
         "",
         "attnplan is `attnplan.mapf.discrete.solve_discrete` (LaCAM over PIBT, then large-neighbourhood search on "
         "makespan and sum of costs until the time limit or it stops making progress; see `patience` in its docstring). "
@@ -176,10 +175,12 @@ def main() -> int:
         "path in steps (BFS on the same grid); ratio = makespan / bound per instance; SOC ratio = sum of costs / "
         "sum of shortest paths. Success = a plan within the limit that the checker in this script accepts.",
         "",
-        "| map | K | conn | limit s | bound (median) | attnplan solved | first plan s (median) | s (median) | makespan (median) | makespan / bound | SOC / bound | failures | pymapf solved | s | makespan | makespan / bound | SOC / bound |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|",
     ]
-    lines += ["| " + " | ".join(row) + " |" for row in table]
+    lines += table(
+        ["map", "K", "conn", "limit s", "bound (median)", "attnplan solved", "first plan s (median)", "s (median)", "makespan (median)",
+         "makespan / bound", "SOC / bound", "failures", "pymapf solved", "s", "makespan", "makespan / bound", "SOC / bound"],
+        summary_rows, align="lrrrrrrrrrrlrrrrr",
+    )
     lines += [
         "",
         "Targets (issue 12, 8-connected, no danger): random-32-32-20 K = 400 within 30 s with makespan <= 2x the "
@@ -187,9 +188,8 @@ def main() -> int:
         "",
         "## Every run",
         "",
-        "| map | K | conn | scen | bound | attnplan s | LaCAM s | LaCAM makespan | makespan | SOC | pymapf s | pymapf makespan | pymapf SOC |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
+    every = []
     for name, robots, connectivity, scen, r, o in details:
         ours = ([f"{r['seconds']:.1f}", f"{r['first']:.2f}", str(r["lacam_makespan"]), str(r["makespan"]), str(r["soc"])]
                 if r["ok"] else [f"{r['seconds']:.1f}", r.get("error", "late"), "", "", ""])
@@ -199,10 +199,14 @@ def main() -> int:
             theirs = [f"{o['seconds']:.1f}", str(o["makespan"]), str(o["soc"])]
         else:
             theirs = [f"{o['seconds']:.1f}", o.get("error", "late"), ""]
-        lines.append("| " + " | ".join([name, str(robots), str(connectivity), str(scen), str(r.get("bound", ""))] + ours + theirs) + " |")
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text("\n".join(lines) + "\n")
-    print(f"wrote {RESULTS} in {total / 60:.1f} min")
+        every.append([name, str(robots), str(connectivity), str(scen), str(r.get("bound", ""))] + ours + theirs)
+    lines += table(
+        ["map", "K", "conn", "scen", "bound", "attnplan s", "LaCAM s", "LaCAM makespan", "makespan", "SOC", "pymapf s",
+         "pymapf makespan", "pymapf SOC"],
+        every, align="lrrrrrrrrrrrr",
+    )
+    write("mapf_discrete", lines)
+    print(f"wrote bench/results/mapf_discrete.md in {total / 60:.1f} min")
     return 0
 
 

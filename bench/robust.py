@@ -19,8 +19,6 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -30,8 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
+from results_file import header, percent, ratio, table, write
+
 ROOT = Path(__file__).resolve().parent.parent
-RESULTS = ROOT / "bench" / "results" / "robust.md"
+RESULTS = ROOT / "bench" / "results" / "robust.md"  # read back by --only
 MISSIONS = {"figure4": ROOT / "examples" / "figure4.yaml", "random16": ROOT / "examples" / "random16.yaml"}
 FAULTS = {
     "all faults": ["--speed-noise", "0.2", "--message-loss", "0.1", "--stall-prob", "0.02"],
@@ -138,21 +138,22 @@ def main() -> int:
             results = {k: job.result() for k, job in jobs.items()}
             sections.append(section(key, mission, plans, results, runs))
             if key == "figure4":
-                ours, best, ratio = hindsight_bound(mission)
+                ours, best, share = hindsight_bound(mission)
                 sections.append(
                     f"Hindsight bound (Figure 4, one operator): in a model of the drive (unit steps, speed noise 0.2, stalls 0.02, "
                     f"no messages; 4,000 scenarios), the nominal operator order has p95 makespan {ours:.2f} s and the best of all "
                     f"{len(list(set(itertools.permutations('0001112'))))} orders chosen with hindsight in every scenario {best:.2f} s: "
-                    f"ratio {ratio:.3f}. No plan, whatever order and timing it picks, gets its p95 below about {ratio:.2f}x the "
+                    f"ratio {share:.3f}. No plan, whatever order and timing it picks, gets its p95 below about {share:.2f}x the "
                     "nominal plan's in this model: the stays of the one operator, stalls included, are the makespan.\n"
                 )
-    header = [
-        "# Plans that survive reality",
-        "",
-        f"Written by `bench/robust.py` on {time.strftime('%Y-%m-%d %H:%M')}: {os.cpu_count()} cores (two simulations at a time), "
-        f"Python {platform.python_version()}; {(time.perf_counter() - began) / 60:.1f} min in all. Plans by `attnplan solve --solver exact "
+    lines = header(
+        "Plans that survive reality",
+        f"{(time.perf_counter() - began) / 60:.1f} min in all. Plans by `attnplan solve --solver exact "
         "--time-limit 10`; every plan runs with the same seeded faults (`--seed 0`) through `attnplan simulate` (the controller, "
         "default options: re-plan when 5 s late, greedy re-plans; a robust plan's re-plans are robust too).",
+        note="two simulations at a time",
+    )
+    lines += [
         "",
         "Columns: planned makespan (the plan's timeline; for robust plans the robots drive slower than they can), at full speed "
         "(robots at full speed holding to the planned entries), realised mean and p95 over the completed runs, re-plans per run, "
@@ -161,14 +162,13 @@ def main() -> int:
         "arbiter, as the plan states it).",
         "",
     ]
-    text = "\n".join(header + sections)
+    lines += sections
     if args.only and RESULTS.exists():  # keep the other mission's section
         old = RESULTS.read_text()
         marker = f"## {args.only}"
-        keep = [s for s in old.split("\n## ")[1:] if not ("## " + s).startswith(marker)]
-        text = "\n".join(header + sections + ["## " + s for s in keep])
-    RESULTS.write_text(text)
-    print(text)
+        lines += ["## " + s for s in old.split("\n## ")[1:] if not ("## " + s).startswith(marker)]
+    write("robust", lines)
+    print("\n".join(lines))
     return 0
 
 
@@ -179,21 +179,22 @@ def section(key: str, mission: Path, plans: dict, results: dict, runs: int) -> s
         lines += [
             f"**{faults}** (`{' '.join(FAULTS[faults])}`), {runs[faults]} runs per plan",
             "",
-            "| plan | planned | vs nominal | at full speed | mean | p95 | p95 vs nominal | re-plans/run | held s/run | held in | coverage | completed | violations |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
         base = results[(faults, "nominal")]["p95_makespan"]
+        rows = []
         for name, plan in plans.items():
             r = results[(faults, name)]
             data = plan["data"]
             robust = data["stats"].get("robust", {})
-            full = robust.get("nominal_makespan", data["makespan"])
-            lines.append(
-                f"| {name} | {data['makespan']:.2f} | {data['makespan'] / nominal:.3f} | {full:.2f} | {r['mean_makespan']:.2f} | "
-                f"{r['p95_makespan']:.2f} | {r['p95_makespan'] / base:.3f} | {r['replans'] / r['runs']:.2f} | {r['mean_held']:.2f} | "
-                f"{100 * r['held_runs'] / r['runs']:.1f}% | {('%.1f%%' % (100 * robust['coverage'])) if robust else '-'} | "
-                f"{r['completed']} | {r['violations']} |"
-            )
+            rows.append((name, data["makespan"], ratio(data["makespan"], nominal), robust.get("nominal_makespan", data["makespan"]),
+                         r["mean_makespan"], r["p95_makespan"], ratio(r["p95_makespan"], base), r["replans"] / r["runs"], r["mean_held"],
+                         percent(r["held_runs"] / r["runs"]), percent(robust["coverage"]) if robust else "-", r["completed"], r["violations"]))
+        lines += table(
+            ["plan", "planned", "vs nominal", "at full speed", "mean", "p95", "p95 vs nominal", "re-plans/run", "held s/run", "held in",
+             "coverage", "completed", "violations"],
+            rows, align="lrrrrrrrrrrrr",
+            digits={"planned": 2, "vs nominal": 3, "at full speed": 2, "mean": 2, "p95": 2, "p95 vs nominal": 3, "re-plans/run": 2, "held s/run": 2},
+        )
         lines.append("")
     return "\n".join(lines)
 

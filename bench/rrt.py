@@ -12,9 +12,6 @@ are far slower per sample), and their iterations per second are compared with ou
 from __future__ import annotations
 
 import argparse
-import os
-import platform
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -25,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 import ompl_rrt  # noqa: E402
 import rrt_baseline  # noqa: E402
+from results_file import RESULTS, header, median, number, ratio, table, write  # noqa: E402
 
 from attnplan import coordination as cs  # noqa: E402
 from attnplan.check import check_plan  # noqa: E402
@@ -33,7 +31,6 @@ from attnplan.instances import random_problem  # noqa: E402
 from attnplan.scheduling.exact import solve_exact  # noqa: E402
 from attnplan.scheduling.rrt import solve_rrt  # noqa: E402
 
-RESULTS = Path(__file__).parent / "results" / "rrt.md"
 CELLS = [(2, 1), (3, 1), (3, 2), (4, 1), (4, 2), (8, 1), (8, 2)]
 
 
@@ -101,7 +98,7 @@ def main() -> int:
     parser.add_argument("--seeds-m8p1", type=int, default=20, help="seeds for the success-rate target at m = 8, p = 1")
     parser.add_argument("--budget", type=float, default=5.0, help="seconds for the baseline and OMPL per run")
     parser.add_argument("--samples", type=int, default=25_000)
-    parser.add_argument("--output", type=Path, default=RESULTS)
+    parser.add_argument("--output", type=Path, default=RESULTS / "rrt.md")
     args = parser.parse_args()
     cells = CELLS[:2] if args.quick else CELLS
     has_ompl = ompl_rrt.ompl_available()
@@ -127,26 +124,18 @@ def main() -> int:
                 for name, runs in data.items() if seed in runs for r in [runs[seed]]
             ), flush=True)
         rows.append((m, p, optimum, data))
-    lines = [
-        "# Attention RRT* benchmark",
-        "",
-        f"Written by `bench/rrt.py` on {time.strftime('%Y-%m-%d')}: {os.cpu_count()} cores, Python {platform.python_version()}; "
-        f"total {(time.perf_counter() - started) / 60:.1f} min. Seeded random instances (lengths 40-120, 0-4 critical "
+    lines = header(
+        "Attention RRT* benchmark",
+        f"Total {(time.perf_counter() - started) / 60:.1f} min. Seeded random instances (lengths 40-120, 0-4 critical "
         f"segments of 2-10, speed 1). *ours*: `solve_rrt`, {args.samples} samples, time metric, exact edge test, "
         f"shortcut + re-timing; it/s counts samples over the whole solve (smoothing included). *baseline*: "
         f"`bench/rrt_baseline.py`, the paper's Algorithms 1-3 in plain Python (box test, Euclidean cost), "
-        f"{args.budget:g} s per run. *OMPL*: `ompl` {'2.0.1' if has_ompl else '(not installed)'} RRTstar, Python validity "
+        f"{args.budget:g} s per run. *OMPL*: `ompl` RRTstar{'' if has_ompl else ' (not installed)'}, Python validity "
         f"checker and exact MotionValidator, L-inf objective, {args.budget:g} s per run. Ratios are makespan / exact "
         "optimum (CP-SAT, proven); medians over the solved seeds.",
-        "",
-        "| m | p | seeds | ours solved | ours it/s | ours nodes/s | ours makespan/opt | ours tree/opt | baseline solved | baseline it/s | baseline nodes/s | baseline makespan/opt | OMPL solved | OMPL it/s | OMPL nodes/s | OMPL makespan/opt | ours/OMPL it/s | ours/OMPL nodes/s |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-
-    def med(values):
-        return statistics.median(values) if values else float("nan")
-
-    targets = {}
+        libraries=("ompl",),
+    )
+    targets, table_rows = {}, []
     for m, p, optimum, data in rows:
         cell = {}
         for name, runs in data.items():
@@ -154,21 +143,25 @@ def main() -> int:
             cell[name] = {
                 "solved": f"{len(solved)}/{len(runs)}" if runs else "-",
                 "rate": len(solved) / len(runs) if runs else float("nan"),
-                "its": med([r["iterations"] / r["seconds"] for r in runs.values()]),
-                "nodes": med([r["nodes"] / r["seconds"] for r in runs.values()]),
-                "ratio": med([runs[k]["makespan"] / optimum[k] for k in solved]),
+                "its": median([r["iterations"] / r["seconds"] for r in runs.values()]),
+                "nodes": median([r["nodes"] / r["seconds"] for r in runs.values()]),
+                "ratio": median([runs[k]["makespan"] / optimum[k] for k in solved]),
             }
-        tree = med([data["ours"][k]["tree_makespan"] / optimum[k] for k, r in data["ours"].items() if r["solved"]])
-        speedup = cell["ours"]["its"] / cell["ompl"]["its"] if data["ompl"] else float("nan")
-        growth = cell["ours"]["nodes"] / cell["ompl"]["nodes"] if data["ompl"] else float("nan")
+        tree = median([data["ours"][k]["tree_makespan"] / optimum[k] for k, r in data["ours"].items() if r["solved"]])
+        speedup = ratio(cell["ours"]["its"], cell["ompl"]["its"])
+        growth = ratio(cell["ours"]["nodes"], cell["ompl"]["nodes"])
         targets[(m, p)] = (cell, speedup, growth)
-        lines.append(
-            f"| {m} | {p} | {len(data['ours'])} | {cell['ours']['solved']} | {cell['ours']['its']:.0f} | {cell['ours']['nodes']:.0f} | "
-            f"{cell['ours']['ratio']:.3f} | {tree:.3f} | "
-            f"{cell['baseline']['solved']} | {cell['baseline']['its']:.0f} | {cell['baseline']['nodes']:.0f} | {cell['baseline']['ratio']:.3f} | "
-            f"{cell['ompl']['solved']} | {cell['ompl']['its']:.0f} | {cell['ompl']['nodes']:.0f} | {cell['ompl']['ratio']:.3f} | "
-            f"{speedup:.2f}x | {growth:.1f}x |"
-        )
+        table_rows.append([m, p, len(data["ours"]), cell["ours"]["solved"], number(cell["ours"]["its"], 0), number(cell["ours"]["nodes"], 0),
+                           cell["ours"]["ratio"], tree]
+                          + [x for name in ("baseline", "ompl") for x in (cell[name]["solved"], number(cell[name]["its"], 0),
+                                                                            number(cell[name]["nodes"], 0), cell[name]["ratio"])]
+                          + [f"{number(x, digits)}x" if x == x else "-" for x, digits in ((speedup, 2), (growth, 1))])
+    lines += [""] + table(
+        ["m", "p", "seeds", "ours solved", "ours it/s", "ours nodes/s", "ours makespan/opt", "ours tree/opt", "baseline solved", "baseline it/s",
+         "baseline nodes/s", "baseline makespan/opt", "OMPL solved", "OMPL it/s", "OMPL nodes/s", "OMPL makespan/opt", "ours/OMPL it/s",
+         "ours/OMPL nodes/s"],
+        table_rows, align="r" * 18,
+    )
     lines += ["", "## Targets", ""]
     if (8, 1) in targets:
         cell, speedup, growth = targets[(8, 1)]
@@ -182,10 +175,8 @@ def main() -> int:
         if ratios:
             worst = max(ratios)
             lines.append(f"- median makespan <= {limit:.2f}x optimum at m = {m}: worst cell {worst:.3f}x ({'met' if worst <= limit else 'missed'}).")
-    report = "\n".join(lines) + "\n"
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(report)
-    print(report)
+    write("rrt", lines, output=args.output)
+    print("\n".join(lines))
     return 0
 
 

@@ -1,7 +1,7 @@
 """The baseline: a straightforward pure-Python transcription of the paper's Algorithms 1-3.
 
 Per-point Python loops, the paper's bounding-box edge test (Algorithm 3) and Euclidean
-cost, with only the fixes without which it cannot work at all (PRIMER.md): V gets x_new
+cost, with only the fixes without which it cannot work at all (docs/glossary.md): V gets x_new
 (union), the cheapest parent is chosen against c_min, obstacles are ``> p`` robots inside,
 and nearest/parent nodes are taken among those the new point dominates (a monotone tree).
 No compiled code, no vectorisation, no cost propagation after rewiring.

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
-import os
-import platform
 import resource
 import statistics
 import sys
@@ -21,7 +19,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-RESULTS = Path(__file__).parent / "results" / "scheduling.md"
+from results_file import RESULTS, header, median, number, percent, table, write
+
 
 # (robots, operator counts); the paper-size and far larger instances.
 SIZES = {
@@ -193,40 +192,35 @@ def run_one(family: str, robots: int, operators: int, seed: int, solver: str, ti
     return run
 
 
-def _fmt(x: float, digits: int = 1) -> str:
-    return "-" if x != x else f"{x:.{digits}f}"
-
-
-TABLE_HEAD = [
-    "| robots | ops | stays | bound | greedy | greedy gap | greedy s | exact | exact bound | exact gap | exact opt | exact s | exact MB | plain | plain bound | plain gap | plain opt | plain s |",
-    "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+TABLE_COLUMNS = [
+    "robots", "ops", "stays", "bound", "greedy", "greedy gap", "greedy s", "exact", "exact bound", "exact gap", "exact opt", "exact s",
+    "exact MB", "plain", "plain bound", "plain gap", "plain opt", "plain s",
 ]
 
 
 def _table(runs: list[Run]) -> list[str]:
-    lines = list(TABLE_HEAD)
+    rows = []
     for m, p in sorted({(r.robots, r.operators) for r in runs}):
-        rows = {s: [r for r in runs if (r.robots, r.operators, r.solver) == (m, p, s)] for s in SOLVERS}
+        chosen = {s: [r for r in runs if (r.robots, r.operators, r.solver) == (m, p, s)] for s in SOLVERS}
 
         def med(solver, attr):
-            values = [getattr(r, attr) for r in rows[solver]]
-            return statistics.median(values) if values else float("nan")
+            return median(getattr(r, attr) for r in chosen[solver])
 
         def opt(solver):
-            if not rows[solver]:
+            if not chosen[solver]:
                 return "-"
-            refused = sum(r.status.startswith("refused") for r in rows[solver])
-            return f"{sum(r.status == 'optimal' for r in rows[solver])}/{len(rows[solver])}" + (f" ({refused} refused)" if refused else "")
+            refused = sum(r.status.startswith("refused") for r in chosen[solver])
+            return f"{sum(r.status == 'optimal' for r in chosen[solver])}/{len(chosen[solver])}" + (f" ({refused} refused)" if refused else "")
 
-        lines.append(
-            f"| {m} | {p or _fmt(med('greedy', 'p'), 0)} | {_fmt(med('greedy', 'stays'), 0)} | {_fmt(med('bound', 'bound'))} | "
-            f"{_fmt(med('greedy', 'makespan'))} | {_fmt(100 * med('greedy', 'gap'), 2)}% | {_fmt(med('greedy', 'seconds'), 2)} | "
-            f"{_fmt(med('exact', 'makespan'))} | {_fmt(med('exact', 'bound'))} | {_fmt(100 * med('exact', 'gap'), 2)}% | {opt('exact')} | "
-            f"{_fmt(med('exact', 'seconds'), 2)} | {_fmt(med('exact', 'peak_mb'), 0)} | "
-            f"{_fmt(med('plain', 'makespan'))} | {_fmt(med('plain', 'bound'))} | {_fmt(100 * med('plain', 'gap'), 2)}% | {opt('plain')} | "
-            f"{_fmt(med('plain', 'seconds'), 2)} |"
-        )
-    return lines
+        rows.append([
+            m, p or number(med("greedy", "p"), 0), number(med("greedy", "stays"), 0), number(med("bound", "bound"), 1),
+            number(med("greedy", "makespan"), 1), percent(med("greedy", "gap"), 2), number(med("greedy", "seconds"), 2),
+            number(med("exact", "makespan"), 1), number(med("exact", "bound"), 1), percent(med("exact", "gap"), 2), opt("exact"),
+            number(med("exact", "seconds"), 2), number(med("exact", "peak_mb"), 0),
+            number(med("plain", "makespan"), 1), number(med("plain", "bound"), 1), percent(med("plain", "gap"), 2), opt("plain"),
+            number(med("plain", "seconds"), 2),
+        ])
+    return table(TABLE_COLUMNS, rows, align="r" * len(TABLE_COLUMNS))
 
 
 def _targets(runs: list[Run], time_limit: float) -> list[str]:
@@ -291,19 +285,16 @@ def _hard_targets(family: str, runs: list[Run]) -> list[str]:
     ]
 
 
-def write_report(runs: list[Run], *, time_limit: float, seeds: int, elapsed: float) -> str:
-    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")), platform.machine())
-    import ortools
-
-    lines = [
-        "# Scheduling benchmark",
-        "",
-        f"Written by `bench/scheduling.py` on {time.strftime('%Y-%m-%d')}: {os.cpu_count()} cores ({cpu}), "
-        f"Python {platform.python_version()}, OR-Tools {ortools.__version__}. {seeds} seeded instance(s) per row up to "
+def write_report(runs: list[Run], *, time_limit: float, seeds: int, elapsed: float) -> list[str]:
+    lines = header(
+        "Scheduling benchmark",
+        f"{seeds} seeded instance(s) per row up to "
         f"128 robots, 1 above in the standard and dense families (lengths 40-120, 0-4 critical segments per robot, speed 1, "
         f"one decimal), {seeds} at every size in the balanced, switch and speeds families "
         f"(`attnplan.instances.balanced_problem`; ops is the median p); time limit "
         f"{time_limit:g} s for greedy, exact and plain; each run in a fresh process, one at a time; total {elapsed / 60:.1f} min.",
+    )
+    lines += [
         "",
         "*exact*: CP-SAT warm-started from greedy, best lower bound as a redundant constraint, horizon = greedy "
         "makespan. *plain*: the straightforward cumulative model (no warm start, no redundant bound, serial horizon; "
@@ -321,7 +312,7 @@ def write_report(runs: list[Run], *, time_limit: float, seeds: int, elapsed: flo
         lines += ["", "Targets:", ""] + _targets(chosen, time_limit)
     invalid = [r for r in runs if not r.valid]
     lines += ["", f"Plans rejected by the checker: {len(invalid)}."]
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def _sections(text: str) -> dict[str, str]:
@@ -352,7 +343,7 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="sizes 8 and 16 only, one seed")
     parser.add_argument("--seeds", type=int, default=3, help="instances per (robots, operators) up to 128 robots")
     parser.add_argument("--time-limit", type=float, default=10.0)
-    parser.add_argument("--output", type=Path, default=RESULTS)
+    parser.add_argument("--output", type=Path, default=RESULTS / "scheduling.md")
     parser.add_argument("--families", nargs="+", choices=list(FAMILIES), default=list(FAMILIES))
     parser.add_argument(
         "--into", action="store_true", help="replace only these families' sections of --output (a re-run), keeping the rest"
@@ -373,16 +364,15 @@ def main() -> int:
                         run = run_one(family, m, p, seed, solver, args.time_limit)
                         runs.append(run)
                         print(
-                            f"{family:>8} m={m:>5} p={p:>4} seed={seed} {solver:>6}: makespan {_fmt(run.makespan)} bound {_fmt(run.bound)} "
+                            f"{family:>8} m={m:>5} p={p:>4} seed={seed} {solver:>6}: makespan {number(run.makespan, 1)} bound {number(run.bound, 1)} "
                             f"{run.status} {run.seconds:.2f} s {run.peak_mb:.0f} MB{'' if run.valid else ' INVALID'}",
                             flush=True,
                         )
-    report = write_report(runs, time_limit=args.time_limit, seeds=seeds, elapsed=time.perf_counter() - started)
+    lines = write_report(runs, time_limit=args.time_limit, seeds=seeds, elapsed=time.perf_counter() - started)
     if args.into and args.output.exists():
-        report = _replace_sections(args.output.read_text(), report, args.families, time.perf_counter() - started)
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(report)
-    print(report)
+        lines = [_replace_sections(args.output.read_text(), "\n".join(lines) + "\n", args.families, time.perf_counter() - started)]
+    write("scheduling", lines, output=args.output)
+    print("\n".join(lines))
     return 1 if any(not r.valid for r in runs) else 0
 
 

@@ -14,16 +14,15 @@ separation and attention violations. Writes bench/results/shared_map_faults.md.
 from __future__ import annotations
 
 import json
-import os
-import platform
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from results_file import header, number, table, write
+
 MAPS = Path(__file__).resolve().parent.parent.parent / "shared" / "maps"
-RESULTS = Path(__file__).parent / "results" / "shared_map_faults.md"
 
 
 def attnplan(*args: str) -> str:
@@ -46,27 +45,29 @@ def main() -> int:
         started = time.perf_counter()
         report = json.loads(attnplan("simulate", str(plan), *faults, "--runs", str(runs), "--seed", "0", "--json"))
         seconds = time.perf_counter() - started
-    lines = [
-        "# Executing a 50-robot shared-map plan under faults",
-        "",
-        f"Written by `bench/shared_map_faults.py` on {time.strftime('%Y-%m-%d %H:%M')}: {os.cpu_count()} cores shared with "
-        f"other jobs, Python {platform.python_version()}; {runs} runs in {seconds:.0f} s, {(time.perf_counter() - began) / 60:.1f} min in all.",
+    lines = header(
+        "Executing a 50-robot shared-map plan under faults",
+        f"{runs} runs in {seconds:.0f} s, {(time.perf_counter() - began) / 60:.1f} min in all.",
+        note="shared with other jobs",
+    )
+    lines += [
         "",
         "Scenario: the first 50 rows of `random-32-32-20-random-1.scen`, 4 random dangerous rectangles (seed 1), p = 2, "
         "discs of radius sqrt(2)/4; plan: `attnplan solve --replan joint` (" + solved.strip().splitlines()[0] + "). "
         f"Faults: `{' '.join(faults)}`.",
         "",
-        "| runs | completed | collisions | min separation (2r = 0.707) | attention violations | max supervised | planned makespan | mean realised | p95 realised | re-plans | messages lost |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-        f"| {report['runs']} | {report['completed']} | {report['collisions']} | {report['min_separation']:.4f} | {report['violations']} | "
-        f"{max(report['max_supervised'])} | {report['planned_makespan']:.1f} | {report['mean_makespan']:.1f} | {report['p95_makespan']:.1f} | "
-        f"{report['replans']} | {report['lost_messages']} of {report['messages']} |",
-        "",
-        "Target (issue 12): 0 collisions and 0 attention violations in 1,000 fault runs.",
     ]
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text("\n".join(lines) + "\n")
-    print(f"wrote {RESULTS}: {report['collisions']} collisions, {report['violations']} violations in {report['runs']} runs")
+    lines += table(
+        ["runs", "completed", "collisions", "min separation (2r = 0.707)", "attention violations", "max supervised", "planned makespan",
+         "mean realised", "p95 realised", "re-plans", "messages lost"],
+        [(report["runs"], report["completed"], report["collisions"], number(report["min_separation"], 4), report["violations"],
+          max(report["max_supervised"]), number(report["planned_makespan"], 1), number(report["mean_makespan"], 1),
+          number(report["p95_makespan"], 1), report["replans"], f"{report['lost_messages']} of {report['messages']}")],
+        align="r" * 11,
+    )
+    lines += ["", "Target (issue 12): 0 collisions and 0 attention violations in 1,000 fault runs."]
+    write("shared_map_faults", lines)
+    print(f"wrote bench/results/shared_map_faults.md: {report['collisions']} collisions, {report['violations']} violations in {report['runs']} runs")
     return 0
 
 

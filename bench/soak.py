@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import signal
 import statistics
 import subprocess
@@ -43,8 +42,8 @@ from attnplan.instances import random_problem
 from attnplan.io import load_plan, load_problem, write_plan
 from attnplan.planning.planner import solve
 
-ROOT = Path(__file__).resolve().parent.parent
-RESULTS = ROOT / "bench" / "results" / "soak.md"
+from results_file import ROOT, header, number, percent, ratio, table, write
+
 EXAMPLES = ROOT / "examples"
 BASELINE = "8f2cb38"  # main before issue 16: the code whose 1.8 runs/s the issue measured
 NOISE = FaultModel(speed_noise=0.2, message_loss=0.1, stall_prob=0.02)
@@ -240,32 +239,27 @@ def tcp_mission(plan_path: Path, folder: Path, tag: str, *, time_scale: float, k
 
 def soak_rows(stats: dict) -> list[str]:
     runs, ratios = stats["runs"], stats["ratios"]
-    return [
-        "| measure | value |",
-        "|---|---:|",
-        f"| runs | {runs:,} |",
-        f"| runs over capacity (more robots supervised than operators) | {stats['over_capacity']} |",
-        f"| violations (independent checker on the realised runs: capacity, unsupervised stays, operator overlaps) | {stats['violations']} |",
-        f"| completed (every robot at its goal) | {stats['completed']:,} ({100 * stats['completed'] / runs:.1f}%) |",
-        f"| not completed, with a robot failure reported | {stats['failed']:,} |",
-        f"| of those, others blocked behind a failed robot's operator (reported) | {stats['blocked']:,} |",
-        f"| stopped by the watchdog | {stats['watchdog']} |",
-        f"| stopped at the run time limit (300 wall s) | {stats['timed_out']} |",
-        f"| runs where some robot was neither at its goal nor reported | {stats['unreported']} |",
-        f"| median makespan ratio realised / planned (completed runs) | {statistics.median(ratios):.3f} |" if ratios else "| median ratio | - |",
-        f"| p95 makespan ratio | {float(np.percentile(ratios, 95)):.3f} |" if ratios else "| p95 ratio | - |",
-        f"| re-plans per run (mean) | {stats['replans'] / runs:.2f} |",
-        f"| messages, lost | {stats['messages']:,}, {stats['lost']:,} |",
-        f"| runs per second ({stats['workers']} process{'es' if stats['workers'] > 1 else ''}) | {runs / stats['seconds']:.2f} ({stats['seconds']:.0f} s) |",
-    ]
+    return table(["measure", "value"], [
+        ("runs", f"{runs:,}"),
+        ("runs over capacity (more robots supervised than operators)", stats["over_capacity"]),
+        ("violations (independent checker on the realised runs: capacity, unsupervised stays, operator overlaps)", stats["violations"]),
+        ("completed (every robot at its goal)", f"{stats['completed']:,} ({percent(stats['completed'] / runs)})"),
+        ("not completed, with a robot failure reported", f"{stats['failed']:,}"),
+        ("of those, others blocked behind a failed robot's operator (reported)", f"{stats['blocked']:,}"),
+        ("stopped by the watchdog", stats["watchdog"]),
+        ("stopped at the run time limit (300 wall s)", stats["timed_out"]),
+        ("runs where some robot was neither at its goal nor reported", stats["unreported"]),
+        ("median makespan ratio realised / planned (completed runs)", statistics.median(ratios)) if ratios else ("median ratio", "-"),
+        ("p95 makespan ratio", float(np.percentile(ratios, 95))) if ratios else ("p95 ratio", "-"),
+        ("re-plans per run (mean)", number(stats["replans"] / runs, 2)),
+        ("messages, lost", f"{stats['messages']:,}, {stats['lost']:,}"),
+        (f"runs per second ({stats['workers']} process{'es' if stats['workers'] > 1 else ''})", f"{runs / stats['seconds']:.2f} ({stats['seconds']:.0f} s)"),
+    ], align="lr")
 
 
-def report(rows, small: dict, big: dict, tcp: list[dict], missions, repeats: int, total: float) -> str:
-    lines = [
-        "# Execution at fleet scale: speed, soaks, TCP",
-        "",
-        f"Written by `bench/soak.py` on {time.strftime('%Y-%m-%d')}: {os.cpu_count()} cores ({platform.processor() or platform.machine()}, shared "
-        f"and noisy: compare the ratios), Python {platform.python_version()}. Total {total / 60:.1f} min.",
+def report(rows, small: dict, big: dict, tcp: list[dict], missions, repeats: int, total: float) -> list[str]:
+    lines = header("Execution at fleet scale: speed, soaks, TCP", f"Total {total / 60:.1f} min.", note="shared and noisy: compare the ratios")
+    lines += [
         "",
         f"## Speed: this code against the code before issue 16 ({BASELINE}), same run",
         "",
@@ -274,15 +268,15 @@ def report(rows, small: dict, big: dict, tcp: list[dict], missions, repeats: int
         f"running the same plan file with one code or the other, in turns, {repeats} times; medians of runs/s. The targets "
         "are for one process; the last column is this code on two processes (`simulate --workers 2`, spawn included).",
         "",
-        "| robots | operators | planned makespan | runs per measurement (new, old, new x2) | old runs/s | new runs/s | ratio | target | met | new, 2 processes |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|",
     ]
-    for r in rows:
-        target = TARGETS[r["robots"]]
-        lines.append(
-            f"| {r['robots']} | {r['operators']} | {r['planned']:.1f} | {', '.join(map(str, r['runs']))} | {r['old']:.2f} | {r['new']:.2f} | "
-            f"{r['new'] / r['old']:.1f} | {target:g} | {'yes' if r['new'] >= target else 'no'} | {r['new2']:.2f} |"
-        )
+    lines += table(
+        ["robots", "operators", "planned makespan", "runs per measurement (new, old, new x2)", "old runs/s", "new runs/s", "ratio", "target",
+         "met", "new, 2 processes"],
+        [(r["robots"], r["operators"], number(r["planned"], 1), ", ".join(map(str, r["runs"])), number(r["old"], 2), number(r["new"], 2),
+          number(ratio(r["new"], r["old"]), 1), f"{TARGETS[r['robots']]:g}", "yes" if r["new"] >= TARGETS[r["robots"]] else "no",
+          number(r["new2"], 2)) for r in rows],
+        align="rrrrrrrrlr",
+    )
     lines += ["", "Every measurement (runs/s, in the order run):", ""]
     for r in rows:
         shown = "; ".join(f"{code} {', '.join(f'{x:.2f}' for x in r['rates'][code])}" for code in ("new", "old", "new2"))
@@ -321,14 +315,15 @@ def report(rows, small: dict, big: dict, tcp: list[dict], missions, repeats: int
         "One controller process and one process per robot (speed noise 0.2, stall probability 0.02); in the Figure 4 mission "
         "marked so, robot r2 is killed with SIGKILL at waypoint 15 and restarted from its state file.",
         "",
-        "| mission | robots (processes) | robot killed | exit code | wall s per plan s | planned makespan | realised | ratio | wall s |",
-        "|---:|---:|---|---:|---:|---:|---:|---:|---:|",
     ]
-    for k, m in enumerate(tcp):
-        lines.append(f"| {k + 1} | {m['robots']} | {m['killed'] or '-'} | {m['code']} | {m['time_scale']:g} | {m['planned']:.3f} | {m['realised']:.3f} | "
-                     f"{m['realised'] / m['planned']:.3f} | {m['wall']:.1f} |")
-    lines += ["", "Controller summaries:", ""] + [f"- {m['summary']}" for m in tcp] + [""]
-    return "\n".join(lines)
+    lines += table(
+        ["mission", "robots (processes)", "robot killed", "exit code", "wall s per plan s", "planned makespan", "realised", "ratio", "wall s"],
+        [(k + 1, m["robots"], m["killed"] or "-", m["code"], f"{m['time_scale']:g}", m["planned"], m["realised"],
+          ratio(m["realised"], m["planned"]), number(m["wall"], 1)) for k, m in enumerate(tcp)],
+        align="rrlrrrrrr",
+    )
+    lines += ["", "Controller summaries:", ""] + [f"- {m['summary']}" for m in tcp]
+    return lines
 
 
 def run(argv: list[str]) -> int:
@@ -350,11 +345,10 @@ def run(argv: list[str]) -> int:
         tcp = [tcp_mission(folder / "f4.plan.json", folder, f"f4-{k}", time_scale=0.03, kill="r2" if k == args.tcp - 1 else None)
                for k in range(args.tcp)]
         tcp.append(tcp_mission(plans[50], folder, "fleet50", time_scale=0.2))
-    text = report(rows, small, big, tcp, missions, args.repeats, time.monotonic() - started)
-    RESULTS.write_text(text)
+    lines = report(rows, small, big, tcp, missions, args.repeats, time.monotonic() - started)
     raw = {"speed": rows, "soak": {k: v for k, v in small.items() if k != "ratios"}, "soak_200": {k: v for k, v in big.items() if k != "ratios"}, "tcp": tcp}
-    RESULTS.with_suffix(".json").write_text(json.dumps(raw, indent=1))
-    print(text)
+    write("soak", lines, data=raw)
+    print("\n".join(lines))
     clean = all(s["violations"] == 0 and s["over_capacity"] == 0 and s["unreported"] == 0 for s in (small, big))
     return 0 if clean and all(m["code"] == 0 for m in tcp) else 1
 

@@ -15,19 +15,17 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from soak import BASELINE, ROOT, fleet_problem
+from results_file import ROOT, header, table, write
+from soak import BASELINE, fleet_problem
 
 from attnplan.io import write_plan
 from attnplan.planning.planner import solve
-
-RESULTS = ROOT / "bench" / "results" / "soak_quality.md"
 
 _RUNS = r"""
 import json, sys, time
@@ -74,19 +72,18 @@ def run(argv: list[str]) -> int:
                 mean, error, done = stats(result["makespans"])
                 rows.append((robots, label, runs, done, mean, error, result["messages"], result["violations"]))
                 print(f"{robots} robots, {label}: mean {mean:.2f} +- {error:.2f}", flush=True)
-    lines = [
-        "# Realised makespans before and after issue 16",
-        "",
-        f"Written by `bench/soak_quality.py` on {time.strftime('%Y-%m-%d')}: {os.cpu_count()} cores ({platform.machine()}, shared), "
-        f"Python {platform.python_version()}, {(time.monotonic() - started) / 60:.1f} min. Noisy runs (speed noise 0.2, loss 0.1, "
+    lines = header(
+        "Realised makespans before and after issue 16",
+        f"{(time.monotonic() - started) / 60:.1f} min in all. Noisy runs (speed noise 0.2, loss 0.1, "
         f"stalls 0.02), seed 1; 'before' is commit {BASELINE}.",
-        "",
-        "| robots | code | runs | completed | mean realised makespan | standard error | messages | violations |",
-        "|---:|---|---:|---:|---:|---:|---:|---:|",
-    ]
-    lines += [f"| {r} | {label} | {n} | {done} | {mean:.2f} | {error:.2f} | {messages:,} | {violations} |"
-              for r, label, n, done, mean, error, messages, violations in rows]
-    RESULTS.write_text("\n".join(lines) + "\n")
+        note="shared",
+    )
+    lines += [""] + table(
+        ["robots", "code", "runs", "completed", "mean realised makespan", "standard error", "messages", "violations"],
+        [(r, label, n, done, mean, error, f"{messages:,}", violations) for r, label, n, done, mean, error, messages, violations in rows],
+        align="rlrrrrrr", digits=2,
+    )
+    write("soak_quality", lines)
     print("\n".join(lines))
     return 0 if all(row[-1] == 0 for row in rows) else 1
 

@@ -24,21 +24,18 @@ REPETITIONS. Writes bench/results/sweep.md.
 from __future__ import annotations
 
 import os
-import platform
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import dask
-import distributed
-
 from attnplan.experiments.engines import ENGINES
 from attnplan.experiments.store import open_store
 from attnplan.experiments.sweep import execute_run, expand_runs, sweep_from_data
 
-RESULTS = Path(__file__).parent / "results" / "sweep.md"
+from results_file import header, number, ratio, table, write
+
 WORKERS = 2
 REPETITIONS = 3
 SWEEPS = {
@@ -109,29 +106,27 @@ def main() -> int:
     def rate_of(sweep: str, engine: str) -> float:
         return next(m["rate"] for s, e, _, m in rows if s == sweep and e == engine)
 
-    lines = [
-        "# Sweep engines",
-        "",
-        f"Written by `bench/sweep.py` on {time.strftime('%Y-%m-%d')}: {os.cpu_count()} cores ({platform.processor() or platform.machine()}), "
-        f"shared with other work; Python {platform.python_version()}, dask {dask.__version__}, distributed {distributed.__version__}. "
+    def rates(sweep: str, engine: str, other: str) -> str:
+        return number(ratio(rate_of(sweep, engine), rate_of(sweep, other)), 2)
+
+    lines = header(
+        "Sweep engines",
         f"{WORKERS} workers for `local` and `dask` (a LocalCluster, single-threaded worker processes); `serial` runs in this process. "
         f"Every measurement starts from an empty database and includes the engine's start-up and storing every run "
         f"(SQLite, WAL, synchronous=FULL); medians of {REPETITIONS}.",
-        "",
-        "| sweep | engine | runs | wall s | first result s | runs/s | steady runs/s | sum of run seconds | overhead per run (ms) |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    for sweep_name, engine, count, m in rows:
-        lines.append(
-            f"| {sweep_name} | {engine} | {count} | {m['wall']:.2f} | {m['first']:.2f} | {m['rate']:.1f} | {m['steady']:.1f} | "
-            f"{m['run_seconds']:.2f} | {1000 * m['overhead']:.1f} |"
-        )
+        libraries=("dask", "distributed"), note="shared with other work",
+    )
+    lines += [""] + table(
+        ["sweep", "engine", "runs", "wall s", "first result s", "runs/s", "steady runs/s", "sum of run seconds", "overhead per run (ms)"],
+        [(sweep_name, engine, count, m["wall"], m["first"], m["rate"], m["steady"], m["run_seconds"], 1000 * m["overhead"])
+         for sweep_name, engine, count, m in rows],
+        align="llrrrrrrr", digits={"wall s": 2, "first result s": 2, "runs/s": 1, "steady runs/s": 1, "sum of run seconds": 2, "overhead per run (ms)": 1},
+    )
     lines += [
         "",
-        f"Ratios (runs/s): solve: local/serial {rate_of('solve', 'local') / rate_of('solve', 'serial'):.2f}, "
-        f"dask/local {rate_of('solve', 'dask') / rate_of('solve', 'local'):.2f}; trivial: dask/local "
-        f"{rate_of('trivial', 'dask') / rate_of('trivial', 'local'):.2f}; rrt: local/serial "
-        f"{rate_of('rrt', 'local') / rate_of('rrt', 'serial'):.2f}, dask/local {rate_of('rrt', 'dask') / rate_of('rrt', 'local'):.2f}.",
+        f"Ratios (runs/s): solve: local/serial {rates('solve', 'local', 'serial')}, dask/local {rates('solve', 'dask', 'local')}; "
+        f"trivial: dask/local {rates('trivial', 'dask', 'local')}; rrt: local/serial {rates('rrt', 'local', 'serial')}, "
+        f"dask/local {rates('rrt', 'dask', 'local')}.",
         "",
         "Overhead per run = (wall x workers - sum of the runs' own seconds) / runs: worker-seconds spent outside the runs "
         "(engine start-up, transport, idling while the driver stores, the tail where one worker waits for the other), "
@@ -145,7 +140,7 @@ def main() -> int:
         "",
         f"Total {total / 60:.1f} min.",
     ]
-    RESULTS.write_text("\n".join(lines) + "\n")
+    write("sweep", lines)
     print("\n".join(lines))
     return 0
 

@@ -15,8 +15,6 @@ bench/results/team.md.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import random
 import statistics
 import sys
@@ -24,8 +22,9 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from results_file import header, table, write
+
 ROOT = Path(__file__).resolve().parent.parent
-RESULTS = ROOT / "bench" / "results" / "team.md"
 
 
 def team30():
@@ -77,16 +76,14 @@ def main() -> int:
         "team12 (examples/team12.yaml)": problem_from_data(yaml.safe_load((ROOT / "examples" / "team12.yaml").read_text())),
         "team30 (random, seed 30)": team30(),
     }
-    lines = [
-        "# Operators who are people: skills, shifts, segments needing two",
-        "",
-        f"Written by `bench/team.py` on {time.strftime('%Y-%m-%d %H:%M')}: {os.cpu_count()} cores, Python "
-        f"{platform.python_version()}; {args.repeats} repetitions (median makespan and seconds), time limit "
+    lines = header(
+        "Operators who are people: skills, shifts, segments needing two",
+        f"{args.repeats} repetitions (median makespan and seconds), time limit "
         f"{args.time_limit:g} s for CP-SAT, 10 s for RRT*. Every plan passes `check` (skills, counts, shifts, capacity).",
-        "",
-        "| mission | operators | solver | makespan | bound | status | seconds |",
-        "|---|---|---|---:|---:|---|---:|",
-    ]
+    )
+    columns = ["mission", "operators", "solver", "makespan", "bound", "status", "seconds"]
+    digits = {"makespan": 3, "bound": 3, "seconds": 2}
+    rows = []
     for name, problem in missions.items():
         runs = {
             "exact": lambda p: solve(p, "exact", time_limit=args.time_limit, workers=2),
@@ -109,8 +106,9 @@ def main() -> int:
                 bound = max(p.lower_bound for p, _ in results)
                 statuses = sorted({p.status for p, _ in results})
                 seconds = statistics.median(s for _, s in results)
-                lines.append(f"| {name} | {label} | {solver} | {spans:.3f} | {bound:.3f} | {'/'.join(statuses)} | {seconds:.2f} |")
-                print(lines[-1], flush=True)
+                rows.append((name, label, solver, spans, bound, "/".join(statuses), seconds))
+                print(table(columns, rows[-1:], digits=digits)[-1], flush=True)
+    lines += [""] + table(columns, rows, align="lllrrlr", digits=digits)
     lines += [
         "",
         "Named operators: a stay needs operators with the robot's type and the segment's skill, as many as the segment asks "
@@ -122,7 +120,7 @@ def main() -> int:
         f"{time.perf_counter() - began:.0f} s in all.",
         "",
     ]
-    RESULTS.write_text("\n".join(lines))
+    write("team", lines)
     print("\n".join(lines))
     return 0
 

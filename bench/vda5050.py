@@ -27,10 +27,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import re
 import signal
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -42,8 +40,7 @@ from attnplan.waypoints import route_for
 from attnplan.execution.vda5050.security import hash_password
 from attnplan.io import load_plan
 
-ROOT = Path(__file__).resolve().parent.parent
-RESULTS = ROOT / "bench" / "results"
+from results_file import ROOT, header, median, number, percent, ratio, table, write
 
 
 def start(*args: str, env: dict | None = None) -> subprocess.Popen:
@@ -141,17 +138,11 @@ def _row(text: str, plan, code: int, wall: float, **fields) -> dict:
             "realised": realised, "violations": violations, "collisions": collisions, "wall": wall, **fields}
 
 
-def _median(values):
-    values = [v for v in values if v is not None]
-    return statistics.median(values) if values else None
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3, help="missions per case at a tenth of wall speed")
     parser.add_argument("--real", type=int, default=1, help="missions per case at wall speed")
     args = parser.parse_args()
-    RESULTS.mkdir(parents=True, exist_ok=True)
     rows: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -172,34 +163,36 @@ def main() -> None:
                         row = {"plan": name, "case": case, "time_scale": scale, **mission(f"{len(rows)}")}
                         rows.append(row)
                         print(json.dumps(row), flush=True)
-    (RESULTS / "vda5050.json").write_text(json.dumps(rows, indent=1) + "\n")
-    lines = [
-        "# VDA 5050 over MQTT: missions through the embedded broker",
-        "",
-        f"`python bench/vda5050.py --repeats {args.repeats} --real {args.real}`; {platform.machine()}, {os.cpu_count()} CPUs, "
-        f"Python {platform.python_version()}, {time.strftime('%Y-%m-%d')}. Every process on 127.0.0.1: one broker, one controller, "
-        "one process per robot. Medians of the missions of each case; the realised makespan in plan seconds; "
-        "time scale: wall seconds per plan second.",
-        "",
-        "| plan | time scale | case | missions | exit 0 | at goal (median) | planned | realised (median) | realised / planned | violations | collisions | dropped | wall s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
+    lines = header(
+        "VDA 5050 over MQTT: missions through the embedded broker",
+        "Every process on 127.0.0.1: one broker, one controller, one process per robot. Medians of the missions of each case; "
+        "the realised makespan in plan seconds; time scale: wall seconds per plan second.",
+        libraries=("amqtt", "aiomqtt"),
+    )
+    table_rows = []
     for name, scale in dict.fromkeys((r["plan"], r["time_scale"]) for r in rows):
         for case in dict.fromkeys(r["case"] for r in rows):
             group = [r for r in rows if r["plan"] == name and r["case"] == case and r["time_scale"] == scale]
             if not group:
                 continue
-            realised = _median([r["realised"] for r in group])
+            realised = median(r["realised"] for r in group)
             planned = group[0]["planned"]
             drops = [r["dropped"] for r in group if r.get("dropped")]
-            dropped = "-" if not drops else f"{sum(d[0] for d in drops)} of {sum(d[1] for d in drops)} ({100 * sum(d[0] for d in drops) / max(1, sum(d[1] for d in drops)):.1f}%)"
-            vio = "-" if group[0]["transport"] == "TCP" else str(sum(r["violations"] or 0 for r in group))
-            col = "-" if group[0]["transport"] == "TCP" or group[0]["collisions"] is None else str(sum(r["collisions"] or 0 for r in group))
-            lines.append(
-                f"| {name} | {scale:g} | {case} | {len(group)} | {sum(r['code'] == 0 for r in group)} | {_median([r['at_goal'] for r in group])}/{group[0]['robots']} "
-                f"| {planned:.2f} | {'-' if realised is None else f'{realised:.2f}'} | {'-' if realised is None else f'{realised / planned:.3f}'} "
-                f"| {vio} | {col} | {dropped} | {_median([r['wall'] for r in group]):.1f} |"
-            )
+            lost, sent = sum(d[0] for d in drops), sum(d[1] for d in drops)
+            dropped = f"{lost} of {sent} ({percent(lost / max(1, sent))})" if drops else "-"
+            tcp = group[0]["transport"] == "TCP"
+            table_rows.append((
+                name, f"{scale:g}", case, len(group), sum(r["code"] == 0 for r in group),
+                f"{median(r['at_goal'] for r in group):g}/{group[0]['robots']}", number(planned, 2), number(realised, 2),
+                number(ratio(realised, planned), 3), "-" if tcp else sum(r["violations"] or 0 for r in group),
+                "-" if tcp or group[0]["collisions"] is None else sum(r["collisions"] or 0 for r in group), dropped,
+                number(median(r["wall"] for r in group), 1),
+            ))
+    lines += [""] + table(
+        ["plan", "time scale", "case", "missions", "exit 0", "at goal (median)", "planned", "realised (median)", "realised / planned",
+         "violations", "collisions", "dropped", "wall s"],
+        table_rows, align="lrlrrrrrrrrrr",
+    )
     lines += [
         "",
         "Violations and collisions: the independent checker on the realised run as the AGVs reported it (at most p robots "
@@ -209,7 +202,7 @@ def main() -> None:
         "Each stop at a decision point (a segment's entry, a precedence of robots sharing a map) costs a round trip "
         "through the broker (the AGV's state to the master, the order update back) where TCP has one hop each way.",
     ]
-    (RESULTS / "vda5050.md").write_text("\n".join(lines) + "\n")
+    write("vda5050", lines, data=rows)
     print("\n".join(lines))
 
 

@@ -10,9 +10,6 @@ crosses danger while no operator is free); and `--replan joint` for 16 robots.
 from __future__ import annotations
 
 import math
-import os
-import platform
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -28,8 +25,9 @@ from attnplan.workspace.timed_astar import time_augmented_astar
 from attnplan.planning.replan import replan
 from attnplan.workspace.sipp import free_intervals, sipp_path
 
+from results_file import header, median, number, table, write
+
 MAPS = Path(__file__).resolve().parent.parent.parent / "shared" / "maps"
-RESULTS = Path(__file__).parent / "results" / "workspace.md"
 QUERIES = 20
 
 
@@ -58,17 +56,13 @@ def main() -> int:
         print(f"no maps under {MAPS}: nothing to measure")
         return 0
     started = time.perf_counter()
-    lines = [
-        "# Workspace benchmark",
-        "",
-        f"Written by `bench/workspace.py` on {time.strftime('%Y-%m-%d')}: {os.cpu_count()} cores, Python "
-        f"{platform.python_version()}. {QUERIES} seeded random queries per map whose shortest path crosses danger; "
+    lines = header(
+        "Workspace benchmark",
+        f"{QUERIES} seeded random queries per map whose shortest path crosses danger; "
         "operators are busy during three random windows in [0, 400] s (the same for both planners). Medians.",
-        "",
-        "| map | A* s | SIPP s | SIPP expansions | paper's A* s | paper's expansions | SIPP arrival / paper arrival | paper's path crosses busy danger | SIPP found / paper found |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    joint_lines = []
+    )
+    rows = []
+    joint_rows = []
     for name in maps:
         grid = load_map(MAPS / f"{name}.map")
         rng = np.random.default_rng(7)
@@ -90,11 +84,8 @@ def main() -> int:
                 crossing += stays_overlap(grid, path, busy)
                 if timed is not None:
                     ratio.append(timed.arrival / critical_segments(grid, path)[0])
-        med = statistics.median
-        lines.append(
-            f"| {name} | {med(a_s):.4f} (max {max(a_s):.4f}) | {med(s_s):.3f} (max {max(s_s):.3f}) | {med(s_e):.0f} | "
-            f"{med(p_s):.3f} | {med(p_e):.0f} | {med(ratio):.3f} | {crossing}/{found[1]} | {found[0]}/{found[1]} |"
-        )
+        rows.append((name, f"{median(a_s):.4f} (max {max(a_s):.4f})", f"{median(s_s):.3f} (max {max(s_s):.3f})", number(median(s_e), 0),
+                     median(p_s), number(median(p_e), 0), median(ratio), f"{crossing}/{found[1]}", f"{found[0]}/{found[1]}"))
         # --replan joint for 16 robots, 2 operators.
         requests = tuple(RouteRequest(f"r{k + 1}", a, b) for k, (a, b, _) in enumerate(crossing_queries(grid, np.random.default_rng(11), 16)))
         scenario = Scenario(2, 0.0, grid, requests)
@@ -103,9 +94,12 @@ def main() -> int:
         seconds = time.perf_counter() - t
         assert not check_plan(scenario, plan)
         moved = sum(r["replanned"] for r in plan.stats["robots"].values())
-        joint_lines.append(
-            f"| {name} | 16 | 2 | {plan.stats['makespan_without_replanning']:.2f} | {plan.makespan:.2f} | {plan.stats['time_saved']:.2f} | {moved} | {seconds:.1f} |"
-        )
+        joint_rows.append((name, 16, 2, plan.stats["makespan_without_replanning"], plan.makespan, plan.stats["time_saved"], moved, number(seconds, 1)))
+    lines += [""] + table(
+        ["map", "A* s", "SIPP s", "SIPP expansions", "paper's A* s", "paper's expansions", "SIPP arrival / paper arrival",
+         "paper's path crosses busy danger", "SIPP found / paper found"],
+        rows, align="lrrrrrrrr",
+    )
     lines += [
         "",
         "`paper's A*` is the paper's time-augmented A* (arrival times only, no waiting; plain Python, while A* and "
@@ -116,14 +110,14 @@ def main() -> int:
         "",
         "## `--replan joint`, 16 robots",
         "",
-        "| map | robots | operators | makespan without re-planning | with joint | saved | re-routed | seconds |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
-        *joint_lines,
+    ]
+    lines += table(["map", "robots", "operators", "makespan without re-planning", "with joint", "saved", "re-routed", "seconds"], joint_rows,
+                   align="lrrrrrrr", digits={"makespan without re-planning": 2, "with joint": 2, "saved": 2})
+    lines += [
         "",
         f"Targets: A* per robot <= 0.1 s; a SIPP query <= 0.3 s; joint for 16 robots <= 60 s. Total {(time.perf_counter() - started) / 60:.1f} min.",
     ]
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text("\n".join(lines) + "\n")
+    write("workspace", lines)
     print("\n".join(lines))
     return 0
 
