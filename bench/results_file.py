@@ -6,7 +6,7 @@ it was made: the script and its command line, the date, attnplan's commit, the m
 (cores, CPU model) and the versions of Python and of the libraries that set the numbers.
 
     lines = header("Sweep engines", "Medians of 3.", libraries=("dask", "distributed"))
-    lines += table(["sweep", "runs", "wall s"], [("solve", 80, 0.351)], digits=2)
+    lines += [""] + table(["sweep", "runs", "wall s"], [("solve", 80, 0.351)], digits=2)
     write("sweep", lines)
 
 The scripts run as ``python bench/NAME.py``, so bench/ is on the path and they import this
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import os
 import platform
 import shlex
@@ -47,7 +48,8 @@ def _code_at_start() -> str:
 
 
 # Taken when the script starts, not when it writes: commits land while a long run goes on.
-CODE = _code_at_start()
+# Worker processes a script spawns import this module too, but never write: no git for them.
+CODE = _code_at_start() if multiprocessing.parent_process() is None else ""
 
 
 def script() -> str:
