@@ -982,7 +982,9 @@ def _add_execution_commands(commands) -> None:
     control.add_argument("--console", metavar="HOST:PORT",
                          help="serve the live operator console here (a page per operator, each behind its own token)")
 
-    sim = commands.add_parser("simulate", parents=[fault, control], help="run a plan through the controller and simulated robots")
+    sim = commands.add_parser("simulate", parents=[fault, control], help="run a plan through the controller and simulated robots",
+                              epilog="docs: docs/executing.md; comparing plans: docs/robustness-and-dynamics.md; "
+                                     "--confirm and --console: docs/operators.md")
     sim.add_argument("plan", nargs="+", help="plan file(s) (from attnplan solve); several are compared side by side")
     sim.add_argument("--runs", type=_positive_int, default=1)
     sim.add_argument("--message-loss", type=_loss, default=0.0, metavar="F", help="chance that any one message is lost (default 0)")
@@ -1020,7 +1022,8 @@ def _add_execution_commands(commands) -> None:
     mqtt.add_argument("--mqtt-key", metavar="PATH", help="the client certificate's key")
     mqtt.add_argument("--mqtt-max-message-size", type=_number(int, lambda v: 1024 <= v <= 256 << 20, "1024..268435456"), default=1 << 20,
                       metavar="BYTES", help="drop received messages larger than this unread, refuse to send them (default 1048576)")
-    ctl = commands.add_parser("controller", parents=[control, link, mqtt], help="execute a plan over TCP, serial or VDA 5050 (MQTT) with robot processes")
+    ctl = commands.add_parser("controller", parents=[control, link, mqtt], help="execute a plan over TCP, serial or VDA 5050 (MQTT) with robot processes",
+                              epilog="docs: docs/executing.md (TCP, serial); --mqtt: docs/vda5050.md; --confirm and --console: docs/operators.md")
     ctl.add_argument("plan", help="plan file (from attnplan solve)")
     ctl.add_argument("--listen", default="127.0.0.1:7000", metavar="HOST:PORT", help="default 127.0.0.1:7000 (port 0: any free port)")
     ctl.add_argument("--time-scale", type=_positive_float, default=1.0, metavar="S", help="wall seconds per plan second (default 1)")
@@ -1029,7 +1032,8 @@ def _add_execution_commands(commands) -> None:
     ctl.add_argument("-q", "--quiet", action="store_true", help="print only the final report")
     ctl.set_defaults(run=cmd_controller, seed=0, flag_hints=LINK_HINTS)
 
-    bot = commands.add_parser("robot", parents=[fault, link, mqtt], help="run one simulated robot (or, with --mqtt, VDA 5050 AGV) that takes commands from a controller")
+    bot = commands.add_parser("robot", parents=[fault, link, mqtt], help="run one simulated robot (or, with --mqtt, VDA 5050 AGV) that takes commands from a controller",
+                              epilog="docs: docs/executing.md (TCP, serial); --mqtt: docs/vda5050.md")
     bot.add_argument("name", help="the robot's name in the plan")
     bot.add_argument("--connect", default="127.0.0.1:7000", metavar="HOST:PORT", help="the controller (default 127.0.0.1:7000)")
     bot.add_argument("--state-file", metavar="PATH", help="keep the robot's pose here, to resume after a restart")
@@ -1043,7 +1047,8 @@ def _add_execution_commands(commands) -> None:
     bot.add_argument("-q", "--quiet", action="store_true")
     bot.set_defaults(run=cmd_robot, flag_hints=LINK_HINTS)
 
-    broker = commands.add_parser("broker", help="run an embedded MQTT broker (amqtt) for VDA 5050, with passwords and ACLs")
+    broker = commands.add_parser("broker", help="run an embedded MQTT broker (amqtt) for VDA 5050, with passwords and ACLs",
+                                 epilog="docs: docs/vda5050.md")
     broker.add_argument("--listen", default="127.0.0.1:1883", metavar="HOST:PORT", help="default 127.0.0.1:1883 (port 0: any free port)")
     broker.add_argument("--password-file", metavar="F", help="Mosquitto password file (username:$7$... lines, mosquitto_passwd or --add-user)")
     broker.add_argument("--acl-file", metavar="F", help="Mosquitto acl_file (default: the built-in ACL, see --print-acl)")
@@ -1194,11 +1199,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="attnplan",
         description="Plan multi-robot missions so that p operators can supervise every critical segment.",
+        epilog="docs: README.md (start here), then one page per road in docs/; COMMAND --help names its page",
     )
     parser.add_argument("--version", action="version", version=f"attnplan {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    solve_parser = commands.add_parser("solve", help="compute a plan for a problem file")
+    solve_parser = commands.add_parser(
+        "solve", help="compute a plan for a problem file",
+        epilog="docs: docs/scheduling.md (solvers); workspaces and --replan: docs/workspaces.md; robots with bodies: "
+        "docs/shared-maps.md; --margin and --robust: docs/robustness-and-dynamics.md; files: docs/formats.md",
+    )
     solve_parser.add_argument("problem", help="problem file (YAML, or JSON by extension)")
     solve_parser.add_argument("-o", "--output", help="write the plan (JSON) here")
     solve_parser.add_argument("--solver", choices=SOLVER_NAMES, default="auto", help="default: auto")
@@ -1232,7 +1242,8 @@ def build_parser() -> argparse.ArgumentParser:
     solve_parser.set_defaults(run=cmd_solve)
 
     generate_parser = commands.add_parser(
-        "generate", help="write a random workspace scenario (the paper's Section V), or one from a Moving AI .scen file"
+        "generate", help="write a random workspace scenario (the paper's Section V), or one from a Moving AI .scen file",
+        epilog="docs: docs/workspaces.md; --map and --scen, robots with bodies: docs/shared-maps.md",
     )
     generate_parser.add_argument("--robots", type=_positive_int, help="robots of a random scenario")
     generate_parser.add_argument("--operators", type=_number(int, lambda v: v >= 0, ">= 0"), required=True)
@@ -1255,9 +1266,10 @@ def build_parser() -> argparse.ArgumentParser:
     generate_parser.add_argument("-q", "--quiet", action="store_true")
     generate_parser.set_defaults(run=cmd_generate)
 
-    experiment_parser = commands.add_parser("experiment", help="run an experiment protocol")
+    experiment_parser = commands.add_parser("experiment", help="run an experiment protocol", epilog="docs: docs/sweeps.md")
     experiments = experiment_parser.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
-    table1 = experiments.add_parser("table1", help="the paper's Table I (the shipped table1 sweep): re-planning savings over 2/4/8 robots and 1/2/4/8 operators")
+    table1 = experiments.add_parser("table1", help="the paper's Table I (the shipped table1 sweep): re-planning savings over 2/4/8 robots and 1/2/4/8 operators",
+                                    epilog="docs: docs/workspaces.md (Table I), docs/sweeps.md (the table1 sweep)")
     table1.add_argument("--environments", type=_positive_int, default=10, help="random environments per cell (default 10, the paper's)")
     table1.add_argument("--robots", type=_positive_int, nargs="+", default=[2, 4, 8])
     table1.add_argument("--operators", type=_positive_int, nargs="+", default=[1, 2, 4, 8])
@@ -1271,7 +1283,8 @@ def build_parser() -> argparse.ArgumentParser:
     table1.set_defaults(run=cmd_table1)
 
     sweep = experiments.add_parser(
-        "sweep", help="run every combination of a grid of scenarios x solvers x seeds into a results database (resumable)"
+        "sweep", help="run every combination of a grid of scenarios x solvers x seeds into a results database (resumable)",
+        epilog="docs: docs/sweeps.md",
     )
     sweep.add_argument("config", help="sweep configuration (YAML), or the name of a shipped one: table1")
     sweep.add_argument("--engine", choices=("local", "dask"), default="local", help="local process pool (default) or dask.distributed")
@@ -1281,7 +1294,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--retry-failed", action="store_true", help="run again the runs stored as failed (default: a failure is a result)")
     sweep.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no summary")
     sweep.set_defaults(run=cmd_sweep, flag_hints=SWEEP_HINTS)
-    report = experiments.add_parser("report", help="summary tables and figures of a results database")
+    report = experiments.add_parser("report", help="summary tables and figures of a results database", epilog="docs: docs/sweeps.md")
     report.add_argument("--db", default="results.sqlite", help="results database (default results.sqlite)")
     report.add_argument("--sweep", help="only this sweep's runs (default: every run stored)")
     report.add_argument("--format", choices=("markdown", "csv"), default="markdown", help="what to print (default markdown)")
@@ -1290,7 +1303,8 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--force", action="store_true", help="with -o: write even into a folder whose report files attnplan did not write")
     report.set_defaults(run=cmd_report, flag_hints=REPORT_HINTS)
 
-    show_parser = commands.add_parser("show", help="draw a plan: figures (.png/.svg/.pdf), an animation (.gif) or an interactive page (.html)")
+    show_parser = commands.add_parser("show", help="draw a plan: figures (.png/.svg/.pdf), an animation (.gif) or an interactive page (.html)",
+                                      epilog="docs: docs/figures.md")
     show_parser.add_argument("plan", help="plan file (JSON) written by solve")
     show_parser.add_argument("--problem", help="its problem file: draws the map of a workspace problem")
     show_parser.add_argument("-o", "--output", help="file to write; the extension picks the format (default: the plan's name with .png)")
@@ -1301,7 +1315,7 @@ def build_parser() -> argparse.ArgumentParser:
     show_parser.add_argument("-q", "--quiet", action="store_true")
     show_parser.set_defaults(run=cmd_show)
 
-    check_parser = commands.add_parser("check", help="verify a plan against its problem (exit 1 if invalid)")
+    check_parser = commands.add_parser("check", help="verify a plan against its problem (exit 1 if invalid)", epilog="docs: docs/check.md")
     check_parser.add_argument("problem")
     check_parser.add_argument("plan")
     check_parser.add_argument("--margin", type=_margin, metavar="S|P%", help="also require every stay supervised this much before and after (default: the plan's own margin)")
