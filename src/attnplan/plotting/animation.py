@@ -24,11 +24,6 @@ FPS = 8
 SIZE = (11.0, 5.5)
 
 
-def animation_size() -> tuple[int, int]:
-    """Pixel size (width, height) of every GIF frame."""
-    return round(SIZE[0] * DPI * 0.8), round(SIZE[1] * DPI * 0.8)
-
-
 def frame_times(plan, frames: int = FRAMES) -> np.ndarray:
     """Evenly spaced times from 0 to the makespan (the last frame shows the end)."""
     return np.linspace(0.0, max(plan.makespan, 0.0), frames)

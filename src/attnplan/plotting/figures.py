@@ -106,11 +106,6 @@ def view_height(scene: Scene, view: str) -> float:
     return 1.2 + 0.32 * (plan.operators + len(plan.robots))
 
 
-def figure_size(scene: Scene, views: Sequence[str]) -> tuple[int, int]:
-    """The pixel size (width, height) of the PNG that :func:`save_figure` writes."""
-    return round(WIDTH * DPI), round(sum(view_height(scene, v) for v in views) * DPI)
-
-
 def _draw_space(fig, scene: Scene, *, tree: SavedTree | None = None) -> None:
     plan = scene.plan
     m = len(plan.robots)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 # Tableau 10 then the tab20 light tones: distinct, colour-blind friendly first, and stable,
 # so that robot i has the same colour in the map, the timeline, the GIF and the HTML page.
 ROBOT_PALETTE: tuple[str, ...] = (
@@ -25,8 +23,3 @@ FREE_COLOR = "#ffffff"
 def robot_color(index: int) -> str:
     """The colour of the robot at ``index`` in its plan (cycles after 20 robots)."""
     return ROBOT_PALETTE[index % len(ROBOT_PALETTE)]
-
-
-def robot_colors(names: Sequence[str]) -> dict[str, str]:
-    """Robot name -> colour, in plan order."""
-    return {name: robot_color(i) for i, name in enumerate(names)}

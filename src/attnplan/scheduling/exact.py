@@ -1,4 +1,4 @@
-"""Exact schedules with OR-Tools CP-SAT (the scheduling view, PRIMER.md).
+"""Exact schedules with OR-Tools CP-SAT (the scheduling view, docs/glossary.md).
 
 With no switch time the operators are identical: one cumulative resource of capacity p, and
 operators are named afterwards by interval colouring. With a switch time the operators are

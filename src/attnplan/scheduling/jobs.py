@@ -1,4 +1,4 @@
-"""The scheduling view of a problem (PRIMER.md): per robot a chain of stays of fixed duration.
+"""The scheduling view of a problem (docs/glossary.md): per robot a chain of stays of fixed duration.
 
 Some optimal policy never pauses inside a critical segment, so each stay is a job of
 duration (f - s) / v; before job j the robot needs ``approach[j]`` seconds of free travel
@@ -111,7 +111,7 @@ class ScaledChains:
 
 
 def scale_chains(chains: JobChains[float], scale: float) -> ScaledChains:
-    """Round every duration and gap up to whole units of 1/``scale`` seconds (PRIMER.md).
+    """Round every duration and gap up to whole units of 1/``scale`` seconds (docs/glossary.md).
 
     The returned ``scale`` may be coarser than asked: the time quantum of the data.
     """

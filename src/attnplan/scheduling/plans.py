@@ -15,7 +15,7 @@ Starts = Sequence[Sequence[float]]
 def policy_from_starts(robot: Robot, starts: Sequence[float]) -> Policy:
     """Drive at full speed, waiting just before a critical segment until its stay starts.
 
-    Waiting happens at the segment's start s, which needs no operator (PRIMER.md); the robot
+    Waiting happens at the segment's start s, which needs no operator (docs/glossary.md); the robot
     stands at each check in the segment for the time reserved for it.
     """
     v = robot.speed

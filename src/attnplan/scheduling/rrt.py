@@ -1,4 +1,4 @@
-"""Attention RRT* (the paper's Algorithms 1-3), fixed as in PRIMER.md, over the coordination space.
+"""Attention RRT* (the paper's Algorithms 1-3), fixed as in docs/glossary.md, over the coordination space.
 
 Fixes: line 9 adds x_new to V (union); line 13 picks the cheapest collision-free parent
 (against c_min); obstacles are ``> p`` robots inside; the tree is monotone (every node

@@ -1,4 +1,4 @@
-"""Critical segments of a grid path: where the robot is over dangerous cells (PRIMER.md)."""
+"""Critical segments of a grid path: where the robot is over dangerous cells (docs/glossary.md)."""
 
 from __future__ import annotations
 
