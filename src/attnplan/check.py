@@ -20,7 +20,7 @@ import math
 from collections import defaultdict
 from dataclasses import dataclass, replace
 
-from .model import Margin, Plan, Policy, Problem, Robot, RouteRequest, Scenario
+from .model import SQRT2, Margin, Plan, Policy, Problem, Robot, RouteRequest, Scenario
 
 # The one tolerance rule, for every comparison the checker makes (times, positions, speeds,
 # and the plan's copies of the problem's data): a discrepancy is ignored when it is at most
@@ -546,9 +546,6 @@ def _check_attention(
     return out
 
 
-_SQRT2 = math.sqrt(2.0)
-
-
 def _check_routes(scenario: Scenario, plan: Plan) -> tuple[list[Violation], Problem]:
     """Check the plan's paths for the scenario's route requests; return the routed problem."""
     out: list[Violation] = []
@@ -586,7 +583,7 @@ def _check_routes(scenario: Scenario, plan: Plan) -> tuple[list[Violation], Prob
                 ok = not grid.blocked[a[1], b[0]] and not grid.blocked[b[1], a[0]]
             if not ok:
                 out.append(Violation("path", f"robot {name}: step {k + 1} {list(a)} -> {list(b)} is not a legal move"))
-            at.append(at[-1] + (_SQRT2 if diagonal else 1.0))
+            at.append(at[-1] + (SQRT2 if diagonal else 1.0))
         if abs(at[-1] - robot.length) > _tol(at[-1]):
             out.append(Violation("path", f"robot {name}: length {robot.length:g}, but the path is {at[-1]:g} long"))
         last = len(path) - 1

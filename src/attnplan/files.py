@@ -15,18 +15,21 @@ reports) through :func:`write_atomic`, so the rules below hold everywhere:
 from __future__ import annotations
 
 import errno
+import json
 import os
 import stat
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from .errors import InputError
 
 # Problem, plan and tree files larger than this are refused before they are parsed: a plan
 # of 100,000 robots is about 80 MB, and parsing costs several times a file's size in memory.
 MAX_FILE_BYTES = 512 * 2**20
+
+T = TypeVar("T")
 
 
 def _kind(mode: int) -> str:
@@ -127,6 +130,41 @@ def check_state_file(path: str) -> None:
         raise InputError(f"{path}: state file folder {folder} does not exist")
     if not os.access(folder, os.W_OK | os.X_OK):
         raise InputError(f"{path}: state file folder {folder} is not writable")
+
+
+def load_state_file(path: str, what: str, parse: Callable[[Any], T]) -> T | None:
+    """What a robot process saved at ``path`` (:func:`save_state_file`): ``parse`` of its
+    JSON, or None when there is no file yet (the robot's first start).
+
+    The file must be one that can be written (:func:`check_state_file`), checked at start.
+    ``what`` names the file in messages ("robot state file"); ``parse`` raises ValueError
+    (KeyError, TypeError) saying what is wrong.
+
+    Raises
+    ------
+    InputError
+        "PATH: not a WHAT (reason)" for a file that is not JSON or that ``parse`` refuses.
+    """
+    check_state_file(path)
+    if not os.path.exists(path):
+        return None
+    article = "an" if what[:1].upper() in "AEIOU" else "a"
+    try:
+        data = json.loads(read_bytes(path, what).decode("utf-8"))
+    except RecursionError:
+        raise InputError(f"{path}: not {article} {what} (not JSON: nested too deeply)") from None
+    except ValueError as exc:
+        raise InputError(f"{path}: not {article} {what} (not JSON: {exc})") from None
+    try:
+        return parse(data)
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise InputError(f"{path}: not {article} {what} ({exc})") from None
+
+
+def save_state_file(path: str, data: Any) -> None:
+    """Replace the state file at ``path`` with ``data`` as JSON (atomically: a robot killed
+    while saving leaves its previous state)."""
+    write_atomic(path, lambda handle: json.dump(data, handle))
 
 
 def write_atomic(path: str | os.PathLike[str], write: Callable[[Any], None], *, binary: bool = False) -> None:

@@ -10,7 +10,7 @@ from typing import Any, Literal
 
 Segment = tuple[float, float]
 Breakpoint = tuple[float, float]
-Cell = tuple[int, int]  # (x, y) on a grid: x to the right, y down
+Cell = tuple[int, int]  # (x, y) on a grid: x to the right, y down, (0, 0) top-left
 PlanStatus = Literal["optimal", "feasible"]
 PLAN_STATUSES: tuple[str, ...] = ("optimal", "feasible")
 
@@ -23,14 +23,22 @@ PLAN_STATUSES: tuple[str, ...] = ("optimal", "feasible")
 MIN_MAGNITUDE = 1e-6
 MAX_MAGNITUDE = 1e9
 
+# Two times (seconds) or arc lengths closer than this are the same instant or place for the
+# solvers and the executor (scaled by the magnitude where they compare a mission's times).
+# The checker keeps its own rule (check.py) so that it shares no tolerance with what it judges.
+TOLERANCE = 1e-9
+
 # The most cells a grid may have, from a map file or given inline: 2**26 cells take about
 # 130 MB as the blocked and dangerous masks, before any search runs on them.
 MAX_CELLS = 2**26
 
+# The length of a diagonal step between neighbouring grid cells (a straight step is 1).
+SQRT2 = math.sqrt(2.0)
+
 # Robots sharing a map are discs of this radius (in cells) unless the workspace says other:
 # the continuous-time MAPF convention, at which a robot moving diagonally past one standing
 # in the neighbouring cell just touches it (allowed).
-DEFAULT_ROBOT_RADIUS = math.sqrt(2.0) / 4
+DEFAULT_ROBOT_RADIUS = SQRT2 / 4
 
 
 def merge_segments(segments: Sequence[Sequence[float]]) -> tuple[Segment, ...]:

@@ -20,9 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
-from .model import Cell, Robot
+from .model import TOLERANCE, Cell, Robot
 
-_EPS = 1e-9
 # Headings in 45 degree units, y down: 0 east, 1 south-east, 2 south, ... 6 north, 7 north-east.
 _HEADING_OF_STEP = {(1, 0): 0, (1, 1): 1, (0, 1): 2, (-1, 1): 3, (-1, 0): 4, (-1, -1): 5, (0, -1): 6, (1, -1): 7}
 # A lane becomes one waypoint per unit of length (a cell each, as the test-bed's grid): the
@@ -90,7 +89,7 @@ def route_for(robot: Robot) -> Route:
         scale = robot.length / points[-1][0] if points[-1][0] > 0 else 1.0
         points = [(x * scale, c) for x, c in points]
     else:
-        whole = int(math.floor(robot.length + _EPS))
+        whole = int(math.floor(robot.length + TOLERANCE))
         points = [(float(k), (k, 0)) for k in range(whole + 1)]
         if robot.length - whole > 1e-6:
             points.append((robot.length, None))

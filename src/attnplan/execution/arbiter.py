@@ -24,9 +24,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from ..model import Attention, Operator
-
-_EPS = 1e-9
+from ..model import TOLERANCE, Attention, Operator
 
 
 @dataclass
@@ -175,7 +173,7 @@ class AttentionArbiter:
         if self.busy[op]:
             return False
         need = 0.0 if self.last_robot[op] in (None, robot) else self.switch_time
-        if now + _EPS < self.free_at[op] + need:
+        if now + TOLERANCE < self.free_at[op] + need:
             return False
         return self.team[op].window_of(now, max(now, now + duration - self.shift_grace), 1e-9) is not None
 
@@ -200,7 +198,7 @@ class AttentionArbiter:
         an operator for it could keep it for ever: the robot it waits for may be the one
         asking (a late robot's planned stay stays due)."""
         for start, r, k in self.due[op]:
-            if start >= until - _EPS:
+            if start >= until - TOLERANCE:
                 return False  # sorted by start
             if (r, k) == (robot, segment) or (r, k) in self.served:
                 continue
@@ -233,7 +231,7 @@ class AttentionArbiter:
                     self._refill(grant, now)
         in_use = self.in_use
         version, until = self._nothing_until
-        if self.waiting and in_use < self.operators and not (version == self._version and now < until - _EPS):
+        if self.waiting and in_use < self.operators and not (version == self._version and now < until - TOLERANCE):
             for robot in sorted(self.waiting, key=lambda r: self.waiting[r].priority):
                 request = self.waiting[robot]
                 if in_use + request.count > self.operators:
@@ -242,7 +240,7 @@ class AttentionArbiter:
                 if len(ops) < request.count:
                     continue
                 del self.waiting[robot]
-                if now > request.since + _EPS:
+                if now > request.since + TOLERANCE:
                     self.held[robot] = self.held.get(robot, 0.0) + (now - request.since)
                 grant = Grant(robot, request.segment, ops, now, request)
                 self.served.add((robot, request.segment))
@@ -291,7 +289,7 @@ class AttentionArbiter:
             return []
         changed = []
         for grant in list(self.grants.values()):
-            late = [op for op in grant.operators if op not in grant.confirmed_at and now >= grant.offered_at[op] + self.confirm_timeout - _EPS]
+            late = [op for op in grant.operators if op not in grant.confirmed_at and now >= grant.offered_at[op] + self.confirm_timeout - TOLERANCE]
             if not late:
                 continue
             for op in late:
@@ -351,7 +349,7 @@ class AttentionArbiter:
             self._free_times = sorted(self.free_at[op] + self.switch_time for op in range(self.operators) if not self.busy[op])
         soonest = math.inf
         for times in (self._free_times, self._shift_starts):
-            k = bisect.bisect_right(times, now + _EPS)
+            k = bisect.bisect_right(times, now + TOLERANCE)
             if k < len(times):
                 soonest = min(soonest, times[k])
         return None if soonest == math.inf else soonest

@@ -40,14 +40,12 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from ..errors import AttnplanError
-from ..model import Attention, Check, Operator, Plan, Policy, Problem, Robot, Supervision, merge_segments
+from ..model import TOLERANCE, Attention, Check, Operator, Plan, Policy, Problem, Robot, Supervision, merge_segments
 from ..mapf.tpg import move_order
 from .arbiter import AttentionArbiter, AttentionRecord
 from ..waypoints import Route, route_for
 
 logger = logging.getLogger(__name__)
-
-_EPS = 1e-9
 
 Outgoing = list[tuple[str, dict[str, Any]]]
 
@@ -348,11 +346,11 @@ class Controller:
         out: Outgoing = []
         if self.done:
             return out
-        if now >= self.watchdog - _EPS:
+        if now >= self.watchdog - TOLERANCE:
             return self.abort(now, f"watchdog stopped the run at t={self.watchdog:.3f}", f"watchdog: mission not finished by t={self.watchdog:.3f}")
         self._flush()
         due = []
-        while self._timers and self._timers[0][0] <= now + _EPS:
+        while self._timers and self._timers[0][0] <= now + TOLERANCE:
             _, stamp, name = heapq.heappop(self._timers)
             track = self.tracks[name]
             if stamp == track.timer_entry[1]:
@@ -363,11 +361,11 @@ class Controller:
             if not track.active:
                 continue
             if not track.connected:
-                if track.lost_since is not None and now - track.lost_since >= self.options.reconnect_timeout - _EPS:
+                if track.lost_since is not None and now - track.lost_since >= self.options.reconnect_timeout - TOLERANCE:
                     self._fail(track, now, f"disconnected for {now - track.lost_since:.3f} s", out)
                 continue
-            if track.pending is not None and now >= track.deadline - _EPS:
-                if now - track.progress_at >= self.options.stall_timeout - _EPS:
+            if track.pending is not None and now >= track.deadline - TOLERANCE:
+                if now - track.progress_at >= self.options.stall_timeout - TOLERANCE:
                     self._fail(track, now, f"no progress for {now - track.progress_at:.3f} s", out)
                     continue
                 if not track.acked:
@@ -377,10 +375,10 @@ class Controller:
                     track.query_seq = self.seq
                     out.append((track.robot.name, {"type": "query", "seq": self.seq}))
                     track.deadline = now + self.options.ack_timeout
-            if track.hold_until is not None and now >= track.hold_until - _EPS:
+            if track.hold_until is not None and now >= track.hold_until - TOLERANCE:
                 track.hold_until = None
                 self._pump(track, now, out)
-            if track.check_until is not None and now >= track.check_until - _EPS:
+            if track.check_until is not None and now >= track.check_until - TOLERANCE:
                 track.check_until = None
                 grant = self.arbiter.grants.get(track.robot.name)
                 if grant is not None and track.waypoint >= track.route.segments[grant.segment][1]:
@@ -964,7 +962,7 @@ class Controller:
         """Drift without a report: a robot moving or waiting past its planned departure
         (the latest of them names the re-plan)."""
         due = self._top(self._stuck, "stuck_entry")
-        if due is None or now < max(due, self._floor) - _EPS:
+        if due is None or now < max(due, self._floor) - TOLERANCE:
             return
         track = self.tracks[self._stuck[0][2]]
         self.last_drift_check = now
@@ -1119,7 +1117,7 @@ class Controller:
             return
         for track, robot, policy in zip(active, problem.robots, new.policies, strict=True):
             grant = self.arbiter.grants.get(robot.name)
-            if grant is not None and robot.critical and robot.critical[0][0] <= _EPS:
+            if grant is not None and robot.critical and robot.critical[0][0] <= TOLERANCE:
                 end = robot.critical[0][1]
                 if policy.departure(end) > end / robot.speed + robot.check_time((0.0, end)) + 1e-6:
                     note = f"it would have {robot.name} pause inside critical segment {grant.segment + 1}"

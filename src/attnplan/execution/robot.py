@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..model import Cell
+from ..model import TOLERANCE, Cell
 
 # The five line-sensor states of the paper's robots.
 CENTRED, LEFT, RIGHT, INTERSECTION, UNKNOWN = "centred", "left_of_line", "right_of_line", "intersection", "unknown"
@@ -34,8 +34,6 @@ SENSOR_TRANSITIONS: dict[str, frozenset[str]] = {
     RIGHT: frozenset({RIGHT, CENTRED}),
     UNKNOWN: frozenset({UNKNOWN}),
 }
-
-_EPS = 1e-9
 
 
 class LineSensorFSM:
@@ -210,7 +208,7 @@ class RobotAgent:
     def advance(self, now: float) -> list[dict[str, Any]]:
         """Complete the action due by ``now``; returns the state report it causes."""
         action = self.action
-        if action is None or action.finish > now + _EPS:
+        if action is None or action.finish > now + TOLERANCE:
             return []
         self.action = None
         if action.kind == "turn":
@@ -227,7 +225,7 @@ class RobotAgent:
         return [self.state()]
 
     def _record(self, time: float) -> None:
-        if time > self.trace[-1][0] + _EPS or abs(self.pose.position - self.trace[-1][1]) > _EPS:
+        if time > self.trace[-1][0] + TOLERANCE or abs(self.pose.position - self.trace[-1][1]) > TOLERANCE:
             self.trace.append((max(time, self.trace[-1][0]), self.pose.position))
 
     def state(self, *, ack: Any = None) -> dict[str, Any]:
@@ -253,7 +251,7 @@ class RobotAgent:
             # Moving when the run stopped: part of the way along the current step.
             a = self.action
             if end > a.start_moving:
-                frac = min(1.0, (end - a.start_moving) / max(a.finish - a.start_moving, _EPS))
+                frac = min(1.0, (end - a.start_moving) / max(a.finish - a.start_moving, TOLERANCE))
                 points.append((a.start_moving, self.pose.position))
                 points.append((end, self.pose.position + frac * a.distance))
         if points[-1][0] < end:
@@ -265,7 +263,7 @@ def _compress(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
     """Drop repeated points and interior points of straight pieces."""
     out: list[tuple[float, float]] = []
     for t, x in points:
-        if out and abs(t - out[-1][0]) <= _EPS and abs(x - out[-1][1]) <= _EPS:
+        if out and abs(t - out[-1][0]) <= TOLERANCE and abs(x - out[-1][1]) <= TOLERANCE:
             continue
         if out and t < out[-1][0]:
             t = out[-1][0]

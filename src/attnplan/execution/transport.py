@@ -32,8 +32,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ExecutionError, InputError
-from ..files import check_state_file, read_bytes
-from ..io import write_atomic
+from ..files import load_state_file, read_bytes, save_state_file
 from ..model import Plan, Policy
 from .controller import Controller, ControllerOptions, ExecutionResult, MessageError, validate_state
 from .robot import FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive
@@ -437,8 +436,6 @@ class RobotSession:
     ) -> None:
         self.name, self.secret, self.faults, self.rng, self.state_file = name, secret, faults, rng, state_file
         self.shared_channel = shared_channel
-        if state_file is not None:
-            check_state_file(state_file)
         self.agent: RobotAgent | None = None
         self.time_scale = 1.0
         self.origin: float | None = None  # wall time of plan time 0 for this process
@@ -453,23 +450,15 @@ class RobotSession:
         self.heard_at: float | None = None  # wall time of the last authenticated message
 
     def _load(self) -> Pose | None:
-        if self.state_file is None or not os.path.exists(self.state_file):
+        if self.state_file is None:
             return None
-        try:
-            data = decode(read_bytes(self.state_file, "robot state file"))
-        except ValueError as exc:
-            raise InputError(f"{self.state_file}: not a robot state file (not JSON: {exc})") from None
-        try:
-            return _pose_of(data, self.name)
-        except ValueError as exc:
-            raise InputError(f"{self.state_file}: not a robot state file ({exc})") from None
+        return load_state_file(self.state_file, "robot state file", lambda data: _pose_of(data, self.name))
 
     def _save(self) -> None:
         if self.state_file is None or self.agent is None:
             return
         pose = self.agent.pose
-        data = {"robot": self.name, "waypoint": pose.waypoint, "cell": None if pose.cell is None else list(pose.cell), "heading": pose.heading, "position": pose.position}
-        write_atomic(self.state_file, lambda handle: json.dump(data, handle))
+        save_state_file(self.state_file, {"robot": self.name, "waypoint": pose.waypoint, "cell": None if pose.cell is None else list(pose.cell), "heading": pose.heading, "position": pose.position})
 
     def now(self, wall: float) -> float:
         return 0.0 if self.origin is None else (wall - self.origin) / self.time_scale

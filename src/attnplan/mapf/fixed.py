@@ -20,7 +20,7 @@ from collections import defaultdict
 from collections.abc import Sequence
 
 from ..errors import InfeasibleError
-from ..workspace.grid import Cell
+from ..model import Cell
 
 
 class _Reservations:

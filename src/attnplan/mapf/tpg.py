@@ -21,7 +21,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ..errors import InfeasibleError
-from ..workspace.grid import Cell, step_length
+from ..model import Cell
+from ..workspace.grid import step_length
 
 Resource = tuple  # ("cell", x, y) or ("block", x, y): the 2x2 block with top-left cell (x, y)
 

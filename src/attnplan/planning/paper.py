@@ -18,9 +18,8 @@ from dataclasses import replace
 
 from .. import coordination as cs
 from ..errors import NoPlanFoundError
-from ..model import Plan, Problem, RouteRequest, Scenario
+from ..model import Cell, Plan, Problem, RouteRequest, Scenario
 from ..workspace.critical import routed_robot
-from ..workspace.grid import Cell
 from ..workspace.sipp import free_intervals, sipp_path
 from ..workspace.timed_astar import time_augmented_astar
 

@@ -66,7 +66,7 @@ from ..mapf.schedule import (
     stays_along,
 )
 from ..mapf.tpg import TemporalPlanGraph, policy_breakpoints, temporal_plan_graph
-from ..model import DEFAULT_ROBOT_RADIUS, Margin, Operator, Plan, Policy, Problem, Robot, RouteRequest, Scenario
+from ..model import DEFAULT_ROBOT_RADIUS, Cell, Margin, Operator, Plan, Policy, Problem, Robot, RouteRequest, Scenario
 from ..scheduling.jobs import StayNeed, crew
 from ..scheduling.kinematics import free_run, limits
 from ..scheduling.mission import (
@@ -85,7 +85,6 @@ from ..scheduling.mission import (
 from ..scheduling.plans import assign_operators, plan_from_policies
 from ..waypoints import route_for
 from ..workspace.critical import routed_robot
-from ..workspace.grid import Cell
 from ..workspace.routing import operator_load_bound, route
 from .planner import require_valid
 from .robust import SpeedNoise, expand_segments, robust_stats

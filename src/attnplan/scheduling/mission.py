@@ -30,7 +30,7 @@ import numpy as np
 from ortools.sat.python import cp_model
 
 from ..errors import InfeasibleError
-from ..model import Operator, Plan, Policy, Problem, Robot
+from ..model import TOLERANCE, Operator, Plan, Policy, Problem, Robot
 from .jobs import StayNeed, ceil_scaled, crew, floor_scaled, stay_needs
 from .kinematics import free_run, limits
 from .plans import plan_from_policies
@@ -125,12 +125,9 @@ class Schedule:
 
 # --- Timing: the earliest departures under the chains and the precedences. ---
 
-# Times closer than this (relative, plus absolute) are the same instant in the schedule.
-_EPS = 1e-9
-
 
 def _tol(x: float) -> float:
-    return _EPS * max(1.0, abs(x))
+    return TOLERANCE * max(1.0, abs(x))
 
 
 class _Timing:
@@ -232,7 +229,7 @@ def _earliest(t: float, d: float, busy: Sequence[tuple[float, float, int]], wind
     spans = sorted((a - switch, b + switch) if r != robot else (a, b) for a, b, r in busy)
     for lo, hi in windows:
         c = max(t, lo)
-        tol = _EPS * max(1.0, abs(c) + d)  # one magnitude: the times of one mission
+        tol = TOLERANCE * max(1.0, abs(c) + d)  # one magnitude: the times of one mission
         for a, b in spans:
             if b <= c + tol:
                 continue
@@ -452,7 +449,7 @@ def schedule_mission(
     Raises :class:`InfeasibleError` when no order places every stay (the first reason)."""
     rng = np.random.default_rng(seed)
     deadline = time.monotonic() + time_limit
-    target = target * (1 + 1e-12) + _EPS
+    target = target * (1 + 1e-12) + TOLERANCE
     candidates = ([list(order)] if order is not None else []) + _priority_orders(mission)
     best, best_order, failure = None, None, None
     for candidate in candidates:

@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import heapq
-import math
 
 import numpy as np
 from numba import njit
 
-from .grid import Cell, Grid
-
-_SQRT2 = math.sqrt(2.0)
+from ..model import SQRT2, Cell
+from .grid import Grid
 
 
 @njit(cache=True)
@@ -45,7 +43,7 @@ def _astar(blocked, connectivity, sx, sy, gx, gy):
             if k >= 4:
                 if blocked[y, nx] or blocked[ny, x]:
                     continue  # no corner cutting
-                step = _SQRT2
+                step = SQRT2
             nxt = ny * width + nx
             cost = g[node] + step
             if cost < g[nxt] - 1e-12:
@@ -55,7 +53,7 @@ def _astar(blocked, connectivity, sx, sy, gx, gy):
                 if connectivity == 4:
                     h = float(ddx + ddy)
                 else:
-                    h = max(ddx, ddy) - min(ddx, ddy) + _SQRT2 * min(ddx, ddy)
+                    h = max(ddx, ddy) - min(ddx, ddy) + SQRT2 * min(ddx, ddy)
                 heapq.heappush(heap, (cost + h, -cost, nxt))
     return parent, g[goal]
 

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ..model import Check, Need, Robot, RouteRequest
-from .grid import Cell, Grid, step_length
+from ..model import Cell, Check, Need, Robot, RouteRequest
+from .grid import Grid, step_length
 
 
 def critical_segments(grid: Grid, path: list[Cell] | tuple[Cell, ...]) -> tuple[float, tuple[tuple[float, float], ...]]:

@@ -3,18 +3,13 @@ zones that say what dangerous cells ask of the operators."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 
-from ..model import Need, Supervision
-
-Cell = tuple[int, int]  # (x, y): x to the right, y down, (0, 0) top-left
-
-SQRT2 = math.sqrt(2.0)
+from ..model import SQRT2, Cell, Need, Supervision
 
 
 @dataclass(frozen=True)

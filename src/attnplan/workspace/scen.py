@@ -11,7 +11,8 @@ import math
 from dataclasses import dataclass
 
 from ..errors import InputError
-from .grid import Cell, Grid
+from ..model import Cell
+from .grid import Grid
 
 
 @dataclass(frozen=True)

@@ -18,9 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .grid import Cell, Grid
-
-_SQRT2 = math.sqrt(2.0)
+from ..model import SQRT2, Cell
+from .grid import Grid
 
 Interval = tuple[float, float]
 
@@ -113,11 +112,11 @@ def _search(blocked, danger, free_start, free_end, sx, sy, gx, gy, speed, connec
             if m >= 4:
                 if blocked[y, nx] or blocked[ny, x]:
                     continue  # no corner cutting
-                step = _SQRT2 / speed
+                step = SQRT2 / speed
             base = (ny * width + nx) * K
             at_goal = nx == gx and ny == gy
             ddx, ddy = abs(gx - nx), abs(gy - ny)
-            h = (ddx + ddy) / speed if connectivity == 4 else (max(ddx, ddy) - min(ddx, ddy) + _SQRT2 * min(ddx, ddy)) / speed
+            h = (ddx + ddy) / speed if connectivity == 4 else (max(ddx, ddy) - min(ddx, ddy) + SQRT2 * min(ddx, ddy)) / speed
             for j in range(-1, count):
                 # Which (departure, next interval) pairs this move allows.
                 if k >= 0:

@@ -9,7 +9,8 @@ import heapq
 import itertools
 import math
 
-from .grid import SQRT2, Cell, Grid
+from ..model import SQRT2, Cell
+from .grid import Grid
 
 Interval = tuple[float, float]
 

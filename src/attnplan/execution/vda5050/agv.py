@@ -18,16 +18,13 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from ...errors import InputError
-from ...files import check_state_file, read_bytes
-from ...io import write_atomic
+from ...files import load_state_file, save_state_file
 from ..robot import FaultModel, SimulatedDrive
 from .messages import QOS, RETAIN, Publish, Topics, check_level, validate
 
@@ -84,38 +81,34 @@ class SimulatedAgv:
         self.next_state = 0.0
         self.next_visualization = math.inf
         if state_file is not None:
-            check_state_file(state_file)
             self._load()
 
     # -- files --------------------------------------------------------------------------------
     def _load(self) -> None:
         assert self.state_file is not None
-        if not os.path.exists(self.state_file):
-            return
-        try:
-            data = json.loads(read_bytes(self.state_file, "AGV state file"))
-            if data.get("serialNumber") != self.serial:
-                raise ValueError(f"it is the state of {data.get('serialNumber')!r}, not of {self.serial!r}")
-            x, y, theta, map_id = data["x"], data["y"], data["theta"], data["mapId"]
-            if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in (x, y, theta)) or not isinstance(map_id, str):
-                raise ValueError("x, y, theta must be numbers and mapId a string")
-            if not isinstance(data["lastNodeId"], str) or type(data["lastNodeSequenceId"]) is not int or not isinstance(data["orderId"], str):
-                raise ValueError("lastNodeId, orderId must be strings and lastNodeSequenceId a whole number")
-            if type(data["orderUpdateId"]) is not int:
-                raise ValueError("orderUpdateId must be a whole number")
-        except (ValueError, KeyError, TypeError, AttributeError) as exc:
-            raise InputError(f"{self.state_file}: not an AGV state file ({exc})") from None
-        self.position = (float(x), float(y), float(theta), map_id)
-        self.last_node_id, self.last_sequence = data["lastNodeId"], data["lastNodeSequenceId"]
-        self.order_id, self.update_id = data["orderId"], data["orderUpdateId"]
+        saved = load_state_file(self.state_file, "AGV state file", self._parse_state)
+        if saved is not None:
+            self.position, self.last_node_id, self.last_sequence, self.order_id, self.update_id = saved
+
+    def _parse_state(self, data: Any) -> tuple:
+        """Position, last node, its sequence id, order and update id from a state file's JSON."""
+        if data.get("serialNumber") != self.serial:
+            raise ValueError(f"it is the state of {data.get('serialNumber')!r}, not of {self.serial!r}")
+        x, y, theta, map_id = data["x"], data["y"], data["theta"], data["mapId"]
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in (x, y, theta)) or not isinstance(map_id, str):
+            raise ValueError("x, y, theta must be numbers and mapId a string")
+        if not isinstance(data["lastNodeId"], str) or type(data["lastNodeSequenceId"]) is not int or not isinstance(data["orderId"], str):
+            raise ValueError("lastNodeId, orderId must be strings and lastNodeSequenceId a whole number")
+        if type(data["orderUpdateId"]) is not int:
+            raise ValueError("orderUpdateId must be a whole number")
+        return (float(x), float(y), float(theta), map_id), data["lastNodeId"], data["lastNodeSequenceId"], data["orderId"], data["orderUpdateId"]
 
     def _save(self) -> None:
         if self.state_file is None or self.position is None:
             return
         x, y, theta, map_id = self.position
-        data = {"serialNumber": self.serial, "orderId": self.order_id, "orderUpdateId": self.update_id, "lastNodeId": self.last_node_id,
-                "lastNodeSequenceId": self.last_sequence, "x": x, "y": y, "theta": theta, "mapId": map_id}
-        write_atomic(self.state_file, lambda handle: json.dump(data, handle))
+        save_state_file(self.state_file, {"serialNumber": self.serial, "orderId": self.order_id, "orderUpdateId": self.update_id, "lastNodeId": self.last_node_id,
+                                          "lastNodeSequenceId": self.last_sequence, "x": x, "y": y, "theta": theta, "mapId": map_id})
 
     # -- messages out --------------------------------------------------------------------------
     def _publish(self, kind: str, body: dict[str, Any]) -> Publish:
