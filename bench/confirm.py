@@ -47,11 +47,12 @@ def chunk(job):
     from attnplan.execution.controller import ControllerOptions
     from attnplan.execution.robot import FaultModel
     from attnplan.execution.simulate import Confirmations, simulate
+    from attnplan.io import parse_distribution
 
     plan, case, runs, seed = job
     spec = CASES[case]
     options = ControllerOptions(confirm_timeout=10.0 if spec["confirm"] else None)
-    confirmations = Confirmations.parse(spec["confirm"], spec["miss"]) if spec["confirm"] else None
+    confirmations = Confirmations(parse_distribution(spec["confirm"], "confirm"), spec["miss"]) if spec["confirm"] else None
     report = simulate(plan, runs, FaultModel(speed_noise=spec["speed_noise"], stall_prob=spec["stall_prob"]), seed=seed, options=options, confirmations=confirmations)
     summary = report.summary()
     delays = [r.confirmed - r.offered for run in report.runs for r in run.execution.log if r.confirmed is not None and not r.dropped]

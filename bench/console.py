@@ -34,6 +34,7 @@ def run_case(browser, plan, speedup: float):
     from attnplan.execution.live import operator_names, run_live
     from attnplan.execution.robot import FaultModel
     from attnplan.execution.simulate import Confirmations
+    from attnplan.model import Distribution
 
     console = Console(operator_names(plan))
     go, ready, out = threading.Event(), threading.Event(), {}
@@ -46,7 +47,7 @@ def run_case(browser, plan, speedup: float):
         try:
             out["result"] = await run_live(
                 plan, console, time_scale=1.0 / speedup, faults=FaultModel(speed_noise=0.1), options=ControllerOptions(confirm_timeout=10.0),
-                confirmations=Confirmations.parse("lognormal:2,0.5"), linger=2.0,
+                confirmations=Confirmations(Distribution.lognormal(2.0, 0.5)), linger=2.0,
             )
         finally:
             await console.stop()

@@ -16,7 +16,7 @@ from rational_check import violation_sizes
 from attnplan.check import check_plan
 from attnplan.cli import main
 from attnplan.io import load_plan, problem_from_data, write_plan
-from attnplan.model import Check, Margin, Need, Operator, Problem, Robot, RouteRequest, Scenario, Supervision
+from attnplan.model import Check, Distribution, Margin, Need, Operator, Problem, Robot, RouteRequest, Scenario
 from attnplan.planning.application import PlanRequest, checked_plan
 from attnplan.planning.replan import replan
 from attnplan.planning.robust import SpeedNoise
@@ -24,7 +24,7 @@ from attnplan.planning.shared_map import replan_with_bodies
 from attnplan.workspace.critical import routed_robot
 from attnplan.workspace.grid import Zone, empty_grid, with_rectangles
 
-CHECK = Supervision("uniform", 1.0, 2.0)
+CHECK = Distribution("uniform", 1.0, 2.0)
 TEAM = (Operator("ann", frozenset({"weld", "agv"})), Operator("bob", frozenset({"weld", "agv"})), Operator("cy", frozenset({"agv"})))
 WELD = Zone("weld", 2, CHECK)
 
@@ -75,7 +75,7 @@ def test_planner_plans_for_zones_are_accepted_on_the_scenario(collisions):
         (lambda r: {"needs": (Need(None, 2),) + r.needs[1:]}, ["without the zone's skill weld"]),
         (lambda r: {"checks": ()}, ["leaves the zone at s=4.5 without a check there"]),
         (lambda r: {"checks": (Check(4.0, CHECK),)}, ["leaves the zone at s=4.5 without a check there"]),
-        (lambda r: {"checks": (Check(4.5, Supervision("uniform", 0.0, 2.0)),)}, ["leaves the zone at s=4.5 without a check there"]),
+        (lambda r: {"checks": (Check(4.5, Distribution("uniform", 0.0, 2.0)),)}, ["leaves the zone at s=4.5 without a check there"]),
     ],
 )
 def test_a_robot_that_asks_a_zone_for_less_is_refused_naming_robot_cell_and_zone(collisions, change, words):

@@ -33,7 +33,7 @@ from rational_check import scale_of, violation_sizes
 from attnplan.check import ABSOLUTE_TOLERANCE, RELATIVE_TOLERANCE, check_plan
 from attnplan.errors import NoPlanFoundError
 from attnplan.instances import random_problem, random_scenario
-from attnplan.model import Check, Margin, Need, Operator, Plan, Policy, Problem, Robot, RouteRequest, Scenario, Supervision
+from attnplan.model import Check, Distribution, Margin, Need, Operator, Plan, Policy, Problem, Robot, RouteRequest, Scenario
 from attnplan.planning.planner import solve
 from attnplan.planning.replan import replan
 from attnplan.planning.robust import SpeedNoise
@@ -392,7 +392,7 @@ def test_delayed_valid_plans_stay_valid_at_large_magnitudes(wait):
 
 # --- The combined model: composed plans, and mutations that target the combination. ---
 
-CHECK = Supervision("uniform", 0.5, 2.0)
+CHECK = Distribution("uniform", 0.5, 2.0)
 TEAM = (
     Operator("ana", frozenset({"arm", "drone", "crane"}), ((0.0, 20.0), (26.0, 1000.0))),
     Operator("ben", frozenset({"arm", "crane"})),
@@ -407,7 +407,7 @@ def lane_mission() -> Problem:
     robots = (
         Robot("r1", 30.0, 1.0, ((4.0, 9.0), (15.0, 19.0)), acceleration=0.5, type="arm", needs=(Need(None, 2), Need()), checks=(Check(9.0, CHECK),)),
         Robot("r2", 28.0, 1.0, ((6.0, 10.0), (20.0, 24.0)), acceleration=1.0, deceleration=0.5, type="drone"),
-        Robot("r3", 25.0, 1.0, ((3.0, 8.0),), checks=(Check(8.0, Supervision("lognormal", mean=1.0, sd=0.3)),)),
+        Robot("r3", 25.0, 1.0, ((3.0, 8.0),), checks=(Check(8.0, Distribution("lognormal", mean=1.0, sd=0.3)),)),
         Robot("r4", 22.0, 2.0, ((10.0, 16.0),), acceleration=2.0, needs=(Need("arm", 1),), checks=(Check(16.0, CHECK),)),
     )
     return Problem(3, robots, 1.0, team=TEAM)
@@ -418,7 +418,7 @@ def map_mission() -> Scenario:
     the skill and a check on the way out, robots with acceleration limits beside one
     without, named operators with a shift break, a lane robot (no body) sharing them, a
     switch time."""
-    crane = Zone("crane", 2, Supervision("uniform", 0.5, 1.5))
+    crane = Zone("crane", 2, Distribution("uniform", 0.5, 1.5))
     grid = with_rectangles(empty_grid(12, 7), obstacles=[[6, 0, 6, 3]], dangerous=[[3, 0, 4, 6], [8, 4, 9, 6]], zones=[crane, None])
     robots = (
         RouteRequest("r1", (0, 1), (11, 1), acceleration=0.5, type="arm"),

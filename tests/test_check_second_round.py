@@ -17,7 +17,7 @@ from rational_check import collision_sizes, violation_sizes
 from attnplan.check import check_collisions, check_plan, min_separation
 from attnplan.errors import InputError
 from attnplan.io import load_plan, load_problem, write_plan
-from attnplan.model import Attention, Check, Margin, Operator, Plan, Policy, Problem, Robot, Supervision
+from attnplan.model import Attention, Check, Distribution, Margin, Operator, Plan, Policy, Problem, Robot
 from attnplan.planning.planner import solve
 
 R = math.sqrt(2) / 4  # 2r = 0.7071
@@ -208,7 +208,7 @@ def test_a_wait_a_hair_inside_a_segment_start_is_a_wait_at_the_start(offset, val
 
 def test_a_robot_standing_a_millionth_past_its_check_far_out_stands_at_it():
     x = 1e6
-    robot = Robot("a", 2e6, 1.0, ((5e5, x),), checks=(Check(x, Supervision("uniform", 0.0, 5.0)),))
+    robot = Robot("a", 2e6, 1.0, ((5e5, x),), checks=(Check(x, Distribution("uniform", 0.0, 5.0)),))
     here = x + 1e-6  # relative 1e-12
     points = [(0.0, 0.0), (here, here), (here + 5.0, here), (2e6 + 5.0, 2e6)]
     problem, plan = _one(robot, points, [Attention(0, "a", 5e5, here + 5.0)], 2e6 + 5.0)
@@ -243,9 +243,9 @@ def test_the_plans_copies_of_numbers_agree_under_the_same_rule(accel_plan, team_
     moved = replace(person, available=((a, b + change), *rest))
     assert (check_plan(problem, replace(plan, team=plan.team[:k] + (moved,) + plan.team[k + 1:])) == []) == valid
 
-    checked = Robot("a", 10.0, 1.0, ((2.0, 4.0),), checks=(Check(4.0, Supervision("uniform", 0.0, 6.0)),))
+    checked = Robot("a", 10.0, 1.0, ((2.0, 4.0),), checks=(Check(4.0, Distribution("uniform", 0.0, 6.0)),))
     problem, plan = _one(checked, [(0, 0), (4, 4), (10, 4), (16, 10)], [Attention(0, "a", 2.0, 10.0)], 16.0)
-    copy = replace(checked, checks=(Check(4.0, Supervision("uniform", 0.0, 6.0 + change)),))
+    copy = replace(checked, checks=(Check(4.0, Distribution("uniform", 0.0, 6.0 + change)),))
     assert (check_plan(problem, replace(plan, robots=(copy,))) == []) == valid
 
     a, b = body("a", [(0, 0), (1, 0)]), body("b", [(3, 3), (4, 3)])

@@ -20,7 +20,7 @@ from attnplan.execution.live import operator_names, run_live
 from attnplan.execution.robot import FaultModel
 from attnplan.execution.simulate import Confirmations
 from attnplan.instances import random_problem
-from attnplan.io import problem_from_data
+from attnplan.io import parse_distribution, problem_from_data
 from attnplan.planning.planner import solve
 from test_console import open_page
 
@@ -119,7 +119,7 @@ def test_a_stalled_robot_raises_an_alarm(browser):
     plan = solve(problem, "greedy")
     live = LiveRun(
         plan, time_scale=0.1, faults=FaultModel(stall_prob=1.0), seed=1,
-        options=ControllerOptions(stall_timeout=5.0, replan_threshold=None), confirmations=Confirmations.parse("0"), linger=1.0,
+        options=ControllerOptions(stall_timeout=5.0, replan_threshold=None), confirmations=Confirmations(parse_distribution("0", "--confirm-delay")), linger=1.0,
     )
     context, page, foreign, errors = open_page(browser, live.console.url("operator 1"))
     try:
@@ -140,7 +140,7 @@ def test_ten_pages_follow_a_fifty_robot_mission(browser, tmp_path):
         # No re-plans and no speed noise: the pages, not the controller, are under test here
         # (bench/console.py measures the full mission).
         plan, time_scale=5.0 / plan.makespan, options=ControllerOptions(confirm_timeout=10.0, replan_threshold=None),
-        confirmations=Confirmations.parse("lognormal:2,0.5"), linger=2.0, wait=True,
+        confirmations=Confirmations(parse_distribution("lognormal:2,0.5", "--confirm-delay")), linger=2.0, wait=True,
     )
     pages = [open_page(browser, console_run.console.url(name)) for name in names]
     try:
@@ -170,7 +170,7 @@ def test_screenshot_of_a_live_team_mission(browser, tmp_path):
     plan = solve(problem_from_data(yaml.safe_load(EXAMPLE.read_text())), "greedy", time_limit=1)
     live = LiveRun(
         plan, time_scale=0.5, faults=FaultModel(speed_noise=0.1), seed=2, options=ControllerOptions(confirm_timeout=30.0),
-        confirmations=Confirmations.parse("lognormal:2,0.5"),
+        confirmations=Confirmations(parse_distribution("lognormal:2,0.5", "--confirm-delay")),
     )
     shot = tmp_path / "console.png"
     context, page, foreign, errors = open_page(browser, live.console.url("ana"), viewport=(1200, 800))

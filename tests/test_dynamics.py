@@ -164,12 +164,12 @@ def test_format_2_round_trips_and_format_1_still_loads(tmp_path):
 
 def test_limits_plan_with_margins_switch_times_checks_and_named_operators():
     """Every feature beside acceleration limits plans on the core, and the checker accepts it."""
-    from attnplan.model import Check, Need, Operator, Supervision
+    from attnplan.model import Check, Distribution, Need, Operator
 
     cases = {
         "margin": (PROBLEM, {"margin": Margin(1.0)}),
         "switch": (replace(PROBLEM, switch_time=1.0), {}),
-        "checks": (replace(PROBLEM, robots=(replace(PROBLEM.robots[0], checks=(Check(12.0, Supervision("uniform", 1.0, 2.0)),)),) + PROBLEM.robots[1:]), {}),
+        "checks": (replace(PROBLEM, robots=(replace(PROBLEM.robots[0], checks=(Check(12.0, Distribution("uniform", 1.0, 2.0)),)),) + PROBLEM.robots[1:]), {}),
         "team": (
             replace(
                 PROBLEM, operators=2, team=(Operator("ana", frozenset({"arm"}), ((0.0, 30.0), (40.0, 1e6))), Operator("bo", frozenset({"arm"}))),

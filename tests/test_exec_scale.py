@@ -20,7 +20,7 @@ from attnplan.execution.simulate import Confirmations, SimulatedMission, run_pla
 from attnplan.experiments.sweep import SweepProgress
 from attnplan.instances import random_problem, random_scenario
 from attnplan.io import load_problem, write_plan
-from attnplan.model import Operator
+from attnplan.model import Distribution, Operator
 from attnplan.planning.planner import solve
 from attnplan.planning.shared_map import plan_shared_map
 
@@ -98,7 +98,7 @@ def test_heaps_match_the_scan_for_robots_that_share_a_map_and_for_confirmed_name
     shared = plan_shared_map(random_scenario(6, 1, rng=np.random.default_rng(2), width=14, height=14))
     follow(shared, seed=1)
     team = solve(load_problem(EXAMPLES / "team12.yaml"), "greedy")
-    follow(team, ControllerOptions(confirm_timeout=4.0), seed=2, confirmations=Confirmations("lognormal", 2.0, 0.8, miss=0.4))
+    follow(team, ControllerOptions(confirm_timeout=4.0), seed=2, confirmations=Confirmations(Distribution.lognormal(2.0, 0.8), miss=0.4))
 
 
 @pytest.mark.parametrize("seed", range(3))

@@ -14,7 +14,7 @@ from attnplan.execution.controller import ControllerOptions
 from attnplan.execution.robot import FaultModel
 from attnplan.execution.simulate import Confirmations, run_plan, simulate, unconfirmed_entries
 from attnplan.io import problem_from_data
-from attnplan.model import Operator
+from attnplan.model import Distribution, Operator
 from attnplan.planning.planner import solve
 
 EXAMPLE = Path(__file__).parent.parent / "examples" / "team12.yaml"
@@ -85,7 +85,7 @@ def team_plan():
 
 
 def test_runs_with_confirmations_never_enter_unconfirmed(team_plan):
-    confirmations = Confirmations.parse("lognormal:2,0.5", miss=0.1)
+    confirmations = Confirmations(Distribution.lognormal(2.0, 0.5), miss=0.1)
     report = simulate(
         team_plan, 6, FaultModel(speed_noise=0.1), seed=3, options=ControllerOptions(confirm_timeout=5.0), confirmations=confirmations,
     )
@@ -105,7 +105,7 @@ def test_runs_with_confirmations_never_enter_unconfirmed(team_plan):
 
 
 def test_unconfirmed_entries_are_found_from_the_log_independently(team_plan):
-    run = run_plan(team_plan, rng=np.random.default_rng(0), options=ControllerOptions(confirm_timeout=5.0), confirmations=Confirmations.parse("1"))
+    run = run_plan(team_plan, rng=np.random.default_rng(0), options=ControllerOptions(confirm_timeout=5.0), confirmations=Confirmations(Distribution("constant", 1.0, 1.0)))
     assert unconfirmed_entries(team_plan, run.policies, run.execution.log) == ()
     # The same motion with every confirmation moved after the robot's entry is caught.
     late = tuple(
@@ -119,7 +119,7 @@ def test_unconfirmed_entries_are_found_from_the_log_independently(team_plan):
 def test_replan_keeps_the_team_and_reserves_observed_delays(team_plan):
     run = run_plan(
         team_plan, FaultModel(speed_noise=0.3), rng=np.random.default_rng(2),
-        options=ControllerOptions(confirm_timeout=5.0, replan_threshold=1.0), confirmations=Confirmations.parse("3"),
+        options=ControllerOptions(confirm_timeout=5.0, replan_threshold=1.0), confirmations=Confirmations(Distribution("constant", 3.0, 3.0)),
     )
     assert run.completed and run.execution.replans > 0
 

@@ -32,7 +32,7 @@ from attnplan.execution.robot import FaultModel
 from attnplan.execution.simulate import Confirmations, realised_collisions, realised_violations, run_plan, simulate, unconfirmed_entries
 from attnplan.execution.transport import ControllerSession, serve_controller
 from attnplan.io import problem_from_data, write_plan
-from attnplan.model import Attention, Margin, Plan, Policy, Problem, Robot
+from attnplan.model import Attention, Distribution, Margin, Plan, Policy, Problem, Robot
 from attnplan.planning.application import PlanRequest, checked_plan
 from attnplan.planning.robust import SpeedNoise
 
@@ -108,7 +108,7 @@ def test_simulated_runs_under_faults_complete_with_no_violation_or_collision(pla
 @pytest.mark.parametrize("kind", ["nominal", "robust"])
 def test_simulated_operators_confirm_late_or_not_at_all_and_nobody_enters_unconfirmed(plans, kind):
     plan = plans[kind]
-    confirmations = Confirmations("lognormal", 1.0, 0.5, miss=0.1)
+    confirmations = Confirmations(Distribution.lognormal(1.0, 0.5), miss=0.1)
     report = simulate(plan, 12, FAULTS, seed=5, options=ControllerOptions(confirm_timeout=5.0), confirmations=confirmations, time_limit=60)
     summary = report.summary()
     assert summary["completed"] == 12, summary["failures"][:3]

@@ -17,7 +17,7 @@ import pytest
 
 from attnplan.check import check_plan
 from attnplan.errors import InfeasibleError
-from attnplan.model import Check, Margin, Need, Operator, Problem, Robot, Supervision
+from attnplan.model import Check, Distribution, Margin, Need, Operator, Problem, Robot
 from attnplan.planning.planner import solve
 from attnplan.planning.robust import SpeedNoise
 from attnplan.scheduling.mission import Chain, Leg, Mission, Precedence, Stay, schedule_mission, serial_schedule
@@ -74,7 +74,7 @@ def _problem(robots, team, switch):
         built.append(
             Robot(
                 name, float(length), float(speed), tuple((float(s), float(f)) for s, f in segments),
-                checks=tuple(Check(float(x), Supervision("uniform", r, r)) for x, r in checks),
+                checks=tuple(Check(float(x), Distribution("uniform", r, r)) for x, r in checks),
                 acceleration=A if limited else None, needs=tuple(needs),
             )
         )
@@ -118,7 +118,7 @@ def _random_problem(rng: np.random.Generator, robots: int) -> Problem:
         cuts = sorted(rng.choice(np.arange(2, int(length) - 2), size=4, replace=False).tolist())
         segments = ((float(cuts[0]), float(cuts[1])), (float(cuts[2]), float(cuts[3])))
         needs = tuple(Need("arm" if rng.random() < 0.3 else None, 2 if rng.random() < 0.2 else 1) for _ in segments)
-        checks = (Check(segments[0][1], Supervision("uniform", 0.5, 1.5)),) if rng.random() < 0.4 else ()
+        checks = (Check(segments[0][1], Distribution("uniform", 0.5, 1.5)),) if rng.random() < 0.4 else ()
         limited = rng.random() < 0.5
         out.append(Robot(f"r{i}", length, float(rng.choice([0.5, 1.0])), segments, checks=checks, needs=needs, acceleration=0.4 if limited else None))
     return Problem(len(team), tuple(out), float(rng.choice([0.0, 1.5])), team=team)
@@ -236,7 +236,7 @@ def test_a_cycle_of_precedences_is_refused():
 def test_a_checked_robot_keeps_its_operator_until_it_has_left_the_check(speed):
     """At 0.1 length units/s a robot needs 2.4e-7 s to clear the checker's tolerance of its
     check, beyond the checker's tolerance in time: the stay must last that long."""
-    checked = Robot("a", 60.0, speed, ((14.2, 23.1), (40.0, 45.0)), checks=(Check(23.1, Supervision("uniform", 1.0, 1.0)),))
+    checked = Robot("a", 60.0, speed, ((14.2, 23.1), (40.0, 45.0)), checks=(Check(23.1, Distribution("uniform", 1.0, 1.0)),))
     problem = Problem(1, (checked, Robot("b", 60.0, speed, ((20.0, 30.0),))))
     for solver in ("greedy", "exact"):
         plan = solve(problem, solver, time_limit=3, workers=2)

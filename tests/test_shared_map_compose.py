@@ -17,7 +17,7 @@ from attnplan.errors import InfeasibleError
 from attnplan.io import load_problem
 from attnplan.mapf.schedule import leg_stops, legs_along, stays_along
 from attnplan.mapf.tpg import temporal_plan_graph
-from attnplan.model import Check, Margin, Need, Operator, Problem, Robot, RouteRequest, Scenario, Supervision
+from attnplan.model import Check, Distribution, Margin, Need, Operator, Problem, Robot, RouteRequest, Scenario
 from attnplan.planning.robust import SpeedNoise
 from attnplan.planning.shared_map import DEFAULT_RADIUS, plan_shared_map, replan_with_bodies, shared_mission
 from attnplan.scheduling.jobs import StayNeed
@@ -64,7 +64,7 @@ def test_a_robot_with_limits_drives_rest_to_rest_runs_between_its_stops():
 
 
 def test_a_check_stands_inside_its_leg_and_the_stay_ends_after_it():
-    robot = Robot("a", 3.0, 1.0, ((0.5, 1.5),), checks=(Check(1.5, Supervision("uniform", 1.0, 2.0)),))
+    robot = Robot("a", 3.0, 1.0, ((0.5, 1.5),), checks=(Check(1.5, Distribution("uniform", 1.0, 2.0)),))
     legs = legs_along(robot, [0.0, 1.0, 2.0, 3.0])
     assert legs[1].duration == pytest.approx(3.0)  # a move of 1 plus 2 s standing at 1.5
     stays = stays_along(0, legs, [0.0, 1.0, 2.0, 3.0], robot.critical, [StayNeed((0,), 1)], [1.5])
@@ -118,7 +118,7 @@ def test_named_operators_with_skills_and_shifts_watch_robots_with_bodies(name):
 
 
 def test_a_zone_asking_for_two_operators_and_a_check_is_watched_by_two_people_who_wait_for_it():
-    crane = Zone("crane", 2, Supervision("uniform", 1.0, 2.0))
+    crane = Zone("crane", 2, Distribution("uniform", 1.0, 2.0))
     grid = with_rectangles(empty_grid(8, 3), dangerous=[[3, 0, 4, 2]], zones=[crane])
     team = (Operator("ana", frozenset({"crane"})), Operator("ben", frozenset({"crane"})), Operator("cy", frozenset()))
     robots = (RouteRequest("r1", (0, 0), (7, 0)), RouteRequest("r2", (0, 2), (7, 2)))
@@ -277,7 +277,7 @@ def test_the_robust_coverage_is_measured_again_independently():
 
 
 def test_every_feature_at_once_plans_and_checks():
-    crane = Zone("crane", 2, Supervision("uniform", 0.5, 1.0))
+    crane = Zone("crane", 2, Distribution("uniform", 0.5, 1.0))
     grid = with_rectangles(empty_grid(12, 7), obstacles=[[6, 0, 6, 2]], dangerous=[[3, 0, 4, 6], [8, 4, 9, 6]], zones=[None, crane])
     team = (
         Operator("ana", frozenset({"agv", "crane"})),

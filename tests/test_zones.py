@@ -13,7 +13,7 @@ from attnplan.check import check_plan
 from attnplan.cli import main
 from attnplan.errors import InfeasibleError, InputError
 from attnplan.io import load_problem, problem_from_data
-from attnplan.model import Check, Need, Robot, RouteRequest, Supervision
+from attnplan.model import Check, Distribution, Need, Robot, RouteRequest
 from attnplan.planning.replan import replan
 from attnplan.workspace.critical import critical_segments, routed_robot
 from attnplan.workspace.grid import PLAIN, Zone, empty_grid, with_rectangles
@@ -24,7 +24,7 @@ TEAM = [
     {"name": "bob", "skills": ["weld", "agv"]},
     {"name": "cy", "skills": ["agv"]},
 ]
-CHECK = Supervision("uniform", low=1.0, high=2.0)
+CHECK = Distribution("uniform", low=1.0, high=2.0)
 
 
 def scenario_data(dangerous, *, operators=None, robots=None, **workspace):
@@ -95,7 +95,7 @@ def test_map_terrain_has_properties_and_rectangles_go_on_top(tmp_path):
 
     path.write_text(yaml.safe_dump(data))
     grid = load_problem(path).grid
-    wade = Zone("weld", 1, Supervision("lognormal", mean=2.0, sd=0.5))
+    wade = Zone("weld", 1, Distribution("lognormal", mean=2.0, sd=0.5))
     assert grid.zone_at((2, 1)) == wade
     assert grid.zone_at((3, 0)) == dataclasses.replace(wade, operators=2)
     assert grid.zone_at((4, 0)) == Zone(None, 2)
@@ -307,7 +307,7 @@ def test_random_scenarios_with_zones_keep_their_grid_and_robots():
     assert zoned["workspace"]["dangerous"] == [{"rect": box, **zone} for box in plain["workspace"]["dangerous"]]
     scenario = problem_from_data(zoned, "<generated>")
     assert (scenario.grid.dangerous == problem_from_data(plain, "<generated>").grid.dangerous).all()
-    assert scenario.grid.zones == (Zone(None, 2, Supervision("uniform", 0.0, 1.0)),)
+    assert scenario.grid.zones == (Zone(None, 2, Distribution("uniform", 0.0, 1.0)),)
     plan = replan(scenario, "none")
     assert check_plan(shortest_routes(scenario), plan) == []
     assert all(r.needs == tuple(Need(None, 2) for _ in r.critical) for r in plan.robots)

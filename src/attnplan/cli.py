@@ -16,7 +16,7 @@ from .check import check_plan
 from .errors import (
     EXIT_EXECUTION, EXIT_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_INVALID_PLAN, EXIT_OK, AttnplanError, InputError, PlanCheckError,
 )
-from .io import MAX_MARGIN_FRACTION, load_plan, load_problem, load_tree, write_data, write_plan, write_tree
+from .io import MAX_MARGIN_FRACTION, load_plan, load_problem, load_tree, parse_distribution, write_data, write_plan, write_tree
 from .plotting import VIEWS
 from .model import MAX_MAGNITUDE, MIN_MAGNITUDE, Margin, Plan, Progress
 
@@ -436,10 +436,7 @@ def _confirmations(args: argparse.Namespace):
 
     if args.confirm_delay is None:
         return Confirmations(miss=args.confirm_miss) if args.confirm else None
-    try:
-        return Confirmations.parse(args.confirm_delay, args.confirm_miss)
-    except ValueError as exc:
-        raise InputError(f"--confirm-delay {exc}") from None
+    return Confirmations(parse_distribution(args.confirm_delay, "--confirm-delay"), args.confirm_miss)
 
 
 def _faults(args: argparse.Namespace):

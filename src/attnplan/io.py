@@ -20,7 +20,7 @@ import yaml
 
 from .errors import InputError
 from .files import read_bytes, write_atomic  # noqa: F401 - write_atomic is io's public API too
-from .model import DEFAULT_ROBOT_RADIUS, MAX_CELLS, MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Check, Margin, Need, Operator, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, Segment, Supervision, merge_segments
+from .model import DEFAULT_ROBOT_RADIUS, MAX_CELLS, MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Check, Distribution, Margin, Need, Operator, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, Segment, merge_segments
 # Grids, maps and scenario files import numpy: loaded when a workspace is read, so that
 # `attnplan check` of a plain problem starts without it (issue 11: well under 0.3 s).
 if TYPE_CHECKING:
@@ -318,7 +318,7 @@ def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Ro
             key = "segment" if "segment" in entry else "span"
             segment = entry[key]
             if "supervision" in entry:
-                supervision = _parse_supervision(fields, entry["supervision"], f"{at}: supervision")
+                supervision = parse_distribution(entry["supervision"], f"{at}: supervision", fields)
             need = Need(
                 fields.string(entry["skill"], f"{at}: skill") if "skill" in entry else None,
                 fields.integer(entry.get("operators", 1), f"{at}: operators", minimum=1, maximum=MAX_OPERATORS),
@@ -349,7 +349,7 @@ def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Ro
         position = fields.number(entry["at"], f"{at}: at")
         if not 0 < position < length:
             raise fields.fail(f"{at}: at", f"must be inside the trajectory (0, {_show(length)}), not {_show(position)}")
-        checks.append(Check(position, _parse_supervision(fields, {k: v for k, v in entry.items() if k != "at"}, at)))
+        checks.append(Check(position, parse_distribution({k: v for k, v in entry.items() if k != "at"}, at, fields)))
     critical, merged_needs = _merge_with_needs(fields, where, segments, needs)
     for check in checks:
         if not any(s < check.position <= f for s, f in critical):
@@ -472,8 +472,28 @@ def _fits_shifts(able: list[Operator], count: int, earliest: float, stay: float)
     return False
 
 
-def _parse_supervision(fields: _Fields, raw: Any, where: str) -> Supervision:
-    """``{extra: [lo, hi]}`` or ``{dist: lognormal, mean: m, sd: s}`` (seconds)."""
+def parse_distribution(raw: Any, where: str, fields: _Fields | None = None) -> Distribution:
+    """A :class:`~attnplan.model.Distribution` of seconds, the one reader of both syntaxes.
+
+    With ``fields`` (a problem or plan file's): a mapping ``{extra: [lo, hi]}`` (uniform) or
+    ``{dist: lognormal, mean: m, sd: s}``, each number within the supported magnitudes.
+    Without (a flag, which ``where`` names): a text, ``2`` (a constant), ``uniform:LO,HI``
+    (0 <= LO <= HI) or ``lognormal:MEDIAN,SIGMA`` (median > 0).
+
+    Raises
+    ------
+    InputError
+        Naming the file and field, or the flag, and the syntax wanted.
+
+    Examples
+    --------
+    >>> parse_distribution("uniform:0.5,1.5", "--confirm-delay")
+    Distribution(dist='uniform', low=0.5, high=1.5, mean=0.0, sd=0.0)
+    >>> parse_distribution("2", "--confirm-delay").reserve
+    2.0
+    """
+    if fields is None:
+        return _distribution_of_text(raw, where)
     entry = fields.mapping(raw, where, {"extra", "dist", "mean", "sd"}, set())
     if "extra" in entry:
         if set(entry) != {"extra"}:
@@ -485,14 +505,42 @@ def _parse_supervision(fields: _Fields, raw: Any, where: str) -> Supervision:
         high = fields.magnitude(pair[1], f"{where}: extra[1]", zero=None)
         if low > high:
             raise fields.fail(f"{where}: extra", f"lo {_show(low)} is above hi {_show(high)}")
-        return Supervision("uniform", low=low, high=high)
+        return Distribution("uniform", low=low, high=high)
     if entry.get("dist") != "lognormal" or set(entry) != {"dist", "mean", "sd"}:
         raise fields.fail(where, "must be {extra: [lo, hi]} or {dist: lognormal, mean: m, sd: s}")
     mean = fields.magnitude(entry["mean"], f"{where}: mean", zero=None)
     sd = fields.magnitude(entry["sd"], f"{where}: sd", zero="a fixed time")
-    supervision = Supervision("lognormal", mean=mean, sd=sd)
-    fields.magnitude(supervision.reserve, f"{where}: its 95% quantile", zero=None)
-    return supervision
+    distribution = Distribution("lognormal", mean=mean, sd=sd)
+    fields.magnitude(distribution.reserve, f"{where}: its 95% quantile", zero=None)
+    return distribution
+
+
+def _distribution_of_text(text: Any, where: str) -> Distribution:
+    """A flag's distribution: ``2``, ``uniform:LO,HI`` or ``lognormal:MEDIAN,SIGMA``."""
+    usage = InputError(f"{where} {text!r}: give seconds (2), lognormal:MEDIAN,SIGMA (median > 0) or uniform:LO,HI (0 <= LO <= HI)")
+    if not isinstance(text, str):
+        raise usage
+    kind, _, rest = text.partition(":")
+    try:
+        values = [float(kind)] * 2 if not rest else [float(x) for x in rest.split(",")]
+    except ValueError:
+        raise usage from None
+    kind = "constant" if not rest else kind
+    if kind not in ("constant", "lognormal", "uniform") or len(values) != 2 or not all(math.isfinite(v) and v >= 0 for v in values):
+        raise usage
+    if (kind == "lognormal" and values[0] <= 0) or (kind == "uniform" and values[1] < values[0]):
+        raise usage
+    if kind == "constant":
+        return Distribution("constant", low=values[0], high=values[0])
+    if kind == "uniform":
+        return Distribution("uniform", low=values[0], high=values[1])
+    try:
+        distribution = Distribution.lognormal(*values)
+    except OverflowError:
+        raise usage from None
+    if not (math.isfinite(distribution.mean) and math.isfinite(distribution.sd)):
+        raise usage
+    return distribution
 
 
 def _unique_names(fields: _Fields, robots: list[Robot]) -> None:
@@ -609,7 +657,7 @@ def _parse_zone(fields: _Fields, raw: Any, where: str, allowed: set[str], operat
     entry = fields.mapping(raw, where, allowed, allowed & {"rect"})
     skill = fields.string(entry["skill"], f"{where}: skill") if "skill" in entry else None
     count = fields.integer(entry.get("operators", 1), f"{where}: operators", minimum=1, maximum=MAX_OPERATORS)
-    supervision = _parse_supervision(fields, entry["supervision"], f"{where}: supervision") if "supervision" in entry else None
+    supervision = parse_distribution(entry["supervision"], f"{where}: supervision", fields) if "supervision" in entry else None
     if not team:
         if skill is not None:
             raise fields.fail(f"{where}: skill", f"asks for the skill {skill!r}, but the {operators} operators are identical: list them by name with their skills")
@@ -790,8 +838,8 @@ def _robot_to_data(robot: Robot) -> dict[str, Any]:
     return data
 
 
-def _supervision_to_data(supervision: Supervision) -> dict[str, Any]:
-    if supervision.dist == "uniform":
+def _supervision_to_data(supervision: Distribution) -> dict[str, Any]:
+    if supervision.dist != "lognormal":  # a constant is the uniform of one value
         return {"extra": [supervision.low, supervision.high]}
     return {"dist": "lognormal", "mean": supervision.mean, "sd": supervision.sd}
 

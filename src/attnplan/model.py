@@ -63,19 +63,27 @@ Z95 = 1.6448536269514722
 
 
 @dataclass(frozen=True)
-class Supervision:
-    """Operator time at a critical segment beyond the robot's crossing (e.g. a manual check).
+class Distribution:
+    """A random number of seconds: the operator time of a check, a simulated operator's delay.
 
-    Uniform between ``low`` and ``high`` (``supervision: {extra: [lo, hi]}``) or lognormal
-    with ``mean`` and ``sd`` (``{dist: lognormal, mean: m, sd: s}``). Plans reserve
-    :attr:`reserve` seconds: the high end, or the lognormal's 95% quantile.
+    ``constant`` (``low``), uniform between ``low`` and ``high``, or lognormal with ``mean``
+    and ``sd`` (:meth:`lognormal` builds one from its median and log-sd). Problem files give
+    ``supervision: {extra: [lo, hi]}`` or ``{dist: lognormal, mean: m, sd: s}``, flags ``2``,
+    ``uniform:LO,HI`` or ``lognormal:MEDIAN,SIGMA`` (io.parse_distribution reads both). Plans
+    reserve :attr:`reserve` seconds: the high end, or the lognormal's 95% quantile.
     """
 
-    dist: Literal["uniform", "lognormal"]
+    dist: Literal["constant", "uniform", "lognormal"]
     low: float = 0.0
     high: float = 0.0
     mean: float = 0.0
     sd: float = 0.0
+
+    @classmethod
+    def lognormal(cls, median: float, sigma: float) -> Distribution:
+        """The lognormal exp(log(median) + sigma N(0, 1)), by its mean and sd."""
+        mean = median * math.exp(sigma * sigma / 2)
+        return cls("lognormal", mean=mean, sd=mean * math.sqrt(math.expm1(sigma * sigma)))
 
     def _log_params(self) -> tuple[float, float]:
         sigma2 = math.log1p((self.sd / self.mean) ** 2)
@@ -84,13 +92,17 @@ class Supervision:
     @property
     def reserve(self) -> float:
         """The seconds a plan keeps the operator for it."""
+        if self.dist == "constant":
+            return self.low
         if self.dist == "uniform":
             return self.high
         mu, sigma = self._log_params()
         return math.exp(mu + Z95 * sigma)
 
     def draw(self, rng: Any) -> float:
-        """One realised duration (``rng``: a numpy Generator)."""
+        """One realised duration (``rng``: a numpy Generator; a constant draws nothing)."""
+        if self.dist == "constant":
+            return self.low
         if self.dist == "uniform":
             return float(rng.uniform(self.low, self.high))
         mu, sigma = self._log_params()
@@ -103,7 +115,7 @@ class Check:
     supervised, while the operator completes ``supervision``."""
 
     position: float
-    supervision: Supervision
+    supervision: Distribution
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from ..errors import AttnplanError
-from ..model import TOLERANCE, Attention, Check, Operator, Plan, Policy, Problem, Robot, Supervision, merge_segments
+from ..model import TOLERANCE, Attention, Check, Distribution, Operator, Plan, Policy, Problem, Robot, merge_segments
 from ..mapf.tpg import move_order
 from .arbiter import AttentionArbiter, AttentionRecord
 from ..waypoints import Route, route_for
@@ -1150,9 +1150,9 @@ def _with_time_at(checks: list[Check], position: float, extra: float) -> list[Ch
     for k, check in enumerate(checks):
         if abs(check.position - position) <= 1e-6:
             total = check.supervision.reserve + extra
-            checks[k] = replace(check, supervision=Supervision("uniform", total, total))
+            checks[k] = replace(check, supervision=Distribution("uniform", total, total))
             return checks
-    return [*checks, Check(position, Supervision("uniform", extra, extra))]
+    return [*checks, Check(position, Distribution("uniform", extra, extra))]
 
 
 def _shifted(operator: Operator, now: float) -> Operator:

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..check import check_collisions, check_plan, min_separation
-from ..model import Attention, Plan, Policy, Problem
+from ..model import Attention, Distribution, Plan, Policy, Problem
 from .controller import Controller, ControllerOptions, ExecutionResult, RobotFailure
 from ..waypoints import route_for
 from .robot import FaultModel, LineSensorFSM, Pose, RobotAgent, SimulatedDrive
@@ -57,40 +57,17 @@ class InProcessLink:
 
 @dataclass(frozen=True)
 class Confirmations:
-    """How simulated operators answer offers: after a delay (``constant``, ``lognormal``
-    with median ``a`` and sigma ``b``, or ``uniform`` in [a, b] seconds), missing an offer
-    altogether with probability ``miss``."""
+    """How simulated operators answer offers: after a ``delay`` drawn from its distribution
+    (``simulate --confirm-delay``), missing an offer altogether with probability ``miss``."""
 
-    kind: str = "constant"
-    a: float = 0.0
-    b: float = 0.0
+    delay: Distribution = Distribution("constant")
     miss: float = 0.0
-
-    @classmethod
-    def parse(cls, text: str, miss: float = 0.0) -> Confirmations:
-        """``2`` (seconds), ``lognormal:MEDIAN,SIGMA`` or ``uniform:LO,HI``."""
-        kind, _, rest = text.partition(":")
-        usage = f"{text!r}: give seconds (2), lognormal:MEDIAN,SIGMA (median > 0) or uniform:LO,HI (0 <= LO <= HI)"
-        try:
-            values = [float(kind)] * 2 if not rest else [float(x) for x in rest.split(",")]
-        except ValueError:
-            raise ValueError(usage) from None
-        kind = "constant" if not rest else kind
-        if kind not in ("constant", "lognormal", "uniform") or len(values) != 2 or not all(math.isfinite(v) and v >= 0 for v in values):
-            raise ValueError(usage)
-        if (kind == "lognormal" and values[0] <= 0) or (kind == "uniform" and values[1] < values[0]):
-            raise ValueError(usage)
-        return cls(kind, values[0], values[1], miss)
 
     def draw(self, rng: np.random.Generator) -> float | None:
         """One operator's delay (None: it never answers)."""
         if self.miss > 0 and rng.random() < self.miss:
             return None
-        if self.kind == "lognormal":
-            return float(self.a * math.exp(self.b * rng.standard_normal()))
-        if self.kind == "uniform":
-            return float(rng.uniform(self.a, self.b))
-        return self.a
+        return self.delay.draw(rng)
 
 
 @dataclass(frozen=True)

@@ -59,9 +59,9 @@ def routed_robot(grid: Grid, request: RouteRequest, cells: list[Cell] | tuple[Ce
 
     Examples
     --------
-    >>> from attnplan.model import Supervision
+    >>> from attnplan.model import Distribution
     >>> from attnplan.workspace.grid import Zone, empty_grid, with_rectangles
-    >>> crane = Zone("crane", 2, Supervision("uniform", 1.0, 3.0))
+    >>> crane = Zone("crane", 2, Distribution("uniform", 1.0, 3.0))
     >>> grid = with_rectangles(empty_grid(6, 1), dangerous=[[1, 0, 2, 0], [3, 0, 3, 0]], zones=[crane, None])
     >>> robot = routed_robot(grid, RouteRequest("r1", (0, 0), (5, 0)), [(x, 0) for x in range(6)])
     >>> robot.critical, robot.needs, [c.position for c in robot.checks]

@@ -9,7 +9,7 @@ from functools import cached_property
 
 import numpy as np
 
-from ..model import SQRT2, Cell, Need, Supervision
+from ..model import SQRT2, Cell, Distribution, Need
 
 
 @dataclass(frozen=True)
@@ -20,7 +20,7 @@ class Zone:
 
     skill: str | None = None
     operators: int = 1
-    supervision: Supervision | None = None
+    supervision: Distribution | None = None
 
     @property
     def need(self) -> Need:
