@@ -83,12 +83,14 @@ def hindsight_bound(mission: Path, runs: int = 4000) -> tuple[float, float, floa
     model of the drive; one operator only (Figure 4). Returns (nominal p95, hindsight p95, ratio)."""
     from attnplan.io import load_problem
     from attnplan.planning.planner import solve
-    from attnplan.planning.robust import SpeedNoise, sample_piece_times
+    from attnplan.model import Robustness
+    from attnplan.noise import DriveNoise
+    from attnplan.planning.robust import sample_piece_times
 
     problem = load_problem(mission)
     assert problem.operators == 1
     rng = np.random.default_rng(0)
-    times = [sample_piece_times(r, SpeedNoise(0.2, stall_prob=0.02), runs, rng) for r in problem.robots]
+    times = [sample_piece_times(r, Robustness(DriveNoise(0.2, stall_prob=0.02)), runs, rng) for r in problem.robots]
     names = [r.name for r in problem.robots]
 
     def finish(order):

@@ -110,11 +110,12 @@ def test_a_margin_of_zero_is_no_margin():
 
 
 def test_robust_plans_of_robots_with_bodies_are_planned_and_checked():
-    from attnplan.planning.robust import SpeedNoise
+    from attnplan.model import Robustness
+    from attnplan.noise import DriveNoise
 
     corridor = load_problem(CORRIDOR)
-    plan = checked_plan(PlanRequest(corridor, "auto", "none", robust=SpeedNoise(0.1, scenarios=100), time_limit=10))
-    assert check_plan(corridor, plan) == [] and plan.stats["robust"]["speed_noise"] == 0.1
+    plan = checked_plan(PlanRequest(corridor, "auto", "none", robust=Robustness(DriveNoise(0.1), scenarios=100), time_limit=10))
+    assert check_plan(corridor, plan) == [] and plan.robust.noise.speed_noise == 0.1
 
 
 @pytest.mark.parametrize("which", ["figure4", "paper"])

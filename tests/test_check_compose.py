@@ -16,10 +16,10 @@ from rational_check import violation_sizes
 from attnplan.check import check_plan
 from attnplan.cli import main
 from attnplan.io import load_plan, problem_from_data, write_plan
-from attnplan.model import Check, Distribution, Margin, Need, Operator, Problem, Robot, RouteRequest, Scenario
+from attnplan.model import Check, Distribution, Margin, Need, Operator, Problem, Robot, Robustness, RouteRequest, Scenario
 from attnplan.planning.application import PlanRequest, checked_plan
 from attnplan.planning.replan import replan
-from attnplan.planning.robust import SpeedNoise
+from attnplan.noise import DriveNoise
 from attnplan.planning.shared_map import replan_with_bodies
 from attnplan.workspace.critical import routed_robot
 from attnplan.workspace.grid import Zone, empty_grid, with_rectangles
@@ -210,7 +210,7 @@ def test_robust_composed_plans_hold_operators_for_their_reservations_and_check()
     inside (the checker's stays) and often longer (the reserved time): longer entries are
     accepted, an entry shorter than the stay it covers is not."""
     scenario = corridor(collisions=True)
-    plan = checked_plan(PlanRequest(scenario, replan="none", robust=SpeedNoise(0.2, scenarios=200, seed=2), time_limit=4.0))
+    plan = checked_plan(PlanRequest(scenario, replan="none", robust=Robustness(DriveNoise(0.2), scenarios=200, seed=2), time_limit=4.0))
     assert "robust" in plan.stats and check_plan(scenario, plan) == []
     entry = max(plan.attention, key=lambda a: a.end - a.start)
     k = plan.attention.index(entry)

@@ -33,10 +33,10 @@ from rational_check import scale_of, violation_sizes
 from attnplan.check import ABSOLUTE_TOLERANCE, RELATIVE_TOLERANCE, check_plan
 from attnplan.errors import NoPlanFoundError
 from attnplan.instances import random_problem, random_scenario
-from attnplan.model import Check, Distribution, Margin, Need, Operator, Plan, Policy, Problem, Robot, RouteRequest, Scenario
+from attnplan.model import Check, Distribution, Margin, Need, Operator, Plan, Policy, Problem, Robot, Robustness, RouteRequest, Scenario
 from attnplan.planning.planner import solve
 from attnplan.planning.replan import replan
-from attnplan.planning.robust import SpeedNoise
+from attnplan.noise import DriveNoise
 from attnplan.planning.shared_map import replan_with_bodies
 from attnplan.workspace.grid import Zone, empty_grid, with_rectangles
 
@@ -96,7 +96,7 @@ def _pool() -> list[tuple[Problem, Plan]]:
             continue
     for k, solver in enumerate(("greedy", "exact")):
         problem = _integer_problem(np.random.default_rng(200 + k))
-        pool.append((problem, solve(problem, solver, robust=SpeedNoise(0.2, 0.9, 200, seed=k), time_limit=2.0)))
+        pool.append((problem, solve(problem, solver, robust=Robustness(DriveNoise(0.2), 0.9, 200, seed=k), time_limit=2.0)))
     # Named operators: skills, shifts with breaks, segments needing two (every team solver).
     for k, solver in enumerate(("greedy", "exact", "rrt", "greedy", "exact")):
         problem = _team_problem(np.random.default_rng(300 + k), switch=k >= 3)
@@ -442,7 +442,7 @@ def composed_pool() -> list[tuple[Problem | Scenario, Plan, dict]]:
     checker's tolerance)."""
     out = []
     lanes = lane_mission()
-    noise = SpeedNoise(0.2, scenarios=200, seed=1)
+    noise = Robustness(DriveNoise(0.2), scenarios=200, seed=1)
     for solver, extra in (("auto", {}), ("auto", {"margin": Margin(0.5, 0.1)}), ("auto", {"robust": noise}), ("exact", {"margin": Margin(1.0)})):
         out.append((lanes, solve(lanes, solver, time_limit=3.0, seed=0, **extra)))
     scenario = map_mission()

@@ -290,11 +290,12 @@ def test_check_with_a_margin_adds_it_to_the_plans_own_claim(figure4):
 
 
 def test_a_robust_plan_states_a_bound_on_the_problem_it_names(figure4):
-    from attnplan.planning.robust import SpeedNoise
+    from attnplan.model import Robustness
+    from attnplan.noise import DriveNoise
 
     exact = solve(figure4, "exact", time_limit=10.0)
     assert exact.status == "optimal" and exact.makespan == pytest.approx(69.0)
-    robust = solve(figure4, "greedy", robust=SpeedNoise(0.2, scenarios=200), time_limit=2.0)
+    robust = solve(figure4, "greedy", robust=Robustness(DriveNoise(0.2), scenarios=200), time_limit=2.0)
     assert robust.lower_bound <= exact.makespan + 1e-9
     assert robust.status != "optimal" or robust.makespan <= exact.makespan + 1e-9
     assert robust.stats["robust"]["warped_lower_bound"] > exact.makespan  # the warped problem's, kept apart

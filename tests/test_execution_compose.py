@@ -32,9 +32,9 @@ from attnplan.execution.robot import FaultModel
 from attnplan.execution.simulate import Confirmations, realised_collisions, realised_violations, run_plan, simulate, unconfirmed_entries
 from attnplan.execution.transport import ControllerSession, serve_controller
 from attnplan.io import problem_from_data, write_plan
-from attnplan.model import Attention, Distribution, Margin, Plan, Policy, Problem, Robot
+from attnplan.model import Attention, Distribution, Margin, Plan, Policy, Problem, Robot, Robustness
 from attnplan.planning.application import PlanRequest, checked_plan
-from attnplan.planning.robust import SpeedNoise
+from attnplan.noise import DriveNoise
 
 from test_transport import first_line
 from vda5050_bus import Bus
@@ -63,7 +63,7 @@ MISSION = {
         {"name": "r4", "length": 16, "type": "agv", "acceleration": 0.5, "critical": [[3, 6], {"span": [10, 12], "supervision": {"extra": [0.5, 1.5]}}]},
     ],
 }
-KINDS = {"nominal": {}, "margin": {"margin": Margin(1.0)}, "robust": {"robust": SpeedNoise(0.2, scenarios=100)}}
+KINDS = {"nominal": {}, "margin": {"margin": Margin(1.0)}, "robust": {"robust": Robustness(DriveNoise(0.2), scenarios=100)}}
 
 
 @pytest.fixture(scope="module")

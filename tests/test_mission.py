@@ -17,9 +17,9 @@ import pytest
 
 from attnplan.check import check_plan
 from attnplan.errors import InfeasibleError
-from attnplan.model import Check, Distribution, Margin, Need, Operator, Problem, Robot
+from attnplan.model import Check, Distribution, Margin, Need, Operator, Problem, Robot, Robustness
 from attnplan.planning.planner import solve
-from attnplan.planning.robust import SpeedNoise
+from attnplan.noise import DriveNoise
 from attnplan.scheduling.mission import Chain, Leg, Mission, Precedence, Stay, schedule_mission, serial_schedule
 from reference import brute_force_choice_makespan
 
@@ -128,7 +128,7 @@ def _random_problem(rng: np.random.Generator, robots: int) -> Problem:
 def test_random_combined_missions_plan_and_check(seed):
     rng = np.random.default_rng(seed)
     problem = _random_problem(rng, 5)
-    options = [{}, {"margin": Margin(0.5)}, {"robust": SpeedNoise(0.2, scenarios=200, seed=seed)}][seed % 3]
+    options = [{}, {"margin": Margin(0.5)}, {"robust": Robustness(DriveNoise(0.2), scenarios=200, seed=seed)}][seed % 3]
     for solver in ("greedy", "exact", "auto"):
         try:
             plan = solve(problem, solver, time_limit=3, workers=2, **options)
@@ -242,5 +242,5 @@ def test_a_checked_robot_keeps_its_operator_until_it_has_left_the_check(speed):
         plan = solve(problem, solver, time_limit=3, workers=2)
         assert check_plan(problem, plan) == []
         assert plan.makespan == pytest.approx((60.0 + 1.0) / speed + 3.0, rel=1e-6) or plan.makespan >= plan.lower_bound
-    robust = solve(problem, "greedy", robust=SpeedNoise(0.2, scenarios=200))
+    robust = solve(problem, "greedy", robust=Robustness(DriveNoise(0.2), scenarios=200))
     assert check_plan(problem, robust) == []

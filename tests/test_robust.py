@@ -16,10 +16,11 @@ from attnplan.cli import main
 from attnplan.execution.robot import FaultModel
 from attnplan.execution.simulate import simulate
 from attnplan.io import load_plan, load_problem
-from attnplan.model import Margin, Problem, Robot
+from attnplan.model import Margin, Problem, Robot, Robustness
+from attnplan.noise import DriveNoise
 from attnplan.planning.planner import solve
 from attnplan.planning.replan import replan
-from attnplan.planning.robust import SpeedNoise, expand_segments
+from attnplan.planning.robust import expand_segments
 from attnplan.planning.shared_map import replan_with_bodies
 from attnplan.instances import random_scenario
 
@@ -122,7 +123,7 @@ def _hold_to_plan_coverage(problem: Problem, plan, sigma: float, runs: int, seed
 
 def test_a_robust_plan_holds_as_often_as_it_says():
     problem = load_problem(FIGURE4)
-    noise = SpeedNoise(0.2, quantile=0.9, scenarios=500, seed=2)
+    noise = Robustness(DriveNoise(0.2), quantile=0.9, scenarios=500, seed=2)
     plan = solve(problem, "greedy", robust=noise, time_limit=2)
     assert check_plan(problem, plan) == []
     stated = plan.stats["robust"]
@@ -133,13 +134,13 @@ def test_a_robust_plan_holds_as_often_as_it_says():
     assert _hold_to_plan_coverage(problem, nominal, 0.2, 4000, seed=9) < 0.2  # the nominal plan has no slack
     assert nominal.makespan < stated["nominal_makespan"] <= plan.makespan + 1e-9
     # No noise: nothing to reserve, the nominal optimum.
-    calm = solve(problem, "exact", robust=SpeedNoise(0.0, step_overhead=0.0), time_limit=5)
+    calm = solve(problem, "exact", robust=Robustness(DriveNoise(0.0), step_overhead=0.0), time_limit=5)
     assert calm.makespan == pytest.approx(nominal.makespan) and calm.stats["robust"]["coverage"] == 1.0
 
 
 def test_robust_plans_execute_and_re_plan_robustly():
     problem = load_problem(FIGURE4)
-    plan = solve(problem, "greedy", robust=SpeedNoise(0.2, quantile=0.9, scenarios=300), time_limit=1)
+    plan = solve(problem, "greedy", robust=Robustness(DriveNoise(0.2), quantile=0.9, scenarios=300), time_limit=1)
     report = simulate(plan, 6, FaultModel(speed_noise=0.2, stall_prob=0.05), seed=3)
     summary = report.summary()
     assert summary["completed"] == 6 and summary["violations"] == 0 and max(summary["max_supervised"]) <= 1
@@ -240,7 +241,7 @@ def test_supervision_times_are_reserved_checked_and_drawn(tmp_path):
     assert max(spans) - min(spans) > 0.1  # the checks' times differ from run to run
     with pytest.raises(Exception, match="does not plan supervision times"):
         solve(problem, "rrt")
-    for margin_or_robust in ({"margin": Margin(1.0)}, {"robust": SpeedNoise(0.2, scenarios=200)}):
+    for margin_or_robust in ({"margin": Margin(1.0)}, {"robust": Robustness(DriveNoise(0.2), scenarios=200)}):
         assert check_plan(problem, solve(problem, "greedy", **margin_or_robust)) == []
 
 
@@ -265,7 +266,7 @@ def test_bad_supervision_is_a_one_line_error(tmp_path, segment, message, capsys)
 def test_under_the_noise_it_is_made_for_the_robust_plan_needs_no_arbiter():
     problem = load_problem(FIGURE4)
     nominal = solve(problem, "exact")
-    robust = solve(problem, "exact", robust=SpeedNoise(0.2, quantile=0.95), time_limit=5)
+    robust = solve(problem, "exact", robust=Robustness(DriveNoise(0.2), quantile=0.95), time_limit=5)
     faults = FaultModel(speed_noise=0.2)
     held = {name: simulate(plan, 12, faults, seed=5).summary() for name, plan in (("nominal", nominal), ("robust", robust))}
     assert held["nominal"]["held_runs"] == 12  # every run, someone waits for the operator

@@ -17,14 +17,14 @@ from attnplan.errors import InfeasibleError
 from attnplan.io import load_problem
 from attnplan.mapf.schedule import leg_stops, legs_along, stays_along
 from attnplan.mapf.tpg import temporal_plan_graph
-from attnplan.model import Check, Distribution, Margin, Need, Operator, Problem, Robot, RouteRequest, Scenario
-from attnplan.planning.robust import SpeedNoise
+from attnplan.model import Check, Distribution, Margin, Need, Operator, Problem, Robot, Robustness, RouteRequest, Scenario
+from attnplan.noise import DriveNoise
 from attnplan.planning.shared_map import DEFAULT_RADIUS, plan_shared_map, replan_with_bodies, shared_mission
 from attnplan.scheduling.jobs import StayNeed
 from attnplan.workspace.grid import Zone, empty_grid, with_rectangles
 
 COMPOSE = Path(__file__).resolve().parents[1] / "examples" / "compose"
-ROBUST_KEYS = {"speed_noise", "stall_prob", "quantile", "scenarios", "level", "coverage", "windows", "nominal_makespan", "makespan_quantile", "model"}
+ROBUST_KEYS = {"coverage", "windows", "nominal_makespan", "makespan_quantile", "model"}  # measured; what it was made for is plan.robust
 
 
 def _load(name: str) -> Scenario:
@@ -203,14 +203,14 @@ def test_margins_hold_with_every_feature(name):
 
 def test_a_robust_plan_with_bodies_reserves_noise_and_reports_like_the_lanes():
     scenario = _load("01-corridor.yaml")
-    noise = SpeedNoise(0.2, scenarios=300)
+    noise = Robustness(DriveNoise(0.2), scenarios=300)
     nominal = plan_shared_map(scenario, time_limit=3.0)
     plan = replan_with_bodies(scenario, "none", radius=scenario.robot_radius, time_limit=6.0, robust=noise)
     _valid(scenario, plan)
     stats = plan.stats["robust"]
-    assert ROBUST_KEYS <= set(stats)
+    assert ROBUST_KEYS <= set(stats) and plan.robust is not None and plan.robust.noise == noise.noise
     assert stats["coverage"] >= 0.9 and stats["windows"] <= stats["coverage"] + 1e-12
-    assert 0.5 <= stats["level"] <= 1.0
+    assert 0.5 <= plan.robust.level <= 1.0
     # Every move is driven no faster than planned nominally: the reserved plan is longer.
     assert plan.makespan > nominal.makespan and stats["nominal_makespan"] <= plan.makespan + 1e-9
     assert stats["makespan_quantile"] >= stats["nominal_makespan"] - 1e-9
@@ -226,7 +226,7 @@ def test_the_robust_coverage_is_measured_again_independently():
     from attnplan.waypoints import route_for
 
     scenario = _load("01-corridor.yaml")
-    noise = SpeedNoise(0.2, scenarios=300, seed=4)
+    noise = Robustness(DriveNoise(0.2), scenarios=300, seed=4)
     plan = plan_shared_map(scenario, time_limit=4.0, robust=noise)
     order = move_order(replace(plan, attention=()))  # who uses each cell first, nothing else
     routes = [route_for(robot) for robot in plan.robots]
@@ -237,7 +237,7 @@ def test_the_robust_coverage_is_measured_again_independently():
     for _ in range(runs):
         clock = []
         for robot, x in zip(plan.robots, positions):
-            sampled = np.diff(x) / robot.speed * np.exp(-noise.sigma * rng.standard_normal(x.size - 1)) + noise.step_overhead
+            sampled = np.diff(x) / robot.speed * np.exp(-noise.noise.speed_noise * rng.standard_normal(x.size - 1)) + noise.step_overhead
             clock.append(np.concatenate(([0.0], np.cumsum(sampled))))
 
         def passing(r: int, arc: float) -> tuple[int, float]:
@@ -291,11 +291,11 @@ def test_every_feature_at_once_plans_and_checks():
         Robot("r4", 16.0, 1.0, ((3.0, 6.0), (10.0, 12.0)), type="agv", acceleration=0.5),
     )
     scenario = Scenario(3, 1.0, grid, robots, collisions=True, team=team)
-    for options in ({}, {"margin": Margin(0.5)}, {"robust": SpeedNoise(0.2, scenarios=200)}, {"margin": Margin(0.5), "robust": SpeedNoise(0.2, scenarios=200)}):
+    for options in ({}, {"margin": Margin(0.5)}, {"robust": Robustness(DriveNoise(0.2), scenarios=200)}, {"margin": Margin(0.5), "robust": Robustness(DriveNoise(0.2), scenarios=200)}):
         plan = replan_with_bodies(scenario, "joint", time_limit=6.0, **options)
         _valid(scenario, plan)
         if "robust" in options:
-            assert ROBUST_KEYS <= set(plan.stats["robust"])
+            assert ROBUST_KEYS <= set(plan.stats["robust"]) and plan.robust.level is not None
         assert plan.policies[0].velocities is not None and plan.robots[3].path is None
 
 

@@ -18,7 +18,8 @@ from .errors import (
 )
 from .io import MAX_MARGIN_FRACTION, load_plan, load_problem, load_tree, parse_distribution, write_data, write_plan, write_tree
 from .plotting import VIEWS
-from .model import MAX_MAGNITUDE, MIN_MAGNITUDE, Margin, Plan, Progress
+from .model import MAX_MAGNITUDE, MIN_MAGNITUDE, Margin, Plan, Progress, Robustness
+from .noise import DriveNoise
 
 # Solvers (OR-Tools, numba) are imported only by the commands that run them, so that
 # `check`, `show` and `robot` start fast; these names mirror planning.planner.SOLVERS and
@@ -113,12 +114,13 @@ def _summary(plan: Plan, *, table: bool) -> str:
     )
     if plan.margin is not None:
         lines.append(f"margin {plan.margin}: every stay supervised that much before and after")
-    robust = plan.stats.get("robust")
-    if isinstance(robust, dict) and "coverage" in robust:
+    measured = plan.stats.get("robust")
+    if plan.robust is not None and isinstance(measured, dict) and "coverage" in measured:
+        robust = plan.robust
         lines.append(
-            f"robust to speed noise {robust['speed_noise']:g}: stays hold without re-planning in {100 * robust['coverage']:.1f}% "
-            f"of {robust['scenarios']} fresh scenarios (wanted {100 * robust['quantile']:g}%); at full speed {robust['nominal_makespan']:.3f}, "
-            f"{100 * robust['quantile']:g}% quantile {robust['makespan_quantile']:.3f}"
+            f"robust to speed noise {robust.noise.speed_noise:g}: stays hold without re-planning in {100 * measured['coverage']:.1f}% "
+            f"of {robust.scenarios} fresh scenarios (wanted {100 * robust.quantile:g}%); at full speed {measured['nominal_makespan']:.3f}, "
+            f"{100 * robust.quantile:g}% quantile {measured['makespan_quantile']:.3f}"
         )
     return "\n".join(lines)
 
@@ -174,8 +176,6 @@ class _FlagHints:
 
 def _reserve_options(args: argparse.Namespace):
     """The margin and the speed noise of a robust plan, from the flags."""
-    from .planning.robust import SpeedNoise
-
     robust_only = {"speed_noise": args.speed_noise, "stall_prob": args.stall_prob, "quantile": args.quantile, "scenarios": args.scenarios}
     if not args.robust:
         given = [name for name, value in robust_only.items() if value is not None]
@@ -184,11 +184,11 @@ def _reserve_options(args: argparse.Namespace):
         return args.margin, None
     if args.speed_noise is None:
         raise InputError("--robust needs --speed-noise F (the noise to plan for, as simulate's --speed-noise)")
-    noise = SpeedNoise(
-        args.speed_noise, args.quantile if args.quantile is not None else 0.95, args.scenarios or 1000,
-        args.stall_prob or 0.0, seed=args.seed,
+    robust = Robustness(
+        DriveNoise(args.speed_noise, stall_prob=args.stall_prob or 0.0), args.quantile if args.quantile is not None else 0.95,
+        args.scenarios or 1000, seed=args.seed,
     )
-    return args.margin, noise
+    return args.margin, robust
 
 
 def cmd_solve(args: argparse.Namespace) -> int:

@@ -20,7 +20,8 @@ import yaml
 
 from .errors import InputError
 from .files import read_bytes, write_atomic  # noqa: F401 - write_atomic is io's public API too
-from .model import DEFAULT_ROBOT_RADIUS, MAX_CELLS, MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Check, Distribution, Margin, Need, Operator, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, Segment, merge_segments
+from .model import DEFAULT_ROBOT_RADIUS, MAX_CELLS, MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Check, Distribution, Margin, Need, Operator, Plan, Policy, Problem, Robot, Robustness, RouteRequest, SavedTree, Scenario, Segment, merge_segments
+from .noise import DriveNoise
 # Grids, maps and scenario files import numpy: loaded when a workspace is read, so that
 # `attnplan check` of a plain problem starts without it (issue 11: well under 0.3 s).
 if TYPE_CHECKING:
@@ -865,7 +866,7 @@ def plan_to_data(plan: Plan) -> dict[str, Any]:
         "lower_bound": plan.lower_bound,
         "status": plan.status,
         "solver": plan.solver,
-        "stats": dict(plan.stats),
+        "stats": _stats_to_data(plan),
         "robots": robots,
         "attention": [
             {"operator": _operator_name(plan.team, a.operator), "robot": a.robot, "start": a.start, "end": a.end} for a in plan.attention
@@ -893,7 +894,7 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
     status = top["status"]
     if status not in PLAN_STATUSES:
         raise fields.fail("status", f"must be one of {', '.join(PLAN_STATUSES)}, not {kind_of(status)}")
-    stats = _parse_stats(fields, top.get("stats", {}), path)
+    stats, robust, before = _parse_stats(fields, top.get("stats", {}), path)
     robots, policies = [], []
     for i, raw in enumerate(fields.sequence(top["robots"], "robots")):
         where = _robot_label(i, raw)
@@ -944,6 +945,8 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
         robot_radius=fields.magnitude(top["robot_radius"], "robot_radius", zero=None) if "robot_radius" in top else None,
         margin=_parse_margin(fields, top["margin"]) if "margin" in top else None,
         team=team,
+        robust=robust,
+        before=before,
     )
 
 
@@ -963,10 +966,39 @@ def _parse_margin(fields: _Fields, raw: Any) -> Margin:
 # Items of a plan's free-form stats that figures and summaries read, with their types.
 STATS_NUMBERS = ("seconds", "makespan_without_replanning", "time_saved", "schedule_lower_bound")
 STATS_TEXTS = ("replan", "schedule_status")
+# What a robust plan states it was made for (Plan.robust), first in stats.robust.
+ROBUST_STATED = ("speed_noise", "stall_prob", "quantile", "scenarios", "level")
 
 
-def _parse_stats(fields: _Fields, raw: Any, path: str | os.PathLike[str]) -> dict[str, Any]:
-    """The plan's stats: free-form solver details, except the items that views read."""
+def _stats_to_data(plan: Plan) -> dict[str, Any]:
+    """The plan's stats as its file holds them: with, in stats.robust, what a robust plan was
+    made for (before what was measured), and the plan before re-planning as stats.before."""
+    stats = dict(plan.stats)
+    if plan.robust is not None:
+        robust = plan.robust
+        stated = {"speed_noise": robust.noise.speed_noise, "stall_prob": robust.noise.stall_prob, "quantile": robust.quantile,
+                  "scenarios": robust.scenarios, "level": robust.level}
+        stats["robust"] = {**stated, **stats.get("robust", {})}
+    if plan.before is not None:
+        stats["before"] = plan_to_data(plan.before)
+    return stats
+
+
+def _parse_robust(raw: Any) -> Robustness | None:
+    """What stats.robust says a robust plan was made for; None when it says less (a plan file
+    of another version: its stats stay free-form, and the plan is executed as a nominal one)."""
+    if not isinstance(raw, Mapping) or not all(key in raw for key in ROBUST_STATED):
+        return None
+    numbers = [raw[key] for key in ROBUST_STATED]
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in numbers) or not isinstance(raw["scenarios"], int):
+        return None
+    speed_noise, stall_prob, quantile, scenarios, level = numbers
+    return Robustness(DriveNoise(speed_noise, stall_prob=stall_prob), quantile, scenarios, level=level)
+
+
+def _parse_stats(fields: _Fields, raw: Any, path: str | os.PathLike[str]) -> tuple[dict[str, Any], Robustness | None, Plan | None]:
+    """The plan's stats (free-form solver details, except the items that views read), what a
+    robust plan was made for, and the plan before re-planning."""
     if not isinstance(raw, Mapping):
         raise fields.fail("stats", f"must be a mapping, not {kind_of(raw)}")
     for key in STATS_NUMBERS:
@@ -978,10 +1010,13 @@ def _parse_stats(fields: _Fields, raw: Any, path: str | os.PathLike[str]) -> dic
     per_robot = raw.get("robots", {})
     if not isinstance(per_robot, Mapping) or not all(isinstance(entry, Mapping) for entry in per_robot.values()):
         raise fields.fail("stats: robots", "must map robot names to mappings of details")
-    if "before" in raw:
-        # The plan without re-planning, drawn by the replan view: a plan in its own right.
-        plan_from_data(raw["before"], f"{path}: stats.before")
-    return dict(raw)
+    stats = dict(raw)
+    # The plan without re-planning, drawn by the replan view: a plan in its own right.
+    before = plan_from_data(stats.pop("before"), f"{path}: stats.before") if "before" in stats else None
+    robust = _parse_robust(stats.get("robust"))
+    if robust is not None:
+        stats["robust"] = {k: v for k, v in stats["robust"].items() if k not in ROBUST_STATED}
+    return stats, robust, before
 
 
 def _parse_policy(fields: _Fields, raw: Any, where: str, *, profiled: bool = False) -> Policy:

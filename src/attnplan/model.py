@@ -8,6 +8,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from .noise import DriveNoise
+
 Segment = tuple[float, float]
 Breakpoint = tuple[float, float]
 Cell = tuple[int, int]  # (x, y) on a grid: x to the right, y down, (0, 0) top-left
@@ -389,11 +391,33 @@ class Margin:
 
 
 @dataclass(frozen=True)
+class Robustness:
+    """What a robust plan is made for (planning.robust): the drive ``noise``, and the wanted
+    probability ``quantile`` that operator capacity holds without re-planning.
+
+    ``scenarios`` is how many executions to sample (twice as many again verify the plan and
+    then measure it), from ``seed``. Every step also takes ``step_overhead`` seconds more:
+    the controller's round trip (a command and the robot's report; the simulator's message
+    latency is 0.01 s each way). With ``level`` the stretches are reserved at that quantile
+    level without searching: a robust plan states the level it chose, and the controller's
+    re-plans keep it.
+    """
+
+    noise: DriveNoise
+    quantile: float = 0.95
+    scenarios: int = 1000
+    seed: int = 0
+    step_overhead: float = 0.02
+    level: float | None = None
+
+
+@dataclass(frozen=True)
 class Plan:
     """A solver's answer: one policy per robot, the attention list, and how good it is.
 
     A plan is self-contained: it repeats the robots' data so that it can be checked and drawn
-    without the problem file.
+    without the problem file. ``stats`` holds free-form details for people (solver times,
+    what was measured); what other code reads back has a field of its own.
     """
 
     operators: int
@@ -409,6 +433,8 @@ class Plan:
     robot_radius: float | None = None  # robots are discs kept apart (None: they have no body)
     margin: Margin | None = None  # supervision padded around every stay (None: none)
     team: tuple[Operator, ...] = ()  # the named operators (Attention.operator indexes it)
+    robust: Robustness | None = None  # what a robust plan was made for, with the level it chose
+    before: Plan | None = None  # a re-planned plan's plan of the shortest routes (for figures)
 
     @property
     def gap(self) -> float:

@@ -1164,18 +1164,11 @@ def _shifted(operator: Operator, now: float) -> Operator:
 
 
 def _robust_noise(plan: Plan):
-    """The speed noise a robust plan was made for (None for a nominal plan); re-plans of
-    the rest of the mission keep its quantile level and sample fewer scenarios, to stay fast."""
-    from ..planning.robust import SpeedNoise
-
-    spec = plan.stats.get("robust")
-    if not isinstance(spec, dict):
+    """What a robust plan was made for (None for a nominal plan); re-plans of the rest of
+    the mission keep its quantile level and sample fewer scenarios, to stay fast."""
+    if plan.robust is None or plan.robust.level is None:
         return None
-    try:
-        level = min(1.0, max(0.5, float(spec["level"])))
-        return SpeedNoise(float(spec["speed_noise"]), float(spec["quantile"]), 200, float(spec.get("stall_prob", 0.0)), level=level)
-    except (KeyError, TypeError, ValueError):
-        return None
+    return replace(plan.robust, scenarios=200, level=min(1.0, max(0.5, plan.robust.level)))
 
 
 _REQUIRED = ("seq", "robot", "waypoint", "heading", "sensor", "busy")

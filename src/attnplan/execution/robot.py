@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..model import TOLERANCE, Cell
+from ..noise import DriveNoise
 
 # The five line-sensor states of the paper's robots.
 CENTRED, LEFT, RIGHT, INTERSECTION, UNKNOWN = "centred", "left_of_line", "right_of_line", "intersection", "unknown"
@@ -59,24 +60,17 @@ class LineSensorFSM:
 
 
 @dataclass(frozen=True)
-class FaultModel:
-    """What goes wrong in a simulated run.
-
-    speed_noise: sigma of the log of the speed factor per step (the drive is slower or faster
-    than planned, median as planned); stall_prob: chance per step of a stall of
-    uniform(stall_min, stall_max) plan seconds; failure_prob: chance per step that the robot
-    loses the line and stops for good; message_loss: chance that any one message is lost;
-    speed_factor: a systematic factor on the robot's speed (0.5: always half as fast).
+class FaultModel(DriveNoise):
+    """What goes wrong in a simulated run: the drive's noise (:class:`~attnplan.noise.DriveNoise`:
+    ``speed_noise``, ``speed_factor``, stalls with ``stall_prob`` of ``stall_min`` to ``stall_max``
+    plan seconds), and beyond the drive: ``failure_prob``, the chance per step that the robot
+    loses the line and stops for good; ``message_loss``, the chance that any one message is
+    lost; ``latency``, the plan seconds a message takes.
     """
 
-    speed_noise: float = 0.0
-    speed_factor: float = 1.0
     message_loss: float = 0.0
-    stall_prob: float = 0.0
-    stall_min: float = 1.0
-    stall_max: float = 10.0
     failure_prob: float = 0.0
-    latency: float = 0.01  # plan seconds a message takes in simulation
+    latency: float = 0.01
 
 
 @dataclass
@@ -90,7 +84,7 @@ class StepOutcome:
 
 
 class SimulatedDrive:
-    """The robot's wheels and sensors in simulation: seeded speed noise, stalls, failures."""
+    """The robot's wheels and sensors in simulation: seeded drive noise, and failures."""
 
     def __init__(self, faults: FaultModel, rng: np.random.Generator) -> None:
         self.faults, self.rng = faults, rng
@@ -99,8 +93,7 @@ class SimulatedDrive:
         """One step; ``planned`` is its time on the plan's speed profile (robots with
         acceleration limits: speeding up, cruising, braking), else distance / speed."""
         f = self.faults
-        factor = f.speed_factor * (math.exp(f.speed_noise * float(self.rng.standard_normal())) if f.speed_noise > 0 else 1.0)
-        stall = float(self.rng.uniform(f.stall_min, f.stall_max)) if f.stall_prob > 0 and self.rng.random() < f.stall_prob else 0.0
+        factor, stall = f.draw_step(self.rng)
         fails = f.failure_prob > 0 and bool(self.rng.random() < f.failure_prob)
         readings = [CENTRED]
         # A noisy drive wanders off the line and corrects back onto it.

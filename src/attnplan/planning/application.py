@@ -31,10 +31,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..errors import InputError
-from ..model import Margin, Plan, Problem, Progress, Scenario
+from ..model import Margin, Plan, Problem, Progress, Robustness, Scenario
 from .planner import SOLVERS, solve
 from .replan import REPLAN_MODES, replan
-from .robust import SpeedNoise
 from .shared_map import replan_with_bodies
 
 # Solver-specific options (keyword arguments of the solvers' functions) and the solvers that
@@ -84,8 +83,8 @@ class PlanRequest:
         routes to re-plan: only None or ``"none"``.
     margin : Margin or None
         Supervision padded around every stay; a margin of zero is no margin.
-    robust : SpeedNoise or None
-        Plan for this speed noise (docs/robust.md).
+    robust : Robustness or None
+        Plan for this drive noise (docs/robust.md).
     time_limit : float
         Seconds for the whole request (as each planner reads it).
     seed : int
@@ -102,7 +101,7 @@ class PlanRequest:
     solver: str = "auto"
     replan: str | None = None
     margin: Margin | None = None
-    robust: SpeedNoise | None = None
+    robust: Robustness | None = None
     time_limit: float = 10.0
     seed: int = 0
     progress: Callable[[Progress], None] | None = None

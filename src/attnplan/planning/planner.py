@@ -10,8 +10,8 @@ from typing import Any
 
 from ..check import check_plan
 from ..errors import InputError, PlanCheckError
-from ..model import Margin, Plan, Problem, Progress, Scenario
-from .robust import SpeedNoise, solve_robust, solve_with_margin
+from ..model import Margin, Plan, Problem, Progress, Robustness, Scenario
+from .robust import solve_robust, solve_with_margin
 from ..scheduling.exact import solve_exact
 from ..scheduling.greedy import solve_greedy
 from ..scheduling.lattice import solve_lattice
@@ -111,7 +111,7 @@ def require_valid(problem: Problem | Scenario, plan: Plan, what: str) -> Plan:
     return plan
 
 
-def solve(problem: Problem, solver: str = "auto", *, margin: Margin | None = None, robust: SpeedNoise | None = None, **options: Any) -> Plan:
+def solve(problem: Problem, solver: str = "auto", *, margin: Margin | None = None, robust: Robustness | None = None, **options: Any) -> Plan:
     """Run the named solver and the independent checker on its plan.
 
     ``margin`` pads every stay's supervision; ``robust`` plans for speed noise (both in

@@ -20,7 +20,6 @@ from dataclasses import replace
 from typing import Any
 
 from ..errors import InputError
-from ..io import plan_to_data
 from ..model import Plan, Problem, Progress, RouteRequest, Scenario
 from .planner import require_valid, solve
 from ..workspace.critical import routed_robot
@@ -120,14 +119,15 @@ def replan(
         "time_saved": round(base.makespan - best.makespan, 6),
         "robots": per_robot,
     }
-    if any(r["replanned"] for r in per_robot.values()):
-        # The plan without re-planning rides along so that figures can show before and after.
-        stats["before"] = {**plan_to_data(base), "stats": {}}
+    # The plan without re-planning rides along so that figures can show before and after
+    # (without its stats: its file says no more).
+    before = replace(base, stats={}, robust=None) if any(r["replanned"] for r in per_robot.values()) else None
     plan = replace(
         best,
         lower_bound=best.makespan if optimal else min(route_bound, best.makespan),
         status="optimal" if optimal else "feasible",
         stats=stats,
+        before=before,
     )
     return require_valid(scenario, plan, f"re-planning ({mode})")
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import InputError
-from ..model import Margin, Need, Plan, Policy, Problem, Robot
+from ..model import Margin, Need, Plan, Policy, Problem, Robot, Robustness
 from ..scheduling.jobs import StayNeed
 from ..scheduling.lanes import composed_bound
 from ..scheduling.mission import Chain, Mission, earliest_schedule, lane_chain, policies_of
@@ -81,30 +81,6 @@ def solve_with_margin(problem: Problem, margin: Margin, solve: Callable[[Problem
     return replace(plan, robots=problem.robots, margin=margin, stats=stats)
 
 
-@dataclass(frozen=True)
-class SpeedNoise:
-    """The drive model a robust plan is made for: the simulator's (``FaultModel``).
-
-    Per step of its route a robot's speed is multiplied by exp(sigma * N(0, 1)); with
-    ``stall_prob`` a step also stalls for uniform(stall_min, stall_max) seconds.
-    Every step also takes ``step_overhead`` seconds more: the controller's round trip (a
-    command and the robot's report; the simulator's message latency is 0.01 s each way).
-    ``quantile`` is the wanted probability that capacity holds without re-planning,
-    ``scenarios`` how many speed scenarios to sample (twice as many again verify the plan
-    and then measure it).
-    """
-
-    sigma: float
-    quantile: float = 0.95
-    scenarios: int = 1000
-    stall_prob: float = 0.0
-    stall_min: float = 1.0
-    stall_max: float = 10.0
-    seed: int = 0
-    step_overhead: float = 0.02
-    level: float | None = None  # reserve at this quantile level, without searching (re-plans)
-
-
 def _steps(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     """The robot's steps as the executor drives them (lengths) and the piece of each.
 
@@ -118,7 +94,20 @@ def _steps(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     return lengths, np.searchsorted(np.asarray(bounds), middles, side="right")
 
 
-def sample_piece_times(robot: Robot, noise: SpeedNoise, count: int, rng: np.random.Generator) -> np.ndarray:
+def sample_step_times(robust: Robustness, planned: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    """``count`` sampled times of steps planned to take ``planned`` seconds (n of them), an
+    array (count, n): as the simulated drive takes them (:class:`~attnplan.noise.DriveNoise`:
+    the planned time over the speed factor, after any stall), each plus the controller's
+    round trip ``robust.step_overhead``."""
+    noise, n = robust.noise, planned.size
+    times = planned * np.exp(-noise.speed_noise * rng.standard_normal((count, n))) / noise.speed_factor + robust.step_overhead
+    if noise.stall_prob > 0:
+        stalls = rng.random((count, n)) < noise.stall_prob
+        times += stalls * rng.uniform(noise.stall_min, noise.stall_max, (count, n))
+    return times
+
+
+def sample_piece_times(robot: Robot, robust: Robustness, count: int, rng: np.random.Generator) -> np.ndarray:
     """``count`` sampled times of each piece of the robot's trajectory, (count, pieces)."""
     pieces = 2 * len(robot.critical) + 1
     lengths, piece = _steps(robot)
@@ -128,11 +117,7 @@ def sample_piece_times(robot: Robot, noise: SpeedNoise, count: int, rng: np.rand
     if robot.acceleration is not None:  # each step as much longer as its piece is with the limits
         constant = _constant_pieces(robot)
         base = base * np.where(constant > 0, _nominal_pieces(robot) / np.where(constant > 0, constant, 1.0), 1.0)[piece]
-    # The simulator divides each step's time by its speed factor exp(sigma z).
-    times = base * np.exp(-noise.sigma * rng.standard_normal((count, lengths.size))) + noise.step_overhead
-    if noise.stall_prob > 0:
-        stalls = rng.random((count, lengths.size)) < noise.stall_prob
-        times += stalls * rng.uniform(noise.stall_min, noise.stall_max, (count, lengths.size))
+    times = sample_step_times(robust, base, count, rng)
     out = np.zeros((count, pieces))
     for k in range(pieces):
         chosen = piece == k
@@ -238,36 +223,37 @@ def unwarp_policy(robot: Robot, warped: np.ndarray, policy: Policy) -> Policy:
     return Policy(tuple(mapped))
 
 
-def solve_robust(problem: Problem, noise: SpeedNoise, solve: Callable[[Problem], Plan]) -> Plan:
+def solve_robust(problem: Problem, robust: Robustness, solve: Callable[[Problem], Plan]) -> Plan:
     """A plan whose operator capacity holds, executed without re-planning, under sampled
-    speed noise, with probability ``noise.quantile``.
+    drive noise, with probability ``robust.quantile``.
 
-    Method (docs/robust.md): sample ``noise.scenarios`` speed scenarios of every robot's
+    Method (docs/robust.md): sample ``robust.scenarios`` speed scenarios of every robot's
     steps. Reserve each stretch its q-quantile time (warp the problem to the reservations,
     plan it, map the plan back); robots hold before each segment until its planned entry.
-    The level q is the lowest at which the capacity holds in a ``noise.quantile`` share of
+    The level q is the lowest at which the capacity holds in a ``robust.quantile`` share of
     the scenarios; it is searched between the median and the level at which every stay fits
     its reservation in that share (a sufficient condition that needs no plan), with greedy
     plans of the warped problem, then planned with ``solve`` and verified (raised towards the
     sufficient level if ``solve``'s plan holds less often).
 
     What it guarantees: the plan is valid (checked on the real problem); in the sampled
-    scenarios capacity holds in at least the wanted share; the stats report the share
-    measured on as many fresh scenarios (``coverage``), the share in which every stay also
-    ends within its reservation (``windows``), the makespan at full speed holding to the
-    plan, and the makespan's quantile.
+    scenarios capacity holds in at least the wanted share; the plan states ``robust`` with
+    the level chosen (``Plan.robust``), and its stats report the share measured on as many
+    fresh scenarios (``coverage``), the share in which every stay also ends within its
+    reservation (``windows``), the makespan at full speed holding to the plan, and the
+    makespan's quantile.
     """
     from ..scheduling.greedy import solve_greedy
 
     if problem.robot_radius is not None:
         raise InputError("robust plans of robots with bodies come from their map: plan the workspace, whose plan graph keeps bodies apart under any timing (a warped coordination space would keep them apart only in warped time)")
-    rng = np.random.default_rng(noise.seed)
+    rng = np.random.default_rng(robust.seed)
     # Three sets of scenarios: to choose the level, to verify the plan, to report on it.
-    train, check, test = ([sample_piece_times(r, noise, noise.scenarios, rng) for r in problem.robots] for _ in range(3))
+    train, check, test = ([sample_piece_times(r, robust, robust.scenarios, rng) for r in problem.robots] for _ in range(3))
     robots = problem.robots
     # The level is chosen on the sampled scenarios, so the share it holds in on others is a
     # little lower: aim above the wanted share by one-sided 95% binomial error.
-    wanted = min(1.0, noise.quantile + 1.645 * math.sqrt(noise.quantile * (1 - noise.quantile) / noise.scenarios))
+    wanted = min(1.0, robust.quantile + 1.645 * math.sqrt(robust.quantile * (1 - robust.quantile) / robust.scenarios))
 
     def holds(level: float) -> bool:
         return bool(_covered(robots, train, _reservations(robots, train, level)).mean() >= wanted)
@@ -277,8 +263,8 @@ def solve_robust(problem: Problem, noise: SpeedNoise, solve: Callable[[Problem],
         warped = solver(warp_problem(problem, reserved))
         return reserved, warped, float(_capacity_ok(robots, scenarios, _planned_stays(warped), problem.operators).mean())
 
-    if noise.level is not None:  # a given level (the controller's re-plans keep the plan's)
-        level = noise.level
+    if robust.level is not None:  # a given level (the controller's re-plans keep the plan's)
+        level = robust.level
         reserved, warped, share = plan_at(level, solve, check)
     else:
         sufficient = _bisect(0.5, 1.0, holds)
@@ -287,7 +273,7 @@ def solve_robust(problem: Problem, noise: SpeedNoise, solve: Callable[[Problem],
         # The solver's own plan, verified on other scenarios (it may hold less often than greedy's).
         reserved, warped, share = plan_at(level, solve, check)
         for _ in range(4):
-            if share >= noise.quantile or level >= sufficient:
+            if share >= robust.quantile or level >= sufficient:
                 break
             level = (level + sufficient) / 2 if sufficient - level > 1e-3 else sufficient
             reserved, warped, share = plan_at(level, solve, check)
@@ -302,30 +288,27 @@ def solve_robust(problem: Problem, noise: SpeedNoise, solve: Callable[[Problem],
     makespan = max((p.finish_time for p in policies), default=0.0)
     bound = min(composed_bound(problem).value, makespan)
     finish = _realised_finish(robots, test, stays)
-    stats = {
-        **warped.stats,
-        "robust": robust_stats(
-            noise, level,
-            coverage=float(_capacity_ok(robots, test, stays, problem.operators).mean()),
-            windows=float(_realised_ok(robots, test, stays).mean()),
-            nominal_makespan=_nominal_makespan(robots, stays),
-            makespan_quantile=float(np.quantile(finish, noise.quantile)),
-            model="stretches reserved at their quantile times (docs/robust.md)",
-            warped_lower_bound=warped.lower_bound, warped_status=warped.status,
-        ),
-    }
+    stated, measured = robust_outcome(
+        robust, level,
+        coverage=float(_capacity_ok(robots, test, stays, problem.operators).mean()),
+        windows=float(_realised_ok(robots, test, stays).mean()),
+        nominal_makespan=_nominal_makespan(robots, stays),
+        makespan_quantile=float(np.quantile(finish, robust.quantile)),
+        model="stretches reserved at their quantile times (docs/robust.md)",
+        warped_lower_bound=warped.lower_bound, warped_status=warped.status,
+    )
     status = "optimal" if makespan <= bound * (1 + 1e-9) else "feasible"
-    return replace(warped, robots=robots, policies=policies, stats=stats, lower_bound=bound, status=status, makespan=makespan)
+    return replace(warped, robots=robots, policies=policies, stats={**warped.stats, "robust": measured}, lower_bound=bound, status=status,
+                   makespan=makespan, robust=stated)
 
 
-def robust_stats(noise: SpeedNoise, level: float, *, coverage: float, windows: float, nominal_makespan: float, makespan_quantile: float, model: str, **more) -> dict:
-    """What a robust plan states in ``stats["robust"]`` (the CLI summary and the controller's
-    robust re-plans read it), whichever planner made it."""
-    return {
-        "speed_noise": noise.sigma, "stall_prob": noise.stall_prob, "quantile": noise.quantile, "scenarios": noise.scenarios,
-        "level": round(level, 6), "coverage": coverage, "windows": windows, "nominal_makespan": nominal_makespan,
-        "makespan_quantile": makespan_quantile, "model": model, **more,
-    }
+def robust_outcome(robust: Robustness, level: float, *, coverage: float, windows: float, nominal_makespan: float, makespan_quantile: float,
+                   model: str, **more) -> tuple[Robustness, dict]:
+    """What a robust plan states, whichever planner made it: what it was made for, with the
+    level it chose (``Plan.robust``, which the controller's robust re-plans keep), and what
+    was measured (``stats["robust"]``, which the CLI summary shows)."""
+    measured = {"coverage": coverage, "windows": windows, "nominal_makespan": nominal_makespan, "makespan_quantile": makespan_quantile, "model": model, **more}
+    return replace(robust, level=round(level, 6)), measured
 
 
 def held_policy(robot: Robot, entries: Sequence[float]) -> Policy:

@@ -29,7 +29,7 @@ Decisions:
 - With the exact solver, CP-SAT (``scheduling.mission.solve_mission_exact``) times the
   missions of at most :data:`EXACT_ROBOTS` robots, warm-started from the serial schedules:
   optimal for the model it states (these routes, their plan graph, these stops).
-- A robust plan (``robust=SpeedNoise``) reserves each leg its quantile time under the noise
+- A robust plan (``robust=Robustness``) reserves each leg its quantile time under the noise
   (sampled per executed step, as ``planning.robust`` does for lanes; one factor per leg, the
   largest over its prefixes, so that a run stays velocity-continuous and every point inside
   it is reserved too) and drives it that much slower; every precedence is then strict on the
@@ -66,7 +66,7 @@ from ..mapf.schedule import (
     stays_along,
 )
 from ..mapf.tpg import TemporalPlanGraph, policy_breakpoints, temporal_plan_graph
-from ..model import DEFAULT_ROBOT_RADIUS, Cell, Margin, Operator, Plan, Policy, Problem, Robot, RouteRequest, Scenario
+from ..model import DEFAULT_ROBOT_RADIUS, Cell, Margin, Operator, Plan, Policy, Problem, Robot, RouteRequest, Robustness, Scenario
 from ..scheduling.jobs import StayNeed, crew
 from ..scheduling.kinematics import free_run, limits
 from ..scheduling.mission import (
@@ -87,7 +87,7 @@ from ..waypoints import route_for
 from ..workspace.critical import routed_robot
 from ..workspace.routing import operator_load_bound, route
 from .planner import require_valid
-from .robust import SpeedNoise, expand_segments, robust_stats
+from .robust import expand_segments, robust_outcome, sample_step_times
 
 DEFAULT_RADIUS = DEFAULT_ROBOT_RADIUS
 # The most robots whose shared-map mission the exact solver times (CP-SAT after the greedy).
@@ -500,7 +500,7 @@ def plan_shared_map(
     radius: float = DEFAULT_RADIUS,
     time_limit: float = 30.0,
     margin: Margin | None = None,
-    robust: SpeedNoise | None = None,
+    robust: Robustness | None = None,
     seed: int = 0,
 ) -> Plan:
     """A checked, collision-free, attended plan for robots sharing a map (with ``margin``:
@@ -584,7 +584,7 @@ def replan_with_bodies(
     time_limit: float = 30.0,
     seed: int = 0,
     margin: Margin | None = None,
-    robust: SpeedNoise | None = None,
+    robust: Robustness | None = None,
     **replan_options,
 ) -> Plan:
     """``--replan MODE`` for robots that share a map: candidate route sets, each kept apart
@@ -784,17 +784,6 @@ def _concatenated(legs: Sequence[Leg]) -> tuple[tuple, tuple | None]:
     return tuple(points), tuple(speeds) if continuous else None
 
 
-def _sample_steps(steps: _Steps, noise: SpeedNoise, count: int, rng: np.random.Generator) -> np.ndarray:
-    """``count`` sampled times of each step, (count, steps): the simulator's drive model (as
-    ``planning.robust.sample_piece_times``: speed factor exp(sigma z), overhead, stalls)."""
-    n = steps.nominal.size
-    times = steps.nominal * np.exp(-noise.sigma * rng.standard_normal((count, n))) + noise.step_overhead
-    if noise.stall_prob > 0:
-        stalls = rng.random((count, n)) < noise.stall_prob
-        times += stalls * rng.uniform(noise.stall_min, noise.stall_max, (count, n))
-    return times
-
-
 def _stretch(steps: Sequence[_Steps], samples: Sequence[np.ndarray], legs: Sequence[Sequence[Leg]], level: float) -> list[list[float]]:
     """Per robot and leg, how much slower than nominal its driving is reserved: the largest
     ratio, over the waypoints of the leg, of the sampled driving time from the leg's start
@@ -956,7 +945,7 @@ def _holds(realised: _Realised, mission: Mission, counted: bool) -> tuple[np.nda
 def robust_shared_plan(
     scenario: Scenario,
     paths: Sequence[Sequence[Cell]],
-    noise: SpeedNoise,
+    robust: Robustness,
     *,
     radius: float = DEFAULT_RADIUS,
     margin: Margin | None = None,
@@ -965,15 +954,15 @@ def robust_shared_plan(
 ) -> Plan:
     """A plan of the discrete ``paths`` (and the scenario's lanes) whose operators' schedule
     holds, executed without re-planning, under sampled speed noise with probability
-    ``noise.quantile``; unchecked.
+    ``robust.quantile``; unchecked.
 
-    Method (the lanes' robust plans, per leg): sample ``noise.scenarios`` executions of every
+    Method (the lanes' robust plans, per leg): sample ``robust.scenarios`` executions of every
     robot's steps; reserve each leg its sampled driving time at a quantile level (the leg
     drives that much slower); make every precedence strict on the reserved times (a robot
     with limits stops at each precedence's target); schedule; execute the schedule in the
     sampled scenarios (holding before each stay until its planned entry, keeping the plan
     graph's order). The level is the lowest at which the schedule holds in the wanted share
-    (one-sided 95% above ``noise.quantile``), bisected between the median and the maximum
+    (one-sided 95% above ``robust.quantile``), bisected between the median and the maximum
     (at which every leg fits its reservation in every sample, so that the schedule holds in
     all); the final schedule is verified on fresh scenarios (the level raised when it holds
     less often) and measured on others (``stats["robust"]``).
@@ -990,9 +979,9 @@ def robust_shared_plan(
     base = shared_mission(scenario, graph, paths, radius=radius, margin=margin, stops=nominal_mission.stops, robust=True)
     legs = [c.legs for c in base.mission.chains]
     steps = [_steps_of(r, base.stops[i], legs[i]) for i, r in enumerate(base.robots)]
-    rng = np.random.default_rng(noise.seed)
-    train, check, test = ([_sample_steps(st, noise, noise.scenarios, rng) for st in steps] for _ in range(3))
-    wanted = min(1.0, noise.quantile + 1.645 * math.sqrt(noise.quantile * (1 - noise.quantile) / noise.scenarios))
+    rng = np.random.default_rng(robust.seed)
+    train, check, test = ([sample_step_times(robust, st.nominal, robust.scenarios, rng) for st in steps] for _ in range(3))
+    wanted = min(1.0, robust.quantile + 1.645 * math.sqrt(robust.quantile * (1 - robust.quantile) / robust.scenarios))
     counted = not scenario.team and scenario.switch_time == 0 and all(s.count == 1 for s in base.mission.stays)
     calls = [0]
 
@@ -1013,8 +1002,8 @@ def robust_shared_plan(
         return shared, schedule, float(ok.mean()), float(windows.mean())
 
     quick = lambda: max(0.05, min(0.3, (deadline - time.monotonic()) / 20))  # noqa: E731
-    if noise.level is not None:  # a given level (re-plans keep the plan's)
-        level = noise.level
+    if robust.level is not None:  # a given level (re-plans keep the plan's)
+        level = robust.level
     else:
         lo, hi = 0.5, 1.0
         if at(lo, train, quick())[2] >= wanted:
@@ -1029,31 +1018,32 @@ def robust_shared_plan(
     final = max(0.2, min(2.0, (deadline - time.monotonic()) / 3))
     shared, schedule, share, _ = at(level, check, final)
     for _ in range(5):
-        if schedule is not None and (share >= noise.quantile or level >= 1.0 or noise.level is not None):
+        if schedule is not None and (share >= robust.quantile or level >= 1.0 or robust.level is not None):
             break
         level = (level + 1.0) / 2 if 1.0 - level > 1e-2 else 1.0
         shared, schedule, share, _ = at(level, check, final)
     if schedule is None:
         raise NoPlanFoundError(
-            f"no schedule found for the routes reserved for speed noise {noise.sigma:g} (each order of the stays left a robot "
+            f"no schedule found for the routes reserved for speed noise {robust.noise.speed_noise:g} (each order of the stays left a robot "
             f"waiting for itself; {failures[-1]}); plan without noise or with less of it"
         )
     realised = _Realised(shared, schedule, steps, test)
     ok, windows = _holds(realised, shared.mission, counted)
     nominal = _Realised(shared, schedule, steps, [st.nominal[None, :] for st in steps])
+    stated, measured = robust_outcome(
+        robust, level, coverage=float(ok.mean()), windows=float(windows.mean()),
+        nominal_makespan=float(nominal.finish()[0]) if nominal.count else 0.0,
+        makespan_quantile=float(np.quantile(realised.finish(), robust.quantile)) if realised.count else 0.0,
+        model="legs reserved at their quantile times, plan-graph order strict, holding to planned entries (docs/robust.md)",
+        schedules=calls[0],
+    )
     stats = {
         "discrete_steps": len(paths[0]) - 1 if paths else 0,
         "precedences": len(shared.mission.precedences),
         "bound": route_bound_name(scenario),
-        "robust": robust_stats(
-            noise, level, coverage=float(ok.mean()), windows=float(windows.mean()),
-            nominal_makespan=float(nominal.finish()[0]) if nominal.count else 0.0,
-            makespan_quantile=float(np.quantile(realised.finish(), noise.quantile)) if realised.count else 0.0,
-            model="legs reserved at their quantile times, plan-graph order strict, holding to planned entries (docs/robust.md)",
-            schedules=calls[0],
-        ),
+        "robust": measured,
     }
     if margin is not None:
         stats["margin"] = {"seconds": margin.seconds, "fraction": margin.fraction}
-    plan = _core_plan(scenario, shared, schedule, radius=radius, started=started, stats=stats)
+    plan = replace(_core_plan(scenario, shared, schedule, radius=radius, started=started, stats=stats), robust=stated)
     return plan if margin is None else replace(plan, margin=margin)

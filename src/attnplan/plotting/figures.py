@@ -14,7 +14,7 @@ import matplotlib
 from matplotlib.backends.backend_pdf import PdfPages
 from matplotlib.figure import Figure
 
-from ..io import plan_from_data, write_atomic
+from ..io import write_atomic
 from ..model import Plan, SavedTree
 from . import VIEWS  # noqa: F401 - re-exported
 from .motion import has_paths
@@ -47,9 +47,8 @@ class Scene:
 
     @cached_property
     def before(self) -> Plan | None:
-        """The plan without re-planning that a re-planned plan carries, read once."""
-        data = self.plan.stats.get("before")
-        return limit_robots(plan_from_data(data, "<plan stats.before>")) if isinstance(data, dict) else None
+        """The plan without re-planning that a re-planned plan carries (as many robots as drawn)."""
+        return limit_robots(self.plan.before) if self.plan.before is not None else None
 
 
 def applicable_views(scene: Scene) -> list[str]:
