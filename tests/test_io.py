@@ -290,3 +290,56 @@ def test_wider_bodies_than_the_plan_graph_keeps_apart_are_refused(tmp_path):
         load_problem(path)
     path.write_text(text.replace("  connectivity: 8\n", "  connectivity: 8\n  robot_radius: 0.4\n  collisions: false\n"))
     assert load_problem(path).robot_radius == 0.4
+
+
+def test_typed_robust_and_before_fields_are_written_where_plan_files_always_had_them(tmp_path):
+    """Plan.robust and Plan.before are the file's stats.robust (what the plan was made for,
+    before what was measured) and stats.before; a file reads back to the same fields and
+    writes back byte for byte."""
+    from attnplan.model import Robustness
+    from attnplan.noise import DriveNoise
+
+    one = Robot("a", 4.0, 1.0, ((1.0, 2.0),))
+    base = Plan(1, 0.0, (one,), (Policy(((0.0, 0.0), (4.0, 4.0))),), (Attention(0, "a", 1.0, 2.0),), 4.0, 4.0, "optimal", "greedy")
+    robust = Robustness(DriveNoise(0.2, stall_prob=0.02), 0.9, 300, level=0.75)
+    plan = dataclasses.replace(base, stats={"seconds": 0.1, "robust": {"coverage": 0.95}}, robust=robust, before=base)
+    data = plan_to_data(plan)
+    assert list(data["stats"]) == ["seconds", "robust", "before"]
+    assert data["stats"]["robust"] == {"speed_noise": 0.2, "stall_prob": 0.02, "quantile": 0.9, "scenarios": 300, "level": 0.75, "coverage": 0.95}
+    assert data["stats"]["before"] == plan_to_data(base)
+    path = tmp_path / "plan.json"
+    write_plan(plan, path)
+    loaded = load_plan(path)
+    assert loaded.robust == robust and loaded.before == base and loaded.stats == plan.stats
+    again = tmp_path / "again.json"
+    write_plan(loaded, again)
+    assert again.read_bytes() == path.read_bytes()
+
+
+def test_a_stats_robust_that_says_less_stays_free_form(tmp_path):
+    """A plan file whose stats.robust lacks what the plan was made for loads as before: its
+    stats as they are, and no robust field (it executes as a nominal plan)."""
+    data = json.loads(CORRIDOR_PLAN.read_text())
+    data["stats"]["robust"] = {"speed_noise": 0.2, "coverage": 0.9}
+    path = tmp_path / "plan.json"
+    path.write_text(json.dumps(data))
+    plan = load_plan(path)
+    assert plan.robust is None and plan.stats["robust"] == {"speed_noise": 0.2, "coverage": 0.9}
+
+
+def test_one_reader_for_the_distributions_of_files_and_flags():
+    import math
+
+    from attnplan.errors import InputError
+    from attnplan.io import parse_distribution
+    from attnplan.model import Distribution
+
+    flag = parse_distribution("lognormal:2,0.5", "--confirm-delay")
+    assert flag == Distribution.lognormal(2.0, 0.5) and flag.dist == "lognormal"
+    # Its median and log-sd, back from the mean and sd that problem files give.
+    assert math.exp(flag._log_params()[0]) == pytest.approx(2.0) and flag._log_params()[1] == pytest.approx(0.5)
+    assert parse_distribution("3", "--confirm-delay") == Distribution("constant", 3.0, 3.0)
+    assert parse_distribution("uniform:1,2", "--confirm-delay") == Distribution("uniform", 1.0, 2.0)
+    for bad in ("lognormal:0,1", "lognormal:2,50", "uniform:2,1", "normal:1,2", "-1", "1,2"):
+        with pytest.raises(InputError, match="--confirm-delay .*: give seconds"):
+            parse_distribution(bad, "--confirm-delay")
