@@ -82,9 +82,9 @@ def hindsight_bound(mission: Path, runs: int = 4000) -> tuple[float, float, floa
     """p95 makespan of the nominal order and of the best order per scenario (hindsight), in a
     model of the drive; one operator only (Figure 4). Returns (nominal p95, hindsight p95, ratio)."""
     from attnplan.io import load_problem
-    from attnplan.planning.planner import solve
     from attnplan.model import Robustness
     from attnplan.noise import DriveNoise
+    from attnplan.planning.planner import solve
     from attnplan.planning.robust import sample_piece_times
 
     problem = load_problem(mission)
