@@ -33,9 +33,9 @@ from attnplan.execution.simulate import Confirmations, realised_collisions, real
 from attnplan.execution.links import serve_controller
 from attnplan.execution.sessions import ControllerSession
 from attnplan.io import problem_from_data, write_plan
-from attnplan.model import Attention, Margin, Plan, Policy, Problem, Robot
+from attnplan.model import Attention, Distribution, Margin, Plan, Policy, Problem, Robot, Robustness
 from attnplan.planning.application import PlanRequest, checked_plan
-from attnplan.planning.robust import SpeedNoise
+from attnplan.noise import DriveNoise
 
 from test_transport import first_line
 from vda5050_bus import Bus
@@ -64,7 +64,7 @@ MISSION = {
         {"name": "r4", "length": 16, "type": "agv", "acceleration": 0.5, "critical": [[3, 6], {"span": [10, 12], "supervision": {"extra": [0.5, 1.5]}}]},
     ],
 }
-KINDS = {"nominal": {}, "margin": {"margin": Margin(1.0)}, "robust": {"robust": SpeedNoise(0.2, scenarios=100)}}
+KINDS = {"nominal": {}, "margin": {"margin": Margin(1.0)}, "robust": {"robust": Robustness(DriveNoise(0.2), scenarios=100)}}
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +109,7 @@ def test_simulated_runs_under_faults_complete_with_no_violation_or_collision(pla
 @pytest.mark.parametrize("kind", ["nominal", "robust"])
 def test_simulated_operators_confirm_late_or_not_at_all_and_nobody_enters_unconfirmed(plans, kind):
     plan = plans[kind]
-    confirmations = Confirmations("lognormal", 1.0, 0.5, miss=0.1)
+    confirmations = Confirmations(Distribution.lognormal(1.0, 0.5), miss=0.1)
     report = simulate(plan, 12, FAULTS, seed=5, options=ControllerOptions(confirm_timeout=5.0), confirmations=confirmations, time_limit=60)
     summary = report.summary()
     assert summary["completed"] == 12, summary["failures"][:3]

@@ -20,7 +20,8 @@ import yaml
 
 from .errors import InputError
 from .files import read_bytes, write_atomic  # noqa: F401 - write_atomic is io's public API too
-from .model import DEFAULT_ROBOT_RADIUS, MAX_CELLS, MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Check, Margin, Need, Operator, Plan, Policy, Problem, Robot, RouteRequest, SavedTree, Scenario, Segment, Supervision, merge_segments
+from .model import DEFAULT_ROBOT_RADIUS, MAX_CELLS, MAX_MAGNITUDE, MIN_MAGNITUDE, PLAN_STATUSES, Attention, Check, Distribution, Margin, Need, Operator, Plan, Policy, Problem, Robot, Robustness, RouteRequest, SavedTree, Scenario, Segment, merge_segments
+from .noise import DriveNoise
 # Grids, maps and scenario files import numpy: loaded when a workspace is read, so that
 # `attnplan check` of a plain problem starts without it (issue 11: well under 0.3 s).
 if TYPE_CHECKING:
@@ -318,7 +319,7 @@ def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Ro
             key = "segment" if "segment" in entry else "span"
             segment = entry[key]
             if "supervision" in entry:
-                supervision = _parse_supervision(fields, entry["supervision"], f"{at}: supervision")
+                supervision = parse_distribution(entry["supervision"], f"{at}: supervision", fields)
             need = Need(
                 fields.string(entry["skill"], f"{at}: skill") if "skill" in entry else None,
                 fields.integer(entry.get("operators", 1), f"{at}: operators", minimum=1, maximum=MAX_OPERATORS),
@@ -349,7 +350,7 @@ def _parse_robot(fields: _Fields, raw: Any, where: str, allowed: set[str]) -> Ro
         position = fields.number(entry["at"], f"{at}: at")
         if not 0 < position < length:
             raise fields.fail(f"{at}: at", f"must be inside the trajectory (0, {_show(length)}), not {_show(position)}")
-        checks.append(Check(position, _parse_supervision(fields, {k: v for k, v in entry.items() if k != "at"}, at)))
+        checks.append(Check(position, parse_distribution({k: v for k, v in entry.items() if k != "at"}, at, fields)))
     critical, merged_needs = _merge_with_needs(fields, where, segments, needs)
     for check in checks:
         if not any(s < check.position <= f for s, f in critical):
@@ -472,8 +473,28 @@ def _fits_shifts(able: list[Operator], count: int, earliest: float, stay: float)
     return False
 
 
-def _parse_supervision(fields: _Fields, raw: Any, where: str) -> Supervision:
-    """``{extra: [lo, hi]}`` or ``{dist: lognormal, mean: m, sd: s}`` (seconds)."""
+def parse_distribution(raw: Any, where: str, fields: _Fields | None = None) -> Distribution:
+    """A :class:`~attnplan.model.Distribution` of seconds, the one reader of both syntaxes.
+
+    With ``fields`` (a problem or plan file's): a mapping ``{extra: [lo, hi]}`` (uniform) or
+    ``{dist: lognormal, mean: m, sd: s}``, each number within the supported magnitudes.
+    Without (a flag, which ``where`` names): a text, ``2`` (a constant), ``uniform:LO,HI``
+    (0 <= LO <= HI) or ``lognormal:MEDIAN,SIGMA`` (median > 0).
+
+    Raises
+    ------
+    InputError
+        Naming the file and field, or the flag, and the syntax wanted.
+
+    Examples
+    --------
+    >>> parse_distribution("uniform:0.5,1.5", "--confirm-delay")
+    Distribution(dist='uniform', low=0.5, high=1.5, mean=0.0, sd=0.0)
+    >>> parse_distribution("2", "--confirm-delay").reserve
+    2.0
+    """
+    if fields is None:
+        return _distribution_of_text(raw, where)
     entry = fields.mapping(raw, where, {"extra", "dist", "mean", "sd"}, set())
     if "extra" in entry:
         if set(entry) != {"extra"}:
@@ -485,14 +506,42 @@ def _parse_supervision(fields: _Fields, raw: Any, where: str) -> Supervision:
         high = fields.magnitude(pair[1], f"{where}: extra[1]", zero=None)
         if low > high:
             raise fields.fail(f"{where}: extra", f"lo {_show(low)} is above hi {_show(high)}")
-        return Supervision("uniform", low=low, high=high)
+        return Distribution("uniform", low=low, high=high)
     if entry.get("dist") != "lognormal" or set(entry) != {"dist", "mean", "sd"}:
         raise fields.fail(where, "must be {extra: [lo, hi]} or {dist: lognormal, mean: m, sd: s}")
     mean = fields.magnitude(entry["mean"], f"{where}: mean", zero=None)
     sd = fields.magnitude(entry["sd"], f"{where}: sd", zero="a fixed time")
-    supervision = Supervision("lognormal", mean=mean, sd=sd)
-    fields.magnitude(supervision.reserve, f"{where}: its 95% quantile", zero=None)
-    return supervision
+    distribution = Distribution("lognormal", mean=mean, sd=sd)
+    fields.magnitude(distribution.reserve, f"{where}: its 95% quantile", zero=None)
+    return distribution
+
+
+def _distribution_of_text(text: Any, where: str) -> Distribution:
+    """A flag's distribution: ``2``, ``uniform:LO,HI`` or ``lognormal:MEDIAN,SIGMA``."""
+    usage = InputError(f"{where} {text!r}: give seconds (2), lognormal:MEDIAN,SIGMA (median > 0) or uniform:LO,HI (0 <= LO <= HI)")
+    if not isinstance(text, str):
+        raise usage
+    kind, _, rest = text.partition(":")
+    try:
+        values = [float(kind)] * 2 if not rest else [float(x) for x in rest.split(",")]
+    except ValueError:
+        raise usage from None
+    kind = "constant" if not rest else kind
+    if kind not in ("constant", "lognormal", "uniform") or len(values) != 2 or not all(math.isfinite(v) and v >= 0 for v in values):
+        raise usage
+    if (kind == "lognormal" and values[0] <= 0) or (kind == "uniform" and values[1] < values[0]):
+        raise usage
+    if kind == "constant":
+        return Distribution("constant", low=values[0], high=values[0])
+    if kind == "uniform":
+        return Distribution("uniform", low=values[0], high=values[1])
+    try:
+        distribution = Distribution.lognormal(*values)
+    except OverflowError:
+        raise usage from None
+    if not (math.isfinite(distribution.mean) and math.isfinite(distribution.sd)):
+        raise usage
+    return distribution
 
 
 def _unique_names(fields: _Fields, robots: list[Robot]) -> None:
@@ -609,7 +658,7 @@ def _parse_zone(fields: _Fields, raw: Any, where: str, allowed: set[str], operat
     entry = fields.mapping(raw, where, allowed, allowed & {"rect"})
     skill = fields.string(entry["skill"], f"{where}: skill") if "skill" in entry else None
     count = fields.integer(entry.get("operators", 1), f"{where}: operators", minimum=1, maximum=MAX_OPERATORS)
-    supervision = _parse_supervision(fields, entry["supervision"], f"{where}: supervision") if "supervision" in entry else None
+    supervision = parse_distribution(entry["supervision"], f"{where}: supervision", fields) if "supervision" in entry else None
     if not team:
         if skill is not None:
             raise fields.fail(f"{where}: skill", f"asks for the skill {skill!r}, but the {operators} operators are identical: list them by name with their skills")
@@ -790,8 +839,8 @@ def _robot_to_data(robot: Robot) -> dict[str, Any]:
     return data
 
 
-def _supervision_to_data(supervision: Supervision) -> dict[str, Any]:
-    if supervision.dist == "uniform":
+def _supervision_to_data(supervision: Distribution) -> dict[str, Any]:
+    if supervision.dist != "lognormal":  # a constant is the uniform of one value
         return {"extra": [supervision.low, supervision.high]}
     return {"dist": "lognormal", "mean": supervision.mean, "sd": supervision.sd}
 
@@ -817,7 +866,7 @@ def plan_to_data(plan: Plan) -> dict[str, Any]:
         "lower_bound": plan.lower_bound,
         "status": plan.status,
         "solver": plan.solver,
-        "stats": dict(plan.stats),
+        "stats": _stats_to_data(plan),
         "robots": robots,
         "attention": [
             {"operator": _operator_name(plan.team, a.operator), "robot": a.robot, "start": a.start, "end": a.end} for a in plan.attention
@@ -845,7 +894,7 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
     status = top["status"]
     if status not in PLAN_STATUSES:
         raise fields.fail("status", f"must be one of {', '.join(PLAN_STATUSES)}, not {kind_of(status)}")
-    stats = _parse_stats(fields, top.get("stats", {}), path)
+    stats, robust, before = _parse_stats(fields, top.get("stats", {}), path)
     robots, policies = [], []
     for i, raw in enumerate(fields.sequence(top["robots"], "robots")):
         where = _robot_label(i, raw)
@@ -896,6 +945,8 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
         robot_radius=fields.magnitude(top["robot_radius"], "robot_radius", zero=None) if "robot_radius" in top else None,
         margin=_parse_margin(fields, top["margin"]) if "margin" in top else None,
         team=team,
+        robust=robust,
+        before=before,
     )
 
 
@@ -915,10 +966,39 @@ def _parse_margin(fields: _Fields, raw: Any) -> Margin:
 # Items of a plan's free-form stats that figures and summaries read, with their types.
 STATS_NUMBERS = ("seconds", "makespan_without_replanning", "time_saved", "schedule_lower_bound")
 STATS_TEXTS = ("replan", "schedule_status")
+# What a robust plan states it was made for (Plan.robust), first in stats.robust.
+ROBUST_STATED = ("speed_noise", "stall_prob", "quantile", "scenarios", "level")
 
 
-def _parse_stats(fields: _Fields, raw: Any, path: str | os.PathLike[str]) -> dict[str, Any]:
-    """The plan's stats: free-form solver details, except the items that views read."""
+def _stats_to_data(plan: Plan) -> dict[str, Any]:
+    """The plan's stats as its file holds them: with, in stats.robust, what a robust plan was
+    made for (before what was measured), and the plan before re-planning as stats.before."""
+    stats = dict(plan.stats)
+    if plan.robust is not None:
+        robust = plan.robust
+        stated = {"speed_noise": robust.noise.speed_noise, "stall_prob": robust.noise.stall_prob, "quantile": robust.quantile,
+                  "scenarios": robust.scenarios, "level": robust.level}
+        stats["robust"] = {**stated, **stats.get("robust", {})}
+    if plan.before is not None:
+        stats["before"] = plan_to_data(plan.before)
+    return stats
+
+
+def _parse_robust(raw: Any) -> Robustness | None:
+    """What stats.robust says a robust plan was made for; None when it says less (a plan file
+    of another version: its stats stay free-form, and the plan is executed as a nominal one)."""
+    if not isinstance(raw, Mapping) or not all(key in raw for key in ROBUST_STATED):
+        return None
+    numbers = [raw[key] for key in ROBUST_STATED]
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in numbers) or not isinstance(raw["scenarios"], int):
+        return None
+    speed_noise, stall_prob, quantile, scenarios, level = numbers
+    return Robustness(DriveNoise(speed_noise, stall_prob=stall_prob), quantile, scenarios, level=level)
+
+
+def _parse_stats(fields: _Fields, raw: Any, path: str | os.PathLike[str]) -> tuple[dict[str, Any], Robustness | None, Plan | None]:
+    """The plan's stats (free-form solver details, except the items that views read), what a
+    robust plan was made for, and the plan before re-planning."""
     if not isinstance(raw, Mapping):
         raise fields.fail("stats", f"must be a mapping, not {kind_of(raw)}")
     for key in STATS_NUMBERS:
@@ -930,10 +1010,13 @@ def _parse_stats(fields: _Fields, raw: Any, path: str | os.PathLike[str]) -> dic
     per_robot = raw.get("robots", {})
     if not isinstance(per_robot, Mapping) or not all(isinstance(entry, Mapping) for entry in per_robot.values()):
         raise fields.fail("stats: robots", "must map robot names to mappings of details")
-    if "before" in raw:
-        # The plan without re-planning, drawn by the replan view: a plan in its own right.
-        plan_from_data(raw["before"], f"{path}: stats.before")
-    return dict(raw)
+    stats = dict(raw)
+    # The plan without re-planning, drawn by the replan view: a plan in its own right.
+    before = plan_from_data(stats.pop("before"), f"{path}: stats.before") if "before" in stats else None
+    robust = _parse_robust(stats.get("robust"))
+    if robust is not None:
+        stats["robust"] = {k: v for k, v in stats["robust"].items() if k not in ROBUST_STATED}
+    return stats, robust, before
 
 
 def _parse_policy(fields: _Fields, raw: Any, where: str, *, profiled: bool = False) -> Policy:

@@ -8,9 +8,11 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from .noise import DriveNoise
+
 Segment = tuple[float, float]
 Breakpoint = tuple[float, float]
-Cell = tuple[int, int]  # (x, y) on a grid: x to the right, y down
+Cell = tuple[int, int]  # (x, y) on a grid: x to the right, y down, (0, 0) top-left
 PlanStatus = Literal["optimal", "feasible"]
 PLAN_STATUSES: tuple[str, ...] = ("optimal", "feasible")
 
@@ -23,14 +25,22 @@ PLAN_STATUSES: tuple[str, ...] = ("optimal", "feasible")
 MIN_MAGNITUDE = 1e-6
 MAX_MAGNITUDE = 1e9
 
+# Two times (seconds) or arc lengths closer than this are the same instant or place for the
+# solvers and the executor (scaled by the magnitude where they compare a mission's times).
+# The checker keeps its own rule (check.py) so that it shares no tolerance with what it judges.
+TOLERANCE = 1e-9
+
 # The most cells a grid may have, from a map file or given inline: 2**26 cells take about
 # 130 MB as the blocked and dangerous masks, before any search runs on them.
 MAX_CELLS = 2**26
 
+# The length of a diagonal step between neighbouring grid cells (a straight step is 1).
+SQRT2 = math.sqrt(2.0)
+
 # Robots sharing a map are discs of this radius (in cells) unless the workspace says other:
 # the continuous-time MAPF convention, at which a robot moving diagonally past one standing
 # in the neighbouring cell just touches it (allowed).
-DEFAULT_ROBOT_RADIUS = math.sqrt(2.0) / 4
+DEFAULT_ROBOT_RADIUS = SQRT2 / 4
 
 
 def merge_segments(segments: Sequence[Sequence[float]]) -> tuple[Segment, ...]:
@@ -55,19 +65,27 @@ Z95 = 1.6448536269514722
 
 
 @dataclass(frozen=True)
-class Supervision:
-    """Operator time at a critical segment beyond the robot's crossing (e.g. a manual check).
+class Distribution:
+    """A random number of seconds: the operator time of a check, a simulated operator's delay.
 
-    Uniform between ``low`` and ``high`` (``supervision: {extra: [lo, hi]}``) or lognormal
-    with ``mean`` and ``sd`` (``{dist: lognormal, mean: m, sd: s}``). Plans reserve
-    :attr:`reserve` seconds: the high end, or the lognormal's 95% quantile.
+    ``constant`` (``low``), uniform between ``low`` and ``high``, or lognormal with ``mean``
+    and ``sd`` (:meth:`lognormal` builds one from its median and log-sd). Problem files give
+    ``supervision: {extra: [lo, hi]}`` or ``{dist: lognormal, mean: m, sd: s}``, flags ``2``,
+    ``uniform:LO,HI`` or ``lognormal:MEDIAN,SIGMA`` (io.parse_distribution reads both). Plans
+    reserve :attr:`reserve` seconds: the high end, or the lognormal's 95% quantile.
     """
 
-    dist: Literal["uniform", "lognormal"]
+    dist: Literal["constant", "uniform", "lognormal"]
     low: float = 0.0
     high: float = 0.0
     mean: float = 0.0
     sd: float = 0.0
+
+    @classmethod
+    def lognormal(cls, median: float, sigma: float) -> Distribution:
+        """The lognormal exp(log(median) + sigma N(0, 1)), by its mean and sd."""
+        mean = median * math.exp(sigma * sigma / 2)
+        return cls("lognormal", mean=mean, sd=mean * math.sqrt(math.expm1(sigma * sigma)))
 
     def _log_params(self) -> tuple[float, float]:
         sigma2 = math.log1p((self.sd / self.mean) ** 2)
@@ -76,13 +94,17 @@ class Supervision:
     @property
     def reserve(self) -> float:
         """The seconds a plan keeps the operator for it."""
+        if self.dist == "constant":
+            return self.low
         if self.dist == "uniform":
             return self.high
         mu, sigma = self._log_params()
         return math.exp(mu + Z95 * sigma)
 
     def draw(self, rng: Any) -> float:
-        """One realised duration (``rng``: a numpy Generator)."""
+        """One realised duration (``rng``: a numpy Generator; a constant draws nothing)."""
+        if self.dist == "constant":
+            return self.low
         if self.dist == "uniform":
             return float(rng.uniform(self.low, self.high))
         mu, sigma = self._log_params()
@@ -95,7 +117,7 @@ class Check:
     supervised, while the operator completes ``supervision``."""
 
     position: float
-    supervision: Supervision
+    supervision: Distribution
 
 
 @dataclass(frozen=True)
@@ -369,11 +391,33 @@ class Margin:
 
 
 @dataclass(frozen=True)
+class Robustness:
+    """What a robust plan is made for (planning.robust): the drive ``noise``, and the wanted
+    probability ``quantile`` that operator capacity holds without re-planning.
+
+    ``scenarios`` is how many executions to sample (twice as many again verify the plan and
+    then measure it), from ``seed``. Every step also takes ``step_overhead`` seconds more:
+    the controller's round trip (a command and the robot's report; the simulator's message
+    latency is 0.01 s each way). With ``level`` the stretches are reserved at that quantile
+    level without searching: a robust plan states the level it chose, and the controller's
+    re-plans keep it.
+    """
+
+    noise: DriveNoise
+    quantile: float = 0.95
+    scenarios: int = 1000
+    seed: int = 0
+    step_overhead: float = 0.02
+    level: float | None = None
+
+
+@dataclass(frozen=True)
 class Plan:
     """A solver's answer: one policy per robot, the attention list, and how good it is.
 
     A plan is self-contained: it repeats the robots' data so that it can be checked and drawn
-    without the problem file.
+    without the problem file. ``stats`` holds free-form details for people (solver times,
+    what was measured); what other code reads back has a field of its own.
     """
 
     operators: int
@@ -389,6 +433,8 @@ class Plan:
     robot_radius: float | None = None  # robots are discs kept apart (None: they have no body)
     margin: Margin | None = None  # supervision padded around every stay (None: none)
     team: tuple[Operator, ...] = ()  # the named operators (Attention.operator indexes it)
+    robust: Robustness | None = None  # what a robust plan was made for, with the level it chose
+    before: Plan | None = None  # a re-planned plan's plan of the shortest routes (for figures)
 
     @property
     def gap(self) -> float:

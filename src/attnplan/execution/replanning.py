@@ -12,8 +12,8 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from ..errors import AttnplanError
-from ..model import Check, Operator, Plan, Problem, Robot, Supervision, merge_segments
-from .track import _EPS, Track
+from ..model import TOLERANCE, Check, Distribution, Operator, Plan, Problem, Robot, merge_segments
+from .track import Track
 
 logger = logging.getLogger(__name__)
 
@@ -77,7 +77,7 @@ class Replanning:
         """Drift without a report: a robot moving or waiting past its planned departure
         (the latest of them names the re-plan)."""
         due = self._top(self._stuck, "stuck_entry")
-        if due is None or now < max(due, self._floor) - _EPS:
+        if due is None or now < max(due, self._floor) - TOLERANCE:
             return
         track = self.tracks[self._stuck[0][2]]
         self.last_drift_check = now
@@ -178,7 +178,7 @@ class Replanning:
             return
         for track, robot, policy in zip(active, problem.robots, new.policies, strict=True):
             grant = self.arbiter.grants.get(robot.name)
-            if grant is not None and robot.critical and robot.critical[0][0] <= _EPS:
+            if grant is not None and robot.critical and robot.critical[0][0] <= TOLERANCE:
                 end = robot.critical[0][1]
                 if policy.departure(end) > end / robot.speed + robot.check_time((0.0, end)) + 1e-6:
                     note = f"it would have {robot.name} pause inside critical segment {grant.segment + 1}"
@@ -211,9 +211,9 @@ def _with_time_at(checks: list[Check], position: float, extra: float) -> list[Ch
     for k, check in enumerate(checks):
         if abs(check.position - position) <= 1e-6:
             total = check.supervision.reserve + extra
-            checks[k] = replace(check, supervision=Supervision("uniform", total, total))
+            checks[k] = replace(check, supervision=Distribution("uniform", total, total))
             return checks
-    return [*checks, Check(position, Supervision("uniform", extra, extra))]
+    return [*checks, Check(position, Distribution("uniform", extra, extra))]
 
 
 def _shifted(operator: Operator, now: float) -> Operator:
@@ -225,15 +225,8 @@ def _shifted(operator: Operator, now: float) -> Operator:
 
 
 def _robust_noise(plan: Plan):
-    """The speed noise a robust plan was made for (None for a nominal plan); re-plans of
-    the rest of the mission keep its quantile level and sample fewer scenarios, to stay fast."""
-    from ..planning.robust import SpeedNoise
-
-    spec = plan.stats.get("robust")
-    if not isinstance(spec, dict):
+    """What a robust plan was made for (None for a nominal plan); re-plans of the rest of
+    the mission keep its quantile level and sample fewer scenarios, to stay fast."""
+    if plan.robust is None or plan.robust.level is None:
         return None
-    try:
-        level = min(1.0, max(0.5, float(spec["level"])))
-        return SpeedNoise(float(spec["speed_noise"]), float(spec["quantile"]), 200, float(spec.get("stall_prob", 0.0)), level=level)
-    except (KeyError, TypeError, ValueError):
-        return None
+    return replace(plan.robust, scenarios=200, level=min(1.0, max(0.5, plan.robust.level)))

@@ -15,7 +15,8 @@ import heapq
 import math
 
 from .protocol import Outgoing
-from .track import _EPS, Track
+from ..model import TOLERANCE
+from .track import Track
 
 
 class Timers:
@@ -27,11 +28,11 @@ class Timers:
         out: Outgoing = []
         if self.done:
             return out
-        if now >= self.watchdog - _EPS:
+        if now >= self.watchdog - TOLERANCE:
             return self.abort(now, f"watchdog stopped the run at t={self.watchdog:.3f}", f"watchdog: mission not finished by t={self.watchdog:.3f}")
         self._flush()
         due = []
-        while self._timers and self._timers[0][0] <= now + _EPS:
+        while self._timers and self._timers[0][0] <= now + TOLERANCE:
             _, stamp, name = heapq.heappop(self._timers)
             track = self.tracks[name]
             if stamp == track.timer_entry[1]:
@@ -42,11 +43,11 @@ class Timers:
             if not track.active:
                 continue
             if not track.connected:
-                if track.lost_since is not None and now - track.lost_since >= self.options.reconnect_timeout - _EPS:
+                if track.lost_since is not None and now - track.lost_since >= self.options.reconnect_timeout - TOLERANCE:
                     self._fail(track, now, f"disconnected for {now - track.lost_since:.3f} s", out)
                 continue
-            if track.pending is not None and now >= track.deadline - _EPS:
-                if now - track.progress_at >= self.options.stall_timeout - _EPS:
+            if track.pending is not None and now >= track.deadline - TOLERANCE:
+                if now - track.progress_at >= self.options.stall_timeout - TOLERANCE:
                     self._fail(track, now, f"no progress for {now - track.progress_at:.3f} s", out)
                     continue
                 if not track.acked:
@@ -56,10 +57,10 @@ class Timers:
                     track.query_seq = self.seq
                     out.append((track.robot.name, {"type": "query", "seq": self.seq}))
                     track.deadline = now + self.options.ack_timeout
-            if track.hold_until is not None and now >= track.hold_until - _EPS:
+            if track.hold_until is not None and now >= track.hold_until - TOLERANCE:
                 track.hold_until = None
                 self._pump(track, now, out)
-            if track.check_until is not None and now >= track.check_until - _EPS:
+            if track.check_until is not None and now >= track.check_until - TOLERANCE:
                 track.check_until = None
                 grant = self.arbiter.grants.get(track.robot.name)
                 if grant is not None and track.waypoint >= track.route.segments[grant.segment][1]:

@@ -9,11 +9,10 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..model import Check, Policy, Robot
+from ..model import TOLERANCE, Check, Policy, Robot
 from ..waypoints import Route
 
 # Times (plan seconds) this close are the same time, for the controller and its parts.
-_EPS = 1e-9
 
 
 @dataclass(frozen=True)
