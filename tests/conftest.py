@@ -1,11 +1,6 @@
-import sys
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from helpers import Processes  # noqa: E402 - after the path that finds it
+from helpers import Processes  # tests/support/, on the path (pyproject.toml: pythonpath)
 
 
 @pytest.fixture

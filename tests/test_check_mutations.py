@@ -1,6 +1,6 @@
 """Property-based attacks on the checker: mutate valid solver plans (shift, split, scale, drop or
 move attention, reorder, change the claims) and require ``check_plan`` to agree with the
-brute-force rational re-check in tests/rational_check.py.
+brute-force rational re-check in tests/support/rational_check.py.
 
 Composed plans (the combined model of issue 27: lanes with acceleration limits, named
 operators on shifts, k-operator segments, checks, a switch time and margins; a shared map

@@ -90,7 +90,7 @@ def test_a_wait_then_an_accelerating_crossing_reports_the_true_closest_approach(
 
 
 def test_the_rational_re_check_finds_the_same_closest_approaches_by_its_own_quartics():
-    """tests/rational_check.py measures bodies apart from the checker (rationals, the quartic
+    """tests/support/rational_check.py measures bodies apart from the checker (rationals, the quartic
     of the squared distance per common piece): the braking robot comes 0.5 from the one ahead
     (2r - 0.5 too close), the mirror case stays clear, a diagonal pass just touches (allowed)."""
     a, b = body("a", [(0, 0), (1, 0), (2, 0)]), body("b", [(1, 0), (2, 0), (3, 0)])

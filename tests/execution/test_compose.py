@@ -4,7 +4,7 @@ break, a switch time, a zone asking for two operators and a check, a lane segmen
 check; nominal, with a margin and robust. Each runs in the simulator under faults (speed
 noise 0.2, message loss 0.1, stalls 0.02), with simulated and with console confirmations,
 over TCP to robot processes and over VDA 5050 (the in-process bus here; the broker and AGV
-processes in tests/test_vda5050_cli.py): every run completes with 0 violations and 0
+processes in tests/execution/vda5050/test_cli.py): every run completes with 0 violations and 0
 collisions, judged by the independent checker on the realised motion.
 
 Also the two failures the composed plans found, each on a mission of its own: a robot that
@@ -36,7 +36,7 @@ from attnplan.model import Attention, Margin, Plan, Policy, Problem, Robot
 from attnplan.planning.application import PlanRequest, checked_plan
 from attnplan.planning.robust import SpeedNoise
 
-from test_transport import first_line
+from .test_transport import first_line
 from vda5050_bus import Bus
 
 FAULTS = FaultModel(speed_noise=0.2, message_loss=0.1, stall_prob=0.02)

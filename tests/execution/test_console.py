@@ -21,7 +21,7 @@ from attnplan.execution.console import Console, ConsoleThread
 
 from helpers import wait_for
 
-FIGURE = Path(__file__).resolve().parent.parent / "docs" / "figures" / "console.png"
+FIGURE = Path(__file__).resolve().parents[2] / "docs" / "figures" / "console.png"
 TOKENS = {"ana": "token-of-ana", "bo": "token-of-bo"}
 
 
@@ -212,7 +212,7 @@ def test_publish_refuses_what_browsers_cannot_parse():
     assert console.latest is None
 
 
-# --- what strangers on the network may send (tests/test_console_attacks.py: on real processes) ---
+# --- what strangers on the network may send (tests/execution/test_console_attacks.py: on real processes) ---
 
 @pytest.mark.parametrize("options", [{"max_connections": 0}, {"max_connections": True}, {"max_connections": 2.5},
                                      {"idle_timeout": 0}, {"idle_timeout": float("nan")}, {"idle_timeout": float("inf")},

@@ -197,7 +197,7 @@ def test_tcp_handshake_deadline_runs_from_accept_whatever_the_peer_sends(plan, c
 
 def test_tcp_caps_unauthenticated_connections_by_evicting_the_oldest(plan):
     """At the cap a new connection is not turned away (idle peers would lock every robot
-    out): the oldest connection in the handshake goes instead. More in test_transport_attacks."""
+    out): the oldest connection in the handshake goes instead. More in test_transport_attacks.py."""
     listener = Listener(plan, handshake_timeout=60.0, max_unauthenticated=3)
     try:
         held = [listener.connect() for _ in range(3)]

@@ -22,10 +22,10 @@ from attnplan.execution.simulate import Confirmations
 from attnplan.instances import random_problem
 from attnplan.io import problem_from_data
 from attnplan.planning.planner import solve
-from test_console import open_page
+from .test_console import open_page
 
-FIGURE = Path(__file__).resolve().parent.parent / "docs" / "figures" / "console.png"
-EXAMPLE = Path(__file__).parent.parent / "examples" / "team12.yaml"
+FIGURE = Path(__file__).resolve().parents[2] / "docs" / "figures" / "console.png"
+EXAMPLE = Path(__file__).parents[2] / "examples" / "team12.yaml"
 
 
 class LiveRun:

@@ -24,7 +24,7 @@ from attnplan.model import Operator
 from attnplan.planning.planner import solve
 from attnplan.planning.shared_map import plan_shared_map
 
-EXAMPLES = Path(__file__).parent.parent / "examples"
+EXAMPLES = Path(__file__).parents[2] / "examples"
 FAULTS = FaultModel(speed_noise=0.2, message_loss=0.1, stall_prob=0.02, failure_prob=0.002)
 
 

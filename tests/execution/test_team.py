@@ -17,7 +17,7 @@ from attnplan.io import problem_from_data
 from attnplan.model import Operator
 from attnplan.planning.planner import solve
 
-EXAMPLE = Path(__file__).parent.parent / "examples" / "team12.yaml"
+EXAMPLE = Path(__file__).parents[2] / "examples" / "team12.yaml"
 
 
 def _team():

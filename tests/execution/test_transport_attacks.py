@@ -28,9 +28,9 @@ from attnplan.execution.transport import PendingHandshakes, RobotSession, encode
 from attnplan.planning.planner import solve
 
 from helpers import problem
-from test_exec_handshake import SECRET as SECRET_BYTES
-from test_exec_handshake import Listener, closed_by_peer
-from test_transport import SECRET, controller, files, kill_and_restart, plan, robot  # noqa: F401 - fixtures
+from .test_handshake import SECRET as SECRET_BYTES
+from .test_handshake import Listener, closed_by_peer
+from .test_transport import SECRET, controller, files, kill_and_restart, plan, robot  # noqa: F401 - fixtures
 
 # The controller's default deadline for the first hello, and what a loaded machine may add.
 HELLO_TIMEOUT, HANDSHAKE_TIMEOUT = 2.0, 10.0

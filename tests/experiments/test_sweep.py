@@ -31,7 +31,7 @@ from attnplan.experiments.sweep import (
 from attnplan.io import load_problem, plan_from_data
 from attnplan.check import check_plan
 
-EXAMPLES = Path(__file__).parent.parent / "examples"
+EXAMPLES = Path(__file__).parents[2] / "examples"
 
 # Exact with one CP-SAT worker and greedy are reproducible on runs that end before their time
 # limit, which these tiny ones do; sipp's loop runs to the end whatever the clock says. The

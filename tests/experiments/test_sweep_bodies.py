@@ -19,7 +19,7 @@ from attnplan.model import DEFAULT_ROBOT_RADIUS
 from attnplan.workspace.generate import random_scenario_data
 from attnplan.workspace.scen import parse_scen
 
-MAPS = Path(__file__).parent.parent / "examples" / "maps"
+MAPS = Path(__file__).parents[2] / "examples" / "maps"
 SCEN = "random-16-16-random-1.scen"
 
 # The keys of _config(tmp_path, False), as attnplan computed them for the same config without

@@ -10,7 +10,7 @@ from attnplan.cli import main
 from attnplan.experiments.sweep import expand_runs, load_sweep, resolve_config
 from attnplan.experiments.table1 import table1_config
 
-ROOT = Path(__file__).parent.parent
+ROOT = Path(__file__).parents[2]
 
 
 def test_the_default_options_are_the_shipped_sweep_run_for_run():

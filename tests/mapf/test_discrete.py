@@ -14,7 +14,7 @@ from attnplan.workspace.grid import Grid, empty_grid, with_rectangles
 from attnplan.workspace.movingai import load_map
 from attnplan.workspace.scen import parse_scen
 
-MAPS = Path(__file__).resolve().parents[2] / "shared" / "maps"
+MAPS = Path(__file__).resolve().parents[3] / "shared" / "maps"
 
 
 def conflicts(grid: Grid, starts, goals, solution: DiscreteSolution) -> list[str]:

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from test_tpg import _random_walks
+from .test_tpg import _random_walks
 
 from attnplan.check import check_collisions, check_plan
 from attnplan.mapf.schedule import schedule_graph

@@ -22,7 +22,7 @@ from attnplan.io import load_problem, plan_from_data, plan_to_data
 from attnplan.model import Margin, Scenario
 from attnplan.planning.application import PlanRequest, checked_plan, option_conflicts
 
-EXAMPLES = Path(__file__).parent.parent / "examples"
+EXAMPLES = Path(__file__).parents[2] / "examples"
 FIGURE4 = EXAMPLES / "figure4.yaml"
 CORRIDOR = EXAMPLES / "corridor.yaml"  # a workspace whose robots have bodies (the default)
 

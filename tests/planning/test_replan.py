@@ -98,7 +98,7 @@ def finish_from_policies(plan) -> float:
 
 
 def reference_optimum(plan) -> float:
-    """The brute-force optimum for the plan's own routes (tests/reference.py)."""
+    """The brute-force optimum for the plan's own routes (tests/support/reference.py)."""
     return brute_force_makespan([(r.length, r.speed, list(r.critical)) for r in plan.robots], plan.operators, plan.switch_time)
 
 

@@ -23,7 +23,7 @@ from attnplan.planning.robust import SpeedNoise, expand_segments
 from attnplan.planning.shared_map import replan_with_bodies
 from attnplan.instances import random_scenario
 
-FIGURE4 = Path(__file__).resolve().parents[1] / "examples" / "figure4.yaml"
+FIGURE4 = Path(__file__).resolve().parents[2] / "examples" / "figure4.yaml"
 TWO = Problem(1, (Robot("a", 12.0, 1.0, ((2.0, 5.0),)), Robot("b", 12.0, 1.0, ((3.0, 6.0), (8.0, 9.0)))))
 
 

@@ -23,7 +23,7 @@ from attnplan.planning.shared_map import DEFAULT_RADIUS, plan_shared_map, replan
 from attnplan.scheduling.jobs import StayNeed
 from attnplan.workspace.grid import Zone, empty_grid, with_rectangles
 
-COMPOSE = Path(__file__).resolve().parents[1] / "examples" / "compose"
+COMPOSE = Path(__file__).resolve().parents[2] / "examples" / "compose"
 ROBUST_KEYS = {"speed_noise", "stall_prob", "quantile", "scenarios", "level", "coverage", "windows", "nominal_makespan", "makespan_quantile", "model"}
 
 

@@ -22,8 +22,8 @@ from attnplan.plotting.html import save_html, viewer_data
 from attnplan.plotting.motion import positions, state_intervals, waits
 from attnplan.plotting.style import robot_color
 
-ROOT = Path(__file__).parent.parent
-DATA = Path(__file__).parent / "data"
+ROOT = Path(__file__).parents[2]
+DATA = Path(__file__).parents[1] / "data"
 FIGURE4_PLAN = DATA / "figure4.plan.json"
 CORRIDOR_PLAN = DATA / "corridor.plan.json"
 CORRIDOR = DATA / "corridor.yaml"  # examples/corridor.yaml without bodies: corridor.plan.json's problem

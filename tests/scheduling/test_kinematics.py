@@ -22,7 +22,7 @@ from attnplan.scheduling.lanes import retime_lanes
 from attnplan.scheduling.mission import relaxed_mission, solve_mission_exact
 from attnplan.scheduling.kinematics import free_run, time_at
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 F4 = EXAMPLES / "figure4-accel.yaml"
 
 

@@ -1,6 +1,6 @@
 """The planning core (scheduling/mission.py, scheduling/lanes.py): every feature at once.
 
-Exact is compared with an independent brute force (tests/reference.py) whose robots'
+Exact is compared with an independent brute force (tests/support/reference.py) whose robots'
 timings come from kinematics written here; greedy and exact plans of random combined
 missions go through the checker; the serial schedule with precedences is verified by an
 independent reading of its constraints.

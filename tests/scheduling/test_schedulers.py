@@ -20,7 +20,7 @@ from attnplan.scheduling.greedy import _static_rules, dispatch, justify, solve_g
 from attnplan.scheduling.jobs import job_chains
 from attnplan.scheduling.plans import plan_from_starts
 
-EXAMPLES = Path(__file__).parent.parent / "examples"
+EXAMPLES = Path(__file__).parents[2] / "examples"
 
 # (problem, optimal makespan), each worked out by hand.
 HAND = {

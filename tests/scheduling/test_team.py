@@ -19,7 +19,7 @@ from attnplan.model import Attention
 from attnplan.planning.planner import solve
 from reference import brute_force_team_makespan
 
-EXAMPLE = Path(__file__).parent.parent / "examples" / "team12.yaml"
+EXAMPLE = Path(__file__).parents[2] / "examples" / "team12.yaml"
 
 
 def _random_instance(rng: random.Random) -> dict:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from jsonschema import Draft202012Validator, FormatChecker
 
-SCHEMA_DIR = Path(__file__).parent / "data" / "vda5050"
+SCHEMA_DIR = Path(__file__).parents[1] / "data" / "vda5050"
 KINDS = ("order", "instantActions", "state", "connection", "visualization", "factsheet")
 
 SCHEMAS: dict[str, dict] = {

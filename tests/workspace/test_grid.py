@@ -15,7 +15,7 @@ from attnplan.workspace.critical import critical_segments
 from attnplan.workspace.grid import Grid, empty_grid, path_length, with_rectangles
 from attnplan.workspace.movingai import load_map, parse_map
 
-MAPS = Path(__file__).parent.parent.parent / "shared" / "maps"
+MAPS = Path(__file__).parents[3] / "shared" / "maps"
 
 SMALL = "type octile\nheight 3\nwidth 4\nmap\n.@S.\nGTW.\n..O.\n"
 

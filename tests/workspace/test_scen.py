@@ -11,7 +11,7 @@ from attnplan.workspace.grid import with_rectangles, empty_grid
 from attnplan.workspace.movingai import load_map
 from attnplan.workspace.scen import parse_scen, scen_agents
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "maps"
+SHARED = Path(__file__).resolve().parents[3] / "shared" / "maps"
 
 TEXT = "version 1\r\n0\tm.map\t4\t3\t0\t0\t3\t2\t3.82842712\r\n\r\n1\tm.map\t4\t3\t3\t0\t0\t2\t3.82842712\n"
 
@@ -66,7 +66,7 @@ def test_the_shared_benchmark_scenarios_fit_their_maps():
         assert len(scen_agents(rows, 400, grid, name)) == 400
 
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "maps"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "maps"
 
 
 def test_a_scenario_file_becomes_an_explicit_scenario(tmp_path):

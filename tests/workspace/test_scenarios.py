@@ -14,9 +14,9 @@ from attnplan.model import Scenario
 from attnplan.planning.planner import solve
 from attnplan.workspace.routing import shortest_routes
 
-CORRIDOR = Path(__file__).parent.parent / "examples" / "corridor.yaml"  # robots with bodies, the default
+CORRIDOR = Path(__file__).parents[2] / "examples" / "corridor.yaml"  # robots with bodies, the default
 # The same without bodies (the paper's assumption): the checker tests below tamper with its plans.
-CORRIDOR_NO_BODIES = Path(__file__).parent / "data" / "corridor.yaml"
+CORRIDOR_NO_BODIES = Path(__file__).parents[1] / "data" / "corridor.yaml"
 
 BASE = """\
 operators: 1

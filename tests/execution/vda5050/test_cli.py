@@ -1,7 +1,7 @@
 """VDA 5050 from the command line: attnplan broker, controller --mqtt, robot --mqtt as processes.
 
 Every process logs in (a password file for the broker, one login per AGV and the master);
-tests/test_vda5050_broker_security.py attacks the broker.
+tests/execution/vda5050/test_security.py attacks the broker.
 
 A mission through the embedded broker that loses 10% of the best-effort messages, with one
 AGV killed and restarted from its state file; one whose broker is killed and restarted;
@@ -29,7 +29,7 @@ from attnplan.planning.planner import solve
 
 from helpers import console_operator, problem
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture(scope="module")
@@ -206,11 +206,11 @@ def test_operators_confirm_at_the_console_before_an_agv_gets_its_segment(spawned
 
 @pytest.fixture(scope="module")
 def composed_file(tmp_path_factory):
-    """A plan with every feature (tests/test_execution_compose.py's mission, with a margin)."""
+    """A plan with every feature (tests/execution/test_compose.py's mission, with a margin)."""
     from attnplan.io import problem_from_data
     from attnplan.model import Margin
     from attnplan.planning.application import PlanRequest, checked_plan
-    from test_execution_compose import MISSION
+    from ..test_compose import MISSION
 
     plan = checked_plan(PlanRequest(problem_from_data(MISSION), replan="none", time_limit=2.0, margin=Margin(1.0)))
     path = tmp_path_factory.mktemp("vda-composed") / "plan.json"
@@ -223,7 +223,7 @@ def test_a_composed_mission_through_a_lossy_broker_with_operators_confirming_at_
     zone needing two of them and a check: AGV processes with speed noise and stalls, a broker
     losing 10% of the best-effort messages, every operator confirming at its own page. The
     realised run, as the AGVs reported it, has no violation and no collision."""
-    from test_execution_compose import operators_at_their_pages
+    from ..test_compose import operators_at_their_pages
 
     passwords, users = logins
     plan = load_plan(composed_file)

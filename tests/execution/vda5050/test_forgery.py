@@ -1,7 +1,7 @@
 """Forged VDA 5050 messages: the master believes no state that an honest AGV cannot send.
 
 Anybody who can publish on the broker (one without ACLs, or an AGV's stolen credentials) can
-speak for an AGV. The attacks of issue 26 on the in-process bus (tests/vda5050_bus.py): a
+speak for an AGV. The attacks of issue 26 on the in-process bus (tests/support/vda5050_bus.py): a
 forged state that claims a segment's end (with forged ONLINEs, which once reset the headerId
 check), a forged order update that drives an AGV into a segment without an operator, a forged
 stopPause that resumes a robot under a safety stop, and states that contradict what the
@@ -31,7 +31,7 @@ from attnplan.planning.planner import solve
 from helpers import problem
 from vda5050_bus import EPOCH, Bus
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture(scope="module")

@@ -39,7 +39,7 @@ from attnplan.cli import main  # solve only: the AGV uses nothing of attnplan
 
 mqtt = pytest.importorskip("paho.mqtt.client")
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[3]
 SRC = Path(attnplan.__file__).resolve().parent.parent
 FIGURE4 = ROOT / "examples" / "figure4.yaml"
 

@@ -1,4 +1,4 @@
-"""VDA 5050 master control and simulated AGVs, in one process (tests/vda5050_bus.py).
+"""VDA 5050 master control and simulated AGVs, in one process (tests/support/vda5050_bus.py).
 
 Whole missions through a lossy bus (every message checked against the JSON Schemas of
 tests/data/vda5050, the realised run against the independent checker), the order protocol

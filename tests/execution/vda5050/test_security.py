@@ -39,7 +39,7 @@ from helpers import problem
 
 mqtt = pytest.importorskip("paho.mqtt.client")
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[3]
 PREFIX = "uagv/v2/attnplan"
 USERS = ("master", "r1", "r2", "r3")
 

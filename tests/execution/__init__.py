@@ -1,0 +1,1 @@
+"""Tests of attnplan.execution: simulation, the controller, links, the console."""

@@ -1,0 +1,1 @@
+"""Tests of attnplan.experiments: sweeps, the results store, engines, Table I."""

@@ -1,0 +1,1 @@
+"""Tests of attnplan.mapf: discrete MAPF, fixed routes, the temporal plan graph."""

@@ -1,0 +1,1 @@
+"""Tests of attnplan.planning: the application layer, re-planning, robust plans, shared maps."""

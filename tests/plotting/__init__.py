@@ -1,0 +1,1 @@
+"""Tests of attnplan.plotting: figures, animations and the HTML viewer."""

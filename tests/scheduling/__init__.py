@@ -1,0 +1,1 @@
+"""Tests of attnplan.scheduling: the planning core, its solvers and bounds."""

@@ -1,0 +1,1 @@
+"""Tests of attnplan.workspace: grids, maps, routes, zones, scenario files."""
