@@ -238,7 +238,7 @@ def test_a_composed_plan_survives_its_file_and_the_command_line(tmp_path):
 @pytest.mark.xfail(strict=True, reason=(
     "a robot whose route starts in a dangerous cell is at its critical segment's boundary (arc 0) by the "
     "half-edge rule, so neither the planners nor the checker give it an operator while it waits there; "
-    "PRIMER.md says it needs one from t = 0. Fixing the checker alone would reject the planners' plans."
+    "docs/glossary.md (dangerous cell) says it needs one from t = 0. Fixing the checker alone would reject the planners' plans."
 ))
 def test_a_robot_waiting_at_its_start_in_a_dangerous_cell_is_supervised():
     grid = with_rectangles(empty_grid(6, 3), dangerous=[[0, 0, 1, 2]])

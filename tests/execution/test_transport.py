@@ -305,7 +305,8 @@ class Mesh:
 
 @pytest.mark.parametrize("loss", [0.0, 0.1])
 def test_serial_mission_over_a_pty_mesh(loss):
-    serial = pytest.importorskip("serial")
+    import serial  # pyserial, a dependency of attnplan
+
     plan = solve(problem(1, (12, [(2, 6)]), (10, [(3, 7)])), "greedy")
     mesh = Mesh(2, loss=loss, seed=1)
     ports, threads = [], []

@@ -9,10 +9,9 @@ import sys
 import time
 from pathlib import Path
 
+import psutil  # a dependency of dask.distributed: installed with attnplan, never a skip
 import pytest
 import yaml
-
-psutil = pytest.importorskip("psutil")
 
 # Runs that would each take two minutes: a worker still alive after the driver is gone has
 # not noticed (one that finished its run would still be alive too, waiting for the next).

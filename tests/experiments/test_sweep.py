@@ -178,7 +178,8 @@ def test_a_failing_run_is_stored_as_failed_with_its_message(tmp_path):
 # -- engines agree -------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def dask_cluster():
-    distributed = pytest.importorskip("distributed")
+    import distributed  # dask[distributed], a dependency of attnplan
+
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                       scheduler_kwargs={"dashboard_address": ":0"})
     yield cluster
@@ -198,7 +199,6 @@ def test_local_and_dask_store_the_same_results(tmp_path, dask_cluster):
 
 
 def test_dask_starts_its_own_local_cluster(tmp_path):
-    pytest.importorskip("distributed")
     config = sweep_from_data({**SMALL, "robots": [2], "operators": [1], "replan": ["none"]}, tmp_path / "c.yaml")
     rows = []
     run_dask(execute_run, expand_runs(config), rows.append, workers=2)
@@ -214,7 +214,6 @@ def test_engines_reject_options_of_the_other_engine(tmp_path):
 
 
 def test_unreachable_scheduler_is_a_one_line_error(tmp_path, capsys):
-    pytest.importorskip("distributed")
     path = write_config(tmp_path, {**SMALL, "robots": [2], "operators": [1], "solvers": ["greedy"], "replan": ["none"], "seeds": [1]})
     code = main(["experiment", "sweep", str(path), "--db", str(tmp_path / "r.sqlite"), "--engine", "dask",
                  "--scheduler", "tcp://127.0.0.1:9", "-q"])
@@ -571,7 +570,6 @@ def test_failed_sweeps_leave_no_database_behind(tmp_path, capsys):
 @pytest.mark.parametrize("address", ["http://127.0.0.1:8786", "tls://127.0.0.1:8786", "inproc://127.0.0.1/1/2", "ucx://127.0.0.1:8786",
                                      "tcp://127.0.0.1", "tcp://:8786", "tcp://127.0.0.1:99999"])
 def test_only_tcp_scheduler_addresses_are_accepted(tmp_path, capsys, address):
-    pytest.importorskip("distributed")
     config = write_config(tmp_path, TINY)
     db = tmp_path / "r.sqlite"
     assert main(["experiment", "sweep", str(config), "--db", str(db), "--engine", "dask", "--scheduler", address, "-q"]) == 2
@@ -585,7 +583,6 @@ def test_a_port_that_is_not_a_dask_scheduler_fails_within_the_handshake_deadline
     import socket
     import threading
 
-    pytest.importorskip("distributed")
     from attnplan.experiments import engines
 
     monkeypatch.setattr(engines, "HANDSHAKE_TIMEOUT", 0.5)

@@ -323,7 +323,9 @@ class Mission:
     every state (``on_state``) and may publish anything. Every process is killed at the end."""
 
     def __init__(self, plan, tmp_path: Path) -> None:
-        self.mqtt = pytest.importorskip("paho.mqtt.client")
+        import paho.mqtt.client  # a dependency of aiomqtt: installed with attnplan
+
+        self.mqtt = paho.mqtt.client
         self.plan, self.processes = plan, []
         plan_file = tmp_path / "plan.json"
         write_plan(plan, plan_file)

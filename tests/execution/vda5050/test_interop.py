@@ -32,12 +32,11 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import paho.mqtt.client as mqtt  # a dependency of aiomqtt, so installed with attnplan: never a skip
 import pytest
 
 import attnplan  # only to find the code under test for the subprocesses
 from attnplan.cli import main  # solve only: the AGV uses nothing of attnplan
-
-mqtt = pytest.importorskip("paho.mqtt.client")
 
 ROOT = Path(__file__).resolve().parents[3]
 SRC = Path(attnplan.__file__).resolve().parent.parent
@@ -391,7 +390,7 @@ def free_port() -> int:
 @contextmanager
 def amqtt_broker(port: int) -> Iterator[None]:
     """An amqtt broker on its own event loop in a thread, for as long as the block runs."""
-    broker_module = pytest.importorskip("amqtt.broker")
+    import amqtt.broker as broker_module  # a dependency of attnplan (attnplan broker)
     config = {"listeners": {"default": {"type": "tcp", "bind": f"127.0.0.1:{port}"}},
               "plugins": {"amqtt.plugins.authentication.AnonymousAuthPlugin": {"allow_anonymous": True}}}
     loop = asyncio.new_event_loop()
@@ -575,17 +574,10 @@ class Spawned:
                 self.process.wait(timeout=5)
 
 
-def controller_help() -> str:
-    return subprocess.run([sys.executable, "-m", "attnplan", "controller", "--help"], check=False, cwd=ROOT, capture_output=True, text=True,
-                          timeout=60, env=dict(os.environ, PYTHONPATH=str(SRC) + os.pathsep + os.environ.get("PYTHONPATH", ""))).stdout
-
-
 def test_attnplan_master_runs_figure4_on_independent_agvs(tmp_path: Path, monkeypatch):
-    options = controller_help()
-    if "--mqtt" not in options:
-        pytest.skip("attnplan controller has no --mqtt yet (the VDA 5050 master control)")
-    # Only the timeout below bounds a run: an AGV thread starved of CPU on a loaded machine is no failure.
-    patience = ["--stall-timeout", "100000"] if "--stall-timeout" in options else []
+    # Only the timeout below bounds a run: an AGV thread starved of CPU on a loaded machine is no
+    # failure. A renamed or missing option fails the test (the controller exits 2 at once).
+    patience = ["--stall-timeout", "100000"]
     plan_file = tmp_path / "figure4.plan.json"
     assert main(["solve", str(FIGURE4), "-o", str(plan_file), "-q"]) == 0
     robots = [robot["name"] for robot in json.loads(plan_file.read_text())["robots"]]

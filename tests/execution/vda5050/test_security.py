@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import paho.mqtt.client as mqtt  # a dependency of aiomqtt: installed with attnplan, never a skip
 import pytest
 
 from attnplan.cli import main
@@ -37,7 +38,6 @@ from attnplan.planning.planner import solve
 
 from helpers import problem
 
-mqtt = pytest.importorskip("paho.mqtt.client")
 
 ROOT = Path(__file__).resolve().parents[3]
 PREFIX = "uagv/v2/attnplan"
