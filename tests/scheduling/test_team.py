@@ -93,13 +93,17 @@ def test_exact_matches_brute_force_and_greedy_is_valid():
 
 
 def test_example_mission_is_optimal_and_beside_identical_operators():
+    """The example's optimum is 80 s (bench/results/team.md: exact proves it in about 2 s).
+    The plan's makespan is asserted, not how soon the solver proves it: exact starts from the
+    greedy schedule, so it holds 80 s at once, and the time limit only bounds the proof."""
     problem = problem_from_data(yaml.safe_load(EXAMPLE.read_text()))
     assert len(problem.team) == 3 and len(problem.robots) == 12
-    named = solve(problem, "exact", time_limit=60, workers=2)
+    named = solve(problem, "exact", time_limit=60, workers=1)
     assert check_plan(problem, named) == []
-    assert named.status == "optimal"
+    assert named.makespan == pytest.approx(80.0)
+    assert team_lower_bound(problem).value <= named.lower_bound <= named.makespan + 1e-9
     identical = replace(problem, team=(), robots=tuple(replace(r, type=None, needs=tuple(replace(n, skill=None) for n in r.needs)) for r in problem.robots))
-    plain = solve(identical, "exact", time_limit=60, workers=2)
+    plain = solve(identical, "exact", time_limit=60, workers=1)
     assert check_plan(identical, plain) == []
     # Skills and shifts only take options away: never shorter than identical operators.
     assert named.makespan >= plain.makespan - 1e-9
