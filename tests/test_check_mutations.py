@@ -710,6 +710,7 @@ COMBINED = {
 }
 
 
+@pytest.mark.slow
 def test_the_composed_pool_is_varied_and_accepted():
     pool = composed_pool()
     assert len(pool) >= 10
@@ -734,12 +735,14 @@ def test_the_composed_pool_is_varied_and_accepted():
     assert any(o.available for p in problems for o in p.team)
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(st.data())
 def test_check_agrees_with_the_rational_recheck_on_composed_plans(data):
     _agrees(*mutate(_Hypothesis(data), composed_pool()))
 
 
+@pytest.mark.slow
 def test_composed_mutations_reach_both_verdicts():
     seen = {"valid": 0, "invalid": 0, "band": 0}
     for seed in range(120):
@@ -762,6 +765,7 @@ AIMS_AT = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", sorted(COMBINED))
 def test_each_combined_mutation_is_caught_for_what_it_breaks(kind):
     """Each mutation that targets the combination, at sizes well past the tolerance, on every

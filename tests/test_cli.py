@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from attnplan.cli import ProgressPrinter, main
 from attnplan.model import Progress
 
@@ -75,6 +77,7 @@ def test_progress_printer_waits_then_reports_the_best():
     assert silent.getvalue() == ""
 
 
+@pytest.mark.slow
 def test_console_script_runs_as_a_process_without_traceback(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("operators: 1\nrobots: [{name: a, length: -1}]\n")

@@ -247,6 +247,7 @@ def test_a_map_larger_than_the_cell_limit_is_refused_from_its_header(tmp_path, c
     assert "huge.map: header says 100000 x 100000 cells, which is too large (at most 67,108,864)" in one_line_error(capsys)
 
 
+@pytest.mark.slow
 def test_special_files_are_refused_before_reading(tmp_path):
     fifo = tmp_path / "pipe.map"
     os.mkfifo(fifo)
@@ -428,6 +429,7 @@ def test_a_full_disk_is_one_line_and_leaves_no_temporary_file(tmp_path, capsys, 
     assert existing.read_text() == "previous plan" and leftovers(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_a_really_full_disk(tmp_path):
     """The same on a 64 KiB tmpfs filled to the brim (root only; skipped elsewhere)."""
     disk = tmp_path / "disk"
@@ -453,6 +455,7 @@ def test_a_really_full_disk(tmp_path):
 # -- 7. house-keeping: imports and exit codes -------------------------------------------------
 
 
+@pytest.mark.slow
 def test_the_cli_and_check_import_no_solver_and_no_plotting(tmp_path):
     plan = tmp_path / "plan.json"
     assert main(["solve", str(FIGURE4), "-o", str(plan), "-q"]) == 0
@@ -486,6 +489,7 @@ def test_readme_lists_every_exit_code():
     assert used <= set(EXIT_CODES)
 
 
+@pytest.mark.slow
 def test_a_reader_that_stops_early_is_no_error(tmp_path):
     many = write(tmp_path, "many.yaml", "operators: 1\nrobots:\n" + "".join(f"  - {{name: r{i}, length: 10}}\n" for i in range(5000)))
     env = dict(os.environ, PYTHONPATH=str(SRC))

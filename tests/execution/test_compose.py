@@ -163,6 +163,7 @@ def operators_at_their_pages(urls: dict[str, str], confirmed: list) -> list[thre
     return threads
 
 
+@pytest.mark.slow
 def test_operators_confirm_at_the_console_in_a_live_composed_mission(plans):
     """simulate --console --confirm: a live run (plan seconds at 1/50 of real time) whose robots
     enter only once every operator of their stays has clicked Confirm on its own page."""
@@ -196,6 +197,7 @@ def test_operators_confirm_at_the_console_in_a_live_composed_mission(plans):
 # --- TCP: robot processes on real sockets. ---
 
 
+@pytest.mark.slow
 def test_a_composed_mission_over_tcp_with_robot_processes_and_console_confirmations(plans, processes):
     """The controller's session over TCP (in this process, to judge what the robots reported),
     four ``attnplan robot`` processes with speed noise and stalls, operators confirming on
@@ -244,6 +246,7 @@ def test_a_composed_mission_over_tcp_with_robot_processes_and_console_confirmati
     assert {(robot, segment) for _, robot, segment in confirmed} >= {(r.name, k) for r in plan.robots for k in range(len(r.critical))}
 
 
+@pytest.mark.slow
 def test_the_controller_and_robot_commands_run_a_composed_mission_with_console_confirmations(plans, processes, tmp_path):
     """attnplan controller --console --confirm and four attnplan robot processes (speed noise,
     stalls) on real sockets; every operator confirms at its own page. The command judges the

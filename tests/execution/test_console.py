@@ -21,6 +21,8 @@ from attnplan.execution.console import Console, ConsoleThread
 
 from helpers import wait_for
 
+pytestmark = pytest.mark.slow  # real processes, sockets or a browser (pyproject.toml: markers)
+
 FIGURE = Path(__file__).resolve().parents[2] / "docs" / "figures" / "console.png"
 TOKENS = {"ana": "token-of-ana", "bo": "token-of-bo"}
 

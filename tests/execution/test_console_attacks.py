@@ -31,6 +31,8 @@ from attnplan.planning.planner import solve
 
 from helpers import Processes, console_operator, problem, wait_for
 
+pytestmark = pytest.mark.slow  # real processes, sockets or a browser (pyproject.toml: markers)
+
 SECRET = "correct horse battery staple"
 CONTROLLER_FDS = 512  # the controller's descriptor limit: above the console's cap, below the flood
 

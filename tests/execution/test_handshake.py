@@ -21,6 +21,8 @@ from attnplan.planning.planner import solve
 
 from helpers import problem
 
+pytestmark = pytest.mark.slow  # real processes, sockets or a browser (pyproject.toml: markers)
+
 SECRET = b"correct horse battery staple"
 
 

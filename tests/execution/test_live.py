@@ -12,6 +12,7 @@ import threading
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 
 from attnplan.execution.console import Console
@@ -23,6 +24,8 @@ from attnplan.instances import random_problem
 from attnplan.io import problem_from_data
 from attnplan.planning.planner import solve
 from .test_console import open_page
+
+pytestmark = pytest.mark.slow  # real processes, sockets or a browser (pyproject.toml: markers)
 
 FIGURE = Path(__file__).resolve().parents[2] / "docs" / "figures" / "console.png"
 EXAMPLE = Path(__file__).parents[2] / "examples" / "team12.yaml"

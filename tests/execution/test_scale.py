@@ -142,6 +142,7 @@ def test_a_disconnected_robot_has_only_its_reconnection_deadline():
     assert c.next_deadline() == scanned_deadline(c)
 
 
+@pytest.mark.slow
 def test_the_same_runs_whatever_the_number_of_processes():
     plan = solve(load_problem(EXAMPLES / "random16.yaml"), "greedy")
     one = simulate(plan, 6, FAULTS, seed=9)
@@ -207,6 +208,7 @@ def test_workers_must_be_positive(tmp_path, capsys, workers):
     assert stop.value.code == 2 and "--workers" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_a_simulation_on_several_processes_at_once_and_cleanly(tmp_path):
     import signal
     import subprocess

@@ -379,6 +379,7 @@ def test_the_watchdog_bounds_every_run(figure4_plan):
     assert {f.robot for f in run.failures} == {"r1", "r2", "r3"} and all("watchdog" in f.reason for f in run.failures)
 
 
+@pytest.mark.slow
 def test_invariant_holds_in_1000_randomised_fault_runs():
     rng = np.random.default_rng(2026)
     plans = []

@@ -84,6 +84,7 @@ def team_plan():
     return solve(problem, "greedy", time_limit=1)
 
 
+@pytest.mark.slow
 def test_runs_with_confirmations_never_enter_unconfirmed(team_plan):
     confirmations = Confirmations.parse("lognormal:2,0.5", miss=0.1)
     report = simulate(

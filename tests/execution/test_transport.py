@@ -33,6 +33,8 @@ from attnplan.planning.planner import solve
 
 from helpers import Processes, console_operator, problem
 
+pytestmark = pytest.mark.slow  # real processes, sockets or a browser (pyproject.toml: markers)
+
 SECRET = "correct horse battery staple"
 
 

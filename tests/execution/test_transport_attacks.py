@@ -32,6 +32,8 @@ from .test_handshake import SECRET as SECRET_BYTES
 from .test_handshake import Listener, closed_by_peer
 from .test_transport import SECRET, controller, files, kill_and_restart, plan, robot  # noqa: F401 - fixtures
 
+pytestmark = pytest.mark.slow  # real processes, sockets or a browser (pyproject.toml: markers)
+
 # The controller's default deadline for the first hello, and what a loaded machine may add.
 HELLO_TIMEOUT, HANDSHAKE_TIMEOUT = 2.0, 10.0
 SLACK = 3.0

@@ -13,6 +13,8 @@ import psutil  # a dependency of dask.distributed: installed with attnplan, neve
 import pytest
 import yaml
 
+pytestmark = pytest.mark.slow  # real processes, sockets or a browser (pyproject.toml: markers)
+
 # Runs that would each take two minutes: a worker still alive after the driver is gone has
 # not noticed (one that finished its run would still be alive too, waiting for the next).
 SLOW = {"name": "slow", "generator": {"size": "12x12", "collisions": False}, "robots": [3], "operators": [1], "solvers": ["rrt"],

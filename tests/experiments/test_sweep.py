@@ -186,6 +186,7 @@ def dask_cluster():
     cluster.close()
 
 
+@pytest.mark.slow
 def test_local_and_dask_store_the_same_results(tmp_path, dask_cluster):
     config = sweep_from_data(SMALL, tmp_path / "c.yaml")
     results = {}
@@ -198,6 +199,7 @@ def test_local_and_dask_store_the_same_results(tmp_path, dask_cluster):
     assert len(results["local"]) == 32
 
 
+@pytest.mark.slow
 def test_dask_starts_its_own_local_cluster(tmp_path):
     config = sweep_from_data({**SMALL, "robots": [2], "operators": [1], "replan": ["none"]}, tmp_path / "c.yaml")
     rows = []
@@ -213,6 +215,7 @@ def test_engines_reject_options_of_the_other_engine(tmp_path):
         run_dask(execute_run, [], print, workers=2, scheduler="tcp://localhost:8786")
 
 
+@pytest.mark.slow
 def test_unreachable_scheduler_is_a_one_line_error(tmp_path, capsys):
     path = write_config(tmp_path, {**SMALL, "robots": [2], "operators": [1], "solvers": ["greedy"], "replan": ["none"], "seeds": [1]})
     code = main(["experiment", "sweep", str(path), "--db", str(tmp_path / "r.sqlite"), "--engine", "dask",
@@ -247,6 +250,7 @@ def wait_until_stored(db: Path, process: subprocess.Popen, at_least: int, timeou
     raise AssertionError(f"the sweep stored fewer than {at_least} runs (exit {process.poll()})")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stop", [signal.SIGKILL, signal.SIGINT])
 def test_a_stopped_sweep_resumes_and_stores_every_run_exactly_once(tmp_path, capsys, stop):
     config = write_config(tmp_path, MANY)
@@ -319,6 +323,7 @@ def test_a_new_store_marks_itself(tmp_path):
 
 
 # -- report ------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_report_prints_tables_and_writes_files(tmp_path, capsys):
     config = write_config(tmp_path, {**SMALL, "robots": [2], "seeds": [1], "solvers": ["greedy"]})
     db = tmp_path / "r.sqlite"
@@ -379,6 +384,7 @@ def test_samples_reach_rrt_runs(tmp_path):
 TINY = {**SMALL, "robots": [2], "operators": [1], "solvers": ["greedy"], "replan": ["none"], "seeds": [1, 2], "time_limit": 1}
 
 
+@pytest.mark.slow
 def test_an_edited_config_under_the_same_name_reports_only_its_current_runs(tmp_path, capsys):
     db = tmp_path / "r.sqlite"
     first = write_config(tmp_path, {**TINY, "name": "mix", "generator": {"size": "12x12", "collisions": False}}, "a.yaml")
@@ -474,6 +480,7 @@ def _open_at_barrier(paths: list[str], barrier, results) -> None:
             results.put(f"{type(exc).__name__}: {exc}")
 
 
+@pytest.mark.slow
 def test_two_processes_creating_the_same_new_store_both_succeed(tmp_path):
     import multiprocessing
 
@@ -569,6 +576,7 @@ def test_failed_sweeps_leave_no_database_behind(tmp_path, capsys):
 
 @pytest.mark.parametrize("address", ["http://127.0.0.1:8786", "tls://127.0.0.1:8786", "inproc://127.0.0.1/1/2", "ucx://127.0.0.1:8786",
                                      "tcp://127.0.0.1", "tcp://:8786", "tcp://127.0.0.1:99999"])
+@pytest.mark.slow
 def test_only_tcp_scheduler_addresses_are_accepted(tmp_path, capsys, address):
     config = write_config(tmp_path, TINY)
     db = tmp_path / "r.sqlite"
@@ -579,6 +587,7 @@ def test_only_tcp_scheduler_addresses_are_accepted(tmp_path, capsys, address):
     assert not db.exists()
 
 
+@pytest.mark.slow
 def test_a_port_that_is_not_a_dask_scheduler_fails_within_the_handshake_deadline(tmp_path, capsys, monkeypatch):
     import socket
     import threading
@@ -643,6 +652,7 @@ def test_a_cancelled_future_means_the_scheduler_was_lost(tmp_path):
         _run_on_client(_LostClient(), execute_run, runs, print, lambda futures: iter(list(futures)), address="tcp://head:8786")
 
 
+@pytest.mark.slow
 def test_losing_the_scheduler_is_one_line_with_the_stored_count(tmp_path, capsys, monkeypatch):
     from attnplan.experiments import engines
 

@@ -6,6 +6,8 @@ import csv
 import sqlite3
 from pathlib import Path
 
+import pytest
+
 from attnplan.cli import main
 from attnplan.experiments.sweep import expand_runs, load_sweep, resolve_config
 from attnplan.experiments.table1 import table1_config
@@ -22,6 +24,7 @@ def test_the_default_options_are_the_shipped_sweep_run_for_run():
     assert not (ROOT / "bench" / "merge_table1.py").exists()
 
 
+@pytest.mark.slow
 def test_experiment_table1_stores_its_runs_and_resumes(tmp_path, capsys):
     argv = ["experiment", "table1", "--environments", "2", "--robots", "2", "--operators", "1", "--samples", "800",
             "--time-limit", "10", "--workers", "2", "-q", "-o", str(tmp_path)]

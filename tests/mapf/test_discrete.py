@@ -229,6 +229,7 @@ def random_instance(seed: int, connectivity: int, size: int = 12, robots: int = 
     return grid, [s for s, _ in pairs], [g for _, g in pairs]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("connectivity", [4, 8])
 @pytest.mark.parametrize("size, robots, rate", [(12, 24, 0.95), (8, 30, 0.9)])
 def test_random_small_maps_success_rate(connectivity, size, robots, rate):

@@ -78,6 +78,7 @@ def test_padding_stops_at_the_start_and_the_goal():
     assert check_plan(problem, plan) == []
 
 
+@pytest.mark.slow
 def test_workspace_modes_keep_the_margin():
     margin = Margin(0.5)
     scenario = random_scenario(4, 1, rng=np.random.default_rng(3), width=16, height=16, collisions=False)
@@ -137,6 +138,7 @@ def test_a_robust_plan_holds_as_often_as_it_says():
     assert calm.makespan == pytest.approx(nominal.makespan) and calm.stats["robust"]["coverage"] == 1.0
 
 
+@pytest.mark.slow
 def test_robust_plans_execute_and_re_plan_robustly():
     problem = load_problem(FIGURE4)
     plan = solve(problem, "greedy", robust=SpeedNoise(0.2, quantile=0.9, scenarios=300), time_limit=1)
@@ -206,6 +208,7 @@ def _time_equivalent(robot: Robot) -> tuple[float, float, list[tuple[float, floa
     return robot.length / robot.speed + shift, 1.0, segments
 
 
+@pytest.mark.slow
 def test_supervision_times_are_reserved_checked_and_drawn(tmp_path):
     path = tmp_path / "checks.yaml"
     path.write_text(CHECKS)
@@ -262,6 +265,7 @@ def test_bad_supervision_is_a_one_line_error(tmp_path, segment, message, capsys)
     assert message in err and "robots[0] (a): critical[0]" in err and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_under_the_noise_it_is_made_for_the_robust_plan_needs_no_arbiter():
     problem = load_problem(FIGURE4)
     nominal = solve(problem, "exact")

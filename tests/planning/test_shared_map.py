@@ -26,6 +26,7 @@ def test_two_robots_crossing_a_dangerous_column_with_one_operator():
     assert len(plan.attention) == 2
 
 
+@pytest.mark.slow
 def test_fixed_routes_that_block_each_other_are_refused_with_the_pair_named():
     # The demo scenario: r1's shortest route runs through r7's goal, and r7's through r1's
     # parking place, so no timing of these routes keeps them apart (re-routing must help).
@@ -38,6 +39,7 @@ def test_fixed_routes_that_block_each_other_are_refused_with_the_pair_named():
         plan_shared_map(scenario)
 
 
+@pytest.mark.slow
 def test_random_scenarios_are_planned_validly_or_refused_by_name():
     planned = 0
     for seed in range(10):
@@ -53,6 +55,7 @@ def test_random_scenarios_are_planned_validly_or_refused_by_name():
     assert planned >= 6
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("switch_time", [0.0, 1.5])
 def test_one_operator_with_a_switch_time_is_ordered_along_the_steps(switch_time):
     """With the operators' order read from the discrete steps there is no attention deadlock:
@@ -73,6 +76,7 @@ def test_one_operator_with_a_switch_time_is_ordered_along_the_steps(switch_time)
     assert planned >= 7
 
 
+@pytest.mark.slow
 def test_a_discrete_solution_is_attended_reordered_or_repaired():
     """A discrete solution planned without the operators (here: fixed routes, no operator
     limit) is still turned into a valid plan: its routes re-timed with the operators."""
@@ -95,6 +99,7 @@ def test_a_discrete_solution_is_attended_reordered_or_repaired():
     assert planned >= 5
 
 
+@pytest.mark.slow
 def test_every_replan_mode_keeps_robots_apart_and_joint_is_never_worse_than_none():
     from attnplan.planning.shared_map import replan_with_bodies
 
@@ -117,6 +122,7 @@ def test_every_replan_mode_keeps_robots_apart_and_joint_is_never_worse_than_none
     assert compared >= 4
 
 
+@pytest.mark.slow
 def test_joint_routes_crowds_round_the_danger_with_the_operators_capped():
     """20 robots, a dangerous band across the map and one operator: joint's MAPF candidate
     (repaired for the operator) gives a checked plan, never worse than the shortest routes."""
@@ -140,6 +146,7 @@ def test_joint_routes_crowds_round_the_danger_with_the_operators_capped():
     assert plan.makespan <= base.makespan + 1e-9
 
 
+@pytest.mark.slow
 def test_random_scenarios_with_named_operators_on_shifts_plan_like_identical_ones():
     """The same random missions with the operators as named people (one with a break): every
     mission whose routes can be kept apart plans, within the shifts, and checks."""

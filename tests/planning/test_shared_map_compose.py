@@ -276,6 +276,7 @@ def test_the_robust_coverage_is_measured_again_independently():
 # --- Everything at once. ---
 
 
+@pytest.mark.slow
 def test_every_feature_at_once_plans_and_checks():
     crane = Zone("crane", 2, Supervision("uniform", 0.5, 1.0))
     grid = with_rectangles(empty_grid(12, 7), obstacles=[[6, 0, 6, 2]], dangerous=[[3, 0, 4, 6], [8, 4, 9, 6]], zones=[None, crane])

@@ -130,6 +130,7 @@ def test_states_cover_each_robot_until_it_finishes():
     (FIGURE4_PLAN, None, ["space", "timeline"], (1100, 948)),  # 7 + 2.48 in
     (CORRIDOR_PLAN, CORRIDOR, ["workspace", "space", "replan", "timeline"], (1100, 2698)),  # 7 + 7 + 10.5 + 2.48 in
 ])
+@pytest.mark.slow
 def test_show_png_has_every_view_and_the_expected_size(tmp_path, plan_file, problem, views, size):
     out = tmp_path / "plan.png"
     argv = ["show", str(plan_file), "-o", str(out), "-q"] + (["--problem", str(problem)] if problem else [])
@@ -282,6 +283,7 @@ def test_html_page_is_self_contained(tmp_path):
     assert len(data["times"]) == len(data["x"][0]) and data["times"][-1] == pytest.approx(load_plan(CORRIDOR_PLAN).makespan, abs=1e-4)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("plan_file, problem", [(CORRIDOR_PLAN, CORRIDOR), (FIGURE4_PLAN, None)])
 def test_html_viewer_in_headless_chromium(tmp_path, browser, plan_file, problem):
     out = tmp_path / "plan.html"
@@ -350,6 +352,7 @@ def test_compare_needs_the_same_robots(tmp_path, capsys):
     ("operators: 1\nrobots:\n  - {name: a, length: 10}\n", ["timeline"], 1.84),  # 1.2 + 0.32 * 2
     ("operators: 0\nrobots:\n  - {name: a, length: 10}\n  - {name: b, length: 4}\n", ["space", "timeline"], 7.84),  # + 6
 ])
+@pytest.mark.slow
 def test_small_plans_draw_in_every_format(tmp_path, text, views, height):
     problem, plan = tmp_path / "p.yaml", tmp_path / "p.plan.json"
     problem.write_text(text)
@@ -392,6 +395,7 @@ def test_small_plans_draw_in_every_format(tmp_path, text, views, height):
     assert all(len(set(row)) == 1 for row in data["y"]) and len({row[0] for row in data["y"]}) == len(names)
 
 
+@pytest.mark.slow
 def test_large_plans_draw_their_first_robots(tmp_path, capsys):
     from attnplan.instances import random_problem
     from attnplan.io import write_problem
@@ -430,6 +434,7 @@ def test_two_robot_space_draws_one_obstacle_per_pair_of_segments(tmp_path):
         assert not any(x0 + 1e-6 < x < x1 - 1e-6 and y0 + 1e-6 < y < y1 - 1e-6 for x, y in xy)
 
 
+@pytest.mark.slow
 def test_planned_vs_realised_figure_from_a_noisy_run(tmp_path):
     trace, out = tmp_path / "realised.plan.json", tmp_path / "pvr.png"
     assert main(["simulate", str(FIGURE4_PLAN), "--runs", "1", "--speed-noise", "0.2", "--message-loss", "0.1",

@@ -33,6 +33,7 @@ def test_the_viewer_knows_the_radius_and_stops_at_the_closest_approach(scene):
     assert apart == pytest.approx(distance, abs=1e-3)
 
 
+@pytest.mark.slow
 def test_discs_move_with_the_slider_and_the_button_finds_the_closest_approach(tmp_path, browser, scene):
     out = tmp_path / "shared.html"
     save_html(scene, out)

@@ -162,6 +162,7 @@ def test_format_2_round_trips_and_format_1_still_loads(tmp_path):
     assert main(["check", str(F4), str(path)]) == 2
 
 
+@pytest.mark.slow
 def test_limits_plan_with_margins_switch_times_checks_and_named_operators():
     """Every feature beside acceleration limits plans on the core, and the checker accepts it."""
     from attnplan.model import Check, Need, Operator, Supervision

@@ -124,6 +124,7 @@ def _random_problem(rng: np.random.Generator, robots: int) -> Problem:
     return Problem(len(team), tuple(out), float(rng.choice([0.0, 1.5])), team=team)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", range(6))
 def test_random_combined_missions_plan_and_check(seed):
     rng = np.random.default_rng(seed)

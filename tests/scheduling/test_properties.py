@@ -85,6 +85,7 @@ def test_the_preemptive_bound_is_sound_with_one_operator(p):
     assert scaled.real_bound(bound.value) <= optimum + 1e-6
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(problems(max_robots=3, max_segments=2, max_jobs=5, decimals=True))
 def test_rounded_times_keep_plans_valid_and_bounds_sound(p):
@@ -96,6 +97,7 @@ def test_rounded_times_keep_plans_valid_and_bounds_sound(p):
     assert exact.makespan == pytest.approx(optimum, rel=2e-3, abs=1e-2)
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems(max_robots=8, max_segments=3))
 def test_every_solver_is_valid_and_ordered(p):
@@ -124,6 +126,7 @@ def small_integer_problem(rng: np.random.Generator) -> Problem:
     return Problem(int(rng.integers(1, max(2, count))), tuple(robots), 0.0)
 
 
+@pytest.mark.slow
 def test_coordination_space_planners_are_valid():
     """RRT* is a random planner: it is judged by its success rate over seeds, on the
     instances where the straight line to the goal is blocked (elsewhere it starts with a

@@ -21,6 +21,7 @@ from attnplan.scheduling.rrt import rrt_star
 FIGURE4 = "examples/figure4.yaml"
 
 
+@pytest.mark.slow
 def test_rrt_succeeds_on_most_seeds_and_every_plan_is_valid():
     successes = 0
     for seed in range(12):

@@ -118,6 +118,7 @@ def test_exact_with_switch_time_uses_named_operators():
     assert plan.makespan == pytest.approx(13.0) and plan.status == "optimal"
 
 
+@pytest.mark.slow
 def test_greedy_handles_100000_robots():
     robots = tuple(
         Robot(f"r{i}", 50.0 + i % 7, 1.0, ((10.0 + i % 5, 14.0 + i % 5), (30.0, 31.0 + i % 3)) if i % 4 else ())
@@ -260,6 +261,7 @@ def test_switch_times_at_scale_are_routed_not_refused():
     assert (plan.makespan - plan.lower_bound) / plan.makespan < 0.03
 
 
+@pytest.mark.slow
 def test_lns_keeps_switch_schedules_valid_and_never_worse(monkeypatch):
     from attnplan.scheduling import exact
     from attnplan.scheduling.greedy import dispatch as run_dispatch

@@ -64,6 +64,7 @@ def _reference(problem) -> float:
     return brute_force_team_makespan(robots, team, problem.switch_time)
 
 
+@pytest.mark.slow
 def test_exact_matches_brute_force_and_greedy_is_valid():
     rng = random.Random(5)
     solved = 0
@@ -92,6 +93,7 @@ def test_exact_matches_brute_force_and_greedy_is_valid():
         solved += 1
 
 
+@pytest.mark.slow
 def test_example_mission_is_optimal_and_beside_identical_operators():
     """The example's optimum is 80 s (bench/results/team.md: exact proves it in about 2 s).
     The plan's makespan is asserted, not how soon the solver proves it: exact starts from the
@@ -221,6 +223,7 @@ def test_count_two_with_identical_operators():
     assert plan.status == "optimal"
 
 
+@pytest.mark.slow
 def test_cli_solve_check_show_example(tmp_path):
     out = tmp_path / "plan.json"
     assert main(["solve", str(EXAMPLE), "-o", str(out), "--solver", "greedy", "-q"]) == 0
@@ -230,6 +233,7 @@ def test_cli_solve_check_show_example(tmp_path):
     assert main(["show", str(out), "--what", "timeline", "-o", str(tmp_path / "t.png")]) == 0
 
 
+@pytest.mark.slow
 def test_workspace_modes_schedule_with_the_team(tmp_path, capsys):
     data = {
         "operators": [{"name": "ana", "skills": ["drone"], "available": [[0, 12], [20, 500]]}, {"name": "ben", "skills": ["arm"]}],

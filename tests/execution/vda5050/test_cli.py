@@ -29,6 +29,8 @@ from attnplan.planning.planner import solve
 
 from helpers import console_operator, problem
 
+pytestmark = pytest.mark.slow  # real processes, sockets or a browser (pyproject.toml: markers)
+
 ROOT = Path(__file__).resolve().parents[3]
 
 

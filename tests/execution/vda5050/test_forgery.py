@@ -393,6 +393,7 @@ def realised_count(out: str) -> int:
     return int(found.group(1))
 
 
+@pytest.mark.slow
 def test_processes_a_forged_exit_by_another_client_fails_the_run(lanes, tmp_path):
     """Issue 26's attack by another client of the broker on r2 inside segment 1 ([15, 24]),
     at 18: ONLINE, a state at the segment's end, ONLINE. The controller reports the fault,
@@ -425,6 +426,7 @@ def test_processes_a_forged_exit_by_another_client_fails_the_run(lanes, tmp_path
         mission.close()
 
 
+@pytest.mark.slow
 def test_processes_a_forged_order_update_and_stop_pauses_fail_the_run(lanes, tmp_path):
     """Issue 26's second attack: r1 waits at 18, the entry of segment 2 ([18, 26]); another
     client sends it an order update (orderUpdateId + 1) released to r1-w27 and answers each

@@ -38,6 +38,8 @@ import pytest
 import attnplan  # only to find the code under test for the subprocesses
 from attnplan.cli import main  # solve only: the AGV uses nothing of attnplan
 
+pytestmark = pytest.mark.slow  # real processes, sockets or a browser (pyproject.toml: markers)
+
 ROOT = Path(__file__).resolve().parents[3]
 SRC = Path(attnplan.__file__).resolve().parent.parent
 FIGURE4 = ROOT / "examples" / "figure4.yaml"

@@ -89,6 +89,7 @@ def assert_protocol(bus: Bus) -> None:
             last = update
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("drop", [0.0, 0.1])
 def test_lanes_mission_through_a_lossy_bus(lanes, drop):
     bus = Bus(lanes, drop=drop, seed=3)
@@ -279,6 +280,7 @@ def test_malformed_and_foreign_messages_are_ignored(lanes):
     assert bus.master.rejected >= len(bad) + 4
 
 
+@pytest.mark.slow
 def test_a_killed_agv_restarts_from_its_state_file(lanes, tmp_path):
     bus = Bus(lanes, drop=0.1, seed=6, state_dir=tmp_path)
     bus.run(stop=lambda: bus.agvs["r2"].last_node_id == "r2-w12")

@@ -38,6 +38,8 @@ from attnplan.planning.planner import solve
 
 from helpers import problem
 
+pytestmark = pytest.mark.slow  # real processes, sockets or a browser (pyproject.toml: markers)
+
 
 ROOT = Path(__file__).resolve().parents[3]
 PREFIX = "uagv/v2/attnplan"
