@@ -28,3 +28,12 @@ def browser():
         chromium = pw.chromium.launch(executable_path=path, args=CHROMIUM_ARGS)
         yield chromium
         chromium.close()
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(items):
+    """Files with slow tests run first, each file's tests still together and in their order (so
+    a module's fixtures are set up once): the xdist workers take the long tests early and end on
+    quick ones, instead of one worker starting a long test last while the other waits."""
+    slow_files = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow_files)

@@ -58,8 +58,10 @@ def _integer_problem(rng: np.random.Generator) -> Problem:
     return Problem(operators, tuple(robots), switch)
 
 
-def _pool() -> list[tuple[Problem, Plan]]:
-    """Valid plans from every scheduler, on integer data (so most are exactly valid)."""
+@functools.cache
+def valid_pool() -> list[tuple[Problem, Plan]]:
+    """Valid plans from every scheduler, on integer data (so most are exactly valid); planned
+    once per process, when a test first asks (not while the suite is collected)."""
     rng = np.random.default_rng(11)
     pool = []
     for k in range(24):
@@ -124,18 +126,16 @@ def _team_problem(rng: np.random.Generator, *, switch: bool) -> Problem:
     return Problem(3, tuple(robots), 1.0 if switch else 0.0, team=team)
 
 
-POOL = _pool()
-
-
 def test_the_pool_is_varied_and_accepted():
-    assert len(POOL) >= 20
-    assert {plan.solver for _, plan in POOL} >= {"greedy", "exact", "rrt", "lattice"}
-    assert sum(1 for _, plan in POOL if plan.margin is not None) >= 3
-    assert sum(1 for _, plan in POOL if "robust" in plan.stats) == 2
-    assert sum(1 for _, plan in POOL if plan.robots[0].path) == 2
-    assert any(p.switch_time > 0 for p, _ in POOL)
-    assert sum(1 for p, _ in POOL if p.team) >= 4
-    for problem, plan in POOL:
+    pool = valid_pool()
+    assert len(pool) >= 20
+    assert {plan.solver for _, plan in pool} >= {"greedy", "exact", "rrt", "lattice"}
+    assert sum(1 for _, plan in pool if plan.margin is not None) >= 3
+    assert sum(1 for _, plan in pool if "robust" in plan.stats) == 2
+    assert sum(1 for _, plan in pool if plan.robots[0].path) == 2
+    assert any(p.switch_time > 0 for p, _ in pool)
+    assert sum(1 for p, _ in pool if p.team) >= 4
+    for problem, plan in pool:
         assert check_plan(problem, plan) == []
         sizes = violation_sizes(problem, plan)
         assert all(size <= 1e-9 for _, size in sizes), sizes  # float noise at most
@@ -240,7 +240,7 @@ def mutate(pick, pool: list | None = None) -> tuple[Problem | Scenario, Plan, li
     (:func:`composed_pool`: entries with their baselines) adds the mutations that target the
     combined model. Returns the problem, the plan, the steps and the plan's baseline."""
     composed = pool is not None
-    pool = POOL if pool is None else pool
+    pool = valid_pool() if pool is None else pool
     problem, plan, *rest = pool[pick.integer(0, len(pool) - 1)]
     baseline = rest[0] if rest else {}
     if pick.choice([False, True]):
@@ -372,7 +372,7 @@ def test_team_plans_mutated_are_judged_like_the_recheck():
     """Named operators: entries moved to other operators or relabelled break skills, shifts and
     counts; the checker says so exactly when the re-check does."""
     kinds = set()
-    team_pool = [(problem, plan) for problem, plan in POOL if problem.team]
+    team_pool = [(problem, plan) for problem, plan in valid_pool() if problem.team]
     for seed in range(120):
         pick = _Seeded(seed)
         problem, plan = team_pool[pick.integer(0, len(team_pool) - 1)]
@@ -386,7 +386,7 @@ def test_team_plans_mutated_are_judged_like_the_recheck():
 
 @pytest.mark.parametrize("wait", [1_000.0, 100_000.0])
 def test_delayed_valid_plans_stay_valid_at_large_magnitudes(wait):
-    for problem, plan in POOL[:6]:
+    for problem, plan in valid_pool()[:6]:
         assert check_plan(problem, _delay_all(plan, wait)) == []
 
 

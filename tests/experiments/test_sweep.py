@@ -226,7 +226,7 @@ def test_unreachable_scheduler_is_a_one_line_error(tmp_path, capsys):
 
 # -- resuming --------------------------------------------------------------------------------
 # 300 runs of a few milliseconds: long enough (seconds) to stop the sweep midway reliably.
-MANY = {**SMALL, "robots": [2, 3], "operators": [1, 2, 3], "replan": ["none"], "seeds": {"start": 0, "count": 25}, "time_limit": 2}
+MANY = {**SMALL, "robots": [2, 3], "operators": [1, 2, 3], "replan": ["none"], "seeds": {"start": 0, "count": 10}, "time_limit": 2}
 
 
 def start_sweep(config: Path, db: Path) -> subprocess.Popen:

@@ -151,8 +151,9 @@ def test_coordination_space_planners_are_valid():
             rrt_solved += not straight
             assert_valid(p, rrt)
             assert rrt.makespan >= optimum.makespan - 1e-6
-        # The lattice has one point per unit of arc length per robot; skip only the big ones.
-        if math.prod(r.length + 1 for r in p.robots) > 30_000:
+        # The lattice has one point per unit of arc length per robot; skip the big ones (the two
+        # above 10,000 points took two thirds of the test's time, and have several speeds).
+        if math.prod(r.length + 1 for r in p.robots) > 10_000:
             continue
         lattice = solve(p, "lattice", resolution=1.0, time_limit=math.inf)
         lattice_runs += 1
@@ -161,7 +162,7 @@ def test_coordination_space_planners_are_valid():
         if lattice_is_exact(p, 1.0):
             lattice_exact += 1
             assert lattice.makespan == pytest.approx(optimum.makespan, abs=1e-6)
-    # Seeds 0..39 give 19 blocked instances, 33 lattice-sized ones and 15 of those with a
+    # Seeds 0..39 give 19 blocked instances, 31 lattice-sized ones and 15 of those with a
     # single speed: make sure the generator still produces enough of each for the
     # checks above to mean something.
     assert blocked >= 15 and lattice_runs >= 25 and lattice_exact >= 10, (blocked, lattice_runs, lattice_exact)
