@@ -237,7 +237,8 @@ def test_a_composed_mission_through_a_lossy_broker_with_operators_confirming_at_
     urls = dict(spawned.wait_line(ctl, "  ").strip().split(": ", 1) for _ in plan.team)
     confirmed: list = []
     operators_at_their_pages(urls, confirmed)
-    robots = [spawned.start("robot", r.name, *mqtt, *users[r.name], "--speed-noise", "0.2", "--stall-prob", "0.02", "--seed", str(k), "--linger", "1")
+    robots = [spawned.start("robot", r.name, *mqtt, *users[r.name], "--speed-noise", "0.2", "--stall-prob", "0.02", "--time-scale", "0.03",
+                          "--seed", str(k), "--linger", "1")
               for k, r in enumerate(plan.robots)]
     assert ctl.wait(timeout=120) == 0, spawned.output(ctl)
     out = spawned.output(ctl)
