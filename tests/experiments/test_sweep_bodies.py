@@ -107,7 +107,7 @@ def test_a_sweep_runs_the_first_agents_rows_of_a_scen_file_with_bodies(tmp_path)
     with open_store(tmp_path / "r.sqlite") as store:
         outcome = run_sweep(config, store, workers=1)
         runs = store.runs()
-    assert outcome.stored == 2 and outcome.failed == 0
+    assert outcome.stored == 2 and outcome.failed == 0, (outcome, [(r.robots, r.status, r.error) for r in runs])
     assert sorted(r.robots for r in runs) == [2, 3]  # a row records agents as its robots ...
     for run in runs:
         assert run.scenario_file == str(tmp_path / "a" / "maps" / SCEN) and run.size is None  # ... and the scen file
