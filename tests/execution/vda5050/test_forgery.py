@@ -329,8 +329,7 @@ class Mission:
         self.plan, self.processes = plan, []
         plan_file = tmp_path / "plan.json"
         write_plan(plan, plan_file)
-        help_text = subprocess.run([sys.executable, "-m", "attnplan", "broker", "--help"], capture_output=True, text=True, cwd=ROOT).stdout
-        broker = self._start("broker", "--listen", "127.0.0.1:0", *(["--allow-anonymous"] if "--allow-anonymous" in help_text else []))
+        broker = self._start("broker", "--listen", "127.0.0.1:0", "--allow-anonymous")
         lines: list[str] = []
         deadline = time.monotonic() + 30
         while not (found := re.search(r"127\.0\.0\.1:(\d+)", lines[-1] if lines else "")) and time.monotonic() < deadline:
