@@ -100,12 +100,12 @@ def test_example_mission_is_optimal_and_beside_identical_operators():
     greedy schedule, so it holds 80 s at once, and the time limit only bounds the proof."""
     problem = problem_from_data(yaml.safe_load(EXAMPLE.read_text()))
     assert len(problem.team) == 3 and len(problem.robots) == 12
-    named = solve(problem, "exact", time_limit=60, workers=1)
+    named = solve(problem, "exact", time_limit=60, workers=2)
     assert check_plan(problem, named) == []
     assert named.makespan == pytest.approx(80.0)
     assert team_lower_bound(problem).value <= named.lower_bound <= named.makespan + 1e-9
     identical = replace(problem, team=(), robots=tuple(replace(r, type=None, needs=tuple(replace(n, skill=None) for n in r.needs)) for r in problem.robots))
-    plain = solve(identical, "exact", time_limit=60, workers=1)
+    plain = solve(identical, "exact", time_limit=60, workers=2)
     assert check_plan(identical, plain) == []
     # Skills and shifts only take options away: never shorter than identical operators.
     assert named.makespan >= plain.makespan - 1e-9
