@@ -24,7 +24,7 @@ import numpy as np
 from results_file import header, table, write
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "tests" / "support"))
 
 
 def run_case(browser, plan, speedup: float):
