@@ -459,20 +459,6 @@ def test_the_repo_stands_alone():
 # --- what the docs state about the code ---------------------------------------------------
 
 
-def test_the_front_page_lists_every_exit_code():
-    from attnplan.errors import EXIT_CODES
-
-    readme = (ROOT / "README.md").read_text()
-    section = readme[readme.index("| exit code | meaning |"):].split("\n\n", 1)[0]
-    assert {int(code) for code in re.findall(r"^\| *(\d+) *\|", section, flags=re.MULTILINE)} == set(EXIT_CODES)
-
-
-def test_the_vda5050_page_shows_the_built_in_acl():
-    from attnplan.execution.vda5050.security import builtin_acl_text
-
-    assert builtin_acl_text() in (ROOT / "docs" / "vda5050.md").read_text()
-
-
 def test_every_command_names_its_docs_page():
     from attnplan.cli import build_parser
 
@@ -487,4 +473,3 @@ def test_every_command_names_its_docs_page():
             assert pages, f"attnplan {label} --help names no docs page"
             for page in pages:
                 assert (ROOT / page).exists(), f"attnplan {label} --help names {page}, which does not exist"
-

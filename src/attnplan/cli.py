@@ -23,7 +23,7 @@ from .noise import DriveNoise
 
 # Solvers (OR-Tools, numba) are imported only by the commands that run them, so that
 # `check`, `show` and `robot` start fast; these names mirror planning.planner.SOLVERS and
-# planning.replan.REPLAN_MODES (tests/test_hardening.py keeps them equal).
+# planning.replan.REPLAN_MODES (tests/test_io_hardening.py keeps them equal).
 SOLVER_NAMES = ("auto", "exact", "greedy", "lattice", "rrt")
 REPLAN_MODES = ("none", "paper", "sipp", "joint")
 

@@ -239,9 +239,8 @@ def test_add_user_writes_mosquitto_hashes_from_stdin_never_argv(tmp_path, monkey
     assert passwd.stat().st_mode & 0o077 == 0  # nobody else reads the hashes
 
 
-def test_the_readme_acl_is_the_built_in_one():
-    readme = (ROOT / "README.md").read_text()
-    assert builtin_acl_text() in readme
+def test_the_documented_acl_is_the_built_in_one():
+    assert builtin_acl_text() in (ROOT / "docs" / "vda5050.md").read_text()
     acl = parse_acl(builtin_acl_text(), "built-in")
     assert acl.allowed("master", "m", f"{PREFIX}/r1/order", "write") and not acl.allowed("r1", "c", f"{PREFIX}/r1/order", "write")
     assert acl.allowed("r1", "c", f"{PREFIX}/r1/state", "write") and not acl.allowed("r1", "c", f"{PREFIX}/r2/state", "write")
