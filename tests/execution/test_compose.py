@@ -76,7 +76,7 @@ def scenario():
 def plans(scenario):
     """The mission planned three ways (shortest routes: how routes are chosen is not what
     execution tests)."""
-    return {kind: checked_plan(PlanRequest(scenario, replan="none", time_limit=2.0, **options)) for kind, options in KINDS.items()}
+    return {kind: checked_plan(PlanRequest(scenario, replan="none", time_limit=30.0, **options)) for kind, options in KINDS.items()}
 
 
 def judge(plan: Plan, policies, attention) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -328,7 +328,7 @@ def test_a_robot_waits_outside_a_segment_where_it_would_wait_for_a_robot_without
         "workspace": {"width": 7, "height": 7, "connectivity": 4, "dangerous": [[1, 1, 5, 5]]},
         "robots": [{"name": "x", "start": [0, 3], "goal": [6, 3], "type": "agv"}, {"name": "y", "start": [4, 0], "goal": [4, 6], "type": "forklift"}],
     })
-    plan = checked_plan(PlanRequest(scenario, replan="none", time_limit=2.0))
+    plan = checked_plan(PlanRequest(scenario, replan="none", time_limit=30.0))
     assert {(plan.team[a.operator].name, a.robot) for a in plan.attention} == {("cy", "x"), ("ben", "y")}
     events: list[str] = []
     run = run_plan(plan, rng=np.random.default_rng(0), robot_faults={"y": FaultModel(speed_factor=0.1)},

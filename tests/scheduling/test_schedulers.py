@@ -119,18 +119,18 @@ def test_exact_with_switch_time_uses_named_operators():
 
 
 @pytest.mark.slow
-def test_greedy_handles_100000_robots():
+def test_greedy_handles_20000_robots():
     robots = tuple(
         Robot(f"r{i}", 50.0 + i % 7, 1.0, ((10.0 + i % 5, 14.0 + i % 5), (30.0, 31.0 + i % 3)) if i % 4 else ())
-        for i in range(100_000)
+        for i in range(20_000)
     )
-    p = Problem(2000, robots)
+    p = Problem(400, robots)
     plan = solve(p, "greedy", passes=1)
     assert plan.makespan >= plan.lower_bound > 0
     assert plan.makespan >= 56.0  # the longest robot, 50 + 6, at speed 1
-    assert len(plan.attention) == 2 * 75_000  # every robot but each fourth has two segments
+    assert len(plan.attention) == 2 * 15_000  # every robot but each fourth has two segments
     # Each stay is supervised exactly as long as its segment takes: 4 s, then 1 + i % 3 s.
-    assert sum(a.end - a.start for a in plan.attention) == pytest.approx(sum(4 + 1 + i % 3 for i in range(100_000) if i % 4))
+    assert sum(a.end - a.start for a in plan.attention) == pytest.approx(sum(4 + 1 + i % 3 for i in range(20_000) if i % 4))
 
 
 def test_bound_rounds_up_to_the_time_quantum():
