@@ -1,7 +1,6 @@
 import pytest
 
 from helpers import Processes  # tests/support/, on the path (pyproject.toml: pythonpath)
-from kernels import compile_kernels
 
 
 @pytest.fixture
@@ -38,10 +37,3 @@ def pytest_collection_modifyitems(items):
     quick ones, instead of one worker starting a long test last while the other waits."""
     slow_files = {item.path for item in items if item.get_closest_marker("slow")}
     items.sort(key=lambda item: item.path not in slow_files)
-
-
-def pytest_configure(config):
-    """Compile the numba kernels once, before xdist starts its workers (not in each worker:
-    they would compile the same kernels side by side, inside the time limits of the tests)."""
-    if not hasattr(config, "workerinput") and not config.option.collectonly:
-        compile_kernels()
