@@ -134,11 +134,12 @@ def test_a_stalled_robot_raises_an_alarm(browser):
     assert "r1" in text and foreign == [] and errors == []
 
 
-def test_ten_pages_follow_a_fifty_robot_mission(browser, tmp_path):
-    problem = random_problem(50, 10, rng=np.random.default_rng(3))
+def test_four_pages_follow_a_twenty_robot_mission(browser, tmp_path):
+    # bench/console.py runs the full size (ten pages, fifty robots); here the pages' behaviour.
+    problem = random_problem(20, 4, rng=np.random.default_rng(3))
     plan = solve(problem, "greedy", time_limit=2)
     names = operator_names(plan)
-    assert len(names) == 10
+    assert len(names) == 4
     console_run = LiveRun(
         # No re-plans and no speed noise: the pages, not the controller, are under test here
         # (bench/console.py measures the full mission).
@@ -160,10 +161,10 @@ def test_ten_pages_follow_a_fifty_robot_mission(browser, tmp_path):
     finally:
         for context, _, _, _ in pages:
             context.close()
-    print(f"\nlive console: {len(latencies)} updates on 10 pages, median {1000 * statistics.median(latencies):.1f} ms, "
+    print(f"\nlive console: {len(latencies)} updates on {len(pages)} pages, median {1000 * statistics.median(latencies):.1f} ms, "
           f"max {1000 * max(latencies):.1f} ms after the controller's events")
     assert problems == [] and result.completed and result.unconfirmed == ()
-    assert lanes == [50] * 10
+    assert lanes == [20] * 4
     # They followed the mission, not just its end. How fast is a timing, and timings are
     # no test's to judge (a loaded machine makes any bound flaky): bench/console.py measures it.
     assert min(counts) >= 20
