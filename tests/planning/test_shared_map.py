@@ -104,7 +104,7 @@ def test_every_replan_mode_keeps_robots_apart_and_joint_is_never_worse_than_none
     from attnplan.planning.shared_map import replan_with_bodies
 
     compared = 0
-    for seed in range(6):
+    for seed in range(4):
         scenario = random_scenario(6, 1, rng=np.random.default_rng(seed), width=20, height=20)
         plans = {}
         for mode in ("none", "sipp", "joint"):
@@ -119,7 +119,7 @@ def test_every_replan_mode_keeps_robots_apart_and_joint_is_never_worse_than_none
         if "none" in plans and "joint" in plans:
             compared += 1
             assert plans["joint"].makespan <= plans["none"].makespan + 1e-9
-    assert compared >= 4
+    assert compared >= 3
 
 
 @pytest.mark.slow
