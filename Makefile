@@ -8,12 +8,9 @@ STAMP := $(VENV)/.installed
 
 install: $(STAMP)
 
-# --no-compile: byte-compiling every installed package up front is half the install's time;
-# Python compiles what is imported, when it is first imported.
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet --no-compile -e '.[dev]'
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
 demo: $(STAMP)
