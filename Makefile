@@ -10,6 +10,7 @@ install: $(STAMP)
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
@@ -39,8 +40,10 @@ demo: $(STAMP)
 figures: $(STAMP)
 	$(BIN)/python docs/make_figures.py
 
+# The suite starts hundreds of attnplan processes; with PYTHONDONTWRITEBYTECODE set (some
+# sandboxes set it) each would compile the package from source again (0.5 s a start).
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest
 
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e ".[bench]"
