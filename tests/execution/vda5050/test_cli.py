@@ -151,11 +151,11 @@ def test_mission_through_a_lossy_broker_with_an_agv_killed_and_restarted(spawned
     assert int(dropped[0]) > 0 and int(dropped[0]) < 0.2 * int(dropped[2])
 
 
-# A known bug, not yet fixed: now and then on a loaded machine, an AGV's states after the
-# broker's restart reach the master a few milliseconds apart though they were sent a state
-# interval apart, and the master's "further than it can have driven" check (which times states
-# by their arrival) stops the AGV as a forgery. Re-run, so that the rest of what this test
-# proves is still proven on every run; a second and third failure fail it.
+# A known bug, not yet fixed: now and then on a loaded machine, two of an AGV's states after the
+# broker's restart reach the master 0.015 s apart with 9 m between them, and the master's
+# "further than it can have driven" check (which times states by their arrival, not by their
+# timestamps) stops the AGV as a forgery; where the burst comes from is not found yet. Re-run,
+# so that the rest of what this test proves is still proven; a third failure fails it.
 @pytest.mark.flaky(reruns=2)
 def test_mission_survives_the_broker_killed_and_restarted(spawned, plan_file, tmp_path, logins):
     """A broker that dies mid-mission (no last wills: it is gone) and comes back on the same
