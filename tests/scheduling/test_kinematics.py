@@ -14,7 +14,6 @@ from hypothesis import strategies as st
 
 from attnplan.check import check_plan
 from attnplan.cli import main
-from attnplan.errors import InputError
 from attnplan.io import load_problem, plan_from_data, plan_to_data
 from attnplan.model import Margin, Policy, Problem, Robot
 from attnplan.planning.planner import solve

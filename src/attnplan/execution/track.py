@@ -9,7 +9,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..model import TOLERANCE, Check, Policy, Robot
+from ..model import Check, Policy, Robot
 from ..waypoints import Route
 
 # Times (plan seconds) this close are the same time, for the controller and its parts.

@@ -131,7 +131,6 @@ def improve_paths(graph: Graph, dist: np.ndarray, starts: np.ndarray, goals: np.
     size_weights = np.ones(len(sizes))
     iterations = accepted = since_better = 0
     current = objective(arrivals)
-    first = current
     while time.perf_counter() < deadline and since_better < patience and current > optimum:
         iterations += 1
         since_better += 1
