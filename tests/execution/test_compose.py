@@ -32,7 +32,7 @@ from attnplan.execution.robot import FaultModel
 from attnplan.execution.simulate import Confirmations, realised_collisions, realised_violations, run_plan, simulate, unconfirmed_entries
 from attnplan.execution.links import serve_controller
 from attnplan.execution.sessions import ControllerSession
-from attnplan.io import problem_from_data, write_plan
+from attnplan.io import plan_from_data, problem_from_data, write_plan
 from attnplan.model import Attention, Distribution, Margin, Plan, Policy, Problem, Robot, Robustness
 from attnplan.planning.application import PlanRequest, checked_plan
 from attnplan.noise import DriveNoise
@@ -364,3 +364,52 @@ def test_a_profiled_plan_that_stops_between_two_waypoints_is_held_at_the_first()
         moving = [(ta, tb) for (ta, xa), (tb, xb) in zip(run.policies[0].breakpoints, run.policies[0].breakpoints[1:]) if xa < 1.5 < xb]
         assert moving and moving[0][1] - moving[0][0] < 3.0 and moving[0][0] > 40.0
         assert judge(plan, run.policies, run.attention) == ((), ())
+
+
+# a crosses b's route twice: b waits (outside its zone) for a to pass (2, 1); a, inside its
+# zone, waits at (3, 1) for b to pass (4, 1). Both are watched at once, by their own operators.
+CROSSING = {
+    "operators": 2,
+    "workspace": {"width": 7, "height": 3, "connectivity": 4, "collisions": True, "dangerous": [[1, 1, 5, 2]]},
+    "robots": [{"name": "a", "start": [0, 1], "goal": [6, 1]}, {"name": "b", "start": [2, 0], "goal": [4, 0]}],
+}
+CROSSING_PLAN = {
+    "format": "attnplan.plan/1", "operators": 2, "switch_time": 0.0, "makespan": 12.0, "lower_bound": 6.0,
+    "status": "feasible", "solver": "by hand", "robot_radius": 2 ** 0.5 / 4,
+    "robots": [
+        {"name": "a", "length": 6.0, "speed": 1.0, "critical": [[0.5, 5.5]], "path": [[x, 1] for x in range(7)],
+         "policy": [[0, 0], [3, 3], [9, 3], [12, 6]]},
+        {"name": "b", "length": 6.0, "speed": 1.0, "critical": [[0.5, 5.5]],
+         "path": [[2, 0], [2, 1], [2, 2], [3, 2], [4, 2], [4, 1], [4, 0]], "policy": [[0, 0], [3, 0], [9, 6]]},
+    ],
+    "attention": [{"operator": 0, "robot": "a", "start": 0.5, "end": 11.5}, {"operator": 1, "robot": "b", "start": 3.5, "end": 8.5}],
+}
+
+
+def test_a_robot_goes_into_a_segment_where_it_would_wait_for_a_robot_planned_to_enter_later():
+    """Inside its zone, a would wait for b, which has no operator yet; but b waits for a
+    to pass first, and the plan has a go in first. Holding a outside for b (the rule of the
+    test above, applied to every robot that needs an operator) was a deadlock: a waited
+    outside for b, b for a, with no fault at all (bench/compose.py's 50-robot mix-05 and
+    mix-15 never finished a run)."""
+    scenario, plan = problem_from_data(CROSSING), plan_from_data(CROSSING_PLAN)
+    assert check_plan(scenario, plan) == []
+    for faults in (FaultModel(), FaultModel(speed_noise=0.2, message_loss=0.1, stall_prob=0.02)):
+        for seed in range(5):
+            run = run_plan(plan, rng=np.random.default_rng(seed), faults=faults, options=ControllerOptions(seed=seed))
+            assert run.completed, run.execution.blocked
+            assert judge(plan, run.policies, run.attention) == ((), ())
+
+
+def test_when_every_robot_waits_a_robot_held_outside_lest_it_wait_inside_goes_in(monkeypatch):
+    """The backstop: were the rule ever to hold every robot, the first planned of those it
+    holds goes in rather than the run ending blocked."""
+    from attnplan.execution.controller import Controller
+
+    monkeypatch.setattr(Controller, "_waits_inside", lambda self, track, segment: "b" if track.robot.name == "a" else "a")
+    plan = plan_from_data(CROSSING_PLAN)
+    events: list[str] = []
+    run = run_plan(plan, rng=np.random.default_rng(0), options=ControllerOptions(replan_threshold=None), on_event=lambda t, text: events.append(text))
+    assert run.completed, run.execution.blocked
+    assert "a goes on into critical segment 1: every robot waits" in events
+    assert judge(plan, run.policies, run.attention) == ((), ())

@@ -160,6 +160,17 @@ class Controller(Timers, Replanning, ConsoleView):
         self._dirty: dict[str, None] = dict.fromkeys(self.tracks)
         self._counts = [0, 0, 0, 0]  # robots: live, settled, blocked by a robot, waiting for an operator (see _flags)
         self.move_of_waypoint = {t.robot.name: {w: m for m, w in enumerate(t.cell_waypoints)} for t in self.tracks.values()}
+        # When the plan has each robot enter and leave each critical segment: the priority
+        # of waiting inside (_waits_inside).
+        # The first plan's, kept through re-plans: the move order is the first plan's too,
+        # and only times it agrees with make the waits acyclic.
+        self.planned_entries = {
+            t.robot.name: tuple(
+                (t.policy.departure(t.route.positions[entry]), t.policy.arrival(t.route.positions[exit_]))
+                for entry, exit_ in t.route.segments
+            )
+            for t in self.tracks.values()
+        }
         self.arbiter = AttentionArbiter(
             plan.operators, plan.switch_time, team=plan.team, confirm_timeout=options.confirm_timeout, shift_grace=options.shift_grace,
         )
@@ -424,6 +435,7 @@ class Controller(Timers, Replanning, ConsoleView):
         if route.cells[k] is not None and track.heading != route.headings[k] and not self.options.run_ahead:
             self._send(track, {"type": "turn", "heading": route.headings[k]}, now, out)
             return
+        track.held_outside = None
         first = self._must_pass_first(track, k) if self.order else None
         if first is not None:
             if track.blocked_by is None:
@@ -433,11 +445,12 @@ class Controller(Timers, Replanning, ConsoleView):
             return
         segment = route.segment_of_step(k)
         grant = self.arbiter.grants.get(name)
-        if self.order and segment is not None and (grant is None or grant.segment != segment):
+        if self.order and segment is not None and (grant is None or grant.segment != segment) and track.sent_in != segment:
             # Inside, it would wait (the plan's order of cells) for a robot that has yet to
             # get an operator: holding one meanwhile could starve that robot of it.
             inside = self._waits_inside(track, segment)
             if inside is not None:
+                track.held_outside = segment
                 if track.blocked_by != inside:
                     self._event(now, lambda: f"{name} waits {route.where(k)}: inside critical segment {segment + 1} it would wait for {inside}, which has no operator yet")
                 self.arbiter.withdraw(name)
@@ -573,7 +586,34 @@ class Controller(Timers, Replanning, ConsoleView):
         A robot holding operators inside a segment while it waits for a robot that needs one
         is how skills, shifts and late robots deadlock a shared map: the plan had them
         watched by different operators, the arbiter (work-conserving) may have given the
-        one they both can use to the first to come. Waiting outside holds nothing."""
+        one they both can use to the first to come. Waiting outside holds nothing.
+
+        Only robots the first plan has enter (then leave) their segment first count
+        (``planned_entries``), and of two planned in and out at once, one that would not in
+        turn wait inside for ``track``. Two robots each waiting inside for the other's move in
+        its own segment (the plan has both watched at once) would otherwise each wait outside
+        for the other, for ever. Ordered by the plan that the move order comes from, every
+        wait, for a robot to pass or to be granted, is for something planned earlier: no
+        cycle, whatever the delays and re-plans (``_unblock`` is the backstop)."""
+        mine = self.planned_entries[track.robot.name][segment]
+        for ahead, end in self._inside_waits(track, segment):
+            if ahead.failure is not None:
+                return ahead.robot.name
+            needed = self._needs_grant(ahead, end)
+            if needed is None:
+                continue
+            theirs = self.planned_entries[ahead.robot.name][needed]
+            if theirs[0] < mine[0] - 1e-6 or (theirs[0] <= mine[0] + 1e-6 and theirs[1] < mine[1] - 1e-6):
+                return ahead.robot.name
+            if abs(theirs[0] - mine[0]) <= 1e-6 and abs(theirs[1] - mine[1]) <= 1e-6:
+                if all(other is not track for other, _ in self._inside_waits(ahead, needed)):
+                    return ahead.robot.name
+        return None
+
+    def _inside_waits(self, track: Track, segment: int):
+        """(robot, waypoint it must pass) for every move that ``track``, inside critical
+        segment ``segment``, would wait for (the plan's move order), directly or through the
+        moves those robots make on their way there, and that has not happened yet."""
         entry, exit_ = track.route.segments[segment]
         moves = self.move_of_waypoint[track.robot.name]
         stack = [(track.index, moves[w]) for w in track.cell_waypoints if entry <= w < exit_]
@@ -587,21 +627,19 @@ class Controller(Timers, Replanning, ConsoleView):
                 end = ahead.cell_waypoints[other_move + 1]
                 if ahead.waypoint >= end:
                     continue  # it has passed
-                if ahead.failure is not None or self._needs_grant(ahead, end):
-                    return ahead.robot.name
+                yield ahead, end
                 # It may in turn wait for others on its way there: from its current move on.
                 current = bisect.bisect_right(ahead.cell_waypoints, ahead.waypoint) - 1
                 stack.extend((other, m) for m in range(max(current, 0), other_move + 1))
-        return None
 
-    def _needs_grant(self, track: Track, end: int) -> bool:
-        """Whether robot ``track`` enters a critical segment it holds no grant for before it
-        reaches waypoint ``end``."""
+    def _needs_grant(self, track: Track, end: int) -> int | None:
+        """The first critical segment robot ``track`` enters, holding no grant for it, before
+        it reaches waypoint ``end``; None if there is none."""
         grant = self.arbiter.grants.get(track.robot.name)
         for j, (entry, exit_) in enumerate(track.route.segments):
             if entry < end and exit_ > track.waypoint and (grant is None or grant.segment != j):
-                return True
-        return False
+                return j
+        return None
 
     def _granted(self, grant: Any, now: float, out: Outgoing) -> None:
         track = self.tracks[grant.robot]
@@ -646,7 +684,7 @@ class Controller(Timers, Replanning, ConsoleView):
         if not live:
             self._finish(now)
             return
-        if self.order and behind and settled == live and self._nobody_can_move(now):
+        if self.order and behind and settled == live and (self._unblock(now, out) or self._nobody_can_move(now)):
             return
         if waits < live:
             return
@@ -663,6 +701,22 @@ class Controller(Timers, Replanning, ConsoleView):
             for line in self.blocked:
                 self._event(now, lambda line=line: line)
             self._finish(now)
+
+    def _unblock(self, now: float, out: Outgoing) -> bool:
+        """When nothing can happen any more and robots wait outside segments lest they wait
+        inside (``_waits_inside``), send the first planned of them in: waiting inside for a
+        robot that may yet get an operator beats waiting for ever. A backstop: the rule's
+        order leaves no cycle when the plan's times are kept."""
+        if self.arbiter.next_free_time(now) is not None:
+            return False
+        held = [t for t in self.tracks.values() if t.active and t.failure is None and t.held_outside is not None]
+        if not held:
+            return False
+        track = min(held, key=lambda t: (self.planned_entries[t.robot.name][t.held_outside], t.index))
+        track.sent_in = track.held_outside
+        self._event(now, lambda: f"{track.robot.name} goes on into critical segment {track.sent_in + 1}: every robot waits")
+        self._pump(track, now, out)
+        return True
 
     def _nobody_can_move(self, now: float) -> bool:
         """End the run when every live robot waits for another robot to pass (or for an

@@ -54,6 +54,8 @@ class Track:
     last_seq: int | None = None  # the robot's last report: older ones are stale (replays, reordering)
     cell_waypoints: tuple[int, ...] = ()  # the waypoint of each cell of the path
     blocked_by: str | None = None  # the robot that must pass first (the plan's order of cells)
+    held_outside: int | None = None  # the segment it waits outside of, lest it wait inside
+    sent_in: int | None = None  # the segment it may enter although it would wait inside
     finished_at: float | None = None
     failure: RobotFailure | None = None
     # The plan this robot follows now: policy shifted to start at (time, arc length).
