@@ -15,6 +15,7 @@ from rational_check import violation_sizes
 
 from attnplan.check import check_plan
 from attnplan.cli import main
+from attnplan.errors import InfeasibleError
 from attnplan.io import load_plan, problem_from_data, write_plan
 from attnplan.model import Check, Distribution, Margin, Need, Operator, Problem, Robot, Robustness, RouteRequest, Scenario
 from attnplan.planning.application import PlanRequest, checked_plan
@@ -235,18 +236,37 @@ def test_a_composed_plan_survives_its_file_and_the_command_line(tmp_path):
 # --- Known gap, left to the planners and the checker together. ---
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "a robot whose route starts in a dangerous cell is at its critical segment's boundary (arc 0) by the "
-    "half-edge rule, so neither the planners nor the checker give it an operator while it waits there; "
-    "docs/glossary.md (dangerous cell) says it needs one from t = 0. Fixing the checker alone would reject the planners' plans."
-))
 def test_a_robot_waiting_at_its_start_in_a_dangerous_cell_is_supervised():
+    # b starts in the dangerous cell (0, 1) and must let a cross (1, 1) first: it waits where
+    # it starts, inside its segment (the half-edge rule puts the segment's boundary at 0, the
+    # cell's centre), so the one operator watches it from t = 0 until it leaves the cell.
+    grid = with_rectangles(empty_grid(3, 3), dangerous=[[0, 1, 0, 1]])
+    scenario = Scenario(1, 0.0, grid, (RouteRequest("a", (1, 0), (1, 2)), RouteRequest("b", (0, 1), (2, 1))), collisions=True)
+    plan = replan_with_bodies(scenario, "none", time_limit=2.0)
+    b = next(k for k, r in enumerate(plan.robots) if r.name == "b")
+    assert plan.robots[b].starts_inside and plan.robots[b].critical == ((0.0, 0.5),)
+    departs = plan.policies[b].departure(0.0)
+    assert departs > 0  # b waits in its dangerous start cell while a passes
+    watched = [a for a in plan.attention if a.robot == "b"]
+    assert len(watched) == 1 and watched[0].start == 0.0 and watched[0].end >= departs + 0.5 - 1e-9, watched
+    assert check_plan(scenario, plan) == []
+    # Dropping the wait's supervision (the operator from departure only) is rejected.
+    late = dataclasses.replace(watched[0], start=departs)
+    mutated = dataclasses.replace(plan, attention=tuple(late if a == watched[0] else a for a in plan.attention))
+    assert any(v.kind == "attention" and "robot b" in v.message for v in check_plan(scenario, mutated))
+    # So is a plan whose robot forgets that it starts inside (the map says so).
+    forgot = dataclasses.replace(plan.robots[b], starts_inside=False)
+    unmarked = dataclasses.replace(plan, robots=tuple(forgot if k == b else r for k, r in enumerate(plan.robots)))
+    assert any(v.kind == "path" and "starts_inside" in v.message for v in check_plan(scenario, unmarked))
+
+
+def test_more_robots_starting_in_danger_than_operators_is_infeasible():
+    # Both robots start in the dangerous columns 0-1: each needs an operator from t = 0 and
+    # there is one (docs/glossary.md, attention and bodies together).
     grid = with_rectangles(empty_grid(6, 3), dangerous=[[0, 0, 1, 2]])
     scenario = Scenario(1, 0.0, grid, (RouteRequest("a", (0, 0), (5, 0)), RouteRequest("b", (0, 2), (5, 2))), collisions=True)
-    plan = replan_with_bodies(scenario, "none", time_limit=2.0)
-    waiting = [k for k, p in enumerate(plan.policies) if p.departure(0.0) > 0]
-    assert waiting  # one robot waits in its dangerous start cell while the one operator watches the other
-    k = waiting[0]
-    name, departs = plan.robots[k].name, plan.policies[k].departure(0.0)
-    watched = [a for a in plan.attention if a.robot == name]
-    assert min(a.start for a in watched) <= 0.0 or check_plan(scenario, plan) != [], (name, departs, watched)
+    with pytest.raises(InfeasibleError, match="starts inside"):
+        replan_with_bodies(scenario, "none", time_limit=2.0)
+    plan = replan_with_bodies(dataclasses.replace(scenario, operators=2), "none", time_limit=2.0)
+    assert all(r.starts_inside for r in plan.robots)
+    assert sorted((a.robot, a.start) for a in plan.attention) == [("a", 0.0), ("b", 0.0)]

@@ -200,6 +200,11 @@ def _stays(robot: Robot, policy: Policy) -> list[tuple[int, float, float]]:
 
     Computed piece by piece, so it holds for any policy the checks above accept (monotone up
     to the tolerance) without assuming more; a segment never entered has an empty stay.
+    A robot that starts inside its first segment (``starts_inside``: parked in a dangerous
+    start cell) is in it from the policy's first instant, waiting before departure included;
+    its boundary at 0 is where the half-edge rule puts the start cell's centre, not an entry.
+    The goal has no such rule: at the end of its last segment a robot has arrived and is
+    finished, so a stay ends on arrival (docs/glossary.md).
     """
     points = policy.breakpoints
     stays = []
@@ -222,6 +227,8 @@ def _stays(robot: Robot, policy: Policy) -> list[tuple[int, float, float]]:
                 ua = ta + (tb - ta) * (min(max(s, lo), hi) - xa) / (xb - xa)
                 ub = ta + (tb - ta) * (min(max(f, lo), hi) - xa) / (xb - xa)
             first, last = min(first, ua, ub), max(last, ua, ub)
+        if k == 0 and robot.starts_inside and robot.critical[0][0] <= _tol(0.0):
+            first, last = min(first, points[0][0]), max(last, points[0][0])
         if first <= last:
             stays.append((k, first, last))
     return stays
@@ -358,9 +365,10 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
             and _same([(c.position, c.supervision) for c in planned.checks], [(c.position, c.supervision) for c in robot.checks])
             and _same((planned.acceleration, planned.braking), (robot.acceleration, robot.braking))
             and planned.type == robot.type
+            and planned.starts_inside == robot.starts_inside
             and [planned.need(k) for k in range(len(planned.critical))] == [robot.need(k) for k in range(len(planned.critical))]
         ):
-            out.append(Violation("problem", f"robot {robot.name}: length, speed, critical segments (with their skills and counts), checks, type or acceleration limits differ from the problem"))
+            out.append(Violation("problem", f"robot {robot.name}: length, speed, critical segments (with their skills and counts, and whether it starts inside the first), checks, type or acceleration limits differ from the problem"))
         elif planned is not robot and _cells(planned.path) != _cells(robot.path):
             # What runs is the plan's robot: a path of its own would drive (and be drawn) where
             # the collision test below, which follows the problem's path, never looked.
@@ -391,8 +399,9 @@ def check_plan(problem: Problem | Scenario, plan: Plan, *, margin: Margin | None
             pad, widest = 0.0, None
             if margins and b - a > _tol(a, b):
                 pad, widest = max((m.pad(robot.critical[k], robot.speed), str(m)) for m in margins)
-            # Padding stops at the robot's start and at its goal: a robot parked there needs nobody.
-            supervised.append((robot.name, max(begin, a - pad) if pad else a, min(end, b + pad) if pad else b, (a, b), robot, k, widest))
+            # Padding stops at the robot's departure and at its goal: a robot parked there needs
+            # nobody, unless it is parked inside the segment (its stay then starts before it departs).
+            supervised.append((robot.name, max(min(begin, a), a - pad) if pad else a, min(end, b + pad) if pad else b, (a, b), robot, k, widest))
 
     out.extend(_check_capacity(stays, problem.operators))
     out.extend(_check_attention(problem, plan, supervised, failed))
@@ -587,6 +596,15 @@ def _check_routes(scenario: Scenario, plan: Plan) -> tuple[list[Violation], Prob
         if abs(at[-1] - robot.length) > _tol(at[-1]):
             out.append(Violation("path", f"robot {name}: length {robot.length:g}, but the path is {at[-1]:g} long"))
         last = len(path) - 1
+        # A robot over a dangerous cell at its start is inside that cell's segment from t = 0
+        # (glossary: it needs an operator from t = 0), though the half-edge rule starts the
+        # segment at 0, its boundary: the robot must say so (starts_inside), or its wait
+        # before departing would go unwatched. A one-cell path is at its goal: finished.
+        parked = last > 0 and 0 <= path[0][0] < grid.width and 0 <= path[0][1] < grid.height and bool(grid.dangerous[path[0][1], path[0][0]])
+        if parked and not (robot.starts_inside and robot.critical and robot.critical[0][0] <= _tol(0.0)):
+            out.append(Violation("path", f"robot {name}: starts in dangerous cell {list(path[0])} but is not marked as inside its first critical segment from t = 0 (starts_inside)"))
+        elif robot.starts_inside and not parked:
+            out.append(Violation("path", f"robot {name}: is marked as starting inside a critical segment, but its start cell {list(path[0])} is not dangerous"))
         told: set[tuple[int, str]] = set()  # one message per critical segment and what it lacks
         for k, cell in enumerate(path):
             if not (0 <= cell[0] < grid.width and 0 <= cell[1] < grid.height) or not grid.dangerous[cell[1], cell[0]]:

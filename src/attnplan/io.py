@@ -60,7 +60,7 @@ PLAN_KEYS = {
     "stats", "robots", "attention", "robot_radius", "margin",
 }
 MARGIN_KEYS = {"seconds", "fraction"}
-PLAN_ROBOT_KEYS = ROBOT_KEYS | {"policy", "path"}
+PLAN_ROBOT_KEYS = ROBOT_KEYS | {"policy", "path", "starts_inside"}
 ATTENTION_KEYS = {"operator", "robot", "start", "end"}
 
 
@@ -830,6 +830,8 @@ def _robot_to_data(robot: Robot) -> dict[str, Any]:
         data["type"] = robot.type
     if robot.path is not None:
         data["path"] = [[x, y] for x, y in robot.path]
+    if robot.starts_inside:
+        data["starts_inside"] = True
     if robot.checks:
         data["checks"] = [{"at": c.position, **_supervision_to_data(c.supervision)} for c in robot.checks]
     if robot.acceleration is not None:
@@ -907,6 +909,13 @@ def plan_from_data(data: Any, path: str | os.PathLike[str] = "<plan>") -> Plan:
                 # No grid is wider or taller than MAX_CELLS: larger numbers cannot be cells.
                 cells.append(tuple(fields.integer(v, f"{where}: path[{k}]", minimum=0, maximum=MAX_CELLS) for v in cell))
             robot = replace(robot, path=tuple(cells))
+        if "starts_inside" in raw:  # a routed robot parked in a dangerous start cell (workspace/critical.py)
+            inside = raw["starts_inside"]
+            if not isinstance(inside, bool):
+                raise fields.fail(f"{where}: starts_inside", f"must be true or false, not {kind_of(inside)}")
+            if inside and not (robot.critical and robot.critical[0][0] == 0):
+                raise fields.fail(f"{where}: starts_inside", "a robot starts inside a critical segment only when its first one begins at 0")
+            robot = replace(robot, starts_inside=inside)
         robots.append(robot)
         if "policy" not in raw:
             raise fields.fail(where, "missing key 'policy'")

@@ -158,6 +158,9 @@ class Robot:
 
     ``critical`` holds the merged, sorted critical segments [s, f] of the trajectory. A
     robot routed through a grid workspace also carries its ``path`` of cells.
+    ``starts_inside``: the robot starts strictly inside its first critical segment (which
+    begins at 0), as on a route whose start cell is dangerous; that stay begins at t = 0,
+    the wait before departing included. A lane's segment [0, f] is entered on departure.
     """
 
     name: str
@@ -170,10 +173,15 @@ class Robot:
     deceleration: float | None = None  # braking at most this (None: as acceleration)
     type: str | None = None  # a robot type: only operators with this skill may watch it
     needs: tuple[Need, ...] = ()  # per critical segment (empty: one operator of its type each)
+    starts_inside: bool = False  # parked in its first segment from t = 0 (a dangerous start cell)
 
     def need(self, k: int) -> Need:
         """What critical segment ``k`` asks of the operators."""
         return self.needs[k] if self.needs else Need()
+
+    def inside_from_start(self, k: int) -> bool:
+        """Whether the stay in critical segment ``k`` begins at t = 0 (see ``starts_inside``)."""
+        return self.starts_inside and k == 0
 
     def skills_for(self, k: int) -> frozenset[str]:
         """The skills an operator needs to watch this robot in critical segment ``k``."""

@@ -73,12 +73,14 @@ SOLVERS: dict[str, Callable[..., Plan]] = {
 
 def uses_core(problem: Problem) -> bool:
     """Whether the problem needs the planning core's general model (scheduling/mission.py):
-    robots with acceleration limits or checks, named operators, or segments that need
-    several. The specialised solvers above stay the fastest on what they cover: identical
-    operators, instant speed changes, stays that end where the robot leaves its segment (a
-    checked robot is watched until it has clearly left its check, which the core times)."""
+    robots with acceleration limits or checks, named operators, segments that need
+    several, or robots that start inside a segment (parked in a dangerous start cell: watched
+    from t = 0, however late they depart). The specialised solvers above stay the fastest on
+    what they cover: identical operators, instant speed changes, stays that begin where the
+    robot enters its segment and end where it leaves it (a checked robot is watched until it
+    has clearly left its check, which the core times)."""
     return bool(problem.team) or any(
-        r.acceleration is not None or r.checks or any(n.operators > 1 for n in r.needs) for r in problem.robots
+        r.acceleration is not None or r.checks or r.starts_inside or any(n.operators > 1 for n in r.needs) for r in problem.robots
     )
 
 
@@ -88,9 +90,10 @@ CORE_SOLVERS: dict[str, Callable[..., Plan]] = {"auto": solve_lanes_auto, "exact
 def _solve_once(problem: Problem, solver: str, options: dict[str, Any]) -> Plan:
     """One solver on one problem, unchecked. RRT* and lattice search the coordination space
     with instant speed changes (the matching test for named operators); robots with
-    acceleration limits then have their plan re-timed on the core."""
+    acceleration limits, or that start inside a segment (which the coordination space, where
+    a robot at 0 is at the boundary, does not see), then have their plan re-timed on the core."""
     if solver in BODY_SOLVERS:
-        if any(r.acceleration is not None for r in problem.robots):
+        if any(r.acceleration is not None or r.starts_inside for r in problem.robots):
             instant = replace(problem, robots=tuple(replace(r, acceleration=None, deceleration=None) for r in problem.robots))
             return retime_lanes(problem, SOLVERS[solver](instant, **options), solver=solver)
         return SOLVERS[solver](problem, **options)
@@ -134,6 +137,13 @@ def solve(problem: Problem, solver: str = "auto", *, margin: Margin | None = Non
     if solver in ("rrt", "lattice") and any(r.checks for r in problem.robots):
         named = ", ".join(r.name for r in problem.robots if r.checks)
         raise InputError(f"the {solver} solver does not plan supervision times (robots {named}): use exact, greedy or auto")
+    if solver in BODY_SOLVERS and problem.robot_radius is not None and any(r.starts_inside for r in problem.robots):
+        # Its re-timing on the core (see _solve_once) would not keep the bodies apart.
+        named = ", ".join(r.name for r in problem.robots if r.starts_inside)
+        raise InputError(
+            f"the {solver} solver does not keep robots apart that start inside a critical segment (robots {named}): "
+            "plan the workspace with collisions, which times routes through a plan graph"
+        )
 
     def plain(candidate: Problem) -> Plan:
         return _solve_once(candidate, solver, options)

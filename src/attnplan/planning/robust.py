@@ -25,7 +25,7 @@ import numpy as np
 from ..errors import InputError
 from ..model import Margin, Need, Plan, Policy, Problem, Robot, Robustness
 from ..scheduling.jobs import StayNeed
-from ..scheduling.lanes import composed_bound
+from ..scheduling.lanes import composed_bound, solve_lanes_greedy
 from ..scheduling.mission import Chain, Mission, earliest_schedule, lane_chain, policies_of
 from ..waypoints import route_for  # the executor's waypoints: the steps simulated
 
@@ -268,7 +268,9 @@ def solve_robust(problem: Problem, robust: Robustness, solve: Callable[[Problem]
         reserved, warped, share = plan_at(level, solve, check)
     else:
         sufficient = _bisect(0.5, 1.0, holds)
-        quick = lambda candidate: solve_greedy(candidate, time_limit=0.5)  # noqa: E731
+        # A robot parked in its first segment is watched from t = 0: only the core times that.
+        quick_solver = solve_lanes_greedy if any(r.starts_inside for r in problem.robots) else solve_greedy
+        quick = lambda candidate: quick_solver(candidate, time_limit=0.5)  # noqa: E731
         level = _bisect(0.5, sufficient, lambda level: plan_at(level, quick, train)[2] >= wanted, tolerance=1e-3)
         # The solver's own plan, verified on other scenarios (it may hold less often than greedy's).
         reserved, warped, share = plan_at(level, solve, check)

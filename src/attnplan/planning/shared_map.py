@@ -228,7 +228,10 @@ def shared_mission(
         model = "full speed" if robot.acceleration is None else "velocity-continuous, rest to rest between stops"
         if stretch is not None and stretch[i] is not None:
             model += ", legs reserved at their quantile times"
-        chains.append(Chain(tuple(legs), tuple(stays_along(i, legs, stops[i], segments[i], needs[i], checks)), model))
+        stays = stays_along(i, legs, stops[i], segments[i], needs[i], checks)
+        # A robot parked in a dangerous start cell holds its operators from t = 0 (Robot.starts_inside).
+        stays = [replace(stay, from_start=robot.inside_from_start(stay.segment)) for stay in stays]
+        chains.append(Chain(tuple(legs), tuple(stays), model))
     graph_robots = [i for i, b in enumerate(body) if b is not None]
     tight = [robots[i].acceleration is None and not robots[i].checks and not robust and (stretch is None or stretch[i] is None) for i in graph_robots]
     precedences, anchors = graph_precedences(
@@ -438,12 +441,13 @@ def _waited(shared: SharedMission, schedule: Schedule) -> list[list[bool] | None
 
 def _plain(scenario: Scenario, graph: TemporalPlanGraph) -> bool:
     """Whether the graph's own timing applies: identical operators, robots at full speed
-    crossing their segments one operator each, no checks, no lanes."""
+    crossing their segments one operator each, no checks, no lanes, none parked in a
+    dangerous start cell (the graph's timing starts a stay on departure; the core from t = 0)."""
     if scenario.team or not all(isinstance(r, RouteRequest) and r.acceleration is None for r in scenario.robots):
         return False
     for request, cells in zip(scenario.robots, graph.routes, strict=True):
         robot = routed_robot(scenario.grid, request, cells)
-        if robot.checks or any(robot.need(k).operators != 1 for k in range(len(robot.critical))):
+        if robot.checks or robot.starts_inside or any(robot.need(k).operators != 1 for k in range(len(robot.critical))):
             return False
     return True
 

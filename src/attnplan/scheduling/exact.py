@@ -21,7 +21,7 @@ from ..errors import NoPlanFoundError
 from ..model import Plan, Problem, Progress
 from .greedy import Dispatch, greedy_schedule, serial_schedule
 from .lns import improve
-from .jobs import JobChains, ScaledChains, choose_scale, job_chains, require_operators, scale_chains
+from .jobs import JobChains, ScaledChains, choose_scale, job_chains, require_entered_stays, require_operators, scale_chains
 from .plans import assign_operators, plan_from_starts
 
 logger = logging.getLogger(__name__)
@@ -318,6 +318,7 @@ def solve_exact(
         Called with a :class:`Progress` on every improving solution.
     """
     require_operators(problem)
+    require_entered_stays(problem, "exact")
     started = time.monotonic()
 
     # Data: the scheduling view, in whole units of 1/scale seconds.

@@ -15,7 +15,7 @@ import numpy as np
 
 from .bounds import problem_lower_bound, resource_bound, travel_bound
 from ..model import Plan, Problem, Progress
-from .jobs import JobChains, job_chains, require_operators
+from .jobs import JobChains, job_chains, require_entered_stays, require_operators
 from .plans import plan_from_starts
 
 logger = logging.getLogger(__name__)
@@ -263,6 +263,7 @@ def solve_greedy(
         Called with a :class:`Progress` on every improvement.
     """
     require_operators(problem)
+    require_entered_stays(problem, "greedy")
     started = time.monotonic()
     chains = job_chains(problem)
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Generic, TypeVar
 
-from ..errors import InfeasibleError
+from ..errors import InfeasibleError, InputError
 from ..model import Operator, Problem
 from .kinematics import free_run, limits, time_at
 
@@ -227,6 +227,18 @@ def require_operators(problem: Problem) -> None:
         more = f" and {len(problem.critical_robots) - 3} more" if len(problem.critical_robots) > 3 else ""
         raise InfeasibleError(
             f"infeasible: robot(s) {names}{more} have critical segments but there are 0 operators to supervise them"
+        )
+
+
+def require_entered_stays(problem: Problem, solver: str) -> None:
+    """Raise :class:`InputError` for a robot that starts inside a segment (a dangerous start
+    cell): its stay runs from t = 0 to its exit, not a job of fixed duration, which only the
+    planning core models (planner.solve takes such problems there)."""
+    inside = [r.name for r in problem.robots if r.starts_inside]
+    if inside:
+        raise InputError(
+            f"the instant {solver} scheduler does not plan robots that start inside a critical segment "
+            f"({', '.join(inside[:3])}{' ...' if len(inside) > 3 else ''}): plan them with planner.solve, which uses the planning core"
         )
 
 

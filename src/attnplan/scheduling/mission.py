@@ -65,6 +65,9 @@ class Stay:
     # Of the exit's offset, what only clears the checker's tolerance of a check: left out of
     # the exact clock (a relaxation of a few nanoseconds; the real timing keeps it).
     clearance: float = 0.0
+    # The robot is inside from t = 0 (parked in a dangerous start cell: Robot.starts_inside),
+    # so the stay begins then, not at ``entry``: its wait before departing is watched too.
+    from_start: bool = False
 
 
 @dataclass(frozen=True)
@@ -118,9 +121,9 @@ class Schedule:
     makespan: float
 
     def stay_times(self, robot: int) -> list[tuple[float, float]]:
-        """(entry, exit) of each of the robot's stays."""
+        """(entry, exit) of each of the robot's stays (entry 0 for a stay ``from_start``)."""
         d = self.departures[robot]
-        return [(d[s.entry[0]] + s.entry[1], d[s.exit[0]] + s.exit[1]) for s in self.chains[robot].stays]
+        return [(0.0 if s.from_start else d[s.entry[0]] + s.entry[1], d[s.exit[0]] + s.exit[1]) for s in self.chains[robot].stays]
 
 
 # --- Timing: the earliest departures under the chains and the precedences. ---
@@ -213,6 +216,10 @@ class _Timing:
     def at(self, point: tuple[int, float], robot: int) -> float:
         return self.t[robot][point[0]] + point[1]
 
+    def entered(self, stay: Stay) -> float:
+        """When the stay begins: at its entry, or at t = 0 for a robot inside from the start."""
+        return 0.0 if stay.from_start else self.at(stay.entry, stay.robot)
+
     def finish(self) -> float:
         return max((row[-1] + d[-1] for row, d in zip(self.t, self.durations) if row), default=0.0)
 
@@ -270,8 +277,11 @@ def serial_schedule(mission: Mission, order: Sequence[int], names: Sequence[str]
     def busy_times(o: int) -> list[tuple[float, float, int]]:
         if not held:
             return fixed_times[o]
-        return [(timing.at(stays[y].entry, stays[y].robot), timing.at(stays[y].exit, stays[y].robot), stays[y].robot) for y in busy[o]]
+        return [(timing.entered(stays[y]), timing.at(stays[y].exit, stays[y].robot), stays[y].robot) for y in busy[o]]
 
+    # Stays from the start cannot wait for an operator (they hold one from t = 0): they take
+    # theirs first, each robot's first stay, so the chain order is kept.
+    order = [x for x in order if stays[x].from_start] + [x for x in order if not stays[x].from_start]
     for index in order:
         if index in picked_of:
             continue  # placed with the first stay of its leg
@@ -288,10 +298,10 @@ def serial_schedule(mission: Mission, order: Sequence[int], names: Sequence[str]
         while True:
             journal: list = []
             if not held and all(stays[g].exit[0] == a for g in group):  # on this leg: offsets alone
-                spans = [(depart + stays[g].entry[1], depart + stays[g].exit[1]) for g in group]
+                spans = [(0.0 if stays[g].from_start else depart + stays[g].entry[1], depart + stays[g].exit[1]) for g in group]
             else:
                 timing.raise_to((i, a), depart, journal)
-                spans = [(timing.at(stays[g].entry, i), timing.at(stays[g].exit, i)) for g in group]
+                spans = [(timing.entered(stays[g]), timing.at(stays[g].exit, i)) for g in group]
                 timing.undo(journal)
             picks: dict[int, tuple[int, ...]] = {}
             tentative: dict[int, list[tuple[float, float, int]]] = {}
@@ -302,6 +312,12 @@ def serial_schedule(mission: Mission, order: Sequence[int], names: Sequence[str]
                     (_earliest(t, x - t, busy_times(o) + tentative.get(o, []), windows[o], i, switch), o)
                     for o in need.able if o not in excluded
                 )
+                if need.from_start and len(fit) >= need.count and fit[need.count - 1][0] > t + _tol(t):
+                    who = names[i] if i < len(names) else f"#{i}"
+                    raise InfeasibleError(
+                        f"infeasible: robot {who} starts inside its critical segment {need.segment + 1} and finds no {need.count} "
+                        "of its operators free and on shift from t = 0 (more robots start in danger than there are operators to watch them)"
+                    )
                 if len(fit) < need.count or fit[need.count - 1][0] == math.inf:
                     who = names[i] if i < len(names) else f"#{i}"
                     crew_names = ", ".join(team[o].name for o in need.able) or "nobody"
@@ -325,12 +341,12 @@ def serial_schedule(mission: Mission, order: Sequence[int], names: Sequence[str]
             ok = timing.raise_to((i, a), depart, journal)
             for g in group:
                 if held and ok:
-                    ok = _keep_order(timing, stays, busy, picks[g], g, timing.at(stays[g].entry, i), switch, journal)
+                    ok = _keep_order(timing, stays, busy, picks[g], g, timing.entered(stays[g]), switch, journal)
                 if ok:
                     for o in picks[g]:
                         busy[o].append(g)
                         if not held:
-                            fixed_times[o].append((timing.at(stays[g].entry, i), timing.at(stays[g].exit, i), i))
+                            fixed_times[o].append((timing.entered(stays[g]), timing.at(stays[g].exit, i), i))
                     picked_of[g] = picks[g]
             if held and ok:
                 ok = _shifts_hold(timing, stays, busy, picked_of, windows, journal)
@@ -356,7 +372,7 @@ def _keep_order(timing: _Timing, stays, busy, picked, index: int, t: float, swit
     one to the stay it watches after; False when one would close a cycle."""
     stay = stays[index]
     for o in picked:
-        before = [x for x in busy[o] if timing.at(stays[x].entry, stays[x].robot) < t]
+        before = [x for x in busy[o] if timing.entered(stays[x]) < t]
         after = [x for x in busy[o] if x not in before]
         if before:
             p = max(before, key=lambda x: timing.at(stays[x].exit, stays[x].robot))
@@ -364,7 +380,7 @@ def _keep_order(timing: _Timing, stays, busy, picked, index: int, t: float, swit
             if not timing.add_edge((stays[p].robot, stays[p].exit[0]), (stay.robot, stay.entry[0]), stays[p].exit[1] + gap - stay.entry[1], journal):
                 return False
         if after:
-            n = min(after, key=lambda x: timing.at(stays[x].entry, stays[x].robot))
+            n = min(after, key=lambda x: timing.entered(stays[x]))
             gap = 0.0 if stays[n].robot == stay.robot else switch
             if not timing.add_edge((stay.robot, stay.exit[0]), (stays[n].robot, stays[n].entry[0]), stay.exit[1] + gap - stays[n].entry[1], journal):
                 return False
@@ -378,7 +394,7 @@ def _shifts_hold(timing: _Timing, stays, busy, picked_of, windows, journal: list
         s = stays[index]
         if s.robot not in moved:
             continue
-        a, b = timing.at(s.entry, s.robot), timing.at(s.exit, s.robot)
+        a, b = timing.entered(s), timing.at(s.exit, s.robot)
         for o in picked:
             if not any(lo - _tol(lo) <= a and b <= hi + _tol(hi) for lo, hi in windows[o]):
                 return False
@@ -407,7 +423,7 @@ def _priority_orders(mission: Mission) -> list[list[int]]:
     for i, chain in enumerate(mission.chains):
         total = sum(leg.duration for leg in chain.legs)
         for stay in chain.stays:
-            entry = max(timing.at(stay.entry, i), stay.release)
+            entry = max(timing.entered(stay), stay.release)
             rest = total - (timing.t[i][stay.entry[0]] - timing.t[i][0]) - stay.entry[1]
             keys.append((entry, -rest, index, i))
             index += 1
@@ -630,7 +646,10 @@ def lane_chain(robot: Robot, index: int, needs: Sequence[StayNeed], stops: Seque
             end = legs[leave].points[-1][1]
             beyond = f + (_beyond(f) if robot.acceleration is not None else 25 * _beyond(f))
             exit_ = _offset(legs[leave], beyond, False) if beyond <= end else legs[leave].duration
-        stays.append(Stay(index, j, (enter, _offset(legs[enter], s, False)), (leave, exit_), need.able, need.count, clearance=exit_ - clearance))
+        stays.append(Stay(
+            index, j, (enter, _offset(legs[enter], s, False)), (leave, exit_), need.able, need.count,
+            clearance=exit_ - clearance, from_start=robot.inside_from_start(j),
+        ))
     return Chain(tuple(legs), tuple(stays), model)
 
 
@@ -682,7 +701,10 @@ def relaxed_mission(problem: Problem) -> Mission:
         for j, (s, f) in enumerate(robot.critical):
             enter = max(k for k, x in enumerate(cuts[:-1]) if x <= s + 1e-12)
             leave = max(k for k, x in enumerate(cuts[:-1]) if x < f - 1e-12)
-            stays.append(Stay(i, j, (enter, _offset(run, s, False) - at[enter]), (leave, _offset(run, f, True) - at[leave]), needs[i][j].able, needs[i][j].count))
+            stays.append(Stay(
+                i, j, (enter, _offset(run, s, False) - at[enter]), (leave, _offset(run, f, True) - at[leave]), needs[i][j].able, needs[i][j].count,
+                from_start=robot.inside_from_start(j),
+            ))
         chains.append(Chain(tuple(legs), tuple(stays), "free run (relaxation)"))
     return Mission(tuple(chains), crew(problem), problem.switch_time)
 
@@ -789,11 +811,12 @@ def solve_mission_exact(
                 model.add(makespan >= deps[-1] + durations[-1]).only_enforce_if(lit)
             row = []
             for stay in chain.stays:
-                lo = deps[stay.entry[0]] + _down(stay.entry[1], scale)
+                # A stay from the start holds its operators from t = 0, however late it departs.
+                lo = model.new_constant(0) if stay.from_start else deps[stay.entry[0]] + _down(stay.entry[1], scale)
                 hi = deps[stay.exit[0]] + _up(stay.exit[1] - stay.clearance, scale)
                 if stay.release > 0:
                     model.add(lo >= _up(stay.release, scale)).only_enforce_if(lit)
-                if stay.entry[0] == stay.exit[0]:  # on one leg: a fixed size
+                if stay.entry[0] == stay.exit[0] and not stay.from_start:  # on one leg: a fixed size
                     size = _up(stay.exit[1] - stay.clearance, scale) - _down(stay.entry[1], scale)
                 else:
                     size = model.new_int_var(0, top, "")

@@ -43,11 +43,12 @@ def policy_from_starts(robot: Robot, starts: Sequence[float]) -> Policy:
 
 
 def stays_from_starts(problem: Problem, starts: Starts) -> list[tuple[int, float, float]]:
-    """(robot index, start, end) of every stay, robot by robot."""
+    """(robot index, start, end) of every stay, robot by robot (from t = 0 for a robot that
+    starts inside its first segment: it waits there watched)."""
     stays = []
     for i, (robot, row) in enumerate(zip(problem.robots, starts, strict=True)):
-        for (s, f), start in zip(robot.critical, row, strict=True):
-            stays.append((i, start, start + (f - s) / robot.speed + robot.check_time((s, f))))
+        for k, ((s, f), start) in enumerate(zip(robot.critical, row, strict=True)):
+            stays.append((i, 0.0 if robot.inside_from_start(k) else start, start + (f - s) / robot.speed + robot.check_time((s, f))))
     return stays
 
 
@@ -88,14 +89,17 @@ def stays_from_policies(problem: Problem, policies: Sequence[Policy]) -> list[tu
     """(robot index, start, end) of every stay of robots following ``policies``.
 
     A stay runs from the last instant at or before the segment's start to the first
-    instant at or past its end, so a pause inside a segment lengthens it.
+    instant at or past its end, so a pause inside a segment lengthens it; a robot that
+    starts inside its first segment is in it from t = 0, its wait at the start included.
     """
     stays = []
     for i, (robot, policy) in enumerate(zip(problem.robots, policies, strict=True)):
         times = [t for t, _ in policy.breakpoints]
         positions = [x for _, x in policy.breakpoints]
-        for s, f in robot.critical:
+        for k, (s, f) in enumerate(robot.critical):
             enter = _time_at(times, positions, bisect.bisect_right(positions, s), s)  # last time at or before s
+            if robot.inside_from_start(k):
+                enter = times[0]
             leave = _time_at(times, positions, bisect.bisect_left(positions, f), f)  # first time at or past f
             stays.append((i, enter, leave))
     return stays

@@ -53,7 +53,11 @@ def routed_robot(grid: Grid, request: RouteRequest, cells: list[Cell] | tuple[Ce
     largest count among them, and a check wherever the robot leaves a zone with supervision
     (halfway along the edge out of its last cell: the segment's end, or inside the segment
     where the run goes on into another zone). A robot whose goal lies in such a zone is not
-    checked there: it stops needing an operator on arrival. Every planner that gives a
+    checked there: it stops needing an operator on arrival. A robot whose start cell is
+    dangerous is over it from t = 0, inside its first segment (which the half-edge rule
+    starts at 0, its boundary): it ``starts_inside``, and needs its operators while it waits
+    there before departing (docs/glossary.md). Its goal gets no such rule: a robot that has
+    arrived is finished. Every planner that gives a
     workspace robot a route builds its :class:`~attnplan.model.Robot` here, so that all of
     them read the map the same way.
 
@@ -101,4 +105,5 @@ def routed_robot(grid: Grid, request: RouteRequest, cells: list[Cell] | tuple[Ce
         request.name, length, request.speed, critical, path,
         checks=tuple(checks), acceleration=request.acceleration, deceleration=request.deceleration,
         type=request.type, needs=() if all(n == Need() for n in needs) else tuple(needs),
+        starts_inside=bool(critical) and grid.is_dangerous(path[0]),
     )
