@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 
 import pytest
 import yaml
@@ -233,7 +234,7 @@ def test_a_composed_plan_survives_its_file_and_the_command_line(tmp_path):
     assert check_plan(scenario, with_robot(again, 0, needs=())) != []
 
 
-# --- Known gap, left to the planners and the checker together. ---
+# --- A robot parked in a dangerous start cell: watched from t = 0 (docs/glossary.md). ---
 
 
 def test_a_robot_waiting_at_its_start_in_a_dangerous_cell_is_supervised():
@@ -270,3 +271,30 @@ def test_more_robots_starting_in_danger_than_operators_is_infeasible():
     plan = replan_with_bodies(dataclasses.replace(scenario, operators=2), "none", time_limit=2.0)
     assert all(r.starts_inside for r in plan.robots)
     assert sorted((a.robot, a.start) for a in plan.attention) == [("a", 0.0), ("b", 0.0)]
+
+
+def test_a_workspace_with_a_dangerous_start_cell_solves_checks_and_simulates_from_the_command_line(tmp_path, capsys):
+    data = {
+        "operators": 1,
+        "workspace": {"width": 3, "height": 3, "dangerous": [[0, 1, 0, 1]]},
+        "robots": [{"name": "a", "start": [1, 0], "goal": [1, 2]}, {"name": "b", "start": [0, 1], "goal": [2, 1]}],
+    }
+    problem, plan_file, unmarked = tmp_path / "parked.yaml", tmp_path / "parked.json", tmp_path / "unmarked.json"
+    problem.write_text(yaml.safe_dump(data))
+    assert main(["solve", str(problem), "-o", str(plan_file), "--replan", "none", "--time-limit", "5"]) == 0
+    assert main(["check", str(problem), str(plan_file)]) == 0
+    plan = load_plan(plan_file)
+    b = next(r for r in plan.robots if r.name == "b")
+    assert b.starts_inside  # kept by the file
+    assert min(a.start for a in plan.attention if a.robot == "b") == 0.0
+    # The file without the mark: the checker reads the map itself and refuses it.
+    written = json.loads(plan_file.read_text())
+    for robot in written["robots"]:
+        robot.pop("starts_inside", None)
+    unmarked.write_text(json.dumps(written))
+    capsys.readouterr()
+    assert main(["check", str(problem), str(unmarked)]) == 1
+    assert "starts_inside" in capsys.readouterr().out
+    # Run: the controller asks for b's operator before b waits for a, so nothing is unwatched.
+    assert main(["simulate", str(plan_file), "--runs", "3"]) == 0
+    assert "violations 0" in capsys.readouterr().out

@@ -245,3 +245,61 @@ def test_a_checked_robot_keeps_its_operator_until_it_has_left_the_check(speed):
         assert plan.makespan == pytest.approx((60.0 + 1.0) / speed + 3.0, rel=1e-6) or plan.makespan >= plan.lower_bound
     robust = solve(problem, "greedy", robust=Robustness(DriveNoise(0.2), scenarios=200))
     assert check_plan(problem, robust) == []
+
+
+# --- Robots parked in a dangerous start cell (Robot.starts_inside): stays from t = 0. ---
+
+
+def _parked_problem(operators: int, *, b_start: int = 1) -> Problem:
+    """Dangerous columns 2-3 of an 8 x 2 grid. a is parked in (2, 0) and drives to (4, 0):
+    length 2, inside [0, 1.5] from t = 0. b drives row 1 from (b_start, 1) to (7, 1)."""
+    from attnplan.model import RouteRequest
+    from attnplan.workspace.critical import routed_robot
+    from attnplan.workspace.grid import empty_grid, with_rectangles
+
+    grid = with_rectangles(empty_grid(8, 2), dangerous=[[2, 0, 3, 1]])
+    a = routed_robot(grid, RouteRequest("a", (2, 0), (4, 0)), [(x, 0) for x in range(2, 5)])
+    b = routed_robot(grid, RouteRequest("b", (b_start, 1), (7, 1)), [(x, 1) for x in range(b_start, 8)])
+    return Problem(operators, (a, b))
+
+
+def test_exact_watches_a_parked_robot_from_the_start_and_finds_the_optimum_by_hand():
+    problem = _parked_problem(1)
+    a, b = problem.robots
+    assert a.starts_inside and a.critical == ((0.0, 1.5),) and not b.starts_inside and b.critical == ((0.5, 2.5),)
+    # By hand, one operator: a's stay is [0, d + 1.5] for its departure d >= 0, b's is
+    # [w + 0.5, w + 2.5] for its wait w at its start. They may not overlap and a's begins at
+    # 0, so b enters at d + 1.5 at the earliest: w = 1 + d, b finishes at w + 6 >= 7 (d = 0),
+    # a at 2. Had a's stay begun on departure (a watched only once it moves), b could go first
+    # and a depart at 2.5: makespan 6, with a parked unwatched in danger for 2.5 s.
+    for solver in ("exact", "greedy", "auto"):
+        plan = solve(problem, solver, time_limit=5.0)
+        assert plan.makespan == pytest.approx(7.0, abs=1e-6), solver
+        watched = sorted((x.robot, x.start, x.end) for x in plan.attention)
+        assert watched == [("a", 0.0, pytest.approx(1.5)), ("b", pytest.approx(1.5), pytest.approx(3.5))], solver
+        assert check_plan(problem, plan) == []
+    assert solve(problem, "exact", time_limit=5.0).status == "optimal"  # the core's CP-SAT proves 7 on its exact clock
+    # The checker rejects the plan that leaves a unwatched until it departs (the old reading).
+    plan = solve(problem, "exact", time_limit=5.0)
+    late = tuple(replace(x, start=plan.policies[0].departure(0.0) + 0.25) if x.robot == "a" else x for x in plan.attention)
+    assert any(v.kind == "attention" and "robot a" in v.message for v in check_plan(problem, replace(plan, attention=late)))
+
+
+def test_two_robots_parked_in_danger_need_two_operators():
+    # b parked in (2, 1) too: both need an operator from t = 0 (docs/glossary.md: more such
+    # robots than operators is infeasible). With two, both go at once: b finishes at 5.
+    with pytest.raises(InfeasibleError, match="starts inside"):
+        solve(_parked_problem(1, b_start=2), "exact", time_limit=5.0)
+    plan = solve(_parked_problem(2, b_start=2), "exact", time_limit=5.0)
+    assert plan.makespan == pytest.approx(5.0) and check_plan(_parked_problem(2, b_start=2), plan) == []
+    assert sorted((x.robot, x.start) for x in plan.attention) == [("a", 0.0), ("b", 0.0)]
+
+
+def test_the_instant_scheduler_leaves_parked_robots_to_the_core():
+    from attnplan.errors import InputError
+    from attnplan.scheduling.exact import solve_exact
+    from attnplan.scheduling.greedy import solve_greedy
+
+    for direct in (solve_greedy, solve_exact):
+        with pytest.raises(InputError, match="planning core"):
+            direct(_parked_problem(1), time_limit=1.0)

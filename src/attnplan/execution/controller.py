@@ -6,7 +6,9 @@ and it releases the operator only once a fresh report of the robot (a ``seq`` ab
 earlier one of this connection) puts it at or beyond the waypoint where the segment ends: a
 replayed or delayed report from inside or before the segment never frees an operator. A robot that reaches a segment boundary earlier than planned waits there until the
 planned entry time (so the plan's order is kept when everybody is on time), and then until
-an operator is granted.
+an operator is granted. A robot parked in a dangerous start cell (``starts_inside``) is
+inside its first segment from the start: it asks for its operators before anything else,
+and waits for them (before it turns, lets another pass or departs) where it stands.
 
 Robots that share a map keep the plan's order of moves (:func:`attnplan.mapf.tpg.move_order`),
 which no delay can turn into a collision; a robot that would wait inside a segment for a
@@ -195,7 +197,9 @@ class Controller(Timers, Replanning, ConsoleView):
     def start(self, now: float) -> Outgoing:
         self.now = now
         out: Outgoing = []
-        for track in self.tracks.values():
+        # Robots parked in danger ask first: they need their operators from the start, and a
+        # robot that asks earlier for a later stay could otherwise take one of them.
+        for track in sorted(self.tracks.values(), key=lambda t: not t.robot.starts_inside):
             track.progress_at = now
             if track.route.last == 0:  # a robot of length 0 is at its goal from the start
                 self._arrive(track, now)
@@ -421,6 +425,22 @@ class Controller(Timers, Replanning, ConsoleView):
         route, k, name = track.route, track.waypoint, track.robot.name
         if k >= route.last:
             return
+        if track.robot.starts_inside and k < route.segments[0][1]:
+            grant = self.arbiter.grants.get(name)
+            if grant is None or grant.segment != 0 or not grant.confirmed:
+                # In danger where it stands: watched before it does anything, and while it
+                # waits (for the operators, or later for a robot to pass) before departing.
+                self._tell_wait(track, now, out)
+                if grant is None:
+                    able, count = self.needs[name][0]
+                    s, f = track.robot.critical[0]
+                    stay = max(0.0, track.planned_departure(route.positions[k]) - now) + (f - s) / track.robot.speed
+                    duration = stay + track.robot.check_time((s, f)) + self.expected_confirm_delay()
+                    self.arbiter.request(name, 0, priority=(now, track.index), now=now, able=able, count=count, duration=duration)
+                    for new in self.arbiter.grant_ready(now):
+                        self._granted(new, now, out)
+                return
+            self.arbiter.entered(name, now)
         if route.cells[k] is not None and track.heading != route.headings[k] and not self.options.run_ahead:
             self._send(track, {"type": "turn", "heading": route.headings[k]}, now, out)
             return
@@ -620,7 +640,8 @@ class Controller(Timers, Replanning, ConsoleView):
             shift = track.plan_position
             original = [k for k, (s, f) in enumerate(track.robot.critical) if f > shift + 1e-6]
             for k, (s, f) in zip(original, robot.critical):
-                enter, leave = policy.departure(s), policy.arrival(f)
+                # A robot parked inside its first segment is watched from the plan's start.
+                enter, leave = 0.0 if robot.starts_inside and k == original[0] and s <= 1e-9 else policy.departure(s), policy.arrival(f)
                 ops = tuple(sorted({a.operator for a in entries.get(robot.name, ()) if a.start <= enter + 1e-6 and a.end >= leave - 1e-6}))
                 planned[robot.name, k] = ops
                 starts[robot.name, k] = now + enter

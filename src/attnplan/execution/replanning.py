@@ -111,9 +111,11 @@ class Replanning:
                         checks = _with_time_at(checks, f, delay)
             needs = tuple(track.robot.need(k) for k in ahead) if track.robot.needs else ()
             critical = tuple(remaining) if needs else merge_segments(remaining)
+            # Still parked in its dangerous start cell: the re-plan watches it from its t = 0 too.
+            parked = track.robot.starts_inside and bool(ahead) and ahead[0] == 0 and x0 <= track.robot.critical[0][0] + 1e-6
             robots.append(Robot(
                 track.robot.name, max(track.robot.length - x0, 0.0), track.robot.speed, critical,
-                checks=tuple(sorted(checks, key=lambda c: c.position)), type=track.robot.type, needs=needs,
+                checks=tuple(sorted(checks, key=lambda c: c.position)), type=track.robot.type, needs=needs, starts_inside=parked,
             ))
         if sum(1 for r in robots if r.critical) <= 1:
             return None

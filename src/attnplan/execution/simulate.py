@@ -367,7 +367,9 @@ def unconfirmed_entries(plan: Plan, policies: tuple[Policy, ...], log) -> tuple[
         for k, (s, f) in enumerate(robot.critical):
             if reached <= s + 1e-9:
                 break  # never got inside
-            entry = policy.departure(s)  # the last moment at the segment's start
+            # The last moment at the segment's start; a robot parked in its first segment
+            # (a dangerous start cell) is inside from the start.
+            entry = policy.breakpoints[0][0] if robot.inside_from_start(k) else policy.departure(s)
             times = sorted(confirmed.get((robot.name, k), []))
             count = robot.need(k).operators
             if len(times) < count or times[count - 1] > entry + 1e-9:
