@@ -266,8 +266,8 @@ def test_more_robots_starting_in_danger_than_operators_is_infeasible():
     # there is one (docs/glossary.md, attention and bodies together).
     grid = with_rectangles(empty_grid(6, 3), dangerous=[[0, 0, 1, 2]])
     scenario = Scenario(1, 0.0, grid, (RouteRequest("a", (0, 0), (5, 0)), RouteRequest("b", (0, 2), (5, 2))), collisions=True)
-    with pytest.raises(InfeasibleError, match="starts inside"):
-        replan_with_bodies(scenario, "none", time_limit=2.0)
+    with pytest.raises(InfeasibleError, match="start in dangerous cells and need 2 operators at t = 0"):
+        replan_with_bodies(scenario, "joint", time_limit=2.0)
     plan = replan_with_bodies(dataclasses.replace(scenario, operators=2), "none", time_limit=2.0)
     assert all(r.starts_inside for r in plan.robots)
     assert sorted((a.robot, a.start) for a in plan.attention) == [("a", 0.0), ("b", 0.0)]

@@ -61,12 +61,12 @@ def needs_operator(danger: Sequence[bool], k: int, k_next: int) -> bool:
     one step is strictly inside a critical segment at some time of that step.
 
     A move touching a dangerous cell is (the segment starts halfway into the edge entering
-    it); a wait is when the cell is dangerous, unless the robot is still at its start
-    (position 0, a segment's boundary) or already at its goal (its length, another one).
+    it); a wait is when the cell is dangerous, also at the robot's start (parked in danger,
+    it is watched from t = 0: docs/glossary.md), but not at its goal (arrived: finished).
     """
     if k_next != k:
         return danger[k] or danger[k_next]
-    return danger[k] and 0 < k < len(danger) - 1
+    return danger[k] and k < len(danger) - 1
 
 
 def _plan_one(

@@ -128,27 +128,31 @@ def space_time_astar(robot, start, goal, occupancy, position, horizon, to_goal, 
 @njit(cache=True)
 def _needs_operator(danger, v, u, start):
     """Whether a step from vertex v to u (u = v: a wait) needs an operator: a move touching a
-    dangerous cell, or a wait in one other than the start (a robot waiting there before it
-    first moves is at a segment's boundary; the rare return to the start is counted exactly
-    by ``supervision``). A robot at its goal for good is past its route: no wait there."""
+    dangerous cell, or a wait in one, its start included (a robot parked in danger is watched
+    from t = 0: docs/glossary.md). A robot at its goal for good is past its route: no wait
+    there. (``start`` is kept for the callers' signature.)"""
     if u != v:
         return danger[u] or danger[v]
-    return danger[v] and v != start
+    return danger[v]
 
 
 @njit(cache=True)
 def supervision(path, danger, load, value):
     """Add ``value`` to ``load[t]`` for each step t -> t + 1 of ``path`` (held at its end after
-    its arrival) that needs an operator: a move touching a dangerous cell, or a wait in one
-    after the first move (``needs_operator`` of ``mapf.fixed``, in steps)."""
-    moved = False
+    its arrival) that needs an operator: a move touching a dangerous cell, or a wait in one,
+    before the first move too (``needs_operator`` of ``mapf.fixed``, in steps). A robot that
+    never moves is at its goal from the start: it needs nobody."""
+    moves = False
+    for t in range(path.size - 1):
+        if path[t + 1] != path[t]:
+            moves = True
+            break
     for t in range(path.size - 1):
         v, u = path[t], path[t + 1]
         if u != v:
-            moved = True
             if danger[u] or danger[v]:
                 load[t] += value
-        elif moved and danger[v]:
+        elif moves and danger[v]:
             load[t] += value
 
 

@@ -542,6 +542,20 @@ def require_checked(scenario: Scenario, plan: Plan, radius: float) -> Plan:
     return require_valid(routed, plan, "the shared-map planner")
 
 
+def require_parked_watched(scenario: Scenario) -> None:
+    """Raise :class:`InfeasibleError` when the robots parked in dangerous start cells need
+    more operators at t = 0 than there are: they are all watched from the start
+    (docs/glossary.md), before any route or timing is searched for."""
+    parked = [(r.name, scenario.grid.zone_at(r.start)) for r in scenario.robots
+              if isinstance(r, RouteRequest) and r.start != r.goal and scenario.grid.is_dangerous(r.start)]
+    needed = sum(zone.operators for _, zone in parked)
+    if needed > scenario.operators:
+        raise InfeasibleError(
+            f"infeasible: robots {', '.join(name for name, _ in parked)} start in dangerous cells and need "
+            f"{needed} operators at t = 0, but there are {scenario.operators}"
+        )
+
+
 def _plan_routes(
     scenario: Scenario, *, routes, discrete, radius: float, time_limit: float, margin: Margin | None, seed: int, exact: bool = False,
     workers: int = 8,
@@ -557,6 +571,7 @@ def _plan_routes(
     lanes = [r for r in scenario.robots if not isinstance(r, RouteRequest)]
     if scenario.operators == 0 and (any(len(d) > 1 and any(d) for d in danger) or any(r.critical for r in lanes)):
         raise InfeasibleError("infeasible: robots must cross dangerous cells or critical segments but there are 0 operators")
+    require_parked_watched(scenario)
     deadline = time.monotonic() + time_limit
     options = {"solver": "shared-map", "radius": radius, "margin": margin, "seed": seed, "exact": exact, "workers": workers}
 
@@ -620,6 +635,7 @@ def replan_with_bodies(
     workers = int((replan_options.get("solver_options") or {}).get("workers", 8))
     requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
     shortest_robots(scenario)  # a goal no route reaches is refused first, naming the robot
+    require_parked_watched(scenario)
     plans: dict[str, Plan] = {}
     paths_of: dict[str, list[list[Cell]]] = {}
     failures: list[Exception] = []
