@@ -300,8 +300,8 @@ def test_random_32_32_20_hundred_robots(connectivity):
 
 def operator_load(grid: Grid, solution: DiscreteSolution) -> list[int]:
     """Robots needing an operator during each step, counted along each robot's route with
-    the rule of mapf.fixed (a move touching danger; a wait in danger between the route's
-    first and last cell), independently of the solver's own vertex-level count."""
+    the rule of mapf.fixed (a move touching danger; a wait in danger before the route's last
+    cell, at its start too), independently of the solver's own vertex-level count."""
     from attnplan.mapf.fixed import needs_operator
 
     load = [0] * solution.makespan_steps
@@ -323,8 +323,12 @@ def test_operators_cap_the_robots_in_danger_at_each_step(operators):
     rng = np.random.default_rng(7)
     grid = with_rectangles(empty_grid(14, 14), obstacles=[[4, 4, 5, 9]], dangerous=[[6, 2, 9, 11]])
     free = [(x, y) for x in range(14) for y in range(14) if not grid.is_blocked((x, y))]
-    picks = rng.permutation(len(free))[:40]
-    starts, goals = [free[k] for k in picks[:20]], [free[k] for k in picks[20:]]
+    # Starts outside the danger: a robot parked in it needs an operator from the first step
+    # on, and more of them than operators could never be attended.
+    safe = [c for c in free if not grid.is_dangerous(c)]
+    starts = [safe[k] for k in rng.permutation(len(safe))[:20]]
+    rest = [c for c in free if c not in starts]
+    goals = [rest[k] for k in rng.permutation(len(rest))[:20]]
     unattended = solve_discrete(grid, starts, goals, time_limit=5.0, seed=1, improve=False)
     assert max(operator_load(grid, unattended)) > operators  # the instance needs the repair
     solution = solve_discrete(grid, starts, goals, time_limit=10.0, seed=1, operators=operators)
