@@ -131,8 +131,13 @@ def test_joint_routes_crowds_round_the_danger_with_the_operators_capped():
     rng = np.random.default_rng(7)
     grid = with_rectangles(empty_grid(14, 14), obstacles=[[4, 4, 5, 9]], dangerous=[[6, 2, 9, 11]])
     free = [(x, y) for x in range(14) for y in range(14) if not grid.is_blocked((x, y))]
-    picks = rng.permutation(len(free))[:40]
-    robots = tuple(RouteRequest(f"r{k}", free[a], free[b]) for k, (a, b) in enumerate(zip(picks[:20], picks[20:])))
+    # Starts outside the band: robots parked in it are watched from t = 0, and more than
+    # one of them could not be (docs/glossary.md).
+    safe = [c for c in free if not grid.is_dangerous(c)]
+    starts = [safe[k] for k in rng.permutation(len(safe))[:20]]
+    rest = [c for c in free if c not in starts]
+    goals = [rest[k] for k in rng.permutation(len(rest))[:20]]
+    robots = tuple(RouteRequest(f"r{k}", a, b) for k, (a, b) in enumerate(zip(starts, goals)))
     scenario = Scenario(1, 0.0, grid, robots, collisions=True)
     plan = replan_with_bodies(scenario, "joint", time_limit=8.0)
     assert plan.stats["routes"] in ("mapf", "mapf-4", "shortest", "joint")
