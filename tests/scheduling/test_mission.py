@@ -303,3 +303,14 @@ def test_the_instant_scheduler_leaves_parked_robots_to_the_core():
     for direct in (solve_greedy, solve_exact):
         with pytest.raises(InputError, match="planning core"):
             direct(_parked_problem(1), time_limit=1.0)
+
+
+def test_every_road_through_the_planner_watches_a_parked_robot_from_the_start():
+    # RRT* and lattice search a coordination space in which a robot at 0 is at a boundary:
+    # their plans are re-timed on the core. A margin pads the stay, but not before t = 0.
+    problem = _parked_problem(1)
+    for solver, options in (("rrt", {}), ("lattice", {}), ("exact", {"margin": Margin(0.5, 0.0)})):
+        plan = solve(problem, solver, time_limit=3.0, **options)
+        first = min((x for x in plan.attention if x.robot == "a"), key=lambda x: x.start)
+        assert first.start == 0.0 and check_plan(problem, plan) == [], solver
+    assert plan.makespan == pytest.approx(8.0)  # b waits 2 s (its padded stay begins as a's ends, at 2), then drives 6 s

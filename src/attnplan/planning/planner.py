@@ -94,7 +94,8 @@ def _solve_once(problem: Problem, solver: str, options: dict[str, Any]) -> Plan:
     a robot at 0 is at the boundary, does not see), then have their plan re-timed on the core."""
     if solver in BODY_SOLVERS:
         if any(r.acceleration is not None or r.starts_inside for r in problem.robots):
-            instant = replace(problem, robots=tuple(replace(r, acceleration=None, deceleration=None) for r in problem.robots))
+            # The search's own plan is of the instant, unparked robots; the core re-times it.
+            instant = replace(problem, robots=tuple(replace(r, acceleration=None, deceleration=None, starts_inside=False) for r in problem.robots))
             return retime_lanes(problem, SOLVERS[solver](instant, **options), solver=solver)
         return SOLVERS[solver](problem, **options)
     if uses_core(problem):
