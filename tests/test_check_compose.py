@@ -259,6 +259,11 @@ def test_a_robot_waiting_at_its_start_in_a_dangerous_cell_is_supervised():
     forgot = dataclasses.replace(plan.robots[b], starts_inside=False)
     unmarked = dataclasses.replace(plan, robots=tuple(forgot if k == b else r for k, r in enumerate(plan.robots)))
     assert any(v.kind == "path" and "starts_inside" in v.message for v in check_plan(scenario, unmarked))
+    # Nor may a robot in a safe start cell claim it (a plan must read the map as it is).
+    a = 1 - b
+    claims = dataclasses.replace(plan.robots[a], starts_inside=True)
+    claimed = dataclasses.replace(plan, robots=tuple(claims if k == a else r for k, r in enumerate(plan.robots)))
+    assert any(v.kind == "path" and "is not dangerous" in v.message for v in check_plan(scenario, claimed))
 
 
 def test_more_robots_starting_in_danger_than_operators_is_infeasible():
@@ -298,3 +303,21 @@ def test_a_workspace_with_a_dangerous_start_cell_solves_checks_and_simulates_fro
     # Run: the controller asks for b's operator before b waits for a, so nothing is unwatched.
     assert main(["simulate", str(plan_file), "--runs", "3"]) == 0
     assert "violations 0" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("collisions", [False, True])
+def test_a_robot_parked_in_a_weld_zone_has_both_welders_from_the_start(collisions):
+    # r2 starts in the weld zone (two welders, a check on the way out): both watch it from
+    # t = 0 through its check; r1 crosses the zone later. Dropping one welder's first minute
+    # is refused, as is a cy (no weld skill) standing in.
+    scenario = corridor(collisions=collisions, robots=(RouteRequest("r1", (0, 1), (9, 1), type="agv"), RouteRequest("r2", (3, 0), (9, 0))))
+    plan = replan_with_bodies(scenario, "none", time_limit=5.0) if collisions else replan(scenario, "none")
+    r2 = next(r for r in plan.robots if r.name == "r2")
+    assert r2.starts_inside and r2.need(0) == Need("weld", 2) and r2.checks
+    first = sorted((a for a in plan.attention if a.robot == "r2"), key=lambda a: a.start)[:2]
+    assert [a.start for a in first] == [0.0, 0.0] and {TEAM[a.operator].name for a in first} == {"ann", "bob"}
+    assert check_plan(scenario, plan) == []
+    late = dataclasses.replace(first[0], start=1.0)
+    assert any("r2" in v.message for v in check_plan(scenario, dataclasses.replace(plan, attention=tuple(late if a == first[0] else a for a in plan.attention))))
+    cy = dataclasses.replace(first[0], operator=2)
+    assert any(v.kind in ("skill", "attention") and "r2" in v.message for v in check_plan(scenario, dataclasses.replace(plan, attention=tuple(cy if a == first[0] else a for a in plan.attention))))
