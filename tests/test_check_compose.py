@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 
 import pytest
 import yaml
@@ -15,6 +16,7 @@ from rational_check import violation_sizes
 
 from attnplan.check import check_plan
 from attnplan.cli import main
+from attnplan.errors import InfeasibleError
 from attnplan.io import load_plan, problem_from_data, write_plan
 from attnplan.model import Check, Distribution, Margin, Need, Operator, Problem, Robot, Robustness, RouteRequest, Scenario
 from attnplan.planning.application import PlanRequest, checked_plan
@@ -232,21 +234,90 @@ def test_a_composed_plan_survives_its_file_and_the_command_line(tmp_path):
     assert check_plan(scenario, with_robot(again, 0, needs=())) != []
 
 
-# --- Known gap, left to the planners and the checker together. ---
+# --- A robot parked in a dangerous start cell: watched from t = 0 (docs/glossary.md). ---
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "a robot whose route starts in a dangerous cell is at its critical segment's boundary (arc 0) by the "
-    "half-edge rule, so neither the planners nor the checker give it an operator while it waits there; "
-    "docs/glossary.md (dangerous cell) says it needs one from t = 0. Fixing the checker alone would reject the planners' plans."
-))
 def test_a_robot_waiting_at_its_start_in_a_dangerous_cell_is_supervised():
+    # b starts in the dangerous cell (0, 1) and must let a cross (1, 1) first: it waits where
+    # it starts, inside its segment (the half-edge rule puts the segment's boundary at 0, the
+    # cell's centre), so the one operator watches it from t = 0 until it leaves the cell.
+    grid = with_rectangles(empty_grid(3, 3), dangerous=[[0, 1, 0, 1]])
+    scenario = Scenario(1, 0.0, grid, (RouteRequest("a", (1, 0), (1, 2)), RouteRequest("b", (0, 1), (2, 1))), collisions=True)
+    plan = replan_with_bodies(scenario, "none", time_limit=2.0)
+    b = next(k for k, r in enumerate(plan.robots) if r.name == "b")
+    assert plan.robots[b].starts_inside and plan.robots[b].critical == ((0.0, 0.5),)
+    departs = plan.policies[b].departure(0.0)
+    assert departs > 0  # b waits in its dangerous start cell while a passes
+    watched = [a for a in plan.attention if a.robot == "b"]
+    assert len(watched) == 1 and watched[0].start == 0.0 and watched[0].end >= departs + 0.5 - 1e-9, watched
+    assert check_plan(scenario, plan) == []
+    # Dropping the wait's supervision (the operator from departure only) is rejected.
+    late = dataclasses.replace(watched[0], start=departs)
+    mutated = dataclasses.replace(plan, attention=tuple(late if a == watched[0] else a for a in plan.attention))
+    assert any(v.kind == "attention" and "robot b" in v.message for v in check_plan(scenario, mutated))
+    # So is a plan whose robot forgets that it starts inside (the map says so).
+    forgot = dataclasses.replace(plan.robots[b], starts_inside=False)
+    unmarked = dataclasses.replace(plan, robots=tuple(forgot if k == b else r for k, r in enumerate(plan.robots)))
+    assert any(v.kind == "path" and "starts_inside" in v.message for v in check_plan(scenario, unmarked))
+    # Nor may a robot in a safe start cell claim it (a plan must read the map as it is).
+    a = 1 - b
+    claims = dataclasses.replace(plan.robots[a], starts_inside=True)
+    claimed = dataclasses.replace(plan, robots=tuple(claims if k == a else r for k, r in enumerate(plan.robots)))
+    assert any(v.kind == "path" and "is not dangerous" in v.message for v in check_plan(scenario, claimed))
+
+
+def test_more_robots_starting_in_danger_than_operators_is_infeasible():
+    # Both robots start in the dangerous columns 0-1: each needs an operator from t = 0 and
+    # there is one (docs/glossary.md, attention and bodies together).
     grid = with_rectangles(empty_grid(6, 3), dangerous=[[0, 0, 1, 2]])
     scenario = Scenario(1, 0.0, grid, (RouteRequest("a", (0, 0), (5, 0)), RouteRequest("b", (0, 2), (5, 2))), collisions=True)
-    plan = replan_with_bodies(scenario, "none", time_limit=2.0)
-    waiting = [k for k, p in enumerate(plan.policies) if p.departure(0.0) > 0]
-    assert waiting  # one robot waits in its dangerous start cell while the one operator watches the other
-    k = waiting[0]
-    name, departs = plan.robots[k].name, plan.policies[k].departure(0.0)
-    watched = [a for a in plan.attention if a.robot == name]
-    assert min(a.start for a in watched) <= 0.0 or check_plan(scenario, plan) != [], (name, departs, watched)
+    with pytest.raises(InfeasibleError, match="start in dangerous cells and need 2 operators at t = 0"):
+        replan_with_bodies(scenario, "joint", time_limit=2.0)
+    plan = replan_with_bodies(dataclasses.replace(scenario, operators=2), "none", time_limit=2.0)
+    assert all(r.starts_inside for r in plan.robots)
+    assert sorted((a.robot, a.start) for a in plan.attention) == [("a", 0.0), ("b", 0.0)]
+
+
+def test_a_workspace_with_a_dangerous_start_cell_solves_checks_and_simulates_from_the_command_line(tmp_path, capsys):
+    data = {
+        "operators": 1,
+        "workspace": {"width": 3, "height": 3, "dangerous": [[0, 1, 0, 1]]},
+        "robots": [{"name": "a", "start": [1, 0], "goal": [1, 2]}, {"name": "b", "start": [0, 1], "goal": [2, 1]}],
+    }
+    problem, plan_file, unmarked = tmp_path / "parked.yaml", tmp_path / "parked.json", tmp_path / "unmarked.json"
+    problem.write_text(yaml.safe_dump(data))
+    assert main(["solve", str(problem), "-o", str(plan_file), "--replan", "none", "--time-limit", "5"]) == 0
+    assert main(["check", str(problem), str(plan_file)]) == 0
+    plan = load_plan(plan_file)
+    b = next(r for r in plan.robots if r.name == "b")
+    assert b.starts_inside  # kept by the file
+    assert min(a.start for a in plan.attention if a.robot == "b") == 0.0
+    # The file without the mark: the checker reads the map itself and refuses it.
+    written = json.loads(plan_file.read_text())
+    for robot in written["robots"]:
+        robot.pop("starts_inside", None)
+    unmarked.write_text(json.dumps(written))
+    capsys.readouterr()
+    assert main(["check", str(problem), str(unmarked)]) == 1
+    assert "starts_inside" in capsys.readouterr().out
+    # Run: the controller asks for b's operator before b waits for a, so nothing is unwatched.
+    assert main(["simulate", str(plan_file), "--runs", "3"]) == 0
+    assert "violations 0" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("collisions", [False, True])
+def test_a_robot_parked_in_a_weld_zone_has_both_welders_from_the_start(collisions):
+    # r2 starts in the weld zone (two welders, a check on the way out): both watch it from
+    # t = 0 through its check; r1 crosses the zone later. Dropping one welder's first minute
+    # is refused, as is a cy (no weld skill) standing in.
+    scenario = corridor(collisions=collisions, robots=(RouteRequest("r1", (0, 1), (9, 1), type="agv"), RouteRequest("r2", (3, 0), (9, 0))))
+    plan = replan_with_bodies(scenario, "none", time_limit=5.0) if collisions else replan(scenario, "none")
+    r2 = next(r for r in plan.robots if r.name == "r2")
+    assert r2.starts_inside and r2.need(0) == Need("weld", 2) and r2.checks
+    first = sorted((a for a in plan.attention if a.robot == "r2"), key=lambda a: a.start)[:2]
+    assert [a.start for a in first] == [0.0, 0.0] and {TEAM[a.operator].name for a in first} == {"ann", "bob"}
+    assert check_plan(scenario, plan) == []
+    late = dataclasses.replace(first[0], start=1.0)
+    assert any("r2" in v.message for v in check_plan(scenario, dataclasses.replace(plan, attention=tuple(late if a == first[0] else a for a in plan.attention))))
+    cy = dataclasses.replace(first[0], operator=2)
+    assert any(v.kind in ("skill", "attention") and "r2" in v.message for v in check_plan(scenario, dataclasses.replace(plan, attention=tuple(cy if a == first[0] else a for a in plan.attention))))

@@ -228,7 +228,10 @@ def shared_mission(
         model = "full speed" if robot.acceleration is None else "velocity-continuous, rest to rest between stops"
         if stretch is not None and stretch[i] is not None:
             model += ", legs reserved at their quantile times"
-        chains.append(Chain(tuple(legs), tuple(stays_along(i, legs, stops[i], segments[i], needs[i], checks)), model))
+        stays = stays_along(i, legs, stops[i], segments[i], needs[i], checks)
+        # A robot parked in a dangerous start cell holds its operators from t = 0 (Robot.starts_inside).
+        stays = [replace(stay, from_start=robot.inside_from_start(stay.segment)) for stay in stays]
+        chains.append(Chain(tuple(legs), tuple(stays), model))
     graph_robots = [i for i, b in enumerate(body) if b is not None]
     tight = [robots[i].acceleration is None and not robots[i].checks and not robust and (stretch is None or stretch[i] is None) for i in graph_robots]
     precedences, anchors = graph_precedences(
@@ -438,12 +441,13 @@ def _waited(shared: SharedMission, schedule: Schedule) -> list[list[bool] | None
 
 def _plain(scenario: Scenario, graph: TemporalPlanGraph) -> bool:
     """Whether the graph's own timing applies: identical operators, robots at full speed
-    crossing their segments one operator each, no checks, no lanes."""
+    crossing their segments one operator each, no checks, no lanes, none parked in a
+    dangerous start cell (the graph's timing starts a stay on departure; the core from t = 0)."""
     if scenario.team or not all(isinstance(r, RouteRequest) and r.acceleration is None for r in scenario.robots):
         return False
     for request, cells in zip(scenario.robots, graph.routes, strict=True):
         robot = routed_robot(scenario.grid, request, cells)
-        if robot.checks or any(robot.need(k).operators != 1 for k in range(len(robot.critical))):
+        if robot.checks or robot.starts_inside or any(robot.need(k).operators != 1 for k in range(len(robot.critical))):
             return False
     return True
 
@@ -538,6 +542,20 @@ def require_checked(scenario: Scenario, plan: Plan, radius: float) -> Plan:
     return require_valid(routed, plan, "the shared-map planner")
 
 
+def require_parked_watched(scenario: Scenario) -> None:
+    """Raise :class:`InfeasibleError` when the robots parked in dangerous start cells need
+    more operators at t = 0 than there are: they are all watched from the start
+    (docs/glossary.md), before any route or timing is searched for."""
+    parked = [(r.name, scenario.grid.zone_at(r.start)) for r in scenario.robots
+              if isinstance(r, RouteRequest) and r.start != r.goal and scenario.grid.is_dangerous(r.start)]
+    needed = sum(zone.operators for _, zone in parked)
+    if needed > scenario.operators:
+        raise InfeasibleError(
+            f"infeasible: robots {', '.join(name for name, _ in parked)} start in dangerous cells and need "
+            f"{needed} operators at t = 0, but there are {scenario.operators}"
+        )
+
+
 def _plan_routes(
     scenario: Scenario, *, routes, discrete, radius: float, time_limit: float, margin: Margin | None, seed: int, exact: bool = False,
     workers: int = 8,
@@ -553,6 +571,7 @@ def _plan_routes(
     lanes = [r for r in scenario.robots if not isinstance(r, RouteRequest)]
     if scenario.operators == 0 and (any(len(d) > 1 and any(d) for d in danger) or any(r.critical for r in lanes)):
         raise InfeasibleError("infeasible: robots must cross dangerous cells or critical segments but there are 0 operators")
+    require_parked_watched(scenario)
     deadline = time.monotonic() + time_limit
     options = {"solver": "shared-map", "radius": radius, "margin": margin, "seed": seed, "exact": exact, "workers": workers}
 
@@ -616,6 +635,7 @@ def replan_with_bodies(
     workers = int((replan_options.get("solver_options") or {}).get("workers", 8))
     requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
     shortest_robots(scenario)  # a goal no route reaches is refused first, naming the robot
+    require_parked_watched(scenario)
     plans: dict[str, Plan] = {}
     paths_of: dict[str, list[list[Cell]]] = {}
     failures: list[Exception] = []
