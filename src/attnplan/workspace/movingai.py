@@ -1,4 +1,7 @@
-"""Moving AI grid maps (``type octile``): `.` and `G` free; `@`, `O`, `T` blocked; `S`, `W` dangerous."""
+"""Moving AI grid maps (``type octile``): `.` and `G` free; `@`, `O`, `T` blocked; `S`, `W` dangerous.
+
+The League of Robot Runners' maps are of the same format with other meanings: `E` (emitter)
+and `S` (service point) are free cells there, not swamp (``lorr``)."""
 
 from __future__ import annotations
 
@@ -13,14 +16,16 @@ from ..model import MAX_CELLS
 from .grid import Grid
 
 FREE, BLOCKED, DANGEROUS = set(".G"), set("@OT"), set("SW")
+LORR_FREE = set(".GES")  # LoRR: E and S are traversable errand points
 
 # A map file is its header, then at most MAX_CELLS characters plus a line end (CRLF) per row:
 # read no more than that, so that a wrong path (a disk image, /dev/zero) costs nothing.
 MAX_MAP_BYTES = 3 * MAX_CELLS + 2**16
 
 
-def parse_map(text: str, source: str = "<map>", connectivity: int = 8) -> Grid:
-    """Parse the text of a Moving AI map (CRLF line ends accepted).
+def parse_map(text: str, source: str = "<map>", connectivity: int = 8, *, lorr: bool = False) -> Grid:
+    """Parse the text of a Moving AI map (CRLF line ends accepted); ``lorr``: a LoRR map,
+    whose `E` and `S` cells are free.
 
     Raises
     ------
@@ -62,23 +67,24 @@ def parse_map(text: str, source: str = "<map>", connectivity: int = 8) -> Grid:
     # One byte per cell (a character array of Python strings would take 60 bytes a cell).
     encoded = "".join(body).encode("ascii", errors="replace")
     chars = np.frombuffer(encoded, dtype=np.uint8).reshape(height, width)
+    free, danger = (LORR_FREE, set()) if lorr else (FREE, DANGEROUS)
     known = np.zeros(256, dtype=bool)
-    known[[ord(c) for c in FREE | BLOCKED | DANGEROUS]] = True
+    known[[ord(c) for c in free | BLOCKED | danger]] = True
     unknown = ~known[chars]
     if unknown.any():
         y, x = map(int, np.argwhere(unknown)[0])
         raise InputError(f"{source}: line {row + 2 + y}, column {x + 1}: unknown terrain {body[y][x]!r}")
     blocked, dangerous = np.zeros(256, dtype=bool), np.zeros(256, dtype=bool)
     blocked[[ord(c) for c in BLOCKED]] = True
-    dangerous[[ord(c) for c in DANGEROUS]] = True
+    dangerous[[ord(c) for c in danger]] = True
     return Grid(width, height, blocked[chars], dangerous[chars], connectivity)
 
 
-def load_map(path: str | os.PathLike[str], connectivity: int = 8) -> Grid:
-    """Read a Moving AI ``.map`` file."""
+def load_map(path: str | os.PathLike[str], connectivity: int = 8, *, lorr: bool = False) -> Grid:
+    """Read a Moving AI ``.map`` file (``lorr``: a LoRR one, see :func:`parse_map`)."""
     path = Path(path)
     try:
         text = read_bytes(path, "map file", limit=MAX_MAP_BYTES).decode("ascii")
     except UnicodeDecodeError:
         raise InputError(f"{path}: not a text map file") from None
-    return parse_map(text, str(path), connectivity)
+    return parse_map(text, str(path), connectivity, lorr=lorr)

@@ -1,0 +1,3 @@
+"""Lifelong missions: tasks that keep arriving, planned with a receding horizon under the
+operators' attention (problem.py: the inputs; planner.py: the planner; run.py: a run and its
+record)."""
