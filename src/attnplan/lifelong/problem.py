@@ -345,6 +345,17 @@ def _validate(problem: LifelongProblem) -> None:
         if cell in where:
             raise InputError(f"{source}: robots {where[cell]} and {name} both start on cell {list(cell)}")
         where[cell] = name
+    if grid.zone is not None:
+        # A robot granted for one zone must not step straight into another that asks for
+        # something else: it is granted at the boundary of safe and dangerous cells only.
+        z = grid.zone
+        for a, b, axis in ((z[:, :-1], z[:, 1:], "x"), (z[:-1, :], z[1:, :], "y")):
+            touching = (a > 0) & (b > 0) & (a != b)
+            if touching.any():
+                y, x = map(int, np.argwhere(touching)[0])
+                other = (x + 1, y) if axis == "x" else (x, y + 1)
+                raise InputError(f"{source}: dangerous cells {[x, y]} and {list(other)} belong to zones that ask for different operators and touch; "
+                                 "lifelong runs grant operators on entering from a safe cell: keep such zones a safe cell apart")
     labels = _components(grid)
     reachable = {labels[y, x] for x, y in problem.starts}
     crew = problem.crew

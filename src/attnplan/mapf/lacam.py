@@ -68,6 +68,7 @@ def lacam_search(graph: Graph, dist: np.ndarray, starts: np.ndarray, goals: np.n
     neighbours, degree = graph.neighbours, graph.degree
     buffers = np.full(len(graph.xs), -1, np.int32), np.full(len(graph.xs), -1, np.int32)
     pibt_rng = np.array([rng.integers(1, 2**63)], np.uint64)
+    unfenced, no_fence = np.zeros(robots, np.bool_), np.zeros(len(graph.xs), np.bool_)  # LaCAM's robots may go anywhere
     # Initial priorities only break ties (all in [0, 1)): robots farther from their goal first.
     start_dist = dist[np.arange(robots), starts].astype(float)
     priorities = start_dist / (start_dist.max() + 1.0)
@@ -101,7 +102,7 @@ def lacam_search(graph: Graph, dist: np.ndarray, starts: np.ndarray, goals: np.n
             q_to[list(who)] = where
         generated += 1
         if not next_configuration(neighbours, degree, graph.xs, graph.ys, graph.index, dist, goals, node.config,
-                                  q_to, node.order, buffers[0], buffers[1], pibt_rng):
+                                  q_to, node.order, buffers[0], buffers[1], pibt_rng, unfenced, no_fence):
             failed += 1
             continue
         key = q_to.tobytes()

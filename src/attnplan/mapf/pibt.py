@@ -163,13 +163,16 @@ def _follows_back(k, a, q_from, q_to, occupied_now):
 
 
 @njit(cache=True)
-def _enter_frame(frames, depth, i, q_from, q_to, neighbours, degree, dist, occupied_now, goals, rng):
-    """Set up robot i's frame: its options best first, reversed when it should pull a robot."""
+def _enter_frame(frames, depth, i, q_from, q_to, neighbours, degree, dist, occupied_now, goals, rng, fenced, fence):
+    """Set up robot i's frame: its options best first, reversed when it should pull a robot
+    (not a fenced one into a fenced vertex: it could not follow, and i would retreat for ever)."""
     frames[depth, 0] = i
     frames[depth, 1] = 0
     m = _sorted_candidates(i, q_from[i], frames[depth, 5:], degree, neighbours, dist, occupied_now, rng)
     frames[depth, 2] = m
     partner = _swap_partner(i, frames[depth, 5], q_from, q_to, neighbours, degree, dist, occupied_now, goals)
+    if partner != -1 and fenced[partner] and fence[q_from[i]]:
+        partner = -1
     frames[depth, 4] = partner
     if partner != -1:
         frames[depth, 5: 5 + m] = frames[depth, 5: 5 + m][::-1].copy()
@@ -177,7 +180,7 @@ def _enter_frame(frames, depth, i, q_from, q_to, neighbours, degree, dist, occup
 
 @njit(cache=True)
 def _pibt(first, neighbours, degree, xs, ys, index, dist, goals, q_from, q_to, occupied_now, occupied_next,
-          rng, frames, journal, work):
+          rng, frames, journal, work, fenced, fence):
     """Give robot ``first`` its next vertex, pushing (priority inheritance) robots in its way.
 
     PIBT is recursive; this runs it with an explicit stack (``frames``: robot, options tried,
@@ -185,11 +188,12 @@ def _pibt(first, neighbours, degree, xs, ys, index, dist, goals, q_from, q_to, o
     code is fragile. Every assignment is journalled, and a push that fails is undone with
     everything it assigned downstream, so those robots choose again later instead of being
     stuck in place. Undoing makes the search exponential in the worst case, so it may push at
-    most ``work[0]`` robots (shared by one configuration); past that it gives up. Returns
-    whether the robot got a vertex.
+    most ``work[0]`` robots (shared by one configuration); past that it gives up. A robot
+    with ``fenced[i]`` never moves onto a vertex with ``fence[v]`` (nor is pushed there).
+    Returns whether the robot got a vertex.
     """
     depth = 0
-    _enter_frame(frames, 0, first, q_from, q_to, neighbours, degree, dist, occupied_now, goals, rng)
+    _enter_frame(frames, 0, first, q_from, q_to, neighbours, degree, dist, occupied_now, goals, rng, fenced, fence)
     size = journal[0]  # journal[0] is its length, entries from journal[1]
     returned = -1  # -1: entering a frame, 0 / 1: the pushed robot failed / succeeded
     while depth >= 0:
@@ -210,7 +214,7 @@ def _pibt(first, neighbours, degree, xs, ys, index, dist, goals, q_from, q_to, o
             while frames[depth, 1] < frames[depth, 2]:
                 u = frames[depth, 5 + frames[depth, 1]]
                 k = occupied_now[u]
-                if occupied_next[u] != -1 or (k != -1 and k != i and q_to[k] == a) or \
+                if occupied_next[u] != -1 or (k != -1 and k != i and q_to[k] == a) or (u != a and fenced[i] and fence[u]) or \
                         _crosses(a, u, q_to, occupied_now, xs, ys, index) or \
                         (u != a and k != -1 and k != i and q_to[k] != -1 and _follows_back(k, a, q_from, q_to, occupied_now)):
                     frames[depth, 1] += 1  # vertex conflict, swap, crossing diagonals or rotation
@@ -228,7 +232,7 @@ def _pibt(first, neighbours, degree, xs, ys, index, dist, goals, q_from, q_to, o
                     journal[0] = size
                     return False  # too much backtracking: LaCAM tries other constraints instead
                 depth += 1  # push robot k out of the way first
-                _enter_frame(frames, depth, k, q_from, q_to, neighbours, degree, dist, occupied_now, goals, rng)
+                _enter_frame(frames, depth, k, q_from, q_to, neighbours, degree, dist, occupied_now, goals, rng, fenced, fence)
                 pushed = True
                 break
             if pushed:
@@ -238,6 +242,7 @@ def _pibt(first, neighbours, degree, xs, ys, index, dist, goals, q_from, q_to, o
             # its partner into the cell it leaves.
             partner = frames[depth, 4]
             if frames[depth, 1] == 0 and partner != -1 and q_to[partner] == -1 and occupied_next[a] == -1 \
+                    and not (fenced[partner] and fence[a]) \
                     and q_to[i] != q_from[partner] and not _crosses(q_from[partner], a, q_to, occupied_now, xs, ys, index) \
                     and not _follows_back(i, q_from[partner], q_from, q_to, occupied_now):
                 occupied_next[a] = partner
@@ -256,8 +261,11 @@ def _pibt(first, neighbours, degree, xs, ys, index, dist, goals, q_from, q_to, o
 
 @njit(cache=True)
 def next_configuration(neighbours, degree, xs, ys, index, dist, goals, q_from, q_to, order, occupied_now,
-                       occupied_next, rng):
-    """Fill q_to (-1 = free, else a constraint) with a conflict-free successor of q_from.
+                       occupied_next, rng, fenced, fence):
+    """Fill q_to (-1 = free, else a constraint) with a conflict-free successor of q_from in
+    which no robot with ``fenced[i]`` has moved onto a vertex with ``fence[v]`` (a robot
+    that may not enter a dangerous cell without an operator: lifelong planning; LaCAM
+    fences none).
 
     ``occupied_now`` and ``occupied_next`` are all -1 on entry and on exit (reused buffers).
     Returns False when the constraints conflict or PIBT cannot place every robot.
@@ -283,7 +291,7 @@ def next_configuration(neighbours, degree, xs, ys, index, dist, goals, q_from, q
         work = np.array([PUSH_BUDGET * robots], np.int64)
         for i in order:
             if q_to[i] == -1 and not _pibt(i, neighbours, degree, xs, ys, index, dist, goals, q_from, q_to,
-                                           occupied_now, occupied_next, rng, frames, journal, work):
+                                           occupied_now, occupied_next, rng, frames, journal, work, fenced, fence):
                 ok = False
                 break
     for i in range(robots):

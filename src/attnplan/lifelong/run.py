@@ -1,0 +1,366 @@
+"""A lifelong run: ticks of planning and execution, with delays, and its record and metrics.
+
+Per tick t (1 s): tasks are revealed (the pool) and assigned, the planner plans the step
+(``planner.StepPlanner``) and robots execute it. Execution is the reality the plan meets:
+robots that are delayed (LoRR's ``delayConfig``) stand still, a robot about to enter a
+dangerous cell without an operator is held at the boundary by the attention arbiter
+(``execution.arbiter``, the controller's), and a robot whose next cell is not vacated
+waits with it (so delays can neither make two robots meet nor deadlock them: a robot never
+moves into a cell whose robot stays). The record (format ``attnplan.lifelong-run/1``) is
+what happened; ``check`` verifies it over the whole horizon.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..execution.arbiter import AttentionArbiter
+from ..mapf.graph import grid_graph
+from ..model import Operator
+from .planner import StepPlanner, stay_estimate
+from .problem import LifelongProblem, Task, tasks_of
+
+RUN_FORMAT = "attnplan.lifelong-run/1"
+SHIFT_GRACE = 5.0  # an operator keeps watching a delayed robot up to this long past a shift's end
+MODES = ("attention", "unlimited", "unaware", "pibt")
+MODE_TEXT = {
+    "attention": "attnplan: planned with the operators",
+    "unlimited": "(a) operators unlimited",
+    "unaware": "(b) operator-unaware planning, runtime arbiter",
+    "pibt": "(c) plain PIBT: first-come tasks, operator-unaware, runtime arbiter",
+}
+
+
+@dataclass
+class RunResult:
+    """What a run did: its record (JSON-ready) and its metrics."""
+
+    record: dict[str, Any]
+    metrics: dict[str, Any]
+    plan_times: list[float] = field(default_factory=list)
+
+
+def run_lifelong(
+    problem: LifelongProblem, duration: int, *, seed: int = 0, mode: str = "attention", plan_time_limit: float = 1.0,
+    progress: Callable[[int, int], None] | None = None,
+) -> RunResult:
+    """Run ``problem`` for ``duration`` ticks. ``mode``: ``attention`` (attnplan), or a
+    baseline: ``unlimited`` (as many operators as can ever be needed), ``unaware``
+    (operator-unaware planning, the runtime arbiter only), ``pibt`` (plain PIBT with
+    first-come task assignment, the runtime arbiter only). ``progress(tick, finished)``
+    is told every 50 ticks. A planning call past ``plan_time_limit`` seconds is counted
+    (``plan_overruns``); its step is still taken (the planner's work is bounded)."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
+    grid = problem.grid
+    graph = grid_graph(grid)
+    n = problem.robots
+    vertex = graph.index
+    here = np.array([vertex[y, x] for x, y in problem.starts], np.int64)
+    danger = grid.dangerous[graph.ys, graph.xs].copy()
+    zone_need = np.array([_need_at(grid, (int(x), int(y))) for x, y in zip(graph.xs, graph.ys)], object) if danger.any() else None
+    crew, arbiter = _arbiter(problem, mode)
+    able_cache: dict[tuple, tuple[int, ...] | None] = {}
+
+    def able(i: int, v: int) -> tuple[tuple[int, ...] | None, int]:
+        skill, count = zone_need[v]
+        skills = frozenset(x for x in (problem.types[i], skill) if x is not None)
+        if mode == "unlimited" or not problem.team:
+            return None, count
+        key = skills
+        if key not in able_cache:
+            able_cache[key] = tuple(k for k, o in enumerate(crew) if o.can_watch(skills))
+        return able_cache[key], count
+
+    planner = StepPlanner(graph, danger, n, seed)
+    rng = np.random.default_rng([seed, 29])
+    tasks = tasks_of(problem, duration)
+    pool_size = problem.reveal
+    revealed: list[dict[str, Any]] = []  # the record's tasks
+    pending: deque[int] = deque()  # ids of revealed, unassigned tasks (oldest first)
+    active_count = 0  # revealed and not finished
+    next_task = 0
+    task_of = [-1] * n
+    errand_of = [0] * n
+    goal = here.copy()
+    elapsed = np.zeros(n, np.int64)  # ticks since the robot last reached an errand: PIBT's priority
+    segment_no = [0] * n  # the arbiter's segment numbers: one per zone visit
+    granted = np.zeros(n, bool)
+    moves: list[list[list[int]]] = [[[0, int(x), int(y)]] for x, y in problem.starts]
+    delays = _DelayDrawer(problem, n, seed)
+    waiting_for_operator = 0
+    plan_times: list[float] = []
+    overruns = 0
+    finished = 0
+    latencies: list[int] = []
+    names = problem.names
+
+    def reveal(t: int) -> None:
+        nonlocal next_task, active_count
+        if pool_size is not None:
+            cycle = len(tasks)
+            while active_count < pool_size:
+                _add(next_task, tasks[next_task % cycle], t)
+                next_task += 1
+        else:
+            while next_task < len(tasks) and (tasks[next_task].release or 0.0) <= t:
+                _add(next_task, tasks[next_task], t)
+                next_task += 1
+
+    def _add(k: int, task: Task, t: int) -> None:
+        nonlocal active_count
+        revealed.append({"id": k, "errands": [list(c) for c in task.errands], "revealed": t, "robot": None, "done": []})
+        pending.append(k)
+        active_count += 1
+
+    def errand_vertex(k: int, j: int) -> int:
+        x, y = revealed[k]["errands"][j]
+        return int(vertex[y, x])
+
+    def assign(t: int) -> None:
+        free = [i for i in range(n) if task_of[i] < 0]
+        if not free or not pending:
+            return
+        if mode == "pibt":
+            for i in free:
+                if not pending:
+                    return
+                _take(i, pending.popleft())
+            return
+        # Nearest first errand: robots in order of how long they have waited, each taking the
+        # closest pending task (distances from the errands' rows: one BFS per errand cell).
+        firsts = {k: errand_vertex(k, 0) for k in pending}
+        planner.distances.ensure(firsts.values())
+        rows = {k: planner.distances.row(g) for k, g in firsts.items()}
+        for i in sorted(free, key=lambda i: -elapsed[i]):
+            if not firsts:
+                return
+            v = int(here[i])
+            best = min(firsts, key=lambda k: (rows[k][v], k))
+            del firsts[best]
+            pending.remove(best)
+            _take(i, best)
+
+    def _take(i: int, k: int) -> None:
+        task_of[i], errand_of[i] = k, 0
+        revealed[k]["robot"] = names[i]
+        goal[i] = errand_vertex(k, 0)
+
+    def arrive(t: int) -> None:
+        """Errands reached at tick t (robots standing on their next errand)."""
+        nonlocal finished, active_count
+        for i in np.nonzero(here == goal)[0].tolist():
+            k = task_of[i]
+            if k < 0:
+                continue
+            entry = revealed[k]
+            while errand_of[i] < len(entry["errands"]) and errand_vertex(k, errand_of[i]) == here[i]:
+                entry["done"].append(t)
+                errand_of[i] += 1
+                elapsed[i] = 0
+            if errand_of[i] == len(entry["errands"]):
+                finished += 1
+                active_count -= 1
+                latencies.append(t - entry["revealed"])
+                task_of[i] = -1
+                goal[i] = here[i]
+            else:
+                goal[i] = errand_vertex(k, errand_of[i])
+
+    def request(i: int, v: int, t: int) -> None:
+        if names[i] in arbiter.waiting:
+            return
+        who, count = able(i, v)
+        stay = stay_estimate(planner, v, int(goal[i]))
+        segment_no[i] += 1
+        arbiter.request(names[i], segment_no[i], priority=(-int(elapsed[i]), i), now=float(t), able=who, count=count, duration=float(stay + 1))
+
+    index_of = {name: i for i, name in enumerate(names)}
+
+    def grant(t: int) -> None:
+        for g in arbiter.grant_ready(float(t)):
+            granted[index_of[g.robot]] = True
+
+    # Robots that start in danger are watched from the first instant (validated: enough operators).
+    if zone_need is not None:
+        for i in np.nonzero(danger[here])[0].tolist():
+            request(i, int(here[i]), 0)
+        grant(0)
+    reveal(0)
+    arrive(0)
+    # Preprocessing, before the clock runs (LoRR's too): compile the kernels, and the
+    # distances to the first pool's errands.
+    planner.distances.ensure([errand_vertex(k, 0) for k in pending])
+    planner.set_goals(goal)
+    planner.step(here, np.arange(n), np.zeros(n, bool))
+    for t in range(duration):
+        started = time.perf_counter()
+        reveal(t)
+        assign(t)
+        fenced = np.zeros(n, bool)
+        if zone_need is not None and mode in ("attention", "unlimited"):
+            # Outside the zones, without an operator: around them when that is not much longer.
+            outside = ~danger[here] & ~granted
+            around = outside & planner.detour_pays(here, goal)
+            planner.set_goals(goal, around)
+        else:
+            planner.set_goals(goal)
+        if zone_need is not None:
+            wish = planner.next_cells(here)
+            enters = (~danger[here]) & danger[wish]
+            # Grants and requests of robots whose way no longer enters a zone are given back.
+            for i in np.nonzero(granted & ~danger[here] & ~enters)[0].tolist():
+                arbiter.release(names[i], float(t))
+                granted[i] = False
+            for name in [name for name in arbiter.waiting if not enters[index_of[name]]]:
+                arbiter.withdraw(name)
+            if mode in ("attention", "unlimited"):
+                for i in np.nonzero(enters & ~granted)[0].tolist():
+                    request(i, int(wish[i]), t)
+                grant(t)
+                fenced = (~danger[here]) & ~granted
+                waiting_for_operator += int((enters & ~granted).sum())
+        inside = danger[here] if zone_need is not None else np.zeros(n, bool)
+        key = elapsed + (1 << 40) * inside + (1 << 39) * granted + rng.random(n)
+        order = np.argsort(-key, kind="stable")
+        q_to = planner.step(here, order, fenced)
+        took = time.perf_counter() - started
+        plan_times.append(took)
+        overruns += took > plan_time_limit
+        # -- execution ------------------------------------------------------------------------
+        stay = delays.delayed(t)
+        if zone_need is not None:
+            entering = (q_to != here) & ~danger[here] & danger[q_to] & ~granted & ~stay
+            if entering.any():  # the runtime arbiter: no entry without an operator
+                for i in np.nonzero(entering)[0].tolist():
+                    request(i, int(q_to[i]), t)
+                grant(t)
+                held = entering & ~granted
+                waiting_for_operator += int(held.sum())
+                stay |= held
+        q_to = _hold(here, q_to, stay, len(graph.xs))
+        left = (q_to != here)
+        for i in np.nonzero(left)[0].tolist():
+            v = int(q_to[i])
+            moves[i].append([t + 1, int(graph.xs[v]), int(graph.ys[v])])
+        if zone_need is not None:
+            for i in np.nonzero(left & danger[here] & ~danger[q_to])[0].tolist():
+                arbiter.release(names[i], float(t + 1))  # out of the zone: its operators are free
+                granted[i] = False
+        here = q_to.astype(np.int64)
+        elapsed += 1
+        arrive(t + 1)
+        if progress is not None and (t + 1) % 50 == 0:
+            progress(t + 1, finished)
+    arbiter.close(float(duration))
+    attention = [
+        {"operator": crew[a.operator].name, "robot": a.robot, "start": float(a.start), "end": float(a.end)}
+        for a in sorted(arbiter.attention, key=lambda a: (a.start, a.operator)) if a.end > a.start
+    ]
+    times = np.asarray(plan_times) if plan_times else np.zeros(1)
+    on_shift = sum(_on_shift(o, duration) for o in crew) if zone_need is not None else 0.0
+    metrics = {
+        "mode": mode,
+        "ticks": duration,
+        "tasks_finished": finished,
+        "throughput_per_hour": round(finished * 3600.0 / duration, 3) if duration else 0.0,
+        "latency_p50": _quantile(latencies, 0.5),
+        "latency_p95": _quantile(latencies, 0.95),
+        "operator_utilisation": round(sum(a["end"] - a["start"] for a in attention) / on_shift, 4) if on_shift else 0.0,
+        "waiting_for_operator": waiting_for_operator,
+        "plan_time_p50": round(float(np.quantile(times, 0.5)), 6),
+        "plan_time_p99": round(float(np.quantile(times, 0.99)), 6),
+        "plan_time_max": round(float(times.max()), 6),
+        "plan_overruns": overruns,
+    }
+    record = {
+        "format": RUN_FORMAT,
+        "problem": problem.source,
+        "duration": duration,
+        "seed": seed,
+        "mode": mode,
+        "shift_grace": SHIFT_GRACE,
+        "robots": [{"name": name, "moves": m} for name, m in zip(names, moves)],
+        "attention": attention,
+        "tasks": revealed,
+        "metrics": metrics,
+    }
+    return RunResult(record, metrics, plan_times)
+
+
+def _need_at(grid, cell) -> tuple[str | None, int] | None:
+    zone = grid.zone_at(cell)
+    return None if zone is None else (zone.skill, zone.operators)
+
+
+def _arbiter(problem: LifelongProblem, mode: str) -> tuple[tuple[Operator, ...], AttentionArbiter]:
+    """The operators of a run and the arbiter that grants them (``unlimited``: one able,
+    always-on operator for every robot and operator a zone can ask for)."""
+    if mode == "unlimited":
+        most = int(problem.grid.zones and max(z.operators for z in problem.grid.zones) or 1)
+        crew = tuple(Operator(f"operator {k + 1}") for k in range(problem.robots * most))
+        return crew, AttentionArbiter(len(crew), problem.switch_time)
+    crew = problem.crew
+    return crew, AttentionArbiter(len(crew), problem.switch_time, team=problem.team, shift_grace=SHIFT_GRACE)
+
+
+def _hold(here: np.ndarray, q_to: np.ndarray, stay: np.ndarray, vertices: int) -> np.ndarray:
+    """The step as executed: robots in ``stay`` stand still, and so does every robot whose
+    next cell is held by a robot that stands still (to a fixed point)."""
+    q = np.where(stay, here, q_to).astype(np.int64)
+    occupant = np.full(vertices, -1, np.int64)
+    occupant[here] = np.arange(here.size)
+    while True:
+        j = occupant[q]
+        blocked = (q != here) & (j >= 0) & (j != np.arange(here.size))
+        blocked &= q[np.maximum(j, 0)] == here[np.maximum(j, 0)]
+        if not blocked.any():
+            return q
+        q = np.where(blocked, here, q)
+
+
+def _on_shift(operator: Operator, duration: int) -> float:
+    if operator.available is None:
+        return float(duration)
+    return sum(max(0.0, min(b, duration) - max(a, 0.0)) for a, b in operator.available)
+
+
+def _quantile(values: list[int], q: float) -> float | None:
+    return None if not values else round(float(np.quantile(values, q)), 3)
+
+
+class _DelayDrawer:
+    """LoRR's delays: who stands still at each tick (robots already delayed stay so)."""
+
+    def __init__(self, problem: LifelongProblem, robots: int, seed: int) -> None:
+        self.config = problem.delays
+        self.until = np.zeros(robots, np.int64)
+        self.rng = np.random.default_rng([self.config.seed if self.config else 0, seed])
+
+    def delayed(self, t: int) -> np.ndarray:
+        config, until = self.config, self.until
+        busy = until > t
+        if config is None or config.p_delay <= 0:
+            return busy
+        free = np.nonzero(~busy)[0]
+        if config.event_model == "bernoulli":
+            hit = free[self.rng.random(free.size) < config.p_delay]
+        else:
+            count = min(free.size, int(self.rng.poisson(until.size * config.p_delay)))
+            hit = self.rng.choice(free, size=count, replace=False) if count else free[:0]
+        if hit.size:
+            low, high = config.min_delay, config.max_delay
+            if config.duration_model == "uniform":
+                lengths = self.rng.integers(low, high + 1, size=hit.size)
+            else:
+                span = high - low
+                lengths = np.clip(np.rint(self.rng.normal(low + config.mean_ratio * span, max(1e-9, config.std_ratio * span), size=hit.size)), low, high).astype(np.int64)
+            until[hit] = t + lengths
+        return until > t
