@@ -128,15 +128,19 @@ class StepPlanner:
         return np.where(at_goal | (best < 0), here, best)
 
     def step(self, here: np.ndarray, order: np.ndarray, fenced: np.ndarray) -> np.ndarray:
-        """A conflict-free next configuration (vertex per robot); everybody waits if PIBT
-        cannot place every robot (it always can when nobody is constrained, but keep safe)."""
+        """A conflict-free next configuration (vertex per robot)."""
         graph = self.graph
         q_to = np.full(here.size, -1, np.int32)
         goals = self.goal_of_row.astype(np.int32)
         ok = next_configuration(graph.neighbours, graph.degree, graph.xs, graph.ys, graph.index, self.dist, goals,
                                 here.astype(np.int32), q_to, order.astype(np.int32), self.buffers[0], self.buffers[1],
                                 self.pibt_rng, fenced, self.danger)
-        return q_to if ok else here.astype(np.int32).copy()
+        if ok:
+            return q_to.astype(np.int64)
+        # PIBT gave up (its push budget): the robots it placed move, the others wait, and so
+        # does every robot that would move into the cell of one that waits.
+        waits = q_to < 0
+        return hold(here, np.where(waits, here, q_to), waits, len(graph.xs))
 
 
 def stay_estimate(planner: StepPlanner, entry: int, goal: int, limit: int = 10_000) -> int:
@@ -150,3 +154,18 @@ def stay_estimate(planner: StepPlanner, entry: int, goal: int, limit: int = 10_0
         v = int(options[np.argmin(row[options])])
         ticks += 1
     return ticks
+
+
+def hold(here: np.ndarray, q_to: np.ndarray, stay: np.ndarray, vertices: int) -> np.ndarray:
+    """The step as executed: robots in ``stay`` stand still, and so does every robot whose
+    next cell is held by a robot that stands still (to a fixed point)."""
+    q = np.where(stay, here, q_to).astype(np.int64)
+    occupant = np.full(vertices, -1, np.int64)
+    occupant[here] = np.arange(here.size)
+    while True:
+        j = occupant[q]
+        blocked = (q != here) & (j >= 0) & (j != np.arange(here.size))
+        blocked &= q[np.maximum(j, 0)] == here[np.maximum(j, 0)]
+        if not blocked.any():
+            return q
+        q = np.where(blocked, here, q)

@@ -24,11 +24,12 @@ import numpy as np
 from ..execution.arbiter import AttentionArbiter
 from ..mapf.graph import grid_graph
 from ..model import Operator
-from .planner import StepPlanner, stay_estimate
+from .planner import StepPlanner, hold, stay_estimate
 from .problem import LifelongProblem, Task, tasks_of
 
 RUN_FORMAT = "attnplan.lifelong-run/1"
-SHIFT_GRACE = 5.0  # an operator keeps watching a delayed robot up to this long past a shift's end
+SHIFT_GRACE = 5.0
+STUCK = 3  # ticks standing still after which a robot no longer goes around the zones  # an operator keeps watching a delayed robot up to this long past a shift's end
 MODES = ("attention", "unlimited", "unaware", "pibt")
 MODE_TEXT = {
     "attention": "attnplan: planned with the operators",
@@ -65,6 +66,9 @@ def run_lifelong(
     vertex = graph.index
     here = np.array([vertex[y, x] for x, y in problem.starts], np.int64)
     danger = grid.dangerous[graph.ys, graph.xs].copy()
+    # Per vertex, a dangerous neighbour (-1: none): where a hemmed-in robot would make way.
+    neighbour_danger = np.where(graph.neighbours >= 0, danger[np.maximum(graph.neighbours, 0)], False)
+    entry_of = np.where(neighbour_danger.any(axis=1), graph.neighbours[np.arange(len(danger)), np.argmax(neighbour_danger, axis=1)], -1)
     zone_need = np.array([_need_at(grid, (int(x), int(y))) for x, y in zip(graph.xs, graph.ys)], object) if danger.any() else None
     crew, arbiter = _arbiter(problem, mode)
     able_cache: dict[tuple, tuple[int, ...] | None] = {}
@@ -91,6 +95,7 @@ def run_lifelong(
     errand_of = [0] * n
     goal = here.copy()
     elapsed = np.zeros(n, np.int64)  # ticks since the robot last reached an errand: PIBT's priority
+    still = np.zeros(n, np.int64)  # ticks since the robot last moved
     segment_no = [0] * n  # the arbiter's segment numbers: one per zone visit
     granted = np.zeros(n, bool)
     moves: list[list[list[int]]] = [[[0, int(x), int(y)]] for x, y in problem.starts]
@@ -207,7 +212,9 @@ def run_lifelong(
         fenced = np.zeros(n, bool)
         if zone_need is not None and mode in ("attention", "unlimited"):
             # Outside the zones, without an operator: around them when that is not much longer.
-            outside = ~danger[here] & ~granted
+            # A robot that has stood still a while (hemmed in, say, in a corridor whose
+            # other end is a zone) asks to go through instead.
+            outside = ~danger[here] & ~granted & (still < STUCK)
             around = outside & planner.detour_pays(here, goal)
             planner.set_goals(goal, around)
         else:
@@ -215,6 +222,11 @@ def run_lifelong(
         if zone_need is not None:
             wish = planner.next_cells(here)
             enters = (~danger[here]) & danger[wish]
+            # A robot hemmed in at a zone's boundary asks too: with an operator it may be
+            # pushed into the zone to make way (a corridor whose end is a zone).
+            hemmed = (~danger[here]) & (still >= STUCK) & (entry_of[here] >= 0) & ~enters
+            wish = np.where(hemmed, entry_of[here], wish)
+            enters |= hemmed
             # Grants and requests of robots whose way no longer enters a zone are given back.
             for i in np.nonzero(granted & ~danger[here] & ~enters)[0].tolist():
                 arbiter.release(names[i], float(t))
@@ -245,7 +257,7 @@ def run_lifelong(
                 held = entering & ~granted
                 waiting_for_operator += int(held.sum())
                 stay |= held
-        q_to = _hold(here, q_to, stay, len(graph.xs))
+        q_to = hold(here, q_to, stay, len(graph.xs))
         left = (q_to != here)
         for i in np.nonzero(left)[0].tolist():
             v = int(q_to[i])
@@ -254,6 +266,7 @@ def run_lifelong(
             for i in np.nonzero(left & danger[here] & ~danger[q_to])[0].tolist():
                 arbiter.release(names[i], float(t + 1))  # out of the zone: its operators are free
                 granted[i] = False
+        still = np.where(left, 0, still + 1)
         here = q_to.astype(np.int64)
         elapsed += 1
         arrive(t + 1)
@@ -309,21 +322,6 @@ def _arbiter(problem: LifelongProblem, mode: str) -> tuple[tuple[Operator, ...],
         return crew, AttentionArbiter(len(crew), problem.switch_time)
     crew = problem.crew
     return crew, AttentionArbiter(len(crew), problem.switch_time, team=problem.team, shift_grace=SHIFT_GRACE)
-
-
-def _hold(here: np.ndarray, q_to: np.ndarray, stay: np.ndarray, vertices: int) -> np.ndarray:
-    """The step as executed: robots in ``stay`` stand still, and so does every robot whose
-    next cell is held by a robot that stands still (to a fixed point)."""
-    q = np.where(stay, here, q_to).astype(np.int64)
-    occupant = np.full(vertices, -1, np.int64)
-    occupant[here] = np.arange(here.size)
-    while True:
-        j = occupant[q]
-        blocked = (q != here) & (j >= 0) & (j != np.arange(here.size))
-        blocked &= q[np.maximum(j, 0)] == here[np.maximum(j, 0)]
-        if not blocked.any():
-            return q
-        q = np.where(blocked, here, q)
 
 
 def _on_shift(operator: Operator, duration: int) -> float:
