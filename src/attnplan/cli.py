@@ -16,7 +16,7 @@ from .check import check_plan
 from .errors import (
     EXIT_EXECUTION, EXIT_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_INVALID_PLAN, EXIT_OK, AttnplanError, InputError, PlanCheckError,
 )
-from .io import MAX_MARGIN_FRACTION, load_plan, load_problem, load_tree, parse_distribution, write_data, write_plan, write_tree
+from .io import MAX_MARGIN_FRACTION, load_plan, load_problem, load_tree, parse_distribution, plan_from_data, read_document, write_data, write_plan, write_tree
 from .plotting import VIEWS
 from .model import MAX_MAGNITUDE, MIN_MAGNITUDE, Margin, Plan, Progress, Robustness
 from .noise import DriveNoise
@@ -243,8 +243,13 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
+    from .check_lifelong import FORMAT as RUN_FORMAT
+
+    data = read_document(args.plan)
+    if isinstance(data, dict) and data.get("format") == RUN_FORMAT:
+        return _check_run(args, data)
     problem = load_problem(args.problem)
-    plan = load_plan(args.plan)
+    plan = plan_from_data(data, args.plan)
     violations = check_plan(problem, plan, margin=args.margin)
     if violations:
         print(f"{args.plan}: invalid plan, {len(violations)} violation(s):")
@@ -261,6 +266,27 @@ def cmd_check(args: argparse.Namespace) -> int:
         f"{args.plan}: valid plan for {len(plan.robots)} robots and {problem.operators} operator(s), "
         f"makespan {plan.makespan:.3f} ({claim})"
     )
+    return EXIT_OK
+
+
+def _check_run(args: argparse.Namespace, record: dict) -> int:
+    """``check PROBLEM RUN`` for a lifelong run's record: the whole horizon."""
+    from .check_lifelong import check_run
+    from .lifelong.problem import load_lifelong
+
+    problem = load_lifelong(args.problem)
+    try:
+        violations = check_run(problem, record)
+    except InputError as exc:  # the record's shape: name the file, not "run record"
+        raise InputError(str(exc).replace("run record", str(args.plan), 1)) from None
+    if violations:
+        print(f"{args.plan}: invalid run, {len(violations)} finding(s):")
+        for violation in violations:
+            print(f"  {violation}")
+        return EXIT_INVALID_PLAN
+    finished = sum(1 for task in record["tasks"] if len(task["done"]) == len(task["errands"]))
+    print(f"{args.plan}: valid run of {problem.robots} robots and {len(problem.crew)} operator(s) over {record['duration']:,} s: "
+          f"{finished:,} tasks finished, {len(record['attention']):,} stays watched, no collision")
     return EXIT_OK
 
 
@@ -1119,6 +1145,71 @@ def _clock(seconds: float) -> str:
     return f"{hours}:{rest // 60:02d}:{rest % 60:02d}" if hours else f"{rest // 60}:{rest % 60:02d}"
 
 
+LIFELONG_KEYS = (
+    "tasks_finished", "throughput_per_hour", "latency_p50", "latency_p95", "operator_utilisation", "waiting_for_operator",
+    "plan_time_p50", "plan_time_p99", "plan_time_max", "collisions", "violations",
+)
+
+
+def cmd_lifelong(args: argparse.Namespace) -> int:
+    """Runs of a lifelong problem (and, with --baselines, the three baselines on the same seeds)."""
+    import json
+    import statistics
+
+    from .lifelong.problem import load_lifelong
+    from .lifelong.run import MODE_TEXT, checked_run, write_run
+
+    problem = load_lifelong(args.problem)
+    modes = ["attention"] + (["unlimited", "unaware", "pibt"] if args.baselines else [])
+    results: dict[str, list[dict]] = {}
+    first_record = None
+    for mode in modes:
+        for k in range(args.runs):
+            started = time.monotonic()
+
+            def progress(tick: int, finished: int, mode=mode, k=k, started=started) -> None:
+                if not args.quiet:
+                    rate = finished * 3600.0 / tick if tick else 0.0
+                    print(f"\r  {mode} run {k + 1}/{args.runs}  tick {tick:,}/{args.duration:,}  tasks {finished:,}  {rate:,.0f} tasks/h  "
+                          f"{time.monotonic() - started:.0f} s", end="", file=sys.stderr, flush=True)
+
+            run = checked_run(problem, args.duration, seed=args.seed + k, mode=mode, plan_time_limit=args.plan_time_limit, progress=progress)
+            if not args.quiet:
+                print(file=sys.stderr, flush=True)
+            results.setdefault(mode, []).append(run.metrics)
+            if first_record is None:
+                first_record = run.record
+    if args.output:
+        write_run(first_record, args.output)
+
+    def summary(runs: list[dict]) -> dict:
+        out = {}
+        for key in LIFELONG_KEYS:
+            values = [r[key] for r in runs if r[key] is not None]
+            out[key] = (statistics.median(values) if len(values) > 1 else values[0]) if values else None
+        return out
+
+    mine = summary(results["attention"])
+    if args.json:
+        data = {**mine, "runs": args.runs, "duration": args.duration, "per_run": results["attention"]}
+        if args.baselines:
+            data["baselines"] = {mode: summary(results[mode]) for mode in modes[1:]}
+        print(json.dumps(data))
+    else:
+        rows = [("attention", mine)] + [(mode, summary(results[mode])) for mode in modes[1:]]
+        print(f"{args.problem}: {problem.robots} robots, {problem.operators} operator(s), {args.duration:,} s"
+              + (f", median of {args.runs} runs" if args.runs > 1 else ""))
+        for mode, m in rows:
+            latency = "-" if m["latency_p50"] is None else f"{m['latency_p50']:.0f}/{m['latency_p95']:.0f} s"
+            print(f"  {MODE_TEXT[mode]}: {m['tasks_finished']:,} tasks, {m['throughput_per_hour']:,.0f} tasks/h, latency p50/p95 {latency}, "
+                  f"operators busy {100 * m['operator_utilisation']:.0f}%, waiting for an operator {m['waiting_for_operator']:,} robot-s, "
+                  f"planning p99 {1000 * m['plan_time_p99']:.1f} ms (max {1000 * m['plan_time_max']:.1f}), "
+                  f"{m['collisions']} collisions, {m['violations']} violations")
+        if args.output:
+            print(f"run written to {args.output}")
+    return EXIT_EXECUTION if any(m["collisions"] or m["violations"] for runs in results.values() for m in runs) else EXIT_OK
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     import signal
 
@@ -1316,9 +1407,25 @@ def build_parser() -> argparse.ArgumentParser:
     show_parser.add_argument("-q", "--quiet", action="store_true")
     show_parser.set_defaults(run=cmd_show)
 
-    check_parser = commands.add_parser("check", help="verify a plan against its problem (exit 1 if invalid)", epilog="docs: docs/check.md")
+    lifelong = commands.add_parser(
+        "lifelong", help="run a fleet whose tasks keep arriving (LoRR problem files or attnplan's lifelong YAML)",
+        epilog="docs: docs/lifelong.md",
+    )
+    lifelong.add_argument("problem", help="a LoRR 2026 problem file (.json) or a lifelong YAML")
+    lifelong.add_argument("--duration", type=_number(int, lambda v: v >= 1, ">= 1"), required=True, metavar="T", help="seconds (ticks) to run")
+    lifelong.add_argument("--seed", type=int, default=0)
+    lifelong.add_argument("--runs", type=_number(int, lambda v: v >= 1, ">= 1"), default=1, help="runs on seeds SEED, SEED+1, ... (medians reported)")
+    lifelong.add_argument("--plan-time-limit", type=_number(float, lambda v: v > 0, "> 0"), default=1.0, metavar="S",
+                          help="planning budget per call (default 1 s, as LoRR); calls past it are counted")
+    lifelong.add_argument("--baselines", action="store_true", help="also run (a) unlimited operators, (b) operator-unaware planning, (c) plain PIBT")
+    lifelong.add_argument("--json", action="store_true", help="print one JSON object")
+    lifelong.add_argument("-o", "--output", metavar="RUN", help="write run 1's record here (check it with: attnplan check PROBLEM RUN)")
+    lifelong.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    lifelong.set_defaults(run=cmd_lifelong)
+
+    check_parser = commands.add_parser("check", help="verify a plan (or a lifelong run's record) against its problem (exit 1 if invalid)", epilog="docs: docs/check.md")
     check_parser.add_argument("problem")
-    check_parser.add_argument("plan")
+    check_parser.add_argument("plan", help="a plan file, or the record of `attnplan lifelong -o RUN`")
     check_parser.add_argument("--margin", type=_margin, metavar="S|P%", help="also require every stay supervised this much before and after (default: the plan's own margin)")
     check_parser.set_defaults(run=cmd_check)
     _add_execution_commands(commands)

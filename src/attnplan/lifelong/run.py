@@ -12,22 +12,25 @@ what happened; ``check`` verifies it over the whole horizon.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from ..check_lifelong import FORMAT as RUN_FORMAT, check_run
+from ..errors import PlanCheckError
 from ..execution.arbiter import AttentionArbiter
+from ..files import write_atomic
 from ..mapf.graph import grid_graph
 from ..model import Operator
 from .planner import StepPlanner, hold, stay_estimate
 from .problem import LifelongProblem, Task, tasks_of
 
-RUN_FORMAT = "attnplan.lifelong-run/1"
 SHIFT_GRACE = 5.0
 STUCK = 3  # ticks standing still after which a robot no longer goes around the zones  # an operator keeps watching a delayed robot up to this long past a shift's end
 MODES = ("attention", "unlimited", "unaware", "pibt")
@@ -141,17 +144,20 @@ def run_lifelong(
             return
         # Nearest first errand: robots in order of how long they have waited, each taking the
         # closest pending task (distances from the errands' rows: one BFS per errand cell).
-        firsts = {k: errand_vertex(k, 0) for k in pending}
-        planner.distances.ensure(firsts.values())
-        rows = {k: planner.distances.row(g) for k, g in firsts.items()}
-        for i in sorted(free, key=lambda i: -elapsed[i]):
-            if not firsts:
-                return
-            v = int(here[i])
-            best = min(firsts, key=lambda k: (rows[k][v], k))
-            del firsts[best]
-            pending.remove(best)
-            _take(i, best)
+        ids = list(pending)
+        firsts = [errand_vertex(k, 0) for k in ids]
+        planner.distances.ensure(firsts)
+        free.sort(key=lambda i: -elapsed[i])
+        # (tasks, free robots): steps from each free robot to each task's first errand.
+        steps = np.stack([planner.distances.row(g)[here[free]] for g in firsts]).astype(np.int64)
+        steps = steps * len(ids) + np.arange(len(ids))[:, None]  # ties: the older task
+        taken = np.zeros(len(ids), bool)
+        for column, i in enumerate(free[: len(ids)]):
+            best = int(np.argmin(np.where(taken, np.iinfo(np.int64).max, steps[:, column])))
+            taken[best] = True
+            _take(i, ids[best])
+        for k in (ids[j] for j in np.nonzero(taken)[0]):
+            pending.remove(k)
 
     def _take(i: int, k: int) -> None:
         task_of[i], errand_of[i] = k, 0
@@ -298,7 +304,6 @@ def run_lifelong(
         "problem": problem.source,
         "duration": duration,
         "seed": seed,
-        "mode": mode,
         "shift_grace": SHIFT_GRACE,
         "robots": [{"name": name, "moves": m} for name, m in zip(names, moves)],
         "attention": attention,
@@ -308,18 +313,62 @@ def run_lifelong(
     return RunResult(record, metrics, plan_times)
 
 
+def checked_run(problem: LifelongProblem, duration: int, **options) -> RunResult:
+    """:func:`run_lifelong`, its record verified by the independent checker
+    (``check_lifelong``): the metrics' ``collisions`` (robots in one cell, swaps) and
+    ``violations`` (everything else: supervision, skills, shifts, tasks) are its counts.
+
+    Raises
+    ------
+    PlanCheckError
+        When the checker finds anything: a record that breaks the rules is a bug of the
+        planner or the executor, never a result (the message names the first finding).
+    """
+    result = run_lifelong(problem, duration, **options)
+    findings = check_run(unlimited(problem) if options.get("mode") == "unlimited" else problem, result.record)
+    collisions = _count(findings, ("collision", "swap"))
+    result.metrics.update(collisions=collisions, violations=_count(findings, None) - collisions)
+    if findings:
+        raise PlanCheckError(f"the run's record breaks the rules ({len(findings)} finding(s), first: {findings[0]}); please report this bug")
+    return result
+
+
+def _count(findings: list[str], kinds: tuple[str, ...] | None) -> int:
+    """How many findings of ``kinds`` (None: all) the checker reports; its lists are cut
+    short with a line "... and N more (M in all)"."""
+    total = 0
+    for kind in {line.split(":", 1)[0] for line in findings}:
+        if kinds is not None and kind not in kinds:
+            continue
+        mine = [line for line in findings if line.startswith(f"{kind}:")]
+        cut = next((line for line in mine if " more (" in line and line.endswith(" in all)")), None)
+        total += int(cut.rsplit("(", 1)[1].split()[0].replace(",", "")) if cut else len(mine)
+    return total
+
+
+def write_run(record: dict[str, Any], path) -> None:
+    """Write a run record atomically, as compact JSON (5,000 ticks of 400 robots)."""
+    write_atomic(path, lambda handle: (json.dump(record, handle, separators=(",", ":"), allow_nan=False), handle.write("\n")))
+
+
 def _need_at(grid, cell) -> tuple[str | None, int] | None:
     zone = grid.zone_at(cell)
     return None if zone is None else (zone.skill, zone.operators)
 
 
+def unlimited(problem: LifelongProblem) -> LifelongProblem:
+    """Baseline (a): ``problem`` with one always-on operator for every robot and operator a
+    zone can ask for, each with every skill a zone or a robot's type can ask for."""
+    most = max((z.operators for z in problem.grid.zones), default=1)
+    skills = frozenset(z.skill for z in problem.grid.zones if z.skill) | frozenset(t for t in problem.types if t)
+    team = tuple(Operator(f"operator {k + 1}", skills) for k in range(problem.robots * most))
+    return replace(problem, operators=len(team), team=team)
+
+
 def _arbiter(problem: LifelongProblem, mode: str) -> tuple[tuple[Operator, ...], AttentionArbiter]:
-    """The operators of a run and the arbiter that grants them (``unlimited``: one able,
-    always-on operator for every robot and operator a zone can ask for)."""
+    """The operators of a run (baseline (a): :func:`unlimited`'s) and the arbiter that grants them."""
     if mode == "unlimited":
-        most = int(problem.grid.zones and max(z.operators for z in problem.grid.zones) or 1)
-        crew = tuple(Operator(f"operator {k + 1}") for k in range(problem.robots * most))
-        return crew, AttentionArbiter(len(crew), problem.switch_time)
+        problem = unlimited(problem)
     crew = problem.crew
     return crew, AttentionArbiter(len(crew), problem.switch_time, team=problem.team, shift_grace=SHIFT_GRACE)
 
