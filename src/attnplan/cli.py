@@ -376,7 +376,9 @@ FIGURE_FORMATS = (".png", ".svg", ".pdf", ".gif", ".html")
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    plan = load_plan(args.plan)
+    from .check_lifelong import FORMAT as RUN_FORMAT
+
+    data = read_document(args.plan)
     output = Path(args.output) if args.output else Path(args.plan).with_suffix(".png")
     kind = output.suffix.lower()
     if kind not in FIGURE_FORMATS:
@@ -384,6 +386,9 @@ def cmd_show(args: argparse.Namespace) -> int:
     for source in (args.plan, args.problem, args.tree, args.compare):
         if source is not None and _same_file(Path(source), output):
             raise InputError(f"{output}: is an input file ({source}); refusing to overwrite it")
+    if isinstance(data, dict) and data.get("format") == RUN_FORMAT:
+        return _show_run(args, data, output)
+    plan = plan_from_data(data, args.plan)
     grid = None
     if args.problem is not None:
         problem = load_problem(args.problem)
@@ -427,6 +432,29 @@ def cmd_show(args: argparse.Namespace) -> int:
         save_figure(scene, views, output)
     if not args.quiet:
         print(f"{', '.join(views)} written to {output}")
+    return EXIT_OK
+
+
+def _show_run(args: argparse.Namespace, record: dict, output: Path) -> int:
+    """``show RUN --problem PROBLEM``: a lifelong run's figure (map, throughput over time,
+    operators' timeline) or its animation (.gif), once the record is checked."""
+    from .check_lifelong import check_run
+    from .lifelong.problem import load_lifelong
+
+    kind = output.suffix.lower()
+    if args.problem is None:
+        raise InputError(f"{args.plan}: a lifelong run's record is drawn on its map: give its problem with --problem")
+    if kind == ".html" or args.what or args.tree or args.compare:
+        raise InputError(f"{args.plan}: a lifelong run is drawn as a figure (.png, .svg, .pdf) or an animation (.gif), without --what, --tree or --compare")
+    problem = load_lifelong(args.problem)
+    violations = check_run(problem, record)
+    if violations:
+        raise InputError(f"{args.plan}: is not a valid run of {args.problem} ({len(violations)} finding(s), first: {violations[0]})")
+    from .plotting.lifelong import save_run_animation, save_run_figure
+
+    (save_run_animation if kind == ".gif" else save_run_figure)(problem, record, output)
+    if not args.quiet:
+        print(f"{'animation' if kind == '.gif' else 'map, throughput and operators'} written to {output}")
     return EXIT_OK
 
 
@@ -1397,7 +1425,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     show_parser = commands.add_parser("show", help="draw a plan: figures (.png/.svg/.pdf), an animation (.gif) or an interactive page (.html)",
                                       epilog="docs: docs/figures.md")
-    show_parser.add_argument("plan", help="plan file (JSON) written by solve")
+    show_parser.add_argument("plan", help="plan file (JSON) written by solve, or a lifelong run's record (with --problem)")
     show_parser.add_argument("--problem", help="its problem file: draws the map of a workspace problem")
     show_parser.add_argument("-o", "--output", help="file to write; the extension picks the format (default: the plan's name with .png)")
     show_parser.add_argument("--what", nargs="+", choices=VIEWS, metavar="VIEW",
