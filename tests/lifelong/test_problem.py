@@ -85,6 +85,9 @@ tasks: [{errands: [[5, 3]]}]
 """
     with pytest.raises(InputError, match="touch"):
         load_lifelong(_write(tmp_path, text))
+    checked = text.replace("{rect: [3, 0, 4, 1]}", "{rect: [3, 3, 4, 3], supervision: {extra: [1, 2]}}")
+    with pytest.raises(InputError, match="do not plan checks yet"):
+        load_lifelong(_write(tmp_path, checked))
 
 
 def test_a_lorr_agent_outside_the_map_is_refused_by_the_command(tmp_path, capsys):

@@ -345,6 +345,9 @@ def _validate(problem: LifelongProblem) -> None:
         if cell in where:
             raise InputError(f"{source}: robots {where[cell]} and {name} both start on cell {list(cell)}")
         where[cell] = name
+    checked = next((z for z in grid.zones if z.supervision is not None), None)
+    if checked is not None:
+        raise InputError(f"{source}: a zone asks for a supervision check; lifelong runs do not plan checks yet (leave 'supervision' out)")
     if grid.zone is not None:
         # A robot granted for one zone must not step straight into another that asks for
         # something else: it is granted at the boundary of safe and dangerous cells only.
