@@ -119,7 +119,7 @@ def _parse(data: Any, fields: _Fields) -> _Run:
         entry = fields.mapping(raw, f"robots[{k}]", ROBOT_KEYS, ROBOT_KEYS)
         name = fields.string(entry["name"], f"robots[{k}]: name")
         robots.append((name, _moves(fields, entry["moves"], f"robots[{k}] ({name}): moves")))
-    if len(robots) * (duration + 1) > MAX_ROBOT_TICKS:
+    if max(len(robots), 1) * (duration + 1) > MAX_ROBOT_TICKS:
         raise fields.fail("duration", f"{len(robots):,} robots x {duration + 1:,} ticks is more than the checker holds ({MAX_ROBOT_TICKS:,})")
     attention = []
     for k, raw in enumerate(_sequence(fields, top["attention"], "attention")):
@@ -232,7 +232,10 @@ def check_run(problem: LifelongProblem, record: Mapping) -> list[str]:
     InputError
         When the record is malformed (as :func:`load_run` would say).
     """
-    run = _parse(record, _Fields(Path("run record")))
+    fields = _Fields(Path("run record"))
+    run = _parse(record, fields)
+    if problem.robots * (run.duration + 1) > MAX_ROBOT_TICKS:
+        raise fields.fail("duration", f"{problem.robots:,} robots x {run.duration + 1:,} ticks is more than the checker holds ({MAX_ROBOT_TICKS:,})")
     report = _Report()
     positions, known = _check_robots(problem, run, report)
     _check_collisions(problem, run, positions, known, report)

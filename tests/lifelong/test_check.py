@@ -736,3 +736,38 @@ def test_supervision_agrees_with_the_half_tick_oracle(seed, moves):
             entry["start"], entry["end"] = entry["end"], entry["start"]
     found = kinds(check_run(problem, record))
     assert ("supervision" in found) == oracle_unsupervised(problem, record), found
+
+
+def brute_operator_kinds(problem: LifelongProblem, record: dict) -> set[str]:
+    """Every pair of one operator's entries for two robots: overlapping, or closer than the switch time."""
+    found = set()
+    entries = record["attention"]
+    for i, a in enumerate(entries):
+        for b in entries[i + 1:]:
+            if a["operator"] != b["operator"] or a["robot"] == b["robot"]:
+                continue
+            first, second = sorted([a, b], key=lambda e: (e["start"], e["end"]))
+            if second["start"] < first["end"]:
+                found.add("overlap")
+            elif second["start"] < first["end"] + problem.switch_time:
+                found.add("switch")
+    return found
+
+
+@RANDOM
+@given(seed=st.integers(0, 2**32 - 1), moves=st.lists(st.tuples(st.integers(0, 1000), st.integers(0, 1000), st.integers(-6, 6)), min_size=1, max_size=4))
+def test_operators_agree_with_every_pair(seed, moves):
+    """Entries handed to other operators and moved by multiples of 0.5 s: the checker reports
+    an overlap exactly when some pair overlaps, and overlap or switch exactly when some pair breaks either."""
+    problem, record, _ = random_run(seed)
+    assume(record["attention"])
+    crew = [o.name for o in problem.crew]
+    for k, who, half_ticks in moves:
+        entry = record["attention"][k % len(record["attention"])]
+        entry["operator"] = crew[who % len(crew)]
+        entry["start"] += half_ticks / 2
+        entry["end"] += half_ticks / 2
+    found, brute = kinds(check_run(problem, record)), brute_operator_kinds(problem, record)
+    assert ("overlap" in found) == ("overlap" in brute), (found, brute)
+    assert bool(found & {"overlap", "switch"}) == bool(brute), (found, brute)
+    assert "switch" not in found or "switch" in brute, (found, brute)
