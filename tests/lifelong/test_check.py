@@ -25,7 +25,7 @@ from attnplan.lifelong.problem import LifelongProblem, Task
 from attnplan.model import Operator
 from attnplan.workspace.grid import Zone, empty_grid, with_rectangles
 
-RANDOM = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+RANDOM = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
 
 
 def kinds(violations: list[str]) -> set[str]:
@@ -673,9 +673,10 @@ def pool_overflow(problem, record, built):
     finish = [t["done"][-1] if len(t["done"]) == len(t["errands"]) else None for t in tasks]
     open_at = [sum(t["revealed"] <= s and (f is None or f > s) for t, f in zip(tasks, finish)) for s in range(duration + 1)]
     peak = int(np.argmax(open_at))
-    n = len(tasks)
-    errands = problem.tasks[n % len(problem.tasks)].errands
-    tasks.append({"id": n, "errands": [list(c) for c in errands], "revealed": peak, "robot": None, "done": []})
+    for _ in range(problem.reveal - open_at[peak] + 1):  # one more than the pool holds, revealed at the busiest tick
+        n = len(tasks)
+        errands = problem.tasks[n % len(problem.tasks)].errands
+        tasks.append({"id": n, "errands": [list(c) for c in errands], "revealed": peak, "robot": None, "done": []})
     return "pool"
 
 
@@ -771,3 +772,107 @@ def test_operators_agree_with_every_pair(seed, moves):
     assert ("overlap" in found) == ("overlap" in brute), (found, brute)
     assert bool(found & {"overlap", "switch"}) == bool(brute), (found, brute)
     assert "switch" not in found or "switch" in brute, (found, brute)
+
+
+def tally(found: list[str], kind: str) -> int:
+    """How many violations of ``kind`` the checker counts (listed, or in its count line)."""
+    mine = [v for v in found if v.startswith(f"{kind}:")]
+    if mine and mine[-1].endswith(" in all)"):
+        return int(mine[-1].rsplit("(", 1)[1].split()[0].replace(",", ""))
+    return len(mine)
+
+
+@RANDOM
+@given(seed=st.integers(0, 2**32 - 1), changes=st.lists(st.tuples(st.integers(0, 1000), st.integers(0, 1000), st.integers(0, 1000)), max_size=6))
+def test_collisions_and_swaps_agree_with_brute_force(seed, changes):
+    """Robots' cells replaced at random ticks: vertex conflicts (tick, cell) and swaps counted one by one."""
+    problem, record, built = random_run(seed)
+    duration = record["duration"]
+    walks = _cells(record, duration)
+    free = built["free"]
+    for r, t, c in changes:
+        walks[r % len(walks)][t % (duration + 1)] = free[c % len(free)]
+    _set_cells(record, walks)
+    found = check_run(problem, record)
+    crowded = sum(1 for t in range(duration + 1) for c in {w[t] for w in walks} if [w[t] for w in walks].count(c) > 1)
+    swaps = sum(1 for t in range(1, duration + 1) for a in range(len(walks)) for b in range(a + 1, len(walks))
+                if walks[a][t - 1] != walks[a][t] and walks[a][t - 1] == walks[b][t] and walks[a][t] == walks[b][t - 1])
+    assert tally(found, "collision") == crowded, found
+    assert (tally(found, "swap") > 0) == (swaps > 0), found
+    if not crowded:
+        assert tally(found, "swap") == swaps, found
+
+
+def _paths(value, at=()):
+    yield at
+    if isinstance(value, dict):
+        for key, item in value.items():
+            yield from _paths(item, (*at, key))
+    elif isinstance(value, list):
+        for k, item in enumerate(value):
+            yield from _paths(item, (*at, k))
+
+
+JSON = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=5),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=5), inner, max_size=4), max_leaves=8,
+)
+
+
+@RANDOM
+@given(seed=st.integers(0, 2**32 - 1), pick=st.integers(0, 10**6), value=JSON)
+def test_any_edit_is_a_violation_or_an_input_error(seed, pick, value):
+    """Any part of a record replaced by any JSON value: the checker lists violations or raises
+    InputError, never anything else."""
+    problem, record, _ = random_run(seed)
+    paths = list(_paths(record))[1:]
+    path = paths[pick % len(paths)]
+    parent = record
+    for key in path[:-1]:
+        parent = parent[key]
+    parent[path[-1]] = value
+    try:
+        found = check_run(problem, record)
+    except InputError as error:
+        assert "\n" not in str(error)
+    else:
+        assert all(isinstance(v, str) and "\n" not in v for v in found)
+
+
+def test_robots_moves_and_tasks_out_of_place():
+    problem, record = crossing()
+
+    def broken(change) -> list[str]:
+        mutated = copy.deepcopy(record)
+        change(mutated)
+        return check_run(problem, mutated)
+
+    found = broken(lambda r: r["robots"].pop())
+    assert kinds(found) == {"robots", "errand"} or kinds(found) == {"robots"}, found
+    assert "no robot r2" in found[0]
+    found = broken(lambda r: r["robots"].reverse())
+    assert found == ["robots: the record lists the robots in another order than the problem"]
+    found = broken(lambda r: r["robots"].append({"name": "r9", "moves": [[0, 6, 4]]}))
+    assert kinds(found) == {"robots"} and "r9" in found[0]
+    found = broken(lambda r: r["robots"][2]["moves"].append([3, 7, 3]) or r["robots"][2]["moves"].append([2, 7, 2]))
+    assert "does not come after tick 3" in " ".join(found)
+    found = broken(lambda r: r["robots"][2]["moves"].append([15, 7, 3]))
+    assert kinds(found) == {"move"} and "outside the run's ticks 0..14" in found[0]
+    found = broken(lambda r: r["robots"][2]["moves"].append([3, 8, 4]))
+    assert kinds(found) == {"move"} and "outside the 8 x 5 map" in found[0]
+    found = broken(lambda r: r["robots"][2]["moves"].append([3, 7, 4]))
+    assert kinds(found) == {"move"} and "repeats its cell" in found[0]
+    found = broken(lambda r: r["robots"][2]["moves"].clear())
+    assert kinds(found) == {"start"}
+    found = broken(lambda r: r["attention"].append({"operator": "ann", "robot": "r7", "start": 0.0, "end": 1.0}))
+    assert kinds(found) == {"attention"} and "'r7' is not a robot" in found[0]
+    found = broken(lambda r: r["tasks"][1]["done"].append(14))
+    assert "errand" in kinds(found) and "3 errands done but it has 2" in " ".join(found)
+    found = broken(lambda r: r["tasks"][1].update(done=[9, 15]))
+    assert "outside the run's ticks" in " ".join(found)
+    found = broken(lambda r: r["tasks"][0].update(robot="r5"))
+    assert "task" in kinds(found) and "'r5' is not a robot" in " ".join(found)
+    # Without a pool the problem's tasks are not cycled: a fifth task is not the problem's.
+    listed = replace(problem, reveal=None, tasks=tuple(replace(t, release=0.0) for t in problem.tasks) * 2)
+    found = check_run(listed, {**record, "tasks": record["tasks"] + [{**record["tasks"][0], "id": 4, "robot": None, "done": []}]})
+    assert kinds(found) == {"task"} and "only 4 task(s)" in found[0], found
