@@ -459,8 +459,8 @@ def _check_supervision(problem: LifelongProblem, run: _Run, positions: np.ndarra
                     lacking = ", ".join(sorted(skills - crew[e.operator].skills))
                     report.add("skill", f"attention[{e.index}]: operator {e.operator} watches {name} at {_time(e.start)}..{_time(e.end)} in a zone that needs the skill(s) {lacking}, which they lack")
             for low, high, watched in _shortfalls(lows, highs, able, zone.operators):
-                what = f"zone{f' {zone.skill}' if zone.skill else ''} needs {zone.operators} operator(s){f' with {sorted(skills)}' if skills else ''}"
-                report.add("supervision", f"robot {name}: in danger at {_time(low)}..{_time(high)} ({what}) but watched by {watched}")
+                able_ones = f" with the skill(s) {', '.join(sorted(skills))}" if skills else ""
+                report.add("supervision", f"robot {name}: in danger at {_time(low)}..{_time(high)}, where {zone.operators} operator(s){able_ones} must watch it, but {watched} do")
 
 
 def _meets(lows: np.ndarray, highs: np.ndarray, start: float, end: float) -> bool:

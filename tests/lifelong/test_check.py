@@ -101,7 +101,7 @@ def test_the_half_edge_rule_at_its_boundaries():
         broken["attention"][1].update(start=start, end=end)
         found = check_run(problem, broken)
         assert kinds(found) == {"supervision"}, (k, found)
-        assert "robot r0" in found[0] and "watched by 1" in found[0]
+        assert "robot r0" in found[0] and "but 1 do" in found[0], found
     # Within the tolerance (1e-9 relative) is on the boundary.
     close = copy.deepcopy(record)
     close["attention"][1].update(start=1.5 + 1e-12, end=4.5 - 1e-12)
