@@ -10,6 +10,17 @@ It imports no planner code: only the problem's data types and loader, the grid a
 A malformed file (wrong format string, keys or types) is an input error (load_run raises);
 a well-formed record that breaks a rule gives one line per violation, at most LIMIT of each
 kind plus a line counting the rest, so that a huge bad record prints a bounded list.
+
+Where the format leaves a choice, the checker takes the strict reading:
+- an entry that repeats its robot's cell is refused (an entry is a move to a 4-neighbour);
+- times within 1e-9 (relative, and 1e-9 absolute) of a boundary are on it, as in check.py;
+- an operator watching a robot in a zone whose skill (or the robot's type) they lack is a
+  violation (skill) even when enough able operators watch too; such a watch never counts;
+- shift_grace above 60 s is a bad record (record), and shifts are judged with 60 s;
+- an errand is not done before its task is revealed; a robot may finish a task and do its
+  next task's first errand at one tick only on one cell (as errands within a task);
+- without a pool, every task released by the run's last tick but one must be in the record;
+- the record's problem path and seed are not compared with anything (delays are not redrawn).
 """
 
 from __future__ import annotations
@@ -584,9 +595,11 @@ def _check_tasks(problem: LifelongProblem, run: _Run, positions: np.ndarray, kno
     if problem.reveal is not None:
         _check_pool(problem.reveal, run, report)
     elif len(run.tasks) < len(expected):
-        missing = [k for k in range(len(run.tasks), len(expected)) if (expected[k].release or 0.0) < run.duration]
+        # A task released by the run's last tick but one is revealed by its last tick (a later
+        # one may fall after the last tick it is revealed at).
+        missing = [k for k in range(len(run.tasks), len(expected)) if (expected[k].release or 0.0) <= run.duration - 1]
         if missing:
-            report.add("task", f"the record lists {len(run.tasks):,} tasks, but task {missing[0]} (and {len(missing) - 1:,} more) arrive(s) before tick {run.duration}")
+            report.add("task", f"the record lists {len(run.tasks):,} tasks, but task {missing[0]} (and {len(missing) - 1:,} more) arrive(s) by tick {run.duration - 1}")
     if run.tasks_finished is not None and run.tasks_finished != finished:
         report.add("metrics", f"metrics.tasks_finished is {run.tasks_finished:,} but {finished:,} tasks have all their errands done")
 
