@@ -174,9 +174,15 @@ def test_each_rule_on_the_hand_checked_run():
         r["robots"][2]["moves"] = [[0, 7, 4], [1, 7, 3], [2, 7, 2], [3, 7, 1], [8, 7, 0]]
     assert broken(share) == {"collision"}
 
-    def blocked_start(r):
+    def moved_start(r):
         r["robots"][2]["moves"][0] = [0, 6, 4]
-    assert "start" in broken(blocked_start)
+    assert "start" in broken(moved_start)
+
+    walls = replace(problem, grid=with_rectangles(WELD, obstacles=[[7, 3, 7, 3]]))
+    mutated = copy.deepcopy(record)
+    mutated["robots"][2]["moves"] += [[1, 7, 3]]
+    found = check_run(walls, mutated)
+    assert kinds(found) == {"move"} and "blocked cell [7, 3]" in found[0], found
 
     def no_first(r):
         r["robots"][0]["moves"].pop(0)
@@ -876,3 +882,36 @@ def test_robots_moves_and_tasks_out_of_place():
     listed = replace(problem, reveal=None, tasks=tuple(replace(t, release=0.0) for t in problem.tasks) * 2)
     found = check_run(listed, {**record, "tasks": record["tasks"] + [{**record["tasks"][0], "id": 4, "robot": None, "done": []}]})
     assert kinds(found) == {"task"} and "only 4 task(s)" in found[0], found
+
+
+def test_a_loaded_problem_with_arrivals(tmp_path):
+    """Tasks drawn from the problem's seeded arrivals: the record must list them all, as drawn."""
+    from attnplan.lifelong.problem import load_lifelong, tasks_of
+
+    path = tmp_path / "arrivals.yaml"
+    path.write_text(
+        "workspace: {width: 6, height: 4, dangerous: [[2, 0, 3, 3]]}\n"
+        "robots: [{name: a, start: [0, 0]}, {name: b, start: [5, 3]}]\n"
+        "arrivals: {rate: 0.5, errands: 2, seed: 3}\n"
+        "operators: 1\n"
+    )
+    problem = load_lifelong(path)
+    duration = 20
+    drawn = tasks_of(problem, duration)
+    assert drawn and problem.reveal is None
+    # a enters the zone's cell (2, 0) at tick 2 and leaves it at tick 4: in danger over 1.5..3.5.
+    walk_a = [(0, 0), (1, 0), (2, 0), (2, 0), (1, 0)] + [(1, 0)] * (duration - 4)
+    walk_b = [(5, 3)] * (duration + 1)
+    tasks = [{"id": k, "errands": [list(c) for c in t.errands], "revealed": t.release, "robot": None, "done": []} for k, t in enumerate(drawn)]
+    record = record_of(problem, [walk_a, walk_b], [("operator 1", "a", 1.5, 3.5)], tasks)
+    assert check_run(problem, record) == []
+    short = copy.deepcopy(record)
+    short["tasks"].pop()
+    assert kinds(check_run(problem, short)) == {"task"}
+    other = copy.deepcopy(record)
+    other["tasks"][0]["errands"] = other["tasks"][0]["errands"][::-1] if other["tasks"][0]["errands"][0] != other["tasks"][0]["errands"][1] else [[0, 0], [0, 0]]
+    assert kinds(check_run(problem, other)) == {"task"}
+    early = copy.deepcopy(record)
+    late = next(t for t in early["tasks"] if t["revealed"] >= 1)
+    late["revealed"] -= 1
+    assert kinds(check_run(problem, early)) == {"task"}
