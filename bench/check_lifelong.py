@@ -78,19 +78,21 @@ def main() -> None:
     problem, record = synthetic(robots, ticks)
     entries = sum(len(r["moves"]) for r in record["robots"])
     print(f"{robots} robots x {ticks} ticks: {entries:,} moves, {len(record['attention']):,} attention entries, {len(record['tasks']):,} tasks")
-    began = time.perf_counter()
+    began, cpu = time.perf_counter(), time.process_time()
     found = check_run(problem, record)
-    print(f"check_run: {time.perf_counter() - began:.2f} s, {len(found)} violations")
+    print(f"check_run: {time.perf_counter() - began:.2f} s ({time.process_time() - cpu:.2f} s of CPU), {len(found)} violations")
     assert not found, found[:5]
     if "--file" in sys.argv:
         with tempfile.TemporaryDirectory() as folder:
             path = Path(folder) / "run.json"
             path.write_text(json.dumps(record))
-            began = time.perf_counter()
+            began, cpu = time.perf_counter(), time.process_time()
             loaded = load_run(path)
             read = time.perf_counter() - began
             found = check_run(problem, loaded)
-            print(f"load_run: {read:.2f} s; load_run + check_run: {time.perf_counter() - began:.2f} s ({path.stat().st_size / 1e6:.0f} MB)")
+            print(f"load_run: {read:.2f} s; load_run + check_run: {time.perf_counter() - began:.2f} s "
+                  f"({time.process_time() - cpu:.2f} s of CPU; {path.stat().st_size / 1e6:.0f} MB)")
+            assert not found, found[:5]
 
 
 if __name__ == "__main__":

@@ -25,7 +25,6 @@ Where the format leaves a choice, the checker takes the strict reading:
 
 from __future__ import annotations
 
-import math
 import os
 from collections import defaultdict
 from collections.abc import Iterable, Iterator, Mapping
@@ -36,10 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
-from .io import _Fields, kind_of, read_document
+from .io import MAX_PLAN_TIME, _Fields, kind_of, read_document
 from .lifelong.problem import LifelongProblem, Task, tasks_of
-from .model import Operator
 from .workspace.grid import PLAIN
 
 FORMAT = "attnplan.lifelong-run/1"
@@ -55,9 +52,9 @@ ATTENTION_KEYS = {"operator", "robot", "start", "end"}
 TASK_KEYS = {"id", "errands", "revealed", "robot", "done"}
 
 
-def _tol(*magnitudes: float) -> float:
-    """The slack of a time comparison (as check.py's rule: 1e-9 relative plus 1e-9)."""
-    return 1e-9 * max([1.0, *map(abs, magnitudes)])
+def _tol(a: float, b: float = 0.0) -> float:
+    """The slack of a time comparison: 1e-9 s, relative to times above 1 s (about check.py's rule)."""
+    return 1e-9 * max(1.0, abs(a), abs(b))
 
 
 def _time(value: float) -> str:
@@ -125,40 +122,44 @@ def _parse(data: Any, fields: _Fields) -> _Run:
         fields.integer(top["seed"], "seed", minimum=0)
     duration = fields.integer(top["duration"], "duration", minimum=0, maximum=MAX_COORDINATE)
     grace = fields.number(top.get("shift_grace", 0.0), "shift_grace", minimum=0.0)
+    names: set[str] = set()  # names already found well-formed (a record repeats a few names very often)
+
+    def name(value: Any, where: str) -> str:
+        if type(value) is str and value in names:
+            return value
+        names.add(fields.string(value, where))
+        return value
+
     robots = []
     for k, raw in enumerate(_sequence(fields, top["robots"], "robots")):
-        entry = fields.mapping(raw, f"robots[{k}]", ROBOT_KEYS, ROBOT_KEYS)
-        name = fields.string(entry["name"], f"robots[{k}]: name")
-        robots.append((name, _moves(fields, entry["moves"], f"robots[{k}] ({name}): moves")))
+        entry = _mapping(fields, raw, f"robots[{k}]", ROBOT_KEYS)
+        robot = name(entry["name"], f"robots[{k}]: name")
+        robots.append((robot, _moves(fields, entry["moves"], f"robots[{k}] ({robot}): moves")))
     if max(len(robots), 1) * (duration + 1) > MAX_ROBOT_TICKS:
         raise fields.fail("duration", f"{len(robots):,} robots x {duration + 1:,} ticks is more than the checker holds ({MAX_ROBOT_TICKS:,})")
     attention = []
     for k, raw in enumerate(_sequence(fields, top["attention"], "attention")):
         at = f"attention[{k}]"
-        entry = fields.mapping(raw, at, ATTENTION_KEYS, ATTENTION_KEYS)
+        entry = _mapping(fields, raw, at, ATTENTION_KEYS)
         attention.append(_Entry(
-            k, fields.string(entry["operator"], f"{at}: operator"), fields.string(entry["robot"], f"{at}: robot"),
-            fields.plan_number(entry["start"], f"{at}: start"), fields.plan_number(entry["end"], f"{at}: end"),
+            k, name(entry["operator"], f"{at}: operator"), name(entry["robot"], f"{at}: robot"),
+            _time_of(fields, entry["start"], f"{at}: start"), _time_of(fields, entry["end"], f"{at}: end"),
         ))
     tasks = []
     for k, raw in enumerate(_sequence(fields, top["tasks"], "tasks")):
         at = f"tasks[{k}]"
-        entry = fields.mapping(raw, at, TASK_KEYS, TASK_KEYS)
+        entry = _mapping(fields, raw, at, TASK_KEYS)
         errands = []
         for j, cell in enumerate(_sequence(fields, entry["errands"], f"{at}: errands")):
             if not isinstance(cell, list) or len(cell) != 2:
                 raise fields.fail(f"{at}: errands[{j}]", f"must be a cell [x, y], not {kind_of(cell)}")
-            errands.append(tuple(fields.integer(v, f"{at}: errands[{j}]", minimum=-MAX_COORDINATE, maximum=MAX_COORDINATE) for v in cell))
+            errands.append((_whole(fields, cell[0], f"{at}: errands[{j}]"), _whole(fields, cell[1], f"{at}: errands[{j}]")))
         robot = entry["robot"]
         if robot is not None:
-            robot = fields.string(robot, f"{at}: robot")
-        done = tuple(
-            fields.integer(t, f"{at}: done[{j}]", minimum=-MAX_COORDINATE, maximum=MAX_COORDINATE)
-            for j, t in enumerate(_sequence(fields, entry["done"], f"{at}: done"))
-        )
+            robot = name(robot, f"{at}: robot")
+        done = tuple(_whole(fields, t, f"{at}: done[{j}]") for j, t in enumerate(_sequence(fields, entry["done"], f"{at}: done")))
         tasks.append(_TaskRecord(
-            k, fields.integer(entry["id"], f"{at}: id", minimum=-MAX_COORDINATE, maximum=MAX_COORDINATE), tuple(errands),
-            fields.plan_number(entry["revealed"], f"{at}: revealed"), robot, done,
+            k, _whole(fields, entry["id"], f"{at}: id"), tuple(errands), _time_of(fields, entry["revealed"], f"{at}: revealed"), robot, done,
         ))
     finished = None
     if "metrics" in top:
@@ -168,6 +169,25 @@ def _parse(data: Any, fields: _Fields) -> _Run:
         if "tasks_finished" in metrics:
             finished = fields.integer(metrics["tasks_finished"], "metrics: tasks_finished", minimum=0)
     return _Run(duration, grace, tuple(robots), tuple(attention), tuple(tasks), finished)
+
+
+def _mapping(fields: _Fields, value: Any, where: str, keys: set[str]) -> Mapping[str, Any]:
+    """A mapping with exactly ``keys`` (checked at C speed when it has them; else the message)."""
+    if type(value) is dict and value.keys() == keys:
+        return value
+    return fields.mapping(value, where, keys, keys)
+
+
+def _whole(fields: _Fields, value: Any, where: str) -> int:
+    if type(value) is int and -MAX_COORDINATE <= value <= MAX_COORDINATE:
+        return value
+    return fields.integer(value, where, minimum=-MAX_COORDINATE, maximum=MAX_COORDINATE)
+
+
+def _time_of(fields: _Fields, value: Any, where: str) -> float:
+    if type(value) in (float, int) and -MAX_PLAN_TIME <= value <= MAX_PLAN_TIME:  # NaN fails the test: the slow path refuses it
+        return float(value)
+    return fields.plan_number(value, where)
 
 
 def _sequence(fields: _Fields, value: Any, where: str) -> list:
@@ -546,6 +566,7 @@ def _check_tasks(problem: LifelongProblem, run: _Run, positions: np.ndarray, kno
     index = {name: i for i, name in enumerate(problem.names)}
     finished = 0
     of_robot: dict[str, list[_TaskRecord]] = defaultdict(list)
+    reached = []  # (task, errand, robot, tick, cell): where the robot must be, judged at once below
     for task in run.tasks:
         k = task.index
         if task.id != k:
@@ -573,10 +594,11 @@ def _check_tasks(problem: LifelongProblem, run: _Run, positions: np.ndarray, kno
                 continue
             if t < task.revealed - _tol(task.revealed):
                 report.add("errand", f"task {k}: errand {j} done at tick {t}, before the task is revealed at {_time(task.revealed)}")
-            if i is not None and known[i] and grid.inside(cell) and positions[i, t] != cell[1] * width + cell[0]:
-                report.add("errand", f"task {k}: errand {j} {list(cell)} done at tick {t}, but robot {task.robot} is at {_cell(int(positions[i, t]), width)}")
-            elif i is not None and known[i] and not grid.inside(cell):
-                report.add("errand", f"task {k}: errand {j} {list(cell)} is outside the map")
+            if i is not None and known[i]:
+                if 0 <= cell[0] < grid.width and 0 <= cell[1] < grid.height:
+                    reached.append((k, j, i, t, cell[1] * width + cell[0]))
+                else:
+                    report.add("errand", f"task {k}: errand {j} {list(cell)} is outside the map")
         for j in range(1, min(len(task.done), len(task.errands))):
             a, b = task.done[j - 1], task.done[j]
             if b < a or (b == a and task.errands[j] != task.errands[j - 1]):
@@ -585,6 +607,13 @@ def _check_tasks(problem: LifelongProblem, run: _Run, positions: np.ndarray, kno
         finished += complete
         if task.done and task.robot is not None:
             of_robot[task.robot].append(task)
+    if reached:
+        k, j, i, t, cell = (np.array(column, dtype=np.int64) for column in zip(*reached))
+        wrong = np.flatnonzero(positions[i, t] != cell)
+        report.extend("errand", len(wrong), (
+            f"task {k[w]}: errand {j[w]} {_cell(int(cell[w]), width)} done at tick {t[w]}, but robot {problem.names[i[w]]} is at {_cell(int(positions[i[w], t[w]]), width)}"
+            for w in wrong
+        ))
     for robot, mine in of_robot.items():
         mine.sort(key=lambda task: (task.done[0], task.index))
         for before, after in zip(mine, mine[1:]):
