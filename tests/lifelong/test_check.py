@@ -552,7 +552,7 @@ def share_a_cell(problem, record, built):
 
 
 def swap(problem, record, built):
-    rng, duration, grid = built["rng"], record["duration"], problem.grid
+    rng, duration = built["rng"], record["duration"]
     if duration < 1:
         return None
     walks = _cells(record, duration)
@@ -642,7 +642,6 @@ def two_robots_at_once(problem, record, built):
 
 
 def switch_too_soon(problem, record, built):
-    rng = built["rng"]
     if not record["attention"]:
         return None
     entry = max(record["attention"], key=lambda a: a["end"])
@@ -713,7 +712,62 @@ def first_entry_missing(problem, record, built):
     return "start"
 
 
-MUTATIONS = [teleport, share_a_cell, swap, cut_short, drop_one_of_two, without_the_skill, off_shift, two_robots_at_once,
+def errands_reordered(problem, record, built):
+    for task in record["tasks"]:
+        if len(task["done"]) >= 2 and task["done"][0] < task["done"][1]:
+            task["done"][0], task["done"][1] = task["done"][1], task["done"][0]
+            return "order"
+    return None
+
+
+def one_task_at_a_time(problem, record, built):
+    """A robot's later task started while its earlier one is under way (strictly between its first and last errands)."""
+    for robot in problem.names:
+        mine = sorted((t for t in record["tasks"] if t["robot"] == robot and t["done"]), key=lambda t: t["done"][0])
+        for earlier, later in zip(mine, mine[1:]):
+            if earlier["done"][-1] - earlier["done"][0] >= 2:
+                t = earlier["done"][0] + 1
+                cell = list(cells_of(record["robots"][problem.names.index(robot)]["moves"], record["duration"])[t])
+                later["errands"][0], later["done"][0] = cell, t
+                later["done"][1:] = [d for d in later["done"][1:] if d > t]  # (keeps its own order)
+                # The problem's task follows, so that only the interleaving is wrong.
+                tasks = list(problem.tasks)
+                source = later["id"] % len(tasks)
+                tasks[source] = replace(tasks[source], errands=tuple(map(tuple, later["errands"])))
+                still = [task for task in record["tasks"] if task["id"] % len(tasks) == source and task is not later]
+                if still:
+                    return None  # (another record task comes from the same problem task)
+                record["metrics"]["tasks_finished"] = sum(len(x["done"]) == len(x["errands"]) for x in record["tasks"])
+                return "interleave", replace(problem, tasks=tuple(tasks))
+    return None
+
+
+def revealed_before_release(problem, record, built):
+    if problem.reveal is not None:
+        return None
+    for task, wanted in zip(record["tasks"], problem.tasks):
+        if wanted.release >= 1:
+            task["revealed"] = wanted.release - 1
+            return "task"
+    return None
+
+
+def unknown_names(problem, record, built):
+    if not record["attention"]:
+        return None
+    record["attention"][0]["operator" if built["rng"].random() < 0.5 else "robot"] = "nobody"
+    return "attention"
+
+
+def backwards_entry(problem, record, built):
+    for entry in record["attention"]:
+        if entry["end"] > entry["start"]:
+            entry["start"], entry["end"] = entry["end"], entry["start"]
+            return "attention"
+    return None
+
+
+MUTATIONS = [errands_reordered, one_task_at_a_time, revealed_before_release, unknown_names, backwards_entry, teleport, share_a_cell, swap, cut_short, drop_one_of_two, without_the_skill, off_shift, two_robots_at_once,
              switch_too_soon, done_elsewhere, finished_count, pool_overflow, errands_changed, start_changed, first_entry_missing]
 
 
