@@ -784,19 +784,38 @@ def test_every_mutation_is_caught(mutation, seed):
 
 
 @RANDOM
-@given(seed=st.integers(0, 2**32 - 1), moves=st.lists(st.tuples(st.integers(0, 1000), st.sampled_from(["start", "end"]), st.integers(-3, 3)), min_size=1, max_size=4))
+@given(seed=st.integers(0, 2**32 - 1),
+       moves=st.lists(st.tuples(st.integers(0, 1000), st.sampled_from(["start", "end"]), st.integers(-3, 3), st.none() | st.integers(0, 1000)), min_size=1, max_size=4))
 def test_supervision_agrees_with_the_half_tick_oracle(seed, moves):
-    """Attention entries moved by multiples of 0.5 s: the checker finds a supervision (or
-    skill) shortfall exactly when the oracle does."""
+    """Attention entries moved by multiples of 0.5 s, some handed to other operators (with
+    other skills): the checker finds a supervision shortfall exactly when the oracle does."""
     problem, record, _ = random_run(seed)
     assume(record["attention"])
-    for k, side, half_ticks in moves:
+    crew = [o.name for o in problem.crew]
+    for k, side, half_ticks, who in moves:
         entry = record["attention"][k % len(record["attention"])]
         entry[side] += half_ticks / 2
+        if who is not None:
+            entry["operator"] = crew[who % len(crew)]
         if entry["end"] < entry["start"]:
             entry["start"], entry["end"] = entry["end"], entry["start"]
     found = kinds(check_run(problem, record))
     assert ("supervision" in found) == oracle_unsupervised(problem, record), found
+    assert ("skill" in found) == oracle_unskilled(problem, record), found
+
+
+def oracle_unskilled(problem: LifelongProblem, record: dict) -> bool:
+    """Whether some entry watches its robot for a whole exposed half-tick slot whose skills its operator lacks."""
+    duration, crew = record["duration"], {o.name: o for o in problem.crew}
+    cells = {r["name"]: cells_of(r["moves"], duration) for r in record["robots"]}
+    for a in record["attention"]:
+        i = problem.names.index(a["robot"])
+        for h in range(2 * duration):
+            zone = problem.grid.zone_at(cells[a["robot"]][(h + 1) // 2])
+            if zone is not None and a["start"] <= h / 2 and (h + 1) / 2 <= a["end"]:
+                if not crew[a["operator"]].can_watch(frozenset(s for s in (zone.skill, problem.types[i]) if s is not None)):
+                    return True
+    return False
 
 
 def brute_operator_kinds(problem: LifelongProblem, record: dict) -> set[str]:
