@@ -5,7 +5,7 @@ the problem alone: legal moves from the start cells, no two robots in a cell and
 every exposure (the half-edge rule) watched by as many able operators as its zone asks for,
 operators free, switched and on shift, and the tasks: the problem's errands, done where the
 robot stands, in order, one task at a time per robot, the pool never over its size.
-It imports no planner code: only the problem's data types and loader, the grid and the model.
+It imports no planner code: only io's readers, the lifelong problem's types and the grid.
 
 A malformed file (wrong format string, keys or types) is an input error (load_run raises);
 a well-formed record that breaks a rule gives one line per violation, at most LIMIT of each
