@@ -44,6 +44,7 @@ LIMIT = 20  # violations listed per kind; the rest are counted
 MAX_SHIFT_GRACE = 60.0  # a record claiming more grace than this is a bad record
 MAX_ROBOT_TICKS = 60_000_000  # robots x (duration + 1): the positions table kept in memory
 MAX_COORDINATE = 2**31  # ticks and cells beyond this are not numbers a run can hold
+_KEY_LIMIT = 2**62  # (tick, edge) packed in one int64 below this; sorted on three keys above
 
 RUN_KEYS = {"format", "problem", "duration", "seed", "shift_grace", "robots", "attention", "tasks", "metrics"}
 RUN_REQUIRED = {"format", "duration", "robots", "attention", "tasks"}
@@ -369,7 +370,7 @@ def _check_collisions(problem: LifelongProblem, run: _Run, positions: np.ndarray
     source, target = before[robot, tick], after[robot, tick]
     low, high = np.minimum(source, target), np.maximum(source, target)
     # Two robots trading cells cross one edge in one tick: the same (tick, edge) twice.
-    if (ticks + 1) * cells * cells < 2**62:
+    if (ticks + 1) * cells * cells < _KEY_LIMIT:
         order = np.argsort((tick * cells + low) * cells + high, kind="stable")
     else:
         order = np.lexsort((high, low, tick))

@@ -862,9 +862,21 @@ def tally(found: list[str], kind: str) -> int:
 
 
 @RANDOM
-@given(seed=st.integers(0, 2**32 - 1), changes=st.lists(st.tuples(st.integers(0, 1000), st.integers(0, 1000), st.integers(0, 1000)), max_size=6))
-def test_collisions_and_swaps_agree_with_brute_force(seed, changes):
-    """Robots' cells replaced at random ticks: vertex conflicts (tick, cell) and swaps counted one by one."""
+@given(seed=st.integers(0, 2**32 - 1), changes=st.lists(st.tuples(st.integers(0, 1000), st.integers(0, 1000), st.integers(0, 1000)), max_size=6),
+       packed=st.booleans())
+def test_collisions_and_swaps_agree_with_brute_force(seed, changes, packed):
+    """Robots' cells replaced at random ticks: vertex conflicts (tick, cell) and swaps counted
+    one by one (moves sorted on one packed key, or on three as for huge maps)."""
+    import attnplan.check_lifelong as checker
+
+    checker._KEY_LIMIT = 2**62 if packed else 0
+    try:
+        _collisions_and_swaps(seed, changes)
+    finally:
+        checker._KEY_LIMIT = 2**62
+
+
+def _collisions_and_swaps(seed, changes):
     problem, record, built = random_run(seed)
     duration = record["duration"]
     walks = _cells(record, duration)
