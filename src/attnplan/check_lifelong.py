@@ -5,16 +5,26 @@ the problem alone: legal moves from the start cells, no two robots in a cell and
 every exposure (the half-edge rule) watched by as many able operators as its zone asks for,
 operators free, switched and on shift, and the tasks: the problem's errands, done where the
 robot stands, in order, one task at a time per robot, the pool never over its size.
-It imports no planner code: only the problem's data types and loader, the grid and the model.
+It imports no planner code: only io's readers, the lifelong problem's types and the grid.
 
 A malformed file (wrong format string, keys or types) is an input error (load_run raises);
 a well-formed record that breaks a rule gives one line per violation, at most LIMIT of each
 kind plus a line counting the rest, so that a huge bad record prints a bounded list.
+
+Where the format leaves a choice, the checker takes the strict reading:
+- an entry that repeats its robot's cell is refused (an entry is a move to a 4-neighbour);
+- times within 1e-9 (relative, and 1e-9 absolute) of a boundary are on it, as in check.py;
+- an operator watching a robot in a zone whose skill (or the robot's type) they lack is a
+  violation (skill) even when enough able operators watch too; such a watch never counts;
+- shift_grace above 60 s is a bad record (record), and shifts are judged with 60 s;
+- an errand is not done before its task is revealed; a robot may finish a task and do its
+  next task's first errand at one tick only on one cell (as errands within a task);
+- without a pool, every task released by the run's last tick but one must be in the record;
+- the record's problem path and seed are not compared with anything (delays are not redrawn).
 """
 
 from __future__ import annotations
 
-import math
 import os
 from collections import defaultdict
 from collections.abc import Iterable, Iterator, Mapping
@@ -25,10 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
-from .io import _Fields, kind_of, read_document
+from .io import MAX_PLAN_TIME, _Fields, kind_of, read_document
 from .lifelong.problem import LifelongProblem, Task, tasks_of
-from .model import Operator
 from .workspace.grid import PLAIN
 
 FORMAT = "attnplan.lifelong-run/1"
@@ -36,6 +44,7 @@ LIMIT = 20  # violations listed per kind; the rest are counted
 MAX_SHIFT_GRACE = 60.0  # a record claiming more grace than this is a bad record
 MAX_ROBOT_TICKS = 60_000_000  # robots x (duration + 1): the positions table kept in memory
 MAX_COORDINATE = 2**31  # ticks and cells beyond this are not numbers a run can hold
+_KEY_LIMIT = 2**62  # (tick, edge) packed in one int64 below this; sorted on three keys above
 
 RUN_KEYS = {"format", "problem", "duration", "seed", "shift_grace", "robots", "attention", "tasks", "metrics"}
 RUN_REQUIRED = {"format", "duration", "robots", "attention", "tasks"}
@@ -44,9 +53,9 @@ ATTENTION_KEYS = {"operator", "robot", "start", "end"}
 TASK_KEYS = {"id", "errands", "revealed", "robot", "done"}
 
 
-def _tol(*magnitudes: float) -> float:
-    """The slack of a time comparison (as check.py's rule: 1e-9 relative plus 1e-9)."""
-    return 1e-9 * max([1.0, *map(abs, magnitudes)])
+def _tol(a: float, b: float = 0.0) -> float:
+    """The slack of a time comparison: 1e-9 s, relative to times above 1 s (about check.py's rule)."""
+    return 1e-9 * max(1.0, abs(a), abs(b))
 
 
 def _time(value: float) -> str:
@@ -114,40 +123,44 @@ def _parse(data: Any, fields: _Fields) -> _Run:
         fields.integer(top["seed"], "seed", minimum=0)
     duration = fields.integer(top["duration"], "duration", minimum=0, maximum=MAX_COORDINATE)
     grace = fields.number(top.get("shift_grace", 0.0), "shift_grace", minimum=0.0)
+    names: set[str] = set()  # names already found well-formed (a record repeats a few names very often)
+
+    def name(value: Any, where: str) -> str:
+        if type(value) is str and value in names:
+            return value
+        names.add(fields.string(value, where))
+        return value
+
     robots = []
     for k, raw in enumerate(_sequence(fields, top["robots"], "robots")):
-        entry = fields.mapping(raw, f"robots[{k}]", ROBOT_KEYS, ROBOT_KEYS)
-        name = fields.string(entry["name"], f"robots[{k}]: name")
-        robots.append((name, _moves(fields, entry["moves"], f"robots[{k}] ({name}): moves")))
-    if len(robots) * (duration + 1) > MAX_ROBOT_TICKS:
+        entry = _mapping(fields, raw, f"robots[{k}]", ROBOT_KEYS)
+        robot = name(entry["name"], f"robots[{k}]: name")
+        robots.append((robot, _moves(fields, entry["moves"], f"robots[{k}] ({robot}): moves")))
+    if max(len(robots), 1) * (duration + 1) > MAX_ROBOT_TICKS:
         raise fields.fail("duration", f"{len(robots):,} robots x {duration + 1:,} ticks is more than the checker holds ({MAX_ROBOT_TICKS:,})")
     attention = []
     for k, raw in enumerate(_sequence(fields, top["attention"], "attention")):
         at = f"attention[{k}]"
-        entry = fields.mapping(raw, at, ATTENTION_KEYS, ATTENTION_KEYS)
+        entry = _mapping(fields, raw, at, ATTENTION_KEYS)
         attention.append(_Entry(
-            k, fields.string(entry["operator"], f"{at}: operator"), fields.string(entry["robot"], f"{at}: robot"),
-            fields.plan_number(entry["start"], f"{at}: start"), fields.plan_number(entry["end"], f"{at}: end"),
+            k, name(entry["operator"], f"{at}: operator"), name(entry["robot"], f"{at}: robot"),
+            _time_of(fields, entry["start"], f"{at}: start"), _time_of(fields, entry["end"], f"{at}: end"),
         ))
     tasks = []
     for k, raw in enumerate(_sequence(fields, top["tasks"], "tasks")):
         at = f"tasks[{k}]"
-        entry = fields.mapping(raw, at, TASK_KEYS, TASK_KEYS)
+        entry = _mapping(fields, raw, at, TASK_KEYS)
         errands = []
         for j, cell in enumerate(_sequence(fields, entry["errands"], f"{at}: errands")):
             if not isinstance(cell, list) or len(cell) != 2:
                 raise fields.fail(f"{at}: errands[{j}]", f"must be a cell [x, y], not {kind_of(cell)}")
-            errands.append(tuple(fields.integer(v, f"{at}: errands[{j}]", minimum=-MAX_COORDINATE, maximum=MAX_COORDINATE) for v in cell))
+            errands.append((_whole(fields, cell[0], f"{at}: errands[{j}]"), _whole(fields, cell[1], f"{at}: errands[{j}]")))
         robot = entry["robot"]
         if robot is not None:
-            robot = fields.string(robot, f"{at}: robot")
-        done = tuple(
-            fields.integer(t, f"{at}: done[{j}]", minimum=-MAX_COORDINATE, maximum=MAX_COORDINATE)
-            for j, t in enumerate(_sequence(fields, entry["done"], f"{at}: done"))
-        )
+            robot = name(robot, f"{at}: robot")
+        done = tuple(_whole(fields, t, f"{at}: done[{j}]") for j, t in enumerate(_sequence(fields, entry["done"], f"{at}: done")))
         tasks.append(_TaskRecord(
-            k, fields.integer(entry["id"], f"{at}: id", minimum=-MAX_COORDINATE, maximum=MAX_COORDINATE), tuple(errands),
-            fields.plan_number(entry["revealed"], f"{at}: revealed"), robot, done,
+            k, _whole(fields, entry["id"], f"{at}: id"), tuple(errands), _time_of(fields, entry["revealed"], f"{at}: revealed"), robot, done,
         ))
     finished = None
     if "metrics" in top:
@@ -157,6 +170,25 @@ def _parse(data: Any, fields: _Fields) -> _Run:
         if "tasks_finished" in metrics:
             finished = fields.integer(metrics["tasks_finished"], "metrics: tasks_finished", minimum=0)
     return _Run(duration, grace, tuple(robots), tuple(attention), tuple(tasks), finished)
+
+
+def _mapping(fields: _Fields, value: Any, where: str, keys: set[str]) -> Mapping[str, Any]:
+    """A mapping with exactly ``keys`` (checked at C speed when it has them; else the message)."""
+    if type(value) is dict and value.keys() == keys:
+        return value
+    return fields.mapping(value, where, keys, keys)
+
+
+def _whole(fields: _Fields, value: Any, where: str) -> int:
+    if type(value) is int and -MAX_COORDINATE <= value <= MAX_COORDINATE:
+        return value
+    return fields.integer(value, where, minimum=-MAX_COORDINATE, maximum=MAX_COORDINATE)
+
+
+def _time_of(fields: _Fields, value: Any, where: str) -> float:
+    if type(value) in (float, int) and -MAX_PLAN_TIME <= value <= MAX_PLAN_TIME:  # NaN fails the test: the slow path refuses it
+        return float(value)
+    return fields.plan_number(value, where)
 
 
 def _sequence(fields: _Fields, value: Any, where: str) -> list:
@@ -232,7 +264,10 @@ def check_run(problem: LifelongProblem, record: Mapping) -> list[str]:
     InputError
         When the record is malformed (as :func:`load_run` would say).
     """
-    run = _parse(record, _Fields(Path("run record")))
+    fields = _Fields(Path("run record"))
+    run = _parse(record, fields)
+    if problem.robots * (run.duration + 1) > MAX_ROBOT_TICKS:
+        raise fields.fail("duration", f"{problem.robots:,} robots x {run.duration + 1:,} ticks is more than the checker holds ({MAX_ROBOT_TICKS:,})")
     report = _Report()
     positions, known = _check_robots(problem, run, report)
     _check_collisions(problem, run, positions, known, report)
@@ -335,7 +370,7 @@ def _check_collisions(problem: LifelongProblem, run: _Run, positions: np.ndarray
     source, target = before[robot, tick], after[robot, tick]
     low, high = np.minimum(source, target), np.maximum(source, target)
     # Two robots trading cells cross one edge in one tick: the same (tick, edge) twice.
-    if (ticks + 1) * cells * cells < 2**62:
+    if (ticks + 1) * cells * cells < _KEY_LIMIT:
         order = np.argsort((tick * cells + low) * cells + high, kind="stable")
     else:
         order = np.lexsort((high, low, tick))
@@ -456,8 +491,8 @@ def _check_supervision(problem: LifelongProblem, run: _Run, positions: np.ndarra
                     lacking = ", ".join(sorted(skills - crew[e.operator].skills))
                     report.add("skill", f"attention[{e.index}]: operator {e.operator} watches {name} at {_time(e.start)}..{_time(e.end)} in a zone that needs the skill(s) {lacking}, which they lack")
             for low, high, watched in _shortfalls(lows, highs, able, zone.operators):
-                what = f"zone{f' {zone.skill}' if zone.skill else ''} needs {zone.operators} operator(s){f' with {sorted(skills)}' if skills else ''}"
-                report.add("supervision", f"robot {name}: in danger at {_time(low)}..{_time(high)} ({what}) but watched by {watched}")
+                able_ones = f" with the skill(s) {', '.join(sorted(skills))}" if skills else ""
+                report.add("supervision", f"robot {name}: in danger at {_time(low)}..{_time(high)}, where {zone.operators} operator(s){able_ones} must watch it, but {watched} do")
 
 
 def _meets(lows: np.ndarray, highs: np.ndarray, start: float, end: float) -> bool:
@@ -532,6 +567,7 @@ def _check_tasks(problem: LifelongProblem, run: _Run, positions: np.ndarray, kno
     index = {name: i for i, name in enumerate(problem.names)}
     finished = 0
     of_robot: dict[str, list[_TaskRecord]] = defaultdict(list)
+    reached = []  # (task, errand, robot, tick, cell): where the robot must be, judged at once below
     for task in run.tasks:
         k = task.index
         if task.id != k:
@@ -559,10 +595,11 @@ def _check_tasks(problem: LifelongProblem, run: _Run, positions: np.ndarray, kno
                 continue
             if t < task.revealed - _tol(task.revealed):
                 report.add("errand", f"task {k}: errand {j} done at tick {t}, before the task is revealed at {_time(task.revealed)}")
-            if i is not None and known[i] and grid.inside(cell) and positions[i, t] != cell[1] * width + cell[0]:
-                report.add("errand", f"task {k}: errand {j} {list(cell)} done at tick {t}, but robot {task.robot} is at {_cell(int(positions[i, t]), width)}")
-            elif i is not None and known[i] and not grid.inside(cell):
-                report.add("errand", f"task {k}: errand {j} {list(cell)} is outside the map")
+            if i is not None and known[i]:
+                if 0 <= cell[0] < grid.width and 0 <= cell[1] < grid.height:
+                    reached.append((k, j, i, t, cell[1] * width + cell[0]))
+                else:
+                    report.add("errand", f"task {k}: errand {j} {list(cell)} is outside the map")
         for j in range(1, min(len(task.done), len(task.errands))):
             a, b = task.done[j - 1], task.done[j]
             if b < a or (b == a and task.errands[j] != task.errands[j - 1]):
@@ -571,6 +608,13 @@ def _check_tasks(problem: LifelongProblem, run: _Run, positions: np.ndarray, kno
         finished += complete
         if task.done and task.robot is not None:
             of_robot[task.robot].append(task)
+    if reached:
+        k, j, i, t, cell = (np.array(column, dtype=np.int64) for column in zip(*reached))
+        wrong = np.flatnonzero(positions[i, t] != cell)
+        report.extend("errand", len(wrong), (
+            f"task {k[w]}: errand {j[w]} {_cell(int(cell[w]), width)} done at tick {t[w]}, but robot {problem.names[i[w]]} is at {_cell(int(positions[i[w], t[w]]), width)}"
+            for w in wrong
+        ))
     for robot, mine in of_robot.items():
         mine.sort(key=lambda task: (task.done[0], task.index))
         for before, after in zip(mine, mine[1:]):
@@ -581,9 +625,11 @@ def _check_tasks(problem: LifelongProblem, run: _Run, positions: np.ndarray, kno
     if problem.reveal is not None:
         _check_pool(problem.reveal, run, report)
     elif len(run.tasks) < len(expected):
-        missing = [k for k in range(len(run.tasks), len(expected)) if (expected[k].release or 0.0) < run.duration]
+        # A task released by the run's last tick but one is revealed by its last tick (a later
+        # one may fall after the last tick it is revealed at).
+        missing = [k for k in range(len(run.tasks), len(expected)) if (expected[k].release or 0.0) <= run.duration - 1]
         if missing:
-            report.add("task", f"the record lists {len(run.tasks):,} tasks, but task {missing[0]} (and {len(missing) - 1:,} more) arrive(s) before tick {run.duration}")
+            report.add("task", f"the record lists {len(run.tasks):,} tasks, but task {missing[0]} (and {len(missing) - 1:,} more) arrive(s) by tick {run.duration - 1}")
     if run.tasks_finished is not None and run.tasks_finished != finished:
         report.add("metrics", f"metrics.tasks_finished is {run.tasks_finished:,} but {finished:,} tasks have all their errands done")
 

@@ -25,7 +25,7 @@ from attnplan.lifelong.problem import LifelongProblem, Task
 from attnplan.model import Operator
 from attnplan.workspace.grid import Zone, empty_grid, with_rectangles
 
-RANDOM = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+RANDOM = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
 
 
 def kinds(violations: list[str]) -> set[str]:
@@ -101,7 +101,7 @@ def test_the_half_edge_rule_at_its_boundaries():
         broken["attention"][1].update(start=start, end=end)
         found = check_run(problem, broken)
         assert kinds(found) == {"supervision"}, (k, found)
-        assert "robot r0" in found[0] and "watched by 1" in found[0]
+        assert "robot r0" in found[0] and "but 1 do" in found[0], found
     # Within the tolerance (1e-9 relative) is on the boundary.
     close = copy.deepcopy(record)
     close["attention"][1].update(start=1.5 + 1e-12, end=4.5 - 1e-12)
@@ -174,9 +174,15 @@ def test_each_rule_on_the_hand_checked_run():
         r["robots"][2]["moves"] = [[0, 7, 4], [1, 7, 3], [2, 7, 2], [3, 7, 1], [8, 7, 0]]
     assert broken(share) == {"collision"}
 
-    def blocked_start(r):
+    def moved_start(r):
         r["robots"][2]["moves"][0] = [0, 6, 4]
-    assert "start" in broken(blocked_start)
+    assert "start" in broken(moved_start)
+
+    walls = replace(problem, grid=with_rectangles(WELD, obstacles=[[7, 3, 7, 3]]))
+    mutated = copy.deepcopy(record)
+    mutated["robots"][2]["moves"] += [[1, 7, 3]]
+    found = check_run(walls, mutated)
+    assert kinds(found) == {"move"} and "blocked cell [7, 3]" in found[0], found
 
     def no_first(r):
         r["robots"][0]["moves"].pop(0)
@@ -546,7 +552,7 @@ def share_a_cell(problem, record, built):
 
 
 def swap(problem, record, built):
-    rng, duration, grid = built["rng"], record["duration"], problem.grid
+    rng, duration = built["rng"], record["duration"]
     if duration < 1:
         return None
     walks = _cells(record, duration)
@@ -636,7 +642,6 @@ def two_robots_at_once(problem, record, built):
 
 
 def switch_too_soon(problem, record, built):
-    rng = built["rng"]
     if not record["attention"]:
         return None
     entry = max(record["attention"], key=lambda a: a["end"])
@@ -673,9 +678,10 @@ def pool_overflow(problem, record, built):
     finish = [t["done"][-1] if len(t["done"]) == len(t["errands"]) else None for t in tasks]
     open_at = [sum(t["revealed"] <= s and (f is None or f > s) for t, f in zip(tasks, finish)) for s in range(duration + 1)]
     peak = int(np.argmax(open_at))
-    n = len(tasks)
-    errands = problem.tasks[n % len(problem.tasks)].errands
-    tasks.append({"id": n, "errands": [list(c) for c in errands], "revealed": peak, "robot": None, "done": []})
+    for _ in range(problem.reveal - open_at[peak] + 1):  # one more than the pool holds, revealed at the busiest tick
+        n = len(tasks)
+        errands = problem.tasks[n % len(problem.tasks)].errands
+        tasks.append({"id": n, "errands": [list(c) for c in errands], "revealed": peak, "robot": None, "done": []})
     return "pool"
 
 
@@ -706,7 +712,62 @@ def first_entry_missing(problem, record, built):
     return "start"
 
 
-MUTATIONS = [teleport, share_a_cell, swap, cut_short, drop_one_of_two, without_the_skill, off_shift, two_robots_at_once,
+def errands_reordered(problem, record, built):
+    for task in record["tasks"]:
+        if len(task["done"]) >= 2 and task["done"][0] < task["done"][1]:
+            task["done"][0], task["done"][1] = task["done"][1], task["done"][0]
+            return "order"
+    return None
+
+
+def one_task_at_a_time(problem, record, built):
+    """A robot's later task started while its earlier one is under way (strictly between its first and last errands)."""
+    for robot in problem.names:
+        mine = sorted((t for t in record["tasks"] if t["robot"] == robot and t["done"]), key=lambda t: t["done"][0])
+        for earlier, later in zip(mine, mine[1:]):
+            if earlier["done"][-1] - earlier["done"][0] >= 2:
+                t = earlier["done"][0] + 1
+                cell = list(cells_of(record["robots"][problem.names.index(robot)]["moves"], record["duration"])[t])
+                later["errands"][0], later["done"][0] = cell, t
+                later["done"][1:] = [d for d in later["done"][1:] if d > t]  # (keeps its own order)
+                # The problem's task follows, so that only the interleaving is wrong.
+                tasks = list(problem.tasks)
+                source = later["id"] % len(tasks)
+                tasks[source] = replace(tasks[source], errands=tuple(map(tuple, later["errands"])))
+                still = [task for task in record["tasks"] if task["id"] % len(tasks) == source and task is not later]
+                if still:
+                    return None  # (another record task comes from the same problem task)
+                record["metrics"]["tasks_finished"] = sum(len(x["done"]) == len(x["errands"]) for x in record["tasks"])
+                return "interleave", replace(problem, tasks=tuple(tasks))
+    return None
+
+
+def revealed_before_release(problem, record, built):
+    if problem.reveal is not None:
+        return None
+    for task, wanted in zip(record["tasks"], problem.tasks):
+        if wanted.release >= 1:
+            task["revealed"] = wanted.release - 1
+            return "task"
+    return None
+
+
+def unknown_names(problem, record, built):
+    if not record["attention"]:
+        return None
+    record["attention"][0]["operator" if built["rng"].random() < 0.5 else "robot"] = "nobody"
+    return "attention"
+
+
+def backwards_entry(problem, record, built):
+    for entry in record["attention"]:
+        if entry["end"] > entry["start"]:
+            entry["start"], entry["end"] = entry["end"], entry["start"]
+            return "attention"
+    return None
+
+
+MUTATIONS = [errands_reordered, one_task_at_a_time, revealed_before_release, unknown_names, backwards_entry, teleport, share_a_cell, swap, cut_short, drop_one_of_two, without_the_skill, off_shift, two_robots_at_once,
              switch_too_soon, done_elsewhere, finished_count, pool_overflow, errands_changed, start_changed, first_entry_missing]
 
 
@@ -723,16 +784,219 @@ def test_every_mutation_is_caught(mutation, seed):
 
 
 @RANDOM
-@given(seed=st.integers(0, 2**32 - 1), moves=st.lists(st.tuples(st.integers(0, 1000), st.sampled_from(["start", "end"]), st.integers(-3, 3)), min_size=1, max_size=4))
+@given(seed=st.integers(0, 2**32 - 1),
+       moves=st.lists(st.tuples(st.integers(0, 1000), st.sampled_from(["start", "end"]), st.integers(-3, 3), st.none() | st.integers(0, 1000)), min_size=1, max_size=4))
 def test_supervision_agrees_with_the_half_tick_oracle(seed, moves):
-    """Attention entries moved by multiples of 0.5 s: the checker finds a supervision (or
-    skill) shortfall exactly when the oracle does."""
+    """Attention entries moved by multiples of 0.5 s, some handed to other operators (with
+    other skills): the checker finds a supervision shortfall exactly when the oracle does."""
     problem, record, _ = random_run(seed)
     assume(record["attention"])
-    for k, side, half_ticks in moves:
+    crew = [o.name for o in problem.crew]
+    for k, side, half_ticks, who in moves:
         entry = record["attention"][k % len(record["attention"])]
         entry[side] += half_ticks / 2
+        if who is not None:
+            entry["operator"] = crew[who % len(crew)]
         if entry["end"] < entry["start"]:
             entry["start"], entry["end"] = entry["end"], entry["start"]
     found = kinds(check_run(problem, record))
     assert ("supervision" in found) == oracle_unsupervised(problem, record), found
+    assert ("skill" in found) == oracle_unskilled(problem, record), found
+
+
+def oracle_unskilled(problem: LifelongProblem, record: dict) -> bool:
+    """Whether some entry watches its robot for a whole exposed half-tick slot whose skills its operator lacks."""
+    duration, crew = record["duration"], {o.name: o for o in problem.crew}
+    cells = {r["name"]: cells_of(r["moves"], duration) for r in record["robots"]}
+    for a in record["attention"]:
+        i = problem.names.index(a["robot"])
+        for h in range(2 * duration):
+            zone = problem.grid.zone_at(cells[a["robot"]][(h + 1) // 2])
+            if zone is not None and a["start"] <= h / 2 and (h + 1) / 2 <= a["end"]:
+                if not crew[a["operator"]].can_watch(frozenset(s for s in (zone.skill, problem.types[i]) if s is not None)):
+                    return True
+    return False
+
+
+def brute_operator_kinds(problem: LifelongProblem, record: dict) -> set[str]:
+    """Every pair of one operator's entries for two robots: overlapping, or closer than the switch time."""
+    found = set()
+    entries = record["attention"]
+    for i, a in enumerate(entries):
+        for b in entries[i + 1:]:
+            if a["operator"] != b["operator"] or a["robot"] == b["robot"]:
+                continue
+            first, second = sorted([a, b], key=lambda e: (e["start"], e["end"]))
+            if second["start"] < first["end"]:
+                found.add("overlap")
+            elif second["start"] < first["end"] + problem.switch_time:
+                found.add("switch")
+    return found
+
+
+@RANDOM
+@given(seed=st.integers(0, 2**32 - 1), moves=st.lists(st.tuples(st.integers(0, 1000), st.integers(0, 1000), st.integers(-6, 6)), min_size=1, max_size=4))
+def test_operators_agree_with_every_pair(seed, moves):
+    """Entries handed to other operators and moved by multiples of 0.5 s: the checker reports
+    an overlap exactly when some pair overlaps, and overlap or switch exactly when some pair breaks either."""
+    problem, record, _ = random_run(seed)
+    assume(record["attention"])
+    crew = [o.name for o in problem.crew]
+    for k, who, half_ticks in moves:
+        entry = record["attention"][k % len(record["attention"])]
+        entry["operator"] = crew[who % len(crew)]
+        entry["start"] += half_ticks / 2
+        entry["end"] += half_ticks / 2
+    found, brute = kinds(check_run(problem, record)), brute_operator_kinds(problem, record)
+    assert ("overlap" in found) == ("overlap" in brute), (found, brute)
+    assert bool(found & {"overlap", "switch"}) == bool(brute), (found, brute)
+    assert "switch" not in found or "switch" in brute, (found, brute)
+
+
+def tally(found: list[str], kind: str) -> int:
+    """How many violations of ``kind`` the checker counts (listed, or in its count line)."""
+    mine = [v for v in found if v.startswith(f"{kind}:")]
+    if mine and mine[-1].endswith(" in all)"):
+        return int(mine[-1].rsplit("(", 1)[1].split()[0].replace(",", ""))
+    return len(mine)
+
+
+@RANDOM
+@given(seed=st.integers(0, 2**32 - 1), changes=st.lists(st.tuples(st.integers(0, 1000), st.integers(0, 1000), st.integers(0, 1000)), max_size=6),
+       packed=st.booleans())
+def test_collisions_and_swaps_agree_with_brute_force(seed, changes, packed):
+    """Robots' cells replaced at random ticks: vertex conflicts (tick, cell) and swaps counted
+    one by one (moves sorted on one packed key, or on three as for huge maps)."""
+    import attnplan.check_lifelong as checker
+
+    checker._KEY_LIMIT = 2**62 if packed else 0
+    try:
+        _collisions_and_swaps(seed, changes)
+    finally:
+        checker._KEY_LIMIT = 2**62
+
+
+def _collisions_and_swaps(seed, changes):
+    problem, record, built = random_run(seed)
+    duration = record["duration"]
+    walks = _cells(record, duration)
+    free = built["free"]
+    for r, t, c in changes:
+        walks[r % len(walks)][t % (duration + 1)] = free[c % len(free)]
+    _set_cells(record, walks)
+    found = check_run(problem, record)
+    crowded = sum(1 for t in range(duration + 1) for c in {w[t] for w in walks} if [w[t] for w in walks].count(c) > 1)
+    swaps = sum(1 for t in range(1, duration + 1) for a in range(len(walks)) for b in range(a + 1, len(walks))
+                if walks[a][t - 1] != walks[a][t] and walks[a][t - 1] == walks[b][t] and walks[a][t] == walks[b][t - 1])
+    assert tally(found, "collision") == crowded, found
+    assert (tally(found, "swap") > 0) == (swaps > 0), found
+    if not crowded:
+        assert tally(found, "swap") == swaps, found
+
+
+def _paths(value, at=()):
+    yield at
+    if isinstance(value, dict):
+        for key, item in value.items():
+            yield from _paths(item, (*at, key))
+    elif isinstance(value, list):
+        for k, item in enumerate(value):
+            yield from _paths(item, (*at, k))
+
+
+JSON = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=5),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=5), inner, max_size=4), max_leaves=8,
+)
+
+
+@RANDOM
+@given(seed=st.integers(0, 2**32 - 1), pick=st.integers(0, 10**6), value=JSON)
+def test_any_edit_is_a_violation_or_an_input_error(seed, pick, value):
+    """Any part of a record replaced by any JSON value: the checker lists violations or raises
+    InputError, never anything else."""
+    problem, record, _ = random_run(seed)
+    paths = list(_paths(record))[1:]
+    path = paths[pick % len(paths)]
+    parent = record
+    for key in path[:-1]:
+        parent = parent[key]
+    parent[path[-1]] = value
+    try:
+        found = check_run(problem, record)
+    except InputError as error:
+        assert "\n" not in str(error)
+    else:
+        assert all(isinstance(v, str) and "\n" not in v for v in found)
+
+
+def test_robots_moves_and_tasks_out_of_place():
+    problem, record = crossing()
+
+    def broken(change) -> list[str]:
+        mutated = copy.deepcopy(record)
+        change(mutated)
+        return check_run(problem, mutated)
+
+    found = broken(lambda r: r["robots"].pop())
+    assert kinds(found) == {"robots", "errand"} or kinds(found) == {"robots"}, found
+    assert "no robot r2" in found[0]
+    found = broken(lambda r: r["robots"].reverse())
+    assert found == ["robots: the record lists the robots in another order than the problem"]
+    found = broken(lambda r: r["robots"].append({"name": "r9", "moves": [[0, 6, 4]]}))
+    assert kinds(found) == {"robots"} and "r9" in found[0]
+    found = broken(lambda r: r["robots"][2]["moves"].append([3, 7, 3]) or r["robots"][2]["moves"].append([2, 7, 2]))
+    assert "does not come after tick 3" in " ".join(found)
+    found = broken(lambda r: r["robots"][2]["moves"].append([15, 7, 3]))
+    assert kinds(found) == {"move"} and "outside the run's ticks 0..14" in found[0]
+    found = broken(lambda r: r["robots"][2]["moves"].append([3, 8, 4]))
+    assert kinds(found) == {"move"} and "outside the 8 x 5 map" in found[0]
+    found = broken(lambda r: r["robots"][2]["moves"].append([3, 7, 4]))
+    assert kinds(found) == {"move"} and "repeats its cell" in found[0]
+    found = broken(lambda r: r["robots"][2]["moves"].clear())
+    assert kinds(found) == {"start"}
+    found = broken(lambda r: r["attention"].append({"operator": "ann", "robot": "r7", "start": 0.0, "end": 1.0}))
+    assert kinds(found) == {"attention"} and "'r7' is not a robot" in found[0]
+    found = broken(lambda r: r["tasks"][1]["done"].append(14))
+    assert "errand" in kinds(found) and "3 errands done but it has 2" in " ".join(found)
+    found = broken(lambda r: r["tasks"][1].update(done=[9, 15]))
+    assert "outside the run's ticks" in " ".join(found)
+    found = broken(lambda r: r["tasks"][0].update(robot="r5"))
+    assert "task" in kinds(found) and "'r5' is not a robot" in " ".join(found)
+    # Without a pool the problem's tasks are not cycled: a fifth task is not the problem's.
+    listed = replace(problem, reveal=None, tasks=tuple(replace(t, release=0.0) for t in problem.tasks) * 2)
+    found = check_run(listed, {**record, "tasks": record["tasks"] + [{**record["tasks"][0], "id": 4, "robot": None, "done": []}]})
+    assert kinds(found) == {"task"} and "only 4 task(s)" in found[0], found
+
+
+def test_a_loaded_problem_with_arrivals(tmp_path):
+    """Tasks drawn from the problem's seeded arrivals: the record must list them all, as drawn."""
+    from attnplan.lifelong.problem import load_lifelong, tasks_of
+
+    path = tmp_path / "arrivals.yaml"
+    path.write_text(
+        "workspace: {width: 6, height: 4, dangerous: [[2, 0, 3, 3]]}\n"
+        "robots: [{name: a, start: [0, 0]}, {name: b, start: [5, 3]}]\n"
+        "arrivals: {rate: 0.5, errands: 2, seed: 3}\n"
+        "operators: 1\n"
+    )
+    problem = load_lifelong(path)
+    duration = 20
+    drawn = tasks_of(problem, duration)
+    assert drawn and problem.reveal is None
+    # a enters the zone's cell (2, 0) at tick 2 and leaves it at tick 4: in danger over 1.5..3.5.
+    walk_a = [(0, 0), (1, 0), (2, 0), (2, 0), (1, 0)] + [(1, 0)] * (duration - 4)
+    walk_b = [(5, 3)] * (duration + 1)
+    tasks = [{"id": k, "errands": [list(c) for c in t.errands], "revealed": t.release, "robot": None, "done": []} for k, t in enumerate(drawn)]
+    record = record_of(problem, [walk_a, walk_b], [("operator 1", "a", 1.5, 3.5)], tasks)
+    assert check_run(problem, record) == []
+    short = copy.deepcopy(record)
+    short["tasks"].pop()
+    assert kinds(check_run(problem, short)) == {"task"}
+    other = copy.deepcopy(record)
+    other["tasks"][0]["errands"] = other["tasks"][0]["errands"][::-1] if other["tasks"][0]["errands"][0] != other["tasks"][0]["errands"][1] else [[0, 0], [0, 0]]
+    assert kinds(check_run(problem, other)) == {"task"}
+    early = copy.deepcopy(record)
+    late = next(t for t in early["tasks"] if t["revealed"] >= 1)
+    late["revealed"] -= 1
+    assert kinds(check_run(problem, early)) == {"task"}
