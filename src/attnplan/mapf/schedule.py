@@ -507,11 +507,16 @@ def leg_stops(graph: TemporalPlanGraph, robots: Sequence[Robot], wanted: Sequenc
         mine = {arcs[r][0], arcs[r][-1]} | {_snap(x, arcs[r]) for x in wanted[r] if 0 < x < arcs[r][-1]}
         stops.append(mine)
     # A robot that stops at every cell has a leg per move: its ends of precedences never move.
-    # The others' legs are found for all their precedences at once (leg_of, vectorised).
+    # The others' legs are found for all their precedences at once (leg_of, vectorised), and
+    # the legs' graph is built as arrays (this loop runs a dozen times on 200 robots).
     every_cell = [robot.acceleration is None or len(arcs[r]) < 2 for r, robot in enumerate(robots)]
     precedences = graph.precedences
     x_before = np.array([arcs[p.before][p.before_move + 1] for p in precedences], dtype=float)
     x_after = np.array([arcs[p.after][p.after_move] for p in precedences], dtype=float)
+    robot_before = np.array([p.before for p in precedences], dtype=np.int64)
+    robot_after = np.array([p.after for p in precedences], dtype=np.int64)
+    move_before = np.array([p.before_move for p in precedences], dtype=np.int64)
+    move_after = np.array([p.after_move for p in precedences], dtype=np.int64)
     befores: dict[int, list[int]] = {}
     afters: dict[int, list[int]] = {}
     for k, p in enumerate(precedences):
@@ -521,72 +526,75 @@ def leg_stops(graph: TemporalPlanGraph, robots: Sequence[Robot], wanted: Sequenc
             afters.setdefault(p.after, []).append(k)
     by_before = {r: np.asarray(ks) for r, ks in befores.items()}
     by_after = {r: np.asarray(ks) for r, ks in afters.items()}
+    tol_before = 1e-9 * np.maximum(1.0, x_before)
+    tol_after = 1e-9 * np.maximum(1.0, x_after)
     while True:
         ordered = [sorted(s) for s in stops]
-        before_leg = np.array([p.before_move for p in precedences], dtype=np.int64)
-        after_leg = np.array([p.after_move for p in precedences], dtype=np.int64)
+        before_leg = move_before.copy()
+        after_leg = move_after.copy()
         for r, ks in by_before.items():  # arriving at x: bisect_left of x - tol, minus one
             at = np.asarray(ordered[r])
-            x = x_before[ks]
-            before_leg[ks] = np.clip(np.searchsorted(at, x - 1e-9 * np.maximum(1.0, x), side="left") - 1, 0, len(at) - 2)
+            before_leg[ks] = np.clip(np.searchsorted(at, x_before[ks] - tol_before[ks], side="left") - 1, 0, len(at) - 2)
         for r, ks in by_after.items():  # leaving x: bisect_right of x + tol, minus one
             at = np.asarray(ordered[r])
-            x = x_after[ks]
-            after_leg[ks] = np.clip(np.searchsorted(at, x + 1e-9 * np.maximum(1.0, x), side="right") - 1, 0, len(at) - 2)
-        edges = [
-            ((p.before, int(b)), (p.after, int(a)), float(xb), float(xa))
-            for p, b, a, xb, xa in zip(precedences, before_leg, after_leg, x_before, x_after)
-        ]
-        cuts = _cycle_cuts(ordered, edges)
+            after_leg[ks] = np.clip(np.searchsorted(at, x_after[ks] + tol_after[ks], side="right") - 1, 0, len(at) - 2)
+        cuts = _cycle_cuts(ordered, (robot_before, before_leg, robot_after, after_leg, x_before, x_after))
         if not cuts:
             return ordered
         for r, x in cuts:
             stops[r].add(x)
 
 
-def _cycle_cuts(stops: Sequence[Sequence[float]], edges) -> list[tuple[int, float]]:
+def _cycle_cuts(stops: Sequence[Sequence[float]], edges: tuple[np.ndarray, ...]) -> list[tuple[int, float]]:
     """Where to cut legs so that cycles of legs open: per leg on a cycle (a strongly connected
     component of the legs' graph) that a cycle enters no earlier than it leaves, the first
     such entry (robot, arc). A cycle of legs maps to none of moves only because some leg is
     entered at the start of a move at or beyond the end of a move it is left after (the
     moves' graph has no path between them); cutting it there opens that cycle, and cutting
-    nothing else keeps the robot's runs long."""
-    from scipy.sparse import coo_matrix
+    nothing else keeps the robot's runs long.
+
+    ``edges`` are arrays, one entry per precedence: the leader's robot and leg, the
+    follower's robot and leg, the arc where the leader's move ends (it leaves its leg there)
+    and the arc where the follower's begins (it enters its leg there)."""
+    from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import connected_components
 
-    index = {(r, i): k for k, (r, i) in enumerate((r, i) for r, s in enumerate(stops) for i in range(len(s) - 1))}
-    rows, cols = [], []
-    for r, s in enumerate(stops):
-        for i in range(len(s) - 2):
-            rows.append(index[(r, i)])
-            cols.append(index[(r, i + 1)])
-    for a, b, _, _ in edges:
-        rows.append(index[a])
-        cols.append(index[b])
-    n = len(index)
+    robot_a, leg_a, robot_b, leg_b, x_a, x_b = edges
+    legs = np.array([max(len(s) - 1, 0) for s in stops], dtype=np.int64)
+    n = int(legs.sum())
     if not n:
         return []
-    count, label = connected_components(coo_matrix(([1] * len(rows), (rows, cols)), shape=(n, n)), directed=True, connection="strong")
+    offset = np.concatenate(([0], np.cumsum(legs)[:-1]))
+    robot_of = np.repeat(np.arange(len(stops)), legs)  # per leg node: its robot and index
+    leg_of_node = np.arange(n) - offset[robot_of]
+    start = np.array([x for s in stops for x in s[:-1]], dtype=float)  # each leg's first stop
+    end = np.array([x for s in stops for x in s[1:]], dtype=float)
+    has_next = leg_of_node + 1 < legs[robot_of]
+    chain = np.flatnonzero(has_next)
+    a = offset[robot_a] + leg_a
+    b = offset[robot_b] + leg_b
+    rows = np.concatenate((chain, a))
+    cols = np.concatenate((chain + 1, b))
+    matrix = csr_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n, n))
+    count, label = connected_components(matrix, directed=True, connection="strong")
     if count == n:
         return []
-    leaving: dict[tuple[int, int], float] = {}  # per leg on a cycle: the first point it is left from
-    entering: dict[tuple[int, int], list[float]] = defaultdict(list)
-    for a, b, x_a, x_b in edges:
-        if label[index[a]] == label[index[b]]:
-            leaving[a] = min(leaving.get(a, math.inf), x_a)
-            entering[b].append(x_b)
-    cuts = []
-    for node, targets in entering.items():
-        r, i = node
-        end = stops[r][i + 1]
-        first = min(leaving.get(node, math.inf), end if (r, i + 1) in index and label[index[(r, i + 1)]] == label[index[node]] else math.inf)
-        # Entered at the start of a move beyond (or at) the end of the move it is left after.
-        later = [x for x in targets if x >= first - 1e-9 * max(1.0, x) and x > stops[r][i] + 1e-9 * max(1.0, x)]
-        if later:
-            cuts.append((r, min(later)))
-    if not cuts:  # pragma: no cover - a cycle of legs maps to one of moves, which has none
+    same = label[a] == label[b]
+    a, b, x_a, x_b = a[same], b[same], x_a[same], x_b[same]
+    leaving = np.full(n, math.inf)  # per leg on a cycle: the first point it is left from
+    np.minimum.at(leaving, a, x_a)
+    next_same = np.zeros(n, dtype=bool)
+    next_same[chain] = label[chain] == label[chain + 1]
+    first = np.minimum(leaving, np.where(next_same, end, math.inf))
+    # Entered at the start of a move beyond (or at) the end of the move it is left after.
+    tol = 1e-9 * np.maximum(1.0, x_b)
+    later = (x_b >= first[b] - tol) & (x_b > start[b] + tol)
+    cut = np.full(n, math.inf)
+    np.minimum.at(cut, b[later], x_b[later])
+    nodes = np.flatnonzero(np.isfinite(cut))
+    if not nodes.size:  # pragma: no cover - a cycle of legs maps to one of moves, which has none
         raise InfeasibleError("the order of cell uses is cyclic")
-    return cuts
+    return [(int(robot_of[k]), float(cut[k])) for k in nodes]
 
 
 def graph_precedences(

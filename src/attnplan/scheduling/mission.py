@@ -20,6 +20,7 @@ planning/shared_map.py.
 
 from __future__ import annotations
 
+import heapq
 import itertools
 import math
 import time
@@ -133,7 +134,11 @@ def _tol(x: float) -> float:
 class _Timing:
     """Every leg's earliest departure, kept as the longest paths of a graph of difference
     constraints (a robot's legs in order, the precedences, the edges the operators' order
-    adds); raising a departure propagates forward, and a journal undoes a trial."""
+    adds); raising a departure propagates forward, and a journal undoes a trial.
+
+    The mission's own graph (its edges, a topological rank of its legs and the departures
+    before any stay is placed) is built once and shared by :meth:`fresh` copies: a search
+    that tries many orders of one mission pays for it once."""
 
     def __init__(self, mission: Mission) -> None:
         self.durations = [[leg.duration for leg in c.legs] for c in mission.chains]
@@ -156,9 +161,11 @@ class _Timing:
         for i, row in enumerate(self.durations):
             for k in range(1, len(row)):
                 indegree[(i, k)] = indegree.get((i, k), 0) + 1
+        self.rank = [[0] * len(row) for row in self.durations]
         seen = 0
         while ready:
             i, k = ready.pop()
+            self.rank[i][k] = seen
             seen += 1
             for node, lag in self._successors(i, k):
                 j, m = node
@@ -168,6 +175,15 @@ class _Timing:
                     ready.append(node)
         if seen != sum(len(row) for row in self.durations):
             raise InfeasibleError("infeasible: the robots' precedences form a cycle (each waits for another to pass first)")
+        self.added: dict[Node, list[tuple[Node, float]]] = {}  # the operators' order (add_edge)
+
+    def fresh(self) -> _Timing:
+        """A copy as built (no edge added, no departure raised), sharing the mission's graph."""
+        copy = object.__new__(_Timing)
+        copy.durations, copy.out, copy.rank = self.durations, self.out, self.rank
+        copy.t = [row[:] for row in self.t]
+        copy.added = {}
+        return copy
 
     def _successors(self, i: int, k: int):
         if k + 1 < len(self.durations[i]):
@@ -176,36 +192,58 @@ class _Timing:
 
     def raise_to(self, node: Node, value: float, journal: list, guard: Node | None = None) -> bool:
         """Depart ``node`` at ``value`` or later, and everything after it accordingly; False
-        (a positive cycle) when that would move ``guard``."""
-        stack = [(node, value)]
-        t = self.t
-        while stack:
-            (i, k), v = stack.pop()
+        (a positive cycle) when that would move ``guard``.
+
+        Legs are raised in topological order of the mission's graph (a heap on their rank),
+        so a leg reached along many paths is raised once, to its final value, not once per
+        path (a depth-first walk raised legs of a 200-robot map dozens of times each). An
+        edge the operators' order added may point back in that order; the leg it reaches is
+        then raised again, as any label-correcting walk does, and the values are the same."""
+        t, rank, durations, out, added = self.t, self.rank, self.durations, self.out, self.added
+        pending = {node: value}
+        heap = [(rank[node[0]][node[1]], node)]
+        empty: tuple = ()
+        while heap:
+            n = heapq.heappop(heap)[1]
+            v = pending.pop(n)
+            i, k = n
             current = t[i][k]
             # Not later beyond rounding (1e-12 relative): float noise must not ripple on.
             if v <= current + 1e-12 * (v if v > 1.0 else 1.0):
                 continue
-            if (i, k) == guard:
+            if n == guard:
                 return False
-            journal.append(((i, k), current))
+            journal.append((n, current))
             t[i][k] = v
-            row = self.durations[i]
+            row = durations[i]
+            nexts = out.get(n, empty)
             if k + 1 < len(row):
-                stack.append(((i, k + 1), v + row[k]))
-            for n, lag in self.out.get((i, k), ()):
-                stack.append((n, v + lag))
+                nexts = [((i, k + 1), row[k]), *nexts]
+            more = added.get(n)
+            if more:
+                nexts = [*nexts, *more]
+            for m, lag in nexts:
+                w = v + lag
+                waiting = pending.get(m)
+                if waiting is None:
+                    if w <= t[m[0]][m[1]] + 1e-12 * (w if w > 1.0 else 1.0):
+                        continue
+                    pending[m] = w
+                    heapq.heappush(heap, (rank[m[0]][m[1]], m))
+                elif w > waiting:
+                    pending[m] = w
         return True
 
     def add_edge(self, before: Node, after: Node, lag: float, journal: list) -> bool:
         """``after`` departs at least ``lag`` after ``before``; False when that closes a cycle."""
-        self.out.setdefault(before, []).append((after, lag))
+        self.added.setdefault(before, []).append((after, lag))
         journal.append((None, before))
         return self.raise_to(after, self.t[before[0]][before[1]] + lag, journal, guard=before)
 
     def undo(self, journal: list) -> None:
         for node, value in reversed(journal):
             if node is None:
-                self.out[value].pop()
+                self.added[value].pop()
             else:
                 self.t[node[0]][node[1]] = value
         journal.clear()
@@ -251,7 +289,16 @@ def serial_schedule(mission: Mission, order: Sequence[int], names: Sequence[str]
 
     Raises :class:`InfeasibleError` when a stay finds no operators (shifts end, or it would
     wait for itself: a robot held inside its segment by one that needs its operator)."""
-    timing = _Timing(mission)
+    return _serial(mission, order, names, _Timing(mission), None)
+
+
+class _OutOfTime(Exception):
+    """A serial schedule given a deadline passed it before it placed every stay."""
+
+
+def _serial(mission: Mission, order: Sequence[int], names: Sequence[str], timing: _Timing, deadline: float | None) -> Schedule:
+    """:func:`serial_schedule` on ``timing`` (fresh, of this mission); past ``deadline``
+    (checked before each stay) it raises :class:`_OutOfTime`."""
     stays = mission.stays
     team, windows, switch = mission.team, _windows(mission.team), float(mission.switch_time)
     held = bool(mission.precedences)  # placed stays can move: keep the operators' order as edges
@@ -275,6 +322,8 @@ def serial_schedule(mission: Mission, order: Sequence[int], names: Sequence[str]
     for index in order:
         if index in picked_of:
             continue  # placed with the first stay of its leg
+        if deadline is not None and time.monotonic() > deadline:
+            raise _OutOfTime
         stay = stays[index]
         i, a = stay.robot, stay.entry[0]
         if index != placed_upto[i]:
@@ -398,10 +447,11 @@ def earliest_schedule(mission: Mission) -> Schedule:
 
 # --- The greedy: the best serial schedule over priority orders, then a local search. ---
 
-def _priority_orders(mission: Mission) -> list[list[int]]:
+def _priority_orders(mission: Mission, timing: _Timing | None = None) -> list[list[int]]:
     """Stay orders by priority rules: release (the earliest entry the chains and the
-    precedences allow) and most work left; both keep each robot's stays in chain order."""
-    timing = _Timing(mission)
+    precedences allow) and most work left; both keep each robot's stays in chain order.
+    ``timing``: the mission's, as built (else built here)."""
+    timing = timing or _Timing(mission)
     keys = []
     index = 0
     for i, chain in enumerate(mission.chains):
@@ -440,42 +490,53 @@ def schedule_mission(
     steps: int | None = None,
     order: Sequence[int] | None = None,
     names: Sequence[str] = (),
+    deadline: float | None = None,
 ) -> Schedule:
     """The best serial schedule over the priority orders (and ``order``, when given), then a
     local search of the best order: swaps of neighbouring stays of different robots, sideways
     moves allowed, until ``time_limit``, ``target`` or ``steps`` swaps (a fixed number of steps
-    makes the result independent of the machine's speed).
+    makes the result independent of the machine's speed). ``deadline`` (``time.monotonic()``)
+    caps it further: past it no further order is tried, and a serial schedule still running
+    is abandoned (the best so far is the answer); the first order that places every stay is
+    always finished.
 
     Raises :class:`InfeasibleError` when no order places every stay (the first reason)."""
     rng = np.random.default_rng(seed)
-    deadline = time.monotonic() + time_limit
+    stop = time.monotonic() + time_limit
+    if deadline is not None:
+        stop = min(stop, deadline)
     target = target * (1 + 1e-12) + TOLERANCE
-    candidates = ([list(order)] if order is not None else []) + _priority_orders(mission)
+    template = _Timing(mission)  # the mission's graph, built once for every order tried
+    candidates = ([list(order)] if order is not None else []) + _priority_orders(mission, template)
     best, best_order, failure = None, None, None
     for candidate in candidates:
-        if best is not None and time.monotonic() >= deadline:
+        if best is not None and time.monotonic() >= stop:
             break  # out of time: the first order that placed everything is the answer
         try:
-            schedule = serial_schedule(mission, candidate, names)
+            schedule = _serial(mission, candidate, names, template.fresh(), stop if best is not None else None)
         except InfeasibleError as exc:
             failure = failure or exc
             continue
+        except _OutOfTime:
+            break
         if best is None or schedule.makespan < best.makespan - _tol(best.makespan):
             best, best_order = schedule, candidate
     if best is None:
         raise failure
     current = list(best_order)
     tried = 0
-    while best.makespan > target and len(current) > 1 and time.monotonic() < deadline and (steps is None or tried < steps):
+    while best.makespan > target and len(current) > 1 and time.monotonic() < stop and (steps is None or tried < steps):
         tried += 1
         k = int(rng.integers(len(current) - 1))
         if mission.stays[current[k]].robot == mission.stays[current[k + 1]].robot:
             continue  # one robot's stays keep their chain order
         current[k], current[k + 1] = current[k + 1], current[k]
         try:
-            schedule = serial_schedule(mission, current, names)
+            schedule = _serial(mission, current, names, template.fresh(), stop)
         except InfeasibleError:
             schedule = None
+        except _OutOfTime:
+            break
         if schedule is not None and schedule.makespan <= best.makespan + _tol(best.makespan):
             best = schedule if schedule.makespan < best.makespan else best
         else:
