@@ -113,7 +113,7 @@ def _vertices(graph: Graph, grid: Grid, cells: Sequence[Cell], what: str) -> np.
 
 def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *, time_limit: float = 30.0,
                    seed: int = 0, improve: bool = True, patience: int = 2000,
-                   operators: int | None = None) -> DiscreteSolution:
+                   operators: int | None = None, budget: int | None = None) -> DiscreteSolution:
     """Conflict-free synchronous paths for robots from ``starts`` to ``goals`` on ``grid``.
 
     Parameters
@@ -139,6 +139,12 @@ def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *,
         grid's dangerous cell, or a wait in one after the robot's first move): LaCAM's plan
         is improved for a tenth of the time left, repaired for the operators (``repair``),
         then improved within that capacity.
+    budget : int, optional
+        The most neighbourhoods the large-neighbourhood search tries (with operators, a
+        tenth before the repair, the rest after it): a stopping rule that does not depend on
+        the machine's speed, so that equal inputs give equal paths whenever the time limit
+        is not reached first (the limit stays a cap; then the phase before the repair may
+        take up to half the time left).
 
     Returns
     -------
@@ -194,8 +200,10 @@ def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *,
         stats.update(lacam_restarts=restarts, restart_makespan=int(arrivals.max()),
                      restart_sum_of_costs=int(arrivals.sum()))
         attend = operators is not None and bool(grid.dangerous.any())
-        until = time.perf_counter() + (deadline - time.perf_counter()) / 10 if attend else deadline
-        configs, more = improve_paths(graph, dist, start_v, goal_v, configs, until, rng, patience)
+        before = None if budget is None else (budget // 10 if attend else budget)
+        share = 10 if budget is None else 2  # with a budget, the time is only a cap
+        until = time.perf_counter() + (deadline - time.perf_counter()) / share if attend else deadline
+        configs, more = improve_paths(graph, dist, start_v, goal_v, configs, until, rng, patience, budget=before)
         stats.update(more)
         solver = "lacam+lns"
     if operators is not None:
@@ -211,7 +219,8 @@ def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *,
             if repaired is not None:
                 configs, stats["attended"] = repaired, True
                 if improve:
-                    configs, more = improve_paths(graph, dist, start_v, goal_v, configs, deadline, rng, patience, danger, operators)
+                    after = None if budget is None else budget - stats["lns_iterations"]
+                    configs, more = improve_paths(graph, dist, start_v, goal_v, configs, deadline, rng, patience, danger, operators, budget=after)
                     stats.update({f"attended_{k}": v for k, v in more.items()})
                 solver += "+attend"
     arrivals = arrival_steps(configs, goal_v)

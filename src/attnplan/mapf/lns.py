@@ -95,8 +95,11 @@ def objective(arrivals: np.ndarray) -> tuple[int, int, int]:
 
 def improve_paths(graph: Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarray, paths: np.ndarray,
                   deadline: float, rng: np.random.Generator, patience: int,
-                  danger: np.ndarray | None = None, operators: int | None = None) -> tuple[np.ndarray, dict]:
+                  danger: np.ndarray | None = None, operators: int | None = None,
+                  budget: int | None = None) -> tuple[np.ndarray, dict]:
     """Large-neighbourhood search on (makespan, sum of costs); returns paths (T+1, robots).
+    It stops at ``deadline``, after ``patience`` neighbourhoods without progress, or after
+    ``budget`` neighbourhoods in all (a stopping rule that does not depend on the machine).
 
     Neighbourhood kinds and sizes are chosen adaptively (ALNS, as in MAPF-LNS): each keeps a
     weight that grows with the improvements it brings and decays when it brings none. With
@@ -131,7 +134,7 @@ def improve_paths(graph: Graph, dist: np.ndarray, starts: np.ndarray, goals: np.
     size_weights = np.ones(len(sizes))
     iterations = accepted = since_better = 0
     current = objective(arrivals)
-    while time.perf_counter() < deadline and since_better < patience and current > optimum:
+    while time.perf_counter() < deadline and since_better < patience and current > optimum and (budget is None or iterations < budget):
         iterations += 1
         since_better += 1
         k = int(rng.choice(len(kinds), p=kind_weights / kind_weights.sum()))

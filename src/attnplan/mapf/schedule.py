@@ -620,10 +620,26 @@ def graph_precedences(
     """
     arcs = [cell_arcs(route) for route in graph.routes]
     out, anchors = [], []
+    # Many precedences end or begin at one cell of a robot: its leg and the time on it once.
+    legs_at: dict[tuple[int, int, bool], int] = {}
+    times_at: dict[tuple[int, int, bool], float] = {}
+
+    def leg_at(r: int, cell: int, leaving: bool) -> int:
+        key = (r, cell, leaving)
+        if key not in legs_at:
+            legs_at[key] = leg_of(stops[r], arcs[r][cell], leaving=leaving)
+        return legs_at[key]
+
+    def time_at(r: int, cell: int, leaving: bool) -> float:
+        key = (r, cell, leaving)
+        if key not in times_at:
+            times_at[key] = leg_time(legs[r][leg_at(r, cell, leaving)], arcs[r][cell], leaving=leaving)
+        return times_at[key]
+
     for p in graph.precedences:
         a, b = p.before, p.after
-        la = leg_of(stops[a], arcs[a][p.before_move + 1], leaving=False)
-        lb = leg_of(stops[b], arcs[b][p.after_move], leaving=True)
+        la = leg_at(a, p.before_move + 1, False)
+        lb = leg_at(b, p.after_move, True)
         before, after = (chain_of[a], la), (chain_of[b], lb)
         if radius is not None and tight[a] and tight[b] and not p.strict:
             move_a = graph.routes[a][p.before_move : p.before_move + 2]
@@ -634,8 +650,8 @@ def graph_precedences(
                 out.append(MissionPrecedence(before, (chain_of[b], p.after_move + 1), legs[a][la].duration))
                 anchors.append(None)
             continue
-        reach = leg_time(legs[a][la], arcs[a][p.before_move + 1], leaving=False)
-        start = leg_time(legs[b][lb], arcs[b][p.after_move], leaving=True)
+        reach = time_at(a, p.before_move + 1, False)
+        start = time_at(b, p.after_move, True)
         out.append(MissionPrecedence(before, after, reach - start))
         anchors.append((arcs[a][p.before_move + 1], arcs[b][p.after_move]))
     return out, anchors

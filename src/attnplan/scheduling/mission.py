@@ -145,36 +145,48 @@ class _Timing:
         self.out: dict[Node, list[tuple[Node, float]]] = {}
         for p in mission.precedences:
             self.out.setdefault(p.before, []).append((p.after, p.lag))
-        self.t = []
-        for row in self.durations:
-            clock, times = 0.0, []
+        # Precedences in order of the graph (Kahn, on legs numbered robot by robot): a cycle
+        # with a positive lag has no timing.
+        rows = self.durations
+        base, n = [], 0
+        for row in rows:
+            base.append(n)
+            n += len(row)
+        t: list[float] = []
+        for row in rows:
+            clock = 0.0
             for d in row:
-                times.append(clock)
+                t.append(clock)
                 clock += d
-            self.t.append(times)
-        # Precedences in order of the graph (Kahn): a cycle with a positive lag has no timing.
-        indegree: dict[Node, int] = {}
-        for row_out in self.out.values():
-            for node, _ in row_out:
-                indegree[node] = indegree.get(node, 0) + 1
-        ready = [(i, 0) for i, row in enumerate(self.durations) if row and indegree.get((i, 0), 0) == 0]
-        for i, row in enumerate(self.durations):
-            for k in range(1, len(row)):
-                indegree[(i, k)] = indegree.get((i, k), 0) + 1
-        self.rank = [[0] * len(row) for row in self.durations]
+        succ: list[list[tuple[int, float]]] = [[] for _ in range(n)]
+        indegree = [0] * n
+        for i, row in enumerate(rows):
+            b = base[i]
+            for k in range(len(row) - 1):
+                succ[b + k].append((b + k + 1, row[k]))
+                indegree[b + k + 1] += 1
+        for p in mission.precedences:
+            u, v = base[p.before[0]] + p.before[1], base[p.after[0]] + p.after[1]
+            succ[u].append((v, p.lag))
+            indegree[v] += 1
+        ready = [base[i] for i, row in enumerate(rows) if row and indegree[base[i]] == 0]
+        rank = [0] * n
         seen = 0
         while ready:
-            i, k = ready.pop()
-            self.rank[i][k] = seen
+            u = ready.pop()
+            rank[u] = seen
             seen += 1
-            for node, lag in self._successors(i, k):
-                j, m = node
-                self.t[j][m] = max(self.t[j][m], self.t[i][k] + lag)
-                indegree[node] -= 1
-                if indegree[node] == 0:
-                    ready.append(node)
-        if seen != sum(len(row) for row in self.durations):
+            tu = t[u]
+            for v, lag in succ[u]:
+                if tu + lag > t[v]:
+                    t[v] = tu + lag
+                indegree[v] -= 1
+                if indegree[v] == 0:
+                    ready.append(v)
+        if seen != n:
             raise InfeasibleError("infeasible: the robots' precedences form a cycle (each waits for another to pass first)")
+        self.t = [t[base[i] : base[i] + len(row)] for i, row in enumerate(rows)]
+        self.rank = [rank[base[i] : base[i] + len(row)] for i, row in enumerate(rows)]
         self.added: dict[Node, list[tuple[Node, float]]] = {}  # the operators' order (add_edge)
 
     def fresh(self) -> _Timing:
