@@ -92,8 +92,15 @@ from .robust import expand_segments, robust_outcome, sample_step_times
 DEFAULT_RADIUS = DEFAULT_ROBOT_RADIUS
 # The most robots whose shared-map mission the exact solver times (CP-SAT after the greedy).
 EXACT_ROBOTS = 8
-# Missions with more legs than this are timed by their first order's serial schedule alone.
-LARGE_MISSION_LEGS = 2000
+# The work a serial-schedule search of one mission may do, in legs plus precedences timed
+# (summed over its swaps): a serial schedule costs about a microsecond per unit on one core of
+# the 2-core machine of bench/, so a search stops by its steps, not its time limit, and its
+# answer does not depend on the machine's speed (at 200 robots: a dozen swaps, on small
+# missions the 30 per stay they always had).
+SWAP_WORK = 300_000
+# Neighbourhoods the discrete MAPF search tries per second of the time limit (the deadline
+# only caps it): at 200 robots on a 48x48 map about a third of its share of the limit.
+MAPF_NEIGHBOURHOODS_PER_SECOND = 50
 
 
 # --- The shared map as a mission of the planning core. ---
@@ -276,32 +283,51 @@ def route_bound_name(scenario: Scenario) -> str:
     return max(route_bounds(scenario))[1]
 
 
-def _schedule(shared: SharedMission, *, time_limit: float, seed: int, target: float = 0.0, order: Sequence[int] | None = None) -> Schedule:
+def swap_steps(mission: Mission) -> int:
+    """The local search's swaps for ``mission``: 30 per stay (at least 100), fewer where each
+    serial schedule is large (:data:`SWAP_WORK`); a number, so that the answer does not
+    depend on the machine's speed."""
+    size = sum(len(c.legs) for c in mission.chains) + len(mission.precedences) + 1
+    return min(max(100, 30 * len(mission.stays)), SWAP_WORK // size)
+
+
+def _schedule(
+    shared: SharedMission, *, time_limit: float, seed: int, target: float = 0.0, order: Sequence[int] | None = None,
+    deadline: float | None = None,
+) -> Schedule:
     """The core's greedy on the mission: ``order`` (default: the discrete solution's order of
-    entries) first, the priority orders, then a local search of a fixed number of swaps (so
-    that the answer does not depend on the machine's speed) within ``time_limit``, stopping
-    at ``target``. When no order places every stay and ``order`` was given, once more with
-    the discrete solution's order."""
+    entries) first, the priority orders and the order of the earliest entries the
+    precedences allow, then a local search of :func:`swap_steps` swaps, stopping at
+    ``target``; ``time_limit`` and ``deadline`` (``time.monotonic()``) only cap it. When no
+    order places every stay and ``order`` was given, once more with the discrete solution's
+    order."""
     names = [r.name for r in shared.robots]
-    steps = max(100, 30 * len(shared.mission.stays))
+    steps = swap_steps(shared.mission)
     first = order if order is not None else (shared.order() if shared.keys else None)
-    if sum(len(c.legs) for c in shared.mission.chains) > LARGE_MISSION_LEGS:
-        # At scale one order's serial schedule takes a fraction of a second, but one that
-        # finds no placement can take a hundred times longer, and the greedy's other orders
-        # and swaps are not bounded by its time limit: one order alone, when it places. The
-        # order of the earliest entries the precedences allow (the operators aside) fails
-        # least often (the discrete one failed on 200 robots with shifts where it placed).
-        release = earliest_schedule(shared.mission)
+    options = {"time_limit": time_limit, "seed": seed, "names": names, "target": target, "steps": steps, "deadline": deadline}
+    failure: InfeasibleError | None = None
+    best = None
+    try:
+        best = schedule_mission(shared.mission, order=first, **options)
+    except InfeasibleError as exc:
+        failure = exc
+        if order is not None and shared.keys:
+            try:
+                best = schedule_mission(shared.mission, order=shared.order(), **options)
+            except InfeasibleError:
+                pass
+    if shared.mission.precedences and (best is None or deadline is None or time.monotonic() < deadline):
+        # The order of the earliest entries the precedences allow (the operators aside)
+        # fails least often on large maps (the discrete one failed on 200 robots with shifts).
         try:
-            return serial_schedule(shared.mission, order if order is not None else schedule_order(release), names)
+            release = serial_schedule(shared.mission, schedule_order(earliest_schedule(shared.mission)), names)
+            if best is None or release.makespan < best.makespan:
+                best = release
         except InfeasibleError:
             pass
-    try:
-        return schedule_mission(shared.mission, time_limit=time_limit, seed=seed, order=first, names=names, target=target, steps=steps)
-    except InfeasibleError:
-        if order is None or not shared.keys:
-            raise
-        return schedule_mission(shared.mission, time_limit=time_limit, seed=seed, order=shared.order(), names=names, target=target, steps=steps)
+    if best is None:
+        raise failure
+    return best
 
 
 def _core_plan(scenario: Scenario, shared: SharedMission, schedule: Schedule, *, radius: float, started: float, stats: dict) -> Plan:
@@ -325,9 +351,11 @@ def plan_from_discrete(
     seed: int = 0,
     exact: bool = False,
     workers: int = 8,
+    deadline: float | None = None,
 ) -> Plan:
     """Time synchronous discrete paths (of the scenario's route requests, in order) through
-    their plan graph, with attention; unchecked.
+    their plan graph, with attention; unchecked. ``deadline`` (``time.monotonic()``, default
+    ``time_limit`` from now) caps every search: past it each returns its best so far.
 
     With ``exact`` and at most :data:`EXACT_ROBOTS` robots, CP-SAT then times the core's
     mission (warm-started from the greedy's schedule, on ``workers`` threads): optimal for
@@ -345,6 +373,7 @@ def plan_from_discrete(
         When neither timing finds a plan (the first reason).
     """
     started = time.monotonic()
+    deadline = started + time_limit if deadline is None else min(deadline, started + time_limit)
     graph = temporal_plan_graph(paths)
     stats = {
         "discrete_steps": len(paths[0]) - 1 if paths else 0,
@@ -356,16 +385,20 @@ def plan_from_discrete(
     plans, failures = [], []
     if _plain(scenario, graph):
         try:
-            plans.append(_graph_plan(scenario, names, speeds, graph, time_limit=time_limit, solver=solver, attended=attended, radius=radius, margin=margin, stats=stats))
+            plans.append(_graph_plan(
+                scenario, names, speeds, graph, time_limit=max(0.05, deadline - time.monotonic()), solver=solver, attended=attended, radius=radius,
+                margin=margin, stats=stats,
+            ))
         except (InfeasibleError, NoPlanFoundError, ValueError) as exc:
             failures.append(exc)
     try:
         budget = max(0.1, min(1.0, time_limit / 4) if plans else time_limit / 2)
-        shared, schedule = _best_stops(scenario, graph, paths, radius=radius, margin=margin, time_limit=budget, seed=seed)
+        shared, schedule = _best_stops(scenario, graph, paths, radius=radius, margin=margin, time_limit=budget, seed=seed, deadline=deadline)
         found = {"precedences": len(shared.mission.precedences)}
         bound = route_bound(scenario)
-        if exact and len(shared.robots) <= EXACT_ROBOTS and schedule.makespan > bound * (1 + 1e-9) + 1e-9:
-            left = max(0.5, time_limit - (time.monotonic() - started)) / 2
+        if exact and len(shared.robots) <= EXACT_ROBOTS and schedule.makespan > bound * (1 + 1e-9) + 1e-9 and time.monotonic() < deadline:
+            # Half of what is left, and never beyond the deadline (CP-SAT stops at its limit).
+            left = max(0.05, min(time_limit - (time.monotonic() - started), deadline - time.monotonic()) / 2)
             better, info = solve_mission_exact(shared.mission, time_limit=left, seed=seed, workers=workers, hint=schedule, horizon=schedule.makespan, lower=bound)
             found |= {"model_status": info.get("model_status"), "timing": "planning core (CP-SAT, warm-started from serial schedules)"}
             if better is not None and better.makespan < schedule.makespan:
@@ -383,31 +416,31 @@ def plan_from_discrete(
 
 
 def _best_stops(
-    scenario: Scenario, graph: TemporalPlanGraph, paths, *, radius: float, margin: Margin | None, time_limit: float, seed: int
+    scenario: Scenario, graph: TemporalPlanGraph, paths, *, radius: float, margin: Margin | None, time_limit: float, seed: int,
+    deadline: float | None = None,
 ) -> tuple[SharedMission, Schedule]:
     """The mission scheduled by the core; with robots with acceleration limits, the best of
     three choices of where they stop before their stays: before every stay, before none
     (they drive through at speed, waiting further back when they must), and before those
-    where the second choice's schedule held them (the dynamics' "waited" rule)."""
+    where the second choice's schedule held them (the dynamics' "waited" rule). Every choice
+    is tried (each search stops by its steps); ``time_limit`` and ``deadline`` only cap it:
+    past either, no further choice is tried and a search returns its best so far."""
     target = route_bound(scenario)
+    deadline = time.monotonic() + time_limit if deadline is None else min(deadline, time.monotonic() + time_limit)
     shared = shared_mission(scenario, graph, paths, radius=radius, margin=margin)
     if all(r.acceleration is None for r in shared.robots):
-        return shared, _schedule(shared, time_limit=time_limit, seed=seed, target=target)
+        return shared, _schedule(shared, time_limit=time_limit, seed=seed, target=target, deadline=deadline)
     share = time_limit / 3
-    deadline = time.monotonic() + time_limit
     results, failure = [], None
     flying = [None if r.acceleration is None else [False] * len(shared.segments[i]) for i, r in enumerate(shared.robots)]
     choices = [None, flying]
-    k, cost = 0, 0.0
-    # The further choices while time is left for one more (each takes about as long as the first).
-    while k < len(choices) and (not results or time.monotonic() + cost < deadline):
-        began = time.monotonic()
+    k = 0
+    while k < len(choices) and (not results or time.monotonic() < deadline):
         try:
             mission = shared if choices[k] is None else shared_mission(scenario, graph, paths, radius=radius, margin=margin, approach=choices[k])
-            results.append((mission, _schedule(mission, time_limit=share, seed=seed, target=target)))
+            results.append((mission, _schedule(mission, time_limit=share, seed=seed, target=target, deadline=deadline)))
         except InfeasibleError as exc:
             failure = failure or exc
-        cost = max(cost, time.monotonic() - began)
         if choices[k] is flying and results and results[-1][0] is not shared:
             waited = _waited(*results[-1])
             if waited != flying:
@@ -524,9 +557,12 @@ def plan_shared_map(
     PlanCheckError
         When the checker or the collision test rejects the plan (a bug).
     """
-    plan, paths = _plan_routes(scenario, routes=routes, discrete=discrete, radius=radius, time_limit=time_limit, margin=margin, seed=seed)
+    deadline = time.monotonic() + time_limit
+    plan, paths = _plan_routes(scenario, routes=routes, discrete=discrete, radius=radius, time_limit=time_limit, margin=margin, seed=seed, deadline=deadline)
     if robust is not None:
-        plan = robust_shared_plan(scenario, paths, robust, radius=radius, margin=margin, time_limit=time_limit, seed=seed)
+        plan = robust_shared_plan(
+            scenario, paths, robust, radius=radius, margin=margin, time_limit=max(0.5, deadline - time.monotonic()), seed=seed,
+        )
     return require_checked(scenario, plan, radius)
 
 
@@ -540,9 +576,12 @@ def require_checked(scenario: Scenario, plan: Plan, radius: float) -> Plan:
 
 def _plan_routes(
     scenario: Scenario, *, routes, discrete, radius: float, time_limit: float, margin: Margin | None, seed: int, exact: bool = False,
-    workers: int = 8,
+    workers: int = 8, deadline: float | None = None,
 ) -> tuple[Plan, list[list[Cell]]]:
-    """The unchecked plan of :func:`plan_shared_map` and the discrete paths it timed."""
+    """The unchecked plan of :func:`plan_shared_map` and the discrete paths it timed; every
+    search stops by ``deadline`` (``time.monotonic()``) or ``time_limit`` from now, the
+    earlier, with what it has (each step that must run to give any plan runs at least
+    half a second)."""
     requests = [r for r in scenario.robots if isinstance(r, RouteRequest)]
     names, speeds = [r.name for r in requests], [r.speed for r in requests]
     if discrete is None:
@@ -553,8 +592,8 @@ def _plan_routes(
     lanes = [r for r in scenario.robots if not isinstance(r, RouteRequest)]
     if scenario.operators == 0 and (any(len(d) > 1 and any(d) for d in danger) or any(r.critical for r in lanes)):
         raise InfeasibleError("infeasible: robots must cross dangerous cells or critical segments but there are 0 operators")
-    deadline = time.monotonic() + time_limit
-    options = {"solver": "shared-map", "radius": radius, "margin": margin, "seed": seed, "exact": exact, "workers": workers}
+    deadline = time.monotonic() + time_limit if deadline is None else min(deadline, time.monotonic() + time_limit)
+    options = {"solver": "shared-map", "radius": radius, "margin": margin, "seed": seed, "exact": exact, "workers": workers, "deadline": deadline}
 
     def left() -> float:  # each step gets what the earlier ones left (half a second at least)
         return max(0.5, deadline - time.monotonic())
@@ -594,8 +633,12 @@ def replan_with_bodies(
     routes chosen for collisions and the operators; on an 8-connected map also a 4-connected
     one), then the shortest routes and, for a mode other than ``none``, the routes that mode
     chooses for the operators (``replan``, bodies and acceleration limits ignored; for joint
-    with over 50 robots only when the MAPF candidates gave no plan). Candidates after the
-    first are tried only while time is left. A candidate whose routes cannot be kept apart
+    with over 50 robots, the shortest routes and the mode's only when the MAPF candidates
+    gave no plan). Each search stops by its own budget of steps, so that equal inputs give
+    equal plans on a quiet or a mildly loaded machine; ``time_limit`` is a hard cap: on a
+    loaded one the candidates after the first are tried only while time is left for them,
+    and every search returns its best so far at the deadline (only the final check comes
+    after). A candidate whose routes cannot be kept apart
     drops out; when all do, the first reason is raised. Robots with a fixed trajectory keep
     it and share the operators. With ``robust`` the nominal winner's routes and the shortest
     ones are then planned for the speed noise (:func:`robust_shared_plan`), and the robust
@@ -621,13 +664,21 @@ def replan_with_bodies(
     failures: list[Exception] = []
     # A robust plan keeps a share of the time for its own scheduling after the candidates.
     horizon = time_limit * (0.6 if robust is not None else 1.0)
+    # Every search stops by its own budget of steps (the answer does not depend on the
+    # machine's speed); the deadlines only cap them, so that a loaded machine still keeps
+    # the time limit (with a worse plan): the candidates' by the horizon, the robust plans'
+    # by the limit. Only the final check comes after.
+    deadline = started + time_limit
+    candidates_deadline = started + horizon
 
     def left() -> float:
         return horizon - (time.monotonic() - started)
 
     def attempt(name: str, **where) -> None:
         try:
-            plans[name], paths_of[name] = _plan_routes(scenario, radius=radius, margin=margin, seed=seed, exact=exact, workers=workers, **where)
+            plans[name], paths_of[name] = _plan_routes(
+                scenario, radius=radius, margin=margin, seed=seed, exact=exact, workers=workers, deadline=candidates_deadline, **where,
+            )
         except (InfeasibleError, NoPlanFoundError) as exc:
             failures.append(exc)
 
@@ -642,43 +693,45 @@ def replan_with_bodies(
         grids = {"mapf": scenario.grid}
         if scenario.grid.connectivity == 8:
             grids["mapf-4"] = replace(scenario.grid, connectivity=4)
-        timing_cost = 0.0  # what timing a candidate took: the next must leave room for as much
+        budget = max(1, int(MAPF_NEIGHBOURHOODS_PER_SECOND * time_limit))  # the search's steps; its share only caps it
+        cost = 0.0  # what a candidate took (solving and timing): the next must have room for as much
         for name, grid in grids.items():
             # The second gets what the first left when the first gave no plan.
             share = 0.35 * horizon if plans or name == "mapf" else max(0.35 * horizon, left() - 0.2 * horizon)
-            share = min(share, left() - 0.15 * horizon - timing_cost)
-            if plans and share < 0.5:
-                break  # no room to time another candidate within the limit
+            share = min(share, left() - 0.15 * horizon)
+            if plans and (share < 0.5 or left() < cost):
+                break  # no room to solve and time another candidate within the limit (a loaded machine)
             share = max(0.5, share)
+            began = time.monotonic()
             try:
                 solution = solve_discrete(
                     grid, [r.start for r in requests], [r.goal for r in requests], time_limit=share, seed=seed,
-                    operators=scenario.operators,
+                    operators=scenario.operators, budget=budget,
                 )
             except (InfeasibleError, NoPlanFoundError) as exc:
                 failures.append(exc)
                 continue
             # Re-timing a solution that is not attended rarely succeeds where its repair did not.
-            # (A sixth of the limit stays for checking the plan, the exact collision test included.)
-            timing = left() - horizon / 6 if solution.stats.get("attended", True) else min(left(), 0.1 * horizon)
-            began = time.monotonic()
+            timing = left() if solution.stats.get("attended", True) else min(left(), 0.1 * horizon)
             attempt(name, routes=None, discrete=solution.paths, time_limit=max(0.5, timing))
-            timing_cost = max(timing_cost, time.monotonic() - began)
-    # The shortest routes, and the mode's routes for the operators alone (its plan ignores
+            cost = max(cost, time.monotonic() - began)
+    # The shortest routes, then the mode's routes for the operators alone (its plan ignores
     # bodies: only the routes are used), kept apart by waiting; skipped when time is out.
-    candidates: dict[str, Sequence[Sequence[Cell]] | None] = {"shortest": None}
-    # (For joint with many robots only when the MAPF candidates failed: the operator-only
-    # re-planning loop does not keep to short time limits at that size.)
-    if mode != "none" and requests and left() > 0.2 * horizon and (mode != "joint" or len(requests) <= 50 or not plans):
-        routes = _mode_routes(scenario, mode, replan, time_limit=max(1.0, min(horizon / 3, left() / 2)), seed=seed, **replan_options)
-        if routes is not None:
-            candidates[mode] = routes
-    for name, routes in candidates.items():
-        if plans and left() <= 0.2 * horizon or left() <= 0.1 * horizon:
+    # (For joint with many robots only when the MAPF candidates failed: keeping 200 robots
+    # apart on their shortest routes by waiting alone spent the time left and failed, and the
+    # operator-only re-planning loop does not keep to short time limits at that size.)
+    crowded = mode == "joint" and len(requests) > 50 and bool(plans)
+    for name in ("shortest", mode):
+        if crowded or (plans and left() <= 0.2 * horizon):
             break
-        # A tenth of the limit stays for checking the plan (exact collision test included).
-        budget = left() - 0.1 * horizon if plans else left()
-        attempt(name, routes=routes, discrete=None, time_limit=max(0.5, budget))
+        routes = None
+        if name != "shortest":
+            if mode == "none" or not requests or left() <= 0.4 * horizon:
+                break
+            routes = _mode_routes(scenario, mode, replan, time_limit=max(1.0, min(horizon / 3, left() / 2)), seed=seed, **replan_options)
+            if routes is None:
+                break
+        attempt(name, routes=routes, discrete=None, time_limit=max(0.5, left()))
     if not plans:
         if not failures:
             raise NoPlanFoundError(f"no plan found within {time_limit:g} s: give more time (a longer time limit)")
@@ -690,7 +743,9 @@ def replan_with_bodies(
         names = [chosen] + (["shortest"] if base is not None and chosen != "shortest" else [])
         robust_plans: dict[str, Plan] = {}
         for k, name in enumerate(names):
-            budget = max(1.0, (time_limit - (time.monotonic() - started)) / (len(names) - k))
+            if robust_plans and time.monotonic() >= deadline:
+                break
+            budget = max(0.2, (deadline - time.monotonic()) / (len(names) - k))
             try:
                 robust_plans[name] = robust_shared_plan(scenario, paths_of[name], robust, radius=radius, margin=margin, time_limit=budget, seed=seed)
             except (InfeasibleError, NoPlanFoundError) as exc:
@@ -974,7 +1029,9 @@ def robust_shared_plan(
     deadline = started + time_limit
     graph = temporal_plan_graph(paths)
     # Where robots with limits stop: as in the best nominal plan of these paths.
-    nominal_mission, nominal_schedule = _best_stops(scenario, graph, paths, radius=radius, margin=margin, time_limit=min(1.0, time_limit / 10), seed=seed)
+    nominal_mission, nominal_schedule = _best_stops(
+        scenario, graph, paths, radius=radius, margin=margin, time_limit=min(1.0, time_limit / 10), seed=seed, deadline=deadline,
+    )
     first = schedule_order(nominal_schedule)  # the nominal plan's order of entries: a strong first order
     base = shared_mission(scenario, graph, paths, radius=radius, margin=margin, stops=nominal_mission.stops, robust=True)
     legs = [c.legs for c in base.mission.chains]
@@ -994,7 +1051,7 @@ def robust_shared_plan(
         stretch = _stretch(steps, train, legs, level)
         shared = shared_mission(scenario, graph, paths, radius=radius, margin=margin, stretch=stretch, stops=base.stops, robust=True)
         try:
-            schedule = _schedule(shared, time_limit=budget, seed=seed, order=first)
+            schedule = _schedule(shared, time_limit=budget, seed=seed, order=first, deadline=deadline)
         except InfeasibleError as exc:
             failures.append(exc)
             return None, None, 0.0, 0.0
@@ -1020,6 +1077,8 @@ def robust_shared_plan(
     for _ in range(5):
         if schedule is not None and (share >= robust.quantile or level >= 1.0 or robust.level is not None):
             break
+        if schedule is not None and time.monotonic() >= deadline:
+            break  # out of time (a loaded machine): this level's schedule, its share measured below
         level = (level + 1.0) / 2 if 1.0 - level > 1e-2 else 1.0
         shared, schedule, share, _ = at(level, check, final)
     if schedule is None:
