@@ -24,7 +24,6 @@ from __future__ import annotations
 import bisect
 import math
 import time
-from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
