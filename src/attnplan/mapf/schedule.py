@@ -619,15 +619,21 @@ def graph_precedences(
     """
     arcs = [cell_arcs(route) for route in graph.routes]
     out, anchors = [], []
-    # Many precedences end or begin at one cell of a robot: its leg and the time on it once.
-    legs_at: dict[tuple[int, int, bool], int] = {}
+    # Many precedences end or begin at one cell of a robot: per robot and cell the leg it
+    # arrives at the cell on and the one it leaves it on (leg_of, vectorised), and the time on
+    # that leg once.
+    arriving, departing = [], []
+    for r, at in enumerate(arcs):
+        x = np.asarray(at, dtype=float)
+        tol = 1e-9 * np.maximum(1.0, x)
+        ends = np.asarray(stops[r], dtype=float)
+        last = len(stops[r]) - 2
+        arriving.append(np.clip(np.searchsorted(ends, x - tol, side="left") - 1, 0, last).tolist())
+        departing.append(np.clip(np.searchsorted(ends, x + tol, side="right") - 1, 0, last).tolist())
     times_at: dict[tuple[int, int, bool], float] = {}
 
     def leg_at(r: int, cell: int, leaving: bool) -> int:
-        key = (r, cell, leaving)
-        if key not in legs_at:
-            legs_at[key] = leg_of(stops[r], arcs[r][cell], leaving=leaving)
-        return legs_at[key]
+        return departing[r][cell] if leaving else arriving[r][cell]
 
     def time_at(r: int, cell: int, leaving: bool) -> float:
         key = (r, cell, leaving)

@@ -74,12 +74,10 @@ from ..scheduling.mission import (
     Leg,
     Mission,
     Schedule,
-    earliest_schedule,
     lane_chain,
     plan_of,
     schedule_mission,
     schedule_order,
-    serial_schedule,
     solve_mission_exact,
 )
 from ..scheduling.plans import assign_operators, plan_from_policies
@@ -295,39 +293,21 @@ def _schedule(
     shared: SharedMission, *, time_limit: float, seed: int, target: float = 0.0, order: Sequence[int] | None = None,
     deadline: float | None = None,
 ) -> Schedule:
-    """The core's greedy on the mission: ``order`` (default: the discrete solution's order of
-    entries) first, the priority orders and the order of the earliest entries the
-    precedences allow, then a local search of :func:`swap_steps` swaps, stopping at
-    ``target``; ``time_limit`` and ``deadline`` (``time.monotonic()``) only cap it. When no
-    order places every stay and ``order`` was given, once more with the discrete solution's
-    order."""
+    """The core's greedy on the mission (``schedule_mission``): ``order`` (default: the
+    discrete solution's order of entries) first, the priority orders and the order of the
+    earliest entries the precedences allow, then a local search of :func:`swap_steps` swaps,
+    stopping at ``target``; ``time_limit`` and ``deadline`` (``time.monotonic()``) only cap
+    it. When no order places every stay and ``order`` was given, once more with the discrete
+    solution's order."""
     names = [r.name for r in shared.robots]
-    steps = swap_steps(shared.mission)
     first = order if order is not None else (shared.order() if shared.keys else None)
-    options = {"time_limit": time_limit, "seed": seed, "names": names, "target": target, "steps": steps, "deadline": deadline}
-    failure: InfeasibleError | None = None
-    best = None
+    options = {"time_limit": time_limit, "seed": seed, "names": names, "target": target, "steps": swap_steps(shared.mission), "deadline": deadline}
     try:
-        best = schedule_mission(shared.mission, order=first, **options)
-    except InfeasibleError as exc:
-        failure = exc
-        if order is not None and shared.keys:
-            try:
-                best = schedule_mission(shared.mission, order=shared.order(), **options)
-            except InfeasibleError:
-                pass
-    if shared.mission.precedences and (best is None or deadline is None or time.monotonic() < deadline):
-        # The order of the earliest entries the precedences allow (the operators aside)
-        # fails least often on large maps (the discrete one failed on 200 robots with shifts).
-        try:
-            release = serial_schedule(shared.mission, schedule_order(earliest_schedule(shared.mission)), names)
-            if best is None or release.makespan < best.makespan:
-                best = release
-        except InfeasibleError:
-            pass
-    if best is None:
-        raise failure
-    return best
+        return schedule_mission(shared.mission, order=first, **options)
+    except InfeasibleError:
+        if order is None or not shared.keys:
+            raise
+        return schedule_mission(shared.mission, order=shared.order(), **options)
 
 
 def _core_plan(scenario: Scenario, shared: SharedMission, schedule: Schedule, *, radius: float, started: float, stats: dict) -> Plan:

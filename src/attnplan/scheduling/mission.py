@@ -504,8 +504,9 @@ def schedule_mission(
     names: Sequence[str] = (),
     deadline: float | None = None,
 ) -> Schedule:
-    """The best serial schedule over the priority orders (and ``order``, when given), then a
-    local search of the best order: swaps of neighbouring stays of different robots, sideways
+    """The best serial schedule over the priority orders (and ``order``, when given; with
+    precedences also the order of the earliest entries they allow), then a local search of
+    the best order: swaps of neighbouring stays of different robots, sideways
     moves allowed, until ``time_limit``, ``target`` or ``steps`` swaps (a fixed number of steps
     makes the result independent of the machine's speed). ``deadline`` (``time.monotonic()``)
     caps it further: past it no further order is tried, and a serial schedule still running
@@ -520,6 +521,14 @@ def schedule_mission(
     target = target * (1 + 1e-12) + TOLERANCE
     template = _Timing(mission)  # the mission's graph, built once for every order tried
     candidates = ([list(order)] if order is not None else []) + _priority_orders(mission, template)
+    if mission.precedences:
+        # The order of the earliest entries the precedences and releases allow (the operators
+        # aside): it fails least often on large maps (the discrete one failed on 200 robots
+        # with shifts where it placed).
+        early, journal = template.fresh(), []
+        for stay in mission.stays:
+            early.raise_to((stay.robot, stay.entry[0]), stay.release - stay.entry[1], journal)
+        candidates.append([k for *_, k in sorted((early.at(s.entry, s.robot), s.robot, k) for k, s in enumerate(mission.stays))])
     best, best_order, failure = None, None, None
     for candidate in candidates:
         if best is not None and time.monotonic() >= stop:
