@@ -43,8 +43,10 @@ def export(revision: str, folder: Path) -> Path:
     return folder / "src"
 
 
-def solve(source: Path, problem: Path, solver: str, plan: Path, timeout: float) -> tuple[float, float | None, str]:
-    """(wall seconds, makespan, message) of one `attnplan solve` with ``source`` on the path."""
+def solve(source: Path, problem: Path, solver: str, plan: Path, timeout: float) -> tuple[float, float | None, str, float | None]:
+    """(wall seconds, makespan, message, the plan's own seconds) of one `attnplan solve` with
+    ``source`` on the path; the plan's seconds run from the planner's start to the end of its
+    final check (Python's start-up, reading the problem and writing the plan left out)."""
     env = {**os.environ, "PYTHONPATH": str(source)}
     command = [sys.executable, "-m", "attnplan", "solve", str(problem), "--solver", solver, "--time-limit", f"{LIMIT:g}", "-o", str(plan), "-q"]
     plan.unlink(missing_ok=True)
@@ -52,12 +54,13 @@ def solve(source: Path, problem: Path, solver: str, plan: Path, timeout: float) 
     try:
         done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=timeout)
     except subprocess.TimeoutExpired:
-        return timeout, None, f"killed after {timeout:g} s"
+        return timeout, None, f"killed after {timeout:g} s", None
     seconds = time.perf_counter() - started
     if done.returncode != 0:
         lines = [line for line in done.stderr.splitlines() if line.strip()]
-        return seconds, None, f"exit {done.returncode}: {lines[-1] if lines else ''}"
-    return seconds, json.loads(plan.read_text())["makespan"], ""
+        return seconds, None, f"exit {done.returncode}: {lines[-1] if lines else ''}", None
+    data = json.loads(plan.read_text())
+    return seconds, data["makespan"], "", (data.get("stats") or {}).get("seconds")
 
 
 def check(source: Path, problem: Path, plan: Path) -> str:
@@ -119,14 +122,16 @@ def main() -> int:
                         for _ in range(args.repeats):
                             runs.append(solve(source, path, solver, plan, args.timeout))
                     valid = check(source, path, plan)
-                    seconds = [s for s, _, _ in runs]
-                    makespans = [m for _, m, _ in runs if m is not None]
-                    messages = sorted({m for _, _, m in runs if m})
-                    rows.append((label, condition, version, median(seconds), max(seconds), median(makespans) if makespans else None,
+                    seconds = [r[0] for r in runs]
+                    makespans = [r[1] for r in runs if r[1] is not None]
+                    messages = sorted({r[2] for r in runs if r[2]})
+                    own = [r[3] for r in runs if r[3] is not None]
+                    rows.append((label, condition, version, median(seconds), max(seconds), max(own) if own else None,
+                                 median(makespans) if makespans else None,
                                  " / ".join(number(m) for m in makespans) or "-", f"{len(makespans)} of {len(runs)}", valid,
                                  "; ".join(messages) or "", load))
                     raw.append({"case": label, "condition": condition, "version": version, "runs": runs, "check": valid})
-                    print(f"{label} {condition} {version}: {rows[-1][3]:.2f} s (max {rows[-1][4]:.2f}), makespans {rows[-1][6]} {rows[-1][9]}", flush=True)
+                    print(f"{label} {condition} {version}: {rows[-1][3]:.2f} s (max {rows[-1][4]:.2f}, planner {rows[-1][5]}), makespans {rows[-1][7]} {rows[-1][10]}", flush=True)
     old_name = f"old = `{args.old}` (clean export)"
     new_name = f"new = `{args.new}` (clean export)" if args.new else "new = the working tree"
     lines = header(
@@ -135,13 +140,14 @@ def main() -> int:
         f"examples/site.yaml (auto), {args.repeats} solves per row; {old_name}, {new_name}. Loaded: two busy-loop processes "
         "(`python -c 'while 1: pass'`) beside the solves. Seconds are wall seconds of `attnplan solve`, starting Python (about 1 s) "
         f"and the final independent check included; a solve still running after {args.timeout:g} s is killed and counted at that time. "
-        "The last plan of each row is given to `attnplan check`. `load before`: the machine's 1-minute load average when the row "
+        "`max planner s`: the plan's own `stats.seconds` (from the planner's start to the end of its final check; Python's start-up, "
+        "reading the problem and writing the plan left out), the largest of the row. The last plan of each row is given to `attnplan check`. `load before`: the machine's 1-minute load average when the row "
         "began (other work shares the machine; above 0 the quiet rows were not quite quiet).",
         note="shared with other work",
     )
     lines += [""] + table(
-        ["case", "machine", "code", "median s", "max s", "median makespan", "makespans", "planned", "check", "refusals", "load before"],
-        rows, digits={"median s": 2, "max s": 2, "median makespan": 3, "load before": 2},
+        ["case", "machine", "code", "median s", "max s", "max planner s", "median makespan", "makespans", "planned", "check", "refusals", "load before"],
+        rows, digits={"median s": 2, "max s": 2, "max planner s": 2, "median makespan": 3, "load before": 2},
     )
     lines += ["", f"{time.perf_counter() - began:.0f} s in all.", ""]
     write("shared_map_limit", lines, data=raw, output=args.output)
