@@ -74,7 +74,7 @@ def test_stop_choices_after_the_deadline_are_not_tried(monkeypatch):
 
 
 def test_a_time_limit_too_short_for_more_gives_the_first_candidates_valid_plan(monkeypatch):
-    scenario = load_problem(EXAMPLES / "site.yaml")
+    scenario, *_ = _site_mission()  # numba's kernels loaded first: LaCAM's half second is its own
     candidates = []
     real = shared_map._plan_routes
     monkeypatch.setattr(shared_map, "_plan_routes", lambda *a, **kw: candidates.append(kw.get("discrete") is not None) or real(*a, **kw))

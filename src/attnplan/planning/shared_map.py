@@ -414,13 +414,17 @@ def _best_stops(
     results, failure = [], None
     flying = [None if r.acceleration is None else [False] * len(shared.segments[i]) for i, r in enumerate(shared.robots)]
     choices = [None, flying]
-    k = 0
-    while k < len(choices) and (not results or time.monotonic() < deadline):
+    k, cost = 0, 0.0
+    # A further choice only while time is left for one more (each takes about as long as the
+    # first): on a quiet machine every choice is tried, on a loaded one none overruns the limit.
+    while k < len(choices) and (not results or time.monotonic() + cost < deadline):
+        began = time.monotonic()
         try:
             mission = shared if choices[k] is None else shared_mission(scenario, graph, paths, radius=radius, margin=margin, approach=choices[k])
             results.append((mission, _schedule(mission, time_limit=share, seed=seed, target=target, deadline=deadline)))
         except InfeasibleError as exc:
             failure = failure or exc
+        cost = max(cost, time.monotonic() - began)
         if choices[k] is flying and results and results[-1][0] is not shared:
             waited = _waited(*results[-1])
             if waited != flying:
