@@ -32,7 +32,7 @@ from ..errors import InputError
 from ..files import read_bytes
 from ..io import MAX_AGENTS, _Fields, _parse_grid, _parse_operators, kind_of, read_document
 from ..model import Cell, Operator
-from ..workspace.grid import Grid, with_rectangles
+from ..workspace.grid import Grid
 from ..workspace.movingai import load_map
 
 LORR_KEYS = {"mapFile", "agentFile", "taskFile", "teamSize", "numTasksReveal", "delayConfig", "agentCounter", "agentSize", "version"}
@@ -241,7 +241,7 @@ def _from_yaml(path: Path, data: Any) -> LifelongProblem:
     if "lorr" in top:
         for key in ("robots", "tasks", "arrivals", "reveal"):
             if key in top:
-                raise fields.fail(key, f"comes from the LoRR file named by 'lorr'; give one or the other")
+                raise fields.fail(key, "comes from the LoRR file named by 'lorr'; give one or the other")
         lorr_path = Path(fields.string(top["lorr"], "lorr"))
         lorr_path = lorr_path if lorr_path.is_absolute() else path.parent / lorr_path
         base = _from_lorr(lorr_path, read_document(lorr_path))

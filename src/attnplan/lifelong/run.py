@@ -13,7 +13,6 @@ what happened; ``check`` verifies it over the whole horizon.
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections import deque
 from collections.abc import Callable
@@ -111,7 +110,7 @@ def run_lifelong(
     names = problem.names
 
     def reveal(t: int) -> None:
-        nonlocal next_task, active_count
+        nonlocal next_task
         if pool_size is not None:
             cycle = len(tasks)
             while active_count < pool_size:
