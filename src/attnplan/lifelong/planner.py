@@ -104,16 +104,16 @@ class StepPlanner:
             self.goal_of_row[changed] = goals[changed]
             self.key_of_row[changed] = keys[changed]
 
-    def detour_pays(self, here: np.ndarray, goals: np.ndarray, allowance: float = 1.0) -> np.ndarray:
+    def detour_pays(self, here: np.ndarray, goals: np.ndarray, allowance: float = 1.0, extra: float = 0.0) -> np.ndarray:
         """Per robot: whether going around the zones is at most ``1 + allowance`` times the
-        way through (plus 5 steps): then a robot without an operator goes around rather
-        than waiting for one."""
+        way through plus 5 steps, or the way through plus ``extra`` (the expected wait for an
+        operator): then a robot without an operator goes around rather than waiting for one."""
         out = np.zeros(here.size, bool)
         for g in np.unique(goals).tolist():
             mine = np.nonzero(goals == g)[0]
             through = self.distances.row(g)[here[mine]]
             around = self.distances.row(g, True)[here[mine]]
-            out[mine] = (around < UNREACHED) & (around <= through * (1 + allowance) + 5)
+            out[mine] = (around < UNREACHED) & (around <= np.maximum(through * (1 + allowance) + 5, through + extra))
         return out
 
     def next_cells(self, here: np.ndarray) -> np.ndarray:

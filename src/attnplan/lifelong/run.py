@@ -100,9 +100,11 @@ def run_lifelong(
     still = np.zeros(n, np.int64)  # ticks since the robot last moved
     segment_no = [0] * n  # the arbiter's segment numbers: one per zone visit
     granted = np.zeros(n, bool)
+    granted_at = np.zeros(n, np.int64)
     moves: list[list[list[int]]] = [[[0, int(x), int(y)]] for x, y in problem.starts]
     delays = _DelayDrawer(problem, n, seed)
     waiting_for_operator = 0
+    mean_stay = 5.0  # ticks a stay takes (moving average): what a place in the queue costs
     plan_times: list[float] = []
     overruns = 0
     finished = 0
@@ -184,19 +186,23 @@ def run_lifelong(
             else:
                 goal[i] = errand_vertex(k, errand_of[i])
 
-    def request(i: int, v: int, t: int) -> None:
+    def request(i: int, v: int, t: int, *, making_way: bool = False) -> None:
+        """Robot i asks for the operators of dangerous vertex v: robots on their way first,
+        longest waiting first; robots that only make way after them."""
         if names[i] in arbiter.waiting:
             return
         who, count = able(i, v)
         stay = stay_estimate(planner, v, int(goal[i]))
         segment_no[i] += 1
-        arbiter.request(names[i], segment_no[i], priority=(-int(elapsed[i]), i), now=float(t), able=who, count=count, duration=float(stay + 1))
+        arbiter.request(names[i], segment_no[i], priority=(making_way, -int(elapsed[i]), i), now=float(t), able=who, count=count,
+                        duration=float(stay + 1))
 
     index_of = {name: i for i, name in enumerate(names)}
 
     def grant(t: int) -> None:
         for g in arbiter.grant_ready(float(t)):
             granted[index_of[g.robot]] = True
+            granted_at[index_of[g.robot]] = t
 
     # Robots that start in danger are watched from the first instant (validated: enough operators).
     if zone_need is not None:
@@ -220,7 +226,9 @@ def run_lifelong(
             # A robot that has stood still a while (hemmed in, say, in a corridor whose
             # other end is a zone) asks to go through instead.
             outside = ~danger[here] & ~granted & (still < STUCK)
-            around = outside & planner.detour_pays(here, goal)
+            # The longer the queue for the operators, the longer a detour that still pays.
+            queue = len(arbiter.waiting) * mean_stay / max(1, len(crew))
+            around = outside & planner.detour_pays(here, goal, extra=queue)
             planner.set_goals(goal, around)
         else:
             planner.set_goals(goal)
@@ -233,14 +241,16 @@ def run_lifelong(
             wish = np.where(hemmed, entry_of[here], wish)
             enters |= hemmed
             # Grants and requests of robots whose way no longer enters a zone are given back.
-            for i in np.nonzero(granted & ~danger[here] & ~enters)[0].tolist():
+            # So are those of robots granted a while ago that are still outside (held up at
+            # the boundary): the operator goes to another, and they ask again.
+            for i in np.nonzero(granted & ~danger[here] & (~enters | (t - granted_at > STUCK)))[0].tolist():
                 arbiter.release(names[i], float(t))
                 granted[i] = False
             for name in [name for name in arbiter.waiting if not enters[index_of[name]]]:
                 arbiter.withdraw(name)
             if mode in ("attention", "unlimited"):
                 for i in np.nonzero(enters & ~granted)[0].tolist():
-                    request(i, int(wish[i]), t)
+                    request(i, int(wish[i]), t, making_way=bool(hemmed[i]))
                 grant(t)
                 fenced = (~danger[here]) & ~granted
                 waiting_for_operator += int((enters & ~granted).sum())
@@ -271,6 +281,7 @@ def run_lifelong(
             for i in np.nonzero(left & danger[here] & ~danger[q_to])[0].tolist():
                 arbiter.release(names[i], float(t + 1))  # out of the zone: its operators are free
                 granted[i] = False
+                mean_stay += 0.05 * (t + 1 - granted_at[i] - mean_stay)  # how long a stay takes, lately
         still = np.where(left, 0, still + 1)
         here = q_to.astype(np.int64)
         elapsed += 1
