@@ -44,6 +44,7 @@ from ..workspace.grid import Cell, Grid
 from .graph import UNREACHED, Graph, arrival_steps, distance_tables, grid_graph
 from .lacam import lacam_search
 from .lns import improve_paths, objective
+from .gated import attended_pibt
 from .repair import repair_for_operators
 from .spacetime import supervision
 
@@ -51,6 +52,11 @@ log = logging.getLogger(__name__)
 
 RESTART_SHARE = 0.15  # of the time limit, for LaCAM restarts before the neighbourhood search
 MAX_RESTARTS = 16
+# The operators' repair of the plan made without them gives up after this many groups or this
+# share of the time left; attended PIBT then plans anew (``_attend``).
+REPAIR_ITERATIONS, REPAIR_SHARE = 600, 0.4
+GATED_SEEDS = 8  # attended PIBT runs (fresh random choices) at most; the first within capacity ends it
+GATED_STEPS = 20  # attended PIBT's steps: this many times the longest shortest path (plus 4 per robot)
 
 
 @dataclass(frozen=True)
@@ -89,6 +95,56 @@ def _restart(graph: Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarr
         if key < best:
             configs, best = other, key
     return configs, restarts
+
+
+def _excess(paths: np.ndarray, goals: np.ndarray, danger: np.ndarray, operators: int) -> int:
+    """Steps over capacity, summed: robots needing an operator beyond ``operators``."""
+    arrivals = arrival_steps(paths, goals)
+    load = np.zeros(paths.shape[0], np.int32)
+    for r in range(paths.shape[1]):
+        supervision(paths[: arrivals[r] + 1, r].copy(), danger, load, 1)
+    return int(np.maximum(load - operators, 0).sum())
+
+
+def _attend(graph: Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarray, configs: np.ndarray,
+            danger: np.ndarray, operators: int, deadline: float, rng: np.random.Generator) -> tuple[np.ndarray | None, dict]:
+    """Paths with at most ``operators`` robots needing one per step, or None.
+
+    First the repair of the plan made without the operators (``repair``), for at most
+    ``REPAIR_ITERATIONS`` groups and ``REPAIR_SHARE`` of the time left: it keeps that plan's
+    quality, and succeeds quickly up to 200 robots on a 32x32 map. On denser maps its
+    re-planned robots rarely find room, so then attended PIBT (``gated``) plans anew with
+    the operators as tokens, with ``GATED_SEEDS`` seeds; the least overloaded plan (the
+    shortest among equals) is used, repaired when the fences had to be dropped somewhere.
+    """
+    now = time.perf_counter()
+    repaired, stats = repair_for_operators(graph, dist, starts, goals, configs, danger, operators,
+                                           now + REPAIR_SHARE * (deadline - now), rng, max_iterations=REPAIR_ITERATIONS)
+    stats["attend_method"] = "repair"
+    if repaired is not None:
+        return repaired, stats
+    limit = GATED_STEPS * int(dist[np.arange(len(starts)), starts].max()) + 4 * len(starts)
+    best = None
+    for k in range(GATED_SEEDS):
+        if best is not None and time.perf_counter() > deadline:
+            break
+        plan = attended_pibt(graph, starts, goals, danger, operators, limit, np.random.default_rng(int(rng.integers(2**32))))
+        if plan is not None:
+            key = (_excess(plan, goals, danger, operators), plan.shape[0])
+            if best is None or key < best[0]:
+                best = key, plan
+        if best is not None and best[0][0] == 0:
+            break
+    stats["gated_seeds"] = k + 1
+    if best is None:
+        return None, stats
+    (excess, _), plan = best
+    stats.update(attend_method="gated", gated_excess=excess, gated_makespan=int(arrival_steps(plan, goals).max()))
+    if excess == 0:
+        return plan, stats
+    again, more = repair_for_operators(graph, dist, starts, goals, plan, danger, operators, deadline, rng)
+    stats.update({f"gated_{k}": v for k, v in more.items()}, attend_method="gated+repair")
+    return again, stats
 
 
 def _vertices(graph: Graph, grid: Grid, cells: Sequence[Cell], what: str) -> np.ndarray:
@@ -214,7 +270,7 @@ def solve_discrete(grid: Grid, starts: Sequence[Cell], goals: Sequence[Cell], *,
             supervision(configs[: arrivals[r] + 1, r].copy(), danger, load, 1)
         stats["attended"] = bool(load.max(initial=0) <= operators)
         if not stats["attended"]:
-            repaired, more = repair_for_operators(graph, dist, start_v, goal_v, configs, danger, operators, deadline, rng)
+            repaired, more = _attend(graph, dist, start_v, goal_v, configs, danger, operators, deadline, rng)
             stats.update(more, attend_seconds=time.perf_counter() - started)
             if repaired is not None:
                 configs, stats["attended"] = repaired, True

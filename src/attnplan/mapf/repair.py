@@ -22,9 +22,10 @@ log = logging.getLogger(__name__)
 
 def repair_for_operators(graph: Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarray, paths: np.ndarray,
                          danger: np.ndarray, operators: int, deadline: float,
-                         rng: np.random.Generator) -> tuple[np.ndarray | None, dict]:
+                         rng: np.random.Generator, max_iterations: int | None = None) -> tuple[np.ndarray | None, dict]:
     """Repair paths (T+1, robots) until at most ``operators`` robots need an operator at each
-    step, or None at the deadline.
+    step, or None at the deadline or after ``max_iterations`` re-planned groups (a stopping
+    rule that does not depend on the machine's speed).
 
     In the manner of MAPF-LNS2 (Li et al., AAAI 2022) with the operators' capacity as the
     conflict: at the first step over capacity, some of the robots needing an operator there
@@ -61,7 +62,7 @@ def repair_for_operators(graph: Graph, dist: np.ndarray, starts: np.ndarray, goa
     current = (excess(load), int(arrivals.max()))
     failures = 0
     while current[0] > 0:
-        if time.perf_counter() > deadline:
+        if time.perf_counter() > deadline or (max_iterations is not None and stats["attend_iterations"] >= max_iterations):
             return None, stats
         stats["attend_iterations"] += 1
         if stats["attend_iterations"] % 200 == 0:
