@@ -334,3 +334,51 @@ def test_operators_cap_the_robots_in_danger_at_each_step(operators):
     solution = solve_discrete(grid, starts, goals, time_limit=10.0, seed=1, operators=operators)
     assert_valid(grid, starts, goals, solution)
     assert solution.stats["attended"] and max(operator_load(grid, solution)) <= operators
+
+
+def dense_with_danger(seed: int, robots: int = 60):
+    """A 12x12 map at 42% robots, two dangerous rectangles, no start in danger (a robot parked
+    there would be watched from t = 0)."""
+    rng = np.random.default_rng(seed)
+    grid = with_rectangles(empty_grid(12, 12), obstacles=[[3, 3, 3, 7], [8, 5, 9, 5]], dangerous=[[5, 2, 7, 4], [5, 8, 6, 10]])
+    free = [(x, y) for x in range(12) for y in range(12) if not grid.is_blocked((x, y))]
+    safe = [c for c in free if not grid.is_dangerous(c)]
+    starts = [safe[k] for k in rng.permutation(len(safe))[:robots]]
+    goals = [free[k] for k in rng.permutation(len(free))[:robots]]
+    return grid, starts, goals
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_attended_pibt_plans_a_dense_map_within_the_operators(seed, monkeypatch):
+    # With the repair of the operator-blind plan switched off, the operators are kept by
+    # attended PIBT (mapf/gated.py: operators as tokens, fences), repaired where it stalled.
+    import attnplan.mapf.discrete as discrete
+
+    monkeypatch.setattr(discrete, "REPAIR_ITERATIONS", 0)
+    grid, starts, goals = dense_with_danger(seed)
+    unattended = solve_discrete(grid, starts, goals, time_limit=5.0, seed=1, improve=False)
+    assert max(operator_load(grid, unattended)) > 1  # the instance needs attending
+    solution = solve_discrete(grid, starts, goals, time_limit=10.0, seed=1, operators=1, budget=200)
+    assert_valid(grid, starts, goals, solution)
+    assert solution.stats["attend_method"].startswith("gated")
+    assert solution.stats["attended"] and max(operator_load(grid, solution)) <= 1
+
+
+def test_attended_pibt_alone_never_lets_a_robot_without_an_operator_into_danger():
+    from attnplan.mapf.gated import attended_pibt
+    from attnplan.mapf.graph import grid_graph
+
+    grid, starts, goals = dense_with_danger(0)
+    graph = grid_graph(grid)
+    s = np.array([graph.vertex(c) for c in starts], np.int32)
+    g = np.array([graph.vertex(c) for c in goals], np.int32)
+    danger = grid.dangerous[graph.ys, graph.xs].astype(np.bool_)
+    for seed in range(4):
+        configs = attended_pibt(graph, s, g, danger, 1, 2000, np.random.default_rng(seed))
+        assert configs is not None
+        paths = tuple(tuple((int(graph.xs[v]), int(graph.ys[v])) for v in configs[:, r]) for r in range(len(starts)))
+        arrivals = [max([t + 1 for t in range(len(p)) if p[t] != tuple(goal)], default=0) for p, goal in zip(paths, goals)]
+        solution = DiscreteSolution(paths, len(configs) - 1, sum(arrivals), "gated")
+        assert_valid(grid, starts, goals, solution)
+        # It never stalls here (past gated.STALL steps plain PIBT would finish, unfenced).
+        assert len(configs) - 1 < 60 and max(operator_load(grid, solution)) <= 1
