@@ -54,8 +54,10 @@ RESTART_SHARE = 0.15  # of the time limit, for LaCAM restarts before the neighbo
 MAX_RESTARTS = 16
 # The operators' repair of the plan made without them gives up after this many groups or this
 # share of the time left; attended PIBT then plans anew (``_attend``).
-REPAIR_ITERATIONS, REPAIR_SHARE = 600, 0.4
-GATED_SEEDS = 8  # attended PIBT runs (fresh random choices) at most; the first within capacity ends it
+REPAIR_ITERATIONS, REPAIR_SHARE = 600, 0.2
+# Attended PIBT runs (fresh random choices): at most GATED_SEEDS, ending at the GATED_KEEP-th
+# plan within capacity (their makespans vary by up to 1.5x, and the shortest is kept).
+GATED_SEEDS, GATED_KEEP = 8, 3
 GATED_STEPS = 20  # attended PIBT's steps: this many times the longest shortest path (plus 4 per robot)
 
 
@@ -114,8 +116,8 @@ def _attend(graph: Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarra
     ``REPAIR_ITERATIONS`` groups and ``REPAIR_SHARE`` of the time left: it keeps that plan's
     quality, and succeeds quickly up to 200 robots on a 32x32 map. On denser maps its
     re-planned robots rarely find room, so then attended PIBT (``gated``) plans anew with
-    the operators as tokens, with ``GATED_SEEDS`` seeds; the least overloaded plan (the
-    shortest among equals) is used, repaired when the fences had to be dropped somewhere.
+    the operators as tokens (``GATED_SEEDS``, ``GATED_KEEP``); the least overloaded plan
+    (the shortest among equals) is used, repaired when the fences had to be dropped.
     """
     now = time.perf_counter()
     repaired, stats = repair_for_operators(graph, dist, starts, goals, configs, danger, operators,
@@ -124,7 +126,7 @@ def _attend(graph: Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarra
     if repaired is not None:
         return repaired, stats
     limit = GATED_STEPS * int(dist[np.arange(len(starts)), starts].max()) + 4 * len(starts)
-    best = None
+    best, within = None, 0
     for k in range(GATED_SEEDS):
         if best is not None and time.perf_counter() > deadline:
             break
@@ -133,7 +135,8 @@ def _attend(graph: Graph, dist: np.ndarray, starts: np.ndarray, goals: np.ndarra
             key = (_excess(plan, goals, danger, operators), plan.shape[0])
             if best is None or key < best[0]:
                 best = key, plan
-        if best is not None and best[0][0] == 0:
+            within += key[0] == 0
+        if within >= GATED_KEEP:
             break
     stats["gated_seeds"] = k + 1
     if best is None:
