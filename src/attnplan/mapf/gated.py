@@ -20,7 +20,9 @@ instead, as the lifelong planner does, with the operators handed out as tokens:
 
 So at each step only robots holding an operator can touch a dangerous cell: at most p robots
 need one (``spacetime.supervision``'s rule), and the solver verifies it before using the plan.
-PIBT is not complete (it can livelock), so the run stops, with None, after a number of steps.
+PIBT is not complete (it can livelock, and the fences and walls make that likelier): after a
+stall the fences are dropped (``attended_pibt``), and the run stops, with None, after a
+number of steps.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from .pibt import next_configuration
 
 DETOUR, DETOUR_STEPS = 1.5, 6  # a robot without an operator goes round when that is at most this long
 STUCK = 4  # steps a robot holding an operator may wait outside before it gives it back
-STALL = 60  # steps without a robot more at home before the fences are dropped
+STALL = 60  # steps without a new least summed distance home before the fences are dropped
 
 
 def attended_pibt(graph: Graph, starts: np.ndarray, goals: np.ndarray, danger: np.ndarray,
@@ -40,8 +42,9 @@ def attended_pibt(graph: Graph, starts: np.ndarray, goals: np.ndarray, danger: n
     """Configurations (T+1, robots) from starts to goals in which at most ``operators``
     robots touch a dangerous cell per step (the module docstring), or None when PIBT does not
     bring every robot home within ``max_steps`` steps. When the gated robots stall (``STALL``
-    steps without one more at home), the rest is plain PIBT, unfenced: the caller must then
-    count the load (``spacetime.supervision``) and repair the steps over capacity."""
+    steps without a new least summed distance home), the rest is plain PIBT, unfenced: the
+    caller must then count the load (``spacetime.supervision``) and repair the steps over
+    capacity."""
     robots = len(starts)
     n = len(graph.xs)
     ids = np.arange(robots)
@@ -67,12 +70,14 @@ def attended_pibt(graph: Graph, starts: np.ndarray, goals: np.ndarray, danger: n
     rows = dist.copy()
     configs = [here.copy()]
     resting = np.zeros(robots, np.int64)  # a hemmed robot asks again from this step on
-    best, stall, loose = 0, 0, None
+    best, stall, loose = 1 << 62, 0, None
     for step in range(max_steps):
-        home_now = int((here == goals).sum())
-        if home_now == robots:
+        if (here == goals).all():
             return np.array(configs, np.int32)
-        best, stall = (home_now, 0) if home_now > best else (best, stall + 1)
+        # Progress: the robots' summed distance home (on a large map nobody is home for the
+        # first hundreds of steps, so counting arrivals would call that a stall).
+        potential = int(np.minimum(dist[ids, here], n).sum())
+        best, stall = (potential, 0) if potential < best else (best, stall + 1)
         if loose is None and stall > STALL:
             # Stuck (PIBT is not complete, and the fences make it worse): plain PIBT brings
             # the rest home, unfenced, and the caller's repair mends what that overloads.
@@ -143,6 +148,7 @@ def attended_pibt(graph: Graph, starts: np.ndarray, goals: np.ndarray, danger: n
             if (trial[0][ids[free_robots], q_to[free_robots]] < UNREACHED).all() or not granted[i]:
                 granted[i] = False
                 dist, around = trial
+                best = 1 << 62  # distances changed: progress is measured anew
                 rounding = np.zeros(robots, bool)
                 rows = dist.copy()
             else:
