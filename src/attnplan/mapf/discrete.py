@@ -54,10 +54,11 @@ RESTART_SHARE = 0.15  # of the time limit, for LaCAM restarts before the neighbo
 MAX_RESTARTS = 16
 # The operators' repair of the plan made without them gives up after this many groups or this
 # share of the time left; attended PIBT then plans anew (``_attend``).
-REPAIR_ITERATIONS, REPAIR_SHARE = 600, 0.2
+REPAIR_ITERATIONS, REPAIR_SHARE = 600, 0.4
 # Attended PIBT runs (fresh random choices): at most GATED_SEEDS, ending at the GATED_KEEP-th
-# plan within capacity (their makespans vary by up to 1.5x, and the shortest is kept).
-GATED_SEEDS, GATED_KEEP = 8, 3
+# plan within capacity (their makespans vary by up to 1.5x, and the shortest is kept; each
+# run costs time the search after it then lacks).
+GATED_SEEDS, GATED_KEEP = 4, 2
 GATED_STEPS = 20  # attended PIBT's steps: this many times the longest shortest path (plus 4 per robot)
 
 
