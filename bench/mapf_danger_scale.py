@@ -7,9 +7,11 @@ sqrt(2)/4, unit speeds, p = 2, and 4 random dangerous rectangles seeded by n.
 The benchmark's decision (issue 29). bench/mapf.py's rectangles (sides of 2 cells up to 30% of
 the map's, anywhere) cover start cells; since a robot whose start cell is dangerous is watched
 from t = 0 (``Robot.starts_inside``, ``shared_map.require_parked_watched``), more than p such
-robots make the instance infeasible by definition, and at K = 200 or 400 on random-32-32-20
-every scen file has more than 2 (the "old rectangles" rows below count them: those instances
-are refused before any search, correctly). Loosening the rule to keep the old instances would
+robots make the instance infeasible by definition, and on every instance here every scen file
+has more than 2 (10 to 79 at K = 200 and 400 on random-32-32-20, 3 to 28 on den520d at K = 100,
+19 to 91 on random-64-64-20 at K = 400; the "old rectangles refused" column counts them: those
+instances are refused before any search, correctly, and bench/mapf.py's danger columns, measured
+before the rule, describe instances that are now infeasible). Loosening the rule to keep the old instances would
 plan robots unwatched in danger at t = 0, so the rule stays and the instances change: here
 each rectangle keeps bench/mapf.py's draw (same size law, same rng seeded by n) but is drawn
 again, seeded, while it would cover a robot's start cell or no free cell, as the lifelong
