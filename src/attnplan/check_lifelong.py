@@ -36,10 +36,11 @@ from typing import Any
 import numpy as np
 
 from .io import MAX_PLAN_TIME, _Fields, kind_of, read_document
+from .lifelong import RUN_FORMAT
 from .lifelong.problem import LifelongProblem, Task, tasks_of
 from .workspace.grid import PLAIN
 
-FORMAT = "attnplan.lifelong-run/1"
+FORMAT = RUN_FORMAT
 LIMIT = 20  # violations listed per kind; the rest are counted
 MAX_SHIFT_GRACE = 60.0  # a record claiming more grace than this is a bad record
 MAX_ROBOT_TICKS = 60_000_000  # robots x (duration + 1): the positions table kept in memory

@@ -243,7 +243,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from .check_lifelong import FORMAT as RUN_FORMAT
+    from .lifelong import RUN_FORMAT  # no numpy: a plan's check stays light
 
     data = read_document(args.plan)
     if isinstance(data, dict) and data.get("format") == RUN_FORMAT:
@@ -376,7 +376,7 @@ FIGURE_FORMATS = (".png", ".svg", ".pdf", ".gif", ".html")
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    from .check_lifelong import FORMAT as RUN_FORMAT
+    from .lifelong import RUN_FORMAT
 
     data = read_document(args.plan)
     output = Path(args.output) if args.output else Path(args.plan).with_suffix(".png")

@@ -21,12 +21,13 @@ from typing import Any
 
 import numpy as np
 
-from ..check_lifelong import FORMAT as RUN_FORMAT, check_run
+from ..check_lifelong import check_run
 from ..errors import PlanCheckError
 from ..execution.arbiter import AttentionArbiter
 from ..files import write_atomic
 from ..mapf.graph import grid_graph
 from ..model import Operator
+from . import RUN_FORMAT
 from .planner import StepPlanner, hold, stay_estimate
 from .problem import LifelongProblem, Task, tasks_of
 
