@@ -7,6 +7,8 @@ at the half-edge boundaries. Tasks are errands on the robot's walk. Times check_
 record in memory, and load_run + check_run through a JSON file with --file.
 
     python bench/check_lifelong.py [ROBOTS [TICKS]] [--file]
+
+Writes bench/results/check_lifelong.md.
 """
 
 from __future__ import annotations
@@ -73,14 +75,16 @@ def synthetic(robots: int, ticks: int, seed: int = 0) -> tuple[LifelongProblem, 
 
 
 def main() -> None:
+    from results_file import header, write
+
     numbers = [int(a) for a in sys.argv[1:] if a.isdigit()]
     robots, ticks = (numbers + [400, 5000])[:2] if len(numbers) < 2 else numbers[:2]
     problem, record = synthetic(robots, ticks)
     entries = sum(len(r["moves"]) for r in record["robots"])
-    print(f"{robots} robots x {ticks} ticks: {entries:,} moves, {len(record['attention']):,} attention entries, {len(record['tasks']):,} tasks")
+    lines = [f"- {robots} robots x {ticks:,} ticks: {entries:,} moves, {len(record['attention']):,} attention entries, {len(record['tasks']):,} tasks"]
     began, cpu = time.perf_counter(), time.process_time()
     found = check_run(problem, record)
-    print(f"check_run: {time.perf_counter() - began:.2f} s ({time.process_time() - cpu:.2f} s of CPU), {len(found)} violations")
+    lines.append(f"- check_run: {time.perf_counter() - began:.2f} s ({time.process_time() - cpu:.2f} s of CPU), {len(found)} violations")
     assert not found, found[:5]
     if "--file" in sys.argv:
         with tempfile.TemporaryDirectory() as folder:
@@ -90,9 +94,11 @@ def main() -> None:
             loaded = load_run(path)
             read = time.perf_counter() - began
             found = check_run(problem, loaded)
-            print(f"load_run: {read:.2f} s; load_run + check_run: {time.perf_counter() - began:.2f} s "
-                  f"({time.process_time() - cpu:.2f} s of CPU; {path.stat().st_size / 1e6:.0f} MB)")
+            lines.append(f"- load_run: {read:.2f} s; load_run + check_run: {time.perf_counter() - began:.2f} s "
+                         f"({time.process_time() - cpu:.2f} s of CPU; {path.stat().st_size / 1e6:.0f} MB)")
             assert not found, found[:5]
+    print("\n".join(lines))
+    write("check_lifelong", header("Checking a lifelong run's record", "One run, wall and CPU seconds.") + [""] + lines)
 
 
 if __name__ == "__main__":
