@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from attnplan.lifelong.problem import Delays, LifelongProblem, Task, load_lifelong
-from attnplan.lifelong.planner import StepPlanner, hold
+from attnplan.lifelong.planner import StepPlanner
+from attnplan.mapf.pibt import hold
 from attnplan.lifelong.run import _DelayDrawer, run_lifelong
 from attnplan.mapf.graph import grid_graph
 from attnplan.workspace.grid import empty_grid, with_rectangles

@@ -21,7 +21,7 @@ from collections import OrderedDict
 import numpy as np
 
 from ..mapf.graph import UNREACHED, Graph, distance_tables
-from ..mapf.pibt import next_configuration
+from ..mapf.pibt import hold, next_configuration
 
 # Distance rows kept per goal cell: (rows x free cells x 4 bytes) stays under ~1 GB on the
 # largest LoRR maps, and the robots' goals and the pool's first errands fit.
@@ -154,18 +154,3 @@ def stay_estimate(planner: StepPlanner, entry: int, goal: int, limit: int = 10_0
         v = int(options[np.argmin(row[options])])
         ticks += 1
     return ticks
-
-
-def hold(here: np.ndarray, q_to: np.ndarray, stay: np.ndarray, vertices: int) -> np.ndarray:
-    """The step as executed: robots in ``stay`` stand still, and so does every robot whose
-    next cell is held by a robot that stands still (to a fixed point)."""
-    q = np.where(stay, here, q_to).astype(np.int64)
-    occupant = np.full(vertices, -1, np.int64)
-    occupant[here] = np.arange(here.size)
-    while True:
-        j = occupant[q]
-        blocked = (q != here) & (j >= 0) & (j != np.arange(here.size))
-        blocked &= q[np.maximum(j, 0)] == here[np.maximum(j, 0)]
-        if not blocked.any():
-            return q
-        q = np.where(blocked, here, q)

@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from .graph import UNREACHED, Graph, distance_tables
-from .pibt import next_configuration
+from .pibt import hold, next_configuration
 
 DETOUR, DETOUR_STEPS = 1.5, 6  # a robot without an operator goes round when that is at most this long
 STUCK = 4  # steps a robot holding an operator may wait outside before it gives it back
@@ -179,16 +179,6 @@ def _tables(graph: Graph, danger: np.ndarray, walls: np.ndarray, goals: np.ndarr
 
 
 def _held(here: np.ndarray, q_to: np.ndarray) -> np.ndarray:
-    """The step with robots PIBT left unplaced (-1) standing still, and every robot whose next
-    cell is held by one standing still too (to a fixed point); moves it kept are a subset of a
-    conflict-free step, so they stay conflict-free."""
-    q = np.where(q_to < 0, here, q_to)
-    occupant = np.full(int(max(here.max(), q.max())) + 1, -1, np.int64)
-    occupant[here] = np.arange(here.size)
-    while True:
-        j = occupant[q]
-        blocked = (q != here) & (j >= 0) & (j != np.arange(here.size))
-        blocked &= q[np.maximum(j, 0)] == here[np.maximum(j, 0)]
-        if not blocked.any():
-            return q.astype(np.int32)
-        q = np.where(blocked, here, q)
+    """The step with robots PIBT left unplaced (-1) standing still (``pibt.hold``)."""
+    waits = q_to < 0
+    return hold(here, np.where(waits, here, q_to), waits, int(max(here.max(), q_to.max())) + 1).astype(np.int32)

@@ -299,3 +299,19 @@ def next_configuration(neighbours, degree, xs, ys, index, dist, goals, q_from, q
         if q_to[i] != -1:
             occupied_next[q_to[i]] = -1
     return ok
+
+
+def hold(here: np.ndarray, q_to: np.ndarray, stay: np.ndarray, vertices: int) -> np.ndarray:
+    """The step with robots in ``stay`` standing still, and every robot whose next cell is
+    held by one standing still too (to a fixed point): the moves kept are a subset of a
+    conflict-free step, so they stay conflict-free (a plain Python helper, not a kernel)."""
+    q = np.where(stay, here, q_to).astype(np.int64)
+    occupant = np.full(vertices, -1, np.int64)
+    occupant[here] = np.arange(here.size)
+    while True:
+        j = occupant[q]
+        blocked = (q != here) & (j >= 0) & (j != np.arange(here.size))
+        blocked &= q[np.maximum(j, 0)] == here[np.maximum(j, 0)]
+        if not blocked.any():
+            return q
+        q = np.where(blocked, here, q)
